@@ -1,0 +1,22 @@
+# The two commands a new user needs: `make demo` and `make test`. Both set themselves up.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+OUT ?= out
+
+.PHONY: setup demo test bench clean
+
+setup:
+	@VENV=$(VENV) EXTRAS=test ./scripts/setup.sh
+
+demo: setup
+	$(VENV)/bin/thaumatrope render protocols/scenes/shells_A.toml --out $(OUT)/demo
+
+test: setup
+	$(PY) -m pytest -q
+
+bench:
+	@VENV=$(VENV) EXTRAS=test,bench ./scripts/setup.sh
+	$(PY) -m benchmarks.run
+
+clean:
+	rm -rf $(OUT) .pytest_cache

@@ -1,0 +1,84 @@
+"""Off-axis stereo camera (asymmetric frusta, parallel axes) in display millimetres.
+
+World units are millimetres of the physical display. The screen is the rectangle
+``[-W/2, W/2] x [-H/2, H/2]`` in the plane ``z = screen_z``; the eyes sit at
+``(-+ interocular / 2, 0, screen_z + viewing_distance)`` and look along ``-z``. A pixel's ray
+runs from the eye through the pixel's centre on the screen, which is exactly the off-axis
+(asymmetric) frustum of each eye. Image row 0 is the top row.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from renderer.errors import InputError
+
+EYES = ("left", "right")
+
+
+@dataclass(frozen=True)
+class StereoCamera:
+    """Viewer geometry; the volume is centred at the world origin."""
+
+    width_px: int = 1024
+    height_px: int = 768
+    interocular_mm: float = 63.0
+    viewing_distance_mm: float = 600.0
+    screen_width_mm: float = 345.0
+    screen_z_mm: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.width_px < 1 or self.height_px < 1:
+            raise InputError(f"image size must be at least 1x1 pixels, got {self.width_px}x{self.height_px}")
+        if not (self.viewing_distance_mm > 0 and self.screen_width_mm > 0 and self.interocular_mm >= 0):
+            raise InputError("viewing distance and screen width must be > 0, interocular distance >= 0")
+
+    @property
+    def screen_height_mm(self) -> float:
+        """Screen height with square pixels."""
+        return self.screen_width_mm * self.height_px / self.width_px
+
+    def eye_position(self, eye: str) -> np.ndarray:
+        """World position of ``"left"``, ``"right"`` or ``"cyclopean"`` eye."""
+        offsets = {"left": -0.5, "right": 0.5, "cyclopean": 0.0}
+        if eye not in offsets:
+            raise InputError(f"unknown eye {eye!r}")
+        return np.array([offsets[eye] * self.interocular_mm, 0.0, self.screen_z_mm + self.viewing_distance_mm])
+
+    def pixel_rays(self, eye: str) -> tuple[np.ndarray, np.ndarray]:
+        """Ray origin ``(3,)`` and unit directions ``(H, W, 3)`` through pixel centres (float64)."""
+        xs = ((np.arange(self.width_px) + 0.5) / self.width_px - 0.5) * self.screen_width_mm
+        ys = (0.5 - (np.arange(self.height_px) + 0.5) / self.height_px) * self.screen_height_mm
+        gx, gy = np.meshgrid(xs, ys)
+        origin = self.eye_position(eye)
+        directions = np.stack([gx - origin[0], gy - origin[1], np.full_like(gx, self.screen_z_mm - origin[2])], -1)
+        directions /= np.linalg.norm(directions, axis=-1, keepdims=True)
+        return origin, directions
+
+    def project(self, point: np.ndarray, eye: str) -> np.ndarray:
+        """Pixel coordinates ``(column, row)`` (continuous, centre of pixel 0 at 0.5) of a world point."""
+        origin = self.eye_position(eye)
+        s = (self.screen_z_mm - origin[2]) / (point[2] - origin[2])
+        hit = origin + s * (np.asarray(point, dtype=np.float64) - origin)
+        column = (hit[0] / self.screen_width_mm + 0.5) * self.width_px
+        row = (0.5 - hit[1] / self.screen_height_mm) * self.height_px
+        return np.array([column, row])
+
+
+def probe_depth_truth(camera: StereoCamera, red_centre: np.ndarray, green_centre: np.ndarray) -> dict:
+    """Which probe is nearer to the viewer, from the geometry alone.
+
+    Depth is measured from the cyclopean eye along the viewing axis (``-z``), not as a
+    Euclidean distance: a probe off to the side is not nearer for being closer to one eye.
+    """
+    eye = camera.eye_position("cyclopean")
+    red_depth = float(eye[2] - red_centre[2])
+    green_depth = float(eye[2] - green_centre[2])
+    return {
+        "nearer": "red" if red_depth < green_depth else "green" if green_depth < red_depth else "tie",
+        "red_depth_mm": red_depth,
+        "green_depth_mm": green_depth,
+        "depth_difference_mm": abs(red_depth - green_depth),
+    }

@@ -1,0 +1,117 @@
+"""The ``thaumatrope`` command line.
+
+Subcommands are registered through the entry-point group ``thaumatrope.commands`` (see
+``pyproject.toml``), so this dispatcher imports no later stage: each package contributes its
+own commands. Bad input ends with one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from importlib.metadata import entry_points, version
+from pathlib import Path
+
+from renderer.errors import InputError
+from renderer.gl import GLUnavailable
+
+
+def package_version() -> str:
+    """The installed distribution's version."""
+    try:
+        return version("thaumatrope")
+    except Exception:
+        return "0+unknown"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The parser with every registered subcommand."""
+    parser = argparse.ArgumentParser(prog="thaumatrope", description="Stereoscopic volume rendering studies (thaumatrope approach).")
+    parser.add_argument("--version", action="version", version=package_version())
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for entry in sorted(entry_points(group="thaumatrope.commands"), key=lambda e: e.name):
+        entry.load()(commands)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run one subcommand; return the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.handler(args) or 0)
+    except InputError as error:
+        print(f"thaumatrope: error: {error}", file=sys.stderr)
+        return 2
+    except GLUnavailable as error:
+        print(f"thaumatrope: error: {error}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("thaumatrope: interrupted", file=sys.stderr)
+        return 130
+
+
+def register_render(commands) -> None:
+    """``thaumatrope render SCENE --out DIR [--float]``."""
+    parser = commands.add_parser("render", help="render a scene's left/right pair to PNG", description="Render the left and right eye images of a scene file.")
+    parser.add_argument("scene", type=Path, help="scene file (TOML)")
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--float", action="store_true", help="also write left.npy and right.npy (float32 RGBA)")
+    parser.set_defaults(handler=run_render)
+
+
+def run_render(args) -> int:
+    """Render a scene and write left.png, right.png and render.json (and the .npy files)."""
+    from tqdm import tqdm
+
+    from renderer.gl import renderer_name
+    from renderer.output import write_json, write_npy, write_png
+    from renderer.raycast import GpuRayCaster
+    from renderer.render import march_inputs, prepare_volume, render_stereo, to_display_rgb
+    from renderer.scene import load_scene
+
+    progress = tqdm(total=4, desc="render", unit="stage", file=sys.stderr, disable=None)
+    scene = load_scene(args.scene)
+    progress.set_postfix_str("volume")
+    prepared = prepare_volume(scene)
+    progress.update()
+    start = time.perf_counter()
+    inputs = march_inputs(scene, prepared)
+    classify_s = time.perf_counter() - start
+    progress.update()
+    progress.set_postfix_str("eyes")
+    result = render_stereo(scene, inputs, GpuRayCaster())
+    progress.update()
+    for note in result.warnings:
+        tqdm.write(f"thaumatrope: warning: {scene.name}: {note}", file=sys.stderr)
+    for eye in ("left", "right"):
+        write_png(args.out / f"{eye}.png", to_display_rgb(result.images[eye]))
+        if args.float:
+            write_npy(args.out / f"{eye}.npy", result.images[eye].astype("float32"))
+    record = {
+        "software_version": package_version(),
+        "gl_renderer": renderer_name(),
+        "scene_file": str(args.scene),
+        "settings": scene.settings(),
+        "volume": {
+            "name": prepared.volume.name,
+            "shape_xyz": list(prepared.volume.shape_xyz),
+            "spacing_mm": prepared.volume.spacing.tolist(),
+            "extent_mm": prepared.volume.extent_mm.tolist(),
+        },
+        "step_mm_display": inputs.step_mm,
+        "timings_s": {"load_and_window": prepared.seconds, "classify": classify_s, **result.timings},
+        "probe_truth": result.probe_truth,
+        "warnings": result.warnings,
+    }
+    write_json(args.out / "render.json", record)
+    progress.update()
+    progress.close()
+    print(args.out / "left.png")
+    print(args.out / "right.png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

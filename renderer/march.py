@@ -1,0 +1,145 @@
+"""Everything one ray march needs, as plain arrays: shared by the GPU caster and the reference.
+
+The scene layer (``renderer.scene``) turns a scene file into :class:`MarchInputs`; the GLSL
+caster (``renderer.raycast``) and the float64 NumPy reference (``renderer.reference``) both
+consume it, so they integrate the same classification along the same rays.
+
+Coordinates: *texture* coordinates ``p`` in ``[0, 1]^3`` (voxel ``i`` has its centre at
+``(i + 0.5) / n``), *world* coordinates in display millimetres (see ``renderer.camera``).
+Samples lie on a grid anchored at the ray's entry into the volume box:
+``t_k = t_box + (k + jitter) * step``; a sample counts when it lies inside the box, outside
+every cut, and in front of the nearer probe.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from renderer.errors import InputError
+from renderer.transfer import visible_value_ranges
+
+#: Edge of an empty-space-skipping brick, in voxels.
+BRICK_SIZE = 8
+#: Cutting planes the shader takes (``cut_planes[4]`` in ``raycast.frag.glsl``).
+MAX_CUTS = 4
+
+PROBE_COLOURS = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # red, green
+PROBE_NAMES = ("red", "green")
+
+
+@dataclass(frozen=True)
+class MarchInputs:
+    """One fully specified emission-absorption march (see module docstring)."""
+
+    values: np.ndarray  # float32 (nz, ny, nx), windowed to [0, 1]
+    texture_to_world: np.ndarray  # (4, 4)
+    step_mm: float  # sample distance in world units
+    classification: np.ndarray  # (N, 4) post-classified or (N, N, 4) pre-integrated
+    preintegrated: bool
+    occupancy: np.ndarray  # uint8 (bz, by, bx): 1 where a brick can be visible
+    termination_opacity: float = 0.99
+    light_occlusion: np.ndarray | None = None  # float32 (nz, ny, nx), 0 = fully lit
+    ambient: float = 0.35
+    diffuse: float = 0.65
+    cut_planes: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))  # n.x + w > 0 removed
+    probes: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))  # centre xyz, radius (world)
+    jitter_seed: int | None = None
+
+    @property
+    def world_to_texture(self) -> np.ndarray:
+        """Inverse of :attr:`texture_to_world`."""
+        return np.linalg.inv(self.texture_to_world)
+
+    @property
+    def max_steps(self) -> int:
+        """Upper bound on samples per ray: the box diagonal over the step, plus slack."""
+        corners = np.array([[x, y, z, 1.0] for x in (0, 1) for y in (0, 1) for z in (0, 1)])
+        world = corners @ self.texture_to_world.T
+        diagonal = max(np.linalg.norm(a[:3] - b[:3]) for a in world for b in world)
+        return int(np.ceil(diagonal / self.step_mm)) + 4
+
+
+def rotation_matrix(azimuth_deg: float, elevation_deg: float, roll_deg: float) -> np.ndarray:
+    """View rotation: roll about z, then elevation about x, then azimuth about y (degrees)."""
+    az, el, ro = np.radians([azimuth_deg, elevation_deg, roll_deg])
+    ry = np.array([[np.cos(az), 0, np.sin(az)], [0, 1, 0], [-np.sin(az), 0, np.cos(az)]])
+    rx = np.array([[1, 0, 0], [0, np.cos(el), -np.sin(el)], [0, np.sin(el), np.cos(el)]])
+    rz = np.array([[np.cos(ro), -np.sin(ro), 0], [np.sin(ro), np.cos(ro), 0], [0, 0, 1]])
+    return ry @ rx @ rz
+
+
+def placement(
+    affine: np.ndarray,
+    shape_xyz: tuple[int, int, int],
+    rotation: np.ndarray,
+    display_width_mm: float,
+) -> tuple[np.ndarray, float]:
+    """Texture-to-world matrix and the physical-to-display scale.
+
+    The volume's physical geometry (spacing and orientation from ``affine``) is kept; its
+    centre goes to the world origin, it is rotated by ``rotation`` and scaled so that its
+    largest physical extent spans ``display_width_mm`` on the display.
+    """
+    dims = np.asarray(shape_xyz, dtype=np.float64)
+    linear = affine[:3, :3]
+    extent = np.linalg.norm(linear, axis=0) * dims
+    scale = display_width_mm / float(extent.max())
+    texture_to_index = np.eye(4)
+    texture_to_index[:3, :3] = np.diag(dims)
+    texture_to_index[:3, 3] = -0.5
+    centre = affine @ np.append((dims - 1) / 2.0, 1.0)
+    to_centre = np.eye(4)
+    to_centre[:3, 3] = -centre[:3]
+    world = np.eye(4)
+    world[:3, :3] = scale * rotation
+    return world @ to_centre @ affine @ texture_to_index, scale
+
+
+def brick_value_ranges(values: np.ndarray, brick: int = BRICK_SIZE) -> tuple[np.ndarray, np.ndarray]:
+    """Min and max per brick over the voxels trilinear sampling inside it can touch.
+
+    A brick covers texture coordinates ``[b*B, (b+1)*B) / n``; samples there interpolate
+    voxels ``b*B - 1`` to ``(b+1)*B``, hence the one-voxel dilation before the reduction.
+    """
+    lo = hi = values
+    for axis in range(3):
+        lo = _extend3(lo, axis, np.minimum)
+        hi = _extend3(hi, axis, np.maximum)
+    return _block_reduce(lo, brick, np.min), _block_reduce(hi, brick, np.max)
+
+
+def _extend3(a: np.ndarray, axis: int, op) -> np.ndarray:
+    padded = np.pad(a, [(1, 1) if i == axis else (0, 0) for i in range(3)], mode="edge")
+    n = a.shape[axis]
+    take = lambda start: np.take(padded, np.arange(start, start + n), axis=axis)  # noqa: E731
+    return op(op(take(0), take(1)), take(2))
+
+
+def _block_reduce(a: np.ndarray, brick: int, op) -> np.ndarray:
+    pads = [(0, (-s) % brick) for s in a.shape]
+    a = np.pad(a, pads, mode="edge")
+    nz, ny, nx = (s // brick for s in a.shape)
+    return op(a.reshape(nz, brick, ny, brick, nx, brick), axis=(1, 3, 5))
+
+
+def occupancy_grid(brick_lows: np.ndarray, brick_highs: np.ndarray, classification: np.ndarray) -> np.ndarray:
+    """1 for bricks whose value range meets non-zero opacity, else 0 (uint8)."""
+    if classification.ndim == 3:  # pre-integrated: opacity of a constant segment, the diagonal
+        opacity = np.diagonal(classification[..., 3]).copy()
+    else:
+        opacity = classification[:, 3]
+    return visible_value_ranges(opacity, brick_lows, brick_highs).astype(np.uint8)
+
+
+def check_inputs(inputs: MarchInputs) -> None:
+    """Fail with one clear line on inputs no march can use."""
+    if not inputs.step_mm > 0 or not np.isfinite(inputs.step_mm):
+        raise InputError(f"step must be a positive finite length, got {inputs.step_mm}")
+    if not 0 < inputs.termination_opacity <= 1:
+        raise InputError(f"early termination opacity must lie in (0, 1], got {inputs.termination_opacity}")
+    if inputs.probes.shape[0] > 2:
+        raise InputError("at most two probes (red, green)")
+    if inputs.cut_planes.shape[0] > MAX_CUTS:
+        raise InputError(f"at most {MAX_CUTS} cutting planes, got {inputs.cut_planes.shape[0]}")

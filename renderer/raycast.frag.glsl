@@ -1,0 +1,155 @@
+#version 430
+// Front-to-back emission-absorption ray march (paper Eq. 1), one ray per pixel.
+// The driver (raycast.py) prepends "#define PREINTEGRATED" and/or "#define SHADING" after
+// the version line; renderer/reference.py is the float64 twin of this file.
+
+uniform sampler3D volume_values;     // windowed values in [0, 1], linear filtering
+uniform sampler2D classification;    // N x 1 (colour, step-corrected opacity) or N x N pre-integrated
+uniform usampler3D occupancy;        // per brick: 1 if any sample inside can be visible
+uniform sampler3D light_occlusion;   // gradient-free shading: 0 = fully lit
+
+uniform mat4 world_to_texture;
+uniform vec3 eye_world;
+uniform vec2 screen_size_mm;
+uniform vec2 image_size_px;
+uniform float screen_z_mm;
+uniform float step_mm;
+uniform int max_steps;
+uniform float termination_opacity;
+uniform ivec3 volume_dims;
+uniform int brick_size;
+uniform int jitter_seed;             // < 0: no jitter
+uniform float ambient;
+uniform float diffuse;
+uniform int cut_count;
+uniform vec4 cut_planes[4];          // world normal, offset: dot(n, x) + w > 0 is removed
+uniform int probe_count;
+uniform vec4 probe_spheres[2];       // world centre, radius
+uniform vec3 probe_colours[2];
+
+layout(location = 0) out vec4 out_colour;  // associated colour, opacity
+layout(location = 1) out vec2 out_probe;   // probe id (1 red, 2 green), its visibility
+
+uint pcg_hash(uint v) {
+    uint state = v * 747796405u + 2891336453u;
+    uint word = ((state >> ((state >> 28u) + 4u)) ^ state) * 277803737u;
+    return (word >> 22u) ^ word;
+}
+
+float pixel_jitter() {
+    if (jitter_seed < 0) return 0.0;
+    uvec2 pixel = uvec2(gl_FragCoord.xy);
+    uint h = pcg_hash(pixel.x ^ pcg_hash(pixel.y ^ pcg_hash(uint(jitter_seed))));
+    return float(h >> 8u) / 16777216.0;
+}
+
+float sample_value(vec3 p) { return texture(volume_values, p).r; }
+
+float light_factor(vec3 p) {
+#ifdef SHADING
+    return ambient + diffuse * (1.0 - texture(light_occlusion, p).r);
+#else
+    return 1.0;
+#endif
+}
+
+// Ray parameter where the ray leaves the brick holding p (texture space).
+float brick_exit(ivec3 brick, vec3 o, vec3 d_inv) {
+    vec3 lo = vec3(brick * brick_size) / vec3(volume_dims);
+    vec3 hi = vec3((brick + 1) * brick_size) / vec3(volume_dims);
+    vec3 t_lo = (lo - o) * d_inv;
+    vec3 t_hi = (hi - o) * d_inv;
+    vec3 t_out = max(t_lo, t_hi);
+    return min(min(t_out.x, t_out.y), t_out.z);
+}
+
+bool brick_empty(vec3 p, out ivec3 brick) {
+    ivec3 bricks = textureSize(occupancy, 0);
+    brick = clamp(ivec3(floor(p * vec3(volume_dims) / float(brick_size))), ivec3(0), bricks - 1);
+    return texelFetch(occupancy, brick, 0).r == 0u;
+}
+
+void main() {
+    vec2 pixel = gl_FragCoord.xy / image_size_px;              // (0, 0) bottom left
+    vec3 screen_point = vec3((pixel - 0.5) * screen_size_mm, screen_z_mm);
+    vec3 dir = normalize(screen_point - eye_world);
+
+    vec3 o = (world_to_texture * vec4(eye_world, 1.0)).xyz;
+    vec3 d = (world_to_texture * vec4(dir, 0.0)).xyz;
+    vec3 d_inv = 1.0 / d;
+    vec3 t0 = (vec3(0.0) - o) * d_inv;
+    vec3 t1 = (vec3(1.0) - o) * d_inv;
+    vec3 t_min = min(t0, t1), t_max = max(t0, t1);
+    float t_box = max(max(max(t_min.x, t_min.y), t_min.z), 0.0);
+    float t_exit = min(min(t_max.x, t_max.y), t_max.z);
+    float t_enter = t_box;
+    for (int c = 0; c < cut_count; ++c) {
+        float start = dot(cut_planes[c].xyz, eye_world) + cut_planes[c].w;
+        float denom = dot(cut_planes[c].xyz, dir);
+        if (denom > 0.0) t_exit = min(t_exit, -start / denom);
+        else if (denom < 0.0) t_enter = max(t_enter, -start / denom);
+        else if (start > 0.0) t_exit = -1.0 / 0.0;
+    }
+    float t_probe = 1.0 / 0.0;
+    int probe = -1;
+    for (int s = 0; s < probe_count; ++s) {
+        vec3 oc = eye_world - probe_spheres[s].xyz;
+        float b = dot(dir, oc);
+        float disc = b * b - (dot(oc, oc) - probe_spheres[s].w * probe_spheres[s].w);
+        if (disc < 0.0) continue;
+        float root = sqrt(disc);
+        float t_hit = (-b - root >= 0.0) ? -b - root : -b + root;
+        if (t_hit >= 0.0 && t_hit < t_probe) { t_probe = t_hit; probe = s; }
+    }
+    float t_stop = min(t_exit, t_probe);
+
+    float jitter = pixel_jitter();
+    int k = int(max(ceil((t_enter - t_box) / step_mm - jitter), 0.0));
+    vec4 acc = vec4(0.0);
+    float t = t_box + (float(k) + jitter) * step_mm;
+#ifdef PREINTEGRATED
+    float front = sample_value(o + t * d);
+#endif
+    for (int n = 0; n < max_steps && t <= t_stop; ++n) {
+        vec3 p = o + t * d;
+        ivec3 brick;
+        if (brick_empty(p, brick)) {
+            // Every sample up to the brick's exit is invisible: jump over them, staying on
+            // the sample grid (pre-integration keeps the last one as the next segment's front).
+            float skipped = floor((brick_exit(brick, o, d_inv) - t) / step_mm);
+#ifndef PREINTEGRATED
+            skipped += 1.0;
+#endif
+            if (skipped >= 1.0) {
+                k += int(skipped);
+                t = t_box + (float(k) + jitter) * step_mm;
+#ifdef PREINTEGRATED
+                if (t <= t_stop) front = sample_value(o + t * d);
+#endif
+                continue;
+            }
+        }
+#ifdef PREINTEGRATED
+        float t_back = t + step_mm;
+        if (t_back > t_stop) break;
+        vec3 p_back = o + t_back * d;
+        float back = sample_value(p_back);
+        vec4 segment = texture(classification, vec2(front, back));
+        segment.rgb *= light_factor(p_back);
+        front = back;
+#else
+        vec4 entry = texture(classification, vec2(sample_value(p), 0.5));
+        vec4 segment = vec4(entry.rgb * entry.a * light_factor(p), entry.a);
+#endif
+        acc += (1.0 - acc.a) * segment;
+        k += 1;
+        t = t_box + (float(k) + jitter) * step_mm;
+        if (acc.a >= termination_opacity) break;
+    }
+    out_probe = vec2(0.0);
+    if (probe >= 0) {
+        out_probe = vec2(float(probe + 1), 1.0 - acc.a);
+        acc = vec4(acc.rgb + (1.0 - acc.a) * probe_colours[probe], 1.0);
+    }
+    out_colour = acc;
+}

@@ -1,0 +1,151 @@
+"""Float64 NumPy reference of the ray march, for small images.
+
+An independent implementation of what ``raycast.frag.glsl`` computes from the same
+:class:`~renderer.march.MarchInputs`: the same rays (from ``StereoCamera.pixel_rays``), the same
+sample grid, trilinear sampling with clamp-to-edge (``scipy.ndimage.map_coordinates``), linear
+interpolation of the same classification tables, front-to-back compositing (Eq. 1), cuts,
+probes and early termination. It does no empty-space skipping, so comparing the two also
+checks that skipping never drops a visible sample.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.ndimage import map_coordinates
+
+from renderer.camera import StereoCamera
+from renderer.jitter import pixel_jitter
+from renderer.march import PROBE_COLOURS, MarchInputs, check_inputs
+
+
+def _trilinear(volume: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Sample a (nz, ny, nx) volume at texture coordinates ``p`` (k, 3), clamp to edge."""
+    nz, ny, nx = volume.shape
+    index = p * np.array([nx, ny, nz]) - 0.5
+    coords = np.stack([index[:, 2], index[:, 1], index[:, 0]])
+    return map_coordinates(volume.astype(np.float64), coords, order=1, mode="nearest")
+
+
+def _interp_1d(table: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Linear interpolation of an (N, 4) table at texture coordinate ``s``, clamp to edge."""
+    n = table.shape[0]
+    x = np.clip(s * n - 0.5, 0, n - 1)
+    i0 = np.floor(x).astype(int)
+    i1 = np.minimum(i0 + 1, n - 1)
+    w = (x - i0)[:, None]
+    return table[i0] * (1 - w) + table[i1] * w
+
+
+def _interp_2d(table: np.ndarray, front: np.ndarray, back: np.ndarray) -> np.ndarray:
+    """Bilinear interpolation of an (N, N, 4) table at ``(front, back)``, clamp to edge."""
+    n = table.shape[0]
+    fx = np.clip(front * n - 0.5, 0, n - 1)
+    by = np.clip(back * n - 0.5, 0, n - 1)
+    f0, b0 = np.floor(fx).astype(int), np.floor(by).astype(int)
+    f1, b1 = np.minimum(f0 + 1, n - 1), np.minimum(b0 + 1, n - 1)
+    wf, wb = (fx - f0)[:, None], (by - b0)[:, None]
+    return (
+        table[b0, f0] * (1 - wf) * (1 - wb)
+        + table[b0, f1] * wf * (1 - wb)
+        + table[b1, f0] * (1 - wf) * wb
+        + table[b1, f1] * wf * wb
+    )
+
+
+def ray_intervals(inputs: MarchInputs, origin: np.ndarray, directions: np.ndarray):
+    """Per ray: box entry ``t_box``, first and last admissible ``t``, probe hit and index."""
+    w2t = inputs.world_to_texture
+    o_t = w2t[:3, :3] @ origin + w2t[:3, 3]
+    d_t = directions @ w2t[:3, :3].T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / d_t
+        t0 = (0.0 - o_t) * inv
+        t1 = (1.0 - o_t) * inv
+    t_near = np.nanmax(np.minimum(t0, t1), axis=1)
+    t_far = np.nanmin(np.maximum(t0, t1), axis=1)
+    t_box = np.maximum(t_near, 0.0)
+    t_enter = t_box.copy()
+    t_exit = t_far.copy()
+    for normal_w in inputs.cut_planes:
+        normal, w = normal_w[:3], normal_w[3]
+        start = normal @ origin + w
+        denom = directions @ normal
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_cross = -start / denom
+        t_exit = np.where(denom > 0, np.minimum(t_exit, t_cross), t_exit)
+        t_enter = np.where(denom < 0, np.maximum(t_enter, t_cross), t_enter)
+        t_exit = np.where((denom == 0) & (start > 0), -np.inf, t_exit)
+    t_probe = np.full(len(directions), np.inf)
+    probe_index = np.full(len(directions), -1)
+    for index, sphere in enumerate(inputs.probes):
+        oc = origin - sphere[:3]
+        b = directions @ oc
+        disc = b * b - (oc @ oc - sphere[3] ** 2)
+        root = np.sqrt(np.maximum(disc, 0.0))
+        t_hit = np.where(-b - root >= 0, -b - root, -b + root)
+        hit = (disc >= 0) & (t_hit >= 0) & (t_hit < t_probe)
+        t_probe = np.where(hit, t_hit, t_probe)
+        probe_index = np.where(hit, index, probe_index)
+    return o_t, d_t, t_box, t_enter, np.minimum(t_exit, t_probe), t_probe, probe_index
+
+
+def render_reference(inputs: MarchInputs, camera: StereoCamera, eye: str) -> tuple[np.ndarray, np.ndarray]:
+    """RGBA (H, W, 4) associated colour and opacity, and probe mask (H, W, 2): probe id, visibility."""
+    check_inputs(inputs)
+    origin, directions = camera.pixel_rays(eye)
+    directions = directions.reshape(-1, 3)
+    o_t, d_t, t_box, t_enter, t_stop, t_probe, probe_index = ray_intervals(inputs, origin, directions)
+    n_rays = len(directions)
+    if inputs.jitter_seed is None:
+        jitter = np.zeros(n_rays)
+    else:
+        jitter = pixel_jitter(camera.width_px, camera.height_px, inputs.jitter_seed).ravel()
+    dt = inputs.step_mm
+    k = np.maximum(np.ceil((t_enter - t_box) / dt - jitter), 0.0)
+    colour = np.zeros((n_rays, 3))
+    alpha = np.zeros(n_rays)
+    active = np.isfinite(t_box) & (t_box + (k + jitter) * dt <= t_stop)
+    front = None
+    if inputs.preintegrated and np.any(active):
+        front = np.zeros(n_rays)
+        idx = np.flatnonzero(active)
+        front[idx] = _trilinear(inputs.values, o_t + (t_box[idx] + (k[idx] + jitter[idx]) * dt)[:, None] * d_t[idx])
+    for _ in range(inputs.max_steps):
+        idx = np.flatnonzero(active)
+        if idx.size == 0:
+            break
+        t = t_box[idx] + (k[idx] + jitter[idx]) * dt
+        if inputs.preintegrated:
+            t_back = t + dt
+            inside = t_back <= t_stop[idx]
+            active[idx[~inside]] = False
+            idx, t = idx[inside], t_back[inside]
+            p = o_t + t[:, None] * d_t[idx]
+            back = _trilinear(inputs.values, p)
+            sample = _interp_2d(inputs.classification, front[idx], back)
+            front[idx] = back
+            rgb, a = sample[:, :3], sample[:, 3]
+        else:
+            p = o_t + t[:, None] * d_t[idx]
+            sample = _interp_1d(inputs.classification, _trilinear(inputs.values, p))
+            a = sample[:, 3]
+            rgb = sample[:, :3] * a[:, None]
+        if inputs.light_occlusion is not None:
+            light = inputs.ambient + inputs.diffuse * (1.0 - _trilinear(inputs.light_occlusion, p))
+            rgb = rgb * light[:, None]
+        transmittance = 1.0 - alpha[idx]
+        colour[idx] += transmittance[:, None] * rgb
+        alpha[idx] += transmittance * a
+        k[idx] += 1
+        still = (alpha[idx] < inputs.termination_opacity) & (t_box[idx] + (k[idx] + jitter[idx]) * dt <= t_stop[idx])
+        active[idx[~still]] = False
+    probe = np.zeros((n_rays, 2))
+    hit = probe_index >= 0
+    visibility = 1.0 - alpha[hit]
+    colour[hit] += visibility[:, None] * PROBE_COLOURS[probe_index[hit]]
+    alpha[hit] = 1.0
+    probe[hit, 0] = probe_index[hit] + 1
+    probe[hit, 1] = visibility
+    rgba = np.concatenate([colour, alpha[:, None]], axis=1)
+    shape = (camera.height_px, camera.width_px)
+    return rgba.reshape(shape + (4,)), probe.reshape(shape + (2,))

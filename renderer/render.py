@@ -1,0 +1,181 @@
+"""From a scene to a stereo pair: volume, classification, march inputs, eye images.
+
+The stages are kept apart so that later stages (the additional cue of the thaumatrope
+pipeline) can reuse the loaded volume and its brick ranges and change only the transfer
+function.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from renderer.camera import EYES, probe_depth_truth
+from renderer.errors import InputError
+from renderer.march import (
+    MarchInputs,
+    brick_value_ranges,
+    occupancy_grid,
+    placement,
+    rotation_matrix,
+)
+from renderer.phantoms import make_phantom
+from renderer.scene import Scene
+from renderer.shading import light_occlusion
+from renderer.transfer import TransferFunction, classification_table, preintegration_table
+from renderer.volume import Volume, window_values
+from renderer.volume_io import load_volume
+
+#: A probe whose best pixel lets less than this fraction of its colour through is "hidden".
+HIDDEN_PROBE_VISIBILITY = 0.25
+
+
+@dataclass(frozen=True)
+class PreparedVolume:
+    """A scene's volume, windowed, with its per-brick value ranges (independent of the TF)."""
+
+    volume: Volume
+    values: np.ndarray
+    brick_lows: np.ndarray
+    brick_highs: np.ndarray
+    seconds: float
+
+
+def load_scene_volume(scene: Scene) -> Volume:
+    """The volume a scene names: a file (any supported format) or a phantom."""
+    spec = scene.volume
+    if "phantom" in spec:
+        return make_phantom(spec["phantom"], spec.get("resolution"))
+    volume = load_volume(
+        spec["path"],
+        format=spec.get("format"),
+        slice_shape=tuple(spec["slice_shape"]) if "slice_shape" in spec else None,
+        dtype=spec.get("dtype"),
+        byte_order=spec.get("byte_order"),
+        spacing=tuple(spec["spacing"]) if "spacing" in spec else None,
+    )
+    return volume
+
+
+def prepare_volume(scene: Scene) -> PreparedVolume:
+    """Load, window and brick the scene's volume."""
+    start = time.perf_counter()
+    volume = load_scene_volume(scene)
+    window = scene.window
+    values = window_values(volume.data, window["mode"], window["low"], window["high"], name=volume.name)
+    lows, highs = brick_value_ranges(values)
+    return PreparedVolume(volume, values, lows, highs, time.perf_counter() - start)
+
+
+def march_inputs(scene: Scene, prepared: PreparedVolume, transfer: TransferFunction | None = None) -> MarchInputs:
+    """Everything the ray march needs for this scene, with ``transfer`` replacing the scene's."""
+    transfer = transfer or scene.transfer
+    volume = prepared.volume
+    rotation = rotation_matrix(scene.azimuth, scene.elevation, scene.roll)
+    texture_to_world, scale = placement(volume.affine, volume.shape_xyz, rotation, scene.volume_width_mm)
+    voxel_mm = float(volume.spacing.min()) * scale
+    step_mm = scene.step * voxel_mm
+    step_ratio = scene.step / scene.opacity_unit_distance
+    if scene.preintegrated:
+        table = preintegration_table(transfer, step_ratio, scene.table_size)
+    else:
+        table = classification_table(transfer, step_ratio, scene.table_size)
+    occupancy = occupancy_grid(prepared.brick_lows, prepared.brick_highs, table)
+
+    occlusion = None
+    if scene.shading.enabled:
+        occlusion = scene_light_occlusion(scene, prepared, transfer, texture_to_world)
+
+    cut_planes = []
+    for cut in scene.cuts:
+        normal_world = rotation @ np.asarray(cut.normal, dtype=np.float64)  # physical frame -> world
+        normal_world /= np.linalg.norm(normal_world)
+        point_world = (texture_to_world @ np.append(cut.point, 1.0))[:3]
+        cut_planes.append(np.append(normal_world, -normal_world @ point_world))
+
+    probes = np.zeros((0, 4))
+    if scene.probes is not None:
+        radius = scene.probes.radius * scene.volume_width_mm
+        centres = [probe_world_centre(texture_to_world, c) for c in (scene.probes.red, scene.probes.green)]
+        probes = np.array([np.append(c, radius) for c in centres])
+
+    return MarchInputs(
+        values=prepared.values,
+        texture_to_world=texture_to_world,
+        step_mm=step_mm,
+        classification=table,
+        preintegrated=scene.preintegrated,
+        occupancy=occupancy,
+        termination_opacity=scene.early_termination,
+        light_occlusion=occlusion,
+        ambient=scene.shading.ambient,
+        diffuse=scene.shading.diffuse,
+        cut_planes=np.array(cut_planes).reshape(-1, 4),
+        probes=probes,
+        jitter_seed=scene.jitter_seed,
+    )
+
+
+def probe_world_centre(texture_to_world: np.ndarray, volume_coordinates) -> np.ndarray:
+    """World position of a point given in volume coordinates (fractions of each axis)."""
+    return (texture_to_world @ np.append(np.asarray(volume_coordinates, dtype=np.float64), 1.0))[:3]
+
+
+def scene_light_occlusion(scene: Scene, prepared: PreparedVolume, transfer: TransferFunction, texture_to_world: np.ndarray) -> np.ndarray:
+    """The gradient-free shading volume for this view (one for both eyes: a cyclopean light)."""
+    nz, ny, nx = prepared.values.shape
+    light_world = np.asarray(scene.shading.light_direction, dtype=np.float64)
+    index_to_world = texture_to_world[:3, :3] @ np.diag(1.0 / np.array([nx, ny, nz]))
+    light_index = np.linalg.solve(index_to_world, light_world)
+    per_voxel = classification_table(transfer, 1.0 / scene.opacity_unit_distance, scene.table_size)[:, 3]
+    size = per_voxel.shape[0]
+    position = np.clip(prepared.values * size - 0.5, 0, size - 1)
+    opacity = np.interp(position, np.arange(size), per_voxel)
+    return light_occlusion(opacity, light_index, scene.shading.blur_sigma)
+
+
+@dataclass
+class StereoRender:
+    """Both eye images of one march, with probe masks, timings and warnings."""
+
+    images: dict[str, np.ndarray]
+    probe_masks: dict[str, np.ndarray]
+    probe_truth: dict | None
+    timings: dict[str, float] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+
+
+def render_stereo(scene: Scene, inputs: MarchInputs, caster) -> StereoRender:
+    """Render the left and right eye images with ``caster`` (a ``GpuRayCaster``)."""
+    if scene.camera.width_px * scene.camera.height_px == 0:
+        raise InputError("image size is zero")
+    images, masks, timings = {}, {}, {}
+    for eye in EYES:
+        start = time.perf_counter()
+        images[eye], masks[eye] = caster.render(inputs, scene.camera, eye)
+        timings[f"{eye}_s"] = time.perf_counter() - start
+    truth = None
+    notes = []
+    if scene.probes is not None:
+        truth = probe_depth_truth(scene.camera, inputs.probes[0, :3], inputs.probes[1, :3])
+        notes = hidden_probe_warnings(masks)
+    return StereoRender(images, masks, truth, timings, notes)
+
+
+def hidden_probe_warnings(masks: dict[str, np.ndarray]) -> list[str]:
+    """One line per probe and eye where the probe is off-screen or covered by material."""
+    notes = []
+    for eye, mask in masks.items():
+        for index, name in enumerate(("red", "green"), start=1):
+            pixels = mask[..., 0] == index
+            visibility = float(mask[..., 1][pixels].max()) if np.any(pixels) else 0.0
+            if visibility < HIDDEN_PROBE_VISIBILITY:
+                notes.append(f"{name} probe is hidden in the {eye} eye (best visibility {visibility:.2f})")
+    return notes
+
+
+def to_display_rgb(rgba: np.ndarray) -> np.ndarray:
+    """Associated colour over a black background, clamped to [0, 1] (float32, H x W x 3)."""
+    return np.clip(rgba[..., :3], 0.0, 1.0).astype(np.float32)

@@ -1,0 +1,221 @@
+"""Scene files: TOML, validated against ``data_schema/scene.schema.json`` on load.
+
+A scene says which volume to show and how: value window, transfer function, sampling, view,
+stereo geometry, shading, cutting planes and the two depth probes. Every field but
+``[volume]`` has a default; ``docs/scene-format.md`` describes them all.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tomllib
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+
+from renderer.camera import StereoCamera
+from renderer.errors import InputError
+from renderer.transfer import TransferFunction
+
+SCHEMA_DIR = Path(__file__).resolve().parent.parent / "data_schema"
+#: Where ``{volumes}`` in a volume path points unless ``THAUMATROPE_VOLUMES`` is set.
+DEFAULT_VOLUMES = Path(__file__).resolve().parent.parent.parent / "shared" / "volumes"
+
+DEFAULT_POINTS = [[0.0, 0.0, 0.0, 0.0, 0.0], [0.3, 0.9, 0.6, 0.3, 0.0], [0.6, 1.0, 0.9, 0.7, 0.08], [1.0, 1.0, 1.0, 1.0, 0.4]]
+
+
+@lru_cache(maxsize=None)
+def schema(name: str) -> dict:
+    """A JSON Schema from ``data_schema/``."""
+    return json.loads((SCHEMA_DIR / f"{name}.schema.json").read_text())
+
+
+def validate(document: dict, schema_name: str, source: str) -> None:
+    """Raise :class:`InputError` naming ``source``, the field and the problem."""
+    validator = jsonschema.Draft202012Validator(schema(schema_name))
+    errors = sorted(validator.iter_errors(document), key=lambda e: list(e.absolute_path))
+    if errors:
+        error = errors[0]
+        where = ".".join(str(p) for p in error.absolute_path) or "(top level)"
+        raise InputError(f"{source}: {where}: {error.message}")
+
+
+@dataclass(frozen=True)
+class Cut:
+    """A cutting plane: ``point`` in volume coordinates, ``normal`` in the volume's physical frame."""
+
+    point: tuple[float, float, float]
+    normal: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class Probes:
+    """Red and green probe centres (volume coordinates) and radius (fraction of the largest extent)."""
+
+    red: tuple[float, float, float]
+    green: tuple[float, float, float]
+    radius: float = 0.012
+
+
+@dataclass(frozen=True)
+class Shading:
+    """Gradient-free shading settings (``renderer.shading``)."""
+
+    enabled: bool = False
+    ambient: float = 0.35
+    diffuse: float = 0.65
+    blur_sigma: float = 1.0
+    light_direction: tuple[float, float, float] = (0.4, -0.4, -1.0)
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A loaded, validated scene with every default filled in."""
+
+    name: str
+    source: Path | None
+    volume: dict
+    dataset: str = ""
+    setting: str = ""
+    window: dict = field(default_factory=lambda: {"mode": "percentile", "low": 0.5, "high": 99.5})
+    transfer: TransferFunction = field(default_factory=lambda: TransferFunction.from_points(DEFAULT_POINTS))
+    opacity_unit_distance: float = 1.0
+    preintegrated: bool = False
+    table_size: int = 256
+    camera: StereoCamera = field(default_factory=StereoCamera)
+    step_voxels: float | None = None
+    early_termination: float = 0.99
+    jitter_seed: int | None = None
+    azimuth: float = 0.0
+    elevation: float = 0.0
+    roll: float = 0.0
+    volume_width_mm: float = 200.0
+    shading: Shading = field(default_factory=Shading)
+    cuts: tuple[Cut, ...] = ()
+    probes: Probes | None = None
+
+    @property
+    def step(self) -> float:
+        """Sample distance in voxels: as set, else 0.5 (1.0 when pre-integrated)."""
+        if self.step_voxels is not None:
+            return self.step_voxels
+        return 1.0 if self.preintegrated else 0.5
+
+    def settings(self) -> dict:
+        """Every setting as plain JSON-ready values (for render.json and cache keys)."""
+        cam = self.camera
+        return {
+            "name": self.name,
+            "dataset": self.dataset,
+            "setting": self.setting,
+            "volume": self.volume,
+            "window": self.window,
+            "transfer_function": {
+                "points": self.transfer.points.tolist(),
+                "opacity_unit_distance": self.opacity_unit_distance,
+                "preintegrated": self.preintegrated,
+                "table_size": self.table_size,
+            },
+            "render": {
+                "width": cam.width_px,
+                "height": cam.height_px,
+                "step": self.step,
+                "early_termination": self.early_termination,
+                "jitter_seed": self.jitter_seed,
+            },
+            "view": {"azimuth": self.azimuth, "elevation": self.elevation, "roll": self.roll, "volume_width_mm": self.volume_width_mm},
+            "stereo": {
+                "interocular_mm": cam.interocular_mm,
+                "viewing_distance_mm": cam.viewing_distance_mm,
+                "screen_width_mm": cam.screen_width_mm,
+                "screen_depth_mm": cam.screen_z_mm,
+            },
+            "shading": {**self.shading.__dict__, "light_direction": list(self.shading.light_direction)},
+            "cuts": [{"point": list(c.point), "normal": list(c.normal)} for c in self.cuts],
+            "probes": None if self.probes is None else {"red": list(self.probes.red), "green": list(self.probes.green), "radius": self.probes.radius},
+        }
+
+
+def resolve_volume_path(text: str, base: Path) -> Path:
+    """Expand ``{volumes}`` and make relative paths relative to the scene's folder."""
+    root = Path(os.environ.get("THAUMATROPE_VOLUMES", DEFAULT_VOLUMES))
+    path = Path(text.replace("{volumes}", str(root)))
+    return path if path.is_absolute() else (base / path)
+
+
+def load_scene(path: str | Path) -> Scene:
+    """Read, validate and fill in a scene file."""
+    path = Path(path)
+    try:
+        document = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise InputError(f"{path}: scene file not found") from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise InputError(f"{path}: cannot read scene file ({error})") from None
+    except tomllib.TOMLDecodeError as error:
+        raise InputError(f"{path}: not valid TOML ({error})") from None
+    return scene_from_dict(document, source=path)
+
+
+def scene_from_dict(document: dict, source: Path | None = None) -> Scene:
+    """Validate a scene given as a dict (as parsed from TOML) and fill in the defaults."""
+    label = str(source) if source else "scene"
+    validate(document, "scene", label)
+    volume = dict(document["volume"])
+    if "path" in volume:
+        base = source.parent if source else Path.cwd()
+        volume["path"] = str(resolve_volume_path(volume["path"], base))
+    tf = document.get("transfer_function", {})
+    render = document.get("render", {})
+    view = document.get("view", {})
+    stereo = document.get("stereo", {})
+    window = {"mode": "percentile", "low": 0.5, "high": 99.5, **document.get("window", {})}
+    camera = StereoCamera(
+        width_px=render.get("width", 1024),
+        height_px=render.get("height", 768),
+        interocular_mm=stereo.get("interocular_mm", 63.0),
+        viewing_distance_mm=stereo.get("viewing_distance_mm", 600.0),
+        screen_width_mm=stereo.get("screen_width_mm", 345.0),
+        screen_z_mm=stereo.get("screen_depth_mm", 0.0),
+    )
+    shading = document.get("shading", {})
+    probes = document.get("probes")
+    for index, cut in enumerate(document.get("cuts", [])):
+        if not any(cut["normal"]):
+            raise InputError(f"{label}: cuts.{index}.normal: must not be zero")
+    if not any(shading.get("light_direction", [1])):
+        raise InputError(f"{label}: shading.light_direction: must not be zero")
+    return Scene(
+        name=document.get("name", source.stem if source else "scene"),
+        source=source,
+        volume=volume,
+        dataset=document.get("dataset", ""),
+        setting=document.get("setting", ""),
+        window=window,
+        transfer=TransferFunction.from_points(tf.get("points", DEFAULT_POINTS), where=f"{label}: transfer_function.points"),
+        opacity_unit_distance=tf.get("opacity_unit_distance", 1.0),
+        preintegrated=tf.get("preintegrated", False),
+        table_size=tf.get("table_size", 256),
+        camera=camera,
+        step_voxels=render.get("step"),
+        early_termination=render.get("early_termination", 0.99),
+        jitter_seed=render.get("jitter_seed"),
+        azimuth=view.get("azimuth", 0.0),
+        elevation=view.get("elevation", 0.0),
+        roll=view.get("roll", 0.0),
+        volume_width_mm=view.get("volume_width_mm", 200.0),
+        shading=Shading(
+            enabled=shading.get("enabled", False),
+            ambient=shading.get("ambient", 0.35),
+            diffuse=shading.get("diffuse", 0.65),
+            blur_sigma=shading.get("blur_sigma", 1.0),
+            light_direction=tuple(shading.get("light_direction", (0.4, -0.4, -1.0))),
+        ),
+        cuts=tuple(Cut(tuple(c["point"]), tuple(c["normal"])) for c in document.get("cuts", [])),
+        probes=None if probes is None else Probes(tuple(probes["red"]), tuple(probes["green"]), probes.get("radius", 0.012)),
+    )
+

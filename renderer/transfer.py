@@ -1,0 +1,139 @@
+"""Transfer functions: classification of windowed values into colour and opacity.
+
+A transfer function is a list of piecewise-linear RGBA control points over the windowed value
+in [0, 1]. Colours are not premultiplied. Opacity is given *per reference step* ``d0`` (VTK's
+"scalar opacity unit distance"); at any other step ``d`` it is corrected to
+``1 - (1 - a) ** (d / d0)`` so that changing the step does not change the picture.
+
+The GPU reads classification from tables sampled at texel centres ``(i + 0.5) / size`` and
+filtered linearly, so a windowed value is its own texture coordinate. The tables built here
+are exactly what is uploaded; the reference renderer interpolates the same tables in float64.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from renderer.errors import InputError
+
+#: Opacity below which ``-log(1 - a)`` stays finite in the pre-integration.
+_MAX_OPACITY = 1.0 - 1e-7
+
+
+@dataclass(frozen=True)
+class TransferFunction:
+    """Piecewise-linear RGBA control points ``(value, r, g, b, alpha)``, values ascending.
+
+    >>> tf = TransferFunction.from_points([[0.0, 0, 0, 0, 0], [1.0, 1, 0.5, 0, 0.2]])
+    >>> tf.evaluate(np.array([0.5])).round(3).tolist()
+    [[0.5, 0.25, 0.0, 0.1]]
+    """
+
+    points: np.ndarray
+
+    @classmethod
+    def from_points(cls, points, where: str = "transfer_function.points") -> "TransferFunction":
+        """Validate and build; ``where`` names the source in error messages."""
+        array = np.asarray(points, dtype=np.float64)
+        if array.ndim != 2 or array.shape[1] != 5 or array.shape[0] < 1:
+            raise InputError(f"{where}: needs rows of [value, r, g, b, alpha], got shape {array.shape}")
+        if not np.all(np.isfinite(array)):
+            raise InputError(f"{where}: holds a non-finite number")
+        if np.any(np.diff(array[:, 0]) < 0):
+            raise InputError(f"{where}: values must be ascending")
+        if np.any(array[:, 1:] < 0) or np.any(array[:, 1:] > 1):
+            raise InputError(f"{where}: colour and opacity must lie in [0, 1]")
+        return cls(array)
+
+    def evaluate(self, values: np.ndarray) -> np.ndarray:
+        """RGBA (float64, shape ``values.shape + (4,)``) at the given windowed values."""
+        values = np.asarray(values, dtype=np.float64)
+        x = self.points[:, 0]
+        return np.stack([np.interp(values, x, self.points[:, c]) for c in range(1, 5)], axis=-1)
+
+    def scaled_opacity(self, factor: float) -> "TransferFunction":
+        """The same function with opacities multiplied by ``factor`` and clamped to [0, 1]."""
+        if not factor >= 0:
+            raise InputError(f"opacity scale must be >= 0, got {factor}")
+        points = self.points.copy()
+        points[:, 4] = np.clip(points[:, 4] * factor, 0.0, 1.0)
+        return TransferFunction(points)
+
+
+def correct_opacity(alpha: np.ndarray, step_ratio: float) -> np.ndarray:
+    """Opacity for a step of ``step_ratio`` reference steps: ``1 - (1 - a) ** step_ratio``.
+
+    >>> float(correct_opacity(np.array(0.5), 2.0))
+    0.75
+    """
+    return 1.0 - np.power(1.0 - np.clip(alpha, 0.0, 1.0), step_ratio)
+
+
+def lookup_table(tf: TransferFunction, size: int = 256) -> np.ndarray:
+    """The transfer function at ``size`` texel centres, shape ``(size, 4)``, float64."""
+    return tf.evaluate((np.arange(size) + 0.5) / size)
+
+
+def classification_table(tf: TransferFunction, step_ratio: float, size: int = 256) -> np.ndarray:
+    """Post-classification table: colour as given, opacity corrected for the step."""
+    table = lookup_table(tf, size)
+    table[:, 3] = correct_opacity(table[:, 3], step_ratio)
+    return table
+
+
+def preintegration_table(tf: TransferFunction, step_ratio: float, size: int = 256) -> np.ndarray:
+    """Pre-integrated table (Engel, Kraus, Ertl 2001), shape ``(size, size, 4)``.
+
+    Entry ``[b, f]`` (row = back value, column = front value, so that texture coordinates are
+    ``(front, back)``) holds the associated colour and opacity of a ray segment of
+    ``step_ratio`` reference steps whose value runs linearly from ``f`` to ``b``. With the
+    extinction ``tau = -log(1 - a)`` per reference step, the segment's optical depth is
+    ``step_ratio`` times the mean of ``tau`` over ``[f, b]``; its colour is the
+    ``tau``-weighted mean colour times its opacity. That is the NOTES formula with the
+    segment's self-attenuation kept, so a homogeneous segment gives exactly the
+    post-classified ``a' c`` and the analytic slab holds for any step.
+    """
+    table = lookup_table(tf, size)
+    tau = -np.log1p(-np.minimum(table[:, 3], _MAX_OPACITY))
+    emission = tau[:, None] * table[:, :3]
+
+    def cumulative(x: np.ndarray) -> np.ndarray:
+        # Integral of the linear interpolant over index units, 0 at entry 0.
+        steps = 0.5 * (x[1:] + x[:-1])
+        return np.concatenate([np.zeros((1,) + x.shape[1:]), np.cumsum(steps, axis=0)])
+
+    tau_cum = cumulative(tau)
+    emission_cum = cumulative(emission)
+    front = np.arange(size)[None, :]
+    back = np.arange(size)[:, None]
+    span = (back - front).astype(np.float64)
+    same = span == 0
+    safe_span = np.where(same, 1.0, span)
+    mean_tau = np.where(same, tau[front + 0 * back], (tau_cum[back] - tau_cum[front]) / safe_span)
+    mean_emission = np.where(
+        same[..., None],
+        emission[front + 0 * back],
+        (emission_cum[back] - emission_cum[front]) / safe_span[..., None],
+    )
+    opacity = -np.expm1(-step_ratio * mean_tau)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        colour = np.where(mean_tau[..., None] > 0, mean_emission / mean_tau[..., None], 0.0)
+    out = np.empty((size, size, 4))
+    out[..., :3] = colour * opacity[..., None]
+    out[..., 3] = opacity
+    return out
+
+
+def visible_value_ranges(table_opacity: np.ndarray, lows: np.ndarray, highs: np.ndarray) -> np.ndarray:
+    """Whether any value in ``[low, high]`` can get non-zero opacity from the table.
+
+    The table is read with linear filtering at texel centres, so a value ``v`` touches the
+    entries ``floor(v * size - 0.5)`` and the one after; the test is conservative.
+    """
+    size = table_opacity.shape[0]
+    nonzero = np.concatenate([[0], np.cumsum(table_opacity > 0)])
+    first = np.clip(np.floor(lows * size - 0.5).astype(np.int64), 0, size - 1)
+    last = np.clip(np.floor(highs * size - 0.5).astype(np.int64) + 1, 0, size - 1)
+    return nonzero[last + 1] - nonzero[first] > 0

@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# Set up everything the project needs on a fresh clone: the EGL/OpenGL stack (Debian
+# packages, needs root or sudo) and a virtual environment with the project installed.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+VENV=${VENV:-.venv}
+EXTRAS=${EXTRAS:-test}
+
+if ! ldconfig -p | grep -q 'libEGL.so.1' || ! ldconfig -p | grep -q 'libEGL_mesa.so.0'; then
+    SUDO=""; [ "$(id -u)" = 0 ] || SUDO=sudo
+    echo "setup: installing the EGL/OpenGL stack (libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri)" >&2
+    $SUDO apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends \
+        libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri >/dev/null
+fi
+
+stamp="$VENV/.installed-$EXTRAS"
+if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
+    [ -x "$VENV/bin/python" ] || python3 -m venv "$VENV"
+    "$VENV/bin/python" -m pip install -q --upgrade pip >/dev/null
+    "$VENV/bin/python" -m pip install -q -e ".[$EXTRAS]" 2>&1 | grep -v -e '^WARNING: Location' -e BuildBackendWarning || true
+    touch "$stamp"
+fi

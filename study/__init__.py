@@ -1,0 +1,1 @@
+"""Study runtime: protocol engine, presenter, responses and logging (issues 4 and 5)."""
