@@ -113,5 +113,36 @@ def run_render(args) -> int:
     return 0
 
 
+def register_place_probes(commands) -> None:
+    """``thaumatrope place-probes SCENE (--red-nearer | --green-nearer)``."""
+    parser = commands.add_parser(
+        "place-probes",
+        help="suggest red/green probe centres for a scene",
+        description="Search probe centres inside the volume, off features, visible, under 5%% of the width apart.",
+    )
+    parser.add_argument("scene", type=Path, help="scene file (TOML)")
+    order = parser.add_mutually_exclusive_group(required=True)
+    order.add_argument("--red-nearer", action="store_true", help="the red probe is the nearer one")
+    order.add_argument("--green-nearer", action="store_true", help="the green probe is the nearer one")
+    parser.add_argument("--seed", type=int, default=0, help="search seed (default 0)")
+    parser.add_argument("--min-visibility", type=float, default=0.5, help="least transmittance to each probe (default 0.5)")
+    parser.set_defaults(handler=run_place_probes)
+
+
+def run_place_probes(args) -> int:
+    """Print a ``[probes]`` table for the scene file."""
+    from renderer.probes import suggest_probes
+    from renderer.render import march_inputs, prepare_volume
+    from renderer.scene import load_scene
+
+    scene = load_scene(args.scene)
+    inputs = march_inputs(scene, prepare_volume(scene))
+    red, green = suggest_probes(inputs, scene.camera, args.red_nearer, args.seed, min_visibility=args.min_visibility)
+    radius = scene.probes.radius if scene.probes else 0.012
+    fmt = lambda v: "[" + ", ".join(f"{x:.3f}" for x in v) + "]"  # noqa: E731
+    print(f"[probes]\nred = {fmt(red)}\ngreen = {fmt(green)}\nradius = {radius}")
+    return 0
+
+
 if __name__ == "__main__":
     sys.exit(main())

@@ -7,8 +7,12 @@ consume it, so they integrate the same classification along the same rays.
 Coordinates: *texture* coordinates ``p`` in ``[0, 1]^3`` (voxel ``i`` has its centre at
 ``(i + 0.5) / n``), *world* coordinates in display millimetres (see ``renderer.camera``).
 Samples lie on a grid anchored at the ray's entry into the volume box:
-``t_k = t_box + (k + jitter) * step``; a sample counts when it lies inside the box, outside
-every cut, and in front of the nearer probe.
+``t_k = t_box + (k + offset) * step``. Without jitter the offset is 0.5 for post-classification
+(each sample stands for the segment around it: the midpoint rule) and 0 for pre-integration
+(segments run between samples, from the box face on); with jitter it is a seeded per-pixel
+value in [0, 1). A sample counts when it lies inside the box (up to ``END_TOLERANCE`` steps
+past the end, so that rounding never drops the last one), outside every cut, and in front of
+the nearer probe.
 """
 
 from __future__ import annotations
@@ -22,6 +26,8 @@ from renderer.transfer import visible_value_ranges
 
 #: Edge of an empty-space-skipping brick, in voxels.
 BRICK_SIZE = 8
+#: Fraction of a step by which a sample may pass the ray's end and still count.
+END_TOLERANCE = 1e-3
 #: Cutting planes the shader takes (``cut_planes[4]`` in ``raycast.frag.glsl``).
 MAX_CUTS = 4
 
@@ -51,6 +57,11 @@ class MarchInputs:
     def world_to_texture(self) -> np.ndarray:
         """Inverse of :attr:`texture_to_world`."""
         return np.linalg.inv(self.texture_to_world)
+
+    @property
+    def grid_offset(self) -> float:
+        """Sample offset within a step when there is no jitter (see module docstring)."""
+        return 0.0 if self.preintegrated else 0.5
 
     @property
     def max_steps(self) -> int:

@@ -18,7 +18,9 @@ uniform int max_steps;
 uniform float termination_opacity;
 uniform ivec3 volume_dims;
 uniform int brick_size;
-uniform int jitter_seed;             // < 0: no jitter
+uniform int jitter_seed;             // < 0: no jitter, samples at grid_offset
+uniform float grid_offset;           // 0.5 (midpoints) post-classified, 0.0 pre-integrated
+uniform float end_tolerance;         // a sample this far past the end still counts
 uniform float ambient;
 uniform float diffuse;
 uniform int cut_count;
@@ -37,7 +39,7 @@ uint pcg_hash(uint v) {
 }
 
 float pixel_jitter() {
-    if (jitter_seed < 0) return 0.0;
+    if (jitter_seed < 0) return grid_offset;
     uvec2 pixel = uvec2(gl_FragCoord.xy);
     uint h = pcg_hash(pixel.x ^ pcg_hash(pixel.y ^ pcg_hash(uint(jitter_seed))));
     return float(h >> 8u) / 16777216.0;
@@ -110,6 +112,7 @@ void main() {
 #ifdef PREINTEGRATED
     float front = sample_value(o + t * d);
 #endif
+    t_stop += end_tolerance;
     for (int n = 0; n < max_steps && t <= t_stop; ++n) {
         vec3 p = o + t * d;
         ivec3 brick;

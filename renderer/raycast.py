@@ -12,7 +12,7 @@ import numpy as np
 
 from renderer.camera import StereoCamera
 from renderer.gl import shader_source, standalone_context
-from renderer.march import BRICK_SIZE, PROBE_COLOURS, MarchInputs, check_inputs
+from renderer.march import BRICK_SIZE, END_TOLERANCE, PROBE_COLOURS, MarchInputs, check_inputs
 
 
 class GpuRayCaster:
@@ -86,6 +86,8 @@ class GpuRayCaster:
             "volume_dims": (nx, ny, nz),
             "brick_size": BRICK_SIZE,
             "jitter_seed": -1 if inputs.jitter_seed is None else int(inputs.jitter_seed),
+            "grid_offset": inputs.grid_offset,
+            "end_tolerance": END_TOLERANCE * inputs.step_mm,
             "ambient": inputs.ambient,
             "diffuse": inputs.diffuse,
             "cut_count": len(inputs.cut_planes),

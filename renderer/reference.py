@@ -15,15 +15,15 @@ from scipy.ndimage import map_coordinates
 
 from renderer.camera import StereoCamera
 from renderer.jitter import pixel_jitter
-from renderer.march import PROBE_COLOURS, MarchInputs, check_inputs
+from renderer.march import END_TOLERANCE, PROBE_COLOURS, MarchInputs, check_inputs
 
 
-def _trilinear(volume: np.ndarray, p: np.ndarray) -> np.ndarray:
+def trilinear(volume: np.ndarray, p: np.ndarray) -> np.ndarray:
     """Sample a (nz, ny, nx) volume at texture coordinates ``p`` (k, 3), clamp to edge."""
     nz, ny, nx = volume.shape
     index = p * np.array([nx, ny, nz]) - 0.5
     coords = np.stack([index[:, 2], index[:, 1], index[:, 0]])
-    return map_coordinates(volume.astype(np.float64), coords, order=1, mode="nearest")
+    return map_coordinates(volume, coords, order=1, mode="nearest", output=np.float64)
 
 
 def _interp_1d(table: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -97,10 +97,11 @@ def render_reference(inputs: MarchInputs, camera: StereoCamera, eye: str) -> tup
     o_t, d_t, t_box, t_enter, t_stop, t_probe, probe_index = ray_intervals(inputs, origin, directions)
     n_rays = len(directions)
     if inputs.jitter_seed is None:
-        jitter = np.zeros(n_rays)
+        jitter = np.full(n_rays, inputs.grid_offset)
     else:
         jitter = pixel_jitter(camera.width_px, camera.height_px, inputs.jitter_seed).ravel()
     dt = inputs.step_mm
+    t_stop = t_stop + END_TOLERANCE * dt
     k = np.maximum(np.ceil((t_enter - t_box) / dt - jitter), 0.0)
     colour = np.zeros((n_rays, 3))
     alpha = np.zeros(n_rays)
@@ -109,7 +110,7 @@ def render_reference(inputs: MarchInputs, camera: StereoCamera, eye: str) -> tup
     if inputs.preintegrated and np.any(active):
         front = np.zeros(n_rays)
         idx = np.flatnonzero(active)
-        front[idx] = _trilinear(inputs.values, o_t + (t_box[idx] + (k[idx] + jitter[idx]) * dt)[:, None] * d_t[idx])
+        front[idx] = trilinear(inputs.values, o_t + (t_box[idx] + (k[idx] + jitter[idx]) * dt)[:, None] * d_t[idx])
     for _ in range(inputs.max_steps):
         idx = np.flatnonzero(active)
         if idx.size == 0:
@@ -121,17 +122,17 @@ def render_reference(inputs: MarchInputs, camera: StereoCamera, eye: str) -> tup
             active[idx[~inside]] = False
             idx, t = idx[inside], t_back[inside]
             p = o_t + t[:, None] * d_t[idx]
-            back = _trilinear(inputs.values, p)
+            back = trilinear(inputs.values, p)
             sample = _interp_2d(inputs.classification, front[idx], back)
             front[idx] = back
             rgb, a = sample[:, :3], sample[:, 3]
         else:
             p = o_t + t[:, None] * d_t[idx]
-            sample = _interp_1d(inputs.classification, _trilinear(inputs.values, p))
+            sample = _interp_1d(inputs.classification, trilinear(inputs.values, p))
             a = sample[:, 3]
             rgb = sample[:, :3] * a[:, None]
         if inputs.light_occlusion is not None:
-            light = inputs.ambient + inputs.diffuse * (1.0 - _trilinear(inputs.light_occlusion, p))
+            light = inputs.ambient + inputs.diffuse * (1.0 - trilinear(inputs.light_occlusion, p))
             rgb = rgb * light[:, None]
         transmittance = 1.0 - alpha[idx]
         colour[idx] += transmittance[:, None] * rgb

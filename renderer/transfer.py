@@ -18,10 +18,6 @@ import numpy as np
 
 from renderer.errors import InputError
 
-#: Opacity below which ``-log(1 - a)`` stays finite in the pre-integration.
-_MAX_OPACITY = 1.0 - 1e-7
-
-
 @dataclass(frozen=True)
 class TransferFunction:
     """Piecewise-linear RGBA control points ``(value, r, g, b, alpha)``, values ascending.
@@ -83,47 +79,35 @@ def classification_table(tf: TransferFunction, step_ratio: float, size: int = 25
     return table
 
 
-def preintegration_table(tf: TransferFunction, step_ratio: float, size: int = 256) -> np.ndarray:
+def preintegration_table(tf: TransferFunction, step_ratio: float, size: int = 256, substeps: int = 64) -> np.ndarray:
     """Pre-integrated table (Engel, Kraus, Ertl 2001), shape ``(size, size, 4)``.
 
     Entry ``[b, f]`` (row = back value, column = front value, so that texture coordinates are
     ``(front, back)``) holds the associated colour and opacity of a ray segment of
-    ``step_ratio`` reference steps whose value runs linearly from ``f`` to ``b``. With the
-    extinction ``tau = -log(1 - a)`` per reference step, the segment's optical depth is
-    ``step_ratio`` times the mean of ``tau`` over ``[f, b]``; its colour is the
-    ``tau``-weighted mean colour times its opacity. That is the NOTES formula with the
-    segment's self-attenuation kept, so a homogeneous segment gives exactly the
-    post-classified ``a' c`` and the analytic slab holds for any step.
+    ``step_ratio`` reference steps whose value runs linearly from ``f`` to ``b``.
+
+    The segment is integrated by compositing ``substeps`` equal sub-segments front to back in
+    float64 (midpoint rule), which keeps the order of emission and absorption inside the
+    segment. The closed form of NOTES.md (``C = d / (s_b - s_f) * (K(s_b) - K(s_f))``) drops
+    that order and errs by up to 0.05 in colour for a segment of opacity 0.77; the opacity
+    agrees with its ``1 - exp(-d * mean(tau))`` to the midpoint rule's accuracy.
     """
     table = lookup_table(tf, size)
-    tau = -np.log1p(-np.minimum(table[:, 3], _MAX_OPACITY))
-    emission = tau[:, None] * table[:, :3]
-
-    def cumulative(x: np.ndarray) -> np.ndarray:
-        # Integral of the linear interpolant over index units, 0 at entry 0.
-        steps = 0.5 * (x[1:] + x[:-1])
-        return np.concatenate([np.zeros((1,) + x.shape[1:]), np.cumsum(steps, axis=0)])
-
-    tau_cum = cumulative(tau)
-    emission_cum = cumulative(emission)
-    front = np.arange(size)[None, :]
-    back = np.arange(size)[:, None]
-    span = (back - front).astype(np.float64)
-    same = span == 0
-    safe_span = np.where(same, 1.0, span)
-    mean_tau = np.where(same, tau[front + 0 * back], (tau_cum[back] - tau_cum[front]) / safe_span)
-    mean_emission = np.where(
-        same[..., None],
-        emission[front + 0 * back],
-        (emission_cum[back] - emission_cum[front]) / safe_span[..., None],
-    )
-    opacity = -np.expm1(-step_ratio * mean_tau)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        colour = np.where(mean_tau[..., None] > 0, mean_emission / mean_tau[..., None], 0.0)
-    out = np.empty((size, size, 4))
-    out[..., :3] = colour * opacity[..., None]
-    out[..., 3] = opacity
-    return out
+    entry = np.arange(size)
+    front = (entry[None, :] + 0.5) / size
+    back = (entry[:, None] + 0.5) / size
+    sub_opacity = correct_opacity(table[:, 3], step_ratio / substeps)
+    colour = np.zeros((size, size, 3))
+    opacity = np.zeros((size, size))
+    for k in range(substeps):
+        value = front + (back - front) * ((k + 0.5) / substeps)
+        position = np.clip(value * size - 0.5, 0, size - 1)
+        a = np.interp(position, entry, sub_opacity)
+        weight = (1.0 - opacity) * a
+        for c in range(3):
+            colour[..., c] += weight * np.interp(position, entry, table[:, c])
+        opacity += weight
+    return np.concatenate([colour, opacity[..., None]], axis=-1)
 
 
 def visible_value_ranges(table_opacity: np.ndarray, lows: np.ndarray, highs: np.ndarray) -> np.ndarray:

@@ -1,0 +1,211 @@
+"""Milliseconds per eye image: our GLSL ray caster beside VTK's two volume mappers.
+
+``python -m benchmarks.run [--quick]`` renders each shared scan (Engine, Bonsai, CThead, MNI)
+with our caster, ``vtkFixedPointVolumeRayCastMapper`` and ``vtkGPUVolumeRayCastMapper`` in
+one process: same values, transfer function, camera, image size and world sample distance.
+Each renderer gets one warm-up render (shader compilation, uploads) and then ``N`` timed
+renders, taken round-robin so that drifts in machine load hit all of them alike; the median
+is reported. A timed render includes the read-back of the image into host memory.
+
+Writes ``results/bench_render.csv`` (one row per scan and renderer, machine facts in every
+row) and ``results/bench_<scan>_<renderer>.png``; prints the table and the machine facts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import platform
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from benchmarks.scenes import SCANS, bench_scene
+from renderer.raycast import GpuRayCaster
+from renderer.render import march_inputs, prepare_volume, to_display_rgb
+
+try:
+    from benchmarks import vtk_peer
+except ImportError:  # VTK is the optional ``bench`` extra; our side runs without it
+    vtk_peer = None
+
+RESULTS = Path(__file__).resolve().parent.parent / "results"
+OURS = "ours"
+PEERS = ("vtk_fixedpoint", "vtk_gpu")
+LABELS = {OURS: "ours", "vtk_fixedpoint": "VTK fixed-point", "vtk_gpu": "VTK GPU"}
+#: Image size and timed repeats (after one warm-up) for a full and a ``--quick`` run.
+FULL = (1024, 768, 3)
+QUICK = (256, 192, 1)
+
+
+@dataclass
+class Measurement:
+    """Timings of one renderer on one scan, and its image's distance from ours."""
+
+    scan: str
+    width: int
+    height: int
+    renderer: str
+    repeats: int
+    median_ms: float
+    min_ms: float
+    max_ms: float
+    ratio_to_faster_vtk: float | None = None
+    rmse_vs_ours: float | None = None
+
+
+def machine_facts(caster: GpuRayCaster, command: str) -> dict[str, str]:
+    """Date, CPU, OpenGL and VTK facts that the numbers depend on."""
+    info = caster.ctx.info
+    facts = {
+        "date": datetime.now().astimezone().isoformat(timespec="seconds"),
+        "command": command,
+        "host_cpus": str(os.cpu_count()),
+        "usable_cpus": str(len(os.sched_getaffinity(0))),
+        "cpu_model": cpu_model(),
+        "python": platform.python_version(),
+        "gl_renderer": info["GL_RENDERER"],
+        "gl_version": info["GL_VERSION"],
+        "lp_num_threads": os.environ.get("LP_NUM_THREADS", "unset (llvmpipe default: one thread per core)"),
+        "vtk_version": "not installed",
+        "vtk_gl_renderer": "",
+        "vtk_threads": "",
+    }
+    if vtk_peer is not None:
+        facts["vtk_version"] = vtk_peer.vtk_version()
+        facts["vtk_gl_renderer"] = vtk_peer.gl_renderer()
+        facts["vtk_threads"] = f"{vtk_peer.vtk_default_threads()} (vtkMultiThreader default)"
+    return facts
+
+
+def cpu_model() -> str:
+    """The CPU's model name from /proc/cpuinfo, or the platform's processor string."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def to_uint8(rgb: np.ndarray) -> np.ndarray:
+    """Float RGB in [0, 1] as 8-bit, rounded."""
+    return np.round(np.clip(rgb, 0.0, 1.0) * 255.0).astype(np.uint8)
+
+
+def rmse(a: np.ndarray, b: np.ndarray) -> float:
+    """Root mean square difference of two 8-bit images, in 8-bit units."""
+    return float(np.sqrt(np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2)))
+
+
+def bench_scan(name: str, width: int, height: int, repeats: int, caster: GpuRayCaster) -> list[Measurement]:
+    """Time every renderer on one scan and save their images."""
+    scene = bench_scene(name, width, height)
+    inputs = march_inputs(scene, prepare_volume(scene))
+
+    def ours() -> np.ndarray:
+        with caster.ctx:
+            rgba, _ = caster.render(inputs, scene.camera, "left")
+        return rgba
+
+    renderers: dict[str, Callable[[], np.ndarray]] = {OURS: ours}
+    peers = [] if vtk_peer is None else [vtk_peer.VtkPeer(peer, scene, inputs) for peer in PEERS]
+    renderers.update({peer.name: peer.render for peer in peers})
+    try:
+        images = {key: render() for key, render in renderers.items()}  # warm-up
+        times: dict[str, list[float]] = {key: [] for key in renderers}
+        for _ in range(repeats):
+            for key, render in renderers.items():
+                start = time.perf_counter()
+                render()
+                times[key].append(1000.0 * (time.perf_counter() - start))
+    finally:
+        for peer in peers:
+            peer.close()
+        caster.forget()
+
+    images[OURS] = to_uint8(to_display_rgb(images[OURS]))
+    RESULTS.mkdir(exist_ok=True)
+    rows = []
+    for key, image in images.items():
+        Image.fromarray(image).save(RESULTS / f"bench_{name}_{key}.png")
+        ms = times[key]
+        rows.append(Measurement(name, width, height, key, repeats, statistics.median(ms), min(ms), max(ms)))
+        if key != OURS:
+            rows[-1].rmse_vs_ours = rmse(image, images[OURS])
+    if peers:
+        rows[0].ratio_to_faster_vtk = rows[0].median_ms / min(row.median_ms for row in rows[1:])
+    return rows
+
+
+def print_table(rows: list[Measurement]) -> None:
+    """One line per scan: median ms per eye image, ratio, RMSE of VTK's images against ours."""
+    header = ["scan", "size", "N", *(f"{LABELS[k]} ms" for k in (OURS, *PEERS)), "ours / faster VTK"]
+    header += [f"RMSE {LABELS[k]}" for k in PEERS]
+    lines = [header]
+    for scan in dict.fromkeys(row.scan for row in rows):
+        by = {row.renderer: row for row in rows if row.scan == scan}
+        first = by[OURS]
+        line = [scan, f"{first.width}x{first.height}", str(first.repeats)]
+        line += [f"{by[k].median_ms:.1f}" if k in by else "-" for k in (OURS, *PEERS)]
+        line.append(f"{first.ratio_to_faster_vtk:.2f}" if first.ratio_to_faster_vtk is not None else "-")
+        line += [f"{by[k].rmse_vs_ours:.2f}" if k in by else "-" for k in PEERS]
+        lines.append(line)
+    widths = [max(len(line[i]) for line in lines) for i in range(len(header))]
+    for line in lines:
+        print("  ".join(cell.rjust(width) if i else cell.ljust(width) for i, (cell, width) in enumerate(zip(line, widths))))
+
+
+def write_csv(path: Path, rows: list[Measurement], facts: dict[str, str]) -> None:
+    """One row per scan and renderer, each carrying the machine facts."""
+    records = [{**asdict(row), **facts} for row in rows]
+    with path.open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=list(records[0]))
+        writer.writeheader()
+        writer.writerows(records)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmark; see the module docstring."""
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.run", description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="256x192 images, 1 timed repeat (default 1024x768, 3)")
+    parser.add_argument("--repeats", type=int, help="timed repeats after the warm-up (overrides the default)")
+    parser.add_argument("--scans", nargs="+", choices=list(SCANS), default=list(SCANS), help="scans to run")
+    args = parser.parse_args(argv)
+    width, height, repeats = QUICK if args.quick else FULL
+    repeats = args.repeats or repeats
+
+    if vtk_peer is not None:
+        vtk_peer.open_display()  # before our context exists: VTK owns the shared EGL display
+    caster = GpuRayCaster()
+    command = " ".join([Path(sys.executable).name, "-m", "benchmarks.run", *(argv if argv is not None else sys.argv[1:])])
+    facts = machine_facts(caster, command)
+    if vtk_peer is None:
+        print("VTK is not installed (pip install -e '.[bench]'): timing our renderer only.")
+    for key, value in facts.items():
+        print(f"{key:>16}: {value}")
+
+    rows: list[Measurement] = []
+    for name in args.scans:
+        rows += bench_scan(name, width, height, repeats, caster)
+    print()
+    print(f"ms per eye image (median of {repeats} after 1 warm-up), RMSE of VTK's image against ours in 8-bit units")
+    print_table(rows)
+    RESULTS.mkdir(exist_ok=True)
+    out = RESULTS / "bench_render.csv"
+    write_csv(out, rows, facts)
+    print(f"\nwrote {out} and {len(rows)} images to {RESULTS}/")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

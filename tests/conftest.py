@@ -1,0 +1,38 @@
+"""Shared fixtures. GL tests run for real: a missing GL stack fails the run with the install hint."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from renderer.gl import GLUnavailable
+from renderer.render import march_inputs, prepare_volume
+from renderer.scene import scene_from_dict
+
+SHARED_VOLUMES = Path(__file__).resolve().parents[1].parent / "shared" / "volumes"
+
+
+@pytest.fixture(scope="session")
+def caster():
+    """The GPU ray caster on the real OpenGL stack (llvmpipe here)."""
+    from renderer.raycast import GpuRayCaster
+
+    try:
+        return GpuRayCaster()
+    except GLUnavailable as error:
+        pytest.fail(str(error), pytrace=False)
+
+
+def build(document: dict, source: Path | None = None):
+    """Scene, prepared volume and march inputs from a scene dict."""
+    scene = scene_from_dict(document, source=source)
+    prepared = prepare_volume(scene)
+    return scene, prepared, march_inputs(scene, prepared)
+
+
+def save_volume(path: Path, data: np.ndarray, spacing=(1.0, 1.0, 1.0)) -> Path:
+    """An .npz volume file the loaders read (data as (nz, ny, nx))."""
+    np.savez(path, data=data, spacing=np.asarray(spacing, dtype=np.float64))
+    return path

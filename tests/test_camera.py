@@ -1,0 +1,73 @@
+"""Stereo geometry: off-axis rays, probe depth truth, and disparity in rendered images."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import build, save_volume
+from renderer.camera import StereoCamera, probe_depth_truth
+from renderer.errors import InputError
+
+
+def test_rays_pass_through_pixel_centres_on_the_screen():
+    camera = StereoCamera(width_px=8, height_px=6, interocular_mm=60, viewing_distance_mm=500, screen_width_mm=80)
+    for eye, x_eye in (("left", -30.0), ("right", 30.0)):
+        origin, directions = camera.pixel_rays(eye)
+        np.testing.assert_allclose(origin, [x_eye, 0, 500])
+        # Intersect with the screen plane z = 0: pixel (row 0, column 0) is top left.
+        hits = origin + directions * (-origin[2] / directions[..., 2:3])
+        np.testing.assert_allclose(hits[0, 0, :2], [-40 + 5, 30 - 5])
+        np.testing.assert_allclose(hits[-1, -1, :2], [40 - 5, -30 + 5])
+        # Parallel axes: both eyes see the same screen rectangle (asymmetric frusta).
+        np.testing.assert_allclose(camera.project(hits[2, 3], eye), [3.5, 2.5])
+
+
+@pytest.mark.parametrize(
+    "red, green, nearer",
+    [
+        ((0, 0, 10), (0, 0, -10), "red"),  # red in front
+        ((0, 0, -10), (0, 0, 10), "green"),  # red behind
+        ((-200, 0, -1), (0, 0, 0), "green"),  # red far left, nearer the left eye, but deeper
+        ((200, 0, 2), (0, 0, 0), "red"),  # red far right and slightly in front
+        ((0, 0, 3), (0, 0, 3), "tie"),
+    ],
+)
+def test_probe_depth_truth_is_along_the_viewing_axis(red, green, nearer):
+    truth = probe_depth_truth(StereoCamera(), np.array(red, float), np.array(green, float))
+    assert truth["nearer"] == nearer
+    assert truth["depth_difference_mm"] == pytest.approx(abs(red[2] - green[2]))
+
+
+def test_rendered_probe_disparity_matches_geometry(caster, tmp_path):
+    """The nearer probe has the more crossed disparity, exactly where the projection says."""
+    path = save_volume(tmp_path / "empty.npz", np.zeros((16, 16, 16), np.float32))
+    document = {
+        "volume": {"path": str(path)},
+        "window": {"mode": "fixed", "low": 0.0, "high": 1.0},
+        "render": {"width": 161, "height": 121},
+        "stereo": {"interocular_mm": 63, "viewing_distance_mm": 400, "screen_width_mm": 300},
+        "view": {"volume_width_mm": 200},
+        "probes": {"red": [0.3, 0.5, 0.9], "green": [0.7, 0.5, 0.1], "radius": 0.04},
+    }
+    scene, _, inputs = build(document)
+    centroids = {}
+    for eye in ("left", "right"):
+        mask = caster.render(inputs, scene.camera, eye)[1]
+        for index, name in ((1, "red"), (2, "green")):
+            rows, cols = np.nonzero(mask[..., 0] == index)
+            centroids[eye, name] = np.array([cols.mean() + 0.5, rows.mean() + 0.5])
+    for index, name in enumerate(("red", "green")):
+        for eye in ("left", "right"):
+            # A sphere's projection is an ellipse whose centre is near the projected centre.
+            predicted = scene.camera.project(inputs.probes[index, :3], eye)
+            assert np.abs(centroids[eye, name] - predicted).max() < 0.6
+    disparity = {name: centroids["right", name][0] - centroids["left", name][0] for name in ("red", "green")}
+    assert disparity["red"] < 0 < disparity["green"]  # red in front of the screen: crossed
+    truth = probe_depth_truth(scene.camera, inputs.probes[0, :3], inputs.probes[1, :3])
+    assert truth["nearer"] == "red"
+
+
+def test_zero_size_image_is_refused():
+    with pytest.raises(InputError, match="at least 1x1"):
+        StereoCamera(width_px=0, height_px=10)

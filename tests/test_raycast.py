@@ -1,0 +1,139 @@
+"""The GLSL ray caster against independent computations: the float64 reference and closed forms."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import build, save_volume
+from renderer.camera import StereoCamera
+from renderer.reference import render_reference
+
+TOLERANCE = 1e-3  # per channel, against the float64 reference: a quarter of an 8-bit level
+
+TF_POINTS = [
+    [0.0, 0.0, 0.0, 0.0, 0.0],
+    [0.15, 1.0, 0.6, 0.2, 0.0],
+    [0.3, 0.2, 0.7, 1.0, 0.15],
+    [0.6, 1.0, 1.0, 0.9, 0.3],
+    [1.0, 1.0, 0.3, 0.3, 0.9],
+]
+
+
+def phantom_scene(**overrides) -> dict:
+    """A small anisotropic, rotated Shepp-Logan scene with probes and a cut."""
+    scene = {
+        "volume": {"phantom": "shepp_logan", "resolution": [28, 24, 20], "spacing": [1.0, 1.3, 1.6]},
+        "window": {"mode": "fixed", "low": 0.0, "high": 1.0},
+        "transfer_function": {"points": TF_POINTS},
+        "render": {"width": 48, "height": 36, "early_termination": 1.0},
+        "view": {"azimuth": 25, "elevation": -15, "roll": 5, "volume_width_mm": 220},
+        "cuts": [{"point": [0.5, 0.5, 0.6], "normal": [0.2, 0.1, 1.0]}],
+        "probes": {"red": [0.45, 0.5, 0.4], "green": [0.55, 0.45, 0.45], "radius": 0.05},
+    }
+    for key, value in overrides.items():
+        scene[key] = {**scene.get(key, {}), **value} if isinstance(value, dict) else value
+    return scene
+
+
+VARIANTS = {
+    "post": {},
+    "preintegrated": {"transfer_function": {"points": TF_POINTS, "preintegrated": True}},
+    "shaded": {"shading": {"enabled": True, "light_direction": [0.5, -0.3, -1.0]}},
+    "jittered": {"render": {"width": 48, "height": 36, "early_termination": 1.0, "jitter_seed": 1234}},
+    "coarse_step": {"render": {"width": 48, "height": 36, "early_termination": 1.0, "step": 2.0}},
+    "early_termination": {"render": {"width": 48, "height": 36, "early_termination": 0.8}},
+}
+
+
+@pytest.mark.parametrize("variant", sorted(VARIANTS))
+@pytest.mark.parametrize("eye", ["left", "right"])
+def test_gpu_matches_float64_reference(caster, variant, eye):
+    scene, _, inputs = build(phantom_scene(**VARIANTS[variant]))
+    assert 0 < inputs.occupancy.mean() < 1, "the scene must exercise empty-space skipping"
+    gpu, gpu_probe = caster.render(inputs, scene.camera, eye)
+    ref, ref_probe = render_reference(inputs, scene.camera, eye)
+    assert ref[..., 3].mean() > 0.1, "the reference image must hold content"
+    assert np.abs(gpu - ref).max() <= TOLERANCE
+    np.testing.assert_array_equal(gpu_probe[..., 0], ref_probe[..., 0])
+    assert np.abs(gpu_probe[..., 1] - ref_probe[..., 1]).max() <= TOLERANCE
+
+
+def test_early_termination_error_is_bounded(caster):
+    scene, _, inputs = build(phantom_scene(render={"width": 48, "height": 36, "early_termination": 0.8}))
+    full = build(phantom_scene())[2]
+    gpu = caster.render(inputs, scene.camera, "left")[0]
+    ref = render_reference(full, scene.camera, "left")[0]
+    assert np.abs(gpu - ref).max() <= 1 - 0.8 + TOLERANCE
+    assert np.abs(gpu - ref).max() > TOLERANCE, "termination at 0.8 must change something here"
+
+
+def test_jitter_is_seeded(caster):
+    def image(seed):
+        scene, _, inputs = build(phantom_scene(render={"width": 48, "height": 36, "jitter_seed": seed}))
+        return caster.render(inputs, scene.camera, "left")[0]
+
+    np.testing.assert_array_equal(image(7), image(7))
+    assert np.abs(image(7) - image(8)).max() > 1e-3
+
+
+def slab_scene(tmp_path, step: float, preintegrated: bool, alpha: float = 0.05, depth: int = 64) -> dict:
+    data = np.full((depth, 9, 9), 0.5, dtype=np.float32)
+    path = save_volume(tmp_path / "slab.npz", data)
+    return {
+        "volume": {"path": str(path)},
+        "window": {"mode": "fixed", "low": 0.0, "high": 1.0},
+        "transfer_function": {"points": [[0.0, 0.8, 0.4, 0.2, alpha], [1.0, 0.8, 0.4, 0.2, alpha]], "preintegrated": preintegrated},
+        "render": {"width": 5, "height": 5, "step": step, "early_termination": 1.0},
+        "stereo": {"interocular_mm": 0.0},
+        "view": {"volume_width_mm": 100.0},
+    }
+
+
+@pytest.mark.parametrize("preintegrated", [False, True])
+@pytest.mark.parametrize("step", [0.25, 0.5, 1.0, 2.0, 4.0])
+def test_homogeneous_slab_closed_form(caster, tmp_path, step, preintegrated):
+    """Face-on slab of L voxels: the centre pixel is c (1 - (1 - a)^(L / d0)) whatever the step."""
+    scene, _, inputs = build(slab_scene(tmp_path, step, preintegrated))
+    image = caster.render(inputs, scene.camera, "left")[0]
+    alpha, depth = 0.05, 64
+    expected_opacity = 1 - (1 - alpha) ** depth
+    centre = image[2, 2]
+    np.testing.assert_allclose(centre[3], expected_opacity, atol=2e-5)
+    np.testing.assert_allclose(centre[:3], np.array([0.8, 0.4, 0.2]) * expected_opacity, atol=2e-5)
+
+
+def test_slab_with_step_not_dividing_depth(caster, tmp_path):
+    """A step that does not divide the depth is off by at most part of one step's opacity."""
+    scene, _, inputs = build(slab_scene(tmp_path, 0.7, False))
+    centre = caster.render(inputs, scene.camera, "left")[0][2, 2]
+    exact = 1 - 0.95**64
+    one_step = 1 - 0.95**0.7
+    assert abs(centre[3] - exact) <= one_step
+
+
+def test_probe_is_pure_when_unobstructed_and_attenuated_behind_material(caster, tmp_path):
+    data = np.zeros((32, 32, 32), dtype=np.float32)
+    data[20:, :, :16] = 1.0  # material in front (z grows towards the viewer), left half only
+    path = save_volume(tmp_path / "half.npz", data)
+    document = {
+        "volume": {"path": str(path)},
+        "window": {"mode": "fixed", "low": 0.0, "high": 1.0},
+        "transfer_function": {"points": [[0.0, 0, 0, 0, 0], [0.5, 0, 0, 0, 0], [1.0, 1, 1, 1, 0.05]]},
+        "render": {"width": 65, "height": 49, "early_termination": 1.0},
+        "stereo": {"interocular_mm": 0.0},
+        # red behind the material, green in the empty right half at the same depth.
+        "probes": {"red": [0.25, 0.5, 0.3], "green": [0.75, 0.5, 0.3], "radius": 0.06},
+    }
+    scene, _, inputs = build(document)
+    image, mask = caster.render(inputs, scene.camera, "left")
+    red, green = mask[..., 0] == 1, mask[..., 0] == 2
+    assert red.sum() > 10 and green.sum() > 10
+    np.testing.assert_array_equal(image[green], np.tile([0.0, 1.0, 0.0, 1.0], (green.sum(), 1)))
+    np.testing.assert_array_equal(mask[..., 1][green], 1.0)
+    # Behind 12 voxels of opacity 0.05 per voxel: visibility about 0.95^12 (rays are near-axial).
+    visibility = mask[..., 1][red]
+    assert np.all(np.abs(visibility - 0.95**12) < 0.03)
+    ref, ref_mask = render_reference(inputs, scene.camera, "left")
+    np.testing.assert_allclose(mask[..., 1], ref_mask[..., 1], atol=TOLERANCE)
+    assert np.abs(image - ref).max() <= TOLERANCE

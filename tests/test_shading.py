@@ -1,0 +1,48 @@
+"""Gradient-free shading: the light volume against its closed form, and its effect on images."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import build
+from renderer.shading import light_occlusion
+
+
+@pytest.mark.parametrize("direction, axis, reverse", [((0, 0, 1), 0, False), ((0, 0, -1), 0, True), ((1, 0, 0), 2, False), ((0, -1, 0.2), 1, True)])
+@pytest.mark.parametrize("sigma", [0.0, 1.5])
+def test_homogeneous_medium_closed_form(direction, axis, reverse, sigma):
+    """In a homogeneous medium O_k = 1 - (1 - a)^k along the light, blur or not."""
+    alpha = 0.1
+    occlusion = light_occlusion(np.full((6, 7, 8), alpha), np.array(direction, float), sigma)
+    profile = np.moveaxis(occlusion, axis, 0)[:, 3, 3]
+    if reverse:
+        profile = profile[::-1]
+    np.testing.assert_allclose(profile, 1 - (1 - alpha) ** np.arange(len(profile)), atol=1e-6)
+
+
+def test_shadow_falls_behind_an_occluder_and_bleeds_smoothly():
+    opacity = np.zeros((10, 21, 21))
+    opacity[2, 8:13, 8:13] = 0.9  # a small opaque plate, light travelling along +z
+    occlusion = light_occlusion(opacity, np.array([0.0, 0.0, 1.0]), 1.0)
+    assert occlusion[:3].max() == 0.0  # nothing in front of or at the plate is shadowed
+    behind = occlusion[6]
+    assert behind[10, 10] > 0.5 and behind[0, 0] < 1e-3
+    profile = behind[10, 10:]
+    assert np.all(np.diff(profile) <= 1e-12)  # falls off monotonically away from the axis
+
+
+def test_shading_darkens_the_far_side_only(caster):
+    document = {
+        "volume": {"phantom": "shells", "resolution": 40},
+        "window": {"mode": "fixed", "low": 0.0, "high": 1.0},
+        "transfer_function": {"points": [[0, 1, 1, 1, 0], [0.3, 1, 1, 1, 0], [1, 1, 1, 1, 0.4]]},
+        "render": {"width": 40, "height": 30},
+    }
+    plain_scene, _, plain = build(document)
+    shaded_scene, _, shaded = build({**document, "shading": {"enabled": True, "ambient": 0.3, "diffuse": 0.7}})
+    a = caster.render(plain, plain_scene.camera, "left")[0]
+    b = caster.render(shaded, shaded_scene.camera, "left")[0]
+    assert np.all(b[..., :3] <= a[..., :3] + 1e-6)
+    np.testing.assert_allclose(b[..., 3], a[..., 3], atol=1e-6)  # shading changes colour, not opacity
+    assert (a[..., :3] - b[..., :3]).max() > 0.05

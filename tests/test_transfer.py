@@ -1,0 +1,109 @@
+"""Classification tables against closed forms and brute-force integration."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from renderer.errors import InputError
+from renderer.transfer import (
+    TransferFunction,
+    classification_table,
+    correct_opacity,
+    lookup_table,
+    preintegration_table,
+    visible_value_ranges,
+)
+
+TF = TransferFunction.from_points(
+    [[0.0, 0, 0, 0, 0], [0.2, 1.0, 0.5, 0.0, 0.0], [0.4, 0.2, 0.9, 1.0, 0.6], [0.7, 1.0, 1.0, 0.5, 0.1], [1.0, 0.3, 0.3, 1.0, 0.95]]
+)
+
+
+def test_evaluate_is_piecewise_linear_and_clamped():
+    np.testing.assert_allclose(TF.evaluate(np.array([0.3])), [[0.6, 0.7, 0.5, 0.3]])
+    np.testing.assert_allclose(TF.evaluate(np.array([-1.0, 2.0])), [[0, 0, 0, 0], [0.3, 0.3, 1.0, 0.95]])
+
+
+@given(st.floats(0, 1), st.floats(0.01, 8), st.floats(0.01, 8))
+def test_opacity_correction_composes(alpha, d1, d2):
+    """Two steps d1 and d2 attenuate like one step d1 + d2."""
+    a1, a2 = correct_opacity(np.array(alpha), d1), correct_opacity(np.array(alpha), d2)
+    combined = 1 - (1 - a1) * (1 - a2)
+    np.testing.assert_allclose(combined, correct_opacity(np.array(alpha), d1 + d2), atol=1e-12)
+
+
+def test_classification_table_corrects_only_opacity():
+    table = classification_table(TF, 0.5, size=64)
+    plain = lookup_table(TF, size=64)
+    np.testing.assert_array_equal(table[:, :3], plain[:, :3])
+    np.testing.assert_allclose(table[:, 3], 1 - (1 - plain[:, 3]) ** 0.5)
+
+
+def brute_force_segment(front: float, back: float, step_ratio: float, size: int, substeps: int = 4000):
+    """Composite a linear value ramp in many tiny post-classified steps, float64."""
+    table = lookup_table(TF, size)
+    index = np.arange(size)
+    values = front + (back - front) * (np.arange(substeps) + 0.5) / substeps
+    x = np.clip(values * size - 0.5, 0, size - 1)
+    rgba = np.stack([np.interp(x, index, table[:, c]) for c in range(4)], -1)
+    alpha = correct_opacity(rgba[:, 3], step_ratio / substeps)
+    colour, opacity = np.zeros(3), 0.0
+    for c, a in zip(rgba[:, :3], alpha):
+        colour += (1 - opacity) * a * c
+        opacity += (1 - opacity) * a
+    return np.append(colour, opacity)
+
+
+@pytest.mark.parametrize("front_index, back_index", [(10, 10), (40, 120), (200, 30), (0, 255), (100, 101)])
+@pytest.mark.parametrize("step_ratio", [0.25, 1.0, 3.0])
+def test_preintegration_matches_brute_force(front_index, back_index, step_ratio):
+    size = 256
+    table = preintegration_table(TF, step_ratio, size)
+    front, back = (front_index + 0.5) / size, (back_index + 0.5) / size
+    expected = brute_force_segment(front, back, step_ratio, size)
+    got = table[back_index, front_index]
+    np.testing.assert_allclose(got, expected, atol=1e-3)
+
+
+def test_preintegration_diagonal_equals_post_classification():
+    table = preintegration_table(TF, 0.7, 64)
+    post = classification_table(TF, 0.7, 64)
+    diagonal = table[np.arange(64), np.arange(64)]
+    np.testing.assert_allclose(diagonal[:, 3], post[:, 3], atol=1e-9)
+    np.testing.assert_allclose(diagonal[:, :3], post[:, :3] * post[:, 3:4], atol=1e-9)
+
+
+def test_visible_value_ranges_is_conservative():
+    size = 256
+    opacity = np.zeros(size)
+    opacity[100] = 0.5  # a single non-zero entry: a thin feature
+    lows = np.array([0.0, 0.3, 100.6 / size, 101.6 / size, 99.0 / size])
+    highs = np.array([0.3, 0.38, 100.7 / size, 1.0, 99.4 / size])
+    # Entry 100 sits at value 100.5/256 and is touched by values in (99.5, 101.5) / 256.
+    assert visible_value_ranges(opacity, lows, highs).tolist() == [False, False, True, False, False]
+    values = np.linspace(0, 1, 20001)
+    x = np.clip(values * size - 0.5, 0, size - 1)
+    touched = np.interp(x, np.arange(size), opacity) > 0
+    for value, visible in zip(values[touched], visible_value_ranges(opacity, values[touched], values[touched])):
+        assert visible, value
+
+
+@settings(max_examples=50)
+@given(st.lists(st.floats(0, 1), min_size=1, max_size=6))
+def test_scaled_opacity_is_clamped(alphas):
+    points = [[i / max(len(alphas) - 1, 1), 1, 1, 1, a] for i, a in enumerate(alphas)]
+    scaled = TransferFunction.from_points(points).scaled_opacity(7.5)
+    assert np.all(scaled.points[:, 4] <= 1.0)
+    np.testing.assert_allclose(scaled.points[:, 4], np.minimum(np.array(alphas) * 7.5, 1.0))
+
+
+@pytest.mark.parametrize(
+    "points, message",
+    [([[0, 0, 0, 0]], "rows of"), ([[0.5, 0, 0, 0, 0], [0.2, 0, 0, 0, 0]], "ascending"), ([[0, 2, 0, 0, 0]], "[0, 1]"), ([[0, float("nan"), 0, 0, 0]], "non-finite")],
+)
+def test_bad_transfer_functions(points, message):
+    with pytest.raises(InputError, match=message.replace("[", r"\[").replace("]", r"\]")):
+        TransferFunction.from_points(points)
