@@ -40,7 +40,7 @@ except ImportError:  # VTK is the optional ``bench`` extra; our side runs withou
 RESULTS = Path(__file__).resolve().parent.parent / "results"
 OURS = "ours"
 PEERS = ("vtk_fixedpoint", "vtk_gpu")
-LABELS = {OURS: "ours", "vtk_fixedpoint": "VTK fixed-point", "vtk_gpu": "VTK GPU"}
+LABELS = {OURS: "ours", "vtk_fixedpoint": "VTK FP", "vtk_gpu": "VTK GPU"}
 #: Image size and timed repeats (after one warm-up) for a full and a ``--quick`` run.
 FULL = (1024, 768, 3)
 QUICK = (256, 192, 1)
@@ -48,7 +48,7 @@ QUICK = (256, 192, 1)
 
 @dataclass
 class Measurement:
-    """Timings of one renderer on one scan, and its image's distance from ours."""
+    """Timings of one renderer on one scan (wall and process CPU time), and its distance from ours."""
 
     scan: str
     width: int
@@ -58,7 +58,9 @@ class Measurement:
     median_ms: float
     min_ms: float
     max_ms: float
+    median_cpu_ms: float
     ratio_to_faster_vtk: float | None = None
+    cpu_ratio_to_faster_vtk: float | None = None
     rmse_vs_ours: float | None = None
 
 
@@ -71,6 +73,7 @@ def machine_facts(caster: GpuRayCaster, command: str) -> dict[str, str]:
         "host_cpus": str(os.cpu_count()),
         "usable_cpus": str(len(os.sched_getaffinity(0))),
         "cpu_model": cpu_model(),
+        "load_average_1min": f"{os.getloadavg()[0]:.2f}",
         "python": platform.python_version(),
         "gl_renderer": info["GL_RENDERER"],
         "gl_version": info["GL_VERSION"],
@@ -95,6 +98,22 @@ def cpu_model() -> str:
     except OSError:
         pass
     return platform.processor() or "unknown"
+
+
+def cpu_jiffies() -> np.ndarray | None:
+    """Machine-wide CPU time so far (user, nice, system, idle, iowait, irq, softirq, steal)."""
+    try:
+        return np.array(Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:9], dtype=np.int64)
+    except (OSError, ValueError):
+        return None
+
+
+def steal_share(before: np.ndarray | None, after: np.ndarray | None) -> str:
+    """Share of CPU time the hypervisor took between two :func:`cpu_jiffies` readings."""
+    if before is None or after is None or (after - before).sum() <= 0:
+        return "unknown"
+    spent = after - before
+    return f"{100.0 * spent[7] / spent.sum():.0f}%"
 
 
 def to_uint8(rgb: np.ndarray) -> np.ndarray:
@@ -122,12 +141,14 @@ def bench_scan(name: str, width: int, height: int, repeats: int, caster: GpuRayC
     renderers.update({peer.name: peer.render for peer in peers})
     try:
         images = {key: render() for key, render in renderers.items()}  # warm-up
-        times: dict[str, list[float]] = {key: [] for key in renderers}
+        wall: dict[str, list[float]] = {key: [] for key in renderers}
+        cpu: dict[str, list[float]] = {key: [] for key in renderers}
         for _ in range(repeats):
             for key, render in renderers.items():
-                start = time.perf_counter()
+                start, start_cpu = time.perf_counter(), time.process_time()
                 render()
-                times[key].append(1000.0 * (time.perf_counter() - start))
+                wall[key].append(1000.0 * (time.perf_counter() - start))
+                cpu[key].append(1000.0 * (time.process_time() - start_cpu))
     finally:
         for peer in peers:
             peer.close()
@@ -138,31 +159,40 @@ def bench_scan(name: str, width: int, height: int, repeats: int, caster: GpuRayC
     rows = []
     for key, image in images.items():
         Image.fromarray(image).save(RESULTS / f"bench_{name}_{key}.png")
-        ms = times[key]
-        rows.append(Measurement(name, width, height, key, repeats, statistics.median(ms), min(ms), max(ms)))
+        ms = wall[key]
+        rows.append(Measurement(name, width, height, key, repeats, statistics.median(ms), min(ms), max(ms), statistics.median(cpu[key])))
         if key != OURS:
             rows[-1].rmse_vs_ours = rmse(image, images[OURS])
     if peers:
         rows[0].ratio_to_faster_vtk = rows[0].median_ms / min(row.median_ms for row in rows[1:])
+        rows[0].cpu_ratio_to_faster_vtk = rows[0].median_cpu_ms / min(row.median_cpu_ms for row in rows[1:])
     return rows
 
 
 def print_table(rows: list[Measurement]) -> None:
-    """One line per scan: median ms per eye image, ratio, RMSE of VTK's images against ours."""
-    header = ["scan", "size", "N", *(f"{LABELS[k]} ms" for k in (OURS, *PEERS)), "ours / faster VTK"]
+    """Per scan: median wall and CPU ms per eye image, ours / faster VTK, RMSE of VTK's images against ours."""
+    renderers = (OURS, *PEERS)
+    header = ["scan", "size", "N", *(f"{LABELS[k]} ms" for k in renderers), "ours / faster VTK"]
+    header += [f"{LABELS[k]} CPU ms" for k in renderers] + ["CPU ratio"]
     header += [f"RMSE {LABELS[k]}" for k in PEERS]
     lines = [header]
+
+    def cell(value: float | None, digits: int) -> str:
+        return "-" if value is None else f"{value:.{digits}f}"
+
     for scan in dict.fromkeys(row.scan for row in rows):
         by = {row.renderer: row for row in rows if row.scan == scan}
-        first = by[OURS]
-        line = [scan, f"{first.width}x{first.height}", str(first.repeats)]
-        line += [f"{by[k].median_ms:.1f}" if k in by else "-" for k in (OURS, *PEERS)]
-        line.append(f"{first.ratio_to_faster_vtk:.2f}" if first.ratio_to_faster_vtk is not None else "-")
-        line += [f"{by[k].rmse_vs_ours:.2f}" if k in by else "-" for k in PEERS]
+        ours = by[OURS]
+        line = [scan, f"{ours.width}x{ours.height}", str(ours.repeats)]
+        line += [cell(by[k].median_ms if k in by else None, 1) for k in renderers]
+        line.append(cell(ours.ratio_to_faster_vtk, 2))
+        line += [cell(by[k].median_cpu_ms if k in by else None, 1) for k in renderers]
+        line.append(cell(ours.cpu_ratio_to_faster_vtk, 2))
+        line += [cell(by[k].rmse_vs_ours if k in by else None, 2) for k in PEERS]
         lines.append(line)
     widths = [max(len(line[i]) for line in lines) for i in range(len(header))]
     for line in lines:
-        print("  ".join(cell.rjust(width) if i else cell.ljust(width) for i, (cell, width) in enumerate(zip(line, widths))))
+        print("  ".join(text.rjust(width) if i else text.ljust(width) for i, (text, width) in enumerate(zip(line, widths))))
 
 
 def write_csv(path: Path, rows: list[Measurement], facts: dict[str, str]) -> None:
@@ -195,15 +225,19 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{key:>16}: {value}")
 
     rows: list[Measurement] = []
+    before = cpu_jiffies()
     for name in args.scans:
         rows += bench_scan(name, width, height, repeats, caster)
+    facts["cpu_steal"] = steal_share(before, cpu_jiffies())
     print()
-    print(f"ms per eye image (median of {repeats} after 1 warm-up), RMSE of VTK's image against ours in 8-bit units")
+    print(f"ms per eye image, median of {repeats} after 1 warm-up: wall clock, then CPU time of all the process's threads;")
+    print("(VTK FP: vtkFixedPointVolumeRayCastMapper, VTK GPU: vtkGPUVolumeRayCastMapper); RMSE of VTK's image against ours in 8-bit units")
     print_table(rows)
     RESULTS.mkdir(exist_ok=True)
     out = RESULTS / "bench_render.csv"
     write_csv(out, rows, facts)
-    print(f"\nwrote {out} and {len(rows)} images to {RESULTS}/")
+    print(f"\nCPU time taken by the hypervisor (steal) during the run: {facts['cpu_steal']}")
+    print(f"wrote {out} and {len(rows)} images to {RESULTS}/")
     return 0
 
 

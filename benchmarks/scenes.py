@@ -1,9 +1,11 @@
 """The four shared scans as benchmark scenes: one cyclopean eye, no probes, shading or cuts.
 
 Each scene keeps the renderer's defaults for sampling (step 0.5 voxel, opacity unit distance
-1 voxel, early termination at 0.99) and stereo geometry (600 mm viewing distance, 345 mm
-screen, volume 200 mm wide); ``interocular_mm = 0`` puts both eyes at the cyclopean one, so
-the frustum is symmetric and any perspective camera (VTK's) can reproduce it.
+1 voxel) and stereo geometry (600 mm viewing distance, 345 mm screen, volume 200 mm wide);
+``interocular_mm = 0`` puts both eyes at the cyclopean one, so the frustum is symmetric and
+any perspective camera (VTK's) can reproduce it. Rays stop at VTK's GPU mapper's opacity
+threshold, ``1 - 1/255``, the later of VTK's two (its fixed-point mapper stops at about
+0.992), rather than at our default 0.99, so that early termination never flatters ours.
 """
 
 from __future__ import annotations
@@ -13,6 +15,8 @@ from pathlib import Path
 from renderer.scene import Scene, scene_from_dict
 
 BENCH_DIR = Path(__file__).resolve().parent
+#: ``g_opacityThreshold`` of VTK's GPU ray caster.
+TERMINATION_OPACITY = 1.0 - 1.0 / 255.0
 
 #: Volume, value window and transfer function (value, r, g, b, alpha per reference step) per scan.
 SCANS: dict[str, dict] = {
@@ -85,7 +89,7 @@ def bench_scene(name: str, width: int, height: int) -> Scene:
         "volume": spec["volume"],
         "window": spec["window"],
         "transfer_function": {"points": spec["points"]},
-        "render": {"width": width, "height": height},
+        "render": {"width": width, "height": height, "early_termination": TERMINATION_OPACITY},
         "stereo": {"interocular_mm": 0.0},
     }
     return scene_from_dict(document, source=BENCH_DIR / f"{name}.toml")

@@ -137,8 +137,8 @@ def run_place_probes(args) -> int:
 
     scene = load_scene(args.scene)
     inputs = march_inputs(scene, prepare_volume(scene))
-    red, green = suggest_probes(inputs, scene.camera, args.red_nearer, args.seed, min_visibility=args.min_visibility)
     radius = scene.probes.radius if scene.probes else 0.012
+    red, green = suggest_probes(inputs, scene.camera, args.red_nearer, args.seed, min_visibility=args.min_visibility, probe_radius=radius)
     fmt = lambda v: "[" + ", ".join(f"{x:.3f}" for x in v) + "]"  # noqa: E731
     print(f"[probes]\nred = {fmt(red)}\ngreen = {fmt(green)}\nradius = {radius}")
     return 0

@@ -1,11 +1,11 @@
 """Placing the two depth probes as the paper did, and checking a placement.
 
 Sec. 4.1: the probes sit inside the volume, not on a feature, less than 5% of the volume's
-width apart, and both are visible. "Inside" is read as embedded in the object: along the
-cyclopean ray some material lies in front of the probe and some behind it. :func:`suggest_probes` searches seeded random candidates
-for a pair that meets all four conditions with the requested depth order; the visibility
-test marches the transfer function from the cyclopean eye to the probe (float64, the same
-classification as the renderer) and asks for a transmittance of at least ``min_visibility``.
+width apart, and both are visible. "Inside" is read as embedded in the object: along the ray
+from each eye some material lies in front of the probe and some behind it.
+:func:`suggest_probes` searches seeded random candidates for a pair that meets all of this
+with the requested depth order; visibility is the transmittance from each eye to the probe,
+marched in float64 with the renderer's classification, at least ``min_visibility``.
 """
 
 from __future__ import annotations
@@ -19,6 +19,8 @@ from renderer.reference import trilinear
 
 #: The paper's bound on the probe distance, as a fraction of the volume width.
 MAX_SEPARATION = 0.05
+#: Material at a probe centre must be more transparent than this per step ("not on a feature").
+FEATURE_OPACITY = 0.02
 #: A probe counts as embedded in the object when at least this opacity lies in front of it
 #: and behind it along the cyclopean ray.
 EMBEDDED_OPACITY = 0.03
@@ -53,47 +55,70 @@ def suggest_probes(
     camera: StereoCamera,
     red_nearer: bool,
     seed: int = 0,
-    separation: tuple[float, float] = (0.025, 0.045),
+    separation: tuple[float, float] = (0.03, 0.048),
     min_visibility: float = 0.5,
-    region: tuple[float, float] = (0.25, 0.75),
-    attempts: int = 4000,
+    region: tuple[float, float] = (0.2, 0.8),
+    probe_radius: float = 0.012,
+    attempts: int = 40000,
+    chunk: int = 2000,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Red and green centres (volume coordinates) meeting the paper's conditions."""
+    """Red and green centres (volume coordinates) meeting the paper's conditions.
+
+    Candidates are drawn in chunks (seeded) and the first pair that passes every test is
+    returned; cheap tests (inside, depth order, off features, apart on screen) run first.
+    """
     rng = np.random.default_rng(seed)
-    t2w = inputs.texture_to_world
-    eye = camera.eye_position("cyclopean")
+    t2w, w2t = inputs.texture_to_world, inputs.world_to_texture
     width_world = _volume_width_world(t2w)
-    candidates = rng.uniform(region[0], region[1], size=(attempts, 3))
-    direction = rng.normal(size=(attempts, 3))
-    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-    distance = rng.uniform(*separation, size=(attempts, 1)) * width_world
-    first_world = candidates @ t2w[:3, :3].T + t2w[:3, 3]
-    second_world = first_world + direction * distance
-    w2t = inputs.world_to_texture
-    second = second_world @ w2t[:3, :3].T + w2t[:3, 3]
-    ok = np.all((second > 0.05) & (second < 0.95), axis=1)
-    ok &= np.abs(first_world[:, 2] - second_world[:, 2]) > 0.3 * distance[:, 0]  # a clear depth order
-    for points in (candidates, second):
-        ok &= step_opacity(inputs, trilinear(inputs.values, points)) < 1e-3  # in empty or near-empty space, not on a feature
-    idx = np.flatnonzero(ok)
-    for points in (first_world, second_world):
+    for _ in range(0, attempts, chunk):
+        candidates = rng.uniform(region[0], region[1], size=(chunk, 3))
+        direction = rng.normal(size=(chunk, 3))
+        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+        distance = rng.uniform(*separation, size=(chunk, 1)) * width_world
+        first_world = candidates @ t2w[:3, :3].T + t2w[:3, 3]
+        second_world = first_world + direction * distance
+        second = second_world @ w2t[:3, :3].T + w2t[:3, 3]
+        ok = np.all((second > 0.05) & (second < 0.95), axis=1)
+        ok &= np.abs(first_world[:, 2] - second_world[:, 2]) > 0.3 * distance[:, 0]  # a clear depth order
+        for points in (candidates, second):  # in translucent space, not on a feature
+            ok &= step_opacity(inputs, trilinear(inputs.values, points)) < FEATURE_OPACITY
+        for eye_name in ("left", "right"):  # the probes must not cover each other on screen
+            ok &= _screen_gap(camera, eye_name, first_world, second_world, probe_radius * width_world) > 1.5
+        idx = np.flatnonzero(ok)
+        for points in (first_world, second_world):
+            if idx.size:
+                idx = idx[_visible_and_embedded(inputs, camera, points[idx], width_world, min_visibility)]
         if idx.size:
-            idx = idx[_visible_and_embedded(inputs, eye, points[idx], width_world, min_visibility)]
-    if idx.size == 0:
-        raise InputError("no probe placement meets the conditions; lower min_visibility or widen the region")
-    i = idx[0]
-    first_nearer = first_world[i, 2] > second_world[i, 2]
-    red, green = (candidates[i], second[i]) if first_nearer == red_nearer else (second[i], candidates[i])
-    return red, green
+            i = idx[0]
+            first_nearer = first_world[i, 2] > second_world[i, 2]
+            return (candidates[i], second[i]) if first_nearer == red_nearer else (second[i], candidates[i])
+    raise InputError("no probe placement meets the conditions; lower --min-visibility or try another --seed")
 
 
-def _visible_and_embedded(inputs: MarchInputs, eye: np.ndarray, points: np.ndarray, width: float, min_visibility: float) -> np.ndarray:
-    """Visible from the eye, yet inside the object: material both in front of and behind it."""
-    in_front = transmittance_to(inputs, eye, points)
-    direction = (points - eye) / np.linalg.norm(points - eye, axis=1, keepdims=True)
-    through = transmittance_to(inputs, eye, points + 2 * width * direction, samples=800)
-    behind = 1 - through / np.maximum(in_front, 1e-12)
-    return (in_front >= min_visibility) & (in_front <= 1 - EMBEDDED_OPACITY) & (behind >= EMBEDDED_OPACITY)
+def _visible_and_embedded(inputs: MarchInputs, camera: StereoCamera, points: np.ndarray, width: float, min_visibility: float) -> np.ndarray:
+    """Visible from both eyes, yet inside the object: material in front of and behind it."""
+    ok = np.ones(len(points), dtype=bool)
+    for eye_name in ("left", "right"):
+        eye = camera.eye_position(eye_name)
+        in_front = transmittance_to(inputs, eye, points)
+        direction = (points - eye) / np.linalg.norm(points - eye, axis=1, keepdims=True)
+        through = transmittance_to(inputs, eye, points + 2 * width * direction, samples=800)
+        behind = 1 - through / np.maximum(in_front, 1e-12)
+        ok &= (in_front >= min_visibility) & (in_front <= 1 - EMBEDDED_OPACITY) & (behind >= EMBEDDED_OPACITY)
+    return ok
+
+
+def _screen_gap(camera: StereoCamera, eye: str, first: np.ndarray, second: np.ndarray, radius: float) -> np.ndarray:
+    """Distance of the two probes' projected centres on the screen, in projected diameters."""
+    origin = camera.eye_position(eye)
+    depth_to_screen = origin[2] - camera.screen_z_mm
+
+    def on_screen(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        scale = depth_to_screen / (origin[2] - points[:, 2])
+        return origin[:2] + (points[:, :2] - origin[:2]) * scale[:, None], radius * scale
+
+    (a, ra), (b, rb) = on_screen(first), on_screen(second)
+    return np.linalg.norm(a - b, axis=1) / (ra + rb)
 
 
 def _volume_width_world(texture_to_world: np.ndarray) -> float:

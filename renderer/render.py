@@ -170,7 +170,10 @@ def hidden_probe_warnings(masks: dict[str, np.ndarray]) -> list[str]:
     for eye, mask in masks.items():
         for index, name in enumerate(("red", "green"), start=1):
             pixels = mask[..., 0] == index
-            visibility = float(mask[..., 1][pixels].max()) if np.any(pixels) else 0.0
+            if not np.any(pixels):
+                notes.append(f"{name} probe is hidden in the {eye} eye (no pixel shows it)")
+                continue
+            visibility = float(mask[..., 1][pixels].max())
             if visibility < HIDDEN_PROBE_VISIBILITY:
                 notes.append(f"{name} probe is hidden in the {eye} eye (best visibility {visibility:.2f})")
     return notes
