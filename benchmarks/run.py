@@ -5,7 +5,9 @@ with our caster, ``vtkFixedPointVolumeRayCastMapper`` and ``vtkGPUVolumeRayCastM
 one process: same values, transfer function, camera, image size and world sample distance.
 Each renderer gets one warm-up render (shader compilation, uploads) and then ``N`` timed
 renders, taken round-robin so that drifts in machine load hit all of them alike; the median
-is reported. A timed render includes the read-back of the image into host memory.
+is reported, in wall-clock time and in CPU time of all the process's threads (which a busy,
+shared machine disturbs less). A timed render includes the read-back of the image into host
+memory.
 
 Writes ``results/bench_render.csv`` (one row per scan and renderer, machine facts in every
 row) and ``results/bench_<scan>_<renderer>.png``; prints the table and the machine facts.
@@ -17,6 +19,7 @@ import argparse
 import csv
 import os
 import platform
+import shlex
 import statistics
 import sys
 import time
@@ -159,8 +162,8 @@ def bench_scan(name: str, width: int, height: int, repeats: int, caster: GpuRayC
     rows = []
     for key, image in images.items():
         Image.fromarray(image).save(RESULTS / f"bench_{name}_{key}.png")
-        ms = wall[key]
-        rows.append(Measurement(name, width, height, key, repeats, statistics.median(ms), min(ms), max(ms), statistics.median(cpu[key])))
+        ms, median_cpu = wall[key], statistics.median(cpu[key])
+        rows.append(Measurement(name, width, height, key, repeats, statistics.median(ms), min(ms), max(ms), median_cpu))
         if key != OURS:
             rows[-1].rmse_vs_ours = rmse(image, images[OURS])
     if peers:
@@ -192,7 +195,8 @@ def print_table(rows: list[Measurement]) -> None:
         lines.append(line)
     widths = [max(len(line[i]) for line in lines) for i in range(len(header))]
     for line in lines:
-        print("  ".join(text.rjust(width) if i else text.ljust(width) for i, (text, width) in enumerate(zip(line, widths))))
+        cells = [text.rjust(width) if i else text.ljust(width) for i, (text, width) in enumerate(zip(line, widths))]
+        print("  ".join(cells))
 
 
 def write_csv(path: Path, rows: list[Measurement], facts: dict[str, str]) -> None:
@@ -211,18 +215,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, help="timed repeats after the warm-up (overrides the default)")
     parser.add_argument("--scans", nargs="+", choices=list(SCANS), default=list(SCANS), help="scans to run")
     args = parser.parse_args(argv)
+    if args.repeats is not None and args.repeats < 1:
+        parser.error("--repeats must be at least 1")
     width, height, repeats = QUICK if args.quick else FULL
     repeats = args.repeats or repeats
 
     if vtk_peer is not None:
         vtk_peer.open_display()  # before our context exists: VTK owns the shared EGL display
     caster = GpuRayCaster()
-    command = " ".join([Path(sys.executable).name, "-m", "benchmarks.run", *(argv if argv is not None else sys.argv[1:])])
+    arguments = sys.argv[1:] if argv is None else argv
+    command = shlex.join([os.path.relpath(sys.executable), "-m", "benchmarks.run", *arguments])
     facts = machine_facts(caster, command)
     if vtk_peer is None:
         print("VTK is not installed (pip install -e '.[bench]'): timing our renderer only.")
     for key, value in facts.items():
-        print(f"{key:>16}: {value}")
+        print(f"{key:>17}: {value}")
 
     rows: list[Measurement] = []
     before = cpu_jiffies()
@@ -230,10 +237,10 @@ def main(argv: list[str] | None = None) -> int:
         rows += bench_scan(name, width, height, repeats, caster)
     facts["cpu_steal"] = steal_share(before, cpu_jiffies())
     print()
-    print(f"ms per eye image, median of {repeats} after 1 warm-up: wall clock, then CPU time of all the process's threads;")
-    print("(VTK FP: vtkFixedPointVolumeRayCastMapper, VTK GPU: vtkGPUVolumeRayCastMapper); RMSE of VTK's image against ours in 8-bit units")
+    print(f"ms per eye image, median of {repeats} after 1 warm-up: wall clock, then CPU time of all threads.")
+    print("VTK FP: vtkFixedPointVolumeRayCastMapper, VTK GPU: vtkGPUVolumeRayCastMapper.")
+    print("RMSE: VTK's image against ours, 8-bit units.")
     print_table(rows)
-    RESULTS.mkdir(exist_ok=True)
     out = RESULTS / "bench_render.csv"
     write_csv(out, rows, facts)
     print(f"\nCPU time taken by the hypervisor (steal) during the run: {facts['cpu_steal']}")

@@ -22,28 +22,25 @@ import os
 import re
 
 import numpy as np
-
-os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
-
-import vtkmodules.vtkRenderingOpenGL2  # noqa: E402,F401  (registers the OpenGL window classes)
-import vtkmodules.vtkRenderingVolumeOpenGL2  # noqa: E402,F401  (registers the GPU mapper)
-from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy  # noqa: E402
-from vtkmodules.vtkCommonCore import vtkMultiThreader, vtkUnsignedCharArray, vtkVersion  # noqa: E402
-from vtkmodules.vtkCommonDataModel import vtkImageData, vtkPiecewiseFunction  # noqa: E402
-from vtkmodules.vtkRenderingCore import (  # noqa: E402
+import vtkmodules.vtkRenderingOpenGL2  # noqa: F401  (registers the OpenGL render window classes)
+import vtkmodules.vtkRenderingVolumeOpenGL2  # noqa: F401  (registers the OpenGL volume mappers)
+from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
+from vtkmodules.vtkCommonCore import vtkMultiThreader, vtkUnsignedCharArray, vtkVersion
+from vtkmodules.vtkCommonDataModel import vtkImageData, vtkPiecewiseFunction
+from vtkmodules.vtkRenderingCore import (
     vtkColorTransferFunction,
     vtkRenderer,
     vtkRenderWindow,
     vtkVolume,
     vtkVolumeProperty,
 )
-from vtkmodules.vtkRenderingVolume import (  # noqa: E402
+from vtkmodules.vtkRenderingVolume import (
     vtkFixedPointVolumeRayCastMapper,
     vtkGPUVolumeRayCastMapper,
 )
 
-from renderer.march import MarchInputs  # noqa: E402
-from renderer.scene import Scene  # noqa: E402
+from renderer.march import MarchInputs
+from renderer.scene import Scene
 
 #: Peer name -> VTK mapper class.
 MAPPERS = {
@@ -58,6 +55,7 @@ _DISPLAY_OWNER: list[vtkRenderWindow] = []
 
 def open_display() -> None:
     """Initialise VTK's EGL display before any other EGL user, and keep it open."""
+    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
     if not _DISPLAY_OWNER:
         window = vtkRenderWindow()
         window.SetOffScreenRendering(1)
@@ -130,9 +128,8 @@ class VtkPeer:
         self.name = name
         camera = scene.camera
         self.width, self.height = camera.width_px, camera.height_px
-        self._image = image_data(inputs)
         mapper = MAPPERS[name]()
-        mapper.SetInputData(self._image)
+        mapper.SetInputData(image_data(inputs))
         mapper.SetBlendModeToComposite()
         mapper.AutoAdjustSampleDistancesOff()
         mapper.SetSampleDistance(inputs.step_mm)
@@ -153,7 +150,8 @@ class VtkPeer:
         vtk_camera.SetPosition(*eye)
         vtk_camera.SetFocalPoint(eye[0], eye[1], camera.screen_z_mm)
         vtk_camera.SetViewUp(0.0, 1.0, 0.0)
-        vtk_camera.SetViewAngle(math.degrees(2.0 * math.atan(0.5 * camera.screen_height_mm / camera.viewing_distance_mm)))
+        fov = 2.0 * math.atan(0.5 * camera.screen_height_mm / camera.viewing_distance_mm)
+        vtk_camera.SetViewAngle(math.degrees(fov))  # vertical, as VTK's view angle is by default
         reach = float(np.linalg.norm(inputs.texture_to_world[:3, :3], axis=0).sum())  # > box diagonal
         vtk_camera.SetClippingRange(max(eye[2] - reach, 1.0), eye[2] + reach)
 
@@ -162,7 +160,6 @@ class VtkPeer:
         self.window.SetMultiSamples(0)
         self.window.SetSize(self.width, self.height)
         self.window.AddRenderer(self.renderer)
-        self.mapper = mapper
         self._pixels = vtkUnsignedCharArray()
 
     def render(self) -> np.ndarray:

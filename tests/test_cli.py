@@ -14,6 +14,7 @@ import pytest
 from PIL import Image
 
 from renderer.cli import main
+from renderer.scene import validate
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -38,6 +39,7 @@ def test_render_writes_pngs_json_and_floats(tmp_path):
     assert record["probe_truth"]["nearer"] == "red"
     assert set(record["timings_s"]) >= {"left_s", "right_s", "load_and_window"}
     assert record["settings"]["render"]["step"] == 0.5
+    validate(record, "render", "render.json")  # raises on any mismatch with data_schema/
 
 
 def write_raw(path: Path, nbytes: int) -> Path:

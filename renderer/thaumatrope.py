@@ -1,0 +1,211 @@
+"""The thaumatrope pipeline's stages (paper Sec. 3), each a pure function on arrays.
+
+Images are float arrays ``(H, W, 3)`` of display values in [0, 1] (the renderer's associated
+colour over black); masks are ``(H, W)``. Nothing here renders or keeps state:
+``renderer.stimulus`` drives the renderer and these stages.
+
+Choices the paper leaves open, with the reading taken here:
+
+- Eq. 2: ``w`` is the volume's largest physical extent; ``Delta d`` is the reference step
+  ``d0`` at which the transfer function's opacities are defined (with opacity correction the
+  rendering step does not change the picture, so it must not change ``beta`` either);
+  ``alpha_bar`` averages the opacity of the voxels the transfer function makes visible
+  (non-zero opacity) by default, since air would otherwise decide the cue's opacity.
+- Feature masking: the gradient is taken of the cue's luminance (Rec. 709 weights) by central
+  differences; "dimmed to match the intensity of the actual content" means the selected
+  feature is scaled (never brightened) so that its mask-weighted mean luminance equals the
+  content's over the same pixels.
+- Luminance mapping: Eq. 3 and Eq. 4 as NOTES.md reads them, on luminance with RGB rescaled
+  by the same factor (hue kept), clamped to [0, 1]. The log-average is the content's, taken
+  over foreground pixels (background would pull the key down), and the same key scales the
+  content and the selected feature, so the two stay consistent (Sec. 3.2.2).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.ndimage import gaussian_filter
+
+from renderer.errors import InputError
+
+REC709 = np.array([0.2126, 0.7152, 0.0722])
+
+
+def luminance(image: np.ndarray) -> np.ndarray:
+    """Rec. 709 luminance of an RGB image (same units as the image)."""
+    return np.asarray(image, dtype=np.float64)[..., :3] @ REC709
+
+
+@dataclass(frozen=True)
+class OpacityScale:
+    """Eq. 2's result: the factor ``beta`` and what it came from."""
+
+    beta: float
+    samples: int  # n = floor(eta w / d0)
+    target_opacity: float  # alpha_hat
+    mean_opacity: float  # alpha_bar
+    unclamped_beta: float
+    notes: list[str] = field(default_factory=list)
+
+
+def opacity_scale(
+    voxel_opacity: np.ndarray,
+    penetration: float,
+    width: float,
+    reference_step: float,
+    epsilon: float = 1e-6,
+    average_over: str = "visible",
+    allow_below_one: bool = False,
+) -> OpacityScale:
+    """Eq. 2: ``n = floor(eta w / d0)``, ``alpha_hat = 1 - eps^(1/n)``, ``beta = alpha_hat / alpha_bar``.
+
+    ``voxel_opacity`` is the transfer function's opacity (per reference step) at each voxel;
+    ``width`` and ``reference_step`` share a unit. ``beta < 1`` (the scene is already more
+    opaque than asked) is raised to 1 with a note unless ``allow_below_one``.
+
+    >>> r = opacity_scale(np.full(10, 0.01), penetration=0.02, width=256, reference_step=1.0)
+    >>> r.samples, round(r.beta, 2)
+    (5, 93.69)
+    """
+    if not 0 < penetration <= 1:
+        raise InputError(f"penetration must lie in (0, 1], got {penetration}")
+    if not 0 < epsilon < 1:
+        raise InputError(f"epsilon must lie in (0, 1), got {epsilon}")
+    samples = int(np.floor(penetration * width / reference_step))
+    if samples < 1:
+        raise InputError(
+            f"penetration {penetration:g} of width {width:g} is shorter than one reference step "
+            f"({reference_step:g}): Eq. 2 has n = 0; raise the penetration or lower opacity_unit_distance"
+        )
+    opacity = np.asarray(voxel_opacity, dtype=np.float64).ravel()
+    if average_over == "visible":
+        opacity = opacity[opacity > 0]
+    elif average_over != "all":
+        raise InputError(f"alpha_bar must average over 'visible' or 'all' voxels, got {average_over!r}")
+    mean = float(opacity.mean()) if opacity.size else 0.0
+    if mean <= 0:
+        raise InputError("the transfer function makes every voxel transparent (alpha_bar = 0): there is nothing to scale")
+    target = 1.0 - epsilon ** (1.0 / samples)
+    raw = target / mean
+    notes = []
+    beta = raw
+    if raw < 1 and not allow_below_one:
+        beta = 1.0
+        notes.append(f"beta = {raw:.3g} < 1: the scene is already more opaque than penetration {penetration:g} asks; the cue uses beta = 1")
+    return OpacityScale(beta, samples, target, mean, raw, notes)
+
+
+def gradient_magnitude(image: np.ndarray) -> np.ndarray:
+    """Central-difference gradient magnitude of the luminance, per pixel (one-sided at edges)."""
+    lum = luminance(image)
+    if min(lum.shape) < 2:
+        return np.zeros_like(lum)
+    gy, gx = np.gradient(lum)
+    return np.hypot(gx, gy)
+
+
+def feature_mask(cue: np.ndarray, enhancement: float = 10.0, sigma: float = 1.5, kernel_size: int = 7) -> np.ndarray:
+    """Fig. 4(c): ``clip(S_en * gauss(|grad|), 0, 1)`` with a ``kernel_size`` Gaussian of ``sigma``.
+
+    >>> cue = np.zeros((9, 9, 3)); cue[:, 5:] = 1.0
+    >>> mask = feature_mask(cue)
+    >>> bool(mask[4, 4] == 1.0), bool(mask[4, 0] == 0.0)
+    (True, True)
+    """
+    if kernel_size < 1 or kernel_size % 2 == 0:
+        raise InputError(f"the Gaussian kernel size must be odd and positive, got {kernel_size}")
+    radius = kernel_size // 2
+    smoothed = gaussian_filter(gradient_magnitude(cue), sigma, mode="nearest", truncate=radius / sigma) if sigma > 0 else gradient_magnitude(cue)
+    return np.clip(enhancement * smoothed, 0.0, 1.0)
+
+
+def select_feature(cue: np.ndarray, mask: np.ndarray, content: np.ndarray) -> tuple[np.ndarray, float]:
+    """Fig. 4(d): the masked cue, dimmed to the content's intensity; returns it and the factor.
+
+    The factor is ``min(1, sum(m L_content) / sum(m L_masked))`` with ``m`` the mask: the
+    feature's mask-weighted mean luminance becomes the content's over the same pixels.
+    """
+    masked = np.asarray(cue, dtype=np.float64)[..., :3] * mask[..., None]
+    feature_light = float((mask * luminance(masked)).sum())
+    content_light = float((mask * luminance(content)).sum())
+    factor = 1.0 if feature_light <= 0 else min(1.0, content_light / feature_light)
+    return masked * factor, factor
+
+
+def log_average(image: np.ndarray, region: np.ndarray | None = None, delta: float = 1e-4) -> float:
+    """Eq. 3's ``I_log = exp(mean(log(delta + I)))`` over ``region`` (all pixels if None or empty)."""
+    lum = luminance(image)
+    values = lum[region] if region is not None and np.any(region) else lum.ravel()
+    return float(np.exp(np.mean(np.log(delta + values))))
+
+
+def reinhard_extended(scaled: np.ndarray, white: float = 2.0, gain: float = 1.5) -> np.ndarray:
+    """Eq. 4 as NOTES.md reads it: ``C_B I' (1 + I' / C_white^2) / (1 + I')``.
+
+    >>> reinhard_extended(np.array([0.0, 1.0])).round(4).tolist()
+    [0.0, 0.9375]
+    """
+    scaled = np.maximum(scaled, 0.0)
+    return gain * scaled * (1.0 + scaled / white**2) / (1.0 + scaled)
+
+
+def tone_map(image: np.ndarray, key_log_average: float, key: float = 0.25, white: float = 2.0, gain: float = 1.5) -> np.ndarray:
+    """Eq. 3 then Eq. 4 on luminance, RGB rescaled by the same factor, clamped to [0, 1]."""
+    rgb = np.asarray(image, dtype=np.float64)[..., :3]
+    lum = luminance(rgb)
+    if key_log_average <= 0:
+        raise InputError(f"log-average luminance must be > 0, got {key_log_average}")
+    mapped = reinhard_extended(key / key_log_average * lum, white, gain)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(lum > 0, mapped / lum, 0.0)
+    return np.clip(rgb * ratio[..., None], 0.0, 1.0)
+
+
+def interleave(content: np.ndarray, feature: np.ndarray, period: int = 3, feature_rows: int = 1, row_phase: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Fig. 6: frame 1 takes ``feature_rows`` of every ``period`` rows from the feature, the rest
+    from the content; frame 2 is its complement. The rows depend only on their index, so both
+    eyes get the same rows.
+
+    >>> a, b = interleave(np.zeros((6, 1, 3)), np.ones((6, 1, 3)))
+    >>> a[:, 0, 0].tolist(), b[:, 0, 0].tolist()
+    ([0.0, 0.0, 1.0, 0.0, 0.0, 1.0], [1.0, 1.0, 0.0, 1.0, 1.0, 0.0])
+    """
+    if content.shape != feature.shape:
+        raise InputError(f"content {content.shape} and feature {feature.shape} differ in size")
+    rows = feature_row_pattern(content.shape[0], period, feature_rows, row_phase)
+    first = np.where(rows[:, None, None], feature, content)
+    second = np.where(rows[:, None, None], content, feature)
+    return first, second
+
+
+def feature_row_pattern(height: int, period: int = 3, feature_rows: int = 1, row_phase: int = 0) -> np.ndarray:
+    """Boolean per row: True where frame 1 shows the feature."""
+    if period < 2 or not 0 < feature_rows < period:
+        raise InputError(f"scanline pattern needs period >= 2 and 0 < feature rows < period, got {period}, {feature_rows}")
+    return ((np.arange(height) + row_phase) % period) >= period - feature_rows
+
+
+def static_combination(content: np.ndarray, feature: np.ndarray) -> np.ndarray:
+    """Sec. 4.2's static condition: content and selected feature added, clamped to [0, 1]."""
+    return np.clip(np.asarray(content, dtype=np.float64) + feature, 0.0, 1.0)
+
+
+def paint_probes(image: np.ndarray, probe_ids: np.ndarray) -> np.ndarray:
+    """Probe pixels in pure red (id 1) and pure green (id 2), as the paper shows them."""
+    out = np.array(image, dtype=np.float64, copy=True)
+    out[probe_ids == 1] = (1.0, 0.0, 0.0)
+    out[probe_ids == 2] = (0.0, 1.0, 0.0)
+    return out
+
+
+def srgb_to_linear(values: np.ndarray) -> np.ndarray:
+    """Display values (sRGB-encoded) to linear light, for time-averaged luminance."""
+    values = np.clip(values, 0.0, 1.0)
+    return np.where(values <= 0.04045, values / 12.92, ((values + 0.055) / 1.055) ** 2.4)
+
+
+def displayed_luminance(frames: list[np.ndarray]) -> float:
+    """Mean linear-light luminance of frames shown in alternation (Talbot-Plateau: the time average)."""
+    return float(np.mean([luminance(srgb_to_linear(f)).mean() for f in frames]))
