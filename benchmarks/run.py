@@ -201,7 +201,8 @@ def print_table(rows: list[Measurement]) -> None:
 
 def write_csv(path: Path, rows: list[Measurement], facts: dict[str, str]) -> None:
     """One row per scan and renderer, each carrying the machine facts."""
-    records = [{**asdict(row), **facts} for row in rows]
+    rounded = [{k: round(v, 3) if isinstance(v, float) else v for k, v in asdict(row).items()} for row in rows]
+    records = [{**row, **facts} for row in rounded]
     with path.open("w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=list(records[0]))
         writer.writeheader()

@@ -113,6 +113,51 @@ def run_render(args) -> int:
     return 0
 
 
+def register_stimulus(commands) -> None:
+    """``thaumatrope stimulus SCENE --condition C --out DIR``."""
+    parser = commands.add_parser(
+        "stimulus",
+        help="write the frames of one condition (traditional, static, thaumatrope)",
+        description="Render a scene's stimulus for one condition: PNG frames per eye, stimulus.json and previews.",
+    )
+    parser.add_argument("scene", type=Path, help="scene file (TOML)")
+    parser.add_argument("--condition", required=True, choices=("traditional", "static", "thaumatrope"))
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--cache", type=Path, default=None, help="stimulus cache (default $THAUMATROPE_CACHE or ~/.cache/thaumatrope/stimuli)")
+    parser.add_argument("--no-cache", action="store_true", help="render even when a cached stimulus exists")
+    parser.set_defaults(handler=run_stimulus)
+
+
+def run_stimulus(args) -> int:
+    """Build (or fetch from the cache) one condition's stimulus and write it to ``--out``."""
+    import tempfile
+
+    from renderer import cache
+    from renderer.raycast import GpuRayCaster
+    from renderer.render import prepare_volume
+    from renderer.scene import load_scene
+    from renderer.stimulus import build_stimulus, write_stimulus
+
+    scene = load_scene(args.scene)
+    prepared = prepare_volume(scene)
+    cache_dir = args.cache or cache.default_cache_dir()
+    key = cache.stimulus_key(prepared.volume, scene.settings(), args.condition)
+    hit = None if args.no_cache else cache.lookup(cache_dir, key)
+    if hit is None:
+        stimulus = build_stimulus(scene, args.condition, GpuRayCaster(), prepared)
+        stimulus.record.update({"cache_key": key, "software_version": package_version(), "scene_file": str(args.scene)})
+        for note in stimulus.record["warnings"]:
+            print(f"thaumatrope: warning: {scene.name}: {note}", file=sys.stderr)
+        with tempfile.TemporaryDirectory() as staging:
+            write_stimulus(stimulus, Path(staging))
+            hit = cache.store(cache_dir, key, Path(staging))
+    else:
+        print(f"thaumatrope: {scene.name} {args.condition}: from the cache ({key})", file=sys.stderr)
+    cache.copy_out(hit, args.out)
+    print(args.out / "stimulus.json")
+    return 0
+
+
 def register_place_probes(commands) -> None:
     """``thaumatrope place-probes SCENE (--red-nearer | --green-nearer)``."""
     parser = commands.add_parser(

@@ -73,6 +73,25 @@ class Shading:
 
 
 @dataclass(frozen=True)
+class PipelineSettings:
+    """The thaumatrope pipeline's parameters (``[thaumatrope]``); defaults are the paper's."""
+
+    penetration: float = 0.02
+    epsilon: float = 1e-6
+    alpha_bar_over: str = "visible"
+    enhancement: float = 10.0
+    mask_sigma: float = 1.5
+    mask_kernel: int = 7
+    key: float = 0.25
+    white: float = 2.0
+    gain: float = 1.5
+    log_delta: float = 1e-4
+    period: int = 3
+    feature_rows: int = 1
+    calibrate_key: bool = False
+
+
+@dataclass(frozen=True)
 class Scene:
     """A loaded, validated scene with every default filled in."""
 
@@ -97,6 +116,7 @@ class Scene:
     shading: Shading = field(default_factory=Shading)
     cuts: tuple[Cut, ...] = ()
     probes: Probes | None = None
+    pipeline: PipelineSettings = field(default_factory=PipelineSettings)
 
     @property
     def step(self) -> float:
@@ -136,6 +156,7 @@ class Scene:
             },
             "shading": {**self.shading.__dict__, "light_direction": list(self.shading.light_direction)},
             "cuts": [{"point": list(c.point), "normal": list(c.normal)} for c in self.cuts],
+            "thaumatrope": dict(self.pipeline.__dict__),
             "probes": None if self.probes is None else {"red": list(self.probes.red), "green": list(self.probes.green), "radius": self.probes.radius},
         }
 
@@ -187,6 +208,11 @@ def scene_from_dict(document: dict, source: Path | None = None) -> Scene:
     for index, cut in enumerate(document.get("cuts", [])):
         if not any(cut["normal"]):
             raise InputError(f"{label}: cuts.{index}.normal: must not be zero")
+    pipeline = document.get("thaumatrope", {})
+    if not pipeline.get("feature_rows", 1) < pipeline.get("period", 3):
+        raise InputError(f"{label}: thaumatrope.feature_rows: must be less than thaumatrope.period")
+    if pipeline.get("mask_kernel", 7) % 2 == 0:
+        raise InputError(f"{label}: thaumatrope.mask_kernel: must be odd")
     if not any(shading.get("light_direction", [1])):
         raise InputError(f"{label}: shading.light_direction: must not be zero")
     return Scene(
@@ -217,5 +243,6 @@ def scene_from_dict(document: dict, source: Path | None = None) -> Scene:
         ),
         cuts=tuple(Cut(tuple(c["point"]), tuple(c["normal"])) for c in document.get("cuts", [])),
         probes=None if probes is None else Probes(tuple(probes["red"]), tuple(probes["green"]), probes.get("radius", 0.012)),
+        pipeline=PipelineSettings(**document.get("thaumatrope", {})),
     )
 

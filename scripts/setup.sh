@@ -17,7 +17,11 @@ fi
 stamp="$VENV/.installed-$EXTRAS"
 if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
     [ -x "$VENV/bin/python" ] || python3 -m venv "$VENV"
-    "$VENV/bin/python" -m pip install -q --upgrade pip >/dev/null
-    "$VENV/bin/python" -m pip install -q -e ".[$EXTRAS]" 2>&1 | grep -v -e '^WARNING: Location' -e BuildBackendWarning || true
+    log="$VENV/pip-install.log"
+    if ! "$VENV/bin/python" -m pip install -e ".[$EXTRAS]" >"$log" 2>&1; then
+        cat "$log" >&2
+        echo "setup: pip install failed (log above, also in $log)" >&2
+        exit 1
+    fi
     touch "$stamp"
 fi

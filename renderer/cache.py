@@ -1,0 +1,80 @@
+"""Stimulus cache: keyed by the volume's bytes, the scene's settings and the code version.
+
+A study prepares every stimulus before its first trial and shows only cached files, so it
+never renders during a trial; because the key covers everything that shapes the image, a
+changed volume, setting or renderer can never bring back a stale one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from renderer.volume import Volume
+
+RENDERER_DIR = Path(__file__).resolve().parent
+
+
+def default_cache_dir() -> Path:
+    """``$THAUMATROPE_CACHE``, else ``~/.cache/thaumatrope/stimuli``."""
+    return Path(os.environ.get("THAUMATROPE_CACHE", Path.home() / ".cache" / "thaumatrope" / "stimuli"))
+
+
+def code_version() -> str:
+    """Digest of the renderer's own sources (Python and GLSL): any edit changes it."""
+    digest = hashlib.sha256()
+    for path in sorted(RENDERER_DIR.glob("*.py")) + sorted(RENDERER_DIR.glob("*.glsl")):
+        digest.update(path.name.encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def volume_digest(volume: Volume) -> str:
+    """Digest of the voxel values, their type and shape, and the geometry."""
+    digest = hashlib.sha256()
+    digest.update(str((volume.data.dtype.str, volume.data.shape)).encode())
+    digest.update(np.ascontiguousarray(volume.data).tobytes())
+    digest.update(np.asarray(volume.affine, dtype=np.float64).tobytes())
+    return digest.hexdigest()
+
+
+def stimulus_key(volume: Volume, settings: dict, condition: str) -> str:
+    """The cache key of one condition of one scene."""
+    settings = {k: v for k, v in settings.items() if k not in ("name", "dataset", "setting")}
+    settings["volume"] = {k: v for k, v in settings["volume"].items() if k != "path"}  # the bytes decide
+    payload = json.dumps({"volume": volume_digest(volume), "settings": settings, "condition": condition, "code": code_version()}, sort_keys=True)
+    return hashlib.sha256(payload.encode()).hexdigest()[:32]
+
+
+def lookup(cache_dir: Path, key: str) -> Path | None:
+    """The cached folder for ``key`` if complete (its stimulus.json is written last)."""
+    folder = cache_dir / key
+    return folder if (folder / "stimulus.json").is_file() else None
+
+
+def store(cache_dir: Path, key: str, source: Path) -> Path:
+    """Copy a finished stimulus folder into the cache atomically."""
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    staging = cache_dir / f".{key}.partial"
+    if staging.exists():
+        shutil.rmtree(staging)
+    shutil.copytree(source, staging)
+    final = cache_dir / key
+    if final.exists():
+        shutil.rmtree(final)
+    staging.rename(final)
+    return final
+
+
+def copy_out(folder: Path, out_dir: Path) -> None:
+    """Copy a cached stimulus to ``out_dir`` (files replaced one by one, atomically)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for path in sorted(folder.iterdir(), key=lambda p: p.name == "stimulus.json"):
+        partial = out_dir / f".{path.name}.partial"
+        shutil.copyfile(path, partial)
+        os.replace(partial, out_dir / path.name)

@@ -1,0 +1,258 @@
+"""The three stimulus conditions from one scene: traditional, static and thaumatrope.
+
+``build_stimulus`` renders what a condition needs (the content; for static and thaumatrope
+also the additional cue, the same scene with opacities scaled by Eq. 2's ``beta`` and without
+probes, so that the probes leave no outline in the selected feature) and runs the stages of
+``renderer.thaumatrope``. Probe pixels are painted pure red and green in every final frame.
+Brightness is compared in linear light (sRGB-decoded display values, Rec. 709 weights),
+time-averaged over a condition's frames of both eyes, as the eye integrates an alternation
+(Talbot-Plateau); the same ratio on the display values themselves is recorded beside it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from renderer.camera import EYES
+from renderer.errors import InputError
+from renderer.render import PreparedVolume, march_inputs, prepare_volume, render_stereo, to_display_rgb
+from renderer.scene import Scene
+from renderer.thaumatrope import (
+    OpacityScale,
+    displayed_luminance,
+    feature_mask,
+    interleave,
+    log_average,
+    luminance,
+    opacity_scale,
+    paint_probes,
+    select_feature,
+    static_combination,
+    tone_map,
+)
+from renderer.transfer import lookup_table
+
+CONDITIONS = ("traditional", "static", "thaumatrope")
+#: Content pixels more opaque than this are foreground for the log-average of Eq. 3.
+FOREGROUND_OPACITY = 1e-3
+#: Calibration matches the thaumatrope time-average to the traditional content within this.
+CALIBRATION_TOLERANCE = 0.02
+
+
+@dataclass
+class Stimulus:
+    """Final frames per eye (one, or two that alternate) and everything that made them."""
+
+    condition: str
+    frames: dict[str, list[np.ndarray]]
+    record: dict = field(default_factory=dict)
+
+
+@dataclass
+class Intermediates:
+    """What the stages produce on the way, per eye (for figures and tests)."""
+
+    content: dict[str, np.ndarray]
+    probe_ids: dict[str, np.ndarray]
+    foreground: dict[str, np.ndarray]
+    cue: dict[str, np.ndarray] | None = None
+    mask: dict[str, np.ndarray] | None = None
+    feature: dict[str, np.ndarray] | None = None
+    scale: OpacityScale | None = None
+    probe_truth: dict | None = None
+    warnings: list[str] = field(default_factory=list)
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def cue_opacity_scale(scene: Scene, prepared: PreparedVolume) -> OpacityScale:
+    """Eq. 2 for this scene: voxel opacities at the reference step, width = largest extent."""
+    table = lookup_table(scene.transfer, scene.table_size)[:, 3]
+    size = table.shape[0]
+    voxel_opacity = np.interp(np.clip(prepared.values * size - 0.5, 0, size - 1), np.arange(size), table)
+    spacing = prepared.volume.spacing
+    settings = scene.pipeline
+    return opacity_scale(
+        voxel_opacity,
+        settings.penetration,
+        width=float(prepared.volume.extent_mm.max()),
+        reference_step=scene.opacity_unit_distance * float(spacing.min()),
+        epsilon=settings.epsilon,
+        average_over=settings.alpha_bar_over,
+    )
+
+
+def render_intermediates(scene: Scene, caster, prepared: PreparedVolume | None = None, with_feature: bool = True) -> Intermediates:
+    """Render the content (and the cue, mask and selected feature when asked)."""
+    timings = {}
+    prepared = prepared or prepare_volume(scene)
+    start = time.perf_counter()
+    content = render_stereo(scene, march_inputs(scene, prepared), caster)
+    timings["render_content_s"] = time.perf_counter() - start
+    out = Intermediates(
+        content={eye: to_display_rgb(content.images[eye]).astype(np.float64) for eye in EYES},
+        probe_ids={eye: content.probe_masks[eye][..., 0].astype(np.int8) for eye in EYES},
+        foreground={eye: (content.images[eye][..., 3] > FOREGROUND_OPACITY) & (content.probe_masks[eye][..., 0] == 0) for eye in EYES},
+        probe_truth=content.probe_truth,
+        warnings=list(content.warnings),
+        timings=timings,
+    )
+    if not with_feature:
+        return out
+    start = time.perf_counter()
+    out.scale = cue_opacity_scale(scene, prepared)
+    out.warnings.extend(out.scale.notes)
+    cue_inputs = dataclasses.replace(march_inputs(scene, prepared, scene.transfer.scaled_opacity(out.scale.beta)), probes=np.zeros((0, 4)))
+    timings["opacity_scale_s"] = time.perf_counter() - start
+    start = time.perf_counter()
+    out.cue = {eye: to_display_rgb(caster.render(cue_inputs, scene.camera, eye)[0]).astype(np.float64) for eye in EYES}
+    timings["render_cue_s"] = time.perf_counter() - start
+    start = time.perf_counter()
+    settings = scene.pipeline
+    out.mask = {eye: feature_mask(out.cue[eye], settings.enhancement, settings.mask_sigma, settings.mask_kernel) for eye in EYES}
+    out.feature = {eye: select_feature(out.cue[eye], out.mask[eye], out.content[eye])[0] for eye in EYES}
+    timings["masking_s"] = time.perf_counter() - start
+    return out
+
+
+def content_key(parts: Intermediates, scene: Scene) -> float:
+    """Log-average luminance of the content over the foreground of both eyes (one key for both).
+
+    An image with no foreground at all (an empty classification) averages over every pixel.
+    """
+    use_foreground = any(parts.foreground[eye].any() for eye in EYES)
+    pixels = [parts.content[eye][parts.foreground[eye]] if use_foreground else parts.content[eye].reshape(-1, 3) for eye in EYES]
+    return log_average(np.concatenate(pixels), None, scene.pipeline.log_delta)
+
+
+def thaumatrope_frames(parts: Intermediates, scene: Scene, key: float, log_avg: float) -> dict[str, list[np.ndarray]]:
+    """Tone-map content and feature with one key, interleave, paint the probes."""
+    settings = scene.pipeline
+    frames = {}
+    for eye in EYES:
+        content = tone_map(parts.content[eye], log_avg, key, settings.white, settings.gain)
+        feature = tone_map(parts.feature[eye], log_avg, key, settings.white, settings.gain)
+        pair = interleave(content, feature, settings.period, settings.feature_rows)
+        frames[eye] = [paint_probes(frame, parts.probe_ids[eye]) for frame in pair]
+    return frames
+
+
+def calibrate_key(parts: Intermediates, scene: Scene, target: float) -> tuple[float, float, str | None]:
+    """Bisection on the key so the thaumatrope time-average matches ``target`` within 2%.
+
+    Returns the key, the luminance ratio it reaches, and a note when the target is out of reach.
+    """
+
+    log_avg = content_key(parts, scene)
+
+    def ratio(key: float) -> float:
+        frames = thaumatrope_frames(parts, scene, key, log_avg)
+        return displayed_luminance([f for eye in EYES for f in frames[eye]]) / target
+
+    low, high = 1e-3, 8.0
+    r_low, r_high = ratio(low), ratio(high)
+    if r_low > 1 + CALIBRATION_TOLERANCE:
+        return low, r_low, f"cannot calibrate: even key {low:g} gives {r_low:.3f} of the traditional luminance"
+    if r_high < 1 - CALIBRATION_TOLERANCE:
+        return high, r_high, f"cannot calibrate: even key {high:g} gives only {r_high:.3f} of the traditional luminance (clamping saturates)"
+    for _ in range(40):
+        middle = np.sqrt(low * high)
+        r = ratio(middle)
+        if abs(r - 1) <= CALIBRATION_TOLERANCE / 4:
+            return float(middle), r, None
+        low, high = (middle, high) if r < 1 else (low, middle)
+    return float(middle), r, None
+
+
+def build_stimulus(scene: Scene, condition: str, caster, prepared: PreparedVolume | None = None) -> Stimulus:
+    """All frames of one condition, with a record of parameters, timings and brightness."""
+    if condition not in CONDITIONS:
+        raise InputError(f"unknown condition {condition!r} (use one of {', '.join(CONDITIONS)})")
+    parts = render_intermediates(scene, caster, prepared, with_feature=condition != "traditional")
+    start = time.perf_counter()
+    traditional = {eye: [paint_probes(parts.content[eye], parts.probe_ids[eye])] for eye in EYES}
+    key, calibration = scene.pipeline.key, None
+    if condition == "traditional":
+        frames = traditional
+    elif condition == "static":
+        frames = {eye: [paint_probes(static_combination(parts.content[eye], parts.feature[eye]), parts.probe_ids[eye])] for eye in EYES}
+    else:
+        if scene.pipeline.calibrate_key:
+            target = displayed_luminance([traditional[eye][0] for eye in EYES])
+            key, reached, note = calibrate_key(parts, scene, target)
+            calibration = {"key": key, "luminance_ratio": reached, "note": note}
+            if note:
+                parts.warnings.append(note)
+        frames = thaumatrope_frames(parts, scene, key, content_key(parts, scene))
+    parts.timings["mapping_and_fusion_s"] = time.perf_counter() - start
+    record = stimulus_record(scene, condition, parts, frames, traditional, key, calibration)
+    return Stimulus(condition, frames, record)
+
+
+def stimulus_record(scene, condition, parts: Intermediates, frames, traditional, key, calibration) -> dict:
+    """The JSON-ready description of a stimulus (see data_schema/stimulus.schema.json)."""
+    per_frame = {f"{eye}_{i + 1}": displayed_luminance([frame]) for eye in EYES for i, frame in enumerate(frames[eye])}
+    shown = [f for eye in EYES for f in frames[eye]]
+    plain = [traditional[eye][0] for eye in EYES]
+    time_average, reference = displayed_luminance(shown), displayed_luminance(plain)
+    values_average = float(np.mean([luminance(f).mean() for f in shown]))
+    values_reference = float(np.mean([luminance(f).mean() for f in plain]))
+    return {
+        "condition": condition,
+        "settings": scene.settings(),
+        "key_used": key,
+        "key_calibration": calibration,
+        "opacity_scale": None if parts.scale is None else dataclasses.asdict(parts.scale),
+        "probe_truth": parts.probe_truth,
+        "timings_s": parts.timings,
+        "luminance": {
+            "frames": per_frame,
+            "time_average": time_average,
+            "traditional": reference,
+            "relative_to_traditional": time_average / reference if reference > 0 else None,
+            "display_values_relative_to_traditional": values_average / values_reference if values_reference > 0 else None,
+        },
+        "warnings": parts.warnings,
+    }
+
+
+def frame_names(stimulus: Stimulus) -> dict[str, np.ndarray]:
+    """File stem per frame: ``left_1``, ``right_1`` (and ``left_2``, ``right_2``)."""
+    return {f"{eye}_{i + 1}": frame for eye in EYES for i, frame in enumerate(stimulus.frames[eye])}
+
+
+def anaglyph(left: np.ndarray, right: np.ndarray) -> np.ndarray:
+    """Red-cyan colour anaglyph: red channel from the left eye, green and blue from the right."""
+    return np.concatenate([left[..., :1], right[..., 1:3]], axis=-1)
+
+
+def write_stimulus(stimulus: Stimulus, out_dir) -> list:
+    """Frames as lossless PNG, stimulus.json, and previews for a person without a 3D display.
+
+    ``preview.png`` is an animated PNG (lossless) of left|right side by side that alternates
+    the frames; ``anaglyph.png`` is a red-cyan view of the time-averaged frames.
+    """
+    from pathlib import Path
+
+    from PIL import Image
+
+    from renderer.output import write_json, write_png
+
+    out_dir = Path(out_dir)
+    written = []
+    for stem, frame in frame_names(stimulus).items():
+        write_png(out_dir / f"{stem}.png", frame)
+        written.append(out_dir / f"{stem}.png")
+    pairs = [np.concatenate([stimulus.frames["left"][i], stimulus.frames["right"][i]], axis=1) for i in range(len(stimulus.frames["left"]))]
+    images = [Image.fromarray(np.clip(np.rint(p * 255), 0, 255).astype(np.uint8), "RGB") for p in pairs]
+    preview = out_dir / "preview.png"
+    partial = preview.with_name(".preview.png.partial")
+    images[0].save(partial, format="PNG", save_all=len(images) > 1, append_images=images[1:], duration=100, loop=0)
+    partial.replace(preview)
+    mean = {eye: np.mean(stimulus.frames[eye], axis=0) for eye in EYES}
+    write_png(out_dir / "anaglyph.png", anaglyph(mean["left"], mean["right"]))
+    write_json(out_dir / "stimulus.json", stimulus.record)
+    return written + [preview, out_dir / "anaglyph.png", out_dir / "stimulus.json"]

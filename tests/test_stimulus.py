@@ -1,0 +1,161 @@
+"""The three conditions end to end on small scenes: frames, probes, brightness, files, cache."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from conftest import build, save_volume
+from renderer.cli import main
+from renderer.errors import InputError
+from renderer.scene import scene_from_dict, validate
+from renderer.stimulus import CALIBRATION_TOLERANCE, build_stimulus, render_intermediates
+from renderer.thaumatrope import feature_row_pattern
+
+SCENE = {
+    "volume": {"phantom": "shells", "resolution": 100},
+    "window": {"mode": "fixed", "low": 0.0, "high": 1.0},
+    "transfer_function": {"points": [[0, 0, 0, 0, 0], [0.2, 0.3, 0.5, 1, 0], [0.5, 0.3, 0.6, 1, 0.04], [1, 1, 0.8, 0.4, 0.1]]},
+    "render": {"width": 64, "height": 50},
+    "probes": {"red": [0.42, 0.55, 0.5], "green": [0.45, 0.53, 0.52], "radius": 0.04},
+}
+
+
+@pytest.fixture(scope="module")
+def stimuli(caster):
+    scene = scene_from_dict(SCENE)
+    return {condition: build_stimulus(scene, condition, caster) for condition in ("traditional", "static", "thaumatrope")}
+
+
+def test_frame_counts(stimuli):
+    assert [len(stimuli[c].frames["left"]) for c in ("traditional", "static", "thaumatrope")] == [1, 1, 2]
+
+
+@pytest.mark.parametrize("condition", ["traditional", "static", "thaumatrope"])
+def test_probe_pixels_stay_pure_in_every_frame(caster, stimuli, condition):
+    scene = scene_from_dict(SCENE)
+    parts = render_intermediates(scene, caster, with_feature=False)
+    for eye in ("left", "right"):
+        ids = parts.probe_ids[eye]
+        assert (ids == 1).sum() > 2 and (ids == 2).sum() > 2
+        for frame in stimuli[condition].frames[eye]:
+            np.testing.assert_array_equal(frame[ids == 1], np.tile([1.0, 0, 0], ((ids == 1).sum(), 1)))
+            np.testing.assert_array_equal(frame[ids == 2], np.tile([0, 1.0, 0], ((ids == 2).sum(), 1)))
+
+
+def test_thaumatrope_frames_interleave_mapped_content_and_feature(caster, stimuli):
+    first, second = stimuli["thaumatrope"].frames["left"]
+    rows = feature_row_pattern(first.shape[0])
+    # Rows that frame 1 takes from the feature, frame 2 takes from the content, and vice versa:
+    # the feature is darker (masked), so frame 1's feature rows are darker than frame 2's there.
+    assert luminance_of(first[rows]) < luminance_of(second[rows])
+    assert luminance_of(second[~rows]) < luminance_of(first[~rows])
+
+
+def luminance_of(pixels: np.ndarray) -> float:
+    return float((pixels[..., :3] @ np.array([0.2126, 0.7152, 0.0722])).mean())
+
+
+def test_records_are_valid_and_report_brightness(stimuli):
+    for condition, stimulus in stimuli.items():
+        record = {**stimulus.record, "cache_key": "0" * 32, "software_version": "test", "scene_file": "x"}
+        validate(json.loads(json.dumps(record)), "stimulus", condition)
+        lum = record["luminance"]
+        assert lum["traditional"] > 0
+    assert stimuli["traditional"].record["luminance"]["relative_to_traditional"] == pytest.approx(1.0)
+    assert stimuli["static"].record["luminance"]["relative_to_traditional"] > 1.0  # the feature adds light
+    scale = stimuli["thaumatrope"].record["opacity_scale"]
+    assert scale["beta"] > 1 and scale["samples"] == 2  # floor(0.02 * 100 voxels)
+
+
+def test_key_calibration_matches_traditional_within_two_percent(caster):
+    scene = scene_from_dict({**SCENE, "thaumatrope": {"calibrate_key": True}})
+    stimulus = build_stimulus(scene, "thaumatrope", caster)
+    calibration = stimulus.record["key_calibration"]
+    if calibration["note"] is None:
+        assert abs(stimulus.record["luminance"]["relative_to_traditional"] - 1) <= CALIBRATION_TOLERANCE
+        assert calibration["key"] != 0.25
+    else:
+        assert "cannot calibrate" in calibration["note"]
+
+
+def test_calibration_says_when_it_cannot(caster, tmp_path):
+    """A white, fully opaque content cannot be matched: the feature rows can only darken it."""
+    data = np.ones((8, 8, 8), np.float32)
+    document = {
+        "volume": {"path": str(save_volume(tmp_path / "white.npz", data))},
+        "window": {"mode": "fixed", "low": 0.0, "high": 1.0},
+        "transfer_function": {"points": [[0, 1, 1, 1, 1.0], [1, 1, 1, 1, 1.0]]},
+        "render": {"width": 16, "height": 12},
+        "view": {"volume_width_mm": 2000},  # the volume fills the view
+        "thaumatrope": {"calibrate_key": True, "penetration": 0.5},
+    }
+    stimulus = build_stimulus(scene_from_dict(document), "thaumatrope", caster)
+    assert "cannot calibrate" in stimulus.record["key_calibration"]["note"]
+    assert any("cannot calibrate" in w for w in stimulus.record["warnings"])
+
+
+def test_empty_volume_is_a_black_traditional_image_and_a_clear_error_for_the_cue(caster, tmp_path):
+    path = save_volume(tmp_path / "empty.npz", np.zeros((6, 6, 6), np.float32))
+    document = {
+        "volume": {"path": str(path)},
+        "window": {"mode": "fixed", "low": 0.0, "high": 1.0},
+        "render": {"width": 9, "height": 7},
+        "thaumatrope": {"penetration": 0.5},
+    }
+    scene = scene_from_dict(document)
+    traditional = build_stimulus(scene, "traditional", caster)
+    assert traditional.frames["left"][0].max() == 0.0
+    for condition in ("static", "thaumatrope"):
+        with pytest.raises(InputError, match="alpha_bar = 0"):
+            build_stimulus(scene, condition, caster)
+
+
+def test_probe_covering_the_whole_view(caster):
+    scene = scene_from_dict({**SCENE, "probes": {"red": [0.5, 0.5, 0.9], "green": [0.5, 0.5, 0.1], "radius": 3.0}})
+    stimulus = build_stimulus(scene, "thaumatrope", caster)
+    for frame in stimulus.frames["left"]:
+        pure = np.all(frame == [1.0, 0, 0], axis=-1) | np.all(frame == [0, 1.0, 0], axis=-1)
+        assert pure.all()
+
+
+def test_stimulus_command_writes_files_and_uses_the_cache(tmp_path, capsys):
+    scene_path = tmp_path / "scene.toml"
+    scene_path.write_text(
+        '[volume]\nphantom = "shells"\nresolution = 100\n[render]\nwidth = 30\nheight = 24\n'
+        "[probes]\nred = [0.42, 0.55, 0.5]\ngreen = [0.45, 0.53, 0.52]\nradius = 0.04\n"
+    )
+    cache_dir = tmp_path / "cache"
+    out = tmp_path / "out"
+    assert main(["stimulus", str(scene_path), "--condition", "thaumatrope", "--out", str(out), "--cache", str(cache_dir)]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["anaglyph.png", "left_1.png", "left_2.png", "preview.png", "right_1.png", "right_2.png", "stimulus.json"]
+    record = json.loads((out / "stimulus.json").read_text())
+    validate(record, "stimulus", "stimulus.json")
+    preview = Image.open(out / "preview.png")
+    assert getattr(preview, "n_frames", 1) == 2 and preview.size == (60, 24)
+    capsys.readouterr()
+    assert main(["stimulus", str(scene_path), "--condition", "thaumatrope", "--out", str(tmp_path / "again"), "--cache", str(cache_dir)]) == 0
+    assert "from the cache" in capsys.readouterr().err
+    assert (tmp_path / "again" / "left_1.png").read_bytes() == (out / "left_1.png").read_bytes()
+    # A changed setting is a different stimulus: never a stale hit.
+    scene_path.write_text(scene_path.read_text().replace("width = 30", "width = 31"))
+    assert main(["stimulus", str(scene_path), "--condition", "thaumatrope", "--out", str(tmp_path / "third"), "--cache", str(cache_dir)]) == 0
+    assert "from the cache" not in capsys.readouterr().err
+    assert len([p for p in cache_dir.iterdir() if not p.name.startswith(".")]) == 2
+
+
+def test_cache_key_covers_the_volume_bytes(tmp_path):
+    from renderer.cache import stimulus_key
+    from renderer.volume import Volume
+
+    a = Volume(np.zeros((2, 2, 2), np.uint8), np.eye(4))
+    b = Volume(np.array(a.data), np.eye(4))
+    b.data[0, 0, 0] = 1
+    settings = scene_from_dict(SCENE).settings()
+    assert stimulus_key(a, settings, "static") != stimulus_key(b, settings, "static")
+    assert stimulus_key(a, settings, "static") != stimulus_key(a, settings, "thaumatrope")
+    assert stimulus_key(a, settings, "static") == stimulus_key(Volume(a.data.copy(), np.eye(4)), settings, "static")

@@ -1,0 +1,219 @@
+"""Thaumatrope stages against closed forms and constructed images (paper Sec. 3)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from conftest import build, save_volume
+from renderer.errors import InputError
+from renderer.thaumatrope import (
+    displayed_luminance,
+    feature_mask,
+    feature_row_pattern,
+    gradient_magnitude,
+    interleave,
+    log_average,
+    luminance,
+    opacity_scale,
+    paint_probes,
+    reinhard_extended,
+    select_feature,
+    static_combination,
+    tone_map,
+)
+
+
+# --- Eq. 2 -------------------------------------------------------------------------------
+
+@settings(max_examples=200)
+@given(
+    penetration=st.floats(0.005, 1.0),
+    width=st.floats(10, 1000),
+    step=st.floats(0.1, 5),
+    epsilon=st.floats(1e-9, 0.5),
+    alpha=st.floats(1e-4, 0.5),
+)
+def test_eq2_closed_form(penetration, width, step, epsilon, alpha):
+    n = int(np.floor(penetration * width / step))
+    if n < 1:
+        with pytest.raises(InputError, match="n = 0"):
+            opacity_scale(np.array([alpha]), penetration, width, step, epsilon)
+        return
+    result = opacity_scale(np.array([alpha, alpha, 0.0]), penetration, width, step, epsilon, allow_below_one=True)
+    assert result.samples == n
+    assert result.mean_opacity == pytest.approx(alpha)  # zero-opacity voxels are not averaged
+    # The scaled opacity attenuates to epsilon after n samples.
+    assert (1 - result.beta * alpha) ** n == pytest.approx(epsilon, rel=1e-6)
+
+
+def test_eq2_averages_over_all_voxels_when_asked():
+    visible = opacity_scale(np.array([0.1, 0.0, 0.0, 0.0]), 0.02, 256, 1.0)
+    everything = opacity_scale(np.array([0.1, 0.0, 0.0, 0.0]), 0.02, 256, 1.0, average_over="all")
+    assert everything.beta == pytest.approx(4 * visible.beta)
+
+
+@pytest.mark.parametrize("opacity, message", [(np.zeros(5), "alpha_bar = 0"), (np.zeros(0), "alpha_bar = 0")])
+def test_eq2_transparent_classification_is_refused(opacity, message):
+    with pytest.raises(InputError, match=message):
+        opacity_scale(opacity, 0.02, 256, 1.0)
+
+
+def test_eq2_beta_below_one_says_so():
+    result = opacity_scale(np.full(4, 0.99), 0.5, 256, 1.0)
+    assert result.unclamped_beta < 1 and result.beta == 1.0
+    assert "already more opaque" in result.notes[0]
+
+
+def test_eq2_physical_meaning_in_a_rendered_homogeneous_volume(caster, tmp_path):
+    """Classified with the scaled transfer function, light through eta * w of material falls to epsilon."""
+    from renderer.stimulus import cue_opacity_scale
+
+    width, depth = 250, 5  # eta = 2% of 250 voxels = 5 voxels: the slab's depth
+    data = np.full((depth, 9, width), 0.5, np.float32)
+    document = {
+        "volume": {"path": str(save_volume(tmp_path / "slab.npz", data))},
+        "window": {"mode": "fixed", "low": 0.0, "high": 1.0},
+        "transfer_function": {"points": [[0, 1, 1, 1, 0.01], [1, 1, 1, 1, 0.01]]},
+        "render": {"width": 301, "height": 3, "early_termination": 1.0, "step": 0.25},
+        "stereo": {"interocular_mm": 0.0, "viewing_distance_mm": 1e5},
+        "thaumatrope": {"penetration": 0.02, "epsilon": 1e-3},
+    }
+    scene, prepared, _ = build(document)
+    scale = cue_opacity_scale(scene, prepared)
+    assert scale.samples == 5
+    from renderer.render import march_inputs
+
+    cue = march_inputs(scene, prepared, scene.transfer.scaled_opacity(scale.beta))
+    image = caster.render(cue, scene.camera, "left")[0]
+    transmittance = 1 - image[1, 150, 3]
+    assert transmittance == pytest.approx(1e-3, rel=0.02)
+
+
+# --- Feature masking ---------------------------------------------------------------------
+
+def gaussian_weights(sigma: float = 1.5, radius: int = 3) -> np.ndarray:
+    x = np.arange(-radius, radius + 1)
+    w = np.exp(-(x**2) / (2 * sigma**2))
+    return w / w.sum()
+
+
+def test_mask_of_a_vertical_edge_matches_an_explicit_convolution():
+    cue = np.zeros((20, 30, 3))
+    cue[:, 15:] = 0.04  # a small step, so the enhanced mask stays below 1 and can be compared
+    grad = np.zeros(30)
+    grad[14] = grad[15] = 0.02  # central differences of the step (Rec. 709 weights sum to 1)
+    np.testing.assert_allclose(gradient_magnitude(cue)[10], grad, atol=1e-12)
+    padded = np.pad(grad, 3, mode="edge")
+    expected = 10 * np.convolve(padded, gaussian_weights(), mode="valid")
+    mask = feature_mask(cue)
+    np.testing.assert_allclose(mask[10], np.clip(expected, 0, 1), atol=1e-12)
+    assert mask[10].max() < 1 and mask[10, 0] == 0 and mask[10, 29] == 0
+
+
+def test_mask_is_clamped_and_needs_an_odd_kernel():
+    cue = np.zeros((9, 9, 3))
+    cue[:, 4:] = 1.0
+    assert feature_mask(cue).max() == 1.0
+    with pytest.raises(InputError, match="odd"):
+        feature_mask(cue, kernel_size=6)
+
+
+def test_select_feature_dims_to_the_content_and_never_brightens():
+    cue = np.full((4, 4, 3), 0.8)
+    mask = np.zeros((4, 4))
+    mask[:, :2] = 1.0
+    content = np.full((4, 4, 3), 0.2)
+    feature, factor = select_feature(cue, mask, content)
+    assert factor == pytest.approx(0.25)
+    np.testing.assert_allclose(feature[:, :2], 0.2)
+    np.testing.assert_array_equal(feature[:, 2:], 0.0)
+    brighter = select_feature(cue, mask, np.full((4, 4, 3), 1.0))
+    assert brighter[1] == 1.0
+
+
+def test_constant_and_tiny_images_give_an_empty_mask():
+    for image in (np.full((10, 10, 3), 0.7), np.zeros((1, 1, 3)), np.zeros((1, 7, 3))):
+        mask = feature_mask(image)
+        assert mask.shape == image.shape[:2] and not mask.any()
+        feature, factor = select_feature(image, mask, image)
+        assert not feature.any() and factor == 1.0
+
+
+# --- Luminance mapping -------------------------------------------------------------------
+
+def test_eq4_reading_of_notes():
+    x = np.array([0.0, 0.5, 1.0, 4.0])
+    expected = 1.5 * x * (1 + x / 4.0) / (1 + x)
+    np.testing.assert_allclose(reinhard_extended(x), expected)
+    assert reinhard_extended(np.array([0.0]))[0] == 0.0
+
+
+@settings(max_examples=100)
+@given(st.lists(st.floats(0, 50), min_size=2, max_size=50), st.floats(0.01, 1.0), st.floats(0.01, 2.0))
+def test_tone_map_maps_zero_to_zero_is_monotonic_and_bounded(values, key, log_avg):
+    grey = np.sort(np.array(values))[:, None, None] * np.ones((1, 1, 3))
+    mapped = tone_map(grey, log_avg, key)
+    assert np.all((mapped >= 0) & (mapped <= 1))
+    assert np.all(np.diff(mapped[:, 0, 0]) >= -1e-12)
+    assert tone_map(np.zeros((1, 1, 3)), log_avg, key).max() == 0.0
+
+
+def test_tone_map_keeps_hue_where_it_does_not_clamp():
+    colour = np.array([[[0.2, 0.1, 0.05]]])
+    mapped = tone_map(colour, 0.5, 0.25)
+    np.testing.assert_allclose(mapped[0, 0] / mapped[0, 0, 0], colour[0, 0] / colour[0, 0, 0])
+
+
+def test_log_average_of_black_and_constant_images():
+    assert log_average(np.zeros((5, 5, 3)), delta=1e-4) == pytest.approx(1e-4)  # log of zero avoided
+    assert log_average(np.full((5, 5, 3), 0.3), delta=1e-4) == pytest.approx(0.3 + 1e-4)
+    region = np.zeros((5, 5), bool)
+    region[0, 0] = True
+    image = np.zeros((5, 5, 3))
+    image[0, 0] = 0.5
+    assert log_average(image, region, delta=0.0) == pytest.approx(0.5)
+
+
+# --- Fusion --------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("height", [1, 2, 3, 7, 10, 768])
+def test_frames_show_every_row_of_content_and_feature_exactly_once(height):
+    content = np.arange(height, dtype=float)[:, None, None] * np.ones((1, 2, 3))
+    feature = -1 - content
+    first, second = interleave(content, feature)
+    for row in range(height):
+        shown = {first[row, 0, 0], second[row, 0, 0]}
+        assert shown == {content[row, 0, 0], feature[row, 0, 0]}
+    from_feature = feature_row_pattern(height)
+    assert np.count_nonzero(from_feature) == height // 3
+    np.testing.assert_array_equal(first[from_feature], feature[from_feature])
+    np.testing.assert_array_equal(first[~from_feature], content[~from_feature])
+
+
+def test_left_and_right_use_the_same_rows():
+    rng = np.random.default_rng(0)
+    left = [rng.random((31, 5, 3)) for _ in range(2)]
+    right = [rng.random((31, 5, 3)) for _ in range(2)]
+    left_first, _ = interleave(*left)
+    right_first, _ = interleave(*right)
+    left_rows = np.all(left_first == left[1], axis=(1, 2))
+    right_rows = np.all(right_first == right[1], axis=(1, 2))
+    np.testing.assert_array_equal(left_rows, right_rows)
+
+
+def test_static_combination_adds_and_clamps():
+    out = static_combination(np.full((2, 2, 3), 0.7), np.full((2, 2, 3), 0.6))
+    np.testing.assert_array_equal(out, 1.0)
+    np.testing.assert_allclose(static_combination(np.full((1, 1, 3), 0.2), np.full((1, 1, 3), 0.3)), 0.5)
+
+
+def test_paint_probes_and_displayed_luminance():
+    ids = np.array([[0, 1], [2, 0]])
+    painted = paint_probes(np.full((2, 2, 3), 0.5), ids)
+    np.testing.assert_array_equal(painted[0, 1], [1, 0, 0])
+    np.testing.assert_array_equal(painted[1, 0], [0, 1, 0])
+    assert displayed_luminance([np.ones((2, 2, 3)), np.zeros((2, 2, 3))]) == pytest.approx(0.5)
+    assert luminance(np.ones(3)) == pytest.approx(1.0)
