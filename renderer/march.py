@@ -65,11 +65,9 @@ class MarchInputs:
 
     @property
     def max_steps(self) -> int:
-        """Upper bound on samples per ray: the box diagonal over the step, plus slack."""
-        corners = np.array([[x, y, z, 1.0] for x in (0, 1) for y in (0, 1) for z in (0, 1)])
-        world = corners @ self.texture_to_world.T
-        diagonal = max(np.linalg.norm(a[:3] - b[:3]) for a in world for b in world)
-        return int(np.ceil(diagonal / self.step_mm)) + 4
+        """Upper bound on samples per ray: the box's edge lengths summed, over the step, plus slack."""
+        edges = np.linalg.norm(self.texture_to_world[:3, :3], axis=0).sum()  # bounds any chord of the box
+        return int(np.ceil(edges / self.step_mm)) + 4
 
 
 def rotation_matrix(azimuth_deg: float, elevation_deg: float, roll_deg: float) -> np.ndarray:
@@ -142,6 +140,21 @@ def occupancy_grid(brick_lows: np.ndarray, brick_highs: np.ndarray, classificati
     else:
         opacity = classification[:, 3]
     return visible_value_ranges(opacity, brick_lows, brick_highs).astype(np.uint8)
+
+
+def empty_space_distance(occupancy: np.ndarray) -> np.ndarray:
+    """Per brick, the Chebyshev distance (in bricks) to the nearest visible brick; 0 if visible.
+
+    A value ``d > 0`` says the cube of ``2d - 1`` bricks centred on the brick is empty, so a
+    ray may jump to that cube's exit at once. Capped at 255 (uint8); 255 everywhere when
+    nothing is visible.
+    """
+    from scipy.ndimage import distance_transform_cdt
+
+    if not np.any(occupancy):
+        return np.full(occupancy.shape, 255, dtype=np.uint8)
+    distance = distance_transform_cdt(occupancy == 0, metric="chessboard")
+    return np.minimum(distance, 255).astype(np.uint8)
 
 
 def check_inputs(inputs: MarchInputs) -> None:

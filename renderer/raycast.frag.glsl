@@ -1,11 +1,12 @@
 #version 430
 // Front-to-back emission-absorption ray march (paper Eq. 1), one ray per pixel.
-// The driver (raycast.py) prepends "#define PREINTEGRATED" and/or "#define SHADING" after
+// Textures are read with textureLod (level 0): implicit derivatives, which a software
+// rasteriser computes per quad, are never needed. The driver (raycast.py) prepends "#define PREINTEGRATED" and/or "#define SHADING" after
 // the version line; renderer/reference.py is the float64 twin of this file.
 
 uniform sampler3D volume_values;     // windowed values in [0, 1], linear filtering
 uniform sampler2D classification;    // N x 1 (colour, step-corrected opacity) or N x N pre-integrated
-uniform usampler3D occupancy;        // per brick: 1 if any sample inside can be visible
+uniform usampler3D empty_distance;   // per brick: Chebyshev distance to a visible brick, 0 if visible
 uniform sampler3D light_occlusion;   // gradient-free shading: 0 = fully lit
 
 uniform mat4 world_to_texture;
@@ -45,30 +46,29 @@ float pixel_jitter() {
     return float(h >> 8u) / 16777216.0;
 }
 
-float sample_value(vec3 p) { return texture(volume_values, p).r; }
+float sample_value(vec3 p) { return textureLod(volume_values, p, 0.0).r; }
 
 float light_factor(vec3 p) {
 #ifdef SHADING
-    return ambient + diffuse * (1.0 - texture(light_occlusion, p).r);
+    return ambient + diffuse * (1.0 - textureLod(light_occlusion, p, 0.0).r);
 #else
     return 1.0;
 #endif
 }
 
-// Ray parameter where the ray leaves the brick holding p (texture space).
-float brick_exit(ivec3 brick, vec3 o, vec3 d_inv) {
-    vec3 lo = vec3(brick * brick_size) / vec3(volume_dims);
-    vec3 hi = vec3((brick + 1) * brick_size) / vec3(volume_dims);
-    vec3 t_lo = (lo - o) * d_inv;
-    vec3 t_hi = (hi - o) * d_inv;
-    vec3 t_out = max(t_lo, t_hi);
+// Ray parameter where the ray leaves the box of bricks [first, last] (texture space).
+float bricks_exit(ivec3 first, ivec3 last, vec3 o, vec3 d_inv) {
+    vec3 lo = vec3(first * brick_size) / vec3(volume_dims);
+    vec3 hi = vec3((last + 1) * brick_size) / vec3(volume_dims);
+    vec3 t_out = max((lo - o) * d_inv, (hi - o) * d_inv);
     return min(min(t_out.x, t_out.y), t_out.z);
 }
 
-bool brick_empty(vec3 p, out ivec3 brick) {
-    ivec3 bricks = textureSize(occupancy, 0);
+// 0 if the brick holding p may be visible; else d: the cube of bricks within d - 1 is empty.
+int empty_bricks(vec3 p, out ivec3 brick) {
+    ivec3 bricks = textureSize(empty_distance, 0);
     brick = clamp(ivec3(floor(p * vec3(volume_dims) / float(brick_size))), ivec3(0), bricks - 1);
-    return texelFetch(occupancy, brick, 0).r == 0u;
+    return int(texelFetch(empty_distance, brick, 0).r);
 }
 
 void main() {
@@ -116,10 +116,12 @@ void main() {
     for (int n = 0; n < max_steps && t <= t_stop; ++n) {
         vec3 p = o + t * d;
         ivec3 brick;
-        if (brick_empty(p, brick)) {
-            // Every sample up to the brick's exit is invisible: jump over them, staying on
+        int empty = empty_bricks(p, brick);
+        if (empty > 0) {
+            // Every sample up to the empty cube's exit is invisible: jump over them, staying on
             // the sample grid (pre-integration keeps the last one as the next segment's front).
-            float skipped = floor((brick_exit(brick, o, d_inv) - t) / step_mm);
+            float exit_t = bricks_exit(brick - (empty - 1), brick + (empty - 1), o, d_inv);
+            float skipped = floor((exit_t - t) / step_mm);
 #ifndef PREINTEGRATED
             skipped += 1.0;
 #endif
@@ -137,11 +139,11 @@ void main() {
         if (t_back > t_stop) break;
         vec3 p_back = o + t_back * d;
         float back = sample_value(p_back);
-        vec4 segment = texture(classification, vec2(front, back));
+        vec4 segment = textureLod(classification, vec2(front, back), 0.0);
         segment.rgb *= light_factor(p_back);
         front = back;
 #else
-        vec4 entry = texture(classification, vec2(sample_value(p), 0.5));
+        vec4 entry = textureLod(classification, vec2(sample_value(p), 0.5), 0.0);
         vec4 segment = vec4(entry.rgb * entry.a * light_factor(p), entry.a);
 #endif
         acc += (1.0 - acc.a) * segment;

@@ -7,12 +7,17 @@ targets are float32; the result is read back as arrays with row 0 at the top.
 
 from __future__ import annotations
 
+from collections import OrderedDict
+
 import moderngl
 import numpy as np
 
 from renderer.camera import StereoCamera
 from renderer.gl import shader_source, standalone_context
-from renderer.march import BRICK_SIZE, END_TOLERANCE, PROBE_COLOURS, MarchInputs, check_inputs
+from renderer.march import BRICK_SIZE, END_TOLERANCE, PROBE_COLOURS, MarchInputs, check_inputs, empty_space_distance
+
+#: Large 3D textures (volume values, light volumes) kept uploaded, most recent first.
+TEXTURE_CACHE_SIZE = 4
 
 
 class GpuRayCaster:
@@ -21,7 +26,7 @@ class GpuRayCaster:
     def __init__(self, ctx: moderngl.Context | None = None) -> None:
         self.ctx = ctx or standalone_context()
         self._programs: dict[tuple[bool, bool], moderngl.Program] = {}
-        self._textures: dict[int, tuple[np.ndarray, moderngl.Texture3D]] = {}
+        self._textures: OrderedDict[int, tuple[np.ndarray, moderngl.Texture3D]] = OrderedDict()
 
     def _program(self, preintegrated: bool, shading: bool) -> moderngl.Program:
         key = (preintegrated, shading)
@@ -33,17 +38,26 @@ class GpuRayCaster:
             )
         return self._programs[key]
 
-    def _volume_texture(self, values: np.ndarray, dtype: str, filtered: bool) -> moderngl.Texture3D:
-        """Upload a (nz, ny, nx) array as a 3D texture, cached while the array lives."""
-        cached = self._textures.get(id(values))
-        if cached is not None and cached[0] is values:
-            return cached[1]
+    def _texture3d(self, values: np.ndarray, dtype: str, filtered: bool) -> moderngl.Texture3D:
+        """A (nz, ny, nx) array as a 3D texture, clamped to edge."""
         nz, ny, nx = values.shape
         data = np.ascontiguousarray(values, dtype=np.float32 if dtype == "f4" else np.uint8)
         texture = self.ctx.texture3d((nx, ny, nz), 1, data.tobytes(), dtype=dtype)
         texture.repeat_x = texture.repeat_y = texture.repeat_z = False
         texture.filter = (moderngl.LINEAR, moderngl.LINEAR) if filtered else (moderngl.NEAREST, moderngl.NEAREST)
-        self._textures[id(values)] = (values, texture)
+        return texture
+
+    def _cached_texture(self, values: np.ndarray) -> moderngl.Texture3D:
+        """A float volume uploaded once while the same array object is in use (small LRU)."""
+        key = id(values)
+        cached = self._textures.get(key)
+        if cached is not None and cached[0] is values:
+            self._textures.move_to_end(key)
+            return cached[1]
+        texture = self._texture3d(values, "f4", True)
+        self._textures[key] = (values, texture)
+        while len(self._textures) > TEXTURE_CACHE_SIZE:
+            self._textures.popitem(last=False)[1][1].release()
         return texture
 
     def forget(self) -> None:
@@ -64,16 +78,17 @@ class GpuRayCaster:
         classification.repeat_x = classification.repeat_y = False
         classification.filter = (moderngl.LINEAR, moderngl.LINEAR)
 
-        self._volume_texture(inputs.values, "f4", True).use(0)
+        self._cached_texture(inputs.values).use(0)
         classification.use(1)
-        self._volume_texture(inputs.occupancy, "u1", False).use(2)
+        distance = self._texture3d(empty_space_distance(inputs.occupancy), "u1", False)
+        distance.use(2)
         if shading:
-            self._volume_texture(inputs.light_occlusion, "f4", True).use(3)
+            self._cached_texture(inputs.light_occlusion).use(3)
         nz, ny, nx = inputs.values.shape
         uniforms = {
             "volume_values": 0,
             "classification": 1,
-            "occupancy": 2,
+            "empty_distance": 2,
             "light_occlusion": 3,
             "world_to_texture": tuple(inputs.world_to_texture.T.ravel()),
             "eye_world": tuple(camera.eye_position(eye)),
@@ -117,6 +132,7 @@ class GpuRayCaster:
             colour_target.release()
             probe_target.release()
             classification.release()
+            distance.release()
         rgba = rgba.reshape(height, width, 4)[::-1].copy()
         probe = probe.reshape(height, width, 2)[::-1].copy()
         return rgba, probe

@@ -93,7 +93,7 @@ def render_intermediates(scene: Scene, caster, prepared: PreparedVolume | None =
     content = render_stereo(scene, march_inputs(scene, prepared), caster)
     timings["render_content_s"] = time.perf_counter() - start
     out = Intermediates(
-        content={eye: to_display_rgb(content.images[eye]).astype(np.float64) for eye in EYES},
+        content={eye: to_display_rgb(content.images[eye]) for eye in EYES},
         probe_ids={eye: content.probe_masks[eye][..., 0].astype(np.int8) for eye in EYES},
         foreground={eye: (content.images[eye][..., 3] > FOREGROUND_OPACITY) & (content.probe_masks[eye][..., 0] == 0) for eye in EYES},
         probe_truth=content.probe_truth,
@@ -108,7 +108,7 @@ def render_intermediates(scene: Scene, caster, prepared: PreparedVolume | None =
     cue_inputs = dataclasses.replace(march_inputs(scene, prepared, scene.transfer.scaled_opacity(out.scale.beta)), probes=np.zeros((0, 4)))
     timings["opacity_scale_s"] = time.perf_counter() - start
     start = time.perf_counter()
-    out.cue = {eye: to_display_rgb(caster.render(cue_inputs, scene.camera, eye)[0]).astype(np.float64) for eye in EYES}
+    out.cue = {eye: to_display_rgb(caster.render(cue_inputs, scene.camera, eye)[0]) for eye in EYES}
     timings["render_cue_s"] = time.perf_counter() - start
     start = time.perf_counter()
     settings = scene.pipeline

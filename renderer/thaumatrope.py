@@ -34,8 +34,12 @@ REC709 = np.array([0.2126, 0.7152, 0.0722])
 
 
 def luminance(image: np.ndarray) -> np.ndarray:
-    """Rec. 709 luminance of an RGB image (same units as the image)."""
-    return np.asarray(image, dtype=np.float64)[..., :3] @ REC709
+    """Rec. 709 luminance of an RGB image (same units and float type as the image)."""
+    image = np.asarray(image)
+    if not np.issubdtype(image.dtype, np.floating):
+        image = image.astype(np.float64)
+    r, g, b = REC709.astype(image.dtype)
+    return r * image[..., 0] + g * image[..., 1] + b * image[..., 2]
 
 
 @dataclass(frozen=True)
@@ -127,9 +131,9 @@ def select_feature(cue: np.ndarray, mask: np.ndarray, content: np.ndarray) -> tu
     The factor is ``min(1, sum(m L_content) / sum(m L_masked))`` with ``m`` the mask: the
     feature's mask-weighted mean luminance becomes the content's over the same pixels.
     """
-    masked = np.asarray(cue, dtype=np.float64)[..., :3] * mask[..., None]
-    feature_light = float((mask * luminance(masked)).sum())
-    content_light = float((mask * luminance(content)).sum())
+    masked = np.asarray(cue)[..., :3] * mask[..., None]
+    feature_light = float(np.vdot(mask, luminance(masked)))
+    content_light = float(np.vdot(mask, luminance(content)))
     factor = 1.0 if feature_light <= 0 else min(1.0, content_light / feature_light)
     return masked * factor, factor
 
@@ -148,18 +152,19 @@ def reinhard_extended(scaled: np.ndarray, white: float = 2.0, gain: float = 1.5)
     [0.0, 0.9375]
     """
     scaled = np.maximum(scaled, 0.0)
-    return gain * scaled * (1.0 + scaled / white**2) / (1.0 + scaled)
+    return gain * scaled * (1.0 + scaled * (1.0 / white**2)) / (1.0 + scaled)
 
 
 def tone_map(image: np.ndarray, key_log_average: float, key: float = 0.25, white: float = 2.0, gain: float = 1.5) -> np.ndarray:
     """Eq. 3 then Eq. 4 on luminance, RGB rescaled by the same factor, clamped to [0, 1]."""
-    rgb = np.asarray(image, dtype=np.float64)[..., :3]
+    rgb = np.asarray(image)[..., :3]
     lum = luminance(rgb)
     if key_log_average <= 0:
         raise InputError(f"log-average luminance must be > 0, got {key_log_average}")
-    mapped = reinhard_extended(key / key_log_average * lum, white, gain)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(lum > 0, mapped / lum, 0.0)
+    scale = key / key_log_average
+    # Eq. 4 divided by I: the factor each channel is multiplied with (finite at I = 0).
+    scaled = np.maximum(scale * lum, 0.0)
+    ratio = scale * gain * (1.0 + scaled * (1.0 / white**2)) / (1.0 + scaled)
     return np.clip(rgb * ratio[..., None], 0.0, 1.0)
 
 
@@ -175,8 +180,8 @@ def interleave(content: np.ndarray, feature: np.ndarray, period: int = 3, featur
     if content.shape != feature.shape:
         raise InputError(f"content {content.shape} and feature {feature.shape} differ in size")
     rows = feature_row_pattern(content.shape[0], period, feature_rows, row_phase)
-    first = np.where(rows[:, None, None], feature, content)
-    second = np.where(rows[:, None, None], content, feature)
+    first, second = np.array(content, copy=True), np.array(feature, copy=True)
+    first[rows], second[rows] = feature[rows], content[rows]
     return first, second
 
 
@@ -189,12 +194,12 @@ def feature_row_pattern(height: int, period: int = 3, feature_rows: int = 1, row
 
 def static_combination(content: np.ndarray, feature: np.ndarray) -> np.ndarray:
     """Sec. 4.2's static condition: content and selected feature added, clamped to [0, 1]."""
-    return np.clip(np.asarray(content, dtype=np.float64) + feature, 0.0, 1.0)
+    return np.clip(np.asarray(content) + feature, 0.0, 1.0)
 
 
 def paint_probes(image: np.ndarray, probe_ids: np.ndarray) -> np.ndarray:
     """Probe pixels in pure red (id 1) and pure green (id 2), as the paper shows them."""
-    out = np.array(image, dtype=np.float64, copy=True)
+    out = np.array(image, copy=True)
     out[probe_ids == 1] = (1.0, 0.0, 0.0)
     out[probe_ids == 2] = (0.0, 1.0, 0.0)
     return out
