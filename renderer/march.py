@@ -25,7 +25,7 @@ from renderer.errors import InputError
 from renderer.transfer import visible_value_ranges
 
 #: Edge of an empty-space-skipping brick, in voxels.
-BRICK_SIZE = 8
+BRICK_SIZE = 4
 #: Fraction of a step by which a sample may pass the ray's end and still count.
 END_TOLERANCE = 1e-3
 #: Cutting planes the shader takes (``cut_planes[4]`` in ``raycast.frag.glsl``).

@@ -167,6 +167,18 @@ def calibrate_key(parts: Intermediates, scene: Scene, target: float) -> tuple[fl
     return float(middle), r, None
 
 
+def thaumatrope_key(parts: Intermediates, scene: Scene) -> tuple[float, dict | None]:
+    """The key the thaumatrope condition uses: the scene's, or calibrated when it asks.
+
+    Returns the key and, when calibrated, ``{"key", "luminance_ratio", "note"}``.
+    """
+    if not scene.pipeline.calibrate_key:
+        return scene.pipeline.key, None
+    target = displayed_luminance([paint_probes(parts.content[eye], parts.probe_ids[eye]) for eye in EYES])
+    key, reached, note = calibrate_key(parts, scene, target)
+    return key, {"key": key, "luminance_ratio": reached, "note": note}
+
+
 def build_stimulus(scene: Scene, condition: str, caster, prepared: PreparedVolume | None = None) -> Stimulus:
     """All frames of one condition, with a record of parameters, timings and brightness."""
     if condition not in CONDITIONS:
@@ -180,12 +192,9 @@ def build_stimulus(scene: Scene, condition: str, caster, prepared: PreparedVolum
     elif condition == "static":
         frames = {eye: [paint_probes(static_combination(parts.content[eye], parts.feature[eye]), parts.probe_ids[eye])] for eye in EYES}
     else:
-        if scene.pipeline.calibrate_key:
-            target = displayed_luminance([traditional[eye][0] for eye in EYES])
-            key, reached, note = calibrate_key(parts, scene, target)
-            calibration = {"key": key, "luminance_ratio": reached, "note": note}
-            if note:
-                parts.warnings.append(note)
+        key, calibration = thaumatrope_key(parts, scene)
+        if calibration and calibration["note"]:
+            parts.warnings.append(calibration["note"])
         frames = thaumatrope_frames(parts, scene, key, content_key(parts, scene))
     parts.timings["mapping_and_fusion_s"] = time.perf_counter() - start
     record = stimulus_record(scene, condition, parts, frames, traditional, key, calibration)
