@@ -155,7 +155,8 @@ def bench_scan(name: str, width: int, height: int, repeats: int, caster: GpuRayC
     finally:
         for peer in peers:
             peer.close()
-        caster.forget()
+        with caster.ctx:  # release our textures in our context, not whichever VTK left current
+            caster.forget()
 
     images[OURS] = to_uint8(to_display_rgb(images[OURS]))
     RESULTS.mkdir(exist_ok=True)
