@@ -1,13 +1,18 @@
 #version 430
 // Front-to-back emission-absorption ray march (paper Eq. 1), one ray per pixel.
 // Textures are read with textureLod (level 0): implicit derivatives, which a software
-// rasteriser computes per quad, are never needed. The driver (raycast.py) prepends "#define PREINTEGRATED" and/or "#define SHADING" after
-// the version line; renderer/reference.py is the float64 twin of this file.
+// rasteriser computes per quad, are never needed. The driver (raycast.py) prepends
+// "#define PREINTEGRATED", "#define SHADING" and/or "#define WITH_CUE" after the version line;
+// renderer/reference.py is the float64 twin of this file. WITH_CUE marches a second
+// classification (the thaumatrope's additional cue: no probes) along the same samples, so
+// the expensive part, the trilinear fetch, is shared.
 
 uniform sampler3D volume_values;     // windowed values in [0, 1], linear filtering
 uniform sampler2D classification;    // N x 1 (colour, step-corrected opacity) or N x N pre-integrated
 uniform usampler3D empty_distance;   // per brick: Chebyshev distance to a visible brick, 0 if visible
 uniform sampler3D light_occlusion;   // gradient-free shading: 0 = fully lit
+uniform sampler2D cue_classification;   // WITH_CUE: the cue's table, same layout
+uniform sampler3D cue_light_occlusion;  // WITH_CUE and SHADING: the cue's light volume
 
 uniform mat4 world_to_texture;
 uniform vec3 eye_world;
@@ -32,6 +37,7 @@ uniform vec3 probe_colours[2];
 
 layout(location = 0) out vec4 out_colour;  // associated colour, opacity
 layout(location = 1) out vec2 out_probe;   // probe id (1 red, 2 green), its visibility
+layout(location = 2) out vec4 out_cue;     // WITH_CUE: the cue's associated colour, opacity
 
 uint pcg_hash(uint v) {
     uint state = v * 747796405u + 2891336453u;
@@ -48,11 +54,24 @@ float pixel_jitter() {
 
 float sample_value(vec3 p) { return textureLod(volume_values, p, 0.0).r; }
 
-float light_factor(vec3 p) {
+float light_factor(sampler3D occlusion, vec3 p) {
 #ifdef SHADING
-    return ambient + diffuse * (1.0 - textureLod(light_occlusion, p, 0.0).r);
+    return ambient + diffuse * (1.0 - textureLod(occlusion, p, 0.0).r);
 #else
     return 1.0;
+#endif
+}
+
+// Associated colour and opacity of one step: the segment (front, back) pre-integrated, or
+// the sample `back` post-classified, lit at p.
+vec4 classify(sampler2D table, sampler3D occlusion, float front, float back, vec3 p) {
+#ifdef PREINTEGRATED
+    vec4 segment = textureLod(table, vec2(front, back), 0.0);
+    segment.rgb *= light_factor(occlusion, p);
+    return segment;
+#else
+    vec4 entry = textureLod(table, vec2(back, 0.5), 0.0);
+    return vec4(entry.rgb * entry.a * light_factor(occlusion, p), entry.a);
 #endif
 }
 
@@ -103,16 +122,21 @@ void main() {
         float t_hit = (-b - root >= 0.0) ? -b - root : -b + root;
         if (t_hit >= 0.0 && t_hit < t_probe) { t_probe = t_hit; probe = s; }
     }
-    float t_stop = min(t_exit, t_probe);
+    float t_content_stop = min(t_exit, t_probe) + end_tolerance;
+#ifdef WITH_CUE
+    float t_stop = t_exit + end_tolerance;  // the cue has no probes
+#else
+    float t_stop = t_content_stop;
+#endif
 
     float jitter = pixel_jitter();
     int k = int(max(ceil((t_enter - t_box) / step_mm - jitter), 0.0));
     vec4 acc = vec4(0.0);
+    vec4 acc_cue = vec4(0.0);
     float t = t_box + (float(k) + jitter) * step_mm;
 #ifdef PREINTEGRATED
     float front = sample_value(o + t * d);
 #endif
-    t_stop += end_tolerance;
     for (int n = 0; n < max_steps && t <= t_stop; ++n) {
         vec3 p = o + t * d;
         ivec3 brick;
@@ -135,22 +159,33 @@ void main() {
             }
         }
 #ifdef PREINTEGRATED
-        float t_back = t + step_mm;
-        if (t_back > t_stop) break;
-        vec3 p_back = o + t_back * d;
-        float back = sample_value(p_back);
-        vec4 segment = textureLod(classification, vec2(front, back), 0.0);
-        segment.rgb *= light_factor(p_back);
-        front = back;
+        float t_end = t + step_mm;  // this step's segment ends at the next sample
+        if (t_end > t_stop) break;
+        vec3 p_end = o + t_end * d;
+        float back = sample_value(p_end);
 #else
-        vec4 entry = textureLod(classification, vec2(sample_value(p), 0.5), 0.0);
-        vec4 segment = vec4(entry.rgb * entry.a * light_factor(p), entry.a);
+        float t_end = t;
+        vec3 p_end = p;
+        float back = sample_value(p);
+        float front = back;  // unused post-classified
 #endif
-        acc += (1.0 - acc.a) * segment;
+        if (acc.a < termination_opacity && t_end <= t_content_stop)
+            acc += (1.0 - acc.a) * classify(classification, light_occlusion, front, back, p_end);
+#ifdef WITH_CUE
+        if (acc_cue.a < termination_opacity)
+            acc_cue += (1.0 - acc_cue.a) * classify(cue_classification, cue_light_occlusion, front, back, p_end);
+        bool done = acc_cue.a >= termination_opacity && (acc.a >= termination_opacity || t_end > t_content_stop);
+#else
+        bool done = acc.a >= termination_opacity;
+#endif
+#ifdef PREINTEGRATED
+        front = back;
+#endif
         k += 1;
         t = t_box + (float(k) + jitter) * step_mm;
-        if (acc.a >= termination_opacity) break;
+        if (done) break;
     }
+    out_cue = acc_cue;
     out_probe = vec2(0.0);
     if (probe >= 0) {
         out_probe = vec2(float(probe + 1), 1.0 - acc.a);

@@ -25,13 +25,14 @@ class GpuRayCaster:
 
     def __init__(self, ctx: moderngl.Context | None = None) -> None:
         self.ctx = ctx or standalone_context()
-        self._programs: dict[tuple[bool, bool], moderngl.Program] = {}
+        self._programs: dict[tuple[bool, bool, bool], moderngl.Program] = {}
         self._textures: OrderedDict[int, tuple[np.ndarray, moderngl.Texture3D]] = OrderedDict()
 
-    def _program(self, preintegrated: bool, shading: bool) -> moderngl.Program:
-        key = (preintegrated, shading)
+    def _program(self, preintegrated: bool, shading: bool, with_cue: bool) -> moderngl.Program:
+        key = (preintegrated, shading, with_cue)
         if key not in self._programs:
-            defines = tuple(name for name, on in (("PREINTEGRATED", preintegrated), ("SHADING", shading)) if on)
+            switches = (("PREINTEGRATED", preintegrated), ("SHADING", shading), ("WITH_CUE", with_cue))
+            defines = tuple(name for name, on in switches if on)
             self._programs[key] = self.ctx.program(
                 vertex_shader=shader_source("raycast.vert.glsl"),
                 fragment_shader=shader_source("raycast.frag.glsl", defines),
@@ -66,17 +67,48 @@ class GpuRayCaster:
             texture.release()
         self._textures.clear()
 
+    def _table_texture(self, classification: np.ndarray) -> moderngl.Texture:
+        """A classification table as a linearly filtered float texture (N x 1 or N x N)."""
+        table = np.ascontiguousarray(classification, dtype=np.float32)
+        size = (table.shape[0], 1) if table.ndim == 2 else (table.shape[1], table.shape[0])
+        texture = self.ctx.texture(size, 4, table.tobytes(), dtype="f4")
+        texture.repeat_x = texture.repeat_y = False
+        texture.filter = (moderngl.LINEAR, moderngl.LINEAR)
+        return texture
+
     def render(self, inputs: MarchInputs, camera: StereoCamera, eye: str) -> tuple[np.ndarray, np.ndarray]:
         """RGBA (H, W, 4) associated colour and opacity, and probe mask (H, W, 2)."""
+        rgba, probe, _ = self._march(inputs, None, camera, eye)
+        return rgba, probe
+
+    def render_with_cue(self, inputs: MarchInputs, cue: MarchInputs, camera: StereoCamera, eye: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The content (with probes) and the cue (another classification, no probes) in one march.
+
+        ``cue`` must differ from ``inputs`` only in its classification and light volume; the
+        result equals two separate renders, sharing every sample fetch.
+        """
+        same = (
+            cue.values is inputs.values
+            and cue.preintegrated == inputs.preintegrated
+            and cue.step_mm == inputs.step_mm
+            and cue.termination_opacity == inputs.termination_opacity
+            and cue.jitter_seed == inputs.jitter_seed
+            and np.array_equal(cue.texture_to_world, inputs.texture_to_world)
+            and np.array_equal(cue.cut_planes, inputs.cut_planes)
+            and np.array_equal(cue.occupancy, inputs.occupancy)
+            and (cue.light_occlusion is None) == (inputs.light_occlusion is None)
+        )
+        if not same:
+            raise ValueError("the cue must share the content's volume, sampling, cuts and empty space")
+        return self._march(inputs, cue, camera, eye)
+
+    def _march(self, inputs: MarchInputs, cue: MarchInputs | None, camera: StereoCamera, eye: str):
         check_inputs(inputs)
         ctx = self.ctx
         shading = inputs.light_occlusion is not None
-        program = self._program(inputs.preintegrated, shading)
-        table = np.ascontiguousarray(inputs.classification, dtype=np.float32)
-        size = (table.shape[0], 1) if table.ndim == 2 else (table.shape[1], table.shape[0])
-        classification = ctx.texture(size, 4, table.tobytes(), dtype="f4")
-        classification.repeat_x = classification.repeat_y = False
-        classification.filter = (moderngl.LINEAR, moderngl.LINEAR)
+        program = self._program(inputs.preintegrated, shading, cue is not None)
+        classification = self._table_texture(inputs.classification)
+        tables = [classification]
 
         self._cached_texture(inputs.values).use(0)
         classification.use(1)
@@ -84,12 +116,19 @@ class GpuRayCaster:
         distance.use(2)
         if shading:
             self._cached_texture(inputs.light_occlusion).use(3)
+        if cue is not None:
+            tables.append(self._table_texture(cue.classification))
+            tables[1].use(4)
+            if shading:
+                self._cached_texture(cue.light_occlusion).use(5)
         nz, ny, nx = inputs.values.shape
         uniforms = {
             "volume_values": 0,
             "classification": 1,
             "empty_distance": 2,
             "light_occlusion": 3,
+            "cue_classification": 4,
+            "cue_light_occlusion": 5,
             "world_to_texture": tuple(inputs.world_to_texture.T.ravel()),
             "eye_world": tuple(camera.eye_position(eye)),
             "screen_size_mm": (camera.screen_width_mm, camera.screen_height_mm),
@@ -116,26 +155,27 @@ class GpuRayCaster:
         program["probe_colours"].write(_padded(PROBE_COLOURS, 2, 3))
 
         width, height = camera.width_px, camera.height_px
-        colour_target = ctx.texture((width, height), 4, dtype="f4")
-        probe_target = ctx.texture((width, height), 2, dtype="f4")
-        fbo = ctx.framebuffer(color_attachments=[colour_target, probe_target])
+        targets = [ctx.texture((width, height), 4, dtype="f4"), ctx.texture((width, height), 2, dtype="f4")]
+        if cue is not None:
+            targets.append(ctx.texture((width, height), 4, dtype="f4"))
+        fbo = ctx.framebuffer(color_attachments=targets)
         try:
             fbo.use()
             ctx.viewport = (0, 0, width, height)
             vao = ctx.vertex_array(program, [])
             vao.render(moderngl.TRIANGLES, vertices=3)
-            rgba = np.frombuffer(fbo.read(components=4, attachment=0, dtype="f4"), np.float32)
-            probe = np.frombuffer(fbo.read(components=2, attachment=1, dtype="f4"), np.float32)
+            images = [
+                np.frombuffer(fbo.read(components=texture.components, attachment=i, dtype="f4"), np.float32)
+                .reshape(height, width, texture.components)[::-1]
+                .copy()
+                for i, texture in enumerate(targets)
+            ]
             vao.release()
         finally:
             fbo.release()
-            colour_target.release()
-            probe_target.release()
-            classification.release()
-            distance.release()
-        rgba = rgba.reshape(height, width, 4)[::-1].copy()
-        probe = probe.reshape(height, width, 2)[::-1].copy()
-        return rgba, probe
+            for texture in [*targets, *tables, distance]:
+                texture.release()
+        return images[0], images[1], images[2] if cue is not None else None
 
 
 def _padded(rows: np.ndarray, count: int, width: int) -> bytes:

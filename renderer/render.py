@@ -13,7 +13,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from renderer.camera import EYES, probe_depth_truth
-from renderer.errors import InputError
 from renderer.march import (
     MarchInputs,
     brick_value_ranges,
@@ -25,7 +24,7 @@ from renderer.phantoms import make_phantom
 from renderer.scene import Scene
 from renderer.shading import light_occlusion
 from renderer.transfer import TransferFunction, classification_table, preintegration_table
-from renderer.volume import Volume, window_values
+from renderer.volume import Volume, apply_window, window_bounds
 from renderer.volume_io import load_volume
 
 #: A probe whose best pixel lets less than this fraction of its colour through is "hidden".
@@ -40,6 +39,7 @@ class PreparedVolume:
     values: np.ndarray
     brick_lows: np.ndarray
     brick_highs: np.ndarray
+    window: tuple[float, float]  # data values mapped to 0 and 1
     seconds: float
 
 
@@ -64,9 +64,10 @@ def prepare_volume(scene: Scene) -> PreparedVolume:
     start = time.perf_counter()
     volume = load_scene_volume(scene)
     window = scene.window
-    values = window_values(volume.data, window["mode"], window["low"], window["high"], name=volume.name)
+    bounds = window_bounds(volume.data, window["mode"], window["low"], window["high"], name=volume.name)
+    values = apply_window(volume.data, *bounds)
     lows, highs = brick_value_ranges(values)
-    return PreparedVolume(volume, values, lows, highs, time.perf_counter() - start)
+    return PreparedVolume(volume, values, lows, highs, bounds, time.perf_counter() - start)
 
 
 def march_inputs(scene: Scene, prepared: PreparedVolume, transfer: TransferFunction | None = None) -> MarchInputs:
@@ -123,17 +124,45 @@ def probe_world_centre(texture_to_world: np.ndarray, volume_coordinates) -> np.n
     return (texture_to_world @ np.append(np.asarray(volume_coordinates, dtype=np.float64), 1.0))[:3]
 
 
+#: The light volume has this many voxels fewer per axis than the data: shading is smooth by
+#: construction (each slice is blurred), so a finer one would only cost time.
+LIGHT_DOWNSAMPLE = 2
+
+
+def voxel_opacity(prepared: PreparedVolume, table_opacity: np.ndarray) -> np.ndarray:
+    """Per-voxel opacity from a table read as the GPU reads it (linear, texel centres), float32.
+
+    Integer data of at most 16 bits is classified once per distinct value and indexed.
+    """
+    size = table_opacity.shape[0]
+    data = prepared.volume.data
+    if np.issubdtype(data.dtype, np.integer) and data.dtype.itemsize <= 2:
+        smallest = int(data.min())
+        levels = apply_window(np.arange(smallest, int(data.max()) + 1), *prepared.window)
+        per_level = np.interp(np.clip(levels * size - 0.5, 0, size - 1), np.arange(size), table_opacity).astype(np.float32)
+        return per_level[data.astype(np.int64) - smallest] if smallest else per_level[data]
+    return np.interp(np.clip(prepared.values * size - 0.5, 0, size - 1), np.arange(size), table_opacity).astype(np.float32)
+
+
 def scene_light_occlusion(scene: Scene, prepared: PreparedVolume, transfer: TransferFunction, texture_to_world: np.ndarray) -> np.ndarray:
-    """The gradient-free shading volume for this view (one for both eyes: a cyclopean light)."""
-    nz, ny, nx = prepared.values.shape
+    """The gradient-free shading volume for this view (one for both eyes: a cyclopean light).
+
+    Computed on a grid ``LIGHT_DOWNSAMPLE`` times coarser per axis: voxel opacities are
+    averaged over each block and composited across its depth; the shader reads the light
+    volume with the volume's texture coordinates, so its resolution is free.
+    """
+    per_voxel = classification_table(transfer, 1.0 / scene.opacity_unit_distance, scene.table_size)[:, 3]
+    opacity = voxel_opacity(prepared, per_voxel)
+    factor = LIGHT_DOWNSAMPLE
+    pads = [(0, (-n) % factor) for n in opacity.shape]
+    blocks = np.pad(opacity, pads, mode="edge")
+    nz, ny, nx = (n // factor for n in blocks.shape)
+    mean = blocks.reshape(nz, factor, ny, factor, nx, factor).mean(axis=(1, 3, 5), dtype=np.float64)
+    block_opacity = 1.0 - (1.0 - mean) ** factor  # light crosses `factor` voxels per block
     light_world = np.asarray(scene.shading.light_direction, dtype=np.float64)
     index_to_world = texture_to_world[:3, :3] @ np.diag(1.0 / np.array([nx, ny, nz]))
     light_index = np.linalg.solve(index_to_world, light_world)
-    per_voxel = classification_table(transfer, 1.0 / scene.opacity_unit_distance, scene.table_size)[:, 3]
-    size = per_voxel.shape[0]
-    position = np.clip(prepared.values * size - 0.5, 0, size - 1)
-    opacity = np.interp(position, np.arange(size), per_voxel)
-    return light_occlusion(opacity, light_index, scene.shading.blur_sigma)
+    return light_occlusion(block_opacity, light_index, scene.shading.blur_sigma / factor)
 
 
 @dataclass
@@ -145,23 +174,29 @@ class StereoRender:
     probe_truth: dict | None
     timings: dict[str, float] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    cue_images: dict[str, np.ndarray] | None = None
 
 
-def render_stereo(scene: Scene, inputs: MarchInputs, caster) -> StereoRender:
-    """Render the left and right eye images with ``caster`` (a ``GpuRayCaster``)."""
-    if scene.camera.width_px * scene.camera.height_px == 0:
-        raise InputError("image size is zero")
-    images, masks, timings = {}, {}, {}
+def render_stereo(scene: Scene, inputs: MarchInputs, caster, cue: MarchInputs | None = None) -> StereoRender:
+    """Render the left and right eye images with ``caster`` (a ``GpuRayCaster``).
+
+    With ``cue`` (the same march under another classification) its images come from the same
+    march (``GpuRayCaster.render_with_cue``).
+    """
+    images, masks, timings, cue_images = {}, {}, {}, {}
     for eye in EYES:
         start = time.perf_counter()
-        images[eye], masks[eye] = caster.render(inputs, scene.camera, eye)
+        if cue is None:
+            images[eye], masks[eye] = caster.render(inputs, scene.camera, eye)
+        else:
+            images[eye], masks[eye], cue_images[eye] = caster.render_with_cue(inputs, cue, scene.camera, eye)
         timings[f"{eye}_s"] = time.perf_counter() - start
     truth = None
     notes = []
     if scene.probes is not None:
         truth = probe_depth_truth(scene.camera, inputs.probes[0, :3], inputs.probes[1, :3])
         notes = hidden_probe_warnings(masks)
-    return StereoRender(images, masks, truth, timings, notes)
+    return StereoRender(images, masks, truth, timings, notes, cue_images if cue is not None else None)
 
 
 def hidden_probe_warnings(masks: dict[str, np.ndarray]) -> list[str]:

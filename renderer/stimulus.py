@@ -2,7 +2,8 @@
 
 ``build_stimulus`` renders what a condition needs (the content; for static and thaumatrope
 also the additional cue, the same scene with opacities scaled by Eq. 2's ``beta`` and without
-probes, so that the probes leave no outline in the selected feature) and runs the stages of
+probes, so that the probes leave no outline in the selected feature; content and cue come
+from one march that shares every sample) and runs the stages of
 ``renderer.thaumatrope``. Probe pixels are painted pure red and green in every final frame.
 Brightness is compared in linear light (sRGB-decoded display values, Rec. 709 weights),
 time-averaged over a condition's frames of both eyes, as the eye integrates an alternation
@@ -13,6 +14,8 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -35,6 +38,7 @@ from renderer.thaumatrope import (
     tone_map,
 )
 from renderer.transfer import lookup_table
+from renderer.volume import value_histogram
 
 CONDITIONS = ("traditional", "static", "thaumatrope")
 #: Content pixels more opaque than this are foreground for the log-average of Eq. 3.
@@ -68,20 +72,30 @@ class Intermediates:
     timings: dict[str, float] = field(default_factory=dict)
 
 
+_EYE_WORKERS = ThreadPoolExecutor(max_workers=len(EYES), thread_name_prefix="eye")
+
+
+def per_eye(stage: Callable[[str], object]) -> dict:
+    """``{eye: stage(eye)}``, both eyes at once: the stages are pure and NumPy drops the GIL."""
+    return dict(zip(EYES, _EYE_WORKERS.map(stage, EYES)))
+
+
 def cue_opacity_scale(scene: Scene, prepared: PreparedVolume) -> OpacityScale:
     """Eq. 2 for this scene: voxel opacities at the reference step, width = largest extent."""
     table = lookup_table(scene.transfer, scene.table_size)[:, 3]
     size = table.shape[0]
-    voxel_opacity = np.interp(np.clip(prepared.values * size - 0.5, 0, size - 1), np.arange(size), table)
+    levels, counts = value_histogram(prepared.volume.data, *prepared.window)
+    level_opacity = np.interp(np.clip(levels * size - 0.5, 0, size - 1), np.arange(size), table)
     spacing = prepared.volume.spacing
     settings = scene.pipeline
     return opacity_scale(
-        voxel_opacity,
+        level_opacity,
         settings.penetration,
         width=float(prepared.volume.extent_mm.max()),
         reference_step=scene.opacity_unit_distance * float(spacing.min()),
         epsilon=settings.epsilon,
         average_over=settings.alpha_bar_over,
+        counts=counts,
     )
 
 
@@ -89,31 +103,32 @@ def render_intermediates(scene: Scene, caster, prepared: PreparedVolume | None =
     """Render the content (and the cue, mask and selected feature when asked)."""
     timings = {}
     prepared = prepared or prepare_volume(scene)
+    content_inputs, cue_inputs, scale = march_inputs(scene, prepared), None, None
+    if with_feature:
+        start = time.perf_counter()
+        scale = cue_opacity_scale(scene, prepared)
+        cue_transfer = scene.transfer.scaled_opacity(scale.beta)
+        cue_inputs = dataclasses.replace(march_inputs(scene, prepared, cue_transfer), probes=np.zeros((0, 4)))
+        timings["opacity_scale_s"] = time.perf_counter() - start
     start = time.perf_counter()
-    content = render_stereo(scene, march_inputs(scene, prepared), caster)
-    timings["render_content_s"] = time.perf_counter() - start
+    content = render_stereo(scene, content_inputs, caster, cue_inputs)
+    timings["render_s"] = time.perf_counter() - start
     out = Intermediates(
         content={eye: to_display_rgb(content.images[eye]) for eye in EYES},
         probe_ids={eye: content.probe_masks[eye][..., 0].astype(np.int8) for eye in EYES},
         foreground={eye: (content.images[eye][..., 3] > FOREGROUND_OPACITY) & (content.probe_masks[eye][..., 0] == 0) for eye in EYES},
+        scale=scale,
         probe_truth=content.probe_truth,
-        warnings=list(content.warnings),
+        warnings=list(content.warnings) + (scale.notes if scale else []),
         timings=timings,
     )
     if not with_feature:
         return out
-    start = time.perf_counter()
-    out.scale = cue_opacity_scale(scene, prepared)
-    out.warnings.extend(out.scale.notes)
-    cue_inputs = dataclasses.replace(march_inputs(scene, prepared, scene.transfer.scaled_opacity(out.scale.beta)), probes=np.zeros((0, 4)))
-    timings["opacity_scale_s"] = time.perf_counter() - start
-    start = time.perf_counter()
-    out.cue = {eye: to_display_rgb(caster.render(cue_inputs, scene.camera, eye)[0]) for eye in EYES}
-    timings["render_cue_s"] = time.perf_counter() - start
+    out.cue = {eye: to_display_rgb(content.cue_images[eye]) for eye in EYES}
     start = time.perf_counter()
     settings = scene.pipeline
-    out.mask = {eye: feature_mask(out.cue[eye], settings.enhancement, settings.mask_sigma, settings.mask_kernel) for eye in EYES}
-    out.feature = {eye: select_feature(out.cue[eye], out.mask[eye], out.content[eye])[0] for eye in EYES}
+    out.mask = per_eye(lambda eye: feature_mask(out.cue[eye], settings.enhancement, settings.mask_sigma, settings.mask_kernel))
+    out.feature = per_eye(lambda eye: select_feature(out.cue[eye], out.mask[eye], out.content[eye])[0])
     timings["masking_s"] = time.perf_counter() - start
     return out
 
@@ -131,13 +146,14 @@ def content_key(parts: Intermediates, scene: Scene) -> float:
 def thaumatrope_frames(parts: Intermediates, scene: Scene, key: float, log_avg: float) -> dict[str, list[np.ndarray]]:
     """Tone-map content and feature with one key, interleave, paint the probes."""
     settings = scene.pipeline
-    frames = {}
-    for eye in EYES:
+
+    def frames_of(eye: str) -> list[np.ndarray]:
         content = tone_map(parts.content[eye], log_avg, key, settings.white, settings.gain)
         feature = tone_map(parts.feature[eye], log_avg, key, settings.white, settings.gain)
         pair = interleave(content, feature, settings.period, settings.feature_rows)
-        frames[eye] = [paint_probes(frame, parts.probe_ids[eye]) for frame in pair]
-    return frames
+        return [paint_probes(frame, parts.probe_ids[eye]) for frame in pair]
+
+    return per_eye(frames_of)
 
 
 def calibrate_key(parts: Intermediates, scene: Scene, target: float) -> tuple[float, float, str | None]:

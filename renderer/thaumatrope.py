@@ -62,11 +62,13 @@ def opacity_scale(
     epsilon: float = 1e-6,
     average_over: str = "visible",
     allow_below_one: bool = False,
+    counts: np.ndarray | None = None,
 ) -> OpacityScale:
     """Eq. 2: ``n = floor(eta w / d0)``, ``alpha_hat = 1 - eps^(1/n)``, ``beta = alpha_hat / alpha_bar``.
 
-    ``voxel_opacity`` is the transfer function's opacity (per reference step) at each voxel;
-    ``width`` and ``reference_step`` share a unit. ``beta < 1`` (the scene is already more
+    ``voxel_opacity`` is the transfer function's opacity (per reference step) at each voxel,
+    or at each distinct value with ``counts`` voxels holding it; ``width`` and
+    ``reference_step`` share a unit. ``beta < 1`` (the scene is already more
     opaque than asked) is raised to 1 with a note unless ``allow_below_one``.
 
     >>> r = opacity_scale(np.full(10, 0.01), penetration=0.02, width=256, reference_step=1.0)
@@ -84,11 +86,12 @@ def opacity_scale(
             f"({reference_step:g}): Eq. 2 has n = 0; raise the penetration or lower opacity_unit_distance"
         )
     opacity = np.asarray(voxel_opacity, dtype=np.float64).ravel()
+    weights = np.ones(opacity.size) if counts is None else np.asarray(counts, dtype=np.float64).ravel()
     if average_over == "visible":
-        opacity = opacity[opacity > 0]
+        opacity, weights = opacity[opacity > 0], weights[opacity > 0]
     elif average_over != "all":
         raise InputError(f"alpha_bar must average over 'visible' or 'all' voxels, got {average_over!r}")
-    mean = float(opacity.mean()) if opacity.size else 0.0
+    mean = float(np.average(opacity, weights=weights)) if weights.sum() > 0 else 0.0
     if mean <= 0:
         raise InputError("the transfer function makes every voxel transparent (alpha_bar = 0): there is nothing to scale")
     target = 1.0 - epsilon ** (1.0 / samples)
@@ -198,10 +201,10 @@ def static_combination(content: np.ndarray, feature: np.ndarray) -> np.ndarray:
 
 
 def paint_probes(image: np.ndarray, probe_ids: np.ndarray) -> np.ndarray:
-    """Probe pixels in pure red (id 1) and pure green (id 2), as the paper shows them."""
+    """Probe pixels in pure red (id 1) and pure green (id 2), as the paper shows them (a copy)."""
     out = np.array(image, copy=True)
-    out[probe_ids == 1] = (1.0, 0.0, 0.0)
-    out[probe_ids == 2] = (0.0, 1.0, 0.0)
+    rows, cols = np.nonzero(probe_ids)
+    out[rows, cols] = np.array([(1.0, 0.0, 0.0), (0.0, 1.0, 0.0)], dtype=out.dtype)[probe_ids[rows, cols] - 1]
     return out
 
 

@@ -76,6 +76,17 @@ def window_values(
     array([0. , 0.5, 1. ], dtype=float32)
     """
     values = np.asarray(data)
+    return apply_window(values, *window_bounds(values, mode, low, high, name))
+
+
+def apply_window(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """``clip((values - lo) / (hi - lo), 0, 1)`` in float32, the mapping of :func:`window_values`."""
+    out = (np.asarray(values).astype(np.float32) - np.float32(lo)) / np.float32(hi - lo)
+    return np.clip(out, 0.0, 1.0, out=out)
+
+
+def window_bounds(values: np.ndarray, mode: str, low: float, high: float, name: str = "volume") -> tuple[float, float]:
+    """The data values that map to 0 and 1 (see :func:`window_values`)."""
     if values.size == 0:
         raise InputError(f"{name}: volume is empty")
     if np.issubdtype(values.dtype, np.floating) and not np.all(np.isfinite(values)):
@@ -84,14 +95,25 @@ def window_values(
     if mode == "percentile":
         if not 0.0 <= low < high <= 100.0:
             raise InputError(f"{name}: percentile window needs 0 <= low < high <= 100, got {low}, {high}")
-        lo, hi = np.percentile(values, [low, high])
+        lo, hi = (float(v) for v in np.percentile(values, [low, high]))
     elif mode == "fixed":
         lo, hi = float(low), float(high)
     else:
         raise InputError(f"{name}: unknown window mode {mode!r} (use 'fixed' or 'percentile')")
     if not hi > lo:
-        raise InputError(
-            f"{name}: value window is empty (low {lo:g} >= high {hi:g}); the data may be constant"
-        )
-    out = (values.astype(np.float32) - np.float32(lo)) / np.float32(hi - lo)
-    return np.clip(out, 0.0, 1.0, out=out)
+        raise InputError(f"{name}: value window is empty (low {lo:g} >= high {hi:g}); the data may be constant")
+    return lo, hi
+
+
+def value_histogram(data: np.ndarray, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
+    """Distinct windowed values and how many voxels hold each, exactly as :func:`window_values` maps them.
+
+    Integer data of at most 16 bits is counted with ``bincount`` (fast, exact); other data
+    yields every voxel's windowed value with a count of one.
+    """
+    if np.issubdtype(data.dtype, np.integer) and data.dtype.itemsize <= 2:
+        smallest = int(data.min())
+        counts = np.bincount((data.ravel().astype(np.int64) - smallest))
+        present = np.flatnonzero(counts)
+        return apply_window(present + smallest, lo, hi), counts[present]
+    return apply_window(data.ravel(), lo, hi), np.ones(data.size, dtype=np.int64)

@@ -74,7 +74,7 @@ def test_every_panel_is_written_at_the_requested_size(figures):
         width = 2 * WIDTH if stem.startswith("fig5") else WIDTH  # content beside selected feature
         assert panel(figures, stem).shape == (HEIGHT, width, 3), stem
     assert record["size_px"] == [WIDTH, HEIGHT]
-    assert set(record["timings_s"]) >= {"render_content_s", "render_cue_s", "total_s"}
+    assert set(record["timings_s"]) >= {"render_s", "total_s"}
 
 
 def test_fig3_opacity_grows_with_beta_and_falling_penetration(figures):

@@ -137,3 +137,30 @@ def test_probe_is_pure_when_unobstructed_and_attenuated_behind_material(caster, 
     ref, ref_mask = render_reference(inputs, scene.camera, "left")
     np.testing.assert_allclose(mask[..., 1], ref_mask[..., 1], atol=TOLERANCE)
     assert np.abs(image - ref).max() <= TOLERANCE
+
+
+@pytest.mark.parametrize("variant", ["post", "preintegrated", "shaded"])
+def test_one_march_for_content_and_cue_equals_two_renders(caster, variant):
+    """The cue marched along the content's samples equals its own render (and the reference)."""
+    import dataclasses
+
+    from renderer.render import march_inputs
+
+    scene, prepared, content = build(phantom_scene(**VARIANTS[variant]))
+    cue = dataclasses.replace(march_inputs(scene, prepared, scene.transfer.scaled_opacity(6.0)), probes=np.zeros((0, 4)))
+    both = caster.render_with_cue(content, cue, scene.camera, "left")
+    alone_content = caster.render(content, scene.camera, "left")
+    alone_cue = caster.render(cue, scene.camera, "left")[0]
+    np.testing.assert_allclose(both[0], alone_content[0], atol=1e-6)
+    np.testing.assert_array_equal(both[1][..., 0], alone_content[1][..., 0])
+    np.testing.assert_allclose(both[2], alone_cue, atol=1e-6)
+    assert np.abs(both[2] - render_reference(cue, scene.camera, "left")[0]).max() <= TOLERANCE
+    assert np.abs(both[2] - both[0]).max() > 0.1  # the cue really is another image
+
+
+def test_cue_must_share_the_march(caster):
+    import dataclasses
+
+    scene, _, content = build(phantom_scene())
+    with pytest.raises(ValueError, match="share"):
+        caster.render_with_cue(content, dataclasses.replace(content, step_mm=content.step_mm * 2), scene.camera, "left")

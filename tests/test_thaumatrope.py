@@ -217,3 +217,19 @@ def test_paint_probes_and_displayed_luminance():
     np.testing.assert_array_equal(painted[1, 0], [0, 1, 0])
     assert displayed_luminance([np.ones((2, 2, 3)), np.zeros((2, 2, 3))]) == pytest.approx(0.5)
     assert luminance(np.ones(3)) == pytest.approx(1.0)
+
+
+def test_value_histogram_matches_the_window_voxel_by_voxel():
+    """Eq. 2's alpha_bar from counted levels equals the plain mean over windowed voxels."""
+    from renderer.volume import value_histogram, window_values
+
+    rng = np.random.default_rng(3)
+    for data in (rng.integers(0, 4096, (6, 7, 8)).astype(np.uint16), rng.random((6, 7, 8)).astype(np.float32)):
+        levels, counts = value_histogram(data, 100.0 if data.dtype == np.uint16 else 0.1, 3000.0 if data.dtype == np.uint16 else 0.8)
+        windowed = window_values(data, "fixed", 100.0 if data.dtype == np.uint16 else 0.1, 3000.0 if data.dtype == np.uint16 else 0.8)
+        opacity = lambda v: np.clip(v - 0.3, 0, None)  # noqa: E731
+        expected = opacity(windowed.ravel().astype(np.float64))
+        expected = expected[expected > 0].mean()
+        got = opacity_scale(opacity(levels.astype(np.float64)), 0.02, 256, 1.0, counts=counts).mean_opacity
+        assert got == pytest.approx(expected, rel=1e-12)
+        assert counts.sum() == data.size
