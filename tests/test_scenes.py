@@ -13,7 +13,18 @@ from renderer.probes import MAX_SEPARATION
 from renderer.render import hidden_probe_warnings, march_inputs, prepare_volume
 from renderer.scene import load_scene
 
-SCENES = sorted((Path(__file__).resolve().parents[1] / "protocols" / "scenes").glob("*.toml"))
+ALL_SCENES = sorted((Path(__file__).resolve().parents[1] / "protocols" / "scenes").glob("*.toml"))
+#: The paper's Frog and Chest are not on this machine: the experimenter supplies their files.
+SUPPLIED_BY_EXPERIMENTER = ("frog", "chest")
+SCENES = [p for p in ALL_SCENES if not p.stem.startswith(SUPPLIED_BY_EXPERIMENTER)]
+
+
+@pytest.mark.parametrize("path", [p for p in ALL_SCENES if p not in SCENES], ids=lambda p: p.stem)
+def test_scenes_of_missing_datasets_say_which_file_to_supply(path):
+    scene = load_scene(path)
+    with pytest.raises(InputError) as caught:
+        prepare_volume(scene)
+    assert scene.volume["path"] in str(caught.value) and "\n" not in str(caught.value)
 
 
 def test_shared_volumes_are_present():
