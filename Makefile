@@ -10,6 +10,7 @@ setup:
 
 demo: setup
 	$(VENV)/bin/thaumatrope render protocols/scenes/shells_A.toml --out $(OUT)/demo
+	$(VENV)/bin/thaumatrope stimulus protocols/scenes/shells_A.toml --condition thaumatrope --out $(OUT)/demo/thaumatrope
 
 test: setup
 	$(PY) -m pytest -q
@@ -17,6 +18,7 @@ test: setup
 bench:
 	@VENV=$(VENV) EXTRAS=test,bench ./scripts/setup.sh
 	$(PY) -m benchmarks.run
+	$(PY) -m benchmarks.table1
 
 clean:
 	rm -rf $(OUT) .pytest_cache
