@@ -1,0 +1,226 @@
+"""Exports of a study database: one CSV of all trials, and a BIDS behavioural dataset.
+
+- CSV (:func:`export_csv`): one row per trial, the columns of ``data_schema/trial.schema.json``
+  in its order, then ``participant_status`` (``active`` = unfinished, ``finished``,
+  ``withdrawn``: the slot was given back; their rows are kept and marked, never dropped).
+- BIDS (:func:`export_bids`): ``dataset_description.json``, ``participants.tsv`` (+ ``.json``)
+  and per participant ``sub-<label>/beh/sub-<label>_task-depth_events.tsv`` with a JSON sidecar
+  that describes every column (from the trial schema: description, units, levels) and the
+  stimulus presentation (display mode, refresh rate, frame statistics). BIDS labels are
+  alphanumeric, so a label is the participant ID without ``-`` and ``_`` (``sim-01`` ->
+  ``sub-sim01``); ``participants.tsv`` keeps the ID. ``onset`` is the stimulus onset flip in
+  seconds from the start of the trial's session (``session_id``), ``duration`` the time the
+  stimulus was shown, ``trial_type`` the condition.
+
+Simulated studies and stand-in volumes are named as such in the CSV (``simulated``,
+``stand_in``), in every events file and sidecar, in ``participants.tsv`` and in the dataset
+description. Files are written under a temporary name and renamed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from pathlib import Path
+
+import pandas as pd
+
+from renderer.cli import package_version
+from renderer.errors import InputError
+from renderer.scene import schema
+from study.store import TRIAL_COLUMNS, StudyStore
+
+BIDS_VERSION = "1.9.0"
+CONDITION_LEVELS = {
+    "traditional": "the actual content only (paper: the traditional method)",
+    "static": "content and selected feature added in one image (paper: the static combination)",
+    "thaumatrope": "content and selected feature fused by interleaved scanlines and frames (paper: the thaumatrope approach)",
+}
+PROBE_LEVELS = {"red": "the red probe", "green": "the green probe"}
+LEVELS = {
+    "condition": CONDITION_LEVELS,
+    "nearer_probe": PROBE_LEVELS,
+    "answer": PROBE_LEVELS,
+    "rating": {str(r): "worst" if r == 0 else "best" if r == 5 else f"grade {r}" for r in range(6)},
+}
+#: BIDS columns that replace trial columns in an events file.
+EVENTS_COLUMNS = {"onset": "onset_s", "duration": "duration_s", "trial_type": "condition"}
+
+
+def _write_atomically(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.parent / f".{path.name}.partial"
+    partial.write_text(text)
+    os.replace(partial, path)
+
+
+def trials_frame(store: StudyStore) -> pd.DataFrame:
+    """All trials as a table (trial-schema columns, then ``participant_status``)."""
+    status = {p["participant_id"]: p["status"] for p in store.participant_rows()}
+    frame = pd.DataFrame(store.trial_rows(), columns=list(TRIAL_COLUMNS))
+    frame["participant_status"] = frame["participant_id"].map(status)
+    return frame
+
+
+def export_csv(store: StudyStore, path: Path) -> int:
+    """Write every trial to ``path`` (CSV); return the number of rows."""
+    frame = trials_frame(store)
+    _write_atomically(path, frame.to_csv(index=False))
+    return len(frame)
+
+
+def bids_label(participant_id: str) -> str:
+    """The BIDS subject label of a participant ID (letters and digits only)."""
+    return re.sub(r"[^A-Za-z0-9]", "", participant_id)
+
+
+def column_descriptions() -> dict[str, dict]:
+    """BIDS column descriptions of the events file, from the trial schema."""
+    properties = schema("trial")["properties"]
+    described = {}
+    for bids_name, trial_name in EVENTS_COLUMNS.items():
+        described[bids_name] = {"LongName": trial_name, **_describe(trial_name, properties[trial_name])}
+    for name, spec in properties.items():
+        if name not in EVENTS_COLUMNS.values():
+            described[name] = _describe(name, spec)
+    return described
+
+
+def _describe(name: str, spec: dict) -> dict:
+    entry = {"Description": spec["description"]}
+    if "units" in spec:
+        entry["Units"] = spec["units"]
+    if name in LEVELS:
+        entry["Levels"] = LEVELS[name]
+    return entry
+
+
+def presentation_summary(frame: pd.DataFrame, store: StudyStore) -> dict:
+    """How one participant's stimuli were shown: display modes, refresh rates, frame statistics."""
+    shown = frame[frame["dropped_frames"].notna() & frame["refresh_hz"].notna()]
+    summary = {
+        "SoftwareName": "thaumatrope",
+        "SoftwareVersion": ", ".join(sorted(frame["software_version"].unique())),
+        "DisplayMode": sorted(frame["display_mode"].unique().tolist()),
+        "Simulated": bool(store.simulated),
+        "StandInDatasets": sorted(frame.loc[frame["stand_in"], "dataset"].unique().tolist()),
+    }
+    if shown.empty:
+        summary["RefreshRate"] = None
+        summary["FrameStatistics"] = "not applicable: no trial was shown on a display (simulated participant)"
+        return summary
+    expected = float((shown["duration_s"] * shown["refresh_hz"]).sum())
+    dropped = int(shown["dropped_frames"].sum())
+    summary["RefreshRate"] = {
+        "Units": "Hz",
+        "Mean": float(shown["refresh_hz"].mean()),
+        "Min": float(shown["refresh_hz"].min()),
+        "Max": float(shown["refresh_hz"].max()),
+    }
+    summary["FrameStatistics"] = {
+        "TrialsOnDisplay": len(shown),
+        "ExpectedFrames": round(expected),
+        "DroppedFrames": dropped,
+        "DroppedFraction": dropped / expected if expected else 0.0,
+        "TrialsWithDroppedFrames": int((shown["dropped_frames"] > 0).sum()),
+        "MaxDroppedFramesInATrial": int(shown["dropped_frames"].max()),
+    }
+    return summary
+
+
+def export_bids(store: StudyStore, folder: Path) -> list[Path]:
+    """Write the BIDS dataset to ``folder``; return the events files written."""
+    frame = trials_frame(store)
+    participants = store.participant_rows()
+    labels: dict[str, str] = {}
+    for participant in participants:
+        label = bids_label(participant["participant_id"])
+        if not label:
+            raise InputError(
+                f"participant {participant['participant_id']} has no letter or digit for a BIDS subject label"
+            )
+        if label in labels.values():
+            other = next(pid for pid, lab in labels.items() if lab == label)
+            raise InputError(
+                f"participants {other} and {participant['participant_id']} both become BIDS subject sub-{label}; BIDS labels are letters and digits only"
+            )
+        labels[participant["participant_id"]] = label
+
+    simulated = " (SIMULATED participants, not people)" if store.simulated else ""
+    stand_ins = sorted(frame.loc[frame["stand_in"], "dataset"].unique().tolist())
+    description = {
+        "Name": f"{store.title}{simulated}",
+        "BIDSVersion": BIDS_VERSION,
+        "DatasetType": "raw",
+        "GeneratedBy": [
+            {
+                "Name": "thaumatrope",
+                "Version": package_version(),
+                "Description": f"study {store.name}, protocol sha256 {store.protocol_sha256}",
+            }
+        ],
+        "Simulated": store.simulated,
+        "StandInDatasets": stand_ins,
+    }
+    if stand_ins:
+        description["Name"] += f" (DRY RUN: stand-in phantoms for {', '.join(stand_ins)})"
+    _write_atomically(folder / "dataset_description.json", json.dumps(description, indent=2) + "\n")
+
+    table = pd.DataFrame(
+        [
+            {
+                "participant_id": f"sub-{labels[p['participant_id']]}",
+                "source_id": p["participant_id"],
+                "slot": p["slot"],
+                "status": p["status"],
+                "simulated": p["simulated"],
+                "trials": p["trials"],
+            }
+            for p in participants
+        ],
+        columns=["participant_id", "source_id", "slot", "status", "simulated", "trials"],
+    )
+    _write_atomically(folder / "participants.tsv", table.to_csv(sep="\t", index=False, na_rep="n/a"))
+    _write_atomically(
+        folder / "participants.json",
+        json.dumps(
+            {
+                "source_id": {"Description": "Participant ID in the study database (pseudonymous)"},
+                "slot": {"Description": "Design slot (0-based): fixes conditions and trial order"},
+                "status": {
+                    "Description": "Participation",
+                    "Levels": {
+                        "active": "unfinished (interrupted)",
+                        "finished": "all trials done",
+                        "withdrawn": "aborted; the slot was given back",
+                    },
+                },
+                "simulated": {"Description": "True: a simulated observer, not a person"},
+                "trials": {"Description": "Trials written"},
+            },
+            indent=2,
+        )
+        + "\n",
+    )
+
+    written = []
+    descriptions = column_descriptions()
+    for participant_id, rows in frame.groupby("participant_id", sort=False):
+        label = labels[participant_id]
+        events = rows.rename(columns={v: k for k, v in EVENTS_COLUMNS.items()})
+        events = events[list(descriptions) + ["participant_status"]]
+        base = folder / f"sub-{label}" / "beh" / f"sub-{label}_task-depth_events"
+        _write_atomically(base.with_suffix(".tsv"), events.to_csv(sep="\t", index=False, na_rep="n/a"))
+        sidecar = {
+            "TaskName": "depth",
+            "TaskDescription": "Rate the stereoscopic quality of a volume rendering (0-5), then judge which of a red and a green probe is closer.",
+            **descriptions,
+            "participant_status": {
+                "Description": "Participation of this participant (active = unfinished, finished, withdrawn)"
+            },
+            "StimulusPresentation": presentation_summary(rows, store),
+        }
+        _write_atomically(base.with_suffix(".json"), json.dumps(sidecar, indent=2) + "\n")
+        written.append(base.with_suffix(".tsv"))
+    return written

@@ -1,0 +1,210 @@
+"""Study protocols: TOML files in ``protocols/``, validated against ``data_schema/protocol.schema.json``.
+
+A protocol names its scenes (scene files, relative to the protocol file), the two conditions
+compared, the number of participant slots, the response keys, the instructions, the timing
+and the seed; ``[datasets.<name>]`` says what each scan is and the size of its stand-in.
+Beyond the schema the loader checks what a schema cannot: integers written as integers,
+scene files that exist and load, no scene twice, every dataset with exactly two scenes of
+different settings, every scene with probes, and distinct response keys. Any problem is one
+:class:`~renderer.errors.InputError` line naming the file and the field.
+
+>>> protocol = load_protocol("protocols/demo.toml")
+>>> protocol.participants, protocol.conditions, [s.name for s in protocol.scenes]
+(4, ('traditional', 'thaumatrope'), ['shells_A', 'shells_B', 'machined_part_A', 'machined_part_B'])
+"""
+
+from __future__ import annotations
+
+import hashlib
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+from renderer.errors import InputError
+from renderer.scene import Scene, load_scene, validate
+
+#: The phantom a missing dataset's stand-in uses unless ``stand_in_phantom`` says otherwise.
+DEFAULT_STAND_IN_PHANTOM = "shepp_logan"
+
+
+def one_line(text: str) -> str:
+    """``text`` with every run of whitespace (newlines included) made one space."""
+    return " ".join(str(text).split())
+
+
+@dataclass(frozen=True)
+class StudyScene:
+    """One scene of a study: its name, dataset and setting labels, file and loaded scene."""
+
+    name: str
+    dataset: str
+    setting: str
+    path: Path
+    scene: Scene
+
+
+@dataclass(frozen=True)
+class DatasetInfo:
+    """What a dataset's volume is, and the phantom (and size) that stands in for it."""
+
+    description: str
+    stand_in_shape: tuple[int, int, int] | None
+    stand_in_phantom: str
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """A loaded, checked protocol. ``sha256`` covers the protocol file and its scene files."""
+
+    name: str
+    title: str
+    path: Path
+    text: str
+    scene_texts: dict[str, str]
+    sha256: str
+    seed: int
+    participants: int
+    conditions: tuple[str, str]
+    scenes: tuple[StudyScene, ...]
+    rating_keys: tuple[str, ...]
+    red_key: str
+    green_key: str
+    fixation_s: float
+    max_viewing_s: float
+    instructions: str
+    datasets: dict[str, DatasetInfo]
+
+    def datasets_in_order(self) -> list[str]:
+        """Dataset labels in the order their first scene is listed."""
+        return list(dict.fromkeys(scene.dataset for scene in self.scenes))
+
+    def dataset_info(self, dataset: str) -> DatasetInfo:
+        """``[datasets.<dataset>]``, or an empty entry (no description, no stand-in size)."""
+        return self.datasets.get(dataset, DatasetInfo("", None, DEFAULT_STAND_IN_PHANTOM))
+
+
+def load_protocol(path: str | Path) -> Protocol:
+    """Read and check a protocol file and every scene file it names."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+        text = raw.decode("utf-8")
+    except FileNotFoundError:
+        raise InputError(f"{path}: protocol file not found") from None
+    except IsADirectoryError:
+        raise InputError(f"{path}: is a folder, not a protocol file") from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise InputError(one_line(f"{path}: cannot read protocol file ({error})")) from None
+    try:
+        document = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise InputError(one_line(f"{path}: not valid TOML ({error})")) from None
+    validate(document, "protocol", str(path))
+    _check_integers(document, path)
+
+    responses = document["responses"]
+    keys = [*responses["rating_keys"], responses["red_key"], responses["green_key"]]
+    if len(set(keys)) != len(keys):
+        raise InputError(f"{path}: responses: every key must be different (the rating keys, red_key and green_key)")
+
+    scenes, scene_texts = _load_scenes(document["scenes"], path)
+    _check_pairs(scenes, path)
+    datasets = {}
+    known = {scene.dataset for scene in scenes}
+    for label, entry in document.get("datasets", {}).items():
+        if label not in known:
+            raise InputError(
+                f"{path}: datasets.{label}: no scene of the protocol shows dataset {label!r} (known: {', '.join(sorted(known))})"
+            )
+        shape = entry.get("stand_in_shape")
+        datasets[label] = DatasetInfo(
+            entry.get("description", ""),
+            tuple(shape) if shape else None,
+            entry.get("stand_in_phantom", DEFAULT_STAND_IN_PHANTOM),
+        )
+
+    digest = hashlib.sha256(raw)
+    for relative, scene_text in scene_texts.items():
+        digest.update(b"\0" + relative.encode() + b"\0" + scene_text.encode())
+    return Protocol(
+        name=document["name"],
+        title=document.get("title", document["name"]),
+        path=path,
+        text=text,
+        scene_texts=scene_texts,
+        sha256=digest.hexdigest(),
+        seed=document["seed"],
+        participants=document["participants"],
+        conditions=tuple(document["conditions"]),
+        scenes=tuple(scenes),
+        rating_keys=tuple(responses["rating_keys"]),
+        red_key=responses["red_key"],
+        green_key=responses["green_key"],
+        fixation_s=float(document["timing"]["fixation_s"]),
+        max_viewing_s=float(document["timing"]["max_viewing_s"]),
+        instructions=document["instructions"].strip(),
+        datasets=datasets,
+    )
+
+
+def _check_integers(document: dict, path: Path) -> None:
+    """JSON Schema counts 33.0 as an integer; a protocol must write 33."""
+    fields = {"seed": document["seed"], "participants": document["participants"]}
+    for label, entry in document.get("datasets", {}).items():
+        if "stand_in_shape" in entry:
+            fields[f"datasets.{label}.stand_in_shape"] = entry["stand_in_shape"]
+    for where, value in fields.items():
+        values = value if isinstance(value, list) else [value]
+        if any(not isinstance(v, int) for v in values):
+            raise InputError(f"{path}: {where}: must be written as an integer, got {value!r}")
+
+
+def _load_scenes(entries: list[str], path: Path) -> tuple[list[StudyScene], dict[str, str]]:
+    scenes, texts, seen_files, seen_names = [], {}, {}, {}
+    for index, entry in enumerate(entries):
+        where = f"{path}: scenes.{index}"
+        file = (path.parent / entry).resolve()
+        if file in seen_files:
+            raise InputError(
+                f"{where}: {entry} is the same scene file as scenes.{seen_files[file]}: a scene is listed once"
+            )
+        seen_files[file] = index
+        if not file.is_file():
+            raise InputError(f"{where}: unknown scene: no scene file {entry} (looked for {file})")
+        try:
+            scene = load_scene(file)
+            texts[entry] = file.read_text()
+        except InputError as error:
+            raise InputError(one_line(f"{where}: {error}")) from None
+        except (OSError, UnicodeDecodeError) as error:
+            raise InputError(one_line(f"{where}: cannot read {entry} ({error})")) from None
+        if not scene.dataset or not scene.setting:
+            raise InputError(
+                f"{where}: {entry} names no dataset or no setting (a study pools scenes by dataset; settings are A and B)"
+            )
+        if scene.probes is None:
+            raise InputError(f"{where}: {entry} has no [probes]: the depth judgment needs a red and a green probe")
+        if scene.name in seen_names:
+            raise InputError(
+                f"{where}: scene name {scene.name!r} is already scenes.{seen_names[scene.name]}'s: each scene once"
+            )
+        seen_names[scene.name] = index
+        scenes.append(StudyScene(scene.name, scene.dataset, scene.setting, file, scene))
+    return scenes, texts
+
+
+def _check_pairs(scenes: list[StudyScene], path: Path) -> None:
+    """Each dataset has exactly two scenes, with different settings."""
+    by_dataset: dict[str, list[StudyScene]] = {}
+    for scene in scenes:
+        by_dataset.setdefault(scene.dataset, []).append(scene)
+    for dataset, members in by_dataset.items():
+        names = ", ".join(s.name for s in members)
+        if len(members) != 2:
+            raise InputError(
+                f"{path}: scenes: dataset {dataset!r} has {len(members)} scene(s) ({names}); each dataset needs exactly two (settings A and B)"
+            )
+        if members[0].setting == members[1].setting:
+            raise InputError(
+                f"{path}: scenes: both scenes of dataset {dataset!r} ({names}) have setting {members[0].setting!r}; they need different settings"
+            )

@@ -1,0 +1,488 @@
+"""The study database: one SQLite file per study (WAL), one transaction per finished trial.
+
+Tables: ``study`` (one row: the protocol's text, its scene files and hash, the seed, whether
+the study is simulated), ``assignments`` (the whole design, slot x position -> scene and
+condition, recorded when the study is created), ``participants`` (pseudonymous IDs and the
+slot each holds), ``sessions`` (one per run of a participant; a resumed participant has
+several) and ``trials`` (one row per finished trial, one column per property of
+``data_schema/trial.schema.json``, each row validated against it before the INSERT).
+
+Crash safety: the database is created under a temporary name and linked into place only when
+complete; every trial is one transaction (``synchronous = FULL``), so a killed session loses
+at most the trial it was showing. Allocating a slot is one ``BEGIN IMMEDIATE`` transaction and
+a partial unique index allows one non-withdrawn participant per slot. Nothing is ever
+overwritten: a finished participant is refused, and a withdrawn one (whose slot the
+experimenter gave back) keeps their rows, marked.
+
+An existing file is checked before anything is written to it: the SQLite header and size, an
+integrity check, the tables this version writes, and (by the caller) the protocol hash. A file
+that fails is reported in one line and left untouched.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import sqlite3
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+from renderer.errors import InputError
+from renderer.scene import schema, validate
+from study.design import Assignment, balance_problems, design
+from study.protocol import Protocol, one_line
+
+#: Version of the table layout below; a database of another layout is refused.
+STORE_FORMAT = 1
+PARTICIPANT_ID = re.compile(r"[A-Za-z0-9_-]{1,32}")
+TRIAL_COLUMNS: tuple[str, ...] = tuple(schema("trial")["properties"])
+SQLITE_MAGIC = b"SQLite format 3\x00"
+
+TABLES = """
+CREATE TABLE study (
+    id INTEGER PRIMARY KEY CHECK (id = 1),
+    store_format INTEGER NOT NULL,
+    name TEXT NOT NULL,
+    title TEXT NOT NULL,
+    protocol_path TEXT NOT NULL,
+    protocol_text TEXT NOT NULL,
+    scene_files TEXT NOT NULL,
+    protocol_sha256 TEXT NOT NULL,
+    seed INTEGER NOT NULL,
+    participants INTEGER NOT NULL,
+    conditions TEXT NOT NULL,
+    simulated INTEGER NOT NULL,
+    software_version TEXT NOT NULL,
+    created_utc TEXT NOT NULL
+);
+CREATE TABLE assignments (
+    slot INTEGER NOT NULL,
+    position INTEGER NOT NULL,
+    scene TEXT NOT NULL,
+    dataset TEXT NOT NULL,
+    setting TEXT NOT NULL,
+    condition TEXT NOT NULL,
+    PRIMARY KEY (slot, position),
+    UNIQUE (slot, scene)
+);
+CREATE TABLE participants (
+    participant_id TEXT PRIMARY KEY,
+    slot INTEGER NOT NULL,
+    status TEXT NOT NULL CHECK (status IN ('active', 'finished', 'withdrawn')),
+    simulated INTEGER NOT NULL,
+    enrolled_utc TEXT NOT NULL,
+    finished_utc TEXT,
+    withdrawn_utc TEXT
+);
+CREATE UNIQUE INDEX one_participant_per_slot ON participants (slot) WHERE status != 'withdrawn';
+CREATE TABLE sessions (
+    session_id INTEGER PRIMARY KEY AUTOINCREMENT,
+    participant_id TEXT NOT NULL REFERENCES participants (participant_id),
+    started_utc TEXT NOT NULL,
+    ended_utc TEXT,
+    outcome TEXT CHECK (outcome IN ('finished', 'interrupted')),
+    software_version TEXT NOT NULL,
+    responder TEXT NOT NULL,
+    stand_in_datasets TEXT NOT NULL
+);
+"""
+REQUIRED_TABLES = ("study", "assignments", "participants", "sessions", "trials")
+
+
+def utc_now() -> str:
+    """The current time, UTC, ISO 8601 with milliseconds and a ``Z``."""
+    return datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
+
+
+def check_participant_id(participant_id: str) -> str:
+    """``participant_id`` if it is a pseudonymous ID (``[A-Za-z0-9_-]{1,32}``), else InputError."""
+    if not PARTICIPANT_ID.fullmatch(participant_id):
+        raise InputError(
+            f"participant ID {participant_id!r} refused: use 1 to 32 letters, digits, '_' or '-' (a pseudonym, never a name)"
+        )
+    return participant_id
+
+
+def _column_type(spec: dict) -> tuple[str, bool]:
+    """SQLite type of a trial property, and whether it may be null."""
+    types = spec.get("type", "string")
+    types = [types] if isinstance(types, str) else list(types)
+    nullable = "null" in types
+    kind = next(t for t in types if t != "null")
+    return {"string": "TEXT", "integer": "INTEGER", "number": "REAL", "boolean": "INTEGER"}[kind], nullable
+
+
+def trials_table_sql() -> str:
+    """``CREATE TABLE trials``: one column per trial property, in the schema's order."""
+    columns = []
+    for name, spec in schema("trial")["properties"].items():
+        sql_type, nullable = _column_type(spec)
+        columns.append(f"    {name} {sql_type}{'' if nullable else ' NOT NULL'}")
+    keys = "    UNIQUE (participant_id, scene),\n    UNIQUE (participant_id, order_position)"
+    return "CREATE TABLE trials (\n    trial_id INTEGER PRIMARY KEY,\n" + ",\n".join(columns) + ",\n" + keys + "\n);"
+
+
+BOOLEAN_COLUMNS = frozenset(n for n, s in schema("trial")["properties"].items() if s.get("type") == "boolean")
+
+
+@dataclass(frozen=True)
+class Enrolment:
+    """A participant's place in the study for one session: slot, plan, and trials already written."""
+
+    participant_id: str
+    slot: int
+    session_id: int
+    plan: list[Assignment]
+    done_positions: frozenset[int]
+
+    @property
+    def remaining(self) -> list[Assignment]:
+        """The planned trials not yet written, in order."""
+        return [a for a in self.plan if a.position not in self.done_positions]
+
+
+def _check_file(path: Path) -> None:
+    """Refuse a file that is not a whole SQLite database, reading its header only."""
+    try:
+        size = path.stat().st_size
+        with path.open("rb") as handle:
+            header = handle.read(100)
+    except OSError as error:
+        raise InputError(one_line(f"{path}: cannot read the study database ({error})")) from None
+    if size == 0:
+        raise InputError(f"{path}: is empty, not a thaumatrope study database")
+    if size < 100 or header[:16] != SQLITE_MAGIC:
+        raise InputError(f"{path}: not an SQLite database (not a thaumatrope study database)")
+    page_size = int.from_bytes(header[16:18], "big")
+    page_size = 65536 if page_size == 1 else page_size
+    if page_size < 512 or page_size & (page_size - 1) or size % page_size:
+        raise InputError(
+            f"{path}: damaged SQLite database (size {size} is not a whole number of {page_size}-byte pages)"
+        )
+    page_count = int.from_bytes(header[28:32], "big")
+    if page_count and header[24:28] == header[92:96] and size < page_count * page_size:
+        raise InputError(f"{path}: truncated SQLite database ({size} bytes of {page_count * page_size})")
+
+
+class StudyStore:
+    """An open, checked study database."""
+
+    def __init__(self, path: Path, connection: sqlite3.Connection) -> None:
+        self.path = path
+        self.connection = connection
+        row = connection.execute(
+            "SELECT name, title, protocol_sha256, seed, participants, conditions, simulated, store_format FROM study"
+        ).fetchone()
+        self.name, self.title, self.protocol_sha256, self.seed, self.participants, conditions, simulated, _ = row
+        self.conditions = tuple(json.loads(conditions))
+        self.simulated = bool(simulated)
+
+    # ------------------------------------------------------------------ opening
+
+    @classmethod
+    def open(cls, path: str | Path) -> StudyStore:
+        """Open an existing study database, checked (nothing is written to a file that fails)."""
+        path = Path(path)
+        if not path.is_file():
+            raise InputError(f"{path}: no such study database")
+        _check_file(path)
+        connection = None
+        try:
+            connection = sqlite3.connect(path, isolation_level=None, timeout=30.0)
+            check = connection.execute("PRAGMA quick_check").fetchall()
+            if check != [("ok",)]:
+                raise InputError(one_line(f"{path}: damaged SQLite database ({check[0][0]})"))
+            tables = {r[0] for r in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+            if missing := [t for t in REQUIRED_TABLES if t not in tables]:
+                raise InputError(f"{path}: not a thaumatrope study database (no table {', '.join(missing)})")
+            rows = connection.execute("SELECT store_format FROM study").fetchall()
+            if len(rows) != 1 or rows[0][0] != STORE_FORMAT:
+                raise InputError(
+                    f"{path}: study table of another thaumatrope version (store format {rows[0][0] if rows else 'missing'}, this version reads {STORE_FORMAT})"
+                )
+            columns = tuple(r[1] for r in connection.execute("PRAGMA table_info(trials)"))
+            if columns != ("trial_id", *TRIAL_COLUMNS):
+                raise InputError(
+                    f"{path}: trials table of another thaumatrope version (columns differ from data_schema/trial.schema.json)"
+                )
+            connection.execute("PRAGMA synchronous = FULL")
+            connection.execute("PRAGMA foreign_keys = ON")
+            return cls(path, connection)
+        except (sqlite3.Error, ValueError, TypeError) as error:
+            if connection is not None:
+                connection.close()
+            raise InputError(one_line(f"{path}: not a readable thaumatrope study database ({error})")) from None
+        except InputError:
+            if connection is not None:
+                connection.close()
+            raise
+
+    @classmethod
+    def create(cls, path: str | Path, protocol: Protocol, simulated: bool, software_version: str) -> StudyStore:
+        """Create the database of ``protocol`` (design recorded) atomically; open it if another process just did."""
+        path = Path(path)
+        if not path.parent.is_dir():
+            raise InputError(f"{path}: folder {path.parent} does not exist")
+        plan = design(protocol)
+        if problems := balance_problems(protocol, plan):
+            raise InputError(f"{protocol.path}: the design is not balanced: {problems[0]}")
+        staging = path.parent / f".{path.name}.{os.getpid()}.creating"
+        try:
+            staging.unlink(missing_ok=True)
+            connection = sqlite3.connect(staging, isolation_level=None)
+        except (OSError, sqlite3.Error) as error:
+            raise InputError(one_line(f"{path}: cannot create the study database ({error})")) from None
+        try:
+            connection.execute("PRAGMA journal_mode = WAL")
+            connection.execute("BEGIN")
+            # executescript() would commit at once: the statements run one by one inside BEGIN
+            for statement in (TABLES + trials_table_sql()).split(";"):
+                if statement.strip():
+                    connection.execute(statement)
+            connection.execute(
+                "INSERT INTO study VALUES (1, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (
+                    STORE_FORMAT,
+                    protocol.name,
+                    protocol.title,
+                    str(protocol.path),
+                    protocol.text,
+                    json.dumps(protocol.scene_texts),
+                    protocol.sha256,
+                    protocol.seed,
+                    protocol.participants,
+                    json.dumps(protocol.conditions),
+                    int(simulated),
+                    software_version,
+                    utc_now(),
+                ),
+            )
+            connection.executemany(
+                "INSERT INTO assignments VALUES (?, ?, ?, ?, ?, ?)",
+                [(a.slot, a.position, a.scene, a.dataset, a.setting, a.condition) for trials in plan for a in trials],
+            )
+            connection.execute("COMMIT")
+        finally:
+            connection.close()
+        try:
+            os.link(staging, path)
+        except FileExistsError:
+            pass  # created meanwhile by another process: open and check that one
+        finally:
+            staging.unlink(missing_ok=True)
+        return cls.open(path)
+
+    def close(self) -> None:
+        """Close the connection."""
+        self.connection.close()
+
+    def check_protocol(self, protocol: Protocol) -> None:
+        """Refuse a protocol other than the one this study was created with."""
+        if protocol.sha256 != self.protocol_sha256:
+            raise InputError(
+                f"{self.path}: holds study {self.name!r} of another protocol (sha256 {self.protocol_sha256[:12]}...), "
+                f"not {protocol.path} (sha256 {protocol.sha256[:12]}...); use another --data file"
+            )
+
+    def check_simulated(self, simulated: bool) -> None:
+        """Refuse to mix simulated participants and people in one database."""
+        if simulated != self.simulated:
+            held = "simulated participants" if self.simulated else "people"
+            raise InputError(
+                f"{self.path}: holds {held}; simulated participants and people never share a database: use another --data file"
+            )
+
+    @contextmanager
+    def _transaction(self) -> Iterator[sqlite3.Connection]:
+        """``BEGIN IMMEDIATE`` ... ``COMMIT``; ``ROLLBACK`` on any exception."""
+        self.connection.execute("BEGIN IMMEDIATE")
+        try:
+            yield self.connection
+        except BaseException:
+            self.connection.execute("ROLLBACK")
+            raise
+        self.connection.execute("COMMIT")
+
+    # ------------------------------------------------------------------ participants
+
+    def plan(self, slot: int) -> list[Assignment]:
+        """The recorded trials of ``slot``, in order."""
+        rows = self.connection.execute(
+            "SELECT slot, position, scene, dataset, setting, condition FROM assignments WHERE slot = ? ORDER BY position",
+            (slot,),
+        ).fetchall()
+        return [Assignment(*row) for row in rows]
+
+    def check_can_run(self, participant_id: str) -> None:
+        """Raise if ``participant_id`` cannot run now: finished, withdrawn, or new with no slot free."""
+        row = self.connection.execute(
+            "SELECT slot, status FROM participants WHERE participant_id = ?", (participant_id,)
+        ).fetchone()
+        self._refuse(participant_id, row)
+
+    def _refuse(self, participant_id: str, row: tuple[int, str] | None) -> None:
+        if row is None and not self.free_slots():
+            raise InputError(
+                f"{self.path}: all {self.participants} slots of study {self.name!r} are taken; "
+                "give back an aborted participant's slot with `thaumatrope slots DB --give-back ID`"
+            )
+        if row is not None and row[1] == "finished":
+            raise InputError(
+                f"{self.path}: participant {participant_id} has finished (slot {row[0]}); a finished participant is never run again"
+            )
+        if row is not None and row[1] == "withdrawn":
+            raise InputError(
+                f"{self.path}: participant {participant_id} was withdrawn (slot {row[0]} given back); run them with a new ID"
+            )
+
+    def enrol(
+        self, participant_id: str, responder: str, stand_in_datasets: list[str], software_version: str
+    ) -> Enrolment:
+        """Allocate a slot to a new participant, or resume an interrupted one; start a session.
+
+        One transaction: the lowest free slot (never allocated, or given back) goes to a new
+        ID. A finished participant is refused, as is a withdrawn one.
+        """
+        check_participant_id(participant_id)
+        with self._transaction() as db:
+            row = db.execute(
+                "SELECT slot, status FROM participants WHERE participant_id = ?", (participant_id,)
+            ).fetchone()
+            self._refuse(participant_id, row)
+            if row is None:
+                slot = self.free_slots()[0]
+                db.execute(
+                    "INSERT INTO participants (participant_id, slot, status, simulated, enrolled_utc) VALUES (?, ?, 'active', ?, ?)",
+                    (participant_id, slot, int(self.simulated), utc_now()),
+                )
+            else:
+                slot = row[0]
+            db.execute(
+                "UPDATE sessions SET outcome = 'interrupted' WHERE participant_id = ? AND outcome IS NULL",
+                (participant_id,),
+            )
+            cursor = db.execute(
+                "INSERT INTO sessions (participant_id, started_utc, software_version, responder, stand_in_datasets) VALUES (?, ?, ?, ?, ?)",
+                (participant_id, utc_now(), software_version, responder, json.dumps(stand_in_datasets)),
+            )
+            done = frozenset(
+                r[0]
+                for r in db.execute("SELECT order_position FROM trials WHERE participant_id = ?", (participant_id,))
+            )
+        return Enrolment(participant_id, slot, cursor.lastrowid, self.plan(slot), done)
+
+    def record_trial(self, row: dict, last: bool) -> None:
+        """Write one finished trial (validated against the trial schema) in one transaction.
+
+        With ``last``, the participant is marked finished and the session ended in the same
+        transaction.
+        """
+        validate(row, "trial", f"trial {row.get('order_position')} of participant {row.get('participant_id')}")
+        with self._transaction() as db:
+            status = db.execute(
+                "SELECT status FROM participants WHERE participant_id = ?", (row["participant_id"],)
+            ).fetchone()
+            if status is None or status[0] != "active":
+                raise InputError(
+                    f"{self.path}: participant {row['participant_id']} is no longer active ({status[0] if status else 'unknown'}): trial not written"
+                )
+            try:
+                db.execute(
+                    f"INSERT INTO trials ({', '.join(TRIAL_COLUMNS)}) VALUES ({', '.join('?' * len(TRIAL_COLUMNS))})",
+                    [int(row[c]) if c in BOOLEAN_COLUMNS else row[c] for c in TRIAL_COLUMNS],
+                )
+            except sqlite3.IntegrityError:
+                raise InputError(
+                    f"{self.path}: trial {row['order_position']} ({row['scene']}) of participant {row['participant_id']} is already written; "
+                    "is the participant running in another process?"
+                ) from None
+            if last:
+                now = utc_now()
+                db.execute(
+                    "UPDATE participants SET status = 'finished', finished_utc = ? WHERE participant_id = ?",
+                    (now, row["participant_id"]),
+                )
+                db.execute(
+                    "UPDATE sessions SET ended_utc = ?, outcome = 'finished' WHERE session_id = ?",
+                    (now, row["session_id"]),
+                )
+
+    def end_session(self, session_id: int, outcome: str) -> None:
+        """Mark a session ended (``interrupted`` after Ctrl-C; a killed one stays open until resumed)."""
+        with self._transaction() as db:
+            db.execute(
+                "UPDATE sessions SET ended_utc = ?, outcome = ? WHERE session_id = ? AND outcome IS NULL",
+                (utc_now(), outcome, session_id),
+            )
+
+    def give_back(self, participant_id: str) -> int:
+        """Withdraw an unfinished participant and free their slot for the next new participant; return the slot."""
+        check_participant_id(participant_id)
+        with self._transaction() as db:
+            row = db.execute(
+                "SELECT slot, status FROM participants WHERE participant_id = ?", (participant_id,)
+            ).fetchone()
+            if row is None:
+                raise InputError(f"{self.path}: no participant {participant_id}")
+            slot, status = row
+            if status != "active":
+                reason = (
+                    "has finished: a finished participant keeps their slot"
+                    if status == "finished"
+                    else "was already withdrawn"
+                )
+                raise InputError(f"{self.path}: participant {participant_id} {reason}")
+            now = utc_now()
+            db.execute(
+                "UPDATE participants SET status = 'withdrawn', withdrawn_utc = ? WHERE participant_id = ?",
+                (now, participant_id),
+            )
+            db.execute(
+                "UPDATE sessions SET outcome = 'interrupted' WHERE participant_id = ? AND outcome IS NULL",
+                (participant_id,),
+            )
+        return slot
+
+    # ------------------------------------------------------------------ reading
+
+    def free_slots(self) -> list[int]:
+        """Slots no participant holds (never allocated, or given back), lowest first."""
+        taken = {r[0] for r in self.connection.execute("SELECT slot FROM participants WHERE status != 'withdrawn'")}
+        return [slot for slot in range(self.participants) if slot not in taken]
+
+    def participant_status(self, participant_id: str) -> str | None:
+        """``active``, ``finished`` or ``withdrawn``; None for an ID the study has not seen."""
+        row = self.connection.execute(
+            "SELECT status FROM participants WHERE participant_id = ?", (participant_id,)
+        ).fetchone()
+        return row[0] if row else None
+
+    def participant_rows(self) -> list[dict]:
+        """Every participant with slot, status, simulated flag, times and trials written, by slot."""
+        rows = self.connection.execute(
+            """SELECT p.participant_id, p.slot, p.status, p.simulated, p.enrolled_utc, p.finished_utc, p.withdrawn_utc,
+                      (SELECT COUNT(*) FROM trials t WHERE t.participant_id = p.participant_id)
+               FROM participants p ORDER BY p.slot, p.enrolled_utc"""
+        ).fetchall()
+        keys = (
+            "participant_id",
+            "slot",
+            "status",
+            "simulated",
+            "enrolled_utc",
+            "finished_utc",
+            "withdrawn_utc",
+            "trials",
+        )
+        return [{**dict(zip(keys, r)), "simulated": bool(r[3])} for r in rows]
+
+    def trial_rows(self) -> list[dict]:
+        """Every trial row (schema types), by slot, participant and order position."""
+        rows = self.connection.execute(
+            f"SELECT {', '.join(TRIAL_COLUMNS)} FROM trials ORDER BY slot, participant_id, order_position"
+        ).fetchall()
+        return [{c: (bool(v) if c in BOOLEAN_COLUMNS else v) for c, v in zip(TRIAL_COLUMNS, r)} for r in rows]

@@ -1,0 +1,134 @@
+"""Helpers shared by the study tests (this module holds no tests): small protocols, the CLI in-process."""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import io
+import json
+import math
+import sys
+from contextlib import redirect_stderr, redirect_stdout
+from pathlib import Path
+
+from renderer.cli import main
+from study.trial import TrialResponse, TrialStimulus
+
+ROOT = Path(__file__).resolve().parents[1]
+PROTOCOLS = ROOT / "protocols"
+
+
+def write_scene(folder: Path, name: str, dataset: str, setting: str, volume: str, red_nearer: bool) -> str:
+    """A scene file with an axis-aligned view (larger z is nearer); returns its path relative to ``folder``."""
+    near, far = [0.5, 0.5, 0.56], [0.52, 0.5, 0.5]
+    red, green = (near, far) if red_nearer else (far, near)
+    (folder / "scenes").mkdir(parents=True, exist_ok=True)
+    (folder / "scenes" / f"{name}.toml").write_text(
+        f'dataset = "{dataset}"\nsetting = "{setting}"\n\n[volume]\n{volume}\n\n'
+        f"[render]\nwidth = 32\nheight = 24\n\n[probes]\nred = {red}\ngreen = {green}\n"
+    )
+    return f"scenes/{name}.toml"
+
+
+def toml_value(value) -> str:
+    """A TOML inline value (strings, numbers, booleans, arrays, inline tables)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float) and not math.isfinite(value):
+        return "nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value, ensure_ascii=False)
+    if isinstance(value, list):
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{json.dumps(k)} = {toml_value(v)}" for k, v in value.items()) + "}"
+    raise TypeError(type(value))
+
+
+def to_toml(document: dict) -> str:
+    """A TOML document: top-level values first, then one ``[table]`` per top-level table."""
+    lines = [f"{json.dumps(k)} = {toml_value(v)}" for k, v in document.items() if not isinstance(v, dict)]
+    for key, table in document.items():
+        if isinstance(table, dict):
+            lines.append(f"\n[{json.dumps(key)}]")
+            lines += [f"{json.dumps(k)} = {toml_value(v)}" for k, v in table.items()]
+    return "\n".join(lines) + "\n"
+
+
+def protocol_document(scenes: list[str], participants: int = 4, **changes) -> dict:
+    """A valid protocol as a dict, with ``changes`` applied on top."""
+    document = {
+        "name": "tiny",
+        "seed": 5,
+        "participants": participants,
+        "conditions": ["traditional", "thaumatrope"],
+        "scenes": scenes,
+        "instructions": "Rate, then judge.",
+        "responses": {"rating_keys": ["0", "1", "2", "3", "4", "5"], "red_key": "r", "green_key": "g"},
+        "timing": {"fixation_s": 0.5, "max_viewing_s": 10.0},
+    }
+    document.update(changes)
+    return document
+
+
+def write_protocol(folder: Path, volumes: dict[str, str] | None = None, participants: int = 4, **changes) -> Path:
+    """A protocol with two scenes (A: red nearer, B: green nearer) per dataset; ``volumes`` maps dataset -> [volume] body."""
+    volumes = volumes or {
+        "Shells": 'phantom = "shells"\nresolution = 12',
+        "Part": 'phantom = "machined_part"\nresolution = 12',
+    }
+    scenes = []
+    for label, volume in volumes.items():
+        stem = label.lower().replace(" ", "_")
+        scenes.append(write_scene(folder, f"{stem}_A", label, "A", volume, red_nearer=True))
+        scenes.append(write_scene(folder, f"{stem}_B", label, "B", volume, red_nearer=False))
+    path = folder / "protocol.toml"
+    path.write_text(to_toml(protocol_document(scenes, participants, **changes)))
+    return path
+
+
+class Person:
+    """A scripted responder that reports a display, as the window presenter will."""
+
+    simulated = False
+    observer_model = None
+
+    def __init__(self, judgment_key: str = "g") -> None:
+        self.judgment_key = judgment_key
+
+    def present(self, trial: TrialStimulus) -> TrialResponse:
+        return TrialResponse(
+            "3", 1.5, self.judgment_key, 2.5, 10.0 * trial.position, 2.5, trial.position % 2, "quad-buffer", 119.8
+        )
+
+
+def run_cli(*args: str) -> tuple[int, str, str]:
+    """``thaumatrope ARGS`` in this process: exit code, stdout, stderr."""
+    out, err = io.StringIO(), io.StringIO()
+    with redirect_stdout(out), redirect_stderr(err):
+        code = main([str(a) for a in args])
+    return code, out.getvalue(), err.getvalue()
+
+
+def assert_one_line_error(code: int, stderr: str) -> None:
+    """Exit code 2 and exactly one line ``thaumatrope: error: ...`` (no traceback)."""
+    lines = stderr.strip().splitlines()
+    assert code == 2, stderr
+    assert len(lines) == 1 and lines[0].startswith("thaumatrope: error: "), stderr
+    assert "Traceback" not in stderr
+
+
+def digest(path: Path) -> str:
+    """SHA-256 of a file's bytes."""
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def kill_resume_script():
+    """``scripts/kill_resume.py`` as a module."""
+    spec = importlib.util.spec_from_file_location("kill_resume", ROOT / "scripts" / "kill_resume.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up there
+    spec.loader.exec_module(module)
+    return module
