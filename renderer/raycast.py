@@ -16,8 +16,8 @@ from renderer.camera import StereoCamera
 from renderer.gl import shader_source, standalone_context
 from renderer.march import BRICK_SIZE, END_TOLERANCE, PROBE_COLOURS, MarchInputs, check_inputs, empty_space_distance
 
-#: Large 3D textures (volume values, light volumes) kept uploaded, most recent first.
-TEXTURE_CACHE_SIZE = 4
+#: Textures kept uploaded (volume, light volumes, tables, empty-space distances), least recent first out.
+TEXTURE_CACHE_SIZE = 12
 
 
 class GpuRayCaster:
@@ -26,7 +26,7 @@ class GpuRayCaster:
     def __init__(self, ctx: moderngl.Context | None = None) -> None:
         self.ctx = ctx or standalone_context()
         self._programs: dict[tuple[bool, bool, bool], moderngl.Program] = {}
-        self._textures: OrderedDict[int, tuple[np.ndarray, moderngl.Texture3D]] = OrderedDict()
+        self._textures: OrderedDict[tuple[int, str], tuple[np.ndarray, moderngl.Texture | moderngl.Texture3D]] = OrderedDict()
 
     def _program(self, preintegrated: bool, shading: bool, with_cue: bool) -> moderngl.Program:
         key = (preintegrated, shading, with_cue)
@@ -48,21 +48,25 @@ class GpuRayCaster:
         texture.filter = (moderngl.LINEAR, moderngl.LINEAR) if filtered else (moderngl.NEAREST, moderngl.NEAREST)
         return texture
 
-    def _cached_texture(self, values: np.ndarray) -> moderngl.Texture3D:
-        """A float volume uploaded once while the same array object is in use (small LRU)."""
-        key = id(values)
+    def _cached(self, array: np.ndarray, kind: str, build) -> moderngl.Texture | moderngl.Texture3D:
+        """The texture ``build(array)`` made, kept while the same array object is in use (small LRU).
+
+        Both eyes of a stereo pair share one ``MarchInputs``, so volume, light volume, tables and
+        empty-space distances are uploaded once per pair, not once per eye.
+        """
+        key = (id(array), kind)
         cached = self._textures.get(key)
-        if cached is not None and cached[0] is values:
+        if cached is not None and cached[0] is array:
             self._textures.move_to_end(key)
             return cached[1]
-        texture = self._texture3d(values, "f4", True)
-        self._textures[key] = (values, texture)
+        texture = build(array)
+        self._textures[key] = (array, texture)
         while len(self._textures) > TEXTURE_CACHE_SIZE:
             self._textures.popitem(last=False)[1][1].release()
         return texture
 
     def forget(self) -> None:
-        """Release every cached volume texture."""
+        """Release every cached texture."""
         for _, texture in self._textures.values():
             texture.release()
         self._textures.clear()
@@ -107,20 +111,17 @@ class GpuRayCaster:
         ctx = self.ctx
         shading = inputs.light_occlusion is not None
         program = self._program(inputs.preintegrated, shading, cue is not None)
-        classification = self._table_texture(inputs.classification)
-        tables = [classification]
-
-        self._cached_texture(inputs.values).use(0)
-        classification.use(1)
-        distance = self._texture3d(empty_space_distance(inputs.occupancy), "u1", False)
-        distance.use(2)
+        volume = lambda array: self._texture3d(array, "f4", True)  # noqa: E731
+        self._cached(inputs.values, "volume", volume).use(0)
+        self._cached(inputs.classification, "table", self._table_texture).use(1)
+        distance = lambda occupancy: self._texture3d(empty_space_distance(occupancy), "u1", False)  # noqa: E731
+        self._cached(inputs.occupancy, "distance", distance).use(2)
         if shading:
-            self._cached_texture(inputs.light_occlusion).use(3)
+            self._cached(inputs.light_occlusion, "volume", volume).use(3)
         if cue is not None:
-            tables.append(self._table_texture(cue.classification))
-            tables[1].use(4)
+            self._cached(cue.classification, "table", self._table_texture).use(4)
             if shading:
-                self._cached_texture(cue.light_occlusion).use(5)
+                self._cached(cue.light_occlusion, "volume", volume).use(5)
         nz, ny, nx = inputs.values.shape
         uniforms = {
             "volume_values": 0,
@@ -173,7 +174,7 @@ class GpuRayCaster:
             vao.release()
         finally:
             fbo.release()
-            for texture in [*targets, *tables, distance]:
+            for texture in targets:
                 texture.release()
         return images[0], images[1], images[2] if cue is not None else None
 
