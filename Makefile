@@ -19,6 +19,7 @@ bench:
 	@VENV=$(VENV) EXTRAS=test,bench ./scripts/setup.sh
 	$(PY) -m benchmarks.run
 	$(PY) -m benchmarks.table1
+	$(PY) -m benchmarks.samples
 
 clean:
 	rm -rf $(OUT) .pytest_cache

@@ -5,7 +5,8 @@
 // "#define PREINTEGRATED", "#define SHADING" and/or "#define WITH_CUE" after the version line;
 // renderer/reference.py is the float64 twin of this file. WITH_CUE marches a second
 // classification (the thaumatrope's additional cue: no probes) along the same samples, so
-// the expensive part, the trilinear fetch, is shared.
+// the expensive part, the trilinear fetch, is shared. COUNT_SAMPLES (benchmarks only) writes
+// the samples taken and those with non-zero opacity into the probe target instead.
 
 uniform sampler3D volume_values;     // windowed values in [0, 1], linear filtering
 uniform sampler2D classification;    // N x 1 (colour, step-corrected opacity) or N x N pre-integrated
@@ -133,6 +134,9 @@ void main() {
     int k = int(max(ceil((t_enter - t_box) / step_mm - jitter), 0.0));
     vec4 acc = vec4(0.0);
     vec4 acc_cue = vec4(0.0);
+#ifdef COUNT_SAMPLES
+    vec2 samples_counted = vec2(0.0);  // taken, with opacity > 0
+#endif
     float t = t_box + (float(k) + jitter) * step_mm;
 #ifdef PREINTEGRATED
     float front = sample_value(o + t * d);
@@ -169,6 +173,9 @@ void main() {
         float back = sample_value(p);
         float front = back;  // unused post-classified
 #endif
+#ifdef COUNT_SAMPLES
+        samples_counted += vec2(1.0, classify(classification, light_occlusion, front, back, p_end).a > 0.0 ? 1.0 : 0.0);
+#endif
         if (acc.a < termination_opacity && t_end <= t_content_stop)
             acc += (1.0 - acc.a) * classify(classification, light_occlusion, front, back, p_end);
 #ifdef WITH_CUE
@@ -192,4 +199,7 @@ void main() {
         acc = vec4(acc.rgb + (1.0 - acc.a) * probe_colours[probe], 1.0);
     }
     out_colour = acc;
+#ifdef COUNT_SAMPLES
+    out_probe = samples_counted;
+#endif
 }

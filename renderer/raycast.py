@@ -23,15 +23,18 @@ TEXTURE_CACHE_SIZE = 12
 class GpuRayCaster:
     """Uploads volumes once and renders eye images from :class:`MarchInputs`."""
 
-    def __init__(self, ctx: moderngl.Context | None = None) -> None:
+    def __init__(self, ctx: moderngl.Context | None = None, count_samples: bool = False) -> None:
+        """``count_samples`` (benchmarks): the probe image holds, per ray, the samples taken
+        and those with non-zero opacity instead of the probe mask."""
         self.ctx = ctx or standalone_context()
+        self.count_samples = count_samples
         self._programs: dict[tuple[bool, bool, bool], moderngl.Program] = {}
         self._textures: OrderedDict[tuple[int, str], tuple[np.ndarray, moderngl.Texture | moderngl.Texture3D]] = OrderedDict()
 
     def _program(self, preintegrated: bool, shading: bool, with_cue: bool) -> moderngl.Program:
         key = (preintegrated, shading, with_cue)
         if key not in self._programs:
-            switches = (("PREINTEGRATED", preintegrated), ("SHADING", shading), ("WITH_CUE", with_cue))
+            switches = (("PREINTEGRATED", preintegrated), ("SHADING", shading), ("WITH_CUE", with_cue), ("COUNT_SAMPLES", self.count_samples))
             defines = tuple(name for name, on in switches if on)
             self._programs[key] = self.ctx.program(
                 vertex_shader=shader_source("raycast.vert.glsl"),

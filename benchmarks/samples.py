@@ -1,0 +1,41 @@
+"""Where the ray caster's time goes: samples per image, the share that meets material, ns per sample.
+
+For the four benchmark scans (``benchmarks/scenes.py``) at 1024x768: the samples taken (after
+empty-space skipping and early termination), those whose classification has non-zero
+opacity, and the CPU time per sample taken. If nearly every sample taken meets material,
+better skipping cannot buy much; the cost per sample is then the limit.
+Run: ``python -m benchmarks.samples``.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+from benchmarks.scenes import SCANS, bench_scene
+from renderer.raycast import GpuRayCaster
+from renderer.render import march_inputs, prepare_volume
+
+
+def main() -> int:
+    """Print one line per scan."""
+    counting, timing = GpuRayCaster(count_samples=True), GpuRayCaster()
+    print("scan    samples taken  with opacity > 0  CPU ms  ns per sample (all threads)")
+    for name in SCANS:
+        scene = bench_scene(name, 1024, 768)
+        inputs = march_inputs(scene, prepare_volume(scene))
+        counts = counting.render(inputs, scene.camera, "left")[1]
+        taken, visible = float(counts[..., 0].sum()), float(counts[..., 1].sum())
+        timing.render(inputs, scene.camera, "left")  # warm-up
+        cpu = []
+        for _ in range(3):
+            start = time.process_time()
+            timing.render(inputs, scene.camera, "left")
+            cpu.append(time.process_time() - start)
+        ms = 1000 * statistics.median(cpu)
+        print(f"{name:7} {taken / 1e6:11.1f}M  {visible / 1e6:9.1f}M ({visible / taken:4.0%})  {ms:6.0f}  {1e6 * ms / taken:6.1f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
