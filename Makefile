@@ -11,6 +11,9 @@ setup:
 demo: setup
 	$(VENV)/bin/thaumatrope render protocols/scenes/shells_A.toml --out $(OUT)/demo
 	$(VENV)/bin/thaumatrope stimulus protocols/scenes/shells_A.toml --condition thaumatrope --out $(OUT)/demo/thaumatrope
+	rm -f $(OUT)/demo/study.db $(OUT)/demo/study.db-wal $(OUT)/demo/study.db-shm
+	$(VENV)/bin/thaumatrope run protocols/demo.toml --simulate-study --data $(OUT)/demo/study.db
+	$(VENV)/bin/thaumatrope analyze $(OUT)/demo/study.db --out $(OUT)/demo/analysis
 
 test: setup
 	$(PY) -m pytest -q

@@ -1,0 +1,156 @@
+"""The analysis commands: ``analyze`` and ``power`` (registered in ``pyproject.toml``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from renderer.errors import InputError
+
+
+def register_analyze(commands) -> None:
+    """``thaumatrope analyze DATA [DATA ...] --out DIR`` and ``thaumatrope analyze --paper-check``."""
+    parser = commands.add_parser(
+        "analyze",
+        help="the paper's Tables 2-5 and Figs. 8-11 from trial data, with effect sizes, models and report.html",
+        description=(
+            "Analyse study databases or CSV exports: Tables 2-5 (CSV, Markdown, LaTeX), Figs. 8-11 (PNG, SVG), "
+            "paired tests, mixed models, speed-accuracy, and report.html. --paper-check recomputes the paper's "
+            "printed p values from its printed t and df."
+        ),
+    )
+    parser.add_argument("data", type=Path, nargs="*", help="study database (SQLite) or CSV export, one per study")
+    parser.add_argument("--out", type=Path, default=None, help="output folder")
+    parser.add_argument("--paper-check", action="store_true", help="check the paper's 24 printed p values")
+    parser.set_defaults(handler=run_analyze)
+
+
+def analyze_study(data, out: Path):
+    """Tables, figures, models and RT summary of one study, written to ``out``; the report's part."""
+    from analysis.figures import mean_response_times, paper_figure, speed_accuracy_figure
+    from analysis.models import format_models, model_frame
+    from analysis.report import StudyResult
+    from analysis.tables import beyond_layout, comparison_frame, paper_layout, specs_for, to_markdown, write_table
+
+    specs = specs_for(data)
+    if not specs:
+        raise InputError(f"{data.source}: no paper table compares {' and '.join(data.conditions)}")
+    result = StudyResult(data, [], [], mean_response_times(data))
+    for spec in specs:
+        comparison = comparison_frame(data, spec)
+        write_table(comparison, spec, out)
+        result.tables.append((spec, paper_layout(comparison, spec), beyond_layout(comparison, spec)))
+        models = model_frame(data, spec)
+        formatted = format_models(models)
+        models.to_csv(out / f"{spec.name}_models.csv", index=False)
+        (out / f"{spec.name}_models.md").write_text(to_markdown(formatted))
+        result.models.append((spec, models, formatted))
+        result.figures.append(paper_figure(data, spec, out)[0].name)
+    result.figures.append(speed_accuracy_figure(data, out)[0].name)
+    result.response_times.to_csv(out / f"response_times_{data.study}.csv")
+    return result
+
+
+def run_analyze(args) -> int:
+    """Check the paper, or analyse the data and write the report."""
+    from analysis.paper import format_check, paper_check
+
+    if args.paper_check:
+        checks = paper_check()
+        for line in format_check(checks):
+            print(line)
+        if not args.data:
+            return 0 if all(c.verdict != "does not reproduce" for c in checks) else 1
+    if not args.data:
+        raise InputError("analyze: give one or more study databases or CSV exports (or --paper-check)")
+    if args.out is None:
+        raise InputError("analyze: give --out DIR")
+    from analysis.data import load_trials
+    from analysis.report import write_report
+    from renderer.cli import package_version
+
+    studies = [load_trials(path) for path in args.data]
+    seen: dict[frozenset, Path] = {}
+    for data in studies:
+        pair = frozenset(data.conditions)
+        if pair in seen:
+            raise InputError(f"{data.source} and {seen[pair]} compare the same conditions; analyse them separately")
+        seen[pair] = data.source
+    args.out.mkdir(parents=True, exist_ok=True)
+    results = []
+    for data in studies:
+        for bad in data.bad_rows:
+            print(f"thaumatrope: {data.source}: left out {bad}")
+        result = analyze_study(data, args.out)
+        results.append(result)
+        names = ", ".join(spec.name for spec, _, _ in result.tables)
+        note = " (SIMULATED participants)" if data.simulated else ""
+        print(f"{data.label}: {len(data.frame)} trials, {data.frame['participant_id'].nunique()} participants{note}: {names}")
+    report = write_report(results, args.out / "report.html", package_version())
+    print(f"report: {report}")
+    return 0
+
+
+def register_power(commands) -> None:
+    """``thaumatrope power PROTOCOL [--model M] [--participants N ...] [--simulations K]``."""
+    parser = commands.add_parser(
+        "power",
+        help="participants needed: analytic (statsmodels) and by simulating whole studies with an observer model",
+        description=(
+            "Analytic participants for a Cohen's d and/or two correct rates, and the rejection rate of each table's "
+            "test per dataset over simulated studies of PROTOCOL with the observer model. With --simulate null the "
+            "rate is the type-I error rate."
+        ),
+    )
+    parser.add_argument("protocol", type=Path, help="protocol file (TOML)")
+    parser.add_argument("--simulate", default="paper", metavar="MODEL", help="observer model: paper, null or a file")
+    parser.add_argument("--participants", type=int, nargs="+", default=None, metavar="N",
+                        help="participant counts to simulate (default: the protocol's)")
+    parser.add_argument("--simulations", type=int, default=1000, metavar="K", help="simulated studies per count")
+    parser.add_argument("--alpha", type=float, default=0.05)
+    parser.add_argument("--power", type=float, default=0.8, help="target power (analytic)")
+    parser.add_argument("--cohen-d", type=float, default=None, help="rating effect for the analytic answer")
+    parser.add_argument("--rates", type=float, nargs=2, default=None, metavar=("THAUMATROPE", "OTHER"),
+                        help="correct rates for the analytic answer")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.set_defaults(handler=run_power)
+
+
+def run_power(args) -> int:
+    """Print the analytic answers and the simulated rejection rates."""
+    from statsmodels.stats.proportion import proportion_confint
+
+    from analysis.power import analytic_participants, simulate_power, table_for
+    from study.protocol import load_protocol
+    from study.simulate import load_model
+
+    if not 0 < args.alpha < 1 or not 0 < args.power < 1:
+        raise InputError("--alpha and --power must lie strictly between 0 and 1")
+    if args.simulations < 1 or (args.participants and min(args.participants) < 2):
+        raise InputError("--simulations must be at least 1 and --participants at least 2")
+    protocol = load_protocol(args.protocol)
+    model = load_model(args.simulate)
+    model.check_covers(protocol)
+    if args.cohen_d is not None:
+        spec = table_for(protocol, "rating")
+        n = analytic_participants(args.power, args.alpha, spec.alternative, cohen_d=args.cohen_d)
+        print(f"analytic ({spec.name}, {spec.alternative}): d = {args.cohen_d} needs {n} participants for power {args.power}")
+    if args.rates is not None:
+        spec = table_for(protocol, "correct")
+        if not all(0 <= r <= 1 for r in args.rates):
+            raise InputError("--rates must be probabilities")
+        n = analytic_participants(args.power, args.alpha, spec.alternative, rates=tuple(args.rates))
+        print(f"analytic ({spec.name}, {spec.alternative}): rates {args.rates[0]} vs {args.rates[1]} need {n} participants for power {args.power}")
+    print(f"simulated with observer model {model.name}: {args.simulations} studies per participant count, alpha {args.alpha}")
+    print("table   dataset  participants  rejection rate  95% interval")
+    for participants in args.participants or [protocol.participants]:
+        rates = simulate_power(protocol, model, participants, args.simulations, args.alpha, args.seed)
+        for r in rates.itertuples():
+            print(f"{r.table}  {r.dataset:<7}  {r.participants:>12}  {r.rejection_rate:>14.3f}  [{r.CI95_low:.3f}, {r.CI95_high:.3f}]")
+        if model.name == "null":
+            rejected = int(round((rates["rejection_rate"] * rates["simulations"]).sum()))
+            total = int(rates["simulations"].sum())
+            low, high = proportion_confint(rejected, total, alpha=0.05, method="beta")
+            inside = "inside" if low <= args.alpha <= high else "OUTSIDE"
+            print(f"type-I error rate over all {total} null tests: {rejected / total:.4f} [{low:.4f}, {high:.4f}]; "
+                  f"the nominal {args.alpha} is {inside} the interval")
+    return 0

@@ -1,0 +1,189 @@
+"""Trial data for the analysis: a study database (opened read-only) or its CSV export, validated.
+
+Every row is checked against ``data_schema/trial.schema.json``; a row that fails is left out
+of the analysis and named (its row number, participant, scene and the first problem).
+Rows of withdrawn participants (their slot was given back) are kept in the file but left out
+of the analysis too, and counted as exclusions. Unfinished (active) participants stay in.
+
+>>> data = load_trials("/tmp/e1.db")  # doctest: +SKIP
+>>> data.frame.groupby("condition")["correct"].mean()  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sqlite3
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import jsonschema
+import pandas as pd
+
+from renderer.errors import InputError
+from renderer.scene import schema
+
+TRIAL_SCHEMA = schema("trial")
+TRIAL_COLUMNS: tuple[str, ...] = tuple(TRIAL_SCHEMA["properties"])
+
+
+@dataclass(frozen=True)
+class BadRow:
+    """A row that failed the trial schema: where it is and what is wrong."""
+
+    row: int
+    participant_id: str
+    scene: str
+    problem: str
+
+    def __str__(self) -> str:
+        return f"row {self.row} (participant {self.participant_id}, scene {self.scene}): {self.problem}"
+
+
+@dataclass
+class TrialData:
+    """The valid, included trials of one study, with what was left out and why."""
+
+    source: Path
+    frame: pd.DataFrame
+    study: str
+    conditions: tuple[str, str]
+    protocol_sha256: list[str]
+    software_versions: list[str]
+    simulated: bool
+    stand_in_datasets: list[str]
+    bad_rows: list[BadRow] = field(default_factory=list)
+    withdrawn: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def label(self) -> str:
+        """The study's name and its two conditions."""
+        return f"{self.study} ({' vs '.join(self.conditions)})"
+
+
+def _types(spec: dict) -> list[str]:
+    types = spec.get("type")
+    if types is None:
+        return ["string"]
+    return [types] if isinstance(types, str) else list(types)
+
+
+def _coerce(value: object, spec: dict) -> object:
+    """A CSV or SQLite cell as the JSON type the schema states; left as is when it cannot be."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return None
+    types = _types(spec)
+    if "boolean" in types:
+        if isinstance(value, str) and value in ("True", "False", "true", "false"):
+            return value.lower() == "true"
+        if isinstance(value, (bool, int)) and not isinstance(value, float) and int(value) in (0, 1):
+            return bool(value)
+        return value
+    if "integer" in types:
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+        return int(value) if isinstance(value, int) else value
+    if "number" in types:
+        return float(value) if isinstance(value, (int, float)) else value
+    return str(value) if isinstance(value, (int, float)) else value
+
+
+def validate_rows(records: list[dict]) -> tuple[list[dict], list[BadRow]]:
+    """Schema-checked rows (typed) and the rows that failed, numbered from 1."""
+    validator = jsonschema.Draft202012Validator(TRIAL_SCHEMA)
+    properties = TRIAL_SCHEMA["properties"]
+    good, bad = [], []
+    for number, record in enumerate(records, start=1):
+        row = {
+            name: _coerce(value, properties[name]) if name in properties else value for name, value in record.items()
+        }
+        errors = sorted(validator.iter_errors(row), key=lambda e: list(e.absolute_path))
+        if errors:
+            where = ".".join(str(p) for p in errors[0].absolute_path) or "(row)"
+            bad.append(
+                BadRow(number, str(record.get("participant_id")), str(record.get("scene")), f"{where}: {errors[0].message}")
+            )
+        else:
+            good.append(row)
+    return good, bad
+
+
+def _read_database(path: Path) -> tuple[list[dict], dict[str, str], dict]:
+    """Trial records, participant statuses and the study row of a study database, read-only."""
+    try:
+        connection = sqlite3.connect(f"file:{path.resolve()}?mode=ro", uri=True)
+    except sqlite3.Error as error:
+        raise InputError(f"{path}: cannot open the study database read-only ({error})") from None
+    try:
+        tables = {r[0] for r in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        if not {"trials", "participants", "study"} <= tables:
+            raise InputError(f"{path}: not a thaumatrope study database (tables study, participants, trials)")
+        cursor = connection.execute("SELECT * FROM trials ORDER BY slot, participant_id, order_position")
+        columns = [d[0] for d in cursor.description]
+        records = [{c: v for c, v in zip(columns, r) if c != "trial_id"} for r in cursor.fetchall()]
+        status = dict(connection.execute("SELECT participant_id, status FROM participants").fetchall())
+        cursor = connection.execute("SELECT name, conditions, simulated FROM study")
+        name, conditions, simulated = cursor.fetchone()
+        study = {"study": name, "conditions": tuple(json.loads(conditions)), "simulated": bool(simulated)}
+    except (sqlite3.DatabaseError, ValueError, TypeError) as error:
+        raise InputError(f"{path}: not a readable thaumatrope study database ({error})") from None
+    finally:
+        connection.close()
+    return records, status, study
+
+
+def _read_csv(path: Path) -> tuple[list[dict], dict[str, str]]:
+    """Trial records and participant statuses of a CSV export."""
+    try:
+        table = pd.read_csv(path, dtype=object, keep_default_na=True)
+    except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as error:
+        raise InputError(f"{path}: not a readable CSV of trials ({error})") from None
+    missing = [c for c in ("participant_id", "scene", "condition") if c not in table.columns]
+    if missing:
+        raise InputError(f"{path}: not a trial export (no column {', '.join(missing)})")
+    numeric = {n for n, s in TRIAL_SCHEMA["properties"].items() if {"integer", "number"} & set(_types(s))}
+    for column in numeric & set(table.columns):
+        table[column] = pd.to_numeric(table[column], errors="coerce").where(table[column].notna(), None)
+    status: dict[str, str] = {}
+    if "participant_status" in table.columns:
+        status = dict(zip(table["participant_id"], table["participant_status"]))
+        table = table.drop(columns="participant_status")
+    records = [{k: (None if v is pd.NA else v) for k, v in r.items()} for r in table.to_dict(orient="records")]
+    return records, status
+
+
+def load_trials(path: str | Path) -> TrialData:
+    """Load and validate the trials of a study database (``.db``, ``.sqlite``) or CSV export."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such file")
+    with path.open("rb") as handle:
+        is_sqlite = handle.read(16) == b"SQLite format 3\x00"
+    study: dict = {}
+    if is_sqlite:
+        records, status, study = _read_database(path)
+    else:
+        records, status = _read_csv(path)
+    good, bad = validate_rows(records)
+    frame = pd.DataFrame(good, columns=list(TRIAL_COLUMNS))
+    frame["participant_status"] = frame["participant_id"].map(status).fillna("unknown")
+    withdrawn_rows = frame[frame["participant_status"] == "withdrawn"]
+    withdrawn = withdrawn_rows.groupby("participant_id").size().to_dict()
+    frame = frame[frame["participant_status"] != "withdrawn"].reset_index(drop=True)
+    conditions = study.get("conditions") or tuple(sorted(frame["condition"].unique(), key=lambda c: (c == "thaumatrope", c)))
+    if len(conditions) != 2:
+        raise InputError(
+            f"{path}: the analysis compares two conditions; the data has {len(conditions)} ({', '.join(conditions) or 'no valid rows'})"
+        )
+    return TrialData(
+        source=path,
+        frame=frame,
+        study=study.get("study") or (frame["study"].iloc[0] if len(frame) else path.stem),
+        conditions=tuple(conditions),
+        protocol_sha256=sorted(frame["protocol_sha256"].unique()),
+        software_versions=sorted(frame["software_version"].unique()),
+        simulated=bool(study.get("simulated", False) or frame["simulated"].any()),
+        stand_in_datasets=sorted(frame.loc[frame["stand_in"].astype(bool), "dataset"].unique()),
+        bad_rows=bad,
+        withdrawn=withdrawn,
+    )

@@ -1,0 +1,213 @@
+"""One function per test, each returning a one-row result (pingouin style).
+
+Every result row has the same columns (:data:`RESULT_COLUMNS`): the test, ``T``, ``dof``,
+``alternative``, ``p``, the 95% confidence interval of the mean difference (``CI95_low``,
+``CI95_high``), an effect size with its 95% interval, the means and sizes of both groups, and
+a ``note``. A test that cannot be computed (an empty group, fewer than two values, no
+variance) returns its row with NaN numbers and a ``note`` that starts with "not testable" and
+says why; it never raises.
+
+The difference is always ``x - y``; ``alternative`` is scipy's (``greater``: H1 mean x > mean y).
+
+>>> row = student_t([4, 5, 3, 4], [2, 3, 3, 1], "greater")
+>>> round(row["T"], 3), row["dof"], round(row["p"], 4)
+(2.782, 6.0, 0.016)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from scipy import stats
+from statsmodels.stats.proportion import confint_proportions_2indep
+
+ALTERNATIVES = ("two-sided", "greater", "less")
+RESULT_COLUMNS = (
+    "test",
+    "T",
+    "dof",
+    "alternative",
+    "p",
+    "CI95_low",
+    "CI95_high",
+    "effect",
+    "effect_size",
+    "effect_CI95_low",
+    "effect_CI95_high",
+    "mean_x",
+    "mean_y",
+    "n_x",
+    "n_y",
+    "note",
+)
+NOT_TESTABLE = "not testable"
+
+
+def _values(values: Sequence[float]) -> tuple[np.ndarray, int]:
+    """Finite values as float64 and how many were missing (NaN or None)."""
+    array = np.asarray([np.nan if v is None else v for v in values], dtype=np.float64)
+    finite = array[np.isfinite(array)]
+    return finite, len(array) - len(finite)
+
+
+def _row(test: str, alternative: str, x: np.ndarray, y: np.ndarray, **values: object) -> dict:
+    row = dict.fromkeys(RESULT_COLUMNS, math.nan)
+    row.update(
+        test=test,
+        alternative=alternative,
+        effect="",
+        note="",
+        n_x=len(x),
+        n_y=len(y),
+        mean_x=float(x.mean()) if len(x) else math.nan,
+        mean_y=float(y.mean()) if len(y) else math.nan,
+    )
+    row.update(values)
+    return row
+
+
+def _missing_note(missing_x: int, missing_y: int) -> str:
+    missing = missing_x + missing_y
+    return f"{missing} missing value{'s' * (missing != 1)} left out" if missing else ""
+
+
+def _untestable_reason(x: np.ndarray, y: np.ndarray, names: tuple[str, str], paired: bool = False) -> str:
+    """Why a t test cannot run on ``x`` and ``y`` ('' when it can)."""
+    for values, name in zip((x, y), names):
+        if len(values) == 0:
+            return f"{NOT_TESTABLE}: no {'pairs' if paired else 'trials'} in {name}"
+    if paired:
+        if len(x) < 2:
+            return f"{NOT_TESTABLE}: only {len(x)} pair"
+        if np.ptp(x - y) == 0:
+            return f"{NOT_TESTABLE}: every pair differs by the same amount ({float((x - y)[0]):g}), no variance"
+        return ""
+    if len(x) + len(y) < 3:
+        return f"{NOT_TESTABLE}: {len(x) + len(y)} trials in all, a t test needs at least 3"
+    if np.ptp(x) == 0 and np.ptp(y) == 0:
+        if x[0] == y[0]:
+            return f"{NOT_TESTABLE}: no variance (every value is {x[0]:g} in both conditions)"
+        return f"{NOT_TESTABLE}: no variance within conditions (all {x[0]:g} in {names[0]}, all {y[0]:g} in {names[1]})"
+    return ""
+
+
+def _check_alternative(alternative: str) -> None:
+    if alternative not in ALTERNATIVES:
+        raise ValueError(f"alternative must be one of {', '.join(ALTERNATIVES)}, not {alternative!r}")
+
+
+def _mean_difference_ci(difference: float, se: float, dof: float, alternative: str) -> tuple[float, float]:
+    """95% interval of the mean difference, one-sided where the test is (as pingouin)."""
+    if alternative == "two-sided":
+        half = stats.t.ppf(0.975, dof) * se
+        return difference - half, difference + half
+    bound = stats.t.ppf(0.95, dof) * se
+    return (difference - bound, math.inf) if alternative == "greater" else (-math.inf, difference + bound)
+
+
+def cohen_d(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
+    """Cohen's d (pooled SD) with its 95% interval (normal approximation of Hedges and Olkin)."""
+    nx, ny = len(x), len(y)
+    pooled = math.sqrt(((nx - 1) * x.var(ddof=1) + (ny - 1) * y.var(ddof=1)) / (nx + ny - 2))
+    d = (x.mean() - y.mean()) / pooled
+    se = math.sqrt((nx + ny) / (nx * ny) + d * d / (2 * (nx + ny)))
+    return float(d), float(d - 1.959964 * se), float(d + 1.959964 * se)
+
+
+def independent_t(
+    x: Sequence[float], y: Sequence[float], alternative: str = "two-sided", equal_var: bool = True,
+    names: tuple[str, str] = ("x", "y"),
+) -> dict:
+    """Independent-samples t test of mean x vs mean y: Student's (``equal_var``) or Welch's."""
+    _check_alternative(alternative)
+    (x, missing_x), (y, missing_y) = _values(x), _values(y)
+    test = "Student t" if equal_var else "Welch t"
+    reason = _untestable_reason(x, y, names)
+    if not reason and (len(x) < 2 or len(y) < 2) and not equal_var:
+        reason = f"{NOT_TESTABLE}: Welch's test needs two values in each condition"
+    if reason:
+        return _row(test, alternative, x, y, note=reason)
+    nx, ny = len(x), len(y)
+    vx, vy = x.var(ddof=1) if nx > 1 else 0.0, y.var(ddof=1) if ny > 1 else 0.0
+    if equal_var:
+        dof = nx + ny - 2.0
+        se = math.sqrt(((nx - 1) * vx + (ny - 1) * vy) / dof * (1 / nx + 1 / ny))
+    else:
+        se = math.sqrt(vx / nx + vy / ny)
+        dof = (vx / nx + vy / ny) ** 2 / ((vx / nx) ** 2 / (nx - 1) + (vy / ny) ** 2 / (ny - 1))
+    difference = float(x.mean() - y.mean())
+    t = difference / se
+    p = {"two-sided": 2 * stats.t.sf(abs(t), dof), "greater": stats.t.sf(t, dof), "less": stats.t.cdf(t, dof)}[alternative]
+    low, high = _mean_difference_ci(difference, se, dof, alternative)
+    values = dict(T=t, dof=dof, p=float(p), CI95_low=low, CI95_high=high, note=_missing_note(missing_x, missing_y))
+    if nx > 1 and ny > 1 and (vx > 0 or vy > 0):
+        d, d_low, d_high = cohen_d(x, y)
+        values.update(effect="cohen_d", effect_size=d, effect_CI95_low=d_low, effect_CI95_high=d_high)
+    return _row(test, alternative, x, y, **values)
+
+
+def student_t(x: Sequence[float], y: Sequence[float], alternative: str = "two-sided", names: tuple[str, str] = ("x", "y")) -> dict:
+    """Student's independent-samples t test (equal variances), as the paper."""
+    return independent_t(x, y, alternative, equal_var=True, names=names)
+
+
+def welch_t(x: Sequence[float], y: Sequence[float], alternative: str = "two-sided", names: tuple[str, str] = ("x", "y")) -> dict:
+    """Welch's independent-samples t test (unequal variances)."""
+    return independent_t(x, y, alternative, equal_var=False, names=names)
+
+
+def paired_t(x: Sequence[float], y: Sequence[float], alternative: str = "two-sided", names: tuple[str, str] = ("x", "y")) -> dict:
+    """Paired t test of x - y (pairs with a missing value are left out); effect size d_z."""
+    _check_alternative(alternative)
+    x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    if x.shape != y.shape:
+        raise ValueError("paired_t needs two sequences of the same length")
+    complete = np.isfinite(x) & np.isfinite(y)
+    missing = int((~complete).sum())
+    x, y = x[complete], y[complete]
+    reason = _untestable_reason(x, y, names, paired=True)
+    if reason:
+        return _row("paired t", alternative, x, y, note=reason)
+    result = stats.ttest_rel(x, y, alternative=alternative)
+    differences = x - y
+    n = len(differences)
+    se = differences.std(ddof=1) / math.sqrt(n)
+    low, high = _mean_difference_ci(float(differences.mean()), se, n - 1, alternative)
+    d_z = float(differences.mean() / differences.std(ddof=1))
+    d_se = math.sqrt(1 / n + d_z * d_z / (2 * n))
+    note = f"{missing} incomplete pair{'s' * (missing != 1)} left out" if missing else ""
+    return _row(
+        "paired t", alternative, x, y, T=float(result.statistic), dof=float(n - 1), p=float(result.pvalue),
+        CI95_low=low, CI95_high=high, effect="cohen_dz", effect_size=d_z,
+        effect_CI95_low=d_z - 1.959964 * d_se, effect_CI95_high=d_z + 1.959964 * d_se, note=note,
+    )
+
+
+def risk_difference(x: Sequence[bool], y: Sequence[bool], names: tuple[str, str] = ("x", "y")) -> dict:
+    """Difference of the correct rates x - y with Newcombe's 95% interval (no test: T and p stay NaN)."""
+    (x, _), (y, _) = _values(x), _values(y)
+    if len(x) == 0 or len(y) == 0:
+        return _row("risk difference", "two-sided", x, y, note=f"{NOT_TESTABLE}: no trials in {names[0] if len(x) == 0 else names[1]}")
+    low, high = confint_proportions_2indep(x.sum(), len(x), y.sum(), len(y), compare="diff", method="newcomb")
+    rd = float(x.mean() - y.mean())
+    return _row("risk difference", "two-sided", x, y, effect="risk_difference", effect_size=rd,
+                effect_CI95_low=float(low), effect_CI95_high=float(high))
+
+
+def odds_ratio(x: Sequence[bool], y: Sequence[bool], names: tuple[str, str] = ("x", "y")) -> dict:
+    """Odds ratio of a correct answer, x over y, with a 95% logit interval (0.5 added to every cell when one is 0)."""
+    (x, _), (y, _) = _values(x), _values(y)
+    if len(x) == 0 or len(y) == 0:
+        return _row("odds ratio", "two-sided", x, y, note=f"{NOT_TESTABLE}: no trials in {names[0] if len(x) == 0 else names[1]}")
+    a, b, c, d = x.sum(), len(x) - x.sum(), y.sum(), len(y) - y.sum()
+    note = ""
+    if min(a, b, c, d) == 0:
+        a, b, c, d = a + 0.5, b + 0.5, c + 0.5, d + 0.5
+        note = "a cell is empty: 0.5 added to each cell (Haldane-Anscombe)"
+    ratio = float(a * d / (b * c))
+    se = math.sqrt(1 / a + 1 / b + 1 / c + 1 / d)
+    return _row("odds ratio", "two-sided", x, y, effect="odds_ratio", effect_size=ratio,
+                effect_CI95_low=ratio * math.exp(-1.959964 * se), effect_CI95_high=ratio * math.exp(1.959964 * se),
+                note=note)

@@ -1,0 +1,235 @@
+"""The paper's Tables 2-5 from trial data, in its layout, and their CSV, Markdown and LaTeX files.
+
+Each table compares two conditions per dataset (scenes A and B pooled) with a trial-level
+independent-samples Student t test, as the paper's df show (66 - 2 = 64 for 33 participants):
+
+- Table 2: ratings, thaumatrope - traditional, two-tailed.
+- Table 3: correctness (0/1), thaumatrope - traditional, one-tailed, H1 thaumatrope > traditional.
+- Table 4: ratings, static - thaumatrope, one-tailed, H1 thaumatrope < static (the paper
+  reports this t positive: t = (mean_sta - mean_tha) / se).
+- Table 5: correctness, thaumatrope - static, one-tailed, H1 thaumatrope > static.
+
+Beside Student's test every row also carries Welch's test, Holm's correction over the
+datasets of the table, and effect sizes with 95% intervals (Cohen's d for ratings; risk
+difference and odds ratio for correctness): see :func:`comparison_frame`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from statsmodels.stats.multitest import multipletests
+
+from analysis.data import TrialData
+from analysis.stats import NOT_TESTABLE, odds_ratio, risk_difference, student_t, welch_t
+
+PAPER_DATASETS = ("Frog", "Engine", "Head", "Brain", "Bonsai", "Chest")
+SHORT_NAMES = {"traditional": "trad", "static": "static", "thaumatrope": "ours"}
+
+
+@dataclass(frozen=True)
+class TableSpec:
+    """One of the paper's comparison tables: what is measured, which difference, which alternative."""
+
+    name: str
+    figure: str
+    measure: str  # trial column: "rating" or "correct"
+    x: str  # the difference is mean x - mean y
+    y: str
+    alternative: str
+    caption: str
+
+    @property
+    def conditions(self) -> frozenset[str]:
+        """The two conditions the table compares."""
+        return frozenset((self.x, self.y))
+
+
+TABLES = (
+    TableSpec("table2", "fig8", "rating", "thaumatrope", "traditional", "two-sided",
+              "Two-tailed t test on the stereoscopic quality scores, traditional method vs thaumatrope (paper Table 2)."),
+    TableSpec("table3", "fig9", "correct", "thaumatrope", "traditional", "greater",
+              "One-tailed t test on the depth judgment, H1: thaumatrope > traditional (paper Table 3)."),
+    TableSpec("table4", "fig10", "rating", "static", "thaumatrope", "greater",
+              "One-tailed t test on the stereoscopic quality, H1: thaumatrope < static, t = (static - thaumatrope) / se (paper Table 4)."),
+    TableSpec("table5", "fig11", "correct", "thaumatrope", "static", "greater",
+              "One-tailed t test on the depth judgment, H1: thaumatrope > static (paper Table 5)."),
+)
+
+
+def specs_for(data: TrialData) -> list[TableSpec]:
+    """The tables a study's two conditions answer."""
+    return [spec for spec in TABLES if spec.conditions == frozenset(data.conditions)]
+
+
+def dataset_order(frame: pd.DataFrame) -> list[str]:
+    """Datasets in the paper's order, any others after them alphabetically."""
+    present = set(frame["dataset"])
+    return [d for d in PAPER_DATASETS if d in present] + sorted(present - set(PAPER_DATASETS))
+
+
+def _measure(rows: pd.DataFrame, spec: TableSpec, condition: str) -> np.ndarray:
+    return rows.loc[rows["condition"] == condition, spec.measure].astype(float).to_numpy()
+
+
+def comparison_frame(data: TrialData, spec: TableSpec) -> pd.DataFrame:
+    """One row per dataset: Student's and Welch's tests, Holm-adjusted p, effect sizes, notes."""
+    records = []
+    names = (spec.x, spec.y)
+    for dataset in dataset_order(data.frame):
+        rows = data.frame[data.frame["dataset"] == dataset]
+        x, y = _measure(rows, spec, spec.x), _measure(rows, spec, spec.y)
+        student = student_t(x, y, spec.alternative, names)
+        welch = welch_t(x, y, spec.alternative, names)
+        record = {
+            "dataset": dataset,
+            "measure": spec.measure,
+            "x": spec.x,
+            "y": spec.y,
+            **{k: student[k] for k in ("mean_x", "mean_y", "n_x", "n_y", "T", "dof", "alternative", "p", "CI95_low", "CI95_high")},
+            "welch_T": welch["T"],
+            "welch_dof": welch["dof"],
+            "welch_p": welch["p"],
+            "note": student["note"],
+        }
+        if spec.measure == "rating":
+            record.update(cohen_d=student["effect_size"], cohen_d_CI95_low=student["effect_CI95_low"],
+                          cohen_d_CI95_high=student["effect_CI95_high"])
+        else:
+            thaumatrope, other = (x, y) if spec.x == "thaumatrope" else (y, x)
+            rd = risk_difference(thaumatrope, other, ("thaumatrope", spec.y))
+            ratio = odds_ratio(thaumatrope, other, ("thaumatrope", spec.y))
+            record.update(
+                risk_difference=rd["effect_size"], risk_difference_CI95_low=rd["effect_CI95_low"],
+                risk_difference_CI95_high=rd["effect_CI95_high"], odds_ratio=ratio["effect_size"],
+                odds_ratio_CI95_low=ratio["effect_CI95_low"], odds_ratio_CI95_high=ratio["effect_CI95_high"],
+            )
+            record["note"] = "; ".join(n for n in (student["note"], ratio["note"]) if n)
+        records.append(record)
+    frame = pd.DataFrame(records)
+    frame.insert(frame.columns.get_loc("p") + 1, "p_holm", holm(frame["p"]) if len(frame) else [])
+    return frame
+
+
+def holm(p_values: pd.Series) -> np.ndarray:
+    """Holm-adjusted p values over the testable entries (NaN stays NaN)."""
+    adjusted = np.full(len(p_values), np.nan)
+    testable = p_values.notna().to_numpy()
+    if testable.any():
+        adjusted[testable] = multipletests(p_values[testable], method="holm")[1]
+    return adjusted
+
+
+def format_p(p: float) -> str:
+    """A p value as the paper prints it: two decimals, two significant digits below 0.01."""
+    if p < 0.0001:
+        return "< 0.0001"
+    return f"{p:.2f}" if p >= 0.01 else f"{p:.2g}"
+
+
+def _untestable_cell(note: str) -> str:
+    return note.split(";")[0] if note.startswith(NOT_TESTABLE) else f"{NOT_TESTABLE}: no result"
+
+
+def paper_layout(comparison: pd.DataFrame, spec: TableSpec) -> pd.DataFrame:
+    """The table as the paper prints it (rows: the two means, t, df, p; a column per dataset)."""
+    mean_label = "mean score" if spec.measure == "rating" else "correct rate"
+    first, second = (spec.y, spec.x) if spec.x == "thaumatrope" else (spec.x, spec.y)
+    columns = {}
+    for record in comparison.to_dict(orient="records"):
+        means = {spec.x: (record["mean_x"], record["n_x"]), spec.y: (record["mean_y"], record["n_y"])}
+        cells = {}
+        for condition in (first, second):
+            mean, n = means[condition]
+            cells[f"{SHORT_NAMES[condition]} ({mean_label})"] = "no trials" if n == 0 else f"{mean:.2f}"
+        if math.isnan(record["T"]):
+            reason = _untestable_cell(record["note"])
+            cells.update({"t-value": reason, "df": str(int(record["n_x"] + record["n_y"] - 2)) if record["n_x"] + record["n_y"] >= 2 else "-", "p-value": reason})
+        else:
+            cells.update({"t-value": f"{record['T']:.2f}", "df": f"{record['dof']:.0f}", "p-value": format_p(record["p"])})
+        columns[record["dataset"]] = cells
+    return pd.DataFrame(columns)
+
+
+def beyond_layout(comparison: pd.DataFrame, spec: TableSpec) -> pd.DataFrame:
+    """Welch's test, Holm-adjusted p and effect sizes with 95% intervals, a column per dataset."""
+
+    def interval(value: float, low: float, high: float) -> str:
+        return "-" if math.isnan(value) else f"{value:.2f} [{low:.2f}, {high:.2f}]"
+
+    columns = {}
+    for r in comparison.to_dict(orient="records"):
+        cells = {
+            "p (Holm over the datasets)": "-" if math.isnan(r["p_holm"]) else format_p(r["p_holm"]),
+            "Welch t (df)": "-" if math.isnan(r["welch_T"]) else f"{r['welch_T']:.2f} ({r['welch_dof']:.1f})",
+            "Welch p": "-" if math.isnan(r["welch_p"]) else format_p(r["welch_p"]),
+        }
+        if spec.measure == "rating":
+            cells[f"Cohen's d ({SHORT_NAMES[spec.x]} - {SHORT_NAMES[spec.y]}) [95% CI]"] = interval(
+                r["cohen_d"], r["cohen_d_CI95_low"], r["cohen_d_CI95_high"])
+        else:
+            cells["risk difference (ours - other) [95% CI]"] = interval(
+                r["risk_difference"], r["risk_difference_CI95_low"], r["risk_difference_CI95_high"])
+            cells["odds ratio (ours / other) [95% CI]"] = interval(
+                r["odds_ratio"], r["odds_ratio_CI95_low"], r["odds_ratio_CI95_high"])
+        cells["note"] = r["note"] or "-"
+        columns[r["dataset"]] = cells
+    return pd.DataFrame(columns)
+
+
+def to_markdown(table: pd.DataFrame) -> str:
+    """A pipe table with the row labels in the first column."""
+    header = "| | " + " | ".join(map(str, table.columns)) + " |"
+    rule = "|---|" + "---|" * len(table.columns)
+    lines = [header, rule]
+    for label, row in table.iterrows():
+        lines.append(f"| {label} | " + " | ".join(str(v).replace("|", "\\|") for v in row) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _latex_escape(text: str) -> str:
+    for char, escaped in (("\\", r"\textbackslash{}"), ("&", r"\&"), ("%", r"\%"), ("_", r"\_"), ("#", r"\#"),
+                          ("<", r"$<$"), (">", r"$>$")):
+        text = text.replace(char, escaped)
+    return text
+
+
+def to_latex(table: pd.DataFrame, caption: str, label: str) -> str:
+    """A booktabs ``table`` environment."""
+    lines = [
+        r"\begin{table}[t]",
+        r"\centering",
+        rf"\caption{{{_latex_escape(caption)}}}",
+        rf"\label{{tab:{label}}}",
+        r"\begin{tabular}{l" + "c" * len(table.columns) + "}",
+        r"\toprule",
+        " & " + " & ".join(_latex_escape(str(c)) for c in table.columns) + r" \\",
+        r"\midrule",
+    ]
+    for row_label, row in table.iterrows():
+        lines.append(_latex_escape(str(row_label)) + " & " + " & ".join(_latex_escape(str(v)) for v in row) + r" \\")
+    lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}"]
+    return "\n".join(lines) + "\n"
+
+
+def write_table(comparison: pd.DataFrame, spec: TableSpec, folder: Path) -> list[Path]:
+    """``<name>.csv/.md/.tex`` (paper layout), ``<name>_beyond.md`` and ``<name>_full.csv`` (every number)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    paper = paper_layout(comparison, spec)
+    paths = {
+        "csv": folder / f"{spec.name}.csv",
+        "md": folder / f"{spec.name}.md",
+        "tex": folder / f"{spec.name}.tex",
+        "beyond": folder / f"{spec.name}_beyond.md",
+        "full": folder / f"{spec.name}_full.csv",
+    }
+    paper.to_csv(paths["csv"], index_label="")
+    paths["md"].write_text(f"{spec.caption}\n\n" + to_markdown(paper))
+    paths["tex"].write_text(to_latex(paper, spec.caption, spec.name))
+    paths["beyond"].write_text(to_markdown(beyond_layout(comparison, spec)))
+    comparison.to_csv(paths["full"], index=False)
+    return list(paths.values())
