@@ -121,7 +121,77 @@ def register_run(commands) -> None:
     parser.add_argument(
         "--simulate-delay", type=float, default=0.0, help=argparse.SUPPRESS
     )  # seconds per simulated trial, for kill tests
+    add_display_arguments(parser)
+    parser.add_argument(
+        "--skip-display-check",
+        action="store_true",
+        help="run although `thaumatrope display-check` has not passed in this mode on this machine (recorded)",
+    )
+    parser.add_argument(
+        "--stimulus-size",
+        metavar="WxH",
+        type=parse_size,
+        default=None,
+        help="render every scene at W x H pixels instead of its own size (piloting, tests; the stimulus hash records it)",
+    )
     parser.set_defaults(handler=run_run)
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``"640x480"`` -> ``(640, 480)``."""
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not WxH (e.g. 640x480)") from None
+    if width < 1 or height < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: width and height must be positive")
+    return width, height
+
+
+def add_display_arguments(parser) -> None:
+    """``--display MODE``, ``--screen``, ``--fullscreen``, the layout settings and ``--override-refresh``."""
+    from study.compose import MODES
+
+    parser.add_argument("--display", choices=MODES, default=None, metavar="MODE", help=f"stereo display: {', '.join(MODES)}")
+    parser.add_argument("--screen", type=int, default=0, metavar="N", help="monitor number, from 0 (default 0)")
+    parser.add_argument("--fullscreen", action="store_true", help="fullscreen on that monitor (else a window of --window-size)")
+    parser.add_argument(
+        "--window-size", metavar="WxH", type=parse_size, default=(1024, 768), help="window size without --fullscreen (default 1024x768)"
+    )
+    parser.add_argument(
+        "--first-eye", choices=("left", "right"), default="left", help="rows/columns: the eye that sees the first (top, leftmost) line"
+    )
+    parser.add_argument("--mono-eye", choices=("left", "right"), default="left", help="mono: the eye shown (default left)")
+    parser.add_argument("--red-gain", type=float, default=1.0, help="anaglyph: gain of the red (left) channel")
+    parser.add_argument("--cyan-gain", type=float, default=1.0, help="anaglyph: gain of the cyan (right) channels")
+    parser.add_argument(
+        "--override-refresh",
+        action="store_true",
+        help="accept a refresh rate under 100 Hz frame-sequential (50 Hz per eye) or no vsync (then flips are paced at 60 Hz); recorded",
+    )
+
+
+def open_display(args, needs_alternation: bool):
+    """The window, its measured refresh and the overrides taken (InputError if the display cannot serve)."""
+    from study.compose import Layout
+    from study.display import Window, refresh_problem
+
+    layout = Layout(args.display, args.first_eye, args.mono_eye, args.red_gain, args.cyan_gain)
+    window = Window(layout, title=f"thaumatrope {layout.mode}", screen=args.screen, fullscreen=args.fullscreen, size=args.window_size)
+    try:
+        refresh = window.measure_refresh()
+        overrides = {}
+        problem = refresh_problem(layout, refresh)
+        if problem and needs_alternation and not args.override_refresh:
+            raise InputError(f"the thaumatrope condition is refused on this display: {problem}; --override-refresh to run anyway (recorded)")
+        if problem and args.override_refresh:
+            if not refresh.vsync:
+                refresh = window.pace(window.nominal_hz or 60.0)
+            overrides["refresh"] = problem
+    except BaseException:
+        window.close()
+        raise
+    return window, refresh, overrides
 
 
 def run_run(args) -> int:
@@ -135,9 +205,11 @@ def run_run(args) -> int:
 
     simulating = args.simulate_study or args.simulate is not None
     if not simulating:
-        raise InputError(
-            "running a person needs the window presenter, which this version does not have yet; add --simulate MODEL for a simulated participant"
-        )
+        if args.display is None:
+            raise InputError(
+                "running a person needs the window presenter: add --display MODE (or --simulate MODEL for a simulated participant)"
+            )
+        return run_person(args)
     if args.simulate_seed < 0 or args.simulate_delay < 0:
         raise InputError("--simulate-seed and --simulate-delay must not be negative")
     protocol = load_protocol(args.protocol)
@@ -182,6 +254,138 @@ def run_run(args) -> int:
         f"{protocol.name}: {written} trials written now; {total} trials in {args.data}, {finished} of {protocol.participants} slots finished{notes}"
     )
     return 0
+
+
+def scaled_protocol(protocol, size: tuple[int, int] | None):
+    """``protocol`` with every scene rendered at ``size`` (width, height); unchanged for None."""
+    import dataclasses
+
+    if size is None:
+        return protocol
+
+    def scaled(study_scene):
+        camera = dataclasses.replace(study_scene.scene.camera, width_px=size[0], height_px=size[1])
+        return dataclasses.replace(study_scene, scene=dataclasses.replace(study_scene.scene, camera=camera))
+
+    return dataclasses.replace(protocol, scenes=tuple(scaled(s) for s in protocol.scenes))
+
+
+def run_person(args) -> int:
+    """A person at the window: every check, the display, the stimuli cached, then the session."""
+    from renderer.cache import default_cache_dir
+    from renderer.cli import package_version
+    from study.display import passed_check
+    from study.presenter import SessionAborted, WindowPresenter, create_tables, prepare_cache
+    from study.protocol import load_protocol
+    from study.run import run_participant
+    from study.stimuli import StudyStimuli, require_volumes
+    from study.store import StudyStore, check_participant_id
+
+    protocol = scaled_protocol(load_protocol(args.protocol), args.stimulus_size)
+    check_participant_id(args.participant)
+    require_volumes(protocol, args.stand_in)
+    store = StudyStore.open(args.data) if args.data.exists() else None
+    if store is not None:
+        store.check_protocol(protocol)
+        store.check_simulated(False)
+        store.check_can_run(args.participant)
+    window, refresh, overrides = open_display(args, "thaumatrope" in protocol.conditions)
+    try:
+        check = passed_check(window.layout, window.machine())
+        if check is None and not args.skip_display_check:
+            raise InputError(
+                f"no passed display check for {window.layout.describe()} on this machine: run "
+                f"`thaumatrope display-check --display {args.display}` first, or --skip-display-check (recorded)"
+            )
+        overrides["display_check"] = check["checked_utc"] if check else "skipped"
+        if args.stimulus_size:
+            overrides["stimulus_size"] = "x".join(map(str, args.stimulus_size))
+        stimuli = StudyStimuli(protocol, args.stand_in)
+        cached = prepare_cache(stimuli, protocol.conditions, default_cache_dir())
+        version = package_version()
+        if store is None:
+            store = StudyStore.create(args.data, protocol, simulated=False, software_version=version)
+            store.check_protocol(protocol)
+        create_tables(store.connection)
+        presenter = WindowPresenter(window, refresh, stimuli, cached, store.connection, overrides)
+        try:
+            result = run_participant(protocol, store, stimuli, args.participant, presenter, version)
+        except SessionAborted:
+            print(
+                f"{protocol.name}: {args.participant}: session aborted by the experimenter; the finished trials are kept; "
+                "run the same command to resume",
+                file=sys.stderr,
+            )
+            return 3
+        presenter.finish("finished")
+        stats = presenter.session_stats()
+        print(
+            f"{protocol.name}: {args.participant}: {result.written} trials written to {args.data}; {window.layout.describe()} at "
+            f"{refresh.measured_hz:.1f} Hz; {stats.dropped} dropped frames of {stats.frames}"
+            + (f"; overrides: {', '.join(k for k in overrides if k != 'display_check' or check is None)}" if overrides else "")
+        )
+        return 0
+    finally:
+        window.close()
+        if store is not None:
+            store.close()
+
+
+def register_display_check(commands) -> None:
+    """``thaumatrope display-check --display MODE [--screen N] [--fullscreen] [--seconds S]``."""
+    parser = commands.add_parser(
+        "display-check",
+        help="check a stereo display before a session: which eye sees what, the alternation, refresh and dropped frames",
+        description=(
+            "Show a large L to the left eye and R to the right (the experimenter confirms with Y, or N if swapped), "
+            "then alternate a thaumatrope test pattern on every refresh for a few seconds; report the refresh rate "
+            "and the dropped frames, and record a pass for this mode on this machine (run refuses modes without one)."
+        ),
+    )
+    add_display_arguments(parser)
+    parser.add_argument("--seconds", type=float, default=5.0, help="length of the alternation test (default 5)")
+    parser.set_defaults(handler=run_display_check)
+
+
+def run_display_check(args) -> int:
+    """Run the check; exit 0 if it passed, 1 if not."""
+    from study.display import record_check
+    from study.presenter import display_check
+    from study.store import utc_now
+
+    if args.display is None:
+        raise InputError("display-check needs --display MODE")
+    window, refresh, overrides = open_display(args, needs_alternation=False)
+    try:
+        confirmed, stats = display_check(window, args.seconds)
+        problem = overrides.get("refresh")
+        if problem is None:
+            from study.display import refresh_problem
+
+            problem = refresh_problem(window.layout, refresh)
+        allowed = max(1, stats.frames // 100)
+        passed = confirmed and stats.dropped <= allowed and (problem is None or args.override_refresh)
+        result = {
+            "passed": passed,
+            "checked_utc": utc_now(),
+            "eyes_confirmed": confirmed,
+            "refresh": refresh.as_dict(),
+            "frame_stats": stats.as_dict(),
+            "overrides": overrides,
+        }
+        path = record_check(window.layout, window.machine(), result)
+        print(
+            f"display-check {window.layout.describe()} on {window.machine()}: refresh {refresh.measured_hz:.1f} Hz "
+            f"(monitor reports {refresh.nominal_hz:g} Hz; vsync {'yes' if refresh.vsync else 'NO'}"
+            + (f", paced at {refresh.paced_hz:g} Hz" if refresh.paced_hz else "")
+            + f"); {stats.frames} frames, {stats.dropped} dropped (interval mean {stats.mean_s * 1e3:.2f} ms, "
+            f"sd {stats.sd_s * 1e3:.2f}, max {stats.max_s * 1e3:.2f}); eyes {'confirmed' if confirmed else 'NOT confirmed'}"
+            + (f"; {problem}" + (" (overridden)" if args.override_refresh else "") if problem else "")
+            + f": {'PASSED' if passed else 'FAILED'} (recorded in {path})"
+        )
+        return 0 if passed else 1
+    finally:
+        window.close()
 
 
 def register_export(commands) -> None:

@@ -12,6 +12,15 @@ from renderer.render import march_inputs, prepare_volume
 from renderer.scene import scene_from_dict
 
 SHARED_VOLUMES = Path(__file__).resolve().parents[1].parent / "shared" / "volumes"
+#: Test modules that open glfw (GLX) windows in this process. Mesa refuses a GLX context made
+#: current after an EGL one in the same process (X BadAccess, which exits), while EGL after GLX
+#: is fine; so these run first. The presenter itself opens its window before rendering.
+WINDOW_MODULES = ("test_presenter_gl.py",)
+
+
+def pytest_collection_modifyitems(items):
+    """Run the in-process window tests before anything creates the EGL context."""
+    items.sort(key=lambda item: item.path.name not in WINDOW_MODULES)
 
 
 @pytest.fixture(scope="session")

@@ -1,0 +1,292 @@
+"""The participant's window: glfw + moderngl, vsync, the stereo composer, flips, keys, refresh checks.
+
+:class:`Window` opens one window (fullscreen on a chosen monitor, or a plain one) with an
+OpenGL 3.3 core context and swap interval 1, compiles ``compose.*.glsl`` (the GLSL twin of
+:func:`study.compose.compose`) and flips: :meth:`Window.flip` swaps, waits for the GPU
+(``glFinish``) and returns ``glfw.get_time()``: the time the frame went on screen. ``quad``
+asks the driver for a quad-buffered stereo context and stops with :class:`InputError` when it
+is refused: never a silent mono fallback.
+
+Passed display checks are recorded in ``display-checks.json`` under ``$THAUMATROPE_CONFIG``
+(default ``~/.config/thaumatrope``), keyed by mode and machine (host, monitor, GL renderer).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import os
+import socket
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import glfw
+import moderngl
+import numpy as np
+
+from renderer.errors import InputError
+from study.compose import FRAME_SEQUENTIAL, MODE_CODES, Layout, image_offset, view_size
+from study.protocol import one_line
+
+HERE = Path(__file__).resolve().parent
+GL_BACK_LEFT, GL_BACK_RIGHT, GL_BACK = 0x0402, 0x0403, 0x0405
+#: Per-eye rate below which the thaumatrope condition is refused (100 Hz frame-sequential).
+MIN_EYE_HZ = 50.0
+glfw.ERROR_REPORTING = "ignore"  # errors are read with glfw.get_error() and reported in one line
+KEY_NAMES = {glfw.KEY_ESCAPE: "escape", glfw.KEY_SPACE: "space", glfw.KEY_ENTER: "return", glfw.KEY_KP_ENTER: "return"}
+
+
+@dataclass(frozen=True)
+class Key:
+    """One key event: its name (``"r"``, ``"3"``, ``"escape"``), whether it is an auto-repeat, when it was polled."""
+
+    name: str
+    repeat: bool
+    time_s: float
+
+
+@dataclass(frozen=True)
+class Refresh:
+    """The refresh rate measured from flips, the monitor's nominal one (0: unknown), and whether vsync holds."""
+
+    measured_hz: float
+    nominal_hz: float
+    vsync: bool
+    paced_hz: float | None = None  # flips paced by the software clock (vsync not in effect, overridden)
+
+    def as_dict(self) -> dict:
+        """JSON-ready."""
+        return dict(self.__dict__)
+
+
+def refresh_problem(layout: Layout, refresh: Refresh) -> str | None:
+    """Why this display cannot show the thaumatrope alternation as the paper did (None: it can)."""
+    if not refresh.vsync and refresh.paced_hz is None:
+        nominal = f"the monitor reports {refresh.nominal_hz:g} Hz" if refresh.nominal_hz else "the monitor reports no rate"
+        return f"vsync is not in effect (flips at {refresh.measured_hz:.0f} Hz, {nominal}): frames cannot alternate on every refresh"
+    if not refresh.vsync:
+        return f"vsync is not in effect: flips are paced by a software clock at {refresh.paced_hz:g} Hz, not by the display"
+    per_eye = refresh.measured_hz / (2 if layout.mode in FRAME_SEQUENTIAL else 1)
+    if per_eye < MIN_EYE_HZ:
+        return (
+            f"{refresh.measured_hz:.1f} Hz {'frame-sequential ' if layout.mode in FRAME_SEQUENTIAL else ''}"
+            f"gives {per_eye:.1f} Hz per eye, under {MIN_EYE_HZ:g} Hz (the paper: 60 Hz per eye, 120 Hz frame-sequential)"
+        )
+    return None
+
+
+class Window:
+    """A vsynced window showing stereo pairs in one layout."""
+
+    def __init__(
+        self,
+        layout: Layout,
+        title: str = "thaumatrope",
+        screen: int = 0,
+        fullscreen: bool = False,
+        size: tuple[int, int] = (1024, 768),
+    ) -> None:
+        if not glfw.init():
+            raise InputError(
+                f"cannot open a window: no display ({(glfw.get_error()[1] or b'glfw.init failed').decode(errors='replace')}); is DISPLAY set?"
+            )
+        monitors = glfw.get_monitors()
+        if not 0 <= screen < len(monitors):
+            glfw.terminate()
+            raise InputError(f"--screen {screen}: this machine has {len(monitors)} screen(s), numbered from 0")
+        self.monitor = monitors[screen]
+        mode = glfw.get_video_mode(self.monitor)
+        glfw.default_window_hints()
+        glfw.window_hint(glfw.CONTEXT_VERSION_MAJOR, 3)
+        glfw.window_hint(glfw.CONTEXT_VERSION_MINOR, 3)
+        glfw.window_hint(glfw.OPENGL_PROFILE, glfw.OPENGL_CORE_PROFILE)
+        glfw.window_hint(glfw.RESIZABLE, False)
+        glfw.window_hint(glfw.STEREO, layout.mode == "quad")
+        width, height = (mode.size.width, mode.size.height) if fullscreen else size
+        self.window = glfw.create_window(width, height, title, self.monitor if fullscreen else None, None)
+        if not self.window:
+            reason = one_line((glfw.get_error()[1] or b"unknown").decode(errors="replace"))
+            glfw.terminate()
+            if layout.mode == "quad":
+                raise InputError(
+                    f"--display quad: the OpenGL driver refuses a quad-buffered stereo context ({reason}); "
+                    "this machine cannot show quad-buffered stereo (it needs a driver with stereo enabled, e.g. NVIDIA "
+                    "Quadro with 3D Vision); choose another --display mode"
+                )
+            raise InputError(f"cannot open a {width}x{height} window ({reason})")
+        from renderer.gl import standalone_context
+
+        if standalone_context.cache_info().currsize:
+            # Mesa (through libglvnd) answers a GLX MakeCurrent after an EGL context in the same
+            # process with an X BadAccess error, which ends the process: refuse clearly instead.
+            glfw.destroy_window(self.window)
+            raise RuntimeError("open the presenter window before any offscreen (EGL) rendering in this process")
+        glfw.make_context_current(self.window)
+        glfw.swap_interval(1)
+        self.layout = layout
+        self.nominal_hz = float(mode.refresh_rate or 0)
+        self.monitor_name = glfw.get_monitor_name(self.monitor).decode(errors="replace")
+        self.keys: list[Key] = []
+        glfw.set_key_callback(self.window, self._on_key)
+        self.ctx = moderngl.create_context()
+        self.framebuffer = glfw.get_framebuffer_size(self.window)[::-1]  # (rows, columns)
+        self.view = self.framebuffer if layout.mode.endswith("-half") else view_size(layout.mode, self.framebuffer)
+        self.program = self.ctx.program(
+            vertex_shader=(HERE / "compose.vert.glsl").read_text(),
+            fragment_shader=(HERE / "compose.frag.glsl").read_text(),
+        )
+        self.vao = self.ctx.vertex_array(self.program, [])
+        self.empty = self.texture(np.zeros((1, 1, 4), np.uint8))
+        for name, unit in (("left_image", 0), ("right_image", 1), ("overlay", 2)):
+            self.program[name].value = unit
+        self._set("mode", MODE_CODES["mono" if layout.mode == "quad" else layout.mode])
+        self._set("first_eye", 0 if layout.first_eye == "left" else 1)
+        self._set("shown_eye", 1 if layout.mode == "mono" and layout.mono_eye == "right" else 0)
+        self._set("framebuffer", (self.framebuffer[1], self.framebuffer[0]))
+        self._set("red_gain", layout.red_gain)
+        self._set("cyan_gain", layout.cyan_gain)
+        self._draw_buffer = None
+        self.pace_s: float | None = None
+        self._last_flip = 0.0
+        if layout.mode == "quad":
+            address = glfw.get_proc_address("glDrawBuffer")
+            self._draw_buffer = ctypes.CFUNCTYPE(None, ctypes.c_uint)(address)
+
+    def _set(self, name: str, value) -> None:
+        if name in self.program:  # the GLSL compiler drops uniforms it does not need
+            self.program[name].value = value
+
+    def _on_key(self, _window, key: int, scancode: int, action: int, _mods: int) -> None:
+        if action == glfw.RELEASE:
+            return
+        name = KEY_NAMES.get(key) or glfw.get_key_name(key, scancode)
+        name = name.decode() if isinstance(name, bytes) else name
+        self.keys.append(Key((name or f"key{key}").lower(), action == glfw.REPEAT, glfw.get_time()))
+
+    def texture(self, image: np.ndarray) -> moderngl.Texture:
+        """An RGB(A) uint8 image (row 0 = top) as a texture, sampled by ``texelFetch``."""
+        image = np.ascontiguousarray(image, dtype=np.uint8)
+        texture = self.ctx.texture((image.shape[1], image.shape[0]), image.shape[2], image.tobytes(), alignment=1)
+        texture.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        return texture
+
+    def draw(
+        self,
+        pair: tuple[moderngl.Texture, moderngl.Texture] | None,
+        overlay: moderngl.Texture | None = None,
+    ) -> None:
+        """Compose one frame into the back buffer(s): a stereo pair (or none) and an overlay (or none)."""
+        self._set("has_image", pair is not None)
+        self._set("has_overlay", overlay is not None)
+        left, right = pair if pair is not None else (self.empty, self.empty)
+        if pair is not None:
+            top, side = image_offset(self.layout, self.framebuffer, (left.size[1], left.size[0]))
+            self._set("image_offset", (side, top))
+        left.use(0)
+        right.use(1)
+        (overlay or self.empty).use(2)
+        if self._draw_buffer is None:
+            self.vao.render(moderngl.TRIANGLES, vertices=3)
+            return
+        for buffer, eye in ((GL_BACK_LEFT, 0), (GL_BACK_RIGHT, 1)):
+            self._draw_buffer(buffer)
+            self._set("shown_eye", eye)
+            self.vao.render(moderngl.TRIANGLES, vertices=3)
+        self._draw_buffer(GL_BACK)
+
+    def flip(self) -> float:
+        """Swap at the next vertical blank, wait until done, poll the keys; the flip's time (glfw clock, s)."""
+        if self.pace_s is not None:
+            wait = self._last_flip + self.pace_s - glfw.get_time()
+            if wait > 0:
+                time.sleep(wait)
+        glfw.swap_buffers(self.window)
+        self.ctx.finish()
+        now = self._last_flip = glfw.get_time()
+        glfw.poll_events()
+        return now
+
+    def take_keys(self) -> list[Key]:
+        """The key events since the last call."""
+        keys, self.keys = self.keys, []
+        return keys
+
+    def read_back(self) -> np.ndarray:
+        """The back buffer as ``(rows, columns, 3)`` uint8, row 0 at the top (call after :meth:`draw`)."""
+        rows, columns = self.framebuffer
+        data = self.ctx.screen.read(components=3, alignment=1)
+        return np.frombuffer(data, np.uint8).reshape(rows, columns, 3)[::-1]
+
+    def measure_refresh(self, frames: int = 90, warm_up: int = 15) -> Refresh:
+        """Flip ``warm_up`` then ``frames`` blank frames; the median interval of the latter gives the rate."""
+        for _ in range(warm_up):
+            self.draw(None)
+            self.flip()
+        flips = []
+        for _ in range(frames + 1):
+            self.draw(None)
+            flips.append(self.flip())
+        measured = 1.0 / max(float(np.median(np.diff(flips))), 1e-6)
+        # a monitor that reports no rate (Xvfb, some VMs) cannot confirm that flips follow its refresh
+        vsync = bool(self.nominal_hz) and abs(measured - self.nominal_hz) <= 0.1 * self.nominal_hz
+        return Refresh(measured, self.nominal_hz, vsync, None if self.pace_s is None else 1.0 / self.pace_s)
+
+    def pace(self, hz: float) -> Refresh:
+        """Pace the flips by a software clock at ``hz`` (where vsync is not in effect: Xvfb, some VMs); re-measure."""
+        self.pace_s = 1.0 / hz
+        refresh = self.measure_refresh()
+        return Refresh(refresh.measured_hz, refresh.nominal_hz, False, hz)
+
+    def renderer(self) -> str:
+        """The GL renderer string."""
+        return self.ctx.info["GL_RENDERER"]
+
+    def machine(self) -> str:
+        """What a display check is valid for: host, monitor and GL renderer."""
+        return f"{socket.gethostname()} / {self.monitor_name} / {self.renderer()}"
+
+    def should_close(self) -> bool:
+        """Whether the window manager asked the window to close."""
+        return bool(glfw.window_should_close(self.window))
+
+    def close(self) -> None:
+        """Destroy the window and end glfw."""
+        self.ctx.release()
+        glfw.destroy_window(self.window)
+        glfw.terminate()
+
+
+def checks_path() -> Path:
+    """``$THAUMATROPE_CONFIG/display-checks.json`` (default ``~/.config/thaumatrope``)."""
+    root = Path(os.environ.get("THAUMATROPE_CONFIG", Path.home() / ".config" / "thaumatrope"))
+    return root / "display-checks.json"
+
+
+def load_checks() -> dict:
+    """Every recorded check, keyed ``"MODE @ MACHINE"``."""
+    path = checks_path()
+    if not path.is_file():
+        return {}
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as error:
+        raise InputError(one_line(f"{path}: unreadable display-check record ({error}); delete it and rerun display-check"))
+
+
+def record_check(layout: Layout, machine: str, result: dict) -> Path:
+    """Store a display check's result (replacing the previous one of this mode and machine), atomically."""
+    checks = load_checks()
+    checks[f"{layout.describe()} @ {machine}"] = result
+    path = checks_path()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(f".{path.name}.partial")
+    partial.write_text(json.dumps(checks, indent=2, sort_keys=True) + "\n")
+    os.replace(partial, path)
+    return path
+
+
+def passed_check(layout: Layout, machine: str) -> dict | None:
+    """The recorded check of this mode on this machine, if it passed."""
+    result = load_checks().get(f"{layout.describe()} @ {machine}")
+    return result if result and result.get("passed") else None

@@ -1,0 +1,94 @@
+"""The pure parts of the presenter: layouts, scanline retargeting, flip statistics."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from renderer.errors import InputError
+from renderer.thaumatrope import interleave
+from study.compose import MODES, Layout, compose, eye_lines, frame_stats, retarget_scanlines
+
+LEFT = np.full((2, 4, 3), 200, np.uint8)
+RIGHT = np.full((2, 4, 3), 50, np.uint8)
+
+
+def test_rows_alternate_lines_from_the_first_eye():
+    assert compose(LEFT, RIGHT, Layout("rows"), (2, 4))[:, 0, 0].tolist() == [200, 50]
+    assert compose(LEFT, RIGHT, Layout("rows", first_eye="right"), (2, 4))[:, 0, 0].tolist() == [50, 200]
+
+
+def test_columns_alternate_columns():
+    assert compose(LEFT, RIGHT, Layout("columns"), (2, 4))[0, :, 0].tolist() == [200, 50, 200, 50]
+
+
+def test_side_by_side_full_centres_each_eye_in_its_half():
+    frame = compose(LEFT[:, :2], RIGHT[:, :2], Layout("side-by-side"), (2, 8))
+    assert frame[0, :, 0].tolist() == [0, 200, 200, 0, 0, 50, 50, 0]
+
+
+def test_side_by_side_half_squeezes_every_other_column():
+    left = np.arange(8, dtype=np.uint8).reshape(1, 8, 1).repeat(3, axis=2)
+    frame = compose(left, left, Layout("side-by-side-half"), (1, 8))
+    assert frame[0, :, 0].tolist() == [0, 2, 4, 6, 0, 2, 4, 6]
+
+
+def test_top_bottom_puts_the_left_eye_on_top():
+    frame = compose(LEFT[:1], RIGHT[:1], Layout("top-bottom"), (2, 4))
+    assert frame[:, 0, 0].tolist() == [200, 50]
+
+
+def test_anaglyph_takes_red_from_left_and_cyan_from_right_with_gains():
+    frame = compose(LEFT, RIGHT, Layout("anaglyph", red_gain=0.5), (2, 4))
+    assert frame[0, 0].tolist() == [100, 50, 50]
+
+
+def test_mono_shows_the_chosen_eye():
+    assert compose(LEFT, RIGHT, Layout("mono", mono_eye="right"), (2, 4))[0, 0, 0] == 50
+
+
+def test_overlay_is_drawn_over_the_stimulus_in_both_eyes():
+    overlay = np.zeros((2, 4, 4), np.uint8)
+    overlay[0, 0] = (10, 20, 30, 255)
+    frame = compose(LEFT, RIGHT, Layout("rows"), (2, 4), overlay)
+    assert frame[0, 0].tolist() == [10, 20, 30] and frame[1, 0, 0] == 50
+
+
+def test_unknown_mode_and_bad_gain_are_refused():
+    with pytest.raises(InputError, match="unknown"):
+        Layout("wiggle")
+    with pytest.raises(InputError, match="gains"):
+        Layout("anaglyph", red_gain=2.0)
+    assert "quad" in MODES
+
+
+def test_rows_display_counts_the_lines_each_eye_sees():
+    """Period 2 on image rows would give one eye only content: retargeted, each eye alternates on its own lines."""
+    rows = 12
+    content, feature = np.zeros((rows, 1, 3)), np.ones((rows, 1, 3))
+    pair = list(interleave(content, feature, period=2, feature_rows=1))
+    layout = Layout("rows")
+    lines = eye_lines(layout, (rows, 1), rows)
+    assert lines["left"].tolist()[:4] == [0, -1, 1, -1] and lines["right"].tolist()[:4] == [-1, 0, -1, 1]
+    for eye in ("left", "right"):
+        first, second = retarget_scanlines(pair, lines[eye], period=2, feature_rows=1)
+        seen = lines[eye] >= 0
+        assert first[seen, 0, 0].tolist() == [0.0, 1.0] * (rows // 4)  # feature on every 2nd line the eye sees
+        np.testing.assert_array_equal(first + second, np.ones_like(first))  # frames stay complementary
+
+
+def test_retargeting_keeps_full_resolution_modes_unchanged():
+    content, feature = np.zeros((9, 1, 3)), np.ones((9, 1, 3))
+    pair = list(interleave(content, feature))
+    lines = eye_lines(Layout("mono"), (9, 1), 9)
+    for got, want in zip(retarget_scanlines(pair, lines["left"], 3, 1), pair):
+        np.testing.assert_array_equal(got, want)
+
+
+def test_frame_stats_counts_intervals_over_one_and_a_half_periods():
+    flips = np.arange(11) / 60.0
+    flips[6:] += 1.6 / 60.0  # one late frame (2.6 periods) and one just under the limit
+    flips[9:] += 0.4 / 60.0
+    stats = frame_stats(flips, 1 / 60.0)
+    assert stats.dropped == 1 and stats.frames == 11
+    assert stats.max_s == pytest.approx(2.6 / 60.0)

@@ -1,0 +1,80 @@
+"""End to end: protocols/demo.toml for one participant in a real window under Xvfb, keys typed by xdotool."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sqlite3
+import subprocess
+import time
+
+import pytest
+from test_presenter_gl import ROOT, THAUMATROPE, config, xvfb  # noqa: F401  (fixtures)
+
+from renderer.scene import validate
+from study.store import StudyStore
+
+#: Per trial: the rating and the judgment typed. Trial 1 also gets an early judgment key and an unmapped key.
+ANSWERS = [("3", "g"), ("5", "r"), ("0", "r"), ("2", "g")]
+
+
+def xdotool(*keys: str) -> None:
+    """Type ``keys`` into the focused window."""
+    subprocess.run(["xdotool", "key", *keys], check=True, timeout=20)
+
+
+def test_demo_participant_in_a_window_with_typed_keys(xvfb, config):  # noqa: F811
+    if shutil.which("xdotool") is None:
+        pytest.fail("xdotool is missing: apt-get install -y xvfb xdotool", pytrace=False)
+    data = config / "demo.sqlite"
+    env = {**os.environ, "THAUMATROPE_CACHE": str(config / "cache")}
+    command = [THAUMATROPE, "run", str(ROOT / "protocols/demo.toml"), "--participant", "P01", "--data", str(data),
+               "--display", "mono", "--override-refresh", "--skip-display-check", "--stimulus-size", "96x72",
+               "--window-size", "320x240"]  # fmt: skip
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        assert "trials 1-4 of 4" in process.stderr.readline()  # stimuli ready: the instructions come next
+        time.sleep(1.0)
+        xdotool("space")
+        for index, (rating, judgment) in enumerate(ANSWERS):
+            time.sleep(1.0)  # the fixation (0.5 s) is over
+            if index == 0:
+                xdotool("g", "x")  # before its prompt; outside the mapping
+            xdotool(rating)
+            time.sleep(0.3)
+            xdotool(judgment)
+        out, err = process.communicate(timeout=60)
+    finally:
+        process.kill()
+    assert process.returncode == 0, err
+    assert "4 trials written" in out
+    store = StudyStore.open(data)
+    try:
+        rows = store.trial_rows()
+        assert [r["participant_id"] for r in rows] == ["P01"] * 4
+        by_position = sorted(rows, key=lambda r: r["order_position"])
+        for row, (rating, judgment) in zip(by_position, ANSWERS):
+            validate(row, "trial", "trial row")
+            assert (row["rating_key"], row["judgment_key"]) == (rating, judgment)
+            assert row["rating"] == int(rating) and row["answer"] == {"r": "red", "g": "green"}[judgment]
+            assert 0.05 < row["rating_rt_s"] < 5.0 and row["rating_rt_s"] + 0.1 < row["judgment_rt_s"] < 6.0
+            assert row["duration_s"] == pytest.approx(row["judgment_rt_s"], abs=0.1)
+            assert row["simulated"] is False and row["observer_model"] is None
+            assert row["display_mode"] == "mono (left eye)" and 20 < row["refresh_hz"] <= 66  # paced at 60 Hz on llvmpipe
+            assert row["dropped_frames"] is not None
+        assert store.participant_status("P01") == "finished"
+        connection = sqlite3.connect(data)
+        session = connection.execute("SELECT outcome, overrides, frame_stats, refresh FROM presentation_sessions").fetchone()
+        assert session[0] == "finished"
+        overrides = json.loads(session[1])
+        assert "refresh" in overrides and overrides["display_check"] == "skipped" and overrides["stimulus_size"] == "96x72"
+        assert json.loads(session[2])["frames"] > 4 * 30 and json.loads(session[3])["paced_hz"] == 60
+        ignored = connection.execute(
+            "SELECT order_position, ignored_early, ignored_unmapped FROM presentation_trials ORDER BY order_position"
+        ).fetchall()
+        connection.close()
+        first = next(r for r in ignored if r[0] == 1)
+        assert first[1] >= 1 and first[2] == 1
+    finally:
+        store.close()

@@ -1,0 +1,118 @@
+"""The presenter's window under Xvfb: GL composition against the NumPy reference, quad refusal, flip log."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from study.compose import MODES, Layout, compose, frame_stats
+
+ROOT = Path(__file__).resolve().parents[1]
+THAUMATROPE = str(Path(sys.executable).with_name("thaumatrope"))
+
+
+@pytest.fixture(scope="session")
+def xvfb():
+    """A private X server (``Xvfb :N -screen 0 1280x1024x24``); DISPLAY set to it for the session."""
+    if shutil.which("Xvfb") is None:
+        pytest.fail("Xvfb is missing: apt-get install -y xvfb xdotool (the presenter tests open real windows)", pytrace=False)
+    number = next(n for n in range(90, 200) if not Path(f"/tmp/.X{n}-lock").exists() and not Path(f"/tmp/.X11-unix/X{n}").exists())
+    server = subprocess.Popen(
+        ["Xvfb", f":{number}", "-screen", "0", "1280x1024x24", "-nolisten", "tcp"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    socket = Path(f"/tmp/.X11-unix/X{number}")
+    deadline = time.monotonic() + 10
+    while not socket.exists():
+        if server.poll() is not None or time.monotonic() > deadline:
+            server.kill()
+            pytest.fail(f"Xvfb :{number} did not start", pytrace=False)
+        time.sleep(0.05)
+    previous = os.environ.get("DISPLAY")
+    os.environ["DISPLAY"] = f":{number}"
+    yield f":{number}"
+    if previous is None:
+        os.environ.pop("DISPLAY", None)
+    else:
+        os.environ["DISPLAY"] = previous
+    server.terminate()
+    server.wait(timeout=10)
+
+
+@pytest.fixture
+def config(tmp_path, monkeypatch):
+    """A private display-check record and stimulus cache."""
+    monkeypatch.setenv("THAUMATROPE_CONFIG", str(tmp_path / "config"))
+    return tmp_path
+
+
+@pytest.mark.parametrize(
+    "layout",
+    [Layout(m) for m in MODES if m != "quad"]
+    + [Layout("rows", first_eye="right"), Layout("columns", first_eye="right"), Layout("mono", mono_eye="right")]
+    + [Layout("anaglyph", red_gain=0.8, cyan_gain=0.6)],
+    ids=lambda layout: layout.describe(),
+)
+def test_gl_composition_matches_the_numpy_reference_pixel_for_pixel(xvfb, layout):
+    from study.display import Window
+
+    rng = np.random.default_rng(1)
+    left, right = (rng.integers(0, 256, (37, 45, 3), dtype=np.uint8) for _ in range(2))
+    window = Window(layout, size=(97, 65))
+    try:
+        overlay = rng.integers(0, 256, (*window.view, 4), dtype=np.uint8)
+        overlay[..., 3] = np.where(overlay[..., 3] > 200, 255, 0)  # sharp text: the blend is exact
+        pair = (window.texture(left), window.texture(right))
+        window.draw(pair, window.texture(overlay))
+        got = window.read_back()
+    finally:
+        window.close()
+    want = compose(left, right, layout, (65, 97), overlay)
+    assert got.shape == want.shape
+    if layout.mode == "anaglyph":  # products of gains round in the GPU's float: within one step
+        assert np.abs(got.astype(int) - want).max() <= 1
+    else:
+        np.testing.assert_array_equal(got, want)
+
+
+def test_quad_stops_with_one_clear_line_and_exit_code_2(xvfb, config):
+    for command in (["display-check", "--display", "quad"], ["run", str(ROOT / "protocols/demo.toml"), "--participant", "P01",
+                                                             "--data", str(config / "db.sqlite"), "--display", "quad"]):
+        result = subprocess.run([THAUMATROPE, *command], capture_output=True, text=True, timeout=60)
+        assert result.returncode == 2, result.stderr
+        lines = result.stderr.strip().splitlines()
+        assert len(lines) == 1 and "refuses a quad-buffered stereo context" in lines[0]
+    assert not (config / "db.sqlite").exists()
+
+
+def test_alternation_flip_log_counts_a_deliberately_slowed_frame(xvfb):
+    from study.display import Window
+
+    window = Window(Layout("mono"), size=(160, 120))
+    try:
+        refresh = window.pace(60.0)  # Xvfb has no vsync: a 60 Hz clock
+        frames = [np.full((60, 80, 3), value, np.uint8) for value in (30, 220)]
+        pairs = [(window.texture(f), window.texture(f)) for f in frames]
+        flips, shown = [], []
+        for index in range(90):
+            window.draw(pairs[index % 2])
+            shown.append(int(window.read_back()[60, 80, 0]))
+            if index == 45:
+                time.sleep(0.08)  # the slowed frame: about five refreshes late
+            flips.append(window.flip())
+    finally:
+        window.close()
+    assert shown == [30, 220] * 45  # a new frame on every flip
+    stats = frame_stats(flips, 1.0 / 60.0)
+    intervals = np.diff(flips)
+    assert intervals[44] > 0.08  # flip 45 came after the sleep
+    assert 1 <= stats.dropped <= 3  # the slowed frame, and at most a scheduler hiccup or two
+    assert abs(refresh.measured_hz - 60.0) < 6 and stats.period_s == pytest.approx(1 / 60.0)
