@@ -78,3 +78,89 @@ def test_demo_participant_in_a_window_with_typed_keys(xvfb, config):  # noqa: F8
         assert first[1] >= 1 and first[2] == 1
     finally:
         store.close()
+
+
+def test_escape_confirmed_keeps_finished_trials_and_the_same_command_resumes(xvfb, config):  # noqa: F811
+    """Escape then Y mid-session: exit 3, trial 1 kept; the same command resumes at trial 2."""
+    data = config / "abort.sqlite"
+    env = {**os.environ, "THAUMATROPE_CACHE": str(config / "cache")}
+    command = [THAUMATROPE, "run", str(ROOT / "protocols/demo.toml"), "--participant", "P02", "--data", str(data),
+               "--display", "mono", "--override-refresh", "--skip-display-check", "--stimulus-size", "96x72",
+               "--window-size", "320x240"]  # fmt: skip
+
+    def session(answers: list[tuple[str, str]], abort: bool) -> subprocess.CompletedProcess:
+        process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        try:
+            first_line = process.stderr.readline()
+            time.sleep(1.0)
+            xdotool("space")
+            for rating, judgment in answers:
+                time.sleep(1.0)
+                xdotool(rating)
+                time.sleep(0.3)
+                xdotool(judgment)
+            if abort:
+                time.sleep(1.0)
+                xdotool("Escape")
+                time.sleep(0.5)
+                xdotool("y")
+            out, err = process.communicate(timeout=60)
+        finally:
+            process.kill()
+        return subprocess.CompletedProcess(command, process.returncode, out, first_line + err)
+
+    aborted = session(ANSWERS[:1], abort=True)
+    assert aborted.returncode == 3, aborted.stderr
+    assert "session aborted" in aborted.stderr
+    store = StudyStore.open(data)
+    try:
+        assert [r["order_position"] for r in store.trial_rows()] == [1]
+        assert store.participant_status("P02") != "finished"
+    finally:
+        store.close()
+    resumed = session(ANSWERS[1:], abort=False)
+    assert resumed.returncode == 0, resumed.stderr
+    assert "resuming at trial 2" in resumed.stderr
+    store = StudyStore.open(data)
+    try:
+        rows = sorted(store.trial_rows(), key=lambda r: r["order_position"])
+        assert [r["order_position"] for r in rows] == [1, 2, 3, 4]
+        assert [(r["rating_key"], r["judgment_key"]) for r in rows] == ANSWERS
+        assert store.participant_status("P02") == "finished"
+    finally:
+        store.close()
+
+
+def test_display_check_pass_is_what_lets_run_start_without_skipping(xvfb, config):  # noqa: F811
+    """No check: run refuses the mode; a check answered Y is recorded; then run starts."""
+    env = {**os.environ, "THAUMATROPE_CACHE": str(config / "cache")}
+    window = ["--display", "rows", "--override-refresh", "--window-size", "320x240"]
+    run = [THAUMATROPE, "run", str(ROOT / "protocols/demo.toml"), "--participant", "P03", "--data", str(config / "c.sqlite"),
+           *window, "--stimulus-size", "96x72"]  # fmt: skip
+    refused = subprocess.run(run, capture_output=True, text=True, env=env, timeout=120)
+    assert refused.returncode == 2 and "no passed display check" in refused.stderr
+    assert "Traceback" not in refused.stderr
+    check = subprocess.Popen([THAUMATROPE, "display-check", *window, "--seconds", "1"], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True, env=env)  # fmt: skip
+    try:
+        # L and R are where they should be: Y, once the window is up and focused.
+        subprocess.run(["xdotool", "search", "--sync", "--name", "thaumatrope", "windowfocus", "--sync"], check=True, timeout=60)
+        time.sleep(1.0)
+        xdotool("y")
+        out, err = check.communicate(timeout=60)
+    finally:
+        check.kill()
+    records = json.loads((config / "config" / "display-checks.json").read_text())
+    (record,) = [value for key, value in records.items() if "rows" in key]
+    if check.returncode == 1:  # a loaded machine dropped frames: the check fails, recorded, and run still refuses
+        assert not record["passed"] and record["eyes_confirmed"] and "FAILED" in out + err
+        again = subprocess.run(run, capture_output=True, text=True, env=env, timeout=120)
+        assert again.returncode == 2 and "no passed display check" in again.stderr
+        return
+    assert check.returncode == 0 and record["passed"], err
+    started = subprocess.Popen(run, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        assert "trials 1-4 of 4" in started.stderr.readline()  # past the check: stimuli ready
+    finally:
+        started.kill()
+        started.communicate(timeout=30)
