@@ -190,7 +190,7 @@ def thaumatrope_key(parts: Intermediates, scene: Scene) -> tuple[float, dict | N
     """
     if not scene.pipeline.calibrate_key:
         return scene.pipeline.key, None
-    target = displayed_luminance([paint_probes(parts.content[eye], parts.probe_ids[eye]) for eye in EYES])
+    target = displayed_luminance([frames[0] for frames in traditional_frames(parts).values()])
     key, reached, note = calibrate_key(parts, scene, target)
     return key, {"key": key, "luminance_ratio": reached, "note": note}
 
@@ -201,10 +201,9 @@ def build_stimulus(scene: Scene, condition: str, caster, prepared: PreparedVolum
         raise InputError(f"unknown condition {condition!r} (use one of {', '.join(CONDITIONS)})")
     parts = render_intermediates(scene, caster, prepared, with_feature=condition != "traditional")
     start = time.perf_counter()
-    traditional = {eye: [paint_probes(parts.content[eye], parts.probe_ids[eye])] for eye in EYES}
     key, calibration = scene.pipeline.key, None
     if condition == "traditional":
-        frames = traditional
+        frames = traditional_frames(parts)
     elif condition == "static":
         frames = {eye: [paint_probes(static_combination(parts.content[eye], parts.feature[eye]), parts.probe_ids[eye])] for eye in EYES}
     else:
@@ -213,8 +212,14 @@ def build_stimulus(scene: Scene, condition: str, caster, prepared: PreparedVolum
             parts.warnings.append(calibration["note"])
         frames = thaumatrope_frames(parts, scene, key, content_key(parts, scene))
     parts.timings["mapping_and_fusion_s"] = time.perf_counter() - start
+    traditional = frames if condition == "traditional" else traditional_frames(parts)  # the brightness reference
     record = stimulus_record(scene, condition, parts, frames, traditional, key, calibration)
     return Stimulus(condition, frames, record)
+
+
+def traditional_frames(parts: Intermediates) -> dict[str, list[np.ndarray]]:
+    """The traditional condition: the content with its probes painted."""
+    return {eye: [paint_probes(parts.content[eye], parts.probe_ids[eye])] for eye in EYES}
 
 
 def stimulus_record(scene, condition, parts: Intermediates, frames, traditional, key, calibration) -> dict:
