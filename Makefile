@@ -23,6 +23,7 @@ bench:
 	$(PY) -m benchmarks.run
 	$(PY) -m benchmarks.table1
 	$(PY) -m benchmarks.samples
+	xvfb-run -a $(PY) -m benchmarks.frame_cost
 
 clean:
 	rm -rf $(OUT) .pytest_cache
