@@ -14,6 +14,7 @@ import time
 import numpy as np
 
 from study.compose import Layout, frame_stats
+from renderer.errors import InputError
 from study.display import Window
 
 
@@ -49,4 +50,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except InputError as error:  # no display: say so in one line (run it under xvfb-run -a)
+        raise SystemExit(f"frame_cost: {error}") from None
