@@ -13,6 +13,7 @@ are exactly what is uploaded; the reference renderer interpolates the same table
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -80,7 +81,11 @@ def classification_table(tf: TransferFunction, step_ratio: float, size: int = 25
 
 
 def preintegration_table(tf: TransferFunction, step_ratio: float, size: int = 256, substeps: int = 64) -> np.ndarray:
-    """Pre-integrated table (Engel, Kraus, Ertl 2001), shape ``(size, size, 4)``.
+    """Pre-integrated table (Engel, Kraus, Ertl 2001), shape ``(size, size, 4)``, read-only.
+
+    Built once per transfer function, step and size and kept (a few recent ones): NOTES asks to
+    rebuild it only when the step or the transfer function changes, and every condition,
+    figure and eye of a scene uses the same tables.
 
     Entry ``[b, f]`` (row = back value, column = front value, so that texture coordinates are
     ``(front, back)``) holds the associated colour and opacity of a ray segment of
@@ -92,6 +97,12 @@ def preintegration_table(tf: TransferFunction, step_ratio: float, size: int = 25
     that order and errs by up to 0.05 in colour for a segment of opacity 0.77; the opacity
     agrees with its ``1 - exp(-d * mean(tau))`` to the midpoint rule's accuracy.
     """
+    return _preintegration_table(tf.points.tobytes(), tf.points.shape, float(step_ratio), size, substeps)
+
+
+@lru_cache(maxsize=8)
+def _preintegration_table(points: bytes, shape: tuple[int, int], step_ratio: float, size: int, substeps: int) -> np.ndarray:
+    tf = TransferFunction(np.frombuffer(points, dtype=np.float64).reshape(shape))
     table = lookup_table(tf, size)
     entry = np.arange(size)
     front = (entry[None, :] + 0.5) / size
@@ -107,7 +118,9 @@ def preintegration_table(tf: TransferFunction, step_ratio: float, size: int = 25
         for c in range(3):
             colour[..., c] += weight * np.interp(position, entry, table[:, c])
         opacity += weight
-    return np.concatenate([colour, opacity[..., None]], axis=-1)
+    out = np.concatenate([colour, opacity[..., None]], axis=-1)
+    out.setflags(write=False)  # shared between callers
+    return out
 
 
 def visible_value_ranges(table_opacity: np.ndarray, lows: np.ndarray, highs: np.ndarray) -> np.ndarray:
