@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import sys
 import time
 from importlib.metadata import entry_points, version
@@ -134,30 +135,26 @@ def register_stimulus(commands) -> None:
 
 def run_stimulus(args) -> int:
     """Build (or fetch from the cache) one condition's stimulus and write it to ``--out``."""
-    import tempfile
-
     from renderer import cache
     from renderer.raycast import GpuRayCaster
     from renderer.render import prepare_volume
     from renderer.scene import load_scene
-    from renderer.stimulus import build_stimulus, write_stimulus
+    from renderer.stimulus import cached_stimulus
 
     scene = load_scene(args.scene)
     prepared = prepare_volume(scene)
     cache_dir = args.cache or cache.default_cache_dir()
     key = cache.stimulus_key(prepared.volume, scene.settings(), args.condition)
-    hit = None if args.no_cache else cache.lookup(cache_dir, key)
-    if hit is None:
-        stimulus = build_stimulus(scene, args.condition, GpuRayCaster(), prepared)
-        stimulus.record.update({"cache_key": key, "software_version": package_version(), "scene_file": str(args.scene)})
+    if args.no_cache and (stale := cache.lookup(cache_dir, key)) is not None:
+        shutil.rmtree(stale)
+    record = {"software_version": package_version(), "scene_file": str(args.scene)}
+    folder, stimulus = cached_stimulus(scene, args.condition, key, cache_dir, GpuRayCaster, prepared, record)
+    if stimulus is None:
+        print(f"thaumatrope: {scene.name} {args.condition}: from the cache ({key})", file=sys.stderr)
+    else:
         for note in stimulus.record["warnings"]:
             print(f"thaumatrope: warning: {scene.name}: {note}", file=sys.stderr)
-        with tempfile.TemporaryDirectory() as staging:
-            write_stimulus(stimulus, Path(staging))
-            hit = cache.store(cache_dir, key, Path(staging))
-    else:
-        print(f"thaumatrope: {scene.name} {args.condition}: from the cache ({key})", file=sys.stderr)
-    cache.copy_out(hit, args.out)
+    cache.copy_out(folder, args.out)
     print(args.out / "stimulus.json")
     return 0
 

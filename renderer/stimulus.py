@@ -286,3 +286,25 @@ def write_stimulus(stimulus: Stimulus, out_dir) -> list:
     write_png(out_dir / "anaglyph.png", anaglyph(mean["left"], mean["right"]))
     write_json(out_dir / "stimulus.json", stimulus.record)
     return written + [preview, out_dir / "anaglyph.png", out_dir / "stimulus.json"]
+
+
+def cached_stimulus(scene: Scene, condition: str, key: str, cache_dir, caster_factory, prepared: PreparedVolume | None = None, record: dict | None = None):
+    """The cache folder of this stimulus: found under ``key``, else built, written and stored.
+
+    Returns ``(folder, stimulus)``, ``stimulus`` being None on a cache hit. ``caster_factory``
+    makes the ray caster only when something must be rendered; ``record`` adds fields to
+    stimulus.json.
+    """
+    import tempfile
+    from pathlib import Path
+
+    from renderer import cache
+
+    hit = cache.lookup(Path(cache_dir), key)
+    if hit is not None:
+        return hit, None
+    stimulus = build_stimulus(scene, condition, caster_factory(), prepared)
+    stimulus.record.update({"cache_key": key, **(record or {})})
+    with tempfile.TemporaryDirectory() as staging:
+        write_stimulus(stimulus, Path(staging))
+        return cache.store(Path(cache_dir), key, Path(staging)), stimulus

@@ -306,27 +306,24 @@ def create_tables(connection: sqlite3.Connection) -> None:
 
 def prepare_cache(stimuli: StudyStimuli, conditions: tuple[str, ...], cache_dir: Path) -> dict[tuple[str, str], Path]:
     """Every (scene, condition) stimulus in the stimulus cache, built where missing; its folder."""
-    import tempfile
-
-    from renderer import cache
     from renderer.cli import package_version
     from renderer.raycast import GpuRayCaster
-    from renderer.render import prepare_volume
-    from renderer.stimulus import build_stimulus, write_stimulus
+    from renderer.stimulus import cached_stimulus
 
-    folders, caster = {}, None
+    casters: list[GpuRayCaster] = []
+
+    def caster() -> GpuRayCaster:  # one caster, made only if something must be rendered
+        if not casters:
+            casters.append(GpuRayCaster())
+        return casters[0]
+
+    folders = {}
     for name, prepared in stimuli.scenes.items():
         for condition in conditions:
             key = stimuli.stimulus_hash(name, condition)
-            hit = cache.lookup(cache_dir, key)
-            if hit is None:
-                caster = caster or GpuRayCaster()
-                stimulus = build_stimulus(prepared.scene, condition, caster, prepare_volume(prepared.scene))
-                stimulus.record.update({"cache_key": key, "software_version": package_version()})
-                with tempfile.TemporaryDirectory() as staging:
-                    write_stimulus(stimulus, Path(staging))
-                    hit = cache.store(cache_dir, key, Path(staging))
-            folders[(name, condition)] = hit
+            folders[(name, condition)], _ = cached_stimulus(
+                prepared.scene, condition, key, cache_dir, caster, None, {"software_version": package_version(), "scene_file": str(prepared.scene.source)},
+            )
     return folders
 
 
