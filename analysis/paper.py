@@ -2,15 +2,16 @@
 
 The rule: a printed p agrees when some t that rounds to the printed t (t +- 0.005) gives a p
 that rounds to the printed p at its printed digits, with the paper's test: Table 2
-two-tailed, Tables 3-5 one-tailed; df 64 in experiment 1 (33 x 2 - 2) and 58 in
-experiment 2 (30 x 2 - 2, "about 58" in the notes). A p that does not agree is tested for
-truncation instead of rounding, and otherwise for the range of df that would give it; the
-check names the reason rather than hiding the entry.
+two-tailed, Tables 3-5 one-tailed; df 64 in experiment 1 (33 x 2 - 2, printed as T(64) in
+Tables 2 and 3) and 58 in experiment 2 (30 x 2 - 2, "about 58" in the notes; Tables 4 and 5
+print no df). A p that does not agree is tested, where the paper prints no df, against the
+df Welch's test can have for two groups of 30 (29 to 58: R's ``t.test`` default, a common
+source of such tables); then for truncation instead of rounding; and otherwise the check
+gives the range of df that would produce it. Each entry names its reason rather than hiding.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from decimal import Decimal
 
@@ -29,13 +30,14 @@ class PrintedTable:
     p: tuple[str, ...]  # as printed, so that its digits are known
     dof: int
     tails: int
+    dof_printed: bool
 
 
 PRINTED = (
-    PrintedTable("table2", (-0.12, -0.35, 0.57, 0.48, -1.36, 0.15), ("0.90", "0.73", "0.57", "0.63", "0.18", "0.88"), 64, 2),
-    PrintedTable("table3", (1.81, 1.71, 0.99, 1.83, 1.71, 2.21), ("0.04", "0.05", "0.16", "0.04", "0.05", "0.02"), 64, 1),
-    PrintedTable("table4", (0.47, 1.09, 1.98, 1.39, 0.16, 0.99), ("0.32", "0.14", "0.03", "0.09", "0.44", "0.16"), 58, 1),
-    PrintedTable("table5", (0.46, 0.17, 1.32, 3.47, 1.83, 1.87), ("0.32", "0.43", "0.09", "0.0006", "0.04", "0.03"), 58, 1),
+    PrintedTable("table2", (-0.12, -0.35, 0.57, 0.48, -1.36, 0.15), ("0.90", "0.73", "0.57", "0.63", "0.18", "0.88"), 64, 2, True),
+    PrintedTable("table3", (1.81, 1.71, 0.99, 1.83, 1.71, 2.21), ("0.04", "0.05", "0.16", "0.04", "0.05", "0.02"), 64, 1, True),
+    PrintedTable("table4", (0.47, 1.09, 1.98, 1.39, 0.16, 0.99), ("0.32", "0.14", "0.03", "0.09", "0.44", "0.16"), 58, 1, False),
+    PrintedTable("table5", (0.46, 0.17, 1.32, 3.47, 1.83, 1.87), ("0.32", "0.43", "0.09", "0.0006", "0.04", "0.03"), 58, 1, False),
 )
 
 
@@ -52,7 +54,7 @@ class PaperCheck:
     computed_p: float
     p_low: float  # over t +- 0.005
     p_high: float
-    verdict: str  # "agrees", "agrees if truncated", "does not reproduce"
+    verdict: str  # "agrees", "agrees with Welch's df", "agrees if truncated", "does not reproduce"
     reason: str
 
 
@@ -84,20 +86,21 @@ def check_entry(table: PrintedTable, index: int) -> PaperCheck:
     low, high = _p_range(t, table.dof, table.tails)
     lower, upper, unit = _rounding_interval(printed)
     computed = p_value(t, table.dof, table.tails)
+    fitting = [d for d in range(2, 201) if _overlaps(*_p_range(t, d, table.tails), lower, upper)]
+    group = table.dof // 2 + 1  # trials per condition and dataset
+    welch = [d for d in fitting if group - 1 <= d <= 2 * group - 2]  # Welch's df for two groups of `group`
     if _overlaps(low, high, lower, upper):
         verdict, reason = "agrees", ""
+    elif welch and not table.dof_printed:
+        verdict = "agrees with Welch's df"
+        reason = (f"Student's df {table.dof} gives p = {computed:.2g}; df {welch[0]} to {welch[-1]}, which Welch's "
+                  f"test has for two groups of {group} with unequal variances, gives {printed}")
     elif _overlaps(low, high, float(printed), float(printed) + unit):
         verdict = "agrees if truncated"
         reason = f"p = {computed:.4g} rounds to {round(computed / unit) * unit:.{len(printed) - 2}f}; the paper printed it truncated"
     else:
         verdict = "does not reproduce"
-        fitting = [d for d in range(2, 201) if _overlaps(*_p_range(t, d, table.tails), lower, upper)]
         df_note = f"it would need df {fitting[0]} to {fitting[-1]}" if fitting else "no df from 2 to 200 gives it"
-        group = table.dof // 2 + 1  # trials per condition and dataset
-        if fitting and fitting[0] <= 2 * group - 2 and fitting[-1] >= group - 1:
-            # Welch's df for two groups of `group` lies in [group - 1, 2 group - 2]: e.g. about 47
-            # for correct rates 0.5 and 0.9; Welch's test would explain the printed value.
-            df_note += f", which Welch's df (between {group - 1} and {2 * group - 2} for two groups of {group}) can be"
         reason = (f"t = {t} +- {T_HALF_STEP} with df {table.dof} gives p in [{low:.2g}, {high:.2g}], not {printed}; {df_note}"
                   f" (or a t of about {stats.t.isf(float(printed) / table.tails, table.dof):.2f})")
     return PaperCheck(table.name, DATASETS[index], t, table.dof, table.tails, printed, computed, low, high, verdict, reason)
@@ -115,11 +118,13 @@ def format_check(checks: list[PaperCheck]) -> list[str]:
         line = (f"{c.table}  {c.dataset:<7}  {c.t:>5.2f}  {c.dof}  {c.tails}      {c.printed_p:<9}  "
                 f"{c.computed_p:<10.4g}  {c.verdict}")
         lines.append(line + (f": {c.reason}" if c.reason else ""))
-    agree = sum(c.verdict == "agrees" for c in checks)
-    truncated = sum(c.verdict == "agrees if truncated" for c in checks)
+    agree, welch, truncated = (sum(c.verdict == verdict for c in checks) for verdict in
+                               ("agrees", "agrees with Welch's df", "agrees if truncated"))
     failed = [c for c in checks if c.verdict == "does not reproduce"]
     lines.append(
-        f"{agree} of {len(checks)} printed p values agree to the printed digits; {truncated} only if the paper "
-        f"truncated; {len(failed)} not" + (f" ({', '.join(f'{c.table} {c.dataset}' for c in failed)})" if failed else "")
+        f"{agree} of {len(checks)} printed p values agree to the printed digits with Student's df; "
+        f"{welch} with a df Welch's test can have (where the paper prints none); "
+        f"{truncated} only if the paper truncated; {len(failed)} not"
+        + (f" ({', '.join(f'{c.table} {c.dataset}' for c in failed)})" if failed else "")
     )
     return lines
