@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -24,7 +25,7 @@ from renderer.phantoms import make_phantom
 from renderer.scene import Scene
 from renderer.shading import light_occlusion
 from renderer.transfer import TransferFunction, classification_table, preintegration_table
-from renderer.volume import Volume, apply_window, window_bounds
+from renderer.volume import Volume, apply_window, value_histogram, window_bounds
 from renderer.volume_io import load_volume
 
 #: A probe whose best pixel lets less than this fraction of its colour through is "hidden".
@@ -41,6 +42,11 @@ class PreparedVolume:
     brick_highs: np.ndarray
     window: tuple[float, float]  # data values mapped to 0 and 1
     seconds: float
+
+    @cached_property
+    def histogram(self) -> tuple[np.ndarray, np.ndarray]:
+        """Distinct windowed values and their voxel counts (:func:`value_histogram`), once per volume."""
+        return value_histogram(self.volume.data, *self.window)
 
 
 def load_scene_volume(scene: Scene) -> Volume:
@@ -157,12 +163,25 @@ def scene_light_occlusion(scene: Scene, prepared: PreparedVolume, transfer: Tran
     pads = [(0, (-n) % factor) for n in opacity.shape]
     blocks = np.pad(opacity, pads, mode="edge")
     nz, ny, nx = (n // factor for n in blocks.shape)
-    mean = blocks.reshape(nz, factor, ny, factor, nx, factor).mean(axis=(1, 3, 5), dtype=np.float64)
+    mean = block_sums(blocks, factor) / np.float32(factor**3)
     block_opacity = 1.0 - (1.0 - mean) ** factor  # light crosses `factor` voxels per block
     light_world = np.asarray(scene.shading.light_direction, dtype=np.float64)
     index_to_world = texture_to_world[:3, :3] @ np.diag(1.0 / np.array([nx, ny, nz]))
     light_index = np.linalg.solve(index_to_world, light_world)
     return light_occlusion(block_opacity, light_index, scene.shading.blur_sigma / factor)
+
+
+def block_sums(values: np.ndarray, factor: int) -> np.ndarray:
+    """Sums over ``factor``^3 blocks of a ``(nz, ny, nx)`` array whose sides ``factor`` divides.
+
+    One axis at a time, so that every sum runs over long contiguous rows (a 6-D reshape and
+    ``mean(axis=(1, 3, 5))`` takes several times as long).
+    """
+    nz, ny, nx = (n // factor for n in values.shape)
+    sums = values.reshape(nz, factor, -1).sum(axis=1)
+    sums = sums.reshape(nz, ny, factor, -1).sum(axis=2)
+    sums = sums.reshape(nz, ny, nx * factor)
+    return sum(sums[..., i::factor] for i in range(1, factor)) + sums[..., 0::factor]
 
 
 @dataclass

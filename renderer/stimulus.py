@@ -38,7 +38,6 @@ from renderer.thaumatrope import (
     tone_map,
 )
 from renderer.transfer import lookup_table
-from renderer.volume import value_histogram
 
 CONDITIONS = ("traditional", "static", "thaumatrope")
 #: Content pixels more opaque than this are foreground for the log-average of Eq. 3.
@@ -84,7 +83,7 @@ def cue_opacity_scale(scene: Scene, prepared: PreparedVolume) -> OpacityScale:
     """Eq. 2 for this scene: voxel opacities at the reference step, width = largest extent."""
     table = lookup_table(scene.transfer, scene.table_size)[:, 3]
     size = table.shape[0]
-    levels, counts = value_histogram(prepared.volume.data, *prepared.window)
+    levels, counts = prepared.histogram
     level_opacity = np.interp(np.clip(levels * size - 0.5, 0, size - 1), np.arange(size), table)
     spacing = prepared.volume.spacing
     settings = scene.pipeline
@@ -138,9 +137,8 @@ def content_key(parts: Intermediates, scene: Scene) -> float:
 
     An image with no foreground at all (an empty classification) averages over every pixel.
     """
-    use_foreground = any(parts.foreground[eye].any() for eye in EYES)
-    pixels = [parts.content[eye][parts.foreground[eye]] if use_foreground else parts.content[eye].reshape(-1, 3) for eye in EYES]
-    return log_average(np.concatenate(pixels), None, scene.pipeline.log_delta)
+    both = np.stack([parts.content[eye] for eye in EYES])
+    return log_average(both, np.stack([parts.foreground[eye] for eye in EYES]), scene.pipeline.log_delta)
 
 
 def thaumatrope_frames(parts: Intermediates, scene: Scene, key: float, log_avg: float) -> dict[str, list[np.ndarray]]:

@@ -26,7 +26,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.ndimage import gaussian_filter
 
 from renderer.errors import InputError
 
@@ -38,8 +37,7 @@ def luminance(image: np.ndarray) -> np.ndarray:
     image = np.asarray(image)
     if not np.issubdtype(image.dtype, np.floating):
         image = image.astype(np.float64)
-    r, g, b = REC709.astype(image.dtype)
-    return r * image[..., 0] + g * image[..., 1] + b * image[..., 2]
+    return image[..., :3] @ REC709.astype(image.dtype)
 
 
 @dataclass(frozen=True)
@@ -110,7 +108,10 @@ def gradient_magnitude(image: np.ndarray) -> np.ndarray:
     if min(lum.shape) < 2:
         return np.zeros_like(lum)
     gy, gx = np.gradient(lum)
-    return np.hypot(gx, gy)
+    gx *= gx
+    gy *= gy
+    gx += gy
+    return np.sqrt(gx, out=gx)
 
 
 def feature_mask(cue: np.ndarray, enhancement: float = 10.0, sigma: float = 1.5, kernel_size: int = 7) -> np.ndarray:
@@ -123,9 +124,34 @@ def feature_mask(cue: np.ndarray, enhancement: float = 10.0, sigma: float = 1.5,
     """
     if kernel_size < 1 or kernel_size % 2 == 0:
         raise InputError(f"the Gaussian kernel size must be odd and positive, got {kernel_size}")
-    radius = kernel_size // 2
-    smoothed = gaussian_filter(gradient_magnitude(cue), sigma, mode="nearest", truncate=radius / sigma) if sigma > 0 else gradient_magnitude(cue)
-    return np.clip(enhancement * smoothed, 0.0, 1.0)
+    smoothed = gaussian_blur(gradient_magnitude(cue), sigma, kernel_size // 2)
+    smoothed *= enhancement
+    return np.clip(smoothed, 0.0, 1.0, out=smoothed)
+
+
+def gaussian_blur(image: np.ndarray, sigma: float, radius: int) -> np.ndarray:
+    """Separable Gaussian of ``sigma`` truncated at ``radius`` pixels (weights normalised),
+    edges extended (``mode="nearest"``); a new array of the image's float type.
+
+    Written as ``2 radius + 1`` shifted multiply-adds per axis: for the paper's 7x7 kernel
+    about twice as fast as ``scipy.ndimage.gaussian_filter`` on float32 images, equal to it
+    within float32 rounding.
+    """
+    if sigma <= 0 or radius == 0:
+        return np.array(image, copy=True)
+    offsets = np.arange(-radius, radius + 1)
+    weights = np.exp(-0.5 * (offsets / sigma) ** 2)
+    weights = (weights / weights.sum()).astype(image.dtype)
+    out = image
+    for axis in (0, 1):
+        padded = np.pad(out, [(radius, radius) if a == axis else (0, 0) for a in range(2)], mode="edge")
+        length = out.shape[axis]
+        taken = lambda start: padded[start:start + length] if axis == 0 else padded[:, start:start + length]  # noqa: E731
+        result = taken(0) * weights[0]
+        for index in range(1, weights.size):
+            result += taken(index) * weights[index]
+        out = result
+    return out
 
 
 def select_feature(cue: np.ndarray, mask: np.ndarray, content: np.ndarray) -> tuple[np.ndarray, float]:
@@ -134,8 +160,8 @@ def select_feature(cue: np.ndarray, mask: np.ndarray, content: np.ndarray) -> tu
     The factor is ``min(1, sum(m L_content) / sum(m L_masked))`` with ``m`` the mask: the
     feature's mask-weighted mean luminance becomes the content's over the same pixels.
     """
-    masked = np.asarray(cue)[..., :3] * mask[..., None]
-    feature_light = float(np.vdot(mask, luminance(masked)))
+    masked = scale_channels(np.asarray(cue)[..., :3], mask)
+    feature_light = float(np.vdot(mask * mask, luminance(cue)))  # luminance is linear: L(m c) = m L(c)
     content_light = float(np.vdot(mask, luminance(content)))
     factor = 1.0 if feature_light <= 0 else min(1.0, content_light / feature_light)
     return masked * factor, factor
@@ -143,9 +169,10 @@ def select_feature(cue: np.ndarray, mask: np.ndarray, content: np.ndarray) -> tu
 
 def log_average(image: np.ndarray, region: np.ndarray | None = None, delta: float = 1e-4) -> float:
     """Eq. 3's ``I_log = exp(mean(log(delta + I)))`` over ``region`` (all pixels if None or empty)."""
-    lum = luminance(image)
-    values = lum[region] if region is not None and np.any(region) else lum.ravel()
-    return float(np.exp(np.mean(np.log(delta + values))))
+    with np.errstate(divide="ignore"):  # delta = 0: black pixels outside the region give -inf, unused
+        logs = np.log(delta + luminance(image))
+    where = np.asarray(region, dtype=bool) if region is not None and np.any(region) else True
+    return float(np.exp(np.mean(logs, dtype=np.float64, where=where)))
 
 
 def reinhard_extended(scaled: np.ndarray, white: float = 2.0, gain: float = 1.5) -> np.ndarray:
@@ -167,8 +194,20 @@ def tone_map(image: np.ndarray, key_log_average: float, key: float = 0.25, white
     scale = key / key_log_average
     # Eq. 4 divided by I: the factor each channel is multiplied with (finite at I = 0).
     scaled = np.maximum(scale * lum, 0.0)
-    ratio = scale * gain * (1.0 + scaled * (1.0 / white**2)) / (1.0 + scaled)
-    return np.clip(rgb * ratio[..., None], 0.0, 1.0)
+    ratio = scaled * (1.0 / white**2)
+    ratio += 1.0
+    ratio *= scale * gain
+    scaled += 1.0
+    ratio /= scaled
+    return np.clip(scale_channels(rgb, ratio), 0.0, 1.0)
+
+
+def scale_channels(rgb: np.ndarray, factor: np.ndarray) -> np.ndarray:
+    """``rgb * factor[..., None]``, channel by channel (twice as fast as broadcasting over 3)."""
+    out = np.empty(rgb.shape, np.result_type(rgb, factor))
+    for channel in range(rgb.shape[-1]):
+        np.multiply(rgb[..., channel], factor, out=out[..., channel])
+    return out
 
 
 def interleave(content: np.ndarray, feature: np.ndarray, period: int = 3, feature_rows: int = 1, row_phase: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -203,8 +242,8 @@ def static_combination(content: np.ndarray, feature: np.ndarray) -> np.ndarray:
 def paint_probes(image: np.ndarray, probe_ids: np.ndarray) -> np.ndarray:
     """Probe pixels in pure red (id 1) and pure green (id 2), as the paper shows them (a copy)."""
     out = np.array(image, copy=True)
-    rows, cols = np.nonzero(probe_ids)
-    out[rows, cols] = np.array([(1.0, 0.0, 0.0), (0.0, 1.0, 0.0)], dtype=out.dtype)[probe_ids[rows, cols] - 1]
+    for probe_id, colour in ((1, (1.0, 0.0, 0.0)), (2, (0.0, 1.0, 0.0))):
+        out[probe_ids == probe_id] = colour
     return out
 
 

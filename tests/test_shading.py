@@ -46,3 +46,12 @@ def test_shading_darkens_the_far_side_only(caster):
     assert np.all(b[..., :3] <= a[..., :3] + 1e-6)
     np.testing.assert_allclose(b[..., 3], a[..., 3], atol=1e-6)  # shading changes colour, not opacity
     assert (a[..., :3] - b[..., :3]).max() > 0.05
+
+
+@pytest.mark.parametrize("factor", [2, 3])
+def test_block_sums_equal_a_float64_reshape_sum(factor):
+    from renderer.render import block_sums
+
+    values = np.random.default_rng(factor).random((2 * factor, 3 * factor, 4 * factor)).astype(np.float32)
+    expected = values.astype(np.float64).reshape(2, factor, 3, factor, 4, factor).sum(axis=(1, 3, 5))
+    np.testing.assert_allclose(block_sums(values, factor), expected, rtol=1e-6)

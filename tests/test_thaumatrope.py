@@ -10,6 +10,8 @@ from hypothesis import strategies as st
 from conftest import build, save_volume
 from renderer.errors import InputError
 from renderer.thaumatrope import (
+    gaussian_blur,
+    scale_channels,
     displayed_luminance,
     feature_mask,
     feature_row_pattern,
@@ -111,6 +113,23 @@ def test_mask_of_a_vertical_edge_matches_an_explicit_convolution():
     mask = feature_mask(cue)
     np.testing.assert_allclose(mask[10], np.clip(expected, 0, 1), atol=1e-12)
     assert mask[10].max() < 1 and mask[10, 0] == 0 and mask[10, 29] == 0
+
+
+@pytest.mark.parametrize("shape", [(40, 57), (5, 3), (1, 9), (2, 2)])
+def test_gaussian_blur_equals_scipy_with_edges_extended(shape):
+    """Against scipy.ndimage (an independent implementation), in float64, also on images
+    smaller than the kernel."""
+    from scipy.ndimage import gaussian_filter
+
+    image = np.random.default_rng(3).random(shape)
+    expected = gaussian_filter(image, 1.5, mode="nearest", truncate=3 / 1.5)
+    np.testing.assert_allclose(gaussian_blur(image, 1.5, 3), expected, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(gaussian_blur(image, 0.0, 3), image)
+
+
+def test_scale_channels_is_a_broadcast_product():
+    rgb, factor = np.random.default_rng(4).random((6, 5, 3)), np.random.default_rng(5).random((6, 5))
+    np.testing.assert_array_equal(scale_channels(rgb, factor), rgb * factor[..., None])
 
 
 def test_mask_is_clamped_and_needs_an_odd_kernel():
