@@ -89,8 +89,12 @@ def ray_intervals(inputs: MarchInputs, origin: np.ndarray, directions: np.ndarra
     return o_t, d_t, t_box, t_enter, np.minimum(t_exit, t_probe), t_probe, probe_index
 
 
-def render_reference(inputs: MarchInputs, camera: StereoCamera, eye: str) -> tuple[np.ndarray, np.ndarray]:
-    """RGBA (H, W, 4) associated colour and opacity, and probe mask (H, W, 2): probe id, visibility."""
+def render_reference(inputs: MarchInputs, camera: StereoCamera, eye: str, counts: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """RGBA (H, W, 4) associated colour and opacity, and probe mask (H, W, 2): probe id, visibility.
+
+    ``counts`` (H, W), if given, receives per pixel the samples composited with non-zero
+    opacity before the ray terminated: the samples that matter to the image (benchmarks).
+    """
     check_inputs(inputs)
     origin, directions = camera.pixel_rays(eye)
     directions = directions.reshape(-1, 3)
@@ -105,6 +109,7 @@ def render_reference(inputs: MarchInputs, camera: StereoCamera, eye: str) -> tup
     k = np.maximum(np.ceil((t_enter - t_box) / dt - jitter), 0.0)
     colour = np.zeros((n_rays, 3))
     alpha = np.zeros(n_rays)
+    visible = np.zeros(n_rays, dtype=np.int64)
     active = np.isfinite(t_box) & (t_box + (k + jitter) * dt <= t_stop)
     front = None
     if inputs.preintegrated and np.any(active):
@@ -135,6 +140,7 @@ def render_reference(inputs: MarchInputs, camera: StereoCamera, eye: str) -> tup
             light = inputs.ambient + inputs.diffuse * (1.0 - trilinear(inputs.light_occlusion, p))
             rgb = rgb * light[:, None]
         transmittance = 1.0 - alpha[idx]
+        visible[idx] += a > 0
         colour[idx] += transmittance[:, None] * rgb
         alpha[idx] += transmittance * a
         k[idx] += 1
@@ -149,4 +155,6 @@ def render_reference(inputs: MarchInputs, camera: StereoCamera, eye: str) -> tup
     probe[hit, 1] = visibility
     rgba = np.concatenate([colour, alpha[:, None]], axis=1)
     shape = (camera.height_px, camera.width_px)
+    if counts is not None:
+        counts[...] = visible.reshape(shape)
     return rgba.reshape(shape + (4,)), probe.reshape(shape + (2,))

@@ -103,6 +103,25 @@ def test_homogeneous_slab_closed_form(caster, tmp_path, step, preintegrated):
     np.testing.assert_allclose(centre[:3], np.array([0.8, 0.4, 0.2]) * expected_opacity, atol=2e-5)
 
 
+@pytest.mark.parametrize(("step", "alpha"), [(0.5, 0.2), (2.0, 0.02)])  # stopped by opacity / by the depth
+def test_samples_that_matter_counted_alike_and_in_closed_form(tmp_path, step, alpha):
+    """A slab of L voxels at opacity a per voxel, rays stopping at 0.99: a ray composites
+    min(L / step, ceil(log(0.01) / log(1 - a_step))) samples, on the GPU's counting variant
+    and in the reference."""
+    from renderer.raycast import GpuRayCaster
+
+    document = slab_scene(tmp_path, step, False, alpha=alpha)
+    document["render"]["early_termination"] = 0.99
+    scene, _, inputs = build(document)
+    counted = GpuRayCaster(count_samples=True).render(inputs, scene.camera, "left")[1]
+    reference = np.zeros((5, 5), dtype=np.int64)
+    render_reference(inputs, scene.camera, "left", counts=reference)
+    per_step = 1 - (1 - alpha) ** step
+    expected = min(64 / step, np.ceil(np.log(0.01) / np.log(1 - per_step)))
+    assert reference[2, 2] == expected
+    np.testing.assert_array_equal(counted[..., 1], reference)
+
+
 def test_slab_with_step_not_dividing_depth(caster, tmp_path):
     """A step that does not divide the depth is off by at most part of one step's opacity."""
     scene, _, inputs = build(slab_scene(tmp_path, 0.7, False))
