@@ -1,0 +1,281 @@
+"""Speed against accuracy: ms per image against error to a float64 reference, ours and peers.
+
+``python -m benchmarks.accuracy [--quick]``. For the Engine scan and the Marschner-Lobb
+phantom, one cyclopean image (512x384; ``--quick`` 192x144) is rendered at sample steps of
+1/4, 1/2, 1, 2 and 4 voxels by
+
+- ours, post-classified and pre-integrated (``renderer.raycast``),
+- each installed peer (``benchmarks.peers``: VTK's FixedPoint and GPU mappers, vispy's
+  ``Volume``) at its own sample distance set to the same step,
+
+and compared with ``renderer.reference`` (float64 NumPy, trilinear, post-classified with
+opacity correction) at a 1/8-voxel step and no early termination worth the name (opacity
+0.9999), which stands in for the exact integral of the same transfer function over the same
+trilinear field. Error: RMSE and maximum over all pixels and channels, in 8-bit units,
+of the image as displayed (ours rounded to 8 bits like the peers' RGBA8).
+
+The same volume, transfer function, camera, size and termination for all (the benchmark
+scenes of ``benchmarks.scenes``: 1 - 1/255 for ours, the peers' own thresholds). Both
+volumes are padded with two voxels of air on every side, so that the renderers' box
+conventions (VTK's box ends at the outer voxel centres, ours and vispy's half a voxel further
+out) do not decide the error: beyond the outer centres every renderer now sees air.
+
+Timing as in ``benchmarks.run``: one warm-up per renderer, then repeats round-robin, median of
+wall and process CPU time; a render includes the read-back.
+
+The target (issue 7): at every time budget our error at most half the best peer's. For each
+budget ``b`` among the measured times, ``ours(b)`` is the least error of our points with time
+at most ``b`` and ``peer(b)`` the least of all peers' points; the ratio ``ours(b) / peer(b)``
+is reported wherever both exist, in wall and in CPU time.
+
+Writes ``results/bench_accuracy.csv`` and ``results/bench_accuracy_<scene>.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import hashlib
+import statistics
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks import peers
+from benchmarks.scenes import SCANS, TERMINATION_OPACITY
+from renderer.march import brick_value_ranges
+from renderer.raycast import GpuRayCaster
+from renderer.reference import render_reference
+from renderer.render import PreparedVolume, march_inputs, prepare_volume, to_display_rgb
+from renderer.scene import Scene, scene_from_dict
+from renderer.volume import Volume
+
+RESULTS = Path(__file__).resolve().parent.parent / "results"
+STEPS = (0.25, 0.5, 1.0, 2.0, 4.0)
+REFERENCE_STEP = 0.125
+REFERENCE_TERMINATION = 0.9999
+PAD_VOXELS = 2
+FULL = (512, 384, 3)
+QUICK = (192, 144, 1)
+OURS = ("ours_post", "ours_preint")
+LABELS = {"ours_post": "ours", "ours_preint": "ours, pre-integrated", **peers.LABELS}
+
+#: The Marschner-Lobb signal on its 41^3 lattice with one translucent iso-band (as the shipped scene).
+MARSCHNER_LOBB = {
+    "dataset": "Marschner-Lobb",
+    "volume": {"phantom": "marschner_lobb", "resolution": 41},
+    "window": {"mode": "fixed", "low": 0.0, "high": 1.0},
+    "points": [
+        [0.00, 0.0, 0.0, 0.0, 0.0],
+        [0.40, 0.3, 0.6, 1.0, 0.0],
+        [0.50, 1.0, 0.9, 0.6, 0.25],
+        [0.60, 0.3, 0.6, 1.0, 0.0],
+        [1.00, 0.0, 0.0, 0.0, 0.0],
+    ],
+}
+SCENES = {"engine": SCANS["engine"], "marschner_lobb": MARSCHNER_LOBB}
+
+
+@dataclasses.dataclass
+class Point:
+    """One renderer at one step: time and error against the reference."""
+
+    scene: str
+    renderer: str
+    step: float
+    width: int
+    height: int
+    median_ms: float
+    median_cpu_ms: float
+    rmse: float
+    max_error: float
+
+
+def accuracy_scene(name: str, width: int, height: int, step: float, preintegrated: bool = False,
+                   termination: float = TERMINATION_OPACITY) -> Scene:
+    """The benchmark scene ``name`` at ``step`` voxels (cyclopean eye, no probes, no shading)."""
+    spec = SCENES[name]
+    return scene_from_dict({
+        "name": name,
+        "dataset": spec["dataset"],
+        "volume": spec["volume"],
+        "window": spec["window"],
+        "transfer_function": {"points": spec["points"], "preintegrated": preintegrated},
+        "render": {"width": width, "height": height, "step": step, "early_termination": termination},
+        "stereo": {"interocular_mm": 0.0},
+    }, source=Path(__file__).resolve().parent / f"{name}.toml")
+
+
+def padded(prepared: PreparedVolume, voxels: int = PAD_VOXELS) -> PreparedVolume:
+    """The prepared volume with ``voxels`` of air (windowed value 0) on every side."""
+    volume = prepared.volume
+    low = prepared.window[0]
+    data = np.pad(volume.data, voxels, constant_values=np.asarray(low, dtype=volume.data.dtype))
+    affine = volume.affine.copy()
+    affine[:3, 3] -= affine[:3, :3] @ np.full(3, float(voxels))
+    values = np.pad(prepared.values, voxels)
+    lows, highs = brick_value_ranges(values)
+    return PreparedVolume(Volume(data, affine, volume.name), values, lows, highs, prepared.window, prepared.seconds)
+
+
+def reference_image(scene: Scene, prepared: PreparedVolume) -> np.ndarray:
+    """The float64 reference in 8-bit units (H, W, 3), cached under results/ by its inputs."""
+    camera = scene.camera
+    reference_scene = accuracy_scene(scene.name, camera.width_px, camera.height_px, REFERENCE_STEP,
+                                     termination=REFERENCE_TERMINATION)
+    inputs = march_inputs(reference_scene, prepared)
+    digest = hashlib.sha256()
+    for part in (inputs.values, inputs.classification, inputs.texture_to_world, np.array([inputs.step_mm, inputs.termination_opacity])):
+        digest.update(np.ascontiguousarray(part).tobytes())
+    digest.update(f"{camera}".encode())
+    path = RESULTS / f"reference_{scene.name}_{camera.width_px}x{camera.height_px}_{digest.hexdigest()[:12]}.npy"
+    if path.exists():
+        return np.load(path)
+    print(f"  float64 reference of {scene.name} at {camera.width_px}x{camera.height_px}, step {REFERENCE_STEP} voxel ...", flush=True)
+    start = time.perf_counter()
+    rgba = render_reference(inputs, reference_scene.camera, "left")[0]
+    image = 255.0 * np.clip(rgba[..., :3], 0.0, 1.0)
+    print(f"  ... {time.perf_counter() - start:.0f} s", flush=True)
+    RESULTS.mkdir(exist_ok=True)
+    np.save(path, image)
+    return image
+
+
+def errors(image: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
+    """RMSE and maximum absolute difference, 8-bit units."""
+    difference = image.astype(np.float64) - reference
+    return float(np.sqrt(np.mean(difference**2))), float(np.abs(difference).max())
+
+
+def time_round_robin(renderers: dict[str, Callable[[], np.ndarray]], repeats: int) -> dict[str, tuple[float, float, np.ndarray]]:
+    """Median wall and CPU ms and the image of each renderer, after one warm-up each."""
+    images = {key: render() for key, render in renderers.items()}
+    wall: dict[str, list[float]] = {key: [] for key in renderers}
+    cpu: dict[str, list[float]] = {key: [] for key in renderers}
+    for _ in range(repeats):
+        for key, render in renderers.items():
+            start, start_cpu = time.perf_counter(), time.process_time()
+            render()
+            wall[key].append(1000.0 * (time.perf_counter() - start))
+            cpu[key].append(1000.0 * (time.process_time() - start_cpu))
+    return {key: (statistics.median(wall[key]), statistics.median(cpu[key]), images[key]) for key in renderers}
+
+
+def measure_scene(name: str, width: int, height: int, repeats: int, caster: GpuRayCaster) -> list[Point]:
+    """Every renderer at every step on one scene."""
+    base = accuracy_scene(name, width, height, STEPS[0])
+    prepared = padded(prepare_volume(base))
+    reference = reference_image(base, prepared)
+    points = []
+    for step in STEPS:
+        scenes = {"ours_post": accuracy_scene(name, width, height, step),
+                  "ours_preint": accuracy_scene(name, width, height, step, preintegrated=True)}
+        inputs = {key: march_inputs(scene, prepared) for key, scene in scenes.items()}
+
+        def ours(key: str) -> Callable[[], np.ndarray]:
+            def render() -> np.ndarray:
+                with caster.ctx:
+                    rgba = caster.render(inputs[key], scenes[key].camera, "left")[0]
+                return np.round(255.0 * to_display_rgb(rgba)).astype(np.uint8)
+            return render
+
+        renderers = {key: ours(key) for key in OURS}
+        running = {key: factory(scenes["ours_post"], inputs["ours_post"]) for key, factory in peers.factories().items()}
+        renderers.update({key: peer.render for key, peer in running.items()})
+        try:
+            timed = time_round_robin(renderers, repeats)
+        finally:
+            for peer in running.values():
+                peer.close()
+            with caster.ctx:
+                caster.forget()
+        for key, (ms, cpu_ms, image) in timed.items():
+            rmse, worst = errors(image, reference)
+            points.append(Point(name, key, step, width, height, ms, cpu_ms, rmse, worst))
+        print(f"  step {step:g}: " + ", ".join(f"{LABELS[p.renderer]} {p.median_ms:.0f} ms / RMSE {p.rmse:.2f}"
+                                               for p in points if p.step == step), flush=True)
+    return points
+
+
+def budget_ratios(points: list[Point], time_key: str = "median_ms") -> list[tuple[float, float, float]]:
+    """``(budget, our least RMSE within it, the peers' least)`` at each measured time where both exist."""
+    ours = [p for p in points if p.renderer in OURS]
+    others = [p for p in points if p.renderer not in OURS]
+    out = []
+    for budget in sorted({getattr(p, time_key) for p in points}):
+        mine = [p.rmse for p in ours if getattr(p, time_key) <= budget]
+        theirs = [p.rmse for p in others if getattr(p, time_key) <= budget]
+        if mine and theirs:
+            out.append((budget, min(mine), min(theirs)))
+    return out
+
+
+def chart(points: list[Point], path: Path) -> None:
+    """RMSE and maximum error against ms per image, log-log, one line per renderer."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for renderer in dict.fromkeys(p.renderer for p in points):
+        mine = sorted((p for p in points if p.renderer == renderer), key=lambda p: p.step)
+        times = [p.median_ms for p in mine]
+        for axis, metric in zip(axes, ("rmse", "max_error")):
+            values = [max(getattr(p, metric), 1e-3) for p in mine]
+            axis.plot(times, values, marker="o", label=LABELS[renderer])
+            for p, x, y in zip(mine, times, values):
+                axis.annotate(f"{p.step:g}", (x, y), textcoords="offset points", xytext=(3, 3), fontsize=7)
+    first = points[0]
+    for axis, title in zip(axes, ("RMSE", "maximum error")):
+        axis.set_xscale("log")
+        axis.set_yscale("log")
+        axis.set_xlabel("ms per image (wall, median)")
+        axis.set_ylabel(f"{title} to the float64 reference (8-bit units)")
+        axis.grid(True, which="both", alpha=0.3)
+    axes[0].legend(fontsize=8)
+    figure.suptitle(f"{first.scene}, {first.width}x{first.height}: speed against accuracy (labels: step in voxels)")
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run both scenes; print the points and the budget ratios; write CSV and charts."""
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.accuracy", description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help=f"{QUICK[0]}x{QUICK[1]}, one repeat (default {FULL[0]}x{FULL[1]}, {FULL[2]})")
+    args = parser.parse_args(argv)
+    width, height, repeats = QUICK if args.quick else FULL
+    for line in peers.missing():
+        print(line)
+    peers.open_displays()
+    caster = GpuRayCaster()
+    RESULTS.mkdir(exist_ok=True)
+    points: list[Point] = []
+    for name in SCENES:
+        print(f"{name}:", flush=True)
+        scene_points = measure_scene(name, width, height, repeats, caster)
+        chart(scene_points, RESULTS / f"bench_accuracy_{name}.png")
+        points += scene_points
+    with (RESULTS / "bench_accuracy.csv").open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=[f.name for f in dataclasses.fields(Point)])
+        writer.writeheader()
+        writer.writerows({k: round(v, 4) if isinstance(v, float) else v for k, v in dataclasses.asdict(p).items()} for p in points)
+    print("\nAt each time budget: our least RMSE / the peers' least RMSE (target: at most 0.5)")
+    for name in SCENES:
+        for time_key, label in (("median_ms", "wall"), ("median_cpu_ms", "CPU")):
+            ratios = [ours / theirs if theirs > 0 else float("inf") for _, ours, theirs in budget_ratios([p for p in points if p.scene == name], time_key)]
+            if ratios:
+                verdict = "met" if max(ratios) <= 0.5 else "not met"
+                print(f"  {name:15} {label:4}: ratio {min(ratios):.2f} to {max(ratios):.2f} over {len(ratios)} budgets: {verdict}")
+            else:
+                print(f"  {name:15} {label:4}: no budget where both have a point (no peers installed?)")
+    print(f"wrote {RESULTS / 'bench_accuracy.csv'} and bench_accuracy_<scene>.png")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
