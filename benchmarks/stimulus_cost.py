@@ -1,0 +1,117 @@
+"""The whole thaumatrope stimulus against the fastest peer's two plain eye images.
+
+``python -m benchmarks.stimulus_cost [--quick]``. For each shared scan (the benchmark scenes
+of ``benchmarks.scenes``, 1024x768; ``--quick`` 256x192), in one process, round-robin after a
+warm-up each, median of wall and process CPU time:
+
+- ours: ``renderer.stimulus.build_stimulus(scene, "thaumatrope")``: Eq. 2, content and cue
+  marched together for both eyes, feature masking, luminance mapping and fusion of both eyes
+  (the sum of its stage timings; building the brightness record is left out), with the
+  volume prepared once as a study does;
+- each installed peer (``benchmarks.peers``): two plain renders of the same view, i.e. the
+  traditional condition's content alone.
+
+Target (issue 7): ours at most 1.0x the fastest peer's two eyes. The benchmark scenes'
+``interocular_mm = 0`` (so that VTK's symmetric camera can match) makes both eyes the
+cyclopean view; each eye is still rendered, so the cost is that of a stereo pair.
+
+Writes ``results/bench_stimulus_cost.csv``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import statistics
+import time
+
+from benchmarks import peers
+from benchmarks.accuracy import RESULTS
+from benchmarks.scenes import SCANS, bench_scene
+from renderer.raycast import GpuRayCaster
+from renderer.render import march_inputs, prepare_volume
+from renderer.stimulus import build_stimulus
+
+FULL = (1024, 768, 3)
+QUICK = (256, 192, 1)
+STAGES = ("opacity_scale_s", "render_s", "masking_s", "mapping_and_fusion_s")
+
+
+def measure_scan(name: str, width: int, height: int, repeats: int, caster: GpuRayCaster) -> dict[str, float | str]:
+    """Median ms of our thaumatrope stimulus and of each peer's two eye renders."""
+    scene = bench_scene(name, width, height)
+    prepared = prepare_volume(scene)
+    inputs = march_inputs(scene, prepared)
+    running = {key: factory(scene, inputs) for key, factory in peers.factories().items()}
+
+    def ours() -> tuple[float, float]:
+        start = time.process_time()
+        with caster.ctx:
+            timings = build_stimulus(scene, "thaumatrope", caster, prepared).record["timings_s"]
+        return 1000.0 * sum(timings[stage] for stage in STAGES), 1000.0 * (time.process_time() - start)
+
+    def pair(peer) -> tuple[float, float]:
+        start, start_cpu = time.perf_counter(), time.process_time()
+        peer.render()
+        peer.render()
+        return 1000.0 * (time.perf_counter() - start), 1000.0 * (time.process_time() - start_cpu)
+
+    jobs = {"ours_thaumatrope": ours, **{key: (lambda peer=peer: pair(peer)) for key, peer in running.items()}}
+    try:
+        for job in jobs.values():
+            job()  # warm-up: shaders, uploads, tables
+        samples: dict[str, list[tuple[float, float]]] = {key: [] for key in jobs}
+        for _ in range(repeats):
+            for key, job in jobs.items():
+                samples[key].append(job())
+    finally:
+        for peer in running.values():
+            peer.close()
+        with caster.ctx:
+            caster.forget()
+    row: dict[str, float | str] = {"scan": name, "width": width, "height": height, "repeats": repeats}
+    for key, values in samples.items():
+        row[f"{key}_ms"] = statistics.median(v[0] for v in values)
+        row[f"{key}_cpu_ms"] = statistics.median(v[1] for v in values)
+    if running:
+        fastest = min(running, key=lambda key: row[f"{key}_ms"])
+        fastest_cpu = min(running, key=lambda key: row[f"{key}_cpu_ms"])
+        row["fastest_peer"] = fastest
+        row["ratio"] = row["ours_thaumatrope_ms"] / row[f"{fastest}_ms"]
+        row["cpu_ratio"] = row["ours_thaumatrope_cpu_ms"] / row[f"{fastest_cpu}_cpu_ms"]
+    return row
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Print one line per scan and write the CSV."""
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.stimulus_cost", description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help=f"{QUICK[0]}x{QUICK[1]}, one repeat (default {FULL[0]}x{FULL[1]}, {FULL[2]})")
+    args = parser.parse_args(argv)
+    width, height, repeats = QUICK if args.quick else FULL
+    for line in peers.missing():
+        print(line)
+    peers.open_displays()
+    caster = GpuRayCaster()
+    rows = []
+    print(f"ms, median of {repeats}: our whole thaumatrope stimulus (both eyes) / the fastest peer's two plain eye renders")
+    for name in SCANS:
+        row = measure_scan(name, width, height, repeats, caster)
+        rows.append(row)
+        peer_cells = ", ".join(f"{peers.LABELS[k]} {row[f'{k}_ms']:.0f} (CPU {row[f'{k}_cpu_ms']:.0f})" for k in peers.factories())
+        ratio = f"; ratio {row['ratio']:.2f}, CPU {row['cpu_ratio']:.2f}" if "ratio" in row else ""
+        print(f"  {name:7} ours {row['ours_thaumatrope_ms']:.0f} (CPU {row['ours_thaumatrope_cpu_ms']:.0f}); {peer_cells}{ratio}", flush=True)
+    RESULTS.mkdir(exist_ok=True)
+    out = RESULTS / "bench_stimulus_cost.csv"
+    with out.open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=list(dict.fromkeys(k for row in rows for k in row)))
+        writer.writeheader()
+        writer.writerows(rows)
+    if rows and "ratio" in rows[0]:
+        worst = max(row["ratio"] for row in rows)
+        print(f"target (at most 1.0x): {'met' if worst <= 1.0 else 'not met'} (worst wall ratio {worst:.2f})")
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
