@@ -1,4 +1,4 @@
-"""Milliseconds per eye image: our GLSL ray caster beside VTK's two volume mappers.
+"""Milliseconds per eye image: our GLSL ray caster beside VTK's two volume mappers and vispy.
 
 ``python -m benchmarks.run [--quick]`` renders each shared scan (Engine, Bonsai, CThead, MNI)
 with our caster, ``vtkFixedPointVolumeRayCastMapper`` and ``vtkGPUVolumeRayCastMapper`` in
@@ -35,15 +35,14 @@ from benchmarks.scenes import SCANS, bench_scene
 from renderer.raycast import GpuRayCaster
 from renderer.render import march_inputs, prepare_volume, to_display_rgb
 
-try:
-    from benchmarks import vtk_peer
-except ImportError:  # VTK is the optional ``bench`` extra; our side runs without it
-    vtk_peer = None
+from benchmarks import peers
+from benchmarks.peers import vtk_peer
 
 RESULTS = Path(__file__).resolve().parent.parent / "results"
 OURS = "ours"
-PEERS = ("vtk_fixedpoint", "vtk_gpu")
-LABELS = {OURS: "ours", "vtk_fixedpoint": "VTK FP", "vtk_gpu": "VTK GPU"}
+VTK_PEERS = ("vtk_fixedpoint", "vtk_gpu")
+PEERS = (*VTK_PEERS, "vispy")
+LABELS = {OURS: "ours", **peers.LABELS}
 #: Image size and timed repeats (after one warm-up) for a full and a ``--quick`` run.
 FULL = (1024, 768, 3)
 QUICK = (256, 192, 1)
@@ -64,6 +63,7 @@ class Measurement:
     median_cpu_ms: float
     ratio_to_faster_vtk: float | None = None
     cpu_ratio_to_faster_vtk: float | None = None
+    ratio_to_fastest_peer: float | None = None
     rmse_vs_ours: float | None = None
 
 
@@ -140,8 +140,8 @@ def bench_scan(name: str, width: int, height: int, repeats: int, caster: GpuRayC
         return rgba
 
     renderers: dict[str, Callable[[], np.ndarray]] = {OURS: ours}
-    peers = [] if vtk_peer is None else [vtk_peer.VtkPeer(peer, scene, inputs) for peer in PEERS]
-    renderers.update({peer.name: peer.render for peer in peers})
+    running = {key: factory(scene, inputs) for key, factory in peers.factories().items()}
+    renderers.update({key: peer.render for key, peer in running.items()})
     try:
         images = {key: render() for key, render in renderers.items()}  # warm-up
         wall: dict[str, list[float]] = {key: [] for key in renderers}
@@ -153,7 +153,7 @@ def bench_scan(name: str, width: int, height: int, repeats: int, caster: GpuRayC
                 wall[key].append(1000.0 * (time.perf_counter() - start))
                 cpu[key].append(1000.0 * (time.process_time() - start_cpu))
     finally:
-        for peer in peers:
+        for peer in running.values():
             peer.close()
         with caster.ctx:  # release our textures in our context, not whichever VTK left current
             caster.forget()
@@ -167,16 +167,19 @@ def bench_scan(name: str, width: int, height: int, repeats: int, caster: GpuRayC
         rows.append(Measurement(name, width, height, key, repeats, statistics.median(ms), min(ms), max(ms), median_cpu))
         if key != OURS:
             rows[-1].rmse_vs_ours = rmse(image, images[OURS])
-    if peers:
-        rows[0].ratio_to_faster_vtk = rows[0].median_ms / min(row.median_ms for row in rows[1:])
-        rows[0].cpu_ratio_to_faster_vtk = rows[0].median_cpu_ms / min(row.median_cpu_ms for row in rows[1:])
+    vtk_rows = [row for row in rows if row.renderer in VTK_PEERS]
+    if vtk_rows:
+        rows[0].ratio_to_faster_vtk = rows[0].median_ms / min(row.median_ms for row in vtk_rows)
+        rows[0].cpu_ratio_to_faster_vtk = rows[0].median_cpu_ms / min(row.median_cpu_ms for row in vtk_rows)
+    if running:
+        rows[0].ratio_to_fastest_peer = rows[0].median_ms / min(row.median_ms for row in rows[1:])
     return rows
 
 
 def print_table(rows: list[Measurement]) -> None:
-    """Per scan: median wall and CPU ms per eye image, ours / faster VTK, RMSE of VTK's images against ours."""
+    """Per scan: median wall and CPU ms per eye image, ours / faster VTK and / fastest peer, RMSE of each peer against ours."""
     renderers = (OURS, *PEERS)
-    header = ["scan", "size", "N", *(f"{LABELS[k]} ms" for k in renderers), "ours / faster VTK"]
+    header = ["scan", "size", "N", *(f"{LABELS[k]} ms" for k in renderers), "ours / faster VTK", "ours / fastest peer"]
     header += [f"{LABELS[k]} CPU ms" for k in renderers] + ["CPU ratio"]
     header += [f"RMSE {LABELS[k]}" for k in PEERS]
     lines = [header]
@@ -190,6 +193,7 @@ def print_table(rows: list[Measurement]) -> None:
         line = [scan, f"{ours.width}x{ours.height}", str(ours.repeats)]
         line += [cell(by[k].median_ms if k in by else None, 1) for k in renderers]
         line.append(cell(ours.ratio_to_faster_vtk, 2))
+        line.append(cell(ours.ratio_to_fastest_peer, 2))
         line += [cell(by[k].median_cpu_ms if k in by else None, 1) for k in renderers]
         line.append(cell(ours.cpu_ratio_to_faster_vtk, 2))
         line += [cell(by[k].rmse_vs_ours if k in by else None, 2) for k in PEERS]
@@ -222,14 +226,13 @@ def main(argv: list[str] | None = None) -> int:
     width, height, repeats = QUICK if args.quick else FULL
     repeats = args.repeats or repeats
 
-    if vtk_peer is not None:
-        vtk_peer.open_display()  # before our context exists: VTK owns the shared EGL display
+    peers.open_displays()  # before our context exists: VTK owns the shared EGL display
     caster = GpuRayCaster()
     arguments = sys.argv[1:] if argv is None else argv
     command = shlex.join([os.path.relpath(sys.executable), "-m", "benchmarks.run", *arguments])
     facts = machine_facts(caster, command)
-    if vtk_peer is None:
-        print("VTK is not installed (pip install -e '.[bench]'): timing our renderer only.")
+    for line in peers.missing():
+        print(line)
     for key, value in facts.items():
         print(f"{key:>17}: {value}")
 
@@ -240,8 +243,8 @@ def main(argv: list[str] | None = None) -> int:
     facts["cpu_steal"] = steal_share(before, cpu_jiffies())
     print()
     print(f"ms per eye image, median of {repeats} after 1 warm-up: wall clock, then CPU time of all threads.")
-    print("VTK FP: vtkFixedPointVolumeRayCastMapper, VTK GPU: vtkGPUVolumeRayCastMapper.")
-    print("RMSE: VTK's image against ours, 8-bit units.")
+    print("VTK FP: vtkFixedPointVolumeRayCastMapper, VTK GPU: vtkGPUVolumeRayCastMapper, vispy: scene.visuals.Volume.")
+    print("RMSE: each peer's image against ours, 8-bit units.")
     print_table(rows)
     out = RESULTS / "bench_render.csv"
     write_csv(out, rows, facts)
