@@ -1,7 +1,7 @@
 """Milliseconds per eye image: our GLSL ray caster beside VTK's two volume mappers and vispy.
 
 ``python -m benchmarks.run [--quick]`` renders each shared scan (Engine, Bonsai, CThead, MNI)
-with our caster, ``vtkFixedPointVolumeRayCastMapper`` and ``vtkGPUVolumeRayCastMapper`` in
+with our caster, ``vtkFixedPointVolumeRayCastMapper``, ``vtkGPUVolumeRayCastMapper`` and vispy's ``Volume`` in
 one process: same values, transfer function, camera, image size and world sample distance.
 Each renderer gets one warm-up render (shader compilation, uploads) and then ``N`` timed
 renders, taken round-robin so that drifts in machine load hit all of them alike; the median
