@@ -141,10 +141,11 @@ void main() {
 #ifdef PREINTEGRATED
     float front = sample_value(o + t * d);
 #endif
-    for (int n = 0; n < max_steps && t <= t_stop; ++n) {
-        vec3 p = o + t * d;
+    bool finished = false;
+    int n = 0;
+    while (!finished && n < max_steps && t <= t_stop) {
         ivec3 brick;
-        int empty = empty_bricks(p, brick);
+        int empty = empty_bricks(o + t * d, brick);
         if (empty > 0) {
             // Every sample up to the empty cube's exit is invisible: jump over them, staying on
             // the sample grid (pre-integration keeps the last one as the next segment's front).
@@ -155,6 +156,7 @@ void main() {
 #endif
             if (skipped >= 1.0) {
                 k += int(skipped);
+                n += 1;
                 t = t_box + (float(k) + jitter) * step_mm;
 #ifdef PREINTEGRATED
                 if (t <= t_stop) front = sample_value(o + t * d);
@@ -162,35 +164,42 @@ void main() {
                 continue;
             }
         }
+        // The brick is visible (or too little of it is empty to skip a sample): take every
+        // sample up to where the ray leaves it without testing again. llvmpipe runs both sides
+        // of a branch for every lane but leaves a loop once no lane is in it, so only a loop
+        // saves the test (a texel fetch) on the samples that follow.
+        float t_leave = bricks_exit(brick, brick, o, d_inv);
+        do {
 #ifdef PREINTEGRATED
-        float t_end = t + step_mm;  // this step's segment ends at the next sample
-        if (t_end > t_stop) break;
-        vec3 p_end = o + t_end * d;
-        float back = sample_value(p_end);
+            float t_end = t + step_mm;  // this step's segment ends at the next sample
+            if (t_end > t_stop) { finished = true; break; }
+            vec3 p_end = o + t_end * d;
+            float back = sample_value(p_end);
 #else
-        float t_end = t;
-        vec3 p_end = p;
-        float back = sample_value(p);
-        float front = back;  // unused post-classified
+            float t_end = t;
+            vec3 p_end = o + t * d;
+            float back = sample_value(p_end);
+            float front = back;  // unused post-classified
 #endif
 #ifdef COUNT_SAMPLES
-        samples_counted += vec2(1.0, classify(classification, light_occlusion, front, back, p_end).a > 0.0 ? 1.0 : 0.0);
+            samples_counted += vec2(1.0, classify(classification, light_occlusion, front, back, p_end).a > 0.0 ? 1.0 : 0.0);
 #endif
-        if (acc.a < termination_opacity && t_end <= t_content_stop)
-            acc += (1.0 - acc.a) * classify(classification, light_occlusion, front, back, p_end);
+            if (acc.a < termination_opacity && t_end <= t_content_stop)
+                acc += (1.0 - acc.a) * classify(classification, light_occlusion, front, back, p_end);
 #ifdef WITH_CUE
-        if (acc_cue.a < termination_opacity)
-            acc_cue += (1.0 - acc_cue.a) * classify(cue_classification, cue_light_occlusion, front, back, p_end);
-        bool done = acc_cue.a >= termination_opacity && (acc.a >= termination_opacity || t_end > t_content_stop);
+            if (acc_cue.a < termination_opacity)
+                acc_cue += (1.0 - acc_cue.a) * classify(cue_classification, cue_light_occlusion, front, back, p_end);
+            finished = acc_cue.a >= termination_opacity && (acc.a >= termination_opacity || t_end > t_content_stop);
 #else
-        bool done = acc.a >= termination_opacity;
+            finished = acc.a >= termination_opacity;
 #endif
 #ifdef PREINTEGRATED
-        front = back;
+            front = back;
 #endif
-        k += 1;
-        t = t_box + (float(k) + jitter) * step_mm;
-        if (done) break;
+            k += 1;
+            n += 1;
+            t = t_box + (float(k) + jitter) * step_mm;
+        } while (!finished && n < max_steps && t <= t_stop && t <= t_leave);
     }
     out_cue = acc_cue;
     out_probe = vec2(0.0);
