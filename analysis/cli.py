@@ -40,7 +40,7 @@ def analyze_study(data, out: Path):
         write_table(comparison, spec, out)
         result.tables.append((spec, paper_layout(comparison, spec), beyond_layout(comparison, spec)))
         models = model_frame(data, spec)
-        formatted = format_models(models)
+        formatted = format_models(models, spec)
         models.to_csv(out / f"{spec.name}_models.csv", index=False)
         (out / f"{spec.name}_models.md").write_text(to_markdown(formatted))
         result.models.append((spec, models, formatted))

@@ -83,10 +83,10 @@ def _study_section(result: StudyResult) -> str:
         parts.append(f'<p><img src="{html.escape(name)}" alt="{html.escape(name)}"></p>')
     for spec, models, formatted in result.models:
         changed = models[models["conclusion_changes"] != "no"]
-        parts.append(f"<h3>Paired test and mixed model for {spec.name.replace('table', 'Table ')}</h3>")
+        parts.append(f"<h3>Paired test and models for {spec.name.replace('table', 'Table ')}</h3>")
         parts.append(_table_html(formatted))
         if changed.empty:
-            parts.append("<p>Neither the paired test nor the model changes a conclusion of the t tests (alpha 0.05).</p>")
+            parts.append("<p>Neither the paired test nor a model changes a conclusion of the t tests (alpha 0.05).</p>")
         else:
             parts.append('<p class="changed">Changed conclusions: ' + html.escape(
                 "; ".join(f"{r.dataset}: {r.conclusion_changes}" for r in changed.itertuples())) + "</p>")

@@ -20,7 +20,7 @@ from study.protocol import load_protocol
 from study.simulate import load_model
 
 ROOT = Path(__file__).resolve().parents[1]
-TABLE3 = next(s for s in TABLES if s.name == "table3")
+TABLE2, TABLE3 = (next(s for s in TABLES if s.name == name) for name in ("table2", "table3"))
 
 
 def trial_data(rows: list[dict]) -> TrialData:
@@ -57,7 +57,10 @@ def test_untestable_cells_say_why(outcomes, reason):
     assert layout.loc["t-value", "Frog"].startswith("not testable") and reason in layout.loc["p-value", "Frog"]
     models = model_frame(data, TABLE3)
     assert models.loc[0, "paired_note"].startswith("not testable")
-    assert models.loc[0, "model_note"].startswith("not testable")
+    assert models.loc[0, "gee_note"].startswith("not testable")
+    ratings = model_frame(data, TABLE2)  # every rating is 3
+    for key in ("lmm", "ordinal"):
+        assert math.isnan(ratings.loc[0, f"{key}_p"]) and ratings.loc[0, f"{key}_note"].startswith("not testable")
 
 
 def test_single_participant_and_unequal_groups():
