@@ -91,23 +91,27 @@ def run_analyze(args) -> int:
 
 
 def register_power(commands) -> None:
-    """``thaumatrope power PROTOCOL [--model M] [--participants N ...] [--simulations K]``."""
+    """``thaumatrope power PROTOCOL [--simulate M] [--participants N ...] [--search LOW HIGH] [--simulations K]``."""
     parser = commands.add_parser(
         "power",
         help="participants needed: analytic (statsmodels) and by simulating whole studies with an observer model",
         description=(
             "Analytic participants for a Cohen's d and/or two correct rates, and the rejection rate of each table's "
             "test per dataset over simulated studies of PROTOCOL with the observer model. With --simulate null the "
-            "rate is the type-I error rate."
+            "rate is the type-I error rate. --search finds, per table and dataset, the smallest participant count "
+            "whose simulated power reaches --power."
         ),
     )
     parser.add_argument("protocol", type=Path, help="protocol file (TOML)")
     parser.add_argument("--simulate", default="paper", metavar="MODEL", help="observer model: paper, null or a file")
     parser.add_argument("--participants", type=int, nargs="+", default=None, metavar="N",
-                        help="participant counts to simulate (default: the protocol's)")
-    parser.add_argument("--simulations", type=int, default=1000, metavar="K", help="simulated studies per count")
+                        help="participant counts to simulate (default: the protocol's, unless --search is given)")
+    parser.add_argument("--search", type=int, nargs=2, default=None, metavar=("LOW", "HIGH"),
+                        help="bisect LOW..HIGH participants for the smallest count with simulated power >= --power")
+    parser.add_argument("--simulations", type=int, default=1000, metavar="K",
+                        help="simulated studies per count (with --search: drawn once, at HIGH)")
     parser.add_argument("--alpha", type=float, default=0.05)
-    parser.add_argument("--power", type=float, default=0.8, help="target power (analytic)")
+    parser.add_argument("--power", type=float, default=0.8, help="target power (analytic and --search)")
     parser.add_argument("--cohen-d", type=float, default=None, help="rating effect for the analytic answer")
     parser.add_argument("--rates", type=float, nargs=2, default=None, metavar=("THAUMATROPE", "OTHER"),
                         help="correct rates for the analytic answer")
@@ -116,10 +120,10 @@ def register_power(commands) -> None:
 
 
 def run_power(args) -> int:
-    """Print the analytic answers and the simulated rejection rates."""
+    """Print the analytic answers, the simulated rejection rates and the searched participant counts."""
     from statsmodels.stats.proportion import proportion_confint
 
-    from analysis.power import analytic_participants, simulate_power, table_for
+    from analysis.power import analytic_participants, search_participants, simulate_power, table_for
     from study.protocol import load_protocol
     from study.simulate import load_model
 
@@ -127,6 +131,8 @@ def run_power(args) -> int:
         raise InputError("--alpha and --power must lie strictly between 0 and 1")
     if args.simulations < 1 or (args.participants and min(args.participants) < 2):
         raise InputError("--simulations must be at least 1 and --participants at least 2")
+    if args.search and not 2 <= args.search[0] <= args.search[1]:
+        raise InputError(f"--search {args.search[0]} {args.search[1]}: needs 2 <= LOW <= HIGH")
     protocol = load_protocol(args.protocol)
     model = load_model(args.simulate)
     model.check_covers(protocol)
@@ -141,6 +147,11 @@ def run_power(args) -> int:
         n = analytic_participants(args.power, args.alpha, spec.alternative, rates=tuple(args.rates))
         print(f"analytic ({spec.name}, {spec.alternative}): rates {args.rates[0]} vs {args.rates[1]} need {n} participants for power {args.power}")
     print(f"simulated with observer model {model.name}: {args.simulations} studies per participant count, alpha {args.alpha}")
+    if args.search:
+        print_search(search_participants(protocol, model, args.power, *args.search, args.simulations, args.alpha,
+                                         args.seed), args.seed)
+        if not args.participants:
+            return 0
     print("table   dataset  participants  rejection rate  95% interval")
     for participants in args.participants or [protocol.participants]:
         rates = simulate_power(protocol, model, participants, args.simulations, args.alpha, args.seed)
@@ -154,3 +165,18 @@ def run_power(args) -> int:
             print(f"type-I error rate over all {total} null tests: {rejected / total:.4f} [{low:.4f}, {high:.4f}]; "
                   f"the nominal {args.alpha} is {inside} the interval")
     return 0
+
+
+def print_search(found, seed: int) -> None:
+    """The searched participant counts, one line per table and dataset."""
+    first = found.iloc[0]
+    print(f"search: bisection over {first.search_low}..{first.search_high} participants for power >= {first.target} "
+          f"(studies drawn once with {first.search_high} participants, seed {seed}; a smaller count uses their first "
+          "participants; power taken as non-decreasing in the count)")
+    print("table   dataset  participants  power  95% interval")
+    for r in found.itertuples():
+        interval = f"{r.power:.3f}  [{r.CI95_low:.3f}, {r.CI95_high:.3f}]"
+        if r.reached:
+            print(f"{r.table}  {r.dataset:<7}  {r.participants:>12}  {interval}")
+        else:
+            print(f"{r.table}  {r.dataset:<7}  not reached by {r.participants} (range exhausted): power {interval}")

@@ -8,6 +8,12 @@
   dataset's table test (the paper's trial-level Student t) is run on every simulated study and
   the rejection rate is reported with its Clopper-Pearson 95% interval. Under the ``null``
   model the rate is the type-I error rate and should be near alpha.
+- :func:`search_participants`: per table and dataset, the smallest number of participants
+  whose simulated power reaches a target, by bisection over a range of counts (power taken as
+  non-decreasing in the count) on one set of simulated studies at the top of the range, a
+  smaller count using their first participants; the power at the chosen count comes with its
+  Clopper-Pearson interval, and a test that does not reach the target at the top of the range
+  says so.
 """
 
 from __future__ import annotations
@@ -61,7 +67,7 @@ class DesignArrays:
     dataset: np.ndarray
     condition: np.ndarray
     p_correct: np.ndarray
-    rating_cdf: np.ndarray  # (trials, 6): cumulative rating probabilities
+    rating_cdf: dict[str, np.ndarray]  # per condition: cumulative probabilities of the ratings 0-5
 
 
 def design_arrays(protocol: Protocol, model: ObserverModel, participants: int) -> DesignArrays:
@@ -72,7 +78,7 @@ def design_arrays(protocol: Protocol, model: ObserverModel, participants: int) -
         dataset=np.array([t.dataset for t in trials]),
         condition=np.array([t.condition for t in trials]),
         p_correct=np.array([model.probability_correct(t.dataset, t.condition) for t in trials]),
-        rating_cdf=np.array([np.cumsum(model.rating[t.condition]) for t in trials]),
+        rating_cdf={condition: np.cumsum(model.rating[condition]) for condition in protocol.conditions},
     )
 
 
@@ -88,23 +94,47 @@ def _student_p(x: np.ndarray, y: np.ndarray, alternative: str) -> np.ndarray:
     return stats.t.sf(t, dof) if alternative == "greater" else stats.t.cdf(t, dof)
 
 
-def simulate_power(
-    protocol: Protocol, model: ObserverModel, participants: int, simulations: int = 1000, alpha: float = 0.05,
-    seed: int = 0,
-) -> pd.DataFrame:
-    """Rejection rate of each table's test per dataset over ``simulations`` simulated studies."""
+@dataclass(frozen=True)
+class SimulatedStudies:
+    """Whole studies drawn on one design: the measures as (simulations x trials) arrays."""
+
+    design: DesignArrays
+    correct: np.ndarray  # bool
+    rating: np.ndarray  # int8, 0-5
+
+
+def simulate_studies(
+    protocol: Protocol, model: ObserverModel, participants: int, simulations: int = 1000, seed: int = 0,
+) -> SimulatedStudies:
+    """``simulations`` studies of ``protocol`` with ``participants`` slots answered by ``model``."""
     arrays = design_arrays(protocol, model, participants)
     rng = np.random.default_rng(seed)
     correct = rng.random((simulations, len(arrays.p_correct))) < arrays.p_correct
     uniform = rng.random((simulations, len(arrays.p_correct)))
-    rating = np.minimum((uniform[:, :, None] > arrays.rating_cdf[None, :, :]).sum(axis=2), 5)
-    measures = {"correct": correct.astype(float), "rating": rating.astype(float)}
+    rating = np.empty(uniform.shape, dtype=np.int8)
+    for condition, cdf in arrays.rating_cdf.items():  # rating = how many cumulative probabilities lie below u
+        in_condition = arrays.condition == condition
+        rating[:, in_condition] = np.minimum(np.searchsorted(cdf, uniform[:, in_condition]), 5)
+    return SimulatedStudies(arrays, correct, rating)
+
+
+def rejection_rates(
+    protocol: Protocol, studies: SimulatedStudies, participants: int | None = None, alpha: float = 0.05,
+) -> pd.DataFrame:
+    """Rejection rate of each table's test per dataset over ``studies``, on their first ``participants`` slots
+    (all by default), with its Clopper-Pearson 95% interval."""
+    arrays = studies.design
+    participants = participants or int(arrays.participant.max()) + 1
+    included = arrays.participant < participants
+    measures = {"correct": studies.correct, "rating": studies.rating}
+    simulations = len(studies.correct)
     records = []
     for spec in (s for s in TABLES if s.conditions == frozenset(protocol.conditions)):
         for dataset in protocol.datasets_in_order():
-            in_x = (arrays.dataset == dataset) & (arrays.condition == spec.x)
-            in_y = (arrays.dataset == dataset) & (arrays.condition == spec.y)
-            p = _student_p(measures[spec.measure][:, in_x], measures[spec.measure][:, in_y], spec.alternative)
+            in_x = included & (arrays.dataset == dataset) & (arrays.condition == spec.x)
+            in_y = included & (arrays.dataset == dataset) & (arrays.condition == spec.y)
+            values = measures[spec.measure]
+            p = _student_p(values[:, in_x].astype(float), values[:, in_y].astype(float), spec.alternative)
             rejected = int(np.sum(p < alpha))
             low, high = proportion_confint(rejected, simulations, alpha=0.05, method="beta")
             records.append({
@@ -115,6 +145,60 @@ def simulate_power(
     return pd.DataFrame(records)
 
 
+def simulate_power(
+    protocol: Protocol, model: ObserverModel, participants: int, simulations: int = 1000, alpha: float = 0.05,
+    seed: int = 0,
+) -> pd.DataFrame:
+    """Rejection rate of each table's test per dataset over ``simulations`` simulated studies."""
+    return rejection_rates(protocol, simulate_studies(protocol, model, participants, simulations, seed), alpha=alpha)
+
+
 def table_for(protocol: Protocol, measure: str) -> TableSpec:
     """The table of ``protocol``'s condition pair for ``measure``."""
     return next(s for s in TABLES if s.conditions == frozenset(protocol.conditions) and s.measure == measure)
+
+
+def search_participants(
+    protocol: Protocol, model: ObserverModel, target: float = 0.8, low: int = 2, high: int = 200,
+    simulations: int = 1000, alpha: float = 0.05, seed: int = 0,
+) -> pd.DataFrame:
+    """Per table and dataset, the smallest participant count in ``[low, high]`` with simulated power >= ``target``.
+
+    ``simulations`` studies with ``high`` participants are drawn once (``seed``); the power at a
+    smaller count is that of their first participants (common random numbers, so the estimate
+    moves smoothly with the count). Bisection per test, each count's rates shared by all tests.
+    ``reached`` is False where the power at ``high`` is below the target (the range is
+    exhausted); the row then gives the power at ``high``.
+    """
+    if not 2 <= low <= high:
+        raise ValueError(f"the search range needs 2 <= low <= high, got {low}..{high}")
+    studies = simulate_studies(protocol, model, high, simulations, seed)
+    powers: dict[int, pd.DataFrame] = {}
+
+    def power_at(participants: int) -> pd.DataFrame:
+        if participants not in powers:
+            powers[participants] = rejection_rates(protocol, studies, participants, alpha).set_index(
+                ["table", "dataset"])
+        return powers[participants]
+
+    records = []
+    for test in power_at(high).index:
+        def reaches(participants: int) -> bool:
+            return power_at(participants).loc[test, "rejection_rate"] >= target
+
+        reached = reaches(high)
+        if not reached or reaches(low):
+            chosen = high if not reached else low
+        else:  # power below target at fails, at least target at passes
+            fails, passes = low, high
+            while passes - fails > 1:
+                middle = (fails + passes) // 2
+                fails, passes = (fails, middle) if reaches(middle) else (middle, passes)
+            chosen = passes
+        row = power_at(chosen).loc[test]
+        records.append({
+            "table": test[0], "measure": row["measure"], "dataset": test[1], "target": target, "reached": reached,
+            "participants": chosen, "power": row["rejection_rate"], "CI95_low": row["CI95_low"],
+            "CI95_high": row["CI95_high"], "simulations": simulations, "search_low": low, "search_high": high,
+        })
+    return pd.DataFrame(records)
