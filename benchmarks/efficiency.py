@@ -1,0 +1,103 @@
+"""How close our caster runs to this machine's limit: the samples that matter at measured throughput.
+
+``python -m benchmarks.efficiency [--quick]``. For each shared scan (benchmark scenes, 512x384;
+``--quick`` 160x120), one eye:
+
+- **samples that matter**: from the float64 reference (``renderer.reference``, which skips
+  nothing), per ray the samples with non-zero opacity composited before the transmittance
+  falls to 1% (opacity 0.99): empty space and what lies behind opaque material excluded;
+- **throughput**: ``benchmarks.throughput.trilinear_throughput``: the measured cost of one
+  classified ray-march sample (a filtered 3D fetch, a filtered table fetch, a composite) on
+  this machine's GL, in wall and CPU ns;
+- **our time**: ``GpuRayCaster.render`` of the same scene (median after a warm-up, wall and CPU);
+- **samples taken**: ours, after empty-space skipping and early termination (the caster's
+  counting variant), for comparison.
+
+Efficiency = samples that matter x ns per sample / our time (wall with wall, CPU with CPU).
+Target (issue 7): at least 50%. A figure near 100% means only fewer samples could be faster;
+our time also pays for ray setup, the empty-space tests and skipped-sample bookkeeping.
+
+Writes ``results/bench_efficiency.csv``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import statistics
+import time
+
+import numpy as np
+
+from benchmarks.accuracy import RESULTS
+from benchmarks.scenes import SCANS, bench_scene
+from benchmarks.throughput import trilinear_throughput
+from renderer.raycast import GpuRayCaster
+from renderer.reference import render_reference
+from renderer.render import march_inputs, prepare_volume
+
+FULL = (512, 384, 3)
+QUICK = (160, 120, 1)
+MATTER_OPACITY = 0.99  # transmittance 1%
+
+
+def measure_scan(name: str, width: int, height: int, repeats: int, caster: GpuRayCaster, counter: GpuRayCaster) -> dict:
+    """Samples that matter, samples taken and our median time for one scan."""
+    scene = bench_scene(name, width, height)
+    inputs = march_inputs(scene, prepare_volume(scene))
+    counts = np.zeros((height, width), dtype=np.int64)
+    start = time.perf_counter()
+    render_reference(dataclasses.replace(inputs, termination_opacity=MATTER_OPACITY), scene.camera, "left", counts=counts)
+    reference_s = time.perf_counter() - start
+    taken = counter.render(inputs, scene.camera, "left")[1]
+    caster.render(inputs, scene.camera, "left")  # warm-up
+    wall, cpu = [], []
+    for _ in range(repeats):
+        begin, begin_cpu = time.perf_counter(), time.process_time()
+        caster.render(inputs, scene.camera, "left")
+        wall.append(1000.0 * (time.perf_counter() - begin))
+        cpu.append(1000.0 * (time.process_time() - begin_cpu))
+    return {
+        "scan": name, "width": width, "height": height, "repeats": repeats,
+        "samples_that_matter": int(counts.sum()),
+        "samples_taken": int(taken[..., 0].sum()),
+        "ours_ms": statistics.median(wall), "ours_cpu_ms": statistics.median(cpu),
+        "reference_s": reference_s,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Print one line per scan and write the CSV."""
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.efficiency", description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help=f"{QUICK[0]}x{QUICK[1]}, one repeat (default {FULL[0]}x{FULL[1]}, {FULL[2]})")
+    args = parser.parse_args(argv)
+    width, height, repeats = QUICK if args.quick else FULL
+    caster, counter = GpuRayCaster(), GpuRayCaster(count_samples=True)
+    throughput_settings = {"size": (256, 192), "counts": (0, 16, 64), "repeats": 3} if args.quick else {}
+    throughput = trilinear_throughput(caster.ctx, **throughput_settings)
+    wall_ns, cpu_ns = throughput["wall_ns_per_sample"], throughput["cpu_ns_per_sample"]
+    print(f"throughput (coherent, classified): {wall_ns:.2f} ns wall, {cpu_ns:.2f} ns CPU per sample", flush=True)
+    rows = []
+    for name in SCANS:
+        row = measure_scan(name, width, height, repeats, caster, counter)
+        row["throughput_wall_ns"], row["throughput_cpu_ns"] = wall_ns, cpu_ns
+        row["efficiency_wall"] = row["samples_that_matter"] * wall_ns * 1e-6 / row["ours_ms"]
+        row["efficiency_cpu"] = row["samples_that_matter"] * cpu_ns * 1e-6 / row["ours_cpu_ms"]
+        rows.append(row)
+        print(f"  {name:7} samples that matter {row['samples_that_matter'] / 1e6:6.2f}M, taken {row['samples_taken'] / 1e6:6.2f}M; "
+              f"ours {row['ours_ms']:.0f} ms (CPU {row['ours_cpu_ms']:.0f}); efficiency {row['efficiency_wall']:.0%} wall, "
+              f"{row['efficiency_cpu']:.0%} CPU  (reference {row['reference_s']:.0f} s)", flush=True)
+    RESULTS.mkdir(exist_ok=True)
+    out = RESULTS / "bench_efficiency.csv"
+    with out.open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    worst = min(min(row["efficiency_wall"], row["efficiency_cpu"]) for row in rows)
+    print(f"target (at least 50%): {'met' if worst >= 0.5 else 'not met'} (lowest {worst:.0%}); wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
