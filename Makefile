@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 OUT ?= out
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo test bench bench-quick clean
 
 setup:
 	@VENV=$(VENV) EXTRAS=test ./scripts/setup.sh
@@ -20,10 +20,11 @@ test: setup
 
 bench:
 	@VENV=$(VENV) EXTRAS=test,bench ./scripts/setup.sh
-	$(PY) -m benchmarks.run
-	$(PY) -m benchmarks.table1
-	$(PY) -m benchmarks.samples
-	xvfb-run -a $(PY) -m benchmarks.frame_cost
+	$(PY) -m benchmarks.all
+
+bench-quick:
+	@VENV=$(VENV) EXTRAS=test,bench ./scripts/setup.sh
+	$(PY) -m benchmarks.all --quick
 
 clean:
 	rm -rf $(OUT) .pytest_cache

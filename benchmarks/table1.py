@@ -3,9 +3,10 @@
 For each shared scan's two example scenes (``protocols/scenes/<dataset>_A.toml``, ``_B``) at
 the paper's 1024x768, after one warm-up, the median over repeats of:
 
-- rendering: the content's two eye images, as the traditional condition renders them;
-- content + cue: the same two eyes marched once under both classifications (the cue's
-  opacities scaled by Eq. 2's beta), as the thaumatrope condition renders them;
+- rendering: the content's march inputs (classification table, empty space, in shaded scenes
+  its light volume) and two eye images, as the traditional condition renders them;
+- content + cue: the same, with the two eyes marched once under both classifications (the
+  cue's opacities scaled by Eq. 2's beta), as the thaumatrope condition renders them;
 - processing: feature masking, luminance mapping and fusion, both eyes (``renderer.stimulus``);
 - Eq. 2: the opacity scale and the cue's march inputs (with shading, its light volume).
 

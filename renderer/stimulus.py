@@ -102,7 +102,9 @@ def render_intermediates(scene: Scene, caster, prepared: PreparedVolume | None =
     """Render the content (and the cue, mask and selected feature when asked)."""
     timings = {}
     prepared = prepared or prepare_volume(scene)
+    start = time.perf_counter()
     content_inputs, cue_inputs, scale = march_inputs(scene, prepared), None, None
+    content_inputs_s = time.perf_counter() - start  # tables, empty space, light volume: part of rendering
     if with_feature:
         start = time.perf_counter()
         scale = cue_opacity_scale(scene, prepared)
@@ -111,7 +113,7 @@ def render_intermediates(scene: Scene, caster, prepared: PreparedVolume | None =
         timings["opacity_scale_s"] = time.perf_counter() - start
     start = time.perf_counter()
     content = render_stereo(scene, content_inputs, caster, cue_inputs)
-    timings["render_s"] = time.perf_counter() - start
+    timings["render_s"] = content_inputs_s + time.perf_counter() - start
     out = Intermediates(
         content={eye: to_display_rgb(content.images[eye]) for eye in EYES},
         probe_ids={eye: content.probe_masks[eye][..., 0].astype(np.int8) for eye in EYES},
