@@ -160,11 +160,11 @@ def select_feature(cue: np.ndarray, mask: np.ndarray, content: np.ndarray) -> tu
     The factor is ``min(1, sum(m L_content) / sum(m L_masked))`` with ``m`` the mask: the
     feature's mask-weighted mean luminance becomes the content's over the same pixels.
     """
-    masked = scale_channels(np.asarray(cue)[..., :3], mask)
+    cue = np.asarray(cue)[..., :3]
     feature_light = float(np.vdot(mask * mask, luminance(cue)))  # luminance is linear: L(m c) = m L(c)
     content_light = float(np.vdot(mask, luminance(content)))
     factor = 1.0 if feature_light <= 0 else min(1.0, content_light / feature_light)
-    return masked * factor, factor
+    return scale_channels(cue, mask * np.asarray(factor, dtype=mask.dtype)), factor
 
 
 def log_average(image: np.ndarray, region: np.ndarray | None = None, delta: float = 1e-4) -> float:
