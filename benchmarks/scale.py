@@ -5,16 +5,21 @@ phantom (``renderer.phantoms``: a translucent brain inside a faint skull, with v
 small features, so rays cross several translucent layers), for our caster and VTK's
 FixedPoint and GPU mappers (``benchmarks.vtk_peer``):
 
-- volume sweep: the phantom at 64^3 ... 512^3 voxels, at a fixed image size;
-- image sweep: 256x192 ... 1920x1080 pixels, at a fixed volume.
+- volume sweep: the phantom at 64^3, 96^3, 128^3, 192^3, 256^3, 384^3 and 512^3 voxels, at
+  512x384 pixels;
+- image sweep: 256x192, 512x384, 1024x768 and 1920x1080 pixels, at 256^3 voxels;
+- ``--quick``: 64^3 and 128^3 at 256x192, and 256x192 and 512x384 at 128^3.
+
+The full run takes about 4 minutes here (2 cores, llvmpipe), 512^3 being the largest part
+(512 MiB of float32 values on the host and as much again in the texture).
 
 Choices that keep the points comparable:
 
 - Same picture at every resolution: the transfer function (the shipped Shepp-Logan setting
   A's control points, post-classified) is the same, and its opacity unit distance is
   ``(N - 1) / 127`` voxels, i.e. the same physical length (one voxel of the 128^3 phantom,
-  whose voxels are ``100 / (N - 1)`` mm apart) at every ``N``; otherwise a finer volume would also be a more opaque one and early termination
-  would hide the growth. The step is the scene's default, half a voxel, so the samples per
+  whose voxels are ``100 / (N - 1)`` mm apart) at every ``N``; otherwise a finer volume
+  would also be a more opaque one and early termination would hide the growth. The step is the scene's default, half a voxel, so the samples per
   ray double with ``N``. Cyclopean eye, front view, termination at ``1 - 1/255`` as in
   ``benchmarks.scenes``.
 - One subprocess per point and renderer, so that no point inherits another's caches, heap
