@@ -412,7 +412,7 @@ def case_rows(case: Case, renderers: tuple[str, ...], fine: bool, folder: Path, 
         if role in (REFERENCE, FINE_REFERENCE):
             references[role] = image
             if fine and fine_is_reference:
-                references[FINE_REFERENCE] = image
+                references[FINE_REFERENCE] = images[(case.name, FINE_REFERENCE)] = image
         elif image is not None:
             if references.get(REFERENCE) is not None:
                 row.rmse_vs_reference, row.max_vs_reference = error_8bit(image, references[REFERENCE])
@@ -477,7 +477,9 @@ def chart_images(path: Path, rows: list[Row], images: dict) -> None:
             if image is not None:
                 ax.imshow(image)
             if row is not None:
-                ax.set_xlabel(row.outcome if row.rmse_vs_fine is None else f"{row.outcome}, fine RMSE {row.rmse_vs_fine:.1f}", fontsize=6)
+                ax.set_xlabel(row.outcome if row.rmse_vs_fine is None else f"{row.outcome}\nfine RMSE {row.rmse_vs_fine:.1f}", fontsize=6)
+            elif image is not None:
+                ax.set_xlabel("the reference (as fine)", fontsize=6)
             if i == 0:
                 ax.set_title(LABELS[role], fontsize=8)
             if j == 0:
