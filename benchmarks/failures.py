@@ -28,7 +28,8 @@ Each case and renderer runs in its own subprocess with a timeout, so a hang is c
 reported, and a crash takes only its own row. Renderers: ours (``GpuRayCaster``), VTK's
 FixedPoint and GPU mappers (``benchmarks.vtk_peer``; for a rotated view VTK gets the upright
 volume and the inversely rotated camera, which is the same picture, since its peer takes
-axis-aligned volumes only). Time: one warm-up, then the median of up to 3 timed renders
+axis-aligned volumes only), and vispy's ``Volume`` (``benchmarks.vispy_peer``, which takes the
+rotated placement as it is), whichever are installed. Time: one warm-up, then the median of up to 3 timed renders
 (wall and process CPU). For the eta cases the time is the whole ``build_stimulus``, and the
 image compared is the additional cue (the scene with opacities scaled by ``beta``), whose
 march Eq. 2 decides.
@@ -95,10 +96,11 @@ MAX_REPEATS = 3
 TIMED_BUDGET_S = 10.0
 
 OURS = "ours"
-PEERS = ("vtk_fixedpoint", "vtk_gpu")
+VTK_PEERS = ("vtk_fixedpoint", "vtk_gpu")
+PEERS = (*VTK_PEERS, "vispy")
 REFERENCE, FINE_REFERENCE = "reference", "fine_reference"
 Result = TypeVar("Result")
-LABELS = {OURS: "ours", "vtk_fixedpoint": "VTK FP", "vtk_gpu": "VTK GPU", REFERENCE: "reference", FINE_REFERENCE: "fine reference"}
+LABELS = {OURS: "ours", "vtk_fixedpoint": "VTK FP", "vtk_gpu": "VTK GPU", "vispy": "vispy", REFERENCE: "reference", FINE_REFERENCE: "fine reference"}
 
 
 @dataclass(frozen=True)
@@ -294,7 +296,7 @@ def stimulus_role(case: Case, role: str, cache: Path) -> tuple[np.ndarray, dict]
 
 def run_role(case: Case, role: str, cache: Path) -> tuple[np.ndarray, dict]:
     """Run in the child: one renderer (or reference) on one case; the 8-bit image and timings."""
-    if role in PEERS:
+    if role in VTK_PEERS:
         from benchmarks import vtk_peer
 
         vtk_peer.open_display()  # before any other EGL user in this process
@@ -319,6 +321,14 @@ def run_role(case: Case, role: str, cache: Path) -> tuple[np.ndarray, dict]:
         timing["samples_taken"] = int(counts[..., 0].sum(dtype=np.float64))
         timing["visible_samples"] = int(counts[..., 1].sum(dtype=np.float64))
         return to_uint8(rgba), timing
+    if role == "vispy":  # vispy's transform takes our rotated placement as it is
+        from benchmarks.vispy_peer import VispyPeer
+
+        peer = VispyPeer(role, scene, inputs)
+        try:
+            return timed(peer.render)
+        finally:
+            peer.close()
     upright = dataclasses.replace(scene, azimuth=0.0, elevation=0.0, roll=0.0)
     peer = vtk_peer.VtkPeer(role, upright, march_inputs(upright, prepared))
     position, focal, up = vtk_camera_for_rotation(scene)
@@ -542,9 +552,12 @@ def main(argv: list[str] | None = None) -> int:
     facts = machine_facts(GpuRayCaster(), command)
     for key, value in facts.items():
         print(f"{key:>17}: {value}", flush=True)
-    renderers = (OURS, *PEERS) if vtk_peer is not None else (OURS,)
-    if vtk_peer is None:
-        print("VTK is not installed (pip install -e '.[bench]'): our renderer only.", flush=True)
+    from benchmarks import peers
+
+    installed = peers.factories()
+    renderers = (OURS, *(peer for peer in PEERS if peer in installed))
+    for line in peers.missing():
+        print(line, flush=True)
     cases = [case for case in CASES if case.in_quick or not args.quick]
     timeout_s = args.timeout or (60.0 if args.quick else 120.0)
 

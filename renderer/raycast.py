@@ -46,7 +46,7 @@ class GpuRayCaster:
         """A (nz, ny, nx) array as a 3D texture, clamped to edge."""
         nz, ny, nx = values.shape
         data = np.ascontiguousarray(values, dtype=np.float32 if dtype == "f4" else np.uint8)
-        texture = self.ctx.texture3d((nx, ny, nz), 1, data.tobytes(), dtype=dtype)
+        texture = self.ctx.texture3d((nx, ny, nz), 1, data, dtype=dtype)  # the array itself: no host copy
         texture.repeat_x = texture.repeat_y = texture.repeat_z = False
         texture.filter = (moderngl.LINEAR, moderngl.LINEAR) if filtered else (moderngl.NEAREST, moderngl.NEAREST)
         return texture
