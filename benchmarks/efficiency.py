@@ -50,14 +50,15 @@ def measure_scan(name: str, width: int, height: int, repeats: int, caster: GpuRa
     start = time.perf_counter()
     render_reference(dataclasses.replace(inputs, termination_opacity=MATTER_OPACITY), scene.camera, "left", counts=counts)
     reference_s = time.perf_counter() - start
-    taken = counter.render(inputs, scene.camera, "left")[1]
-    caster.render(inputs, scene.camera, "left")  # warm-up
-    wall, cpu = [], []
-    for _ in range(repeats):
-        begin, begin_cpu = time.perf_counter(), time.process_time()
-        caster.render(inputs, scene.camera, "left")
-        wall.append(1000.0 * (time.perf_counter() - begin))
-        cpu.append(1000.0 * (time.process_time() - begin_cpu))
+    with caster.ctx:
+        taken = counter.render(inputs, scene.camera, "left")[1]
+        caster.render(inputs, scene.camera, "left")  # warm-up
+        wall, cpu = [], []
+        for _ in range(repeats):
+            begin, begin_cpu = time.perf_counter(), time.process_time()
+            caster.render(inputs, scene.camera, "left")
+            wall.append(1000.0 * (time.perf_counter() - begin))
+            cpu.append(1000.0 * (time.process_time() - begin_cpu))
     return {
         "scan": name, "width": width, "height": height, "repeats": repeats,
         "samples_that_matter": int(counts.sum()),
@@ -73,7 +74,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help=f"{QUICK[0]}x{QUICK[1]}, one repeat (default {FULL[0]}x{FULL[1]}, {FULL[2]})")
     args = parser.parse_args(argv)
     width, height, repeats = QUICK if args.quick else FULL
-    caster, counter = GpuRayCaster(), GpuRayCaster(count_samples=True)
+    caster = GpuRayCaster()
+    counter = GpuRayCaster(caster.ctx, count_samples=True)
     throughput_settings = {"size": (256, 192), "counts": (0, 16, 64), "repeats": 3} if args.quick else {}
     throughput = trilinear_throughput(caster.ctx, **throughput_settings)
     wall_ns, cpu_ns = throughput["wall_ns_per_sample"], throughput["cpu_ns_per_sample"]

@@ -11,9 +11,8 @@
 uniform sampler3D volume_values;     // windowed values in [0, 1], linear filtering
 uniform sampler2D classification;    // N x 1 (colour, step-corrected opacity) or N x N pre-integrated
 uniform usampler3D empty_distance;   // per brick: Chebyshev distance to a visible brick, 0 if visible
-uniform sampler3D light_occlusion;   // gradient-free shading: 0 = fully lit
+uniform sampler3D light_occlusion;   // gradient-free shading: 0 = fully lit; WITH_CUE: .g the cue's
 uniform sampler2D cue_classification;   // WITH_CUE: the cue's table, same layout
-uniform sampler3D cue_light_occlusion;  // WITH_CUE and SHADING: the cue's light volume
 
 uniform mat4 world_to_texture;
 uniform vec3 eye_world;
@@ -55,24 +54,25 @@ float pixel_jitter() {
 
 float sample_value(vec3 p) { return textureLod(volume_values, p, 0.0).r; }
 
-float light_factor(sampler3D occlusion, vec3 p) {
+// Light factors at p: x for the content, y for the cue (WITH_CUE), 1 without shading.
+vec2 light_factors(vec3 p) {
 #ifdef SHADING
-    return ambient + diffuse * (1.0 - textureLod(occlusion, p, 0.0).r);
+    return ambient + diffuse * (1.0 - textureLod(light_occlusion, p, 0.0).rg);
 #else
-    return 1.0;
+    return vec2(1.0);
 #endif
 }
 
 // Associated colour and opacity of one step: the segment (front, back) pre-integrated, or
-// the sample `back` post-classified, lit at p.
-vec4 classify(sampler2D table, sampler3D occlusion, float front, float back, vec3 p) {
+// the sample `back` post-classified, lit by `light`.
+vec4 classify(sampler2D table, float light, float front, float back) {
 #ifdef PREINTEGRATED
     vec4 segment = textureLod(table, vec2(front, back), 0.0);
-    segment.rgb *= light_factor(occlusion, p);
+    segment.rgb *= light;
     return segment;
 #else
     vec4 entry = textureLod(table, vec2(back, 0.5), 0.0);
-    return vec4(entry.rgb * entry.a * light_factor(occlusion, p), entry.a);
+    return vec4(entry.rgb * entry.a * light, entry.a);
 #endif
 }
 
@@ -181,14 +181,15 @@ void main() {
             float back = sample_value(p_end);
             float front = back;  // unused post-classified
 #endif
+            vec2 lit = light_factors(p_end);
 #ifdef COUNT_SAMPLES
-            samples_counted += vec2(1.0, classify(classification, light_occlusion, front, back, p_end).a > 0.0 ? 1.0 : 0.0);
+            samples_counted += vec2(1.0, classify(classification, lit.x, front, back).a > 0.0 ? 1.0 : 0.0);
 #endif
             if (acc.a < termination_opacity && t_end <= t_content_stop)
-                acc += (1.0 - acc.a) * classify(classification, light_occlusion, front, back, p_end);
+                acc += (1.0 - acc.a) * classify(classification, lit.x, front, back);
 #ifdef WITH_CUE
             if (acc_cue.a < termination_opacity)
-                acc_cue += (1.0 - acc_cue.a) * classify(cue_classification, cue_light_occlusion, front, back, p_end);
+                acc_cue += (1.0 - acc_cue.a) * classify(cue_classification, lit.y, front, back);
             finished = acc_cue.a >= termination_opacity && (acc.a >= termination_opacity || t_end > t_content_stop);
 #else
             finished = acc.a >= termination_opacity;

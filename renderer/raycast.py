@@ -29,7 +29,7 @@ class GpuRayCaster:
         self.ctx = ctx or standalone_context()
         self.count_samples = count_samples
         self._programs: dict[tuple[bool, bool, bool], moderngl.Program] = {}
-        self._textures: OrderedDict[tuple[int, str], tuple[np.ndarray, moderngl.Texture | moderngl.Texture3D]] = OrderedDict()
+        self._textures: OrderedDict[tuple[tuple[int, ...], str], tuple[tuple[np.ndarray, ...], moderngl.Texture | moderngl.Texture3D]] = OrderedDict()
 
     def _program(self, preintegrated: bool, shading: bool, with_cue: bool) -> moderngl.Program:
         key = (preintegrated, shading, with_cue)
@@ -43,27 +43,29 @@ class GpuRayCaster:
         return self._programs[key]
 
     def _texture3d(self, values: np.ndarray, dtype: str, filtered: bool) -> moderngl.Texture3D:
-        """A (nz, ny, nx) array as a 3D texture, clamped to edge."""
-        nz, ny, nx = values.shape
+        """A (nz, ny, nx) array, or (nz, ny, nx, components), as a 3D texture, clamped to edge."""
+        nz, ny, nx = values.shape[:3]
+        components = values.shape[3] if values.ndim == 4 else 1
         data = np.ascontiguousarray(values, dtype=np.float32 if dtype == "f4" else np.uint8)
-        texture = self.ctx.texture3d((nx, ny, nz), 1, data, dtype=dtype)  # the array itself: no host copy
+        texture = self.ctx.texture3d((nx, ny, nz), components, data, dtype=dtype)  # the array itself: no host copy
         texture.repeat_x = texture.repeat_y = texture.repeat_z = False
         texture.filter = (moderngl.LINEAR, moderngl.LINEAR) if filtered else (moderngl.NEAREST, moderngl.NEAREST)
         return texture
 
-    def _cached(self, array: np.ndarray, kind: str, build) -> moderngl.Texture | moderngl.Texture3D:
-        """The texture ``build(array)`` made, kept while the same array object is in use (small LRU).
+    def _cached(self, arrays: np.ndarray | tuple[np.ndarray, ...], kind: str, build) -> moderngl.Texture | moderngl.Texture3D:
+        """The texture ``build(arrays)`` made, kept while the same array objects are in use (small LRU).
 
         Both eyes of a stereo pair share one ``MarchInputs``, so volume, light volume, tables and
         empty-space distances are uploaded once per pair, not once per eye.
         """
-        key = (id(array), kind)
+        held = arrays if isinstance(arrays, tuple) else (arrays,)
+        key = (tuple(id(array) for array in held), kind)
         cached = self._textures.get(key)
-        if cached is not None and cached[0] is array:
+        if cached is not None and all(mine is theirs for mine, theirs in zip(cached[0], held)):
             self._textures.move_to_end(key)
             return cached[1]
-        texture = build(array)
-        self._textures[key] = (array, texture)
+        texture = build(arrays)
+        self._textures[key] = (held, texture)
         while len(self._textures) > TEXTURE_CACHE_SIZE:
             self._textures.popitem(last=False)[1][1].release()
         return texture
@@ -119,12 +121,13 @@ class GpuRayCaster:
         self._cached(inputs.classification, "table", self._table_texture).use(1)
         distance = lambda occupancy: self._texture3d(empty_space_distance(occupancy), "u1", False)  # noqa: E731
         self._cached(inputs.occupancy, "distance", distance).use(2)
-        if shading:
+        if shading and cue is None:
             self._cached(inputs.light_occlusion, "volume", volume).use(3)
+        elif shading:  # one two-channel fetch per sample gives both light factors
+            pair = lambda lights: self._texture3d(np.stack(lights, axis=-1), "f4", True)  # noqa: E731
+            self._cached((inputs.light_occlusion, cue.light_occlusion), "light pair", pair).use(3)
         if cue is not None:
             self._cached(cue.classification, "table", self._table_texture).use(4)
-            if shading:
-                self._cached(cue.light_occlusion, "volume", volume).use(5)
         nz, ny, nx = inputs.values.shape
         uniforms = {
             "volume_values": 0,
@@ -132,7 +135,6 @@ class GpuRayCaster:
             "empty_distance": 2,
             "light_occlusion": 3,
             "cue_classification": 4,
-            "cue_light_occlusion": 5,
             "world_to_texture": tuple(inputs.world_to_texture.T.ravel()),
             "eye_world": tuple(camera.eye_position(eye)),
             "screen_size_mm": (camera.screen_width_mm, camera.screen_height_mm),
