@@ -36,7 +36,6 @@ if TYPE_CHECKING:
 
     from renderer.render import PreparedVolume
     from renderer.scene import Scene
-    from renderer.stimulus import Intermediates
 
 #: Fig. 3's panels: file stem -> ("beta", opacity scale) or ("eta", penetration).
 OPACITY_PANELS = {

@@ -15,7 +15,6 @@ from functools import lru_cache
 from pathlib import Path
 
 import jsonschema
-import numpy as np
 
 from renderer.camera import StereoCamera
 from renderer.errors import InputError

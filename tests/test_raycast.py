@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from conftest import build, save_volume
-from renderer.camera import StereoCamera
 from renderer.reference import render_reference
 
 TOLERANCE = 1e-3  # per channel, against the float64 reference: a quarter of an 8-bit level

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from conftest import build, save_volume
+from conftest import save_volume
 from renderer.cli import main
 from renderer.errors import InputError
 from renderer.scene import scene_from_dict, validate
