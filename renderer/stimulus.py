@@ -151,7 +151,7 @@ def thaumatrope_frames(parts: Intermediates, scene: Scene, key: float, log_avg: 
         content = tone_map(parts.content[eye], log_avg, key, settings.white, settings.gain)
         feature = tone_map(parts.feature[eye], log_avg, key, settings.white, settings.gain)
         pair = interleave(content, feature, settings.period, settings.feature_rows)
-        return [paint_probes(frame, parts.probe_ids[eye]) for frame in pair]
+        return [paint_probes(frame, parts.probe_ids[eye], out=frame) for frame in pair]  # interleave's own arrays
 
     return per_eye(frames_of)
 

@@ -199,7 +199,8 @@ def tone_map(image: np.ndarray, key_log_average: float, key: float = 0.25, white
     ratio *= scale * gain
     scaled += 1.0
     ratio /= scaled
-    return np.clip(scale_channels(rgb, ratio), 0.0, 1.0)
+    out = scale_channels(rgb, ratio)
+    return np.clip(out, 0.0, 1.0, out=out)
 
 
 def scale_channels(rgb: np.ndarray, factor: np.ndarray) -> np.ndarray:
@@ -239,11 +240,22 @@ def static_combination(content: np.ndarray, feature: np.ndarray) -> np.ndarray:
     return np.clip(np.asarray(content) + feature, 0.0, 1.0)
 
 
-def paint_probes(image: np.ndarray, probe_ids: np.ndarray) -> np.ndarray:
-    """Probe pixels in pure red (id 1) and pure green (id 2), as the paper shows them (a copy)."""
-    out = np.array(image, copy=True)
-    for probe_id, colour in ((1, (1.0, 0.0, 0.0)), (2, (0.0, 1.0, 0.0))):
-        out[probe_ids == probe_id] = colour
+PROBE_RGB = np.array([(1.0, 0.0, 0.0), (0.0, 1.0, 0.0)])  # id 1 red, id 2 green
+
+
+def paint_probes(image: np.ndarray, probe_ids: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """Probe pixels in pure red (id 1) and pure green (id 2), as the paper shows them.
+
+    Into a copy, or into ``out`` (which may be ``image`` itself, for a caller that owns it).
+    """
+    if out is None:
+        out = np.array(image, copy=True)
+    elif out is not image:
+        out[...] = image
+    ids = np.asarray(probe_ids)
+    where = np.flatnonzero(ids)  # probes cover few pixels: find them once, by position
+    rows, cols = np.unravel_index(where, ids.shape)
+    out[rows, cols] = PROBE_RGB[ids.reshape(-1)[where] - 1]
     return out
 
 

@@ -238,6 +238,22 @@ def test_paint_probes_and_displayed_luminance():
     assert luminance(np.ones(3)) == pytest.approx(1.0)
 
 
+def test_paint_probes_into_out_matches_the_copy_and_leaves_the_input():
+    rng = np.random.default_rng(6)
+    image = rng.random((5, 7, 3))
+    ids = rng.integers(0, 3, (5, 7)).astype(np.int8)
+    expected = image.copy()
+    expected[ids == 1], expected[ids == 2] = (1.0, 0.0, 0.0), (0.0, 1.0, 0.0)
+    np.testing.assert_array_equal(paint_probes(image, ids), expected)
+    strided = np.zeros((5, 7, 6))[..., ::2]  # a non-contiguous target
+    np.testing.assert_array_equal(paint_probes(image, ids, out=strided), expected)
+    np.testing.assert_array_equal(strided, expected)
+    original = image.copy()
+    assert paint_probes(image, ids, out=image) is image
+    np.testing.assert_array_equal(image, expected)
+    assert not np.array_equal(original, image)
+
+
 def test_value_histogram_matches_the_window_voxel_by_voxel():
     """Eq. 2's alpha_bar from counted levels equals the plain mean over windowed voxels."""
     from renderer.volume import value_histogram, window_values
