@@ -167,7 +167,10 @@ void main() {
         // The brick is visible (or too little of it is empty to skip a sample): take every
         // sample up to where the ray leaves it without testing again. llvmpipe runs both sides
         // of a branch for every lane but leaves a loop once no lane is in it, so only a loop
-        // saves the test (a texel fetch) on the samples that follow.
+        // saves the test (a texel fetch) on the samples that follow. A sample on the brick's
+        // far face (to rounding) is taken here where a test would have looked up the next
+        // brick: an extra sample of zero opacity at most, as brick ranges include a voxel's
+        // apron. Ending on the brick index instead is exact and 4-7% slower.
         float t_leave = bricks_exit(brick, brick, o, d_inv);
         do {
 #ifdef PREINTEGRATED

@@ -58,6 +58,22 @@ def test_gpu_matches_float64_reference(caster, variant, eye):
     assert np.abs(gpu_probe[..., 1] - ref_probe[..., 1]).max() <= TOLERANCE
 
 
+@pytest.mark.parametrize("variant", ["post", "preintegrated", "jittered", "coarse_step", "early_termination"])
+def test_skipping_keeps_every_sample_that_matters(caster, variant):
+    """Per pixel, the samples with non-zero opacity the GPU composites (after empty-space
+    skipping and the per-brick runs) are exactly those of the reference, which skips nothing,
+    on a rotated, anisotropic, cut view."""
+    from renderer.raycast import GpuRayCaster
+
+    scene, _, inputs = build(phantom_scene(**VARIANTS[variant]))
+    counted = GpuRayCaster(caster.ctx, count_samples=True).render(inputs, scene.camera, "left")[1]
+    reference = np.zeros(counted.shape[:2], dtype=np.int64)
+    render_reference(inputs, scene.camera, "left", counts=reference)
+    assert reference.sum() > 1000, "the view must hold visible samples"
+    np.testing.assert_array_equal(counted[..., 1], reference)
+    assert (counted[..., 0] >= counted[..., 1]).all()
+
+
 def test_early_termination_error_is_bounded(caster):
     scene, _, inputs = build(phantom_scene(render={"width": 48, "height": 36, "early_termination": 0.8}))
     full = build(phantom_scene())[2]
@@ -103,7 +119,7 @@ def test_homogeneous_slab_closed_form(caster, tmp_path, step, preintegrated):
 
 
 @pytest.mark.parametrize(("step", "alpha"), [(0.5, 0.2), (2.0, 0.02)])  # stopped by opacity / by the depth
-def test_samples_that_matter_counted_alike_and_in_closed_form(tmp_path, step, alpha):
+def test_samples_that_matter_counted_alike_and_in_closed_form(caster, tmp_path, step, alpha):
     """A slab of L voxels at opacity a per voxel, rays stopping at 0.99: a ray composites
     min(L / step, ceil(log(0.01) / log(1 - a_step))) samples, on the GPU's counting variant
     and in the reference."""
@@ -112,7 +128,7 @@ def test_samples_that_matter_counted_alike_and_in_closed_form(tmp_path, step, al
     document = slab_scene(tmp_path, step, False, alpha=alpha)
     document["render"]["early_termination"] = 0.99
     scene, _, inputs = build(document)
-    counted = GpuRayCaster(count_samples=True).render(inputs, scene.camera, "left")[1]
+    counted = GpuRayCaster(caster.ctx, count_samples=True).render(inputs, scene.camera, "left")[1]
     reference = np.zeros((5, 5), dtype=np.int64)
     render_reference(inputs, scene.camera, "left", counts=reference)
     per_step = 1 - (1 - alpha) ** step
