@@ -124,6 +124,7 @@ def run_power(args) -> int:
     from statsmodels.stats.proportion import proportion_confint
 
     from analysis.power import analytic_participants, search_participants, simulate_power, table_for
+    from analysis.tables import TABLES
     from study.protocol import load_protocol
     from study.simulate import load_model
 
@@ -136,6 +137,9 @@ def run_power(args) -> int:
     protocol = load_protocol(args.protocol)
     model = load_model(args.simulate)
     model.check_covers(protocol)
+    if not any(spec.conditions == frozenset(protocol.conditions) for spec in TABLES):
+        raise InputError(f"{args.protocol}: no table of the paper compares {' and '.join(sorted(protocol.conditions))} "
+                         "(Tables 2-3: traditional vs thaumatrope; 4-5: static vs thaumatrope)")
     if args.cohen_d is not None:
         spec = table_for(protocol, "rating")
         n = analytic_participants(args.power, args.alpha, spec.alternative, cohen_d=args.cohen_d)

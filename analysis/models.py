@@ -138,6 +138,7 @@ def _untestable_reason(frame: pd.DataFrame, key: str) -> str:
 
 
 def _unused_ratings_note(frame: pd.DataFrame) -> str:
+    """A note naming the rating levels no trial used (the model is fitted without them), or ""."""
     unused = sorted(set(RATING_LEVELS) - set(frame["value"].astype(int)))
     if not unused:
         return ""

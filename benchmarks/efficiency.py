@@ -59,6 +59,8 @@ def measure_scan(name: str, width: int, height: int, repeats: int, caster: GpuRa
             caster.render(inputs, scene.camera, "left")
             wall.append(1000.0 * (time.perf_counter() - begin))
             cpu.append(1000.0 * (time.process_time() - begin_cpu))
+        caster.forget()
+        counter.forget()
     return {
         "scan": name, "width": width, "height": height, "repeats": repeats,
         "samples_that_matter": int(counts.sum()),

@@ -385,7 +385,9 @@ def outcome(row: Row, case: Case, floors: tuple[float, float | None] | None) -> 
     """The row's verdict (see the module docstring).
 
     ``floors``: the RMSE of the renderer's baseline row against the reference and the fine
-    reference (None where there is none yet, as in the baseline row itself).
+    reference (the baseline row is judged against its own, so against zero excess; the fine
+    one is None where the baseline had no fine reference); None where the scan has no
+    baseline row for this renderer (no floor: 0).
     """
     if row.status == "error":
         return "clear error, as required" if case.error_expected and case.error_expected in row.message else "error"

@@ -5,9 +5,9 @@ of ``benchmarks.scenes``, 1024x768; ``--quick`` 256x192), in one process, round-
 warm-up each, median of wall and process CPU time:
 
 - ours: ``renderer.stimulus.build_stimulus(scene, "thaumatrope")``: Eq. 2, content and cue
-  marched together for both eyes, feature masking, luminance mapping and fusion of both eyes
-  (the sum of its stage timings; building the brightness record is left out), with the
-  volume prepared once as a study does;
+  marched together for both eyes, feature masking, luminance mapping and fusion of both eyes,
+  and the stimulus record (its brightness statistics included), the whole call timed, with
+  the volume prepared once as a study does;
 - each installed peer (``benchmarks.peers``): two plain renders of the same view, i.e. the
   traditional condition's content alone.
 
@@ -34,7 +34,6 @@ from renderer.stimulus import build_stimulus
 
 FULL = (1024, 768, 3)
 QUICK = (256, 192, 1)
-STAGES = ("opacity_scale_s", "render_s", "masking_s", "mapping_and_fusion_s")
 
 
 def measure_scan(name: str, width: int, height: int, repeats: int, caster: GpuRayCaster) -> dict[str, float | str]:
@@ -45,10 +44,10 @@ def measure_scan(name: str, width: int, height: int, repeats: int, caster: GpuRa
     running = {key: factory(scene, inputs) for key, factory in peers.factories().items()}
 
     def ours() -> tuple[float, float]:
-        start = time.process_time()
+        start, start_cpu = time.perf_counter(), time.process_time()
         with caster.ctx:
-            timings = build_stimulus(scene, "thaumatrope", caster, prepared).record["timings_s"]
-        return 1000.0 * sum(timings[stage] for stage in STAGES), 1000.0 * (time.process_time() - start)
+            build_stimulus(scene, "thaumatrope", caster, prepared)
+        return 1000.0 * (time.perf_counter() - start), 1000.0 * (time.process_time() - start_cpu)
 
     def pair(peer) -> tuple[float, float]:
         start, start_cpu = time.perf_counter(), time.process_time()

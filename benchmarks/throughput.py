@@ -9,7 +9,7 @@ sample, so nothing is folded or cached away:
 
 - **coherent**: a ray march, the case that matters: each fragment's ray enters the front face
   at its pixel's place and steps half a voxel per sample; neighbouring fragments fetch
-  neighbouring texels (``n / (0.9 W)`` voxels apart for an ``n^3`` texture).
+  neighbouring texels (``0.9 n / W`` voxels apart for an ``n^3`` texture).
 - **random**: each sample at a hashed position (10 bits per axis); its cost per sample
   includes the hash (a few integer operations), so it is an upper bound for incoherent
   fetches.

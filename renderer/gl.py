@@ -19,7 +19,7 @@ class GLUnavailable(RuntimeError):
 
 @lru_cache(maxsize=1)
 def standalone_context() -> moderngl.Context:
-    """One shared headless OpenGL 4.3+ core context for the process."""
+    """A new headless OpenGL 4.3+ core context through EGL (share one per process where possible)."""
     try:
         return moderngl.create_standalone_context(backend="egl", require=430)
     except Exception as error:  # moderngl raises plain Exceptions from the loader

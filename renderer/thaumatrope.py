@@ -141,8 +141,8 @@ def gaussian_blur(image: np.ndarray, sigma: float, radius: int) -> np.ndarray:
         return np.array(image, copy=True)
     offsets = np.arange(-radius, radius + 1)
     weights = np.exp(-0.5 * (offsets / sigma) ** 2)
-    weights = (weights / weights.sum()).astype(image.dtype)
-    out = image
+    out = image if np.issubdtype(image.dtype, np.floating) else image.astype(np.float64)
+    weights = (weights / weights.sum()).astype(out.dtype)
     for axis in (0, 1):
         padded = np.pad(out, [(radius, radius) if a == axis else (0, 0) for a in range(2)], mode="edge")
         length = out.shape[axis]

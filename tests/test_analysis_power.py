@@ -74,3 +74,15 @@ def test_power_command_searches_and_rejects_a_bad_range(capsys):
     assert "rejection rate" not in out
     assert main(["power", protocol, "--search", "30", "3"]) == 2
     assert capsys.readouterr().err.strip() == "thaumatrope: error: --search 30 3: needs 2 <= LOW <= HIGH"
+
+
+def test_power_of_a_condition_pair_no_table_compares_is_one_line(tmp_path, capsys):
+    text = (ROOT / "protocols" / "demo.toml").read_text().replace('"thaumatrope"]', '"static"]')
+    text = text.replace('"scenes/', f'"{ROOT / "protocols" / "scenes"}/')
+    assert '"static"]' in text
+    protocol = tmp_path / "pair.toml"
+    protocol.write_text(text)
+    assert main(["power", str(protocol), "--simulate", "paper", "--search", "4", "8", "--simulations", "10"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"thaumatrope: error: {protocol}: no table of the paper compares static and traditional "
+        "(Tables 2-3: traditional vs thaumatrope; 4-5: static vs thaumatrope)")

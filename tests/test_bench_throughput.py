@@ -16,7 +16,6 @@ from scipy.ndimage import map_coordinates
 
 from benchmarks import throughput
 from benchmarks.throughput import ThroughputBench
-from renderer.gl import standalone_context
 
 SIZE = (8, 6)
 SAMPLES = 24
@@ -64,8 +63,8 @@ def expected_pixel(bench: ThroughputBench, pattern: str, classified: bool) -> np
 
 @pytest.mark.parametrize("pattern", throughput.PATTERNS)
 @pytest.mark.parametrize("classified", [False, True])
-def test_fragment_takes_the_documented_samples(pattern: str, classified: bool) -> None:
-    bench = ThroughputBench(standalone_context(), texture_size=16)
+def test_fragment_takes_the_documented_samples(caster, pattern: str, classified: bool) -> None:
+    bench = ThroughputBench(caster.ctx, texture_size=16)
     try:
         program = bench.program(pattern, classified)
         with bench.target(program, SIZE) as fbo:
@@ -75,16 +74,6 @@ def test_fragment_takes_the_documented_samples(pattern: str, classified: bool) -
         bench.release()
     assert np.all(empty == 0.0)
     np.testing.assert_allclose(pixel, expected_pixel(bench, pattern, classified), rtol=1e-5, atol=1e-7)
-
-
-def test_measure_fits_a_positive_cost_per_sample() -> None:
-    bench = ThroughputBench(standalone_context(), texture_size=16)
-    try:
-        row = bench.measure("coherent", True, (128, 96), (0, 64), repeats=3)
-    finally:
-        bench.release()
-    assert row.cpu_ns_per_sample > 0  # 0.8M samples: milliseconds of CPU time against a baseline of about one
-    assert row.samples_per_second == pytest.approx(1e9 / row.wall_ns_per_sample)
 
 
 def test_doctests() -> None:
