@@ -46,6 +46,7 @@ import numpy as np
 
 from benchmarks import peers
 from benchmarks.scenes import SCANS, TERMINATION_OPACITY
+from benchmarks.timing import time_round_robin
 from renderer.march import brick_value_ranges
 from renderer.raycast import GpuRayCaster
 from renderer.reference import render_reference
@@ -150,20 +151,6 @@ def errors(image: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
     return float(np.sqrt(np.mean(difference**2))), float(np.abs(difference).max())
 
 
-def time_round_robin(renderers: dict[str, Callable[[], np.ndarray]], repeats: int) -> dict[str, tuple[float, float, np.ndarray]]:
-    """Median wall and CPU ms and the image of each renderer, after one warm-up each."""
-    images = {key: render() for key, render in renderers.items()}
-    wall: dict[str, list[float]] = {key: [] for key in renderers}
-    cpu: dict[str, list[float]] = {key: [] for key in renderers}
-    for _ in range(repeats):
-        for key, render in renderers.items():
-            start, start_cpu = time.perf_counter(), time.process_time()
-            render()
-            wall[key].append(1000.0 * (time.perf_counter() - start))
-            cpu[key].append(1000.0 * (time.process_time() - start_cpu))
-    return {key: (statistics.median(wall[key]), statistics.median(cpu[key]), images[key]) for key in renderers}
-
-
 def measure_scene(name: str, width: int, height: int, repeats: int, caster: GpuRayCaster) -> list[Point]:
     """Every renderer at every step on one scene."""
     base = accuracy_scene(name, width, height, STEPS[0])
@@ -186,15 +173,15 @@ def measure_scene(name: str, width: int, height: int, repeats: int, caster: GpuR
         running = {key: factory(scenes["ours_post"], inputs["ours_post"]) for key, factory in peers.factories().items()}
         renderers.update({key: peer.render for key, peer in running.items()})
         try:
-            timed = time_round_robin(renderers, repeats)
+            images, wall, cpu = time_round_robin(renderers, repeats)
         finally:
             for peer in running.values():
                 peer.close()
             with caster.ctx:
                 caster.forget()
-        for key, (ms, cpu_ms, image) in timed.items():
+        for key, image in images.items():
             rmse, worst = errors(image, reference)
-            points.append(Point(name, key, step, width, height, ms, cpu_ms, rmse, worst))
+            points.append(Point(name, key, step, width, height, statistics.median(wall[key]), statistics.median(cpu[key]), rmse, worst))
         print(f"  step {step:g}: " + ", ".join(f"{LABELS[p.renderer]} {p.median_ms:.0f} ms / RMSE {p.rmse:.2f}"
                                                for p in points if p.step == step), flush=True)
     return points

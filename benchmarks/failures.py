@@ -63,8 +63,6 @@ import argparse
 import csv
 import dataclasses
 import json
-import os
-import shlex
 import statistics
 import subprocess
 import sys
@@ -78,6 +76,7 @@ from typing import TypeVar
 import numpy as np
 
 from benchmarks.scenes import bench_scene
+from benchmarks.timing import command_line, print_facts
 from renderer.march import brick_value_ranges, rotation_matrix
 from renderer.render import PreparedVolume, march_inputs, prepare_volume, to_display_rgb
 from renderer.scene import Scene, load_scene
@@ -541,21 +540,12 @@ def main(argv: list[str] | None = None) -> int:
     # Imported here, not at the top: benchmarks.run imports VTK, which a child rendering ours must not load.
     from benchmarks.run import RESULTS, machine_facts
 
-    try:
-        from benchmarks import vtk_peer
-    except ImportError:  # VTK is the optional ``bench`` extra
-        vtk_peer = None
-    if vtk_peer is not None:
-        vtk_peer.open_display()  # before our context exists: VTK owns the shared EGL display
+    from benchmarks import peers
     from renderer.raycast import GpuRayCaster
 
-    arguments = sys.argv[1:] if argv is None else argv
-    command = shlex.join([os.path.relpath(sys.executable), "-m", "benchmarks.failures", *arguments])
-    facts = machine_facts(GpuRayCaster(), command)
-    for key, value in facts.items():
-        print(f"{key:>17}: {value}", flush=True)
-    from benchmarks import peers
-
+    peers.open_displays()  # before our context exists: VTK owns the shared EGL display
+    facts = machine_facts(GpuRayCaster(), command_line("benchmarks.failures", argv))
+    print_facts(facts)
     installed = peers.factories()
     renderers = (OURS, *(peer for peer in PEERS if peer in installed))
     for line in peers.missing():

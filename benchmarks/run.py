@@ -19,10 +19,7 @@ import argparse
 import csv
 import os
 import platform
-import shlex
 import statistics
-import sys
-import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from datetime import datetime
@@ -32,6 +29,7 @@ import numpy as np
 from PIL import Image
 
 from benchmarks.scenes import SCANS, bench_scene
+from benchmarks.timing import command_line, print_facts, time_round_robin
 from renderer.raycast import GpuRayCaster
 from renderer.render import march_inputs, prepare_volume, to_display_rgb
 
@@ -143,15 +141,7 @@ def bench_scan(name: str, width: int, height: int, repeats: int, caster: GpuRayC
     running = {key: factory(scene, inputs) for key, factory in peers.factories().items()}
     renderers.update({key: peer.render for key, peer in running.items()})
     try:
-        images = {key: render() for key, render in renderers.items()}  # warm-up
-        wall: dict[str, list[float]] = {key: [] for key in renderers}
-        cpu: dict[str, list[float]] = {key: [] for key in renderers}
-        for _ in range(repeats):
-            for key, render in renderers.items():
-                start, start_cpu = time.perf_counter(), time.process_time()
-                render()
-                wall[key].append(1000.0 * (time.perf_counter() - start))
-                cpu[key].append(1000.0 * (time.process_time() - start_cpu))
+        images, wall, cpu = time_round_robin(renderers, repeats)
     finally:
         for peer in running.values():
             peer.close()
@@ -228,13 +218,10 @@ def main(argv: list[str] | None = None) -> int:
 
     peers.open_displays()  # before our context exists: VTK owns the shared EGL display
     caster = GpuRayCaster()
-    arguments = sys.argv[1:] if argv is None else argv
-    command = shlex.join([os.path.relpath(sys.executable), "-m", "benchmarks.run", *arguments])
-    facts = machine_facts(caster, command)
+    facts = machine_facts(caster, command_line("benchmarks.run", argv))
     for line in peers.missing():
         print(line)
-    for key, value in facts.items():
-        print(f"{key:>17}: {value}")
+    print_facts(facts)
 
     rows: list[Measurement] = []
     before = cpu_jiffies()

@@ -58,8 +58,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import os
-import shlex
 import statistics
 import subprocess
 import sys
@@ -71,6 +69,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.scenes import TERMINATION_OPACITY
+from benchmarks.timing import command_line, print_facts
 from renderer.march import MarchInputs
 from renderer.render import PreparedVolume, march_inputs, prepare_volume
 from renderer.scene import Scene, scene_from_dict
@@ -490,22 +489,16 @@ def main(argv: list[str] | None = None) -> int:
     # Imported here, not at the top: benchmarks.run imports VTK, which a child rendering ours must not load.
     from benchmarks.run import RESULTS, cpu_jiffies, machine_facts, steal_share
 
-    try:
-        from benchmarks import vtk_peer
-    except ImportError:  # VTK is the optional ``bench`` extra
-        vtk_peer = None
-    if vtk_peer is not None:
-        vtk_peer.open_display()  # before our context exists: VTK owns the shared EGL display
+    from benchmarks import peers
     from renderer.raycast import GpuRayCaster
 
-    arguments = sys.argv[1:] if argv is None else argv
-    command = shlex.join([os.path.relpath(sys.executable), "-m", "benchmarks.scale", *arguments])
-    facts = machine_facts(GpuRayCaster(), command)
-    for key, value in facts.items():
-        print(f"{key:>17}: {value}", flush=True)
-    renderers = RENDERERS if vtk_peer is not None else (OURS,)
-    if vtk_peer is None:
-        print("VTK is not installed (pip install -e '.[bench]'): timing our renderer only.", flush=True)
+    peers.open_displays()  # before our context exists: VTK owns the shared EGL display
+    facts = machine_facts(GpuRayCaster(), command_line("benchmarks.scale", argv))
+    print_facts(facts)
+    installed = peers.factories()
+    renderers = tuple(renderer for renderer in RENDERERS if renderer == OURS or renderer in installed)
+    for line in peers.missing():
+        print(line, flush=True)
 
     todo = points(plan)
     rows: list[Measurement] = []
@@ -536,7 +529,7 @@ def main(argv: list[str] | None = None) -> int:
     records = [{k: round(v, 3) if isinstance(v, float) else v for k, v in asdict(r).items()} | facts for r in rows]
     write_csv(RESULTS / "bench_scale.csv", records)
     if fitted:
-        write_csv(RESULTS / "bench_scale_fit.csv", [f | {"date": facts["date"], "command": command} for f in fitted])
+        write_csv(RESULTS / "bench_scale_fit.csv", [f | {"date": facts["date"], "command": facts["command"]} for f in fitted])
     chart_time(rows, "volume", RESULTS / "bench_scale_volume.png")
     chart_time(rows, "image", RESULTS / "bench_scale_image.png")
     chart_work(rows, fitted, RESULTS / "bench_scale_work.png")

@@ -40,9 +40,7 @@ import argparse
 import csv
 import os
 import platform
-import shlex
 import statistics
-import sys
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -53,6 +51,7 @@ from pathlib import Path
 import moderngl
 import numpy as np
 
+from benchmarks.timing import command_line, print_facts
 from renderer.gl import shader_source, standalone_context
 
 SHADER = Path(__file__).resolve().parent / "throughput.frag.glsl"
@@ -268,10 +267,8 @@ def main(argv: list[str] | None = None) -> int:
     size, counts, repeats = QUICK if args.quick else FULL
 
     ctx = standalone_context()
-    arguments = sys.argv[1:] if argv is None else argv
-    facts = machine_facts(ctx, shlex.join([os.path.relpath(sys.executable), "-m", "benchmarks.throughput", *arguments]))
-    for key, value in facts.items():
-        print(f"{key:>17}: {value}")
+    facts = machine_facts(ctx, command_line("benchmarks.throughput", argv))
+    print_facts(facts)
     rows: list[Throughput] = []
     before = bench_run.cpu_jiffies()
     for texture_size in TEXTURE_SIZES:

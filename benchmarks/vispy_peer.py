@@ -64,7 +64,6 @@ import gc
 import math
 import os
 import statistics
-import time
 
 os.environ.setdefault("EGL_PLATFORM", "surfaceless")  # before vispy's EGL backend gets its display
 
@@ -78,6 +77,7 @@ from vispy.scene.cameras.perspective import PerspectiveCamera
 from vispy.visuals.transforms import MatrixTransform
 
 from benchmarks.scenes import SCANS, bench_scene
+from benchmarks.timing import time_round_robin
 from renderer.march import MarchInputs
 from renderer.raycast import GpuRayCaster
 from renderer.render import march_inputs, prepare_volume, to_display_rgb
@@ -233,15 +233,7 @@ def check_scan(name: str, size: tuple[int, int], repeats: int, caster: GpuRayCas
 
     renderers = {"ours": ours, "vispy": peer.render}
     try:
-        images = {key: render() for key, render in renderers.items()}  # warm-up
-        wall: dict[str, list[float]] = {key: [] for key in renderers}
-        cpu: dict[str, list[float]] = {key: [] for key in renderers}
-        for _ in range(repeats):
-            for key, render in renderers.items():
-                start, start_cpu = time.perf_counter(), time.process_time()
-                render()
-                wall[key].append(1000.0 * (time.perf_counter() - start))
-                cpu[key].append(1000.0 * (time.process_time() - start_cpu))
+        images, wall, cpu = time_round_robin(renderers, repeats)
     finally:
         peer.close()
         with caster.ctx:

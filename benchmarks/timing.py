@@ -1,0 +1,46 @@
+"""What every benchmark times and prints the same way: round-robin timing, its command line, machine facts.
+
+Kept free of GL, VTK and vispy imports, so that any benchmark (and its child processes) can use it.
+"""
+
+from __future__ import annotations
+
+import os
+import shlex
+import sys
+import time
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+
+def time_round_robin(
+    renderers: dict[str, Callable[[], np.ndarray]], repeats: int,
+) -> tuple[dict[str, np.ndarray], dict[str, list[float]], dict[str, list[float]]]:
+    """Each renderer's warm-up image, then ``repeats`` timed calls taken in turn (wall and CPU ms).
+
+    Round-robin (ours, peer 1, peer 2, ours, ...) so that swings in the machine's load hit all
+    renderers alike; CPU time is the process's, all threads.
+    """
+    images = {key: render() for key, render in renderers.items()}
+    wall: dict[str, list[float]] = {key: [] for key in renderers}
+    cpu: dict[str, list[float]] = {key: [] for key in renderers}
+    for _ in range(repeats):
+        for key, render in renderers.items():
+            start, start_cpu = time.perf_counter(), time.process_time()
+            render()
+            wall[key].append(1000.0 * (time.perf_counter() - start))
+            cpu[key].append(1000.0 * (time.process_time() - start_cpu))
+    return images, wall, cpu
+
+
+def command_line(module: str, argv: Sequence[str] | None) -> str:
+    """The command that reruns ``python -m module`` with these arguments, as recorded with results."""
+    arguments = sys.argv[1:] if argv is None else list(argv)
+    return shlex.join([os.path.relpath(sys.executable), "-m", module, *arguments])
+
+
+def print_facts(facts: dict[str, str]) -> None:
+    """Machine facts, one per line, aligned."""
+    for key, value in facts.items():
+        print(f"{key:>17}: {value}", flush=True)
