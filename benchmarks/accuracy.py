@@ -45,12 +45,13 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks import peers
+from benchmarks.compare import displayed_uint8, error_8bit
 from benchmarks.scenes import SCANS, TERMINATION_OPACITY
 from benchmarks.timing import time_round_robin
 from renderer.march import brick_value_ranges
 from renderer.raycast import GpuRayCaster
 from renderer.reference import render_reference
-from renderer.render import PreparedVolume, march_inputs, prepare_volume, to_display_rgb
+from renderer.render import PreparedVolume, march_inputs, prepare_volume
 from renderer.scene import Scene, scene_from_dict
 from renderer.volume import Volume
 
@@ -145,12 +146,6 @@ def reference_image(scene: Scene, prepared: PreparedVolume) -> np.ndarray:
     return image
 
 
-def errors(image: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
-    """RMSE and maximum absolute difference, 8-bit units."""
-    difference = image.astype(np.float64) - reference
-    return float(np.sqrt(np.mean(difference**2))), float(np.abs(difference).max())
-
-
 def measure_scene(name: str, width: int, height: int, repeats: int, caster: GpuRayCaster) -> list[Point]:
     """Every renderer at every step on one scene."""
     base = accuracy_scene(name, width, height, STEPS[0])
@@ -166,7 +161,7 @@ def measure_scene(name: str, width: int, height: int, repeats: int, caster: GpuR
             def render() -> np.ndarray:
                 with caster.ctx:
                     rgba = caster.render(inputs[key], scenes[key].camera, "left")[0]
-                return np.round(255.0 * to_display_rgb(rgba)).astype(np.uint8)
+                return displayed_uint8(rgba)
             return render
 
         renderers = {key: ours(key) for key in OURS}
@@ -180,7 +175,7 @@ def measure_scene(name: str, width: int, height: int, repeats: int, caster: GpuR
             with caster.ctx:
                 caster.forget()
         for key, image in images.items():
-            rmse, worst = errors(image, reference)
+            rmse, worst = error_8bit(image, reference)
             points.append(Point(name, key, step, width, height, statistics.median(wall[key]), statistics.median(cpu[key]), rmse, worst))
         print(f"  step {step:g}: " + ", ".join(f"{LABELS[p.renderer]} {p.median_ms:.0f} ms / RMSE {p.rmse:.2f}"
                                                for p in points if p.step == step), flush=True)

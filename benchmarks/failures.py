@@ -75,10 +75,11 @@ from typing import TypeVar
 
 import numpy as np
 
+from benchmarks.compare import displayed_uint8, error_8bit
 from benchmarks.scenes import bench_scene
 from benchmarks.timing import command_line, print_facts
 from renderer.march import brick_value_ranges, rotation_matrix
-from renderer.render import PreparedVolume, march_inputs, prepare_volume, to_display_rgb
+from renderer.render import PreparedVolume, march_inputs, prepare_volume
 from renderer.scene import Scene, load_scene
 from renderer.transfer import TransferFunction
 from renderer.volume import Volume
@@ -243,11 +244,6 @@ def vtk_camera_for_rotation(scene: Scene) -> tuple[np.ndarray, np.ndarray, np.nd
 # ----------------------------------------------------------------------------- the child
 
 
-def to_uint8(rgba: np.ndarray) -> np.ndarray:
-    """Associated colour over black as displayed, rounded to 8 bits (non-finite values as 0)."""
-    rgb = np.nan_to_num(to_display_rgb(rgba), nan=0.0, posinf=1.0, neginf=0.0)
-    return np.round(rgb * 255.0).astype(np.uint8)
-
 
 def timed(run: Callable[[], Result], warm_up: bool = True) -> tuple[Result, dict]:
     """Run (after a warm-up) up to MAX_REPEATS times; the last result and the median times."""
@@ -288,9 +284,9 @@ def stimulus_role(case: Case, role: str, cache: Path) -> tuple[np.ndarray, dict]
     if role == REFERENCE:
         from renderer.reference import render_reference
 
-        return timed(lambda: to_uint8(render_reference(cue, scene.camera, "left")[0]), warm_up=False)
+        return timed(lambda: displayed_uint8(render_reference(cue, scene.camera, "left")[0]), warm_up=False)
     timing["notes"] = "; ".join([f"beta {scale.beta:.3g}, n = {scale.samples}", *notes])
-    return to_uint8(caster.render(cue, scene.camera, "left")[0]), timing
+    return displayed_uint8(caster.render(cue, scene.camera, "left")[0]), timing
 
 
 def run_role(case: Case, role: str, cache: Path) -> tuple[np.ndarray, dict]:
@@ -309,7 +305,7 @@ def run_role(case: Case, role: str, cache: Path) -> tuple[np.ndarray, dict]:
     if role in (REFERENCE, FINE_REFERENCE):
         from renderer.reference import render_reference
 
-        return timed(lambda: to_uint8(render_reference(inputs, scene.camera, "left")[0]), warm_up=False)
+        return timed(lambda: displayed_uint8(render_reference(inputs, scene.camera, "left")[0]), warm_up=False)
     if role == OURS:
         from renderer.raycast import GpuRayCaster
 
@@ -319,7 +315,7 @@ def run_role(case: Case, role: str, cache: Path) -> tuple[np.ndarray, dict]:
         counts = GpuRayCaster(caster.ctx, count_samples=True).render(inputs, scene.camera, "left")[1]
         timing["samples_taken"] = int(counts[..., 0].sum(dtype=np.float64))
         timing["visible_samples"] = int(counts[..., 1].sum(dtype=np.float64))
-        return to_uint8(rgba), timing
+        return displayed_uint8(rgba), timing
     if role == "vispy":  # vispy's transform takes our rotated placement as it is
         from benchmarks.vispy_peer import VispyPeer
 
@@ -372,12 +368,6 @@ def run_child(case: Case, role: str, folder: Path, timeout_s: float) -> tuple[di
         return {"status": "crashed", "message": reason[-1] if reason else f"exit code {done.returncode}"}, None
     result = json.loads(lines[-1])
     return result, np.load(image_path) if result["status"] == "ok" else None
-
-
-def error_8bit(image: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
-    """RMSE and maximum absolute difference of two 8-bit images, in 8-bit units."""
-    difference = image.astype(np.float64) - reference.astype(np.float64)
-    return float(np.sqrt(np.mean(difference**2))), float(np.abs(difference).max())
 
 
 def outcome(row: Row, case: Case, floors: tuple[float, float | None] | None) -> str:
@@ -538,9 +528,8 @@ def main(argv: list[str] | None = None) -> int:
         return child_main(case_name, role, Path(image_path))
 
     # Imported here, not at the top: benchmarks.run imports VTK, which a child rendering ours must not load.
-    from benchmarks.run import RESULTS, machine_facts
-
     from benchmarks import peers
+    from benchmarks.run import RESULTS, machine_facts
     from renderer.raycast import GpuRayCaster
 
     peers.open_displays()  # before our context exists: VTK owns the shared EGL display

@@ -28,13 +28,13 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from benchmarks import peers
+from benchmarks.compare import displayed_uint8, error_8bit
+from benchmarks.peers import vtk_peer
 from benchmarks.scenes import SCANS, bench_scene
 from benchmarks.timing import command_line, print_facts, time_round_robin
 from renderer.raycast import GpuRayCaster
-from renderer.render import march_inputs, prepare_volume, to_display_rgb
-
-from benchmarks import peers
-from benchmarks.peers import vtk_peer
+from renderer.render import march_inputs, prepare_volume
 
 RESULTS = Path(__file__).resolve().parent.parent / "results"
 OURS = "ours"
@@ -117,16 +117,6 @@ def steal_share(before: np.ndarray | None, after: np.ndarray | None) -> str:
     return f"{100.0 * spent[7] / spent.sum():.0f}%"
 
 
-def to_uint8(rgb: np.ndarray) -> np.ndarray:
-    """Float RGB in [0, 1] as 8-bit, rounded."""
-    return np.round(np.clip(rgb, 0.0, 1.0) * 255.0).astype(np.uint8)
-
-
-def rmse(a: np.ndarray, b: np.ndarray) -> float:
-    """Root mean square difference of two 8-bit images, in 8-bit units."""
-    return float(np.sqrt(np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2)))
-
-
 def bench_scan(name: str, width: int, height: int, repeats: int, caster: GpuRayCaster) -> list[Measurement]:
     """Time every renderer on one scan and save their images."""
     scene = bench_scene(name, width, height)
@@ -148,7 +138,7 @@ def bench_scan(name: str, width: int, height: int, repeats: int, caster: GpuRayC
         with caster.ctx:  # release our textures in our context, not whichever VTK left current
             caster.forget()
 
-    images[OURS] = to_uint8(to_display_rgb(images[OURS]))
+    images[OURS] = displayed_uint8(images[OURS])
     RESULTS.mkdir(exist_ok=True)
     rows = []
     for key, image in images.items():
@@ -156,7 +146,7 @@ def bench_scan(name: str, width: int, height: int, repeats: int, caster: GpuRayC
         ms, median_cpu = wall[key], statistics.median(cpu[key])
         rows.append(Measurement(name, width, height, key, repeats, statistics.median(ms), min(ms), max(ms), median_cpu))
         if key != OURS:
-            rows[-1].rmse_vs_ours = rmse(image, images[OURS])
+            rows[-1].rmse_vs_ours = error_8bit(image, images[OURS])[0]
     vtk_rows = [row for row in rows if row.renderer in VTK_PEERS]
     if vtk_rows:
         rows[0].ratio_to_faster_vtk = rows[0].median_ms / min(row.median_ms for row in vtk_rows)

@@ -76,11 +76,12 @@ from vispy.gloo import Texture2D, gl
 from vispy.scene.cameras.perspective import PerspectiveCamera
 from vispy.visuals.transforms import MatrixTransform
 
+from benchmarks.compare import displayed_uint8, error_8bit
 from benchmarks.scenes import SCANS, bench_scene
 from benchmarks.timing import time_round_robin
 from renderer.march import MarchInputs
 from renderer.raycast import GpuRayCaster
-from renderer.render import march_inputs, prepare_volume, to_display_rgb
+from renderer.render import march_inputs, prepare_volume
 from renderer.scene import Scene
 from renderer.transfer import classification_table
 
@@ -229,7 +230,7 @@ def check_scan(name: str, size: tuple[int, int], repeats: int, caster: GpuRayCas
 
     def ours() -> np.ndarray:
         with caster.ctx:
-            return bench_run.to_uint8(to_display_rgb(caster.render(inputs, scene.camera, "left")[0]))
+            return displayed_uint8(caster.render(inputs, scene.camera, "left")[0])
 
     renderers = {"ours": ours, "vispy": peer.render}
     try:
@@ -244,7 +245,7 @@ def check_scan(name: str, size: tuple[int, int], repeats: int, caster: GpuRayCas
     strip = np.concatenate([images["ours"], images["vispy"], np.clip(8 * difference, 0, 255).astype(np.uint8)], axis=1)
     Image.fromarray(strip).save(path)
     times = "  ".join(f"{statistics.median(wall[k]):7.0f} ({statistics.median(cpu[k]):5.0f})" for k in renderers)
-    return f"{name:7} {bench_run.rmse(images['vispy'], images['ours']):5.2f}  {difference.max():3d}  {times}  {path}"
+    return f"{name:7} {error_8bit(images['vispy'], images['ours'])[0]:5.2f}  {difference.max():3d}  {times}  {path}"
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from benchmarks import failures, scale
+from benchmarks.compare import error_8bit
 from benchmarks.scenes import bench_scene
 from renderer.march import brick_value_ranges, rotation_matrix
 from renderer.render import PreparedVolume, prepare_volume
@@ -60,7 +61,7 @@ def test_error_8bit():
     reference = np.zeros((2, 2, 3), dtype=np.uint8)
     image = reference.copy()
     image[0, 0, 0] = 255
-    rmse, largest = failures.error_8bit(image, reference)
+    rmse, largest = error_8bit(image, reference)
     assert largest == 255.0
     assert rmse == pytest.approx(255.0 / np.sqrt(12.0))
 
