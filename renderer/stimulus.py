@@ -227,7 +227,8 @@ def stimulus_record(scene, condition, parts: Intermediates, frames, traditional,
     per_frame = {f"{eye}_{i + 1}": displayed_luminance([frame]) for eye in EYES for i, frame in enumerate(frames[eye])}
     shown = [f for eye in EYES for f in frames[eye]]
     plain = [traditional[eye][0] for eye in EYES]
-    time_average, reference = displayed_luminance(shown), displayed_luminance(plain)
+    time_average = float(np.mean(list(per_frame.values())))  # = displayed_luminance(shown), each frame once
+    reference = displayed_luminance(plain)
     values_average = float(np.mean([luminance(f).mean() for f in shown]))
     values_reference = float(np.mean([luminance(f).mean() for f in plain]))
     return {

@@ -65,6 +65,9 @@ def test_records_are_valid_and_report_brightness(stimuli):
         validate(json.loads(json.dumps(record)), "stimulus", condition)
         lum = record["luminance"]
         assert lum["traditional"] > 0
+        shown = [np.asarray(f, dtype=np.float64) for eye in ("left", "right") for f in stimulus.frames[eye]]
+        linear = [np.where(f <= 0.04045, f / 12.92, ((f + 0.055) / 1.055) ** 2.4) for f in shown]  # sRGB decode
+        assert lum["time_average"] == pytest.approx(np.mean([(f @ [0.2126, 0.7152, 0.0722]).mean() for f in linear]), rel=1e-6)
     assert stimuli["traditional"].record["luminance"]["relative_to_traditional"] == pytest.approx(1.0)
     assert stimuli["static"].record["luminance"]["relative_to_traditional"] > 1.0  # the feature adds light
     scale = stimuli["thaumatrope"].record["opacity_scale"]
