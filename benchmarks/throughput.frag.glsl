@@ -2,12 +2,13 @@
 // Trilinear-sample throughput (benchmarks/throughput.py): every fragment takes `sample_count`
 // filtered fetches from an R32F 3D texture and accumulates them, so none can be dropped.
 // The driver prepends "#define RANDOM" (scattered positions instead of a ray march) and/or
-// "#define CLASSIFIED" (each value then looked up in a 256 x 1 RGBA32F table and composited
-// front to back, as raycast.frag.glsl does post-classified) after the version line.
+// "#define CLASSIFIED" (each value then looked up in a 4096 x 1 RGBA32F table at the nearest
+// entry and composited front to back, as raycast.frag.glsl does post-classified) after the
+// version line.
 // Fetches use textureLod (level 0), as the ray caster does.
 
 uniform sampler3D volume_values;   // R32F, linear, clamped to edge
-uniform sampler2D classification;  // 256 x 1 RGBA32F, linear
+uniform sampler2D classification;  // 4096 x 1 RGBA32F, nearest
 uniform vec2 image_size_px;
 uniform int sample_count;
 uniform float step;                // texture units between a ray's samples

@@ -15,8 +15,8 @@ sample, so nothing is folded or cached away:
   fetches.
 
 Each pattern runs plain (the raw fetch, summed) and **classified**: each value then looked up
-in a 256 x 1 RGBA32F table with linear filtering and composited front to back, our
-post-classified path (``raycast.frag.glsl`` without skipping or early termination).
+in a ``POST_TABLE_SIZE`` x 1 RGBA32F table at the nearest entry and composited front to back,
+our post-classified path (``raycast.frag.glsl`` without skipping or early termination).
 
 A timed render is the draw, ``glFinish`` and a read-back of one pixel. For each case, ``K``
 runs over a few counts from 0 (the baseline: rasterising and writing the target) and the
@@ -52,9 +52,11 @@ import moderngl
 import numpy as np
 
 from benchmarks.timing import command_line, print_facts
-from renderer.gl import shader_source, standalone_context
+from renderer.gl import standalone_context
+from renderer.transfer import POST_TABLE_SIZE
 
 SHADER = Path(__file__).resolve().parent / "throughput.frag.glsl"
+VERTEX_SHADER = Path(__file__).resolve().parent / "throughput.vert.glsl"
 PATTERNS = ("coherent", "random")
 #: Image size, samples per fragment (0 first: the baseline) and repeats, full and ``--quick``.
 FULL = ((384, 288), (0, 32, 64, 128), 5)
@@ -93,12 +95,12 @@ class ThroughputBench:
         self.volume = ctx.texture3d((n, n, n), 1, self.values.tobytes(), dtype="f4")
         self.volume.repeat_x = self.volume.repeat_y = self.volume.repeat_z = False
         self.volume.filter = (moderngl.LINEAR, moderngl.LINEAR)
-        ramp = np.linspace(0.0, 1.0, 256, dtype=np.float32)
-        #: The classification table (256, 4): a colour ramp, opacity up to 0.02 per sample as in our scenes.
-        self.table = np.stack([ramp, ramp[::-1], np.full(256, 0.5, np.float32), 0.02 * ramp], axis=-1)
-        self.table_texture = ctx.texture((256, 1), 4, self.table.tobytes(), dtype="f4")
+        ramp = np.linspace(0.0, 1.0, POST_TABLE_SIZE, dtype=np.float32)
+        #: The classification table (N, 4) as ours: a colour ramp, opacity up to 0.02 per sample as in our scenes.
+        self.table = np.stack([ramp, ramp[::-1], np.full(POST_TABLE_SIZE, 0.5, np.float32), 0.02 * ramp], axis=-1)
+        self.table_texture = ctx.texture((POST_TABLE_SIZE, 1), 4, self.table.tobytes(), dtype="f4")
         self.table_texture.repeat_x = self.table_texture.repeat_y = False
-        self.table_texture.filter = (moderngl.LINEAR, moderngl.LINEAR)
+        self.table_texture.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self._programs: dict[tuple[str, bool], moderngl.Program] = {}
 
     def program(self, pattern: str, classified: bool) -> moderngl.Program:
@@ -108,7 +110,7 @@ class ThroughputBench:
             defines = [name for name, on in (("RANDOM", pattern == "random"), ("CLASSIFIED", classified)) if on]
             first, _, rest = SHADER.read_text().partition("\n")
             source = "\n".join([first, *(f"#define {d}" for d in defines), rest])
-            program = self.ctx.program(vertex_shader=shader_source("raycast.vert.glsl"), fragment_shader=source)
+            program = self.ctx.program(vertex_shader=VERTEX_SHADER.read_text(), fragment_shader=source)
             set_uniforms(program, volume_values=0, classification=1, step=0.5 / self.texture_size)
             self._programs[key] = program
         return self._programs[key]

@@ -123,7 +123,7 @@ def colormap_lut(scene: Scene, step_ratio: float) -> np.ndarray:
     ``step_ratio`` is vispy's world step over our reference step ``d0``: the exponent of the
     opacity correction.
     """
-    table = classification_table(scene.transfer, step_ratio, scene.table_size)
+    table = classification_table(scene.transfer, step_ratio, scene.classification_size)
     size = table.shape[0]
     centres = (np.arange(LUT_TEXELS) + 0.5) / LUT_TEXELS
     position = np.clip(centres * size - 0.5, 0.0, size - 1)

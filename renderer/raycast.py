@@ -77,12 +77,13 @@ class GpuRayCaster:
         self._textures.clear()
 
     def _table_texture(self, classification: np.ndarray) -> moderngl.Texture:
-        """A classification table as a linearly filtered float texture (N x 1 or N x N)."""
+        """A classification table as a float texture: N x 1 read at the nearest entry, N x N bilinearly."""
         table = np.ascontiguousarray(classification, dtype=np.float32)
-        size = (table.shape[0], 1) if table.ndim == 2 else (table.shape[1], table.shape[0])
+        post = table.ndim == 2
+        size = (table.shape[0], 1) if post else (table.shape[1], table.shape[0])
         texture = self.ctx.texture(size, 4, table.tobytes(), dtype="f4")
         texture.repeat_x = texture.repeat_y = False
-        texture.filter = (moderngl.LINEAR, moderngl.LINEAR)
+        texture.filter = (moderngl.NEAREST, moderngl.NEAREST) if post else (moderngl.LINEAR, moderngl.LINEAR)
         return texture
 
     def render(self, inputs: MarchInputs, camera: StereoCamera, eye: str) -> tuple[np.ndarray, np.ndarray]:

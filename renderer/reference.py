@@ -2,9 +2,9 @@
 
 An independent implementation of what ``raycast.frag.glsl`` computes from the same
 :class:`~renderer.march.MarchInputs`: the same rays (from ``StereoCamera.pixel_rays``), the same
-sample grid, trilinear sampling with clamp-to-edge (``scipy.ndimage.map_coordinates``), linear
-interpolation of the same classification tables, front-to-back compositing (Eq. 1), cuts,
-probes and early termination. It does no empty-space skipping, so comparing the two also
+sample grid, trilinear sampling with clamp-to-edge (``scipy.ndimage.map_coordinates``), the same
+classification tables read the same way (nearest entry; bilinear when pre-integrated),
+front-to-back compositing (Eq. 1), cuts, probes and early termination. It does no empty-space skipping, so comparing the two also
 checks that skipping never drops a visible sample.
 """
 
@@ -16,6 +16,7 @@ from scipy.ndimage import map_coordinates
 from renderer.camera import StereoCamera
 from renderer.jitter import pixel_jitter
 from renderer.march import END_TOLERANCE, PROBE_COLOURS, MarchInputs, check_inputs
+from renderer.transfer import nearest_entry
 
 
 def trilinear(volume: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -26,14 +27,9 @@ def trilinear(volume: np.ndarray, p: np.ndarray) -> np.ndarray:
     return map_coordinates(volume, coords, order=1, mode="nearest", output=np.float64)
 
 
-def _interp_1d(table: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """Linear interpolation of an (N, 4) table at texture coordinate ``s``, clamp to edge."""
-    n = table.shape[0]
-    x = np.clip(s * n - 0.5, 0, n - 1)
-    i0 = np.floor(x).astype(int)
-    i1 = np.minimum(i0 + 1, n - 1)
-    w = (x - i0)[:, None]
-    return table[i0] * (1 - w) + table[i1] * w
+def _nearest_1d(table: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """The entry of an (N, 4) table nearest to texture coordinate ``s``, clamp to edge."""
+    return table[nearest_entry(s, table.shape[0])]
 
 
 def _interp_2d(table: np.ndarray, front: np.ndarray, back: np.ndarray) -> np.ndarray:
@@ -133,7 +129,7 @@ def render_reference(inputs: MarchInputs, camera: StereoCamera, eye: str, counts
             rgb, a = sample[:, :3], sample[:, 3]
         else:
             p = o_t + t[:, None] * d_t[idx]
-            sample = _interp_1d(inputs.classification, trilinear(inputs.values, p))
+            sample = _nearest_1d(inputs.classification, trilinear(inputs.values, p))
             a = sample[:, 3]
             rgb = sample[:, :3] * a[:, None]
         if inputs.light_occlusion is not None:

@@ -86,9 +86,9 @@ def march_inputs(scene: Scene, prepared: PreparedVolume, transfer: TransferFunct
     step_mm = scene.step * voxel_mm
     step_ratio = scene.step / scene.opacity_unit_distance
     if scene.preintegrated:
-        table = preintegration_table(transfer, step_ratio, scene.table_size)
+        table = preintegration_table(transfer, step_ratio, scene.classification_size)
     else:
-        table = classification_table(transfer, step_ratio, scene.table_size)
+        table = classification_table(transfer, step_ratio, scene.classification_size)
     occupancy = occupancy_grid(prepared.brick_lows, prepared.brick_highs, table)
 
     occlusion = None
@@ -157,7 +157,7 @@ def scene_light_occlusion(scene: Scene, prepared: PreparedVolume, transfer: Tran
     averaged over each block and composited across its depth; the shader reads the light
     volume with the volume's texture coordinates, so its resolution is free.
     """
-    per_voxel = classification_table(transfer, 1.0 / scene.opacity_unit_distance, scene.table_size)[:, 3]
+    per_voxel = classification_table(transfer, 1.0 / scene.opacity_unit_distance, scene.classification_size)[:, 3]
     opacity = voxel_opacity(prepared, per_voxel)
     factor = LIGHT_DOWNSAMPLE
     pads = [(0, (-n) % factor) for n in opacity.shape]

@@ -18,7 +18,7 @@ import jsonschema
 
 from renderer.camera import StereoCamera
 from renderer.errors import InputError
-from renderer.transfer import TransferFunction
+from renderer.transfer import POST_TABLE_SIZE, PRE_TABLE_SIZE, TransferFunction
 
 SCHEMA_DIR = Path(__file__).resolve().parent.parent / "data_schema"
 #: Where ``{volumes}`` in a volume path points unless ``THAUMATROPE_VOLUMES`` is set.
@@ -103,7 +103,7 @@ class Scene:
     transfer: TransferFunction = field(default_factory=lambda: TransferFunction.from_points(DEFAULT_POINTS))
     opacity_unit_distance: float = 1.0
     preintegrated: bool = False
-    table_size: int = 256
+    table_size: int | None = None
     camera: StereoCamera = field(default_factory=StereoCamera)
     step_voxels: float | None = None
     early_termination: float = 0.99
@@ -116,6 +116,13 @@ class Scene:
     cuts: tuple[Cut, ...] = ()
     probes: Probes | None = None
     pipeline: PipelineSettings = field(default_factory=PipelineSettings)
+
+    @property
+    def classification_size(self) -> int:
+        """Table entries (per axis when pre-integrated): as set, else the default of the mode."""
+        if self.table_size is not None:
+            return self.table_size
+        return PRE_TABLE_SIZE if self.preintegrated else POST_TABLE_SIZE
 
     @property
     def step(self) -> float:
@@ -137,7 +144,7 @@ class Scene:
                 "points": self.transfer.points.tolist(),
                 "opacity_unit_distance": self.opacity_unit_distance,
                 "preintegrated": self.preintegrated,
-                "table_size": self.table_size,
+                "table_size": self.classification_size,
             },
             "render": {
                 "width": cam.width_px,
@@ -224,7 +231,7 @@ def scene_from_dict(document: dict, source: Path | None = None) -> Scene:
         transfer=TransferFunction.from_points(tf.get("points", DEFAULT_POINTS), where=f"{label}: transfer_function.points"),
         opacity_unit_distance=tf.get("opacity_unit_distance", 1.0),
         preintegrated=tf.get("preintegrated", False),
-        table_size=tf.get("table_size", 256),
+        table_size=tf.get("table_size"),
         camera=camera,
         step_voxels=render.get("step"),
         early_termination=render.get("early_termination", 0.99),

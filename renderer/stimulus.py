@@ -37,7 +37,6 @@ from renderer.thaumatrope import (
     static_combination,
     tone_map,
 )
-from renderer.transfer import lookup_table
 
 CONDITIONS = ("traditional", "static", "thaumatrope")
 #: Content pixels more opaque than this are foreground for the log-average of Eq. 3.
@@ -81,10 +80,8 @@ def per_eye(stage: Callable[[str], object]) -> dict:
 
 def cue_opacity_scale(scene: Scene, prepared: PreparedVolume) -> OpacityScale:
     """Eq. 2 for this scene: voxel opacities at the reference step, width = largest extent."""
-    table = lookup_table(scene.transfer, scene.table_size)[:, 3]
-    size = table.shape[0]
     levels, counts = prepared.histogram
-    level_opacity = np.interp(np.clip(levels * size - 0.5, 0, size - 1), np.arange(size), table)
+    level_opacity = scene.transfer.evaluate(levels)[:, 3]
     spacing = prepared.volume.spacing
     settings = scene.pipeline
     return opacity_scale(

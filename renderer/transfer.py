@@ -5,9 +5,14 @@ in [0, 1]. Colours are not premultiplied. Opacity is given *per reference step* 
 "scalar opacity unit distance"); at any other step ``d`` it is corrected to
 ``1 - (1 - a) ** (d / d0)`` so that changing the step does not change the picture.
 
-The GPU reads classification from tables sampled at texel centres ``(i + 0.5) / size`` and
-filtered linearly, so a windowed value is its own texture coordinate. The tables built here
-are exactly what is uploaded; the reference renderer interpolates the same tables in float64.
+The GPU reads classification from tables sampled at texel centres ``(i + 0.5) / size``, so a
+windowed value is its own texture coordinate. A post-classification table (``POST_TABLE_SIZE``
+entries by default) is read at the nearest entry: one texel fetch per sample, where llvmpipe's
+linear filter costs a fifth of the whole march; its error against the exact piecewise-linear
+function is at most ``max |slope| / (2 * size)``, below that of a 256-entry table read linearly
+near a control point. A pre-integrated table (``PRE_TABLE_SIZE`` squared) is read bilinearly.
+The tables built here are exactly what is uploaded; the reference renderer reads the same
+tables the same way in float64.
 """
 
 from __future__ import annotations
@@ -18,6 +23,10 @@ from functools import lru_cache
 import numpy as np
 
 from renderer.errors import InputError
+
+#: Default entries of a post-classification table (nearest entry) and per axis of a pre-integrated one (bilinear).
+POST_TABLE_SIZE = 4096
+PRE_TABLE_SIZE = 256
 
 @dataclass(frozen=True)
 class TransferFunction:
@@ -68,19 +77,24 @@ def correct_opacity(alpha: np.ndarray, step_ratio: float) -> np.ndarray:
     return 1.0 - np.power(1.0 - np.clip(alpha, 0.0, 1.0), step_ratio)
 
 
-def lookup_table(tf: TransferFunction, size: int = 256) -> np.ndarray:
+def lookup_table(tf: TransferFunction, size: int) -> np.ndarray:
     """The transfer function at ``size`` texel centres, shape ``(size, 4)``, float64."""
     return tf.evaluate((np.arange(size) + 0.5) / size)
 
 
-def classification_table(tf: TransferFunction, step_ratio: float, size: int = 256) -> np.ndarray:
-    """Post-classification table: colour as given, opacity corrected for the step."""
+def nearest_entry(values: np.ndarray, size: int) -> np.ndarray:
+    """The table entry a nearest-filtered, clamped texture read gives for values in [0, 1]."""
+    return np.clip(np.floor(np.asarray(values) * size), 0, size - 1).astype(np.int64)
+
+
+def classification_table(tf: TransferFunction, step_ratio: float, size: int = POST_TABLE_SIZE) -> np.ndarray:
+    """Post-classification table, read at the nearest entry: colour as given, opacity corrected for the step."""
     table = lookup_table(tf, size)
     table[:, 3] = correct_opacity(table[:, 3], step_ratio)
     return table
 
 
-def preintegration_table(tf: TransferFunction, step_ratio: float, size: int = 256, substeps: int = 64) -> np.ndarray:
+def preintegration_table(tf: TransferFunction, step_ratio: float, size: int = PRE_TABLE_SIZE, substeps: int = 64) -> np.ndarray:
     """Pre-integrated table (Engel, Kraus, Ertl 2001), shape ``(size, size, 4)``, read-only.
 
     Built once per transfer function, step and size and kept (a few recent ones): NOTES asks to
@@ -126,8 +140,9 @@ def _preintegration_table(points: bytes, shape: tuple[int, int], step_ratio: flo
 def visible_value_ranges(table_opacity: np.ndarray, lows: np.ndarray, highs: np.ndarray) -> np.ndarray:
     """Whether any value in ``[low, high]`` can get non-zero opacity from the table.
 
-    The table is read with linear filtering at texel centres, so a value ``v`` touches the
-    entries ``floor(v * size - 0.5)`` and the one after; the test is conservative.
+    Read with linear filtering at texel centres, a value ``v`` touches the entries
+    ``floor(v * size - 0.5)`` and the one after; read at the nearest entry, ``floor(v * size)``,
+    which is one of those two. The test counts both, so it holds for either read.
     """
     size = table_opacity.shape[0]
     nonzero = np.concatenate([[0], np.cumsum(table_opacity > 0)])

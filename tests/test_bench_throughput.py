@@ -1,7 +1,7 @@
 """The GL throughput microbenchmark (benchmarks/throughput.py) samples what it says it samples.
 
 Each case's shader is run for one small image and its bottom-left pixel compared with the same
-K samples taken in NumPy (trilinear, clamped to edge; the table read at texel centres), so
+K samples taken in NumPy (trilinear, clamped to edge; the table read at the nearest entry), so
 that the timed work is known to be K fetches per fragment along the documented path. The
 peers need the bench extra and are checked by their benchmarks instead.
 """
@@ -16,6 +16,7 @@ from scipy.ndimage import map_coordinates
 
 from benchmarks import throughput
 from benchmarks.throughput import ThroughputBench
+from renderer.transfer import nearest_entry
 
 SIZE = (8, 6)
 SAMPLES = 24
@@ -52,11 +53,8 @@ def expected_pixel(bench: ThroughputBench, pattern: str, classified: bool) -> np
     values = map_coordinates(bench.values.astype(np.float64), index[:, ::-1].T, order=1, mode="nearest")
     if not classified:
         return np.full(4, values.sum())
-    size = bench.table.shape[0]
-    position = np.clip(values * size - 0.5, 0, size - 1)
     acc = np.zeros(4)
-    for p in position:
-        entry = np.array([np.interp(p, np.arange(size), bench.table[:, c]) for c in range(4)])
+    for entry in bench.table[nearest_entry(values, bench.table.shape[0])].astype(np.float64):
         acc += (1.0 - acc[3]) * np.append(entry[:3] * entry[3], entry[3])
     return acc
 

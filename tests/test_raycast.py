@@ -19,6 +19,20 @@ TF_POINTS = [
 ]
 
 
+def entry_step(classification: np.ndarray) -> float:
+    """Largest change of associated colour or opacity between neighbouring entries of a
+    post-classification table (0 for a pre-integrated one, read bilinearly).
+
+    Read at the nearest entry, a float32 sample within rounding of an entry boundary may land
+    on the other side than the float64 reference's: one sample off by one entry. A steep
+    table (the cue's opacities scaled 6x) makes that step larger than ``TOLERANCE``.
+    """
+    if classification.ndim == 3:
+        return 0.0
+    associated = np.concatenate([classification[:, :3] * classification[:, 3:], classification[:, 3:]], axis=1)
+    return float(np.abs(np.diff(associated, axis=0)).max())
+
+
 def phantom_scene(**overrides) -> dict:
     """A small anisotropic, rotated Shepp-Logan scene with probes and a cut."""
     scene = {
@@ -188,7 +202,7 @@ def test_one_march_for_content_and_cue_equals_two_renders(caster, variant):
     np.testing.assert_allclose(both[0], alone_content[0], atol=1e-6)
     np.testing.assert_array_equal(both[1][..., 0], alone_content[1][..., 0])
     np.testing.assert_allclose(both[2], alone_cue, atol=1e-6)
-    assert np.abs(both[2] - render_reference(cue, scene.camera, "left")[0]).max() <= TOLERANCE
+    assert np.abs(both[2] - render_reference(cue, scene.camera, "left")[0]).max() <= TOLERANCE + entry_step(cue.classification)
     assert np.abs(both[2] - both[0]).max() > 0.1  # the cue really is another image
 
 

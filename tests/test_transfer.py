@@ -13,6 +13,7 @@ from renderer.transfer import (
     classification_table,
     correct_opacity,
     lookup_table,
+    nearest_entry,
     preintegration_table,
     visible_value_ranges,
 )
@@ -40,6 +41,23 @@ def test_classification_table_corrects_only_opacity():
     plain = lookup_table(TF, size=64)
     np.testing.assert_array_equal(table[:, :3], plain[:, :3])
     np.testing.assert_allclose(table[:, 3], 1 - (1 - plain[:, 3]) ** 0.5)
+
+
+@pytest.mark.parametrize("size", [256, 4096])
+def test_nearest_entry_is_within_half_an_entry_of_the_exact_function(size):
+    """Read at the nearest entry, the table errs by at most max |slope| / (2 size): closed form."""
+    values = np.linspace(0.0, 1.0, 400_001)
+    near = lookup_table(TF, size)[nearest_entry(values, size)]
+    points = TF.points
+    slope = np.abs(np.diff(points[:, 1:], axis=0) / np.diff(points[:, :1], axis=0)).max(axis=0)
+    error = np.abs(near - TF.evaluate(values)).max(axis=0)
+    assert np.all(error <= slope / (2 * size) + 1e-12)
+    assert np.all(error >= 0.9 * slope / (2 * size))  # the bound is reached: the read is truly nearest
+
+
+def test_nearest_entry_matches_a_clamped_texture_read():
+    """GL NEAREST with CLAMP_TO_EDGE: entry floor(v * size), the ends clamped."""
+    np.testing.assert_array_equal(nearest_entry(np.array([-0.1, 0.0, 0.2499, 0.25, 0.999, 1.0, 1.5]), 4), [0, 0, 0, 1, 3, 3, 3])
 
 
 def brute_force_segment(front: float, back: float, step_ratio: float, size: int, substeps: int = 4000):
