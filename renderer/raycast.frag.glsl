@@ -132,6 +132,17 @@ void main() {
 
     float jitter = pixel_jitter();
     int k = int(max(ceil((t_enter - t_box) / step_mm - jitter), 0.0));
+    int k_limit = k + max_steps;  // at most max_steps samples, as the reference takes
+#ifdef PREINTEGRATED
+    float segment_mm = step_mm;   // a sample at t closes the segment ending at t + step
+#else
+    float segment_mm = 0.0;
+#endif
+#ifdef WITH_CUE
+#define MARCHING (acc_cue.a < termination_opacity || (acc.a < termination_opacity && t + segment_mm <= t_content_stop))
+#else
+#define MARCHING (acc.a < termination_opacity)
+#endif
     vec4 acc = vec4(0.0);
     vec4 acc_cue = vec4(0.0);
 #ifdef COUNT_SAMPLES
@@ -141,9 +152,9 @@ void main() {
 #ifdef PREINTEGRATED
     float front = sample_value(o + t * d);
 #endif
-    bool finished = false;
-    int n = 0;
-    while (!finished && n < max_steps && t <= t_stop) {
+    // Every loop condition is re-evaluated per lane and iteration, and every variable a loop
+    // updates costs a masked select per iteration on llvmpipe: the loops keep as few as they can.
+    while (k < k_limit && t + segment_mm <= t_stop && MARCHING) {
         ivec3 brick;
         int empty = empty_bricks(o + t * d, brick);
         if (empty > 0) {
@@ -156,7 +167,6 @@ void main() {
 #endif
             if (skipped >= 1.0) {
                 k += int(skipped);
-                n += 1;
                 t = t_box + (float(k) + jitter) * step_mm;
 #ifdef PREINTEGRATED
                 if (t <= t_stop) front = sample_value(o + t * d);
@@ -173,37 +183,30 @@ void main() {
         // apron. Ending on the brick index instead is exact and 4-7% slower.
         float t_leave = bricks_exit(brick, brick, o, d_inv);
         do {
-#ifdef PREINTEGRATED
-            float t_end = t + step_mm;  // this step's segment ends at the next sample
-            if (t_end > t_stop) { finished = true; break; }
+            float t_end = t + segment_mm;
             vec3 p_end = o + t_end * d;
             float back = sample_value(p_end);
-#else
-            float t_end = t;
-            vec3 p_end = o + t * d;
-            float back = sample_value(p_end);
+#ifndef PREINTEGRATED
             float front = back;  // unused post-classified
 #endif
             vec2 lit = light_factors(p_end);
 #ifdef COUNT_SAMPLES
             samples_counted += vec2(1.0, classify(classification, lit.x, front, back).a > 0.0 ? 1.0 : 0.0);
 #endif
+#ifdef WITH_CUE
             if (acc.a < termination_opacity && t_end <= t_content_stop)
                 acc += (1.0 - acc.a) * classify(classification, lit.x, front, back);
-#ifdef WITH_CUE
             if (acc_cue.a < termination_opacity)
                 acc_cue += (1.0 - acc_cue.a) * classify(cue_classification, lit.y, front, back);
-            finished = acc_cue.a >= termination_opacity && (acc.a >= termination_opacity || t_end > t_content_stop);
 #else
-            finished = acc.a >= termination_opacity;
+            acc += (1.0 - acc.a) * classify(classification, lit.x, front, back);  // MARCHING: still open
 #endif
 #ifdef PREINTEGRATED
             front = back;
 #endif
             k += 1;
-            n += 1;
             t = t_box + (float(k) + jitter) * step_mm;
-        } while (!finished && n < max_steps && t <= t_stop && t <= t_leave);
+        } while (k < k_limit && t + segment_mm <= t_stop && t <= t_leave && MARCHING);
     }
     out_cue = acc_cue;
     out_probe = vec2(0.0);
