@@ -57,6 +57,27 @@ class StereoCamera:
         directions /= np.linalg.norm(directions, axis=-1, keepdims=True)
         return origin, directions
 
+    def world_to_clip(self, eye: str, near_mm: float = 1e-3) -> np.ndarray:
+        """OpenGL clip-space matrix ``(4, 4)`` of this eye's off-axis frustum.
+
+        Normalised device ``(x, y)`` is the point's place on the screen, ``2 s / (W, H)`` (x
+        right, y up), which is where the fragment shader's ray through it starts; ``w`` is the
+        depth in front of the eye, and a point nearer than ``near_mm`` is clipped. There is no
+        far plane: ``z / w`` stays below 1 at any depth.
+        """
+        origin = self.eye_position(eye)
+        distance = self.viewing_distance_mm
+        # Screen place of X: origin + (X - origin) * distance / depth, with depth = origin_z - X_z.
+        clip = np.zeros((4, 4))
+        for row, (axis, size) in enumerate(((0, self.screen_width_mm), (1, self.screen_height_mm))):
+            clip[row, axis] = distance
+            clip[row, 2] = -origin[axis]
+            clip[row, 3] = origin[axis] * (origin[2] - distance)
+            clip[row] *= 2.0 / size
+        clip[3] = [0.0, 0.0, -1.0, origin[2]]
+        clip[2] = clip[3] - [0.0, 0.0, 0.0, 2.0 * near_mm]
+        return clip
+
     def project(self, point: np.ndarray, eye: str) -> np.ndarray:
         """Pixel coordinates ``(column, row)`` (continuous, centre of pixel 0 at 0.5) of a world point."""
         origin = self.eye_position(eye)

@@ -157,6 +157,33 @@ def empty_space_distance(occupancy: np.ndarray) -> np.ndarray:
     return np.minimum(distance, 255).astype(np.uint8)
 
 
+def proxy_box(inputs: MarchInputs) -> tuple[np.ndarray, np.ndarray] | None:
+    """Texture-space box ``(low, high)`` around every visible brick and every probe sphere.
+
+    A ray that misses it meets only transparent samples and no probe, so its pixel stays clear:
+    the caster rasterises this box instead of the whole screen. Padded by a voxel, so that
+    float32 rounding at its silhouette never drops a ray that grazes a visible brick. None
+    when nothing can be seen.
+    """
+    nz, ny, nx = inputs.values.shape
+    dims = np.array([nx, ny, nz], dtype=np.float64)
+    lows, highs = [], []
+    visible = np.argwhere(inputs.occupancy)[:, ::-1]  # (x, y, z) brick indices
+    if len(visible):
+        lows.append(visible.min(axis=0) * BRICK_SIZE / dims - 1.0 / dims)
+        highs.append(np.minimum((visible.max(axis=0) + 1) * BRICK_SIZE / dims, 1.0) + 1.0 / dims)
+    if len(inputs.probes):
+        to_texture = inputs.world_to_texture
+        centres = inputs.probes[:, :3] @ to_texture[:3, :3].T + to_texture[:3, 3]
+        # A world sphere of radius r spans r * |row i| along texture axis i.
+        reach = inputs.probes[:, 3:4] * np.linalg.norm(to_texture[:3, :3], axis=1)
+        lows.append((centres - reach).min(axis=0) - 1.0 / dims)
+        highs.append((centres + reach).max(axis=0) + 1.0 / dims)
+    if not lows:
+        return None
+    return np.min(lows, axis=0), np.max(highs, axis=0)
+
+
 def check_inputs(inputs: MarchInputs) -> None:
     """Fail with one clear line on inputs no march can use."""
     if not inputs.step_mm > 0 or not np.isfinite(inputs.step_mm):

@@ -14,7 +14,7 @@ import numpy as np
 
 from renderer.camera import StereoCamera
 from renderer.gl import shader_source, standalone_context
-from renderer.march import BRICK_SIZE, END_TOLERANCE, PROBE_COLOURS, MarchInputs, check_inputs, empty_space_distance
+from renderer.march import BRICK_SIZE, END_TOLERANCE, PROBE_COLOURS, MarchInputs, check_inputs, empty_space_distance, proxy_box
 
 #: Textures kept uploaded (volume, light volumes, tables, empty-space distances), least recent first out.
 TEXTURE_CACHE_SIZE = 12
@@ -161,6 +161,12 @@ class GpuRayCaster:
         program["probe_spheres"].write(_padded(inputs.probes, 2, 4))
         program["probe_colours"].write(_padded(PROBE_COLOURS, 2, 3))
 
+        box = proxy_box(inputs)
+        if box is not None:
+            program["box_low"].value, program["box_high"].value = tuple(box[0]), tuple(box[1])
+            texture_to_clip = camera.world_to_clip(eye) @ inputs.texture_to_world
+            program["texture_to_clip"].write(texture_to_clip.T.astype(np.float32).tobytes())
+
         width, height = camera.width_px, camera.height_px
         targets = [ctx.texture((width, height), 4, dtype="f4"), ctx.texture((width, height), 2, dtype="f4")]
         if cue is not None:
@@ -169,8 +175,18 @@ class GpuRayCaster:
         try:
             fbo.use()
             ctx.viewport = (0, 0, width, height)
+            fbo.clear(0.0, 0.0, 0.0, 0.0)  # pixels the proxy box leaves out see nothing
             vao = ctx.vertex_array(program, [])
-            vao.render(moderngl.TRIANGLES, vertices=3)
+            if box is not None:
+                # Back faces only: a mirroring placement (det < 0) turns the winding around.
+                ctx.front_face = "ccw" if np.linalg.det(inputs.texture_to_world[:3, :3]) > 0 else "cw"
+                ctx.cull_face = "front"
+                ctx.enable(moderngl.CULL_FACE)
+                try:
+                    vao.render(moderngl.TRIANGLES, vertices=36)
+                finally:
+                    ctx.disable(moderngl.CULL_FACE)
+                    ctx.front_face = "ccw"
             images = [
                 np.frombuffer(fbo.read(components=texture.components, attachment=i, dtype="f4"), np.float32)
                 .reshape(height, width, texture.components)[::-1]

@@ -23,6 +23,21 @@ def test_rays_pass_through_pixel_centres_on_the_screen():
         np.testing.assert_allclose(camera.project(hits[2, 3], eye), [3.5, 2.5])
 
 
+def test_clip_matrix_puts_points_where_their_rays_cross_the_screen():
+    """The proxy box's projection (``world_to_clip``) against ``project``, an independent form."""
+    camera = StereoCamera(width_px=64, height_px=48, interocular_mm=63, viewing_distance_mm=500, screen_width_mm=300, screen_z_mm=20)
+    points = np.random.default_rng(3).uniform([-300, -200, -400], [300, 200, 450], size=(200, 3))  # eyes at z = 520
+    for eye in ("left", "right"):
+        clip = np.c_[points, np.ones(len(points))] @ camera.world_to_clip(eye).T
+        ndc = clip[:, :2] / clip[:, 3:]
+        pixels = np.stack([(ndc[:, 0] + 1) / 2 * 64, (1 - ndc[:, 1]) / 2 * 48], axis=1)
+        np.testing.assert_allclose(pixels, [camera.project(point, eye) for point in points], atol=1e-9)
+        np.testing.assert_allclose(clip[:, 3], 520 - points[:, 2])  # w: depth in front of the eye
+        assert np.all(np.abs(clip[:, 2]) <= clip[:, 3])  # nothing in front of the eye is clipped
+    behind = camera.world_to_clip("left") @ [0.0, 0.0, 520.0 - 1e-4, 1.0]  # nearer than near_mm
+    assert not abs(behind[2]) <= behind[3]
+
+
 @pytest.mark.parametrize(
     "red, green, nearer",
     [

@@ -88,6 +88,49 @@ def test_skipping_keeps_every_sample_that_matters(caster, variant):
     assert (counted[..., 0] >= counted[..., 1]).all()
 
 
+def test_proxy_box_holds_every_visible_brick_and_probe():
+    import dataclasses
+
+    from renderer.march import BRICK_SIZE, proxy_box
+
+    _, _, inputs = build(phantom_scene())
+    low, high = proxy_box(inputs)
+    nz, ny, nx = inputs.values.shape
+    dims = np.array([nx, ny, nz])
+    bricks = np.argwhere(inputs.occupancy)[:, ::-1]
+    assert np.all(bricks * BRICK_SIZE / dims >= low) and np.all(np.minimum((bricks + 1) * BRICK_SIZE / dims, 1) <= high)
+    directions = np.random.default_rng(0).normal(size=(500, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    for centre, radius in zip(inputs.probes[:, :3], inputs.probes[:, 3]):
+        surface = np.c_[centre + radius * directions, np.ones(500)] @ inputs.world_to_texture.T
+        assert np.all(surface[:, :3] >= low) and np.all(surface[:, :3] <= high)
+    assert proxy_box(dataclasses.replace(inputs, occupancy=np.zeros_like(inputs.occupancy), probes=np.zeros((0, 4)))) is None
+
+
+@pytest.mark.parametrize("case", ["mirrored", "eye_inside", "mirrored_eye_inside"])
+def test_proxy_box_shades_every_pixel_that_sees_something(caster, case):
+    """The caster rasterises the proxy box's back faces. A winding read the wrong way round (a
+    mirroring placement) or faces clipped away (the eye inside the box) would leave pixels
+    clear that the reference, which casts every ray, fills."""
+    import dataclasses
+
+    from renderer.march import proxy_box
+
+    view = {"azimuth": 25, "elevation": -15, "roll": 5, "volume_width_mm": 1800 if "inside" in case else 220}
+    scene, _, inputs = build(phantom_scene(view=view))
+    if "mirrored" in case:
+        inputs = dataclasses.replace(inputs, texture_to_world=np.diag([-1.0, 1.0, 1.0, 1.0]) @ inputs.texture_to_world)
+        assert np.linalg.det(inputs.texture_to_world[:3, :3]) < 0
+    if "inside" in case:
+        low, high = proxy_box(inputs)
+        eye = inputs.world_to_texture @ np.append(scene.camera.eye_position("left"), 1.0)
+        assert np.all(eye[:3] > low) and np.all(eye[:3] < high), "the eye must sit inside the proxy box"
+    gpu = caster.render(inputs, scene.camera, "left")[0]
+    ref = render_reference(inputs, scene.camera, "left")[0]
+    assert (ref[..., 3] > 0.01).mean() > 0.2, "the reference must hold content"
+    assert np.abs(gpu - ref).max() <= TOLERANCE
+
+
 def test_early_termination_error_is_bounded(caster):
     scene, _, inputs = build(phantom_scene(render={"width": 48, "height": 36, "early_termination": 0.8}))
     full = build(phantom_scene())[2]
