@@ -29,7 +29,7 @@ from renderer.thaumatrope import (
     displayed_luminance,
     feature_mask,
     interleave,
-    log_average,
+    log_sum,
     luminance,
     opacity_scale,
     paint_probes,
@@ -134,10 +134,13 @@ def render_intermediates(scene: Scene, caster, prepared: PreparedVolume | None =
 def content_key(parts: Intermediates, scene: Scene) -> float:
     """Log-average luminance of the content over the foreground of both eyes (one key for both).
 
-    An image with no foreground at all (an empty classification) averages over every pixel.
+    A pair with no foreground at all (an empty classification) averages over every pixel.
+    Each eye's sum is taken in its own thread; the pair's average is their sums over their counts.
     """
-    both = np.stack([parts.content[eye] for eye in EYES])
-    return log_average(both, np.stack([parts.foreground[eye] for eye in EYES]), scene.pipeline.log_delta)
+    anywhere = any(np.any(parts.foreground[eye]) for eye in EYES)
+    parts_of = per_eye(lambda eye: log_sum(parts.content[eye], parts.foreground[eye] if anywhere else None, scene.pipeline.log_delta))
+    total, count = (sum(values) for values in zip(*parts_of.values()))
+    return float(np.exp(total / count))
 
 
 def thaumatrope_frames(parts: Intermediates, scene: Scene, key: float, log_avg: float) -> dict[str, list[np.ndarray]]:

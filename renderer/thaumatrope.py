@@ -133,23 +133,26 @@ def gaussian_blur(image: np.ndarray, sigma: float, radius: int) -> np.ndarray:
     """Separable Gaussian of ``sigma`` truncated at ``radius`` pixels (weights normalised),
     edges extended (``mode="nearest"``); a new array of the image's float type.
 
-    Written as ``2 radius + 1`` shifted multiply-adds per axis: for the paper's 7x7 kernel
-    about twice as fast as ``scipy.ndimage.gaussian_filter`` on float32 images, equal to it
-    within float32 rounding.
+    Written as shifted multiply-adds per axis, the symmetric pair ``+-i`` added before its one
+    multiply, into preallocated arrays: for the paper's 7x7 kernel about twice as fast as
+    ``scipy.ndimage.gaussian_filter`` on float32 images, equal to it within float32 rounding.
     """
     if sigma <= 0 or radius == 0:
         return np.array(image, copy=True)
-    offsets = np.arange(-radius, radius + 1)
+    offsets = np.arange(radius + 1)
     weights = np.exp(-0.5 * (offsets / sigma) ** 2)
     out = image if np.issubdtype(image.dtype, np.floating) else image.astype(np.float64)
-    weights = (weights / weights.sum()).astype(out.dtype)
+    weights = (weights / (2 * weights.sum() - weights[0])).astype(out.dtype)  # centre counted once
+    pair = np.empty_like(out)
     for axis in (0, 1):
         padded = np.pad(out, [(radius, radius) if a == axis else (0, 0) for a in range(2)], mode="edge")
         length = out.shape[axis]
         taken = lambda start: padded[start:start + length] if axis == 0 else padded[:, start:start + length]  # noqa: E731
-        result = taken(0) * weights[0]
-        for index in range(1, weights.size):
-            result += taken(index) * weights[index]
+        result = np.multiply(taken(radius), weights[0])
+        for offset in range(1, radius + 1):
+            np.add(taken(radius - offset), taken(radius + offset), out=pair)
+            pair *= weights[offset]
+            result += pair
         out = result
     return out
 
@@ -169,10 +172,23 @@ def select_feature(cue: np.ndarray, mask: np.ndarray, content: np.ndarray) -> tu
 
 def log_average(image: np.ndarray, region: np.ndarray | None = None, delta: float = 1e-4) -> float:
     """Eq. 3's ``I_log = exp(mean(log(delta + I)))`` over ``region`` (all pixels if None or empty)."""
-    with np.errstate(divide="ignore"):  # delta = 0: black pixels outside the region give -inf, unused
-        logs = np.log(delta + luminance(image))
-    where = np.asarray(region, dtype=bool) if region is not None and np.any(region) else True
-    return float(np.exp(np.mean(logs, dtype=np.float64, where=where)))
+    if region is not None and not np.any(region):
+        region = None
+    total, count = log_sum(image, region, delta)
+    return float(np.exp(total / count))
+
+
+def log_sum(image: np.ndarray, region: np.ndarray | None = None, delta: float = 1e-4) -> tuple[float, int]:
+    """``sum(log(delta + I))`` over ``region`` (every pixel if None) and the pixels summed.
+
+    The parts of a log-average: images (both eyes) combine by adding sums and counts. Only the
+    region's pixels are taken, in the image's float type, summed in float64.
+    """
+    lum = luminance(image)
+    if region is not None:
+        lum = lum[np.asarray(region, dtype=bool)]
+    with np.errstate(divide="ignore"):  # delta = 0 and a black pixel: -inf, as the formula says
+        return float(np.log(lum + delta).sum(dtype=np.float64)), int(lum.size)
 
 
 def reinhard_extended(scaled: np.ndarray, white: float = 2.0, gain: float = 1.5) -> np.ndarray:
@@ -222,9 +238,12 @@ def interleave(content: np.ndarray, feature: np.ndarray, period: int = 3, featur
     """
     if content.shape != feature.shape:
         raise InputError(f"content {content.shape} and feature {feature.shape} differ in size")
-    rows = feature_row_pattern(content.shape[0], period, feature_rows, row_phase)
-    first, second = np.array(content, copy=True), np.array(feature, copy=True)
-    first[rows], second[rows] = feature[rows], content[rows]
+    feature_row_pattern(content.shape[0], period, feature_rows, row_phase)  # checks the pattern
+    first, second = np.empty_like(content), np.empty_like(feature)
+    for residue in range(period):  # rows residue, residue + period, ...: strided slices, each row written once
+        shows_feature = (residue + row_phase) % period >= period - feature_rows
+        one, other = (feature, content) if shows_feature else (content, feature)
+        first[residue::period], second[residue::period] = one[residue::period], other[residue::period]
     return first, second
 
 

@@ -18,6 +18,7 @@ from renderer.thaumatrope import (
     gradient_magnitude,
     interleave,
     log_average,
+    log_sum,
     luminance,
     opacity_scale,
     paint_probes,
@@ -194,6 +195,17 @@ def test_log_average_of_black_and_constant_images():
     image = np.zeros((5, 5, 3))
     image[0, 0] = 0.5
     assert log_average(image, region, delta=0.0) == pytest.approx(0.5)
+
+
+def test_log_sums_of_two_eyes_give_the_pair_s_log_average():
+    """The stimulus key adds each eye's (sum, count): equal to a float64 mean over both at once."""
+    rng = np.random.default_rng(5)
+    eyes = [rng.random((7, 9, 3), dtype=np.float32) for _ in range(2)]
+    regions = [rng.random((7, 9)) > 0.4 for _ in range(2)]
+    (left_sum, left_count), (right_sum, right_count) = (log_sum(e, r, 1e-3) for e, r in zip(eyes, regions))
+    lum = np.concatenate([(e.astype(np.float64) @ [0.2126, 0.7152, 0.0722])[r] for e, r in zip(eyes, regions)])
+    assert left_count + right_count == lum.size
+    assert np.exp((left_sum + right_sum) / lum.size) == pytest.approx(np.exp(np.mean(np.log(1e-3 + lum))), rel=1e-6)
 
 
 # --- Fusion --------------------------------------------------------------------------------
