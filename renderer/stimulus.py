@@ -66,6 +66,8 @@ class Intermediates:
     feature: dict[str, np.ndarray] | None = None
     scale: OpacityScale | None = None
     probe_truth: dict | None = None
+    #: Per eye, the rows and columns outside which content and cue are clear (see ``support_region``).
+    region: dict[str, tuple[slice, slice]] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
 
@@ -95,6 +97,33 @@ def cue_opacity_scale(scene: Scene, prepared: PreparedVolume) -> OpacityScale:
     )
 
 
+def support_region(opacities: list[np.ndarray], margin: int) -> tuple[slice, slice]:
+    """Rows and columns holding every pixel of non-zero opacity, widened by ``margin`` (clipped).
+
+    Outside it content and cue are exactly zero (an associated colour is zero where its
+    opacity is), so the mask, the selected feature and the mapped frames are too: with a
+    margin of the blur radius + 2 the stages give the same pixels on this crop as on the
+    whole image (the gradient and the edge-extended blur see only zeros past its border).
+    Empty slices when nothing is visible.
+    """
+    visible = np.zeros(opacities[0].shape, dtype=bool)
+    for opacity in opacities:
+        visible |= opacity > 0
+    rows, columns = np.flatnonzero(visible.any(axis=1)), np.flatnonzero(visible.any(axis=0))
+    if rows.size == 0:
+        return slice(0, 0), slice(0, 0)
+    height, width = visible.shape
+    return (
+        slice(max(int(rows[0]) - margin, 0), min(int(rows[-1]) + 1 + margin, height)),
+        slice(max(int(columns[0]) - margin, 0), min(int(columns[-1]) + 1 + margin, width)),
+    )
+
+
+def is_empty(region: tuple[slice, slice]) -> bool:
+    """Whether a region from ``support_region`` holds no pixel."""
+    return region[0].stop <= region[0].start or region[1].stop <= region[1].start
+
+
 def render_intermediates(scene: Scene, caster, prepared: PreparedVolume | None = None, with_feature: bool = True) -> Intermediates:
     """Render the content (and the cue, mask and selected feature when asked)."""
     timings = {}
@@ -120,13 +149,29 @@ def render_intermediates(scene: Scene, caster, prepared: PreparedVolume | None =
         warnings=list(content.warnings) + (scale.notes if scale else []),
         timings=timings,
     )
+    settings = scene.pipeline
+    margin = settings.mask_kernel // 2 + 2
+    opacities = {eye: [content.images[eye][..., 3]] + ([content.cue_images[eye][..., 3]] if with_feature else []) for eye in EYES}
+    out.region = {eye: support_region(opacities[eye], margin) for eye in EYES}
     if not with_feature:
         return out
     out.cue = {eye: to_display_rgb(content.cue_images[eye]) for eye in EYES}
     start = time.perf_counter()
-    settings = scene.pipeline
-    out.mask = per_eye(lambda eye: feature_mask(out.cue[eye], settings.enhancement, settings.mask_sigma, settings.mask_kernel))
-    out.feature = per_eye(lambda eye: select_feature(out.cue[eye], out.mask[eye], out.content[eye])[0])
+
+    def mask_and_feature(eye: str) -> tuple[np.ndarray, np.ndarray]:
+        """Fig. 4's stages on the eye's support region; zero outside it, as they would give."""
+        shape = out.cue[eye].shape
+        mask, feature = np.zeros(shape[:2], np.float32), np.zeros(shape, np.float32)
+        region = out.region[eye]
+        if not is_empty(region):
+            cue = out.cue[eye][region]
+            mask[region] = feature_mask(cue, settings.enhancement, settings.mask_sigma, settings.mask_kernel)
+            feature[region] = select_feature(cue, mask[region], out.content[eye][region])[0]
+        return mask, feature
+
+    both = per_eye(mask_and_feature)
+    out.mask = {eye: both[eye][0] for eye in EYES}
+    out.feature = {eye: both[eye][1] for eye in EYES}
     timings["masking_s"] = time.perf_counter() - start
     return out
 
@@ -137,8 +182,11 @@ def content_key(parts: Intermediates, scene: Scene) -> float:
     A pair with no foreground at all (an empty classification) averages over every pixel.
     Each eye's sum is taken in its own thread; the pair's average is their sums over their counts.
     """
-    anywhere = any(np.any(parts.foreground[eye]) for eye in EYES)
-    parts_of = per_eye(lambda eye: log_sum(parts.content[eye], parts.foreground[eye] if anywhere else None, scene.pipeline.log_delta))
+    delta = scene.pipeline.log_delta
+    if any(np.any(parts.foreground[eye]) for eye in EYES):  # the foreground lies in the support region
+        parts_of = per_eye(lambda eye: log_sum(parts.content[eye][parts.region[eye]], parts.foreground[eye][parts.region[eye]], delta))
+    else:
+        parts_of = per_eye(lambda eye: log_sum(parts.content[eye], None, delta))
     total, count = (sum(values) for values in zip(*parts_of.values()))
     return float(np.exp(total / count))
 
@@ -148,10 +196,19 @@ def thaumatrope_frames(parts: Intermediates, scene: Scene, key: float, log_avg: 
     settings = scene.pipeline
 
     def frames_of(eye: str) -> list[np.ndarray]:
-        content = tone_map(parts.content[eye], log_avg, key, settings.white, settings.gain)
-        feature = tone_map(parts.feature[eye], log_avg, key, settings.white, settings.gain)
-        pair = interleave(content, feature, settings.period, settings.feature_rows)
-        return [paint_probes(frame, parts.probe_ids[eye], out=frame) for frame in pair]  # interleave's own arrays
+        """Mapping and fusion on the support region (black outside: both map 0 to 0), then probes."""
+        region = parts.region[eye]
+        pair = [np.zeros(parts.content[eye].shape, np.float32) for _ in range(2)]
+        if not is_empty(region):
+            content = tone_map(parts.content[eye][region], log_avg, key, settings.white, settings.gain)
+            feature = tone_map(parts.feature[eye][region], log_avg, key, settings.white, settings.gain)
+            # The row pattern follows the image's rows, so the crop's first row sets the phase.
+            fused = interleave(content, feature, settings.period, settings.feature_rows, row_phase=region[0].start)
+            for frame, part in zip(pair, fused):
+                view = frame[region]
+                view[...] = part
+                paint_probes(view, parts.probe_ids[eye][region], out=view)  # probes are opaque: inside the region
+        return pair
 
     return per_eye(frames_of)
 

@@ -55,6 +55,35 @@ def test_thaumatrope_frames_interleave_mapped_content_and_feature(caster, stimul
     assert luminance_of(second[~rows]) < luminance_of(first[~rows])
 
 
+def test_stages_on_the_support_region_equal_the_stages_on_the_whole_image(caster):
+    """The stimulus runs masking, mapping and fusion on the crop where content or cue is
+    visible; the stages on the whole images, composed here directly, give the same frames."""
+    from renderer.stimulus import content_key, thaumatrope_frames
+    from renderer.thaumatrope import feature_mask, interleave, log_average, paint_probes, select_feature, tone_map
+
+    scene = scene_from_dict(SCENE)
+    parts = render_intermediates(scene, caster)
+    settings = scene.pipeline
+    features = {}
+    for eye in ("left", "right"):
+        rows, columns = parts.region[eye]
+        assert 0 < rows.stop - rows.start < 50 and 0 < columns.stop - columns.start < 64, "the crop must be a true part"
+        mask = feature_mask(parts.cue[eye], settings.enhancement, settings.mask_sigma, settings.mask_kernel)
+        features[eye] = select_feature(parts.cue[eye], mask, parts.content[eye])[0]
+        assert mask.max() > 0.5
+        np.testing.assert_allclose(parts.mask[eye], mask, atol=1e-6)
+        np.testing.assert_allclose(parts.feature[eye], features[eye], atol=1e-6)
+    eyes = ("left", "right")
+    key = log_average(np.stack([parts.content[e] for e in eyes]), np.stack([parts.foreground[e] for e in eyes]), settings.log_delta)
+    assert content_key(parts, scene) == pytest.approx(key, rel=1e-6)
+    frames = thaumatrope_frames(parts, scene, settings.key, key)
+    for eye in eyes:
+        mapped = [tone_map(image, key, settings.key, settings.white, settings.gain) for image in (parts.content[eye], features[eye])]
+        expected = [paint_probes(frame, parts.probe_ids[eye]) for frame in interleave(*mapped, settings.period, settings.feature_rows)]
+        for got, want in zip(frames[eye], expected):
+            np.testing.assert_allclose(got, want, atol=1e-6)
+
+
 def luminance_of(pixels: np.ndarray) -> float:
     return float((pixels[..., :3] @ np.array([0.2126, 0.7152, 0.0722])).mean())
 
