@@ -24,7 +24,7 @@ from renderer.march import (
 from renderer.phantoms import make_phantom
 from renderer.scene import Scene
 from renderer.shading import light_occlusion
-from renderer.transfer import TransferFunction, classification_table, preintegration_table
+from renderer.transfer import TransferFunction, classification_table, nearest_entry, preintegration_table
 from renderer.volume import Volume, apply_window, value_histogram, window_bounds
 from renderer.volume_io import load_volume
 
@@ -136,18 +136,19 @@ LIGHT_DOWNSAMPLE = 2
 
 
 def voxel_opacity(prepared: PreparedVolume, table_opacity: np.ndarray) -> np.ndarray:
-    """Per-voxel opacity from a table read as the GPU reads it (linear, texel centres), float32.
+    """Per-voxel opacity from a post-classification table read as the GPU reads it (nearest entry), float32.
 
     Integer data of at most 16 bits is classified once per distinct value and indexed.
     """
     size = table_opacity.shape[0]
+    table_opacity = np.asarray(table_opacity, dtype=np.float32)
     data = prepared.volume.data
     if np.issubdtype(data.dtype, np.integer) and data.dtype.itemsize <= 2:
         smallest = int(data.min())
         levels = apply_window(np.arange(smallest, int(data.max()) + 1), *prepared.window)
-        per_level = np.interp(np.clip(levels * size - 0.5, 0, size - 1), np.arange(size), table_opacity).astype(np.float32)
+        per_level = table_opacity[nearest_entry(levels, size)]
         return per_level[data.astype(np.int64) - smallest] if smallest else per_level[data]
-    return np.interp(np.clip(prepared.values * size - 0.5, 0, size - 1), np.arange(size), table_opacity).astype(np.float32)
+    return table_opacity[nearest_entry(prepared.values, size)]
 
 
 def scene_light_occlusion(scene: Scene, prepared: PreparedVolume, transfer: TransferFunction, texture_to_world: np.ndarray) -> np.ndarray:

@@ -55,3 +55,18 @@ def test_block_sums_equal_a_float64_reshape_sum(factor):
     values = np.random.default_rng(factor).random((2 * factor, 3 * factor, 4 * factor)).astype(np.float32)
     expected = values.astype(np.float64).reshape(2, factor, 3, factor, 4, factor).sum(axis=(1, 3, 5))
     np.testing.assert_allclose(block_sums(values, factor), expected, rtol=1e-6)
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.int16, np.float32])
+def test_voxel_opacity_reads_the_table_as_the_gpu_does(dtype):
+    """Per-voxel opacity for the light volume: the table's nearest entry at each windowed value."""
+    from renderer.render import PreparedVolume, voxel_opacity
+    from renderer.volume import Volume, apply_window
+
+    data = (np.random.default_rng(2).random((5, 6, 7)) * 200 + 20).astype(dtype)
+    window = (10.0, 230.0)
+    values = apply_window(data, *window).astype(np.float32)
+    prepared = PreparedVolume(Volume(data, np.eye(4), "test"), values, None, None, window, 0.0)
+    table = np.random.default_rng(3).random(4096)
+    expected = table[np.clip(np.floor(values.astype(np.float64) * 4096), 0, 4095).astype(int)]
+    np.testing.assert_allclose(voxel_opacity(prepared, table), expected, rtol=1e-6)
