@@ -3,6 +3,8 @@
 // Textures are read with textureLod (level 0): implicit derivatives, which a software
 // rasteriser computes per quad, are never needed. The driver (raycast.py) prepends
 // "#define PREINTEGRATED", "#define SHADING" and/or "#define WITH_CUE" after the version line;
+// "#define CUT_COUNT n" and "#define PROBE_COUNT n" fix the loops over cuts and probes at
+// compile time (a loop over a uniform count costs per pixel even when the count is zero);
 // renderer/reference.py is the float64 twin of this file. WITH_CUE marches a second
 // classification (the thaumatrope's additional cue: no probes) along the same samples, so
 // the expensive part, the trilinear fetch, is shared. COUNT_SAMPLES (benchmarks only) writes
@@ -29,9 +31,7 @@ uniform float grid_offset;           // 0.5 (midpoints) post-classified, 0.0 pre
 uniform float end_tolerance;         // a sample this far past the end still counts
 uniform float ambient;
 uniform float diffuse;
-uniform int cut_count;
 uniform vec4 cut_planes[4];          // world normal, offset: dot(n, x) + w > 0 is removed
-uniform int probe_count;
 uniform vec4 probe_spheres[2];       // world centre, radius
 uniform vec3 probe_colours[2];
 
@@ -105,7 +105,7 @@ void main() {
     float t_box = max(max(max(t_min.x, t_min.y), t_min.z), 0.0);
     float t_exit = min(min(t_max.x, t_max.y), t_max.z);
     float t_enter = t_box;
-    for (int c = 0; c < cut_count; ++c) {
+    for (int c = 0; c < CUT_COUNT; ++c) {
         float start = dot(cut_planes[c].xyz, eye_world) + cut_planes[c].w;
         float denom = dot(cut_planes[c].xyz, dir);
         if (denom > 0.0) t_exit = min(t_exit, -start / denom);
@@ -114,7 +114,7 @@ void main() {
     }
     float t_probe = 1.0 / 0.0;
     int probe = -1;
-    for (int s = 0; s < probe_count; ++s) {
+    for (int s = 0; s < PROBE_COUNT; ++s) {
         vec3 oc = eye_world - probe_spheres[s].xyz;
         float b = dot(dir, oc);
         float disc = b * b - (dot(oc, oc) - probe_spheres[s].w * probe_spheres[s].w);
@@ -208,7 +208,9 @@ void main() {
             t = t_box + (float(k) + jitter) * step_mm;
         } while (k < k_limit && t + segment_mm <= t_stop && t <= t_leave && MARCHING);
     }
+#ifdef WITH_CUE
     out_cue = acc_cue;
+#endif
     out_probe = vec2(0.0);
     if (probe >= 0) {
         out_probe = vec2(float(probe + 1), 1.0 - acc.a);

@@ -28,14 +28,15 @@ class GpuRayCaster:
         and those with non-zero opacity instead of the probe mask."""
         self.ctx = ctx or standalone_context()
         self.count_samples = count_samples
-        self._programs: dict[tuple[bool, bool, bool], moderngl.Program] = {}
+        self._programs: dict[tuple[bool, bool, bool, int, int], moderngl.Program] = {}
         self._textures: OrderedDict[tuple[tuple[int, ...], str], tuple[tuple[np.ndarray, ...], moderngl.Texture | moderngl.Texture3D]] = OrderedDict()
 
-    def _program(self, preintegrated: bool, shading: bool, with_cue: bool) -> moderngl.Program:
-        key = (preintegrated, shading, with_cue)
+    def _program(self, preintegrated: bool, shading: bool, with_cue: bool, cuts: int, probes: int) -> moderngl.Program:
+        """The march for one combination of switches and counts, compiled on first use."""
+        key = (preintegrated, shading, with_cue, cuts, probes)
         if key not in self._programs:
             switches = (("PREINTEGRATED", preintegrated), ("SHADING", shading), ("WITH_CUE", with_cue), ("COUNT_SAMPLES", self.count_samples))
-            defines = tuple(name for name, on in switches if on)
+            defines = (*(name for name, on in switches if on), f"CUT_COUNT {cuts}", f"PROBE_COUNT {probes}")
             self._programs[key] = self.ctx.program(
                 vertex_shader=shader_source("raycast.vert.glsl"),
                 fragment_shader=shader_source("raycast.frag.glsl", defines),
@@ -116,7 +117,7 @@ class GpuRayCaster:
         check_inputs(inputs)
         ctx = self.ctx
         shading = inputs.light_occlusion is not None
-        program = self._program(inputs.preintegrated, shading, cue is not None)
+        program = self._program(inputs.preintegrated, shading, cue is not None, len(inputs.cut_planes), len(inputs.probes))
         volume = lambda array: self._texture3d(array, "f4", True)  # noqa: E731
         self._cached(inputs.values, "volume", volume).use(0)
         self._cached(inputs.classification, "table", self._table_texture).use(1)
@@ -151,15 +152,14 @@ class GpuRayCaster:
             "end_tolerance": END_TOLERANCE * inputs.step_mm,
             "ambient": inputs.ambient,
             "diffuse": inputs.diffuse,
-            "cut_count": len(inputs.cut_planes),
-            "probe_count": len(inputs.probes),
         }
         for name, value in uniforms.items():
             if name in program:
                 program[name].value = value
-        program["cut_planes"].write(_padded(inputs.cut_planes, 4, 4))
-        program["probe_spheres"].write(_padded(inputs.probes, 2, 4))
-        program["probe_colours"].write(_padded(PROBE_COLOURS, 2, 3))
+        for name, rows, width in (("cut_planes", inputs.cut_planes, 4), ("probe_spheres", inputs.probes, 4), ("probe_colours", PROBE_COLOURS, 3)):
+            if name in program:  # compiled out when its count is 0, shortened to the entries read
+                length = program[name].array_length
+                program[name].write(_padded(rows[:length], length, width))
 
         box = proxy_box(inputs)
         if box is not None:

@@ -131,6 +131,24 @@ def test_proxy_box_shades_every_pixel_that_sees_something(caster, case):
     assert np.abs(gpu - ref).max() <= TOLERANCE
 
 
+@pytest.mark.parametrize(("cuts", "probes"), [(0, 0), (3, 1), (4, 2)])
+def test_cut_and_probe_counts_compiled_in_match_the_reference(caster, cuts, probes):
+    """The shader is compiled per count of cuts and probes; each count against the reference."""
+    import dataclasses
+
+    scene, _, inputs = build(phantom_scene())
+    normals = np.array([[0.2, 0.1, 1.0], [1.0, 0.0, 0.3], [0.0, -1.0, 0.2], [-0.5, 0.5, -1.0]])
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    planes = np.c_[normals, [-40.0, -60.0, -70.0, -80.0]][:cuts]  # n.x + w > 0 removed: all cut away the rim
+    inputs = dataclasses.replace(inputs, cut_planes=planes, probes=inputs.probes[:probes])
+    gpu, gpu_probe = caster.render(inputs, scene.camera, "left")
+    ref, ref_probe = render_reference(inputs, scene.camera, "left")
+    assert ref[..., 3].mean() > 0.05
+    assert np.abs(gpu - ref).max() <= TOLERANCE
+    np.testing.assert_array_equal(gpu_probe[..., 0], ref_probe[..., 0])
+    assert set(np.unique(ref_probe[..., 0])) == set(range(probes + 1))
+
+
 def test_early_termination_error_is_bounded(caster):
     scene, _, inputs = build(phantom_scene(render={"width": 48, "height": 36, "early_termination": 0.8}))
     full = build(phantom_scene())[2]
