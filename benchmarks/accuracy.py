@@ -28,6 +28,11 @@ budget ``b`` among the measured times, ``ours(b)`` is the least error of our poi
 at most ``b`` and ``peer(b)`` the least of all peers' points; the ratio ``ours(b) / peer(b)``
 is reported wherever both exist, in wall and in CPU time.
 
+No image of 8-bit values can come nearer the float reference than the reference itself
+rounded to 8 bits: that RMSE (:func:`quantization_floor`, about 0.12 to 0.18 here) is
+printed and drawn as a floor. Where half the best peer's error lies below it, the target
+asks for the impossible, and the summary says at how many budgets that is so.
+
 Writes ``results/bench_accuracy.csv`` and ``results/bench_accuracy_<scene>.png``.
 """
 
@@ -146,11 +151,18 @@ def reference_image(scene: Scene, prepared: PreparedVolume) -> np.ndarray:
     return image
 
 
-def measure_scene(name: str, width: int, height: int, repeats: int, caster: GpuRayCaster) -> list[Point]:
-    """Every renderer at every step on one scene."""
+def quantization_floor(reference: np.ndarray) -> float:
+    """The least RMSE an 8-bit image can have against ``reference``: the reference rounded."""
+    return error_8bit(np.rint(np.clip(reference, 0.0, 255.0)), reference)[0]
+
+
+def measure_scene(name: str, width: int, height: int, repeats: int, caster: GpuRayCaster) -> tuple[list[Point], float]:
+    """Every renderer at every step on one scene, and the scene's 8-bit floor."""
     base = accuracy_scene(name, width, height, STEPS[0])
     prepared = padded(prepare_volume(base))
     reference = reference_image(base, prepared)
+    floor = quantization_floor(reference)
+    print(f"  8-bit floor (the reference rounded to 8 bits): RMSE {floor:.3f}", flush=True)
     points = []
     for step in STEPS:
         scenes = {"ours_post": accuracy_scene(name, width, height, step),
@@ -179,7 +191,7 @@ def measure_scene(name: str, width: int, height: int, repeats: int, caster: GpuR
             points.append(Point(name, key, step, width, height, statistics.median(wall[key]), statistics.median(cpu[key]), rmse, worst))
         print(f"  step {step:g}: " + ", ".join(f"{LABELS[p.renderer]} {p.median_ms:.0f} ms / RMSE {p.rmse:.2f}"
                                                for p in points if p.step == step), flush=True)
-    return points
+    return points, floor
 
 
 def budget_ratios(points: list[Point], time_key: str = "median_ms") -> list[tuple[float, float, float]]:
@@ -195,8 +207,8 @@ def budget_ratios(points: list[Point], time_key: str = "median_ms") -> list[tupl
     return out
 
 
-def chart(points: list[Point], path: Path) -> None:
-    """RMSE and maximum error against ms per image, log-log, one line per renderer."""
+def chart(points: list[Point], path: Path, floor: float | None = None) -> None:
+    """RMSE and maximum error against ms per image, log-log, one line per renderer (and the 8-bit floor)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -211,6 +223,8 @@ def chart(points: list[Point], path: Path) -> None:
             axis.plot(times, values, marker="o", label=LABELS[renderer])
             for p, x, y in zip(mine, times, values):
                 axis.annotate(f"{p.step:g}", (x, y), textcoords="offset points", xytext=(3, 3), fontsize=7)
+    if floor is not None:
+        axes[0].axhline(floor, color="grey", linestyle="--", linewidth=1, label="8-bit floor")
     first = points[0]
     for axis, title in zip(axes, ("RMSE", "maximum error")):
         axis.set_xscale("log")
@@ -237,10 +251,11 @@ def main(argv: list[str] | None = None) -> int:
     caster = GpuRayCaster()
     RESULTS.mkdir(exist_ok=True)
     points: list[Point] = []
+    floors: dict[str, float] = {}
     for name in SCENES:
         print(f"{name}:", flush=True)
-        scene_points = measure_scene(name, width, height, repeats, caster)
-        chart(scene_points, RESULTS / f"bench_accuracy_{name}.png")
+        scene_points, floors[name] = measure_scene(name, width, height, repeats, caster)
+        chart(scene_points, RESULTS / f"bench_accuracy_{name}.png", floors[name])
         points += scene_points
     with (RESULTS / "bench_accuracy.csv").open("w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=[f.name for f in dataclasses.fields(Point)])
@@ -249,10 +264,14 @@ def main(argv: list[str] | None = None) -> int:
     print("\nAt each time budget: our least RMSE / the peers' least RMSE (target: at most 0.5)")
     for name in SCENES:
         for time_key, label in (("median_ms", "wall"), ("median_cpu_ms", "CPU")):
-            ratios = [ours / theirs if theirs > 0 else float("inf") for _, ours, theirs in budget_ratios([p for p in points if p.scene == name], time_key)]
+            budgets = budget_ratios([p for p in points if p.scene == name], time_key)
+            ratios = [ours / theirs if theirs > 0 else float("inf") for _, ours, theirs in budgets]
             if ratios:
                 verdict = "met" if max(ratios) <= 0.5 else "not met"
-                print(f"  {name:15} {label:4}: ratio {min(ratios):.2f} to {max(ratios):.2f} over {len(ratios)} budgets: {verdict}")
+                failing = [(ours, theirs) for (_, ours, theirs), ratio in zip(budgets, ratios) if ratio > 0.5]
+                impossible = sum(theirs / 2 < floors[name] for _, theirs in failing)
+                floor_note = f" ({impossible} of the {len(failing)} failing ask for less than the 8-bit floor {floors[name]:.3f})" if failing else ""
+                print(f"  {name:15} {label:4}: ratio {min(ratios):.2f} to {max(ratios):.2f} over {len(ratios)} budgets: {verdict}{floor_note}")
             else:
                 print(f"  {name:15} {label:4}: no budget where both have a point (no peers installed?)")
     print(f"wrote {RESULTS / 'bench_accuracy.csv'} and bench_accuracy_<scene>.png")

@@ -1,0 +1,24 @@
+"""The speed-against-accuracy benchmark's arithmetic (benchmarks/accuracy.py), on constructed cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from benchmarks.accuracy import Point, budget_ratios, quantization_floor
+
+
+def test_quantization_floor_closed_forms():
+    assert quantization_floor(np.arange(12.0).reshape(2, 2, 3)) == 0.0  # already 8-bit values
+    assert quantization_floor(np.full((3, 3, 3), 10.25)) == pytest.approx(0.25)
+    uniform = np.random.default_rng(0).uniform(0, 255, size=(200, 200, 3))
+    assert quantization_floor(uniform) == pytest.approx(1 / np.sqrt(12), rel=0.01)  # rounding of a uniform spread
+
+
+def point(renderer: str, ms: float, rmse: float) -> Point:
+    return Point("scene", renderer, 1.0, 8, 6, ms, ms, rmse, rmse)
+
+
+def test_budget_ratios_take_the_least_error_within_each_budget():
+    points = [point("ours_post", 10, 4.0), point("ours_preint", 30, 1.0), point("vtk_gpu", 20, 3.0), point("vispy", 40, 0.5)]
+    assert budget_ratios(points) == [(20, 4.0, 3.0), (30, 1.0, 3.0), (40, 1.0, 0.5)]  # 10 ms: no peer yet
