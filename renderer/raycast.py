@@ -14,7 +14,7 @@ import numpy as np
 
 from renderer.camera import StereoCamera
 from renderer.gl import shader_source, standalone_context
-from renderer.march import BRICK_SIZE, END_TOLERANCE, PROBE_COLOURS, MarchInputs, check_inputs, empty_space_distance, proxy_box
+from renderer.march import END_TOLERANCE, PROBE_COLOURS, MarchInputs, check_inputs, empty_space_distance, proxy_box
 
 #: Textures kept uploaded (volume, light volumes, tables, empty-space distances), least recent first out.
 TEXTURE_CACHE_SIZE = 12
@@ -106,6 +106,7 @@ class GpuRayCaster:
             and cue.jitter_seed == inputs.jitter_seed
             and np.array_equal(cue.texture_to_world, inputs.texture_to_world)
             and np.array_equal(cue.cut_planes, inputs.cut_planes)
+            and cue.brick_size == inputs.brick_size
             and np.array_equal(cue.occupancy, inputs.occupancy)
             and (cue.light_occlusion is None) == (inputs.light_occlusion is None)
         )
@@ -146,7 +147,7 @@ class GpuRayCaster:
             "max_steps": inputs.max_steps,
             "termination_opacity": inputs.termination_opacity,
             "volume_dims": (nx, ny, nz),
-            "brick_size": BRICK_SIZE,
+            "brick_size": inputs.brick_size,
             "jitter_seed": -1 if inputs.jitter_seed is None else int(inputs.jitter_seed),
             "grid_offset": inputs.grid_offset,
             "end_tolerance": END_TOLERANCE * inputs.step_mm,

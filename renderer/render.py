@@ -15,8 +15,11 @@ import numpy as np
 
 from renderer.camera import EYES, probe_depth_truth
 from renderer.march import (
+    BRICK_SIZE,
     MarchInputs,
+    brick_size_for,
     brick_value_ranges,
+    coarser_ranges,
     occupancy_grid,
     placement,
     rotation_matrix,
@@ -89,7 +92,8 @@ def march_inputs(scene: Scene, prepared: PreparedVolume, transfer: TransferFunct
         table = preintegration_table(transfer, step_ratio, scene.classification_size)
     else:
         table = classification_table(transfer, step_ratio, scene.classification_size)
-    occupancy = occupancy_grid(prepared.brick_lows, prepared.brick_highs, table)
+    brick_size = brick_size_for(scene.step)
+    occupancy = occupancy_grid(*coarser_ranges(prepared.brick_lows, prepared.brick_highs, brick_size // BRICK_SIZE), table)
 
     occlusion = None
     if scene.shading.enabled:
@@ -115,6 +119,7 @@ def march_inputs(scene: Scene, prepared: PreparedVolume, transfer: TransferFunct
         classification=table,
         preintegrated=scene.preintegrated,
         occupancy=occupancy,
+        brick_size=brick_size,
         termination_opacity=scene.early_termination,
         light_occlusion=occlusion,
         ambient=scene.shading.ambient,

@@ -88,17 +88,37 @@ def test_skipping_keeps_every_sample_that_matters(caster, variant):
     assert (counted[..., 0] >= counted[..., 1]).all()
 
 
+@pytest.mark.parametrize("shape", [(20, 24, 28), (17, 9, 33), (8, 8, 8)])
+def test_coarse_brick_ranges_from_fine_ones_equal_the_direct_ranges(shape):
+    from renderer.march import BRICK_SIZE, COARSE_BRICK_SIZE, brick_value_ranges, coarser_ranges
+
+    values = np.random.default_rng(4).random(shape).astype(np.float32)
+    fine = brick_value_ranges(values, BRICK_SIZE)
+    coarse = coarser_ranges(*fine, COARSE_BRICK_SIZE // BRICK_SIZE)
+    direct = brick_value_ranges(values, COARSE_BRICK_SIZE)
+    np.testing.assert_array_equal(coarse[0], direct[0])
+    np.testing.assert_array_equal(coarse[1], direct[1])
+
+
+def test_coarse_steps_march_coarse_bricks():
+    from renderer.march import BRICK_SIZE, COARSE_BRICK_SIZE
+
+    assert build(phantom_scene(**VARIANTS["coarse_step"]))[2].brick_size == COARSE_BRICK_SIZE
+    assert build(phantom_scene())[2].brick_size == BRICK_SIZE
+
+
 def test_proxy_box_holds_every_visible_brick_and_probe():
     import dataclasses
 
-    from renderer.march import BRICK_SIZE, proxy_box
+    from renderer.march import proxy_box
 
     _, _, inputs = build(phantom_scene())
     low, high = proxy_box(inputs)
     nz, ny, nx = inputs.values.shape
     dims = np.array([nx, ny, nz])
     bricks = np.argwhere(inputs.occupancy)[:, ::-1]
-    assert np.all(bricks * BRICK_SIZE / dims >= low) and np.all(np.minimum((bricks + 1) * BRICK_SIZE / dims, 1) <= high)
+    size = inputs.brick_size
+    assert np.all(bricks * size / dims >= low) and np.all(np.minimum((bricks + 1) * size / dims, 1) <= high)
     directions = np.random.default_rng(0).normal(size=(500, 3))
     directions /= np.linalg.norm(directions, axis=1, keepdims=True)
     for centre, radius in zip(inputs.probes[:, :3], inputs.probes[:, 3]):
