@@ -15,8 +15,8 @@ front-to-back compositing, given the same job as our caster and the VTK peer:
   own sample spacing: ``1 - (1 - a) ** (s / d0)``, ``s`` its world step, ``d0`` our reference
   step (``opacity_unit_distance`` voxels). vispy reads its colormap from a 1024-texel LUT with
   texel ``j`` holding the colour at ``j / 1023``; the peer fills texel ``j`` with what our
-  256-entry table gives at that texel's centre ``(j + 0.5) / 1024`` (our colour, our corrected
-  opacity, as our shader's linear filtering reads it) and replaces vispy's LUT texture (8 bits
+  4096-entry table gives at that texel's centre ``(j + 0.5) / 1024`` (our colour, our corrected
+  opacity, at the nearest entry as our shader reads it) and replaces vispy's LUT texture (8 bits
   per channel: an opacity of 0.0150 would become 4/255 = 0.0157) by an ``rgba32f`` one; on the
   Engine scene that moves the RMSE against ours from 1.02 to 1.00.
 - **Sampling**: ``relative_step_size`` is vispy's step in voxel-index units. The default is
@@ -52,8 +52,8 @@ Differences that remain:
   first transparent sample already counts as opacity 0.001 (a 0.1% darkening, below 8 bits).
 - vispy composites into an RGBA8 framebuffer in one pass (rounding once); ours in float32,
   rounded to 8 bits afterwards.
-- The LUT's 1024 texels resample our 256-entry table: exact at vispy's texel centres, linear
-  between them, as ours is linear between its own 256 centres (a difference below 1e-3).
+- The LUT's 1024 texels resample our 4096-entry table: exact at vispy's texel centres, linear
+  between them, where ours takes the nearest of its 4096 entries (a difference below 1e-3).
 - No empty-space skipping in vispy: every sample inside the box is taken.
 """
 
@@ -83,7 +83,7 @@ from renderer.march import MarchInputs
 from renderer.raycast import GpuRayCaster
 from renderer.render import march_inputs, prepare_volume
 from renderer.scene import Scene
-from renderer.transfer import classification_table
+from renderer.transfer import classification_table, nearest_entry
 
 try:
     vispy.use(app="egl", gl="gl2")
@@ -124,11 +124,8 @@ def colormap_lut(scene: Scene, step_ratio: float) -> np.ndarray:
     opacity correction.
     """
     table = classification_table(scene.transfer, step_ratio, scene.classification_size)
-    size = table.shape[0]
     centres = (np.arange(LUT_TEXELS) + 0.5) / LUT_TEXELS
-    position = np.clip(centres * size - 0.5, 0.0, size - 1)
-    lut = np.stack([np.interp(position, np.arange(size), table[:, c]) for c in range(4)], axis=-1)
-    return lut.astype(np.float32).reshape(LUT_TEXELS, 1, 4)
+    return table[nearest_entry(centres, table.shape[0])].astype(np.float32).reshape(LUT_TEXELS, 1, 4)
 
 
 class _EyeCamera(PerspectiveCamera):
