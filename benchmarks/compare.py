@@ -4,14 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from renderer.render import to_display_rgb
-
 
 def displayed_uint8(rgba: np.ndarray) -> np.ndarray:
     """Associated colour over black as displayed, rounded to 8 bits (non-finite values as 0),
     like the peers' RGBA8 read-back."""
-    rgb = np.nan_to_num(to_display_rgb(rgba), nan=0.0, posinf=1.0, neginf=0.0)
-    return np.round(rgb * 255.0).astype(np.uint8)
+    # On all four (contiguous) channels, in one new array; fmax first sends NaN to 0, fmin +inf
+    # to 1; the colour is a view of the result (a strided 3-channel copy costs more than the rest).
+    values = np.fmax(rgba, 0.0)
+    np.fmin(values, 1.0, out=values)
+    values *= 255.0
+    return np.rint(values, out=values).astype(np.uint8)[..., :3]
 
 
 def error_8bit(image: np.ndarray, reference: np.ndarray) -> tuple[float, float]:

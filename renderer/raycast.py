@@ -169,7 +169,11 @@ class GpuRayCaster:
             program["texture_to_clip"].write(texture_to_clip.T.astype(np.float32).tobytes())
 
         width, height = camera.width_px, camera.height_px
-        targets = [ctx.texture((width, height), 4, dtype="f4"), ctx.texture((width, height), 2, dtype="f4")]
+        targets = [ctx.texture((width, height), 4, dtype="f4")]
+        # The probe image is all zero without probes (and without counting): not drawn, not read.
+        with_probe_image = len(inputs.probes) > 0 or self.count_samples or cue is not None  # the cue is location 2
+        if with_probe_image:
+            targets.append(ctx.texture((width, height), 2, dtype="f4"))
         if cue is not None:
             targets.append(ctx.texture((width, height), 4, dtype="f4"))
         fbo = ctx.framebuffer(color_attachments=targets)
@@ -199,6 +203,8 @@ class GpuRayCaster:
             fbo.release()
             for texture in targets:
                 texture.release()
+        if not with_probe_image:
+            images.insert(1, np.zeros((height, width, 2), np.float32))
         return images[0], images[1], images[2] if cue is not None else None
 
 
