@@ -213,6 +213,7 @@ def chart(points: list[Point], path: Path, floor: float | None = None) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     figure, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     for renderer in dict.fromkeys(p.renderer for p in points):
@@ -229,6 +230,9 @@ def chart(points: list[Point], path: Path, floor: float | None = None) -> None:
     for axis, title in zip(axes, ("RMSE", "maximum error")):
         axis.set_xscale("log")
         axis.set_yscale("log")
+        plain = matplotlib.ticker.FuncFormatter(lambda value, _: f"{value:g}")
+        axis.xaxis.set_major_formatter(plain)
+        axis.xaxis.set_minor_formatter(matplotlib.ticker.FuncFormatter(lambda value, _: f"{value:g}" if str(value)[0] in "25" else ""))
         axis.set_xlabel("ms per image (wall, median)")
         axis.set_ylabel(f"{title} to the float64 reference (8-bit units)")
         axis.grid(True, which="both", alpha=0.3)
