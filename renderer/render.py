@@ -27,7 +27,7 @@ from renderer.march import (
 from renderer.phantoms import make_phantom
 from renderer.scene import Scene
 from renderer.shading import light_occlusion
-from renderer.transfer import TransferFunction, classification_table, nearest_entry, preintegration_table
+from renderer.transfer import POST_TABLE_SIZE, TransferFunction, classification_table, nearest_entry, preintegration_table
 from renderer.volume import Volume, apply_window, value_histogram, window_bounds
 from renderer.volume_io import load_volume
 
@@ -141,7 +141,7 @@ LIGHT_DOWNSAMPLE = 2
 
 
 def voxel_opacity(prepared: PreparedVolume, table_opacity: np.ndarray) -> np.ndarray:
-    """Per-voxel opacity from a post-classification table read as the GPU reads it (nearest entry), float32.
+    """Per-voxel opacity from a post-classification table read at the nearest entry (as the GPU reads one), float32.
 
     Integer data of at most 16 bits is classified once per distinct value and indexed.
     """
@@ -161,9 +161,12 @@ def scene_light_occlusion(scene: Scene, prepared: PreparedVolume, transfer: Tran
 
     Computed on a grid ``LIGHT_DOWNSAMPLE`` times coarser per axis: voxel opacities are
     averaged over each block and composited across its depth; the shader reads the light
-    volume with the volume's texture coordinates, so its resolution is free.
+    volume with the volume's texture coordinates, so its resolution is free. Voxel opacities
+    come from a post-classification table of ``POST_TABLE_SIZE`` entries (or the scene's own
+    size when it marches post-classified), also when the march is pre-integrated.
     """
-    per_voxel = classification_table(transfer, 1.0 / scene.opacity_unit_distance, scene.classification_size)[:, 3]
+    size = POST_TABLE_SIZE if scene.preintegrated else scene.classification_size
+    per_voxel = classification_table(transfer, 1.0 / scene.opacity_unit_distance, size)[:, 3]
     opacity = voxel_opacity(prepared, per_voxel)
     factor = LIGHT_DOWNSAMPLE
     pads = [(0, (-n) % factor) for n in opacity.shape]

@@ -83,7 +83,7 @@ def per_eye(stage: Callable[[str], object]) -> dict:
 def cue_opacity_scale(scene: Scene, prepared: PreparedVolume) -> OpacityScale:
     """Eq. 2 for this scene: voxel opacities at the reference step, width = largest extent."""
     levels, counts = prepared.histogram
-    level_opacity = scene.transfer.evaluate(levels)[:, 3]
+    level_opacity = scene.transfer.opacity(levels)
     spacing = prepared.volume.spacing
     settings = scene.pipeline
     return opacity_scale(

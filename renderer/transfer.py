@@ -59,6 +59,10 @@ class TransferFunction:
         x = self.points[:, 0]
         return np.stack([np.interp(values, x, self.points[:, c]) for c in range(1, 5)], axis=-1)
 
+    def opacity(self, values: np.ndarray) -> np.ndarray:
+        """Opacity alone (float64, ``values.shape``): one interpolation instead of four."""
+        return np.interp(np.asarray(values, dtype=np.float64), self.points[:, 0], self.points[:, 4])
+
     def scaled_opacity(self, factor: float) -> "TransferFunction":
         """The same function with opacities multiplied by ``factor`` and clamped to [0, 1]."""
         if not factor >= 0:
