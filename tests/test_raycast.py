@@ -107,22 +107,33 @@ def test_coarse_steps_march_coarse_bricks():
     assert build(phantom_scene())[2].brick_size == BRICK_SIZE
 
 
-def test_proxy_box_holds_every_visible_brick_and_probe():
+def test_proxy_box_holds_every_ray_that_sees_something(caster):
+    """Every pixel whose reference ray (which skips nothing) meets material or a probe has a
+    ray that crosses the proxy box, and every probe sphere lies inside the box."""
     import dataclasses
 
     from renderer.march import proxy_box
 
-    _, _, inputs = build(phantom_scene())
+    scene, _, inputs = build(phantom_scene())
     low, high = proxy_box(inputs)
-    nz, ny, nx = inputs.values.shape
-    dims = np.array([nx, ny, nz])
-    bricks = np.argwhere(inputs.occupancy)[:, ::-1]
-    size = inputs.brick_size
-    assert np.all(bricks * size / dims >= low) and np.all(np.minimum((bricks + 1) * size / dims, 1) <= high)
+    rgba, probe = render_reference(inputs, scene.camera, "left")
+    sees = (rgba[..., 3] > 0) | (probe[..., 0] > 0)
+    assert sees.mean() > 0.1 and not sees.all()
+    origin, directions = scene.camera.pixel_rays("left")
+    to_texture = inputs.world_to_texture
+    o = to_texture[:3, :3] @ origin + to_texture[:3, 3]
+    d = directions @ to_texture[:3, :3].T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        near, far = (low - o) / d, (high - o) / d
+    enter = np.max(np.minimum(near, far), axis=-1)
+    leave = np.min(np.maximum(near, far), axis=-1)
+    crosses = leave >= np.maximum(enter, 0.0)
+    assert crosses[sees].all()
+    assert crosses.mean() < 0.9, "the box must leave some of the screen out, or it proves nothing"
     directions = np.random.default_rng(0).normal(size=(500, 3))
     directions /= np.linalg.norm(directions, axis=1, keepdims=True)
     for centre, radius in zip(inputs.probes[:, :3], inputs.probes[:, 3]):
-        surface = np.c_[centre + radius * directions, np.ones(500)] @ inputs.world_to_texture.T
+        surface = np.c_[centre + radius * directions, np.ones(500)] @ to_texture.T
         assert np.all(surface[:, :3] >= low) and np.all(surface[:, :3] <= high)
     assert proxy_box(dataclasses.replace(inputs, occupancy=np.zeros_like(inputs.occupancy), probes=np.zeros((0, 4)))) is None
 
@@ -268,14 +279,22 @@ def test_probe_is_pure_when_unobstructed_and_attenuated_behind_material(caster, 
     assert np.abs(image - ref).max() <= TOLERANCE
 
 
-@pytest.mark.parametrize("variant", ["post", "preintegrated", "shaded"])
+CUE_VARIANTS = {
+    **{name: VARIANTS[name] for name in ("post", "preintegrated", "shaded")},
+    # Early termination at 0.8: the cue (opacities x6) stops long before the content.
+    "post_terminated": {"render": {"width": 48, "height": 36, "early_termination": 0.8}},
+    "preintegrated_terminated": {**VARIANTS["preintegrated"], "render": {"width": 48, "height": 36, "early_termination": 0.8}},
+}
+
+
+@pytest.mark.parametrize("variant", sorted(CUE_VARIANTS))
 def test_one_march_for_content_and_cue_equals_two_renders(caster, variant):
     """The cue marched along the content's samples equals its own render (and the reference)."""
     import dataclasses
 
     from renderer.render import march_inputs
 
-    scene, prepared, content = build(phantom_scene(**VARIANTS[variant]))
+    scene, prepared, content = build(phantom_scene(**CUE_VARIANTS[variant]))
     cue = dataclasses.replace(march_inputs(scene, prepared, scene.transfer.scaled_opacity(6.0)), probes=np.zeros((0, 4)))
     both = caster.render_with_cue(content, cue, scene.camera, "left")
     alone_content = caster.render(content, scene.camera, "left")
@@ -283,7 +302,9 @@ def test_one_march_for_content_and_cue_equals_two_renders(caster, variant):
     np.testing.assert_allclose(both[0], alone_content[0], atol=1e-6)
     np.testing.assert_array_equal(both[1][..., 0], alone_content[1][..., 0])
     np.testing.assert_allclose(both[2], alone_cue, atol=1e-6)
-    assert np.abs(both[2] - render_reference(cue, scene.camera, "left")[0]).max() <= TOLERANCE + entry_step(cue.classification)
+    off = np.abs(both[2] - render_reference(cue, scene.camera, "left")[0]).max(axis=-1)
+    assert (off > TOLERANCE).sum() <= 3  # a sample on an entry boundary, at most a few pixels
+    assert off.max() <= TOLERANCE + entry_step(cue.classification)
     assert np.abs(both[2] - both[0]).max() > 0.1  # the cue really is another image
 
 

@@ -55,9 +55,40 @@ def test_nearest_entry_is_within_half_an_entry_of_the_exact_function(size):
     assert np.all(error >= 0.9 * slope / (2 * size))  # the bound is reached: the read is truly nearest
 
 
-def test_nearest_entry_matches_a_clamped_texture_read():
-    """GL NEAREST with CLAMP_TO_EDGE: entry floor(v * size), the ends clamped."""
+def test_nearest_entry_is_floor_clamped():
     np.testing.assert_array_equal(nearest_entry(np.array([-0.1, 0.0, 0.2499, 0.25, 0.999, 1.0, 1.5]), 4), [0, 0, 0, 1, 3, 3, 3])
+
+
+def test_nearest_entry_is_what_the_caster_s_table_texture_reads(caster):
+    """The caster's own table texture, read on the GPU at values across and beyond [0, 1],
+    gives the entries ``nearest_entry`` names (the reference's read)."""
+    import moderngl
+
+    values = np.array([-0.1, 0.0, 0.1, 0.2499, 0.2501, 0.5, 0.7499, 0.7501, 0.999, 1.0, 1.5], dtype=np.float32)
+    table = np.zeros((4, 4))
+    table[:, 0] = np.arange(4)  # each entry's red channel holds its index
+    texture = caster._table_texture(table)
+    program = caster.ctx.program(
+        vertex_shader="#version 430\nvoid main() { vec2 c = vec2(float((gl_VertexID << 1) & 2), float(gl_VertexID & 2)); gl_Position = vec4(c * 2.0 - 1.0, 0.0, 1.0); }",
+        fragment_shader="#version 430\nuniform sampler2D table; uniform float values[11]; out vec4 colour;\n"
+        "void main() { colour = textureLod(table, vec2(values[int(gl_FragCoord.x)], 0.5), 0.0); }",
+    )
+    program["values"].write(values.tobytes())
+    target = caster.ctx.texture((values.size, 1), 4, dtype="f4")
+    fbo = caster.ctx.framebuffer(color_attachments=[target])
+    try:
+        fbo.use()
+        caster.ctx.viewport = (0, 0, values.size, 1)
+        texture.use(0)
+        program["table"].value = 0
+        vao = caster.ctx.vertex_array(program, [])
+        vao.render(moderngl.TRIANGLES, vertices=3)
+        read = np.frombuffer(fbo.read(components=4, dtype="f4"), np.float32).reshape(-1, 4)[:, 0]
+        vao.release()
+    finally:
+        for resource in (fbo, target, texture, program):
+            resource.release()
+    np.testing.assert_array_equal(read, nearest_entry(values, 4))
 
 
 def brute_force_segment(front: float, back: float, step_ratio: float, size: int, substeps: int = 4000):
@@ -125,3 +156,8 @@ def test_scaled_opacity_is_clamped(alphas):
 def test_bad_transfer_functions(points, message):
     with pytest.raises(InputError, match=message.replace("[", r"\[").replace("]", r"\]")):
         TransferFunction.from_points(points)
+
+
+def test_opacity_alone_is_evaluate_s_last_channel():
+    values = np.random.default_rng(6).uniform(-0.2, 1.2, size=(50, 3))
+    np.testing.assert_array_equal(TF.opacity(values), TF.evaluate(values)[..., 3])
