@@ -10,8 +10,11 @@ phantom, one cyclopean image (512x384; ``--quick`` 192x144) is rendered at sampl
 
 and compared with ``renderer.reference`` (float64 NumPy, trilinear, post-classified with
 opacity correction) at a 1/8-voxel step and no early termination worth the name (opacity
-0.9999), which stands in for the exact integral of the same transfer function over the same
-trilinear field. Error: RMSE and maximum over all pixels and channels, in 8-bit units,
+0.9999), which stands in for the exact integral over the same trilinear field of the transfer
+function as our post-classification table holds it: 4096 entries read at the nearest one,
+within ``max |slope| / 8192`` of the exact function per sample. The peers sample their own
+tables of the exact function (vispy: a LUT filled from ours), so their error includes that
+small difference and ours does not. Error: RMSE and maximum over all pixels and channels, in 8-bit units,
 of the image as displayed (ours rounded to 8 bits like the peers' RGBA8).
 
 The same volume, transfer function, camera, size and termination for all (the benchmark

@@ -6,8 +6,8 @@ import numpy as np
 
 
 def displayed_uint8(rgba: np.ndarray) -> np.ndarray:
-    """Associated colour over black as displayed, rounded to 8 bits (non-finite values as 0),
-    like the peers' RGBA8 read-back."""
+    """Associated colour over black as displayed, rounded to 8 bits (NaN and -inf as 0, +inf as
+    255), like the peers' RGBA8 read-back; a view of the RGBA result's first three channels."""
     # On all four (contiguous) channels, in one new array; fmax first sends NaN to 0, fmin +inf
     # to 1; the colour is a view of the result (a strided 3-channel copy costs more than the rest).
     values = np.fmax(rgba, 0.0)

@@ -114,7 +114,7 @@ def brick_size_for(step_voxels: float) -> int:
 
     A visible brick costs one test (a texel fetch and a box exit) before its samples; from
     2-voxel steps on a 4-voxel brick holds one or two samples, and 8-voxel bricks measured
-    15-22% faster (Engine, Marschner-Lobb at 512x384, steps 2 and 4). At finer steps the
+    15-32% faster (Engine, Marschner-Lobb at 512x384, steps 2 and 4). At finer steps the
     4-voxel bricks' tighter fit wins (8 was 4% slower on the Engine at 1024x768, step 0.5).
     """
     return COARSE_BRICK_SIZE if step_voxels >= COARSE_STEP else BRICK_SIZE
