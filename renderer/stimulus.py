@@ -103,7 +103,8 @@ def support_region(opacities: list[np.ndarray], margin: int) -> tuple[slice, sli
     Outside it content and cue are exactly zero (an associated colour is zero where its
     opacity is), so the mask, the selected feature and the mapped frames are too: with a
     margin of the blur radius + 2 the stages give the same pixels on this crop as on the
-    whole image (the gradient and the edge-extended blur see only zeros past its border).
+    whole image, to float32 rounding (the gradient and the edge-extended blur see only zeros
+    past its border; sums over a differently laid out array round differently).
     Empty slices when nothing is visible.
     """
     visible = np.zeros(opacities[0].shape, dtype=bool)
