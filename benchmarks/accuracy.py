@@ -252,10 +252,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help=f"{QUICK[0]}x{QUICK[1]}, one repeat (default {FULL[0]}x{FULL[1]}, {FULL[2]})")
     args = parser.parse_args(argv)
     width, height, repeats = QUICK if args.quick else FULL
-    for line in peers.missing():
-        print(line)
-    peers.open_displays()
-    caster = GpuRayCaster()
+    caster = peers.our_caster()
     RESULTS.mkdir(exist_ok=True)
     points: list[Point] = []
     floors: dict[str, float] = {}

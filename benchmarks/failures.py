@@ -530,15 +530,10 @@ def main(argv: list[str] | None = None) -> int:
     # Imported here, not at the top: benchmarks.run imports VTK, which a child rendering ours must not load.
     from benchmarks import peers
     from benchmarks.run import RESULTS, machine_facts
-    from renderer.raycast import GpuRayCaster
-
-    peers.open_displays()  # before our context exists: VTK owns the shared EGL display
-    facts = machine_facts(GpuRayCaster(), command_line("benchmarks.failures", argv))
+    facts = machine_facts(peers.our_caster(), command_line("benchmarks.failures", argv))
     print_facts(facts)
     installed = peers.factories()
     renderers = (OURS, *(peer for peer in PEERS if peer in installed))
-    for line in peers.missing():
-        print(line, flush=True)
     cases = [case for case in CASES if case.in_quick or not args.quick]
     timeout_s = args.timeout or (60.0 if args.quick else 120.0)
 

@@ -50,6 +50,17 @@ def missing() -> list[str]:
     return lines
 
 
+def our_caster():
+    """Say which peers are missing, let the installed ones claim the shared EGL display, then
+    make our caster: in that order, since VTK must own Mesa's display before our context exists."""
+    from renderer.raycast import GpuRayCaster
+
+    for line in missing():
+        print(line, flush=True)
+    open_displays()
+    return GpuRayCaster()
+
+
 def open_displays() -> None:
     """Let the peers that need it claim the shared EGL display before our context exists."""
     if vtk_peer is not None:

@@ -206,11 +206,8 @@ def main(argv: list[str] | None = None) -> int:
     width, height, repeats = QUICK if args.quick else FULL
     repeats = args.repeats or repeats
 
-    peers.open_displays()  # before our context exists: VTK owns the shared EGL display
-    caster = GpuRayCaster()
+    caster = peers.our_caster()
     facts = machine_facts(caster, command_line("benchmarks.run", argv))
-    for line in peers.missing():
-        print(line)
     print_facts(facts)
 
     rows: list[Measurement] = []

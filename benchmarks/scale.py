@@ -490,15 +490,10 @@ def main(argv: list[str] | None = None) -> int:
     from benchmarks.run import RESULTS, cpu_jiffies, machine_facts, steal_share
 
     from benchmarks import peers
-    from renderer.raycast import GpuRayCaster
-
-    peers.open_displays()  # before our context exists: VTK owns the shared EGL display
-    facts = machine_facts(GpuRayCaster(), command_line("benchmarks.scale", argv))
+    facts = machine_facts(peers.our_caster(), command_line("benchmarks.scale", argv))
     print_facts(facts)
     installed = peers.factories()
     renderers = tuple(renderer for renderer in RENDERERS if renderer == OURS or renderer in installed)
-    for line in peers.missing():
-        print(line, flush=True)
 
     todo = points(plan)
     rows: list[Measurement] = []

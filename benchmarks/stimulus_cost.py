@@ -87,10 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help=f"{QUICK[0]}x{QUICK[1]}, one repeat (default {FULL[0]}x{FULL[1]}, {FULL[2]})")
     args = parser.parse_args(argv)
     width, height, repeats = QUICK if args.quick else FULL
-    for line in peers.missing():
-        print(line)
-    peers.open_displays()
-    caster = GpuRayCaster()
+    caster = peers.our_caster()
     rows = []
     print(f"ms, median of {repeats}: our whole thaumatrope stimulus (both eyes) / the fastest peer's two plain eye renders")
     for name in SCANS:

@@ -238,10 +238,9 @@ def interleave(content: np.ndarray, feature: np.ndarray, period: int = 3, featur
     """
     if content.shape != feature.shape:
         raise InputError(f"content {content.shape} and feature {feature.shape} differ in size")
-    feature_row_pattern(content.shape[0], period, feature_rows, row_phase)  # checks the pattern
+    pattern = feature_row_pattern(period, period, feature_rows, row_phase)  # rows 0..period-1; repeats
     first, second = np.empty_like(content), np.empty_like(feature)
-    for residue in range(period):  # rows residue, residue + period, ...: strided slices, each row written once
-        shows_feature = (residue + row_phase) % period >= period - feature_rows
+    for residue, shows_feature in enumerate(pattern):  # rows residue, residue + period, ...: each written once
         one, other = (feature, content) if shows_feature else (content, feature)
         first[residue::period], second[residue::period] = one[residue::period], other[residue::period]
     return first, second
