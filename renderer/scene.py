@@ -167,10 +167,14 @@ class Scene:
         }
 
 
+def volumes_root() -> Path:
+    """The folder ``{volumes}`` stands for: ``THAUMATROPE_VOLUMES``, else ``../shared/volumes``."""
+    return Path(os.environ.get("THAUMATROPE_VOLUMES", DEFAULT_VOLUMES))
+
+
 def resolve_volume_path(text: str, base: Path) -> Path:
     """Expand ``{volumes}`` and make relative paths relative to the scene's folder."""
-    root = Path(os.environ.get("THAUMATROPE_VOLUMES", DEFAULT_VOLUMES))
-    path = Path(text.replace("{volumes}", str(root)))
+    path = Path(text.replace("{volumes}", str(volumes_root())))
     return path if path.is_absolute() else (base / path)
 
 

@@ -9,9 +9,9 @@ import pytest
 
 from renderer.gl import GLUnavailable
 from renderer.render import march_inputs, prepare_volume
-from renderer.scene import scene_from_dict
+from renderer.scene import scene_from_dict, volumes_root
 
-SHARED_VOLUMES = Path(__file__).resolve().parents[1].parent / "shared" / "volumes"
+SHARED_VOLUMES = volumes_root()  # where the scenes' {volumes} points: THAUMATROPE_VOLUMES honoured
 #: Test modules that open glfw (GLX) windows in this process. Mesa refuses a GLX context made
 #: current after an EGL one in the same process (X BadAccess, which exits), while EGL after GLX
 #: is fine; so these run first. The presenter itself opens its window before rendering.

@@ -28,7 +28,7 @@ def test_scenes_of_missing_datasets_say_which_file_to_supply(path):
 
 
 def test_shared_volumes_are_present():
-    assert SHARED_VOLUMES.is_dir(), f"the real scans are expected in {SHARED_VOLUMES}"
+    assert SHARED_VOLUMES.is_dir(), f"the real scans are expected in {SHARED_VOLUMES} (../shared/volumes, or set THAUMATROPE_VOLUMES)"
 
 
 @pytest.mark.parametrize("text, message", [

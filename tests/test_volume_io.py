@@ -15,6 +15,7 @@ import SimpleITK as sitk
 from pydicom.dataset import FileDataset, FileMetaDataset
 from pydicom.uid import CTImageStorage, ExplicitVRLittleEndian, generate_uid
 
+from conftest import SHARED_VOLUMES
 from renderer.errors import InputError
 from renderer.volume_io import load_volume
 
@@ -22,7 +23,7 @@ NZ, NY, NX = 5, 6, 7
 SPACING = (0.5, 0.75, 2.0)  # x, y, z mm
 # (x, y, z) probes: corners along each axis plus an interior point.
 PROBES = [(0, 0, 0), (NX - 1, 0, 0), (0, NY - 1, 0), (0, 0, NZ - 1), (3, 2, 1), (6, 5, 4)]
-VOLUMES = Path(__file__).resolve().parents[1].parent / "shared" / "volumes"
+VOLUMES = SHARED_VOLUMES
 
 
 def value(x: int, y: int, z: int) -> int:
@@ -349,7 +350,7 @@ def test_all_formats_agree_on_geometry(tmp_path):
 @pytest.fixture(scope="module")
 def volumes() -> Path:
     if not VOLUMES.is_dir():
-        pytest.fail(f"real scans not found at {VOLUMES} (expected ../shared/volumes next to the project)")
+        pytest.fail(f"real scans not found at {VOLUMES} (expected ../shared/volumes next to the project, or set THAUMATROPE_VOLUMES)")
     return VOLUMES
 
 
