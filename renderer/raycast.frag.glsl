@@ -8,7 +8,13 @@
 // renderer/reference.py is the float64 twin of this file. WITH_CUE marches a second
 // classification (the thaumatrope's additional cue: no probes) along the same samples, so
 // the expensive part, the trilinear fetch, is shared. COUNT_SAMPLES (benchmarks only) writes
-// the samples taken and those with non-zero opacity into the probe target instead.
+// into the probe target instead: the samples taken, those with non-zero opacity, and the sample
+// passes and brick-test passes the fragment's SIMD group ran (lane_share).
+
+#ifdef COUNT_SAMPLES
+#extension GL_ARB_shader_ballot : require
+#extension GL_ARB_gpu_shader_int64 : require
+#endif
 
 uniform sampler3D volume_values;     // windowed values in [0, 1], linear filtering
 uniform sampler2D classification;    // N x 1 (colour, step-corrected opacity) or N x N pre-integrated
@@ -36,7 +42,11 @@ uniform vec4 probe_spheres[2];       // world centre, radius
 uniform vec3 probe_colours[2];
 
 layout(location = 0) out vec4 out_colour;  // associated colour, opacity
+#ifdef COUNT_SAMPLES
+layout(location = 1) out vec4 out_probe;   // taken, with opacity > 0, sample passes, brick-test passes
+#else
 layout(location = 1) out vec2 out_probe;   // probe id (1 red, 2 green), its visibility
+#endif
 layout(location = 2) out vec4 out_cue;     // WITH_CUE: the cue's associated colour, opacity
 
 uint pcg_hash(uint v) {
@@ -51,6 +61,16 @@ float pixel_jitter() {
     uint h = pcg_hash(pixel.x ^ pcg_hash(pixel.y ^ pcg_hash(uint(jitter_seed))));
     return float(h >> 8u) / 16777216.0;
 }
+
+#ifdef COUNT_SAMPLES
+// This fragment's share of one pass of the loop it is in: a SIMD group (llvmpipe: 8 fragments,
+// two 2x2 quads) runs each pass for all its lanes while any is active, so the shares summed
+// over an image are the lane-passes the groups ran, the idle lanes' included.
+float lane_share() {
+    uvec2 lanes = unpackUint2x32(ballotARB(true));
+    return float(gl_SubGroupSizeARB) / float(bitCount(lanes.x) + bitCount(lanes.y));
+}
+#endif
 
 float sample_value(vec3 p) { return textureLod(volume_values, p, 0.0).r; }
 
@@ -144,7 +164,7 @@ void main() {
     vec4 acc = vec4(0.0);
     vec4 acc_cue = vec4(0.0);
 #ifdef COUNT_SAMPLES
-    vec2 samples_counted = vec2(0.0);  // taken, with opacity > 0
+    vec4 counted = vec4(0.0);  // see out_probe
 #endif
     float t = t_box + (float(k) + jitter) * step_mm;
 #ifdef PREINTEGRATED
@@ -169,6 +189,9 @@ void main() {
     while (k < k_limit && t + segment_mm <= t_stop && MARCHING) {
         // 0 if the brick holding the sample may be visible; else d: the cube of d bricks from
         // it along the ray's octant is empty. One exit serves both: the cube's, or the brick's own.
+#ifdef COUNT_SAMPLES
+        counted.w += lane_share();
+#endif
         ivec3 brick = clamp(ivec3(floor(ob + t * db)), ivec3(0), last_brick);
         int empty = int(texelFetch(empty_distance, brick + octant_offset, 0)[octant_channel]);
         float exit_t = bricks_exit(brick, max(empty, 1), backwards, ob, db_inv);
@@ -204,7 +227,7 @@ void main() {
 #endif
             vec2 lit = light_factors(p_end);
 #ifdef COUNT_SAMPLES
-            samples_counted += vec2(1.0, classify(classification, lit.x, front, back).a > 0.0 ? 1.0 : 0.0);
+            counted.xyz += vec3(1.0, classify(classification, lit.x, front, back).a > 0.0 ? 1.0 : 0.0, lane_share());
 #endif
 #ifdef WITH_CUE
             if (acc.a < termination_opacity && t_end <= t_content_stop)
@@ -224,13 +247,15 @@ void main() {
 #ifdef WITH_CUE
     out_cue = acc_cue;
 #endif
-    out_probe = vec2(0.0);
+    vec2 probe_seen = vec2(0.0);
     if (probe >= 0) {
-        out_probe = vec2(float(probe + 1), 1.0 - acc.a);
+        probe_seen = vec2(float(probe + 1), 1.0 - acc.a);
         acc = vec4(acc.rgb + (1.0 - acc.a) * probe_colours[probe], 1.0);
     }
     out_colour = acc;
 #ifdef COUNT_SAMPLES
-    out_probe = samples_counted;
+    out_probe = counted;
+#else
+    out_probe = probe_seen;
 #endif
 }

@@ -25,10 +25,16 @@ class GpuRayCaster:
     """Uploads volumes once and renders eye images from :class:`MarchInputs`."""
 
     def __init__(self, ctx: moderngl.Context | None = None, count_samples: bool = False) -> None:
-        """``count_samples`` (benchmarks): the probe image holds, per ray, the samples taken
-        and those with non-zero opacity instead of the probe mask."""
+        """``count_samples`` (benchmarks): the probe image holds, per ray, the samples taken,
+        those with non-zero opacity, and this ray's shares of the sample steps and of the brick
+        tests its SIMD group ran (summed over an image: the lane-passes the groups ran, idle
+        lanes included) instead of the probe mask. Needs GL_ARB_shader_ballot and
+        GL_ARB_gpu_shader_int64."""
         self.ctx = ctx or standalone_context()
         self.count_samples = count_samples
+        missing = sorted({"GL_ARB_shader_ballot", "GL_ARB_gpu_shader_int64"} - self.ctx.extensions) if count_samples else []
+        if missing:
+            raise RuntimeError(f"counting samples needs {' and '.join(missing)}, which this GL ({self.ctx.info['GL_RENDERER']}) lacks")
         self._programs: dict[tuple[bool, bool, bool, int, int], moderngl.Program] = {}
         self._textures: OrderedDict[tuple[tuple[int, ...], str], tuple[tuple[np.ndarray, ...], moderngl.Texture | moderngl.Texture3D]] = OrderedDict()
 
@@ -181,7 +187,7 @@ class GpuRayCaster:
         # The probe image is all zero without probes (and without counting): not drawn, not read.
         with_probe_image = len(inputs.probes) > 0 or self.count_samples or cue is not None  # the cue is location 2
         if with_probe_image:
-            targets.append(ctx.texture((width, height), 2, dtype="f4"))
+            targets.append(ctx.texture((width, height), 4 if self.count_samples else 2, dtype="f4"))
         if cue is not None:
             targets.append(ctx.texture((width, height), 4, dtype="f4"))
         fbo = ctx.framebuffer(color_attachments=targets)

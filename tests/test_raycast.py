@@ -404,3 +404,61 @@ def test_octant_maps_are_built_once_per_occupancy_content(caster, monkeypatch):
     changed[changed > 0] = 0  # another content: built anew (nothing visible)
     caster.render(dataclasses.replace(inputs, occupancy=changed, probes=np.zeros((0, 4))), scene.camera, "left")
     assert len(built) == 2
+
+
+def lane_shares(caster, inputs, camera) -> np.ndarray:
+    """The counting variant's per-pixel channels: taken, with opacity, sample passes, brick-test passes.
+
+    The tests that use it describe llvmpipe's fragment groups (8 lanes, two 2x2 quads side by
+    side); another GL groups its lanes otherwise.
+    """
+    from renderer.raycast import GpuRayCaster
+
+    if "llvmpipe" not in caster.ctx.info["GL_RENDERER"]:
+        pytest.skip(f"lane groups of llvmpipe, not of {caster.ctx.info['GL_RENDERER']}")
+    return GpuRayCaster(caster.ctx, count_samples=True).render(inputs, camera, "left")[1].astype(np.float64)
+
+
+def test_lane_shares_are_the_group_size_over_its_busy_lanes(caster, tmp_path):
+    """A wide slab seen face-on, one brick for the whole volume: every ray takes the same N
+    samples in one run, so a group of g busy fragments runs N sample passes and one brick-test
+    pass for its 8 lanes, and each of the g fragments has 8 / g of every pass. The image is 30
+    pixels wide, not a multiple of the groups' 4: the last column of groups is half busy."""
+    import dataclasses
+
+    data = np.full((16, 64, 64), 0.5, dtype=np.float32)
+    document = {
+        "volume": {"path": str(save_volume(tmp_path / "wide_slab.npz", data))},
+        "window": {"mode": "fixed", "low": 0.0, "high": 1.0},
+        "transfer_function": {"points": [[0.0, 0.8, 0.4, 0.2, 0.5], [1.0, 0.8, 0.4, 0.2, 0.5]]},
+        "render": {"width": 30, "height": 22, "step": 0.5, "early_termination": 0.99},
+        "stereo": {"interocular_mm": 0.0},
+        "view": {"volume_width_mm": 1200.0},
+    }
+    scene, prepared, inputs = build(document)
+    one_brick = dataclasses.replace(inputs, occupancy=np.ones((1, 1, 1), dtype=bool), brick_size=64)
+    counted = lane_shares(caster, one_brick, scene.camera)
+    samples = np.ceil(np.log(0.01) / np.log(0.5 ** 0.5))  # opacity per half-voxel step: 1 - 0.5^0.5
+    np.testing.assert_array_equal(counted[..., 0], samples)
+    steps, tests = counted[..., 2], counted[..., 3]
+    np.testing.assert_allclose(steps, samples * tests, rtol=1e-6)
+    group_sizes = np.rint(8.0 / tests).astype(int)
+    np.testing.assert_allclose(tests, 8.0 / group_sizes, rtol=1e-6)
+    for size in np.unique(group_sizes):
+        assert (group_sizes == size).sum() % size == 0, f"groups of {size} fragments must come whole"
+    assert (group_sizes == 8).mean() > 0.5
+    assert (group_sizes[:, 28:] <= 4).all(), "the last two columns fill half of each group"
+
+
+def test_lane_shares_count_the_longest_lane_of_each_group(caster):
+    """Rays of unequal length: the sample passes are at least each 2x4-pixel block's longest
+    ray times 8 (a block the proxy box's triangles split runs as two groups, and more passes),
+    so more than the samples taken."""
+    scene, _, inputs = build(phantom_scene())
+    counted = lane_shares(caster, inputs, scene.camera)[::-1]  # row 0 at the bottom, as gl_FragCoord
+    taken, steps = counted[..., 0], counted[..., 2]
+    height, width = taken.shape
+    block_longest = taken.reshape(height // 2, 2, width // 4, 4).max(axis=(1, 3))
+    assert block_longest.sum() * 8 > 1.1 * taken.sum(), "the view must hold rays of unequal length"
+    assert steps.sum() >= block_longest.sum() * 8 * (1 - 1e-6)
+    assert steps.sum() <= 8 * taken.sum()
