@@ -12,6 +12,7 @@ uniform sampler2D classification;  // 4096 x 1 RGBA32F, nearest
 uniform vec2 image_size_px;
 uniform int sample_count;
 uniform float step;                // texture units between a ray's samples
+uniform int march_axis;            // the texture axis the coherent rays march along: 0 x, 1 y, 2 z
 
 out vec4 out_colour;
 
@@ -23,10 +24,14 @@ uint pcg_hash(uint v) {
 
 void main() {
     vec2 pixel = gl_FragCoord.xy / image_size_px;
-    // A pinhole ray entering the front face z = 0 at this pixel's place, fanning out a little:
-    // neighbouring fragments fetch neighbouring texels, each sample moves `step` deeper.
+    // A pinhole ray entering the face where the march axis is 0 at this pixel's place, fanning
+    // out a little: neighbouring fragments fetch neighbouring texels, each sample moves `step`
+    // deeper. In (across, across, along) order, then the march axis takes `along`: a 3D
+    // texture is stored x fastest, so the axis decides how far apart in memory the samples are.
     vec3 origin = vec3(0.05 + 0.9 * pixel, 0.0);
     vec3 dir = normalize(vec3(0.2 * (pixel - 0.5), 1.0));
+    if (march_axis == 0) { origin = origin.zxy; dir = dir.zxy; }
+    else if (march_axis == 1) { origin = origin.xzy; dir = dir.xzy; }
 #ifdef RANDOM
     uint seed = pcg_hash(uint(gl_FragCoord.x) ^ pcg_hash(uint(gl_FragCoord.y)));
 #endif

@@ -7,9 +7,11 @@ as in our caster: plain ``texture()`` measured the same within the noise), and a
 into its output, so that the compiler can drop none. Positions differ per fragment and per
 sample, so nothing is folded or cached away:
 
-- **coherent**: a ray march, the case that matters: each fragment's ray enters the front face
-  at its pixel's place and steps half a voxel per sample; neighbouring fragments fetch
-  neighbouring texels (``0.9 n / W`` voxels apart for an ``n^3`` texture).
+- **coherent-x, -y, -z**: a ray march, the case that matters: each fragment's ray enters a face
+  of the texture at its pixel's place and steps half a voxel per sample along the x, y or z
+  axis, fanning out a little; neighbouring fragments fetch neighbouring texels (``0.9 n / W``
+  voxels apart for an ``n^3`` texture). The axis matters: llvmpipe stores a 3D texture x
+  fastest, so a march along z moves a slice per voxel (measured 15-20% dearer than along x or y).
 - **random**: each sample at a hashed position (10 bits per axis); its cost per sample
   includes the hash (a few integer operations), so it is an upper bound for incoherent
   fetches.
@@ -28,8 +30,9 @@ them, so on 2 cores CPU ns per sample is about twice the wall figure when both t
 When other processes take the cores, wall figures swing (and exceed the CPU ones: the threads
 waited); the CPU figure is then the one to compare.
 
-:func:`trilinear_throughput` gives the coherent classified case, for efficiency figures
-("the time the samples that matter need at this throughput / our render time").
+:func:`trilinear_throughput` gives the coherent classified case along the fastest axis (the
+tightest limit), for efficiency figures ("the time the samples that matter need at this
+throughput / our render time").
 ``python -m benchmarks.throughput [--quick]`` prints the table and writes
 ``results/bench_throughput.csv`` with the machine facts in every row.
 """
@@ -57,7 +60,8 @@ from renderer.transfer import POST_TABLE_SIZE
 
 SHADER = Path(__file__).resolve().parent / "throughput.frag.glsl"
 VERTEX_SHADER = Path(__file__).resolve().parent / "throughput.vert.glsl"
-PATTERNS = ("coherent", "random")
+MARCH_AXES = {"coherent-x": 0, "coherent-y": 1, "coherent-z": 2}
+PATTERNS = (*MARCH_AXES, "random")
 #: Image size, samples per fragment (0 first: the baseline) and repeats, full and ``--quick``.
 FULL = ((384, 288), (0, 32, 64, 128), 5)
 QUICK = ((256, 192), (0, 32, 64), 5)
@@ -111,7 +115,7 @@ class ThroughputBench:
             first, _, rest = SHADER.read_text().partition("\n")
             source = "\n".join([first, *(f"#define {d}" for d in defines), rest])
             program = self.ctx.program(vertex_shader=VERTEX_SHADER.read_text(), fragment_shader=source)
-            set_uniforms(program, volume_values=0, classification=1, step=0.5 / self.texture_size)
+            set_uniforms(program, volume_values=0, classification=1, step=0.5 / self.texture_size, march_axis=MARCH_AXES.get(pattern, 0))
             self._programs[key] = program
         return self._programs[key]
 
@@ -214,16 +218,18 @@ def trilinear_throughput(
     counts: tuple[int, ...] = FULL[1],
     repeats: int = FULL[2],
 ) -> dict[str, float | int | str | bool]:
-    """The coherent classified case: one ray-march sample looked up and composited (see module docstring).
+    """The coherent classified case along the axis with the least CPU time per sample: one
+    ray-march sample looked up and composited (see module docstring).
 
-    Keys as :class:`Throughput`: ``wall_ns_per_sample`` and ``cpu_ns_per_sample`` (all of
-    llvmpipe's threads) are the cost of one such sample on this machine. Enters ``ctx`` itself,
-    so a peer's context left current in the same process does not matter.
+    Keys as :class:`Throughput` (``pattern`` names the axis): ``wall_ns_per_sample`` and
+    ``cpu_ns_per_sample`` (all of llvmpipe's threads) are the cost of one such sample on this
+    machine. Enters ``ctx`` itself, so a peer's context left current in the same process does
+    not matter.
     """
     with ctx:
         bench = ThroughputBench(ctx, texture_size)
         try:
-            return asdict(bench.measure("coherent", True, size, counts, repeats))
+            return asdict(min((bench.measure(axis, True, size, counts, repeats) for axis in MARCH_AXES), key=lambda row: row.cpu_ns_per_sample))
         finally:
             bench.release()
 
@@ -248,10 +254,10 @@ def machine_facts(ctx: moderngl.Context, command: str) -> dict[str, str]:
 
 def print_table(rows: list[Throughput]) -> None:
     """One line per case: ns per sample (wall, CPU), samples per second, the baseline."""
-    print("texture  pattern   classified  wall ns/sample  CPU ns/sample  Msamples/s  baseline wall ms  baseline CPU ms")
+    print("texture  pattern     classified  wall ns/sample  CPU ns/sample  Msamples/s  baseline wall ms  baseline CPU ms")
     for row in rows:
         print(
-            f"{row.texture_size:>4}^3  {row.pattern:<9} {'yes' if row.classified else 'no':<10}  "
+            f"{row.texture_size:>4}^3  {row.pattern:<11} {'yes' if row.classified else 'no':<10}  "
             f"{row.wall_ns_per_sample:14.2f}  {row.cpu_ns_per_sample:13.2f}  {row.samples_per_second / 1e6:10.1f}  "
             f"{row.baseline_wall_ms:16.1f}  {row.baseline_cpu_ms:15.1f}"
         )

@@ -32,11 +32,14 @@ def pcg_hash(v: np.uint32) -> np.uint32:
 def sample_positions(pattern: str, texture_size: int) -> np.ndarray:
     """Texture coordinates (K, 3) of the bottom-left fragment's samples."""
     pixel = 0.5 / np.array(SIZE, dtype=np.float64)
-    if pattern == "coherent":
-        origin = np.append(0.05 + 0.9 * pixel, 0.0)
+    if pattern in throughput.MARCH_AXES:
+        origin = np.append(0.05 + 0.9 * pixel, 0.0)  # (across, across, along)
         direction = np.append(0.2 * (pixel - 0.5), 1.0)
         direction /= np.linalg.norm(direction)
-        return origin + ((np.arange(SAMPLES) + 0.5) * 0.5 / texture_size)[:, None] * direction
+        along = throughput.MARCH_AXES[pattern]
+        order = [0, 1]
+        order.insert(along, 2)  # texture axis i takes component order[i]
+        return (origin + ((np.arange(SAMPLES) + 0.5) * 0.5 / texture_size)[:, None] * direction)[:, order]
     with np.errstate(over="ignore"):
         seed = pcg_hash(np.uint32(0) ^ pcg_hash(np.uint32(0)))
         positions = []
