@@ -19,6 +19,7 @@ import time
 #: (module, takes --quick, needs a display) in the order they run.
 BENCHMARKS = (
     ("throughput", True, False),   # the GL's trilinear-sample cost: the limit
+    ("control_flow", True, False),  # what a branch and an idle lane cost on the GL
     ("run", True, False),          # ours beside VTK FP, VTK GPU and vispy on the four scans
     ("accuracy", True, False),     # speed against accuracy to a float64 reference
     ("stimulus_cost", True, False),  # the whole thaumatrope stimulus against two peer eyes
