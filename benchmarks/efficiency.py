@@ -7,20 +7,27 @@
   nothing), per ray the samples with non-zero opacity composited before the transmittance
   falls to 1% (opacity 0.99): empty space and what lies behind opaque material excluded;
 - **throughput**: ``benchmarks.throughput.trilinear_throughput``: the measured cost of one
-  classified ray-march sample (a filtered 3D fetch, a filtered table fetch, a composite) on
-  this machine's GL, in wall and CPU ns;
+  classified ray-march sample (a filtered 3D fetch, a table fetch, a composite) on this
+  machine's GL, in wall and CPU ns, marching along the texture axis where it is cheapest;
 - **our time**: ``GpuRayCaster.render`` of the same scene, early termination at the same
   opacity 0.99 (the renderer's default; the benchmark scenes' 1 - 1/255 matches VTK GPU for
   the side-by-side benchmarks and would take samples past the ones that matter), median
   after a warm-up, wall and CPU;
 - **samples taken**: ours, after empty-space skipping and early termination (the caster's
-  counting variant), for comparison, and the **lane factor**: llvmpipe shades 8 fragments at
-  once (two 2x2 quads, a 4x2 block) and a loop runs until the block's longest ray is done, so
-  the samples the blocks pay for, the block maximum times 8 summed, over the samples taken.
+  counting variant), for comparison, and the passes the SIMD groups ran: llvmpipe shades 8
+  fragments at once (two 2x2 quads) and runs each pass of a loop for all 8 lanes while any is
+  in it, so a group runs its longest run in every brick, its idle lanes along (at 76-89% of a
+  busy lane's cost, ``benchmarks.control_flow``). The counting variant measures them
+  (``lane_share`` in ``raycast.frag.glsl``, by ballot): the **sample passes** and the **brick-test
+  passes**, in lanes; the **lockstep factor** is sample passes over samples taken.
 
 Efficiency = samples that matter x ns per sample / our time (wall with wall, CPU with CPU).
 Target (issue 7): at least 50%. A figure near 100% means only fewer samples could be faster;
-our time also pays for ray setup, the empty-space tests and skipped-sample bookkeeping.
+our time also pays for ray setup, the empty-space tests and skipped-sample bookkeeping. The
+efficiency is the product of three factors, printed with it: samples that matter over samples
+taken (the air inside visible bricks), samples taken over sample passes (lockstep), and the
+**pass share**: the sample passes at the measured throughput over our time (what is left is
+the brick tests, ray set-up and read-back).
 
 Writes ``results/bench_efficiency.csv``.
 """
@@ -47,22 +54,6 @@ QUICK = (160, 120, 1)
 MATTER_OPACITY = 0.99  # transmittance 1%
 
 
-def lane_factor(samples: np.ndarray, block: tuple[int, int] = (2, 4)) -> float:
-    """Samples per pixel (H, W) as 8-wide fragment blocks pay for them, over the samples taken.
-
-    Each ``block`` (rows, columns) of pixels costs its largest count times its size; edge rows
-    and columns that fill no whole block are left out of both sums. The caster's images have
-    row 0 at the top and llvmpipe's blocks start at the bottom row, so the blocks line up only
-    for an even image height (384 and 120 here). An estimate: the brick loop and the sample
-    loop diverge separately, so a block can pay for more than its longest ray.
-    """
-    rows, columns = block
-    height, width = (samples.shape[0] // rows) * rows, (samples.shape[1] // columns) * columns
-    whole = samples[:height, :width]
-    paid = whole.reshape(height // rows, rows, width // columns, columns).max(axis=(1, 3)).sum() * rows * columns
-    return float(paid / whole.sum()) if whole.sum() else 1.0
-
-
 def measure_scan(name: str, width: int, height: int, repeats: int, caster: GpuRayCaster, counter: GpuRayCaster) -> dict:
     """Samples that matter, samples taken and our median time for one scan."""
     scene = bench_scene(name, width, height)
@@ -72,7 +63,7 @@ def measure_scan(name: str, width: int, height: int, repeats: int, caster: GpuRa
     render_reference(inputs, scene.camera, "left", counts=counts)
     reference_s = time.perf_counter() - start
     with caster.ctx:
-        taken = counter.render(inputs, scene.camera, "left")[1][..., 0].astype(np.int64)
+        counted = counter.render(inputs, scene.camera, "left")[1].astype(np.float64)
         caster.render(inputs, scene.camera, "left")  # warm-up
         wall, cpu = [], []
         for _ in range(repeats):
@@ -85,8 +76,10 @@ def measure_scan(name: str, width: int, height: int, repeats: int, caster: GpuRa
     return {
         "scan": name, "width": width, "height": height, "repeats": repeats,
         "samples_that_matter": int(counts.sum()),
-        "samples_taken": int(taken.sum()),
-        "lane_factor": lane_factor(taken),
+        "samples_taken": int(counted[..., 0].sum()),
+        "sample_passes": float(counted[..., 2].sum()),
+        "brick_test_passes": float(counted[..., 3].sum()),
+        "lockstep_factor": float(counted[..., 2].sum() / counted[..., 0].sum()),
         "ours_ms": statistics.median(wall), "ours_cpu_ms": statistics.median(cpu),
         "reference_s": reference_s,
     }
@@ -103,18 +96,21 @@ def main(argv: list[str] | None = None) -> int:
     throughput_settings = {"size": (256, 192), "counts": (0, 16, 64), "repeats": 3} if args.quick else {}
     throughput = trilinear_throughput(caster.ctx, **throughput_settings)
     wall_ns, cpu_ns = throughput["wall_ns_per_sample"], throughput["cpu_ns_per_sample"]
-    print(f"throughput (coherent, classified): {wall_ns:.2f} ns wall, {cpu_ns:.2f} ns CPU per sample", flush=True)
+    print(f"throughput (classified, {throughput['pattern']}, the fastest axis): {wall_ns:.2f} ns wall, {cpu_ns:.2f} ns CPU per sample", flush=True)
     rows = []
     for name in SCANS:
         row = measure_scan(name, width, height, repeats, caster, counter)
         row["throughput_wall_ns"], row["throughput_cpu_ns"] = wall_ns, cpu_ns
         row["efficiency_wall"] = row["samples_that_matter"] * wall_ns * 1e-6 / row["ours_ms"]
         row["efficiency_cpu"] = row["samples_that_matter"] * cpu_ns * 1e-6 / row["ours_cpu_ms"]
+        row["pass_share_cpu"] = row["sample_passes"] * cpu_ns * 1e-6 / row["ours_cpu_ms"]
         rows.append(row)
-        print(f"  {name:7} samples that matter {row['samples_that_matter'] / 1e6:6.2f}M, taken {row['samples_taken'] / 1e6:6.2f}M "
-              f"(lane factor {row['lane_factor']:.2f}); "
+        print(f"  {name:7} samples that matter {row['samples_that_matter'] / 1e6:6.2f}M, taken {row['samples_taken'] / 1e6:6.2f}M, "
+              f"passes {row['sample_passes'] / 1e6:.2f}M (lockstep factor {row['lockstep_factor']:.2f}), "
+              f"brick-test passes {row['brick_test_passes'] / 1e6:.2f}M; "
               f"ours {row['ours_ms']:.0f} ms (CPU {row['ours_cpu_ms']:.0f}); efficiency {row['efficiency_wall']:.0%} wall, "
-              f"{row['efficiency_cpu']:.0%} CPU  (reference {row['reference_s']:.0f} s)", flush=True)
+              f"{row['efficiency_cpu']:.0%} CPU = {row['samples_that_matter'] / row['samples_taken']:.0%} of taken "
+              f"x {1 / row['lockstep_factor']:.0%} of passes x pass share {row['pass_share_cpu']:.0%}  (reference {row['reference_s']:.0f} s)", flush=True)
     RESULTS.mkdir(exist_ok=True)
     out = RESULTS / "bench_efficiency.csv"
     with out.open("w", newline="") as handle:
