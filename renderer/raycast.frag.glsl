@@ -186,35 +186,40 @@ void main() {
     float per_step = 1.0 / step_mm;
     // Every loop condition is re-evaluated per lane and iteration, and every variable a loop
     // updates costs a masked select per iteration on llvmpipe: the loops keep as few as they can.
+    // llvmpipe runs the body of every branch, and the first pass of every loop, whatever its
+    // lanes decide (benchmarks/control_flow.py); only a loop's later passes end once no lane is
+    // in it. Hence two inner loops: jumps over empty space until the ray is in a brick that may
+    // be visible, then that brick's samples. A jump pays for a brick test only, not for a masked
+    // sample pass as well, and the lanes of a group leave the jumps together.
     while (k < k_limit && t + segment_mm <= t_stop && MARCHING) {
-        // 0 if the brick holding the sample may be visible; else d: the cube of d bricks from
-        // it along the ray's octant is empty. One exit serves both: the cube's, or the brick's own.
+        float exit_t;
+        bool jumped;
+        do {
+            // 0 if the brick holding the sample may be visible; else d: the cube of d bricks from
+            // it along the ray's octant is empty. One exit serves both: the cube's, or the brick's own.
 #ifdef COUNT_SAMPLES
-        counted.w += lane_share();
+            counted.w += lane_share();
 #endif
-        ivec3 brick = clamp(ivec3(floor(ob + t * db)), ivec3(0), last_brick);
-        int empty = int(texelFetch(empty_distance, brick + octant_offset, 0)[octant_channel]);
-        float exit_t = bricks_exit(brick, max(empty, 1), backwards, ob, db_inv);
-        if (empty > 0) {
-            // Every sample up to the empty cube's exit is invisible: jump over them, staying on
-            // the sample grid (pre-integration keeps the last one as the next segment's front).
-            float skipped = floor((exit_t - t) * per_step);
+            ivec3 brick = clamp(ivec3(floor(ob + t * db)), ivec3(0), last_brick);
+            int empty = int(texelFetch(empty_distance, brick + octant_offset, 0)[octant_channel]);
+            exit_t = bricks_exit(brick, max(empty, 1), backwards, ob, db_inv);
+            float skipped = empty > 0 ? floor((exit_t - t) * per_step) : 0.0;
 #ifndef PREINTEGRATED
-            skipped += 1.0;
+            skipped += empty > 0 ? 1.0 : 0.0;
 #endif
-            if (skipped >= 1.0) {
+            jumped = skipped >= 1.0;
+            if (jumped) {
                 k += int(skipped);
                 t = t_box + (float(k) + jitter) * step_mm;
 #ifdef PREINTEGRATED
                 if (t <= t_stop) front = sample_value(o + t * d);
 #endif
-                continue;
             }
-        }
+        } while (jumped && k < k_limit && t + segment_mm <= t_stop);
+        if (!(k < k_limit && t + segment_mm <= t_stop)) break;  // jumped past the end (a probe, a cut, the box)
         // The brick is visible (or too little of it is empty to skip a sample): take every
-        // sample up to where the ray leaves it without testing again. llvmpipe runs both sides
-        // of a branch for every lane but leaves a loop once no lane is in it, so only a loop
-        // saves the test (a texel fetch) on the samples that follow. A sample on the brick's
+        // sample up to where the ray leaves it without testing again, as only a loop saves the
+        // test (a texel fetch) on the samples that follow. A sample on the brick's
         // far face (to rounding) is taken here where a test would have looked up the next
         // brick: an extra sample of zero opacity at most, as neighbouring bricks share the
         // voxels of their common face. Ending on the brick index instead is exact and 4-7% slower.

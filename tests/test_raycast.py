@@ -462,3 +462,30 @@ def test_lane_shares_count_the_longest_lane_of_each_group(caster):
     assert block_longest.sum() * 8 > 1.1 * taken.sum(), "the view must hold rays of unequal length"
     assert steps.sum() >= block_longest.sum() * 8 * (1 - 1e-6)
     assert steps.sum() <= 8 * taken.sum()
+
+
+def test_a_jump_past_the_probe_composites_nothing_behind_it(caster, tmp_path):
+    """Empty space in front, material behind; the green probe floats in the empty part. The
+    rays through it jump from the box face over the probe to the material's face: the march
+    must end there, as the reference does, not composite the first sample past the jump
+    (the probe would then read less than fully visible)."""
+    data = np.zeros((32, 32, 32), dtype=np.float32)
+    data[:16] = 1.0  # the rays run towards -z: z >= 16 is in front
+    document = {
+        "volume": {"path": str(save_volume(tmp_path / "half.npz", data))},
+        "window": {"mode": "fixed", "low": 0.0, "high": 1.0},
+        "transfer_function": {"points": [[0.0, 0.8, 0.4, 0.2, 0.0], [0.02, 0.8, 0.4, 0.2, 0.0], [0.05, 0.8, 0.4, 0.2, 0.3], [1.0, 0.8, 0.4, 0.2, 0.3]]},
+        "render": {"width": 48, "height": 36, "early_termination": 1.0},
+        "stereo": {"interocular_mm": 0.0},
+        "probes": {"red": [0.5, 0.5, 0.25], "green": [0.5, 0.5, 0.75], "radius": 0.1},
+    }
+    scene, _, inputs = build(document)
+    _, directions = scene.camera.pixel_rays("left")
+    assert (directions.reshape(-1, 3) @ inputs.world_to_texture[:3, :3].T)[:, 2].max() < 0
+    gpu, gpu_probe = caster.render(inputs, scene.camera, "left")
+    ref, ref_probe = render_reference(inputs, scene.camera, "left")
+    green = ref_probe[..., 0] == 2
+    assert green.sum() > 10 and (ref_probe[..., 1][green] == 1.0).all()
+    np.testing.assert_array_equal(gpu_probe[..., 0], ref_probe[..., 0])
+    assert np.abs(gpu_probe[..., 1] - ref_probe[..., 1]).max() <= TOLERANCE
+    assert np.abs(gpu - ref).max() <= TOLERANCE
