@@ -168,7 +168,7 @@ void main() {
 #endif
     float t = t_box + (float(k) + jitter) * step_mm;
 #ifdef PREINTEGRATED
-    float front = sample_value(o + t * d);
+    float front;
 #endif
     // The ray in brick coordinates: brick b spans [b, b + 1) along each axis.
     vec3 to_bricks = vec3(volume_dims) / float(brick_size);
@@ -211,9 +211,6 @@ void main() {
             if (jumped) {
                 k += int(skipped);
                 t = t_box + (float(k) + jitter) * step_mm;
-#ifdef PREINTEGRATED
-                if (t <= t_stop) front = sample_value(o + t * d);
-#endif
             }
         } while (jumped && k < k_limit && t + segment_mm <= t_stop);
         if (!(k < k_limit && t + segment_mm <= t_stop)) break;  // jumped past the end (a probe, a cut, the box)
@@ -223,6 +220,9 @@ void main() {
         // far face (to rounding) is taken here where a test would have looked up the next
         // brick: an extra sample of zero opacity at most, as neighbouring bricks share the
         // voxels of their common face. Ending on the brick index instead is exact and 4-7% slower.
+#ifdef PREINTEGRATED
+        front = sample_value(o + t * d);  // the run's first segment starts here
+#endif
         do {
             float t_end = t + segment_mm;
             vec3 p_end = o + t_end * d;
