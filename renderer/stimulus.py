@@ -13,6 +13,7 @@ time-averaged over a condition's frames of both eyes, as the eye integrates an a
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -27,15 +28,16 @@ from renderer.scene import Scene
 from renderer.thaumatrope import (
     OpacityScale,
     displayed_luminance,
+    feature_gain,
     feature_mask,
-    interleave,
+    feature_row_pattern,
     log_sum,
     luminance,
+    mapping_factor,
     opacity_scale,
     paint_probes,
-    select_feature,
+    scale_channels,
     static_combination,
-    tone_map,
 )
 
 CONDITIONS = ("traditional", "static", "thaumatrope")
@@ -63,13 +65,30 @@ class Intermediates:
     foreground: dict[str, np.ndarray]
     cue: dict[str, np.ndarray] | None = None
     mask: dict[str, np.ndarray] | None = None
-    feature: dict[str, np.ndarray] | None = None
+    #: Per eye, on its support region: what the cue is multiplied with to give the selected
+    #: feature (the mask times the dimming factor, ``thaumatrope.feature_gain``).
+    feature_gain: dict[str, np.ndarray] | None = None
+    #: Per eye, on its support region: the luminance of the content and of the cue.
+    luminance: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
     scale: OpacityScale | None = None
     probe_truth: dict | None = None
     #: Per eye, the rows and columns outside which content and cue are clear (see ``support_region``).
     region: dict[str, tuple[slice, slice]] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
+
+    @functools.cached_property
+    def feature(self) -> dict[str, np.ndarray] | None:
+        """Fig. 4(d), the selected feature per eye (``thaumatrope.select_feature``: zero outside
+        the support region), made when first asked for: the thaumatrope's frames need only the gain."""
+        if self.feature_gain is None:
+            return None
+        features = {}
+        for eye in EYES:
+            features[eye] = np.zeros(self.cue[eye].shape, np.float32)
+            if not is_empty(self.region[eye]):
+                scale_channels(self.cue[eye][self.region[eye]], self.feature_gain[eye], out=features[eye][self.region[eye]])
+        return features
 
 
 _EYE_WORKERS = ThreadPoolExecutor(max_workers=len(EYES), thread_name_prefix="eye")
@@ -159,20 +178,22 @@ def render_intermediates(scene: Scene, caster, prepared: PreparedVolume | None =
     out.cue = {eye: to_display_rgb(content.cue_images[eye]) for eye in EYES}
     start = time.perf_counter()
 
-    def mask_and_feature(eye: str) -> tuple[np.ndarray, np.ndarray]:
-        """Fig. 4's stages on the eye's support region; zero outside it, as they would give."""
-        shape = out.cue[eye].shape
-        mask, feature = np.zeros(shape[:2], np.float32), np.zeros(shape, np.float32)
+    def mask_and_gain(eye: str) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
+        """Fig. 4's stages on the eye's support region (the mask zero outside it, as they would
+        give it): the mask, the feature's gain and the two luminances, on the region."""
         region = out.region[eye]
-        if not is_empty(region):
-            cue = out.cue[eye][region]
-            mask[region] = feature_mask(cue, settings.enhancement, settings.mask_sigma, settings.mask_kernel)
-            feature[region] = select_feature(cue, mask[region], out.content[eye][region])[0]
-        return mask, feature
+        mask = np.zeros(out.cue[eye].shape[:2], np.float32)
+        cue, content = out.cue[eye][region], out.content[eye][region]
+        lights = (luminance(content), luminance(cue))
+        if is_empty(region):
+            return mask, np.zeros(cue.shape[:2], np.float32), lights
+        mask[region] = feature_mask(cue, settings.enhancement, settings.mask_sigma, settings.mask_kernel, cue_luminance=lights[1])
+        return mask, feature_gain(mask[region], lights[1], lights[0])[0], lights
 
-    both = per_eye(mask_and_feature)
+    both = per_eye(mask_and_gain)
     out.mask = {eye: both[eye][0] for eye in EYES}
-    out.feature = {eye: both[eye][1] for eye in EYES}
+    out.feature_gain = {eye: both[eye][1] for eye in EYES}
+    out.luminance = {eye: both[eye][2] for eye in EYES}
     timings["masking_s"] = time.perf_counter() - start
     return out
 
@@ -185,7 +206,13 @@ def content_key(parts: Intermediates, scene: Scene) -> float:
     """
     delta = scene.pipeline.log_delta
     if any(np.any(parts.foreground[eye]) for eye in EYES):  # the foreground lies in the support region
-        parts_of = per_eye(lambda eye: log_sum(parts.content[eye][parts.region[eye]], parts.foreground[eye][parts.region[eye]], delta))
+
+        def region_sum(eye: str) -> tuple[float, int]:
+            region = parts.region[eye]
+            lights = parts.luminance.get(eye, (None, None))[0]
+            return log_sum(parts.content[eye][region], parts.foreground[eye][region], delta, image_luminance=lights)
+
+        parts_of = per_eye(region_sum)
     else:
         parts_of = per_eye(lambda eye: log_sum(parts.content[eye], None, delta))
     total, count = (sum(values) for values in zip(*parts_of.values()))
@@ -193,21 +220,36 @@ def content_key(parts: Intermediates, scene: Scene) -> float:
 
 
 def thaumatrope_frames(parts: Intermediates, scene: Scene, key: float, log_avg: float) -> dict[str, list[np.ndarray]]:
-    """Tone-map content and feature with one key, interleave, paint the probes."""
+    """Tone-map content and feature with one key, interleave, paint the probes.
+
+    ``thaumatrope.interleave(tone_map(content), tone_map(feature))`` with the probes painted,
+    fused: each row of the support region is mapped straight into the frame that shows it,
+    from the luminances the masking computed, and the feature's rows from the cue and its
+    gain (``tone_map(g c)`` is ``c`` times ``g mapping_factor(g L(c))``), so neither the
+    feature nor the mapped images are built whole.
+    """
     settings = scene.pipeline
+    map_args = (log_avg, key, settings.white, settings.gain)
 
     def frames_of(eye: str) -> list[np.ndarray]:
         """Mapping and fusion on the support region (black outside: both map 0 to 0), then probes."""
         region = parts.region[eye]
         pair = [np.zeros(parts.content[eye].shape, np.float32) for _ in range(2)]
         if not is_empty(region):
-            content = tone_map(parts.content[eye][region], log_avg, key, settings.white, settings.gain)
-            feature = tone_map(parts.feature[eye][region], log_avg, key, settings.white, settings.gain)
+            content, cue, gain = parts.content[eye][region], parts.cue[eye][region], parts.feature_gain[eye]
+            content_light, cue_light = parts.luminance[eye]
+            views = [frame[region] for frame in pair]
             # The row pattern follows the image's rows, so the crop's first row sets the phase.
-            fused = interleave(content, feature, settings.period, settings.feature_rows, row_phase=region[0].start)
-            for frame, part in zip(pair, fused):
-                view = frame[region]
-                view[...] = part
+            pattern = feature_row_pattern(settings.period, settings.period, settings.feature_rows, region[0].start)
+            for residue, shows_feature in enumerate(pattern):
+                rows = slice(residue, None, settings.period)
+                with_feature, with_content = views if shows_feature else views[::-1]
+                scale_channels(content[rows], mapping_factor(content_light[rows], *map_args), out=with_content[rows])
+                feature_factor = mapping_factor(gain[rows] * cue_light[rows], *map_args)
+                feature_factor *= gain[rows]
+                scale_channels(cue[rows], feature_factor, out=with_feature[rows])
+            for view in views:
+                np.clip(view, 0.0, 1.0, out=view)
                 paint_probes(view, parts.probe_ids[eye][region], out=view)  # probes are opaque: inside the region
         return pair
 

@@ -102,9 +102,10 @@ def opacity_scale(
     return OpacityScale(beta, samples, target, mean, raw, notes)
 
 
-def gradient_magnitude(image: np.ndarray) -> np.ndarray:
-    """Central-difference gradient magnitude of the luminance, per pixel (one-sided at edges)."""
-    lum = luminance(image)
+def gradient_magnitude(image: np.ndarray, image_luminance: np.ndarray | None = None) -> np.ndarray:
+    """Central-difference gradient magnitude of the luminance, per pixel (one-sided at edges);
+    ``image_luminance``, when given, is ``luminance(image)`` already computed."""
+    lum = luminance(image) if image_luminance is None else image_luminance
     if min(lum.shape) < 2:
         return np.zeros_like(lum)
     gy, gx = np.gradient(lum)
@@ -114,8 +115,11 @@ def gradient_magnitude(image: np.ndarray) -> np.ndarray:
     return np.sqrt(gx, out=gx)
 
 
-def feature_mask(cue: np.ndarray, enhancement: float = 10.0, sigma: float = 1.5, kernel_size: int = 7) -> np.ndarray:
-    """Fig. 4(c): ``clip(S_en * gauss(|grad|), 0, 1)`` with a ``kernel_size`` Gaussian of ``sigma``.
+def feature_mask(
+    cue: np.ndarray, enhancement: float = 10.0, sigma: float = 1.5, kernel_size: int = 7, cue_luminance: np.ndarray | None = None
+) -> np.ndarray:
+    """Fig. 4(c): ``clip(S_en * gauss(|grad|), 0, 1)`` with a ``kernel_size`` Gaussian of ``sigma``
+    (``cue_luminance``: ``luminance(cue)``, when the caller has it).
 
     >>> cue = np.zeros((9, 9, 3)); cue[:, 5:] = 1.0
     >>> mask = feature_mask(cue)
@@ -124,7 +128,7 @@ def feature_mask(cue: np.ndarray, enhancement: float = 10.0, sigma: float = 1.5,
     """
     if kernel_size < 1 or kernel_size % 2 == 0:
         raise InputError(f"the Gaussian kernel size must be odd and positive, got {kernel_size}")
-    smoothed = gaussian_blur(gradient_magnitude(cue), sigma, kernel_size // 2)
+    smoothed = gaussian_blur(gradient_magnitude(cue, cue_luminance), sigma, kernel_size // 2)
     smoothed *= enhancement
     return np.clip(smoothed, 0.0, 1.0, out=smoothed)
 
@@ -164,10 +168,17 @@ def select_feature(cue: np.ndarray, mask: np.ndarray, content: np.ndarray) -> tu
     feature's mask-weighted mean luminance becomes the content's over the same pixels.
     """
     cue = np.asarray(cue)[..., :3]
-    feature_light = float(np.vdot(mask * mask, luminance(cue)))  # luminance is linear: L(m c) = m L(c)
-    content_light = float(np.vdot(mask, luminance(content)))
+    gain, factor = feature_gain(mask, luminance(cue), luminance(content))
+    return scale_channels(cue, gain), factor
+
+
+def feature_gain(mask: np.ndarray, cue_luminance: np.ndarray, content_luminance: np.ndarray) -> tuple[np.ndarray, float]:
+    """What :func:`select_feature` multiplies the cue with, per pixel (the mask times the
+    dimming factor), and the factor, from the two images' luminances."""
+    feature_light = float(np.vdot(mask * mask, cue_luminance))  # luminance is linear: L(m c) = m L(c)
+    content_light = float(np.vdot(mask, content_luminance))
     factor = 1.0 if feature_light <= 0 else min(1.0, content_light / feature_light)
-    return scale_channels(cue, mask * np.asarray(factor, dtype=mask.dtype)), factor
+    return mask * np.asarray(factor, dtype=mask.dtype), factor
 
 
 def log_average(image: np.ndarray, region: np.ndarray | None = None, delta: float = 1e-4) -> float:
@@ -178,13 +189,16 @@ def log_average(image: np.ndarray, region: np.ndarray | None = None, delta: floa
     return float(np.exp(total / count))
 
 
-def log_sum(image: np.ndarray, region: np.ndarray | None = None, delta: float = 1e-4) -> tuple[float, int]:
+def log_sum(
+    image: np.ndarray, region: np.ndarray | None = None, delta: float = 1e-4, image_luminance: np.ndarray | None = None
+) -> tuple[float, int]:
     """``sum(log(delta + I))`` over ``region`` (every pixel if None) and the pixels summed.
 
     The parts of a log-average: images (both eyes) combine by adding sums and counts. Only the
     region's pixels are taken, in the image's float type, summed in float64.
+    ``image_luminance``: ``luminance(image)``, when the caller has it.
     """
-    lum = luminance(image)
+    lum = luminance(image) if image_luminance is None else image_luminance
     if region is not None:
         lum = lum[np.asarray(region, dtype=bool)]
     with np.errstate(divide="ignore"):  # delta = 0 and a black pixel: -inf, as the formula says
@@ -204,24 +218,30 @@ def reinhard_extended(scaled: np.ndarray, white: float = 2.0, gain: float = 1.5)
 def tone_map(image: np.ndarray, key_log_average: float, key: float = 0.25, white: float = 2.0, gain: float = 1.5) -> np.ndarray:
     """Eq. 3 then Eq. 4 on luminance, RGB rescaled by the same factor, clamped to [0, 1]."""
     rgb = np.asarray(image)[..., :3]
-    lum = luminance(rgb)
+    out = scale_channels(rgb, mapping_factor(luminance(rgb), key_log_average, key, white, gain))
+    return np.clip(out, 0.0, 1.0, out=out)
+
+
+def mapping_factor(lum: np.ndarray, key_log_average: float, key: float = 0.25, white: float = 2.0, gain: float = 1.5) -> np.ndarray:
+    """Eq. 3 then Eq. 4 divided by the luminance ``I``: the factor :func:`tone_map` multiplies
+    each channel with, per pixel (finite at ``I = 0``), in ``lum``'s float type."""
     if key_log_average <= 0:
         raise InputError(f"log-average luminance must be > 0, got {key_log_average}")
     scale = key / key_log_average
-    # Eq. 4 divided by I: the factor each channel is multiplied with (finite at I = 0).
     scaled = np.maximum(scale * lum, 0.0)
     ratio = scaled * (1.0 / white**2)
     ratio += 1.0
     ratio *= scale * gain
     scaled += 1.0
     ratio /= scaled
-    out = scale_channels(rgb, ratio)
-    return np.clip(out, 0.0, 1.0, out=out)
+    return ratio
 
 
-def scale_channels(rgb: np.ndarray, factor: np.ndarray) -> np.ndarray:
-    """``rgb * factor[..., None]``, channel by channel (twice as fast as broadcasting over 3)."""
-    out = np.empty(rgb.shape, np.result_type(rgb, factor))
+def scale_channels(rgb: np.ndarray, factor: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """``rgb * factor[..., None]``, channel by channel (twice as fast as broadcasting over 3),
+    into ``out`` when given."""
+    if out is None:
+        out = np.empty(rgb.shape, np.result_type(rgb, factor))
     for channel in range(rgb.shape[-1]):
         np.multiply(rgb[..., channel], factor, out=out[..., channel])
     return out
