@@ -303,6 +303,15 @@ def srgb_to_linear(values: np.ndarray) -> np.ndarray:
     return np.where(values <= 0.04045, values / 12.92, ((values + 0.055) / 1.055) ** 2.4)
 
 
-def displayed_luminance(frames: list[np.ndarray]) -> float:
-    """Mean linear-light luminance of frames shown in alternation (Talbot-Plateau: the time average)."""
-    return float(np.mean([luminance(srgb_to_linear(f)).mean() for f in frames]))
+def displayed_luminance(frames: list[np.ndarray], regions: list[tuple[slice, slice]] | None = None) -> float:
+    """Mean linear-light luminance of frames shown in alternation (Talbot-Plateau: the time average).
+
+    ``regions``: per frame, the rows and columns outside which it is black, so that only they
+    are decoded (black is 0 in linear light too); the mean is still over the whole frame.
+    """
+    means = []
+    for index, frame in enumerate(frames):
+        part = frame if regions is None else frame[regions[index]]
+        total = float(luminance(srgb_to_linear(part)).sum(dtype=np.float64)) if part.size else 0.0
+        means.append(total / (frame.shape[0] * frame.shape[1]))
+    return float(np.mean(means))

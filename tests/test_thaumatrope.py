@@ -250,6 +250,22 @@ def test_paint_probes_and_displayed_luminance():
     assert luminance(np.ones(3)) == pytest.approx(1.0)
 
 
+def test_displayed_luminance_of_regions_is_the_whole_frames_mean():
+    """Frames black outside a box each: decoding only the boxes gives the mean over the whole
+    frames, as sRGB decoding and Rec. 709 weights in float64 give it."""
+    rng = np.random.default_rng(11)
+    frames, regions = [], []
+    for rows, columns in ((slice(2, 9), slice(1, 5)), (slice(0, 0), slice(0, 0)), (slice(4, 12), slice(3, 16))):
+        frame = np.zeros((12, 16, 3), np.float32)
+        frame[rows, columns] = rng.random(frame[rows, columns].shape)
+        frames.append(frame)
+        regions.append((rows, columns))
+    linear = [np.where(f <= 0.04045, f / 12.92, ((f.astype(np.float64) + 0.055) / 1.055) ** 2.4) for f in frames]
+    expected = np.mean([(f @ [0.2126, 0.7152, 0.0722]).mean() for f in linear])
+    assert displayed_luminance(frames, regions) == pytest.approx(expected, rel=1e-6)
+    assert displayed_luminance(frames) == pytest.approx(expected, rel=1e-6)
+
+
 def test_paint_probes_into_out_matches_the_copy_and_leaves_the_input():
     rng = np.random.default_rng(6)
     image = rng.random((5, 7, 3))
