@@ -59,7 +59,7 @@ import numpy as np
 from benchmarks import peers
 from benchmarks.compare import displayed_uint8, error_8bit
 from benchmarks.scenes import SCANS, TERMINATION_OPACITY
-from benchmarks.timing import time_round_robin
+from benchmarks.timing import RESULTS, time_round_robin
 from renderer.march import brick_value_ranges
 from renderer.raycast import GpuRayCaster
 from renderer.reference import render_reference
@@ -67,7 +67,6 @@ from renderer.render import PreparedVolume, march_inputs, prepare_volume
 from renderer.scene import Scene, scene_from_dict
 from renderer.volume import Volume
 
-RESULTS = Path(__file__).resolve().parent.parent / "results"
 STEPS = (0.25, 0.5, 1.0, 2.0, 4.0)
 REFERENCE_STEP = 0.125
 REFERENCE_TERMINATION = 0.9999

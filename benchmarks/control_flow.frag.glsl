@@ -2,9 +2,10 @@
 // What a branch and an idle lane cost on this GL (benchmarks/control_flow.py). Each fragment
 // marches `sample_count` filtered fetches through an R32F 3D texture, as throughput.frag.glsl
 // does along x, and accumulates them. The driver prepends one case after the version line:
-//   BRANCH_NEVER   per sample, a branch no lane takes, holding EXTRA_FETCHES more fetches
-//   BRANCH_ALWAYS  the same branch, taken by every lane
-//   LOOP_NEVER     the same work in a loop no lane enters
+//   BRANCH_NEVER   per sample, a branch no lane takes (value < branch_threshold, 0 in the
+//                  benchmark), holding EXTRA_FETCHES more fetches
+//   BRANCH_ALWAYS  the same work behind a branch every lane takes
+//   LOOP_NEVER     the same work in a loop no lane enters (while value < branch_threshold)
 //   IDLE_LANES     no branch; fragments in columns 2 and 3 of every 4 (one of the two 2x2
 //                  quads of each 8-lane group) stop after one sample while the rest go on
 // and none for the baseline.
@@ -15,6 +16,7 @@ uniform sampler3D volume_values;   // R32F, values in [0, 1), linear, clamped to
 uniform vec2 image_size_px;
 uniform int sample_count;
 uniform float step;                // texture units between a ray's samples
+uniform float branch_threshold;    // BRANCH_NEVER, LOOP_NEVER: 0 (no value is below it); the tests raise it
 
 out vec4 out_colour;
 
@@ -33,7 +35,7 @@ void main() {
         acc += value;
 #if defined(BRANCH_NEVER) || defined(BRANCH_ALWAYS)
 #ifdef BRANCH_NEVER
-        if (value < 0.0) {
+        if (value < branch_threshold) {
 #else
         if (value >= 0.0) {
 #endif
@@ -42,7 +44,7 @@ void main() {
         }
 #endif
 #ifdef LOOP_NEVER
-        while (value < 0.0) {
+        while (value < branch_threshold) {
             for (int extra = 1; extra <= EXTRA_FETCHES; ++extra)
                 acc += textureLod(volume_values, p + float(extra) * step * dir.zxy, 0.0).r;
             value += 1.0;

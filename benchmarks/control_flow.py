@@ -27,8 +27,8 @@ from pathlib import Path
 
 import moderngl
 
-from benchmarks.accuracy import RESULTS
 from benchmarks.throughput import FULL, QUICK, VERTEX_SHADER, ThroughputBench, set_uniforms
+from benchmarks.timing import RESULTS
 from renderer.gl import standalone_context
 
 SHADER = Path(__file__).resolve().parent / "control_flow.frag.glsl"
@@ -48,14 +48,15 @@ class ControlFlowBench(ThroughputBench):
     """The throughput bench's texture, target and timing, with this module's shader cases."""
 
     def program(self, pattern: str, classified: bool = False) -> moderngl.Program:
-        """The shader for case ``pattern`` (a key of :data:`CASES`), compiled once."""
+        """The shader for case ``pattern`` (a key of :data:`CASES`; ``classified`` is the
+        throughput bench's and unused), compiled once, its never-taken branches never taken."""
         key = (pattern, classified)
         if key not in self._programs:
             define = CASES[pattern]
             first, _, rest = SHADER.read_text().partition("\n")
             source = "\n".join([first, *([f"#define {define}"] if define else []), rest])
             program = self.ctx.program(vertex_shader=VERTEX_SHADER.read_text(), fragment_shader=source)
-            set_uniforms(program, volume_values=0, step=0.5 / self.texture_size)
+            set_uniforms(program, volume_values=0, step=0.5 / self.texture_size, branch_threshold=0.0)
             self._programs[key] = program
         return self._programs[key]
 
@@ -81,7 +82,8 @@ def main(argv: list[str] | None = None) -> int:
         for case, row in rows.items():
             print(f"  {case:24} {row.cpu_ns_per_sample:6.2f}  ({row.cpu_ns_per_sample / base:.2f}x the baseline)")
         print(f"  an idle lane's step costs {idle_cost:.0%} of a busy lane's (0%: free, 100%: in full)", flush=True)
-        records += [{"case": case, **asdict(row), "idle_lane_cost": idle_cost} for case, row in rows.items()]
+        drop = ("pattern", "classified")  # the throughput bench's fields: the case is the pattern, nothing classified
+        records += [{"case": case, **{k: v for k, v in asdict(row).items() if k not in drop}, "idle_lane_cost": idle_cost} for case, row in rows.items()]
     RESULTS.mkdir(exist_ok=True)
     out = RESULTS / "bench_control_flow.csv"
     with out.open("w", newline="") as handle:

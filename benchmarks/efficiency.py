@@ -16,10 +16,11 @@
 - **samples taken**: ours, after empty-space skipping and early termination (the caster's
   counting variant), for comparison, and the passes the SIMD groups ran: llvmpipe shades 8
   fragments at once (two 2x2 quads) and runs each pass of a loop for all 8 lanes while any is
-  in it, so a group runs its longest run in every brick, its idle lanes along (at 76-89% of a
-  busy lane's cost, ``benchmarks.control_flow``). The counting variant measures them
-  (``lane_share`` in ``raycast.frag.glsl``, by ballot): the **sample passes** and the **brick-test
-  passes**, in lanes; the **lockstep factor** is sample passes over samples taken.
+  in it, so a group runs its longest run in every brick, its idle lanes along (at about 80%
+  of a busy lane's cost, ``benchmarks.control_flow``). The counting variant measures them
+  (``lane_share`` in ``raycast.frag.glsl``, by ballot; a lower bound, and not measured on a GL
+  without GL_ARB_shader_ballot): the **sample passes** and the **brick-test passes**, in lanes;
+  the **lockstep factor** is sample passes over samples taken.
 
 Efficiency = samples that matter x ns per sample / our time (wall with wall, CPU with CPU).
 Target (issue 7): at least 50%. A figure near 100% means only fewer samples could be faster;
@@ -42,9 +43,9 @@ import time
 
 import numpy as np
 
-from benchmarks.accuracy import RESULTS
 from benchmarks.scenes import SCANS, bench_scene
 from benchmarks.throughput import trilinear_throughput
+from benchmarks.timing import RESULTS
 from renderer.raycast import GpuRayCaster
 from renderer.reference import render_reference
 from renderer.render import march_inputs, prepare_volume
@@ -55,7 +56,8 @@ MATTER_OPACITY = 0.99  # transmittance 1%
 
 
 def measure_scan(name: str, width: int, height: int, repeats: int, caster: GpuRayCaster, counter: GpuRayCaster) -> dict:
-    """Samples that matter, samples taken and our median time for one scan."""
+    """Samples that matter, samples taken, the groups' sample and brick-test passes, and our
+    median time for one scan."""
     scene = bench_scene(name, width, height)
     inputs = dataclasses.replace(march_inputs(scene, prepare_volume(scene)), termination_opacity=MATTER_OPACITY)
     counts = np.zeros((height, width), dtype=np.int64)
@@ -79,7 +81,7 @@ def measure_scan(name: str, width: int, height: int, repeats: int, caster: GpuRa
         "samples_taken": int(counted[..., 0].sum()),
         "sample_passes": float(counted[..., 2].sum()),
         "brick_test_passes": float(counted[..., 3].sum()),
-        "lockstep_factor": float(counted[..., 2].sum() / counted[..., 0].sum()),
+        "lockstep_factor": float(counted[..., 2].sum() / counted[..., 0].sum()) if counted[..., 2].any() else float("nan"),
         "ours_ms": statistics.median(wall), "ours_cpu_ms": statistics.median(cpu),
         "reference_s": reference_s,
     }

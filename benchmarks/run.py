@@ -32,11 +32,10 @@ from benchmarks import peers
 from benchmarks.compare import displayed_uint8, error_8bit
 from benchmarks.peers import vtk_peer
 from benchmarks.scenes import SCANS, bench_scene
-from benchmarks.timing import command_line, print_facts, time_round_robin
+from benchmarks.timing import RESULTS, command_line, print_facts, time_round_robin
 from renderer.raycast import GpuRayCaster
 from renderer.render import march_inputs, prepare_volume
 
-RESULTS = Path(__file__).resolve().parent.parent / "results"
 OURS = "ours"
 VTK_PEERS = ("vtk_fixedpoint", "vtk_gpu")
 PEERS = (*VTK_PEERS, "vispy")

@@ -26,8 +26,8 @@ import statistics
 import time
 
 from benchmarks import peers
-from benchmarks.accuracy import RESULTS
 from benchmarks.scenes import SCANS, bench_scene
+from benchmarks.timing import RESULTS
 from renderer.raycast import GpuRayCaster
 from renderer.render import march_inputs, prepare_volume
 from renderer.stimulus import build_stimulus

@@ -23,6 +23,7 @@ import statistics
 import time
 from pathlib import Path
 
+from benchmarks.timing import RESULTS
 from renderer.raycast import GpuRayCaster
 from renderer.render import prepare_volume
 from renderer.scene import load_scene
@@ -30,7 +31,6 @@ from renderer.stimulus import build_stimulus
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = ROOT / "protocols" / "scenes"
-RESULTS = ROOT / "results"
 DATASETS = ("engine", "head", "brain", "bonsai")
 
 

@@ -11,7 +11,8 @@ sample, so nothing is folded or cached away:
   of the texture at its pixel's place and steps half a voxel per sample along the x, y or z
   axis, fanning out a little; neighbouring fragments fetch neighbouring texels (``0.9 n / W``
   voxels apart for an ``n^3`` texture). The axis matters: llvmpipe stores a 3D texture x
-  fastest, so a march along z moves a slice per voxel (measured 15-20% dearer than along x or y).
+  fastest, so a march along z moves a slice per voxel (through 256³, measured 17-20% dearer
+  than along x or y; through 64³, which stays in the caches, the same).
 - **random**: each sample at a hashed position (10 bits per axis); its cost per sample
   includes the hash (a few integer operations), so it is an upper bound for incoherent
   fetches.

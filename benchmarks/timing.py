@@ -10,8 +10,12 @@ import shlex
 import sys
 import time
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import numpy as np
+
+#: Where every benchmark writes its CSV files and charts (git-ignored).
+RESULTS = Path(__file__).resolve().parent.parent / "results"
 
 
 def time_round_robin(

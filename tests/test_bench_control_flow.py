@@ -3,7 +3,9 @@
 Each case's shader is run on a small image and two fragments' sums compared with the same
 fetches taken in NumPy (trilinear, clamped to edge): a branch or loop that no lane takes adds
 nothing, one that every lane takes adds its 4 fetches per sample, and in the idle-lanes case the
-fragment in column 2 stops after one sample while the one in column 0 takes all.
+fragment in column 2 stops after one sample while the one in column 0 takes all. The
+never-taken branch and loop are also run with their threshold raised above every value, so
+that they are taken (the loop twice per sample): the work behind them is there.
 """
 
 from __future__ import annotations
@@ -25,8 +27,9 @@ def fetch(bench: ControlFlowBench, positions: np.ndarray) -> np.ndarray:
     return map_coordinates(bench.values.astype(np.float64), index[:, ::-1].T, order=1, mode="nearest")
 
 
-def expected_sum(bench: ControlFlowBench, case: str, column: int) -> float:
-    """The accumulated value of the bottom-row fragment in ``column``."""
+def expected_sum(bench: ControlFlowBench, case: str, column: int, threshold: float = 0.0) -> float:
+    """The accumulated value of the bottom-row fragment in ``column``, the never-taken cases'
+    threshold at ``threshold`` (0: never taken; 2: the branch taken once, the loop twice)."""
     pixel = (np.array([column, 0]) + 0.5) / np.array(SIZE, dtype=np.float64)
     origin = np.array([0.0, *(0.05 + 0.9 * pixel)])
     direction = np.array([1.0, *(0.2 * (pixel - 0.5))])
@@ -35,18 +38,20 @@ def expected_sum(bench: ControlFlowBench, case: str, column: int) -> float:
     trips = 1 if case == "idle lanes" and column & 2 else SAMPLES
     positions = origin + ((np.arange(trips) + 0.5) * step)[:, None] * direction
     total = fetch(bench, positions).sum()
-    if case == "branch every lane takes":
-        shifted = direction[[2, 0, 1]]  # the shader's dir.zxy
-        for extra in range(1, EXTRA_FETCHES + 1):
-            total += fetch(bench, positions + extra * step * shifted).sum()
+    passes = {"branch every lane takes": 1, "branch no lane takes": int(threshold > 1), "loop no lane enters": 2 * int(threshold > 1)}.get(case, 0)
+    shifted = direction[[2, 0, 1]]  # the shader's dir.zxy
+    for extra in range(1, EXTRA_FETCHES + 1):
+        total += passes * fetch(bench, positions + extra * step * shifted).sum()
     return float(total)
 
 
-@pytest.mark.parametrize("case", list(CASES))
-def test_each_case_takes_the_documented_fetches(caster, case: str) -> None:
+@pytest.mark.parametrize(("case", "threshold"), [(case, 0.0) for case in CASES] + [("branch no lane takes", 2.0), ("loop no lane enters", 2.0)])
+def test_each_case_takes_the_documented_fetches(caster, case: str, threshold: float) -> None:
     bench = ControlFlowBench(caster.ctx, texture_size=16)
     try:
         program = bench.program(case)
+        if "branch_threshold" in program:
+            program["branch_threshold"].value = threshold
         with bench.target(program, SIZE) as fbo:
             program["sample_count"].value = SAMPLES
             bench.volume.use(0)
@@ -57,4 +62,4 @@ def test_each_case_takes_the_documented_fetches(caster, case: str) -> None:
     finally:
         bench.release()
     for column in (0, 2):
-        assert image[0, column, 0] == pytest.approx(expected_sum(bench, case, column), rel=1e-5)
+        assert image[0, column, 0] == pytest.approx(expected_sum(bench, case, column, threshold), rel=1e-5)
