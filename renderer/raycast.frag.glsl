@@ -12,8 +12,8 @@
 // passes and brick-test passes the fragment's SIMD group ran (lane_share).
 
 #ifdef COUNT_SAMPLES
-#extension GL_ARB_shader_ballot : require
-#extension GL_ARB_gpu_shader_int64 : require
+#extension GL_ARB_shader_ballot : enable
+#extension GL_ARB_gpu_shader_int64 : enable
 #endif
 
 uniform sampler3D volume_values;     // windowed values in [0, 1], linear filtering
@@ -65,10 +65,16 @@ float pixel_jitter() {
 #ifdef COUNT_SAMPLES
 // This fragment's share of one pass of the loop it is in: a SIMD group (llvmpipe: 8 fragments,
 // two 2x2 quads) runs each pass for all its lanes while any is active, so the shares summed
-// over an image are the lane-passes the groups ran, the idle lanes' included.
+// over an image are the lane-passes the groups ran, the idle lanes' included. A pass that no
+// lane of the group is in (llvmpipe runs a loop's first pass regardless) adds nothing: the
+// sums are a lower bound. Without ballot the shares are 0: not measured.
 float lane_share() {
+#if defined(GL_ARB_shader_ballot) && defined(GL_ARB_gpu_shader_int64)
     uvec2 lanes = unpackUint2x32(ballotARB(true));
     return float(gl_SubGroupSizeARB) / float(bitCount(lanes.x) + bitCount(lanes.y));
+#else
+    return 0.0;
+#endif
 }
 #endif
 

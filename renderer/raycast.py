@@ -26,15 +26,13 @@ class GpuRayCaster:
 
     def __init__(self, ctx: moderngl.Context | None = None, count_samples: bool = False) -> None:
         """``count_samples`` (benchmarks): the probe image holds, per ray, the samples taken,
-        those with non-zero opacity, and this ray's shares of the sample steps and of the brick
-        tests its SIMD group ran (summed over an image: the lane-passes the groups ran, idle
-        lanes included) instead of the probe mask. Needs GL_ARB_shader_ballot and
-        GL_ARB_gpu_shader_int64."""
+        those with non-zero opacity, and this ray's shares of the sample passes and of the
+        brick-test passes its SIMD group ran (summed over an image: the lane-passes the groups
+        ran, idle lanes included; a lower bound, see ``lane_share`` in the shader) instead of
+        the probe mask. The shares need GL_ARB_shader_ballot and GL_ARB_gpu_shader_int64 and
+        are 0 without them."""
         self.ctx = ctx or standalone_context()
         self.count_samples = count_samples
-        missing = sorted({"GL_ARB_shader_ballot", "GL_ARB_gpu_shader_int64"} - self.ctx.extensions) if count_samples else []
-        if missing:
-            raise RuntimeError(f"counting samples needs {' and '.join(missing)}, which this GL ({self.ctx.info['GL_RENDERER']}) lacks")
         self._programs: dict[tuple[bool, bool, bool, int, int], moderngl.Program] = {}
         self._textures: OrderedDict[tuple[tuple[int, ...], str], tuple[tuple[np.ndarray, ...], moderngl.Texture | moderngl.Texture3D]] = OrderedDict()
 

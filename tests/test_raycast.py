@@ -435,7 +435,7 @@ def test_lane_shares_are_the_group_size_over_its_busy_lanes(caster, tmp_path):
         "stereo": {"interocular_mm": 0.0},
         "view": {"volume_width_mm": 1200.0},
     }
-    scene, prepared, inputs = build(document)
+    scene, _, inputs = build(document)
     one_brick = dataclasses.replace(inputs, occupancy=np.ones((1, 1, 1), dtype=bool), brick_size=64)
     counted = lane_shares(caster, one_brick, scene.camera)
     samples = np.ceil(np.log(0.01) / np.log(0.5 ** 0.5))  # opacity per half-voxel step: 1 - 0.5^0.5
@@ -488,4 +488,28 @@ def test_a_jump_past_the_probe_composites_nothing_behind_it(caster, tmp_path):
     assert green.sum() > 10 and (ref_probe[..., 1][green] == 1.0).all()
     np.testing.assert_array_equal(gpu_probe[..., 0], ref_probe[..., 0])
     assert np.abs(gpu_probe[..., 1] - ref_probe[..., 1]).max() <= TOLERANCE
+    assert np.abs(gpu - ref).max() <= TOLERANCE
+
+
+def test_pre_integration_starts_each_run_from_the_value_where_it_lands(caster, tmp_path):
+    """Pre-integrated, with invisible but non-zero values in front (a ramp below the transfer
+    function's first opacity) and material behind: a ray jumps over the ramp and the run that
+    follows must begin its first segment at the value where it landed, not at one fetched
+    before the jump."""
+    data = np.zeros((32, 32, 32), dtype=np.float32)
+    data[16:] = np.linspace(0.0, 0.15, 32, dtype=np.float32)[None, None, :]  # in front: transparent
+    data[:16] = 0.8
+    document = {
+        "volume": {"path": str(save_volume(tmp_path / "ramp.npz", data))},
+        "window": {"mode": "fixed", "low": 0.0, "high": 1.0},
+        "transfer_function": {"points": [[0.0, 1.0, 0.2, 0.1, 0.0], [0.2, 1.0, 0.2, 0.1, 0.0], [0.25, 1.0, 0.2, 0.1, 0.9], [1.0, 0.1, 0.3, 1.0, 0.9]],
+                              "preintegrated": True},
+        "render": {"width": 40, "height": 30, "early_termination": 1.0},
+        "stereo": {"interocular_mm": 0.0},
+    }
+    scene, _, inputs = build(document)
+    assert 0 < inputs.occupancy.mean() < 1
+    gpu = caster.render(inputs, scene.camera, "left")[0]
+    ref = render_reference(inputs, scene.camera, "left")[0]
+    assert ref[..., 3].max() > 0.5
     assert np.abs(gpu - ref).max() <= TOLERANCE
