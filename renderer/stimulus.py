@@ -58,7 +58,8 @@ class Stimulus:
 
 @dataclass
 class Intermediates:
-    """What the stages produce on the way, per eye (for figures and tests)."""
+    """What the stages produce on the way, per eye: what the frames are made from, and what
+    figures and tests look at."""
 
     content: dict[str, np.ndarray]
     probe_ids: dict[str, np.ndarray]
@@ -69,7 +70,7 @@ class Intermediates:
     #: feature (the mask times the dimming factor, ``thaumatrope.feature_gain``).
     feature_gain: dict[str, np.ndarray] | None = None
     #: Per eye, on its support region: the luminance of the content and of the cue.
-    luminance: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    region_luminances: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
     scale: OpacityScale | None = None
     probe_truth: dict | None = None
     #: Per eye, the rows and columns outside which content and cue are clear (see ``support_region``).
@@ -80,7 +81,9 @@ class Intermediates:
     @functools.cached_property
     def feature(self) -> dict[str, np.ndarray] | None:
         """Fig. 4(d), the selected feature per eye (``thaumatrope.select_feature``: zero outside
-        the support region), made when first asked for: the thaumatrope's frames need only the gain."""
+        the support region), made once, when first asked for, from ``cue``, ``region`` and
+        ``feature_gain`` (the thaumatrope's frames need only the gain; for the static
+        condition it is made within ``mapping_and_fusion_s``)."""
         if self.feature_gain is None:
             return None
         features = {}
@@ -145,7 +148,8 @@ def is_empty(region: tuple[slice, slice]) -> bool:
 
 
 def render_intermediates(scene: Scene, caster, prepared: PreparedVolume | None = None, with_feature: bool = True) -> Intermediates:
-    """Render the content (and the cue, mask and selected feature when asked)."""
+    """Render the content (and, when asked, the cue, the mask, the feature's gain and the
+    luminances the mapping reuses)."""
     timings = {}
     prepared = prepared or prepare_volume(scene)
     start = time.perf_counter()
@@ -193,7 +197,7 @@ def render_intermediates(scene: Scene, caster, prepared: PreparedVolume | None =
     both = per_eye(mask_and_gain)
     out.mask = {eye: both[eye][0] for eye in EYES}
     out.feature_gain = {eye: both[eye][1] for eye in EYES}
-    out.luminance = {eye: both[eye][2] for eye in EYES}
+    out.region_luminances = {eye: both[eye][2] for eye in EYES}
     timings["masking_s"] = time.perf_counter() - start
     return out
 
@@ -209,7 +213,7 @@ def content_key(parts: Intermediates, scene: Scene) -> float:
 
         def region_sum(eye: str) -> tuple[float, int]:
             region = parts.region[eye]
-            lights = parts.luminance.get(eye, (None, None))[0]
+            lights = parts.region_luminances.get(eye, (None, None))[0]
             return log_sum(parts.content[eye][region], parts.foreground[eye][region], delta, image_luminance=lights)
 
         parts_of = per_eye(region_sum)
@@ -237,7 +241,7 @@ def thaumatrope_frames(parts: Intermediates, scene: Scene, key: float, log_avg: 
         pair = [np.zeros(parts.content[eye].shape, np.float32) for _ in range(2)]
         if not is_empty(region):
             content, cue, gain = parts.content[eye][region], parts.cue[eye][region], parts.feature_gain[eye]
-            content_light, cue_light = parts.luminance[eye]
+            content_light, cue_light = parts.region_luminances[eye]
             views = [frame[region] for frame in pair]
             # The row pattern follows the image's rows, so the crop's first row sets the phase.
             pattern = feature_row_pattern(settings.period, settings.period, settings.feature_rows, region[0].start)
