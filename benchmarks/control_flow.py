@@ -21,14 +21,13 @@ Writes ``results/bench_control_flow.csv``.
 from __future__ import annotations
 
 import argparse
-import csv
 from dataclasses import asdict
 from pathlib import Path
 
 import moderngl
 
 from benchmarks.throughput import FULL, QUICK, VERTEX_SHADER, ThroughputBench, set_uniforms
-from benchmarks.timing import RESULTS
+from benchmarks.timing import RESULTS, write_rows
 from renderer.gl import standalone_context
 
 SHADER = Path(__file__).resolve().parent / "control_flow.frag.glsl"
@@ -84,13 +83,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  an idle lane's step costs {idle_cost:.0%} of a busy lane's (0%: free, 100%: in full)", flush=True)
         drop = ("pattern", "classified")  # the throughput bench's fields: the case is the pattern, nothing classified
         records += [{"case": case, **{k: v for k, v in asdict(row).items() if k not in drop}, "idle_lane_cost": idle_cost} for case, row in rows.items()]
-    RESULTS.mkdir(exist_ok=True)
-    out = RESULTS / "bench_control_flow.csv"
-    with out.open("w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=list(records[0]))
-        writer.writeheader()
-        writer.writerows(records)
-    print(f"wrote {out}")
+    print(f"wrote {write_rows(RESULTS / 'bench_control_flow.csv', records)}")
     return 0
 
 

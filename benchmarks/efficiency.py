@@ -36,7 +36,6 @@ Writes ``results/bench_efficiency.csv``.
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import statistics
 import time
@@ -45,7 +44,7 @@ import numpy as np
 
 from benchmarks.scenes import SCANS, bench_scene
 from benchmarks.throughput import trilinear_throughput
-from benchmarks.timing import RESULTS
+from benchmarks.timing import RESULTS, write_rows
 from renderer.raycast import GpuRayCaster
 from renderer.reference import render_reference
 from renderer.render import march_inputs, prepare_volume
@@ -113,12 +112,7 @@ def main(argv: list[str] | None = None) -> int:
               f"ours {row['ours_ms']:.0f} ms (CPU {row['ours_cpu_ms']:.0f}); efficiency {row['efficiency_wall']:.0%} wall, "
               f"{row['efficiency_cpu']:.0%} CPU = {row['samples_that_matter'] / row['samples_taken']:.0%} of taken "
               f"x {1 / row['lockstep_factor']:.0%} of passes x pass share {row['pass_share_cpu']:.0%}  (reference {row['reference_s']:.0f} s)", flush=True)
-    RESULTS.mkdir(exist_ok=True)
-    out = RESULTS / "bench_efficiency.csv"
-    with out.open("w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    out = write_rows(RESULTS / "bench_efficiency.csv", rows)
     worst = min(min(row["efficiency_wall"], row["efficiency_cpu"]) for row in rows)
     print(f"target (at least 50%): {'met' if worst >= 0.5 else 'not met'} (lowest {worst:.0%}); wrote {out}")
     return 0

@@ -21,13 +21,12 @@ Writes ``results/bench_stimulus_cost.csv``.
 from __future__ import annotations
 
 import argparse
-import csv
 import statistics
 import time
 
 from benchmarks import peers
 from benchmarks.scenes import SCANS, bench_scene
-from benchmarks.timing import RESULTS
+from benchmarks.timing import RESULTS, write_rows
 from renderer.raycast import GpuRayCaster
 from renderer.render import march_inputs, prepare_volume
 from renderer.stimulus import build_stimulus
@@ -96,12 +95,7 @@ def main(argv: list[str] | None = None) -> int:
         peer_cells = ", ".join(f"{peers.LABELS[k]} {row[f'{k}_ms']:.0f} (CPU {row[f'{k}_cpu_ms']:.0f})" for k in peers.factories())
         ratio = f"; ratio {row['ratio']:.2f}, CPU {row['cpu_ratio']:.2f}" if "ratio" in row else ""
         print(f"  {name:7} ours {row['ours_thaumatrope_ms']:.0f} (CPU {row['ours_thaumatrope_cpu_ms']:.0f}); {peer_cells}{ratio}", flush=True)
-    RESULTS.mkdir(exist_ok=True)
-    out = RESULTS / "bench_stimulus_cost.csv"
-    with out.open("w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=list(dict.fromkeys(k for row in rows for k in row)))
-        writer.writeheader()
-        writer.writerows(rows)
+    out = write_rows(RESULTS / "bench_stimulus_cost.csv", rows)
     if rows and "ratio" in rows[0]:
         worst = max(row["ratio"] for row in rows)
         print(f"target (at most 1.0x): {'met' if worst <= 1.0 else 'not met'} (worst wall ratio {worst:.2f})")

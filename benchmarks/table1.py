@@ -17,13 +17,12 @@ below twice the traditional one. Run: ``python -m benchmarks.table1 [--quick]``.
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import statistics
 import time
 from pathlib import Path
 
-from benchmarks.timing import RESULTS
+from benchmarks.timing import RESULTS, write_rows
 from renderer.raycast import GpuRayCaster
 from renderer.render import prepare_volume
 from renderer.scene import load_scene
@@ -82,12 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     for a, b in zip(rows[::2], rows[1::2]):
         pair = lambda key, digits=2: f"{a[key]:.{digits}f}/{b[key]:.{digits}f}"  # noqa: E731
         print(f"| {a['scene'][:-2]} | {pair('rendering_s')} | {pair('content_and_cue_s')} | {pair('processing_s')} | {pair('eq2_s')} | {pair('processing_over_rendering')} | {pair('thaumatrope_over_traditional')} |")
-    RESULTS.mkdir(exist_ok=True)
-    with (RESULTS / "table1.csv").open("w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    print(f"wrote {RESULTS / 'table1.csv'}")
+    print(f"wrote {write_rows(RESULTS / 'table1.csv', rows)}")
     return 0
 
 

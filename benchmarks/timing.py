@@ -5,6 +5,7 @@ Kept free of GL, VTK and vispy imports, so that any benchmark (and its child pro
 
 from __future__ import annotations
 
+import csv
 import os
 import shlex
 import sys
@@ -36,6 +37,16 @@ def time_round_robin(
             wall[key].append(1000.0 * (time.perf_counter() - start))
             cpu[key].append(1000.0 * (time.process_time() - start_cpu))
     return images, wall, cpu
+
+
+def write_rows(path: Path, rows: list[dict]) -> Path:
+    """``rows`` as a CSV file at ``path`` (a column per key, in first-seen order), its folder made."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=list(dict.fromkeys(key for row in rows for key in row)))
+        writer.writeheader()
+        writer.writerows(rows)
+    return path
 
 
 def command_line(module: str, argv: Sequence[str] | None) -> str:
