@@ -15,12 +15,12 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
 
-from analysis.data import TrialData  # noqa: E402
-from analysis.tables import SHORT_NAMES, TableSpec, dataset_order  # noqa: E402
+from analysis.data import TrialData
+from analysis.tables import SHORT_NAMES, TableSpec, dataset_order
 
 COLOURS = {"traditional": "#7f7f7f", "static": "#e69f00", "thaumatrope": "#0072b2"}
 LABELS = {"traditional": "traditional method", "static": "static combination", "thaumatrope": "thaumatrope (ours)"}

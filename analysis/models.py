@@ -29,8 +29,8 @@ from scipy import optimize, stats
 from statsmodels.miscmodels.ordinal_model import OrderedModel
 
 from analysis.data import TRIAL_SCHEMA, TrialData
-from analysis.tables import TableSpec, comparison_frame, dataset_order, format_p
 from analysis.stats import NOT_TESTABLE, paired_t
+from analysis.tables import TableSpec, comparison_frame, dataset_order, format_p
 
 ALPHA = 0.05
 RATING_LEVELS = tuple(range(TRIAL_SCHEMA["properties"]["rating"]["minimum"],

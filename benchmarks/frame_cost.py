@@ -13,8 +13,8 @@ import time
 
 import numpy as np
 
-from study.compose import Layout, frame_stats
 from renderer.errors import InputError
+from study.compose import Layout, frame_stats
 from study.display import Window
 
 

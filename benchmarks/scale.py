@@ -487,9 +487,8 @@ def main(argv: list[str] | None = None) -> int:
 
     plan = QUICK if args.quick else FULL
     # Imported here, not at the top: benchmarks.run imports VTK, which a child rendering ours must not load.
-    from benchmarks.run import RESULTS, cpu_jiffies, machine_facts, steal_share
-
     from benchmarks import peers
+    from benchmarks.run import RESULTS, cpu_jiffies, machine_facts, steal_share
     facts = machine_facts(peers.our_caster(), command_line("benchmarks.scale", argv))
     print_facts(facts)
     installed = peers.factories()

@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     print("| dataset | rendering (A/B) | content + cue (A/B) | processing (A/B) | Eq. 2 (A/B) | processing / rendering (A/B) | thaumatrope / traditional (A/B) |")
     print("|---|---|---|---|---|---|---|")
     for a, b in zip(rows[::2], rows[1::2]):
-        pair = lambda key, digits=2: f"{a[key]:.{digits}f}/{b[key]:.{digits}f}"  # noqa: E731
+        pair = lambda key, digits=2: f"{a[key]:.{digits}f}/{b[key]:.{digits}f}"
         print(f"| {a['scene'][:-2]} | {pair('rendering_s')} | {pair('content_and_cue_s')} | {pair('processing_s')} | {pair('eq2_s')} | {pair('processing_over_rendering')} | {pair('thaumatrope_over_traditional')} |")
     print(f"wrote {write_rows(RESULTS / 'table1.csv', rows)}")
     return 0

@@ -22,7 +22,7 @@ import os
 import re
 
 import numpy as np
-import vtkmodules.vtkRenderingOpenGL2  # noqa: F401  (registers the OpenGL render window classes)
+import vtkmodules.vtkRenderingOpenGL2  # registers the OpenGL render window classes
 import vtkmodules.vtkRenderingVolumeOpenGL2  # noqa: F401  (registers the OpenGL volume mappers)
 from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
 from vtkmodules.vtkCommonCore import vtkMultiThreader, vtkUnsignedCharArray, vtkVersion

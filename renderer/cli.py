@@ -185,7 +185,7 @@ def run_place_probes(args) -> int:
     inputs = march_inputs(scene, prepare_volume(scene))
     radius = scene.probes.radius if scene.probes else 0.012
     red, green = suggest_probes(inputs, scene.camera, args.red_nearer, args.seed, min_visibility=args.min_visibility, probe_radius=radius)
-    fmt = lambda v: "[" + ", ".join(f"{x:.3f}" for x in v) + "]"  # noqa: E731
+    fmt = lambda v: "[" + ", ".join(f"{x:.3f}" for x in v) + "]"
     print(f"[probes]\nred = {fmt(red)}\ngreen = {fmt(green)}\nradius = {radius}")
     return 0
 

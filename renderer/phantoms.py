@@ -23,8 +23,8 @@ last sample centres on every axis are ``PHANTOM_SIZE_MM`` (100 mm) apart at any 
 from __future__ import annotations
 
 import inspect
+from collections.abc import Callable, Sequence
 from numbers import Integral
-from typing import Callable, Sequence
 
 import numpy as np
 

@@ -131,15 +131,15 @@ class GpuRayCaster:
         ctx = self.ctx
         shading = inputs.light_occlusion is not None
         program = self._program(inputs.preintegrated, shading, cue is not None, len(inputs.cut_planes), len(inputs.probes))
-        volume = lambda array: self._texture3d(array, "f4", True)  # noqa: E731
+        volume = lambda array: self._texture3d(array, "f4", True)
         self._cached(inputs.values, "volume", volume).use(0)
         self._cached(inputs.classification, "table", self._table_texture).use(1)
-        distance = lambda occupancy: self._texture3d(octant_distances(occupancy), "u1", False)  # noqa: E731
+        distance = lambda occupancy: self._texture3d(octant_distances(occupancy), "u1", False)
         self._cached(inputs.occupancy, "distance", distance, by_content=True).use(2)
         if shading and cue is None:
             self._cached(inputs.light_occlusion, "volume", volume).use(3)
         elif shading:  # one two-channel fetch per sample gives both light factors
-            pair = lambda lights: self._texture3d(np.stack(lights, axis=-1), "f4", True)  # noqa: E731
+            pair = lambda lights: self._texture3d(np.stack(lights, axis=-1), "f4", True)
             self._cached((inputs.light_occlusion, cue.light_occlusion), "light pair", pair).use(3)
         if cue is not None:
             self._cached(cue.classification, "table", self._table_texture).use(4)

@@ -27,7 +27,13 @@ from renderer.march import (
 from renderer.phantoms import make_phantom
 from renderer.scene import Scene
 from renderer.shading import light_occlusion
-from renderer.transfer import POST_TABLE_SIZE, TransferFunction, classification_table, nearest_entry, preintegration_table
+from renderer.transfer import (
+    POST_TABLE_SIZE,
+    TransferFunction,
+    classification_table,
+    nearest_entry,
+    preintegration_table,
+)
 from renderer.volume import Volume, apply_window, value_histogram, window_bounds
 from renderer.volume_io import load_volume
 

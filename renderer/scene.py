@@ -11,7 +11,7 @@ import json
 import os
 import tomllib
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import jsonschema
@@ -27,7 +27,7 @@ DEFAULT_VOLUMES = Path(__file__).resolve().parent.parent.parent / "shared" / "vo
 DEFAULT_POINTS = [[0.0, 0.0, 0.0, 0.0, 0.0], [0.3, 0.9, 0.6, 0.3, 0.0], [0.6, 1.0, 0.9, 0.7, 0.08], [1.0, 1.0, 1.0, 1.0, 0.4]]
 
 
-@lru_cache(maxsize=None)
+@cache
 def schema(name: str) -> dict:
     """A JSON Schema from ``data_schema/``."""
     return json.loads((SCHEMA_DIR / f"{name}.schema.json").read_text())

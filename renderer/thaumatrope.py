@@ -151,7 +151,7 @@ def gaussian_blur(image: np.ndarray, sigma: float, radius: int) -> np.ndarray:
     for axis in (0, 1):
         padded = np.pad(out, [(radius, radius) if a == axis else (0, 0) for a in range(2)], mode="edge")
         length = out.shape[axis]
-        taken = lambda start: padded[start:start + length] if axis == 0 else padded[:, start:start + length]  # noqa: E731
+        taken = lambda start: padded[start:start + length] if axis == 0 else padded[:, start:start + length]
         result = np.multiply(taken(radius), weights[0])
         for offset in range(1, radius + 1):
             np.add(taken(radius - offset), taken(radius + offset), out=pair)

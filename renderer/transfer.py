@@ -40,7 +40,7 @@ class TransferFunction:
     points: np.ndarray
 
     @classmethod
-    def from_points(cls, points, where: str = "transfer_function.points") -> "TransferFunction":
+    def from_points(cls, points, where: str = "transfer_function.points") -> TransferFunction:
         """Validate and build; ``where`` names the source in error messages."""
         array = np.asarray(points, dtype=np.float64)
         if array.ndim != 2 or array.shape[1] != 5 or array.shape[0] < 1:
@@ -63,7 +63,7 @@ class TransferFunction:
         """Opacity alone (float64, ``values.shape``): one interpolation instead of four."""
         return np.interp(np.asarray(values, dtype=np.float64), self.points[:, 0], self.points[:, 4])
 
-    def scaled_opacity(self, factor: float) -> "TransferFunction":
+    def scaled_opacity(self, factor: float) -> TransferFunction:
         """The same function with opacities multiplied by ``factor`` and clamped to [0, 1]."""
         if not factor >= 0:
             raise InputError(f"opacity scale must be >= 0, got {factor}")

@@ -113,7 +113,7 @@ def value_histogram(data: np.ndarray, lo: float, hi: float) -> tuple[np.ndarray,
     """
     if np.issubdtype(data.dtype, np.integer) and data.dtype.itemsize <= 2:
         smallest = int(data.min())
-        counts = np.bincount((data.ravel().astype(np.int64) - smallest))
+        counts = np.bincount(data.ravel().astype(np.int64) - smallest)
         present = np.flatnonzero(counts)
         return apply_window(present + smallest, lo, hi), counts[present]
     return apply_window(data.ravel(), lo, hi), np.ones(data.size, dtype=np.int64)

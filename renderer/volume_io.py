@@ -30,8 +30,8 @@ spacing and keeps its directions and origin. Every bad input raises a one-line
 
 from __future__ import annotations
 
-import gzip
 import glob
+import gzip
 import re
 import zlib
 from pathlib import Path
@@ -41,7 +41,7 @@ import numpy as np
 from renderer.errors import InputError
 from renderer.volume import Volume, affine_from_spacing
 
-__all__ = ["load_volume", "FORMATS", "RAW_TYPES"]
+__all__ = ["FORMATS", "RAW_TYPES", "load_volume"]
 
 FORMATS = ("raw", "nrrd", "nifti", "metaimage", "dicom", "slices", "numpy")
 
@@ -71,7 +71,7 @@ _SUFFIXES = (
     (".dcm", "dicom"),
 )
 
-_RAW_NAME = re.compile(r"^(?P<name>.+)_(?P<x>\d+)x(?P<y>\d+)x(?P<z>\d+)_(?P<type>[A-Za-z0-9]+)\.raw(\.gz)?$", re.I)
+_RAW_NAME = re.compile(r"^(?P<name>.+)_(?P<x>\d+)x(?P<y>\d+)x(?P<z>\d+)_(?P<type>[A-Za-z0-9]+)\.raw(\.gz)?$", re.IGNORECASE)
 _GLOB_CHARS = re.compile(r"[*?\[]")
 _DIGITS = re.compile(r"(\d+)")
 

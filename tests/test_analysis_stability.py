@@ -13,8 +13,8 @@ from analysis.data import TrialData, load_trials
 from analysis.models import model_frame
 from analysis.paper import paper_check
 from analysis.power import analytic_participants, simulate_power
-from analysis.tables import TABLES, comparison_frame, paper_layout
 from analysis.stats import odds_ratio, paired_t, risk_difference, student_t, welch_t
+from analysis.tables import TABLES, comparison_frame, paper_layout
 from renderer.cli import main
 from study.protocol import load_protocol
 from study.simulate import load_model

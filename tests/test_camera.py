@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import build, save_volume
+
 from renderer.camera import StereoCamera, probe_depth_truth
 from renderer.errors import InputError
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import build, save_volume
+
 from renderer.reference import render_reference
 
 TOLERANCE = 1e-3  # per channel, against the float64 reference: a quarter of an 8-bit level
@@ -389,7 +389,7 @@ def test_octant_maps_are_built_once_per_occupancy_content(caster, monkeypatch):
     """Equal occupancy in distinct arrays (another stimulus of the same scene) reuses the maps."""
     import dataclasses
 
-    import renderer.raycast as raycast
+    from renderer import raycast
 
     scene, _, inputs = build(phantom_scene())
     caster.forget()  # earlier tests rendered the same scene: its maps may be cached already

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import SHARED_VOLUMES, build
+
 from renderer.errors import InputError
 from renderer.probes import MAX_SEPARATION
 from renderer.render import hidden_probe_warnings, march_inputs, prepare_volume

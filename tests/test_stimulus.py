@@ -6,9 +6,9 @@ import json
 
 import numpy as np
 import pytest
+from conftest import save_volume
 from PIL import Image
 
-from conftest import save_volume
 from renderer.cli import main
 from renderer.errors import InputError
 from renderer.scene import scene_from_dict, validate

@@ -4,17 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import build, save_volume
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import build, save_volume
 from renderer.errors import InputError
 from renderer.thaumatrope import (
-    gaussian_blur,
-    scale_channels,
     displayed_luminance,
     feature_mask,
     feature_row_pattern,
+    gaussian_blur,
     gradient_magnitude,
     interleave,
     log_average,
@@ -23,11 +22,11 @@ from renderer.thaumatrope import (
     opacity_scale,
     paint_probes,
     reinhard_extended,
+    scale_channels,
     select_feature,
     static_combination,
     tone_map,
 )
-
 
 # --- Eq. 2 -------------------------------------------------------------------------------
 
@@ -290,7 +289,7 @@ def test_value_histogram_matches_the_window_voxel_by_voxel():
     for data in (rng.integers(0, 4096, (6, 7, 8)).astype(np.uint16), rng.random((6, 7, 8)).astype(np.float32)):
         levels, counts = value_histogram(data, 100.0 if data.dtype == np.uint16 else 0.1, 3000.0 if data.dtype == np.uint16 else 0.8)
         windowed = window_values(data, "fixed", 100.0 if data.dtype == np.uint16 else 0.1, 3000.0 if data.dtype == np.uint16 else 0.8)
-        opacity = lambda v: np.clip(v - 0.3, 0, None)  # noqa: E731
+        opacity = lambda v: np.clip(v - 0.3, 0, None)
         expected = opacity(windowed.ravel().astype(np.float64))
         expected = expected[expected > 0].mean()
         got = opacity_scale(opacity(levels.astype(np.float64)), 0.02, 256, 1.0, counts=counts).mean_opacity

@@ -12,10 +12,10 @@ import numpy as np
 import pydicom
 import pytest
 import SimpleITK as sitk
+from conftest import SHARED_VOLUMES
 from pydicom.dataset import FileDataset, FileMetaDataset
 from pydicom.uid import CTImageStorage, ExplicitVRLittleEndian, generate_uid
 
-from conftest import SHARED_VOLUMES
 from renderer.errors import InputError
 from renderer.volume_io import load_volume
 
