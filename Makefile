@@ -16,6 +16,7 @@ demo: setup
 	$(VENV)/bin/thaumatrope analyze $(OUT)/demo/study.db --out $(OUT)/demo/analysis
 
 test: setup
+	$(PY) -m ruff check --quiet .
 	$(PY) -m pytest -q
 
 bench:

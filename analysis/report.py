@@ -99,9 +99,9 @@ def write_report(results: list[StudyResult], path: Path, software_version: str) 
     simulated = any(r.data.simulated for r in results)
     title = "thaumatrope analysis" + (" (SIMULATED participants)" if simulated else "")
     body = [f"<h1>{html.escape(title)}</h1>",
-            f"<p>Analysis by thaumatrope {html.escape(software_version)}. Tables follow the paper (Sec. 4): "
-            "trial-level independent-samples Student t tests per dataset, scenes A and B pooled. "
-            "A cell that says <em>not testable</em> gives the reason.</p>"]
+            (f"<p>Analysis by thaumatrope {html.escape(software_version)}. Tables follow the paper (Sec. 4): "
+             "trial-level independent-samples Student t tests per dataset, scenes A and B pooled. "
+             "A cell that says <em>not testable</em> gives the reason.</p>")]
     body += [_study_section(r) for r in results]
     page = (f"<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>{html.escape(title)}</title>"
             f"<style>{STYLE}</style></head><body>\n" + "\n".join(body) + "\n</body></html>\n")

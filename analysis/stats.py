@@ -141,7 +141,7 @@ def independent_t(
     t = difference / se
     p = {"two-sided": 2 * stats.t.sf(abs(t), dof), "greater": stats.t.sf(t, dof), "less": stats.t.cdf(t, dof)}[alternative]
     low, high = _mean_difference_ci(difference, se, dof, alternative)
-    values = dict(T=t, dof=dof, p=float(p), CI95_low=low, CI95_high=high, note=_missing_note(missing_x, missing_y))
+    values = {"T": t, "dof": dof, "p": float(p), "CI95_low": low, "CI95_high": high, "note": _missing_note(missing_x, missing_y)}
     if nx > 1 and ny > 1 and (vx > 0 or vy > 0):
         d, d_low, d_high = cohen_d(x, y)
         values.update(effect="cohen_d", effect_size=d, effect_CI95_low=d_low, effect_CI95_high=d_high)

@@ -340,7 +340,7 @@ def child_main(case_name: str, role: str, image_path: Path) -> int:
     """Print one JSON line: the timings, or the error; save the image as ``.npy``."""
     try:
         image, result = run_role(CASES_BY_NAME[case_name], role, image_path.parent)
-    except Exception as error:  # noqa: BLE001  (any failure is the row's outcome, reported, not raised)
+    except Exception as error:  # any failure is the row's outcome, reported, not raised
         print(json.dumps({"status": "error", "message": f"{type(error).__name__}: {error}"}), flush=True)
         return 1
     np.save(image_path, image)

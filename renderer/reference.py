@@ -94,7 +94,7 @@ def render_reference(inputs: MarchInputs, camera: StereoCamera, eye: str, counts
     check_inputs(inputs)
     origin, directions = camera.pixel_rays(eye)
     directions = directions.reshape(-1, 3)
-    o_t, d_t, t_box, t_enter, t_stop, t_probe, probe_index = ray_intervals(inputs, origin, directions)
+    o_t, d_t, t_box, t_enter, t_stop, _, probe_index = ray_intervals(inputs, origin, directions)
     n_rays = len(directions)
     if inputs.jitter_seed is None:
         jitter = np.full(n_rays, inputs.grid_offset)

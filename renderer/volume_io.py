@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import glob
 import gzip
+import itertools
 import re
 import zlib
 from pathlib import Path
@@ -396,7 +397,7 @@ def _load_slices(label: str, slice_shape, dtype, byte_order) -> tuple[np.ndarray
             raise InputError(f"{p}: slice file name has no number to order it by")
         numbered.append((number, p))
     numbered.sort(key=lambda item: (item[0], item[1].name))
-    for (a, pa), (b, pb) in zip(numbered, numbered[1:]):
+    for (a, pa), (b, pb) in itertools.pairwise(numbered):
         if a == b:
             raise InputError(f"{pb}: slice number {b} is also taken by {pa.name}")
 

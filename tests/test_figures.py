@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import itertools
 import json
 from pathlib import Path
 
@@ -83,7 +84,7 @@ def test_fig3_opacity_grows_with_beta_and_falling_penetration(figures):
     assert 2.0 < beta["fig3c_eta10"] < beta["fig3d_eta2"] == beta["cue"]
     # Colour is 0.8 x opacity: no pixel may get darker as beta grows, and the mean must rise.
     order = ["fig3a_beta1", "fig3b_beta2", "fig3c_eta10", "fig3d_eta2"]
-    for fainter, denser in zip(order, order[1:]):
+    for fainter, denser in itertools.pairwise(order):
         low, high = panel(figures, fainter), panel(figures, denser)
         assert (high >= low - 1).all(), (fainter, denser)
         assert high.mean() > low.mean(), (fainter, denser)

@@ -155,7 +155,7 @@ def test_octant_distances_are_the_largest_empty_cubes_ahead(shape, density):
     occupancy[0, 0, 0] = 1 if density else 0
     cap = 2 * MAX_EMPTY_REACH + 2
     distances = octant_distances(occupancy)
-    nz, ny, nx = shape
+    nx = shape[2]
     for octant in range(8):
         signs = [-1 if octant & bit else 1 for bit in (4, 2, 1)]  # z, y, x
         for brick in np.ndindex(shape):
