@@ -209,11 +209,11 @@ void main() {
             ivec3 brick = clamp(ivec3(floor(ob + t * db)), ivec3(0), last_brick);
             int empty = int(texelFetch(empty_distance, brick + octant_offset, 0)[octant_channel]);
             exit_t = bricks_exit(brick, max(empty, 1), backwards, ob, db_inv);
-            float skipped = empty > 0 ? floor((exit_t - t) * per_step) : 0.0;
+            float skipped = floor((exit_t - t) * per_step);
 #ifndef PREINTEGRATED
-            skipped += empty > 0 ? 1.0 : 0.0;
+            skipped += 1.0;
 #endif
-            jumped = skipped >= 1.0;
+            jumped = empty > 0 && skipped >= 1.0;
             if (jumped) {
                 k += int(skipped);
                 t = t_box + (float(k) + jitter) * step_mm;
