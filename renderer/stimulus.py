@@ -270,7 +270,7 @@ def calibrate_key(parts: Intermediates, scene: Scene, target: float) -> tuple[fl
 
     def ratio(key: float) -> float:
         frames = thaumatrope_frames(parts, scene, key, log_avg)
-        return displayed_luminance([f for eye in EYES for f in frames[eye]], [parts.region[eye] for eye in EYES for _ in frames[eye]]) / target
+        return shown_luminance(parts, frames) / target
 
     low, high = 1e-3, 8.0
     r_low, r_high = ratio(low), ratio(high)
@@ -294,7 +294,7 @@ def thaumatrope_key(parts: Intermediates, scene: Scene) -> tuple[float, dict | N
     """
     if not scene.pipeline.calibrate_key:
         return scene.pipeline.key, None
-    target = displayed_luminance([frames[0] for frames in traditional_frames(parts).values()], [parts.region[eye] for eye in EYES])
+    target = shown_luminance(parts, traditional_frames(parts))
     key, reached, note = calibrate_key(parts, scene, target)
     return key, {"key": key, "luminance_ratio": reached, "note": note}
 
@@ -321,6 +321,12 @@ def build_stimulus(scene: Scene, condition: str, caster, prepared: PreparedVolum
     return Stimulus(condition, frames, record)
 
 
+def shown_luminance(parts: Intermediates, frames: dict[str, list[np.ndarray]]) -> float:
+    """``displayed_luminance`` of every frame of both eyes, each decoded on its eye's support
+    region only: every frame is black outside it."""
+    return displayed_luminance([f for eye in EYES for f in frames[eye]], [parts.region[eye] for eye in EYES for _ in frames[eye]])
+
+
 def traditional_frames(parts: Intermediates) -> dict[str, list[np.ndarray]]:
     """The traditional condition: the content with its probes painted."""
     return {eye: [paint_probes(parts.content[eye], parts.probe_ids[eye])] for eye in EYES}
@@ -328,12 +334,11 @@ def traditional_frames(parts: Intermediates) -> dict[str, list[np.ndarray]]:
 
 def stimulus_record(scene, condition, parts: Intermediates, frames, traditional, key, calibration) -> dict:
     """The JSON-ready description of a stimulus (see data_schema/stimulus.schema.json)."""
-    # Every frame is black outside its eye's support region: only the region is decoded.
     per_frame = {f"{eye}_{i + 1}": displayed_luminance([frame], [parts.region[eye]]) for eye in EYES for i, frame in enumerate(frames[eye])}
     shown = [f for eye in EYES for f in frames[eye]]
     plain = [traditional[eye][0] for eye in EYES]
     time_average = float(np.mean(list(per_frame.values())))  # = displayed_luminance(shown), each frame once
-    reference = displayed_luminance(plain, [parts.region[eye] for eye in EYES])
+    reference = shown_luminance(parts, traditional)
     values_average = float(np.mean([luminance(f).mean() for f in shown]))
     values_reference = float(np.mean([luminance(f).mean() for f in plain]))
     return {
