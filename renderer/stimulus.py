@@ -27,8 +27,9 @@ from renderer.render import PreparedVolume, march_inputs, prepare_volume, render
 from renderer.scene import Scene
 from renderer.thaumatrope import (
     OpacityScale,
+    dimming_factor,
+    dimming_sums,
     displayed_luminance,
-    feature_gain,
     feature_mask,
     feature_row_pattern,
     log_sum,
@@ -38,6 +39,7 @@ from renderer.thaumatrope import (
     paint_probes,
     scale_channels,
     static_combination,
+    time_averaged,
 )
 
 CONDITIONS = ("traditional", "static", "thaumatrope")
@@ -67,7 +69,7 @@ class Intermediates:
     cue: dict[str, np.ndarray] | None = None
     mask: dict[str, np.ndarray] | None = None
     #: Per eye, on its support region: what the cue is multiplied with to give the selected
-    #: feature (the mask times the dimming factor, ``thaumatrope.feature_gain``).
+    #: feature (the mask times the dimming factor, one for both eyes: ``thaumatrope.select_feature``).
     feature_gain: dict[str, np.ndarray] | None = None
     #: Per eye, on its support region: the luminance of the content and of the cue.
     region_luminances: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
@@ -182,22 +184,24 @@ def render_intermediates(scene: Scene, caster, prepared: PreparedVolume | None =
     out.cue = {eye: to_display_rgb(content.cue_images[eye]) for eye in EYES}
     start = time.perf_counter()
 
-    def mask_and_gain(eye: str) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    def mask_and_sums(eye: str) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray], tuple[float, float]]:
         """Fig. 4's stages on the eye's support region (the mask zero outside it, as they would
-        give it): the mask, the feature's gain and the two luminances, on the region."""
+        give it): the mask, the two luminances on the region, and the eye's dimming sums."""
         region = out.region[eye]
         mask = np.zeros(out.cue[eye].shape[:2], np.float32)
         cue, content = out.cue[eye][region], out.content[eye][region]
         lights = (luminance(content), luminance(cue))
         if is_empty(region):
-            return mask, np.zeros(cue.shape[:2], np.float32), lights
+            return mask, lights, (0.0, 0.0)
         mask[region] = feature_mask(cue, settings.enhancement, settings.mask_sigma, settings.mask_kernel, cue_luminance=lights[1])
-        return mask, feature_gain(mask[region], lights[1], lights[0])[0], lights
+        return mask, lights, dimming_sums(mask[region], lights[1], lights[0])
 
-    both = per_eye(mask_and_gain)
+    both = per_eye(mask_and_sums)
     out.mask = {eye: both[eye][0] for eye in EYES}
-    out.feature_gain = {eye: both[eye][1] for eye in EYES}
-    out.region_luminances = {eye: both[eye][2] for eye in EYES}
+    out.region_luminances = {eye: both[eye][1] for eye in EYES}
+    # One dimming factor for both eyes (select_feature on the pair).
+    factor = np.float32(dimming_factor(*(sum(parts) for parts in zip(*(both[eye][2] for eye in EYES)))))
+    out.feature_gain = {eye: out.mask[eye][out.region[eye]] * factor for eye in EYES}
     timings["masking_s"] = time.perf_counter() - start
     return out
 
@@ -374,7 +378,7 @@ def write_stimulus(stimulus: Stimulus, out_dir) -> list:
     """Frames as lossless PNG, stimulus.json, and previews for a person without a 3D display.
 
     ``preview.png`` is an animated PNG (lossless) of left|right side by side that alternates
-    the frames; ``anaglyph.png`` is a red-cyan view of the time-averaged frames.
+    the frames; ``anaglyph.png`` is a red-cyan view of the frames time-averaged (in linear light).
     """
     from pathlib import Path
 
@@ -393,7 +397,7 @@ def write_stimulus(stimulus: Stimulus, out_dir) -> list:
     partial = preview.with_name(".preview.png.partial")
     images[0].save(partial, format="PNG", save_all=len(images) > 1, append_images=images[1:], duration=100, loop=0)
     partial.replace(preview)
-    mean = {eye: np.mean(stimulus.frames[eye], axis=0) for eye in EYES}
+    mean = {eye: time_averaged(stimulus.frames[eye]) for eye in EYES}
     write_png(out_dir / "anaglyph.png", anaglyph(mean["left"], mean["right"]))
     write_json(out_dir / "stimulus.json", stimulus.record)
     return written + [preview, out_dir / "anaglyph.png", out_dir / "stimulus.json"]

@@ -165,20 +165,25 @@ def select_feature(cue: np.ndarray, mask: np.ndarray, content: np.ndarray) -> tu
     """Fig. 4(d): the masked cue, dimmed to the content's intensity; returns it and the factor.
 
     The factor is ``min(1, sum(m L_content) / sum(m L_masked))`` with ``m`` the mask: the
-    feature's mask-weighted mean luminance becomes the content's over the same pixels.
+    feature's mask-weighted mean luminance becomes the content's over the same pixels. Images
+    stacked along a first axis (both eyes) share one factor, their sums pooled: a factor per
+    eye would dim the eyes differently, the interocular mismatch Sec. 3.2.2 warns of.
     """
     cue = np.asarray(cue)[..., :3]
-    gain, factor = feature_gain(mask, luminance(cue), luminance(content))
-    return scale_channels(cue, gain), factor
+    factor = dimming_factor(*dimming_sums(mask, luminance(cue), luminance(content)))
+    return scale_channels(cue, mask * np.asarray(factor, dtype=np.asarray(mask).dtype)), factor
 
 
-def feature_gain(mask: np.ndarray, cue_luminance: np.ndarray, content_luminance: np.ndarray) -> tuple[np.ndarray, float]:
-    """What :func:`select_feature` multiplies the cue with, per pixel (the mask times the
-    dimming factor), and the factor, from the two images' luminances."""
+def dimming_sums(mask: np.ndarray, cue_luminance: np.ndarray, content_luminance: np.ndarray) -> tuple[float, float]:
+    """What :func:`select_feature`'s factor compares, from the two images' luminances:
+    ``sum(m L_content)`` and ``sum(m L_masked)``. Images pool by adding their sums."""
     feature_light = float(np.vdot(mask * mask, cue_luminance))  # luminance is linear: L(m c) = m L(c)
-    content_light = float(np.vdot(mask, content_luminance))
-    factor = 1.0 if feature_light <= 0 else min(1.0, content_light / feature_light)
-    return mask * np.asarray(factor, dtype=mask.dtype), factor
+    return float(np.vdot(mask, content_luminance)), feature_light
+
+
+def dimming_factor(content_light: float, feature_light: float) -> float:
+    """``min(1, content_light / feature_light)`` (:func:`dimming_sums`); 1 for a black feature."""
+    return 1.0 if feature_light <= 0 else min(1.0, content_light / feature_light)
 
 
 def log_average(image: np.ndarray, region: np.ndarray | None = None, delta: float = 1e-4) -> float:
@@ -301,6 +306,18 @@ def srgb_to_linear(values: np.ndarray) -> np.ndarray:
     """Display values (sRGB-encoded) to linear light, for time-averaged luminance."""
     values = np.clip(values, 0.0, 1.0)
     return np.where(values <= 0.04045, values / 12.92, ((values + 0.055) / 1.055) ** 2.4)
+
+
+def linear_to_srgb(values: np.ndarray) -> np.ndarray:
+    """Linear light to display values (sRGB-encoded): the inverse of :func:`srgb_to_linear`."""
+    values = np.clip(values, 0.0, 1.0)
+    return np.where(values <= 0.0031308, values * 12.92, 1.055 * values ** (1 / 2.4) - 0.055)
+
+
+def time_averaged(frames: list[np.ndarray]) -> np.ndarray:
+    """The one image frames shown in alternation fuse into (Talbot-Plateau): their mean in
+    linear light, as display values."""
+    return linear_to_srgb(np.mean([srgb_to_linear(frame) for frame in frames], axis=0))
 
 
 def displayed_luminance(frames: list[np.ndarray], regions: list[tuple[slice, slice]] | None = None) -> float:

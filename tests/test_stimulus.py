@@ -64,16 +64,18 @@ def test_stages_on_the_support_region_equal_the_stages_on_the_whole_image(caster
     scene = scene_from_dict(SCENE)
     parts = render_intermediates(scene, caster)
     settings = scene.pipeline
-    features = {}
-    for eye in ("left", "right"):
+    eyes = ("left", "right")
+    masks = {}
+    for eye in eyes:
         rows, columns = parts.region[eye]
         assert 0 < rows.stop - rows.start < 50 and 0 < columns.stop - columns.start < 64, "the crop must be a true part"
-        mask = feature_mask(parts.cue[eye], settings.enhancement, settings.mask_sigma, settings.mask_kernel)
-        features[eye] = select_feature(parts.cue[eye], mask, parts.content[eye])[0]
-        assert mask.max() > 0.5
-        np.testing.assert_allclose(parts.mask[eye], mask, atol=1e-6)
+        masks[eye] = feature_mask(parts.cue[eye], settings.enhancement, settings.mask_sigma, settings.mask_kernel)
+        assert masks[eye].max() > 0.5
+        np.testing.assert_allclose(parts.mask[eye], masks[eye], atol=1e-6)
+    pair = select_feature(*(np.stack([images[e] for e in eyes]) for images in (parts.cue, masks, parts.content)))[0]
+    features = dict(zip(eyes, pair))
+    for eye in eyes:
         np.testing.assert_allclose(parts.feature[eye], features[eye], atol=1e-6)
-    eyes = ("left", "right")
     key = log_average(np.stack([parts.content[e] for e in eyes]), np.stack([parts.foreground[e] for e in eyes]), settings.log_delta)
     assert content_key(parts, scene) == pytest.approx(key, rel=1e-6)
     frames = thaumatrope_frames(parts, scene, settings.key, key)
@@ -82,6 +84,25 @@ def test_stages_on_the_support_region_equal_the_stages_on_the_whole_image(caster
         expected = [paint_probes(frame, parts.probe_ids[eye]) for frame in interleave(*mapped, settings.period, settings.feature_rows)]
         for got, want in zip(frames[eye], expected):
             np.testing.assert_allclose(got, want, atol=1e-6)
+
+
+def test_one_dimming_factor_serves_both_eyes(caster):
+    """The feature is dimmed by one factor for the pair, from both eyes' sums: factors of
+    their own would differ (the scene's eyes see different amounts of the feature) and dim
+    the eyes unequally."""
+    from renderer.thaumatrope import dimming_factor, dimming_sums, luminance
+
+    dim_content = {"points": [[0, 0, 0, 0, 0], [0.2, 0.3, 0.5, 1, 0], [0.5, 0.6, 0.8, 1, 0.01], [1, 1, 0.9, 0.6, 0.02]]}
+    scene = scene_from_dict({**SCENE, "transfer_function": dim_content, "view": {"azimuth": 25}})  # the cue is brighter
+    parts = render_intermediates(scene, caster)
+    eyes = ("left", "right")
+    sums = {eye: dimming_sums(parts.mask[eye], luminance(parts.cue[eye]), luminance(parts.content[eye])) for eye in eyes}
+    own = [dimming_factor(*sums[eye]) for eye in eyes]
+    pooled = dimming_factor(*(sum(values) for values in zip(*sums.values())))
+    assert max(own) < 1 and abs(own[0] - own[1]) > 1e-4 * pooled, "the eyes' own factors must differ for this test to tell"
+    for eye in eyes:
+        seen = parts.mask[eye][parts.region[eye]] > 0.1
+        np.testing.assert_allclose(parts.feature_gain[eye][seen] / parts.mask[eye][parts.region[eye]][seen], pooled, rtol=1e-5)
 
 
 def luminance_of(pixels: np.ndarray) -> float:

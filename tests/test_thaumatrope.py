@@ -16,6 +16,7 @@ from renderer.thaumatrope import (
     gaussian_blur,
     gradient_magnitude,
     interleave,
+    linear_to_srgb,
     log_average,
     log_sum,
     luminance,
@@ -24,7 +25,9 @@ from renderer.thaumatrope import (
     reinhard_extended,
     scale_channels,
     select_feature,
+    srgb_to_linear,
     static_combination,
+    time_averaged,
     tone_map,
 )
 
@@ -151,6 +154,21 @@ def test_select_feature_dims_to_the_content_and_never_brightens():
     np.testing.assert_array_equal(feature[:, 2:], 0.0)
     brighter = select_feature(cue, mask, np.full((4, 4, 3), 1.0))
     assert brighter[1] == 1.0
+
+
+def test_select_feature_pools_stacked_images_into_one_factor():
+    """Two images stacked (both eyes) are dimmed by the factor of their pooled sums, which
+    lies between the factors each would get alone."""
+    cue = np.full((2, 4, 4, 3), 0.8)
+    mask = np.zeros((2, 4, 4))
+    mask[0, :, :2] = 1.0
+    mask[1, :, :1] = 1.0
+    content = np.stack([np.full((4, 4, 3), 0.2), np.full((4, 4, 3), 0.4)])
+    feature, factor = select_feature(cue, mask, content)
+    alone = [select_feature(cue[i], mask[i], content[i])[1] for i in range(2)]
+    assert alone == pytest.approx([0.25, 0.5])
+    assert factor == pytest.approx((8 * 0.2 + 4 * 0.4) / (12 * 0.8))
+    np.testing.assert_allclose(feature[mask > 0], 0.8 * factor)
 
 
 def test_constant_and_tiny_images_give_an_empty_mask():
@@ -295,3 +313,15 @@ def test_value_histogram_matches_the_window_voxel_by_voxel():
         got = opacity_scale(opacity(levels.astype(np.float64)), 0.02, 256, 1.0, counts=counts).mean_opacity
         assert got == pytest.approx(expected, rel=1e-12)
         assert counts.sum() == data.size
+
+
+def test_time_averaged_frames_fuse_in_linear_light():
+    """A row alternating white and black fuses to half the light: 0.5 linear, 0.7354 as a
+    display value (IEC 61966-2-1: 1.055 * 0.5 ** (1 / 2.4) - 0.055), not the 0.5 of averaging
+    display values; a constant image is its own average."""
+    white, black = np.ones((1, 2, 3)), np.zeros((1, 2, 3))
+    np.testing.assert_allclose(time_averaged([white, black]), 1.055 * 0.5 ** (1 / 2.4) - 0.055, atol=1e-12)
+    grey = np.full((2, 2, 3), 0.3)
+    np.testing.assert_allclose(time_averaged([grey, grey]), 0.3, atol=1e-12)
+    values = np.linspace(0.0, 1.0, 1001)
+    np.testing.assert_allclose(linear_to_srgb(srgb_to_linear(values)), values, atol=1e-12)
