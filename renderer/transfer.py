@@ -64,11 +64,26 @@ class TransferFunction:
         return np.interp(np.asarray(values, dtype=np.float64), self.points[:, 0], self.points[:, 4])
 
     def scaled_opacity(self, factor: float) -> TransferFunction:
-        """The same function with opacities multiplied by ``factor`` and clamped to [0, 1]."""
+        """The function ``min(1, factor * alpha(v))``, colours unchanged.
+
+        Clamping the scaled control points alone would cut the corner wherever the scaled
+        opacity crosses 1 between two of them (a ramp from 0 to 0.5 scaled by 20 would reach
+        1 at a tenth of the way, not at its end): a control point is added at each crossing.
+        """
         if not factor >= 0:
             raise InputError(f"opacity scale must be >= 0, got {factor}")
         points = self.points.copy()
-        points[:, 4] = np.clip(points[:, 4] * factor, 0.0, 1.0)
+        points[:, 4] *= factor
+        left, right = points[:-1], points[1:]
+        crossing = ((left[:, 4] - 1.0) * (right[:, 4] - 1.0) < 0) & (right[:, 0] > left[:, 0])
+        if np.any(crossing):
+            a, b = left[crossing], right[crossing]
+            fraction = (1.0 - a[:, 4]) / (b[:, 4] - a[:, 4])
+            knots = a + fraction[:, None] * (b - a)  # where factor * alpha is 1, colour interpolated
+            knots[:, 4] = 1.0
+            order = np.argsort(np.concatenate([np.arange(len(points)), np.flatnonzero(crossing) + 0.5]), kind="stable")
+            points = np.concatenate([points, knots])[order]
+        points[:, 4] = np.clip(points[:, 4], 0.0, 1.0)
         return TransferFunction(points)
 
 

@@ -140,13 +140,23 @@ def test_visible_value_ranges_is_conservative():
         assert visible, value
 
 
-@settings(max_examples=50)
-@given(st.lists(st.floats(0, 1), min_size=1, max_size=6))
-def test_scaled_opacity_is_clamped(alphas):
-    points = [[i / max(len(alphas) - 1, 1), 1, 1, 1, a] for i, a in enumerate(alphas)]
-    scaled = TransferFunction.from_points(points).scaled_opacity(7.5)
-    assert np.all(scaled.points[:, 4] <= 1.0)
-    np.testing.assert_allclose(scaled.points[:, 4], np.minimum(np.array(alphas) * 7.5, 1.0))
+@settings(max_examples=100)
+@given(st.lists(st.tuples(st.floats(0, 1), st.floats(0, 1), st.floats(0, 1)), min_size=1, max_size=6), st.floats(0, 40))
+def test_scaled_opacity_is_the_scaled_function_clamped(rows, factor):
+    """min(1, factor * alpha(v)) everywhere, not only at the control points; colours kept."""
+    values = np.sort([row[0] for row in rows])
+    points = [[value, row[1], 1 - row[1], 0.5, row[2]] for value, row in zip(values, rows)]
+    tf = TransferFunction.from_points(points)
+    scaled = tf.scaled_opacity(factor)
+    grid = np.linspace(0.0, 1.0, 2001)
+    np.testing.assert_allclose(scaled.opacity(grid), np.minimum(factor * tf.opacity(grid), 1.0), atol=1e-9)
+    np.testing.assert_allclose(scaled.evaluate(grid)[..., :3], tf.evaluate(grid)[..., :3], atol=1e-9)
+
+
+def test_scaled_opacity_reaches_one_where_the_ramp_does():
+    """A ramp from 0 to 0.5 scaled by 20 is opaque from a tenth of the way on."""
+    scaled = TransferFunction.from_points([[0, 1, 1, 1, 0], [1, 1, 1, 1, 0.5]]).scaled_opacity(20.0)
+    np.testing.assert_allclose(scaled.opacity(np.array([0.05, 0.1, 0.2, 1.0])), [0.5, 1.0, 1.0, 1.0])
 
 
 @pytest.mark.parametrize(
