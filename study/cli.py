@@ -275,7 +275,7 @@ def run_person(args) -> int:
     from renderer.cache import default_cache_dir
     from renderer.cli import package_version
     from study.display import passed_check
-    from study.presenter import SessionAborted, WindowPresenter, create_tables, prepare_cache
+    from study.presenter import SessionAborted, WindowPresenter, check_fits, create_tables, frame_sizes, prepare_cache
     from study.protocol import load_protocol
     from study.run import run_participant
     from study.stimuli import StudyStimuli, require_volumes
@@ -300,8 +300,10 @@ def run_person(args) -> int:
         overrides["display_check"] = check["checked_utc"] if check else "skipped"
         if args.stimulus_size:
             overrides["stimulus_size"] = "x".join(map(str, args.stimulus_size))
+        check_fits(window, [(s.scene.camera.height_px, s.scene.camera.width_px) for s in protocol.scenes])  # before rendering
         stimuli = StudyStimuli(protocol, args.stand_in)
         cached = prepare_cache(stimuli, protocol.conditions, default_cache_dir())
+        check_fits(window, frame_sizes(cached))  # the frames themselves, before anything is written
         version = package_version()
         if store is None:
             store = StudyStore.create(args.data, protocol, simulated=False, software_version=version)
@@ -317,6 +319,12 @@ def run_person(args) -> int:
                 file=sys.stderr,
             )
             return 3
+        except BaseException as error:  # the presentation record, too, never stays without an outcome
+            try:
+                presenter.finish("interrupted")
+            except Exception as ending:
+                error.add_note(f"the presentation record could not be marked interrupted either: {ending}")
+            raise
         presenter.finish("finished")
         stats = presenter.session_stats()
         print(

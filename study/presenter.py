@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import sqlite3
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -143,12 +144,7 @@ class WindowPresenter:
             frames = {
                 eye: retarget_scanlines(frames[eye], lines[eye], pipeline.period, pipeline.feature_rows) for eye in frames
             }
-        rows, columns = frames["left"][0].shape[:2]
-        if rows > self.window.view[0] or columns > self.window.view[1]:
-            raise InputError(
-                f"stimulus {columns}x{rows} does not fit the {self.window.layout.mode} view of "
-                f"{self.window.view[1]}x{self.window.view[0]} pixels: use --fullscreen, a larger screen, or --stimulus-size"
-            )
+        check_fits(self.window, [frames["left"][0].shape[:2]])
         return [(self.window.texture(left), self.window.texture(right)) for left, right in zip(frames["left"], frames["right"])]
 
     def _start_session(self, trial: TrialStimulus) -> None:
@@ -289,6 +285,27 @@ class WindowPresenter:
     def finish(self, outcome: str) -> None:
         """Record the session's outcome and interval statistics."""
         self._write_session(outcome)
+
+
+def check_fits(window: Window, sizes: Iterable[tuple[int, int]]) -> None:
+    """InputError unless every ``(rows, columns)`` image fits the window's view (one eye's)."""
+    for rows, columns in sizes:
+        if rows > window.view[0] or columns > window.view[1]:
+            raise InputError(
+                f"stimulus {columns}x{rows} does not fit the {window.layout.mode} view of "
+                f"{window.view[1]}x{window.view[0]} pixels: use --fullscreen, a larger screen, a larger --window-size, "
+                "or --stimulus-size"
+            )
+
+
+def frame_sizes(cached: dict[tuple[str, str], Path]) -> list[tuple[int, int]]:
+    """``(rows, columns)`` of every cached stimulus's frames (read from the PNG headers)."""
+    sizes = []
+    for folder in cached.values():
+        for path in (*folder.glob("left_*.png"), *folder.glob("right_*.png")):
+            with Image.open(path) as image:  # the header only: no pixels are decoded
+                sizes.append((image.height, image.width))
+    return sizes
 
 
 def _rt(key: Key, onset: float) -> float:

@@ -5,8 +5,10 @@ compared, the number of participant slots, the response keys, the instructions, 
 and the seed; ``[datasets.<name>]`` says what each scan is and the size of its stand-in.
 Beyond the schema the loader checks what a schema cannot: integers written as integers,
 scene files that exist and load, no scene twice, every dataset with exactly two scenes of
-different settings, every scene with probes, and distinct response keys. Any problem is one
-:class:`~renderer.errors.InputError` line naming the file and the field.
+different settings, every scene with probes, and response keys that the participant's window
+can produce (:data:`NAMED_KEYS` or one lower-case character; never ``escape``, which opens the
+abort prompt), all different. Any problem is one :class:`~renderer.errors.InputError` line
+naming the file and the field.
 
 >>> protocol = load_protocol("protocols/demo.toml")
 >>> protocol.participants, protocol.conditions, [s.name for s in protocol.scenes]
@@ -25,6 +27,10 @@ from renderer.scene import Scene, load_scene, validate
 
 #: The phantom a missing dataset's stand-in uses unless ``stand_in_phantom`` says otherwise.
 DEFAULT_STAND_IN_PHANTOM = "shepp_logan"
+#: Key names of more than one character that the window (``study.display.KEY_NAMES``) produces for a response.
+NAMED_KEYS = ("space", "return")
+#: The key that opens the abort prompt during a session: never a response.
+ABORT_KEY = "escape"
 
 
 def one_line(text: str) -> str:
@@ -99,13 +105,11 @@ def load_protocol(path: str | Path) -> Protocol:
         document = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
         raise InputError(one_line(f"{path}: not valid TOML ({error})")) from None
+    _check_keys(document.get("responses"), path)  # before the schema, whose pattern would say less
     validate(document, "protocol", str(path))
     _check_integers(document, path)
 
     responses = document["responses"]
-    keys = [*responses["rating_keys"], responses["red_key"], responses["green_key"]]
-    if len(set(keys)) != len(keys):
-        raise InputError(f"{path}: responses: every key must be different (the rating keys, red_key and green_key)")
 
     scenes, scene_texts = _load_scenes(document["scenes"], path)
     _check_pairs(scenes, path)
@@ -145,6 +149,41 @@ def load_protocol(path: str | Path) -> Protocol:
         instructions=document["instructions"].strip(),
         datasets=datasets,
     )
+
+
+def key_problem(name: str) -> str | None:
+    """Why the window can never report ``name`` as a response key (None: it can)."""
+    if name.lower() == ABORT_KEY:
+        return f"{name!r} is reserved: Escape opens the abort prompt during a session"
+    if name in NAMED_KEYS or (len(name) == 1 and name.isprintable() and not name.isspace() and name == name.lower()):
+        return None
+    hint = "one lower-case character (e.g. 'r', '3') or " + " or ".join(map(repr, NAMED_KEYS))
+    lower = name.lower()
+    if lower != name and key_problem(lower) is None:
+        hint = f"key names are lower-case: {lower!r}"
+    elif name == " ":
+        hint = "the space bar is 'space'"
+    return f"{name!r} is not a key name the window produces ({hint})"
+
+
+def _check_keys(responses: object, path: Path) -> None:
+    """Every response key one the window produces, none twice (types are left to the schema)."""
+    if not isinstance(responses, dict):
+        return
+    ratings = responses.get("rating_keys")
+    fields = [(f"rating_keys.{i}", key) for i, key in enumerate(ratings)] if isinstance(ratings, list) else []
+    fields += [(field, responses.get(field)) for field in ("red_key", "green_key")]
+    seen: dict[str, str] = {}
+    for field, key in fields:
+        if not isinstance(key, str):
+            continue
+        if problem := key_problem(key):
+            raise InputError(f"{path}: responses.{field}: {problem}")
+        if key in seen:
+            raise InputError(
+                f"{path}: responses.{field}: key {key!r} is already responses.{seen[key]}: every key must be different"
+            )
+        seen[key] = field
 
 
 def _check_integers(document: dict, path: Path) -> None:

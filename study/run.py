@@ -140,8 +140,11 @@ def run_participant(
             response = responder.present(trial)
             row = trial_row(trial, response, responder, enrolment.session_id, started, software_version)
             store.record_trial(row, last=assignment is remaining[-1])
-    except KeyboardInterrupt:
-        store.end_session(enrolment.session_id, "interrupted")
+    except BaseException as error:  # Ctrl-C, an abort, a crash: the session never stays without an outcome
+        try:
+            store.end_session(enrolment.session_id, "interrupted")
+        except Exception as ending:
+            error.add_note(f"the session could not be marked interrupted either: {ending}")
         raise
     return SessionResult(participant_id, enrolment.slot, len(remaining), first)
 

@@ -412,7 +412,7 @@ class StudyStore:
                 )
 
     def end_session(self, session_id: int, outcome: str) -> None:
-        """Mark a session ended (``interrupted`` after Ctrl-C; a killed one stays open until resumed)."""
+        """Mark a session ended (``interrupted`` after Ctrl-C, an abort or an error; a killed one stays open until resumed)."""
         with self._transaction() as db:
             db.execute(
                 "UPDATE sessions SET ended_utc = ?, outcome = ? WHERE session_id = ? AND outcome IS NULL",

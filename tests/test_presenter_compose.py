@@ -92,3 +92,28 @@ def test_frame_stats_counts_intervals_over_one_and_a_half_periods():
     stats = frame_stats(flips, 1 / 60.0)
     assert stats.dropped == 1 and stats.frames == 11
     assert stats.max_s == pytest.approx(2.6 / 60.0)
+
+
+def test_frames_larger_than_the_view_are_refused_from_the_cache_headers(tmp_path):
+    """The fit check the run makes before the database: frame sizes read from the cached PNGs."""
+    from types import SimpleNamespace
+
+    from PIL import Image
+
+    from study.presenter import check_fits, frame_sizes
+
+    cached = {}
+    for name, (columns, rows) in {"small": (96, 72), "large": (640, 480)}.items():
+        folder = tmp_path / name
+        folder.mkdir()
+        for eye in ("left", "right"):
+            Image.new("RGB", (columns, rows)).save(folder / f"{eye}_1.png")
+        Image.new("RGB", (2 * columns, rows)).save(folder / "preview.png")  # not a frame
+        cached[(name, "traditional")] = folder
+    assert sorted(set(frame_sizes(cached))) == [(72, 96), (480, 640)]
+    side_by_side = SimpleNamespace(view=(240, 160), layout=Layout("side-by-side"))  # a 320x240 window, halved
+    check_fits(side_by_side, frame_sizes({k: v for k, v in cached.items() if k[0] == "small"}))
+    with pytest.raises(InputError, match="stimulus 640x480 does not fit the side-by-side view of 160x240 pixels"):
+        check_fits(side_by_side, frame_sizes(cached))
+    with pytest.raises(InputError, match="stimulus 192x72 does not fit"):
+        check_fits(side_by_side, [(72, 192)])

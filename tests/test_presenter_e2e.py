@@ -11,8 +11,10 @@ import time
 
 import pytest
 from test_presenter_gl import ROOT, THAUMATROPE, config, xvfb  # noqa: F401  (fixtures)
+from test_study_fixtures import digest
 
 from renderer.scene import validate
+from study.protocol import load_protocol
 from study.store import StudyStore
 
 #: Per trial: the rating and the judgment typed. Trial 1 also gets an early judgment key and an unmapped key.
@@ -164,3 +166,69 @@ def test_display_check_pass_is_what_lets_run_start_without_skipping(xvfb, config
     finally:
         started.kill()
         started.communicate(timeout=30)
+
+
+def test_a_stimulus_larger_than_the_view_is_refused_before_anything_is_written(xvfb, config):  # noqa: F811
+    """640x480 frames in a 320x240 window: one line, exit 2; no database made, an existing one left byte for byte."""
+    data = config / "fit.sqlite"
+    env = {**os.environ, "THAUMATROPE_CACHE": str(config / "cache")}
+    command = [THAUMATROPE, "run", str(ROOT / "protocols/demo.toml"), "--participant", "P01", "--data", str(data),
+               "--display", "mono", "--override-refresh", "--skip-display-check", "--stimulus-size", "640x480",
+               "--window-size", "320x240"]  # fmt: skip
+
+    def refused() -> None:
+        result = subprocess.run(command, capture_output=True, text=True, env=env, timeout=120)
+        lines = result.stderr.strip().splitlines()
+        assert result.returncode == 2 and len(lines) == 1, result.stderr
+        assert lines[0] == (
+            "thaumatrope: error: stimulus 640x480 does not fit the mono view of 320x240 pixels: use --fullscreen, "
+            "a larger screen, a larger --window-size, or --stimulus-size"
+        )
+
+    refused()
+    assert not data.exists()
+    StudyStore.create(data, load_protocol(ROOT / "protocols/demo.toml"), simulated=False, software_version="test").close()
+    before = digest(data)
+    refused()
+    assert digest(data) == before
+    connection = sqlite3.connect(data)
+    assert connection.execute("SELECT COUNT(*) FROM participants").fetchone() == (0,)
+    assert connection.execute("SELECT COUNT(*) FROM sessions").fetchone() == (0,)
+    connection.close()
+
+
+def test_a_crash_mid_session_ends_both_session_records_interrupted(xvfb, config):  # noqa: F811
+    """The cached frames vanish after trial 1 began: one line, exit 2, trial 1 kept, no session without an outcome."""
+    data = config / "crash.sqlite"
+    cache = config / "cache"
+    env = {**os.environ, "THAUMATROPE_CACHE": str(cache)}
+    command = [THAUMATROPE, "run", str(ROOT / "protocols/demo.toml"), "--participant", "P04", "--data", str(data),
+               "--display", "mono", "--override-refresh", "--skip-display-check", "--stimulus-size", "96x72",
+               "--window-size", "320x240"]  # fmt: skip
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        assert "trials 1-4 of 4" in process.stderr.readline()
+        time.sleep(1.0)  # trial 1's frames are loaded: the instructions are up
+        for frame in [*cache.rglob("left_*.png"), *cache.rglob("right_*.png")]:
+            frame.unlink()
+        rating, judgment = ANSWERS[0]
+        xdotool("space")
+        time.sleep(1.0)
+        xdotool(rating)
+        time.sleep(0.3)
+        xdotool(judgment)
+        _, err = process.communicate(timeout=60)
+    finally:
+        process.kill()
+    lines = err.strip().splitlines()
+    assert process.returncode == 2 and len(lines) == 1 and "cached stimulus has no left frames" in lines[0], err
+    store = StudyStore.open(data)
+    try:
+        assert [r["order_position"] for r in store.trial_rows()] == [1]
+        assert store.participant_status("P04") == "active"
+        sessions = store.connection.execute("SELECT outcome, ended_utc FROM sessions").fetchall()
+        assert [s[0] for s in sessions] == ["interrupted"] and sessions[0][1] is not None
+        presented = store.connection.execute("SELECT outcome FROM presentation_sessions").fetchall()
+        assert presented == [("interrupted",)]
+    finally:
+        store.close()

@@ -1,9 +1,10 @@
-"""The presenter's window under Xvfb: GL composition against the NumPy reference, quad refusal, flip log."""
+"""The presenter's window under Xvfb: GL composition against the NumPy reference, quad refusal, flip log, key names."""
 
 from __future__ import annotations
 
 import os
 import shutil
+import string
 import subprocess
 import sys
 import time
@@ -116,3 +117,30 @@ def test_alternation_flip_log_counts_a_deliberately_slowed_frame(xvfb):
     assert intervals[44] > 0.08  # flip 45 came after the sleep
     assert 1 <= stats.dropped <= 3  # the slowed frame, and at most a scheduler hiccup or two
     assert abs(refresh.measured_hz - 60.0) < 6 and stats.period_s == pytest.approx(1 / 60.0)
+
+
+def test_the_key_names_the_window_reports_are_the_ones_a_protocol_may_use(xvfb):
+    """Every key the window reports, with and without Shift: a protocol accepts exactly the names it reports, never Escape."""
+    import glfw
+
+    from study.display import KEY_NAMES, Window
+    from study.protocol import ABORT_KEY, NAMED_KEYS, key_problem
+
+    window = Window(Layout("mono"), size=(64, 48))
+    try:
+        for code in range(glfw.KEY_SPACE, glfw.KEY_LAST + 1):
+            for mods in (0, glfw.MOD_SHIFT):
+                window._on_key(window.window, code, glfw.get_key_scancode(code), glfw.PRESS, mods)
+        names = {key.name for key in window.take_keys()}
+        window._on_key(window.window, glfw.KEY_F1, glfw.get_key_scancode(glfw.KEY_F1), glfw.PRESS, 0)
+        (f1,) = window.take_keys()
+    finally:
+        window.close()
+    accepted = {name for name in names if key_problem(name) is None}
+    assert set(string.ascii_lowercase + string.digits) | set(NAMED_KEYS) <= accepted
+    assert ABORT_KEY in names and key_problem(ABORT_KEY) is not None
+    assert set(KEY_NAMES.values()) == {ABORT_KEY, *NAMED_KEYS}
+    # the rest are keys without a character (F1, Tab, arrows), reported as key<code>: no response key
+    assert all(name.startswith("key") and name[3:].isdigit() for name in names - accepted - {ABORT_KEY})
+    assert key_problem(f1.name) is not None and key_problem("F1") is not None
+    assert all(name == name.lower() for name in names)

@@ -24,6 +24,7 @@ from test_study_fixtures import (
 )
 
 from renderer.errors import InputError
+from renderer.scene import validate
 from study.protocol import load_protocol
 from study.stimuli import require_volumes
 
@@ -155,6 +156,65 @@ def test_unreadable_protocol(tmp_path, content, message):
     code, _, err = run_cli("plan", path)
     assert_one_line_error(code, err)
     assert message in err
+
+
+def with_responses(tmp_path, field: str, key: str):
+    """The tiny protocol with ``responses.<field>`` (``rating_keys.N`` for one rating key) set to ``key``; path, document."""
+    path = write_protocol(tmp_path)
+    document = tomllib.loads(path.read_text())
+    table, _, index = field.partition(".")
+    if index:
+        document["responses"][table][int(index)] = key
+    else:
+        document["responses"][field] = key
+    path.write_text(to_toml(document))
+    return path, document
+
+
+@pytest.mark.parametrize(
+    "field, key, message",
+    [
+        ("red_key", "R", "responses.red_key: 'R' is not a key name the window produces (key names are lower-case: 'r')"),
+        ("green_key", "Space", "responses.green_key: 'Space' is not a key name the window produces (key names are lower-case: 'space')"),
+        ("red_key", "escape", "responses.red_key: 'escape' is reserved: Escape opens the abort prompt"),
+        ("rating_keys.5", "Escape", "responses.rating_keys.5: 'Escape' is reserved"),
+        ("red_key", "F1", "responses.red_key: 'F1' is not a key name the window produces (one lower-case character"),
+        ("green_key", "tab", "responses.green_key: 'tab' is not a key name the window produces"),
+        ("green_key", "key290", "responses.green_key: 'key290' is not a key name"),
+        ("red_key", "", "responses.red_key: '' is not a key name the window produces"),
+        ("rating_keys.0", " ", "responses.rating_keys.0: ' ' is not a key name the window produces (the space bar is 'space')"),
+        ("rating_keys.2", "\t", "responses.rating_keys.2: '\\t' is not a key name"),
+        ("red_key", "Ä", "responses.red_key: 'Ä' is not a key name the window produces (key names are lower-case: 'ä')"),
+        ("green_key", "r", "responses.green_key: key 'r' is already responses.red_key: every key must be different"),
+        ("red_key", "5", "responses.red_key: key '5' is already responses.rating_keys.5: every key must be different"),
+        ("rating_keys.1", "0", "responses.rating_keys.1: key '0' is already responses.rating_keys.0"),
+    ],
+)
+def test_response_keys_the_window_cannot_report_are_refused(tmp_path, field, key, message):
+    """A key the window never reports (or Escape, or a key used twice) would leave a person unable to answer."""
+    path, _ = with_responses(tmp_path, field, key)
+    code, _, err = run_cli("run", path, "--participant", "p1", "--simulate", "paper", "--data", tmp_path / "s.db")
+    assert_one_line_error(code, err)
+    assert f"{path}: {message}" in err, err
+    assert not (tmp_path / "s.db").exists()
+
+
+@pytest.mark.parametrize("key", ["R", "Space", "escape", "F1", "tab", "key290", " ", "\t", "rr", ""])
+def test_the_protocol_schema_refuses_those_keys_too(tmp_path, key):
+    _, document = with_responses(tmp_path, "red_key", key)
+    with pytest.raises(InputError, match="responses.red_key"):
+        validate(document, "protocol", "protocol")
+
+
+def test_key_names_the_window_reports_are_accepted(tmp_path):
+    path = write_protocol(tmp_path)
+    document = tomllib.loads(path.read_text())
+    document["responses"] = {"rating_keys": ["a", "s", "d", "f", ";", "ä"], "red_key": "space", "green_key": "return"}
+    validate(document, "protocol", "protocol")
+    path.write_text(to_toml(document))
+    protocol = load_protocol(path)
+    assert protocol.rating_keys == ("a", "s", "d", "f", ";", "ä")
+    assert (protocol.red_key, protocol.green_key) == ("space", "return")
 
 
 def test_odd_participant_count_is_balanced_within_one(tmp_path):

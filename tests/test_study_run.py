@@ -87,15 +87,15 @@ def test_simulated_clock_runs_from_the_session_start(paper_sized_study):
 
 
 class Interrupting:
-    """A simulated observer that is interrupted (Ctrl-C) on trial ``at``."""
+    """A simulated observer that is interrupted (Ctrl-C, or ``error``) on trial ``at``."""
 
-    def __init__(self, inner: SimulatedObserver, at: int) -> None:
-        self.inner, self.at = inner, at
+    def __init__(self, inner: SimulatedObserver, at: int, error: BaseException | None = None) -> None:
+        self.inner, self.at, self.error = inner, at, error
         self.simulated, self.observer_model = inner.simulated, inner.observer_model
 
     def present(self, trial: TrialStimulus) -> TrialResponse:
         if trial.position == self.at:
-            raise KeyboardInterrupt
+            raise self.error or KeyboardInterrupt()
         return self.inner.present(trial)
 
 
@@ -123,6 +123,24 @@ def test_interrupted_session_resumes_at_the_first_unfinished_trial(tmp_path):
         run_participant(protocol, store, stimuli, "p1", SimulatedObserver(model, protocol), "test")
     store.close()
     other.close()
+
+
+@pytest.mark.parametrize(
+    "error", [RuntimeError("presenter crashed"), InputError("cached stimulus has no left frames"), MemoryError()]
+)
+def test_a_session_ended_by_any_error_is_marked_interrupted(tmp_path, error):
+    """Not only Ctrl-C: a crash mid-session ends the session ``interrupted``, never with outcome NULL."""
+    protocol = load_protocol(write_protocol(tmp_path))
+    stimuli = StudyStimuli(protocol, stand_in=False)
+    store = StudyStore.create(tmp_path / "s.db", protocol, simulated=True, software_version="test")
+    model = load_model("paper")
+    with pytest.raises(type(error)):
+        run_participant(protocol, store, stimuli, "p1", Interrupting(SimulatedObserver(model, protocol), 3, error), "test")
+    sessions = store.connection.execute("SELECT outcome, ended_utc FROM sessions").fetchall()
+    assert [outcome for outcome, _ in sessions] == ["interrupted"] and sessions[0][1] is not None
+    assert [r["order_position"] for r in store.trial_rows()] == [1, 2]
+    assert store.participant_status("p1") == "active"  # resumable
+    store.close()
 
 
 def test_stand_in_replaces_a_missing_scan_and_says_so(tmp_path):
