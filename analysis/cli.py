@@ -30,6 +30,7 @@ def analyze_study(data, out: Path):
     from analysis.models import format_models, model_frame
     from analysis.report import StudyResult
     from analysis.tables import beyond_layout, comparison_frame, paper_layout, specs_for, to_markdown, write_table
+    from study.export import write_atomically
 
     specs = specs_for(data)
     if not specs:
@@ -41,13 +42,23 @@ def analyze_study(data, out: Path):
         result.tables.append((spec, paper_layout(comparison, spec), beyond_layout(comparison, spec)))
         models = model_frame(data, spec)
         formatted = format_models(models, spec)
-        models.to_csv(out / f"{spec.name}_models.csv", index=False)
-        (out / f"{spec.name}_models.md").write_text(to_markdown(formatted))
+        write_atomically(out / f"{spec.name}_models.csv", models.to_csv(index=False))
+        write_atomically(out / f"{spec.name}_models.md", to_markdown(formatted))
         result.models.append((spec, models, formatted))
         result.figures.append(paper_figure(data, spec, out)[0].name)
     result.figures.append(speed_accuracy_figure(data, out)[0].name)
-    result.response_times.to_csv(out / f"response_times_{data.study}.csv")
+    write_atomically(out / f"response_times_{data.study}.csv", result.response_times.to_csv())
     return result
+
+
+def prepare_folder(out: Path) -> None:
+    """Create the output folder; a file in its place or an OSError is bad input naming ``out``."""
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: is a file, not an output folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise InputError(f"{out}: cannot create the output folder ({error.strerror or error})") from None
 
 
 def run_analyze(args) -> int:
@@ -75,7 +86,7 @@ def run_analyze(args) -> int:
         if pair in seen:
             raise InputError(f"{data.source} and {seen[pair]} compare the same conditions; analyse them separately")
         seen[pair] = data.source
-    args.out.mkdir(parents=True, exist_ok=True)
+    prepare_folder(args.out)
     results = []
     for data in studies:
         for bad in data.bad_rows:
@@ -115,7 +126,7 @@ def register_power(commands) -> None:
     parser.add_argument("--cohen-d", type=float, default=None, help="rating effect for the analytic answer")
     parser.add_argument("--rates", type=float, nargs=2, default=None, metavar=("THAUMATROPE", "OTHER"),
                         help="correct rates for the analytic answer")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the simulated studies (0 or more)")
     parser.set_defaults(handler=run_power)
 
 
@@ -132,6 +143,8 @@ def run_power(args) -> int:
         raise InputError("--alpha and --power must lie strictly between 0 and 1")
     if args.simulations < 1 or (args.participants and min(args.participants) < 2):
         raise InputError("--simulations must be at least 1 and --participants at least 2")
+    if args.seed < 0:
+        raise InputError(f"--seed {args.seed}: must be 0 or more")
     if args.search and not 2 <= args.search[0] <= args.search[1]:
         raise InputError(f"--search {args.search[0]} {args.search[1]}: needs 2 <= LOW <= HIGH")
     protocol = load_protocol(args.protocol)

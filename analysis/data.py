@@ -1,7 +1,8 @@
 """Trial data for the analysis: a study database (opened read-only) or its CSV export, validated.
 
 Every row is checked against ``data_schema/trial.schema.json``; a row that fails is left out
-of the analysis and named (its row number, participant, scene and the first problem).
+of the analysis and named (its row number, participant, scene and the first problem). In a CSV
+only an empty cell is missing: IDs such as ``NA`` or ``None`` stay text.
 Rows of withdrawn participants (their slot was given back) are kept in the file but left out
 of the analysis too, and counted as exclusions. Unfinished (active) participants stay in.
 
@@ -111,7 +112,8 @@ def validate_rows(records: list[dict]) -> tuple[list[dict], list[BadRow]]:
 def _read_database(path: Path) -> tuple[list[dict], dict[str, str], dict]:
     """Trial records, participant statuses and the study row of a study database, read-only."""
     try:
-        connection = sqlite3.connect(f"file:{path.resolve()}?mode=ro", uri=True)
+        # as_uri() percent-encodes '#', '?' and '%', which a raw "file:" URI would misread
+        connection = sqlite3.connect(path.resolve().as_uri() + "?mode=ro", uri=True)
     except sqlite3.Error as error:
         raise InputError(f"{path}: cannot open the study database read-only ({error})") from None
     try:
@@ -135,7 +137,8 @@ def _read_database(path: Path) -> tuple[list[dict], dict[str, str], dict]:
 def _read_csv(path: Path) -> tuple[list[dict], dict[str, str]]:
     """Trial records and participant statuses of a CSV export."""
     try:
-        table = pd.read_csv(path, dtype=object, keep_default_na=True)
+        # Only an empty cell is missing: IDs such as NA, nan, null or None stay text.
+        table = pd.read_csv(path, dtype=object, keep_default_na=False, na_values=[""])
     except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as error:
         raise InputError(f"{path}: not a readable CSV of trials ({error})") from None
     missing = [c for c in ("participant_id", "scene", "condition") if c not in table.columns]
@@ -157,8 +160,11 @@ def load_trials(path: str | Path) -> TrialData:
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such file")
-    with path.open("rb") as handle:
-        is_sqlite = handle.read(16) == b"SQLite format 3\x00"
+    try:
+        with path.open("rb") as handle:
+            is_sqlite = handle.read(16) == b"SQLite format 3\x00"
+    except OSError as error:
+        raise InputError(f"{path}: cannot read ({error.strerror or error})") from None
     study: dict = {}
     if is_sqlite:
         records, status, study = _read_database(path)

@@ -4,8 +4,8 @@
 - Fig. 9 / Fig. 11: correct rate of the depth judgment per scene, same pairs.
 - Speed-accuracy: correct rate by quantile of the judgment time, per condition.
 
-Each figure is written as PNG and SVG. A scene with no trials in a condition has no bar and
-is marked "n = 0".
+Each figure is written as PNG and SVG, each under a temporary name, then renamed. A scene with
+no trials in a condition has no bar and is marked "n = 0".
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ import pandas as pd
 
 from analysis.data import TrialData
 from analysis.tables import SHORT_NAMES, TableSpec, dataset_order
+from study.export import write_atomically
 
 COLOURS = {"traditional": "#7f7f7f", "static": "#e69f00", "thaumatrope": "#0072b2"}
 LABELS = {"traditional": "traditional method", "static": "static combination", "thaumatrope": "thaumatrope (ours)"}
@@ -49,11 +50,13 @@ def per_scene_means(data: TrialData, spec: TableSpec) -> pd.DataFrame:
 
 
 def _save(figure: plt.Figure, folder: Path, name: str) -> list[Path]:
-    folder.mkdir(parents=True, exist_ok=True)
     paths = [folder / f"{name}.png", folder / f"{name}.svg"]
-    for path in paths:
-        figure.savefig(path, dpi=150 if path.suffix == ".png" else None, bbox_inches="tight")
-    plt.close(figure)
+    try:
+        for path in paths:
+            options = {"format": path.suffix[1:], "dpi": 150 if path.suffix == ".png" else None, "bbox_inches": "tight"}
+            write_atomically(path, lambda temporary, options=options: figure.savefig(temporary, **options))
+    finally:
+        plt.close(figure)
     return paths
 
 

@@ -15,6 +15,7 @@ import pandas as pd
 from analysis.data import TrialData
 from analysis.figures import scene_order
 from analysis.tables import TableSpec
+from study.export import write_atomically
 
 STYLE = """
 body { font-family: sans-serif; max-width: 70em; margin: 1em auto; line-height: 1.4; }
@@ -105,6 +106,4 @@ def write_report(results: list[StudyResult], path: Path, software_version: str) 
     body += [_study_section(r) for r in results]
     page = (f"<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>{html.escape(title)}</title>"
             f"<style>{STYLE}</style></head><body>\n" + "\n".join(body) + "\n</body></html>\n")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(page)
-    return path
+    return write_atomically(path, page)

@@ -26,6 +26,7 @@ from statsmodels.stats.multitest import multipletests
 
 from analysis.data import TrialData
 from analysis.stats import NOT_TESTABLE, odds_ratio, risk_difference, student_t, welch_t
+from study.export import write_atomically
 
 PAPER_DATASETS = ("Frog", "Engine", "Head", "Brain", "Bonsai", "Chest")
 SHORT_NAMES = {"traditional": "trad", "static": "static", "thaumatrope": "ours"}
@@ -217,8 +218,7 @@ def to_latex(table: pd.DataFrame, caption: str, label: str) -> str:
 
 
 def write_table(comparison: pd.DataFrame, spec: TableSpec, folder: Path) -> list[Path]:
-    """``<name>.csv/.md/.tex`` (paper layout), ``<name>_beyond.md`` and ``<name>_full.csv`` (every number)."""
-    folder.mkdir(parents=True, exist_ok=True)
+    """``<name>.csv/.md/.tex`` (paper layout), ``<name>_beyond.md`` and ``<name>_full.csv`` (every number), each atomically."""
     paper = paper_layout(comparison, spec)
     paths = {
         "csv": folder / f"{spec.name}.csv",
@@ -227,9 +227,9 @@ def write_table(comparison: pd.DataFrame, spec: TableSpec, folder: Path) -> list
         "beyond": folder / f"{spec.name}_beyond.md",
         "full": folder / f"{spec.name}_full.csv",
     }
-    paper.to_csv(paths["csv"], index_label="")
-    paths["md"].write_text(f"{spec.caption}\n\n" + to_markdown(paper))
-    paths["tex"].write_text(to_latex(paper, spec.caption, spec.name))
-    paths["beyond"].write_text(to_markdown(beyond_layout(comparison, spec)))
-    comparison.to_csv(paths["full"], index=False)
+    write_atomically(paths["csv"], paper.to_csv(index_label=""))
+    write_atomically(paths["md"], f"{spec.caption}\n\n" + to_markdown(paper))
+    write_atomically(paths["tex"], to_latex(paper, spec.caption, spec.name))
+    write_atomically(paths["beyond"], to_markdown(beyond_layout(comparison, spec)))
+    write_atomically(paths["full"], comparison.to_csv(index=False))
     return list(paths.values())

@@ -4,17 +4,20 @@
   in its order, then ``participant_status`` (``active`` = unfinished, ``finished``,
   ``withdrawn``: the slot was given back; their rows are kept and marked, never dropped).
 - BIDS (:func:`export_bids`): ``dataset_description.json``, ``participants.tsv`` (+ ``.json``)
-  and per participant ``sub-<label>/beh/sub-<label>_task-depth_events.tsv`` with a JSON sidecar
-  that describes every column (from the trial schema: description, units, levels) and the
-  stimulus presentation (display mode, refresh rate, frame statistics). BIDS labels are
-  alphanumeric, so a label is the participant ID without ``-`` and ``_`` (``sim-01`` ->
-  ``sub-sim01``); ``participants.tsv`` keeps the ID. ``onset`` is the stimulus onset flip in
-  seconds from the start of the trial's session (``session_id``), ``duration`` the time the
-  stimulus was shown, ``trial_type`` the condition.
+  and per participant and session ``sub-<label>/beh/sub-<label>_task-depth[_run-<k>]_events.tsv``
+  with a JSON sidecar that describes every column (from the trial schema: description, units,
+  levels) and the stimulus presentation (display mode, refresh rate, frame statistics). BIDS
+  labels are alphanumeric, so a label is the participant ID without ``-`` and ``_`` (``sim-01``
+  -> ``sub-sim01``); ``participants.tsv`` keeps the ID. ``onset`` is the stimulus onset flip in
+  seconds from the start of the trial's session (``session_id``), so each session has its own
+  events file: a participant with one session has no ``run-`` entity, a resumed one has
+  ``run-1``, ``run-2``, ... in session order. ``duration`` is the time the stimulus was shown,
+  ``trial_type`` the condition.
 
 Simulated studies and stand-in volumes are named as such in the CSV (``simulated``,
 ``stand_in``), in every events file and sidecar, in ``participants.tsv`` and in the dataset
-description. Files are written under a temporary name and renamed.
+description. Files are written under a temporary name and renamed (:func:`write_atomically`):
+an existing file is replaced, but never a folder, an SQLite database or the study database.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from __future__ import annotations
 import json
 import os
 import re
+from collections.abc import Callable
 from pathlib import Path
 
 import pandas as pd
@@ -29,7 +33,8 @@ import pandas as pd
 from renderer.cli import package_version
 from renderer.errors import InputError
 from renderer.scene import schema
-from study.store import TRIAL_COLUMNS, StudyStore
+from study.protocol import one_line
+from study.store import SQLITE_MAGIC, TRIAL_COLUMNS, StudyStore
 
 BIDS_VERSION = "1.9.0"
 CONDITION_LEVELS = {
@@ -48,11 +53,66 @@ LEVELS = {
 EVENTS_COLUMNS = {"onset": "onset_s", "duration": "duration_s", "trial_type": "condition"}
 
 
-def _write_atomically(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
+def is_sqlite_file(path: Path) -> bool:
+    """True when ``path`` is a file that starts with the SQLite header."""
+    try:
+        with path.open("rb") as handle:
+            return handle.read(16) == SQLITE_MAGIC
+    except OSError:
+        return False
+
+
+def write_atomically(path: Path, content: str | Callable[[Path], object]) -> Path:
+    """Write ``content`` (text, or a function that writes the file it is given) to ``.<name>.partial``
+    beside ``path``, then rename it onto ``path``; return ``path``.
+
+    A failure leaves ``path`` as it was and removes the partial file; an ``OSError`` becomes an
+    :class:`InputError` naming ``path``. A folder or an SQLite database at ``path`` is refused
+    (never replaced); any other existing file is replaced.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder, not a file to write")
+    if is_sqlite_file(path):
+        raise InputError(f"{path}: is an SQLite database; refusing to overwrite it (give another file name)")
     partial = path.parent / f".{path.name}.partial"
-    partial.write_text(text)
-    os.replace(partial, path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if isinstance(content, str):
+            partial.write_text(content)
+        else:
+            content(partial)
+        with partial.open("rb") as handle:
+            os.fsync(handle.fileno())
+        os.replace(partial, path)
+    except OSError as error:
+        _discard(partial)
+        raise InputError(one_line(f"{path}: cannot write ({error.strerror or error})")) from None
+    except BaseException:
+        _discard(partial)
+        raise
+    return path
+
+
+def _discard(partial: Path) -> None:
+    """Remove a partial file if there is one (its folder may not even exist)."""
+    try:
+        partial.unlink(missing_ok=True)
+    except OSError:
+        pass
+
+
+def _refuse_database(path: Path, store: StudyStore) -> None:
+    """Refuse an export target that is the study database or one of its journal files."""
+    database = Path(store.path)
+    for own in (database, *(database.with_name(database.name + s) for s in ("-wal", "-shm", "-journal"))):
+        try:
+            same = path.resolve() == own.resolve() or (path.exists() and own.exists() and os.path.samefile(path, own))
+        except OSError:
+            same = False
+        if same:
+            what = "the study database itself" if own == database else f"the study database's journal {own.name}"
+            raise InputError(f"{path}: is {what}; give another file to export to")
 
 
 def trials_frame(store: StudyStore) -> pd.DataFrame:
@@ -64,9 +124,11 @@ def trials_frame(store: StudyStore) -> pd.DataFrame:
 
 
 def export_csv(store: StudyStore, path: Path) -> int:
-    """Write every trial to ``path`` (CSV); return the number of rows."""
+    """Write every trial to ``path`` (CSV; an existing CSV is replaced, the database or any SQLite file refused); return the rows."""
+    path = Path(path)
+    _refuse_database(path, store)
     frame = trials_frame(store)
-    _write_atomically(path, frame.to_csv(index=False))
+    write_atomically(path, frame.to_csv(index=False))
     return len(frame)
 
 
@@ -129,8 +191,11 @@ def presentation_summary(frame: pd.DataFrame, store: StudyStore) -> dict:
     return summary
 
 
-def export_bids(store: StudyStore, folder: Path) -> list[Path]:
-    """Write the BIDS dataset to ``folder``; return the events files written."""
+def export_bids(store: StudyStore, folder: Path) -> dict[str, list[Path]]:
+    """Write the BIDS dataset to ``folder``; return each participant's events files (one per session), by ID."""
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise InputError(f"{folder}: is a file, not a folder for the BIDS dataset")
     frame = trials_frame(store)
     participants = store.participant_rows()
     labels: dict[str, str] = {}
@@ -165,7 +230,7 @@ def export_bids(store: StudyStore, folder: Path) -> list[Path]:
     }
     if stand_ins:
         description["Name"] += f" (DRY RUN: stand-in phantoms for {', '.join(stand_ins)})"
-    _write_atomically(folder / "dataset_description.json", json.dumps(description, indent=2) + "\n")
+    write_atomically(folder / "dataset_description.json", json.dumps(description, indent=2) + "\n")
 
     table = pd.DataFrame(
         [
@@ -181,8 +246,8 @@ def export_bids(store: StudyStore, folder: Path) -> list[Path]:
         ],
         columns=["participant_id", "source_id", "slot", "status", "simulated", "trials"],
     )
-    _write_atomically(folder / "participants.tsv", table.to_csv(sep="\t", index=False, na_rep="n/a"))
-    _write_atomically(
+    write_atomically(folder / "participants.tsv", table.to_csv(sep="\t", index=False, na_rep="n/a"))
+    write_atomically(
         folder / "participants.json",
         json.dumps(
             {
@@ -204,23 +269,44 @@ def export_bids(store: StudyStore, folder: Path) -> list[Path]:
         + "\n",
     )
 
-    written = []
+    written: dict[str, list[Path]] = {}
     descriptions = column_descriptions()
     for participant_id, rows in frame.groupby("participant_id", sort=False):
         label = labels[participant_id]
-        events = rows.rename(columns={v: k for k, v in EVENTS_COLUMNS.items()})
-        events = events[list(descriptions) + ["participant_status"]]
-        base = folder / f"sub-{label}" / "beh" / f"sub-{label}_task-depth_events"
-        _write_atomically(base.with_suffix(".tsv"), events.to_csv(sep="\t", index=False, na_rep="n/a"))
-        sidecar = {
-            "TaskName": "depth",
-            "TaskDescription": "Rate the stereoscopic quality of a volume rendering (0-5), then judge which of a red and a green probe is closer.",
-            **descriptions,
-            "participant_status": {
-                "Description": "Participation of this participant (active = unfinished, finished, withdrawn)"
-            },
-            "StimulusPresentation": presentation_summary(rows, store),
-        }
-        _write_atomically(base.with_suffix(".json"), json.dumps(sidecar, indent=2) + "\n")
-        written.append(base.with_suffix(".tsv"))
+        beh = folder / f"sub-{label}" / "beh"
+        sessions = sorted(rows["session_id"].unique())
+        files = []
+        for run, session_id in enumerate(sessions, start=1):
+            # One events file per session: onsets count from that session's start.
+            runs = rows[rows["session_id"] == session_id]
+            entity = f"_run-{run}" if len(sessions) > 1 else ""
+            base = beh / f"sub-{label}_task-depth{entity}_events"
+            events = runs.rename(columns={v: k for k, v in EVENTS_COLUMNS.items()})
+            events = events[list(descriptions) + ["participant_status"]]
+            write_atomically(base.with_suffix(".tsv"), events.to_csv(sep="\t", index=False, na_rep="n/a"))
+            sidecar = {
+                "TaskName": "depth",
+                "TaskDescription": "Rate the stereoscopic quality of a volume rendering (0-5), then judge which of a red and a green probe is closer.",
+                **descriptions,
+                "participant_status": {
+                    "Description": "Participation of this participant (active = unfinished, finished, withdrawn)"
+                },
+                "StimulusPresentation": presentation_summary(runs, store),
+            }
+            write_atomically(base.with_suffix(".json"), json.dumps(sidecar, indent=2) + "\n")
+            files.append(base.with_suffix(".tsv"))
+        _remove_stale_events(beh, label, files)
+        written[participant_id] = files
     return written
+
+
+def _remove_stale_events(beh: Path, label: str, kept: list[Path]) -> None:
+    """Remove events files of an earlier export with another run split (a participant resumed since)."""
+    pattern = re.compile(rf"sub-{label}_task-depth(_run-\d+)?_events\.(tsv|json)")
+    names = {p.name for p in kept} | {p.with_suffix(".json").name for p in kept}
+    for path in beh.iterdir():
+        if pattern.fullmatch(path.name) and path.name not in names:
+            try:
+                path.unlink()
+            except OSError as error:
+                raise InputError(one_line(f"{path}: cannot remove an events file of an earlier export ({error.strerror or error})")) from None

@@ -1,0 +1,122 @@
+"""The analysis's inputs and outputs: IDs that look missing, odd database paths, bad --out, interrupted writes."""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import shutil
+from pathlib import Path
+
+import matplotlib.figure
+import pandas as pd
+import pytest
+from test_study_fixtures import PROTOCOLS, assert_one_line_error, digest, run_cli, write_protocol
+
+from analysis.data import load_trials
+from analysis.tables import comparison_frame, specs_for
+from study.protocol import load_protocol
+from study.run import run_participant
+from study.simulate import SimulatedObserver, load_model
+from study.stimuli import StudyStimuli
+from study.store import StudyStore
+
+LOOK_MISSING = ("NA", "nan", "null", "None")
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory) -> Path:
+    """A finished simulated study whose participants are named NA, nan, null and None."""
+    folder = tmp_path_factory.mktemp("io")
+    protocol = load_protocol(write_protocol(folder, participants=4))
+    stimuli = StudyStimuli(protocol, stand_in=False)
+    store = StudyStore.create(folder / "s.db", protocol, simulated=True, software_version="test")
+    model = load_model("paper")
+    for participant in LOOK_MISSING:
+        run_participant(protocol, store, stimuli, participant, SimulatedObserver(model, protocol), "test")
+    store.close()
+    return folder / "s.db"
+
+
+def test_ids_that_look_missing_survive_the_csv_export(study, tmp_path):
+    csv = tmp_path / "t.csv"
+    assert run_cli("export", study, "--csv", csv)[0] == 0
+    from_db, from_csv = load_trials(study), load_trials(csv)
+    assert not from_csv.bad_rows and not from_db.bad_rows
+    for data in (from_db, from_csv):
+        assert sorted(data.frame["participant_id"].unique()) == sorted(LOOK_MISSING)
+        assert len(data.frame) == 16 and set(data.frame["participant_status"]) == {"finished"}
+    key = ["participant_id", "order_position"]
+    pd.testing.assert_frame_equal(
+        from_db.frame.sort_values(key).reset_index(drop=True), from_csv.frame.sort_values(key).reset_index(drop=True)
+    )
+    for spec in specs_for(from_db):
+        pd.testing.assert_frame_equal(comparison_frame(from_db, spec), comparison_frame(from_csv, spec))
+
+
+@pytest.mark.parametrize("folder", ["a#b", "p%41q", "x?y", "all #?%20 of them"])
+def test_a_database_path_with_uri_characters_opens_that_file_read_only(study, tmp_path, folder):
+    copy = tmp_path / folder / "s.db"
+    copy.parent.mkdir()
+    shutil.copy(study, copy)
+    before = sorted(os.listdir(tmp_path))
+    data = load_trials(copy)
+    assert len(data.frame) == 16 and data.study == "tiny"
+    assert sorted(os.listdir(tmp_path)) == before  # no stray (empty) database made beside it
+    assert set(os.listdir(copy.parent)) <= {"s.db", "s.db-wal", "s.db-shm"}
+
+
+def test_bad_outputs_are_one_line_errors(study, tmp_path):
+    afile = tmp_path / "afile"
+    afile.write_text("keep\n")
+    for out in (afile, afile / "sub"):
+        code, _, err = run_cli("analyze", study, "--out", out)
+        assert_one_line_error(code, err)
+        assert str(out) in err and afile.read_text() == "keep\n"
+    if Path("/proc/self").is_dir():  # a folder nobody can create, even as root (FileNotFoundError)
+        code, _, err = run_cli("analyze", study, "--out", "/proc/thaumatrope-test/out")
+        assert_one_line_error(code, err)
+        assert "/proc/thaumatrope-test/out: cannot create the output folder" in err
+
+
+@pytest.mark.parametrize("seed", ["-1", "-5"])
+def test_power_refuses_a_negative_seed(seed):
+    code, _, err = run_cli("power", PROTOCOLS / "demo.toml", "--seed", seed, "--simulations", "2")
+    assert_one_line_error(code, err)
+    assert "--seed" in err
+
+
+def snapshot(folder: Path) -> dict[str, str]:
+    return {p.name: digest(p) for p in sorted(folder.iterdir())}
+
+
+def full_disk(*_args, **_kwargs):
+    raise OSError(28, "No space left on device")
+
+
+def test_a_failed_rerun_leaves_the_earlier_outputs_intact(study, tmp_path, monkeypatch):
+    out = tmp_path / "out"
+    assert run_cli("analyze", study, "--out", out)[0] == 0
+    before = snapshot(out)
+    assert {"table2.csv", "table2.md", "fig8.png", "fig8.svg", "report.html"} <= set(before)
+    original_write_text = pathlib.Path.write_text
+
+    def half_then_full_disk(self, text, *args, **kwargs):
+        original_write_text(self, text[: len(text) // 2], *args, **kwargs)
+        full_disk()
+
+    with monkeypatch.context() as patch:
+        patch.setattr(pathlib.Path, "write_text", half_then_full_disk)
+        code, _, err = run_cli("analyze", study, "--out", out)
+    assert_one_line_error(code, err)
+    assert "No space left on device" in err
+    assert snapshot(out) == before  # every table, the report: as they were, no partial file beside them
+
+    def garbage_then_full_disk(self, target, *args, **kwargs):
+        Path(target).write_bytes(b"half a figure")
+        full_disk()
+
+    with monkeypatch.context() as patch:
+        patch.setattr(matplotlib.figure.Figure, "savefig", garbage_then_full_disk)
+        code, _, err = run_cli("analyze", study, "--out", out)
+    assert_one_line_error(code, err)
+    assert snapshot(out) == before

@@ -1,0 +1,141 @@
+"""Export targets: the database is never overwritten, bad targets are one-line errors, resumed participants' BIDS runs."""
+
+from __future__ import annotations
+
+import json
+
+import pandas as pd
+import pytest
+from test_study_fixtures import assert_one_line_error, digest, run_cli, write_protocol
+
+from renderer.errors import InputError
+from study.export import export_bids, write_atomically
+from study.protocol import load_protocol
+from study.run import run_participant
+from study.simulate import SimulatedObserver, load_model
+from study.stimuli import StudyStimuli
+from study.store import StudyStore
+from study.trial import TrialResponse, TrialStimulus
+
+
+@pytest.fixture
+def db(tmp_path):
+    """A small finished simulated study (2 participants x 4 trials)."""
+    path = tmp_path / "s.db"
+    assert run_cli("run", write_protocol(tmp_path, participants=2), "--simulate-study", "--data", path)[0] == 0
+    return path
+
+
+def test_csv_onto_the_database_itself_is_refused(db, tmp_path):
+    (tmp_path / "link.db").symlink_to(db)
+    before = digest(db)
+    for target in (db, tmp_path / "link.db", tmp_path / "s.db-wal"):
+        code, _, err = run_cli("export", db, "--csv", target)
+        assert_one_line_error(code, err)
+        assert "study database" in err
+        assert digest(db) == before
+    assert not list(tmp_path.glob(".*.partial"))
+    code, _, err = run_cli("export", db, "--csv", db, "--bids", tmp_path / "bids")  # nothing else written either
+    assert_one_line_error(code, err)
+    assert not (tmp_path / "bids").exists()
+
+
+def test_csv_onto_another_sqlite_file_is_refused_but_a_csv_is_replaced(db, tmp_path):
+    other = tmp_path / "other.db"
+    other.write_bytes(db.read_bytes())
+    before = digest(other)
+    code, _, err = run_cli("export", db, "--csv", other)
+    assert_one_line_error(code, err)
+    assert "is an SQLite database; refusing to overwrite" in err and digest(other) == before
+    csv = tmp_path / "t.csv"
+    csv.write_text("old\n")
+    assert run_cli("export", db, "--csv", csv)[0] == 0
+    assert len(pd.read_csv(csv)) == 8
+
+
+def test_csv_onto_a_folder_and_bids_onto_a_file_are_one_line_errors(db, tmp_path):
+    (tmp_path / "adir").mkdir()
+    code, _, err = run_cli("export", db, "--csv", tmp_path / "adir")
+    assert_one_line_error(code, err)
+    assert "adir: is a folder" in err
+    assert not list(tmp_path.glob(".*.partial")) and not any((tmp_path / "adir").iterdir())
+    afile = tmp_path / "afile"
+    afile.write_text("keep\n")
+    code, _, err = run_cli("export", db, "--bids", afile)
+    assert_one_line_error(code, err)
+    assert "afile: is a file" in err and afile.read_text() == "keep\n"
+    code, _, err = run_cli("export", db, "--csv", afile / "t.csv")  # a file where a folder should be
+    assert_one_line_error(code, err)
+    assert "t.csv: cannot write" in err and afile.read_text() == "keep\n"
+
+
+def test_a_failed_write_keeps_the_earlier_file_and_removes_the_partial(tmp_path):
+    path = tmp_path / "t.csv"
+    write_atomically(path, "good\n")
+
+    def half_then_full_disk(temporary):
+        temporary.write_text("go")
+        raise OSError(28, "No space left on device")
+
+    with pytest.raises(InputError, match=r"t\.csv: cannot write \(No space left on device\)"):
+        write_atomically(path, half_then_full_disk)
+    assert path.read_text() == "good\n" and sorted(p.name for p in tmp_path.iterdir()) == ["t.csv"]
+
+    def bug(temporary):
+        temporary.write_text("go")
+        raise RuntimeError("a bug keeps its traceback")
+
+    with pytest.raises(RuntimeError):
+        write_atomically(path, bug)
+    assert path.read_text() == "good\n" and sorted(p.name for p in tmp_path.iterdir()) == ["t.csv"]
+
+
+class Interrupting:
+    """A simulated observer interrupted (Ctrl-C) on trial ``at``."""
+
+    def __init__(self, inner: SimulatedObserver, at: int) -> None:
+        self.inner, self.at = inner, at
+        self.simulated, self.observer_model = inner.simulated, inner.observer_model
+
+    def present(self, trial: TrialStimulus) -> TrialResponse:
+        if trial.position == self.at:
+            raise KeyboardInterrupt
+        return self.inner.present(trial)
+
+
+def events(path):
+    return pd.read_csv(path, sep="\t", na_values="n/a")
+
+
+def test_bids_gives_a_resumed_participant_one_events_file_per_session(tmp_path):
+    protocol = load_protocol(write_protocol(tmp_path))
+    stimuli = StudyStimuli(protocol, stand_in=False)
+    store = StudyStore.create(tmp_path / "s.db", protocol, simulated=True, software_version="test")
+    model = load_model("paper")
+    with pytest.raises(KeyboardInterrupt):
+        run_participant(protocol, store, stimuli, "p-1", Interrupting(SimulatedObserver(model, protocol), 3), "test")
+    run_participant(protocol, store, stimuli, "p-2", SimulatedObserver(model, protocol), "test")
+    bids = tmp_path / "bids"
+    export_bids(store, bids)  # before the resume: one session, no run entity
+    beh = bids / "sub-p1" / "beh"
+    assert sorted(p.name for p in beh.iterdir()) == ["sub-p1_task-depth_events.json", "sub-p1_task-depth_events.tsv"]
+
+    run_participant(protocol, store, stimuli, "p-1", SimulatedObserver(model, protocol), "test")
+    written = export_bids(store, bids)
+    store.close()
+    runs = [beh / "sub-p1_task-depth_run-1_events.tsv", beh / "sub-p1_task-depth_run-2_events.tsv"]
+    assert written == {"p-1": runs, "p-2": [bids / "sub-p2" / "beh" / "sub-p2_task-depth_events.tsv"]}
+    # the earlier export's single file is gone: no trial is in the dataset twice
+    assert sorted(p.name for p in beh.iterdir()) == sorted([*(p.name for p in runs), *(p.with_suffix(".json").name for p in runs)])
+    tables = [events(p) for p in runs]
+    assert [len(t) for t in tables] == [2, 2]
+    assert tables[0]["session_id"].nunique() == tables[1]["session_id"].nunique() == 1
+    assert tables[0]["session_id"].iloc[0] < tables[1]["session_id"].iloc[0]
+    for table in tables:  # onsets increase within every events file
+        assert table["onset"].is_monotonic_increasing and table["onset"].is_unique
+    assert pd.concat(tables)["order_position"].tolist() == [1, 2, 3, 4]
+    for path in runs:
+        sidecar = json.loads(path.with_suffix(".json").read_text())
+        assert sidecar["onset"]["Units"] == "s" and sidecar["StimulusPresentation"]["Simulated"] is True
+    code, out, _ = run_cli("export", tmp_path / "s.db", "--bids", tmp_path / "bids2")
+    assert code == 0 and "2 participants with trials" in out
