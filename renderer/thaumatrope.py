@@ -137,28 +137,22 @@ def gaussian_blur(image: np.ndarray, sigma: float, radius: int) -> np.ndarray:
     """Separable Gaussian of ``sigma`` truncated at ``radius`` pixels (weights normalised),
     edges extended (``mode="nearest"``); a new array of the image's float type.
 
-    Written as shifted multiply-adds per axis, the symmetric pair ``+-i`` added before its one
-    multiply, into preallocated arrays: for the paper's 7x7 kernel about twice as fast as
-    ``scipy.ndimage.gaussian_filter`` on float32 images, equal to it within float32 rounding.
+    OpenCV's ``sepFilter2D`` (``BORDER_REPLICATE``) with these weights: equal to
+    ``scipy.ndimage.gaussian_filter`` within float rounding, and 7-10x faster than it or the
+    shifted NumPy multiply-adds this replaced, on the paper's 7x7 kernel and a float32 image
+    of 642x707 (0.85 ms against 8.4 and 6.3 ms).
     """
+    import cv2
+
+    cv2.setNumThreads(1)  # callers run the eyes in parallel already (renderer.stimulus.per_eye)
     if sigma <= 0 or radius == 0:
         return np.array(image, copy=True)
-    offsets = np.arange(radius + 1)
+    image = image if np.issubdtype(image.dtype, np.floating) else image.astype(np.float64)
+    offsets = np.arange(-radius, radius + 1)
     weights = np.exp(-0.5 * (offsets / sigma) ** 2)
-    out = image if np.issubdtype(image.dtype, np.floating) else image.astype(np.float64)
-    weights = (weights / (2 * weights.sum() - weights[0])).astype(out.dtype)  # centre counted once
-    pair = np.empty_like(out)
-    for axis in (0, 1):
-        padded = np.pad(out, [(radius, radius) if a == axis else (0, 0) for a in range(2)], mode="edge")
-        length = out.shape[axis]
-        taken = lambda start: padded[start:start + length] if axis == 0 else padded[:, start:start + length]
-        result = np.multiply(taken(radius), weights[0])
-        for offset in range(1, radius + 1):
-            np.add(taken(radius - offset), taken(radius + offset), out=pair)
-            pair *= weights[offset]
-            result += pair
-        out = result
-    return out
+    weights = (weights / weights.sum()).astype(image.dtype)
+    source = np.ascontiguousarray(image)
+    return cv2.sepFilter2D(source, -1, weights, weights, borderType=cv2.BORDER_REPLICATE)
 
 
 def select_feature(cue: np.ndarray, mask: np.ndarray, content: np.ndarray) -> tuple[np.ndarray, float]:
@@ -243,13 +237,34 @@ def mapping_factor(lum: np.ndarray, key_log_average: float, key: float = 0.25, w
 
 
 def scale_channels(rgb: np.ndarray, factor: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """``rgb * factor[..., None]``, channel by channel (twice as fast as broadcasting over 3),
-    into ``out`` when given."""
+    """``rgb * factor[..., None]``, into ``out`` when given.
+
+    Images of three channels whose pixels are contiguous (rows may be strided, as every third
+    row of a crop) go through OpenCV's ``multiply``, 1.8x NumPy's channel by channel (and that
+    twice as fast as broadcasting over 3); anything else through NumPy, channel by channel.
+    """
+    import cv2
+
+    dtype = np.result_type(rgb, factor)
     if out is None:
-        out = np.empty(rgb.shape, np.result_type(rgb, factor))
+        out = np.empty(rgb.shape, dtype)
+    if _opencv_image(rgb, dtype) and _opencv_image(out, dtype) and np.asarray(factor).dtype == dtype:
+        factor = np.ascontiguousarray(factor)
+        result = cv2.multiply(rgb, cv2.merge((factor, factor, factor)), dst=out)
+        if result is not out:  # OpenCV could not write into out as it lies
+            np.copyto(out, result)
+        return out
     for channel in range(rgb.shape[-1]):
         np.multiply(rgb[..., channel], factor, out=out[..., channel])
     return out
+
+
+def _opencv_image(array: np.ndarray, dtype: np.dtype) -> bool:
+    """Whether OpenCV can take ``array`` as a 3-channel image in place: (rows, columns, 3) of
+    ``dtype``, each row's pixels contiguous (the rows themselves may lie apart)."""
+    size = np.dtype(dtype).itemsize
+    return (array.ndim == 3 and array.shape[-1] == 3 and array.dtype == dtype and dtype in (np.float32, np.float64)
+            and array.strides[2] == size and array.strides[1] == 3 * size and array.strides[0] > 0 and array.shape[0] > 0)
 
 
 def interleave(content: np.ndarray, feature: np.ndarray, period: int = 3, feature_rows: int = 1, row_phase: int = 0) -> tuple[np.ndarray, np.ndarray]:

@@ -135,6 +135,21 @@ def test_scale_channels_is_a_broadcast_product():
     np.testing.assert_array_equal(scale_channels(rgb, factor), rgb * factor[..., None])
 
 
+def test_scale_channels_writes_into_strided_views_of_any_layout():
+    """Every third row of a crop, into every third row of a frame (OpenCV's path), and the
+    colour of an RGBA image (NumPy's): the product lands where it was asked for, nowhere else."""
+    image = np.random.default_rng(6).random((20, 30, 4)).astype(np.float32)
+    factor = np.random.default_rng(7).random((20, 30)).astype(np.float32)
+    for rgb in (np.ascontiguousarray(image[..., :3]), image[..., :3]):
+        frame = np.zeros((24, 40, 3), np.float32)
+        crop, rows = (slice(2, 22), slice(5, 35)), slice(1, None, 3)
+        out = frame[crop][rows]
+        assert scale_channels(rgb[rows], factor[rows], out=out) is out
+        expected = np.zeros_like(frame)
+        expected[crop][rows] = rgb[rows] * factor[rows][..., None]
+        np.testing.assert_array_equal(frame, expected)
+
+
 def test_mask_is_clamped_and_needs_an_odd_kernel():
     cue = np.zeros((9, 9, 3))
     cue[:, 4:] = 1.0
