@@ -146,7 +146,11 @@ def _read_csv(path: Path) -> tuple[list[dict], dict[str, str]]:
         raise InputError(f"{path}: not a trial export (no column {', '.join(missing)})")
     numeric = {n for n, s in TRIAL_SCHEMA["properties"].items() if {"integer", "number"} & set(_types(s))}
     for column in numeric & set(table.columns):
-        table[column] = pd.to_numeric(table[column], errors="coerce").where(table[column].notna(), None)
+        # A number where the cell holds one; text that is no number stays text, so that the
+        # schema check names the row instead of a silent NaN passing as a number.
+        original = table[column]
+        converted = pd.to_numeric(original, errors="coerce")
+        table[column] = converted.astype(object).where(converted.notna(), original.where(original.notna(), None))
     status: dict[str, str] = {}
     if "participant_status" in table.columns:
         status = dict(zip(table["participant_id"], table["participant_status"]))

@@ -53,6 +53,22 @@ def test_ids_that_look_missing_survive_the_csv_export(study, tmp_path):
         pd.testing.assert_frame_equal(comparison_frame(from_db, spec), comparison_frame(from_csv, spec))
 
 
+def test_text_in_a_number_column_of_a_csv_is_named_not_taken_as_missing(study, tmp_path):
+    """A cell that is no number fails the row's schema check (named, left out); a silent NaN
+    would pass as a number and enter the statistics."""
+    from analysis.data import TRIAL_SCHEMA, _types
+
+    csv = tmp_path / "t.csv"
+    assert run_cli("export", study, "--csv", csv)[0] == 0
+    table = pd.read_csv(csv, dtype=object, keep_default_na=False)
+    column = next(n for n, spec in TRIAL_SCHEMA["properties"].items() if set(_types(spec)) - {"null"} == {"number"} and n in table.columns)
+    table.loc[3, column] = "fast"
+    table.to_csv(csv, index=False)
+    data = load_trials(csv)
+    assert len(data.bad_rows) == 1 and len(data.frame) == 15
+    assert "fast" in str(data.bad_rows[0])
+
+
 @pytest.mark.parametrize("folder", ["a#b", "p%41q", "x?y", "all #?%20 of them"])
 def test_a_database_path_with_uri_characters_opens_that_file_read_only(study, tmp_path, folder):
     copy = tmp_path / folder / "s.db"
