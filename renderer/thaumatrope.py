@@ -147,12 +147,13 @@ def gaussian_blur(image: np.ndarray, sigma: float, radius: int) -> np.ndarray:
     cv2.setNumThreads(1)  # callers run the eyes in parallel already (renderer.stimulus.per_eye)
     if sigma <= 0 or radius == 0:
         return np.array(image, copy=True)
-    image = image if np.issubdtype(image.dtype, np.floating) else image.astype(np.float64)
+    kept = image.dtype if np.issubdtype(image.dtype, np.floating) else np.dtype(np.float64)
+    work = np.float32 if kept == np.float32 else np.float64  # the float types OpenCV filters
     offsets = np.arange(-radius, radius + 1)
     weights = np.exp(-0.5 * (offsets / sigma) ** 2)
-    weights = (weights / weights.sum()).astype(image.dtype)
-    source = np.ascontiguousarray(image)
-    return cv2.sepFilter2D(source, -1, weights, weights, borderType=cv2.BORDER_REPLICATE)
+    weights = (weights / weights.sum()).astype(work)
+    source = np.ascontiguousarray(image, dtype=work)
+    return cv2.sepFilter2D(source, -1, weights, weights, borderType=cv2.BORDER_REPLICATE).astype(kept, copy=False)
 
 
 def select_feature(cue: np.ndarray, mask: np.ndarray, content: np.ndarray) -> tuple[np.ndarray, float]:
@@ -248,7 +249,7 @@ def scale_channels(rgb: np.ndarray, factor: np.ndarray, out: np.ndarray | None =
     dtype = np.result_type(rgb, factor)
     if out is None:
         out = np.empty(rgb.shape, dtype)
-    if _opencv_image(rgb, dtype) and _opencv_image(out, dtype) and np.asarray(factor).dtype == dtype:
+    if _opencv_image(rgb, dtype) and _opencv_image(out, dtype) and np.asarray(factor).dtype == dtype and np.shape(factor) == rgb.shape[:2]:
         factor = np.ascontiguousarray(factor)
         result = cv2.multiply(rgb, cv2.merge((factor, factor, factor)), dst=out)
         if result is not out:  # OpenCV could not write into out as it lies

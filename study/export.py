@@ -67,24 +67,29 @@ def write_atomically(path: Path, content: str | Callable[[Path], object]) -> Pat
     beside ``path``, then rename it onto ``path``; return ``path``.
 
     A failure leaves ``path`` as it was and removes the partial file; an ``OSError`` becomes an
-    :class:`InputError` naming ``path``. A folder or an SQLite database at ``path`` is refused
-    (never replaced); any other existing file is replaced.
+    :class:`InputError` naming ``path``. A folder, an SQLite database or anything else that is
+    not a regular file (a pipe, a device) at ``path`` is refused (never read, never replaced);
+    any other existing file is replaced. A link is followed: the file it names is replaced and
+    the link kept.
     """
     path = Path(path)
-    if path.is_dir():
+    target = Path(os.path.realpath(path))
+    if target.is_dir():
         raise InputError(f"{path}: is a folder, not a file to write")
-    if is_sqlite_file(path):
+    if target.exists() and not target.is_file():
+        raise InputError(f"{path}: is not a regular file (a pipe or a device); give a file to write")
+    if is_sqlite_file(target):
         raise InputError(f"{path}: is an SQLite database; refusing to overwrite it (give another file name)")
-    partial = path.parent / f".{path.name}.partial"
+    partial = target.parent / f".{target.name}.partial"
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
+        target.parent.mkdir(parents=True, exist_ok=True)
         if isinstance(content, str):
             partial.write_text(content)
         else:
             content(partial)
         with partial.open("rb") as handle:
             os.fsync(handle.fileno())
-        os.replace(partial, path)
+        os.replace(partial, target)
     except OSError as error:
         _discard(partial)
         raise InputError(one_line(f"{path}: cannot write ({error.strerror or error})")) from None
@@ -108,7 +113,7 @@ def _refuse_database(path: Path, store: StudyStore) -> None:
     for own in (database, *(database.with_name(database.name + s) for s in ("-wal", "-shm", "-journal"))):
         try:
             same = path.resolve() == own.resolve() or (path.exists() and own.exists() and os.path.samefile(path, own))
-        except OSError:
+        except (OSError, RuntimeError):  # RuntimeError: a link loop (Python 3.11's resolve)
             same = False
         if same:
             what = "the study database itself" if own == database else f"the study database's journal {own.name}"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 import pandas as pd
 import pytest
@@ -139,3 +140,24 @@ def test_bids_gives_a_resumed_participant_one_events_file_per_session(tmp_path):
         assert sidecar["onset"]["Units"] == "s" and sidecar["StimulusPresentation"]["Simulated"] is True
     code, out, _ = run_cli("export", tmp_path / "s.db", "--bids", tmp_path / "bids2")
     assert code == 0 and "2 participants with trials" in out
+
+
+def test_a_pipe_is_refused_without_being_read_and_a_link_keeps_pointing_at_the_new_file(db, tmp_path):
+    """Reading a pipe's first bytes (the SQLite check) would block forever: it is refused
+    first. A link is followed: the file it names gets the new text, the link stays a link; a
+    link to itself is no file to keep and is replaced (the export's database check, which
+    resolves links, gave a traceback on it)."""
+    pipe = tmp_path / "pipe"
+    os.mkfifo(pipe)
+    with pytest.raises(InputError, match="not a regular file"):
+        write_atomically(pipe, "x")
+    real, link = tmp_path / "real.csv", tmp_path / "link.csv"
+    real.write_text("old")
+    link.symlink_to(real)
+    write_atomically(link, "new")
+    assert link.is_symlink() and real.read_text() == "new" and link.read_text() == "new"
+    loop = tmp_path / "loop.csv"
+    loop.symlink_to(loop)
+    code, _, err = run_cli("export", db, "--csv", loop)
+    assert code == 0, err
+    assert not loop.is_symlink() and "participant_id" in loop.read_text().splitlines()[0]

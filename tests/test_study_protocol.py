@@ -199,7 +199,7 @@ def test_response_keys_the_window_cannot_report_are_refused(tmp_path, field, key
     assert not (tmp_path / "s.db").exists()
 
 
-@pytest.mark.parametrize("key", ["R", "Space", "escape", "F1", "tab", "key290", " ", "\t", "rr", ""])
+@pytest.mark.parametrize("key", ["R", "Space", "escape", "F1", "tab", "key290", " ", "\t", "rr", "", "r\n"])
 def test_the_protocol_schema_refuses_those_keys_too(tmp_path, key):
     _, document = with_responses(tmp_path, "red_key", key)
     with pytest.raises(InputError, match="responses.red_key"):

@@ -133,11 +133,26 @@ def test_gaussian_blur_equals_scipy_with_edges_extended(shape):
 def test_scale_channels_is_a_broadcast_product():
     rgb, factor = np.random.default_rng(4).random((6, 5, 3)), np.random.default_rng(5).random((6, 5))
     np.testing.assert_array_equal(scale_channels(rgb, factor), rgb * factor[..., None])
+    for broadcast in (factor[:1], factor[:, :1], factor[0, 0]):  # any factor NumPy broadcasts
+        np.testing.assert_array_equal(scale_channels(rgb, broadcast), rgb * np.asarray(broadcast)[..., None])
 
 
-def test_scale_channels_writes_into_strided_views_of_any_layout():
-    """Every third row of a crop, into every third row of a frame (OpenCV's path), and the
-    colour of an RGBA image (NumPy's): the product lands where it was asked for, nowhere else."""
+@pytest.mark.parametrize("dtype", [np.float16, np.float32, np.float64, np.longdouble, np.uint8])
+def test_gaussian_blur_keeps_every_float_type(dtype):
+    """float32 and float64 are filtered as they are; other types in float64, returned in the
+    image's float type (integers as float64), equal to the float64 blur to that type's precision."""
+    image = (np.random.default_rng(8).random((9, 11)) * (200 if dtype == np.uint8 else 1)).astype(dtype)
+    blurred = gaussian_blur(image, 1.5, 3)
+    assert blurred.dtype == (np.float64 if dtype == np.uint8 else dtype)
+    expected = gaussian_blur(image.astype(np.float64), 1.5, 3)
+    np.testing.assert_allclose(blurred.astype(np.float64), expected, rtol=2e-3 if dtype == np.float16 else 1e-6)
+
+
+def test_scale_channels_writes_into_strided_views_of_any_layout(monkeypatch):
+    """Every third row of a crop, into every third row of a frame (OpenCV's path, which must
+    write in place: no copy), and the colour of an RGBA image (NumPy's): the product lands
+    where it was asked for, nowhere else."""
+    monkeypatch.setattr(np, "copyto", lambda *args, **kwargs: pytest.fail("OpenCV did not write in place"))
     image = np.random.default_rng(6).random((20, 30, 4)).astype(np.float32)
     factor = np.random.default_rng(7).random((20, 30)).astype(np.float32)
     for rgb in (np.ascontiguousarray(image[..., :3]), image[..., :3]):
