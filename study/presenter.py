@@ -154,6 +154,7 @@ class WindowPresenter:
         self.session_id = row[0]
         self.participant_id = trial.participant_id
         self.prepare_screens(trial.protocol)
+        close_stale_presentations(self.connection, self.participant_id, self.session_id)
         self._write_session(None)
         self._wait_for("instructions", {"space"})
         self.clock_zero = self.window.flip()
@@ -285,6 +286,19 @@ class WindowPresenter:
     def finish(self, outcome: str) -> None:
         """Record the session's outcome and interval statistics."""
         self._write_session(outcome)
+
+
+def close_stale_presentations(connection: sqlite3.Connection, participant_id: str, session_id: int) -> int:
+    """Mark ``interrupted`` the participant's earlier presentation records still without an
+    outcome (their process was killed), as ``StudyStore.enrol`` does their sessions on resume;
+    return how many."""
+    with connection:
+        cursor = connection.execute(
+            "UPDATE presentation_sessions SET outcome = 'interrupted', updated_utc = ? "
+            "WHERE participant_id = ? AND session_id != ? AND outcome IS NULL",
+            (utc_now(), participant_id, session_id),
+        )
+    return cursor.rowcount
 
 
 def check_fits(window: Window, sizes: Iterable[tuple[int, int]]) -> None:

@@ -117,3 +117,20 @@ def test_frames_larger_than_the_view_are_refused_from_the_cache_headers(tmp_path
         check_fits(side_by_side, frame_sizes(cached))
     with pytest.raises(InputError, match="stimulus 192x72 does not fit"):
         check_fits(side_by_side, [(72, 192)])
+
+
+def test_a_killed_session_s_presentation_record_is_closed_when_the_participant_resumes():
+    """A killed process leaves its presentation record without an outcome; the participant's
+    next session marks it interrupted, as the store does the session itself, and touches
+    neither the new record nor another participant's."""
+    import sqlite3
+
+    from study.presenter import PRESENTATION_TABLES, close_stale_presentations
+
+    connection = sqlite3.connect(":memory:")
+    connection.executescript(PRESENTATION_TABLES)
+    rows = [(1, "P01", None), (2, "P02", None), (3, "P01", "finished"), (4, "P01", None)]
+    connection.executemany("INSERT INTO presentation_sessions VALUES (?, ?, 'mono', 'm', '{}', '{}', ?, NULL, 't')", rows)
+    assert close_stale_presentations(connection, "P01", 4) == 1
+    outcomes = dict(connection.execute("SELECT session_id, outcome FROM presentation_sessions"))
+    assert outcomes == {1: "interrupted", 2: None, 3: "finished", 4: None}
