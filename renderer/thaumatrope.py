@@ -23,6 +23,7 @@ Choices the paper leaves open, with the reading taken here:
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -142,9 +143,7 @@ def gaussian_blur(image: np.ndarray, sigma: float, radius: int) -> np.ndarray:
     shifted NumPy multiply-adds this replaced, on the paper's 7x7 kernel and a float32 image
     of 642x707 (0.85 ms against 8.4 and 6.3 ms).
     """
-    import cv2
-
-    cv2.setNumThreads(1)  # callers run the eyes in parallel already (renderer.stimulus.per_eye)
+    cv2 = _opencv()
     if sigma <= 0 or radius == 0:
         return np.array(image, copy=True)
     kept = image.dtype if np.issubdtype(image.dtype, np.floating) else np.dtype(np.float64)
@@ -244,8 +243,7 @@ def scale_channels(rgb: np.ndarray, factor: np.ndarray, out: np.ndarray | None =
     row of a crop) go through OpenCV's ``multiply``, 1.8x NumPy's channel by channel (and that
     twice as fast as broadcasting over 3); anything else through NumPy, channel by channel.
     """
-    import cv2
-
+    cv2 = _opencv()
     dtype = np.result_type(rgb, factor)
     if out is None:
         out = np.empty(rgb.shape, dtype)
@@ -258,6 +256,16 @@ def scale_channels(rgb: np.ndarray, factor: np.ndarray, out: np.ndarray | None =
     for channel in range(rgb.shape[-1]):
         np.multiply(rgb[..., channel], factor, out=out[..., channel])
     return out
+
+
+@functools.cache
+def _opencv():
+    """OpenCV, imported on first use, on one thread: callers run the eyes in parallel already
+    (``renderer.stimulus.per_eye``)."""
+    import cv2
+
+    cv2.setNumThreads(1)
+    return cv2
 
 
 def _opencv_image(array: np.ndarray, dtype: np.dtype) -> bool:

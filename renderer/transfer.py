@@ -68,7 +68,8 @@ class TransferFunction:
 
         Clamping the scaled control points alone would cut the corner wherever the scaled
         opacity crosses 1 between two of them (a ramp from 0 to 0.5 scaled by 20 would reach
-        1 at a tenth of the way, not at its end): a control point is added at each crossing.
+        1 only at its end, not a tenth of the way along): a control point is added at each
+        crossing.
         """
         if not factor >= 0:
             raise InputError(f"opacity scale must be >= 0, got {factor}")
