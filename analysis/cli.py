@@ -30,7 +30,7 @@ def analyze_study(data, out: Path):
     from analysis.models import format_models, model_frame
     from analysis.report import StudyResult
     from analysis.tables import beyond_layout, comparison_frame, paper_layout, specs_for, to_markdown, write_table
-    from study.export import write_atomically
+    from renderer.output import write_atomically
 
     specs = specs_for(data)
     if not specs:

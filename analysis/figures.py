@@ -21,7 +21,7 @@ import pandas as pd
 
 from analysis.data import TrialData
 from analysis.tables import SHORT_NAMES, TableSpec, dataset_order
-from study.export import write_atomically
+from renderer.output import write_atomically
 
 COLOURS = {"traditional": "#7f7f7f", "static": "#e69f00", "thaumatrope": "#0072b2"}
 LABELS = {"traditional": "traditional method", "static": "static combination", "thaumatrope": "thaumatrope (ours)"}

@@ -15,7 +15,7 @@ import pandas as pd
 from analysis.data import TrialData
 from analysis.figures import scene_order
 from analysis.tables import TableSpec
-from study.export import write_atomically
+from renderer.output import write_atomically
 
 STYLE = """
 body { font-family: sans-serif; max-width: 70em; margin: 1em auto; line-height: 1.4; }

@@ -25,7 +25,6 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
-import os
 import sys
 import time
 from pathlib import Path
@@ -264,14 +263,13 @@ def markdown_table(rows: list[dict], columns: dict[str, str]) -> str:
 
 def write_csv(path: Path, rows: list[dict], columns: dict[str, str]) -> None:
     """The rows as CSV (full precision), written to a temporary name first."""
+    from renderer.output import write_atomically
+
     text = io.StringIO()
     writer = csv.DictWriter(text, fieldnames=list(columns), lineterminator="\n")
     writer.writeheader()
     writer.writerows(rows)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.name}.partial")
-    temporary.write_text(text.getvalue())
-    os.replace(temporary, path)
+    write_atomically(path, text.getvalue())
 
 
 def register_brightness(commands) -> None:

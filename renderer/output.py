@@ -4,28 +4,81 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 from PIL import Image
 
+from renderer.errors import InputError
 
-def _replace(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.name}.partial")
-    write(temporary)
-    os.replace(temporary, path)
+#: The first 16 bytes of every SQLite database (a study's data).
+SQLITE_MAGIC = b"SQLite format 3\x00"
+
+
+def is_sqlite_file(path: Path) -> bool:
+    """True when ``path`` is a file that starts with the SQLite header."""
+    try:
+        with Path(path).open("rb") as handle:
+            return handle.read(16) == SQLITE_MAGIC
+    except OSError:
+        return False
+
+
+def write_atomically(path: Path, content: str | Callable[[Path], object]) -> Path:
+    """Write ``content`` (text, or a function that writes the file it is given) to ``.<name>.partial``
+    beside ``path``, sync it, then rename it onto ``path``; return ``path``.
+
+    A failure leaves ``path`` as it was and removes the partial file; an ``OSError`` becomes an
+    :class:`InputError` naming ``path``. A folder, an SQLite database or anything else that is
+    not a regular file (a pipe, a device) at ``path`` is refused (never read, never replaced);
+    any other existing file is replaced. A link is followed: the file it names is replaced and
+    the link kept.
+    """
+    path = Path(path)
+    target = Path(os.path.realpath(path))
+    if target.is_dir():
+        raise InputError(f"{path}: is a folder, not a file to write")
+    if target.exists() and not target.is_file():
+        raise InputError(f"{path}: is not a regular file (a pipe or a device); give a file to write")
+    if is_sqlite_file(target):
+        raise InputError(f"{path}: is an SQLite database; refusing to overwrite it (give another file name)")
+    partial = target.parent / f".{target.name}.partial"
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        if isinstance(content, str):
+            partial.write_text(content)
+        else:
+            content(partial)
+        with partial.open("rb") as handle:
+            os.fsync(handle.fileno())
+        os.replace(partial, target)
+    except OSError as error:
+        _discard(partial)
+        raise InputError(" ".join(f"{path}: cannot write ({error.strerror or error})".split())) from None
+    except BaseException:
+        _discard(partial)
+        raise
+    return path
+
+
+def _discard(partial: Path) -> None:
+    """Remove a partial file if there is one (its folder may not even exist)."""
+    try:
+        partial.unlink(missing_ok=True)
+    except OSError:
+        pass
 
 
 def write_png(path: Path, rgb: np.ndarray) -> None:
     """Lossless 8-bit PNG from float RGB in [0, 1] (rounded to nearest)."""
     data = np.clip(np.rint(np.asarray(rgb) * 255.0), 0, 255).astype(np.uint8)
-    _replace(path, lambda p: Image.fromarray(data, "RGB").save(p, format="PNG"))
+    write_atomically(path, lambda p: Image.fromarray(data, "RGB").save(p, format="PNG"))
 
 
 def write_json(path: Path, document: dict) -> None:
     """Pretty JSON, atomically."""
-    _replace(path, lambda p: p.write_text(json.dumps(document, indent=2, sort_keys=True) + "\n"))
+    write_atomically(path, json.dumps(document, indent=2, sort_keys=True) + "\n")
 
 
 def write_npy(path: Path, array: np.ndarray) -> None:
@@ -35,4 +88,4 @@ def write_npy(path: Path, array: np.ndarray) -> None:
         with open(p, "wb") as handle:
             np.save(handle, array)
 
-    _replace(path, write)
+    write_atomically(path, write)

@@ -384,7 +384,7 @@ def write_stimulus(stimulus: Stimulus, out_dir) -> list:
 
     from PIL import Image
 
-    from renderer.output import write_json, write_png
+    from renderer.output import write_atomically, write_json, write_png
 
     out_dir = Path(out_dir)
     written = []
@@ -393,10 +393,10 @@ def write_stimulus(stimulus: Stimulus, out_dir) -> list:
         written.append(out_dir / f"{stem}.png")
     pairs = [np.concatenate([stimulus.frames["left"][i], stimulus.frames["right"][i]], axis=1) for i in range(len(stimulus.frames["left"]))]
     images = [Image.fromarray(np.clip(np.rint(p * 255), 0, 255).astype(np.uint8), "RGB") for p in pairs]
-    preview = out_dir / "preview.png"
-    partial = preview.with_name(".preview.png.partial")
-    images[0].save(partial, format="PNG", save_all=len(images) > 1, append_images=images[1:], duration=100, loop=0)
-    partial.replace(preview)
+    preview = write_atomically(
+        out_dir / "preview.png",
+        lambda partial: images[0].save(partial, format="PNG", save_all=len(images) > 1, append_images=images[1:], duration=100, loop=0),
+    )
     mean = {eye: time_averaged(stimulus.frames[eye]) for eye in EYES}
     write_png(out_dir / "anaglyph.png", anaglyph(mean["left"], mean["right"]))
     write_json(out_dir / "stimulus.json", stimulus.record)

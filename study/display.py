@@ -26,6 +26,7 @@ import moderngl
 import numpy as np
 
 from renderer.errors import InputError
+from renderer.output import write_atomically
 from study.compose import FRAME_SEQUENTIAL, MODE_CODES, Layout, image_offset, view_size
 from study.protocol import one_line
 
@@ -278,12 +279,7 @@ def record_check(layout: Layout, machine: str, result: dict) -> Path:
     """Store a display check's result (replacing the previous one of this mode and machine), atomically."""
     checks = load_checks()
     checks[f"{layout.describe()} @ {machine}"] = result
-    path = checks_path()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(f".{path.name}.partial")
-    partial.write_text(json.dumps(checks, indent=2, sort_keys=True) + "\n")
-    os.replace(partial, path)
-    return path
+    return write_atomically(checks_path(), json.dumps(checks, indent=2, sort_keys=True) + "\n")
 
 
 def passed_check(layout: Layout, machine: str) -> dict | None:

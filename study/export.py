@@ -25,16 +25,16 @@ from __future__ import annotations
 import json
 import os
 import re
-from collections.abc import Callable
 from pathlib import Path
 
 import pandas as pd
 
 from renderer.cli import package_version
 from renderer.errors import InputError
+from renderer.output import write_atomically
 from renderer.scene import schema
 from study.protocol import one_line
-from study.store import SQLITE_MAGIC, TRIAL_COLUMNS, StudyStore
+from study.store import TRIAL_COLUMNS, StudyStore
 
 BIDS_VERSION = "1.9.0"
 CONDITION_LEVELS = {
@@ -51,60 +51,6 @@ LEVELS = {
 }
 #: BIDS columns that replace trial columns in an events file.
 EVENTS_COLUMNS = {"onset": "onset_s", "duration": "duration_s", "trial_type": "condition"}
-
-
-def is_sqlite_file(path: Path) -> bool:
-    """True when ``path`` is a file that starts with the SQLite header."""
-    try:
-        with path.open("rb") as handle:
-            return handle.read(16) == SQLITE_MAGIC
-    except OSError:
-        return False
-
-
-def write_atomically(path: Path, content: str | Callable[[Path], object]) -> Path:
-    """Write ``content`` (text, or a function that writes the file it is given) to ``.<name>.partial``
-    beside ``path``, then rename it onto ``path``; return ``path``.
-
-    A failure leaves ``path`` as it was and removes the partial file; an ``OSError`` becomes an
-    :class:`InputError` naming ``path``. A folder, an SQLite database or anything else that is
-    not a regular file (a pipe, a device) at ``path`` is refused (never read, never replaced);
-    any other existing file is replaced. A link is followed: the file it names is replaced and
-    the link kept.
-    """
-    path = Path(path)
-    target = Path(os.path.realpath(path))
-    if target.is_dir():
-        raise InputError(f"{path}: is a folder, not a file to write")
-    if target.exists() and not target.is_file():
-        raise InputError(f"{path}: is not a regular file (a pipe or a device); give a file to write")
-    if is_sqlite_file(target):
-        raise InputError(f"{path}: is an SQLite database; refusing to overwrite it (give another file name)")
-    partial = target.parent / f".{target.name}.partial"
-    try:
-        target.parent.mkdir(parents=True, exist_ok=True)
-        if isinstance(content, str):
-            partial.write_text(content)
-        else:
-            content(partial)
-        with partial.open("rb") as handle:
-            os.fsync(handle.fileno())
-        os.replace(partial, target)
-    except OSError as error:
-        _discard(partial)
-        raise InputError(one_line(f"{path}: cannot write ({error.strerror or error})")) from None
-    except BaseException:
-        _discard(partial)
-        raise
-    return path
-
-
-def _discard(partial: Path) -> None:
-    """Remove a partial file if there is one (its folder may not even exist)."""
-    try:
-        partial.unlink(missing_ok=True)
-    except OSError:
-        pass
 
 
 def _refuse_database(path: Path, store: StudyStore) -> None:

@@ -32,6 +32,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from renderer.errors import InputError
+from renderer.output import SQLITE_MAGIC
 from renderer.scene import schema, validate
 from study.design import Assignment, balance_problems, design
 from study.protocol import Protocol, one_line
@@ -40,7 +41,6 @@ from study.protocol import Protocol, one_line
 STORE_FORMAT = 1
 PARTICIPANT_ID = re.compile(r"[A-Za-z0-9_-]{1,32}")
 TRIAL_COLUMNS: tuple[str, ...] = tuple(schema("trial")["properties"])
-SQLITE_MAGIC = b"SQLite format 3\x00"
 
 TABLES = """
 CREATE TABLE study (

@@ -10,7 +10,8 @@ import pytest
 from test_study_fixtures import assert_one_line_error, digest, run_cli, write_protocol
 
 from renderer.errors import InputError
-from study.export import export_bids, write_atomically
+from renderer.output import write_atomically
+from study.export import export_bids
 from study.protocol import load_protocol
 from study.run import run_participant
 from study.simulate import SimulatedObserver, load_model
