@@ -70,6 +70,18 @@ def test_shipped_scene_places_probes_as_the_paper_did(caster, path):
     assert hidden_probe_warnings(masks) == []
 
 
+def test_experiment_scenes_shade_and_cut_as_the_paper():
+    """Sec. 4: the system shades with gradient-free lighting; Sec. 4.1 names the cut scenes."""
+    import tomllib
+
+    protocol = Path(__file__).resolve().parents[1] / "protocols" / "experiment1.toml"
+    paths = [protocol.parent / name for name in tomllib.loads(protocol.read_text())["scenes"]]
+    scenes = {f"{s.dataset}_{s.setting}": s for s in map(load_scene, paths)}
+    assert len(scenes) == 12
+    assert [name for name, s in scenes.items() if not s.shading.enabled] == []
+    assert sorted(name for name, s in scenes.items() if len(s.cuts)) == ["Brain_A", "Brain_B", "Chest_A", "Frog_B", "Head_A"]
+
+
 def test_red_probe_is_nearer_about_half_the_time():
     from renderer.camera import probe_depth_truth
 
