@@ -357,7 +357,7 @@ def register_display_check(commands) -> None:
 
 def run_display_check(args) -> int:
     """Run the check; exit 0 if it passed, 1 if not."""
-    from study.display import record_check
+    from study.display import check_passes, record_check
     from study.presenter import display_check
     from study.store import utc_now
 
@@ -371,8 +371,7 @@ def run_display_check(args) -> int:
             from study.display import refresh_problem
 
             problem = refresh_problem(window.layout, refresh)
-        allowed = max(1, stats.frames // 100)
-        passed = confirmed and stats.dropped <= allowed and (problem is None or args.override_refresh)
+        passed = check_passes(confirmed, stats.frames, stats.dropped, problem, args.override_refresh)
         result = {
             "passed": passed,
             "checked_utc": utc_now(),

@@ -77,6 +77,13 @@ def refresh_problem(layout: Layout, refresh: Refresh) -> str | None:
     return None
 
 
+def check_passes(eyes_confirmed: bool, frames: int, dropped: int, refresh_issue: str | None, override_refresh: bool) -> bool:
+    """The display check's verdict: eyes confirmed, at most 1% of the frames dropped (at least one
+    allowed), and a refresh fit for the alternation unless the experimenter overrode it."""
+    allowed = max(1, frames // 100)
+    return eyes_confirmed and dropped <= allowed and (refresh_issue is None or override_refresh)
+
+
 class Window:
     """A vsynced window showing stereo pairs in one layout."""
 

@@ -38,6 +38,27 @@ def test_top_bottom_puts_the_left_eye_on_top():
     assert frame[:, 0, 0].tolist() == [200, 50]
 
 
+def test_top_bottom_half_squeezes_every_other_row():
+    """Each eye gets half the height: framebuffer row r of its half shows image row 2r."""
+    left = np.array([10, 20, 30, 40], np.uint8).reshape(4, 1, 1).repeat(3, axis=2)
+    frame = compose(left, left + 100, Layout("top-bottom-half"), (4, 1))
+    assert frame[:, 0, 0].tolist() == [10, 30, 110, 130]
+
+
+def test_eye_lines_of_half_height_and_right_eye_first_displays():
+    """The screen line of each eye that shows each image row (-1: the eye never sees the row)."""
+    half = eye_lines(Layout("top-bottom-half"), (4, 1), 4)
+    assert half["left"].tolist() == half["right"].tolist() == [0, -1, 1, -1]
+    right_first = eye_lines(Layout("rows", first_eye="right"), (4, 1), 4)
+    assert right_first["left"].tolist() == [-1, 0, -1, 1] and right_first["right"].tolist() == [0, -1, 1, -1]
+    content, feature = np.zeros((8, 1, 3)), np.ones((8, 1, 3))
+    pair = list(interleave(content, feature, period=3, feature_rows=1))
+    first, second = retarget_scanlines(pair, eye_lines(Layout("top-bottom-half"), (8, 1), 8)["left"], 3, 1)
+    # the eye's lines 0-3 are image rows 0, 2, 4, 6; one line in three (its line 2: image row 4) is feature
+    assert first[:, 0, 0].tolist() == [0, 0, 0, 0, 1, 0, 0, 0]
+    np.testing.assert_array_equal(first + second, np.ones_like(first))
+
+
 def test_anaglyph_takes_red_from_left_and_cyan_from_right_with_gains():
     frame = compose(LEFT, RIGHT, Layout("anaglyph", red_gain=0.5), (2, 4))
     assert frame[0, 0].tolist() == [100, 50, 50]
@@ -92,6 +113,17 @@ def test_frame_stats_counts_intervals_over_one_and_a_half_periods():
     stats = frame_stats(flips, 1 / 60.0)
     assert stats.dropped == 1 and stats.frames == 11
     assert stats.max_s == pytest.approx(2.6 / 60.0)
+
+
+def test_display_check_passes_on_eyes_frames_and_refresh():
+    """At most 1% of the frames dropped (one at least), eyes confirmed, a fit refresh or an override."""
+    from study.display import check_passes
+
+    assert check_passes(True, 600, 6, None, False) and not check_passes(True, 600, 7, None, False)
+    assert check_passes(True, 50, 1, None, False) and not check_passes(True, 50, 2, None, False)
+    assert not check_passes(False, 600, 0, None, False)
+    assert not check_passes(True, 600, 0, "vsync is not in effect", False)
+    assert check_passes(True, 600, 0, "vsync is not in effect", True)
 
 
 def test_frames_larger_than_the_view_are_refused_from_the_cache_headers(tmp_path):

@@ -152,14 +152,16 @@ def test_display_check_pass_is_what_lets_run_start_without_skipping(xvfb, config
         out, err = check.communicate(timeout=60)
     finally:
         check.kill()
-    records = json.loads((config / "config" / "display-checks.json").read_text())
-    (record,) = [value for key, value in records.items() if "rows" in key]
+    checks = config / "config" / "display-checks.json"
+    records = json.loads(checks.read_text())
+    ((key, record),) = [(key, value) for key, value in records.items() if "rows" in key]
     if check.returncode == 1:  # a loaded machine dropped frames: the check fails, recorded, and run still refuses
         assert not record["passed"] and record["eyes_confirmed"] and "FAILED" in out + err
         again = subprocess.run(run, capture_output=True, text=True, env=env, timeout=120)
         assert again.returncode == 2 and "no passed display check" in again.stderr
-        return
-    assert check.returncode == 0 and record["passed"], err
+        checks.write_text(json.dumps({**records, key: {**record, "passed": True}}))  # as a pass would have recorded it
+    else:
+        assert check.returncode == 0 and record["passed"], err
     started = subprocess.Popen(run, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         assert "trials 1-4 of 4" in started.stderr.readline()  # past the check: stimuli ready
