@@ -132,8 +132,8 @@ def test_brightness_table_has_a_row_per_scene(scene_path, tmp_path, capsys):
     for row in rows:
         assert float(row["static_luminance"]) > 1.0  # the selected feature adds light
         assert float(row["thaumatrope_luminance"]) > 0.0
-        reached = abs(float(row["calibrated_luminance"]) - 1) <= 0.02
-        assert row["calibration_reached"] == str(reached) and (reached or row["calibration_note"])
+        assert abs(float(row["calibrated_luminance"]) - 1) <= 0.02  # both scenes can be matched
+        assert row["calibration_reached"] == "True" and row["calibration_note"] == ""
 
 
 def test_bad_size_is_one_line_and_exit_2(scene_path, tmp_path, capsys):

@@ -128,11 +128,9 @@ def test_key_calibration_matches_traditional_within_two_percent(caster):
     scene = scene_from_dict({**SCENE, "thaumatrope": {"calibrate_key": True}})
     stimulus = build_stimulus(scene, "thaumatrope", caster)
     calibration = stimulus.record["key_calibration"]
-    if calibration["note"] is None:
-        assert abs(stimulus.record["luminance"]["relative_to_traditional"] - 1) <= CALIBRATION_TOLERANCE
-        assert calibration["key"] != 0.25
-    else:
-        assert "cannot calibrate" in calibration["note"]
+    assert calibration["note"] is None  # this scene can be matched (the next test: one that cannot)
+    assert abs(stimulus.record["luminance"]["relative_to_traditional"] - 1) <= CALIBRATION_TOLERANCE
+    assert calibration["key"] != 0.25
 
 
 def test_calibration_says_when_it_cannot(caster, tmp_path):
@@ -212,3 +210,28 @@ def test_cache_key_covers_the_volume_bytes(tmp_path):
     assert stimulus_key(a, settings, "static") != stimulus_key(b, settings, "static")
     assert stimulus_key(a, settings, "static") != stimulus_key(a, settings, "thaumatrope")
     assert stimulus_key(a, settings, "static") == stimulus_key(Volume(a.data.copy(), np.eye(4)), settings, "static")
+    spacing = np.diag([1.0, 1.0, 2.0, 1.0])  # same bytes, another voxel geometry
+    assert stimulus_key(a, settings, "static") != stimulus_key(Volume(a.data.copy(), spacing), settings, "static")
+    as_float = Volume(a.data.astype(np.float32), np.eye(4))  # same values, another type
+    assert stimulus_key(a, settings, "static") != stimulus_key(as_float, settings, "static")
+
+
+def test_cache_key_covers_the_renderer_sources(tmp_path, monkeypatch):
+    """An edit of any renderer source (Python or GLSL) is another key: never a stale stimulus."""
+    import shutil
+
+    from renderer import cache
+    from renderer.volume import Volume
+
+    volume = Volume(np.zeros((2, 2, 2), np.uint8), np.eye(4))
+    settings = scene_from_dict(SCENE).settings()
+    copy = tmp_path / "renderer"
+    shutil.copytree(cache.RENDERER_DIR, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    monkeypatch.setattr(cache, "RENDERER_DIR", copy)
+    before = cache.stimulus_key(volume, settings, "static")
+    for name in ("raycast.frag.glsl", "thaumatrope.py"):
+        path = copy / name
+        path.write_text(path.read_text() + "\n")
+        after = cache.stimulus_key(volume, settings, "static")
+        assert after != before, name
+        before = after
