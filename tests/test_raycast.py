@@ -406,17 +406,15 @@ def test_octant_maps_are_built_once_per_occupancy_content(caster, monkeypatch):
     assert len(built) == 2
 
 
-def lane_shares(caster, inputs, camera) -> np.ndarray:
-    """The counting variant's per-pixel channels: taken, with opacity, sample passes, brick-test passes.
-
-    The tests that use it describe llvmpipe's fragment groups (8 lanes, two 2x2 quads side by
-    side); another GL groups its lanes otherwise.
-    """
+def lane_shares(caster, inputs, camera) -> tuple[np.ndarray, bool]:
+    """The counting variant's per-pixel channels (taken, with opacity, sample passes, brick-test
+    passes), and whether the GL is llvmpipe, whose fragment groups (8 lanes, two 2x2 quads side
+    by side) the tests' finer checks describe; on another GL only what holds for any group
+    size is checked (a busy lane's share of a pass is at least 1)."""
     from renderer.raycast import GpuRayCaster
 
-    if "llvmpipe" not in caster.ctx.info["GL_RENDERER"]:
-        pytest.skip(f"lane groups of llvmpipe, not of {caster.ctx.info['GL_RENDERER']}")
-    return GpuRayCaster(caster.ctx, count_samples=True).render(inputs, camera, "left")[1].astype(np.float64)
+    counted = GpuRayCaster(caster.ctx, count_samples=True).render(inputs, camera, "left")[1].astype(np.float64)
+    return counted, "llvmpipe" in caster.ctx.info["GL_RENDERER"]
 
 
 def test_lane_shares_are_the_group_size_over_its_busy_lanes(caster, tmp_path):
@@ -437,11 +435,14 @@ def test_lane_shares_are_the_group_size_over_its_busy_lanes(caster, tmp_path):
     }
     scene, _, inputs = build(document)
     one_brick = dataclasses.replace(inputs, occupancy=np.ones((1, 1, 1), dtype=bool), brick_size=64)
-    counted = lane_shares(caster, one_brick, scene.camera)
+    counted, llvmpipe = lane_shares(caster, one_brick, scene.camera)
     samples = np.ceil(np.log(0.01) / np.log(0.5 ** 0.5))  # opacity per half-voxel step: 1 - 0.5^0.5
     np.testing.assert_array_equal(counted[..., 0], samples)
     steps, tests = counted[..., 2], counted[..., 3]
+    assert (tests >= 1 - 1e-6).all(), "no lane shares measured: the counting variant needs GL_ARB_shader_ballot"
     np.testing.assert_allclose(steps, samples * tests, rtol=1e-6)
+    if not llvmpipe:
+        return
     group_sizes = np.rint(8.0 / tests).astype(int)
     np.testing.assert_allclose(tests, 8.0 / group_sizes, rtol=1e-6)
     for size in np.unique(group_sizes):
@@ -455,8 +456,12 @@ def test_lane_shares_count_the_longest_lane_of_each_group(caster):
     ray times 8 (a block the proxy box's triangles split runs as two groups, and more passes),
     so more than the samples taken."""
     scene, _, inputs = build(phantom_scene())
-    counted = lane_shares(caster, inputs, scene.camera)[::-1]  # row 0 at the bottom, as gl_FragCoord
+    counted, llvmpipe = lane_shares(caster, inputs, scene.camera)
+    counted = counted[::-1]  # row 0 at the bottom, as gl_FragCoord
     taken, steps = counted[..., 0], counted[..., 2]
+    assert steps.sum() >= taken.sum() * (1 - 1e-6), "a busy lane's share of a pass is at least 1"
+    if not llvmpipe:
+        return
     height, width = taken.shape
     block_longest = taken.reshape(height // 2, 2, width // 4, 4).max(axis=(1, 3))
     assert block_longest.sum() * 8 > 1.1 * taken.sum(), "the view must hold rays of unequal length"

@@ -206,10 +206,12 @@ def test_damaged_header_or_pages_are_refused_when_sqlite_sees_them(finished_stud
     data[offset : offset + len(junk)] = junk
     copy.write_bytes(bytes(data))
     before = digest(copy)
-    code, _, err = run_cli("slots", copy)
+    code, out, err = run_cli("slots", copy)
+    assert digest(copy) == before
     if code != 0:
         assert_one_line_error(code, err)
-        assert digest(copy) == before
+    else:  # the junk hit bytes the study does not depend on: it reads as the intact file does
+        assert out.replace(str(copy), "DB") == run_cli("slots", db)[1].replace(str(db), "DB")
 
 
 def test_invalid_rows_and_rows_of_finished_participants_are_never_written(finished_study, tmp_path):
