@@ -8,6 +8,7 @@ stereo geometry, shading, cutting planes and the two depth probes. Every field b
 from __future__ import annotations
 
 import json
+import math
 import os
 import tomllib
 from dataclasses import dataclass, field
@@ -34,13 +35,32 @@ def schema(name: str) -> dict:
 
 
 def validate(document: dict, schema_name: str, source: str) -> None:
-    """Raise :class:`InputError` naming ``source``, the field and the problem."""
+    """Raise :class:`InputError` naming ``source``, the field and the problem.
+
+    A NaN or an infinity anywhere is refused too: JSON Schema's bounds let them through (every
+    comparison with NaN is false), and no field of the platform's files means either.
+    """
     validator = jsonschema.Draft202012Validator(schema(schema_name))
     errors = sorted(validator.iter_errors(document), key=lambda e: list(e.absolute_path))
     if errors:
-        error = errors[0]
+        error = jsonschema.exceptions.best_match(errors[:1])  # inside a oneOf: the branch that nearly fitted
         where = ".".join(str(p) for p in error.absolute_path) or "(top level)"
         raise InputError(f"{source}: {where}: {error.message}")
+    where = _non_finite(document)
+    if where is not None:
+        raise InputError(f"{source}: {'.'.join(map(str, where[0]))}: must be a finite number, got {where[1]}")
+
+
+def _non_finite(value, path: tuple = ()) -> tuple[tuple, float] | None:
+    """The path and value of the first NaN or infinite number in a parsed document, or None."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return path, value
+    items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
+    for key, item in items:
+        found = _non_finite(item, (*path, key))
+        if found is not None:
+            return found
+    return None
 
 
 @dataclass(frozen=True)
