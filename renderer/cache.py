@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from renderer.output import write_atomically
 from renderer.volume import Volume
 
 RENDERER_DIR = Path(__file__).resolve().parent
@@ -51,19 +52,44 @@ def stimulus_key(volume: Volume, settings: dict, condition: str) -> str:
     return hashlib.sha256(payload.encode()).hexdigest()[:32]
 
 
+#: In every cache entry: the SHA-256 of each of its files, checked on every lookup.
+MANIFEST = "manifest.sha256"
+
+
+def _file_digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
 def lookup(cache_dir: Path, key: str) -> Path | None:
-    """The cached folder for ``key`` if complete (its stimulus.json is written last)."""
+    """The cached folder for ``key`` if it is whole: every file its manifest lists, byte for byte.
+
+    A damaged entry (a file changed or gone after it was stored) is removed and counts as a
+    miss, so it is built again rather than shown.
+    """
     folder = cache_dir / key
-    return folder if (folder / "stimulus.json").is_file() else None
+    try:
+        listed = dict(reversed(line.split("  ", 1)) for line in (folder / MANIFEST).read_text().splitlines())
+        whole = set(listed) == {p.name for p in folder.iterdir()} - {MANIFEST} and all(
+            _file_digest(folder / name) == digest for name, digest in listed.items()
+        )
+    except (OSError, ValueError):
+        whole = False
+    if whole:
+        return folder
+    if folder.is_dir():
+        shutil.rmtree(folder, ignore_errors=True)
+    return None
 
 
 def store(cache_dir: Path, key: str, source: Path) -> Path:
-    """Copy a finished stimulus folder into the cache atomically."""
+    """Copy a finished stimulus folder into the cache atomically, with its manifest."""
     cache_dir.mkdir(parents=True, exist_ok=True)
     staging = cache_dir / f".{key}.partial"
     if staging.exists():
         shutil.rmtree(staging)
     shutil.copytree(source, staging)
+    names = sorted(p.name for p in staging.iterdir())
+    (staging / MANIFEST).write_text("".join(f"{_file_digest(staging / name)}  {name}\n" for name in names))
     final = cache_dir / key
     if final.exists():
         shutil.rmtree(final)
@@ -72,9 +98,16 @@ def store(cache_dir: Path, key: str, source: Path) -> Path:
 
 
 def copy_out(folder: Path, out_dir: Path) -> None:
-    """Copy a cached stimulus to ``out_dir`` (files replaced one by one, atomically)."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    for path in sorted(folder.iterdir(), key=lambda p: p.name == "stimulus.json"):
-        partial = out_dir / f".{path.name}.partial"
-        shutil.copyfile(path, partial)
-        os.replace(partial, out_dir / path.name)
+    """Copy a cached stimulus to ``out_dir``, file by file atomically, stimulus.json last.
+
+    Frames of an earlier stimulus there that this one does not have (``left_2.png`` after a
+    two-frame condition) are removed, so the folder holds one stimulus.
+    """
+    files = [p for p in folder.iterdir() if p.name != MANIFEST]
+    names = {p.name for p in files}
+    for path in sorted(files, key=lambda p: p.name == "stimulus.json"):
+        if path.name == "stimulus.json":
+            for stale in (*out_dir.glob("left_*.png"), *out_dir.glob("right_*.png")):
+                if stale.name not in names:
+                    stale.unlink()
+        write_atomically(out_dir / path.name, lambda partial, source=path: shutil.copyfile(source, partial))

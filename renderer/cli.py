@@ -136,14 +136,16 @@ def register_stimulus(commands) -> None:
 def run_stimulus(args) -> int:
     """Build (or fetch from the cache) one condition's stimulus and write it to ``--out``."""
     from renderer import cache
+    from renderer.output import ensure_folder
     from renderer.raycast import GpuRayCaster
     from renderer.render import prepare_volume
     from renderer.scene import load_scene
     from renderer.stimulus import cached_stimulus
 
+    ensure_folder(args.out, "output")
+    cache_dir = ensure_folder(args.cache or cache.default_cache_dir(), "stimulus cache")
     scene = load_scene(args.scene)
     prepared = prepare_volume(scene)
-    cache_dir = args.cache or cache.default_cache_dir()
     key = cache.stimulus_key(prepared.volume, scene.settings(), args.condition)
     if args.no_cache and (stale := cache.lookup(cache_dir, key)) is not None:
         shutil.rmtree(stale)
@@ -159,6 +161,28 @@ def run_stimulus(args) -> int:
     return 0
 
 
+def seed(text: str) -> int:
+    """A non-negative integer seed (argparse type)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {text!r}")
+    return value
+
+
+def transmittance(text: str) -> float:
+    """A fraction in (0, 1] (argparse type)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0 < value <= 1:
+        raise argparse.ArgumentTypeError(f"must be a number in (0, 1], got {text!r}")
+    return value
+
+
 def register_place_probes(commands) -> None:
     """``thaumatrope place-probes SCENE (--red-nearer | --green-nearer)``."""
     parser = commands.add_parser(
@@ -170,8 +194,8 @@ def register_place_probes(commands) -> None:
     order = parser.add_mutually_exclusive_group(required=True)
     order.add_argument("--red-nearer", action="store_true", help="the red probe is the nearer one")
     order.add_argument("--green-nearer", action="store_true", help="the green probe is the nearer one")
-    parser.add_argument("--seed", type=int, default=0, help="search seed (default 0)")
-    parser.add_argument("--min-visibility", type=float, default=0.5, help="least transmittance to each probe (default 0.5)")
+    parser.add_argument("--seed", type=seed, default=0, help="search seed, a non-negative integer (default 0)")
+    parser.add_argument("--min-visibility", type=transmittance, default=0.5, help="least transmittance to each probe, in (0, 1] (default 0.5)")
     parser.set_defaults(handler=run_place_probes)
 
 

@@ -70,6 +70,20 @@ def _discard(partial: Path) -> None:
         pass
 
 
+def ensure_folder(path: Path, what: str) -> Path:
+    """``path`` as a folder to write into, made if missing; one clear line when it cannot be."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise InputError(f"{path}: {what} must be a folder, and this is a file")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise InputError(f"{path}: cannot make the {what} folder ({error.strerror or error})") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise InputError(f"{path}: cannot write into the {what} folder (permission denied)")
+    return path
+
+
 def write_png(path: Path, rgb: np.ndarray) -> None:
     """Lossless 8-bit PNG from float RGB in [0, 1] (rounded to nearest)."""
     data = np.clip(np.rint(np.asarray(rgb) * 255.0), 0, 255).astype(np.uint8)
