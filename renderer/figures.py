@@ -103,6 +103,7 @@ def figure_panels(scene: Scene, caster, eye: str, progress) -> tuple[dict[str, n
     """Every panel (file stem -> RGB image in [0, 1]) and a record of betas, keys, timings and warnings."""
     import numpy as np
 
+    from renderer.errors import InputError
     from renderer.render import prepare_volume
     from renderer.stimulus import content_key, render_intermediates, thaumatrope_frames, thaumatrope_key
     from renderer.thaumatrope import gradient_magnitude, tone_map
@@ -121,9 +122,16 @@ def figure_panels(scene: Scene, caster, eye: str, progress) -> tuple[dict[str, n
         rendered[1.0] = content
     betas = {}
     panels = {}
+    skipped = []
     for stem, (kind, value) in OPACITY_PANELS.items():
         progress.set_postfix_str(stem)
-        betas[stem] = beta = panel_beta(scene, prepared, kind, value)
+        try:
+            betas[stem] = beta = panel_beta(scene, prepared, kind, value)
+        except InputError as error:  # Eq. 2 breaks at this penetration (e.g. under one step): no panel
+            betas[stem] = None
+            skipped.append(f"{stem} not written: {error}")
+            progress.update()
+            continue
         if beta not in rendered:
             start = time.perf_counter()
             rendered[beta] = opacity_scaled_image(scene, prepared, caster, beta, eye)
@@ -171,7 +179,7 @@ def figure_panels(scene: Scene, caster, eye: str, progress) -> tuple[dict[str, n
         "content_log_average": log_avg,
         "gradient_magnitude_max": gradient_max,
         "timings_s": timings,
-        "warnings": parts.warnings + ([key_note] if key_note else []),
+        "warnings": parts.warnings + ([key_note] if key_note else []) + skipped,
     }
     return panels, record
 

@@ -14,6 +14,7 @@ import moderngl
 import numpy as np
 
 from renderer.camera import StereoCamera
+from renderer.errors import InputError
 from renderer.gl import shader_source, standalone_context
 from renderer.march import END_TOLERANCE, PROBE_COLOURS, MarchInputs, check_inputs, octant_distances, proxy_box
 
@@ -181,14 +182,17 @@ class GpuRayCaster:
             program["texture_to_clip"].write(texture_to_clip.T.astype(np.float32).tobytes())
 
         width, height = camera.width_px, camera.height_px
-        targets = [ctx.texture((width, height), 4, dtype="f4")]
         # The probe image is all zero without probes (and without counting): not drawn, not read.
         with_probe_image = len(inputs.probes) > 0 or self.count_samples or cue is not None  # the cue is location 2
-        if with_probe_image:
-            targets.append(ctx.texture((width, height), 4 if self.count_samples else 2, dtype="f4"))
-        if cue is not None:
-            targets.append(ctx.texture((width, height), 4, dtype="f4"))
-        fbo = ctx.framebuffer(color_attachments=targets)
+        components = [4, *([4 if self.count_samples else 2] if with_probe_image else []), *([4] if cue is not None else [])]
+        targets = []
+        try:
+            targets.extend(ctx.texture((width, height), count, dtype="f4") for count in components)
+            fbo = ctx.framebuffer(color_attachments=targets)
+        except moderngl.Error as error:
+            for texture in targets:
+                texture.release()
+            raise InputError(f"image {width}x{height}: this GL cannot make a render target that size ({error})") from None
         try:
             fbo.use()
             ctx.viewport = (0, 0, width, height)

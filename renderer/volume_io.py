@@ -14,7 +14,7 @@ Formats (``format=`` value; how the name is recognised when ``format`` is None):
   sorted along the slice normal, RescaleSlope/RescaleIntercept applied.
 - ``"slices"`` (never detected): a directory or glob pattern of headerless slice files, each
   ``slice_shape`` = (ny, nx) of ``dtype`` in ``byte_order``, ordered by the trailing number in the
-  file name (``CThead.2`` before ``CThead.10``).
+  file name (``CThead.2`` before ``CThead.10``); the numbers must run without a gap.
 - ``"numpy"``: ``.npy``, or ``.npz`` with the array ``data`` (or its only array) and an optional
   ``spacing`` (x, y, z); arrays are taken as (nz, ny, nx).
 
@@ -400,6 +400,9 @@ def _load_slices(label: str, slice_shape, dtype, byte_order) -> tuple[np.ndarray
     for (a, pa), (b, pb) in itertools.pairwise(numbered):
         if a == b:
             raise InputError(f"{pb}: slice number {b} is also taken by {pa.name}")
+        if b != a + 1:  # stacked as if contiguous, every slice after the gap would sit at the wrong z
+            gap = f"{a + 1}" if b == a + 2 else f"{a + 1}-{b - 1}"
+            raise InputError(f"{label}: slice number {gap} is missing between {pa.name} and {pb.name}")
 
     slice_bytes = ny * nx * dt.itemsize
     data = np.empty((len(numbered), ny, nx), dtype=dt.newbyteorder("="))
