@@ -16,6 +16,8 @@ import numpy as np
 from renderer.errors import InputError
 
 EYES = ("left", "right")
+#: Largest image side: llvmpipe's largest render target (the scene schema's render.width maximum).
+MAX_IMAGE_SIDE = 16384
 
 
 @dataclass(frozen=True)
@@ -30,8 +32,8 @@ class StereoCamera:
     screen_z_mm: float = 0.0
 
     def __post_init__(self) -> None:
-        if self.width_px < 1 or self.height_px < 1:
-            raise InputError(f"image size must be at least 1x1 pixels, got {self.width_px}x{self.height_px}")
+        if not (1 <= self.width_px <= MAX_IMAGE_SIDE and 1 <= self.height_px <= MAX_IMAGE_SIDE):
+            raise InputError(f"image size must be 1 to {MAX_IMAGE_SIDE} pixels a side, got {self.width_px}x{self.height_px}")
         if not (self.viewing_distance_mm > 0 and self.screen_width_mm > 0 and self.interocular_mm >= 0):
             raise InputError("viewing distance and screen width must be > 0, interocular distance >= 0")
 

@@ -83,6 +83,8 @@ def test_rendered_probe_disparity_matches_geometry(caster, tmp_path):
     assert truth["nearer"] == "red"
 
 
-def test_zero_size_image_is_refused():
-    with pytest.raises(InputError, match="at least 1x1"):
-        StereoCamera(width_px=0, height_px=10)
+@pytest.mark.parametrize(("width", "height"), [(0, 10), (10, 0), (16385, 10), (100_000_000, 1)])
+def test_image_sizes_no_render_target_can_hold_are_refused(width, height):
+    with pytest.raises(InputError, match="image size must be 1 to 16384 pixels a side"):
+        StereoCamera(width_px=width, height_px=height)
+    StereoCamera(width_px=16384, height_px=1)
