@@ -10,10 +10,12 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from functools import cached_property
+from pathlib import Path
 
 import numpy as np
 
 from renderer.camera import EYES, probe_depth_truth
+from renderer.errors import InputError
 from renderer.march import (
     BRICK_SIZE,
     MarchInputs,
@@ -63,6 +65,13 @@ def load_scene_volume(scene: Scene) -> Volume:
     spec = scene.volume
     if "phantom" in spec:
         return make_phantom(spec["phantom"], spec.get("resolution"))
+    path = Path(spec["path"])
+    if not any(c in path.name for c in "*?[") and not path.exists():  # a glob pattern is the loader's to expand
+        where = f"{scene.source}: volume.path" if scene.source else "volume.path"
+        raise InputError(
+            f"{where}: {path}: file not found; supply it there, set THAUMATROPE_VOLUMES to the folder that holds it "
+            "(for a path written {volumes}/...), or give another path"
+        )
     volume = load_volume(
         spec["path"],
         format=spec.get("format"),

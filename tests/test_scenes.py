@@ -25,6 +25,7 @@ def test_scenes_of_missing_datasets_say_which_file_to_supply(path):
     with pytest.raises(InputError) as caught:
         prepare_volume(scene)
     assert scene.volume["path"] in str(caught.value) and "\n" not in str(caught.value)
+    assert "THAUMATROPE_VOLUMES" in str(caught.value)  # and how to supply it
 
 
 def test_shared_volumes_are_present():
