@@ -15,6 +15,7 @@ import pytest
 
 from renderer.cli import main
 from renderer.errors import InputError
+from renderer.scene import validate
 from renderer.volume_io import load_volume
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -143,6 +144,7 @@ def test_figures_leave_out_a_panel_whose_penetration_eq2_cannot_serve(tmp_path, 
     assert main(["figures", str(scene), "--out", str(out), "--width", "32", "--height", "24"]) == 0
     assert "fig3d_eta2 not written" in capsys.readouterr().err
     record = json.loads((out / "figures.json").read_text())
+    validate(record, "figures", "figures.json")
     assert record["beta"]["fig3d_eta2"] is None and "fig3d_eta2.png" not in record["files"]
     assert (out / "fig3c_eta10.png").exists() and not (out / "fig3d_eta2.png").exists()
 

@@ -13,7 +13,7 @@ import pytest
 from PIL import Image
 
 from renderer.cli import main
-from renderer.scene import load_scene
+from renderer.scene import load_scene, validate
 from renderer.stimulus import build_stimulus
 from renderer.thaumatrope import feature_mask
 
@@ -70,6 +70,7 @@ def panel(folder: Path, stem: str) -> np.ndarray:
 
 def test_every_panel_is_written_at_the_requested_size(figures):
     record = json.loads((figures / "figures.json").read_text())
+    validate(record, "figures", "figures.json")  # data_schema/figures.schema.json
     assert sorted(record["files"]) == sorted(f"{stem}.png" for stem in PANELS)
     for stem in PANELS:
         width = 2 * WIDTH if stem.startswith("fig5") else WIDTH  # content beside selected feature

@@ -145,8 +145,8 @@ def test_display_check_pass_is_what_lets_run_start_without_skipping(xvfb, config
     check = subprocess.Popen([THAUMATROPE, "display-check", *window, "--seconds", "1"], stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE, text=True, env=env)  # fmt: skip
     try:
-        # L and R are where they should be: Y, once the window is up and focused.
-        subprocess.run(["xdotool", "search", "--sync", "--name", "thaumatrope", "windowfocus", "--sync"], check=True, timeout=60)
+        # L and R are where they should be: Y, once the window is mapped (focus on an unmapped one is BadMatch) and focused.
+        subprocess.run(["xdotool", "search", "--sync", "--onlyvisible", "--name", "thaumatrope", "windowfocus", "--sync"], check=True, timeout=60)
         time.sleep(1.0)
         xdotool("y")
         out, err = check.communicate(timeout=60)
@@ -154,6 +154,7 @@ def test_display_check_pass_is_what_lets_run_start_without_skipping(xvfb, config
         check.kill()
     checks = config / "config" / "display-checks.json"
     records = json.loads(checks.read_text())
+    validate(records, "display_checks", "display-checks.json")  # data_schema/display_checks.schema.json
     ((key, record),) = [(key, value) for key, value in records.items() if "rows" in key]
     if check.returncode == 1:  # a loaded machine dropped frames: the check fails, recorded, and run still refuses
         assert not record["passed"] and record["eyes_confirmed"] and "FAILED" in out + err
