@@ -147,21 +147,29 @@ def run_power(args) -> int:
         raise InputError(f"--seed {args.seed}: must be 0 or more")
     if args.search and not 2 <= args.search[0] <= args.search[1]:
         raise InputError(f"--search {args.search[0]} {args.search[1]}: needs 2 <= LOW <= HIGH")
+    if args.rates is not None and not all(0 <= r <= 1 for r in args.rates):  # NaN fails too
+        raise InputError(f"--rates {args.rates[0]} {args.rates[1]}: must be probabilities (0 to 1)")
     protocol = load_protocol(args.protocol)
     model = load_model(args.simulate)
     model.check_covers(protocol)
     if not any(spec.conditions == frozenset(protocol.conditions) for spec in TABLES):
         raise InputError(f"{args.protocol}: no table of the paper compares {' and '.join(sorted(protocol.conditions))} "
                          "(Tables 2-3: traditional vs thaumatrope; 4-5: static vs thaumatrope)")
+
+    def analytic(flag: str, spec, **effect) -> int:
+        """The analytic answer; an effect it cannot solve for is bad input naming ``flag``."""
+        try:
+            return analytic_participants(args.power, args.alpha, spec.alternative, **effect)
+        except ValueError as error:
+            raise InputError(f"{flag}: {error}") from None
+
     if args.cohen_d is not None:
         spec = table_for(protocol, "rating")
-        n = analytic_participants(args.power, args.alpha, spec.alternative, cohen_d=args.cohen_d)
+        n = analytic(f"--cohen-d {args.cohen_d}", spec, cohen_d=args.cohen_d)
         print(f"analytic ({spec.name}, {spec.alternative}): d = {args.cohen_d} needs {n} participants for power {args.power}")
     if args.rates is not None:
         spec = table_for(protocol, "correct")
-        if not all(0 <= r <= 1 for r in args.rates):
-            raise InputError("--rates must be probabilities")
-        n = analytic_participants(args.power, args.alpha, spec.alternative, rates=tuple(args.rates))
+        n = analytic(f"--rates {args.rates[0]} {args.rates[1]}", spec, rates=tuple(args.rates))
         print(f"analytic ({spec.name}, {spec.alternative}): rates {args.rates[0]} vs {args.rates[1]} need {n} participants for power {args.power}")
     print(f"simulated with observer model {model.name}: {args.simulations} studies per participant count, alpha {args.alpha}")
     if args.search:

@@ -19,6 +19,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -26,6 +27,7 @@ import pandas as pd
 from scipy import stats
 from statsmodels.stats.power import NormalIndPower, TTestIndPower
 from statsmodels.stats.proportion import proportion_confint, proportion_effectsize
+from statsmodels.tools.sm_exceptions import ConvergenceWarning
 
 from analysis.tables import TABLES, TableSpec
 from study.design import design
@@ -33,6 +35,8 @@ from study.protocol import Protocol
 from study.simulate import ObserverModel
 
 ALTERNATIVE_NAMES = {"two-sided": "two-sided", "greater": "larger", "less": "smaller"}
+#: The fewest participants an analytic answer gives (Student's t needs two per group).
+MIN_PARTICIPANTS = 2
 
 
 def analytic_participants(
@@ -41,7 +45,9 @@ def analytic_participants(
 ) -> int:
     """Participants (= trials per condition and dataset) for ``power`` at ``alpha``.
 
-    Give ``cohen_d`` (ratings) or ``rates`` = (thaumatrope, other) correct rates.
+    Give ``cohen_d`` (ratings) or ``rates`` = (thaumatrope, other) correct rates; at least
+    :data:`MIN_PARTICIPANTS`. ValueError for an effect that is 0 or not finite, or when the
+    solver finds no count.
 
     >>> analytic_participants(cohen_d=0.5, alternative="greater")
     51
@@ -52,11 +58,19 @@ def analytic_participants(
         effect, solver = cohen_d, TTestIndPower()
     else:
         effect, solver = proportion_effectsize(*rates), NormalIndPower()
+    if not math.isfinite(effect):
+        raise ValueError(f"the effect must be a finite number, got {effect}")
     if effect == 0:
         raise ValueError("an effect of 0 needs infinitely many participants")
-    n = solver.solve_power(effect_size=abs(effect), alpha=alpha, power=power, ratio=1.0,
-                           alternative=ALTERNATIVE_NAMES[alternative])
-    return math.ceil(float(np.atleast_1d(n)[0]))
+    settings = {"effect_size": abs(effect), "alpha": alpha, "ratio": 1.0, "alternative": ALTERNATIVE_NAMES[alternative]}
+    if solver.power(nobs1=MIN_PARTICIPANTS, **settings) >= power:  # the solver finds no count below the least
+        return MIN_PARTICIPANTS
+    with warnings.catch_warnings():  # a solver that fails says so with a NaN, reported below
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        n = float(np.atleast_1d(solver.solve_power(power=power, **settings))[0])
+    if not math.isfinite(n):
+        raise ValueError(f"no participant count found for power {power} with an effect of {effect:g}")
+    return math.ceil(n)
 
 
 @dataclass(frozen=True)

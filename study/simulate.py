@@ -55,7 +55,14 @@ PRESETS: dict[str, dict] = {
     },
 }
 
-RT_FIELDS = ("rating_median_s", "rating_sigma", "judgment_median_s", "judgment_sigma")
+#: Bounds of the response-time parameters (medians in seconds; sigmas of the log times):
+#: within them every draw is a positive, finite time.
+RT_BOUNDS = {
+    "rating_median_s": (0.05, 60.0),
+    "rating_sigma": (0.01, 2.0),
+    "judgment_median_s": (0.05, 60.0),
+    "judgment_sigma": (0.01, 2.0),
+}
 
 
 @dataclass(frozen=True)
@@ -131,11 +138,12 @@ def model_from_dict(document: dict, source: str) -> ObserverModel:
         rating[condition] = tuple(float(v) / sum(values) for v in values)
 
     rt = document.get("rt")
-    if not isinstance(rt, dict) or set(rt) != set(RT_FIELDS):
-        raise fail("rt", f"must have exactly {', '.join(RT_FIELDS)}")
+    if not isinstance(rt, dict) or set(rt) != set(RT_BOUNDS):
+        raise fail("rt", f"must have exactly {', '.join(RT_BOUNDS)}")
     for key, value in rt.items():
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < 1e4:
-            raise fail(f"rt.{key}", f"must be a number > 0, got {value!r}")
+        low, high = RT_BOUNDS[key]
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not low <= value <= high:
+            raise fail(f"rt.{key}", f"must be a number from {low:g} to {high:g}, got {value!r}")
     return ObserverModel(name, p_correct, rating, {k: float(v) for k, v in rt.items()}, by_dataset)
 
 
