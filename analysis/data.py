@@ -1,13 +1,14 @@
 """Trial data for the analysis: a study database (opened read-only) or its CSV export, validated.
 
-Every row is checked against ``data_schema/trial.schema.json``; a row that fails is left out
-of the analysis and named (its row number, participant, scene and the first problem). In a CSV
-only an empty cell is missing: IDs such as ``NA`` or ``None`` stay text.
+Every row is checked against ``data_schema/trial.schema.json`` (and every number must be
+finite); a row that fails is left out of the analysis and named (its row number, participant,
+scene and the first problem). Two rows of one trial (a participant's scene or order position
+twice) refuse the whole file, as does valid data without both conditions. In a CSV only an
+empty cell is missing: IDs such as ``NA`` or ``None`` stay text.
 Rows of withdrawn participants (their slot was given back) are kept in the file but left out
 of the analysis too, and counted as exclusions. Unfinished (active) participants stay in.
 
->>> data = load_trials("/tmp/e1.db")  # doctest: +SKIP
->>> data.frame.groupby("condition")["correct"].mean()  # doctest: +SKIP
+Use: ``load_trials("e1.db").frame.groupby("condition")["correct"].mean()`` (a database or CSV).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import pandas as pd
 
 from renderer.errors import InputError
 from renderer.scene import schema
+from study.store import connect_read_only
 
 TRIAL_SCHEMA = schema("trial")
 TRIAL_COLUMNS: tuple[str, ...] = tuple(TRIAL_SCHEMA["properties"])
@@ -99,21 +101,40 @@ def validate_rows(records: list[dict]) -> tuple[list[dict], list[BadRow]]:
             name: _coerce(value, properties[name]) if name in properties else value for name, value in record.items()
         }
         errors = sorted(validator.iter_errors(row), key=lambda e: list(e.absolute_path))
-        if errors:
-            where = ".".join(str(p) for p in errors[0].absolute_path) or "(row)"
-            bad.append(
-                BadRow(number, str(record.get("participant_id")), str(record.get("scene")), f"{where}: {errors[0].message}")
-            )
+        problems = [(".".join(str(p) for p in e.absolute_path) or "(row)", e.message) for e in errors]
+        problems += [  # JSON Schema's bounds let an infinity through
+            (name, f"must be a finite number, got {value}")
+            for name, value in row.items()
+            if isinstance(value, float) and not math.isfinite(value)
+        ]
+        if problems:
+            where, problem = problems[0]
+            bad.append(BadRow(number, str(record.get("participant_id")), str(record.get("scene")), f"{where}: {problem}"))
         else:
             good.append(row)
     return good, bad
 
 
+def refuse_duplicates(records: list[dict], path: Path) -> None:
+    """Refuse two rows of one trial (a participant's scene, or order position, twice), numbered from 1."""
+    for column in ("scene", "order_position"):
+        seen: dict[tuple, int] = {}
+        for number, record in enumerate(records, start=1):
+            if record.get("participant_id") is None or record.get(column) is None:
+                continue  # such a row fails the schema check
+            key = (str(record["participant_id"]), str(record[column]))
+            if key in seen:
+                raise InputError(
+                    f"{path}: rows {seen[key]} and {number} are both participant {key[0]}'s {column} {key[1]}: "
+                    "a participant has one trial per scene and position (rows repeated?)"
+                )
+            seen[key] = number
+
+
 def _read_database(path: Path) -> tuple[list[dict], dict[str, str], dict]:
     """Trial records, participant statuses and the study row of a study database, read-only."""
     try:
-        # as_uri() percent-encodes '#', '?' and '%', which a raw "file:" URI would misread
-        connection = sqlite3.connect(path.resolve().as_uri() + "?mode=ro", uri=True)
+        connection = connect_read_only(path)
     except sqlite3.Error as error:
         raise InputError(f"{path}: cannot open the study database read-only ({error})") from None
     try:
@@ -174,16 +195,20 @@ def load_trials(path: str | Path) -> TrialData:
         records, status, study = _read_database(path)
     else:
         records, status = _read_csv(path)
+    refuse_duplicates(records, path)
     good, bad = validate_rows(records)
     frame = pd.DataFrame(good, columns=list(TRIAL_COLUMNS))
     frame["participant_status"] = frame["participant_id"].map(status).fillna("unknown")
     withdrawn_rows = frame[frame["participant_status"] == "withdrawn"]
     withdrawn = withdrawn_rows.groupby("participant_id").size().to_dict()
     frame = frame[frame["participant_status"] != "withdrawn"].reset_index(drop=True)
-    conditions = study.get("conditions") or tuple(sorted(frame["condition"].unique(), key=lambda c: (c == "thaumatrope", c)))
-    if len(conditions) != 2:
+    found = tuple(sorted(frame["condition"].unique(), key=lambda c: (c == "thaumatrope", c)))
+    conditions = study.get("conditions") or found
+    if len(found) != 2 or set(found) != set(conditions):  # a database names its conditions; its rows must hold both
         raise InputError(
-            f"{path}: the analysis compares two conditions; the data has {len(conditions)} ({', '.join(conditions) or 'no valid rows'})"
+            f"{path}: the analysis compares two conditions; the data has {len(found)} ({', '.join(found) or 'no valid rows'})"
+            + (f"; the study compares {' and '.join(conditions)}" if set(found) - set(conditions) else "")
+            + (f"; {len(bad)} rows failed the checks, the first: {bad[0]}" if bad else "")
         )
     return TrialData(
         source=path,

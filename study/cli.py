@@ -8,12 +8,16 @@ this protocol); then the stimuli are prepared; only then is the database created
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
+from renderer.camera import MAX_IMAGE_SIDE
 from renderer.errors import InputError
 
 ABBREVIATIONS = {"traditional": "trd", "static": "sta", "thaumatrope": "tha"}
+#: Shortest and longest alternation test of ``display-check``, seconds.
+CHECK_SECONDS = (1.0, 600.0)
 
 
 def register_plan(commands) -> None:
@@ -143,8 +147,8 @@ def parse_size(text: str) -> tuple[int, int]:
         width, height = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not WxH (e.g. 640x480)") from None
-    if width < 1 or height < 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: width and height must be positive")
+    if not (1 <= width <= MAX_IMAGE_SIDE and 1 <= height <= MAX_IMAGE_SIDE):
+        raise argparse.ArgumentTypeError(f"{text!r}: width and height must be 1 to {MAX_IMAGE_SIDE}")
     return width, height
 
 
@@ -351,18 +355,37 @@ def register_display_check(commands) -> None:
         ),
     )
     add_display_arguments(parser)
-    parser.add_argument("--seconds", type=float, default=5.0, help="length of the alternation test (default 5)")
+    parser.add_argument(
+        "--seconds",
+        type=check_seconds,
+        default=5.0,
+        help=f"length of the alternation test, {CHECK_SECONDS[0]:g} to {CHECK_SECONDS[1]:g} s (default 5)",
+    )
     parser.set_defaults(handler=run_display_check)
+
+
+def check_seconds(text: str) -> float:
+    """The length of the display check's alternation test, within :data:`CHECK_SECONDS` (argparse type)."""
+    try:
+        seconds = float(text)
+    except ValueError:
+        seconds = math.nan
+    if not CHECK_SECONDS[0] <= seconds <= CHECK_SECONDS[1]:  # NaN fails too
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: give {CHECK_SECONDS[0]:g} to {CHECK_SECONDS[1]:g} seconds (enough refreshes to count dropped frames)"
+        )
+    return seconds
 
 
 def run_display_check(args) -> int:
     """Run the check; exit 0 if it passed, 1 if not."""
-    from study.display import check_passes, record_check
+    from study.display import check_passes, load_checks, record_check
     from study.presenter import display_check
     from study.store import utc_now
 
     if args.display is None:
         raise InputError("display-check needs --display MODE")
+    load_checks()  # a damaged record is reported before the check, not after it
     window, refresh, overrides = open_display(args, needs_alternation=False)
     try:
         confirmed, stats = display_check(window, args.seconds)
@@ -410,13 +433,15 @@ def register_export(commands) -> None:
 
 def run_export(args) -> int:
     """Export the database."""
-    from study.export import export_bids, export_csv
+    from study.export import check_bids, export_bids, export_csv
     from study.store import StudyStore
 
     if args.csv is None and args.bids is None:
         raise InputError("export: give --csv FILE, --bids DIR, or both")
-    store = StudyStore.open(args.data)
+    store = StudyStore.open(args.data, read_only=True)
     try:
+        if args.bids is not None:
+            check_bids(store, args.bids)  # before the CSV is written
         if args.csv is not None:
             rows = export_csv(store, args.csv)
             print(f"{args.csv}: {rows} trials")
@@ -446,7 +471,7 @@ def run_slots(args) -> int:
     """List the slots, or give one back."""
     from study.store import StudyStore
 
-    store = StudyStore.open(args.data)
+    store = StudyStore.open(args.data, read_only=args.give_back is None)
     try:
         if args.give_back is not None:
             slot = store.give_back(args.give_back)

@@ -272,14 +272,18 @@ def checks_path() -> Path:
 
 
 def load_checks() -> dict:
-    """Every recorded check, keyed ``"MODE @ MACHINE"``."""
+    """Every recorded check, keyed ``"MODE @ MACHINE"``; InputError naming the file when it is not such a record."""
     path = checks_path()
     if not path.is_file():
         return {}
+    advice = "delete it and rerun display-check"
     try:
-        return json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as error:
-        raise InputError(one_line(f"{path}: unreadable display-check record ({error}); delete it and rerun display-check"))
+        checks = json.loads(path.read_bytes().decode("utf-8"))
+    except (OSError, ValueError) as error:  # ValueError: not UTF-8, not JSON
+        raise InputError(one_line(f"{path}: unreadable display-check record ({error}); {advice}")) from None
+    if not isinstance(checks, dict) or not all(isinstance(check, dict) for check in checks.values()):
+        raise InputError(f"{path}: unreadable display-check record (not a JSON object of checks); {advice}")
+    return checks
 
 
 def record_check(layout: Layout, machine: str, result: dict) -> Path:

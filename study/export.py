@@ -18,6 +18,8 @@ Simulated studies and stand-in volumes are named as such in the CSV (``simulated
 ``stand_in``), in every events file and sidecar, in ``participants.tsv`` and in the dataset
 description. Files are written under a temporary name and renamed (:func:`write_atomically`):
 an existing file is replaced, but never a folder, an SQLite database or the study database.
+A BIDS export goes to a new or empty folder, or brings an earlier export of the same study
+database up to date; any other folder is refused (:func:`check_bids`).
 """
 
 from __future__ import annotations
@@ -142,15 +144,36 @@ def presentation_summary(frame: pd.DataFrame, store: StudyStore) -> dict:
     return summary
 
 
-def export_bids(store: StudyStore, folder: Path) -> dict[str, list[Path]]:
-    """Write the BIDS dataset to ``folder``; return each participant's events files (one per session), by ID."""
+def generated_by(store: StudyStore) -> str:
+    """What a BIDS export names as its source: the study, its database's creation time and the protocol hash."""
+    return f"study {store.name} (database created {store.created_utc}), protocol sha256 {store.protocol_sha256}"
+
+
+def _exported_from(folder: Path) -> str | None:
+    """The source an earlier export in ``folder`` names (:func:`generated_by`), or None."""
+    try:
+        return json.loads((folder / "dataset_description.json").read_text())["GeneratedBy"][0]["Description"]
+    except (OSError, ValueError, LookupError, TypeError):
+        return None
+
+
+def check_bids(store: StudyStore, folder: Path) -> dict[str, str]:
+    """Refuse a BIDS target that is a file, or a non-empty folder other than an earlier export of
+    this study database (two studies never mix); return each participant's BIDS label, by ID."""
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():
         raise InputError(f"{folder}: is a file, not a folder for the BIDS dataset")
-    frame = trials_frame(store)
-    participants = store.participant_rows()
+    try:
+        occupied = folder.is_dir() and any(folder.iterdir())
+    except OSError as error:
+        raise InputError(one_line(f"{folder}: cannot read the folder ({error.strerror or error})")) from None
+    if occupied and _exported_from(folder) != generated_by(store):
+        raise InputError(
+            f"{folder}: not empty, and not an earlier BIDS export of this study database ({store.path}); "
+            "give a new or empty folder"
+        )
     labels: dict[str, str] = {}
-    for participant in participants:
+    for participant in store.participant_rows():
         label = bids_label(participant["participant_id"])
         if not label:
             raise InputError(
@@ -162,7 +185,15 @@ def export_bids(store: StudyStore, folder: Path) -> dict[str, list[Path]]:
                 f"participants {other} and {participant['participant_id']} both become BIDS subject sub-{label}; BIDS labels are letters and digits only"
             )
         labels[participant["participant_id"]] = label
+    return labels
 
+
+def export_bids(store: StudyStore, folder: Path) -> dict[str, list[Path]]:
+    """Write the BIDS dataset to ``folder`` (see :func:`check_bids`); return each participant's events files (one per session), by ID."""
+    folder = Path(folder)
+    labels = check_bids(store, folder)
+    frame = trials_frame(store)
+    participants = store.participant_rows()
     simulated = " (SIMULATED participants, not people)" if store.simulated else ""
     stand_ins = sorted(frame.loc[frame["stand_in"], "dataset"].unique().tolist())
     description = {
@@ -173,7 +204,7 @@ def export_bids(store: StudyStore, folder: Path) -> dict[str, list[Path]]:
             {
                 "Name": "thaumatrope",
                 "Version": package_version(),
-                "Description": f"study {store.name}, protocol sha256 {store.protocol_sha256}",
+                "Description": generated_by(store),
             }
         ],
         "Simulated": store.simulated,

@@ -168,6 +168,28 @@ def _check_file(path: Path) -> None:
         raise InputError(f"{path}: truncated SQLite database ({size} bytes of {page_count * page_size})")
 
 
+def connect_read_only(path: Path) -> sqlite3.Connection:
+    """A connection that never writes the database (analyze, export, listing slots).
+
+    Where the file and its folder can be written it is an ordinary connection made
+    ``query_only``: the last connection to close removes the WAL database's ``-wal`` and
+    ``-shm`` files, which a ``mode=ro`` reader would leave beside the study. Elsewhere it is
+    ``mode=ro``, and ``immutable`` when no ``-wal`` file shows a writer at work (a read-only
+    reader of a WAL database must otherwise make the ``-shm`` file, which a read-only folder
+    refuses).
+    """
+    path = Path(path).resolve()
+    # as_uri() percent-encodes '#', '?' and '%', which a raw "file:" URI would misread
+    if os.access(path, os.W_OK) and os.access(path.parent, os.W_OK):
+        connection = sqlite3.connect(path.as_uri() + "?mode=rw", uri=True, isolation_level=None, timeout=30.0)
+        connection.execute("PRAGMA query_only = ON")
+        return connection
+    uri = path.as_uri() + "?mode=ro"
+    if not path.with_name(path.name + "-wal").exists():
+        uri += "&immutable=1"
+    return sqlite3.connect(uri, uri=True, isolation_level=None, timeout=30.0)
+
+
 class StudyStore:
     """An open, checked study database."""
 
@@ -175,24 +197,35 @@ class StudyStore:
         self.path = path
         self.connection = connection
         row = connection.execute(
-            "SELECT name, title, protocol_sha256, seed, participants, conditions, simulated, store_format FROM study"
+            "SELECT name, title, protocol_sha256, seed, participants, conditions, simulated, created_utc FROM study"
         ).fetchone()
-        self.name, self.title, self.protocol_sha256, self.seed, self.participants, conditions, simulated, _ = row
+        self.name, self.title, self.protocol_sha256, self.seed, self.participants, conditions, simulated, self.created_utc = row
         self.conditions = tuple(json.loads(conditions))
         self.simulated = bool(simulated)
 
     # ------------------------------------------------------------------ opening
 
     @classmethod
-    def open(cls, path: str | Path) -> StudyStore:
-        """Open an existing study database, checked (nothing is written to a file that fails)."""
+    def open(cls, path: str | Path, read_only: bool = False) -> StudyStore:
+        """Open an existing study database, checked (nothing is written to a file that fails).
+
+        ``read_only`` (export, listing slots) opens it with :func:`connect_read_only`, which
+        works in a read-only folder too; otherwise the file and its folder must be writable.
+        """
         path = Path(path)
         if not path.is_file():
             raise InputError(f"{path}: no such study database")
         _check_file(path)
+        if not read_only and not os.access(path.parent, os.W_OK | os.X_OK):
+            raise InputError(
+                f"{path}: cannot write to the study database: its folder {path.parent} is read-only "
+                "(SQLite keeps its -wal and -shm files beside the database)"
+            )
+        if not read_only and not os.access(path, os.W_OK):
+            raise InputError(f"{path}: cannot write to the study database: the file is read-only")
         connection = None
         try:
-            connection = sqlite3.connect(path, isolation_level=None, timeout=30.0)
+            connection = connect_read_only(path) if read_only else sqlite3.connect(path, isolation_level=None, timeout=30.0)
             check = connection.execute("PRAGMA quick_check").fetchall()
             if check != [("ok",)]:
                 raise InputError(one_line(f"{path}: damaged SQLite database ({check[0][0]})"))
