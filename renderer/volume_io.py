@@ -30,10 +30,13 @@ spacing and keeps its directions and origin. Every bad input raises a one-line
 
 from __future__ import annotations
 
+import contextlib
 import glob
 import gzip
 import itertools
+import os
 import re
+import sys
 import zlib
 from pathlib import Path
 
@@ -502,12 +505,27 @@ def _load_nifti(path: Path, label: str) -> tuple[np.ndarray, np.ndarray]:
 # ----------------------------------------------------------------------------- metaimage
 
 
+@contextlib.contextmanager
+def _native_stderr_silenced():
+    """Send what native code writes to file descriptor 2 to /dev/null for the block."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "wb") as devnull:
+            os.dup2(devnull.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 def _load_metaimage(path: Path, label: str) -> tuple[np.ndarray, np.ndarray]:
     """MetaImage via SimpleITK; GetArrayFromImage already gives (z, y, x)."""
     import SimpleITK as sitk
 
     try:
-        image = sitk.ReadImage(str(path))
+        with _native_stderr_silenced():  # MetaIO prints its own lines; the error below says what is wrong
+            image = sitk.ReadImage(str(path))
     except RuntimeError as exc:
         lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
         reason = next((ln for ln in lines if "ITK ERROR" in ln), lines[-1] if lines else "unknown error")

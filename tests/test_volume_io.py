@@ -493,10 +493,11 @@ def test_error_corrupt_gzip_raw(tmp_path):
     assert_input_error(path, "gzip")
 
 
-def test_error_metaimage_missing_data_file(tmp_path):
+def test_error_metaimage_missing_data_file(tmp_path, capfd):
     path = tmp_path / "head.mhd"
     path.write_text("NDims = 3\nDimSize = 4 4 4\nElementType = MET_UCHAR\nElementDataFile = gone.raw\n")
     assert_input_error(path, ["gone.raw", "not found"])
+    assert capfd.readouterr().err == ""  # MetaIO's own lines (written by C++ to fd 2) are not shown
 
 
 def test_error_dicom_missing_slice(tmp_path):
