@@ -51,16 +51,6 @@ def analyze_study(data, out: Path):
     return result
 
 
-def prepare_folder(out: Path) -> None:
-    """Create the output folder; a file in its place or an OSError is bad input naming ``out``."""
-    if out.exists() and not out.is_dir():
-        raise InputError(f"{out}: is a file, not an output folder")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as error:
-        raise InputError(f"{out}: cannot create the output folder ({error.strerror or error})") from None
-
-
 def run_analyze(args) -> int:
     """Check the paper, or analyse the data and write the report."""
     from analysis.paper import format_check, paper_check
@@ -78,6 +68,7 @@ def run_analyze(args) -> int:
     from analysis.data import load_trials
     from analysis.report import write_report
     from renderer.cli import package_version
+    from renderer.output import ensure_folder
 
     studies = [load_trials(path) for path in args.data]
     seen: dict[frozenset, Path] = {}
@@ -86,7 +77,7 @@ def run_analyze(args) -> int:
         if pair in seen:
             raise InputError(f"{data.source} and {seen[pair]} compare the same conditions; analyse them separately")
         seen[pair] = data.source
-    prepare_folder(args.out)
+    ensure_folder(args.out, "output")
     results = []
     for data in studies:
         for bad in data.bad_rows:

@@ -78,7 +78,7 @@ def ensure_folder(path: Path, what: str) -> Path:
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as error:
-        raise InputError(f"{path}: cannot make the {what} folder ({error.strerror or error})") from None
+        raise InputError(f"{path}: cannot create the {what} folder ({error.strerror or error})") from None
     if not os.access(path, os.W_OK | os.X_OK):
         raise InputError(f"{path}: cannot write into the {what} folder (permission denied)")
     return path
