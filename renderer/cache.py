@@ -10,11 +10,13 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import shutil
 from pathlib import Path
 
 import numpy as np
 
+from renderer.errors import InputError
 from renderer.output import write_atomically
 from renderer.volume import Volume
 
@@ -54,31 +56,33 @@ def stimulus_key(volume: Volume, settings: dict, condition: str) -> str:
 
 #: In every cache entry: the SHA-256 of each of its files, checked on every lookup.
 MANIFEST = "manifest.sha256"
+#: The frame files of a stimulus folder (``left_1.png``, ``right_2.png``, ...).
+FRAME_NAME = re.compile(r"(left|right)_[0-9]+\.png")
 
 
 def _file_digest(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def _listed(folder: Path) -> dict[str, str]:
+    """The manifest of a cache entry: file name -> SHA-256."""
+    return {name: digest for digest, name in (line.split("  ", 1) for line in (folder / MANIFEST).read_text().splitlines())}
+
+
 def lookup(cache_dir: Path, key: str) -> Path | None:
     """The cached folder for ``key`` if it is whole: every file its manifest lists, byte for byte.
 
-    A damaged entry (a file changed or gone after it was stored) is removed and counts as a
-    miss, so it is built again rather than shown.
+    Anything else (no entry, a file changed or gone since it was stored, a read error) is a
+    miss: the stimulus is built again and :func:`store` replaces the entry. Nothing is deleted
+    here, so a lookup never races another process's store.
     """
     folder = cache_dir / key
     try:
-        listed = dict(reversed(line.split("  ", 1)) for line in (folder / MANIFEST).read_text().splitlines())
-        whole = set(listed) == {p.name for p in folder.iterdir()} - {MANIFEST} and all(
-            _file_digest(folder / name) == digest for name, digest in listed.items()
-        )
+        listed = _listed(folder)
+        whole = bool(listed) and all(_file_digest(folder / name) == digest for name, digest in listed.items())
     except (OSError, ValueError):
         whole = False
-    if whole:
-        return folder
-    if folder.is_dir():
-        shutil.rmtree(folder, ignore_errors=True)
-    return None
+    return folder if whole else None
 
 
 def store(cache_dir: Path, key: str, source: Path) -> Path:
@@ -98,16 +102,19 @@ def store(cache_dir: Path, key: str, source: Path) -> Path:
 
 
 def copy_out(folder: Path, out_dir: Path) -> None:
-    """Copy a cached stimulus to ``out_dir``, file by file atomically, stimulus.json last.
+    """Copy a cached stimulus (the files its manifest lists) to ``out_dir``, file by file
+    atomically, stimulus.json last.
 
     Frames of an earlier stimulus there that this one does not have (``left_2.png`` after a
-    two-frame condition) are removed, so the folder holds one stimulus.
+    two-frame condition) are removed first, so the folder holds one stimulus.
     """
-    files = [p for p in folder.iterdir() if p.name != MANIFEST]
-    names = {p.name for p in files}
-    for path in sorted(files, key=lambda p: p.name == "stimulus.json"):
-        if path.name == "stimulus.json":
-            for stale in (*out_dir.glob("left_*.png"), *out_dir.glob("right_*.png")):
-                if stale.name not in names:
+    names = sorted(_listed(folder), key=lambda name: name == "stimulus.json")
+    if out_dir.is_dir():
+        for stale in out_dir.iterdir():
+            if FRAME_NAME.fullmatch(stale.name) and stale.name not in names and stale.is_file():
+                try:
                     stale.unlink()
-        write_atomically(out_dir / path.name, lambda partial, source=path: shutil.copyfile(source, partial))
+                except OSError as error:
+                    raise InputError(f"{stale}: cannot remove this frame of an earlier stimulus ({error.strerror or error})") from None
+    for name in names:
+        write_atomically(out_dir / name, lambda partial, source=folder / name: shutil.copyfile(source, partial))

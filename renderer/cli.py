@@ -142,9 +142,11 @@ def run_stimulus(args) -> int:
     from renderer.scene import load_scene
     from renderer.stimulus import cached_stimulus
 
-    ensure_folder(args.out, "output")
-    cache_dir = ensure_folder(args.cache or cache.default_cache_dir(), "stimulus cache")
     scene = load_scene(args.scene)
+    ensure_folder(args.out, "output", create=False)  # made when the files are copied out
+    cache_dir = args.cache or cache.default_cache_dir()
+    if cache_dir.exists() and not cache_dir.is_dir():
+        raise InputError(f"{cache_dir}: stimulus cache must be a folder, and this is a file")
     prepared = prepare_volume(scene)
     key = cache.stimulus_key(prepared.volume, scene.settings(), args.condition)
     if args.no_cache and (stale := cache.lookup(cache_dir, key)) is not None:

@@ -218,6 +218,8 @@ def run_figures(args) -> int:
     for stem, image in sorted(panels.items()):
         write_png(args.out / f"{stem}.png", image)
         files.append(f"{stem}.png")
+    for stem in OPACITY_PANELS.keys() - panels.keys():  # a panel left out: not an earlier run's in its place
+        (args.out / f"{stem}.png").unlink(missing_ok=True)
     record["timings_s"]["write_s"] = time.perf_counter() - write_start
     progress.update()
     progress.close()

@@ -70,17 +70,25 @@ def _discard(partial: Path) -> None:
         pass
 
 
-def ensure_folder(path: Path, what: str) -> Path:
-    """``path`` as a folder to write into, made if missing; one clear line when it cannot be."""
+def ensure_folder(path: Path, what: str, create: bool = True) -> Path:
+    """``path`` as a folder to write into, made if missing; one clear line when it cannot be.
+
+    ``create=False`` only checks: the folder, or where it would be made (its nearest existing
+    parent), is a writable folder; nothing is made.
+    """
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise InputError(f"{path}: {what} must be a folder, and this is a file")
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as error:
-        raise InputError(f"{path}: cannot create the {what} folder ({error.strerror or error})") from None
-    if not os.access(path, os.W_OK | os.X_OK):
-        raise InputError(f"{path}: cannot write into the {what} folder (permission denied)")
+    if create:
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+        except OSError as error:
+            raise InputError(f"{path}: cannot create the {what} folder ({error.strerror or error})") from None
+    existing = next(p for p in (path, *path.absolute().parents) if p.exists())
+    if not existing.is_dir():
+        raise InputError(f"{path}: cannot create the {what} folder ({existing} is a file)")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise InputError(f"{path}: cannot write into the {what} folder ({existing}: permission denied)")
     return path
 
 

@@ -414,10 +414,12 @@ def cached_stimulus(scene: Scene, condition: str, key: str, cache_dir, caster_fa
     from pathlib import Path
 
     from renderer import cache
+    from renderer.output import ensure_folder
 
     hit = cache.lookup(Path(cache_dir), key)
     if hit is not None:
         return hit, None
+    ensure_folder(cache_dir, "stimulus cache", create=False)  # before the rendering, not after it
     stimulus = build_stimulus(scene, condition, caster_factory(), prepared)
     stimulus.record.update({"cache_key": key, **(record or {})})
     with tempfile.TemporaryDirectory() as staging:

@@ -140,6 +140,8 @@ def test_place_probes_flags_are_checked(tmp_path, capsys, flags, message):
 def test_figures_leave_out_a_panel_whose_penetration_eq2_cannot_serve(tmp_path, capsys):
     """Marschner-Lobb's 41 lattice: 2% of its width is under one step, so Fig. 3d has no beta."""
     out = tmp_path / "figures"
+    out.mkdir()
+    (out / "fig3d_eta2.png").write_bytes(b"an earlier run's panel")
     scene = ROOT / "protocols" / "scenes" / "marschner_lobb_A.toml"
     assert main(["figures", str(scene), "--out", str(out), "--width", "32", "--height", "24"]) == 0
     assert "fig3d_eta2 not written" in capsys.readouterr().err
@@ -154,5 +156,35 @@ def test_a_slice_stack_with_a_gap_in_its_numbers_is_refused(tmp_path):
     stack.mkdir()
     for number in (1, 2, 4):
         (stack / f"s.{number}").write_bytes(np.zeros((2, 3), np.uint8).tobytes())
-    with pytest.raises(InputError, match="slice number 3 is missing between s.2 and s.4"):
+    with pytest.raises(InputError, match="step by 1 up to s.2 and by 2 to s.4: a slice is missing"):
         load_volume(stack, format="slices", slice_shape=(2, 3), dtype="uint8")
+
+
+def test_a_slice_stack_numbered_in_even_steps_loads(tmp_path):
+    """0, 2, 4, ...: a regular numbering, not a gap."""
+    for z, number in enumerate(range(0, 10, 2)):
+        (tmp_path / f"slice_{number:03d}.raw").write_bytes(np.full((2, 3), z, np.uint8).tobytes())
+    volume = load_volume(tmp_path, format="slices", slice_shape=(2, 3), dtype="uint8")
+    assert volume.data[:, 0, 0].tolist() == [0, 1, 2, 3, 4]
+
+
+def test_a_stimulus_of_a_bad_scene_creates_no_folder(tmp_path, capsys):
+    code = main(["stimulus", str(tmp_path / "missing.toml"), "--condition", "static", "--out", str(tmp_path / "a" / "b"),
+                 "--cache", str(tmp_path / "cache")])  # fmt: skip
+    assert "scene file not found" in one_line_error(capsys, code)
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_copy_out_removes_only_earlier_frames_and_a_stray_file_keeps_the_entry_whole(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert stimulus(tmp_path, "thaumatrope", out) == 0
+    (out / "left_notes.png").write_bytes(b"mine")
+    (out / "right_9.png").mkdir()
+    (entry,) = [p for p in (tmp_path / "cache").iterdir() if not p.name.startswith(".")]
+    (entry / ".DS_Store").write_bytes(b"stray")
+    capsys.readouterr()
+    assert stimulus(tmp_path, "static", out) == 0
+    assert (out / "left_notes.png").read_bytes() == b"mine" and (out / "right_9.png").is_dir()
+    assert not (out / "left_2.png").exists() and not (out / ".DS_Store").exists()
+    assert stimulus(tmp_path, "thaumatrope", tmp_path / "again") == 0
+    assert "from the cache" in capsys.readouterr().err  # the stray file does not spoil the entry
