@@ -7,6 +7,7 @@ function.
 
 from __future__ import annotations
 
+import glob
 import time
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -60,17 +61,24 @@ class PreparedVolume:
         return value_histogram(self.volume.data, *self.window)
 
 
+def volume_file_present(scene: Scene) -> bool:
+    """Whether the file (or folder, or glob of slices) a scene's volume names is there; phantoms always are."""
+    if "path" not in scene.volume:
+        return True
+    path = scene.volume["path"]
+    return Path(path).exists() or bool(glob.glob(path))
+
+
 def load_scene_volume(scene: Scene) -> Volume:
     """The volume a scene names: a file (any supported format) or a phantom."""
     spec = scene.volume
     if "phantom" in spec:
         return make_phantom(spec["phantom"], spec.get("resolution"))
-    path = Path(spec["path"])
-    if not any(c in path.name for c in "*?[") and not path.exists():  # a glob pattern is the loader's to expand
+    if not volume_file_present(scene):
         where = f"{scene.source}: volume.path" if scene.source else "volume.path"
         raise InputError(
-            f"{where}: {path}: file not found; supply it there, set THAUMATROPE_VOLUMES to the folder that holds it "
-            "(for a path written {volumes}/...), or give another path"
+            f"{where}: {spec['path']}: file not found; supply it there, set THAUMATROPE_VOLUMES to the folder that "
+            "holds it (for a path written {volumes}/...), or give another path"
         )
     volume = load_volume(
         spec["path"],

@@ -14,7 +14,7 @@ Formats (``format=`` value; how the name is recognised when ``format`` is None):
   sorted along the slice normal, RescaleSlope/RescaleIntercept applied.
 - ``"slices"`` (never detected): a directory or glob pattern of headerless slice files, each
   ``slice_shape`` = (ny, nx) of ``dtype`` in ``byte_order``, ordered by the trailing number in the
-  file name (``CThead.2`` before ``CThead.10``); the numbers must run without a gap.
+  file name (``CThead.2`` before ``CThead.10``); the numbers must step evenly (1, 2, 3 or 0, 2, 4).
 - ``"numpy"``: ``.npy``, or ``.npz`` with the array ``data`` (or its only array) and an optional
   ``spacing`` (x, y, z); arrays are taken as (nz, ny, nx).
 
@@ -403,9 +403,13 @@ def _load_slices(label: str, slice_shape, dtype, byte_order) -> tuple[np.ndarray
     for (a, pa), (b, pb) in itertools.pairwise(numbered):
         if a == b:
             raise InputError(f"{pb}: slice number {b} is also taken by {pa.name}")
-        if b != a + 1:  # stacked as if contiguous, every slice after the gap would sit at the wrong z
-            gap = f"{a + 1}" if b == a + 2 else f"{a + 1}-{b - 1}"
-            raise InputError(f"{label}: slice number {gap} is missing between {pa.name} and {pb.name}")
+    stride = numbered[1][0] - numbered[0][0] if len(numbered) > 1 else 1
+    for (a, pa), (b, pb) in itertools.pairwise(numbered):
+        if b - a != stride:  # stacked evenly, every slice after the gap would sit at the wrong z
+            raise InputError(
+                f"{label}: slice numbers step by {stride} up to {pa.name} and by {b - a} to {pb.name}: "
+                "a slice is missing (or misnamed)"
+            )
 
     slice_bytes = ny * nx * dt.itemsize
     data = np.empty((len(numbered), ny, nx), dtype=dt.newbyteorder("="))

@@ -15,16 +15,14 @@ truth is that of the stand-in's geometry.
 from __future__ import annotations
 
 import dataclasses
-import glob
 import json
 from dataclasses import dataclass
-from pathlib import Path
 
 from renderer.cache import stimulus_key
 from renderer.camera import probe_depth_truth
 from renderer.errors import InputError
 from renderer.march import placement, rotation_matrix
-from renderer.render import load_scene_volume, probe_world_centre
+from renderer.render import load_scene_volume, probe_world_centre, volume_file_present
 from renderer.scene import Scene
 from renderer.volume import Volume
 from study.protocol import Protocol, StudyScene
@@ -41,14 +39,6 @@ class PreparedScene:
     depth_difference_mm: float
     stand_in: bool
     volume_source: str
-
-
-def volume_file_present(scene: Scene) -> bool:
-    """Whether the file (or folder, or glob of slices) a scene's volume names is there; phantoms always are."""
-    if "path" not in scene.volume:
-        return True
-    path = scene.volume["path"]
-    return Path(path).exists() or bool(glob.glob(path))
 
 
 def missing_volume_files(protocol: Protocol) -> dict[str, list[StudyScene]]:
