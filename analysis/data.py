@@ -24,7 +24,7 @@ import pandas as pd
 
 from renderer.errors import InputError
 from renderer.scene import schema
-from study.store import connect_read_only
+from study.store import connect_read_only, read_only_hint
 
 TRIAL_SCHEMA = schema("trial")
 TRIAL_COLUMNS: tuple[str, ...] = tuple(TRIAL_SCHEMA["properties"])
@@ -136,7 +136,7 @@ def _read_database(path: Path) -> tuple[list[dict], dict[str, str], dict]:
     try:
         connection = connect_read_only(path)
     except sqlite3.Error as error:
-        raise InputError(f"{path}: cannot open the study database read-only ({error})") from None
+        raise InputError(f"{path}: cannot open the study database read-only ({error}){read_only_hint(path)}") from None
     try:
         tables = {r[0] for r in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
         if not {"trials", "participants", "study"} <= tables:
@@ -149,7 +149,7 @@ def _read_database(path: Path) -> tuple[list[dict], dict[str, str], dict]:
         name, conditions, simulated = cursor.fetchone()
         study = {"study": name, "conditions": tuple(json.loads(conditions)), "simulated": bool(simulated)}
     except (sqlite3.DatabaseError, ValueError, TypeError) as error:
-        raise InputError(f"{path}: not a readable thaumatrope study database ({error})") from None
+        raise InputError(f"{path}: not a readable thaumatrope study database ({error}){read_only_hint(path)}") from None
     finally:
         connection.close()
     return records, status, study

@@ -440,13 +440,12 @@ def run_export(args) -> int:
         raise InputError("export: give --csv FILE, --bids DIR, or both")
     store = StudyStore.open(args.data, read_only=True)
     try:
-        if args.bids is not None:
-            check_bids(store, args.bids)  # before the CSV is written
+        labels = check_bids(store, args.bids) if args.bids is not None else None  # before the CSV is written
         if args.csv is not None:
             rows = export_csv(store, args.csv)
             print(f"{args.csv}: {rows} trials")
         if args.bids is not None:
-            files = export_bids(store, args.bids)
+            files = export_bids(store, args.bids, labels)
             print(f"{args.bids}: {len(files)} participants with trials")
     finally:
         store.close()

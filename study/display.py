@@ -27,6 +27,7 @@ import numpy as np
 
 from renderer.errors import InputError
 from renderer.output import write_atomically
+from renderer.scene import validate
 from study.compose import FRAME_SEQUENTIAL, MODE_CODES, Layout, image_offset, view_size
 from study.protocol import one_line
 
@@ -281,8 +282,10 @@ def load_checks() -> dict:
         checks = json.loads(path.read_bytes().decode("utf-8"))
     except (OSError, ValueError) as error:  # ValueError: not UTF-8, not JSON
         raise InputError(one_line(f"{path}: unreadable display-check record ({error}); {advice}")) from None
-    if not isinstance(checks, dict) or not all(isinstance(check, dict) for check in checks.values()):
-        raise InputError(f"{path}: unreadable display-check record (not a JSON object of checks); {advice}")
+    try:
+        validate(checks, "display_checks", f"{path}: unreadable display-check record")  # data_schema/display_checks.schema.json
+    except InputError as error:
+        raise InputError(one_line(f"{error}; {advice}")) from None
     return checks
 
 

@@ -149,6 +149,12 @@ def generated_by(store: StudyStore) -> str:
     return f"study {store.name} (database created {store.created_utc}), protocol sha256 {store.protocol_sha256}"
 
 
+def _earlier_sources(store: StudyStore) -> set[str]:
+    """What an earlier export of this study names as its source: :func:`generated_by`, or the
+    form before the database's creation time was added."""
+    return {generated_by(store), f"study {store.name}, protocol sha256 {store.protocol_sha256}"}
+
+
 def _exported_from(folder: Path) -> str | None:
     """The source an earlier export in ``folder`` names (:func:`generated_by`), or None."""
     try:
@@ -163,11 +169,11 @@ def check_bids(store: StudyStore, folder: Path) -> dict[str, str]:
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():
         raise InputError(f"{folder}: is a file, not a folder for the BIDS dataset")
-    try:
-        occupied = folder.is_dir() and any(folder.iterdir())
+    try:  # hidden entries (.git, .datalad of a dataset made for the export) do not count
+        occupied = folder.is_dir() and any(not entry.name.startswith(".") for entry in folder.iterdir())
     except OSError as error:
         raise InputError(one_line(f"{folder}: cannot read the folder ({error.strerror or error})")) from None
-    if occupied and _exported_from(folder) != generated_by(store):
+    if occupied and _exported_from(folder) not in _earlier_sources(store):
         raise InputError(
             f"{folder}: not empty, and not an earlier BIDS export of this study database ({store.path}); "
             "give a new or empty folder"
@@ -188,10 +194,14 @@ def check_bids(store: StudyStore, folder: Path) -> dict[str, str]:
     return labels
 
 
-def export_bids(store: StudyStore, folder: Path) -> dict[str, list[Path]]:
-    """Write the BIDS dataset to ``folder`` (see :func:`check_bids`); return each participant's events files (one per session), by ID."""
+def export_bids(store: StudyStore, folder: Path, labels: dict[str, str] | None = None) -> dict[str, list[Path]]:
+    """Write the BIDS dataset to ``folder``; return each participant's events files (one per session), by ID.
+
+    ``labels``: what :func:`check_bids` returned for this folder, when the caller checked it
+    before writing something else there (the CSV); else the folder is checked here.
+    """
     folder = Path(folder)
-    labels = check_bids(store, folder)
+    labels = check_bids(store, folder) if labels is None else labels
     frame = trials_frame(store)
     participants = store.participant_rows()
     simulated = " (SIMULATED participants, not people)" if store.simulated else ""

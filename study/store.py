@@ -190,6 +190,15 @@ def connect_read_only(path: Path) -> sqlite3.Connection:
     return sqlite3.connect(uri, uri=True, isolation_level=None, timeout=30.0)
 
 
+def read_only_hint(path: Path) -> str:
+    """Why a database that fails to open may be unreadable here: '' or '; ...' to append."""
+    path = Path(path)
+    if not os.access(path.parent, os.W_OK) and path.with_name(path.name + "-wal").exists():
+        return ("; its folder is read-only and a -wal file lies beside it, which SQLite cannot read there: "
+                "copy the database with its -wal file into a writable folder")
+    return ""
+
+
 class StudyStore:
     """An open, checked study database."""
 
@@ -248,7 +257,7 @@ class StudyStore:
         except (sqlite3.Error, ValueError, TypeError) as error:
             if connection is not None:
                 connection.close()
-            raise InputError(one_line(f"{path}: not a readable thaumatrope study database ({error})")) from None
+            raise InputError(one_line(f"{path}: not a readable thaumatrope study database ({error}){read_only_hint(path)}")) from None
         except InputError:
             if connection is not None:
                 connection.close()

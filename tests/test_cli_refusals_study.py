@@ -76,7 +76,7 @@ def test_a_csv_with_a_trial_twice_is_refused_and_an_infinite_time_is_named(study
     ]
 
 
-@pytest.mark.parametrize("content", [b"\xff\xfe{}", b"[1, 2]", b'{"rows @ here": [1]}'])
+@pytest.mark.parametrize("content", [b"\xff\xfe{}", b"[1, 2]", b'{"rows @ here": [1]}', b'{"rows @ here": {"passed": "false"}}'])
 def test_a_damaged_display_check_record_is_one_line_before_any_window(tmp_path, monkeypatch, content):
     monkeypatch.setenv("THAUMATROPE_CONFIG", str(tmp_path))
     record = tmp_path / "display-checks.json"
@@ -171,6 +171,28 @@ def test_bids_refuses_a_folder_of_another_export_and_refreshes_its_own(study, tm
     assert run_cli("export", other, "--bids", tmp_path / "empty")[0] == 0
 
 
+def test_bids_export_with_its_csv_inside_and_into_folders_made_for_it(study, tmp_path):
+    """The CSV written into the BIDS folder in the same command; a folder holding only a .git
+    (a dataset made for the export); an export written before the source named the database's
+    creation time."""
+    import json
+
+    both = tmp_path / "both"
+    code, _, err = run_cli("export", study, "--csv", both / "trials.csv", "--bids", both)
+    assert code == 0, err
+    assert run_cli("export", study, "--csv", both / "trials.csv", "--bids", both)[0] == 0
+    dataset = tmp_path / "dataset"
+    (dataset / ".git").mkdir(parents=True)
+    assert run_cli("export", study, "--bids", dataset)[0] == 0
+    description = both / "dataset_description.json"
+    old = json.loads(description.read_text())
+    source = old["GeneratedBy"][0]["Description"]
+    old["GeneratedBy"][0]["Description"] = source[: source.index(" (database created")] + source[source.index(")") + 1 :]
+    assert old["GeneratedBy"][0]["Description"].count(",") == 1  # "study NAME, protocol sha256 HASH", as before
+    description.write_text(json.dumps(old))
+    assert run_cli("export", study, "--bids", both)[0] == 0
+
+
 @pytest.fixture
 def read_only_folder(tmp_path):
     """A folder nobody can create files in (chmod for a user, the immutable attribute for root)."""
@@ -213,3 +235,15 @@ def test_window_and_stimulus_sizes_are_bounded_by_the_largest_render_target(flag
     with pytest.raises(SystemExit) as stopped:
         main(["run", str(PROTOCOLS / "demo.toml"), "--participant", "P01", "--display", "mono", flag, "100000x100000"])
     assert stopped.value.code == 2 and "width and height must be 1 to 16384" in capsys.readouterr().err
+
+
+def test_an_unreadable_database_in_a_read_only_folder_with_a_wal_file_says_so(tmp_path, monkeypatch):
+    from study.store import read_only_hint
+
+    db = tmp_path / "s.db"
+    db.write_bytes(b"")
+    assert read_only_hint(db) == ""  # a writable folder: nothing to add
+    (tmp_path / "s.db-wal").write_bytes(b"")
+    real_access = os.access
+    monkeypatch.setattr(os, "access", lambda p, mode: real_access(p, mode) and not (mode & os.W_OK and Path(p) == tmp_path))
+    assert "read-only and a -wal file lies beside it" in read_only_hint(db)
