@@ -45,9 +45,10 @@ def analytic_participants(
 ) -> int:
     """Participants (= trials per condition and dataset) for ``power`` at ``alpha``.
 
-    Give ``cohen_d`` (ratings) or ``rates`` = (thaumatrope, other) correct rates; at least
-    :data:`MIN_PARTICIPANTS`. ValueError for an effect that is 0 or not finite, or when the
-    solver finds no count.
+    Give ``cohen_d`` (ratings; its size, taken in the test's direction) or ``rates`` =
+    (thaumatrope, other) correct rates; at least :data:`MIN_PARTICIPANTS`. ValueError for an
+    effect that is 0 or not finite, rates on the side a one-sided test does not look at, or
+    when the solver finds no count.
 
     >>> analytic_participants(cohen_d=0.5, alternative="greater")
     51
@@ -62,6 +63,9 @@ def analytic_participants(
         raise ValueError(f"the effect must be a finite number, got {effect}")
     if effect == 0:
         raise ValueError("an effect of 0 needs infinitely many participants")
+    if rates is not None and alternative != "two-sided" and (effect > 0) != (alternative == "greater"):
+        raise ValueError(f"the test is one-sided ({alternative}: thaumatrope's rate {ALTERNATIVE_NAMES[alternative]}); "
+                         "rates the other way round are never detected")
     settings = {"effect_size": abs(effect), "alpha": alpha, "ratio": 1.0, "alternative": ALTERNATIVE_NAMES[alternative]}
     if solver.power(nobs1=MIN_PARTICIPANTS, **settings) >= power:  # the solver finds no count below the least
         return MIN_PARTICIPANTS

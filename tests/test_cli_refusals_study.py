@@ -247,3 +247,11 @@ def test_an_unreadable_database_in_a_read_only_folder_with_a_wal_file_says_so(tm
     real_access = os.access
     monkeypatch.setattr(os, "access", lambda p, mode: real_access(p, mode) and not (mode & os.W_OK and Path(p) == tmp_path))
     assert "read-only and a -wal file lies beside it" in read_only_hint(db)
+
+
+def test_power_refuses_rates_on_the_side_a_one_sided_test_never_looks_at():
+    """Table 3 asks whether thaumatrope's correct rate is larger: 0.5 against 0.9 is never detected."""
+    code, _, err = run_cli("power", PROTOCOLS / "demo.toml", "--rates", "0.5", "0.9", "--simulations", "2")
+    assert_one_line_error(code, err)
+    assert "rates the other way round are never detected" in err
+    assert run_cli("power", PROTOCOLS / "demo.toml", "--rates", "0.9", "0.5", "--simulations", "2")[0] == 0
