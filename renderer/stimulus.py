@@ -110,15 +110,18 @@ def cue_opacity_scale(scene: Scene, prepared: PreparedVolume) -> OpacityScale:
     level_opacity = scene.transfer.opacity(levels)
     spacing = prepared.volume.spacing
     settings = scene.pipeline
-    return opacity_scale(
-        level_opacity,
-        settings.penetration,
-        width=float(prepared.volume.extent_mm.max()),
-        reference_step=scene.opacity_unit_distance * float(spacing.min()),
-        epsilon=settings.epsilon,
-        average_over=settings.alpha_bar_over,
-        counts=counts,
-    )
+    try:
+        return opacity_scale(
+            level_opacity,
+            settings.penetration,
+            width=float(prepared.volume.extent_mm.max()),
+            reference_step=scene.opacity_unit_distance * float(spacing.min()),
+            epsilon=settings.epsilon,
+            average_over=settings.alpha_bar_over,
+            counts=counts,
+        )
+    except InputError as error:  # Eq. 2 cannot serve this scene: say which file and table
+        raise InputError(f"{scene.source or scene.name}: [thaumatrope]: {error}") from None
 
 
 def support_region(opacities: list[np.ndarray], margin: int) -> tuple[slice, slice]:

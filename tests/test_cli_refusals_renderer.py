@@ -188,3 +188,11 @@ def test_copy_out_removes_only_earlier_frames_and_a_stray_file_keeps_the_entry_w
     assert not (out / "left_2.png").exists() and not (out / ".DS_Store").exists()
     assert stimulus(tmp_path, "thaumatrope", tmp_path / "again") == 0
     assert "from the cache" in capsys.readouterr().err  # the stray file does not spoil the entry
+
+
+def test_eq2_failing_on_a_scene_names_the_scene_file(tmp_path, capsys):
+    """A 24-voxel lattice has no reference step in 2% of its width: the error says which file to change."""
+    scene = tmp_path / "small.toml"
+    scene.write_text(SHELLS)
+    code = main(["stimulus", str(scene), "--condition", "thaumatrope", "--out", str(tmp_path / "out"), "--cache", str(tmp_path / "cache")])
+    assert f"{scene}: [thaumatrope]: penetration 0.02" in one_line_error(capsys, code)
