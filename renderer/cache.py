@@ -12,6 +12,7 @@ import json
 import os
 import re
 import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -86,19 +87,29 @@ def lookup(cache_dir: Path, key: str) -> Path | None:
 
 
 def store(cache_dir: Path, key: str, source: Path) -> Path:
-    """Copy a finished stimulus folder into the cache atomically, with its manifest."""
+    """Copy a finished stimulus folder into the cache atomically, with its manifest.
+
+    The copy is staged under a name of its own, so two processes storing the same stimulus do
+    not disturb each other: a whole entry already there (the other's) is kept, a damaged one
+    replaced.
+    """
     cache_dir.mkdir(parents=True, exist_ok=True)
-    staging = cache_dir / f".{key}.partial"
-    if staging.exists():
-        shutil.rmtree(staging)
-    shutil.copytree(source, staging)
-    names = sorted(p.name for p in staging.iterdir())
-    (staging / MANIFEST).write_text("".join(f"{_file_digest(staging / name)}  {name}\n" for name in names))
-    final = cache_dir / key
-    if final.exists():
-        shutil.rmtree(final)
-    staging.rename(final)
-    return final
+    staging = Path(tempfile.mkdtemp(prefix=f".{key}.", suffix=".partial", dir=cache_dir))
+    try:
+        shutil.copytree(source, staging, dirs_exist_ok=True)
+        names = sorted(p.name for p in staging.iterdir())
+        (staging / MANIFEST).write_text("".join(f"{_file_digest(staging / name)}  {name}\n" for name in names))
+        final = cache_dir / key
+        if lookup(cache_dir, key) is None:
+            shutil.rmtree(final, ignore_errors=True)
+            try:
+                staging.rename(final)
+            except OSError:  # another process stored it in the meantime
+                if lookup(cache_dir, key) is None:
+                    raise
+        return final
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
 
 
 def copy_out(folder: Path, out_dir: Path) -> None:

@@ -235,3 +235,22 @@ def test_cache_key_covers_the_renderer_sources(tmp_path, monkeypatch):
         after = cache.stimulus_key(volume, settings, "static")
         assert after != before, name
         before = after
+
+
+def test_storing_a_stimulus_twice_keeps_the_whole_entry_and_replaces_a_damaged_one(tmp_path):
+    """Two processes may build the same stimulus: each stages its own copy; the cache keeps one."""
+    from renderer import cache
+
+    source = tmp_path / "built"
+    source.mkdir()
+    (source / "stimulus.json").write_text("{}")
+    (source / "left_1.png").write_bytes(b"frame")
+    cache_dir = tmp_path / "cache"
+    first = cache.store(cache_dir, "k", source)
+    listed = (first / cache.MANIFEST).read_text()
+    assert cache.store(cache_dir, "k", source) == first and (first / cache.MANIFEST).read_text() == listed
+    (first / "left_1.png").write_bytes(b"damaged")
+    assert cache.lookup(cache_dir, "k") is None
+    cache.store(cache_dir, "k", source)
+    assert cache.lookup(cache_dir, "k") == first and (first / "left_1.png").read_bytes() == b"frame"
+    assert sorted(p.name for p in cache_dir.iterdir()) == ["k"]  # no staging copy left behind
