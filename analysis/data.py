@@ -19,11 +19,10 @@ import sqlite3
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import jsonschema
 import pandas as pd
 
 from renderer.errors import InputError
-from renderer.scene import schema
+from renderer.schemas import schema, typed_cell, validator
 from study.store import connect_read_only, read_only_hint
 
 TRIAL_SCHEMA = schema("trial")
@@ -64,43 +63,16 @@ class TrialData:
         return f"{self.study} ({' vs '.join(self.conditions)})"
 
 
-def _types(spec: dict) -> list[str]:
-    types = spec.get("type")
-    if types is None:
-        return ["string"]
-    return [types] if isinstance(types, str) else list(types)
-
-
-def _coerce(value: object, spec: dict) -> object:
-    """A CSV or SQLite cell as the JSON type the schema states; left as is when it cannot be."""
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return None
-    types = _types(spec)
-    if "boolean" in types:
-        if isinstance(value, str) and value in ("True", "False", "true", "false"):
-            return value.lower() == "true"
-        if isinstance(value, (bool, int)) and not isinstance(value, float) and int(value) in (0, 1):
-            return bool(value)
-        return value
-    if "integer" in types:
-        if isinstance(value, float) and value.is_integer():
-            return int(value)
-        return int(value) if isinstance(value, int) else value
-    if "number" in types:
-        return float(value) if isinstance(value, (int, float)) else value
-    return str(value) if isinstance(value, (int, float)) else value
-
-
 def validate_rows(records: list[dict]) -> tuple[list[dict], list[BadRow]]:
     """Schema-checked rows (typed) and the rows that failed, numbered from 1."""
-    validator = jsonschema.Draft202012Validator(TRIAL_SCHEMA)
+    trial_validator = validator("trial")
     properties = TRIAL_SCHEMA["properties"]
     good, bad = [], []
     for number, record in enumerate(records, start=1):
         row = {
-            name: _coerce(value, properties[name]) if name in properties else value for name, value in record.items()
+            name: typed_cell(value, properties[name]) if name in properties else value for name, value in record.items()
         }
-        errors = sorted(validator.iter_errors(row), key=lambda e: list(e.absolute_path))
+        errors = sorted(trial_validator.iter_errors(row), key=lambda e: list(e.absolute_path))
         problems = [(".".join(str(p) for p in e.absolute_path) or "(row)", e.message) for e in errors]
         problems += [  # JSON Schema's bounds let an infinity through
             (name, f"must be a finite number, got {value}")
@@ -165,13 +137,6 @@ def _read_csv(path: Path) -> tuple[list[dict], dict[str, str]]:
     missing = [c for c in ("participant_id", "scene", "condition") if c not in table.columns]
     if missing:
         raise InputError(f"{path}: not a trial export (no column {', '.join(missing)})")
-    numeric = {n for n, s in TRIAL_SCHEMA["properties"].items() if {"integer", "number"} & set(_types(s))}
-    for column in numeric & set(table.columns):
-        # A number where the cell holds one; text that is no number stays text, so that the
-        # schema check names the row instead of a silent NaN passing as a number.
-        original = table[column]
-        converted = pd.to_numeric(original, errors="coerce")
-        table[column] = converted.astype(object).where(converted.notna(), original.where(original.notna(), None))
     status: dict[str, str] = {}
     if "participant_status" in table.columns:
         status = dict(zip(table["participant_id"], table["participant_status"]))

@@ -7,60 +7,20 @@ stereo geometry, shading, cutting planes and the two depth probes. Every field b
 
 from __future__ import annotations
 
-import json
-import math
 import os
 import tomllib
 from dataclasses import dataclass, field
-from functools import cache
 from pathlib import Path
-
-import jsonschema
 
 from renderer.camera import StereoCamera
 from renderer.errors import InputError
+from renderer.schemas import validate
 from renderer.transfer import POST_TABLE_SIZE, PRE_TABLE_SIZE, TransferFunction
 
-SCHEMA_DIR = Path(__file__).resolve().parent.parent / "data_schema"
 #: Where ``{volumes}`` in a volume path points unless ``THAUMATROPE_VOLUMES`` is set.
 DEFAULT_VOLUMES = Path(__file__).resolve().parent.parent.parent / "shared" / "volumes"
 
 DEFAULT_POINTS = [[0.0, 0.0, 0.0, 0.0, 0.0], [0.3, 0.9, 0.6, 0.3, 0.0], [0.6, 1.0, 0.9, 0.7, 0.08], [1.0, 1.0, 1.0, 1.0, 0.4]]
-
-
-@cache
-def schema(name: str) -> dict:
-    """A JSON Schema from ``data_schema/``."""
-    return json.loads((SCHEMA_DIR / f"{name}.schema.json").read_text())
-
-
-def validate(document: dict, schema_name: str, source: str) -> None:
-    """Raise :class:`InputError` naming ``source``, the field and the problem.
-
-    A NaN or an infinity anywhere is refused too: JSON Schema's bounds let them through (every
-    comparison with NaN is false), and no field of the platform's files means either.
-    """
-    validator = jsonschema.Draft202012Validator(schema(schema_name))
-    errors = sorted(validator.iter_errors(document), key=lambda e: list(e.absolute_path))
-    if errors:
-        error = jsonschema.exceptions.best_match(errors[:1])  # inside a oneOf: the branch that nearly fitted
-        where = ".".join(str(p) for p in error.absolute_path) or "(top level)"
-        raise InputError(f"{source}: {where}: {error.message}")
-    where = _non_finite(document)
-    if where is not None:
-        raise InputError(f"{source}: {'.'.join(map(str, where[0]))}: must be a finite number, got {where[1]}")
-
-
-def _non_finite(value, path: tuple = ()) -> tuple[tuple, float] | None:
-    """The path and value of the first NaN or infinite number in a parsed document, or None."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return path, value
-    items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
-    for key, item in items:
-        found = _non_finite(item, (*path, key))
-        if found is not None:
-            return found
-    return None
 
 
 @dataclass(frozen=True)

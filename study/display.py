@@ -27,7 +27,7 @@ import numpy as np
 
 from renderer.errors import InputError
 from renderer.output import write_atomically
-from renderer.scene import validate
+from renderer.schemas import validate
 from study.compose import FRAME_SEQUENTIAL, MODE_CODES, Layout, image_offset, view_size
 from study.protocol import one_line
 

@@ -34,7 +34,7 @@ import pandas as pd
 from renderer.cli import package_version
 from renderer.errors import InputError
 from renderer.output import write_atomically
-from renderer.scene import schema
+from renderer.schemas import schema
 from study.protocol import one_line
 from study.store import TRIAL_COLUMNS, StudyStore
 

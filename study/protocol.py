@@ -23,7 +23,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from renderer.errors import InputError
-from renderer.scene import Scene, load_scene, validate
+from renderer.scene import Scene, load_scene
+from renderer.schemas import validate
 
 #: The phantom a missing dataset's stand-in uses unless ``stand_in_phantom`` says otherwise.
 DEFAULT_STAND_IN_PHANTOM = "shepp_logan"

@@ -33,7 +33,7 @@ from pathlib import Path
 
 from renderer.errors import InputError
 from renderer.output import SQLITE_MAGIC
-from renderer.scene import schema, validate
+from renderer.schemas import schema, validate
 from study.design import Assignment, balance_problems, design
 from study.protocol import Protocol, one_line
 

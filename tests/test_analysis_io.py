@@ -56,12 +56,13 @@ def test_ids_that_look_missing_survive_the_csv_export(study, tmp_path):
 def test_text_in_a_number_column_of_a_csv_is_named_not_taken_as_missing(study, tmp_path):
     """A cell that is no number fails the row's schema check (named, left out); a silent NaN
     would pass as a number and enter the statistics."""
-    from analysis.data import TRIAL_SCHEMA, _types
+    from analysis.data import TRIAL_SCHEMA
+    from renderer.schemas import column_types
 
     csv = tmp_path / "t.csv"
     assert run_cli("export", study, "--csv", csv)[0] == 0
     table = pd.read_csv(csv, dtype=object, keep_default_na=False)
-    column = next(n for n, spec in TRIAL_SCHEMA["properties"].items() if set(_types(spec)) - {"null"} == {"number"} and n in table.columns)
+    column = next(n for n, spec in TRIAL_SCHEMA["properties"].items() if set(column_types(spec)) - {"null"} == {"number"} and n in table.columns)
     table.loc[3, column] = "fast"
     table.to_csv(csv, index=False)
     data = load_trials(csv)

@@ -14,7 +14,7 @@ import pytest
 from PIL import Image
 
 from renderer.cli import main
-from renderer.scene import validate
+from renderer.schemas import validate
 
 ROOT = Path(__file__).resolve().parents[1]
 

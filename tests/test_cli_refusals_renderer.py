@@ -15,7 +15,7 @@ import pytest
 
 from renderer.cli import main
 from renderer.errors import InputError
-from renderer.scene import validate
+from renderer.schemas import validate
 from renderer.volume_io import load_volume
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -13,7 +13,7 @@ import pytest
 from test_presenter_gl import ROOT, THAUMATROPE, config, xvfb  # noqa: F401  (fixtures)
 from test_study_fixtures import digest
 
-from renderer.scene import validate
+from renderer.schemas import validate
 from study.protocol import load_protocol
 from study.store import StudyStore
 

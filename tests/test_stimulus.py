@@ -11,7 +11,8 @@ from PIL import Image
 
 from renderer.cli import main
 from renderer.errors import InputError
-from renderer.scene import scene_from_dict, validate
+from renderer.scene import scene_from_dict
+from renderer.schemas import validate
 from renderer.stimulus import CALIBRATION_TOLERANCE, build_stimulus, render_intermediates
 from renderer.thaumatrope import feature_row_pattern
 

@@ -24,7 +24,7 @@ from test_study_fixtures import (
 )
 
 from renderer.errors import InputError
-from renderer.scene import validate
+from renderer.schemas import validate
 from study.protocol import load_protocol
 from study.stimuli import require_volumes
 

@@ -13,7 +13,8 @@ from test_study_fixtures import PROTOCOLS, ROOT, Person, assert_one_line_error, 
 from renderer.camera import probe_depth_truth
 from renderer.errors import InputError
 from renderer.render import march_inputs, prepare_volume
-from renderer.scene import load_scene, validate
+from renderer.scene import load_scene
+from renderer.schemas import validate
 from study.design import assign
 from study.protocol import load_protocol
 from study.run import run_participant

@@ -1,0 +1,144 @@
+"""The JSON Schemas of ``data_schema/``, and checks of documents and table rows against them.
+
+Every schema has an ``$id`` under ``https://thaumatrope.invalid/schema/``, so a ``$ref`` into
+another file (``trial.schema.json#/properties/onset_s``) resolves among the folder's files.
+A table (CSV, TSV) is checked row by row, each row an object of its columns; its cells are
+text, so :func:`typed_cell` first gives each the JSON type its column's schema states
+(:func:`read_table` does both steps for a file).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from functools import cache
+from pathlib import Path
+
+import jsonschema
+import pandas as pd
+from referencing import Registry, Resource
+
+from renderer.errors import InputError
+
+SCHEMA_DIR = Path(__file__).resolve().parent.parent / "data_schema"
+
+
+@cache
+def schema(name: str) -> dict:
+    """A JSON Schema from ``data_schema/`` (``name``: the file name before ``.schema.json``)."""
+    return json.loads((SCHEMA_DIR / f"{name}.schema.json").read_text())
+
+
+@cache
+def _registry() -> Registry:
+    """Every schema of ``data_schema/``, by its ``$id``."""
+    names = sorted(p.name.removesuffix(".schema.json") for p in SCHEMA_DIR.glob("*.schema.json"))
+    return Registry().with_resources((schema(n)["$id"], Resource.from_contents(schema(n))) for n in names)
+
+
+def validator(name: str) -> jsonschema.Draft202012Validator:
+    """A validator of the schema ``name`` that resolves references to the other schemas."""
+    return jsonschema.Draft202012Validator(schema(name), registry=_registry())
+
+
+def validate(document: dict | list, schema_name: str, source: str, finite: bool = True) -> None:
+    """Raise :class:`InputError` naming ``source``, the field and the problem.
+
+    A NaN or an infinity anywhere is refused too (``finite``): JSON Schema's bounds let them
+    through (every comparison with NaN is false), and no field of the platform's input files
+    means either. The analysis tables write an unbounded one-sided interval as ``inf``: they
+    are checked with ``finite=False``.
+    """
+    errors = sorted(validator(schema_name).iter_errors(document), key=lambda e: list(e.absolute_path))
+    if errors:
+        error = jsonschema.exceptions.best_match(errors[:1])  # inside a oneOf: the branch that nearly fitted
+        where = ".".join(str(p) for p in error.absolute_path) or "(top level)"
+        raise InputError(f"{source}: {where}: {error.message}")
+    where = _non_finite(document) if finite else None
+    if where is not None:
+        raise InputError(f"{source}: {'.'.join(map(str, where[0]))}: must be a finite number, got {where[1]}")
+
+
+def _non_finite(value, path: tuple = ()) -> tuple[tuple, float] | None:
+    """The path and value of the first NaN or infinite number in a parsed document, or None."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return path, value
+    items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
+    for key, item in items:
+        found = _non_finite(item, (*path, key))
+        if found is not None:
+            return found
+    return None
+
+
+def column_types(spec: dict) -> list[str]:
+    """The JSON types a column's schema allows (text where it names none)."""
+    types = spec.get("type")
+    if types is None:
+        return ["string"]
+    return [types] if isinstance(types, str) else list(types)
+
+
+def typed_cell(value: object, spec: dict) -> object:
+    """A CSV, TSV or SQLite cell as the JSON type its column's schema states; left as is when it
+    cannot be (so that the schema check names it). None and NaN are null."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return None
+    types = column_types(spec)
+    if "boolean" in types:
+        if isinstance(value, str) and value in ("True", "False", "true", "false"):
+            return value.lower() == "true"
+        if isinstance(value, (bool, int)) and not isinstance(value, float) and int(value) in (0, 1):
+            return bool(value)
+        return value
+    if {"integer", "number"} & set(types) and isinstance(value, str):
+        try:
+            value = float(value)
+        except ValueError:
+            return value
+    if "integer" in types:
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+        return int(value) if isinstance(value, int) else value
+    if "number" in types:
+        return float(value) if isinstance(value, (int, float)) else value
+    return str(value) if isinstance(value, (int, float)) else value
+
+
+def column_schema(schema_name: str, column: str) -> dict:
+    """The schema of one column of the row schema ``schema_name``: its property, else a matching
+    pattern's, else ``additionalProperties`` (else any text); references followed."""
+    row_schema = schema(schema_name)
+    spec = row_schema.get("properties", {}).get(column)
+    if spec is None:
+        patterns = row_schema.get("patternProperties", {})
+        spec = next((s for pattern, s in patterns.items() if re.search(pattern, column)), None)
+    if spec is None:
+        extra = row_schema.get("additionalProperties")
+        spec = extra if isinstance(extra, dict) else {}
+    resolver = _registry().resolver(base_uri=row_schema["$id"])
+    while "$ref" in spec:
+        found = resolver.lookup(spec["$ref"])
+        spec, resolver = found.contents, found.resolver
+    return spec
+
+
+def read_table(path: Path, schema_name: str, separator: str = ",", missing: tuple[str, ...] = ("",)) -> list[dict]:
+    """The rows of a CSV or TSV file, each cell typed by the row schema ``schema_name``
+    (``missing``: the cells that are null, e.g. BIDS's ``n/a``)."""
+    table = pd.read_csv(path, sep=separator, dtype=object, keep_default_na=False, na_values=list(missing))
+    specs = {column: column_schema(schema_name, column) for column in table.columns}
+    return [
+        {column: typed_cell(None if value is pd.NA else value, specs[column]) for column, value in record.items()}
+        for record in table.to_dict(orient="records")
+    ]
+
+
+def validate_table(path: Path, schema_name: str, separator: str = ",", missing: tuple[str, ...] = ("",)) -> list[dict]:
+    """Check every row of a written table against ``schema_name`` (InputError naming the row);
+    return the typed rows. Infinities pass (an unbounded one-sided interval is ``inf``)."""
+    rows = read_table(path, schema_name, separator, missing)
+    for number, row in enumerate(rows, start=1):
+        validate(row, schema_name, f"{path}: row {number}", finite=False)
+    return rows
