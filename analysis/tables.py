@@ -227,7 +227,7 @@ def write_table(comparison: pd.DataFrame, spec: TableSpec, folder: Path) -> list
         "beyond": folder / f"{spec.name}_beyond.md",
         "full": folder / f"{spec.name}_full.csv",
     }
-    write_atomically(paths["csv"], paper.to_csv(index_label=""))
+    write_atomically(paths["csv"], paper.to_csv(index_label="row"))
     write_atomically(paths["md"], f"{spec.caption}\n\n" + to_markdown(paper))
     write_atomically(paths["tex"], to_latex(paper, spec.caption, spec.name))
     write_atomically(paths["beyond"], to_markdown(beyond_layout(comparison, spec)))

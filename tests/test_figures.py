@@ -13,7 +13,8 @@ import pytest
 from PIL import Image
 
 from renderer.cli import main
-from renderer.scene import load_scene, validate
+from renderer.scene import load_scene
+from renderer.schemas import validate, validate_table
 from renderer.stimulus import build_stimulus
 from renderer.thaumatrope import feature_mask
 
@@ -130,6 +131,7 @@ def test_brightness_table_has_a_row_per_scene(scene_path, tmp_path, capsys):
     assert len(markdown) == 2 + 2  # heading, rule, one row per scene
     rows = list(csv.DictReader(table.open()))
     assert [row["scene"] for row in rows] == ["shell", "second"]
+    assert len(validate_table(table, "brightness")) == 2  # data_schema/brightness.schema.json
     for row in rows:
         assert float(row["static_luminance"]) > 1.0  # the selected feature adds light
         assert float(row["thaumatrope_luminance"]) > 0.0

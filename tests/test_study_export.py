@@ -9,6 +9,7 @@ import pytest
 from test_study_fixtures import Person, assert_one_line_error, run_cli, write_protocol
 
 from renderer.errors import InputError
+from renderer.schemas import validate
 from study.export import bids_label, export_bids
 from study.protocol import load_protocol
 from study.run import run_participant
@@ -86,7 +87,9 @@ def test_bids_frame_statistics_of_a_display(tmp_path):
     # Person: 2.5 s per stimulus at 119.8 Hz; trial k drops k % 2 frames.
     assert statistics["ExpectedFrames"] == round(4 * 2.5 * 119.8) and statistics["DroppedFrames"] == 2
     assert statistics["TrialsWithDroppedFrames"] == 2 and statistics["MaxDroppedFramesInATrial"] == 1
+    validate(sidecar, "bids_sidecar", "events sidecar")  # the shown-on-a-display branch of data_schema/
     description = json.loads((tmp_path / "bids" / "dataset_description.json").read_text())
+    validate(description, "bids_dataset_description", "dataset_description.json")
     assert "SIMULATED" not in description["Name"] and "DRY RUN" not in description["Name"]
 
 

@@ -1,0 +1,181 @@
+"""``data_schema/``: every schema is valid and resolves, and every file a study's export and
+analysis write matches its schema, read back as a reader reads it; each schema refuses a
+corrupted row or document (so the checks can fail)."""
+
+from __future__ import annotations
+
+import copy
+import json
+import re
+from pathlib import Path
+
+import jsonschema
+import pytest
+from test_study_fixtures import run_cli, write_protocol
+
+from renderer.errors import InputError
+from renderer.schemas import SCHEMA_DIR, _registry, schema, typed_cell, validate, validate_table
+from study.store import TRIAL_COLUMNS
+
+ROOT = Path(__file__).resolve().parent.parent
+NAMES = sorted(p.name.removesuffix(".schema.json") for p in SCHEMA_DIR.glob("*.schema.json"))
+
+
+def _refs(node):
+    if isinstance(node, dict):
+        if "$ref" in node:
+            yield node["$ref"]
+        for value in node.values():
+            yield from _refs(value)
+    elif isinstance(node, list):
+        for value in node:
+            yield from _refs(value)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_schema_is_valid_its_id_names_its_file_and_every_reference_resolves(name):
+    document = schema(name)
+    jsonschema.Draft202012Validator.check_schema(document)
+    assert document["$id"] == f"https://thaumatrope.invalid/schema/{name}.schema.json"
+    resolver = _registry().resolver(base_uri=document["$id"])
+    for ref in _refs(document):
+        resolver.lookup(ref)  # raises on a reference to nothing
+
+
+def test_readme_names_every_schema():
+    readme = (ROOT / "README.md").read_text()
+    assert [n for n in NAMES if f"{n}.schema.json" not in readme] == []
+
+
+@pytest.mark.parametrize("name", ["bids_events", "trials_csv"])
+def test_exported_trial_columns_are_the_trial_schemas_in_its_order(name):
+    """The export schemas name the trial row's columns by reference, so the two cannot drift apart."""
+    renamed = {"onset": "onset_s", "duration": "duration_s", "trial_type": "condition"} if name == "bids_events" else {}
+    properties = schema(name)["properties"]
+    columns = [c for c in properties if c != "participant_status"]
+    assert [renamed.get(c, c) for c in columns][len(renamed):] == [c for c in TRIAL_COLUMNS if c not in renamed.values()]
+    for column in columns:
+        assert properties[column] == {"$ref": f"trial.schema.json#/properties/{renamed.get(column, column)}"}
+    assert schema(name)["required"] == list(properties)
+
+
+def test_typed_cell_gives_the_columns_json_type():
+    assert typed_cell("3", {"type": "integer"}) == 3 and isinstance(typed_cell("3.0", {"type": "integer"}), int)
+    assert typed_cell("0.25", {"type": ["number", "null"]}) == 0.25
+    assert typed_cell("inf", {"type": "number"}) == float("inf")
+    assert typed_cell("fast", {"type": "number"}) == "fast"  # left for the schema check to name
+    assert typed_cell("True", {"type": "boolean"}) is True and typed_cell(0, {"type": "boolean"}) is False
+    assert typed_cell(7, {"type": "string"}) == "7" and typed_cell(None, {"type": "number"}) is None
+
+
+@pytest.fixture(scope="module")
+def written(tmp_path_factory) -> Path:
+    """A simulated study's CSV and BIDS exports and its analysis, written by the commands."""
+    folder = tmp_path_factory.mktemp("schemas")
+    protocol = write_protocol(folder, participants=4)
+    db = folder / "s.db"
+    assert run_cli("run", protocol, "--simulate-study", "--data", db)[0] == 0
+    assert run_cli("export", db, "--csv", folder / "trials.csv", "--bids", folder / "bids")[0] == 0
+    assert run_cli("analyze", db, "--out", folder / "analysis")[0] == 0
+    return folder
+
+
+def _tables(folder: Path) -> list[tuple[Path, str, str, tuple[str, ...]]]:
+    """Every table written, with its schema, separator and missing-cell marks."""
+    bids = folder / "bids"
+    tables = [(folder / "trials.csv", "trials_csv", ",", ("",)), (bids / "participants.tsv", "bids_participants", "\t", ("n/a",))]
+    tables += [(p, "bids_events", "\t", ("n/a",)) for p in sorted(bids.glob("sub-*/beh/*_events.tsv"))]
+    analysis = folder / "analysis"
+    tables += [(p, "analysis_paper_table", ",", ("",)) for p in sorted(analysis.glob("table?.csv"))]
+    tables += [(p, "analysis_comparison", ",", ("",)) for p in sorted(analysis.glob("table?_full.csv"))]
+    tables += [(p, "analysis_models", ",", ("",)) for p in sorted(analysis.glob("table?_models.csv"))]
+    tables += [(p, "analysis_response_times", ",", ("",)) for p in sorted(analysis.glob("response_times_*.csv"))]
+    return tables
+
+
+def test_every_table_written_matches_its_schema(written):
+    tables = _tables(written)
+    assert sorted({name for _, name, _, _ in tables}) == [
+        "analysis_comparison", "analysis_models", "analysis_paper_table", "analysis_response_times",
+        "bids_events", "bids_participants", "trials_csv",
+    ]
+    assert len([t for t in tables if t[1] == "bids_events"]) == 4  # one per participant
+    for path, name, separator, missing in tables:
+        rows = validate_table(path, name, separator, missing)
+        assert rows, path
+        if schema(name).get("additionalProperties") is False and not schema(name).get("patternProperties"):
+            ordered = [c for c in schema(name)["properties"] if c in rows[0]]
+            assert list(rows[0]) == ordered, f"{path}: columns not in the schema's order"
+
+
+def test_every_bids_document_written_matches_its_schema(written):
+    bids = written / "bids"
+    validate(json.loads((bids / "dataset_description.json").read_text()), "bids_dataset_description", "description")
+    participants = json.loads((bids / "participants.json").read_text())
+    validate(participants, "bids_sidecar", "participants.json")
+    sidecars = sorted(bids.glob("sub-*/beh/*_events.json"))
+    assert len(sidecars) == 4
+    for path in sidecars:
+        sidecar = json.loads(path.read_text())
+        validate(sidecar, "bids_sidecar", str(path))
+        columns = (path.with_suffix(".tsv").read_text().splitlines()[0]).split("\t")
+        assert set(sidecar) - {"TaskName", "TaskDescription", "StimulusPresentation"} == set(columns), path
+
+
+def _first_row(folder: Path, name: str) -> dict:
+    path, _, separator, missing = next(t for t in _tables(folder) if t[1] == name)
+    return validate_table(path, name, separator, missing)[0]
+
+
+CORRUPTED_ROWS = {
+    "trials_csv": [("participant_status", "gone"), ("rating", 6)],
+    "bids_events": [("onset", -1.0), ("trial_type", "plain")],
+    "bids_participants": [("participant_id", "sub-sim_01"), ("trials", -1)],
+    "analysis_comparison": [("p", 1.5), ("alternative", "one-sided"), ("n_x", -1)],
+    "analysis_models": [("student_p", -0.1), ("glm_p", 0.5)],
+    "analysis_paper_table": [("row", "mean"), ("Engine", "")],
+    "analysis_response_times": [("condition", "traditional"), ("correct_rate", 1.2)],
+}
+
+
+@pytest.mark.parametrize("name,column,value", [(n, c, v) for n, cases in CORRUPTED_ROWS.items() for c, v in cases])
+def test_a_corrupted_row_is_refused(written, name, column, value):
+    row = _first_row(written, name)
+    validate(row, name, "row", finite=False)  # the real row passes
+    with pytest.raises(InputError, match=re.escape(column) if column in row else "row"):
+        validate({**row, column: value}, name, "row", finite=False)
+
+
+def test_a_rating_table_cannot_carry_depth_judgment_effect_sizes(written):
+    rows = validate_table(written / "analysis" / "table2_full.csv", "analysis_comparison")
+    with pytest.raises(InputError):
+        validate({**rows[0], "odds_ratio": 1.0}, "analysis_comparison", "row", finite=False)
+    without = {k: v for k, v in rows[0].items() if k != "cohen_d"}
+    with pytest.raises(InputError, match="cohen_d"):
+        validate(without, "analysis_comparison", "row", finite=False)
+
+
+def test_corrupted_bids_documents_are_refused(written):
+    bids = written / "bids"
+    description = json.loads((bids / "dataset_description.json").read_text())
+    broken = copy.deepcopy(description)
+    broken["GeneratedBy"][0]["Description"] = "somebody else's study"
+    with pytest.raises(InputError, match="GeneratedBy.0.Description"):
+        validate(broken, "bids_dataset_description", "description")
+    sidecar = json.loads(next(bids.glob("sub-*/beh/*_events.json")).read_text())
+    broken = copy.deepcopy(sidecar)
+    del broken["rating"]["Description"]
+    with pytest.raises(InputError, match="rating"):
+        validate(broken, "bids_sidecar", "sidecar")
+    broken = copy.deepcopy(sidecar)
+    del broken["StimulusPresentation"]
+    with pytest.raises(InputError, match="StimulusPresentation"):
+        validate(broken, "bids_sidecar", "sidecar")
+
+
+def test_a_brightness_row_with_half_a_calibration_is_refused():
+    row = {"scene": "s", "key": 0.25, "thaumatrope_luminance": 1.1, "thaumatrope_display_values": 1.0,
+           "static_luminance": 1.3, "static_display_values": 1.2}
+    validate(row, "brightness", "row")
+    with pytest.raises(InputError, match="calibration_reached"):
+        validate({**row, "calibrated_key": 0.2, "calibrated_luminance": 1.0, "calibration_note": None}, "brightness", "row")
