@@ -4,6 +4,21 @@ The command line turns an :class:`InputError` into one line on stderr and exit c
 anything else is a bug and keeps its traceback.
 """
 
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 
 class InputError(Exception):
     """Bad input, described in one line that names the problem (and the file or field)."""
+
+
+@contextmanager
+def naming(where: str) -> Iterator[None]:
+    """Re-raise an :class:`InputError` from inside as ``<where>: <its message>``: the file and
+    field a deeper check could not know of (``scene.toml: [window]``)."""
+    try:
+        yield
+    except InputError as error:
+        raise InputError(f"{where}: {error}") from None

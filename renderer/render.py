@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from renderer.camera import EYES, probe_depth_truth
-from renderer.errors import InputError
+from renderer.errors import InputError, naming
 from renderer.march import (
     BRICK_SIZE,
     MarchInputs,
@@ -96,7 +96,8 @@ def prepare_volume(scene: Scene) -> PreparedVolume:
     start = time.perf_counter()
     volume = load_scene_volume(scene)
     window = scene.window
-    bounds = window_bounds(volume.data, window["mode"], window["low"], window["high"], name=volume.name)
+    with naming(f"{scene.source or scene.name}: [window]"):
+        bounds = window_bounds(volume.data, window["mode"], window["low"], window["high"], name=volume.name)
     values = apply_window(volume.data, *bounds)
     lows, highs = brick_value_ranges(values)
     return PreparedVolume(volume, values, lows, highs, bounds, time.perf_counter() - start)

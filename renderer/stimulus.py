@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from renderer.camera import EYES
-from renderer.errors import InputError
+from renderer.errors import InputError, naming
 from renderer.render import PreparedVolume, march_inputs, prepare_volume, render_stereo, to_display_rgb
 from renderer.scene import Scene
 from renderer.thaumatrope import (
@@ -110,7 +110,7 @@ def cue_opacity_scale(scene: Scene, prepared: PreparedVolume) -> OpacityScale:
     level_opacity = scene.transfer.opacity(levels)
     spacing = prepared.volume.spacing
     settings = scene.pipeline
-    try:
+    with naming(f"{scene.source or scene.name}: [thaumatrope]"):  # Eq. 2 cannot serve this scene
         return opacity_scale(
             level_opacity,
             settings.penetration,
@@ -120,8 +120,6 @@ def cue_opacity_scale(scene: Scene, prepared: PreparedVolume) -> OpacityScale:
             average_over=settings.alpha_bar_over,
             counts=counts,
         )
-    except InputError as error:  # Eq. 2 cannot serve this scene: say which file and table
-        raise InputError(f"{scene.source or scene.name}: [thaumatrope]: {error}") from None
 
 
 def support_region(opacities: list[np.ndarray], margin: int) -> tuple[slice, slice]:

@@ -196,3 +196,15 @@ def test_eq2_failing_on_a_scene_names_the_scene_file(tmp_path, capsys):
     scene.write_text(SHELLS)
     code = main(["stimulus", str(scene), "--condition", "thaumatrope", "--out", str(tmp_path / "out"), "--cache", str(tmp_path / "cache")])
     assert f"{scene}: [thaumatrope]: penetration 0.02" in one_line_error(capsys, code)
+
+
+@pytest.mark.parametrize("command", ["render", "stimulus"])
+def test_an_empty_value_window_names_the_scene_file_and_table(tmp_path, capsys, command):
+    scene = tmp_path / "window.toml"
+    scene.write_text(SHELLS + '[window]\nmode = "fixed"\nlow = 0.5\nhigh = 0.5\n')
+    argv = [command, str(scene), "--out", str(tmp_path / "out")]
+    if command == "stimulus":
+        argv += ["--condition", "traditional", "--cache", str(tmp_path / "cache")]
+    line = one_line_error(capsys, main(argv))
+    assert f"{scene}: [window]: shells: value window is empty (low 0.5 >= high 0.5)" in line
+    assert not (tmp_path / "out").exists()
