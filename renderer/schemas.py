@@ -4,7 +4,9 @@ Every schema has an ``$id`` under ``https://thaumatrope.invalid/schema/``, so a 
 another file (``trial.schema.json#/properties/onset_s``) resolves among the folder's files.
 A table (CSV, TSV) is checked row by row, each row an object of its columns; its cells are
 text, so :func:`typed_cell` first gives each the JSON type its column's schema states
-(:func:`read_table` does both steps for a file).
+(:func:`read_table` does both steps for a file). A string column that holds JSON text (the
+study database's) says so with ``contentMediaType`` and ``contentSchema``, which the
+validator here asserts.
 """
 
 from __future__ import annotations
@@ -37,9 +39,27 @@ def _registry() -> Registry:
     return Registry().with_resources((schema(n)["$id"], Resource.from_contents(schema(n))) for n in names)
 
 
+def _json_text(checker, content_schema: dict, instance, subschema: dict):
+    """``contentSchema`` asserted: a string of ``contentMediaType`` application/json (a JSON text
+    column of the study database) must decode, and its value match ``content_schema``."""
+    if subschema.get("contentMediaType") != "application/json" or not isinstance(instance, str):
+        return
+    try:
+        decoded = json.loads(instance)
+    except ValueError as error:
+        yield jsonschema.ValidationError(f"is not JSON text ({error})")
+        return
+    yield from checker.descend(decoded, content_schema)
+
+
+#: Draft 2020-12, with ``contentSchema`` asserted instead of only annotated.
+Validator = jsonschema.validators.extend(jsonschema.Draft202012Validator, {"contentSchema": _json_text})
+
+
 def validator(name: str) -> jsonschema.Draft202012Validator:
-    """A validator of the schema ``name`` that resolves references to the other schemas."""
-    return jsonschema.Draft202012Validator(schema(name), registry=_registry())
+    """A validator of the schema ``name`` that resolves references to the other schemas (and
+    checks JSON text against its ``contentSchema``)."""
+    return Validator(schema(name), registry=_registry())
 
 
 def validate(document: dict | list, schema_name: str, source: str, finite: bool = True) -> None:

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import jsonschema
 import pytest
-from test_study_fixtures import run_cli, write_protocol
+from test_study_fixtures import database_document, run_cli, write_protocol
 
 from renderer.errors import InputError
 from renderer.schemas import SCHEMA_DIR, _registry, schema, typed_cell, validate, validate_table
@@ -179,3 +179,23 @@ def test_a_brightness_row_with_half_a_calibration_is_refused():
     validate(row, "brightness", "row")
     with pytest.raises(InputError, match="calibration_reached"):
         validate({**row, "calibrated_key": 0.2, "calibrated_luminance": 1.0, "calibration_note": None}, "brightness", "row")
+
+
+def test_the_study_database_matches_its_schema_and_json_text_is_checked(written):
+    """Every table's rows; a JSON text column must decode and match its contentSchema."""
+    document = database_document(written / "s.db")
+    validate(document, "study_database", "s.db")
+    assert len(document["trials"]) == 16 and "presentation_sessions" not in document  # simulated: no display
+    for column, text in [("stand_in_datasets", "[1]"), ("stand_in_datasets", "not json")]:
+        broken = copy.deepcopy(document)
+        broken["sessions"][0][column] = text
+        with pytest.raises(InputError, match=f"sessions.0.{column}"):
+            validate(broken, "study_database", "s.db")
+    broken = copy.deepcopy(document)
+    broken["study"][0]["conditions"] = json.dumps(["traditional", "plain"])
+    with pytest.raises(InputError, match="study.0.conditions"):
+        validate(broken, "study_database", "s.db")
+    broken = copy.deepcopy(document)
+    broken["trials"][0]["rating"] = 9
+    with pytest.raises(InputError, match="trials.0.rating"):
+        validate(broken, "study_database", "s.db")

@@ -11,7 +11,7 @@ import time
 
 import pytest
 from test_presenter_gl import ROOT, THAUMATROPE, config, xvfb  # noqa: F401  (fixtures)
-from test_study_fixtures import digest
+from test_study_fixtures import database_document, digest
 
 from renderer.schemas import validate
 from study.protocol import load_protocol
@@ -78,6 +78,7 @@ def test_demo_participant_in_a_window_with_typed_keys(xvfb, config):  # noqa: F8
         connection.close()
         first = next(r for r in ignored if r[0] == 1)
         assert first[1] >= 1 and first[2] == 1
+        validate(database_document(data), "study_database", str(data))  # the presentation tables too
     finally:
         store.close()
 
@@ -131,6 +132,9 @@ def test_escape_confirmed_keeps_finished_trials_and_the_same_command_resumes(xvf
         assert store.participant_status("P02") == "finished"
     finally:
         store.close()
+    document = database_document(data)
+    validate(document, "study_database", str(data))
+    assert [s["outcome"] for s in document["presentation_sessions"]] == ["aborted", "finished"]
 
 
 def test_display_check_pass_is_what_lets_run_start_without_skipping(xvfb, config):  # noqa: F811

@@ -6,7 +6,7 @@ import json
 
 import pandas as pd
 import pytest
-from test_study_fixtures import Person, assert_one_line_error, run_cli, write_protocol
+from test_study_fixtures import Person, assert_one_line_error, database_document, run_cli, write_protocol
 
 from renderer.errors import InputError
 from renderer.schemas import validate
@@ -45,6 +45,9 @@ def test_csv_has_one_row_per_trial_with_every_column(simulated_db, tmp_path):
     assert frame["judgment_rt_s"].tolist() == pytest.approx([r["judgment_rt_s"] for r in rows])
     assert frame["simulated"].all() and not frame["stand_in"].any()
     assert set(frame["participant_status"]) == {"finished"}
+    document = database_document(simulated_db)  # a withdrawn participant, a refilled slot
+    validate(document, "study_database", str(simulated_db))
+    assert [p["status"] for p in document["participants"]] == ["withdrawn", "finished", "finished"]
 
 
 def test_bids_dataset(simulated_db, tmp_path):

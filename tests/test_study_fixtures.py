@@ -7,11 +7,13 @@ import importlib.util
 import io
 import json
 import math
+import sqlite3
 import sys
 from contextlib import redirect_stderr, redirect_stdout
 from pathlib import Path
 
 from renderer.cli import main
+from renderer.schemas import schema, typed_cell
 from study.trial import TrialResponse, TrialStimulus
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -110,6 +112,25 @@ def run_cli(*args: str) -> tuple[int, str, str]:
     with redirect_stdout(out), redirect_stderr(err):
         code = main([str(a) for a in args])
     return code, out.getvalue(), err.getvalue()
+
+
+def database_document(path: Path) -> dict[str, list[dict]]:
+    """A study database as ``data_schema/study_database.schema.json`` describes it: every table's
+    rows as stored, the trials' without ``trial_id`` and typed as the trial schema states."""
+    trial_columns = schema("trial")["properties"]
+    connection = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+    try:
+        document = {}
+        for (table,) in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table' ORDER BY name"):
+            cursor = connection.execute(f"SELECT * FROM {table}")
+            columns = [d[0] for d in cursor.description]
+            document[table] = [dict(zip(columns, row)) for row in cursor.fetchall()]
+    finally:
+        connection.close()
+    document["trials"] = [
+        {c: typed_cell(v, trial_columns[c]) for c, v in row.items() if c != "trial_id"} for row in document["trials"]
+    ]
+    return document
 
 
 def assert_one_line_error(code: int, stderr: str) -> None:
