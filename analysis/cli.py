@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from renderer.cli import seed
 from renderer.errors import InputError
 
 
@@ -117,7 +118,7 @@ def register_power(commands) -> None:
     parser.add_argument("--cohen-d", type=float, default=None, help="rating effect for the analytic answer")
     parser.add_argument("--rates", type=float, nargs=2, default=None, metavar=("THAUMATROPE", "OTHER"),
                         help="correct rates for the analytic answer")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the simulated studies (0 or more)")
+    parser.add_argument("--seed", type=seed, default=0, help="seed of the simulated studies (0 or more)")
     parser.set_defaults(handler=run_power)
 
 
@@ -134,8 +135,6 @@ def run_power(args) -> int:
         raise InputError("--alpha and --power must lie strictly between 0 and 1")
     if args.simulations < 1 or (args.participants and min(args.participants) < 2):
         raise InputError("--simulations must be at least 1 and --participants at least 2")
-    if args.seed < 0:
-        raise InputError(f"--seed {args.seed}: must be 0 or more")
     if args.search and not 2 <= args.search[0] <= args.search[1]:
         raise InputError(f"--search {args.search[0]} {args.search[1]}: needs 2 <= LOW <= HIGH")
     if args.rates is not None and not all(0 <= r <= 1 for r in args.rates):  # NaN fails too

@@ -14,6 +14,7 @@ import sys
 import time
 from importlib.metadata import entry_points, version
 from pathlib import Path
+from typing import NoReturn
 
 from renderer.errors import InputError
 from renderer.gl import GLUnavailable
@@ -27,9 +28,19 @@ def package_version() -> str:
         return "0+unknown"
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """A parser whose usage errors are one line, as every other bad input's (exit code 2)."""
+
+    def error(self, message: str) -> NoReturn:
+        """``thaumatrope: error: <command>: <problem> (see <command> --help)``, then exit 2."""
+        command = self.prog.removeprefix("thaumatrope").strip()
+        where = f"{command}: " if command else ""
+        self.exit(2, f"thaumatrope: error: {where}{message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    """The parser with every registered subcommand."""
-    parser = argparse.ArgumentParser(prog="thaumatrope", description="Stereoscopic volume rendering studies (thaumatrope approach).")
+    """The parser with every registered subcommand (their parsers are of its class)."""
+    parser = OneLineParser(prog="thaumatrope", description="Stereoscopic volume rendering studies (thaumatrope approach).")
     parser.add_argument("--version", action="version", version=package_version())
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for entry in sorted(entry_points(group="thaumatrope.commands"), key=lambda e: e.name):
@@ -40,7 +51,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Run one subcommand; return the exit code."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as stop:  # --help, --version, or a usage error (one line, OneLineParser)
+        return stop.code if isinstance(stop.code, int) else 2
     try:
         return int(args.handler(args) or 0)
     except InputError as error:

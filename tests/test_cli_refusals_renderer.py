@@ -132,9 +132,8 @@ def test_a_damaged_cache_entry_is_built_again_not_shown(tmp_path, capsys):
 def test_place_probes_flags_are_checked(tmp_path, capsys, flags, message):
     scene = tmp_path / "scene.toml"
     scene.write_text(SHELLS)
-    with pytest.raises(SystemExit) as stopped:
-        main(["place-probes", str(scene), "--red-nearer", *flags])
-    assert stopped.value.code == 2 and message in capsys.readouterr().err
+    line = one_line_error(capsys, main(["place-probes", str(scene), "--red-nearer", *flags]))
+    assert message in line
 
 
 def test_figures_leave_out_a_panel_whose_penetration_eq2_cannot_serve(tmp_path, capsys):

@@ -110,10 +110,10 @@ def test_power_answers_the_least_count_for_an_effect_too_large_for_the_solver():
 def test_display_check_needs_a_sensible_duration(seconds, capsys):
     from study.cli import check_seconds
 
-    with pytest.raises(SystemExit) as stop:  # argparse ends the parse: usage, then the error line
-        main(["display-check", "--display", "rows", "--seconds", seconds])
-    assert stop.value.code == 2
-    assert f"argument --seconds: {seconds!r}: give 1 to 600 seconds" in capsys.readouterr().err
+    code = main(["display-check", "--display", "rows", "--seconds", seconds])
+    err = capsys.readouterr().err
+    assert_one_line_error(code, err)
+    assert f"display-check: argument --seconds: {seconds!r}: give 1 to 600 seconds" in err
     assert check_seconds("1") == 1.0 and check_seconds("600") == 600.0
 
 
@@ -232,9 +232,10 @@ def test_window_and_stimulus_sizes_are_bounded_by_the_largest_render_target(flag
     """100000x100000 gave an X BadValue error (several lines) instead of one line."""
     from renderer.cli import main
 
-    with pytest.raises(SystemExit) as stopped:
-        main(["run", str(PROTOCOLS / "demo.toml"), "--participant", "P01", "--display", "mono", flag, "100000x100000"])
-    assert stopped.value.code == 2 and "width and height must be 1 to 16384" in capsys.readouterr().err
+    code = main(["run", str(PROTOCOLS / "demo.toml"), "--participant", "P01", "--display", "mono", flag, "100000x100000"])
+    err = capsys.readouterr().err
+    assert_one_line_error(code, err)
+    assert "width and height must be 1 to 16384" in err
 
 
 def test_an_unreadable_database_in_a_read_only_folder_with_a_wal_file_says_so(tmp_path, monkeypatch):
@@ -255,3 +256,29 @@ def test_power_refuses_rates_on_the_side_a_one_sided_test_never_looks_at():
     assert_one_line_error(code, err)
     assert "rates the other way round are never detected" in err
     assert run_cli("power", PROTOCOLS / "demo.toml", "--rates", "0.9", "0.5", "--simulations", "2")[0] == 0
+
+
+@pytest.mark.parametrize(
+    ("argv", "named"),
+    [
+        (["bogus"], "invalid choice: 'bogus'"),
+        (["render"], "render: the following arguments are required: scene, --out"),
+        (["stimulus", "s.toml", "--out", "o", "--condition", "plain"], "stimulus: argument --condition: invalid choice"),
+        (["power", str(PROTOCOLS / "demo.toml"), "--seed", "-1"], "power: argument --seed: must be a non-negative integer"),
+        (["power", str(PROTOCOLS / "demo.toml"), "--simulations", "many"], "power: argument --simulations: invalid int value"),
+        (["analyze", "--bogus"], "unrecognized arguments: --bogus"),
+        (["run", str(PROTOCOLS / "demo.toml"), "--display", "holo"], "run: argument --display: invalid choice"),
+    ],
+)
+def test_a_usage_error_of_any_command_is_one_line_naming_the_command(argv, named):
+    """argparse printed its usage block before the error; every other bad input is one line."""
+    code, _, err = run_cli(*argv)
+    assert_one_line_error(code, err)
+    assert named in err and "--help" in err
+
+
+def test_help_and_version_still_exit_0(capsys):
+    from renderer.cli import main
+
+    assert main(["--version"]) == 0 and capsys.readouterr().out.strip()
+    assert main(["render", "--help"]) == 0 and "usage: thaumatrope render" in capsys.readouterr().out
