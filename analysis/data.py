@@ -88,13 +88,14 @@ def validate_rows(records: list[dict]) -> tuple[list[dict], list[BadRow]]:
 
 
 def refuse_duplicates(records: list[dict], path: Path) -> None:
-    """Refuse two rows of one trial (a participant's scene, or order position, twice), numbered from 1."""
+    """Refuse two rows of one trial (a participant's scene, or order position, twice), numbered from 1
+    (positions compared as numbers: "1" and "1.0" are one position)."""
     for column in ("scene", "order_position"):
         seen: dict[tuple, int] = {}
         for number, record in enumerate(records, start=1):
             if record.get("participant_id") is None or record.get(column) is None:
                 continue  # such a row fails the schema check
-            key = (str(record["participant_id"]), str(record[column]))
+            key = (str(record["participant_id"]), str(typed_cell(record[column], TRIAL_SCHEMA["properties"][column])))
             if key in seen:
                 raise InputError(
                     f"{path}: rows {seen[key]} and {number} are both participant {key[0]}'s {column} {key[1]}: "

@@ -18,12 +18,15 @@ from functools import cache
 from pathlib import Path
 
 import jsonschema
-import pandas as pd
 from referencing import Registry, Resource
+from referencing.jsonschema import DRAFT202012
 
 from renderer.errors import InputError
 
 SCHEMA_DIR = Path(__file__).resolve().parent.parent / "data_schema"
+#: Text a number cell may hold: a JSON number (ASCII digits), inf or nan, spaces around.
+NUMBER_TEXT = re.compile(r"\s*[-+]?(([0-9]+(\.[0-9]*)?|\.[0-9]+)([eE][-+]?[0-9]+)?|inf(inity)?|nan)\s*", re.IGNORECASE)
+INTEGER_TEXT = re.compile(r"\s*[-+]?[0-9]+\s*")
 
 
 @cache
@@ -32,11 +35,19 @@ def schema(name: str) -> dict:
     return json.loads((SCHEMA_DIR / f"{name}.schema.json").read_text())
 
 
+def _checked_form(name: str) -> dict:
+    """The schema without its ``$schema`` (every file is Draft 2020-12, which the test suite
+    checks): a reference into a file that names its dialect would make jsonschema switch to
+    its stock validator there, which does not assert ``contentSchema``."""
+    return {key: value for key, value in schema(name).items() if key != "$schema"}
+
+
 @cache
 def _registry() -> Registry:
     """Every schema of ``data_schema/``, by its ``$id``."""
     names = sorted(p.name.removesuffix(".schema.json") for p in SCHEMA_DIR.glob("*.schema.json"))
-    return Registry().with_resources((schema(n)["$id"], Resource.from_contents(schema(n))) for n in names)
+    resources = (Resource(contents=_checked_form(n), specification=DRAFT202012) for n in names)
+    return Registry().with_resources((resource.contents["$id"], resource) for resource in resources)
 
 
 def _json_text(checker, content_schema: dict, instance, subschema: dict):
@@ -49,6 +60,10 @@ def _json_text(checker, content_schema: dict, instance, subschema: dict):
     except ValueError as error:
         yield jsonschema.ValidationError(f"is not JSON text ({error})")
         return
+    found = _non_finite(decoded)  # Python's json reads NaN and Infinity
+    if found is not None:
+        yield jsonschema.ValidationError(f"JSON text holds {found[1]} at {'.'.join(map(str, found[0])) or 'its top'}")
+        return
     yield from checker.descend(decoded, content_schema)
 
 
@@ -59,45 +74,51 @@ Validator = jsonschema.validators.extend(jsonschema.Draft202012Validator, {"cont
 def validator(name: str) -> jsonschema.Draft202012Validator:
     """A validator of the schema ``name`` that resolves references to the other schemas (and
     checks JSON text against its ``contentSchema``)."""
-    return Validator(schema(name), registry=_registry())
+    return Validator(_checked_form(name), registry=_registry())
 
 
-def validate(document: dict | list, schema_name: str, source: str, finite: bool = True) -> None:
+def validate(document: dict | list, schema_name: str, source: str, infinite_ok: bool = False) -> None:
     """Raise :class:`InputError` naming ``source``, the field and the problem.
 
-    A NaN or an infinity anywhere is refused too (``finite``): JSON Schema's bounds let them
-    through (every comparison with NaN is false), and no field of the platform's input files
-    means either. The analysis tables write an unbounded one-sided interval as ``inf``: they
-    are checked with ``finite=False``.
+    A NaN or an infinity anywhere is refused too: JSON Schema's bounds let them through (every
+    comparison with NaN is false), and no field of the platform's input files means either.
+    The analysis tables write an unbounded one-sided interval as ``inf``: they are checked with
+    ``infinite_ok`` (a NaN is still refused: these files write a missing value as empty).
     """
     errors = sorted(validator(schema_name).iter_errors(document), key=lambda e: list(e.absolute_path))
     if errors:
         error = jsonschema.exceptions.best_match(errors[:1])  # inside a oneOf: the branch that nearly fitted
         where = ".".join(str(p) for p in error.absolute_path) or "(top level)"
         raise InputError(f"{source}: {where}: {error.message}")
-    where = _non_finite(document) if finite else None
+    where = _non_finite(document, infinite_ok)
     if where is not None:
         raise InputError(f"{source}: {'.'.join(map(str, where[0]))}: must be a finite number, got {where[1]}")
 
 
-def _non_finite(value, path: tuple = ()) -> tuple[tuple, float] | None:
-    """The path and value of the first NaN or infinite number in a parsed document, or None."""
-    if isinstance(value, float) and not math.isfinite(value):
+def _non_finite(value, infinite_ok: bool = False, path: tuple = ()) -> tuple[tuple, float] | None:
+    """The path and value of the first NaN (or, unless ``infinite_ok``, infinite number) in a
+    parsed document, or None."""
+    if isinstance(value, float) and (math.isnan(value) or (math.isinf(value) and not infinite_ok)):
         return path, value
     items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
     for key, item in items:
-        found = _non_finite(item, (*path, key))
+        found = _non_finite(item, infinite_ok, (*path, key))
         if found is not None:
             return found
     return None
 
 
 def column_types(spec: dict) -> list[str]:
-    """The JSON types a column's schema allows (text where it names none)."""
+    """The JSON types a column's schema allows: its ``type``, else those of its ``enum`` or
+    ``const`` values, else text."""
     types = spec.get("type")
-    if types is None:
+    if types is not None:
+        return [types] if isinstance(types, str) else list(types)
+    values = spec.get("enum", [spec["const"]] if "const" in spec else None)
+    if values is None:
         return ["string"]
-    return [types] if isinstance(types, str) else list(types)
+    kinds = {bool: "boolean", int: "integer", float: "number", str: "string", type(None): "null"}
+    return sorted({kinds.get(type(v), "string") for v in values})
 
 
 def typed_cell(value: object, spec: dict) -> object:
@@ -113,10 +134,11 @@ def typed_cell(value: object, spec: dict) -> object:
             return bool(value)
         return value
     if {"integer", "number"} & set(types) and isinstance(value, str):
-        try:
-            value = float(value)
-        except ValueError:
-            return value
+        if "integer" in types and INTEGER_TEXT.fullmatch(value):
+            return int(value)  # exact, however large
+        if not NUMBER_TEXT.fullmatch(value):
+            return value  # "1_0", non-ASCII digits: text, which the schema check names
+        value = float(value)
     if "integer" in types:
         if isinstance(value, float) and value.is_integer():
             return int(value)
@@ -147,6 +169,8 @@ def column_schema(schema_name: str, column: str) -> dict:
 def read_table(path: Path, schema_name: str, separator: str = ",", missing: tuple[str, ...] = ("",)) -> list[dict]:
     """The rows of a CSV or TSV file, each cell typed by the row schema ``schema_name``
     (``missing``: the cells that are null, e.g. BIDS's ``n/a``)."""
+    import pandas as pd  # here: the scene loader imports this module, and a render needs no pandas
+
     table = pd.read_csv(path, sep=separator, dtype=object, keep_default_na=False, na_values=list(missing))
     specs = {column: column_schema(schema_name, column) for column in table.columns}
     return [
@@ -157,8 +181,8 @@ def read_table(path: Path, schema_name: str, separator: str = ",", missing: tupl
 
 def validate_table(path: Path, schema_name: str, separator: str = ",", missing: tuple[str, ...] = ("",)) -> list[dict]:
     """Check every row of a written table against ``schema_name`` (InputError naming the row);
-    return the typed rows. Infinities pass (an unbounded one-sided interval is ``inf``)."""
+    return the typed rows. Infinities pass (an unbounded one-sided interval is ``inf``), NaN does not."""
     rows = read_table(path, schema_name, separator, missing)
     for number, row in enumerate(rows, start=1):
-        validate(row, schema_name, f"{path}: row {number}", finite=False)
+        validate(row, schema_name, f"{path}: row {number}", infinite_ok=True)
     return rows

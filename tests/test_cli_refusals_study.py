@@ -68,6 +68,11 @@ def test_a_csv_with_a_trial_twice_is_refused_and_an_infinite_time_is_named(study
     assert_one_line_error(code, err)
     assert f"rows 3 and 9 are both participant {table.loc[2, 'participant_id']}'s scene {table.loc[2, 'scene']}" in err
     assert not (tmp_path / "out").exists()
+    again = table.iloc[[2]].assign(scene="another", order_position=table.loc[2, "order_position"] + ".0")
+    pd.concat([table, again]).to_csv(twice, index=False)  # the same position, written otherwise
+    code, _, err = run_cli("analyze", twice, "--out", tmp_path / "out")
+    assert_one_line_error(code, err)
+    assert f"rows 3 and 9 are both participant {table.loc[2, 'participant_id']}'s order_position" in err
     table.loc[3, "judgment_rt_s"] = "inf"
     table.to_csv(csv, index=False)
     data = load_trials(csv)

@@ -14,7 +14,7 @@ import pytest
 from test_study_fixtures import database_document, run_cli, write_protocol
 
 from renderer.errors import InputError
-from renderer.schemas import SCHEMA_DIR, _registry, schema, typed_cell, validate, validate_table
+from renderer.schemas import SCHEMA_DIR, Validator, _registry, schema, typed_cell, validate, validate_table
 from study.store import TRIAL_COLUMNS
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -35,6 +35,7 @@ def _refs(node):
 @pytest.mark.parametrize("name", NAMES)
 def test_schema_is_valid_its_id_names_its_file_and_every_reference_resolves(name):
     document = schema(name)
+    assert document["$schema"] == "https://json-schema.org/draft/2020-12/schema"  # the validator assumes it
     jsonschema.Draft202012Validator.check_schema(document)
     assert document["$id"] == f"https://thaumatrope.invalid/schema/{name}.schema.json"
     resolver = _registry().resolver(base_uri=document["$id"])
@@ -66,6 +67,21 @@ def test_typed_cell_gives_the_columns_json_type():
     assert typed_cell("fast", {"type": "number"}) == "fast"  # left for the schema check to name
     assert typed_cell("True", {"type": "boolean"}) is True and typed_cell(0, {"type": "boolean"}) is False
     assert typed_cell(7, {"type": "string"}) == "7" and typed_cell(None, {"type": "number"}) is None
+    assert typed_cell(" 3", {"type": "integer"}) == 3 and typed_cell("1e3", {"type": "number"}) == 1000.0
+    for text in ("1_0", "\u0663", "0x10", "3 4"):  # float() would take the first two
+        assert typed_cell(text, {"type": "number"}) == text
+    assert typed_cell("9007199254740993", {"type": "integer"}) == 9007199254740993  # exact beyond 2**53
+    assert typed_cell("1", {"enum": [0, 1]}) == 1 and typed_cell("1", {"const": 1}) == 1  # typed by its values
+    assert typed_cell("1", {"enum": ["1", "2"]}) == "1"
+
+
+def test_infinities_may_pass_where_the_tables_allow_them_but_nan_never():
+    row = {"condition": "ours", "trials": 4, "mean_rating_rt_s": 1.0, "mean_judgment_time_s": float("inf"), "correct_rate": 0.5}
+    validate(row, "analysis_response_times", "row", infinite_ok=True)
+    with pytest.raises(InputError, match="mean_judgment_time_s: must be a finite number, got inf"):
+        validate(row, "analysis_response_times", "row")
+    with pytest.raises(InputError, match="mean_judgment_time_s: must be a finite number, got nan"):
+        validate({**row, "mean_judgment_time_s": float("nan")}, "analysis_response_times", "row", infinite_ok=True)
 
 
 @pytest.fixture(scope="module")
@@ -141,18 +157,18 @@ CORRUPTED_ROWS = {
 @pytest.mark.parametrize("name,column,value", [(n, c, v) for n, cases in CORRUPTED_ROWS.items() for c, v in cases])
 def test_a_corrupted_row_is_refused(written, name, column, value):
     row = _first_row(written, name)
-    validate(row, name, "row", finite=False)  # the real row passes
+    validate(row, name, "row", infinite_ok=True)  # the real row passes
     with pytest.raises(InputError, match=re.escape(column) if column in row else "row"):
-        validate({**row, column: value}, name, "row", finite=False)
+        validate({**row, column: value}, name, "row", infinite_ok=True)
 
 
 def test_a_rating_table_cannot_carry_depth_judgment_effect_sizes(written):
     rows = validate_table(written / "analysis" / "table2_full.csv", "analysis_comparison")
     with pytest.raises(InputError):
-        validate({**rows[0], "odds_ratio": 1.0}, "analysis_comparison", "row", finite=False)
+        validate({**rows[0], "odds_ratio": 1.0}, "analysis_comparison", "row", infinite_ok=True)
     without = {k: v for k, v in rows[0].items() if k != "cohen_d"}
     with pytest.raises(InputError, match="cohen_d"):
-        validate(without, "analysis_comparison", "row", finite=False)
+        validate(without, "analysis_comparison", "row", infinite_ok=True)
 
 
 def test_corrupted_bids_documents_are_refused(written):
@@ -196,6 +212,21 @@ def test_the_study_database_matches_its_schema_and_json_text_is_checked(written)
     with pytest.raises(InputError, match="study.0.conditions"):
         validate(broken, "study_database", "s.db")
     broken = copy.deepcopy(document)
+    broken["sessions"][0]["stand_in_datasets"] = "[NaN]"  # Python's json reads it
+    with pytest.raises(InputError, match="sessions.0.stand_in_datasets: JSON text holds nan"):
+        validate(broken, "study_database", "s.db")
+    broken = copy.deepcopy(document)
     broken["trials"][0]["rating"] = 9
     with pytest.raises(InputError, match="trials.0.rating"):
         validate(broken, "study_database", "s.db")
+
+
+def test_json_text_is_checked_through_a_reference_to_a_whole_file():
+    """jsonschema switches to its stock validator (which only annotates contentSchema) where a
+    reference enters a resource that names its dialect; the registry's copies name none."""
+    checker = Validator({"$ref": schema("study_database")["$id"]}, registry=_registry())
+    row = {"session_id": 1, "participant_id": "P01", "started_utc": "2026-01-01T00:00:00Z", "ended_utc": None,
+           "outcome": None, "software_version": "test", "responder": "keys", "stand_in_datasets": "[1]"}
+    document = {"study": [], "assignments": [], "participants": [], "sessions": [row], "trials": []}
+    paths = [list(e.absolute_path) for e in checker.iter_errors(document)]
+    assert ["sessions", 0, "stand_in_datasets", 0] in paths or ["sessions", 0, "stand_in_datasets"] in paths, paths
