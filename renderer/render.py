@@ -37,7 +37,7 @@ from renderer.transfer import (
     nearest_entry,
     preintegration_table,
 )
-from renderer.volume import Volume, apply_window, value_histogram, window_bounds
+from renderer.volume import Volume, apply_window, check_values, value_histogram, window_bounds
 from renderer.volume_io import load_volume
 
 #: A probe whose best pixel lets less than this fraction of its colour through is "hidden".
@@ -96,6 +96,7 @@ def prepare_volume(scene: Scene) -> PreparedVolume:
     start = time.perf_counter()
     volume = load_scene_volume(scene)
     window = scene.window
+    check_values(volume.data, volume.name)  # the volume's fault, not the window's
     with naming(f"{scene.source or scene.name}: [window]"):
         bounds = window_bounds(volume.data, window["mode"], window["low"], window["high"], name=volume.name)
     values = apply_window(volume.data, *bounds)

@@ -76,6 +76,7 @@ def window_values(
     array([0. , 0.5, 1. ], dtype=float32)
     """
     values = np.asarray(data)
+    check_values(values, name)
     return apply_window(values, *window_bounds(values, mode, low, high, name))
 
 
@@ -85,13 +86,18 @@ def apply_window(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
     return np.clip(out, 0.0, 1.0, out=out)
 
 
-def window_bounds(values: np.ndarray, mode: str, low: float, high: float, name: str = "volume") -> tuple[float, float]:
-    """The data values that map to 0 and 1 (see :func:`window_values`)."""
+def check_values(values: np.ndarray, name: str = "volume") -> None:
+    """Refuse data a value window cannot map: no voxels, or NaN or infinite values."""
     if values.size == 0:
         raise InputError(f"{name}: volume is empty")
     if np.issubdtype(values.dtype, np.floating) and not np.all(np.isfinite(values)):
         bad = int(np.count_nonzero(~np.isfinite(values)))
         raise InputError(f"{name}: data holds {bad} NaN or infinite values")
+
+
+def window_bounds(values: np.ndarray, mode: str, low: float, high: float, name: str = "volume") -> tuple[float, float]:
+    """The data values that map to 0 and 1 (see :func:`window_values`), of data that passed
+    :func:`check_values`; a window the data cannot fill is refused."""
     if mode == "percentile":
         if not 0.0 <= low < high <= 100.0:
             raise InputError(f"{name}: percentile window needs 0 <= low < high <= 100, got {low}, {high}")

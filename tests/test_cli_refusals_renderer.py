@@ -207,3 +207,13 @@ def test_an_empty_value_window_names_the_scene_file_and_table(tmp_path, capsys, 
     line = one_line_error(capsys, main(argv))
     assert f"{scene}: [window]: shells: value window is empty (low 0.5 >= high 0.5)" in line
     assert not (tmp_path / "out").exists()
+
+
+def test_nan_in_the_volume_is_the_volumes_fault_not_the_windows(tmp_path, capsys):
+    data = np.zeros((6, 6, 6), dtype=np.float32)
+    data[1, 2, 3] = np.nan
+    np.save(tmp_path / "v.npy", data)
+    scene = tmp_path / "nan.toml"
+    scene.write_text(f'[volume]\npath = "{tmp_path / "v.npy"}"\n[render]\nwidth = 24\nheight = 18\n')
+    line = one_line_error(capsys, main(["render", str(scene), "--out", str(tmp_path / "out")]))
+    assert "data holds 1 NaN or infinite values" in line and "[window]" not in line

@@ -335,3 +335,10 @@ def test_valid_protocol_of_another_study_is_refused_too(study):
     """The same protocol with one more slot is another study: refused, the database untouched."""
     document = protocol_document(tomllib.loads(study[0].read_text())["scenes"], participants=5)
     refused_without_writing(study, to_toml(document))
+
+
+@pytest.mark.parametrize("title", ["", "   "])
+def test_a_blank_title_is_refused(tmp_path, title):
+    """The title names the study in the database and the BIDS dataset, whose schemas need one."""
+    with pytest.raises(InputError, match="title"):
+        load_protocol(write_protocol(tmp_path, title=title))
