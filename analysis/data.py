@@ -13,9 +13,7 @@ Use: ``load_trials("e1.db").frame.groupby("condition")["correct"].mean()`` (a da
 
 from __future__ import annotations
 
-import json
 import math
-import sqlite3
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,7 +21,7 @@ import pandas as pd
 
 from renderer.errors import InputError
 from renderer.schemas import schema, typed_cell, validator
-from study.store import connect_read_only, read_only_hint
+from study.store import StudyStore
 
 TRIAL_SCHEMA = schema("trial")
 TRIAL_COLUMNS: tuple[str, ...] = tuple(TRIAL_SCHEMA["properties"])
@@ -105,26 +103,15 @@ def refuse_duplicates(records: list[dict], path: Path) -> None:
 
 
 def _read_database(path: Path) -> tuple[list[dict], dict[str, str], dict]:
-    """Trial records, participant statuses and the study row of a study database, read-only."""
+    """Trial records, participant statuses and the study row of a study database, opened
+    read-only and checked as every command opens one (:meth:`StudyStore.open`)."""
+    store = StudyStore.open(path, read_only=True)
     try:
-        connection = connect_read_only(path)
-    except sqlite3.Error as error:
-        raise InputError(f"{path}: cannot open the study database read-only ({error}){read_only_hint(path)}") from None
-    try:
-        tables = {r[0] for r in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
-        if not {"trials", "participants", "study"} <= tables:
-            raise InputError(f"{path}: not a thaumatrope study database (tables study, participants, trials)")
-        cursor = connection.execute("SELECT * FROM trials ORDER BY slot, participant_id, order_position")
-        columns = [d[0] for d in cursor.description]
-        records = [{c: v for c, v in zip(columns, r) if c != "trial_id"} for r in cursor.fetchall()]
-        status = dict(connection.execute("SELECT participant_id, status FROM participants").fetchall())
-        cursor = connection.execute("SELECT name, conditions, simulated FROM study")
-        name, conditions, simulated = cursor.fetchone()
-        study = {"study": name, "conditions": tuple(json.loads(conditions)), "simulated": bool(simulated)}
-    except (sqlite3.DatabaseError, ValueError, TypeError) as error:
-        raise InputError(f"{path}: not a readable thaumatrope study database ({error}){read_only_hint(path)}") from None
+        records = store.trial_rows()
+        status = {p["participant_id"]: p["status"] for p in store.participant_rows()}
+        study = {"study": store.name, "conditions": store.conditions, "simulated": store.simulated}
     finally:
-        connection.close()
+        store.close()
     return records, status, study
 
 
