@@ -14,6 +14,7 @@ Use: ``load_trials("e1.db").frame.groupby("condition")["correct"].mean()`` (a da
 from __future__ import annotations
 
 import math
+import sqlite3
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,7 +22,8 @@ import pandas as pd
 
 from renderer.errors import InputError
 from renderer.schemas import schema, typed_cell, validator
-from study.store import StudyStore
+from study.protocol import one_line
+from study.store import StudyStore, read_only_hint
 
 TRIAL_SCHEMA = schema("trial")
 TRIAL_COLUMNS: tuple[str, ...] = tuple(TRIAL_SCHEMA["properties"])
@@ -110,6 +112,8 @@ def _read_database(path: Path) -> tuple[list[dict], dict[str, str], dict]:
         records = store.trial_rows()
         status = {p["participant_id"]: p["status"] for p in store.participant_rows()}
         study = {"study": store.name, "conditions": store.conditions, "simulated": store.simulated}
+    except sqlite3.Error as error:  # locked, or an I/O error after the open
+        raise InputError(one_line(f"{path}: cannot read the study database ({error}){read_only_hint(path)}")) from None
     finally:
         store.close()
     return records, status, study

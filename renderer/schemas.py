@@ -24,9 +24,9 @@ from referencing.jsonschema import DRAFT202012
 from renderer.errors import InputError
 
 SCHEMA_DIR = Path(__file__).resolve().parent.parent / "data_schema"
-#: Text a number cell may hold: a JSON number (ASCII digits), inf or nan, spaces around.
-NUMBER_TEXT = re.compile(r"\s*[-+]?(([0-9]+(\.[0-9]*)?|\.[0-9]+)([eE][-+]?[0-9]+)?|inf(inity)?|nan)\s*", re.IGNORECASE)
-INTEGER_TEXT = re.compile(r"\s*[-+]?[0-9]+\s*")
+#: Text a number cell may hold: a JSON number (ASCII digits), inf or nan, ASCII spaces around.
+NUMBER_TEXT = re.compile(r"\s*[-+]?(([0-9]+(\.[0-9]*)?|\.[0-9]+)([eE][-+]?[0-9]+)?|inf(inity)?|nan)\s*", re.IGNORECASE | re.ASCII)
+INTEGER_TEXT = re.compile(r"\s*[-+]?[0-9]{1,4300}\s*", re.ASCII)  # 4300: int()'s limit of digits
 
 
 @cache
@@ -138,7 +138,10 @@ def typed_cell(value: object, spec: dict) -> object:
             return int(value)  # exact, however large
         if not NUMBER_TEXT.fullmatch(value):
             return value  # "1_0", non-ASCII digits: text, which the schema check names
-        value = float(value)
+        number = float(value)
+        if math.isinf(number) and "inf" not in value.lower():
+            return value  # a finite number too large for a float: not an infinity
+        value = number
     if "integer" in types:
         if isinstance(value, float) and value.is_integer():
             return int(value)

@@ -523,8 +523,11 @@ class StudyStore:
         return [{**dict(zip(keys, r)), "simulated": bool(r[3])} for r in rows]
 
     def trial_rows(self) -> list[dict]:
-        """Every trial row (schema types), by slot, participant and order position."""
+        """Every trial row (schema types), by slot, participant and order position; a damaged
+        cell is left as stored (each row was validated before its INSERT, so only a change
+        made outside thaumatrope can make one)."""
         rows = self.connection.execute(
             f"SELECT {', '.join(TRIAL_COLUMNS)} FROM trials ORDER BY slot, participant_id, order_position"
         ).fetchall()
-        return [{c: (bool(v) if c in BOOLEAN_COLUMNS else v) for c, v in zip(TRIAL_COLUMNS, r)} for r in rows]
+        # Only 0 and 1 are booleans: any other cell stays as stored, for the schema check to name.
+        return [{c: (bool(v) if c in BOOLEAN_COLUMNS and v in (0, 1) else v) for c, v in zip(TRIAL_COLUMNS, r)} for r in rows]

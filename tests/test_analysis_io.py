@@ -137,3 +137,43 @@ def test_a_failed_rerun_leaves_the_earlier_outputs_intact(study, tmp_path, monke
         code, _, err = run_cli("analyze", study, "--out", out)
     assert_one_line_error(code, err)
     assert snapshot(out) == before
+
+
+def test_a_damaged_boolean_cell_in_a_database_is_named_not_counted_true(study, tmp_path):
+    """Only 0 and 1 are booleans: bool('no') would have counted a damaged cell as correct."""
+    import sqlite3
+
+    copy = tmp_path / "damaged.db"
+    shutil.copy(study, copy)
+    with sqlite3.connect(copy) as connection:
+        connection.execute("UPDATE trials SET correct = 'no' WHERE order_position = 1 AND participant_id = 'NA'")
+        connection.execute("UPDATE trials SET stand_in = 2 WHERE order_position = 2 AND participant_id = 'NA'")
+    connection.close()
+    data = load_trials(copy)
+    assert len(data.frame) == 14 and len(data.bad_rows) == 2
+    assert sorted(str(b).split(": ", 1)[1] for b in data.bad_rows) == [
+        "correct: 'no' is not of type 'boolean'", "stand_in: 2 is not of type 'boolean'"]
+
+
+def test_number_text_beyond_what_a_number_holds_is_a_named_row_not_a_crash(study, tmp_path):
+    csv = tmp_path / "t.csv"
+    assert run_cli("export", study, "--csv", csv)[0] == 0
+    table = pd.read_csv(csv, dtype=object, keep_default_na=False)
+    table.loc[0, "order_position"] = "9" * 5000  # more digits than int() reads
+    table.loc[1, "depth_difference_mm"] = "1" * 400  # overflows a float: not an infinity
+    table.to_csv(csv, index=False)
+    data = load_trials(csv)
+    assert [b.row for b in data.bad_rows] == [1, 2] and len(data.frame) == 14
+    assert "is not of type 'number'" in str(data.bad_rows[1])
+
+
+def test_a_database_error_after_the_open_is_one_line(study, tmp_path, monkeypatch):
+    import sqlite3
+
+    def locked(self):
+        raise sqlite3.OperationalError("database is locked")
+
+    monkeypatch.setattr(StudyStore, "trial_rows", locked)
+    code, _, err = run_cli("analyze", study, "--out", tmp_path / "out")
+    assert_one_line_error(code, err)
+    assert f"{study}: cannot read the study database (database is locked)" in err

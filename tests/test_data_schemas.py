@@ -68,7 +68,7 @@ def test_typed_cell_gives_the_columns_json_type():
     assert typed_cell("True", {"type": "boolean"}) is True and typed_cell(0, {"type": "boolean"}) is False
     assert typed_cell(7, {"type": "string"}) == "7" and typed_cell(None, {"type": "number"}) is None
     assert typed_cell(" 3", {"type": "integer"}) == 3 and typed_cell("1e3", {"type": "number"}) == 1000.0
-    for text in ("1_0", "\u0663", "0x10", "3 4"):  # float() would take the first two
+    for text in ("1_0", "\u0663", "\u00a03", "0x10", "3 4"):  # float() would take the first three
         assert typed_cell(text, {"type": "number"}) == text
     assert typed_cell("9007199254740993", {"type": "integer"}) == 9007199254740993  # exact beyond 2**53
     assert typed_cell("1", {"enum": [0, 1]}) == 1 and typed_cell("1", {"const": 1}) == 1  # typed by its values
