@@ -13,7 +13,6 @@ Use: ``load_trials("e1.db").frame.groupby("condition")["correct"].mean()`` (a da
 
 from __future__ import annotations
 
-import math
 import sqlite3
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,7 +20,7 @@ from pathlib import Path
 import pandas as pd
 
 from renderer.errors import InputError
-from renderer.schemas import schema, typed_cell, validator
+from renderer.schemas import problem, schema, typed_cell
 from study.protocol import one_line
 from study.store import StudyStore, read_only_hint
 
@@ -65,25 +64,17 @@ class TrialData:
 
 def validate_rows(records: list[dict]) -> tuple[list[dict], list[BadRow]]:
     """Schema-checked rows (typed) and the rows that failed, numbered from 1."""
-    trial_validator = validator("trial")
     properties = TRIAL_SCHEMA["properties"]
     good, bad = [], []
     for number, record in enumerate(records, start=1):
         row = {
             name: typed_cell(value, properties[name]) if name in properties else value for name, value in record.items()
         }
-        errors = sorted(trial_validator.iter_errors(row), key=lambda e: list(e.absolute_path))
-        problems = [(".".join(str(p) for p in e.absolute_path) or "(row)", e.message) for e in errors]
-        problems += [  # JSON Schema's bounds let an infinity through
-            (name, f"must be a finite number, got {value}")
-            for name, value in row.items()
-            if isinstance(value, float) and not math.isfinite(value)
-        ]
-        if problems:
-            where, problem = problems[0]
-            bad.append(BadRow(number, str(record.get("participant_id")), str(record.get("scene")), f"{where}: {problem}"))
-        else:
+        found = problem(row, "trial")
+        if found is None:
             good.append(row)
+        else:
+            bad.append(BadRow(number, str(record.get("participant_id")), str(record.get("scene")), found))
     return good, bad
 
 

@@ -77,22 +77,31 @@ def validator(name: str) -> jsonschema.Draft202012Validator:
     return Validator(_checked_form(name), registry=_registry())
 
 
-def validate(document: dict | list, schema_name: str, source: str, infinite_ok: bool = False) -> None:
-    """Raise :class:`InputError` naming ``source``, the field and the problem.
+def problem(document: dict | list, schema_name: str, infinite_ok: bool = False) -> str | None:
+    """The first problem of ``document`` against the schema ``schema_name`` as ``<field>: <what>``,
+    or None when it passes.
 
-    A NaN or an infinity anywhere is refused too: JSON Schema's bounds let them through (every
-    comparison with NaN is false), and no field of the platform's input files means either.
-    The analysis tables write an unbounded one-sided interval as ``inf``: they are checked with
-    ``infinite_ok`` (a NaN is still refused: these files write a missing value as empty).
+    A NaN or an infinity anywhere is a problem too: JSON Schema's bounds let them through
+    (every comparison with NaN is false), and no field of the platform's input files means
+    either. The analysis tables write an unbounded one-sided interval as ``inf``: they are
+    checked with ``infinite_ok`` (a NaN is still refused: these files write a missing value as
+    empty).
     """
     errors = sorted(validator(schema_name).iter_errors(document), key=lambda e: list(e.absolute_path))
     if errors:
         error = jsonschema.exceptions.best_match(errors[:1])  # inside a oneOf: the branch that nearly fitted
-        where = ".".join(str(p) for p in error.absolute_path) or "(top level)"
-        raise InputError(f"{source}: {where}: {error.message}")
+        return f"{'.'.join(str(p) for p in error.absolute_path) or '(top level)'}: {error.message}"
     where = _non_finite(document, infinite_ok)
     if where is not None:
-        raise InputError(f"{source}: {'.'.join(map(str, where[0]))}: must be a finite number, got {where[1]}")
+        return f"{'.'.join(map(str, where[0]))}: must be a finite number, got {where[1]}"
+    return None
+
+
+def validate(document: dict | list, schema_name: str, source: str, infinite_ok: bool = False) -> None:
+    """Raise :class:`InputError` naming ``source`` and the :func:`problem`, if there is one."""
+    found = problem(document, schema_name, infinite_ok)
+    if found is not None:
+        raise InputError(f"{source}: {found}")
 
 
 def _non_finite(value, infinite_ok: bool = False, path: tuple = ()) -> tuple[tuple, float] | None:

@@ -33,14 +33,15 @@ from pathlib import Path
 
 from renderer.errors import InputError
 from renderer.output import SQLITE_MAGIC
-from renderer.schemas import schema, validate
+from renderer.schemas import schema, typed_cell, validate
 from study.design import Assignment, balance_problems, design
 from study.protocol import Protocol, one_line
 
 #: Version of the table layout below; a database of another layout is refused.
 STORE_FORMAT = 1
 PARTICIPANT_ID = re.compile(r"[A-Za-z0-9_-]{1,32}")
-TRIAL_COLUMNS: tuple[str, ...] = tuple(schema("trial")["properties"])
+TRIAL_PROPERTIES: dict[str, dict] = schema("trial")["properties"]
+TRIAL_COLUMNS: tuple[str, ...] = tuple(TRIAL_PROPERTIES)
 
 TABLES = """
 CREATE TABLE study (
@@ -119,14 +120,14 @@ def _column_type(spec: dict) -> tuple[str, bool]:
 def trials_table_sql() -> str:
     """``CREATE TABLE trials``: one column per trial property, in the schema's order."""
     columns = []
-    for name, spec in schema("trial")["properties"].items():
+    for name, spec in TRIAL_PROPERTIES.items():
         sql_type, nullable = _column_type(spec)
         columns.append(f"    {name} {sql_type}{'' if nullable else ' NOT NULL'}")
     keys = "    UNIQUE (participant_id, scene),\n    UNIQUE (participant_id, order_position)"
     return "CREATE TABLE trials (\n    trial_id INTEGER PRIMARY KEY,\n" + ",\n".join(columns) + ",\n" + keys + "\n);"
 
 
-BOOLEAN_COLUMNS = frozenset(n for n, s in schema("trial")["properties"].items() if s.get("type") == "boolean")
+BOOLEAN_COLUMNS = frozenset(n for n, s in TRIAL_PROPERTIES.items() if s.get("type") == "boolean")
 
 
 @dataclass(frozen=True)
@@ -529,5 +530,5 @@ class StudyStore:
         rows = self.connection.execute(
             f"SELECT {', '.join(TRIAL_COLUMNS)} FROM trials ORDER BY slot, participant_id, order_position"
         ).fetchall()
-        # Only 0 and 1 are booleans: any other cell stays as stored, for the schema check to name.
-        return [{c: (bool(v) if c in BOOLEAN_COLUMNS and v in (0, 1) else v) for c, v in zip(TRIAL_COLUMNS, r)} for r in rows]
+        # Only 0 and 1 are booleans (typed_cell): any other cell stays as stored, for the schema check to name.
+        return [{c: (typed_cell(v, TRIAL_PROPERTIES[c]) if c in BOOLEAN_COLUMNS else v) for c, v in zip(TRIAL_COLUMNS, r)} for r in rows]
