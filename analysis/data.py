@@ -19,9 +19,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from renderer.errors import InputError
+from renderer.errors import InputError, one_line
 from renderer.schemas import problem, schema, typed_cell
-from study.protocol import one_line
 from study.store import StudyStore, read_only_hint
 
 TRIAL_SCHEMA = schema("trial")
@@ -116,7 +115,7 @@ def _read_csv(path: Path) -> tuple[list[dict], dict[str, str]]:
         # Only an empty cell is missing: IDs such as NA, nan, null or None stay text.
         table = pd.read_csv(path, dtype=object, keep_default_na=False, na_values=[""])
     except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as error:
-        raise InputError(f"{path}: not a readable CSV of trials ({error})") from None
+        raise InputError(one_line(f"{path}: not a readable CSV of trials ({error})")) from None
     missing = [c for c in ("participant_id", "scene", "condition") if c not in table.columns]
     if missing:
         raise InputError(f"{path}: not a trial export (no column {', '.join(missing)})")

@@ -16,7 +16,7 @@ from importlib.metadata import entry_points, version
 from pathlib import Path
 from typing import NoReturn
 
-from renderer.errors import InputError
+from renderer.errors import InputError, one_line
 from renderer.gl import GLUnavailable
 
 
@@ -57,8 +57,8 @@ def main(argv: list[str] | None = None) -> int:
         return stop.code if isinstance(stop.code, int) else 2
     try:
         return int(args.handler(args) or 0)
-    except InputError as error:
-        print(f"thaumatrope: error: {error}", file=sys.stderr)
+    except InputError as error:  # one line, whatever a quoted library message holds
+        print(f"thaumatrope: error: {one_line(error)}", file=sys.stderr)
         return 2
     except GLUnavailable as error:
         print(f"thaumatrope: error: {error}", file=sys.stderr)

@@ -14,6 +14,12 @@ class InputError(Exception):
     """Bad input, described in one line that names the problem (and the file or field)."""
 
 
+def one_line(text: object) -> str:
+    """``text`` with every run of whitespace (newlines included) made one space: a library's
+    message quoted in an error (pandas', SQLite's) may span lines."""
+    return " ".join(str(text).split())
+
+
 @contextmanager
 def naming(where: str) -> Iterator[None]:
     """Re-raise an :class:`InputError` from inside as ``<where>: <its message>``: the file and

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from renderer.errors import InputError
+from renderer.errors import InputError, one_line
 
 #: The first 16 bytes of every SQLite database (a study's data).
 SQLITE_MAGIC = b"SQLite format 3\x00"
@@ -55,7 +55,7 @@ def write_atomically(path: Path, content: str | Callable[[Path], object]) -> Pat
         os.replace(partial, target)
     except OSError as error:
         _discard(partial)
-        raise InputError(" ".join(f"{path}: cannot write ({error.strerror or error})".split())) from None
+        raise InputError(one_line(f"{path}: cannot write ({error.strerror or error})")) from None
     except BaseException:
         _discard(partial)
         raise

@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
-from renderer.errors import InputError
+from renderer.errors import InputError, one_line
 from renderer.volume import Volume, affine_from_spacing
 
 __all__ = ["FORMATS", "RAW_TYPES", "load_volume"]
@@ -147,7 +147,8 @@ def _load(label, format, slice_shape, dtype, byte_order, spacing) -> Volume:
 
 
 def _one_line(text: str, limit: int = 400) -> str:
-    text = " ".join(text.split())
+    """:func:`one_line`, cut at ``limit`` characters (a reader's message may quote a whole header)."""
+    text = one_line(text)
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 

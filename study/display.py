@@ -25,11 +25,10 @@ import glfw
 import moderngl
 import numpy as np
 
-from renderer.errors import InputError
+from renderer.errors import InputError, one_line
 from renderer.output import write_atomically
 from renderer.schemas import validate
 from study.compose import FRAME_SEQUENTIAL, MODE_CODES, Layout, image_offset, view_size
-from study.protocol import one_line
 
 HERE = Path(__file__).resolve().parent
 GL_BACK_LEFT, GL_BACK_RIGHT, GL_BACK = 0x0402, 0x0403, 0x0405

@@ -32,10 +32,9 @@ from pathlib import Path
 import pandas as pd
 
 from renderer.cli import package_version
-from renderer.errors import InputError
+from renderer.errors import InputError, one_line
 from renderer.output import write_atomically
 from renderer.schemas import schema
-from study.protocol import one_line
 from study.store import TRIAL_COLUMNS, StudyStore
 
 BIDS_VERSION = "1.9.0"

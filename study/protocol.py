@@ -22,7 +22,7 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from renderer.errors import InputError
+from renderer.errors import InputError, one_line
 from renderer.scene import Scene, load_scene
 from renderer.schemas import validate
 
@@ -32,11 +32,6 @@ DEFAULT_STAND_IN_PHANTOM = "shepp_logan"
 NAMED_KEYS = ("space", "return")
 #: The key that opens the abort prompt during a session: never a response.
 ABORT_KEY = "escape"
-
-
-def one_line(text: str) -> str:
-    """``text`` with every run of whitespace (newlines included) made one space."""
-    return " ".join(str(text).split())
 
 
 @dataclass(frozen=True)

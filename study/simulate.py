@@ -28,9 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
-from renderer.errors import InputError
+from renderer.errors import InputError, one_line
 from study.design import SIMULATION_STREAM
-from study.protocol import Protocol, one_line
+from study.protocol import Protocol
 from study.trial import TrialResponse, TrialStimulus
 
 CONDITIONS = ("traditional", "static", "thaumatrope")

@@ -31,11 +31,11 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 
-from renderer.errors import InputError
+from renderer.errors import InputError, one_line
 from renderer.output import SQLITE_MAGIC
 from renderer.schemas import schema, typed_cell, validate
 from study.design import Assignment, balance_problems, design
-from study.protocol import Protocol, one_line
+from study.protocol import Protocol
 
 #: Version of the table layout below; a database of another layout is refused.
 STORE_FORMAT = 1
