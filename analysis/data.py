@@ -54,6 +54,7 @@ class TrialData:
     stand_in_datasets: list[str]
     bad_rows: list[BadRow] = field(default_factory=list)
     withdrawn: dict[str, int] = field(default_factory=dict)
+    stations: list[str] = field(default_factory=list)  # of a station's or a merged study database
 
     @property
     def label(self) -> str:
@@ -101,7 +102,8 @@ def _read_database(path: Path) -> tuple[list[dict], dict[str, str], dict]:
     try:
         records = store.trial_rows()
         status = {p["participant_id"]: p["status"] for p in store.participant_rows()}
-        study = {"study": store.name, "conditions": store.conditions, "simulated": store.simulated}
+        study = {"study": store.name, "conditions": store.conditions, "simulated": store.simulated,
+                 "stations": [f"{r['station']} (slots {r['first_slot']}-{r['last_slot']})" for r in store.station_rows()]}
     except sqlite3.Error as error:  # locked, or an I/O error after the open
         raise InputError(one_line(f"{path}: cannot read the study database ({error}){read_only_hint(path)}")) from None
     finally:
@@ -168,4 +170,5 @@ def load_trials(path: str | Path) -> TrialData:
         stand_in_datasets=sorted(frame.loc[frame["stand_in"].astype(bool), "dataset"].unique()),
         bad_rows=bad,
         withdrawn=withdrawn,
+        stations=study.get("stations", []),
     )

@@ -63,6 +63,8 @@ def _study_section(result: StudyResult) -> str:
                      f'{html.escape(", ".join(data.stand_in_datasets))}.</p>')
     parts.append("<ul>")
     parts.append(f"<li>data: <code>{html.escape(str(data.source))}</code></li>")
+    if data.stations:
+        parts.append(f"<li>stations: {html.escape(', '.join(data.stations))}</li>")
     parts.append(f"<li>protocol sha256: <code>{html.escape(', '.join(data.protocol_sha256) or '-')}</code></li>")
     parts.append(f"<li>software that ran the trials: {html.escape(', '.join(data.software_versions) or '-')}</li>")
     parts.append(f"<li>participants analysed: {frame['participant_id'].nunique()} "

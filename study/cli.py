@@ -28,6 +28,20 @@ def register_plan(commands) -> None:
         description="Print the whole design of a protocol: for every slot and scene the condition and the order position; then check the balance.",
     )
     parser.add_argument("protocol", type=Path, help="protocol file (TOML)")
+    parser.add_argument(
+        "--stations",
+        type=int,
+        default=None,
+        metavar="N",
+        help="divide the slots among N stations (laptops), each a block balanced on its own (default: the protocol's stations)",
+    )
+    parser.add_argument(
+        "--first-slot",
+        type=int,
+        default=0,
+        metavar="S",
+        help="divide only slots S.. (even): stations added later, the blocks handed out before kept",
+    )
     parser.set_defaults(handler=run_plan)
 
 
@@ -84,7 +98,46 @@ def run_plan(args) -> int:
     print(
         "balanced: yes (each participant sees every scene once, half in each condition, a dataset's two scenes in different conditions; every scene's condition counts differ by at most one)"
     )
+    stations = protocol.stations if args.stations is None else args.stations
+    if stations > 1 or args.first_slot:
+        return print_station_blocks(protocol, plan, stations, args.first_slot)
     return 0
+
+
+def print_station_blocks(protocol, plan: list, stations: int, first_slot: int) -> int:
+    """Print each station's block, its balance and its run command; exit 1 if a block is unbalanced."""
+    from study.design import balance_problems, block_plan, condition_counts, station_blocks
+
+    try:
+        blocks = station_blocks(protocol.participants, stations, first_slot)
+    except ValueError as error:
+        raise InputError(f"plan --stations {stations} --first-slot {first_slot}: {error}") from None
+    first, second = protocol.conditions
+    names = [s.name for s in protocol.scenes]
+    print()
+    print(
+        f"{stations} station blocks of whole complementary pairs, slots {first_slot}-{protocol.participants - 1}"
+        + (f" (slots 0-{first_slot - 1} stay with the stations they were handed to)" if first_slot else "")
+    )
+    unbalanced = 0
+    for number, (start, last) in enumerate(blocks, start=1):
+        block = block_plan(plan, start, last)
+        counts = condition_counts(block)
+        problems = balance_problems(protocol, block)
+        unbalanced += bool(problems)
+        print(
+            f"station {number}: slots {start}-{last} ({last - start + 1} slots); per scene ({ABBREVIATIONS[first]}/{ABBREVIATIONS[second]}): "
+            + ", ".join(f"{n} {counts[n][first]}/{counts[n][second]}" for n in names)
+            + ("; balanced: yes" if not problems else f"; balanced: NO: {'; '.join(problems)}")
+        )
+        print(f"    thaumatrope run {protocol.path} --station {number} --slots {start}-{last} --data station-{number}.db ...")
+    covered = sorted(slot for start, last in blocks for slot in range(start, last + 1))
+    whole = covered == list(range(first_slot, protocol.participants))
+    print(
+        f"union: slots {first_slot}-{protocol.participants - 1}, "
+        + ("each in one block: " + ("the full design" if not first_slot else "the rest of the design") if whole else "NOT covered once")
+    )
+    return 1 if unbalanced or not whole else 0
 
 
 def register_run(commands) -> None:
@@ -125,6 +178,19 @@ def register_run(commands) -> None:
     parser.add_argument(
         "--simulate-delay", type=float, default=0.0, help=argparse.SUPPRESS
     )  # seconds per simulated trial, for kill tests
+    parser.add_argument(
+        "--station",
+        metavar="NAME",
+        default=None,
+        help="run as this station (laptop) of the study: --data is the station's own database, merged later",
+    )
+    parser.add_argument(
+        "--slots",
+        metavar="A-B",
+        type=parse_slots,
+        default=None,
+        help="the station's block of slots, as `thaumatrope plan --stations N` prints it (default: the protocol's block NAME)",
+    )
     add_display_arguments(parser)
     parser.add_argument(
         "--skip-display-check",
@@ -150,6 +216,45 @@ def parse_size(text: str) -> tuple[int, int]:
     if not (1 <= width <= MAX_IMAGE_SIDE and 1 <= height <= MAX_IMAGE_SIDE):
         raise argparse.ArgumentTypeError(f"{text!r}: width and height must be 1 to {MAX_IMAGE_SIDE}")
     return width, height
+
+
+def parse_slots(text: str) -> tuple[int, int]:
+    """``"12-23"`` -> ``(12, 23)``."""
+    try:
+        first, last = (int(v) for v in text.split("-"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not A-B (e.g. 0-11)") from None
+    return first, last
+
+
+def requested_station(args, protocol, store):
+    """The station ``run --station NAME [--slots A-B]`` names (None without), checked against the protocol and ``store``."""
+    from study.design import block_problem, station_blocks
+    from study.store import Station, check_station_name
+
+    if args.station is None:
+        if args.slots is not None:
+            raise InputError("--slots needs --station NAME: a block of slots is a station's")
+        if store is not None:
+            store.check_station(None)
+        return None
+    check_station_name(args.station)
+    if args.slots is not None:
+        first, last = args.slots
+    elif store is not None and store.station is not None and store.station.name == args.station:
+        first, last = store.station.first_slot, store.station.last_slot
+    elif args.station.isdigit() and 1 <= int(args.station) <= protocol.stations and protocol.stations > 1:
+        first, last = station_blocks(protocol.participants, protocol.stations)[int(args.station) - 1]
+    else:
+        raise InputError(
+            f"--station {args.station}: give its block with --slots A-B (`thaumatrope plan {protocol.path} --stations N` prints them)"
+        )
+    if problem := block_problem(protocol.participants, first, last):
+        raise InputError(f"--slots {first}-{last}: {problem}")
+    station = Station(args.station, first, last)
+    if store is not None:
+        store.check_station(station)
+    return station
 
 
 def add_display_arguments(parser) -> None:
@@ -223,6 +328,7 @@ def run_run(args) -> int:
     model.check_covers(protocol)
     require_volumes(protocol, args.stand_in)
     store = StudyStore.open(args.data) if args.data.exists() else None
+    station = requested_station(args, protocol, store)
     if store is not None:
         store.check_protocol(protocol)
         store.check_simulated(True)
@@ -233,8 +339,9 @@ def run_run(args) -> int:
         print(f"thaumatrope: warning: {warning}", file=sys.stderr)
     version = package_version()
     if store is None:
-        store = StudyStore.create(args.data, protocol, simulated=True, software_version=version)
+        store = StudyStore.create(args.data, protocol, simulated=True, software_version=version, station=station)
         store.check_protocol(protocol)  # another process may have created it a moment ago
+        store.check_station(station)
 
     def observer() -> SimulatedObserver:
         return SimulatedObserver(model, protocol, seed=args.simulate_seed, pace_s=args.simulate_delay)
@@ -289,6 +396,7 @@ def run_person(args) -> int:
     check_participant_id(args.participant)
     require_volumes(protocol, args.stand_in)
     store = StudyStore.open(args.data) if args.data.exists() else None
+    station = requested_station(args, protocol, store)
     if store is not None:
         store.check_protocol(protocol)
         store.check_simulated(False)
@@ -310,8 +418,9 @@ def run_person(args) -> int:
         check_fits(window, frame_sizes(cached))  # the frames themselves, before anything is written
         version = package_version()
         if store is None:
-            store = StudyStore.create(args.data, protocol, simulated=False, software_version=version)
+            store = StudyStore.create(args.data, protocol, simulated=False, software_version=version, station=station)
             store.check_protocol(protocol)
+            store.check_station(station)
         create_tables(store.connection)
         presenter = WindowPresenter(window, refresh, stimuli, cached, store.connection, overrides)
         try:
@@ -463,6 +572,14 @@ def register_slots(commands) -> None:
     parser.add_argument(
         "--give-back", metavar="ID", default=None, help="withdraw this unfinished participant and free their slot"
     )
+    parser.add_argument(
+        "--hand-over", metavar="SLOT", type=int, default=None, help="at a station: give this free slot of its block to the station --to names"
+    )
+    parser.add_argument(
+        "--take-over", metavar="SLOT", type=int, default=None, help="at a station: run this slot of the station --from names (which hands it over)"
+    )
+    parser.add_argument("--to", metavar="STATION", default=None, help="with --hand-over: the station that runs the slot")
+    parser.add_argument("--from", dest="from_station", metavar="STATION", default=None, help="with --take-over: the slot's station")
     parser.set_defaults(handler=run_slots)
 
 
@@ -470,8 +587,15 @@ def run_slots(args) -> int:
     """List the slots, or give one back."""
     from study.store import StudyStore
 
-    store = StudyStore.open(args.data, read_only=args.give_back is None)
+    if (args.hand_over is None) != (args.to is None) or (args.take_over is None) != (args.from_station is None):
+        raise InputError("slots: --hand-over SLOT goes with --to STATION, --take-over SLOT with --from STATION")
+    if sum(a is not None for a in (args.give_back, args.hand_over, args.take_over)) > 1:
+        raise InputError("slots: give one of --give-back, --hand-over, --take-over")
+    reassigning = args.hand_over is not None or args.take_over is not None
+    store = StudyStore.open(args.data, read_only=args.give_back is None and not reassigning)
     try:
+        if reassigning:
+            return reassign_slot(store, args)
         if args.give_back is not None:
             slot = store.give_back(args.give_back)
             print(
@@ -480,13 +604,20 @@ def run_slots(args) -> int:
             return 0
         kind = "simulated" if store.simulated else "people"
         print(f"{store.name}: {store.participants} slots ({kind})")
+        for row in store.station_rows():
+            print(
+                f"station {row['station']}: slots {row['first_slot']}-{row['last_slot']}, {row['participants']} participants, "
+                f"{row['trials']} trials" + (f" (merged {row['merged_utc']})" if row["merged_utc"] else " (this station's database)")
+            )
         holders = {p["slot"]: p for p in store.participant_rows() if p["status"] != "withdrawn"}
         withdrawn = [p for p in store.participant_rows() if p["status"] == "withdrawn"]
+        ours = store.station_slots()
         for slot in range(store.participants):
             holder = holders.get(slot)
+            free = "free" if ours is None or slot in ours else "another station's"
             print(
                 f"{slot:4d}  "
-                + (f"{holder['participant_id']}  {holder['status']}  {holder['trials']} trials" if holder else "free")
+                + (f"{holder['participant_id']}  {holder['status']}  {holder['trials']} trials" if holder else free)
             )
         for participant in withdrawn:
             print(
@@ -494,4 +625,70 @@ def run_slots(args) -> int:
             )
     finally:
         store.close()
+    return 0
+
+
+def reassign_slot(store, args) -> int:
+    """``slots DB --hand-over SLOT --to STATION`` or ``--take-over SLOT --from STATION``: one end of a reassignment."""
+    if args.hand_over is not None:
+        store.hand_over(args.hand_over, args.to)
+        print(
+            f"slot {args.hand_over} handed over to station {args.to}: {store.station.describe()} no longer runs it; "
+            f"at station {args.to}: `thaumatrope slots ITS.db --take-over {args.hand_over} --from {store.station.name}`"
+        )
+    else:
+        store.take_over(args.take_over, args.from_station)
+        print(
+            f"slot {args.take_over} taken over from station {args.from_station}: the next new participant here may get it; "
+            "merge accepts it once that station has handed it over"
+        )
+    return 0
+
+
+def register_merge(commands) -> None:
+    """``thaumatrope merge STATION.db ... --out STUDY.db``."""
+    parser = commands.add_parser(
+        "merge",
+        help="merge the databases of a study's stations (laptops) into one study database",
+        description=(
+            "Copy every participant, session, trial and presentation record of each station's database into one study "
+            "database, which analyze, export and slots read as any other. Refuses another protocol or study, the same "
+            "participant ID at two stations, a slot held twice, a damaged file. Merging again adds only what is new; "
+            "the station files are never written; --out is replaced atomically."
+        ),
+    )
+    parser.add_argument("stations", type=Path, nargs="+", metavar="STATION.db", help="station databases (run --station)")
+    parser.add_argument("--out", type=Path, required=True, metavar="STUDY.db", help="merged study database (created or brought up to date)")
+    parser.set_defaults(handler=run_merge)
+
+
+def run_merge(args) -> int:
+    """Merge; print what each station added."""
+    from study.merge import merge_stations
+
+    changes = merge_stations(args.stations, args.out)
+    for change in changes:
+        print(
+            f"station {change.station} ({change.source}): "
+            + (
+                f"{change.participants} participants, {change.trials} trials ({change.new_trials:+d} trials)"
+                if change.changed
+                else "nothing new"
+            )
+        )
+    if not any(c.changed for c in changes):
+        print(f"{args.out}: unchanged")
+        return 0
+    from study.store import StudyStore
+
+    store = StudyStore.open(args.out, read_only=True)
+    try:
+        rows = store.station_rows()
+        participants = store.participant_rows()
+    finally:
+        store.close()
+    print(
+        f"{args.out}: {len(rows)} stations ({', '.join(r['station'] for r in rows)}), {len(participants)} participants, "
+        f"{sum(p['trials'] for p in participants)} trials"
+    )
     return 0

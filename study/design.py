@@ -119,3 +119,49 @@ def balance_problems(protocol: Protocol, plan: list[list[Assignment]]) -> list[s
                 f"scene {scene}: {counts[first]} {first} vs {counts[second]} {second} differ by more than one"
             )
     return problems
+
+
+def station_blocks(participants: int, stations: int, first_slot: int = 0) -> list[tuple[int, int]]:
+    """Split slots ``first_slot .. participants - 1`` into ``stations`` blocks ``(first, last)`` of whole pairs.
+
+    Blocks are contiguous runs of complementary pairs, as equal as possible (the earlier blocks
+    get the extra pair; a half-filled last pair stays in the last block). Each block is then
+    balanced on its own by the pair rule. ``first_slot`` (even) splits only the slots from
+    there on: stations added later take slots no block has been given, and the blocks already
+    handed out stay as they are.
+
+    >>> station_blocks(33, 3)
+    [(0, 11), (12, 23), (24, 32)]
+    >>> station_blocks(33, 2, first_slot=24)
+    [(24, 29), (30, 32)]
+    """
+    if first_slot % 2 or not 0 <= first_slot < participants:
+        raise ValueError(f"first slot {first_slot} must be even and inside 0..{participants - 1}")
+    pairs = (participants - first_slot + 1) // 2
+    if not 1 <= stations <= pairs:
+        raise ValueError(f"{stations} stations for {pairs} pairs of slots: give 1 to {pairs}")
+    blocks = []
+    start = first_slot
+    for index in range(stations):
+        size = pairs // stations + (index < pairs % stations)
+        last = min(start + 2 * size, participants) - 1
+        blocks.append((start, last))
+        start = last + 1
+    return blocks
+
+
+def block_problem(participants: int, first: int, last: int) -> str | None:
+    """Why slots ``first .. last`` cannot be a station's block (None if they can): whole pairs inside the study."""
+    if not 0 <= first <= last < participants:
+        return f"slots {first}-{last} are not inside 0..{participants - 1}"
+    if first % 2 or (last % 2 == 0 and last != participants - 1):
+        return (
+            f"slots {first}-{last} split a complementary pair: a block starts at an even slot and ends at an odd one "
+            "(or at the study's last slot), so that it is balanced on its own"
+        )
+    return None
+
+
+def block_plan(plan: list[list[Assignment]], first: int, last: int) -> list[list[Assignment]]:
+    """The slots ``first .. last`` of ``plan``."""
+    return [trials for trials in plan if trials and first <= trials[0].slot <= last]

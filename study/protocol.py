@@ -75,6 +75,8 @@ class Protocol:
     max_viewing_s: float
     instructions: str
     datasets: dict[str, DatasetInfo]
+    #: Stations (laptops) the slots are divided among, each a block of whole pairs (docs/study.md).
+    stations: int = 1
 
     def datasets_in_order(self) -> list[str]:
         """Dataset labels in the order their first scene is listed."""
@@ -104,6 +106,11 @@ def load_protocol(path: str | Path) -> Protocol:
     _check_keys(document.get("responses"), path)  # before the schema, whose pattern would say less
     validate(document, "protocol", str(path))
     _check_integers(document, path)
+    if document.get("stations", 1) > (document["participants"] + 1) // 2:
+        raise InputError(
+            f"{path}: stations: {document['stations']} stations for {document['participants']} slots; "
+            "each station needs at least one pair of slots"
+        )
 
     responses = document["responses"]
 
@@ -144,6 +151,7 @@ def load_protocol(path: str | Path) -> Protocol:
         max_viewing_s=float(document["timing"]["max_viewing_s"]),
         instructions=document["instructions"].strip(),
         datasets=datasets,
+        stations=document.get("stations", 1),
     )
 
 
@@ -185,6 +193,8 @@ def _check_keys(responses: object, path: Path) -> None:
 def _check_integers(document: dict, path: Path) -> None:
     """JSON Schema counts 33.0 as an integer; a protocol must write 33."""
     fields = {"seed": document["seed"], "participants": document["participants"]}
+    if "stations" in document:
+        fields["stations"] = document["stations"]
     for label, entry in document.get("datasets", {}).items():
         if "stand_in_shape" in entry:
             fields[f"datasets.{label}.stand_in_shape"] = entry["stand_in_shape"]

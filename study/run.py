@@ -167,7 +167,7 @@ def run_simulated_study(
     for participant_id, status in known.items():
         if status == "active":
             results.append(run_participant(protocol, store, stimuli, participant_id, make_observer(), software_version))
-    number = 0
+    number = store.station.first_slot if store.station else 0  # a station's IDs start at its block: sim-13 for slot 12
     while store.free_slots():
         number += 1
         participant_id = simulated_id(number, protocol.participants)

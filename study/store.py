@@ -92,6 +92,64 @@ CREATE TABLE sessions (
 );
 """
 REQUIRED_TABLES = ("study", "assignments", "participants", "sessions", "trials")
+#: A station's block, the slots handed from one station to another, and (in a merged study) each
+#: participant's station. A station's own database has one ``stations`` row with ``merged_utc``
+#: null; a merged study one row per station merged; a single-database study none.
+STATION_TABLES = """
+CREATE TABLE stations (
+    station TEXT PRIMARY KEY,
+    first_slot INTEGER NOT NULL,
+    last_slot INTEGER NOT NULL,
+    created_utc TEXT NOT NULL,
+    merged_utc TEXT
+);
+CREATE TABLE slot_transfers (
+    slot INTEGER NOT NULL,
+    from_station TEXT NOT NULL,
+    to_station TEXT NOT NULL,
+    recorded_by TEXT NOT NULL,
+    transferred_utc TEXT NOT NULL,
+    PRIMARY KEY (slot, recorded_by)
+);
+CREATE TABLE station_participants (
+    participant_id TEXT PRIMARY KEY,
+    station TEXT NOT NULL
+)
+"""
+#: A station's database refuses, in SQL too, a participant on a slot outside its block (unless handed to it).
+STATION_TRIGGER = """
+CREATE TRIGGER slot_in_station_block BEFORE INSERT ON participants
+WHEN NOT (
+    (NEW.slot BETWEEN (SELECT first_slot FROM stations) AND (SELECT last_slot FROM stations)
+     AND NEW.slot NOT IN (SELECT slot FROM slot_transfers WHERE from_station = (SELECT station FROM stations)))
+    OR NEW.slot IN (SELECT slot FROM slot_transfers WHERE to_station = (SELECT station FROM stations))
+)
+BEGIN SELECT RAISE(ABORT, 'slot outside this station''s block'); END
+"""
+#: Session IDs of a station start at ``first_slot * SESSION_ID_SPACING + 1``: unique across the
+#: stations of a study (their blocks start at different slots), so merged rows keep them.
+SESSION_ID_SPACING = 1_000_000
+STATION_NAME = re.compile(r"[A-Za-z0-9_-]{1,32}")
+
+
+@dataclass(frozen=True)
+class Station:
+    """A station of a study: its name and block of slots ``first_slot .. last_slot``."""
+
+    name: str
+    first_slot: int
+    last_slot: int
+
+    def describe(self) -> str:
+        """``station lab-a (slots 0-11)``."""
+        return f"station {self.name} (slots {self.first_slot}-{self.last_slot})"
+
+
+def check_station_name(name: str) -> str:
+    """``name`` if it can name a station (``[A-Za-z0-9_-]{1,32}``), else InputError."""
+    if not STATION_NAME.fullmatch(name):
+        raise InputError(f"station name {name!r} refused: use 1 to 32 letters, digits, '_' or '-'")
+    return name
 
 
 def utc_now() -> str:
@@ -212,6 +270,14 @@ class StudyStore:
         self.name, self.title, self.protocol_sha256, self.seed, self.participants, conditions, simulated, self.created_utc = row
         self.conditions = tuple(json.loads(conditions))
         self.simulated = bool(simulated)
+        tables = {r[0] for r in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        stations = connection.execute(
+            "SELECT station, first_slot, last_slot, merged_utc FROM stations ORDER BY first_slot"
+        ).fetchall() if "stations" in tables else []
+        #: This database's own station (None: a single-database or a merged study).
+        self.station = Station(*stations[0][:3]) if len(stations) == 1 and stations[0][3] is None else None
+        #: Whether this is a merged study (``thaumatrope merge``): never run, only read.
+        self.merged = any(row[3] is not None for row in stations)
 
     # ------------------------------------------------------------------ opening
 
@@ -265,8 +331,14 @@ class StudyStore:
             raise
 
     @classmethod
-    def create(cls, path: str | Path, protocol: Protocol, simulated: bool, software_version: str) -> StudyStore:
-        """Create the database of ``protocol`` (design recorded) atomically; open it if another process just did."""
+    def create(
+        cls, path: str | Path, protocol: Protocol, simulated: bool, software_version: str, station: Station | None = None
+    ) -> StudyStore:
+        """Create the database of ``protocol`` (design recorded) atomically; open it if another process just did.
+
+        With ``station`` it is that station's database: it allocates only the slots of the
+        station's block, and its session IDs start at ``first_slot * SESSION_ID_SPACING + 1``.
+        """
         path = Path(path)
         if not path.parent.is_dir():
             raise InputError(f"{path}: folder {path.parent} does not exist")
@@ -283,9 +355,19 @@ class StudyStore:
             connection.execute("PRAGMA journal_mode = WAL")
             connection.execute("BEGIN")
             # executescript() would commit at once: the statements run one by one inside BEGIN
-            for statement in (TABLES + trials_table_sql()).split(";"):
+            for statement in (TABLES + trials_table_sql() + ";" + STATION_TABLES).split(";"):
                 if statement.strip():
                     connection.execute(statement)
+            if station is not None:
+                connection.execute(STATION_TRIGGER)
+                connection.execute(
+                    "INSERT INTO stations VALUES (?, ?, ?, ?, NULL)",
+                    (station.name, station.first_slot, station.last_slot, utc_now()),
+                )
+                connection.execute(
+                    "INSERT INTO sqlite_sequence (name, seq) VALUES ('sessions', ?)",
+                    (station.first_slot * SESSION_ID_SPACING,),
+                )
             connection.execute(
                 "INSERT INTO study VALUES (1, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (
@@ -368,6 +450,15 @@ class StudyStore:
         self._refuse(participant_id, row)
 
     def _refuse(self, participant_id: str, row: tuple[int, str] | None) -> None:
+        if self.merged:
+            raise InputError(
+                f"{self.path}: is a merged study (thaumatrope merge): run participants at their station, then merge again"
+            )
+        if row is None and not self.free_slots() and self.station is not None:
+            raise InputError(
+                f"{self.path}: all slots of {self.station.describe()} of study {self.name!r} are taken; "
+                "give back an aborted participant's slot with `thaumatrope slots DB --give-back ID`"
+            )
         if row is None and not self.free_slots():
             raise InputError(
                 f"{self.path}: all {self.participants} slots of study {self.name!r} are taken; "
@@ -465,6 +556,8 @@ class StudyStore:
     def give_back(self, participant_id: str) -> int:
         """Withdraw an unfinished participant and free their slot for the next new participant; return the slot."""
         check_participant_id(participant_id)
+        if self.merged:
+            raise InputError(f"{self.path}: is a merged study: give the slot back in the station's own database, then merge again")
         with self._transaction() as db:
             row = db.execute(
                 "SELECT slot, status FROM participants WHERE participant_id = ?", (participant_id,)
@@ -493,9 +586,96 @@ class StudyStore:
     # ------------------------------------------------------------------ reading
 
     def free_slots(self) -> list[int]:
-        """Slots no participant holds (never allocated, or given back), lowest first."""
+        """Slots no participant holds (never allocated, or given back), lowest first; at a station, of its slots."""
         taken = {r[0] for r in self.connection.execute("SELECT slot FROM participants WHERE status != 'withdrawn'")}
-        return [slot for slot in range(self.participants) if slot not in taken]
+        allowed = self.station_slots()
+        return [slot for slot in range(self.participants) if slot not in taken and (allowed is None or slot in allowed)]
+
+    # ------------------------------------------------------------------ stations
+
+    def station_slots(self) -> set[int] | None:
+        """The slots this station may allocate: its block, less those handed over, plus those taken over (None: no station)."""
+        if self.station is None:
+            return None
+        transfers = self.connection.execute("SELECT slot, from_station, to_station FROM slot_transfers").fetchall()
+        block = set(range(self.station.first_slot, self.station.last_slot + 1))
+        handed = {slot for slot, source, _ in transfers if source == self.station.name}
+        taken = {slot for slot, _, target in transfers if target == self.station.name}
+        return (block - handed) | taken
+
+    def check_station(self, station: Station | None) -> None:
+        """Refuse ``run --station`` on a database of another station, or of no station (and a merged study)."""
+        if self.merged:
+            raise InputError(
+                f"{self.path}: is a merged study (thaumatrope merge): run participants at their station, then merge again"
+            )
+        if station is None or station == self.station:
+            return
+        held = self.station.describe() if self.station else "a single-database study (no station)"
+        raise InputError(f"{self.path}: holds {held}, not {station.describe()}: use that station's own --data file")
+
+    def station_rows(self) -> list[dict]:
+        """Every station this database knows (its own, or each merged one): name, block, participants, trials."""
+        tables = {r[0] for r in self.connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        if "stations" not in tables:
+            return []
+        rows = self.connection.execute(
+            "SELECT station, first_slot, last_slot, created_utc, merged_utc FROM stations ORDER BY first_slot"
+        ).fetchall()
+        result = []
+        for name, first, last, created, merged in rows:
+            where = (
+                "SELECT participant_id FROM station_participants WHERE station = ?"
+                if merged is not None
+                else "SELECT participant_id FROM participants WHERE ? IS NOT NULL"
+            )
+            participants, trials = self.connection.execute(
+                f"SELECT (SELECT COUNT(*) FROM participants WHERE participant_id IN ({where})), "
+                f"(SELECT COUNT(*) FROM trials WHERE participant_id IN ({where}))",
+                (name, name),
+            ).fetchone()
+            result.append({
+                "station": name, "first_slot": first, "last_slot": last, "created_utc": created,
+                "merged_utc": merged, "participants": participants, "trials": trials,
+            })
+        return result
+
+    def hand_over(self, slot: int, to_station: str) -> None:
+        """Record that this station gives ``slot`` of its block (free: never run, or given back) to ``to_station``."""
+        check_station_name(to_station)
+        if self.station is None:
+            raise InputError(f"{self.path}: is not a station's database: a slot is handed over between stations")
+        with self._transaction() as db:
+            if slot not in range(self.station.first_slot, self.station.last_slot + 1):
+                raise InputError(f"{self.path}: slot {slot} is not in the block of {self.station.describe()}")
+            if to_station == self.station.name:
+                raise InputError(f"{self.path}: slot {slot} is already {self.station.describe()}'s")
+            if slot not in self.free_slots():
+                raise InputError(
+                    f"{self.path}: slot {slot} is not free here (held, or handed over already): "
+                    "give back its participant first with --give-back ID"
+                )
+            db.execute(
+                "INSERT INTO slot_transfers VALUES (?, ?, ?, ?, ?)",
+                (slot, self.station.name, to_station, self.station.name, utc_now()),
+            )
+
+    def take_over(self, slot: int, from_station: str) -> None:
+        """Record that this station runs ``slot`` of ``from_station``'s block (that station hands it over; merge checks both)."""
+        check_station_name(from_station)
+        if self.station is None:
+            raise InputError(f"{self.path}: is not a station's database: a slot is taken over between stations")
+        if not 0 <= slot < self.participants:
+            raise InputError(f"{self.path}: slot {slot} is outside 0..{self.participants - 1}")
+        if from_station == self.station.name or slot in range(self.station.first_slot, self.station.last_slot + 1):
+            raise InputError(f"{self.path}: slot {slot} is in the block of {self.station.describe()} already")
+        with self._transaction() as db:
+            if db.execute("SELECT 1 FROM slot_transfers WHERE slot = ?", (slot,)).fetchone():
+                raise InputError(f"{self.path}: slot {slot} was taken over already")
+            db.execute(
+                "INSERT INTO slot_transfers VALUES (?, ?, ?, ?, ?)",
+                (slot, from_station, self.station.name, self.station.name, utc_now()),
+            )
 
     def participant_status(self, participant_id: str) -> str | None:
         """``active``, ``finished`` or ``withdrawn``; None for an ID the study has not seen."""
