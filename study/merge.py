@@ -369,15 +369,17 @@ def _check_nothing_lost(merged: StudyStore, source: _Source) -> None:
     ]
     if not participants:
         return
+    lost = {}
     for table in ("participants", "trials"):
         columns = [c for c in source.tables[table] if c not in ("status", "finished_utc", "withdrawn_utc")]
         before = Counter(_station_rows(merged.connection, table, columns, participants))
         now = Counter(_station_rows(source.store.connection, table, columns, participants))
-        if lost := before - now:
-            raise InputError(
-                f"{source.path}: lacks {sum(lost.values())} {table} row(s) merged from station {source.station.name} "
-                "before (an older copy of the station's file?); nothing written"
-            )
+        lost[table] = sum((before - now).values())
+    if any(lost.values()):
+        raise InputError(
+            f"{source.path}: lacks {lost['participants']} participant(s) and {lost['trials']} trial(s) merged from station "
+            f"{source.station.name} before (an older copy of the station's file?); nothing written"
+        )
 
 
 def _apply(connection: sqlite3.Connection, stations: list[_Source], known: dict[str, dict]) -> list[StationChange]:
