@@ -363,3 +363,48 @@ def test_a_slot_given_back_runs_at_another_station_through_an_explicit_reassignm
     ]
     assert_one_line_error(*run_cli("slots", study, "--give-back", "A3")[::2])  # a merged study is only read
     assert_one_line_error(*run_cli("run", quick, "--data", study, "--participant", "X", *sim)[::2])
+
+
+def test_merge_carries_every_table_of_a_station_generically(tmp_path, quick):
+    """The presenter's tables, and tables the store does not know yet (one by participant, one by session only)."""
+    from study.presenter import create_tables
+
+    a, b = two_stations(tmp_path, quick)
+    for db, station in ((a, "a"), (b, "b")):
+        store = StudyStore.open(db)
+        create_tables(store.connection)
+        store.close()
+        connection = sqlite3.connect(db)
+        sessions = connection.execute("SELECT session_id, participant_id FROM sessions").fetchall()
+        connection.execute("CREATE TABLE pause_events (pause_id INTEGER PRIMARY KEY, participant_id TEXT NOT NULL, "
+                           "session_id INTEGER NOT NULL, seconds REAL NOT NULL)")
+        connection.execute("CREATE INDEX pause_by_session ON pause_events (session_id)")
+        connection.execute("CREATE TABLE session_notes (session_id INTEGER NOT NULL, note TEXT NOT NULL)")
+        connection.executemany("INSERT INTO pause_events (participant_id, session_id, seconds) VALUES (?, ?, ?)",
+                               [(p, s, 1.5) for s, p in sessions])
+        connection.executemany("INSERT INTO session_notes VALUES (?, ?)", [(s, f"at {station}") for s, _ in sessions])
+        connection.executemany(
+            "INSERT INTO presentation_trials VALUES (?, 1, ?, 0, 0, 0, '{}', '[]')", [(p, s) for s, p in sessions]
+        )
+        connection.commit()
+        connection.close()
+    study = tmp_path / "study.db"
+    assert run_cli("merge", a, b, "--out", study)[0] == 0
+    for table, columns in (("pause_events", "participant_id, session_id, seconds"), ("session_notes", "session_id, note"),
+                           ("presentation_trials", "participant_id, session_id")):
+        expected = sorted(query(a, f"SELECT {columns} FROM {table}") + query(b, f"SELECT {columns} FROM {table}"))
+        assert sorted(query(study, f"SELECT {columns} FROM {table}")) == expected and len(expected) == 12, table
+    assert len({p for (p,) in query(study, "SELECT pause_id FROM pause_events")}) == 12  # its own row numbers
+    assert query(study, "SELECT name FROM sqlite_master WHERE name = 'pause_by_session'") == [("pause_by_session",)]
+    code, out, _ = run_cli("merge", a, b, "--out", study)
+    assert code == 0 and "unchanged" in out
+
+
+def test_run_takes_a_stations_block_from_the_protocol(tmp_path, quick):
+    protocol = tmp_path / "stations.toml"
+    protocol.write_text(quick.read_text().replace("seed = 11\n", "seed = 11\nstations = 2\n"))
+    db = tmp_path / "two.db"
+    assert run_cli("run", protocol, "--station", "2", "--simulate-study", "--data", db)[0] == 0
+    assert sorted(s for (s,) in query(db, "SELECT slot FROM participants")) == list(range(6, 12))
+    assert_one_line_error(*run_cli("run", protocol, "--station", "3", "--simulate-study", "--data", tmp_path / "x.db")[::2])
+    assert not (tmp_path / "x.db").exists()
