@@ -99,7 +99,7 @@ def run_plan(args) -> int:
         "balanced: yes (each participant sees every scene once, half in each condition, a dataset's two scenes in different conditions; every scene's condition counts differ by at most one)"
     )
     stations = protocol.stations if args.stations is None else args.stations
-    if stations > 1 or args.first_slot:
+    if args.stations is not None or stations > 1 or args.first_slot:
         return print_station_blocks(protocol, plan, stations, args.first_slot)
     return 0
 
@@ -125,12 +125,13 @@ def print_station_blocks(protocol, plan: list, stations: int, first_slot: int) -
         counts = condition_counts(block)
         problems = balance_problems(protocol, block)
         unbalanced += bool(problems)
+        name = str(number) if not first_slot else f"s{start}"  # never the name of a station planned before
         print(
-            f"station {number}: slots {start}-{last} ({last - start + 1} slots); per scene ({ABBREVIATIONS[first]}/{ABBREVIATIONS[second]}): "
+            f"station {name}: slots {start}-{last} ({last - start + 1} slots); per scene ({ABBREVIATIONS[first]}/{ABBREVIATIONS[second]}): "
             + ", ".join(f"{n} {counts[n][first]}/{counts[n][second]}" for n in names)
             + ("; balanced: yes" if not problems else f"; balanced: NO: {'; '.join(problems)}")
         )
-        print(f"    thaumatrope run {protocol.path} --station {number} --slots {start}-{last} --data station-{number}.db ...")
+        print(f"    thaumatrope run {protocol.path} --station {name} --slots {start}-{last} --data station-{name}.db ...")
     covered = sorted(slot for start, last in blocks for slot in range(start, last + 1))
     whole = covered == list(range(first_slot, protocol.participants))
     print(

@@ -100,6 +100,9 @@ def test_plan_prints_each_block_and_refuses_too_many_stations(tmp_path, quick):
     assert code == 0
     assert "station 1: slots 0-3" in out and "station 3: slots 8-11" in out and out.count("balanced: yes") == 4
     assert "union: slots 0-11, each in one block: the full design" in out
+    code, out, _ = run_cli("plan", quick, "--stations", "2", "--first-slot", "4")  # two laptops join later
+    assert code == 0 and "station s4: slots 4-7" in out and "station s8: slots 8-11" in out and "station 1:" not in out
+    assert_one_line_error(*run_cli("plan", quick, "--stations", "2", "--first-slot", "5")[::2])
     assert_one_line_error(*run_cli("plan", quick, "--stations", "7")[::2])
     protocol = tmp_path / "stations.toml"
     protocol.write_text(quick.read_text().replace("seed = 11\n", "seed = 11\nstations = 2\n"))
