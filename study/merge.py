@@ -113,16 +113,22 @@ def _open_copy(path: Path, scratch: Path) -> StudyStore:
         raise InputError(str(error).replace(str(copy), str(path))) from None
 
 
-def _station_rows(connection: sqlite3.Connection, table: str, columns: list[str], participants: list[str]) -> list[tuple]:
-    """Rows of ``table`` belonging to ``participants`` (by participant, or by their sessions), sorted."""
-    marks = ", ".join("?" * len(participants))
+def _station_rows(connection: sqlite3.Connection, table: str, columns: list[str], station: str | None) -> list[tuple]:
+    """Rows of ``table``, sorted: all of them (a station's own file, ``station`` None), or in a merged
+    study those of ``station``'s participants (by ``participant_id``, or through their sessions)."""
     listed = ", ".join(f'"{c}"' for c in columns)
-    if "participant_id" in _columns(connection, table):
-        where = f"participant_id IN ({marks})"
-    else:
-        where = f"session_id IN (SELECT session_id FROM sessions WHERE participant_id IN ({marks}))"
-    rows = connection.execute(f'SELECT {listed} FROM "{table}" WHERE {where}', participants).fetchall()
+    if station is None:
+        return sorted(connection.execute(f'SELECT {listed} FROM "{table}"').fetchall(), key=repr)
+    rows = connection.execute(f'SELECT {listed} FROM "{table}" WHERE {_of_station(connection, table)}', (station,)).fetchall()
     return sorted(rows, key=repr)
+
+
+def _of_station(connection: sqlite3.Connection, table: str) -> str:
+    """SQL condition on ``table``'s rows in a merged study: they belong to the station given as the parameter."""
+    participants = "SELECT participant_id FROM station_participants WHERE station = ?"
+    if "participant_id" in _columns(connection, table):
+        return f"participant_id IN ({participants})"
+    return f"session_id IN (SELECT session_id FROM sessions WHERE participant_id IN ({participants}))"
 
 
 def _per_station_tables(connection: sqlite3.Connection) -> dict[str, list[str]]:
@@ -203,6 +209,8 @@ def merge_stations(sources: list[Path], out: Path) -> list[StationChange]:
         raise InputError(f"{out}: is also a station listed: --out names the merged study, never a station's file")
     if not out.parent.is_dir():
         raise InputError(f"{out}: folder {out.parent} does not exist")
+    if out.exists() and not Path(os.path.realpath(out)).is_file():
+        raise InputError(f"{out}: is not a file (a folder, a pipe or a device): --out names the merged study database")
     with tempfile.TemporaryDirectory(prefix="thaumatrope-merge-") as scratch_name:
         scratch = Path(scratch_name)
         opened: list[StudyStore] = []
@@ -290,7 +298,8 @@ def _merge(sources: list[Path], out: Path, scratch: Path, opened: list[StudyStor
         for source in stations:
             _check_nothing_lost(merged, source)
 
-    staging = out.parent / f".{out.name}.{os.getpid()}.merging"
+    target = Path(os.path.realpath(out))  # a link is kept, the file it names replaced
+    staging = target.parent / f".{target.name}.{os.getpid()}.merging"
     staging.unlink(missing_ok=True)
     try:
         if merged:
@@ -310,11 +319,16 @@ def _merge(sources: list[Path], out: Path, scratch: Path, opened: list[StudyStor
             connection.close()
         with staging.open("rb+") as handle:
             os.fsync(handle.fileno())
-        os.replace(staging, out)
-        for leftover in (out.with_name(out.name + "-wal"), out.with_name(out.name + "-shm")):
+        os.replace(staging, target)
+        for leftover in (target.with_name(target.name + "-wal"), target.with_name(target.name + "-shm")):
             leftover.unlink(missing_ok=True)  # of the file replaced; the new one is whole without them
-    except sqlite3.Error as error:
-        raise InputError(one_line(f"{out}: cannot write the merged study ({error}); nothing written")) from None
+        folder = os.open(target.parent, os.O_RDONLY)
+        try:
+            os.fsync(folder)  # the rename itself survives a power cut
+        finally:
+            os.close(folder)
+    except (sqlite3.Error, OSError) as error:
+        raise InputError(one_line(f"{out}: cannot write the merged study ({error}); {out} is as it was")) from None
     finally:
         staging.unlink(missing_ok=True)
     return changes
@@ -362,18 +376,11 @@ def _check_holders(
 
 def _check_nothing_lost(merged: StudyStore, source: _Source) -> None:
     """Refuse a station file that lacks rows merged from it before (an older copy)."""
-    participants = [
-        r[0] for r in merged.connection.execute(
-            "SELECT participant_id FROM station_participants WHERE station = ?", (source.station.name,)
-        )
-    ]
-    if not participants:
-        return
     lost = {}
     for table in ("participants", "trials"):
         columns = [c for c in source.tables[table] if c not in ("status", "finished_utc", "withdrawn_utc")]
-        before = Counter(_station_rows(merged.connection, table, columns, participants))
-        now = Counter(_station_rows(source.store.connection, table, columns, participants))
+        before = Counter(_station_rows(merged.connection, table, columns, source.station.name))
+        now = Counter(_station_rows(source.store.connection, table, columns, None))
         lost[table] = sum((before - now).values())
     if any(lost.values()):
         raise InputError(
@@ -411,12 +418,12 @@ def _apply(connection: sqlite3.Connection, stations: list[_Source], known: dict[
             for table in set(source.tables) | set(merged_tables):
                 if differs:
                     break
-                ours = _station_rows(connection, table, merged_tables[table], mine) if table in merged_tables else []
-                their = _station_rows(db, table, source.tables[table], theirs) if table in source.tables else []
+                ours = _station_rows(connection, table, merged_tables[table], name) if table in merged_tables else []
+                their = _station_rows(db, table, source.tables[table], None) if table in source.tables else []
                 differs = ours != their
-            trials_before = _count_of(connection, "trials", mine)
+            trials_before = len(_station_rows(connection, "trials", ["participant_id"], name))
             if differs:
-                _replace_station(connection, source, mine, merged_tables, transfers)
+                _replace_station(connection, source, merged_tables, transfers)
             changes.append(StationChange(name, source.path, differs, len(theirs), _count(db, "trials"), _count(db, "trials") - trials_before))
     except BaseException:
         connection.execute("ROLLBACK")
@@ -425,17 +432,12 @@ def _apply(connection: sqlite3.Connection, stations: list[_Source], known: dict[
     return changes
 
 
-def _count_of(connection: sqlite3.Connection, table: str, participants: list[str]) -> int:
-    marks = ", ".join("?" * len(participants))
-    return connection.execute(f'SELECT COUNT(*) FROM "{table}" WHERE participant_id IN ({marks})', participants).fetchone()[0]
-
-
 def _count(connection: sqlite3.Connection, table: str) -> int:
     return connection.execute(f'SELECT COUNT(*) FROM "{table}"').fetchone()[0]
 
 
 def _replace_station(
-    connection: sqlite3.Connection, source: _Source, mine: list[str], merged_tables: dict[str, list[str]], transfers: list[tuple]
+    connection: sqlite3.Connection, source: _Source, merged_tables: dict[str, list[str]], transfers: list[tuple]
 ) -> None:
     """Delete the station's rows from the merged file and insert its file's rows (and its bookkeeping)."""
     db = source.store.connection
@@ -448,16 +450,9 @@ def _replace_station(
             "ORDER BY type DESC", (table,)
         ):
             connection.execute(sql)
-    marks = ", ".join("?" * len(mine))
     # session-only tables first: they find their rows through the sessions about to go
     for table in sorted(merged_tables, key=lambda t: "participant_id" in _columns(connection, t)):
-        if "participant_id" in _columns(connection, table):
-            connection.execute(f'DELETE FROM "{table}" WHERE participant_id IN ({marks})', mine)
-        else:
-            connection.execute(
-                f'DELETE FROM "{table}" WHERE session_id IN (SELECT session_id FROM sessions WHERE participant_id IN ({marks}))',
-                mine,
-            )
+        connection.execute(f'DELETE FROM "{table}" WHERE {_of_station(connection, table)}', (name,))
     for table, columns in source.tables.items():
         listed = ", ".join(f'"{c}"' for c in columns)
         rows = db.execute(f'SELECT {listed} FROM "{table}" ORDER BY rowid').fetchall()

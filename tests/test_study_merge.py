@@ -411,3 +411,25 @@ def test_run_takes_a_stations_block_from_the_protocol(tmp_path, quick):
     assert sorted(s for (s,) in query(db, "SELECT slot FROM participants")) == list(range(6, 12))
     assert_one_line_error(*run_cli("run", protocol, "--station", "3", "--simulate-study", "--data", tmp_path / "x.db")[::2])
     assert not (tmp_path / "x.db").exists()
+
+
+def test_a_merge_that_fails_midway_leaves_the_merged_study_as_it_was(tmp_path, quick, monkeypatch):
+    import study.merge
+
+    a, b = two_stations(tmp_path, quick)
+    study_db = tmp_path / "study.db"
+    assert run_cli("merge", a, "--out", study_db)[0] == 0
+    before = digest(study_db)
+    replace = study.merge._replace_station
+
+    def fail_after_copying(connection, source, *args):
+        replace(connection, source, *args)
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(study.merge, "_replace_station", fail_after_copying)
+    code, _, err = run_cli("merge", a, b, "--out", study_db)
+    assert_one_line_error(code, err)
+    assert "No space left on device" in err
+    assert digest(study_db) == before and not list(tmp_path.glob(".study.db.*"))
+    monkeypatch.undo()
+    assert run_cli("merge", a, b, "--out", study_db)[0] == 0 and len(trial_rows(study_db)) == 12 * 8
