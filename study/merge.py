@@ -303,6 +303,7 @@ def _merge(sources: list[Path], out: Path, scratch: Path, opened: list[StudyStor
     staging.unlink(missing_ok=True)
     try:
         if merged:
+            merged.connection.execute("PRAGMA wal_checkpoint(TRUNCATE)")  # the copy holds every row in its main file
             shutil.copyfile(merged.path, staging)
             connection = sqlite3.connect(staging, isolation_level=None)
         else:

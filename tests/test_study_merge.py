@@ -172,7 +172,7 @@ def test_three_concurrent_stations_one_killed_merge_into_the_single_database_stu
     written = len(trial_rows(dbs[1]))
     assert written < 4 * len(protocol.scenes)  # killed inside its block
     open_sessions = query(dbs[1], "SELECT COUNT(*) FROM sessions WHERE outcome IS NULL")[0][0]
-    assert open_sessions == 1  # the killed session, left open until resumed
+    assert open_sessions <= 1  # the killed session, left open until resumed (none if killed between two participants)
 
     # merged while station 2 is half done (its -wal file too), then again after it resumed
     study = tmp_path / "study.db"
@@ -181,10 +181,10 @@ def test_three_concurrent_stations_one_killed_merge_into_the_single_database_stu
     assert code == 0, err
     assert [files_beside(db) for db in dbs] == sources_before  # the station files untouched
     assert len(trial_rows(study)) == 2 * 4 * len(protocol.scenes) + written
-    assert query(study, "SELECT COUNT(*) FROM sessions WHERE outcome IS NULL")[0][0] == 1
+    assert query(study, "SELECT COUNT(*) FROM sessions WHERE outcome IS NULL")[0][0] == open_sessions
 
     assert run_cli(*command(1, 0.0)[3:])[0] == 0  # station 2 resumes and finishes
-    assert query(dbs[1], "SELECT outcome FROM sessions WHERE outcome = 'interrupted'") == [("interrupted",)]
+    assert query(dbs[1], "SELECT COUNT(*) FROM sessions WHERE outcome = 'interrupted'")[0][0] == open_sessions
     code, out, _ = run_cli("merge", *dbs, "--out", study)
     assert code == 0
     assert "station 1 " in out and out.count("nothing new") == 2 and f"(+{4 * len(protocol.scenes) - written} trials)" in out
@@ -205,8 +205,10 @@ def test_three_concurrent_stations_one_killed_merge_into_the_single_database_stu
         (s, c): n for s, cc in counts.items() for c, n in cc.items()
     }
     # every session and presentation-free session row kept, session IDs unique across stations
-    sessions = query(study, "SELECT session_id FROM sessions")
-    assert len(sessions) == sum(len(query(db, "SELECT 1 FROM sessions")) for db in dbs) == protocol.participants + 1
+    sessions = sorted(query(study, "SELECT * FROM sessions"))
+    assert sessions == sorted(row for db in dbs for row in query(db, "SELECT * FROM sessions"))  # as the stations wrote them
+    assert len({row[0] for row in sessions}) == len(sessions) == protocol.participants + open_sessions
+    assert sum(row[4] == "interrupted" for row in sessions) == open_sessions
     validate(database_document(study), "study_database", str(study))
 
     # analyze, export and slots read it as one database
