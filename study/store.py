@@ -5,7 +5,10 @@ the study is simulated), ``assignments`` (the whole design, slot x position -> s
 condition, recorded when the study is created), ``participants`` (pseudonymous IDs and the
 slot each holds), ``sessions`` (one per run of a participant; a resumed participant has
 several) and ``trials`` (one row per finished trial, one column per property of
-``data_schema/trial.schema.json``, each row validated against it before the INSERT).
+``data_schema/trial.schema.json``, each row validated against it before the INSERT); and
+``stations``, ``slot_transfers`` and ``station_participants`` for a study run on several
+laptops: a station's database records its block of slots and allocates only those, a merged
+study (``study/merge.py``) records every station and each participant's station.
 
 Crash safety: the database is created under a temporary name and linked into place only when
 complete; every trial is one transaction (``synchronous = FULL``), so a killed session loses

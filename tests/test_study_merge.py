@@ -435,3 +435,24 @@ def test_a_merge_that_fails_midway_leaves_the_merged_study_as_it_was(tmp_path, q
     assert digest(study_db) == before and not list(tmp_path.glob(".study.db.*"))
     monkeypatch.undo()
     assert run_cli("merge", a, b, "--out", study_db)[0] == 0 and len(trial_rows(study_db)) == 12 * 8
+
+
+def test_a_station_added_later_merges_beside_the_blocks_handed_out(tmp_path, quick):
+    a, b, late = tmp_path / "a.db", tmp_path / "b.db", tmp_path / "late.db"
+    study = tmp_path / "study.db"
+    assert station_run(quick, "a", (0, 3), a, "--simulate-study")[0] == 0
+    assert station_run(quick, "b", (4, 7), b, "--simulate-study")[0] == 0
+    assert run_cli("merge", a, b, "--out", study)[0] == 0
+    merged_before = trial_rows(study, skip=())
+    (block,) = station_blocks(12, 1, first_slot=8)
+    assert block == (8, 11)
+    assert station_run(quick, "s8", block, late, "--simulate-study")[0] == 0
+    code, out, _ = run_cli("merge", late, "--out", study)
+    assert code == 0 and "(+32 trials)" in out
+    assert set(merged_before) <= set(trial_rows(study, skip=()))
+    assert query(study, "SELECT station, first_slot, last_slot FROM stations ORDER BY first_slot") == [
+        ("a", 0, 3), ("b", 4, 7), ("s8", 8, 11)
+    ]
+    reference = tmp_path / "reference.db"
+    assert run_cli("run", quick, "--simulate-study", "--data", reference)[0] == 0
+    assert trial_rows(study) == trial_rows(reference)
