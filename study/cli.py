@@ -80,6 +80,8 @@ def run_plan(args) -> int:
     from study.stimuli import missing_volume_files
 
     protocol = load_protocol(args.protocol)
+    stations = protocol.stations if args.stations is None else args.stations
+    blocks = requested_blocks(protocol, stations, args.first_slot)  # refused before anything is printed
     plan = design(protocol)
     for line in format_plan(protocol, plan):
         print(line)
@@ -98,20 +100,26 @@ def run_plan(args) -> int:
     print(
         "balanced: yes (each participant sees every scene once, half in each condition, a dataset's two scenes in different conditions; every scene's condition counts differ by at most one)"
     )
-    stations = protocol.stations if args.stations is None else args.stations
     if args.stations is not None or stations > 1 or args.first_slot:
-        return print_station_blocks(protocol, plan, stations, args.first_slot)
+        return print_station_blocks(protocol, plan, blocks, args.first_slot)
     return 0
 
 
-def print_station_blocks(protocol, plan: list, stations: int, first_slot: int) -> int:
-    """Print each station's block, its balance and its run command; exit 1 if a block is unbalanced."""
-    from study.design import balance_problems, block_plan, condition_counts, station_blocks
+def requested_blocks(protocol, stations: int, first_slot: int) -> list[tuple[int, int]]:
+    """The station blocks ``plan --stations N --first-slot S`` asks for (InputError if there cannot be such)."""
+    from study.design import station_blocks
 
     try:
-        blocks = station_blocks(protocol.participants, stations, first_slot)
+        return station_blocks(protocol.participants, stations, first_slot)
     except ValueError as error:
         raise InputError(f"plan --stations {stations} --first-slot {first_slot}: {error}") from None
+
+
+def print_station_blocks(protocol, plan: list, blocks: list[tuple[int, int]], first_slot: int) -> int:
+    """Print each station's block, its balance and its run command; exit 1 if a block is unbalanced."""
+    from study.design import balance_problems, block_plan, condition_counts
+
+    stations = len(blocks)
     first, second = protocol.conditions
     names = [s.name for s in protocol.scenes]
     print()

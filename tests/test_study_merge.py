@@ -103,7 +103,9 @@ def test_plan_prints_each_block_and_refuses_too_many_stations(tmp_path, quick):
     code, out, _ = run_cli("plan", quick, "--stations", "2", "--first-slot", "4")  # two laptops join later
     assert code == 0 and "station s4: slots 4-7" in out and "station s8: slots 8-11" in out and "station 1:" not in out
     assert_one_line_error(*run_cli("plan", quick, "--stations", "2", "--first-slot", "5")[::2])
-    assert_one_line_error(*run_cli("plan", quick, "--stations", "7")[::2])
+    code, out, err = run_cli("plan", quick, "--stations", "7")
+    assert_one_line_error(code, err)
+    assert out == ""  # refused before the design is printed
     protocol = tmp_path / "stations.toml"
     protocol.write_text(quick.read_text().replace("seed = 11\n", "seed = 11\nstations = 2\n"))
     code, out, _ = run_cli("plan", protocol)
