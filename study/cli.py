@@ -587,6 +587,13 @@ def register_slots(commands) -> None:
     parser.add_argument(
         "--take-over", metavar="SLOT", type=int, default=None, help="at a station: run this slot of the station --from names (which hands it over)"
     )
+    parser.add_argument(
+        "--as-station",
+        metavar="NAME",
+        default=None,
+        help="make this single-database study the station of slots 0-B (--slots 0-B); other laptops take the slots after it",
+    )
+    parser.add_argument("--slots", metavar="0-B", type=parse_slots, default=None, help="with --as-station: its block")
     parser.add_argument("--to", metavar="STATION", default=None, help="with --hand-over: the station that runs the slot")
     parser.add_argument("--from", dest="from_station", metavar="STATION", default=None, help="with --take-over: the slot's station")
     parser.set_defaults(handler=run_slots)
@@ -598,9 +605,11 @@ def run_slots(args) -> int:
 
     if (args.hand_over is None) != (args.to is None) or (args.take_over is None) != (args.from_station is None):
         raise InputError("slots: --hand-over SLOT goes with --to STATION, --take-over SLOT with --from STATION")
-    if sum(a is not None for a in (args.give_back, args.hand_over, args.take_over)) > 1:
-        raise InputError("slots: give one of --give-back, --hand-over, --take-over")
-    reassigning = args.hand_over is not None or args.take_over is not None
+    if sum(a is not None for a in (args.give_back, args.hand_over, args.take_over, args.as_station)) > 1:
+        raise InputError("slots: give one of --give-back, --hand-over, --take-over, --as-station")
+    if (args.as_station is None) != (args.slots is None):
+        raise InputError("slots: --as-station NAME goes with --slots 0-B")
+    reassigning = args.hand_over is not None or args.take_over is not None or args.as_station is not None
     store = StudyStore.open(args.data, read_only=args.give_back is None and not reassigning)
     try:
         if reassigning:
@@ -638,8 +647,25 @@ def run_slots(args) -> int:
 
 
 def reassign_slot(store, args) -> int:
-    """``slots DB --hand-over SLOT --to STATION`` or ``--take-over SLOT --from STATION``: one end of a reassignment."""
-    if args.hand_over is not None:
+    """``slots DB --hand-over SLOT --to STATION`` or ``--take-over SLOT --from STATION`` (one end of a
+    reassignment), or ``--as-station NAME --slots 0-B``."""
+    if args.as_station is not None:
+        from study.design import block_problem
+        from study.store import Station
+
+        if problem := block_problem(store.participants, *args.slots):
+            raise InputError(f"--slots {args.slots[0]}-{args.slots[1]}: {problem}")
+        store.become_station(Station(args.as_station, *args.slots))
+        rest = args.slots[1] + 1
+        print(
+            f"{store.path}: is now the database of {store.station.describe()}; "
+            + (
+                f"the other stations take slots {rest}-{store.participants - 1} (`thaumatrope plan PROTOCOL --stations N --first-slot {rest}`)"
+                if rest < store.participants
+                else "it holds every slot of the study"
+            )
+        )
+    elif args.hand_over is not None:
         store.hand_over(args.hand_over, args.to)
         print(
             f"slot {args.hand_over} handed over to station {args.to}: {store.station.describe()} no longer runs it; "

@@ -643,6 +643,37 @@ class StudyStore:
             })
         return result
 
+    def become_station(self, station: Station) -> None:
+        """Make a single-database study the database of ``station`` (its block from slot 0, holding every slot run here).
+
+        For a study that outgrows one laptop: this database keeps its rows and from now on
+        allocates only its block; the other stations take the slots after it.
+        """
+        check_station_name(station.name)
+        if self.merged or self.station is not None:
+            held = "a merged study" if self.merged else f"the database of {self.station.describe()}"
+            raise InputError(f"{self.path}: is {held} already, not a single-database study")
+        if station.first_slot != 0:
+            raise InputError(
+                f"{self.path}: a single-database study becomes the station of the first block (slots 0-B): "
+                "it allocated the lowest slots first"
+            )
+        with self._transaction() as db:
+            outside = [s for (s,) in db.execute("SELECT slot FROM participants") if s > station.last_slot]
+            if outside:
+                raise InputError(
+                    f"{self.path}: slots {', '.join(map(str, sorted(set(outside))))} were run here and lie outside "
+                    f"slots 0-{station.last_slot}: give a block that holds them"
+                )
+            tables = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+            for statement in STATION_TABLES.split(";"):
+                name = statement.split("CREATE TABLE")[-1].split("(")[0].strip()
+                if statement.strip() and name not in tables:
+                    db.execute(statement)
+            db.execute(STATION_TRIGGER)
+            db.execute("INSERT INTO stations VALUES (?, ?, ?, ?, NULL)", (station.name, 0, station.last_slot, utc_now()))
+        self.station = station
+
     def hand_over(self, slot: int, to_station: str) -> None:
         """Record that this station gives ``slot`` of its block (free: never run, or given back) to ``to_station``."""
         check_station_name(to_station)

@@ -458,3 +458,29 @@ def test_a_station_added_later_merges_beside_the_blocks_handed_out(tmp_path, qui
     reference = tmp_path / "reference.db"
     assert run_cli("run", quick, "--simulate-study", "--data", reference)[0] == 0
     assert trial_rows(study) == trial_rows(reference)
+
+
+def test_a_single_database_study_that_outgrows_its_laptop_becomes_the_first_station(tmp_path, quick):
+    single, late = tmp_path / "single.db", tmp_path / "late.db"
+    sim = ("--simulate", "paper")
+    for number in (1, 2, 3):  # three participants on one laptop: slots 0, 1, 2
+        assert run_cli("run", quick, "--participant", f"sim-{number:02d}", *sim, "--data", single)[0] == 0
+    assert_refused(tmp_path, single, match="not a station's database")
+    before = digest(single)
+    for refused in (("1", "0-1"), ("1", "2-5"), ("1", "0-2")):  # slot 2 outside; not from slot 0; splits a pair
+        assert_one_line_error(*run_cli("slots", single, "--as-station", refused[0], "--slots", refused[1])[::2])
+    assert_one_line_error(*run_cli("slots", single, "--as-station", "1")[::2])
+    assert digest(single) == before
+    code, out, _ = run_cli("slots", single, "--as-station", "1", "--slots", "0-3")
+    assert code == 0 and "first-slot 4" in out
+    assert_one_line_error(*run_cli("slots", single, "--as-station", "1", "--slots", "0-3")[::2])  # a station already
+    assert run_cli("run", quick, "--simulate-study", "--data", single)[0] == 0  # fills its block only
+    assert sorted(s for (s,) in query(single, "SELECT slot FROM participants")) == [0, 1, 2, 3]
+    (block,) = station_blocks(12, 1, first_slot=4)
+    assert station_run(quick, "s4", block, late, "--simulate-study")[0] == 0
+    study = tmp_path / "study.db"
+    assert run_cli("merge", single, late, "--out", study)[0] == 0
+    reference = tmp_path / "reference.db"
+    assert run_cli("run", quick, "--simulate-study", "--data", reference)[0] == 0
+    assert trial_rows(study) == trial_rows(reference)
+    validate(database_document(study), "study_database", str(study))
