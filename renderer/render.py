@@ -122,7 +122,7 @@ def march_inputs(scene: Scene, prepared: PreparedVolume, transfer: TransferFunct
 
     occlusion = None
     if scene.shading.enabled:
-        occlusion = scene_light_occlusion(scene, prepared, transfer, texture_to_world)
+        occlusion = scene_light_occlusion(scene, prepared, transfer, texture_to_world, step_mm)
 
     cut_planes = []
     for cut in scene.cuts:
@@ -181,14 +181,38 @@ def voxel_opacity(prepared: PreparedVolume, table_opacity: np.ndarray) -> np.nda
     return table_opacity[nearest_entry(prepared.values, size)]
 
 
-def scene_light_occlusion(scene: Scene, prepared: PreparedVolume, transfer: TransferFunction, texture_to_world: np.ndarray) -> np.ndarray:
+def light_bias_slices(step_mm: float, slice_mm: float) -> float:
+    """Receiver bias of the light volume (``renderer.shading``), in light slices.
+
+    One slice, so that a sample in the slice where the material begins is not shadowed by
+    it, plus the larger of one slice and one ray step: the march reads the light at the back
+    of its segment, up to a step past where the colour came from, and a tilted surface mixes
+    in the neighbouring columns, whose material begins up to a slice earlier.
+
+    >>> light_bias_slices(1.0, 2.0), light_bias_slices(5.0, 2.0)
+    (2.0, 3.5)
+    """
+    return 1.0 + max(1.0, step_mm / slice_mm)
+
+
+def scene_light_occlusion(
+    scene: Scene,
+    prepared: PreparedVolume,
+    transfer: TransferFunction,
+    texture_to_world: np.ndarray,
+    step_mm: float,
+    *,
+    receiver_bias: bool = True,
+) -> np.ndarray:
     """The gradient-free shading volume for this view (one for both eyes: a cyclopean light).
 
     Computed on a grid ``LIGHT_DOWNSAMPLE`` times coarser per axis: voxel opacities are
     averaged over each block and composited across its depth; the shader reads the light
     volume with the volume's texture coordinates, so its resolution is free. Voxel opacities
     come from a post-classification table of ``POST_TABLE_SIZE`` entries (or the scene's own
-    size when it marches post-classified), also when the march is pre-integrated.
+    size when it marches post-classified), also when the march is pre-integrated. The volume
+    has a receiver bias of ``light_bias_slices`` (``step_mm`` is the ray step); ``receiver_bias=False``
+    leaves it out (``benchmarks.shading_bands`` shows what that does).
     """
     size = POST_TABLE_SIZE if scene.preintegrated else scene.classification_size
     per_voxel = classification_table(transfer, 1.0 / scene.opacity_unit_distance, size)[:, 3]
@@ -202,7 +226,9 @@ def scene_light_occlusion(scene: Scene, prepared: PreparedVolume, transfer: Tran
     light_world = np.asarray(scene.shading.light_direction, dtype=np.float64)
     index_to_world = texture_to_world[:3, :3] @ np.diag(1.0 / np.array([nx, ny, nz]))
     light_index = np.linalg.solve(index_to_world, light_world)
-    return light_occlusion(block_opacity, light_index, scene.shading.blur_sigma / factor)
+    slice_mm = float(np.linalg.norm(index_to_world @ (light_index / np.abs(light_index).max())))
+    bias = light_bias_slices(step_mm, slice_mm) if receiver_bias else 0.0
+    return light_occlusion(block_opacity, light_index, scene.shading.blur_sigma / factor, bias)
 
 
 def block_sums(values: np.ndarray, factor: int) -> np.ndarray:

@@ -70,3 +70,44 @@ def test_voxel_opacity_reads_the_table_as_the_gpu_does(dtype):
     table = np.random.default_rng(3).random(4096)
     expected = table[np.clip(np.floor(values.astype(np.float64) * 4096), 0, 4095).astype(int)]
     np.testing.assert_allclose(voxel_opacity(prepared, table), expected, rtol=1e-6)
+
+
+@pytest.mark.parametrize("direction, bias", [((0, 0, 1), 2.0), ((0, 0, -1), 1.5), ((0.3, 0, 1), 2.0)])
+def test_receiver_bias_closed_form(direction, bias):
+    """With a bias of b slices a homogeneous medium gives O_k = 1 - (1 - a)^(k - b), 0 before b
+    (a fractional b interpolates linearly between the whole slices on either side)."""
+    alpha = 0.2
+    occlusion = light_occlusion(np.full((8, 5, 5), alpha), np.array(direction, float), 0.0, bias)
+    profile = occlusion[:, 2, 2] if direction[2] > 0 else occlusion[::-1, 2, 2]
+    unbiased = lambda j: 1 - (1 - alpha) ** np.maximum(j, 0)
+    k, whole, fraction = np.arange(8), int(bias), bias % 1
+    np.testing.assert_allclose(profile, (1 - fraction) * unbiased(k - whole) + fraction * unbiased(k - whole - 1), atol=1e-6)
+
+
+def test_dense_cue_has_no_contour_bands(caster, tmp_path):
+    """The shaded cue of a smooth dense tilted ellipsoid against a converged float64 light.
+
+    Without the receiver bias the cue shows contour bands (several luminance extrema per 100
+    pixels of line); with it, as few as the converged light, and it agrees with it.
+    """
+    from benchmarks.shading_bands import (
+        BAND_LIMIT,
+        band_density,
+        cue_interior,
+        cue_renderings,
+        ellipsoid_scene,
+        mean_difference,
+        tilted_ellipsoid,
+    )
+
+    path = tmp_path / "ellipsoid.npz"
+    np.savez(path, data=tilted_ellipsoid(), spacing=np.ones(3))
+    images = cue_renderings(ellipsoid_scene(path), lambda inputs, camera, eye: caster.render(inputs, camera, eye)[0])
+    interior = cue_interior(images["converged"])
+    assert interior.sum() > 3000  # the object fills a good part of the image
+    density = {name: band_density(image, interior) for name, image in images.items()}
+    assert density["converged"] < BAND_LIMIT
+    assert density["unbiased"] > 3 * BAND_LIMIT  # the metric sees the bands
+    assert density["biased"] < BAND_LIMIT
+    assert mean_difference(images["biased"], images["converged"], interior) < 0.02
+    assert mean_difference(images["unbiased"], images["converged"], interior) > 0.1
