@@ -6,12 +6,12 @@ fully opaque, shaded with the scene defaults and lit along the volume's ``-z`` a
 from 30 degrees azimuth and 25 elevation (so the view sees lit and unlit surface). Three
 renderings of the cue (left eye):
 
-- ``unbiased``: the light volume as ``renderer.shading`` computed it without a receiver bias,
-- ``biased``: as ``renderer.render.scene_light_occlusion`` computes it (``light_bias_slices``),
-- ``converged``: the same light model (receiver bias of the same length, bleed of the same
-  variance per unit length along the light) swept in float64 on a grid ``FINE`` times finer per
-  axis than the volume (``2 * FINE`` times finer than the renderer's light grid), from the
-  volume's trilinear field classified at the fine spacing; an implementation of its own
+- ``unbiased``: each sample reads the light volume where it is (no receiver bias),
+- ``biased``: as the renderer reads it (``renderer.render.light_receiver_offset``),
+- ``converged``: the same light model (the same receiver offset, a bleed of the same variance
+  per unit length along the light) swept in float64 on a grid ``FINE`` times finer per axis
+  than the volume (``2 * FINE`` times finer than the renderer's light grid), from the volume's
+  trilinear field classified at the fine spacing; an implementation of its own
   (:func:`converged_light`), rendered with ``renderer.reference``.
 
 The band metric (:func:`band_density`) counts contour bands per unit length: along every row
@@ -37,7 +37,6 @@ from pathlib import Path
 
 import numpy as np
 from scipy.ndimage import binary_erosion, gaussian_filter, map_coordinates
-from scipy.ndimage import shift as shifted
 from scipy.signal import find_peaks
 
 from renderer.march import MarchInputs
@@ -45,10 +44,8 @@ from renderer.reference import render_reference
 from renderer.render import (
     LIGHT_DOWNSAMPLE,
     PreparedVolume,
-    light_bias_slices,
     march_inputs,
     prepare_volume,
-    scene_light_occlusion,
     volume_file_present,
 )
 from renderer.scene import Scene, load_scene, scene_from_dict
@@ -105,13 +102,13 @@ def cue_inputs(scene: Scene, prepared: PreparedVolume) -> tuple[MarchInputs, Tra
     return dataclasses.replace(march_inputs(scene, prepared, cue_transfer), probes=np.zeros((0, 4))), cue_transfer
 
 
-def converged_light(scene: Scene, prepared: PreparedVolume, transfer: TransferFunction, bias_voxels: float, fine: int = FINE) -> np.ndarray:
+def converged_light(scene: Scene, prepared: PreparedVolume, transfer: TransferFunction, fine: int = FINE) -> np.ndarray:
     """The light volume for a light travelling along ``-z`` (index space), in float64 on a grid ``fine`` times finer.
 
     Each fine cell takes the opacity of the volume's trilinear field at its centre for its own
     thickness; the sweep carries the occlusion arriving at each slice and bleeds it with the
     renderer's variance per unit length (``blur_sigma**2 / LIGHT_DOWNSAMPLE`` voxels² per voxel
-    of depth); the result is read ``bias_voxels`` towards the light.
+    of depth).
     """
     nz, ny, nx = prepared.values.shape
     centres = [(np.arange(n * fine) + 0.5) / fine - 0.5 for n in (nz, ny, nx)]
@@ -127,7 +124,7 @@ def converged_light(scene: Scene, prepared: PreparedVolume, transfer: TransferFu
         carried = 1.0 - (1.0 - carried) * transmitted[k]
         if bleed > 0:
             carried = gaussian_filter(carried, bleed, mode="nearest", truncate=3.0)
-    return shifted(occlusion, (-bias_voxels * fine, 0.0, 0.0), order=1, mode="nearest")
+    return occlusion
 
 
 def cue_interior(image: np.ndarray) -> np.ndarray:
@@ -156,26 +153,15 @@ def mean_difference(image: np.ndarray, converged: np.ndarray, interior: np.ndarr
     return float(np.abs((image[..., :3] - converged[..., :3]) @ REC709)[interior].mean())
 
 
-def unbiased_light(scene: Scene, prepared: PreparedVolume, cue: MarchInputs, transfer: TransferFunction) -> np.ndarray:
-    """The cue's light volume as the renderer computes it, without the receiver bias."""
-    return scene_light_occlusion(scene, prepared, transfer, cue.texture_to_world, cue.step_mm, receiver_bias=False)
-
-
-def bias_voxels(scene: Scene, inputs: MarchInputs) -> float:
-    """The receiver bias of ``scene_light_occlusion`` in voxels, for a light along a volume axis."""
-    voxel_mm = inputs.step_mm / scene.step
-    return light_bias_slices(inputs.step_mm, LIGHT_DOWNSAMPLE * voxel_mm) * LIGHT_DOWNSAMPLE
-
-
 def cue_renderings(scene: Scene, render=None) -> dict[str, np.ndarray]:
     """The cue rendered unbiased, biased and converged (left eye); ``render(inputs, camera, eye)``
     draws the first two (default: ``renderer.reference``)."""
     render = render or (lambda inputs, camera, eye: render_reference(inputs, camera, eye)[0])
     prepared = prepare_volume(scene)
     cue, transfer = cue_inputs(scene, prepared)
-    converged = dataclasses.replace(cue, light_occlusion=converged_light(scene, prepared, transfer, bias_voxels(scene, cue)).astype(np.float32))
+    converged = dataclasses.replace(cue, light_occlusion=converged_light(scene, prepared, transfer).astype(np.float32))
     return {
-        "unbiased": render(dataclasses.replace(cue, light_occlusion=unbiased_light(scene, prepared, cue, transfer)), scene.camera, "left"),
+        "unbiased": render(dataclasses.replace(cue, light_offset=np.zeros(3)), scene.camera, "left"),
         "biased": render(cue, scene.camera, "left"),
         "converged": render_reference(converged, scene.camera, "left")[0],
     }
@@ -234,11 +220,11 @@ def engine_cue_crops(scene_file: Path) -> dict[str, np.ndarray]:
 
     scene = load_scene(scene_file)
     prepared = prepare_volume(scene)
-    cue, transfer = cue_inputs(scene, prepared)
+    cue, _ = cue_inputs(scene, prepared)
     caster = GpuRayCaster()
     crops = {}
-    for name, light in (("unbiased", unbiased_light(scene, prepared, cue, transfer)), ("biased", cue.light_occlusion)):
-        image = caster.render(dataclasses.replace(cue, light_occlusion=light), scene.camera, "left")[0]
+    for name, offset in (("unbiased", np.zeros(3)), ("biased", cue.light_offset)):
+        image = caster.render(dataclasses.replace(cue, light_offset=offset), scene.camera, "left")[0]
         crops[name] = np.clip(image[250:550, 440:740, :3], 0, 1)
     return crops
 

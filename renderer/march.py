@@ -50,6 +50,7 @@ class MarchInputs:
     brick_size: int = BRICK_SIZE  # voxels per brick edge of ``occupancy``
     termination_opacity: float = 0.99
     light_occlusion: np.ndarray | None = None  # float32 (nz, ny, nx), 0 = fully lit
+    light_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))  # texture xyz: a sample at p reads the light at p + this
     ambient: float = 0.35
     diffuse: float = 0.65
     cut_planes: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))  # n.x + w > 0 removed

@@ -37,6 +37,7 @@ uniform float grid_offset;           // 0.5 (midpoints) post-classified, 0.0 pre
 uniform float end_tolerance;         // a sample this far past the end still counts
 uniform float ambient;
 uniform float diffuse;
+uniform vec3 light_offset;           // texture space: a sample at p reads the light at p + light_offset (receiver bias)
 uniform vec4 cut_planes[4];          // world normal, offset: dot(n, x) + w > 0 is removed
 uniform vec4 probe_spheres[2];       // world centre, radius
 uniform vec3 probe_colours[2];
@@ -83,7 +84,7 @@ float sample_value(vec3 p) { return textureLod(volume_values, p, 0.0).r; }
 // Light factors at p: x for the content, y for the cue (WITH_CUE), 1 without shading.
 vec2 light_factors(vec3 p) {
 #ifdef SHADING
-    return ambient + diffuse * (1.0 - textureLod(light_occlusion, p, 0.0).rg);
+    return ambient + diffuse * (1.0 - textureLod(light_occlusion, p + light_offset, 0.0).rg);
 #else
     return vec2(1.0);
 #endif

@@ -122,6 +122,7 @@ class GpuRayCaster:
             and cue.brick_size == inputs.brick_size
             and np.array_equal(cue.occupancy, inputs.occupancy)
             and (cue.light_occlusion is None) == (inputs.light_occlusion is None)
+            and np.array_equal(cue.light_offset, inputs.light_offset)
         )
         if not same:
             raise ValueError("the cue must share the content's volume, sampling, cuts and empty space")
@@ -166,6 +167,7 @@ class GpuRayCaster:
             "end_tolerance": END_TOLERANCE * inputs.step_mm,
             "ambient": inputs.ambient,
             "diffuse": inputs.diffuse,
+            "light_offset": tuple(inputs.light_offset),
         }
         for name, value in uniforms.items():
             if name in program:

@@ -133,7 +133,7 @@ def render_reference(inputs: MarchInputs, camera: StereoCamera, eye: str, counts
             a = sample[:, 3]
             rgb = sample[:, :3] * a[:, None]
         if inputs.light_occlusion is not None:
-            light = inputs.ambient + inputs.diffuse * (1.0 - trilinear(inputs.light_occlusion, p))
+            light = inputs.ambient + inputs.diffuse * (1.0 - trilinear(inputs.light_occlusion, p + inputs.light_offset))
             rgb = rgb * light[:, None]
         transmittance = 1.0 - alpha[idx]
         visible[idx] += a > 0

@@ -120,9 +120,10 @@ def march_inputs(scene: Scene, prepared: PreparedVolume, transfer: TransferFunct
     brick_size = brick_size_for(scene.step)
     occupancy = occupancy_grid(*coarser_ranges(prepared.brick_lows, prepared.brick_highs, brick_size // BRICK_SIZE), table)
 
-    occlusion = None
+    occlusion, offset = None, np.zeros(3)
     if scene.shading.enabled:
-        occlusion = scene_light_occlusion(scene, prepared, transfer, texture_to_world, step_mm)
+        occlusion = scene_light_occlusion(scene, prepared, transfer, texture_to_world)
+        offset = light_receiver_offset(scene, prepared, texture_to_world, step_mm)
 
     cut_planes = []
     for cut in scene.cuts:
@@ -147,6 +148,7 @@ def march_inputs(scene: Scene, prepared: PreparedVolume, transfer: TransferFunct
         brick_size=brick_size,
         termination_opacity=scene.early_termination,
         light_occlusion=occlusion,
+        light_offset=offset,
         ambient=scene.shading.ambient,
         diffuse=scene.shading.diffuse,
         cut_planes=np.array(cut_planes).reshape(-1, 4),
@@ -181,38 +183,14 @@ def voxel_opacity(prepared: PreparedVolume, table_opacity: np.ndarray) -> np.nda
     return table_opacity[nearest_entry(prepared.values, size)]
 
 
-def light_bias_slices(step_mm: float, slice_mm: float) -> float:
-    """Receiver bias of the light volume (``renderer.shading``), in light slices.
-
-    One slice, so that a sample in the slice where the material begins is not shadowed by
-    it, plus the larger of one slice and one ray step: the march reads the light at the back
-    of its segment, up to a step past where the colour came from, and a tilted surface mixes
-    in the neighbouring columns, whose material begins up to a slice earlier.
-
-    >>> light_bias_slices(1.0, 2.0), light_bias_slices(5.0, 2.0)
-    (2.0, 3.5)
-    """
-    return 1.0 + max(1.0, step_mm / slice_mm)
-
-
-def scene_light_occlusion(
-    scene: Scene,
-    prepared: PreparedVolume,
-    transfer: TransferFunction,
-    texture_to_world: np.ndarray,
-    step_mm: float,
-    *,
-    receiver_bias: bool = True,
-) -> np.ndarray:
+def scene_light_occlusion(scene: Scene, prepared: PreparedVolume, transfer: TransferFunction, texture_to_world: np.ndarray) -> np.ndarray:
     """The gradient-free shading volume for this view (one for both eyes: a cyclopean light).
 
     Computed on a grid ``LIGHT_DOWNSAMPLE`` times coarser per axis: voxel opacities are
     averaged over each block and composited across its depth; the shader reads the light
     volume with the volume's texture coordinates, so its resolution is free. Voxel opacities
     come from a post-classification table of ``POST_TABLE_SIZE`` entries (or the scene's own
-    size when it marches post-classified), also when the march is pre-integrated. The volume
-    has a receiver bias of ``light_bias_slices`` (``step_mm`` is the ray step); ``receiver_bias=False``
-    leaves it out (``benchmarks.shading_bands`` shows what that does).
+    size when it marches post-classified), also when the march is pre-integrated.
     """
     size = POST_TABLE_SIZE if scene.preintegrated else scene.classification_size
     per_voxel = classification_table(transfer, 1.0 / scene.opacity_unit_distance, size)[:, 3]
@@ -226,9 +204,43 @@ def scene_light_occlusion(
     light_world = np.asarray(scene.shading.light_direction, dtype=np.float64)
     index_to_world = texture_to_world[:3, :3] @ np.diag(1.0 / np.array([nx, ny, nz]))
     light_index = np.linalg.solve(index_to_world, light_world)
-    slice_mm = float(np.linalg.norm(index_to_world @ (light_index / np.abs(light_index).max())))
-    bias = light_bias_slices(step_mm, slice_mm) if receiver_bias else 0.0
-    return light_occlusion(block_opacity, light_index, scene.shading.blur_sigma / factor, bias)
+    return light_occlusion(block_opacity, light_index, scene.shading.blur_sigma / factor)
+
+
+def light_receiver_offset(scene: Scene, prepared: PreparedVolume, texture_to_world: np.ndarray, step_mm: float) -> np.ndarray:
+    """Where a sample reads the light volume, relative to itself (texture coordinates): the
+    receiver bias, ``light_bias_slices`` slices of the light volume towards the light.
+
+    Without it a dense medium shadows itself: the light volume's occlusion rises from 0 to
+    nearly 1 within one of its slices, far faster than that grid (or the ray's steps) can
+    resolve, so a sample on a surface facing the light reads anything from fully lit to fully
+    dark depending on where the surface cuts the slice grid and the ray's sample grid. A smooth
+    surface then shows one contour band per slice of its height along the light (the
+    volumetric form of shadow-map acne, and its remedy: a depth bias). The high-opacity cue
+    showed them (``benchmarks.shading_bands``). With the bias, material less than the bias in
+    front of a sample along the light does not shadow it; all material further away does.
+    """
+    nz, ny, nx = (-(-n // LIGHT_DOWNSAMPLE) for n in prepared.values.shape)
+    index_to_world = texture_to_world[:3, :3] @ np.diag(1.0 / np.array([nx, ny, nz]))
+    travel_world = np.asarray(scene.shading.light_direction, dtype=np.float64)
+    travel_index = np.linalg.solve(index_to_world, travel_world)
+    slice_world = index_to_world @ (travel_index / np.abs(travel_index).max())  # one slice along the sweep
+    bias_world = -light_bias_slices(step_mm, float(np.linalg.norm(slice_world))) * slice_world
+    return np.linalg.solve(texture_to_world[:3, :3], bias_world)
+
+
+def light_bias_slices(step_mm: float, slice_mm: float) -> float:
+    """Receiver bias in slices of the light volume (``light_receiver_offset``).
+
+    One slice, so that a sample in the slice where the material begins is not shadowed by
+    it, plus the larger of one slice and one ray step: the march reads the light at the back
+    of its segment, up to a step past where the colour came from, and a tilted surface mixes
+    in the neighbouring columns, whose material begins up to a slice earlier.
+
+    >>> light_bias_slices(1.0, 2.0), light_bias_slices(5.0, 2.0)
+    (2.0, 3.5)
+    """
+    return 1.0 + max(1.0, step_mm / slice_mm)
 
 
 def block_sums(values: np.ndarray, factor: int) -> np.ndarray:

@@ -9,18 +9,9 @@ one voxel per slice, linear interpolation). With ``O`` the occlusion arriving at
     O_0 = 0,   O_k = blur(shift(O_{k-1} + (1 - O_{k-1}) * alpha_{k-1}))
 
 so a homogeneous medium gives ``O_k = 1 - (1 - alpha)^k`` exactly. A sample is then shaded as
-``c * (ambient + diffuse * (1 - O(x)))`` (``renderer.raycast``).
-
-**Receiver bias.** With ``bias_slices = b`` the volume holds ``O(x - b s)`` instead, ``s`` one
-slice along the light: the occlusion that reaches the point ``b`` slices towards the light, so
-material closer than that to a sample along the light does not shadow it (a homogeneous
-medium gives ``1 - (1 - alpha)^(k - b)`` for ``k >= b``). Without it a dense medium shadows
-itself: its opacity rises from 0 to nearly 1 within one slice, far faster than the grid can
-resolve, so a sample on a surface facing the light reads anything from fully lit to fully
-dark depending on where the surface cuts the slice grid and the ray's sample grid, and a
-smooth surface shows one contour band per slice of its height along the light (the
-volumetric form of shadow-map acne; the remedy is the same, a depth bias). The bias is what
-``renderer.render.scene_light_occlusion`` sets; ``docs/thaumatrope.md`` measures it.
+``c * (ambient + diffuse * (1 - O(x + b)))`` (``renderer.raycast``), read a little towards
+the light (``b``: the receiver bias of ``renderer.render.light_receiver_offset``), so that a
+dense surface facing the light does not shadow itself.
 """
 
 from __future__ import annotations
@@ -29,14 +20,11 @@ import numpy as np
 from scipy.ndimage import gaussian_filter, shift
 
 
-def light_occlusion(
-    opacity: np.ndarray, light_direction_index: np.ndarray, blur_sigma: float = 1.0, bias_slices: float = 0.0
-) -> np.ndarray:
+def light_occlusion(opacity: np.ndarray, light_direction_index: np.ndarray, blur_sigma: float = 1.0) -> np.ndarray:
     """Occlusion in [0, 1] for each voxel of a ``(nz, ny, nx)`` per-voxel opacity volume.
 
     ``light_direction_index`` is the direction the light travels, in voxel index space
-    ``(x, y, z)``; ``blur_sigma`` is the Gaussian bleed per slice, in voxels (0: none);
-    ``bias_slices`` the receiver bias, in slices along the sweep axis (see the module).
+    ``(x, y, z)``; ``blur_sigma`` is the Gaussian bleed per slice, in voxels (0: none).
 
     >>> occ = light_occlusion(np.full((3, 2, 2), 0.5), np.array([0.0, 0.0, 1.0]), 0.0)
     >>> occ[:, 0, 0].tolist()
@@ -45,8 +33,6 @@ def light_occlusion(
     direction = np.asarray(light_direction_index, dtype=np.float64)
     if direction.shape != (3,) or not np.all(np.isfinite(direction)) or not np.any(direction):
         raise ValueError(f"light direction must be a non-zero 3-vector, got {light_direction_index}")
-    if not bias_slices >= 0:
-        raise ValueError(f"bias must be >= 0 slices, got {bias_slices}")
     major_xyz = int(np.argmax(np.abs(direction)))
     axis = 2 - major_xyz  # array axis of (nz, ny, nx)
     lateral_xyz = [i for i in range(3) if i != major_xyz]
@@ -66,8 +52,6 @@ def light_occlusion(
             carried = shift(carried, lateral_shift, order=1, mode="nearest")
         if blur_sigma > 0:
             carried = gaussian_filter(carried, blur_sigma, mode="nearest", truncate=3.0)
-    if bias_slices > 0:  # out[k] <- O(x - b s): read b slices back, and laterally as the light came
-        out = shift(out, (bias_slices, *(bias_slices * lateral_shift)), order=1, mode="nearest")
     if direction[major_xyz] < 0:
         out = out[::-1]
     return np.ascontiguousarray(np.moveaxis(out, 0, axis), dtype=np.float32)

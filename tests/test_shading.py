@@ -72,16 +72,27 @@ def test_voxel_opacity_reads_the_table_as_the_gpu_does(dtype):
     np.testing.assert_allclose(voxel_opacity(prepared, table), expected, rtol=1e-6)
 
 
-@pytest.mark.parametrize("direction, bias", [((0, 0, 1), 2.0), ((0, 0, -1), 1.5), ((0.3, 0, 1), 2.0)])
-def test_receiver_bias_closed_form(direction, bias):
-    """With a bias of b slices a homogeneous medium gives O_k = 1 - (1 - a)^(k - b), 0 before b
-    (a fractional b interpolates linearly between the whole slices on either side)."""
-    alpha = 0.2
-    occlusion = light_occlusion(np.full((8, 5, 5), alpha), np.array(direction, float), 0.0, bias)
-    profile = occlusion[:, 2, 2] if direction[2] > 0 else occlusion[::-1, 2, 2]
-    unbiased = lambda j: 1 - (1 - alpha) ** np.maximum(j, 0)
-    k, whole, fraction = np.arange(8), int(bias), bias % 1
-    np.testing.assert_allclose(profile, (1 - fraction) * unbiased(k - whole) + fraction * unbiased(k - whole - 1), atol=1e-6)
+@pytest.mark.parametrize("light, step", [((0.0, 0.0, -1.0), 1.0), ((0.4, -0.4, -1.0), 1.0), ((1.0, 0.2, 0.0), 6.0)])
+def test_receiver_offset_points_at_the_light(light, step):
+    """The offset is ``light_bias_slices`` light slices long, towards where the light comes from."""
+    from renderer.render import LIGHT_DOWNSAMPLE, light_bias_slices
+
+    document = {
+        "volume": {"phantom": "shells", "resolution": [40, 30, 20]},
+        "window": {"mode": "fixed", "low": 0.0, "high": 1.0},
+        "render": {"width": 16, "height": 12, "step": step},
+        "shading": {"enabled": True, "light_direction": list(light)},
+    }
+    _, _, inputs = build(document)
+    offset_world = inputs.texture_to_world[:3, :3] @ inputs.light_offset
+    travel = np.array(light) / np.linalg.norm(light)
+    length = float(np.linalg.norm(offset_world))
+    np.testing.assert_allclose(offset_world / length, -travel, atol=1e-9)
+    # a slice of the light grid along the axis nearest the light, measured along the light
+    block_world = inputs.texture_to_world[:3, :3] @ np.diag(LIGHT_DOWNSAMPLE / np.array([40, 30, 20]))
+    slices_per_mm = np.abs(np.linalg.solve(block_world, travel)).max()  # along the sweep axis, per mm of light path
+    slice_mm = 1.0 / slices_per_mm
+    np.testing.assert_allclose(length, light_bias_slices(inputs.step_mm, slice_mm) * slice_mm, rtol=1e-9)
 
 
 def test_dense_cue_has_no_contour_bands(caster, tmp_path):
