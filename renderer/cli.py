@@ -8,6 +8,7 @@ own commands. Bad input ends with one line on stderr and exit code 2.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import shutil
 import sys
@@ -16,7 +17,7 @@ from importlib.metadata import entry_points, version
 from pathlib import Path
 from typing import NoReturn
 
-from renderer.errors import InputError, one_line
+from renderer.errors import InputError, naming, one_line
 from renderer.gl import GLUnavailable
 
 
@@ -86,6 +87,7 @@ def run_render(args) -> int:
 
     from renderer.gl import renderer_name
     from renderer.output import write_json, write_npy, write_png
+    from renderer.probes import check_scene_probes
     from renderer.raycast import GpuRayCaster
     from renderer.render import march_inputs, prepare_volume, render_stereo, to_display_rgb
     from renderer.scene import load_scene
@@ -94,6 +96,7 @@ def run_render(args) -> int:
     scene = load_scene(args.scene)
     progress.set_postfix_str("volume")
     prepared = prepare_volume(scene)
+    check_scene_probes(scene, prepared, str(args.scene))
     progress.update()
     start = time.perf_counter()
     inputs = march_inputs(scene, prepared)
@@ -151,6 +154,7 @@ def run_stimulus(args) -> int:
     """Build (or fetch from the cache) one condition's stimulus and write it to ``--out``."""
     from renderer import cache
     from renderer.output import ensure_folder
+    from renderer.probes import check_scene_probes
     from renderer.raycast import GpuRayCaster
     from renderer.render import prepare_volume
     from renderer.scene import load_scene
@@ -162,6 +166,7 @@ def run_stimulus(args) -> int:
     if cache_dir.exists() and not cache_dir.is_dir():
         raise InputError(f"{cache_dir}: stimulus cache must be a folder, and this is a file")
     prepared = prepare_volume(scene)
+    check_scene_probes(scene, prepared, str(args.scene))  # a cached stimulus of such a scene is refused too
     key = cache.stimulus_key(prepared.volume, scene.settings(), args.condition)
     if args.no_cache and (stale := cache.lookup(cache_dir, key)) is not None:
         shutil.rmtree(stale)
@@ -204,7 +209,11 @@ def register_place_probes(commands) -> None:
     parser = commands.add_parser(
         "place-probes",
         help="suggest red/green probe centres for a scene",
-        description="Search probe centres inside the volume, off features, visible, under 5%% of the width apart.",
+        description=(
+            "Search a lattice of probe centres over the volume for the best pair that passes the probe checks of render, "
+            "stimulus and plan (off features, near material, visible, apart on screen, not tied in depth), under 5%% of "
+            "the width apart; print it as a [probes] table, with what was rejected and why as comments."
+        ),
     )
     parser.add_argument("scene", type=Path, help="scene file (TOML)")
     order = parser.add_mutually_exclusive_group(required=True)
@@ -222,11 +231,15 @@ def run_place_probes(args) -> int:
     from renderer.scene import load_scene
 
     scene = load_scene(args.scene)
-    inputs = march_inputs(scene, prepare_volume(scene))
+    unshaded = dataclasses.replace(scene, shading=dataclasses.replace(scene.shading, enabled=False))  # no light needed
+    inputs = march_inputs(unshaded, prepare_volume(scene))
     radius = scene.probes.radius if scene.probes else 0.012
-    red, green = suggest_probes(inputs, scene.camera, args.red_nearer, args.seed, min_visibility=args.min_visibility, probe_radius=radius)
+    with naming(str(args.scene)):
+        found = suggest_probes(inputs, scene.camera, args.red_nearer, args.seed, min_visibility=args.min_visibility, probe_radius=radius)
     fmt = lambda v: "[" + ", ".join(f"{x:.3f}" for x in v) + "]"
-    print(f"[probes]\nred = {fmt(red)}\ngreen = {fmt(green)}\nradius = {radius}")
+    for line in found.report():  # TOML comments: the output stays a table to paste
+        print(f"# {line}")
+    print(f"[probes]\nred = {fmt(found.red)}\ngreen = {fmt(found.green)}\nradius = {radius}")
     return 0
 
 

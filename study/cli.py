@@ -63,9 +63,12 @@ def run_plan(args) -> int:
     """Print the design; exit 1 if it is not balanced (it always should be)."""
     from study.design import balance_problems, design
     from study.protocol import load_protocol
-    from study.stimuli import missing_volume_files
+    from study.stimuli import missing_volume_files, protocol_probe_problems
 
     protocol = load_protocol(args.protocol)
+    problems = protocol_probe_problems(protocol)
+    if problems:  # every scene's, in one error: the depth task of these scenes has no sure answer
+        raise InputError(f"{protocol.path}: {len(problems)} probe problem{'s' if len(problems) > 1 else ''}: " + "; ".join(problems))
     plan = design(protocol)
     for line in format_plan(protocol, plan):
         print(line)

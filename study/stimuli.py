@@ -73,6 +73,22 @@ def require_volumes(protocol: Protocol, stand_in: bool) -> dict[str, list[StudyS
     return missing
 
 
+def protocol_probe_problems(protocol: Protocol) -> list[str]:
+    """Every probe problem (:func:`renderer.probes.scene_probe_problems`) of the protocol's
+    scenes whose volume is present, each line prefixed with the scene file. A missing volume is
+    reported elsewhere (:func:`missing_volume_files`); a stand-in's material is not the scan's,
+    so its probes are checked only when the scan is there."""
+    from renderer.probes import scene_probe_problems
+    from renderer.render import prepare_volume
+
+    problems = []
+    for study_scene in protocol.scenes:
+        if volume_file_present(study_scene.scene):
+            where = str(study_scene.path)
+            problems += [f"{where}: {line}" for line in scene_probe_problems(study_scene.scene, prepare_volume(study_scene.scene), where)]
+    return problems
+
+
 def probe_truth(scene: Scene, volume: Volume) -> dict:
     """Which probe is nearer, placed as :func:`renderer.render.march_inputs` places them."""
     rotation = rotation_matrix(scene.azimuth, scene.elevation, scene.roll)

@@ -358,7 +358,8 @@ def suggested():
 
     _, document = small_phantom_scene()
     scene, _, inputs = build(document)
-    return {key: suggest_probes(inputs, scene.camera, key[0], min_visibility=key[1]) for key in SEARCHES}
+    found = {key: suggest_probes(inputs, scene.camera, key[0], min_visibility=key[1]) for key in SEARCHES}
+    return {key: (placement.red, placement.green) for key, placement in found.items()}
 
 
 @pytest.mark.parametrize("search", SEARCHES)
