@@ -188,8 +188,9 @@ def suggest_probes(
         red, green = (a, b) if a_nearer == red_nearer else (b, a)
         centres = np.array([t2w[:3, :3] @ c + t2w[:3, 3] for c in (red, green)])
         placed = dataclasses.replace(inputs, probes=np.column_stack([centres, np.full(2, radius)]))
-        if probe_problems(placed, camera):
-            _count(rejected, "pair: failed the exact check of probe_problems", np.ones(1, dtype=bool))
+        if failed := probe_problems(placed, camera):
+            for line in failed:
+                _count(rejected, "pair, exact check: " + line.split(":")[0].replace("red ", "").replace("green ", ""), np.ones(1, dtype=bool))
             continue
         visibility = {f"{name} {eye}": disc_visibility(placed, camera, eye, c, radius) for name, c in zip(PROBE_NAMES, centres) for eye in ("left", "right")}
         return ProbePlacement(red, green, float(pair_score[index]), float(disparity[index]), visibility, rejected, len(first), valid)
@@ -290,11 +291,14 @@ def vergence_arcmin(camera: StereoCamera, points: np.ndarray) -> np.ndarray:
 
 
 def material_within(inputs: MarchInputs, centre_world: np.ndarray, radius_world: float) -> float:
-    """Largest per-step opacity of the voxels whose centres lie within ``radius_world`` of the point."""
+    """Largest per-step opacity of the voxels whose cells reach within ``radius_world`` of the point
+    (centre nearer than the radius plus half the cell's diagonal: on a coarse volume a ball
+    smaller than a cell may hold no voxel centre at all)."""
     nz, ny, nx = inputs.values.shape
     t2w = inputs.texture_to_world[:3, :3]
     centre = inputs.world_to_texture[:3, :3] @ centre_world + inputs.world_to_texture[:3, 3]
-    reach = radius_world * np.linalg.norm(np.linalg.inv(t2w), axis=1)  # texture half-extent of the ball per axis
+    half_cell = 0.5 * float(np.linalg.norm(t2w @ (1.0 / np.array([nx, ny, nz]))))
+    reach = (radius_world + half_cell) * np.linalg.norm(np.linalg.inv(t2w), axis=1)  # texture half-extent per axis
     ranges = []
     for axis, n in zip(range(3), (nx, ny, nz)):
         low = int(np.clip(np.floor((centre[axis] - reach[axis]) * n - 0.5), 0, n - 1))
@@ -304,7 +308,7 @@ def material_within(inputs: MarchInputs, centre_world: np.ndarray, radius_world:
         return 0.0
     ix, iy, iz = np.meshgrid(*ranges, indexing="ij")
     texture = np.stack([(ix + 0.5) / nx, (iy + 0.5) / ny, (iz + 0.5) / nz], axis=-1).reshape(-1, 3)
-    inside = np.linalg.norm((texture - centre) @ t2w.T, axis=1) <= radius_world
+    inside = np.linalg.norm((texture - centre) @ t2w.T, axis=1) <= radius_world + half_cell  # cells that reach into the ball
     if not np.any(inside):
         return 0.0
     values = inputs.values[iz.ravel()[inside], iy.ravel()[inside], ix.ravel()[inside]]
@@ -332,7 +336,7 @@ def on_screen(camera: StereoCamera, eye: str, point_world: np.ndarray) -> bool:
     return bool(0 <= column < camera.width_px and 0 <= row < camera.height_px and point_world[2] < camera.eye_position(eye)[2])
 
 
-def probe_problems(inputs: MarchInputs, camera: StereoCamera, scene_file: str = "SCENE") -> list[str]:
+def probe_problems(inputs: MarchInputs, camera: StereoCamera) -> list[str]:
     """What makes the depth task of a placed probe pair unanswerable, one line each (naming the
     probe and the fix); empty when there is nothing. ``inputs`` holds the probes (centres and
     radius, world) and the content's classification.
@@ -346,7 +350,6 @@ def probe_problems(inputs: MarchInputs, camera: StereoCamera, scene_file: str = 
     """
     if inputs.probes.shape[0] != 2:
         return []
-    fix = f"run `thaumatrope place-probes {scene_file} --red-nearer` (or --green-nearer) for a placement that passes"
     problems = []
     centres, radius = inputs.probes[:, :3], float(inputs.probes[0, 3])
     width = _volume_width_world(inputs.texture_to_world)
@@ -356,46 +359,51 @@ def probe_problems(inputs: MarchInputs, camera: StereoCamera, scene_file: str = 
         problems.append(
             f"red and green probes are tied in depth: their disparities differ by {disparity:.2f} arcmin, under the "
             f"{threshold:.2f} arcmin a viewer resolves at {camera.viewing_distance_mm:g} mm; move one along the viewing "
-            f"axis (about {threshold / max(disparity, 1e-9):.1f} times their depth difference) or {fix}"
+            f"axis (about {threshold / max(disparity, 1e-9):.1f} times their depth difference)"
         )
     for name, centre in zip(PROBE_NAMES, centres):
         if material_within(inputs, centre, NEIGHBOURHOOD * width) < MATERIAL_OPACITY:
             problems.append(
                 f"{name} probe lies in empty space: no material within {NEIGHBOURHOOD * width:.1f} mm "
-                f"({NEIGHBOURHOOD:.0%} of the volume width), so there is no transparency to judge; move it into the object or {fix}"
+                f"({NEIGHBOURHOOD:.0%} of the volume width), so there is no transparency to judge; move it into the object"
             )
     for name, centre in zip(PROBE_NAMES, centres):
         for eye in ("left", "right"):
             if not on_screen(camera, eye, centre):
-                problems.append(f"{name} probe is hidden from the {eye} eye: it lies outside the image; move it into view or {fix}")
+                problems.append(f"{name} probe is hidden from the {eye} eye: it lies outside the image; move it into view")
                 continue
             visibility = disc_visibility(inputs, camera, eye, centre, radius)
             if visibility < HIDDEN_VISIBILITY:
                 problems.append(
                     f"{name} probe is hidden from the {eye} eye: at most {visibility:.2f} of it shows through the material "
-                    f"in front (at least {HIDDEN_VISIBILITY} needed); move it nearer the viewer or {fix}"
+                    f"in front (at least {HIDDEN_VISIBILITY} needed); move it nearer the viewer"
                 )
     for eye in ("left", "right"):
         gap = float(_screen_gap(camera, eye, centres[:1], centres[1:], radius)[0])
         if gap < OVERLAP_GAP:
             problems.append(
                 f"red and green probes overlap on screen in the {eye} eye (centres {gap:.2f} of their radii summed apart); "
-                f"move them apart across the view or {fix}"
+                f"move them apart across the view"
             )
     return problems
 
 
-def scene_probe_problems(scene: Scene, prepared: PreparedVolume, where: str) -> list[str]:
+def scene_probe_problems(scene: Scene, prepared: PreparedVolume) -> list[str]:
     """:func:`probe_problems` of a scene as it would be rendered (the content's classification)."""
     if scene.probes is None:
         return []
     unshaded = dataclasses.replace(scene, shading=dataclasses.replace(scene.shading, enabled=False))  # the light is not needed
-    return probe_problems(march_inputs(unshaded, prepared), scene.camera, where)
+    return probe_problems(march_inputs(unshaded, prepared), scene.camera)
 
 
 def check_scene_probes(scene: Scene, prepared: PreparedVolume, where: str) -> None:
     """Raise one :class:`InputError` listing every problem of the scene's probe placement."""
-    problems = scene_probe_problems(scene, prepared, where)
+    problems = scene_probe_problems(scene, prepared)
     if problems:
         count = f"{len(problems)} probe problem{'s' if len(problems) > 1 else ''}"
-        raise InputError(f"{where}: [probes]: {count}: " + "; ".join(problems))
+        raise InputError(f"{where}: [probes]: {count}: " + "; ".join(problems) + f"; {place_probes_hint(where)}")
+
+
+def place_probes_hint(scene_file: str) -> str:
+    """The command that finds a placement passing every check."""
+    return f"`thaumatrope place-probes {scene_file} --red-nearer` (or --green-nearer) finds a placement that passes"

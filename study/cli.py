@@ -61,6 +61,7 @@ def format_plan(protocol, plan: list) -> list[str]:
 
 def run_plan(args) -> int:
     """Print the design; exit 1 if it is not balanced (it always should be)."""
+    from renderer.probes import place_probes_hint
     from study.design import balance_problems, design
     from study.protocol import load_protocol
     from study.stimuli import missing_volume_files, protocol_probe_problems
@@ -68,7 +69,8 @@ def run_plan(args) -> int:
     protocol = load_protocol(args.protocol)
     problems = protocol_probe_problems(protocol)
     if problems:  # every scene's, in one error: the depth task of these scenes has no sure answer
-        raise InputError(f"{protocol.path}: {len(problems)} probe problem{'s' if len(problems) > 1 else ''}: " + "; ".join(problems))
+        count = f"{len(problems)} probe problem{'s' if len(problems) > 1 else ''}"
+        raise InputError(f"{protocol.path}: {count}: " + "; ".join(problems) + f"; {place_probes_hint('SCENE')}")
     plan = design(protocol)
     for line in format_plan(protocol, plan):
         print(line)

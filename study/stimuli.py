@@ -85,7 +85,7 @@ def protocol_probe_problems(protocol: Protocol) -> list[str]:
     for study_scene in protocol.scenes:
         if volume_file_present(study_scene.scene):
             where = str(study_scene.path)
-            problems += [f"{where}: {line}" for line in scene_probe_problems(study_scene.scene, prepare_volume(study_scene.scene), where)]
+            problems += [f"{where}: {line}" for line in scene_probe_problems(study_scene.scene, prepare_volume(study_scene.scene))]
     return problems
 
 

@@ -26,7 +26,7 @@ def scene_file(tmp_path: Path, volume: str, extra: str = "") -> Path:
 
 
 def test_render_writes_pngs_json_and_floats(tmp_path):
-    scene = scene_file(tmp_path, 'phantom = "shells"\nresolution = 32', "[probes]\nred = [0.5, 0.5, 0.6]\ngreen = [0.52, 0.5, 0.58]\n")
+    scene = scene_file(tmp_path, 'phantom = "shells"\nresolution = 32', "[probes]\nred = [0.765, 0.401, 0.617]\ngreen = [0.793, 0.429, 0.589]\n")
     out = tmp_path / "out"
     assert main(["render", str(scene), "--out", str(out), "--float"]) == 0
     left = np.asarray(Image.open(out / "left.png"))

@@ -93,7 +93,7 @@ def test_stimulus_output_or_cache_that_is_a_file_is_refused_before_rendering(tmp
 def stimulus(tmp_path: Path, condition: str, out: Path) -> int:
     scene = tmp_path / "scene.toml"
     text = SHELLS.replace("resolution = 24", "resolution = 64")  # 2% of 64 voxels: one step of Eq. 2
-    scene.write_text(text + "[probes]\nred = [0.42, 0.55, 0.5]\ngreen = [0.45, 0.53, 0.52]\nradius = 0.04\n")
+    scene.write_text(text + "[probes]\nred = [0.765, 0.401, 0.617]\ngreen = [0.62, 0.4, 0.55]\nradius = 0.04\n")
     return main(["stimulus", str(scene), "--condition", condition, "--out", str(out), "--cache", str(tmp_path / "cache")])
 
 

@@ -77,7 +77,7 @@ def test_tied_probes_are_refused(base):
     document, _, (red, _), _ = base
     problems = problems_of(with_probes(document, red, red + [0.0, 8.0, 0.0]))  # straight above: the same depth
     assert len(problems) == 1 and problems[0].startswith("red and green probes are tied in depth")
-    assert "arcmin" in problems[0] and "place-probes" in problems[0]
+    assert "arcmin" in problems[0] and "move one along the viewing axis" in problems[0]
 
 
 def test_probes_in_empty_space_are_refused(base):
@@ -117,7 +117,7 @@ def test_render_and_stimulus_refuse_with_every_problem_in_one_line(base, tmp_pat
     code = main(args + (["--condition", "static", "--cache", str(tmp_path / "cache")] if command == "stimulus" else []))
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and err[0].startswith(f"thaumatrope: error: {scene}: [probes]: 3 probe problems: "), err
-    for part in ("tied in depth", "red probe lies in empty space", "green probe lies in empty space"):
+    for part in ("tied in depth", "red probe lies in empty space", "green probe lies in empty space", "place-probes"):
         assert part in err[0]
     assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()
 

@@ -69,7 +69,7 @@ def test_shipped_scene_places_probes_as_the_paper_did(caster, path):
     assert separation < MAX_SEPARATION
     masks = {eye: caster.render(inputs, small.camera, eye)[1] for eye in ("left", "right")}
     assert hidden_probe_warnings(masks) == []
-    assert scene_probe_problems(scene, prepared, str(path)) == []  # at the scene's own display size
+    assert scene_probe_problems(scene, prepared) == []  # at the scene's own display size
 
 
 def test_experiment_scenes_shade_and_cut_as_the_paper():
