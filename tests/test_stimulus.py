@@ -178,7 +178,7 @@ def test_stimulus_command_writes_files_and_uses_the_cache(tmp_path, capsys):
     scene_path = tmp_path / "scene.toml"
     scene_path.write_text(
         '[volume]\nphantom = "shells"\nresolution = 100\n[render]\nwidth = 30\nheight = 24\n'
-        "[probes]\nred = [0.42, 0.55, 0.5]\ngreen = [0.45, 0.53, 0.52]\nradius = 0.04\n"
+        "[probes]\nred = [0.251, 0.115, 0.617]\ngreen = [0.164, 0.202, 0.53]\nradius = 0.04\n"  # passes the probe checks
     )
     cache_dir = tmp_path / "cache"
     out = tmp_path / "out"
