@@ -9,8 +9,9 @@ one voxel per slice, linear interpolation). With ``O`` the occlusion arriving at
     O_0 = 0,   O_k = blur(shift(O_{k-1} + (1 - O_{k-1}) * alpha_{k-1}))
 
 so a homogeneous medium gives ``O_k = 1 - (1 - alpha)^k`` exactly. A sample is then shaded as
-``c * (ambient + diffuse * (1 - O(x)))`` (``renderer.raycast``). The occlusion excludes the
-voxel's own slice, so a surface facing the light is fully lit.
+``c * (ambient + diffuse * (1 - O(x + b)))`` (``renderer.raycast``), read a little towards
+the light (``b``: the receiver bias of ``renderer.render.light_receiver_offset``), so that a
+dense surface facing the light does not shadow itself.
 """
 
 from __future__ import annotations

@@ -70,3 +70,55 @@ def test_voxel_opacity_reads_the_table_as_the_gpu_does(dtype):
     table = np.random.default_rng(3).random(4096)
     expected = table[np.clip(np.floor(values.astype(np.float64) * 4096), 0, 4095).astype(int)]
     np.testing.assert_allclose(voxel_opacity(prepared, table), expected, rtol=1e-6)
+
+
+@pytest.mark.parametrize("light, step", [((0.0, 0.0, -1.0), 1.0), ((0.4, -0.4, -1.0), 1.0), ((1.0, 0.2, 0.0), 6.0)])
+def test_receiver_offset_points_at_the_light(light, step):
+    """The offset is ``light_bias_slices`` light slices long, towards where the light comes from."""
+    from renderer.render import LIGHT_DOWNSAMPLE, light_bias_slices
+
+    document = {
+        "volume": {"phantom": "shells", "resolution": [40, 30, 20]},
+        "window": {"mode": "fixed", "low": 0.0, "high": 1.0},
+        "render": {"width": 16, "height": 12, "step": step},
+        "shading": {"enabled": True, "light_direction": list(light)},
+    }
+    _, _, inputs = build(document)
+    offset_world = inputs.texture_to_world[:3, :3] @ inputs.light_offset
+    travel = np.array(light) / np.linalg.norm(light)
+    length = float(np.linalg.norm(offset_world))
+    np.testing.assert_allclose(offset_world / length, -travel, atol=1e-9)
+    # a slice of the light grid along the axis nearest the light, measured along the light
+    block_world = inputs.texture_to_world[:3, :3] @ np.diag(LIGHT_DOWNSAMPLE / np.array([40, 30, 20]))
+    slices_per_mm = np.abs(np.linalg.solve(block_world, travel)).max()  # along the sweep axis, per mm of light path
+    slice_mm = 1.0 / slices_per_mm
+    np.testing.assert_allclose(length, light_bias_slices(inputs.step_mm, slice_mm) * slice_mm, rtol=1e-9)
+
+
+def test_dense_cue_has_no_contour_bands(caster, tmp_path):
+    """The shaded cue of a smooth dense tilted ellipsoid against a converged float64 light.
+
+    Without the receiver bias the cue shows contour bands (several luminance extrema per 100
+    pixels of line); with it, as few as the converged light, and it agrees with it.
+    """
+    from benchmarks.shading_bands import (
+        BAND_LIMIT,
+        band_density,
+        cue_interior,
+        cue_renderings,
+        ellipsoid_scene,
+        mean_difference,
+        tilted_ellipsoid,
+    )
+
+    path = tmp_path / "ellipsoid.npz"
+    np.savez(path, data=tilted_ellipsoid(), spacing=np.ones(3))
+    images = cue_renderings(ellipsoid_scene(path), lambda inputs, camera, eye: caster.render(inputs, camera, eye)[0])
+    interior = cue_interior(images["converged"])
+    assert interior.sum() > 3000  # the object fills a good part of the image
+    density = {name: band_density(image, interior) for name, image in images.items()}
+    assert density["converged"] < BAND_LIMIT
+    assert density["unbiased"] > 3 * BAND_LIMIT  # the metric sees the bands
+    assert density["biased"] < BAND_LIMIT
+    assert mean_difference(images["biased"], images["converged"], interior) < 0.02
+    assert mean_difference(images["unbiased"], images["converged"], interior) > 0.1
