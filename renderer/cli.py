@@ -155,8 +155,11 @@ def run_stimulus(args) -> int:
     from renderer.render import prepare_volume
     from renderer.scene import load_scene
     from renderer.stimulus import cached_stimulus
+    from renderer.tune import sampling_warning
 
     scene = load_scene(args.scene)
+    if (note := sampling_warning(scene)) is not None:
+        print(f"thaumatrope: warning: {scene.name}: {note}", file=sys.stderr)
     ensure_folder(args.out, "output", create=False)  # made when the files are copied out
     cache_dir = args.cache or cache.default_cache_dir()
     if cache_dir.exists() and not cache_dir.is_dir():

@@ -91,15 +91,33 @@ def render_reference(inputs: MarchInputs, camera: StereoCamera, eye: str, counts
     ``counts`` (H, W), if given, receives per pixel the samples composited with non-zero
     opacity before the ray terminated: the samples that matter to the image (benchmarks).
     """
+    shape = (camera.height_px, camera.width_px)
+    visible = np.zeros(shape[0] * shape[1], dtype=np.int64)
+    rgba, probe = render_reference_pixels(inputs, camera, eye, None, visible)
+    if counts is not None:
+        counts[...] = visible.reshape(shape)
+    return rgba.reshape(shape + (4,)), probe.reshape(shape + (2,))
+
+
+def render_reference_pixels(
+    inputs: MarchInputs, camera: StereoCamera, eye: str, pixels: np.ndarray | None, counts: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`render_reference` for the rays of some pixels only: RGBA (k, 4) and probe mask (k, 2).
+
+    ``pixels``: flat indices ``row * width + column`` (None: every pixel, in that order), so a
+    sample of rays costs what its size does, not what the image's does.
+    """
     check_inputs(inputs)
     origin, directions = camera.pixel_rays(eye)
     directions = directions.reshape(-1, 3)
-    o_t, d_t, t_box, t_enter, t_stop, _, probe_index = ray_intervals(inputs, origin, directions)
-    n_rays = len(directions)
     if inputs.jitter_seed is None:
-        jitter = np.full(n_rays, inputs.grid_offset)
+        jitter = np.full(len(directions), inputs.grid_offset)
     else:
         jitter = pixel_jitter(camera.width_px, camera.height_px, inputs.jitter_seed).ravel()
+    if pixels is not None:
+        directions, jitter = directions[pixels], jitter[pixels]
+    o_t, d_t, t_box, t_enter, t_stop, _, probe_index = ray_intervals(inputs, origin, directions)
+    n_rays = len(directions)
     dt = inputs.step_mm
     t_stop = t_stop + END_TOLERANCE * dt
     k = np.maximum(np.ceil((t_enter - t_box) / dt - jitter), 0.0)
@@ -149,8 +167,6 @@ def render_reference(inputs: MarchInputs, camera: StereoCamera, eye: str, counts
     alpha[hit] = 1.0
     probe[hit, 0] = probe_index[hit] + 1
     probe[hit, 1] = visibility
-    rgba = np.concatenate([colour, alpha[:, None]], axis=1)
-    shape = (camera.height_px, camera.width_px)
     if counts is not None:
-        counts[...] = visible.reshape(shape)
-    return rgba.reshape(shape + (4,)), probe.reshape(shape + (2,))
+        counts[...] = visible
+    return np.concatenate([colour, alpha[:, None]], axis=1), probe

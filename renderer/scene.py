@@ -96,6 +96,9 @@ class Scene:
     cuts: tuple[Cut, ...] = ()
     probes: Probes | None = None
     pipeline: PipelineSettings = field(default_factory=PipelineSettings)
+    #: The tune record the scene names (``[render] tuning``, resolved); not a rendering setting,
+    #: so not in :meth:`settings` (it does not change a stimulus's cache key).
+    tuning: Path | None = None
 
     @property
     def classification_size(self) -> int:
@@ -234,5 +237,6 @@ def scene_from_dict(document: dict, source: Path | None = None) -> Scene:
         cuts=tuple(Cut(tuple(c["point"]), tuple(c["normal"])) for c in document.get("cuts", [])),
         probes=None if probes is None else Probes(tuple(probes["red"]), tuple(probes["green"]), probes.get("radius", 0.012)),
         pipeline=PipelineSettings(**document.get("thaumatrope", {})),
+        tuning=(source.parent if source else Path.cwd()) / render["tuning"] if "tuning" in render else None,
     )
 
