@@ -25,6 +25,7 @@ BENCHMARKS = (
     ("stimulus_cost", True, False),  # the whole thaumatrope stimulus against two peer eyes
     ("efficiency", True, False),   # the samples that matter at the GL's throughput / our time
     ("table1", True, False),       # the paper's Table 1 on the shipped scenes
+    ("tuning", True, False),       # tuned sampling against the sampling before tuning, shipped scenes
     ("samples", False, False),     # where the caster's time goes
     ("scale", True, False),        # volumes 64^3..512^3, images 256x192..1920x1080
     ("failures", True, False),     # where methods fail

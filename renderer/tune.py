@@ -418,9 +418,11 @@ def chart(result: TuneResult, path: Path) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     from renderer.output import write_atomically
 
+    plain = matplotlib.ticker.FuncFormatter(lambda value, _: f"{value:g}")
     figure, axes = plt.subplots(1, 2, figsize=(11, 4.4), sharey=True)
     series = sorted({(m.sampling.preintegrated, m.sampling.table_size, m.sampling.termination) for m in result.measurements})
     for axis, part in zip(axes, ("content", "cue")):
@@ -444,6 +446,9 @@ def chart(result: TuneResult, path: Path) -> Path:
                 axis.scatter([marked.ms], [max(marked.errors[part].rmse, 1e-2)], zorder=5, label=name, **style)
         axis.set_xscale("log")
         axis.set_yscale("log")
+        axis.xaxis.set_major_formatter(plain)
+        axis.xaxis.set_minor_formatter(plain)
+        axis.yaxis.set_major_formatter(plain)
         axis.set_xlabel(f"ms per eye ({result.clock}), content and cue in one march (least of the rounds)")
         axis.set_title(part)
         axis.grid(True, which="both", alpha=0.3)

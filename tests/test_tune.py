@@ -256,3 +256,21 @@ def test_every_tuned_study_scene_stays_within_its_target(path, caster):
 def test_schema_and_shipped_records_agree():
     for record_path in SCENES.glob("*.tune.json"):
         validate(json.loads(record_path.read_text()), "tune", str(record_path))
+
+
+def test_tune_command_prints_the_choice_and_writes_chart_record_and_scene(tmp_path, capsys):
+    slab_scene(tmp_path)  # writes slab.npz
+    path = tmp_path / "slab.toml"
+    path.write_text("# slab\n[volume]\npath = \"slab.npz\"\n\n[transfer_function]\n"
+                    "points = [[0.0, 1.0, 0.7, 0.4, 0.03], [1.0, 1.0, 0.7, 0.4, 0.03]]  # constant\n\n"
+                    "[window]\nmode = \"fixed\"\nlow = 0.0\nhigh = 1.0\n\n[view]\nazimuth = 35\nelevation = 50\n\n"
+                    "[thaumatrope]\npenetration = 0.1\n")
+    assert main(["tune", str(path), "--size", "48x36", "--rays", "256", "--out", str(tmp_path / "out"), "--write"]) == 0
+    out = capsys.readouterr().out
+    assert "chosen:" in out and "next cheaper:" in out and "8-bit floor:" in out
+    assert (tmp_path / "out" / "tune_slab.png").stat().st_size > 0
+    record = json.loads((tmp_path / "out" / "tune_slab.json").read_text())
+    validate(record, "tune", "tune_slab.json")
+    scene = load_scene(path)
+    assert dataclasses.asdict(Sampling.of(scene)) == record["chosen"] and scene.tuning.exists()
+    assert "points = [[0.0, 1.0, 0.7, 0.4, 0.03], [1.0, 1.0, 0.7, 0.4, 0.03]]  # constant" in path.read_text()

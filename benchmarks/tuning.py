@@ -1,0 +1,182 @@
+"""Tuned sampling against the scene's sampling before tuning, on every tuned shipped scene.
+
+``python -m benchmarks.tuning [--quick]``. For each shipped scene that names a tune record
+(``thaumatrope tune SCENE --write``), the sampling it had when tuned (the record's
+``scene_sampling``) and the one it has now (the tuned choice) are measured side by side in one
+run, as ``renderer.tune`` measures: the RMSE of the displayed 8-bit content and cue against the
+float64 reference on a fresh stratified ray sample (another seed than the tuning's), with its
+95% interval; the time on the caster of the content-and-cue march of one eye and of the
+content's march alone (the traditional condition's), round-robin, least of the rounds, on the
+clock ``renderer.tune.march_clock`` picks (process CPU time on llvmpipe).
+
+The study's cost: every protocol under ``protocols/`` (every scene, every condition, both eyes)
+renders one march per eye and stimulus, the content's alone for the traditional condition and
+content with cue for the others; summed with each scene's times, before and after. Scenes
+without a record (their volume is not on this machine) are left out of the sums and listed.
+
+How many rays: on ``RAY_STUDY_SCENE`` at its tuned sampling, the estimate and its interval from
+samples of ``RAY_COUNTS`` rays (each drawn afresh).
+
+Writes ``results/bench_tuning.csv`` and ``bench_tuning_rays.csv`` and prints the Markdown tables
+of ``docs/benchmarks.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.timing import RESULTS, command_line, write_rows
+from renderer.raycast import GpuRayCaster
+from renderer.render import prepare_volume
+from renderer.scene import load_scene
+from renderer.tune import (
+    Estimate,
+    Sampling,
+    caster_images,
+    march_clock,
+    part_inputs,
+    ray_sample,
+    reference_rays,
+    squared_errors,
+)
+
+ROOT = Path(__file__).resolve().parent.parent
+PROTOCOLS = ROOT / "protocols"
+FULL = (256, 192, 2048, 3)
+QUICK = (128, 96, 1024, 2)
+SEED = 101
+RAY_STUDY_SCENE = "engine_A.toml"
+RAY_COUNTS = (256, 1024, 4096, 16384)
+
+
+def content_ms(scene, inputs, caster, clock) -> float:
+    """ms of the content's march alone, one eye, its textures uploaded (one untimed march first)."""
+    caster.render(inputs["content"], scene.camera, "left")
+    start = clock()
+    caster.render(inputs["content"], scene.camera, "left")
+    return 1000.0 * (clock() - start)
+
+
+def with_cue_ms(scene, inputs, caster, clock) -> float:
+    """ms of the content-and-cue march, one eye (one untimed march first)."""
+    caster.render_with_cue(inputs["content"], inputs["cue"], scene.camera, "left")
+    start = clock()
+    caster.render_with_cue(inputs["content"], inputs["cue"], scene.camera, "left")
+    return 1000.0 * (clock() - start)
+
+
+def measure_scene(path: Path, width: int, height: int, rays: int, rounds: int, caster) -> list[dict]:
+    """Before and after on one scene: errors and both march times."""
+    scene = load_scene(path)
+    record = json.loads(scene.tuning.read_text())
+    scene = dataclasses.replace(scene, camera=dataclasses.replace(scene.camera, width_px=width, height_px=height))
+    prepared = prepare_volume(scene)
+    pixels = ray_sample(width, height, rays, SEED)
+    reference = reference_rays(scene, prepared, pixels, "left")
+    samplings = {"before": Sampling(**record["scene_sampling"]), "tuned": Sampling.of(scene)}
+    _, clock = march_clock(caster)
+    rows, runs = [], []
+    for which, sampling in samplings.items():
+        applied = sampling.applied(scene)
+        inputs = part_inputs(applied, prepared)
+        images = caster_images(applied, inputs, caster, "left")
+        flat = {part: image.reshape(-1, 4)[pixels].astype(np.float64) for part, image in images.items()}
+        errors = {part: Estimate.of(sq) for part, sq in squared_errors(flat, reference, scene).items()}
+        rows.append({"scene": path.stem, "which": which, "sampling": sampling.label, "target": record["target_rmse"],
+                     **{f"{part}_{k}": round(getattr(e, k), 3) for part, e in errors.items() for k in ("rmse", "low", "high")},
+                     "with_cue_ms": float("inf"), "content_ms": float("inf")})
+        runs.append((applied, inputs))
+    for _ in range(rounds):
+        for row, (applied, inputs) in zip(rows, runs):
+            row["with_cue_ms"] = min(row["with_cue_ms"], with_cue_ms(applied, inputs, caster, clock))
+            row["content_ms"] = min(row["content_ms"], content_ms(applied, inputs, caster, clock))
+    for row in rows:
+        row["with_cue_ms"], row["content_ms"] = round(row["with_cue_ms"], 2), round(row["content_ms"], 2)
+    return rows
+
+
+def ray_study(path: Path, width: int, height: int, counts: tuple[int, ...], caster) -> list[dict]:
+    """The tuned sampling's estimate and interval at each ray count (each its own sample): how many make it stable."""
+    scene = load_scene(path)
+    scene = dataclasses.replace(scene, camera=dataclasses.replace(scene.camera, width_px=width, height_px=height))
+    prepared = prepare_volume(scene)
+    inputs = part_inputs(scene, prepared)
+    images = caster_images(scene, inputs, caster, "left")
+    rows = []
+    for count in counts:
+        pixels = ray_sample(width, height, count, SEED + count)
+        reference = reference_rays(scene, prepared, pixels, "left")
+        flat = {part: image.reshape(-1, 4)[pixels].astype(np.float64) for part, image in images.items()}
+        for part, sq in squared_errors(flat, reference, scene).items():
+            e = Estimate.of(sq)
+            rows.append({"scene": path.stem, "rays": e.rays, "part": part, "rmse": round(e.rmse, 3), "low": round(e.low, 3),
+                         "high": round(e.high, 3), "half_width_percent": round(50 * (e.high - e.low) / e.rmse, 1) if e.rmse else 0.0})
+    return rows
+
+
+def study_cost(rows: list[dict]) -> tuple[dict[str, dict[str, float]], list[str]]:
+    """Per protocol: ms before and after for every stimulus (scene x condition x eye); untuned scenes."""
+    times = {(row["scene"], row["which"]): row for row in rows}
+    out, untuned = {}, set()
+    for protocol in sorted(PROTOCOLS.glob("*.toml")):
+        document = tomllib.loads(protocol.read_text())
+        total = {"before": 0.0, "tuned": 0.0}
+        for scene_file in document["scenes"]:
+            stem = Path(scene_file).stem
+            for condition in document["conditions"]:
+                column = "content_ms" if condition == "traditional" else "with_cue_ms"
+                for which in total:
+                    if (stem, which) in times:
+                        total[which] += 2 * times[(stem, which)][column]
+                    else:
+                        untuned.add(stem)
+        out[protocol.stem] = total
+    return out, sorted(untuned)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Measure every tuned shipped scene; write the CSV; print the table and the study's cost."""
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.tuning", description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help=f"{QUICK[0]}x{QUICK[1]}, {QUICK[2]} rays (default {FULL[0]}x{FULL[1]}, {FULL[2]})")
+    args = parser.parse_args(argv)
+    width, height, rays, rounds = QUICK if args.quick else FULL
+    caster = GpuRayCaster()
+    clock_name, _ = march_clock(caster)
+    print(f"command: {command_line('benchmarks.tuning', argv)}; {width}x{height}, {rays} rays, clock {clock_name}", flush=True)
+    rows = []
+    for path in sorted((PROTOCOLS / "scenes").glob("*.toml")):
+        if load_scene(path).tuning is None:
+            continue
+        rows += measure_scene(path, width, height, rays, rounds, caster)
+        print(f"  {path.stem}: " + "; ".join(f"{r['which']} {r['sampling']} {r['with_cue_ms']:.1f} ms" for r in rows[-2:]), flush=True)
+    write_rows(RESULTS / "bench_tuning.csv", rows)
+    study = ray_study(PROTOCOLS / "scenes" / RAY_STUDY_SCENE, width, height, RAY_COUNTS, caster)
+    write_rows(RESULTS / "bench_tuning_rays.csv", study)
+    print(f"\nrays against the estimate, {RAY_STUDY_SCENE} at its tuned sampling:\n\n| rays | part | RMSE | 95% interval | half-width |\n|---|---|---|---|---|")
+    for row in study:
+        print(f"| {row['rays']} | {row['part']} | {row['rmse']:.2f} | [{row['low']:.2f}, {row['high']:.2f}] | {row['half_width_percent']:.0f}% |")
+    print("\n| scene | sampling | | content RMSE [95%] | cue RMSE [95%] | ms content + cue | ms content |")
+    print("|---|---|---|---|---|---|---|")
+    for row in rows:
+        print(f"| {row['scene']} | {row['which']} | {row['sampling']} | {row['content_rmse']:.2f} [{row['content_low']:.2f}, {row['content_high']:.2f}] "
+              f"| {row['cue_rmse']:.2f} [{row['cue_low']:.2f}, {row['cue_high']:.2f}] | {row['with_cue_ms']:.1f} | {row['content_ms']:.1f} |")
+    costs, untuned = study_cost(rows)
+    print("\n| protocol | ms before | ms tuned | saved |")
+    print("|---|---|---|---|")
+    for name, total in costs.items():
+        saved = 1 - total["tuned"] / total["before"] if total["before"] else 0.0
+        print(f"| {name} | {total['before']:.0f} | {total['tuned']:.0f} | {100 * saved:.0f}% |")
+    if untuned:
+        print(f"\nnot tuned (no record; left out of the sums): {', '.join(untuned)}")
+    print(f"wrote {RESULTS / 'bench_tuning.csv'} and bench_tuning_rays.csv")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
