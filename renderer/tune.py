@@ -27,9 +27,11 @@ scenes (their black background rounds exactly), printed with every tuning. On an
 display one code is about one just-noticeable difference at mid-grey in a uniform field, and
 in an image the content masks more; an error spread over the image at twice the display's own
 step, with the floor taking sqrt(4 - 0.29^2) = 1.98 codes of it, stays at the edge of what a
-participant can see. One code is out of reach on this caster for the cue, whose error stays
-above 1.2 codes at every step on the Engine (``docs/benchmarks.md``). A target below the floor
-asks for the impossible; the command says so.
+participant can see. One code would be out of reach for most cues: a nearly opaque cue takes its
+colour from its first sample inside the material, and every step (the reference's 1/8 voxel
+too) puts that sample elsewhere, so its error falls slowly with the step (above 1.2 codes at
+every step on the Engine; 8 codes on Shepp-Logan A, where no candidate meets 2). A target
+below the floor asks for the impossible; the command says so.
 
 Uncertainty: the mean of the per-ray squared errors has the CLT interval
 ``m +- z s / sqrt(n)`` (``confidence`` 0.95); the RMSE's is its square root. A candidate meets
@@ -327,10 +329,13 @@ def choose(measurements: list[Measurement], target: float) -> tuple[Measurement 
 
 
 def fingerprint(scene: Scene) -> str:
-    """What a tuning depends on besides the sampling: every setting but the sampling, size, name and probes."""
+    """What a tuning depends on besides the sampling: every setting but the sampling, size, name and
+    probes; the volume by its file's name, not where this checkout finds it."""
     settings = scene.settings()
     for key in ("name", "probes"):
         settings.pop(key)
+    if "path" in settings["volume"]:
+        settings["volume"] = {**settings["volume"], "path": Path(settings["volume"]["path"]).name}
     settings["render"] = {"jitter_seed": settings["render"]["jitter_seed"]}
     for key in ("preintegrated", "table_size"):
         settings["transfer_function"].pop(key)

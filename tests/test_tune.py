@@ -274,3 +274,16 @@ def test_tune_command_prints_the_choice_and_writes_chart_record_and_scene(tmp_pa
     scene = load_scene(path)
     assert dataclasses.asdict(Sampling.of(scene)) == record["chosen"] and scene.tuning.exists()
     assert "points = [[0.0, 1.0, 0.7, 0.4, 0.03], [1.0, 1.0, 0.7, 0.4, 0.03]]  # constant" in path.read_text()
+
+
+def test_stimulus_warns_when_the_scene_misses_its_tuned_target(tuned_slab, tmp_path, capsys):
+    path, result = tuned_slab
+    failing = next(m for m in result.measurements if not m.meets(result.target))
+    copy = path.with_name("slab_coarse.toml")
+    copy.write_text(path.read_text())
+    write_choice(copy, failing.sampling, "slab.tune.json", result.target)
+    (tmp_path / "out").mkdir()
+    code = main(["stimulus", str(copy), "--condition", "traditional", "--out", str(tmp_path / "out"), "--cache", str(tmp_path / "cache")])
+    assert code == 0
+    warnings = [line for line in capsys.readouterr().err.splitlines() if "misses the target" in line]
+    assert len(warnings) == 1 and f"thaumatrope tune {copy} --write" in warnings[0]
