@@ -17,17 +17,17 @@ the feature with the content's key; see :func:`squared_errors` for why one key),
 scaled to 8-bit units; the candidate is rounded to
 8 bits as a display shows it, the reference is not. The error is the RMSE over the sample's
 rays and the three channels. Background rays count (they are part of the image and often
-exact). The cue stands in for the selected feature: the feature is the cue times a mask and a
-dimming factor, both at most 1, so its error is at most about the cue's.
+exact). The cue stands in for the selected feature, dimmed as the feature is but with a mask of
+ones: the feature's mask, at most 1, only lowers its error.
 
 Default target: ``DEFAULT_ERROR`` = 2.0 codes RMSE of the displayed stimulus. No 8-bit image
 comes nearer the reference than the reference itself rounded to 8 bits: its *8-bit floor*,
-1/sqrt(12) = 0.29 codes for an image whose values spread evenly and 0.13-0.19 on the shipped
+1/sqrt(12) = 0.29 codes for an image whose values spread evenly and 0.10-0.21 on the shipped
 scenes (their black background rounds exactly), printed with every tuning. On an 8-bit sRGB
 display one code is about one just-noticeable difference at mid-grey in a uniform field, and
 in an image the content masks more; an error spread over the image at twice the display's own
-step, with the floor taking sqrt(4 - 0.29^2) = 1.98 codes of it, stays at the edge of what a
-participant can see. One code would be out of reach for most cues: a nearly opaque cue takes its
+step stays at the edge of what a participant can see, and the floor takes little of it (the
+rendering's own share is at least sqrt(4 - 0.29^2) = 1.98 codes). One code would be out of reach for most cues: a nearly opaque cue takes its
 colour from its first sample inside the material, and every step (the reference's 1/8 voxel
 too) puts that sample elsewhere, so its error falls slowly with the step (above 1.2 codes at
 every step on the Engine; 8 codes on Shepp-Logan A, where no candidate meets 2). A target
@@ -36,13 +36,14 @@ below the floor asks for the impossible; the command says so.
 Uncertainty: the mean of the per-ray squared errors has the CLT interval
 ``m +- z s / sqrt(n)`` (``confidence`` 0.95); the RMSE's is its square root. A candidate meets
 the target when the interval's upper end does (content and cue), so the choice holds at that
-confidence. With ``DEFAULT_RAYS`` = 4096 rays the interval's half-width is a few per cent of
-the estimate near the target on the shipped scenes (``docs/benchmarks.md``, with the command).
+confidence. With ``DEFAULT_RAYS`` = 4096 rays the interval's half-width is about 5% of the
+estimate (10% with 1024, 25% with 256; Engine A, ``docs/benchmarks.md``, with the command).
 
 Every ray is a point of the image; an image's RMSE is the mean over its area of the squared
 error, so a ray sample from a small image estimates the same number as one from the full-size
-image, and ``--size`` lets the tuning run small. Times are measured at that size; the warning of
-``stimulus`` compares times as ratios, which the size changes little.
+image, and ``--size`` lets the tuning run small. Times are measured at that size, on
+:func:`march_clock`; the warning of ``stimulus`` compares times as ratios, which the size
+changes little.
 
 The command itself checks its choice on the other eye with a fresh sample of rays; a choice
 that fails there is dropped for the next cheapest.

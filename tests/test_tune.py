@@ -236,17 +236,17 @@ SHIPPED = sorted(SCENES.glob("*.toml"))
 
 @pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])
 def test_every_tuned_study_scene_stays_within_its_target(path, caster):
-    """A fresh ray sample at another size than the tuning's, the scene's own sampling: not above
-    the target at the interval's confidence (its lower end within it), its estimate within it."""
+    """Every ray of a small image (another size, so other rays, than the tuning's), the scene's
+    own sampling: the displayed error of content and cue within the record's target."""
     scene = load_scene(path)
     if scene.tuning is None:
         assert "keeps the renderer's defaults" in path.read_text()  # untuned only with its reason
         return
     record = json.loads(scene.tuning.read_text())
     assert record["chosen"] == dataclasses.asdict(Sampling.of(scene))
-    scene = small(scene, 80, 60)
+    scene = small(scene, 64, 48)
     prepared = prepare_volume(scene)
-    pixels = ray_sample(80, 60, 1200, seed=11)
+    pixels = np.arange(64 * 48)
     reference = reference_rays(scene, prepared, pixels, "left")
     (measurement,) = measure(scene, prepared, caster, [Sampling.of(scene)], pixels, reference, rounds=0)
     for part, estimate in measurement.errors.items():
