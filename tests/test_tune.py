@@ -153,7 +153,7 @@ def test_marschner_lobb_choice_meets_the_target_and_the_next_cheaper_does_not(lo
     scene, prepared, full = lobb
     pixels = ray_sample(64, 48, 1024, seed=2)
     reference = {part: rays[pixels] for part, rays in full.items()}
-    target = 6.0  # the phantom's 41^3 lattice is the field's hardest reconstruction case
+    target = 6.0  # the 41^3 lattice aliases: at 64x48 no step of this line meets the default 2 codes for the cue
     chosen, cheaper = choose(by_step(measure(scene, prepared, caster, LINE, pixels, reference, rounds=1)), target)
     assert chosen is not None and cheaper is not None
     assert max(full_image_rmse(scene, prepared, caster, chosen.sampling, full).values()) <= target
