@@ -580,6 +580,8 @@ def ray_count(text: str) -> int:
 
 def register_tune(commands) -> None:
     """``thaumatrope tune SCENE [--error E] [--rays N] [--size WxH] [--out DIR] [--write]``."""
+    from renderer.cli import seed
+
     parser = commands.add_parser(
         "tune",
         help="choose a scene's sampling from its measured error",
@@ -590,7 +592,7 @@ def register_tune(commands) -> None:
                         help=f"target RMSE of the displayed 8-bit stimulus, in codes (default {DEFAULT_ERROR:g})")
     parser.add_argument("--rays", type=ray_count, default=DEFAULT_RAYS, help=f"rays in the sample (default {DEFAULT_RAYS})")
     parser.add_argument("--size", type=parse_size, default=None, help="image size to measure at, WxH (default the scene's)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the ray sample (default 0)")
+    parser.add_argument("--seed", type=seed, default=0, help="seed of the ray sample, a non-negative integer (default 0)")
     parser.add_argument("--out", type=Path, default=Path("."), help="folder for the chart and the record (default .)")
     parser.add_argument("--write", action="store_true",
                         help="write the choice into the scene file and the record beside it as SCENE.tune.json, named by the scene")
