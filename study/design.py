@@ -78,6 +78,18 @@ def assign(protocol: Protocol, slot: int) -> list[Assignment]:
     ]
 
 
+def practice_plan(protocol: Protocol, slot: int) -> list[Assignment]:
+    """The practice trials (``[practice] trials``), the same for every slot: practice trial k shows
+    scene k of the protocol's list (cycling) in the conditions taken in turn, so that a
+    participant has seen both kinds of stimulus before the first trial."""
+    scenes, conditions = protocol.scenes, protocol.conditions
+    return [
+        Assignment(slot, k, scenes[(k - 1) % len(scenes)].name, scenes[(k - 1) % len(scenes)].dataset,
+                   scenes[(k - 1) % len(scenes)].setting, conditions[(k - 1) % 2])
+        for k in range(1, protocol.practice_trials + 1)
+    ]  # fmt: skip
+
+
 def design(protocol: Protocol) -> list[list[Assignment]]:
     """The trials of every slot, slot by slot."""
     return [assign(protocol, slot) for slot in range(protocol.participants)]

@@ -17,7 +17,6 @@ import ctypes
 import json
 import os
 import socket
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,11 +35,17 @@ GL_BACK_LEFT, GL_BACK_RIGHT, GL_BACK = 0x0402, 0x0403, 0x0405
 MIN_EYE_HZ = 50.0
 glfw.ERROR_REPORTING = "ignore"  # errors are read with glfw.get_error() and reported in one line
 KEY_NAMES = {glfw.KEY_ESCAPE: "escape", glfw.KEY_SPACE: "space", glfw.KEY_ENTER: "return", glfw.KEY_KP_ENTER: "return"}
+#: What stamps a key, and on which clock (recorded in every trial row). glfw hands events to its key
+#: callback while it polls; the callback stamps each with ``glfw.get_time()`` at once. Events are polled
+#: before each swap, after it, and throughout a software-paced wait, so a key's stamp is late by the
+#: time it waited for the next poll: at most one blocking swap (one refresh) under vsync.
+KEY_BACKEND = "glfw key callback (polled before and after each swap)"
+KEY_CLOCK = "glfw.get_time (s)"
 
 
 @dataclass(frozen=True)
 class Key:
-    """One key event: its name (``"r"``, ``"3"``, ``"escape"``), whether it is an auto-repeat, when it was polled."""
+    """One key event: its name (``"r"``, ``"3"``, ``"escape"``), whether it is an auto-repeat, its stamp (:data:`KEY_CLOCK`)."""
 
     name: str
     repeat: bool
@@ -204,11 +209,12 @@ class Window:
         self._draw_buffer(GL_BACK)
 
     def flip(self) -> float:
-        """Swap at the next vertical blank, wait until done, poll the keys; the flip's time (glfw clock, s)."""
+        """Poll the keys, swap at the next vertical blank, wait until done, poll again; the flip's time (glfw clock, s)."""
+        glfw.poll_events()  # keys pressed before this swap are stamped before it
         if self.pace_s is not None:
-            wait = self._last_flip + self.pace_s - glfw.get_time()
-            if wait > 0:
-                time.sleep(wait)
+            deadline = self._last_flip + self.pace_s
+            while (wait := deadline - glfw.get_time()) > 0:
+                glfw.wait_events_timeout(wait)  # returns at each event: its key is stamped as it arrives
         glfw.swap_buffers(self.window)
         self.ctx.finish()
         now = self._last_flip = glfw.get_time()

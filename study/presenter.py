@@ -3,16 +3,25 @@
 Per trial: the stimulus is read from the stimulus cache and uploaded as textures (on a
 ``rows`` / ``top-bottom-half`` display the thaumatrope pair is first re-interleaved so its
 scanline pattern counts the lines each eye sees); then, with nothing rendered or uploaded any
-more, the window shows the instructions (first trial of a session), the fixation cross, and
-the stimulus with the rating prompt, then the depth prompt, for at most the protocol's
-maximum viewing time while the prompts stay. Frames alternate on every flip; every flip is
-timestamped; RTs count from the onset flip (the first flip showing the stimulus). Keys
-before their prompt, auto-repeats and keys outside the mapping are ignored and counted.
-Escape asks for confirmation (Y aborts: :class:`SessionAborted`; any other key goes on).
+more, the window shows the screen due before the trial (the instructions at a participant's
+first trial, the resume screen at the first trial of a resumed session, the end of practice,
+a break every ``breaks.every`` trials), the fixation cross, and the stimulus with the rating
+prompt, then the depth prompt, for at most the protocol's maximum viewing time while the
+prompts stay. After the last trial the end screen stays until the continue key.
+
+Frames alternate on every flip; every flip is timestamped; RTs count from the onset flip
+(the first flip showing the stimulus). Every screen takes only keys stamped at or after its
+own onset flip: earlier ones (queued while the window was busy, or pressed before the screen
+appeared) are dropped and counted in the row (``dropped_keys``). Keys before their prompt,
+auto-repeats and keys outside the mapping are ignored and counted. Escape blanks the screen
+and asks for confirmation: Y aborts (:class:`SessionAborted`); any other key goes on, and a
+trial interrupted at its fixation or stimulus restarts from its fixation, so its times are
+those of an uninterrupted showing; each dialog is a row of ``pause_events``.
 
 What the trial row has no column for (ignored keys, each trial's flip intervals, the
-session's interval statistics, the refresh measurement and any override) goes to two tables
-of the study database this module owns: ``presentation_sessions`` and ``presentation_trials``.
+session's interval statistics, the refresh measurement, any override, the Escape dialogs)
+goes to three tables of the study database this module owns: ``presentation_sessions``,
+``presentation_trials`` and ``pause_events``.
 """
 
 from __future__ import annotations
@@ -28,10 +37,10 @@ from PIL import Image
 
 from renderer.errors import InputError
 from study.compose import FrameStats, eye_lines, frame_stats, retarget_scanlines
-from study.display import Key, Refresh, Window
+from study.display import KEY_BACKEND, KEY_CLOCK, Key, Refresh, Window
 from study.stimuli import StudyStimuli
 from study.store import utc_now
-from study.text import fixation_cross, text_screen
+from study.text import fixation_cross, glued, text_screen
 from study.trial import TrialResponse, TrialStimulus
 
 PRESENTATION_TABLES = """
@@ -49,13 +58,26 @@ CREATE TABLE IF NOT EXISTS presentation_sessions (
 CREATE TABLE IF NOT EXISTS presentation_trials (
     participant_id TEXT NOT NULL,
     order_position INTEGER NOT NULL,
+    practice INTEGER NOT NULL,
     session_id INTEGER NOT NULL,
     ignored_early INTEGER NOT NULL,
     ignored_repeat INTEGER NOT NULL,
     ignored_unmapped INTEGER NOT NULL,
     frame_stats TEXT NOT NULL,
     flip_intervals TEXT NOT NULL,
-    PRIMARY KEY (participant_id, order_position, session_id)
+    PRIMARY KEY (participant_id, practice, order_position, session_id)
+);
+CREATE TABLE IF NOT EXISTS pause_events (
+    participant_id TEXT NOT NULL,
+    session_id INTEGER NOT NULL,
+    order_position INTEGER,
+    practice INTEGER,
+    screen TEXT NOT NULL,
+    onset_s REAL,
+    shown_s REAL NOT NULL,
+    dialog_s REAL NOT NULL,
+    outcome TEXT NOT NULL,
+    recorded_utc TEXT NOT NULL
 );
 """
 
@@ -77,12 +99,53 @@ def load_frames(folder: Path) -> dict[str, list[np.ndarray]]:
 
 @dataclass
 class TrialLog:
-    """Counts and flips of one trial."""
+    """Counts and flips of one trial (its last showing's flips; the counts over every screen of the trial)."""
 
     flips: list[float] = field(default_factory=list)
+    dropped: int = 0
     early: int = 0
     repeat: int = 0
     unmapped: int = 0
+    pauses: int = 0
+
+
+class Paused(Exception):
+    """The Escape dialog interrupted a trial and the experimenter went on: the trial restarts from its fixation."""
+
+
+def key_label(name: str) -> str:
+    """How a key is named to the participant: ``R``, ``3``, ``the space bar``, ``Return``."""
+    return {"space": "the space bar", "return": "Return"}.get(name, name.upper())
+
+
+def rating_prompt(protocol) -> str:
+    """The rating prompt: the question, then every key, each phrase kept on one line."""
+    keys = [key_label(k) for k in protocol.rating_keys]
+    return " ".join(
+        glued(phrase)
+        for phrase in ("Stereoscopic quality:", f"press {', '.join(keys[:-1])} or {keys[-1]}", f"({keys[0]} = worst, {keys[-1]} = best)")
+    )
+
+
+def judgment_prompt(protocol) -> str:
+    """The depth prompt: the question, then the two keys, each phrase kept on one line."""
+    red, green = key_label(protocol.red_key), key_label(protocol.green_key)
+    return f"{glued('Which point is closer?')} {glued(f'press {red} (red)')} {glued(f'or {green} (green)')}"
+
+
+def screen_texts(protocol) -> dict[str, str]:
+    """Every text screen of a session: the protocol's text (or the default) with the key that leaves it."""
+    go_on = key_label(protocol.continue_key)
+    screens = protocol.screens
+    return {
+        "instructions": f"{protocol.instructions}\n\nPress {go_on} to begin.",
+        "resume": f"{screens.get('resume', 'Welcome back: the session continues where it stopped.')}",
+        "practice_done": f"{screens.get('practice_done', 'The practice is over: the study begins now.')}\n\nPress {go_on} to begin.",
+        "break": f"{screens.get('break', 'Time for a short break. Rest your eyes.')}",
+        "end": f"{screens.get('end', 'The session is over. Thank you!')}\n\nPress {go_on} to close.",
+        "rating": rating_prompt(protocol),
+        "judgment": judgment_prompt(protocol),
+    }
 
 
 class WindowPresenter:
@@ -110,6 +173,8 @@ class WindowPresenter:
         self.session_id: int | None = None
         self.intervals: list[np.ndarray] = []
         self.clock_zero: float | None = None
+        self.protocol = None
+        self.last_practice = False
         view = window.view
         self.screens: dict[str, object] = {}
         self.texts = {
@@ -117,23 +182,37 @@ class WindowPresenter:
             "abort": text_screen("Abort the session?\n\nExperimenter: Y = abort, any other key = go on", view),
         }
 
-    def _screen(self, name: str, text: str | None = None, where: str = "centre"):
+    def _screen(self, name: str, text: str | None = None, where: str = "centre", align: str = "center"):
         """The overlay texture ``name`` (made once per session, before any trial)."""
         if name not in self.screens:
             image = self.texts.get(name)
-            self.screens[name] = self.window.texture(image if image is not None else text_screen(text, self.window.view, where))
+            if image is None:
+                image = text_screen(text, self.window.view, where, align=align)
+            self.screens[name] = self.window.texture(image)
         return self.screens[name]
 
     def prepare_screens(self, protocol) -> None:
-        """Every text screen of the session, as textures."""
-        keys = protocol.rating_keys
-        self._screen("instructions", protocol.instructions.strip() + "\n\nPress the space bar to begin.")
-        self._screen("rating", f"Stereoscopic quality: {keys[0]} (worst) to {keys[-1]} (best)", "bottom")
-        self._screen(
-            "judgment", f"Which point is closer? {protocol.red_key.upper()} = red, {protocol.green_key.upper()} = green", "bottom"
-        )
+        """Every fixed text screen of the session, as textures."""
+        self.protocol = protocol
+        texts = screen_texts(protocol)
+        for name in ("instructions", "practice_done", "end"):
+            self._screen(name, texts[name], align="left")
+        self._screen("rating", texts["rating"], "bottom")
+        self._screen("judgment", texts["judgment"], "bottom")
         self._screen("fixation")
         self._screen("abort")
+
+    def _progress_screen(self, name: str, trial: TrialStimulus) -> str:
+        """The resume or break screen: its text, where the session stands, and the key that goes on."""
+        kind = "practice trial" if trial.practice else "trial"
+        total = trial.protocol.practice_trials if trial.practice else trial.trials
+        text = (
+            f"{screen_texts(trial.protocol)[name]}\n\nNext: {kind} {trial.position} of {total}.\n\n"
+            f"Press {key_label(trial.protocol.continue_key)} to go on."
+        )
+        self.screens.pop(name, None)
+        self._screen(name, text, align="left")
+        return name
 
     def _pairs(self, trial: TrialStimulus) -> list[tuple]:
         """The trial's frames as texture pairs, retargeted to the eye's lines where the layout needs it."""
@@ -147,7 +226,8 @@ class WindowPresenter:
         check_fits(self.window, [frames["left"][0].shape[:2]])
         return [(self.window.texture(left), self.window.texture(right)) for left, right in zip(frames["left"], frames["right"])]
 
-    def _start_session(self, trial: TrialStimulus) -> None:
+    def _start_session(self, trial: TrialStimulus, log: TrialLog) -> None:
+        """The session's record, then the instructions (first trial of a participant) or the resume screen."""
         row = self.connection.execute(
             "SELECT MAX(session_id) FROM sessions WHERE participant_id = ?", (trial.participant_id,)
         ).fetchone()
@@ -156,79 +236,134 @@ class WindowPresenter:
         self.prepare_screens(trial.protocol)
         close_stale_presentations(self.connection, self.participant_id, self.session_id)
         self._write_session(None)
-        self._wait_for("instructions", {"space"})
+        first = trial.position == 1 and (trial.practice or trial.protocol.practice_trials == 0)
+        self._wait_for("instructions" if first else self._progress_screen("resume", trial), trial, log)
         self.clock_zero = self.window.flip()
 
-    def _wait_for(self, screen: str, names: set[str]) -> str:
-        """Show an overlay until one of ``names`` is pressed (Escape asks to abort)."""
-        while True:
-            self.window.draw(None, self._screen(screen))
-            self.window.flip()
-            for key in self.window.take_keys():
-                if key.name == "escape" and not key.repeat:
-                    self._confirm_abort(None)
-                elif key.name in names and not key.repeat:
-                    return key.name
+    def _between(self, trial: TrialStimulus, log: TrialLog) -> None:
+        """The screen before a trial, where one is due: the end of practice, or a break every ``breaks.every`` trials."""
+        protocol = trial.protocol
+        if self.last_practice and not trial.practice:
+            self._wait_for("practice_done", trial, log)
+        elif not trial.practice and protocol.break_every and trial.position > 1 and (trial.position - 1) % protocol.break_every == 0:
+            self._wait_for(self._progress_screen("break", trial), trial, log)
 
-    def _confirm_abort(self, pair) -> None:
-        """Ask the experimenter; raise :class:`SessionAborted` on Y."""
+    def _flip(self, pair, screen: str) -> float:
+        """Draw ``pair`` (or nothing) under the overlay ``screen`` and flip; the flip's time."""
+        self.window.draw(pair, self._screen(screen))
+        return self.window.flip()
+
+    def _keys(self, since: float, log: TrialLog) -> list[Key]:
+        """The keys pressed at or after ``since`` (the onset flip of the screen up), without auto-repeats;
+        earlier keys are dropped and counted."""
+        keys = []
+        for key in self.window.take_keys():
+            if key.time_s < since:
+                log.dropped += 1
+            elif key.repeat:
+                log.repeat += 1
+            else:
+                keys.append(key)
+        return keys
+
+    def _wait_for(self, screen: str, trial: TrialStimulus | None, log: TrialLog, abortable: bool = True) -> None:
+        """Show the overlay ``screen`` until the continue key is pressed after its onset flip
+        (Escape: the dialog, then the screen again with a new onset)."""
+        go_on = self.protocol.continue_key
+        onset = self._flip(None, screen)
         while True:
-            self.window.draw(pair, self._screen("abort"))
-            self.window.flip()
-            for key in self.window.take_keys():
-                if key.repeat:
-                    continue
-                if key.name == "y":
+            for key in self._keys(onset, log):
+                if key.name == "escape" and abortable:
+                    self._dialog(trial, screen, onset, log)
+                    onset = self._flip(None, screen)
+                    break
+                if key.name == go_on or key.name == "escape":
+                    return
+                log.unmapped += 1
+            else:
+                self._flip(None, screen)
+
+    def _dialog(self, trial: TrialStimulus | None, interrupted: str, since: float, log: TrialLog) -> None:
+        """The Escape dialog on a blank screen (no stimulus behind it); a pause event either way.
+
+        Y aborts (:class:`SessionAborted`); any other key pressed after the dialog's onset goes on.
+        """
+        onset = self._flip(None, "abort")
+        while True:
+            for key in self._keys(onset, log):
+                outcome = "aborted" if key.name == "y" else "resumed"
+                self._write_pause(trial, interrupted, onset - since, onset, key.time_s - onset, outcome)
+                log.pauses += 1
+                if outcome == "aborted":
                     self._write_session("aborted")
                     raise SessionAborted
                 return
+            self._flip(None, "abort")
 
     def present(self, trial: TrialStimulus) -> TrialResponse:
-        """Fixation, stimulus with the two prompts, and the answers (times from the onset flip)."""
-        protocol = trial.protocol
+        """Fixation, stimulus with the two prompts, and the answers (times from the onset flip).
+
+        An Escape dialog answered "go on" restarts the trial from its fixation: the interrupted
+        showing is a pause event (``pause_events``), and the trial's times are its last showing's.
+        """
         pairs = self._pairs(trial)
+        log = TrialLog()
         if self.session_id is None:
-            self._start_session(trial)
-        window, log = self.window, TrialLog()
-        start = None
+            self._start_session(trial, log)
+        else:
+            self._between(trial, log)
+        self.last_practice = trial.practice
         while True:
-            window.draw(None, self._screen("fixation"))
-            flip = window.flip()
-            start = flip if start is None else start
-            if flip >= start + protocol.fixation_s - self.period_s / 2:
-                break
-        log.early += len(window.take_keys())
+            try:
+                return self._showing(trial, pairs, log)
+            except Paused:
+                continue
+
+    def _showing(self, trial: TrialStimulus, pairs: list[tuple], log: TrialLog) -> TrialResponse:
+        """One showing of a trial: fixation, then the stimulus with its prompts; :class:`Paused` after an Escape dialog."""
+        protocol, window = trial.protocol, self.window
+        start = flip = self._flip(None, "fixation")
+        while flip < start + protocol.fixation_s - self.period_s / 2:
+            for key in self._keys(start, log):
+                if key.name == "escape":
+                    self._dialog(trial, "fixation", start, log)
+                    raise Paused
+                log.early += 1  # no prompt yet
+            flip = self._flip(None, "fixation")
+        flips: list[float] = []
         rating = judgment = None
-        onset = offset = None
+        onset = offset = prompt_onset = shown = None
         frame = 0
         while judgment is None:
-            visible = onset is None or log.flips[-1] < onset + protocol.max_viewing_s
+            visible = onset is None or flips[-1] < onset + protocol.max_viewing_s
             pair = pairs[frame % len(pairs)] if visible else None
-            window.draw(pair, self._screen("rating" if rating is None else "judgment"))
-            flip = window.flip()
+            prompt = "rating" if rating is None else "judgment"
+            flip = self._flip(pair, prompt)
             frame += 1
             if visible:
-                log.flips.append(flip)
+                flips.append(flip)
                 onset = flip if onset is None else onset
             elif offset is None:
                 offset = flip
-            for key in window.take_keys():
-                if key.repeat:
-                    log.repeat += 1
-                elif key.name == "escape":
-                    self._confirm_abort(pair)
+            if prompt != shown:
+                prompt_onset, shown = flip, prompt  # the onset flip of the prompt now up
+            for key in self._keys(prompt_onset, log):
+                if key.name == "escape":
+                    self._dialog(trial, "stimulus" if visible else "prompt", onset, log)
+                    raise Paused
                 elif rating is None and key.name in protocol.rating_keys:
                     rating = key
-                elif rating is not None and key.name in (protocol.red_key, protocol.green_key):
+                elif rating is not None and prompt == "judgment" and key.name in (protocol.red_key, protocol.green_key):
                     judgment = key
                     break
                 elif key.name in (*protocol.rating_keys, protocol.red_key, protocol.green_key):
                     log.early += 1
                 else:
                     log.unmapped += 1
+        log.flips = flips
         end = offset if offset is not None else judgment.time_s
-        stats = frame_stats(log.flips, self.period_s)
-        self.intervals.append(np.diff(log.flips))
+        stats = frame_stats(flips, self.period_s)
+        self.intervals.append(np.diff(flips))
         self._write_trial(trial, log, stats)
         return TrialResponse(
             rating_key=rating.name,
@@ -240,6 +375,10 @@ class WindowPresenter:
             dropped_frames=stats.dropped,
             display_mode=window.layout.describe(),
             refresh_hz=self.refresh.measured_hz,
+            dropped_keys=log.dropped,
+            pauses=log.pauses,
+            key_backend=KEY_BACKEND,
+            key_clock=KEY_CLOCK,
         )
 
     def session_stats(self) -> FrameStats:
@@ -270,10 +409,11 @@ class WindowPresenter:
     def _write_trial(self, trial: TrialStimulus, log: TrialLog, stats: FrameStats) -> None:
         with self.connection:
             self.connection.execute(
-                "INSERT OR REPLACE INTO presentation_trials VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                "INSERT OR REPLACE INTO presentation_trials VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (
                     trial.participant_id,
                     trial.position,
+                    int(trial.practice),
                     self.session_id,
                     log.early,
                     log.repeat,
@@ -284,8 +424,32 @@ class WindowPresenter:
             )
 
     def finish(self, outcome: str) -> None:
-        """Record the session's outcome and interval statistics."""
+        """Record the session's outcome and interval statistics; after the last trial, the end screen
+        until the continue key (or Escape)."""
         self._write_session(outcome)
+        if outcome == "finished" and self.protocol is not None:
+            self._wait_for("end", None, TrialLog(), abortable=False)
+
+    def _write_pause(
+        self, trial: TrialStimulus | None, screen: str, shown_s: float, dialog_onset: float, dialog_s: float, outcome: str
+    ) -> None:
+        """One Escape dialog: which trial and screen it interrupted, for how long each was up, and its answer."""
+        with self.connection:
+            self.connection.execute(
+                "INSERT INTO pause_events VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (
+                    self.participant_id,
+                    self.session_id,
+                    trial.position if trial is not None else None,
+                    int(trial.practice) if trial is not None else None,
+                    screen,
+                    None if self.clock_zero is None else round(dialog_onset - self.clock_zero, 6),
+                    round(shown_s, 6),
+                    round(dialog_s, 6),
+                    outcome,
+                    utc_now(),
+                ),
+            )
 
 
 def close_stale_presentations(connection: sqlite3.Connection, participant_id: str, session_id: int) -> int:

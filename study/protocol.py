@@ -17,6 +17,7 @@ naming the file and the field.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import tomllib
 from dataclasses import dataclass
@@ -75,6 +76,10 @@ class Protocol:
     max_viewing_s: float
     instructions: str
     datasets: dict[str, DatasetInfo]
+    practice_trials: int = 0
+    break_every: int = 0
+    continue_key: str = "space"
+    screens: dict[str, str] = dataclasses.field(default_factory=dict)
 
     def datasets_in_order(self) -> list[str]:
         """Dataset labels in the order their first scene is listed."""
@@ -104,6 +109,7 @@ def load_protocol(path: str | Path) -> Protocol:
     _check_keys(document.get("responses"), path)  # before the schema, whose pattern would say less
     validate(document, "protocol", str(path))
     _check_integers(document, path)
+    _check_continue_key(document, path)
 
     responses = document["responses"]
 
@@ -144,6 +150,10 @@ def load_protocol(path: str | Path) -> Protocol:
         max_viewing_s=float(document["timing"]["max_viewing_s"]),
         instructions=document["instructions"].strip(),
         datasets=datasets,
+        practice_trials=document.get("practice", {}).get("trials", 0),
+        break_every=document.get("breaks", {}).get("every", 0),
+        continue_key=document.get("screens", {}).get("continue_key", "space"),
+        screens={k: v.strip() for k, v in document.get("screens", {}).items() if k != "continue_key"},
     )
 
 
@@ -182,12 +192,23 @@ def _check_keys(responses: object, path: Path) -> None:
         seen[key] = field
 
 
+def _check_continue_key(document: dict, path: Path) -> None:
+    """``screens.continue_key`` is a key the window produces (it may also be a response key: the
+    screens between trials take no response, the trial's screens no continue key)."""
+    key = document.get("screens", {}).get("continue_key", "space")
+    if problem := key_problem(key):
+        raise InputError(f"{path}: screens.continue_key: {problem}")
+
+
 def _check_integers(document: dict, path: Path) -> None:
     """JSON Schema counts 33.0 as an integer; a protocol must write 33."""
     fields = {"seed": document["seed"], "participants": document["participants"]}
     for label, entry in document.get("datasets", {}).items():
         if "stand_in_shape" in entry:
             fields[f"datasets.{label}.stand_in_shape"] = entry["stand_in_shape"]
+    for table, name in (("practice", "trials"), ("breaks", "every")):
+        if table in document:
+            fields[f"{table}.{name}"] = document[table][name]
     for where, value in fields.items():
         values = value if isinstance(value, list) else [value]
         if any(not isinstance(v, int) for v in values):

@@ -15,7 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from renderer.errors import InputError
-from study.design import Assignment
+from study.design import Assignment, practice_plan
 from study.protocol import Protocol
 from study.stimuli import StudyStimuli
 from study.store import StudyStore, utc_now
@@ -33,9 +33,9 @@ class SessionResult:
 
 
 def trial_stimulus(
-    protocol: Protocol, stimuli: StudyStimuli, participant_id: str, assignment: Assignment
+    protocol: Protocol, stimuli: StudyStimuli, participant_id: str, assignment: Assignment, practice: bool = False
 ) -> TrialStimulus:
-    """The prepared trial for one planned assignment."""
+    """The prepared trial for one planned (or ``practice``) assignment."""
     prepared = stimuli.scenes[assignment.scene]
     return TrialStimulus(
         protocol=protocol,
@@ -53,6 +53,7 @@ def trial_stimulus(
         depth_difference_mm=prepared.depth_difference_mm,
         stand_in=prepared.stand_in,
         volume_source=prepared.volume_source,
+        practice=practice,
     )
 
 
@@ -109,6 +110,11 @@ def trial_row(
         "observer_model": responder.observer_model,
         "stand_in": trial.stand_in,
         "volume_source": trial.volume_source,
+        "practice": trial.practice,
+        "dropped_keys": response.dropped_keys,
+        "pauses": response.pauses,
+        "key_backend": response.key_backend,
+        "key_clock": response.key_clock,
     }
 
 
@@ -133,7 +139,14 @@ def run_participant(
         file=sys.stderr,
         flush=True,
     )
+    practice = [] if enrolment.done_positions else practice_plan(protocol, enrolment.slot)
+    practice = [a for a in practice if a.position not in store.practice_done(participant_id)]
     try:
+        for assignment in practice:  # before the first trial only; a resumed session skips what is done
+            trial = trial_stimulus(protocol, stimuli, participant_id, assignment, practice=True)
+            started = utc_now()
+            row = trial_row(trial, responder.present(trial), responder, enrolment.session_id, started, software_version)
+            store.record_trial(row, last=False)
         for assignment in remaining:
             trial = trial_stimulus(protocol, stimuli, participant_id, assignment)
             started = utc_now()

@@ -123,7 +123,7 @@ def trials_table_sql() -> str:
     for name, spec in TRIAL_PROPERTIES.items():
         sql_type, nullable = _column_type(spec)
         columns.append(f"    {name} {sql_type}{'' if nullable else ' NOT NULL'}")
-    keys = "    UNIQUE (participant_id, scene),\n    UNIQUE (participant_id, order_position)"
+    keys = "    UNIQUE (participant_id, practice, scene),\n    UNIQUE (participant_id, practice, order_position)"
     return "CREATE TABLE trials (\n    trial_id INTEGER PRIMARY KEY,\n" + ",\n".join(columns) + ",\n" + keys + "\n);"
 
 
@@ -414,7 +414,9 @@ class StudyStore:
             )
             done = frozenset(
                 r[0]
-                for r in db.execute("SELECT order_position FROM trials WHERE participant_id = ?", (participant_id,))
+                for r in db.execute(
+                    "SELECT order_position FROM trials WHERE participant_id = ? AND practice = 0", (participant_id,)
+                )
             )
         return Enrolment(participant_id, slot, cursor.lastrowid, self.plan(slot), done)
 
@@ -492,6 +494,13 @@ class StudyStore:
 
     # ------------------------------------------------------------------ reading
 
+    def practice_done(self, participant_id: str) -> frozenset[int]:
+        """The practice positions the participant has finished."""
+        rows = self.connection.execute(
+            "SELECT order_position FROM trials WHERE participant_id = ? AND practice = 1", (participant_id,)
+        )
+        return frozenset(r[0] for r in rows)
+
     def free_slots(self) -> list[int]:
         """Slots no participant holds (never allocated, or given back), lowest first."""
         taken = {r[0] for r in self.connection.execute("SELECT slot FROM participants WHERE status != 'withdrawn'")}
@@ -508,7 +517,7 @@ class StudyStore:
         """Every participant with slot, status, simulated flag, times and trials written, by slot."""
         rows = self.connection.execute(
             """SELECT p.participant_id, p.slot, p.status, p.simulated, p.enrolled_utc, p.finished_utc, p.withdrawn_utc,
-                      (SELECT COUNT(*) FROM trials t WHERE t.participant_id = p.participant_id)
+                      (SELECT COUNT(*) FROM trials t WHERE t.participant_id = p.participant_id AND t.practice = 0)
                FROM participants p ORDER BY p.slot, p.enrolled_utc"""
         ).fetchall()
         keys = (

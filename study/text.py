@@ -1,13 +1,21 @@
 """Screens of text for the window, drawn by Pillow into RGBA arrays (uploaded as textures).
 
+Text is laid out in pixels of the real font: a line is filled word by word while its measured
+width (``getlength``) stays within 80% of the view. A blank line separates paragraphs; a line
+that starts a list item (``1.``, ``2)``, ``-``, ``*``) starts a new line, and its wrapped lines
+hang under the item's text; any other line break inside a paragraph is a space. A no-break
+space (``\\u00a0``) glues a phrase so that it is never split across lines.
+
 >>> image = text_screen("Hello", (100, 200))
 >>> image.shape, bool(image[..., 3].any())
 ((100, 200, 4), True)
+>>> wrap_text("1. one two three\\n2. four", font(12), 10_000)
+['1. one two three', '2. four']
 """
 
 from __future__ import annotations
 
-import textwrap
+import re
 from functools import lru_cache
 
 import numpy as np
@@ -15,6 +23,11 @@ from PIL import Image, ImageDraw, ImageFont
 
 #: Fonts tried in order; Pillow's own scalable default when none is installed.
 FONT_FILES = ("DejaVuSans.ttf", "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf", "LiberationSans-Regular.ttf")
+#: The share of the view's width a line of text may take.
+TEXT_WIDTH = 0.8
+#: A list item's marker: ``1.``, ``12)``, ``-``, ``*`` or a bullet, then a space.
+LIST_ITEM = re.compile(r"(\d+[.)]|[-*\u2022])\s")
+NO_BREAK = "\u00a0"
 
 
 @lru_cache(maxsize=16)
@@ -28,23 +41,77 @@ def font(size: int) -> ImageFont.FreeTypeFont | ImageFont.ImageFont:
     return ImageFont.load_default(size)
 
 
-def text_screen(
-    text: str, size: tuple[int, int], where: str = "centre", font_px: int | None = None, colour=(255, 255, 255)
-) -> np.ndarray:
-    """``text`` (paragraphs wrapped to the width) on a transparent ``(rows, columns)`` RGBA uint8 image.
+def glued(phrase: str) -> str:
+    """``phrase`` with its spaces made no-break spaces: it stays on one line."""
+    return phrase.replace(" ", NO_BREAK)
 
-    ``where`` is ``centre``, ``top`` or ``bottom`` (a band a tenth of the height from the edge).
+
+def _blocks(text: str) -> list[tuple[str, str]]:
+    """``(marker, words)`` per paragraph or list item; ``("", "")`` between paragraphs."""
+    blocks: list[tuple[str, str]] = []
+    for number, paragraph in enumerate(re.split(r"\n\s*\n", text.strip())):
+        if number:
+            blocks.append(("", ""))
+        for line in paragraph.splitlines():
+            line = line.strip()
+            item = LIST_ITEM.match(line)
+            if item:
+                blocks.append((item.group(1), line[item.end() :].strip()))
+            elif blocks and blocks[-1] != ("", ""):
+                marker, words = blocks[-1]
+                blocks[-1] = (marker, f"{words} {line}".strip())
+            else:
+                blocks.append(("", line))
+    return blocks
+
+
+def _fill(words: list[str], face, width_px: float) -> list[str]:
+    """Words into lines no wider than ``width_px`` (a single longer word gets a line of its own)."""
+    lines: list[str] = []
+    for word in words:
+        candidate = f"{lines[-1]} {word}" if lines else word
+        if lines and face.getlength(candidate.replace(NO_BREAK, " ")) <= width_px:
+            lines[-1] = candidate
+        else:
+            lines.append(word)
+    return lines
+
+
+def wrap_text(text: str, face, width_px: float) -> list[str]:
+    """``text`` as lines of at most ``width_px`` pixels in ``face`` (paragraphs and list items kept)."""
+    lines: list[str] = []
+    for marker, words in _blocks(text):
+        if not marker and not words:
+            lines.append("")
+            continue
+        prefix = f"{marker} " if marker else ""
+        indent = face.getlength(prefix)
+        filled = _fill(words.split(" "), face, width_px - indent) or [""]
+        pad = " " * max(0, round(indent / max(face.getlength(" "), 1)))  # hanging indent in spaces
+        lines.append(prefix + filled[0])
+        lines.extend(pad + line for line in filled[1:])
+    return [line.replace(NO_BREAK, " ") for line in lines]
+
+
+def text_screen(
+    text: str,
+    size: tuple[int, int],
+    where: str = "centre",
+    font_px: int | None = None,
+    colour=(255, 255, 255),
+    align: str = "center",
+) -> np.ndarray:
+    """``text`` (wrapped to 80% of the width) on a transparent ``(rows, columns)`` RGBA uint8 image.
+
+    ``where`` is ``centre``, ``top`` or ``bottom`` (a band a tenth of the height from the edge);
+    ``align`` is ``center`` (each line centred) or ``left`` (a left-aligned block, centred in the view).
     """
     rows, columns = size
     face = font(font_px or max(12, rows // 28))
-    probe = face.getbbox("M")
-    char_width = max(1, probe[2] - probe[0])
-    width_chars = max(10, int(columns * 0.8 / char_width))
-    paragraphs = [textwrap.fill(" ".join(p.split()), width_chars) for p in text.strip().split("\n\n")]
-    body = "\n\n".join(paragraphs)
+    body = "\n".join(wrap_text(text, face, columns * TEXT_WIDTH))
     image = Image.new("RGBA", (columns, rows), (0, 0, 0, 0))
     draw = ImageDraw.Draw(image)
-    left, top, right, bottom = draw.multiline_textbbox((0, 0), body, font=face, align="center")
+    left, top, right, bottom = draw.multiline_textbbox((0, 0), body, font=face, align=align)
     x = (columns - (right - left)) // 2 - left
     if where == "top":
         y = rows // 10 - top
@@ -52,7 +119,7 @@ def text_screen(
         y = rows - rows // 10 - (bottom - top) - top
     else:
         y = (rows - (bottom - top)) // 2 - top
-    draw.multiline_text((x, y), body, font=face, fill=(*colour, 255), align="center")
+    draw.multiline_text((x, y), body, font=face, fill=(*colour, 255), align=align)
     return np.asarray(image, dtype=np.uint8)
 
 

@@ -35,11 +35,15 @@ class TrialStimulus:
     depth_difference_mm: float
     stand_in: bool
     volume_source: str
+    practice: bool = False
 
 
 @dataclass(frozen=True)
 class TrialResponse:
-    """What a responder reports for one trial (times in seconds; RTs from the onset flip)."""
+    """What a responder reports for one trial (times in seconds; RTs from the onset flip).
+
+    ``dropped_keys``, ``pauses``, ``key_backend`` and ``key_clock`` are a keyboard's: None for a simulated observer.
+    """
 
     rating_key: str
     rating_rt_s: float
@@ -50,6 +54,10 @@ class TrialResponse:
     dropped_frames: int | None
     display_mode: str
     refresh_hz: float | None
+    dropped_keys: int | None = None
+    pauses: int | None = None
+    key_backend: str | None = None
+    key_clock: str | None = None
 
 
 class Responder(Interface):

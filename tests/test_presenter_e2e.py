@@ -46,6 +46,8 @@ def test_demo_participant_in_a_window_with_typed_keys(xvfb, config):  # noqa: F8
             xdotool(rating)
             time.sleep(0.3)
             xdotool(judgment)
+        time.sleep(1.0)
+        xdotool("space")  # the end screen
         out, err = process.communicate(timeout=60)
     finally:
         process.kill()
@@ -107,6 +109,9 @@ def test_escape_confirmed_keeps_finished_trials_and_the_same_command_resumes(xvf
                 xdotool("Escape")
                 time.sleep(0.5)
                 xdotool("y")
+            else:
+                time.sleep(1.0)
+                xdotool("space")  # the end screen
             out, err = process.communicate(timeout=60)
         finally:
             process.kill()

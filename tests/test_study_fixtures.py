@@ -102,8 +102,9 @@ class Person:
 
     def present(self, trial: TrialStimulus) -> TrialResponse:
         return TrialResponse(
-            "3", 1.5, self.judgment_key, 2.5, 10.0 * trial.position, 2.5, trial.position % 2, "quad-buffer", 119.8
-        )
+            "3", 1.5, self.judgment_key, 2.5, 10.0 * trial.position, 2.5, trial.position % 2, "quad-buffer", 119.8,
+            dropped_keys=0, pauses=0, key_backend="scripted", key_clock="scripted",
+        )  # fmt: skip
 
 
 def run_cli(*args: str) -> tuple[int, str, str]:
