@@ -142,6 +142,7 @@ def load_trials(path: str | Path) -> TrialData:
         records, status, study = _read_database(path)
     else:
         records, status = _read_csv(path)
+    records = [r for r in records if str(r.get("practice")).lower() not in ("true", "1")]  # practice is never analysed
     refuse_duplicates(records, path)
     good, bad = validate_rows(records)
     frame = pd.DataFrame(good, columns=list(TRIAL_COLUMNS))

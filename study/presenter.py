@@ -130,7 +130,7 @@ def rating_prompt(protocol) -> str:
 def judgment_prompt(protocol) -> str:
     """The depth prompt: the question, then the two keys, each phrase kept on one line."""
     red, green = key_label(protocol.red_key), key_label(protocol.green_key)
-    return f"{glued('Which point is closer?')} {glued(f'press {red} (red)')} {glued(f'or {green} (green)')}"
+    return f"{glued('Which point is closer?')} {glued(f'Press {red} (red)')} {glued(f'or {green} (green)')}"
 
 
 def screen_texts(protocol) -> dict[str, str]:
@@ -146,6 +146,15 @@ def screen_texts(protocol) -> dict[str, str]:
         "rating": rating_prompt(protocol),
         "judgment": judgment_prompt(protocol),
     }
+
+
+def progress_text(protocol, name: str, practice: bool, position: int, total: int) -> str:
+    """The resume or break screen's text: the protocol's (or the default), the next trial, the key that goes on."""
+    kind = "practice trial" if practice else "trial"
+    return (
+        f"{screen_texts(protocol)[name]}\n\nNext: {kind} {position} of {total}.\n\n"
+        f"Press {key_label(protocol.continue_key)} to go on."
+    )
 
 
 class WindowPresenter:
@@ -203,15 +212,10 @@ class WindowPresenter:
         self._screen("abort")
 
     def _progress_screen(self, name: str, trial: TrialStimulus) -> str:
-        """The resume or break screen: its text, where the session stands, and the key that goes on."""
-        kind = "practice trial" if trial.practice else "trial"
+        """The resume or break screen for ``trial`` (made anew: it says where the session stands); its name."""
         total = trial.protocol.practice_trials if trial.practice else trial.trials
-        text = (
-            f"{screen_texts(trial.protocol)[name]}\n\nNext: {kind} {trial.position} of {total}.\n\n"
-            f"Press {key_label(trial.protocol.continue_key)} to go on."
-        )
         self.screens.pop(name, None)
-        self._screen(name, text, align="left")
+        self._screen(name, progress_text(trial.protocol, name, trial.practice, trial.position, total), align="left")
         return name
 
     def _pairs(self, trial: TrialStimulus) -> list[tuple]:
@@ -550,11 +554,13 @@ def display_check(window: Window, seconds: float) -> tuple[bool, FrameStats]:
         text_screen("Left eye: L only. Right eye: R only.\nExperimenter: Y = right, N = wrong (swapped or both)", view, "bottom")
     )
     confirmed = None
+    window.draw(pair, ask)
+    onset = window.flip()
     while confirmed is None:
         window.draw(pair, ask)
         window.flip()
         for key in window.take_keys():
-            if not key.repeat and key.name in ("y", "n", "escape"):
+            if key.time_s >= onset and not key.repeat and key.name in ("y", "n", "escape"):  # never a key queued before the question
                 confirmed = key.name == "y"
     size = (min(view[0], 480), min(view[1], 640))
     lines = eye_lines(window.layout, window.framebuffer, size[0])

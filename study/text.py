@@ -3,7 +3,8 @@
 Text is laid out in pixels of the real font: a line is filled word by word while its measured
 width (``getlength``) stays within 80% of the view. A blank line separates paragraphs; a line
 that starts a list item (``1.``, ``2)``, ``-``, ``*``) starts a new line, and its wrapped lines
-hang under the item's text; any other line break inside a paragraph is a space. A no-break
+hang under the item's text; a line after an item that is not indented past its marker starts
+a new line too; any other line break inside a paragraph is a space. A no-break
 space (``\\u00a0``) glues a phrase so that it is never split across lines.
 
 >>> image = text_screen("Hello", (100, 200))
@@ -47,21 +48,29 @@ def glued(phrase: str) -> str:
 
 
 def _blocks(text: str) -> list[tuple[str, str]]:
-    """``(marker, words)`` per paragraph or list item; ``("", "")`` between paragraphs."""
+    """``(marker, words)`` per paragraph or list item; ``("", "")`` between paragraphs.
+
+    A line under a list item continues it when indented past the item's marker; a line at the
+    item's indent or less starts a new line of its own (the text after a list).
+    """
     blocks: list[tuple[str, str]] = []
     for number, paragraph in enumerate(re.split(r"\n\s*\n", text.strip())):
         if number:
             blocks.append(("", ""))
-        for line in paragraph.splitlines():
-            line = line.strip()
+        item_indent = None  # the indent of the list item being read
+        for raw in paragraph.splitlines():
+            line = raw.strip()
+            indent = len(raw) - len(raw.lstrip())
             item = LIST_ITEM.match(line)
             if item:
                 blocks.append((item.group(1), line[item.end() :].strip()))
-            elif blocks and blocks[-1] != ("", ""):
+                item_indent = indent
+            elif blocks and blocks[-1] != ("", "") and (item_indent is None or indent > item_indent):
                 marker, words = blocks[-1]
                 blocks[-1] = (marker, f"{words} {line}".strip())
             else:
                 blocks.append(("", line))
+                item_indent = None
     return blocks
 
 

@@ -1,0 +1,247 @@
+"""End to end under Xvfb, keys typed by xdotool, screens read back from the X server: queued keys,
+the Escape dialog, practice, breaks, resume and end screens (protocols/demo.toml, 320x240 mono)."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import ImageGrab
+from test_presenter_gl import ROOT, THAUMATROPE, xvfb  # noqa: F401  (fixture)
+from test_study_fixtures import database_document
+
+from renderer.schemas import validate
+from study.presenter import progress_text, screen_texts
+from study.protocol import load_protocol
+from study.store import StudyStore
+from study.text import text_screen
+
+VIEW = (240, 320)
+ANSWERS = [("3", "g"), ("5", "r"), ("0", "r"), ("2", "g")]
+
+
+def xdotool(*args: str) -> str:
+    return subprocess.run(["xdotool", *args], check=True, timeout=60, capture_output=True, text=True).stdout
+
+
+def grab() -> np.ndarray:
+    """The thaumatrope window as the X server shows it: ``(rows, columns, 3)`` uint8."""
+    window = xdotool("search", "--sync", "--onlyvisible", "--name", "thaumatrope").split()[0]
+    shell = dict(re.findall(r"(\w+)=(\d+)", xdotool("getwindowgeometry", "--shell", window)))
+    x, y, w, h = (int(shell[k]) for k in ("X", "Y", "WIDTH", "HEIGHT"))
+    return np.asarray(ImageGrab.grab(bbox=(x, y, x + w, y + h), xdisplay=os.environ["DISPLAY"]).convert("RGB"))
+
+
+def coloured(image: np.ndarray) -> int:
+    """Pixels that are not grey: the stimulus (text and the fixation cross are white on black)."""
+    return int(((image.max(axis=2).astype(int) - image.min(axis=2)) > 40).sum())
+
+
+def shows(image: np.ndarray, text: str, where: str = "centre", align: str = "center", band: int = 0) -> bool:
+    """Whether the bright pixels of ``image`` (of its bottom ``band`` rows, where given) are those of
+    ``text`` drawn as the presenter draws it (intersection over union above 0.9)."""
+    want = text_screen(text, VIEW, where, align=align)[-band:, :, 3] > 127
+    got = image[-band:].min(axis=2) > 127
+    return bool((want & got).sum() > 0.9 * (want | got).sum())
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory, xvfb):  # noqa: F811
+    """A stimulus cache filled by a first session (aborted): a process that rendered offscreen (EGL)
+    after opening its window shows nothing under Xvfb, so each test's session finds its stimuli cached."""
+    folder = tmp_path_factory.mktemp("screens")
+    env = {**os.environ, "THAUMATROPE_CACHE": str(folder / "cache"), "THAUMATROPE_CONFIG": str(folder / "config")}
+    process = start(study(folder, ""), "P00", folder / "warm.sqlite", env)
+    time.sleep(1.0)
+    xdotool("key", "Escape")
+    time.sleep(0.5)
+    xdotool("key", "y")
+    process.communicate(timeout=60)
+    return folder / "cache"
+
+
+def study(folder: Path, extra: str) -> Path:
+    """``protocols/demo.toml`` plus ``extra`` TOML, its scene paths absolute."""
+    text = (ROOT / "protocols/demo.toml").read_text().replace('"scenes/', f'"{ROOT / "protocols"}/scenes/')
+    path = folder / f"study{abs(hash(extra))}.toml"
+    path.write_text(text + "\n" + extra)
+    return path
+
+
+def start(protocol: Path, participant: str, data: Path, env: dict, before_ready=None) -> subprocess.Popen:
+    """``thaumatrope run`` (mono, 320x240, 96x72 stimuli); ``before_ready`` runs once the window is up,
+    before the stimuli are ready; returns once they are."""
+    if shutil.which("xdotool") is None:
+        pytest.fail("xdotool is missing: apt-get install -y xvfb xdotool", pytrace=False)
+    command = [THAUMATROPE, "run", str(protocol), "--participant", participant, "--data", str(data), "--display", "mono",
+               "--override-refresh", "--skip-display-check", "--stimulus-size", "96x72", "--window-size", "320x240"]  # fmt: skip
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    if before_ready is not None:
+        xdotool("search", "--sync", "--onlyvisible", "--name", "thaumatrope")
+        before_ready()
+    line = process.stderr.readline()
+    assert "trials" in line, line + process.stderr.read()
+    return process
+
+
+def answer(rating: str, judgment: str) -> None:
+    time.sleep(1.0)  # the fixation (0.5 s) is over
+    xdotool("key", rating)
+    time.sleep(0.3)
+    xdotool("key", judgment)
+
+
+def environment(tmp_path: Path, cache: Path) -> dict:
+    return {**os.environ, "THAUMATROPE_CACHE": str(cache), "THAUMATROPE_CONFIG": str(tmp_path / "config")}
+
+
+def test_keys_pressed_before_the_instructions_are_dropped_and_counted(tmp_path, cache):
+    """Space, a rating and a judgment key typed while the window measures its refresh: the instructions
+    still come and wait; the keys are counted in trial 1's row, and every answer lands on its trial."""
+    data = tmp_path / "early.sqlite"
+    protocol = load_protocol(ROOT / "protocols/demo.toml")
+    process = start(study(tmp_path, ""), "P10", data, environment(tmp_path, cache),
+                    before_ready=lambda: xdotool("key", "space", "3", "g"))  # fmt: skip
+    try:
+        time.sleep(1.5)
+        assert shows(grab(), screen_texts(protocol)["instructions"], align="left")
+        xdotool("key", "space")
+        time.sleep(0.2)
+        assert not shows(grab(), screen_texts(protocol)["instructions"], align="left")  # the fixation
+        for rating, judgment in ANSWERS:
+            answer(rating, judgment)
+        time.sleep(1.0)
+        xdotool("key", "space")  # the end screen
+        _, err = process.communicate(timeout=60)
+    finally:
+        process.kill()
+    assert process.returncode == 0, err
+    store = StudyStore.open(data)
+    try:
+        rows = sorted(store.trial_rows(), key=lambda r: r["order_position"])
+    finally:
+        store.close()
+    assert [(r["rating_key"], r["judgment_key"]) for r in rows] == ANSWERS
+    assert rows[0]["dropped_keys"] == 3 and [r["dropped_keys"] for r in rows[1:]] == [0, 0, 0]
+    for row in rows:
+        validate(row, "trial", "trial row")
+        assert row["key_backend"].startswith("glfw key callback") and row["key_clock"] == "glfw.get_time (s)"
+        assert row["practice"] is False and row["pauses"] == 0
+
+
+def test_escape_blanks_the_stimulus_and_the_trial_restarts_with_clean_times(tmp_path, cache):
+    """Escape during trial 1's stimulus: the dialog is on a blank screen; after 'go on' (N) the trial
+    restarts from its fixation; its RTs, duration and flips hold no dialog time; the pause is an event."""
+    data = tmp_path / "pause.sqlite"
+    protocol = load_protocol(ROOT / "protocols/demo.toml")
+    texts = screen_texts(protocol)
+    process = start(study(tmp_path, ""), "P11", data, environment(tmp_path, cache))
+    try:
+        time.sleep(1.0)
+        xdotool("key", "space")
+        time.sleep(1.0)  # trial 1's stimulus is up
+        before = grab()
+        xdotool("key", "Escape")
+        time.sleep(0.5)
+        dialog = grab()
+        time.sleep(2.0)  # the experimenter thinks it over
+        xdotool("key", "n")
+        time.sleep(0.2)
+        restarted = grab()  # the fixation again
+        for rating, judgment in ANSWERS:
+            answer(rating, judgment)
+        time.sleep(1.0)
+        xdotool("key", "space")
+        _, err = process.communicate(timeout=60)
+    finally:
+        process.kill()
+    assert process.returncode == 0, err
+    assert coloured(before) > 50 and shows(before, texts["rating"], "bottom", band=60)  # the stimulus, its prompt
+    assert coloured(dialog) == 0 and shows(dialog, "Abort the session?\n\nExperimenter: Y = abort, any other key = go on")
+    assert coloured(restarted) == 0 and (restarted.min(axis=2) > 127).sum() < 200  # the cross alone
+    document = database_document(data)
+    validate(document, "study_database", str(data))
+    rows = sorted(document["trials"], key=lambda r: r["order_position"])
+    assert [(r["rating_key"], r["judgment_key"]) for r in rows] == ANSWERS
+    first = rows[0]
+    assert first["pauses"] == 1 and [r["pauses"] for r in rows[1:]] == [0, 0, 0]
+    (pause,) = document["pause_events"]
+    assert (pause["order_position"], pause["screen"], pause["outcome"]) == (1, "stimulus", "resumed")
+    assert pause["dialog_s"] > 2.0 and 0.1 < pause["shown_s"] < 2.0
+    # Times from the showing after the dialog: nothing of the dialog's 2.5 s in them.
+    assert first["onset_s"] > pause["onset_s"] + pause["dialog_s"]
+    assert first["rating_rt_s"] < 2.0 and first["judgment_rt_s"] < 2.3 and first["duration_s"] < 2.3
+    flips = json.loads(next(t for t in document["presentation_trials"] if t["order_position"] == 1)["flip_intervals"])
+    assert max(flips) < 1.0  # no interval spans the dialog
+
+
+def test_practice_break_resume_and_end_screens(tmp_path, cache):
+    """One practice trial, a break after every two trials: the screens come in order; Escape-Y at the
+    break, and the resumed session says it continues (not the instructions); practice never analysed."""
+    from analysis.data import load_trials
+
+    data = tmp_path / "protocol.sqlite"
+    path = study(tmp_path, "[practice]\ntrials = 1\n\n[breaks]\nevery = 2\n\n[screens]\nend = \"All done. Thank you!\"\n")
+    protocol = load_protocol(path)
+    texts = screen_texts(protocol)
+    env = environment(tmp_path, cache)
+    seen = {}
+    process = start(path, "P12", data, env)
+    try:
+        time.sleep(1.0)
+        seen["instructions"] = shows(grab(), texts["instructions"], align="left")
+        xdotool("key", "space")
+        answer("1", "r")  # the practice trial
+        time.sleep(0.8)
+        seen["practice_done"] = shows(grab(), texts["practice_done"], align="left")
+        xdotool("key", "space")
+        for rating, judgment in ANSWERS[:2]:
+            answer(rating, judgment)
+        time.sleep(0.8)
+        seen["break"] = shows(grab(), progress_text(protocol, "break", False, 3, 4), align="left")
+        xdotool("key", "Escape")
+        time.sleep(0.5)
+        xdotool("key", "y")
+        _, err = process.communicate(timeout=60)
+    finally:
+        process.kill()
+    assert process.returncode == 3, err
+    process = start(path, "P12", data, env)
+    try:
+        time.sleep(1.0)
+        seen["resume"] = shows(grab(), progress_text(protocol, "resume", False, 3, 4), align="left")
+        xdotool("key", "space")
+        for rating, judgment in ANSWERS[2:]:
+            answer(rating, judgment)
+        time.sleep(0.8)
+        seen["end"] = shows(grab(), texts["end"], align="left")
+        xdotool("key", "space")
+        _, err = process.communicate(timeout=60)
+    finally:
+        process.kill()
+    assert process.returncode == 0, err
+    assert seen == dict.fromkeys(["instructions", "practice_done", "break", "resume", "end"], True)
+    assert "All done. Thank you!" in texts["end"]
+    document = database_document(data)
+    validate(document, "study_database", str(data))
+    rows = document["trials"]
+    practice = [r for r in rows if r["practice"]]
+    assert [(r["order_position"], r["rating_key"], r["judgment_key"]) for r in practice] == [(1, "1", "r")]
+    main = sorted((r for r in rows if not r["practice"]), key=lambda r: r["order_position"])
+    assert [(r["rating_key"], r["judgment_key"]) for r in main] == ANSWERS
+    pause = document["pause_events"]
+    assert [(p["screen"], p["outcome"]) for p in pause] == [("break", "aborted")]
+    trials = load_trials(data)
+    assert len(trials.frame) == 4 and not trials.frame["practice"].any()
+    store = StudyStore.open(data)
+    try:
+        assert [p["trials"] for p in store.participant_rows()] == [4]  # practice rows are not trials written
+    finally:
+        store.close()
