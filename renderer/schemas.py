@@ -162,7 +162,8 @@ def typed_cell(value: object, spec: dict) -> object:
 
 def column_schema(schema_name: str, column: str) -> dict:
     """The schema of one column of the row schema ``schema_name``: its property, else a matching
-    pattern's, else ``additionalProperties`` (else any text); references followed."""
+    pattern's, else ``additionalProperties`` (else any text); references followed, and of an
+    ``anyOf`` the first alternative that is not null."""
     row_schema = schema(schema_name)
     spec = row_schema.get("properties", {}).get(column)
     if spec is None:
@@ -172,7 +173,10 @@ def column_schema(schema_name: str, column: str) -> dict:
         extra = row_schema.get("additionalProperties")
         spec = extra if isinstance(extra, dict) else {}
     resolver = _registry().resolver(base_uri=row_schema["$id"])
-    while "$ref" in spec:
+    while "$ref" in spec or "anyOf" in spec:  # anyOf: its first alternative that is not null (a cell's type)
+        if "anyOf" in spec:
+            spec = next((a for a in spec["anyOf"] if a != {"type": "null"}), {})
+            continue
         found = resolver.lookup(spec["$ref"])
         spec, resolver = found.contents, found.resolver
     return spec

@@ -13,6 +13,11 @@
   events file: a participant with one session has no ``run-`` entity, a resumed one has
   ``run-1``, ``run-2``, ... in session order. ``duration`` is the time the stimulus was shown,
   ``trial_type`` the condition.
+- Pause events (the experimenter's Escape dialogs, table ``pause_events``): in the CSV export a
+  second file beside the first (``trials.csv`` -> ``trials_pauses.csv``); in BIDS, rows of
+  ``trial_type`` ``pause`` among the trials of their session's events file (``onset`` the
+  dialog's onset, ``duration`` the dialog's, ``pause_*`` columns; a dialog before the first
+  fixation of a session has no onset on the session clock and is in the CSV only).
 
 Simulated studies and stand-in volumes are named as such in the CSV (``simulated``,
 ``stand_in``), in every events file and sidecar, in ``participants.tsv`` and in the dataset
@@ -76,12 +81,67 @@ def trials_frame(store: StudyStore) -> pd.DataFrame:
 
 
 def export_csv(store: StudyStore, path: Path) -> int:
-    """Write every trial to ``path`` (CSV; an existing CSV is replaced, the database or any SQLite file refused); return the rows."""
+    """Write every trial to ``path`` (CSV; an existing CSV is replaced, the database or any SQLite file refused),
+    and every pause event to :func:`pauses_path` beside it; return the trial rows."""
     path = Path(path)
     _refuse_database(path, store)
+    _refuse_database(pauses_path(path), store)
     frame = trials_frame(store)
     write_atomically(path, frame.to_csv(index=False))
+    write_atomically(pauses_path(path), pauses_frame(store).to_csv(index=False))
     return len(frame)
+
+
+#: Columns of a pause event (``pause_events``, written by the window presenter), in the exports' order.
+PAUSE_COLUMNS = ("participant_id", "session_id", "order_position", "practice", "screen", "onset_s", "shown_s",
+                 "dialog_s", "outcome", "recorded_utc")  # fmt: skip
+
+
+def pauses_path(path: Path) -> Path:
+    """The pause-event CSV beside the trial CSV ``path``: ``trials.csv`` -> ``trials_pauses.csv``."""
+    return path.with_name(f"{path.stem}_pauses{path.suffix or '.csv'}")
+
+
+def pauses_frame(store: StudyStore) -> pd.DataFrame:
+    """Every Escape dialog of the study (``data_schema/pauses_csv.schema.json``): empty where no
+    person's session has run (the table is the presenter's)."""
+    connection = store.connection
+    exists = connection.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'pause_events'").fetchone()
+    rows = connection.execute(f"SELECT {', '.join(PAUSE_COLUMNS)} FROM pause_events ORDER BY rowid").fetchall() if exists else []
+    frame = pd.DataFrame(rows, columns=list(PAUSE_COLUMNS)).astype({"order_position": "Int64", "practice": "boolean"})
+    frame.insert(0, "study", store.name)
+    return frame
+
+
+def pause_events(frame: pd.DataFrame) -> pd.DataFrame:
+    """Pause events as BIDS events rows (``trial_type`` ``pause``, ``duration`` the dialog's) for an events
+    file: those with an onset on the session clock (a dialog before the first fixation has none)."""
+    frame = frame[frame["onset_s"].notna()]
+    return pd.DataFrame(
+        {
+            "onset": frame["onset_s"],
+            "duration": frame["dialog_s"],
+            "trial_type": "pause",
+            "study": frame["study"],
+            "participant_id": frame["participant_id"],
+            "session_id": frame["session_id"],
+            "order_position": frame["order_position"],
+            "practice": frame["practice"],
+            "pause_screen": frame["screen"],
+            "pause_shown_s": frame["shown_s"],
+            "pause_outcome": frame["outcome"],
+        }
+    )
+
+
+#: BIDS sidecar entries of the pause columns of an events file.
+PAUSE_DESCRIPTIONS = {
+    "pause_screen": {
+        "Description": "trial_type pause: the screen the experimenter's Escape dialog replaced (fixation and stimulus: the trial restarted from its fixation; its row's times are the showing after the pause)"
+    },
+    "pause_shown_s": {"Description": "trial_type pause: how long the interrupted screen had been up", "Units": "s"},
+    "pause_outcome": {"Description": "trial_type pause: resumed (the experimenter went on) or aborted (the session ended)"},
+}
 
 
 def bids_label(participant_id: str) -> str:
@@ -262,6 +322,9 @@ def export_bids(store: StudyStore, folder: Path, labels: dict[str, str] | None =
 
     written: dict[str, list[Path]] = {}
     descriptions = column_descriptions()
+    descriptions["trial_type"] = {**descriptions["trial_type"], "Levels": {**descriptions["trial_type"].get("Levels", {}),
+                                  "pause": "the experimenter's Escape dialog (duration: the dialog's)"}}  # fmt: skip
+    pauses = pauses_frame(store)
     for participant_id, rows in frame.groupby("participant_id", sort=False):
         label = labels[participant_id]
         beh = folder / f"sub-{label}" / "beh"
@@ -273,12 +336,18 @@ def export_bids(store: StudyStore, folder: Path, labels: dict[str, str] | None =
             entity = f"_run-{run}" if len(sessions) > 1 else ""
             base = beh / f"sub-{label}_task-depth{entity}_events"
             events = runs.rename(columns={v: k for k, v in EVENTS_COLUMNS.items()})
-            events = events[list(descriptions) + ["participant_status"]]
+            session_pauses = pause_events(pauses[(pauses["participant_id"] == participant_id) & (pauses["session_id"] == session_id)])
+            if len(session_pauses):  # the pauses among the trials, by onset
+                pause_rows = session_pauses.assign(participant_status=events["participant_status"].iloc[0])
+                events = pd.concat([events.astype(object), pause_rows.astype(object)])  # object: integers stay integers
+                events = events.sort_values("onset", kind="stable")
+            events = events.reindex(columns=list(descriptions) + list(PAUSE_DESCRIPTIONS) + ["participant_status"])
             write_atomically(base.with_suffix(".tsv"), events.to_csv(sep="\t", index=False, na_rep="n/a"))
             sidecar = {
                 "TaskName": "depth",
                 "TaskDescription": "Rate the stereoscopic quality of a volume rendering (0-5), then judge which of a red and a green probe is closer.",
                 **descriptions,
+                **PAUSE_DESCRIPTIONS,
                 "participant_status": {
                     "Description": "Participation of this participant (active = unfinished, finished, withdrawn)"
                 },

@@ -17,7 +17,7 @@ from PIL import ImageGrab
 from test_presenter_gl import ROOT, THAUMATROPE, xvfb  # noqa: F401  (fixture)
 from test_study_fixtures import database_document
 
-from renderer.schemas import validate
+from renderer.schemas import validate, validate_table
 from study.presenter import progress_text, screen_texts
 from study.protocol import load_protocol
 from study.store import StudyStore
@@ -180,6 +180,16 @@ def test_escape_blanks_the_stimulus_and_the_trial_restarts_with_clean_times(tmp_
     assert first["rating_rt_s"] < 2.0 and first["judgment_rt_s"] < 2.3 and first["duration_s"] < 2.3
     flips = json.loads(next(t for t in document["presentation_trials"] if t["order_position"] == 1)["flip_intervals"])
     assert max(flips) < 1.0  # no interval spans the dialog
+    # The exports carry the pause: a CSV beside the trials', a pause row in the session's BIDS events.
+    exported = subprocess.run([THAUMATROPE, "export", str(data), "--csv", str(tmp_path / "trials.csv"), "--bids",
+                               str(tmp_path / "bids")], capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert exported.returncode == 0, exported.stderr
+    (csv_pause,) = validate_table(tmp_path / "trials_pauses.csv", "pauses_csv")
+    assert csv_pause["dialog_s"] == pytest.approx(pause["dialog_s"]) and csv_pause["screen"] == "stimulus"
+    events = validate_table(tmp_path / "bids/sub-P11/beh/sub-P11_task-depth_events.tsv", "bids_events", "\t", ("n/a",))
+    assert [e["trial_type"] == "pause" for e in events] == [True, False, False, False, False]  # by onset: then trial 1
+    assert events[0]["duration"] == pytest.approx(pause["dialog_s"]) and events[0]["pause_outcome"] == "resumed"
+    assert events[0]["order_position"] == 1 and events[1]["onset"] > events[0]["onset"] + events[0]["duration"]
 
 
 def test_practice_break_resume_and_end_screens(tmp_path, cache):

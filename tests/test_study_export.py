@@ -70,7 +70,7 @@ def test_bids_dataset(simulated_db, tmp_path):
     for column in events.columns:
         assert sidecar[column]["Description"], column
     assert sidecar["onset"]["Units"] == sidecar["rating_rt_s"]["Units"] == "s"
-    assert set(sidecar["trial_type"]["Levels"]) == {"traditional", "static", "thaumatrope"}
+    assert set(sidecar["trial_type"]["Levels"]) == {"traditional", "static", "thaumatrope", "pause"}
     presentation = sidecar["StimulusPresentation"]
     assert presentation["Simulated"] is True and presentation["DisplayMode"] == ["simulated"]
     assert presentation["RefreshRate"] is None and "not applicable" in presentation["FrameStatistics"]
