@@ -29,6 +29,7 @@ BENCHMARKS = (
     ("scale", True, False),        # volumes 64^3..512^3, images 256x192..1920x1080
     ("failures", True, False),     # where methods fail
     ("frame_cost", False, True),   # one presented frame
+    ("key_latency", False, True),  # how late a key is stamped
 )
 
 
