@@ -7,8 +7,9 @@ Beyond the schema the loader checks what a schema cannot: integers written as in
 scene files that exist and load, no scene twice, every dataset with exactly two scenes of
 different settings, every scene with probes, and response keys that the participant's window
 can produce (:data:`NAMED_KEYS` or one lower-case character; never ``escape``, which opens the
-abort prompt), all different. Any problem is one :class:`~renderer.errors.InputError` line
-naming the file and the field.
+abort prompt), all different, and a continue key (``screens.continue_key``) of the same kind.
+Optional: ``[practice] trials``, ``[breaks] every`` and the texts of ``[screens]`` (docs/study.md).
+Any problem is one :class:`~renderer.errors.InputError` line naming the file and the field.
 
 >>> protocol = load_protocol("protocols/demo.toml")
 >>> protocol.participants, protocol.conditions, [s.name for s in protocol.scenes]
@@ -107,9 +108,9 @@ def load_protocol(path: str | Path) -> Protocol:
     except tomllib.TOMLDecodeError as error:
         raise InputError(one_line(f"{path}: not valid TOML ({error})")) from None
     _check_keys(document.get("responses"), path)  # before the schema, whose pattern would say less
+    _check_continue_key(document.get("screens"), path)
     validate(document, "protocol", str(path))
     _check_integers(document, path)
-    _check_continue_key(document, path)
 
     responses = document["responses"]
 
@@ -192,11 +193,11 @@ def _check_keys(responses: object, path: Path) -> None:
         seen[key] = field
 
 
-def _check_continue_key(document: dict, path: Path) -> None:
+def _check_continue_key(screens: object, path: Path) -> None:
     """``screens.continue_key`` is a key the window produces (it may also be a response key: the
     screens between trials take no response, the trial's screens no continue key)."""
-    key = document.get("screens", {}).get("continue_key", "space")
-    if problem := key_problem(key):
+    key = screens.get("continue_key") if isinstance(screens, dict) else None
+    if isinstance(key, str) and (problem := key_problem(key)):
         raise InputError(f"{path}: screens.continue_key: {problem}")
 
 
