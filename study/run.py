@@ -4,7 +4,9 @@
 (the simulated observer now, the window presenter later), asks it to present each remaining
 trial of the participant's recorded plan, maps the keys to a rating and an answer, scores
 the answer against the geometry, and writes the row in its own transaction. A participant
-whose session was interrupted resumes at the first unwritten trial of the same order.
+whose session was interrupted resumes at the first unwritten trial of the same order. A
+protocol's practice trials (:func:`study.design.practice_plan`) come first, flagged in their
+rows, while the participant has no trial written; a resumed session runs only those not done.
 :func:`run_simulated_study` fills every slot of a study with simulated participants.
 """
 

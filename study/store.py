@@ -5,7 +5,8 @@ the study is simulated), ``assignments`` (the whole design, slot x position -> s
 condition, recorded when the study is created), ``participants`` (pseudonymous IDs and the
 slot each holds), ``sessions`` (one per run of a participant; a resumed participant has
 several) and ``trials`` (one row per finished trial, one column per property of
-``data_schema/trial.schema.json``, each row validated against it before the INSERT).
+``data_schema/trial.schema.json``, each row validated against it before the INSERT; practice
+trials are rows with ``practice`` set, numbered apart from the trials).
 
 Crash safety: the database is created under a temporary name and linked into place only when
 complete; every trial is one transaction (``synchronous = FULL``), so a killed session loses
