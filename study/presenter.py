@@ -38,6 +38,7 @@ from PIL import Image
 from renderer.errors import InputError
 from study.compose import FrameStats, eye_lines, frame_stats, retarget_scanlines
 from study.display import KEY_BACKEND, KEY_CLOCK, Key, Refresh, Window
+from study.protocol import Protocol
 from study.stimuli import StudyStimuli
 from study.store import utc_now
 from study.text import fixation_cross, glued, text_screen
@@ -118,7 +119,7 @@ def key_label(name: str) -> str:
     return {"space": "the space bar", "return": "Return"}.get(name, name.upper())
 
 
-def rating_prompt(protocol) -> str:
+def rating_prompt(protocol: Protocol) -> str:
     """The rating prompt: the question, then every key, each phrase kept on one line."""
     keys = [key_label(k) for k in protocol.rating_keys]
     return " ".join(
@@ -127,28 +128,28 @@ def rating_prompt(protocol) -> str:
     )
 
 
-def judgment_prompt(protocol) -> str:
+def judgment_prompt(protocol: Protocol) -> str:
     """The depth prompt: the question, then the two keys, each phrase kept on one line."""
     red, green = key_label(protocol.red_key), key_label(protocol.green_key)
     return f"{glued('Which point is closer?')} {glued(f'Press {red} (red)')} {glued(f'or {green} (green)')}"
 
 
-def screen_texts(protocol) -> dict[str, str]:
+def screen_texts(protocol: Protocol) -> dict[str, str]:
     """Every text screen of a session: the protocol's text (or the default) with the key that leaves it."""
     go_on = key_label(protocol.continue_key)
     screens = protocol.screens
     return {
         "instructions": f"{protocol.instructions}\n\nPress {go_on} to begin.",
-        "resume": f"{screens.get('resume', 'Welcome back: the session continues where it stopped.')}",
+        "resume": screens.get("resume", "Welcome back: the session continues where it stopped."),
         "practice_done": f"{screens.get('practice_done', 'The practice is over: the study begins now.')}\n\nPress {go_on} to begin.",
-        "break": f"{screens.get('break', 'Time for a short break. Rest your eyes.')}",
+        "break": screens.get("break", "Time for a short break. Rest your eyes."),
         "end": f"{screens.get('end', 'The session is over. Thank you!')}\n\nPress {go_on} to close.",
         "rating": rating_prompt(protocol),
         "judgment": judgment_prompt(protocol),
     }
 
 
-def progress_text(protocol, name: str, practice: bool, position: int, total: int) -> str:
+def progress_text(protocol: Protocol, name: str, practice: bool, position: int, total: int) -> str:
     """The resume or break screen's text: the protocol's (or the default), the next trial, the key that goes on."""
     kind = "practice trial" if practice else "trial"
     return (
@@ -182,7 +183,7 @@ class WindowPresenter:
         self.session_id: int | None = None
         self.intervals: list[np.ndarray] = []
         self.clock_zero: float | None = None
-        self.protocol = None
+        self.protocol: Protocol | None = None
         self.last_practice = False
         view = window.view
         self.screens: dict[str, object] = {}
@@ -200,7 +201,7 @@ class WindowPresenter:
             self.screens[name] = self.window.texture(image)
         return self.screens[name]
 
-    def prepare_screens(self, protocol) -> None:
+    def prepare_screens(self, protocol: Protocol) -> None:
         """Every fixed text screen of the session, as textures."""
         self.protocol = protocol
         texts = screen_texts(protocol)
