@@ -7,8 +7,9 @@ Beyond the schema the loader checks what a schema cannot: integers written as in
 scene files that exist and load, no scene twice, every dataset with exactly two scenes of
 different settings, every scene with probes, and response keys that the participant's window
 can produce (:data:`NAMED_KEYS` or one lower-case character; never ``escape``, which opens the
-abort prompt), all different. Any problem is one :class:`~renderer.errors.InputError` line
-naming the file and the field.
+abort prompt), all different, and a continue key (``screens.continue_key``) of the same kind.
+Optional: ``[practice] trials``, ``[breaks] every`` and the texts of ``[screens]`` (docs/study.md).
+Any problem is one :class:`~renderer.errors.InputError` line naming the file and the field.
 
 >>> protocol = load_protocol("protocols/demo.toml")
 >>> protocol.participants, protocol.conditions, [s.name for s in protocol.scenes]
@@ -17,6 +18,7 @@ naming the file and the field.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import tomllib
 from dataclasses import dataclass
@@ -77,6 +79,10 @@ class Protocol:
     datasets: dict[str, DatasetInfo]
     #: Stations (laptops) the slots are divided among, each a block of whole pairs (docs/study.md).
     stations: int = 1
+    practice_trials: int = 0
+    break_every: int = 0
+    continue_key: str = "space"
+    screens: dict[str, str] = dataclasses.field(default_factory=dict)
 
     def datasets_in_order(self) -> list[str]:
         """Dataset labels in the order their first scene is listed."""
@@ -104,6 +110,7 @@ def load_protocol(path: str | Path) -> Protocol:
     except tomllib.TOMLDecodeError as error:
         raise InputError(one_line(f"{path}: not valid TOML ({error})")) from None
     _check_keys(document.get("responses"), path)  # before the schema, whose pattern would say less
+    _check_continue_key(document.get("screens"), path)
     validate(document, "protocol", str(path))
     _check_integers(document, path)
     if document.get("stations", 1) > (document["participants"] + 1) // 2:
@@ -152,6 +159,10 @@ def load_protocol(path: str | Path) -> Protocol:
         instructions=document["instructions"].strip(),
         datasets=datasets,
         stations=document.get("stations", 1),
+        practice_trials=document.get("practice", {}).get("trials", 0),
+        break_every=document.get("breaks", {}).get("every", 0),
+        continue_key=document.get("screens", {}).get("continue_key", "space"),
+        screens={k: v.strip() for k, v in document.get("screens", {}).items() if k != "continue_key"},
     )
 
 
@@ -190,6 +201,14 @@ def _check_keys(responses: object, path: Path) -> None:
         seen[key] = field
 
 
+def _check_continue_key(screens: object, path: Path) -> None:
+    """``screens.continue_key`` is a key the window produces (it may also be a response key: the
+    screens between trials take no response, the trial's screens no continue key)."""
+    key = screens.get("continue_key") if isinstance(screens, dict) else None
+    if isinstance(key, str) and (problem := key_problem(key)):
+        raise InputError(f"{path}: screens.continue_key: {problem}")
+
+
 def _check_integers(document: dict, path: Path) -> None:
     """JSON Schema counts 33.0 as an integer; a protocol must write 33."""
     fields = {"seed": document["seed"], "participants": document["participants"]}
@@ -198,6 +217,9 @@ def _check_integers(document: dict, path: Path) -> None:
     for label, entry in document.get("datasets", {}).items():
         if "stand_in_shape" in entry:
             fields[f"datasets.{label}.stand_in_shape"] = entry["stand_in_shape"]
+    for table, name in (("practice", "trials"), ("breaks", "every")):
+        if table in document:
+            fields[f"{table}.{name}"] = document[table][name]
     for where, value in fields.items():
         values = value if isinstance(value, list) else [value]
         if any(not isinstance(v, int) for v in values):

@@ -5,10 +5,11 @@ the study is simulated), ``assignments`` (the whole design, slot x position -> s
 condition, recorded when the study is created), ``participants`` (pseudonymous IDs and the
 slot each holds), ``sessions`` (one per run of a participant; a resumed participant has
 several) and ``trials`` (one row per finished trial, one column per property of
-``data_schema/trial.schema.json``, each row validated against it before the INSERT); and
-``stations``, ``slot_transfers`` and ``station_participants`` for a study run on several
-laptops: a station's database records its block of slots and allocates only those, a merged
-study (``study/merge.py``) records every station and each participant's station.
+``data_schema/trial.schema.json``, each row validated against it before the INSERT; practice
+trials are rows with ``practice`` set, numbered apart from the trials); and ``stations``,
+``slot_transfers`` and ``station_participants`` for a study run on several laptops: a station's
+database records its block of slots and allocates only those, a merged study
+(``study/merge.py``) records every station and each participant's station.
 
 Crash safety: the database is created under a temporary name and linked into place only when
 complete; every trial is one transaction (``synchronous = FULL``), so a killed session loses
@@ -184,7 +185,7 @@ def trials_table_sql() -> str:
     for name, spec in TRIAL_PROPERTIES.items():
         sql_type, nullable = _column_type(spec)
         columns.append(f"    {name} {sql_type}{'' if nullable else ' NOT NULL'}")
-    keys = "    UNIQUE (participant_id, scene),\n    UNIQUE (participant_id, order_position)"
+    keys = "    UNIQUE (participant_id, practice, scene),\n    UNIQUE (participant_id, practice, order_position)"
     return "CREATE TABLE trials (\n    trial_id INTEGER PRIMARY KEY,\n" + ",\n".join(columns) + ",\n" + keys + "\n);"
 
 
@@ -508,7 +509,9 @@ class StudyStore:
             )
             done = frozenset(
                 r[0]
-                for r in db.execute("SELECT order_position FROM trials WHERE participant_id = ?", (participant_id,))
+                for r in db.execute(
+                    "SELECT order_position FROM trials WHERE participant_id = ? AND practice = 0", (participant_id,)
+                )
             )
         return Enrolment(participant_id, slot, cursor.lastrowid, self.plan(slot), done)
 
@@ -587,6 +590,13 @@ class StudyStore:
         return slot
 
     # ------------------------------------------------------------------ reading
+
+    def practice_done(self, participant_id: str) -> frozenset[int]:
+        """The practice positions the participant has finished."""
+        rows = self.connection.execute(
+            "SELECT order_position FROM trials WHERE participant_id = ? AND practice = 1", (participant_id,)
+        )
+        return frozenset(r[0] for r in rows)
 
     def free_slots(self) -> list[int]:
         """Slots no participant holds (never allocated, or given back), lowest first; at a station, of its slots."""
@@ -722,7 +732,7 @@ class StudyStore:
         """Every participant with slot, status, simulated flag, times and trials written, by slot."""
         rows = self.connection.execute(
             """SELECT p.participant_id, p.slot, p.status, p.simulated, p.enrolled_utc, p.finished_utc, p.withdrawn_utc,
-                      (SELECT COUNT(*) FROM trials t WHERE t.participant_id = p.participant_id)
+                      (SELECT COUNT(*) FROM trials t WHERE t.participant_id = p.participant_id AND t.practice = 0)
                FROM participants p ORDER BY p.slot, p.enrolled_utc"""
         ).fetchall()
         keys = (
