@@ -383,26 +383,26 @@ def test_merge_carries_every_table_of_a_station_generically(tmp_path, quick):
         store.close()
         connection = sqlite3.connect(db)
         sessions = connection.execute("SELECT session_id, participant_id FROM sessions").fetchall()
-        connection.execute("CREATE TABLE pause_events (pause_id INTEGER PRIMARY KEY, participant_id TEXT NOT NULL, "
+        connection.execute("CREATE TABLE observer_marks (mark_id INTEGER PRIMARY KEY, participant_id TEXT NOT NULL, "
                            "session_id INTEGER NOT NULL, seconds REAL NOT NULL)")
-        connection.execute("CREATE INDEX pause_by_session ON pause_events (session_id)")
+        connection.execute("CREATE INDEX mark_by_session ON observer_marks (session_id)")
         connection.execute("CREATE TABLE session_notes (session_id INTEGER NOT NULL, note TEXT NOT NULL)")
-        connection.executemany("INSERT INTO pause_events (participant_id, session_id, seconds) VALUES (?, ?, ?)",
+        connection.executemany("INSERT INTO observer_marks (participant_id, session_id, seconds) VALUES (?, ?, ?)",
                                [(p, s, 1.5) for s, p in sessions])
         connection.executemany("INSERT INTO session_notes VALUES (?, ?)", [(s, f"at {station}") for s, _ in sessions])
         connection.executemany(
-            "INSERT INTO presentation_trials VALUES (?, 1, ?, 0, 0, 0, '{}', '[]')", [(p, s) for s, p in sessions]
+            "INSERT INTO presentation_trials VALUES (?, 1, 0, ?, 0, 0, 0, '{}', '[]')", [(p, s) for s, p in sessions]
         )
         connection.commit()
         connection.close()
     study = tmp_path / "study.db"
     assert run_cli("merge", a, b, "--out", study)[0] == 0
-    for table, columns in (("pause_events", "participant_id, session_id, seconds"), ("session_notes", "session_id, note"),
+    for table, columns in (("observer_marks", "participant_id, session_id, seconds"), ("session_notes", "session_id, note"),
                            ("presentation_trials", "participant_id, session_id")):
         expected = sorted(query(a, f"SELECT {columns} FROM {table}") + query(b, f"SELECT {columns} FROM {table}"))
         assert sorted(query(study, f"SELECT {columns} FROM {table}")) == expected and len(expected) == 12, table
-    assert len({p for (p,) in query(study, "SELECT pause_id FROM pause_events")}) == 12  # its own row numbers
-    assert query(study, "SELECT name FROM sqlite_master WHERE name = 'pause_by_session'") == [("pause_by_session",)]
+    assert len({p for (p,) in query(study, "SELECT mark_id FROM observer_marks")}) == 12  # its own row numbers
+    assert query(study, "SELECT name FROM sqlite_master WHERE name = 'mark_by_session'") == [("mark_by_session",)]
     code, out, _ = run_cli("merge", a, b, "--out", study)
     assert code == 0 and "unchanged" in out
 
