@@ -65,6 +65,9 @@ def _study_section(result: StudyResult) -> str:
     parts.append(f"<li>data: <code>{html.escape(str(data.source))}</code></li>")
     parts.append(f"<li>protocol sha256: <code>{html.escape(', '.join(data.protocol_sha256) or '-')}</code></li>")
     parts.append(f"<li>software that ran the trials: {html.escape(', '.join(data.software_versions) or '-')}</li>")
+    checks = frame["display_check"].dropna().value_counts().sort_index()
+    parts.append("<li>display checks of the trials: "
+                 f"{html.escape('; '.join(f'{n} {v}' for v, n in checks.items()) or 'none (no display)')}</li>")
     parts.append(f"<li>participants analysed: {frame['participant_id'].nunique()} "
                  f"({html.escape(', '.join(f'{n} {s}' for s, n in sorted(status.items())) or 'none')}); trials analysed: {len(frame)}</li>")
     excluded = [f"{len(data.bad_rows)} rows failed the trial schema"] if data.bad_rows else []

@@ -175,27 +175,52 @@ def add_display_arguments(parser) -> None:
     )
 
 
-def open_display(args, needs_alternation: bool):
-    """The window, its measured refresh and the overrides taken (InputError if the display cannot serve)."""
+def display_layout(args):
+    """The :class:`~study.compose.Layout` the display arguments name."""
     from study.compose import Layout
-    from study.display import Window, refresh_problem
 
-    layout = Layout(args.display, args.first_eye, args.mono_eye, args.red_gain, args.cyan_gain)
+    return Layout(args.display, args.first_eye, args.mono_eye, args.red_gain, args.cyan_gain)
+
+
+def open_window(args, layout):
+    """The window (InputError if it cannot open), showing what it does until the first screen."""
+    from study.display import Window
+
     window = Window(layout, title=f"thaumatrope {layout.mode}", screen=args.screen, fullscreen=args.fullscreen, size=args.window_size)
+    window.show_text("Checking the display ...")
+    return window
+
+
+def measure_display(window, args) -> tuple[object, dict, str | None]:
+    """The window's refresh, the overrides taken, and why it cannot alternate frames (None: it can, or it was overridden)."""
+    from study.display import refresh_problem
+
+    overlay = window.texture(_text_image(window, "Checking the display ..."))
     try:
-        refresh = window.measure_refresh()
+        refresh = window.measure_refresh(overlay=overlay)
         overrides = {}
-        problem = refresh_problem(layout, refresh)
-        if problem and needs_alternation and not args.override_refresh:
-            raise InputError(f"the thaumatrope condition is refused on this display: {problem}; --override-refresh to run anyway (recorded)")
+        problem = refresh_problem(window.layout, refresh)
         if problem and args.override_refresh:
             if not refresh.vsync:
-                refresh = window.pace(window.nominal_hz or 60.0)
+                refresh = window.pace(window.nominal_hz or 60.0, overlay)
             overrides["refresh"] = problem
-    except BaseException:
-        window.close()
-        raise
-    return window, refresh, overrides
+            problem = None
+    finally:
+        overlay.release()
+    return refresh, overrides, problem
+
+
+def _text_image(window, text: str):
+    from study.text import text_screen
+
+    return text_screen(text, window.view)
+
+
+def refused(reasons: list[str]) -> InputError:
+    """One error naming every reason a command refuses to start."""
+    if len(reasons) == 1:
+        return InputError(reasons[0])
+    return InputError(f"run refused for {len(reasons)} reasons: " + " ".join(f"({n}) {r};" for n, r in enumerate(reasons, 1))[:-1])
 
 
 def run_run(args) -> int:
@@ -274,73 +299,218 @@ def scaled_protocol(protocol, size: tuple[int, int] | None):
     return dataclasses.replace(protocol, scenes=tuple(scaled(s) for s in protocol.scenes))
 
 
+def shown_protocol(protocol, args, layout, reasons: list[str] | None = None):
+    """The protocol as the display will show it, and what was fitted: ``--stimulus-size`` if given, else every scene
+    larger than one eye's view fitted to it (:func:`study.stimuli.fitted_protocol`).
+
+    A ``--stimulus-size`` that does not fit the view is a reason to refuse (added to ``reasons``).
+    Without a display (``prepare`` without ``--display``) the scenes keep their size.
+    """
+    from study.display import eye_view, planned_framebuffer
+    from study.stimuli import fitted_protocol
+
+    framebuffer = planned_framebuffer(args.screen, args.fullscreen, args.window_size) if layout is not None else None
+    if args.stimulus_size is not None:
+        protocol = scaled_protocol(protocol, args.stimulus_size)
+        if framebuffer is not None and reasons is not None:
+            rows, columns = eye_view(layout.mode, framebuffer)
+            width, height = args.stimulus_size
+            if width > columns or height > rows:
+                hint = "a larger screen or a smaller --stimulus-size" if args.fullscreen else (
+                    "--fullscreen, a larger screen, a larger --window-size, or --stimulus-size"
+                )
+                reasons.append(f"stimulus {width}x{height} does not fit the {layout.mode} view of {columns}x{rows} pixels: use {hint}")
+        return protocol, {}
+    if framebuffer is None:
+        return protocol, {}
+    return fitted_protocol(protocol, eye_view(layout.mode, framebuffer))
+
+
+def _collect(reasons: list[str], check, *args):
+    """``check(*args)``; an InputError it raises becomes one more reason (None returned)."""
+    try:
+        return check(*args)
+    except InputError as error:
+        reasons.append(str(error))
+        return None
+
+
 def run_person(args) -> int:
-    """A person at the window: every check, the display, the stimuli cached, then the session."""
+    """A person at the window: every check (all reasons to refuse at once, the window-free ones before it
+    opens), the stimuli rendered where not prepared (progress in the window and the terminal), then the session."""
     from renderer.cache import default_cache_dir
     from renderer.cli import package_version
-    from study.display import passed_check
-    from study.presenter import SessionAborted, WindowPresenter, check_fits, create_tables, frame_sizes, prepare_cache
+    from study.display import interleave_problem, passed_check
+    from study.presenter import SessionAborted, WindowPresenter, check_fits, create_tables, frame_sizes
     from study.protocol import load_protocol
     from study.run import run_participant
-    from study.stimuli import StudyStimuli, require_volumes
+    from study.stimuli import StudyStimuli, describe_fits
     from study.store import StudyStore, check_participant_id
 
-    protocol = scaled_protocol(load_protocol(args.protocol), args.stimulus_size)
-    check_participant_id(args.participant)
-    require_volumes(protocol, args.stand_in)
-    store = StudyStore.open(args.data) if args.data.exists() else None
-    if store is not None:
-        store.check_protocol(protocol)
-        store.check_simulated(False)
-        store.check_can_run(args.participant)
-    window, refresh, overrides = open_display(args, "thaumatrope" in protocol.conditions)
+    protocol = load_protocol(args.protocol)
+    layout = display_layout(args)
+    reasons: list[str] = []
+    _collect(reasons, check_participant_id, args.participant)
+    if problem := interleave_problem(layout, args.fullscreen):
+        reasons.append(problem)
+    protocol, fits = shown_protocol(protocol, args, layout, reasons)
+    stimuli = _collect(reasons, StudyStimuli, protocol, args.stand_in)  # volumes missing, probes at one depth
+    store = None
+    if args.data.exists():
+        store = _collect(reasons, StudyStore.open, args.data)
+        if store is not None:
+            _collect(reasons, store.check_protocol, protocol)
+            _collect(reasons, store.check_simulated, False)
+            _collect(reasons, store.check_can_run, args.participant)
+    window = None
     try:
+        window = _collect(reasons, open_window, args, layout)
+        if window is None:
+            raise refused(reasons)
+        _collect(reasons, check_fits, window, [(s.scene.camera.height_px, s.scene.camera.width_px) for s in protocol.scenes])
+        refresh, overrides, problem = measure_display(window, args)
+        if problem and "thaumatrope" in protocol.conditions:
+            reasons.append(f"the thaumatrope condition is refused on this display: {problem}; --override-refresh to run anyway (recorded)")
         check = passed_check(window.layout, window.machine())
         if check is None and not args.skip_display_check:
-            raise InputError(
+            reasons.append(
                 f"no passed display check for {window.layout.describe()} on this machine: run "
-                f"`thaumatrope display-check --display {args.display}` first, or --skip-display-check (recorded)"
+                f"`thaumatrope display-check --display {args.display}{' --fullscreen' if args.fullscreen else ''}` first, "
+                "or --skip-display-check (recorded)"
             )
+        if reasons:
+            raise refused(reasons)
         overrides["display_check"] = check["checked_utc"] if check else "skipped"
         if args.stimulus_size:
             overrides["stimulus_size"] = "x".join(map(str, args.stimulus_size))
-        check_fits(window, [(s.scene.camera.height_px, s.scene.camera.width_px) for s in protocol.scenes])  # before rendering
-        stimuli = StudyStimuli(protocol, args.stand_in)
-        cached = prepare_cache(stimuli, protocol.conditions, default_cache_dir())
+        if fits:
+            overrides["stimulus_fit"] = f"fitted to the {window.view[1]}x{window.view[0]} view: {describe_fits(fits)}"
+        try:
+            cached = prepare_with_progress(stimuli, protocol.conditions, default_cache_dir(), window)
+        except KeyboardInterrupt:
+            print(
+                f"{protocol.name}: {args.participant}: interrupted while preparing the stimuli; nothing was written "
+                "(the stimuli rendered so far are cached); run the same command to go on",
+                file=sys.stderr,
+            )
+            return 130
         check_fits(window, frame_sizes(cached))  # the frames themselves, before anything is written
+        window.show_text("Starting ...")
         version = package_version()
         if store is None:
             store = StudyStore.create(args.data, protocol, simulated=False, software_version=version)
             store.check_protocol(protocol)
         create_tables(store.connection)
         presenter = WindowPresenter(window, refresh, stimuli, cached, store.connection, overrides)
+        presenter.display_check = display_check_verdict(check, overrides.get("refresh"), refresh)
+        resume = "the finished trials are kept; run the same command to resume"
         try:
             result = run_participant(protocol, store, stimuli, args.participant, presenter, version)
         except SessionAborted:
-            print(
-                f"{protocol.name}: {args.participant}: session aborted by the experimenter; the finished trials are kept; "
-                "run the same command to resume",
-                file=sys.stderr,
-            )
+            print(f"{protocol.name}: {args.participant}: session aborted by the experimenter; {resume}", file=sys.stderr)
             return 3
         except BaseException as error:  # the presentation record, too, never stays without an outcome
             try:
                 presenter.finish("interrupted")
             except Exception as ending:
                 error.add_note(f"the presentation record could not be marked interrupted either: {ending}")
+            if isinstance(error, KeyboardInterrupt):
+                print(f"{protocol.name}: {args.participant}: session interrupted (Ctrl-C); {resume}", file=sys.stderr)
+                return 130
             raise
         presenter.finish("finished")
         stats = presenter.session_stats()
         print(
             f"{protocol.name}: {args.participant}: {result.written} trials written to {args.data}; {window.layout.describe()} at "
-            f"{refresh.measured_hz:.1f} Hz; {stats.dropped} dropped frames of {stats.frames}"
+            f"{refresh.measured_hz:.1f} Hz; display check {presenter.display_check}; {stats.dropped} dropped frames of {stats.frames}"
             + (f"; overrides: {', '.join(k for k in overrides if k != 'display_check' or check is None)}" if overrides else "")
         )
         return 0
     finally:
-        window.close()
+        if window is not None:
+            window.close()
         if store is not None:
             store.close()
+
+
+def display_check_verdict(check: dict | None, refresh_override: str | None, refresh) -> str:
+    """What every trial row of a session says of its display check: the check's verdict (``PASSED``,
+    ``PASSED (refresh overridden at 52.7 Hz)``), ``skipped``; never plain ``PASSED`` when this run overrode the refresh."""
+    if check is None:
+        verdict = "skipped"
+    else:
+        verdict = check.get("verdict", "PASSED")
+    if refresh_override is not None and "overridden" not in verdict:
+        verdict += f"; refresh overridden in this run at {refresh.measured_hz:.1f} Hz"
+    return verdict
+
+
+def prepare_with_progress(stimuli, conditions, cache_dir: Path, window=None) -> dict:
+    """:func:`study.stimuli.prepare_stimuli` with a progress bar on the terminal (tqdm) and, given a window, a text screen in it."""
+    from tqdm import tqdm
+
+    from study.stimuli import prepare_stimuli, time_left
+
+    bars = []
+
+    def progress(done: int, total: int, elapsed_s: float) -> None:
+        if not bars:
+            bars.append(tqdm(total=total, desc="stimuli", unit="stimulus", file=sys.stderr, disable=None))
+        bars[0].update(done - bars[0].n)
+        if window is not None:
+            state = f"{time_left(done, total, elapsed_s)}" if done < total else "done"
+            window.show_text(f"Preparing the stimuli: {done} of {total} rendered, {state}\n\nPlease wait.")
+
+    try:
+        return prepare_stimuli(stimuli, conditions, cache_dir, progress)
+    finally:
+        if bars:
+            bars[0].close()
+
+
+def register_prepare(commands) -> None:
+    """``thaumatrope prepare PROTOCOL [--stand-in] [--display MODE ...] [--stimulus-size WxH]``."""
+    parser = commands.add_parser(
+        "prepare",
+        help="render and cache every stimulus of a study ahead of time, so that `run` starts at once",
+        description=(
+            "Render every (scene, condition) stimulus of a protocol into the stimulus cache ($THAUMATROPE_CACHE), "
+            "with a progress bar and an estimate of the time left. Give the display arguments `run` will get: "
+            "scenes larger than one eye's view are fitted to it, and the fitted stimuli are the ones prepared."
+        ),
+    )
+    parser.add_argument("protocol", type=Path, help="protocol file (TOML)")
+    parser.add_argument("--stand-in", action="store_true", help="replace each missing volume by its procedural phantom, as run --stand-in does")
+    parser.add_argument(
+        "--stimulus-size", metavar="WxH", type=parse_size, default=None, help="render every scene at W x H pixels, as run --stimulus-size does"
+    )
+    add_display_arguments(parser)
+    parser.set_defaults(handler=run_prepare)
+
+
+def run_prepare(args) -> int:
+    """Render what the cache lacks; report what is ready."""
+    from renderer.cache import default_cache_dir
+    from study.protocol import load_protocol
+    from study.stimuli import StudyStimuli, describe_fits, stimuli_to_render
+
+    protocol = load_protocol(args.protocol)
+    layout = display_layout(args) if args.display is not None else None
+    reasons: list[str] = []
+    protocol, fits = shown_protocol(protocol, args, layout, reasons)
+    if reasons:
+        raise refused(reasons)
+    stimuli = StudyStimuli(protocol, args.stand_in)
+    cache_dir = default_cache_dir()
+    todo = len(stimuli_to_render(stimuli, protocol.conditions, cache_dir))
+    prepare_with_progress(stimuli, protocol.conditions, cache_dir)
+    total = len(stimuli.scenes) * len(protocol.conditions)
+    where = f" for {layout.describe()}" if layout is not None else ""
+    print(
+        f"{protocol.name}: {total} stimuli ready in {cache_dir}{where} ({todo} rendered now, {total - todo} already cached)"
+        + (f"; fitted to one eye's view: {describe_fits(fits)}" if fits else "")
+    )
+    return 0
 
 
 def register_display_check(commands) -> None:
@@ -378,25 +548,33 @@ def check_seconds(text: str) -> float:
 
 
 def run_display_check(args) -> int:
-    """Run the check; exit 0 if it passed, 1 if not."""
-    from study.display import check_passes, load_checks, record_check
+    """Run the check; exit 0 if it passed, 1 if not.
+
+    The result line gives one refresh rate: the one measured over the alternation test (its
+    median flip interval), which the refresh criterion judges too.
+    """
+    from study.display import Refresh, check_verdict, interleave_problem, load_checks, record_check, refresh_problem
     from study.presenter import display_check
     from study.store import utc_now
 
     if args.display is None:
         raise InputError("display-check needs --display MODE")
+    layout = display_layout(args)
+    if problem := interleave_problem(layout, args.fullscreen):
+        raise InputError(problem)
     load_checks()  # a damaged record is reported before the check, not after it
-    window, refresh, overrides = open_display(args, needs_alternation=False)
+    window = open_window(args, layout)
     try:
+        measured, overrides, _ = measure_display(window, args)
         confirmed, stats = display_check(window, args.seconds)
-        problem = overrides.get("refresh")
-        if problem is None:
-            from study.display import refresh_problem
-
-            problem = refresh_problem(window.layout, refresh)
-        passed = check_passes(confirmed, stats.frames, stats.dropped, problem, args.override_refresh)
+        refresh = Refresh.from_rate(1.0 / max(stats.period_s, 1e-6), measured.nominal_hz, measured.paced_hz)
+        problem = refresh_problem(window.layout, refresh)
+        if problem and args.override_refresh:
+            overrides["refresh"] = problem
+        passed, verdict = check_verdict(confirmed, stats.frames, stats.dropped, problem, args.override_refresh, refresh.measured_hz)
         result = {
             "passed": passed,
+            "verdict": verdict,
             "checked_utc": utc_now(),
             "eyes_confirmed": confirmed,
             "refresh": refresh.as_dict(),
@@ -404,14 +582,18 @@ def run_display_check(args) -> int:
             "overrides": overrides,
         }
         path = record_check(window.layout, window.machine(), result)
+        if refresh.vsync:
+            timing = "vsync yes: the monitor's rate"
+        elif refresh.paced_hz:
+            timing = "vsync NO: flips paced by a software clock"
+        else:
+            timing = "vsync NO"
         print(
-            f"display-check {window.layout.describe()} on {window.machine()}: refresh {refresh.measured_hz:.1f} Hz "
-            f"(monitor reports {refresh.nominal_hz:g} Hz; vsync {'yes' if refresh.vsync else 'NO'}"
-            + (f", paced at {refresh.paced_hz:g} Hz" if refresh.paced_hz else "")
-            + f"); {stats.frames} frames, {stats.dropped} dropped (interval mean {stats.mean_s * 1e3:.2f} ms, "
-            f"sd {stats.sd_s * 1e3:.2f}, max {stats.max_s * 1e3:.2f}); eyes {'confirmed' if confirmed else 'NOT confirmed'}"
-            + (f"; {problem}" + (" (overridden)" if args.override_refresh else "") if problem else "")
-            + f": {'PASSED' if passed else 'FAILED'} (recorded in {path})"
+            f"display-check {window.layout.describe()} on {window.machine()}: refresh {refresh.measured_hz:.1f} Hz ({timing}); "
+            f"{stats.frames} frames, {stats.dropped} dropped (longest interval {stats.max_s / max(stats.period_s, 1e-9):.2f} refreshes); "
+            f"eyes {'confirmed' if confirmed else 'NOT confirmed'}"
+            + (f"; {problem}" if problem and passed else "")
+            + f": {verdict} (recorded in {path})"
         )
         return 0 if passed else 1
     finally:

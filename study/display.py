@@ -60,6 +60,15 @@ class Refresh:
         """JSON-ready."""
         return dict(self.__dict__)
 
+    @classmethod
+    def from_rate(cls, measured_hz: float, nominal_hz: float, paced_hz: float | None = None) -> Refresh:
+        """A measured rate judged against the monitor's: vsync holds where they agree within 10%.
+
+        A monitor that reports no rate (Xvfb, some VMs) cannot confirm that flips follow its refresh.
+        """
+        vsync = paced_hz is None and bool(nominal_hz) and abs(measured_hz - nominal_hz) <= 0.1 * nominal_hz
+        return cls(measured_hz, nominal_hz, vsync, paced_hz)
+
 
 def refresh_problem(layout: Layout, refresh: Refresh) -> str | None:
     """Why this display cannot show the thaumatrope alternation as the paper did (None: it can)."""
@@ -67,7 +76,7 @@ def refresh_problem(layout: Layout, refresh: Refresh) -> str | None:
         nominal = f"the monitor reports {refresh.nominal_hz:g} Hz" if refresh.nominal_hz else "the monitor reports no rate"
         return f"vsync is not in effect (flips at {refresh.measured_hz:.0f} Hz, {nominal}): frames cannot alternate on every refresh"
     if not refresh.vsync:
-        return f"vsync is not in effect: flips are paced by a software clock at {refresh.paced_hz:g} Hz, not by the display"
+        return "vsync is not in effect: flips are paced by a software clock, not by the display"
     per_eye = refresh.measured_hz / (2 if layout.mode in FRAME_SEQUENTIAL else 1)
     if per_eye < MIN_EYE_HZ:
         return (
@@ -77,11 +86,75 @@ def refresh_problem(layout: Layout, refresh: Refresh) -> str | None:
     return None
 
 
-def check_passes(eyes_confirmed: bool, frames: int, dropped: int, refresh_issue: str | None, override_refresh: bool) -> bool:
-    """The display check's verdict: eyes confirmed, at most 1% of the frames dropped (at least one
-    allowed), and a refresh fit for the alternation unless the experimenter overrode it."""
+def check_verdict(
+    eyes_confirmed: bool, frames: int, dropped: int, refresh_issue: str | None, override_refresh: bool, refresh_hz: float
+) -> tuple[bool, str]:
+    """The display check's verdict and its words: eyes confirmed, at most 1% of the frames dropped
+    (at least one allowed), and a refresh fit for the alternation.
+
+    A FAILED verdict names every criterion that failed. A refresh the experimenter overrode never
+    reads plain PASSED: it reads ``PASSED (refresh overridden at 52.7 Hz)``, and that verdict is
+    what the trial rows of a session that relies on the check carry.
+
+    >>> check_verdict(True, 600, 0, "vsync is not in effect", True, 52.7)
+    (True, 'PASSED (refresh overridden at 52.7 Hz)')
+    >>> check_verdict(False, 600, 9, None, False, 60.0)[1]
+    'FAILED: eyes not confirmed (N or Escape: swapped or both); 9 dropped frames of 600, over the 6 allowed (1%)'
+    """
     allowed = max(1, frames // 100)
-    return eyes_confirmed and dropped <= allowed and (refresh_issue is None or override_refresh)
+    failed = []
+    if not eyes_confirmed:
+        failed.append("eyes not confirmed (N or Escape: swapped or both)")
+    if dropped > allowed:
+        failed.append(f"{dropped} dropped frames of {frames}, over the {allowed} allowed (1%)")
+    if refresh_issue is not None and not override_refresh:
+        failed.append(f"refresh: {refresh_issue}")
+    if failed:
+        return False, "FAILED: " + "; ".join(failed)
+    if refresh_issue is not None:
+        return True, f"PASSED (refresh overridden at {refresh_hz:.1f} Hz)"
+    return True, "PASSED"
+
+
+def eye_view(mode: str, framebuffer: tuple[int, int]) -> tuple[int, int]:
+    """``(rows, columns)`` of one eye's view on a framebuffer (the ``-half`` modes: the whole virtual screen)."""
+    return framebuffer if mode.endswith("-half") else view_size(mode, framebuffer)
+
+
+def interleave_problem(layout: Layout, fullscreen: bool) -> str | None:
+    """Why ``rows`` / ``columns`` cannot run in a window (None: they can, or another mode).
+
+    A passive line-interleaved display (a polarised 3D monitor) sends the screen's even and odd
+    lines to different eyes; in a window, which of the window's lines is even depends on where
+    the window lands (and a move by one pixel swaps the eyes). Fullscreen, line 0 of the window
+    is line 0 of the monitor, so ``--first-eye`` says which eye sees it.
+    """
+    if layout.mode in ("rows", "columns") and not fullscreen:
+        return (
+            f"--display {layout.mode} needs --fullscreen: in a window, which eye sees a "
+            f"{'line' if layout.mode == 'rows' else 'column'} depends on where the window lands on the screen"
+        )
+    return None
+
+
+def planned_framebuffer(screen: int, fullscreen: bool, size: tuple[int, int]) -> tuple[int, int] | None:
+    """``(rows, columns)`` the window will have, asked of the monitor without opening it (None: no such screen or no display).
+
+    Fullscreen: the monitor's mode; else ``size`` (width, height). A HiDPI desktop may give the
+    window a larger framebuffer; :class:`Window` has the real one.
+    """
+    if not fullscreen:
+        return size[1], size[0]
+    if not glfw.init():
+        return None
+    try:
+        monitors = glfw.get_monitors()
+        if not 0 <= screen < len(monitors):
+            return None
+        mode = glfw.get_video_mode(monitors[screen])
+        return mode.size.height, mode.size.width
+    finally:
+        glfw.terminate()
 
 
 class Window:
@@ -133,13 +206,14 @@ class Window:
         glfw.make_context_current(self.window)
         glfw.swap_interval(1)
         self.layout = layout
+        self.fullscreen = fullscreen
         self.nominal_hz = float(mode.refresh_rate or 0)
         self.monitor_name = glfw.get_monitor_name(self.monitor).decode(errors="replace")
         self.keys: list[Key] = []
         glfw.set_key_callback(self.window, self._on_key)
         self.ctx = moderngl.create_context()
         self.framebuffer = glfw.get_framebuffer_size(self.window)[::-1]  # (rows, columns)
-        self.view = self.framebuffer if layout.mode.endswith("-half") else view_size(layout.mode, self.framebuffer)
+        self.view = eye_view(layout.mode, self.framebuffer)
         self.program = self.ctx.program(
             vertex_shader=(HERE / "compose.vert.glsl").read_text(),
             fragment_shader=(HERE / "compose.frag.glsl").read_text(),
@@ -220,31 +294,39 @@ class Window:
         keys, self.keys = self.keys, []
         return keys
 
+    def show_text(self, text: str) -> None:
+        """Show ``text`` centred on a black screen now (progress while nothing else can be shown); keys pressed meanwhile are dropped."""
+        from study.text import text_screen
+
+        glfw.make_context_current(self.window)  # offscreen rendering in between may have made another context current
+        overlay = self.texture(text_screen(text, self.view))
+        self.draw(None, overlay)
+        self.flip()
+        overlay.release()
+        self.take_keys()
+
     def read_back(self) -> np.ndarray:
         """The back buffer as ``(rows, columns, 3)`` uint8, row 0 at the top (call after :meth:`draw`)."""
         rows, columns = self.framebuffer
         data = self.ctx.screen.read(components=3, alignment=1)
         return np.frombuffer(data, np.uint8).reshape(rows, columns, 3)[::-1]
 
-    def measure_refresh(self, frames: int = 90, warm_up: int = 15) -> Refresh:
-        """Flip ``warm_up`` then ``frames`` blank frames; the median interval of the latter gives the rate."""
+    def measure_refresh(self, frames: int = 90, warm_up: int = 15, overlay: moderngl.Texture | None = None) -> Refresh:
+        """Flip ``warm_up`` then ``frames`` frames (blank, or ``overlay``); the median interval of the latter gives the rate."""
         for _ in range(warm_up):
-            self.draw(None)
+            self.draw(None, overlay)
             self.flip()
         flips = []
         for _ in range(frames + 1):
-            self.draw(None)
+            self.draw(None, overlay)
             flips.append(self.flip())
         measured = 1.0 / max(float(np.median(np.diff(flips))), 1e-6)
-        # a monitor that reports no rate (Xvfb, some VMs) cannot confirm that flips follow its refresh
-        vsync = bool(self.nominal_hz) and abs(measured - self.nominal_hz) <= 0.1 * self.nominal_hz
-        return Refresh(measured, self.nominal_hz, vsync, None if self.pace_s is None else 1.0 / self.pace_s)
+        return Refresh.from_rate(measured, self.nominal_hz, None if self.pace_s is None else 1.0 / self.pace_s)
 
-    def pace(self, hz: float) -> Refresh:
+    def pace(self, hz: float, overlay: moderngl.Texture | None = None) -> Refresh:
         """Pace the flips by a software clock at ``hz`` (where vsync is not in effect: Xvfb, some VMs); re-measure."""
         self.pace_s = 1.0 / hz
-        refresh = self.measure_refresh()
-        return Refresh(refresh.measured_hz, refresh.nominal_hz, False, hz)
+        return self.measure_refresh(overlay=overlay)
 
     def renderer(self) -> str:
         """The GL renderer string."""

@@ -119,6 +119,7 @@ def presentation_summary(frame: pd.DataFrame, store: StudyStore) -> dict:
         "DisplayMode": sorted(frame["display_mode"].unique().tolist()),
         "Simulated": bool(store.simulated),
         "StandInDatasets": sorted(frame.loc[frame["stand_in"], "dataset"].unique().tolist()),
+        "DisplayCheck": sorted(frame["display_check"].dropna().unique().tolist()),
     }
     if shown.empty:
         summary["RefreshRate"] = None

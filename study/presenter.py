@@ -90,6 +90,7 @@ class WindowPresenter:
 
     simulated = False
     observer_model = None
+    display_check: str | None = None  # the verdict every trial row carries (set by the command that checked)
 
     def __init__(
         self,
@@ -307,8 +308,8 @@ def check_fits(window: Window, sizes: Iterable[tuple[int, int]]) -> None:
         if rows > window.view[0] or columns > window.view[1]:
             raise InputError(
                 f"stimulus {columns}x{rows} does not fit the {window.layout.mode} view of "
-                f"{window.view[1]}x{window.view[0]} pixels: use --fullscreen, a larger screen, a larger --window-size, "
-                "or --stimulus-size"
+                f"{window.view[1]}x{window.view[0]} pixels: use "
+                + ("a larger screen or a smaller --stimulus-size" if window.fullscreen else "--fullscreen, a larger screen, a larger --window-size, or --stimulus-size")
             )
 
 
@@ -333,29 +334,6 @@ def create_tables(connection: sqlite3.Connection) -> None:
         for statement in PRESENTATION_TABLES.split(";"):
             if statement.strip():
                 connection.execute(statement)
-
-
-def prepare_cache(stimuli: StudyStimuli, conditions: tuple[str, ...], cache_dir: Path) -> dict[tuple[str, str], Path]:
-    """Every (scene, condition) stimulus in the stimulus cache, built where missing; its folder."""
-    from renderer.cli import package_version
-    from renderer.raycast import GpuRayCaster
-    from renderer.stimulus import cached_stimulus
-
-    casters: list[GpuRayCaster] = []
-
-    def caster() -> GpuRayCaster:  # one caster, made only if something must be rendered
-        if not casters:
-            casters.append(GpuRayCaster())
-        return casters[0]
-
-    folders = {}
-    for name, prepared in stimuli.scenes.items():
-        for condition in conditions:
-            key = stimuli.stimulus_hash(name, condition)
-            folders[(name, condition)], _ = cached_stimulus(
-                prepared.scene, condition, key, cache_dir, caster, None, {"software_version": package_version(), "scene_file": str(prepared.scene.source)},
-            )
-    return folders
 
 
 def eye_letters(size: tuple[int, int]) -> dict[str, np.ndarray]:

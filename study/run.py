@@ -102,6 +102,7 @@ def trial_row(
         "dropped_frames": response.dropped_frames,
         "display_mode": response.display_mode,
         "refresh_hz": response.refresh_hz,
+        "display_check": getattr(responder, "display_check", None),  # a responder without a display has none
         "software_version": software_version,
         "started_utc": started_utc,
         "finished_utc": utc_now(),

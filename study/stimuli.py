@@ -6,6 +6,12 @@ and the renderer's code), which is what the window presenter looks up in the sti
 which probe is nearer comes from the geometry alone (:func:`renderer.camera.probe_depth_truth`
 on the probes placed as the ray march places them).
 
+Before a session the stimuli are rendered into the stimulus cache (:func:`prepare_stimuli`,
+also ``thaumatrope prepare``), so that a prepared study starts without rendering. A scene
+larger than one eye's view of the display is fitted to it (:func:`fitted_protocol`): rendered
+at the largest size of its aspect that fits, with the same physical geometry (screen width in
+millimetres, viewing distance, eye separation), so only the pixel count changes.
+
 A missing volume file is reported, with what to supply, before anything is written. Under
 ``--stand-in`` it is replaced by the procedural phantom ``[datasets.<name>]`` names, of the
 size it states, and every trial row says so; the probes keep their volume coordinates, so the
@@ -16,7 +22,10 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 from renderer.cache import stimulus_key
 from renderer.camera import probe_depth_truth
@@ -133,3 +142,110 @@ class StudyStimuli:
         if abs(red - len(nearer) / 2) <= 1:
             return None
         return f"the red probe is the nearer one in {red} of {len(nearer)} scenes: answering always red would score {red / len(nearer):.0%}"
+
+
+def fit_size(size: tuple[int, int], view: tuple[int, int]) -> tuple[int, int]:
+    """The largest ``(width, height)`` of ``size``'s aspect within ``view`` ``(rows, columns)``; ``size`` if it fits.
+
+    >>> fit_size((1024, 768), (1080, 960))
+    (960, 720)
+    >>> fit_size((640, 480), (1080, 960))
+    (640, 480)
+    """
+    width, height = size
+    rows, columns = view
+    if width <= columns and height <= rows:
+        return size
+    scale = min(columns / width, rows / height)
+    fitted_width = max(1, min(columns, int(width * scale)))
+    fitted_height = max(1, min(rows, round(fitted_width * height / width)))
+    return fitted_width, fitted_height
+
+
+def fitted_protocol(protocol: Protocol, view: tuple[int, int]) -> tuple[Protocol, dict[str, tuple[tuple[int, int], tuple[int, int]]]]:
+    """``protocol`` with every scene larger than ``view`` (one eye's ``(rows, columns)``) fitted to it.
+
+    Only the camera's pixel count changes (:func:`fit_size`); its physical screen width, viewing
+    distance and eye separation stay, so the stimulus shows the same geometry at a coarser pixel
+    pitch, and the stimulus hash names the fitted size. Returns the protocol and, per fitted
+    scene, ``(scene size, fitted size)`` as ``(width, height)`` pairs.
+    """
+    fits = {}
+    scenes = []
+    for study_scene in protocol.scenes:
+        camera = study_scene.scene.camera
+        size = (camera.width_px, camera.height_px)
+        fitted = fit_size(size, view)
+        if fitted != size:
+            fits[study_scene.name] = (size, fitted)
+            camera = dataclasses.replace(camera, width_px=fitted[0], height_px=fitted[1])
+            study_scene = dataclasses.replace(study_scene, scene=dataclasses.replace(study_scene.scene, camera=camera))
+        scenes.append(study_scene)
+    return dataclasses.replace(protocol, scenes=tuple(scenes)), fits
+
+
+def describe_fits(fits: dict[str, tuple[tuple[int, int], tuple[int, int]]]) -> str:
+    """``"frog_A 1024x768 -> 960x720, ..."`` (what a session records of its fitted stimuli)."""
+    return ", ".join(f"{name} {'x'.join(map(str, size))} -> {'x'.join(map(str, fitted))}" for name, (size, fitted) in fits.items())
+
+
+#: ``(done, total, elapsed_s)`` before each stimulus is rendered and once after the last.
+Progress = Callable[[int, int, float], None]
+
+
+def stimuli_to_render(stimuli: StudyStimuli, conditions: tuple[str, ...], cache_dir: Path) -> list[tuple[str, str]]:
+    """The ``(scene, condition)`` stimuli not (whole) in the stimulus cache."""
+    from renderer import cache
+
+    return [
+        (name, condition)
+        for name in stimuli.scenes
+        for condition in conditions
+        if cache.lookup(Path(cache_dir), stimuli.stimulus_hash(name, condition)) is None
+    ]
+
+
+def prepare_stimuli(
+    stimuli: StudyStimuli, conditions: tuple[str, ...], cache_dir: Path, progress: Progress | None = None
+) -> dict[tuple[str, str], Path]:
+    """Every ``(scene, condition)`` stimulus in the stimulus cache, rendered where missing; its folder.
+
+    ``progress`` is told how far the rendering is (only the stimuli that must be rendered count).
+    """
+    from renderer.cli import package_version
+    from renderer.raycast import GpuRayCaster
+    from renderer.stimulus import cached_stimulus
+
+    casters: list[GpuRayCaster] = []
+
+    def caster() -> GpuRayCaster:  # one caster, made only if something must be rendered
+        if not casters:
+            casters.append(GpuRayCaster())
+        return casters[0]
+
+    missing = set(stimuli_to_render(stimuli, conditions, cache_dir))
+    started, done = time.monotonic(), 0
+    folders = {}
+    for name, prepared in stimuli.scenes.items():
+        for condition in conditions:
+            if progress is not None and (name, condition) in missing:
+                progress(done, len(missing), time.monotonic() - started)
+            record = {"software_version": package_version(), "scene_file": str(prepared.scene.source)}
+            key = stimuli.stimulus_hash(name, condition)
+            folders[(name, condition)], _ = cached_stimulus(prepared.scene, condition, key, cache_dir, caster, None, record)
+            done += (name, condition) in missing
+    if progress is not None and missing:
+        progress(done, len(missing), time.monotonic() - started)
+    return folders
+
+
+def time_left(done: int, total: int, elapsed_s: float) -> str:
+    """``"about 40 s left"`` from the mean time per stimulus so far (``"estimating"`` before the first).
+
+    >>> time_left(2, 6, 20.0)
+    'about 40 s left'
+    """
+    if done == 0:
+        return "estimating the time"
+    left = elapsed_s / done * (total - done)
+    return f"about {left:.0f} s left" if left < 120 else f"about {left / 60:.0f} min left"

@@ -115,15 +115,19 @@ def test_frame_stats_counts_intervals_over_one_and_a_half_periods():
     assert stats.max_s == pytest.approx(2.6 / 60.0)
 
 
-def test_display_check_passes_on_eyes_frames_and_refresh():
-    """At most 1% of the frames dropped (one at least), eyes confirmed, a fit refresh or an override."""
-    from study.display import check_passes
+def test_display_check_verdict_names_what_failed_and_never_reads_passed_when_overridden():
+    """At most 1% of the frames dropped (one at least), eyes confirmed, a fit refresh; a FAILED verdict names each
+    failed criterion; an overridden refresh reads PASSED (refresh overridden at R Hz), never plain PASSED."""
+    from study.display import check_verdict
 
-    assert check_passes(True, 600, 6, None, False) and not check_passes(True, 600, 7, None, False)
-    assert check_passes(True, 50, 1, None, False) and not check_passes(True, 50, 2, None, False)
-    assert not check_passes(False, 600, 0, None, False)
-    assert not check_passes(True, 600, 0, "vsync is not in effect", False)
-    assert check_passes(True, 600, 0, "vsync is not in effect", True)
+    assert check_verdict(True, 600, 6, None, False, 60.0) == (True, "PASSED")
+    assert check_verdict(True, 600, 7, None, False, 60.0) == (False, "FAILED: 7 dropped frames of 600, over the 6 allowed (1%)")
+    assert check_verdict(True, 50, 1, None, False, 60.0)[0] and not check_verdict(True, 50, 2, None, False, 60.0)[0]
+    assert check_verdict(False, 600, 0, None, False, 60.0) == (False, "FAILED: eyes not confirmed (N or Escape: swapped or both)")
+    assert check_verdict(True, 600, 0, "vsync is not in effect", False, 60.0) == (False, "FAILED: refresh: vsync is not in effect")
+    assert check_verdict(True, 600, 0, "vsync is not in effect", True, 4.94) == (True, "PASSED (refresh overridden at 4.9 Hz)")
+    passed, verdict = check_verdict(False, 600, 0, "vsync is not in effect", True, 4.94)  # an override keeps the other criteria
+    assert not passed and verdict.startswith("FAILED: eyes not confirmed") and "refresh" not in verdict
 
 
 def test_frames_larger_than_the_view_are_refused_from_the_cache_headers(tmp_path):
@@ -143,12 +147,14 @@ def test_frames_larger_than_the_view_are_refused_from_the_cache_headers(tmp_path
         Image.new("RGB", (2 * columns, rows)).save(folder / "preview.png")  # not a frame
         cached[(name, "traditional")] = folder
     assert sorted(set(frame_sizes(cached))) == [(72, 96), (480, 640)]
-    side_by_side = SimpleNamespace(view=(240, 160), layout=Layout("side-by-side"))  # a 320x240 window, halved
+    side_by_side = SimpleNamespace(view=(240, 160), layout=Layout("side-by-side"), fullscreen=False)  # a 320x240 window, halved
     check_fits(side_by_side, frame_sizes({k: v for k, v in cached.items() if k[0] == "small"}))
     with pytest.raises(InputError, match="stimulus 640x480 does not fit the side-by-side view of 160x240 pixels"):
         check_fits(side_by_side, frame_sizes(cached))
     with pytest.raises(InputError, match="stimulus 192x72 does not fit"):
         check_fits(side_by_side, [(72, 192)])
+    with pytest.raises(InputError, match="pixels: use a larger screen or a smaller --stimulus-size$"):  # --fullscreen given
+        check_fits(SimpleNamespace(**{**vars(side_by_side), "fullscreen": True}), [(72, 192)])
 
 
 def test_a_killed_session_s_presentation_record_is_closed_when_the_participant_resumes():

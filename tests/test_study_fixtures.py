@@ -96,6 +96,7 @@ class Person:
 
     simulated = False
     observer_model = None
+    display_check = "PASSED (refresh overridden at 4.9 Hz)"
 
     def __init__(self, judgment_key: str = "g") -> None:
         self.judgment_key = judgment_key

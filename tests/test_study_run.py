@@ -276,6 +276,7 @@ def test_a_person_responder_fills_the_display_columns(tmp_path):
     assert [r["rating"] for r in rows] == [3] * 4 and {r["answer"] for r in rows} == {"green"}
     assert [r["correct"] for r in rows] == [r["nearer_probe"] == "green" for r in rows]
     assert all(not r["simulated"] and r["observer_model"] is None and r["refresh_hz"] == 119.8 for r in rows)
+    assert {r["display_check"] for r in rows} == {"PASSED (refresh overridden at 4.9 Hz)"}
     with pytest.raises(InputError, match="simulated participants and people never share"):
         run_participant(protocol, store, stimuli, "P02", SimulatedObserver(load_model("paper"), protocol), "test")
     with pytest.raises(InputError, match="judgment key 'x' is neither 'r' nor 'g'"):
