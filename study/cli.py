@@ -186,16 +186,21 @@ def open_window(args, layout):
     """The window (InputError if it cannot open), showing what it does until the first screen."""
     from study.display import Window
 
-    window = Window(layout, title=f"thaumatrope {layout.mode}", screen=args.screen, fullscreen=args.fullscreen, size=args.window_size)
-    window.show_text("Checking the display ...")
-    return window
+    return Window(
+        layout,
+        title=f"thaumatrope {layout.mode}",
+        screen=args.screen,
+        fullscreen=args.fullscreen,
+        size=args.window_size,
+        first_text="Checking the display",
+    )
 
 
 def measure_display(window, args) -> tuple[object, dict, str | None]:
     """The window's refresh, the overrides taken, and why it cannot alternate frames (None: it can, or it was overridden)."""
     from study.display import refresh_problem
 
-    overlay = window.texture(_text_image(window, "Checking the display ..."))
+    overlay = window.texture(_text_image(window, "Checking the display"))
     try:
         refresh = window.measure_refresh(overlay=overlay)
         overrides = {}
@@ -217,7 +222,8 @@ def _text_image(window, text: str):
 
 
 def refused(reasons: list[str]) -> InputError:
-    """One error naming every reason a command refuses to start."""
+    """One error naming every reason a command refuses to start (each once)."""
+    reasons = list(dict.fromkeys(reasons))
     if len(reasons) == 1:
         return InputError(reasons[0])
     return InputError(f"run refused for {len(reasons)} reasons: " + " ".join(f"({n}) {r};" for n, r in enumerate(reasons, 1))[:-1])
@@ -395,7 +401,7 @@ def run_person(args) -> int:
             )
             return 130
         check_fits(window, frame_sizes(cached))  # the frames themselves, before anything is written
-        window.show_text("Starting ...")
+        window.show_text("Starting")
         version = package_version()
         if store is None:
             store = StudyStore.create(args.data, protocol, simulated=False, software_version=version)

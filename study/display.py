@@ -167,7 +167,9 @@ class Window:
         screen: int = 0,
         fullscreen: bool = False,
         size: tuple[int, int] = (1024, 768),
+        first_text: str | None = None,
     ) -> None:
+        """``first_text``: a windowed window stays hidden until it shows this text, so it is never seen black."""
         if not glfw.init():
             raise InputError(
                 f"cannot open a window: no display ({(glfw.get_error()[1] or b'glfw.init failed').decode(errors='replace')}); is DISPLAY set?"
@@ -184,6 +186,7 @@ class Window:
         glfw.window_hint(glfw.OPENGL_PROFILE, glfw.OPENGL_CORE_PROFILE)
         glfw.window_hint(glfw.RESIZABLE, False)
         glfw.window_hint(glfw.STEREO, layout.mode == "quad")
+        glfw.window_hint(glfw.VISIBLE, first_text is None)  # ignored fullscreen (glfw maps it at once)
         width, height = (mode.size.width, mode.size.height) if fullscreen else size
         self.window = glfw.create_window(width, height, title, self.monitor if fullscreen else None, None)
         if not self.window:
@@ -234,6 +237,10 @@ class Window:
         if layout.mode == "quad":
             address = glfw.get_proc_address("glDrawBuffer")
             self._draw_buffer = ctypes.CFUNCTYPE(None, ctypes.c_uint)(address)
+        if first_text is not None:
+            self.show_text(first_text)
+            glfw.show_window(self.window)
+            self.show_text(first_text)
 
     def _set(self, name: str, value) -> None:
         if name in self.program:  # the GLSL compiler drops uniforms it does not need

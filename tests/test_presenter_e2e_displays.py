@@ -10,6 +10,7 @@ import shutil
 import signal
 import sqlite3
 import subprocess
+import threading
 import time
 from pathlib import Path
 
@@ -122,16 +123,17 @@ def test_prepare_renders_everything_once_and_run_never_shows_a_black_window(env,
            "--window-size", "480x360", "--stimulus-size", "288x216", "--override-refresh", "--skip-display-check"]  # fmt: skip
     process = subprocess.Popen(run, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
+        ready = []  # the session's first line: the stimuli are ready, the instructions come next
+        reader = threading.Thread(target=lambda: ready.append(process.stderr.readline()), daemon=True)
+        reader.start()
         focus_window()
         lit = []
-        deadline = time.monotonic() + 240
-        while time.monotonic() < deadline and process.poll() is None:
+        while reader.is_alive() and process.poll() is None:
             lit.append(int(np.count_nonzero(grab() > 128)))
-            if len(lit) > 3 and lit[-1] > 3 * min(lit):  # the instructions (more text than any waiting screen)
-                break
-            time.sleep(0.3)
-        assert len(lit) > 3 and min(lit) > 0, lit  # every screen from the mapped window on has text
-        answer_trials([("3", "g"), ("1", "r")], pause_s=1.0)
+            time.sleep(0.2)
+        assert "trials 1-2 of 2" in ready[0]
+        assert len(lit) > 5 and min(lit) > 0, lit  # every screen from the mapped window on has text
+        answer_trials([("3", "g"), ("1", "r")], pause_s=1.5)
         out, err = finish(process)
     finally:
         process.kill()
