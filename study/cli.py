@@ -226,7 +226,7 @@ def refused(reasons: list[str]) -> InputError:
     reasons = list(dict.fromkeys(reasons))
     if len(reasons) == 1:
         return InputError(reasons[0])
-    return InputError(f"run refused for {len(reasons)} reasons: " + " ".join(f"({n}) {r};" for n, r in enumerate(reasons, 1))[:-1])
+    return InputError(f"refused for {len(reasons)} reasons: " + " ".join(f"({n}) {r};" for n, r in enumerate(reasons, 1))[:-1])
 
 
 def run_run(args) -> int:
@@ -566,9 +566,12 @@ def run_display_check(args) -> int:
     if args.display is None:
         raise InputError("display-check needs --display MODE")
     layout = display_layout(args)
+    reasons: list[str] = []
+    _collect(reasons, load_checks)  # a damaged record is reported before the check, not after it
     if problem := interleave_problem(layout, args.fullscreen):
-        raise InputError(problem)
-    load_checks()  # a damaged record is reported before the check, not after it
+        reasons.append(problem)
+    if reasons:
+        raise refused(reasons)
     window = open_window(args, layout)
     try:
         measured, overrides, _ = measure_display(window, args)

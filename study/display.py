@@ -318,8 +318,15 @@ class Window:
         data = self.ctx.screen.read(components=3, alignment=1)
         return np.frombuffer(data, np.uint8).reshape(rows, columns, 3)[::-1]
 
-    def measure_refresh(self, frames: int = 90, warm_up: int = 15, overlay: moderngl.Texture | None = None) -> Refresh:
-        """Flip ``warm_up`` then ``frames`` frames (blank, or ``overlay``); the median interval of the latter gives the rate."""
+    def measure_refresh(self, frames: int = 60, warm_up: int = 10, overlay: moderngl.Texture | None = None) -> Refresh:
+        """Flip ``warm_up`` then ``frames`` frames (blank, or ``overlay``); the median interval of the latter gives the rate.
+
+        Where vsync cannot hold (a monitor that reports no rate, or flips paced by a software
+        clock) 20 frames give the rate (a software-rendered Xvfb window draws at 20-70 Hz, and
+        every frame saved there is felt at the start of a session).
+        """
+        if not self.nominal_hz or self.pace_s is not None:
+            frames, warm_up = min(frames, 20), min(warm_up, 5)
         for _ in range(warm_up):
             self.draw(None, overlay)
             self.flip()

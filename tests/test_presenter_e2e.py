@@ -140,7 +140,7 @@ def test_escape_confirmed_keeps_finished_trials_and_the_same_command_resumes(xvf
 def test_display_check_pass_is_what_lets_run_start_without_skipping(xvfb, config):  # noqa: F811
     """No check: run refuses the mode; a check answered Y is recorded; then run starts."""
     env = {**os.environ, "THAUMATROPE_CACHE": str(config / "cache")}
-    window = ["--display", "rows", "--override-refresh", "--window-size", "320x240"]
+    window = ["--display", "top-bottom", "--override-refresh", "--window-size", "320x240"]
     run = [THAUMATROPE, "run", str(ROOT / "protocols/demo.toml"), "--participant", "P03", "--data", str(config / "c.sqlite"),
            *window, "--stimulus-size", "96x72"]  # fmt: skip
     refused = subprocess.run(run, capture_output=True, text=True, env=env, timeout=120)
@@ -159,7 +159,7 @@ def test_display_check_pass_is_what_lets_run_start_without_skipping(xvfb, config
     checks = config / "config" / "display-checks.json"
     records = json.loads(checks.read_text())
     validate(records, "display_checks", "display-checks.json")  # data_schema/display_checks.schema.json
-    ((key, record),) = [(key, value) for key, value in records.items() if "rows" in key]
+    ((key, record),) = [(key, value) for key, value in records.items() if "top-bottom" in key]
     if check.returncode == 1:  # a loaded machine dropped frames: the check fails, recorded, and run still refuses
         assert not record["passed"] and record["eyes_confirmed"] and "FAILED" in out + err
         again = subprocess.run(run, capture_output=True, text=True, env=env, timeout=120)

@@ -270,7 +270,7 @@ def test_run_names_every_reason_it_refuses_at_once(env, tmp_path):
     result = subprocess.run(command, capture_output=True, text=True, env=env, timeout=120)
     lines = result.stderr.strip().splitlines()
     assert result.returncode == 2 and len(lines) == 1, result.stderr
-    assert lines[0].startswith("thaumatrope: error: run refused for 3 reasons: (1) participant ID 'P 01' refused")
+    assert lines[0].startswith("thaumatrope: error: refused for 3 reasons: (1) participant ID 'P 01' refused")
     assert "(2) the thaumatrope condition is refused on this display: vsync is not in effect" in lines[0]
     assert "(3) no passed display check for mono (left eye) on this machine" in lines[0]
     assert not (tmp_path / "x.sqlite").exists()
