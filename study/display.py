@@ -321,12 +321,14 @@ class Window:
     def measure_refresh(self, frames: int = 60, warm_up: int = 10, overlay: moderngl.Texture | None = None) -> Refresh:
         """Flip ``warm_up`` then ``frames`` frames (blank, or ``overlay``); the median interval of the latter gives the rate.
 
-        Where vsync cannot hold (a monitor that reports no rate, or flips paced by a software
-        clock) 20 frames give the rate (a software-rendered Xvfb window draws at 20-70 Hz, and
-        every frame saved there is felt at the start of a session).
+        Where vsync cannot hold, fewer frames give the rate (a software-rendered Xvfb window draws
+        at 15-70 Hz, and every frame there is felt at the start of a session): flips paced by a
+        software clock, 5 + 20; a monitor that reports no rate, 3 + 10 (the rate a refusal names).
         """
-        if not self.nominal_hz or self.pace_s is not None:
+        if self.pace_s is not None:
             frames, warm_up = min(frames, 20), min(warm_up, 5)
+        elif not self.nominal_hz:
+            frames, warm_up = min(frames, 10), min(warm_up, 3)
         for _ in range(warm_up):
             self.draw(None, overlay)
             self.flip()
