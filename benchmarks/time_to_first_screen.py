@@ -5,7 +5,9 @@ With a private stimulus cache and display-check record, it prepares ``protocols/
 (``thaumatrope prepare``, timed too), then starts ``thaumatrope run`` for a new participant
 ``--repeats`` times: the first screen with text (the window's first frame, within 0.5 s) and the
 instruction screen (the session recorded in the database, and more lit pixels on the X screen
-than 1.5 times any waiting screen's text) are timed from the start of the process.
+than 1.5 times any waiting screen's text) are timed from the start of the process, with the
+CPU time ``run`` used until then (all its threads): on a shared, loaded machine the wall time
+is mostly waiting for a core, the CPU time is not.
 The window: mono, 1024x768, ``--override-refresh --skip-display-check`` (Xvfb has no vsync).
 Writes ``results/bench_time_to_first_screen.csv``.
 """
@@ -62,6 +64,12 @@ def session_recorded(data: Path) -> bool:
         return False
 
 
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of a running process, all its threads (``/proc/PID/stat``)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def one_start(env: dict, data: Path, limit: int, timeout_s: float = 120.0) -> dict:
     """Start a session; the seconds to its first text and to its instructions.
 
@@ -84,12 +92,13 @@ def one_start(env: dict, data: Path, limit: int, timeout_s: float = 120.0) -> di
                 time.sleep(0.05)
             elif lit_pixels() > limit:
                 instructions = time.perf_counter() - start
+                cpu = cpu_seconds(process.pid)
     finally:
         process.kill()
         process.communicate(timeout=30)
     if instructions is None:
         raise SystemExit(f"no instruction screen within {timeout_s:.0f} s (exit {process.returncode})")
-    return {"first_text_s": round(first_text, 2), "instructions_s": round(instructions, 2)}
+    return {"first_text_s": round(first_text, 2), "instructions_s": round(instructions, 2), "cpu_s": round(cpu, 2)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -117,6 +126,8 @@ def main(argv: list[str] | None = None) -> int:
     first = [r["first_text_s"] for r in rows]
     print(f"prepare (8 stimuli, demo): {prepare_s:.1f} s")
     print(f"first text in the window: median {statistics.median(first):.2f} s (min {min(first):.2f}, max {max(first):.2f})")
+    cpu = [r["cpu_s"] for r in rows]
+    print(f"CPU time of run until then: median {statistics.median(cpu):.2f} s (all threads; a free machine adds the X server's share and the paced flips' waits)")
     print(
         f"first instruction screen: median {statistics.median(instructions):.2f} s (min {min(instructions):.2f}, "
         f"max {max(instructions):.2f}) over {repeats} starts; goal under 5 s: {'met' if max(instructions) < 5 else 'NOT met'}"
