@@ -156,8 +156,7 @@ def fit_size(size: tuple[int, int], view: tuple[int, int]) -> tuple[int, int]:
     rows, columns = view
     if width <= columns and height <= rows:
         return size
-    scale = min(columns / width, rows / height)
-    fitted_width = max(1, min(columns, int(width * scale)))
+    fitted_width = max(1, min(columns, rows * width // height))  # the largest whose exact height fits (integers)
     fitted_height = max(1, min(rows, round(fitted_width * height / width)))
     return fitted_width, fitted_height
 
