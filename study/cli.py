@@ -444,8 +444,12 @@ def display_check_verdict(check: dict | None, refresh_override: str | None, refr
     ``PASSED (refresh overridden at 52.7 Hz)``), ``skipped``; never plain ``PASSED`` when this run overrode the refresh."""
     if check is None:
         verdict = "skipped"
+    elif "verdict" in check:
+        verdict = check["verdict"]
+    elif check["overrides"].get("refresh"):  # a record without its verdict: read from what it holds
+        verdict = f"PASSED (refresh overridden at {check['refresh']['measured_hz']:.1f} Hz)"
     else:
-        verdict = check.get("verdict", "PASSED")
+        verdict = "PASSED"
     if refresh_override is not None and "overridden" not in verdict:
         verdict += f"; refresh overridden in this run at {refresh.measured_hz:.1f} Hz"
     return verdict
