@@ -1,8 +1,10 @@
-"""The study's commands: ``plan``, ``run``, ``export`` and ``slots`` (registered in ``pyproject.toml``).
+"""The study's commands: ``plan``, ``run``, ``prepare``, ``display-check``, ``export`` and ``slots``
+(registered in ``pyproject.toml``).
 
 Every check that can refuse a command runs before anything is written: the protocol, the
 participant ID, the observer model, the volume files, the database (and that it belongs to
-this protocol); then the stimuli are prepared; only then is the database created or written.
+this protocol); for a person also the display (all the reasons reported together); then the
+stimuli are prepared; only then is the database created or written.
 """
 
 from __future__ import annotations
@@ -11,9 +13,13 @@ import argparse
 import math
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from renderer.camera import MAX_IMAGE_SIDE
 from renderer.errors import InputError
+
+if TYPE_CHECKING:
+    from study.display import Refresh, Window
 
 ABBREVIATIONS = {"traditional": "trd", "static": "sta", "thaumatrope": "tha"}
 #: Shortest and longest alternation test of ``display-check``, seconds.
@@ -196,11 +202,12 @@ def open_window(args, layout):
     )
 
 
-def measure_display(window, args) -> tuple[object, dict, str | None]:
+def measure_display(window: Window, args) -> tuple[Refresh, dict, str | None]:
     """The window's refresh, the overrides taken, and why it cannot alternate frames (None: it can, or it was overridden)."""
     from study.display import refresh_problem
+    from study.text import text_screen
 
-    overlay = window.texture(_text_image(window, "Checking the display"))
+    overlay = window.texture(text_screen("Checking the display", window.view))
     try:
         refresh = window.measure_refresh(overlay=overlay)
         overrides = {}
@@ -213,12 +220,6 @@ def measure_display(window, args) -> tuple[object, dict, str | None]:
     finally:
         overlay.release()
     return refresh, overrides, problem
-
-
-def _text_image(window, text: str):
-    from study.text import text_screen
-
-    return text_screen(text, window.view)
 
 
 def refused(reasons: list[str]) -> InputError:
