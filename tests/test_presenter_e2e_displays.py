@@ -91,7 +91,8 @@ def xdotool(*keys: str) -> None:
 
 
 def answer_trials(answers: list[tuple[str, str]], pause_s: float = 2.0) -> None:
-    """Space for the instructions, then per trial: after the fixation, the rating, then the judgment."""
+    """Space for the instructions, then per trial: after the fixation, the rating, then the judgment; space for
+    the end screen."""
     time.sleep(pause_s)
     xdotool("space")
     for rating, judgment in answers:
@@ -99,6 +100,8 @@ def answer_trials(answers: list[tuple[str, str]], pause_s: float = 2.0) -> None:
         xdotool(rating)
         time.sleep(0.5)
         xdotool(judgment)
+    time.sleep(pause_s)
+    xdotool("space")
 
 
 def finish(process: subprocess.Popen, timeout: float = 120) -> tuple[str, str]:
