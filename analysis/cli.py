@@ -30,7 +30,16 @@ def analyze_study(data, out: Path):
     from analysis.figures import mean_response_times, paper_figure, speed_accuracy_figure
     from analysis.models import format_models, model_frame
     from analysis.report import StudyResult
-    from analysis.tables import beyond_layout, comparison_frame, paper_layout, specs_for, to_markdown, write_table
+    from analysis.tables import (
+        beyond_layout,
+        comparison_frame,
+        mark_stand_ins,
+        paper_layout,
+        specs_for,
+        table_notes,
+        to_markdown,
+        write_table,
+    )
     from renderer.output import write_atomically
 
     specs = specs_for(data)
@@ -39,16 +48,17 @@ def analyze_study(data, out: Path):
     result = StudyResult(data, [], [], mean_response_times(data))
     for spec in specs:
         comparison = comparison_frame(data, spec)
-        write_table(comparison, spec, out)
+        write_table(comparison, spec, out, data.stand_in_datasets)
         result.tables.append((spec, paper_layout(comparison, spec), beyond_layout(comparison, spec)))
-        models = model_frame(data, spec)
+        models = model_frame(data, spec).assign(data_origin=data.origin)
         formatted = format_models(models, spec)
         write_atomically(out / f"{spec.name}_models.csv", models.to_csv(index=False))
-        write_atomically(out / f"{spec.name}_models.md", to_markdown(formatted))
+        write_atomically(out / f"{spec.name}_models.md", f"{spec.caption} Paired test and models beside Student's t."
+                         f"\n\n{table_notes(comparison)}\n\n" + to_markdown(mark_stand_ins(formatted, data.stand_in_datasets)))
         result.models.append((spec, models, formatted))
         result.figures.append(paper_figure(data, spec, out)[0].name)
     result.figures.append(speed_accuracy_figure(data, out)[0].name)
-    write_atomically(out / f"response_times_{data.study}.csv", result.response_times.to_csv())
+    write_atomically(out / f"response_times_{data.study}.csv", result.response_times.assign(data_origin=data.origin).to_csv())
     return result
 
 

@@ -5,6 +5,9 @@ finite); a row that fails is left out of the analysis and named (its row number,
 scene and the first problem). Two rows of one trial (a participant's scene or order position
 twice) refuse the whole file, as does valid data without both conditions. In a CSV only an
 empty cell is missing: IDs such as ``NA`` or ``None`` stay text.
+A row whose rating is blank keeps its depth judgment, and a row whose judgment (answer,
+correctness) is blank keeps its rating: the blank measure's fields (key, value, RT) are NaN
+and only that measure's tables leave the trial out (:attr:`TrialData.blank_measures`).
 Rows of withdrawn participants (their slot was given back) are kept in the file but left out
 of the analysis too, and counted as exclusions. Unfinished (active) participants stay in.
 
@@ -21,10 +24,16 @@ import pandas as pd
 
 from renderer.errors import InputError, one_line
 from renderer.schemas import problem, schema, typed_cell
+from analysis.presentation import exclusion_rules, excluded_by, presentation_table, session_records
 from study.store import StudyStore, read_only_hint
 
 TRIAL_SCHEMA = schema("trial")
 TRIAL_COLUMNS: tuple[str, ...] = tuple(TRIAL_SCHEMA["properties"])
+#: A measure's fields and, for the schema check of a row where that measure is blank, stand-in values.
+MEASURE_FIELDS: dict[str, dict[str, object]] = {
+    "rating": {"rating_key": "x", "rating": 0, "rating_rt_s": 1.0},
+    "correct": {"judgment_key": "x", "answer": "red", "correct": False, "judgment_rt_s": 1.0},
+}
 
 
 @dataclass(frozen=True)
@@ -54,23 +63,60 @@ class TrialData:
     stand_in_datasets: list[str]
     bad_rows: list[BadRow] = field(default_factory=list)
     withdrawn: dict[str, int] = field(default_factory=dict)
+    observer_models: list[str] = field(default_factory=list)
+    #: per measure ("rating", "correct"): the analysed trials whose value is blank
+    blank_measures: dict[str, int] = field(default_factory=dict)
+    #: trials the protocol's exclusion rules removed, per reason (a trial counts under its first reason)
+    excluded: dict[str, int] = field(default_factory=dict)
+    #: per session: display mode, refresh, vsync, overrides, display check, dropped frames
+    presentation: pd.DataFrame | None = None
+    #: the protocol's exclusion rules as applied (empty: none set)
+    exclusion_rules: dict[str, object] = field(default_factory=dict)
 
     @property
     def label(self) -> str:
         """The study's name and its two conditions."""
         return f"{self.study} ({' vs '.join(self.conditions)})"
 
+    @property
+    def origin(self) -> str:
+        """Where the rows come from, in one line that every file of the analysis carries: people or
+        SIMULATED participants (with the observer model), and the datasets shown as stand-in
+        phantoms (a DRY RUN)."""
+        if self.simulated:
+            models = ", ".join(self.observer_models) or "unknown"
+            who = f"SIMULATED participants (observer model {models}), not people"
+        else:
+            who = "people (recorded sessions)"
+        if self.stand_in_datasets:
+            who += (f"; DRY RUN: stand-in phantoms replaced the volumes of {', '.join(self.stand_in_datasets)}"
+                    " (their results say nothing about those scans)")
+        return f"Data: {self.study}, {who}."
+
+
+def blank_measures(row: dict) -> list[str]:
+    """The measures (``rating``, ``correct``) whose value is blank in ``row``, if not both."""
+    blank = [measure for measure in MEASURE_FIELDS if row.get(measure) is None]
+    return blank if len(blank) < len(MEASURE_FIELDS) else []
+
 
 def validate_rows(records: list[dict]) -> tuple[list[dict], list[BadRow]]:
-    """Schema-checked rows (typed) and the rows that failed, numbered from 1."""
+    """Schema-checked rows (typed) and the rows that failed, numbered from 1. A row with one
+    measure blank is checked with that measure's fields stood in for, and kept with them blank."""
     properties = TRIAL_SCHEMA["properties"]
     good, bad = [], []
     for number, record in enumerate(records, start=1):
         row = {
             name: typed_cell(value, properties[name]) if name in properties else value for name, value in record.items()
         }
-        found = problem(row, "trial")
+        blank = blank_measures(row)
+        checked = dict(row)
+        for measure in blank:
+            checked.update(MEASURE_FIELDS[measure])
+        found = problem(checked, "trial")
         if found is None:
+            for measure in blank:
+                row.update(dict.fromkeys(MEASURE_FIELDS[measure]))
             good.append(row)
         else:
             bad.append(BadRow(number, str(record.get("participant_id")), str(record.get("scene")), found))
@@ -95,13 +141,16 @@ def refuse_duplicates(records: list[dict], path: Path) -> None:
 
 
 def _read_database(path: Path) -> tuple[list[dict], dict[str, str], dict]:
-    """Trial records, participant statuses and the study row of a study database, opened
-    read-only and checked as every command opens one (:meth:`StudyStore.open`)."""
+    """Trial records, participant statuses and the study row (with the protocol's text and the
+    presentation records) of a study database, opened read-only and checked as every command
+    opens one (:meth:`StudyStore.open`)."""
     store = StudyStore.open(path, read_only=True)
     try:
         records = store.trial_rows()
         status = {p["participant_id"]: p["status"] for p in store.participant_rows()}
-        study = {"study": store.name, "conditions": store.conditions, "simulated": store.simulated}
+        study = {"study": store.name, "conditions": store.conditions, "simulated": store.simulated,
+                 "protocol_text": store.connection.execute("SELECT protocol_text FROM study").fetchone()[0],
+                 "sessions": session_records(store.connection)}
     except sqlite3.Error as error:  # locked, or an I/O error after the open
         raise InputError(one_line(f"{path}: cannot read the study database ({error}){read_only_hint(path)}")) from None
     finally:
@@ -127,8 +176,11 @@ def _read_csv(path: Path) -> tuple[list[dict], dict[str, str]]:
     return records, status
 
 
-def load_trials(path: str | Path) -> TrialData:
-    """Load and validate the trials of a study database (``.db``, ``.sqlite``) or CSV export."""
+def load_trials(path: str | Path, protocol_text: str | None = None) -> TrialData:
+    """Load and validate the trials of a study database (``.db``, ``.sqlite``) or CSV export.
+
+    The exclusion rules are those of the protocol the database holds, or of ``protocol_text``
+    (a CSV holds none; given, it wins)."""
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such file")
@@ -149,6 +201,11 @@ def load_trials(path: str | Path) -> TrialData:
     withdrawn_rows = frame[frame["participant_status"] == "withdrawn"]
     withdrawn = withdrawn_rows.groupby("participant_id").size().to_dict()
     frame = frame[frame["participant_status"] != "withdrawn"].reset_index(drop=True)
+    rules = exclusion_rules(protocol_text or study.get("protocol_text"), str(path))
+    presentation = presentation_table(frame, study.get("sessions", {}))
+    reasons = excluded_by(frame, presentation, rules)
+    excluded = reasons[reasons != ""].value_counts().to_dict()
+    frame = frame[reasons == ""].reset_index(drop=True)
     found = tuple(sorted(frame["condition"].unique(), key=lambda c: (c == "thaumatrope", c)))
     conditions = study.get("conditions") or found
     if len(found) != 2 or set(found) != set(conditions):  # a database names its conditions; its rows must hold both
@@ -168,4 +225,9 @@ def load_trials(path: str | Path) -> TrialData:
         stand_in_datasets=sorted(frame.loc[frame["stand_in"].astype(bool), "dataset"].unique()),
         bad_rows=bad,
         withdrawn=withdrawn,
+        observer_models=sorted(frame["observer_model"].dropna().astype(str).unique()),
+        blank_measures={m: int(frame[m].isna().sum()) for m in MEASURE_FIELDS},
+        excluded={str(k): int(v) for k, v in excluded.items()},
+        presentation=presentation,
+        exclusion_rules=rules,
     )

@@ -124,10 +124,12 @@ def speed_accuracy_figure(data: TrialData, folder: Path, bins: int = 5) -> list[
 
 
 def mean_response_times(data: TrialData) -> pd.DataFrame:
-    """Mean rating RT and judgment time per condition, seconds, with trial counts."""
-    frame = data.frame.assign(judgment_time_s=judgment_time(data.frame))
+    """Mean (and SD) rating RT and judgment time per condition, seconds, with trial counts and the
+    correct rate (blanks left out of each column)."""
+    frame = data.frame.assign(judgment_time_s=judgment_time(data.frame), correct=data.frame["correct"].astype(float))
     table = frame.groupby("condition").agg(
-        trials=("correct", "size"), mean_rating_rt_s=("rating_rt_s", "mean"),
-        mean_judgment_time_s=("judgment_time_s", "mean"), correct_rate=("correct", "mean"),
+        trials=("condition", "size"), mean_rating_rt_s=("rating_rt_s", "mean"), sd_rating_rt_s=("rating_rt_s", "std"),
+        mean_judgment_time_s=("judgment_time_s", "mean"), sd_judgment_time_s=("judgment_time_s", "std"),
+        correct_rate=("correct", "mean"),
     )
     return table.reindex([c for c in data.conditions if c in table.index]).rename(index=SHORT_NAMES)

@@ -118,6 +118,18 @@ def _one_sided(z: float, p_two_sided: float, alternative: str) -> float:
     return float(stats.norm.sf(z) if alternative == "greater" else stats.norm.cdf(z))
 
 
+def _one_sided_t(t: float, dof: int, alternative: str) -> float:
+    if alternative == "two-sided":
+        return float(2 * stats.t.sf(abs(t), dof))
+    return float(stats.t.sf(t, dof) if alternative == "greater" else stats.t.cdf(t, dof))
+
+
+def ols_in_effect(fitted) -> bool:
+    """Whether a linear mixed fit put the participant variance at 0 (relative to the residual's):
+    then it is ordinary least squares, whose reference distribution is t, not normal."""
+    return float(np.asarray(fitted.cov_re).ravel()[0]) <= 1e-6 * float(fitted.scale)
+
+
 def _untestable_reason(frame: pd.DataFrame, key: str) -> str:
     """Why ``key``'s model cannot be fitted to ``frame`` ('' when it can)."""
     if frame["treated"].nunique() < 2 or frame["value"].nunique() < 2 or frame["participant_id"].nunique() < 2:
@@ -172,9 +184,16 @@ def condition_model(rows: pd.DataFrame, spec: TableSpec, key: str) -> dict:
     if not all(map(math.isfinite, (estimate, z, p))):
         result["note"] = f"{NOT_TESTABLE}: the model gives no finite estimate (separation or no variance)"
         return result
-    result.update(estimate=estimate, z=z, p=_one_sided(z, p, spec.alternative))
+    notes = []
+    if key == "lmm" and ols_in_effect(fitted):
+        dof = len(frame) - len(fitted.fe_params)
+        p = _one_sided_t(z, dof, spec.alternative)
+        notes.append(f"participant variance 0: ordinary least squares in effect, t reference with df {dof}")
+    else:
+        p = _one_sided(z, p, spec.alternative)
+    result.update(estimate=estimate, z=z, p=p)
     warned = sorted({str(w.message).split(".")[0] for w in caught if "Convergence" in type(w.message).__name__})
-    notes = [f"fit warning: {'; '.join(warned)}"] if warned else []
+    notes += [f"fit warning: {'; '.join(warned)}"] if warned else []
     if key == "ordinal" and (unused := _unused_ratings_note(frame)):
         notes.append(unused)
     result["note"] = "; ".join(notes)
@@ -182,7 +201,12 @@ def condition_model(rows: pd.DataFrame, spec: TableSpec, key: str) -> dict:
 
 
 def _significant(p: float) -> bool | None:
-    return None if math.isnan(p) else p < ALPHA
+    """The decision at alpha as the tables print it: from the p value at its printed digits
+    (a p of 0.0496 prints as 0.05, not significant, as 0.0504 does)."""
+    if math.isnan(p):
+        return None
+    printed = format_p(p)
+    return printed.startswith("<") or float(printed) < ALPHA
 
 
 def model_frame(data: TrialData, spec: TableSpec) -> pd.DataFrame:

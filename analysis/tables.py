@@ -17,6 +17,7 @@ difference and odds ratio for correctness): see :func:`comparison_frame`.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -74,7 +75,46 @@ def dataset_order(frame: pd.DataFrame) -> list[str]:
 
 
 def _measure(rows: pd.DataFrame, spec: TableSpec, condition: str) -> np.ndarray:
-    return rows.loc[rows["condition"] == condition, spec.measure].astype(float).to_numpy()
+    """The measure's values in one condition, blanks (NaN) left out."""
+    values = rows.loc[rows["condition"] == condition, spec.measure].astype(float).to_numpy()
+    return values[np.isfinite(values)]
+
+
+def _sd(values: np.ndarray) -> float:
+    """Sample SD (n - 1), NaN below two values."""
+    return float(values.std(ddof=1)) if len(values) > 1 else math.nan
+
+
+def fixed(value: float, digits: int = 2) -> str:
+    """``value`` to ``digits`` decimals, never "-0.00" (a negative that rounds to zero prints as 0)."""
+    text = f"{value:.{digits}f}"
+    return text[1:] if text.startswith("-") and float(text) == 0 else text
+
+
+def mean_sd(mean: float, sd: float, digits: int = 2) -> str:
+    """``M (SD)`` as papers print it; "-" for an SD that does not exist (one value)."""
+    return f"{fixed(mean, digits)} ({'-' if math.isnan(sd) else fixed(sd, digits)})"
+
+
+MEASURE_NAMES = {"rating": "rating", "correct": "depth judgment"}
+
+
+def left_out_note(data: TrialData, spec: TableSpec) -> str:
+    """What the table left out, counted: trials with this measure blank, rows that failed the
+    trial schema, rows of withdrawn participants, trials the protocol's rules excluded."""
+    parts = []
+    blank = data.blank_measures.get(spec.measure, 0)
+    if blank:
+        parts.append(f"{blank} trial{'s' * (blank != 1)} without a {MEASURE_NAMES[spec.measure]} (blank)")
+    if data.bad_rows:
+        parts.append(f"{len(data.bad_rows)} row{'s' * (len(data.bad_rows) != 1)} that failed the trial schema")
+    if data.withdrawn:
+        rows = sum(data.withdrawn.values())
+        parts.append(f"{rows} row{'s' * (rows != 1)} of {len(data.withdrawn)} withdrawn participant"
+                     f"{'s' * (len(data.withdrawn) != 1)}")
+    for reason, count in sorted(data.excluded.items()):
+        parts.append(f"{count} trial{'s' * (count != 1)} excluded by the protocol ({reason})")
+    return "Left out: " + ("; ".join(parts) if parts else "nothing") + "."
 
 
 def comparison_frame(data: TrialData, spec: TableSpec) -> pd.DataFrame:
@@ -91,7 +131,10 @@ def comparison_frame(data: TrialData, spec: TableSpec) -> pd.DataFrame:
             "measure": spec.measure,
             "x": spec.x,
             "y": spec.y,
-            **{k: student[k] for k in ("mean_x", "mean_y", "n_x", "n_y", "T", "dof", "alternative", "p", "CI95_low", "CI95_high")},
+            **{k: student[k] for k in ("mean_x", "mean_y")},
+            "sd_x": _sd(x),
+            "sd_y": _sd(y),
+            **{k: student[k] for k in ("n_x", "n_y", "T", "dof", "alternative", "p", "CI95_low", "CI95_high")},
             "welch_T": welch["T"],
             "welch_dof": welch["dof"],
             "welch_p": welch["p"],
@@ -113,6 +156,8 @@ def comparison_frame(data: TrialData, spec: TableSpec) -> pd.DataFrame:
         records.append(record)
     frame = pd.DataFrame(records)
     frame.insert(frame.columns.get_loc("p") + 1, "p_holm", holm(frame["p"]) if len(frame) else [])
+    frame["left_out"] = left_out_note(data, spec)
+    frame["data_origin"] = data.origin
     return frame
 
 
@@ -126,10 +171,14 @@ def holm(p_values: pd.Series) -> np.ndarray:
 
 
 def format_p(p: float) -> str:
-    """A p value as the paper prints it: two decimals, two significant digits below 0.01."""
+    """A p value as the paper prints it: two decimals; below 0.01 two significant digits, trailing
+    zeros kept (0.0010, not 0.001); "< 0.0001" below 0.0001."""
     if p < 0.0001:
         return "< 0.0001"
-    return f"{p:.2f}" if p >= 0.01 else f"{p:.2g}"
+    rounded = float(f"{p:.2g}")
+    if rounded >= 0.01:
+        return f"{p:.2f}"
+    return f"{rounded:.{1 - math.floor(math.log10(rounded))}f}"
 
 
 def _untestable_cell(note: str) -> str:
@@ -138,20 +187,21 @@ def _untestable_cell(note: str) -> str:
 
 def paper_layout(comparison: pd.DataFrame, spec: TableSpec) -> pd.DataFrame:
     """The table as the paper prints it (rows: the two means, t, df, p; a column per dataset)."""
-    mean_label = "mean score" if spec.measure == "rating" else "correct rate"
+    mean_label = "M (SD) score" if spec.measure == "rating" else "M (SD) correct rate"
     first, second = (spec.y, spec.x) if spec.x == "thaumatrope" else (spec.x, spec.y)
     columns = {}
     for record in comparison.to_dict(orient="records"):
-        means = {spec.x: (record["mean_x"], record["n_x"]), spec.y: (record["mean_y"], record["n_y"])}
+        means = {spec.x: (record["mean_x"], record["sd_x"], record["n_x"]),
+                 spec.y: (record["mean_y"], record["sd_y"], record["n_y"])}
         cells = {}
         for condition in (first, second):
-            mean, n = means[condition]
-            cells[f"{SHORT_NAMES[condition]} ({mean_label})"] = "no trials" if n == 0 else f"{mean:.2f}"
+            mean, sd, n = means[condition]
+            cells[f"{SHORT_NAMES[condition]}, {mean_label}"] = "no trials" if n == 0 else mean_sd(mean, sd)
         if math.isnan(record["T"]):
             reason = _untestable_cell(record["note"])
-            cells.update({"t-value": reason, "df": str(int(record["n_x"] + record["n_y"] - 2)) if record["n_x"] + record["n_y"] >= 2 else "-", "p-value": reason})
+            cells.update({"t-value": reason, "df": "", "p-value": reason})  # no test, so no df
         else:
-            cells.update({"t-value": f"{record['T']:.2f}", "df": f"{record['dof']:.0f}", "p-value": format_p(record["p"])})
+            cells.update({"t-value": fixed(record["T"]), "df": f"{record['dof']:.0f}", "p-value": format_p(record["p"])})
         columns[record["dataset"]] = cells
     return pd.DataFrame(columns)
 
@@ -160,13 +210,13 @@ def beyond_layout(comparison: pd.DataFrame, spec: TableSpec) -> pd.DataFrame:
     """Welch's test, Holm-adjusted p and effect sizes with 95% intervals, a column per dataset."""
 
     def interval(value: float, low: float, high: float) -> str:
-        return "-" if math.isnan(value) else f"{value:.2f} [{low:.2f}, {high:.2f}]"
+        return "-" if math.isnan(value) else f"{fixed(value)} [{fixed(low)}, {fixed(high)}]"
 
     columns = {}
     for r in comparison.to_dict(orient="records"):
         cells = {
             "p (Holm over the datasets)": "-" if math.isnan(r["p_holm"]) else format_p(r["p_holm"]),
-            "Welch t (df)": "-" if math.isnan(r["welch_T"]) else f"{r['welch_T']:.2f} ({r['welch_dof']:.1f})",
+            "Welch t (df)": "-" if math.isnan(r["welch_T"]) else f"{fixed(r['welch_T'])} ({r['welch_dof']:.1f})",
             "Welch p": "-" if math.isnan(r["welch_p"]) else format_p(r["welch_p"]),
         }
         if spec.measure == "rating":
@@ -217,9 +267,25 @@ def to_latex(table: pd.DataFrame, caption: str, label: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_table(comparison: pd.DataFrame, spec: TableSpec, folder: Path) -> list[Path]:
-    """``<name>.csv/.md/.tex`` (paper layout), ``<name>_beyond.md`` and ``<name>_full.csv`` (every number), each atomically."""
+def mark_stand_ins(table: pd.DataFrame, stand_in: Sequence[str]) -> pd.DataFrame:
+    """The layout with each stand-in dataset's column headed "<dataset> (stand-in)"."""
+    return table.rename(columns={d: f"{d} (stand-in)" for d in stand_in})
+
+
+def table_notes(comparison: pd.DataFrame) -> str:
+    """The data's origin and what the table left out, one sentence each (from the comparison's columns)."""
+    if not len(comparison):
+        return ""
+    return f"{comparison['data_origin'].iloc[0]} {comparison['left_out'].iloc[0]}"
+
+
+def write_table(comparison: pd.DataFrame, spec: TableSpec, folder: Path, stand_in: Sequence[str] = ()) -> list[Path]:
+    """``<name>.csv/.md/.tex`` (paper layout), ``<name>_beyond.md`` and ``<name>_full.csv`` (every number), each
+    atomically. Every file states the data's origin: the CSVs in a ``data_origin`` column, the Markdown in a
+    line under the caption, the LaTeX in its caption (with what the table left out); the Markdown and LaTeX
+    head a stand-in dataset's column "<dataset> (stand-in)"."""
     paper = paper_layout(comparison, spec)
+    notes = table_notes(comparison)
     paths = {
         "csv": folder / f"{spec.name}.csv",
         "md": folder / f"{spec.name}.md",
@@ -227,9 +293,12 @@ def write_table(comparison: pd.DataFrame, spec: TableSpec, folder: Path) -> list
         "beyond": folder / f"{spec.name}_beyond.md",
         "full": folder / f"{spec.name}_full.csv",
     }
-    write_atomically(paths["csv"], paper.to_csv(index_label="row"))
-    write_atomically(paths["md"], f"{spec.caption}\n\n" + to_markdown(paper))
-    write_atomically(paths["tex"], to_latex(paper, spec.caption, spec.name))
-    write_atomically(paths["beyond"], to_markdown(beyond_layout(comparison, spec)))
+    origin = comparison["data_origin"].iloc[0] if len(comparison) else ""
+    write_atomically(paths["csv"], paper.assign(data_origin=origin).to_csv(index_label="row"))
+    write_atomically(paths["md"], f"{spec.caption}\n\n{notes}\n\n" + to_markdown(mark_stand_ins(paper, stand_in)))
+    write_atomically(paths["tex"], to_latex(mark_stand_ins(paper, stand_in), f"{spec.caption} {notes}", spec.name))
+    write_atomically(paths["beyond"], f"{spec.caption} Beyond the paper: Holm over the datasets, Welch's test, effect "
+                     f"sizes with 95% intervals.\n\n{notes}\n\n"
+                     + to_markdown(mark_stand_ins(beyond_layout(comparison, spec), stand_in)))
     write_atomically(paths["full"], comparison.to_csv(index=False))
     return list(paths.values())

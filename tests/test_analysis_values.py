@@ -24,7 +24,7 @@ from analysis.data import TrialData
 from analysis.figures import conditional_accuracy, judgment_time, mean_response_times, paper_figure, per_scene_means
 from analysis.models import model_frame
 from analysis.stats import odds_ratio, paired_t, risk_difference, student_t, welch_t
-from analysis.tables import TABLES, beyond_layout, comparison_frame, format_p, holm, paper_layout
+from analysis.tables import TABLES, beyond_layout, comparison_frame, fixed, format_p, holm, paper_layout
 
 TABLE2, TABLE3, TABLE4, TABLE5 = (next(s for s in TABLES if s.name == f"table{i}") for i in range(2, 6))
 Z975 = stats.norm.ppf(0.975)
@@ -132,7 +132,8 @@ def test_holm_adjustment_matches_the_step_down_closed_form():
     beyond = beyond_layout(comparison_frame(ratings_data(), TABLE2), TABLE2)
     cells = beyond.loc["p (Holm over the datasets)"]
     assert cells["Bonsai"] == "-"
-    assert [cells[d] for d in testable.index] == [f"{p:.2f}" if p >= 0.01 else f"{p:.2g}" for p in expected]
+    assert [cells[d] for d in testable.index] == [
+        f"{p:.2f}" if p >= 0.01 else f"{p:.{1 - math.floor(math.log10(p))}f}" for p in expected]
 
 
 def test_cohen_d_and_its_interval_match_the_closed_form():
@@ -258,10 +259,11 @@ def test_mean_difference_interval_uses_the_right_t_quantile(alternative):
 @pytest.mark.parametrize(
     "p, printed",
     [(0.5, "0.50"), (0.0456, "0.05"), (0.123, "0.12"), (0.994, "0.99"), (0.0125, "0.01"), (0.01, "0.01"),
-     (0.00987, "0.0099"), (0.00456, "0.0046"), (0.0001, "0.0001"), (0.00009, "< 0.0001")],
+     (0.00987, "0.0099"), (0.00456, "0.0046"), (0.0001, "0.00010"), (0.00009, "< 0.0001"),
+     (0.001, "0.0010"), (0.000999, "0.0010"), (0.00999, "0.01"), (0.0030, "0.0030")],
 )
 def test_format_p_prints_as_the_paper(p, printed):
-    """Two decimals; two significant digits below 0.01; '< 0.0001' below that."""
+    """Two decimals; two significant digits below 0.01, trailing zeros kept; '< 0.0001' below that."""
     assert format_p(p) == printed
 
 
@@ -270,11 +272,23 @@ def test_paper_layout_prints_t_df_and_p_to_the_papers_digits():
     expected = stats.ttest_ind(RATINGS["Engine"]["thaumatrope"], RATINGS["Engine"]["traditional"])
     assert math.isclose(expected.statistic, 1.7541, abs_tol=1e-4) and math.isclose(expected.pvalue, 0.1099, abs_tol=1e-4)
     column = paper_layout(comparison_frame(ratings_data(), TABLE2), TABLE2)["Engine"]
-    assert column.to_dict() == {"trad (mean score)": "2.50", "ours (mean score)": "3.17", "t-value": "1.75", "df": "10",
+    sd = {c: np.std(RATINGS["Engine"][c], ddof=1) for c in ("traditional", "thaumatrope")}
+    assert column.to_dict() == {"trad, M (SD) score": f"2.50 ({sd['traditional']:.2f})",
+                                "ours, M (SD) score": f"3.17 ({sd['thaumatrope']:.2f})", "t-value": "1.75", "df": "10",
                                 "p-value": "0.11"}
     frog = stats.ttest_ind(RATINGS["Frog"]["thaumatrope"], RATINGS["Frog"]["traditional"]).pvalue
     assert math.isclose(frog, 0.002347, abs_tol=1e-6)  # below 0.01: two significant digits
     assert paper_layout(comparison_frame(ratings_data(), TABLE2), TABLE2).loc["p-value", "Frog"] == "0.0023"
+
+
+def test_an_untestable_comparison_has_an_empty_df_and_no_number_prints_minus_zero():
+    """Bonsai (all ratings 3) cannot be tested: no t, so no df; a value that rounds to zero prints 0.00."""
+    layout = paper_layout(comparison_frame(ratings_data(), TABLE2), TABLE2)
+    assert layout.loc["df", "Bonsai"] == "" and layout.loc["t-value", "Bonsai"].startswith("not testable")
+    assert layout.loc["trad, M (SD) score", "Bonsai"] == "3.00 (0.00)"
+    assert [fixed(v) for v in (-0.004, -0.0, 0.004, -0.006)] == ["0.00", "0.00", "0.00", "-0.01"]
+    beyond = beyond_layout(comparison_frame(ratings_data(), TABLE2), TABLE2)
+    assert not any("-0.00" in str(cell) for cell in beyond.to_numpy().ravel())
 
 
 def figure_rows() -> list[dict]:

@@ -76,7 +76,8 @@ def test_typed_cell_gives_the_columns_json_type():
 
 
 def test_infinities_may_pass_where_the_tables_allow_them_but_nan_never():
-    row = {"condition": "ours", "trials": 4, "mean_rating_rt_s": 1.0, "mean_judgment_time_s": float("inf"), "correct_rate": 0.5}
+    row = {"condition": "ours", "trials": 4, "mean_rating_rt_s": 1.0, "sd_rating_rt_s": 0.5,
+           "mean_judgment_time_s": float("inf"), "sd_judgment_time_s": 0.5, "correct_rate": 0.5, "data_origin": "Data: x."}
     validate(row, "analysis_response_times", "row", infinite_ok=True)
     with pytest.raises(InputError, match="mean_judgment_time_s: must be a finite number, got inf"):
         validate(row, "analysis_response_times", "row")

@@ -1,0 +1,155 @@
+"""How the trials were presented, per session, and the protocol's exclusion rules applied to them.
+
+Per session (participant and session ID) the table holds the display mode and refresh rate of
+its trial rows, and, for a session a window presented (the ``presentation_sessions`` table the
+presenter writes into the study database), whether vsync held, the overrides taken, the display
+check's verdict and the flip statistics. Simulated sessions show no display ("simulated").
+Columns added to the trial rows later (pauses, a display-check verdict per row, a practice
+flag) are used where present: a per-row ``display_check`` verdict wins over the session's
+record, a ``pauses`` or ``pause_count`` column is summed, a ``practice`` flag drives the
+``practice_trials`` rule.
+
+The rules come from the protocol's ``[exclusions]`` table (``data_schema/protocol.schema.json``)::
+
+    [exclusions]
+    max_dropped_frames = 2           # a trial with more dropped frames is left out
+    practice_trials = true           # trials flagged practice are left out (the default)
+    failed_display_check = true      # sessions whose display check was skipped or did not pass
+    refresh_override = true          # sessions run with --override-refresh (refresh or vsync refused)
+
+A protocol without the table excludes nothing but practice trials. Each trial left out counts
+under the first rule (in the order above) that removes it.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import tomllib
+
+import pandas as pd
+
+from renderer.errors import InputError
+from renderer.schemas import Validator, schema
+
+RULE_ORDER = ("max_dropped_frames", "practice_trials", "failed_display_check", "refresh_override")
+DEFAULT_RULES: dict[str, object] = {"practice_trials": True}
+PRESENTATION_COLUMNS = ("participant_id", "session_id", "trials", "display_mode", "refresh_hz", "vsync",
+                        "overrides", "display_check", "dropped_frames", "frames", "dropped_percent", "pauses")
+
+
+def exclusion_rules(protocol_text: str | None, source: str) -> dict[str, object]:
+    """The ``[exclusions]`` of a protocol's text, over the defaults (InputError naming ``source`` if invalid)."""
+    if not protocol_text:
+        return dict(DEFAULT_RULES)
+    try:
+        document = tomllib.loads(protocol_text)
+    except tomllib.TOMLDecodeError as error:
+        raise InputError(f"{source}: the protocol it holds is not TOML ({error})") from None
+    rules = document.get("exclusions", {})
+    errors = list(Validator(schema("protocol")["properties"]["exclusions"]).iter_errors(rules))
+    if errors:
+        where = ".".join(map(str, errors[0].absolute_path))
+        raise InputError(f"{source}: protocol exclusions{'.' + where if where else ''}: {errors[0].message}")
+    return {**DEFAULT_RULES, **rules}
+
+
+def session_records(connection: sqlite3.Connection) -> dict[tuple[str, int], dict]:
+    """``presentation_sessions`` by (participant, session): refresh, overrides, frame statistics ({} if none)."""
+    tables = {r[0] for r in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+    if "presentation_sessions" not in tables:
+        return {}
+    records = {}
+    rows = connection.execute("SELECT participant_id, session_id, refresh, overrides, frame_stats FROM presentation_sessions")
+    for participant, session, refresh, overrides, stats in rows:
+        records[(participant, int(session))] = {
+            "refresh": json.loads(refresh or "{}"), "overrides": json.loads(overrides or "{}"),
+            "frame_stats": json.loads(stats or "{}"),
+        }
+    return records
+
+
+def _check_verdict(session: dict | None, rows: pd.DataFrame) -> str:
+    """passed, skipped, failed, or "none (simulated)" without a display."""
+    if "display_check" in rows.columns and rows["display_check"].notna().any():
+        return str(rows["display_check"].dropna().iloc[0])
+    if session is None:
+        return "none (simulated)" if rows["simulated"].astype(bool).all() else "not recorded"
+    check = session["overrides"].get("display_check")
+    if check is None:
+        return "not recorded"
+    return "skipped" if check == "skipped" else "passed"
+
+
+def presentation_table(frame: pd.DataFrame, sessions: dict[tuple[str, int], dict]) -> pd.DataFrame:
+    """One row per session: how its trials were shown (see the module docstring)."""
+    records = []
+    for (participant, session_id), rows in frame.groupby(["participant_id", "session_id"], sort=False):
+        session = sessions.get((participant, int(session_id)))
+        refresh = session["refresh"] if session else {}
+        overrides = {k: v for k, v in (session["overrides"] if session else {}).items() if k != "display_check"}
+        dropped = pd.to_numeric(rows["dropped_frames"], errors="coerce")
+        frames = session["frame_stats"].get("frames") if session else None
+        total_dropped = int(dropped.sum()) if dropped.notna().any() else None
+        pause_column = next((c for c in ("pauses", "pause_count") if c in rows.columns), None)
+        records.append({
+            "participant_id": participant,
+            "session_id": int(session_id),
+            "trials": len(rows),
+            "display_mode": ", ".join(sorted(set(rows["display_mode"].astype(str)))),
+            "refresh_hz": float(pd.to_numeric(rows["refresh_hz"], errors="coerce").mean()),
+            "vsync": "-" if "vsync" not in refresh else ("yes" if refresh["vsync"] else "NO"),
+            "overrides": "; ".join(f"{k}: {v}" for k, v in overrides.items()) or "none",
+            "display_check": _check_verdict(session, rows),
+            "dropped_frames": total_dropped,
+            "frames": frames,
+            "dropped_percent": 100 * total_dropped / frames if total_dropped is not None and frames else None,
+            "pauses": int(pd.to_numeric(rows[pause_column], errors="coerce").sum()) if pause_column else None,
+        })
+    return pd.DataFrame(records, columns=list(PRESENTATION_COLUMNS))
+
+
+def excluded_by(frame: pd.DataFrame, presentation: pd.DataFrame, rules: dict[str, object]) -> pd.Series:
+    """Per trial, the first rule that leaves it out ("" where none does)."""
+    reason = pd.Series("", index=frame.index, dtype=object)
+    keys = list(zip(frame["participant_id"], frame["session_id"].astype(int)))
+    by_session = presentation.set_index(["participant_id", "session_id"]) if len(presentation) else None
+
+    def session_value(column: str) -> pd.Series:
+        if by_session is None:
+            return pd.Series([None] * len(frame), index=frame.index)
+        return pd.Series([by_session.loc[key, column] if key in by_session.index else None for key in keys],
+                         index=frame.index)
+
+    conditions = []
+    if rules.get("max_dropped_frames") is not None:
+        limit = int(rules["max_dropped_frames"])
+        dropped = pd.to_numeric(frame["dropped_frames"], errors="coerce")
+        conditions.append((dropped > limit, f"more than {limit} dropped frames"))
+    if rules.get("practice_trials") and "practice" in frame.columns:
+        conditions.append((frame["practice"].fillna(False).astype(bool), "practice trial"))
+    if rules.get("failed_display_check"):
+        verdict = session_value("display_check").astype(str)
+        failed = ~verdict.isin(["passed", "none (simulated)", "None"])
+        conditions.append((failed, "session's display check did not pass (" + verdict + ")"))
+    if rules.get("refresh_override"):
+        overrides = session_value("overrides").astype(str)
+        conditions.append((overrides.str.contains("refresh", regex=False), "session ran with --override-refresh"))
+    for mask, why in conditions:
+        take = mask.fillna(False).astype(bool) & (reason == "")
+        reason[take] = why[take] if isinstance(why, pd.Series) else why
+    return reason
+
+
+def rules_text(rules: dict[str, object]) -> str:
+    """The rules in words, for the report and the table notes."""
+    parts = []
+    if rules.get("max_dropped_frames") is not None:
+        parts.append(f"trials with more than {rules['max_dropped_frames']} dropped frames")
+    if rules.get("practice_trials"):
+        parts.append("practice trials")
+    if rules.get("failed_display_check"):
+        parts.append("sessions whose display check did not pass")
+    if rules.get("refresh_override"):
+        parts.append("sessions run with --override-refresh")
+    return "excluded by the protocol: " + (", ".join(parts) if parts else "nothing")
