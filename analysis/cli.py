@@ -27,7 +27,13 @@ def register_analyze(commands) -> None:
 
 def analyze_study(data, out: Path):
     """Tables, figures, models and RT summary of one study, written to ``out``; the report's part."""
-    from analysis.figures import mean_response_times, paper_figure, speed_accuracy_figure
+    from analysis.figures import (
+        mean_response_times,
+        paper_figure,
+        pooled_figure,
+        rating_figure,
+        speed_accuracy_figure,
+    )
     from analysis.models import format_models, model_frame
     from analysis.report import StudyResult
     from analysis.tables import (
@@ -50,6 +56,7 @@ def analyze_study(data, out: Path):
         comparison = comparison_frame(data, spec)
         write_table(comparison, spec, out, data.stand_in_datasets)
         result.tables.append((spec, paper_layout(comparison, spec), beyond_layout(comparison, spec)))
+        result.left_out[spec.name] = comparison["left_out"].iloc[0] if len(comparison) else ""
         models = model_frame(data, spec).assign(data_origin=data.origin)
         formatted = format_models(models, spec)
         write_atomically(out / f"{spec.name}_models.csv", models.to_csv(index=False))
@@ -57,6 +64,8 @@ def analyze_study(data, out: Path):
                          f"\n\n{table_notes(comparison)}\n\n" + to_markdown(mark_stand_ins(formatted, data.stand_in_datasets)))
         result.models.append((spec, models, formatted))
         result.figures.append(paper_figure(data, spec, out)[0].name)
+        result.figures.append(pooled_figure(data, spec, out)[0].name)
+    result.figures.append(rating_figure(data, out)[0].name)
     result.figures.append(speed_accuracy_figure(data, out)[0].name)
     write_atomically(out / f"response_times_{data.study}.csv", result.response_times.assign(data_origin=data.origin).to_csv())
     return result

@@ -22,9 +22,9 @@ from pathlib import Path
 
 import pandas as pd
 
+from analysis.presentation import excluded_by, exclusion_rules, presentation_table, session_records
 from renderer.errors import InputError, one_line
 from renderer.schemas import problem, schema, typed_cell
-from analysis.presentation import exclusion_rules, excluded_by, presentation_table, session_records
 from study.store import StudyStore, read_only_hint
 
 TRIAL_SCHEMA = schema("trial")

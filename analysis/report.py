@@ -1,11 +1,15 @@
 """``report.html``: one page with the tables, figures, models, counts and provenance of an analysis.
 
-The figures are linked (PNG beside the page). The page says in its first lines when rows come
-from simulated participants or when stand-in phantoms replaced missing volumes.
+The page is one self-contained file (the PNG figures embedded as base64 data), so it can be
+mailed. It says in its first lines when rows come from simulated participants or when stand-in
+phantoms replaced missing volumes, and each study's section carries its presentation (per
+session: display mode, refresh, vsync, overrides, display check, dropped frames) and every
+trial left out, counted with its reason.
 """
 
 from __future__ import annotations
 
+import base64
 import html
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,7 +18,8 @@ import pandas as pd
 
 from analysis.data import TrialData
 from analysis.figures import scene_order
-from analysis.tables import TableSpec
+from analysis.presentation import rules_text
+from analysis.tables import TableSpec, mark_stand_ins
 from renderer.output import write_atomically
 
 STYLE = """
@@ -24,6 +29,7 @@ td, th { border: 1px solid #bbb; padding: 0.2em 0.5em; text-align: center; }
 .warning { background: #fff3cd; border: 2px solid #d39e00; padding: 0.6em; font-weight: bold; }
 .changed { background: #f8d7da; }
 img { max-width: 100%; }
+.origin { font-weight: bold; color: #a00000; }
 """
 
 
@@ -36,26 +42,48 @@ class StudyResult:
     models: list[tuple[TableSpec, pd.DataFrame, pd.DataFrame]]  # spec, model frame, formatted
     response_times: pd.DataFrame
     figures: list[str] = field(default_factory=list)  # PNG file names in the report's folder
+    left_out: dict[str, str] = field(default_factory=dict)  # table name -> what it left out
 
 
 def counts_table(data: TrialData) -> pd.DataFrame:
-    """Trials (= participants: one trial per participant and scene) per scene and condition."""
+    """Trials (= participants: one trial per participant and scene) per condition (rows) and scene
+    (columns, so that the table stays two rows high)."""
     counts = data.frame.pivot_table(index="scene", columns="condition", values="participant_id", aggfunc="count",
                                     fill_value=0)
     counts = counts.reindex(index=scene_order(data.frame), columns=list(data.conditions), fill_value=0)
     counts.loc["all scenes"] = counts.sum()
-    return counts
+    return counts.T
+
+
+def presentation_html(data: TrialData) -> str:
+    """The presentation section: per session how its trials were shown, and the exclusions."""
+    table = data.presentation
+    parts = ["<h3>Presentation</h3>"]
+    if table is None or table.empty:
+        parts.append("<p>No session records.</p>")
+    elif (table["display_mode"] == "simulated").all():
+        parts.append(f"<p>All {len(table)} sessions simulated: no display, no refresh, no dropped frames.</p>")
+    else:
+        shown = table.rename(columns={"dropped_percent": "dropped %"}).round({"refresh_hz": 1, "dropped %": 2})
+        parts.append(shown.to_html(escape=True, border=0, na_rep="-", index=False))
+    return "\n".join(parts)
+
+
+def figure_html(folder: Path, name: str) -> str:
+    """A PNG of ``folder`` as an embedded image."""
+    encoded = base64.b64encode((folder / name).read_bytes()).decode("ascii")
+    return f'<p><img src="data:image/png;base64,{encoded}" alt="{html.escape(name)}"></p>'
 
 
 def _table_html(frame: pd.DataFrame) -> str:
     return frame.to_html(escape=True, border=0, na_rep="-")
 
 
-def _study_section(result: StudyResult) -> str:
+def _study_section(result: StudyResult, folder: Path) -> str:
     data = result.data
     frame = data.frame
     status = frame.drop_duplicates("participant_id")["participant_status"].value_counts().to_dict()
-    parts = [f"<h2>{html.escape(data.label)}</h2>"]
+    parts = [f"<h2>{html.escape(data.label)}</h2>", f'<p class="origin">{html.escape(data.origin)}</p>']
     if data.simulated:
         parts.append('<p class="warning">These rows come from SIMULATED participants (an observer model), not people.</p>')
     if data.stand_in_datasets:
@@ -71,17 +99,26 @@ def _study_section(result: StudyResult) -> str:
     if data.withdrawn:
         excluded.append(f"{sum(data.withdrawn.values())} rows of {len(data.withdrawn)} withdrawn participants "
                         f"({', '.join(sorted(data.withdrawn))})")
-    parts.append(f"<li>exclusions: {html.escape('; '.join(excluded) or 'none')}</li></ul>")
+    excluded += [f"{count} trials: {reason}" for reason, count in sorted(data.excluded.items())]
+    blank = [f"{n} without a {'rating' if m == 'rating' else 'depth judgment'}" for m, n in data.blank_measures.items() if n]
+    parts.append(f"<li>exclusions ({html.escape(rules_text(data.exclusion_rules))}): "
+                 f"{html.escape('; '.join(excluded) or 'none')}</li>")
+    if blank:
+        parts.append(f"<li>trials kept with one measure blank: {html.escape('; '.join(blank))} "
+                     "(each left out of its own tables only)</li>")
+    parts.append("</ul>")
     if data.bad_rows:
         parts.append("<ul>" + "".join(f"<li>{html.escape(str(b))}</li>" for b in data.bad_rows) + "</ul>")
-    parts.append("<h3>Participants and trials per condition and scene</h3>" + _table_html(counts_table(data)))
+    parts.append("<h3>Trials per condition and scene</h3>" + _table_html(counts_table(data)))
     for spec, paper, beyond in result.tables:
         parts.append(f"<h3>{spec.name.replace('table', 'Table ')}</h3><p>{html.escape(spec.caption)}</p>")
-        parts.append(_table_html(paper))
+        parts.append(_table_html(mark_stand_ins(paper, data.stand_in_datasets)))
+        parts.append(f"<p>{html.escape(result.left_out.get(spec.name, ''))}</p>")
         parts.append("<p>Beyond the paper: Holm over the datasets, Welch's test, effect sizes with 95% intervals.</p>")
-        parts.append(_table_html(beyond))
+        parts.append(_table_html(mark_stand_ins(beyond, data.stand_in_datasets)))
+    parts.append(presentation_html(data))
     for name in result.figures:
-        parts.append(f'<p><img src="{html.escape(name)}" alt="{html.escape(name)}"></p>')
+        parts.append(figure_html(folder, name))
     for spec, models, formatted in result.models:
         changed = models[models["conclusion_changes"] != "no"]
         parts.append(f"<h3>Paired test and models for {spec.name.replace('table', 'Table ')}</h3>")
@@ -103,7 +140,7 @@ def write_report(results: list[StudyResult], path: Path, software_version: str) 
             (f"<p>Analysis by thaumatrope {html.escape(software_version)}. Tables follow the paper (Sec. 4): "
              "trial-level independent-samples Student t tests per dataset, scenes A and B pooled. "
              "A cell that says <em>not testable</em> gives the reason.</p>")]
-    body += [_study_section(r) for r in results]
+    body += [_study_section(r, path.parent) for r in results]
     page = (f"<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>{html.escape(title)}</title>"
             f"<style>{STYLE}</style></head><body>\n" + "\n".join(body) + "\n</body></html>\n")
     return write_atomically(path, page)

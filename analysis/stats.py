@@ -21,7 +21,7 @@ from collections.abc import Sequence
 
 import numpy as np
 from scipy import stats
-from statsmodels.stats.proportion import confint_proportions_2indep
+from statsmodels.stats.proportion import confint_proportions_2indep, proportion_confint
 
 ALTERNATIVES = ("two-sided", "greater", "less")
 RESULT_COLUMNS = (
@@ -211,3 +211,20 @@ def odds_ratio(x: Sequence[bool], y: Sequence[bool], names: tuple[str, str] = ("
     return _row("odds ratio", "two-sided", x, y, effect="odds_ratio", effect_size=ratio,
                 effect_CI95_low=ratio * math.exp(-1.959964 * se), effect_CI95_high=ratio * math.exp(1.959964 * se),
                 note=note)
+
+
+def mean_interval(values: Sequence[float]) -> tuple[float, float]:
+    """Student's t 95% interval of a mean (NaN below two values or without variance reported as a point)."""
+    (values, _) = _values(values)
+    if len(values) < 2:
+        return math.nan, math.nan
+    half = stats.t.ppf(0.975, len(values) - 1) * values.std(ddof=1) / math.sqrt(len(values))
+    return float(values.mean() - half), float(values.mean() + half)
+
+
+def rate_interval(successes: int, trials: int) -> tuple[float, float]:
+    """Wilson's score 95% interval of a proportion (NaN without trials)."""
+    if trials == 0:
+        return math.nan, math.nan
+    low, high = proportion_confint(successes, trials, alpha=0.05, method="wilson")
+    return float(low), float(high)

@@ -327,7 +327,7 @@ def test_figure_data_are_the_per_scene_means(spec, expected):
 def test_paper_figure_bars_show_the_means(spec, expected, scale, monkeypatch, tmp_path):
     """The bars drawn in Fig. 8/9 are those means (correct rates in percent); a missing cell is 'n = 0'."""
     drawn = []
-    monkeypatch.setattr(figures, "_save", lambda figure, folder, name: drawn.append(figure) or [])
+    monkeypatch.setattr(figures, "_save", lambda figure, folder, name, **_: drawn.append(figure) or [])
     paper_figure(trial_data(figure_rows()), spec, tmp_path)
     axes = drawn[0].axes[0]
     assert len(axes.containers) == 2
