@@ -80,7 +80,7 @@ def run_analyze(args) -> int:
         for line in format_check(checks):
             print(line)
         if not args.data:
-            return 0 if all(c.verdict != "does not reproduce" for c in checks) else 1
+            return 0 if all(c.verdict != "not explained" for c in checks) else 1
     if not args.data:
         raise InputError("analyze: give one or more study databases or CSV exports (or --paper-check)")
     if args.out is None:

@@ -1,17 +1,24 @@
 """The paper's printed Tables 2-5 and the check that each printed p follows from its printed t and df.
 
-The rule: a printed p agrees when some t that rounds to the printed t (t +- 0.005) gives a p
-that rounds to the printed p at its printed digits, with the paper's test: Table 2
-two-tailed, Tables 3-5 one-tailed; df 64 in experiment 1 (33 x 2 - 2, printed as T(64) in
-Tables 2 and 3) and 58 in experiment 2 (30 x 2 - 2, "about 58" in the notes; Tables 4 and 5
-print no df). A p that does not agree is tested, where the paper prints no df, against the
-df Welch's test can have for two groups of 30 (29 to 58: R's ``t.test`` default, a common
-source of such tables); then for truncation instead of rounding; and otherwise the check
-gives the range of df that would produce it. Each entry names its reason rather than hiding.
+The test is the paper's: Table 2 two-tailed, Tables 3-5 one-tailed; df 64 in experiment 1
+(33 x 2 - 2; only Table 2 prints it, as T(64)) and 58 in experiment 2 (30 x 2 - 2, "about 58"
+in the notes; Tables 3, 4 and 5 print no df). Verdicts:
+
+- **agrees**: the printed t gives a p that rounds to the printed p at its printed digits.
+- **agrees at the edge of t's rounding**: only a t near the end of those that round to the
+  printed t (t +- 0.005) gives it; the entry names that range of t.
+- **agrees if truncated**: only truncating the p (not rounding it) gives the printed digits, and
+  no other cell shows how the paper shortens its p values.
+- **not explained**: none of the above. Where truncation would explain the cell but other cells
+  prove the paper rounds (truncated, they would print other digits), the entry says so. Where
+  the paper prints no df, the df Welch's test can have for two groups of that size (R's
+  ``t.test`` default, a common source of such tables) that would give the printed p are shown
+  as a hypothesis the printed table cannot confirm; otherwise the range of df that would.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from decimal import Decimal
 
@@ -35,7 +42,7 @@ class PrintedTable:
 
 PRINTED = (
     PrintedTable("table2", (-0.12, -0.35, 0.57, 0.48, -1.36, 0.15), ("0.90", "0.73", "0.57", "0.63", "0.18", "0.88"), 64, 2, True),
-    PrintedTable("table3", (1.81, 1.71, 0.99, 1.83, 1.71, 2.21), ("0.04", "0.05", "0.16", "0.04", "0.05", "0.02"), 64, 1, True),
+    PrintedTable("table3", (1.81, 1.71, 0.99, 1.83, 1.71, 2.21), ("0.04", "0.05", "0.16", "0.04", "0.05", "0.02"), 64, 1, False),
     PrintedTable("table4", (0.47, 1.09, 1.98, 1.39, 0.16, 0.99), ("0.32", "0.14", "0.03", "0.09", "0.44", "0.16"), 58, 1, False),
     PrintedTable("table5", (0.46, 0.17, 1.32, 3.47, 1.83, 1.87), ("0.32", "0.43", "0.09", "0.0006", "0.04", "0.03"), 58, 1, False),
 )
@@ -54,8 +61,13 @@ class PaperCheck:
     computed_p: float
     p_low: float  # over t +- 0.005
     p_high: float
-    verdict: str  # "agrees", "agrees with Welch's df", "agrees if truncated", "does not reproduce"
+    verdict: str  # one of VERDICTS
     reason: str
+
+
+VERDICTS = ("agrees", "agrees at the edge of t's rounding", "agrees if truncated", "not explained")
+PLURAL = {"agrees": "agree", "agrees at the edge of t's rounding": "agree only at the edge of t's rounding",
+          "agrees if truncated": "agree only if truncated", "not explained": "not explained"}
 
 
 def p_value(t: float, dof: float, tails: int) -> float:
@@ -80,51 +92,77 @@ def _overlaps(low: float, high: float, lower: float, upper: float) -> bool:
     return low <= upper and high >= lower
 
 
-def check_entry(table: PrintedTable, index: int) -> PaperCheck:
-    """Check one printed p value."""
+def _truncated(p: float, unit: float) -> float:
+    return math.floor(p / unit + 1e-9) * unit
+
+
+def proves_rounding(table: PrintedTable, index: int) -> bool:
+    """Whether this cell shows the paper rounds: every t that prints as its t gives a p that rounds
+    to the printed p, and none whose truncation does."""
+    low, high = _p_range(table.t[index], table.dof, table.tails)
+    lower, upper, unit = _rounding_interval(table.p[index])
+    printed = float(table.p[index])
+    return lower <= low and high <= upper and not _overlaps(low, high, printed, printed + unit)
+
+
+def check_entry(table: PrintedTable, index: int, rounding_proofs: list[str] | None = None) -> PaperCheck:
+    """Check one printed p value; ``rounding_proofs`` names the cells that show the paper rounds."""
     t, printed = table.t[index], table.p[index]
     low, high = _p_range(t, table.dof, table.tails)
     lower, upper, unit = _rounding_interval(printed)
     computed = p_value(t, table.dof, table.tails)
+    digits = max(len(printed) - 2, 0)
     fitting = [d for d in range(2, 201) if _overlaps(*_p_range(t, d, table.tails), lower, upper)]
     group = table.dof // 2 + 1  # trials per condition and dataset
     welch = [d for d in fitting if group - 1 <= d <= 2 * group - 2]  # Welch's df for two groups of `group`
-    if _overlaps(low, high, lower, upper):
+    if lower <= computed <= upper:
         verdict, reason = "agrees", ""
-    elif welch and not table.dof_printed:
-        verdict = "agrees with Welch's df"
-        reason = (f"Student's df {table.dof} gives p = {computed:.2g}; df {welch[0]} to {welch[-1]}, which Welch's "
-                  f"test has for two groups of {group} with unequal variances, gives {printed}")
-    elif _overlaps(low, high, float(printed), float(printed) + unit):
+    elif _overlaps(low, high, lower, upper):
+        edge = [round(t + step / 1000, 3) for step in range(-5, 6)
+                if lower <= p_value(abs(t) + step / 1000 * (1 if t >= 0 else -1), table.dof, table.tails) <= upper]
+        verdict = "agrees at the edge of t's rounding"
+        reason = (f"t = {t:.2f} gives p = {computed:.4g}, which rounds to {round(computed, digits):.{digits}f}; "
+                  f"only t from about {min(edge):.3f} to {max(edge):.3f} (which print as {t:.2f}) gives {printed}")
+    elif _overlaps(low, high, float(printed), float(printed) + unit) and not rounding_proofs:
         verdict = "agrees if truncated"
-        reason = f"p = {computed:.4g} rounds to {round(computed / unit) * unit:.{len(printed) - 2}f}; the paper printed it truncated"
+        reason = f"p = {computed:.4g} rounds to {round(computed, digits):.{digits}f}; truncated it prints {printed}"
     else:
-        verdict = "does not reproduce"
-        df_note = f"it would need df {fitting[0]} to {fitting[-1]}" if fitting else "no df from 2 to 200 gives it"
-        reason = (f"t = {t} +- {T_HALF_STEP} with df {table.dof} gives p in [{low:.2g}, {high:.2g}], not {printed}; {df_note}"
-                  f" (or a t of about {stats.t.isf(float(printed) / table.tails, table.dof):.2f})")
+        verdict = "not explained"
+        notes = [(f"t = {t:.2f} +- {T_HALF_STEP} with df {table.dof} gives p in [{low:.2g}, {high:.2g}], "
+                 f"which rounds to {round(computed, digits):.{digits}f}, not {printed}")]
+        if _overlaps(low, high, float(printed), float(printed) + unit):
+            notes.append(f"truncated it would print {printed}, but {len(rounding_proofs or [])} other cells prove the "
+                         f"paper rounds ({', '.join((rounding_proofs or [])[:3])}, ...)")
+        if welch and not table.dof_printed:
+            notes.append(f"hypothesis, not checkable from the table: Welch's df {welch[0]} to {welch[-1]} (two groups "
+                         f"of {group} with unequal variances) would give {printed}")
+        elif fitting:
+            notes.append(f"it would need df {fitting[0]} to {fitting[-1]}")
+        else:
+            notes.append(f"no df from 2 to 200 gives it (a t of about "
+                         f"{stats.t.isf(float(printed) / table.tails, table.dof):.2f} would)")
+        reason = "; ".join(notes)
     return PaperCheck(table.name, DATASETS[index], t, table.dof, table.tails, printed, computed, low, high, verdict, reason)
 
 
 def paper_check() -> list[PaperCheck]:
-    """All 24 printed p values, checked."""
-    return [check_entry(table, i) for table in PRINTED for i in range(len(DATASETS))]
+    """All 24 printed p values, checked (truncation weighed against the cells that prove rounding)."""
+    proofs = [f"{table.name} {DATASETS[i]}" for table in PRINTED for i in range(len(DATASETS)) if proves_rounding(table, i)]
+    return [check_entry(table, i, [c for c in proofs if c != f"{table.name} {DATASETS[i]}"])
+            for table in PRINTED for i in range(len(DATASETS))]
 
 
 def format_check(checks: list[PaperCheck]) -> list[str]:
-    """The check as text lines, one per printed p, then a summary."""
+    """The check as text lines, one per printed p, then a summary that counts each verdict."""
     lines = ["table   dataset  t      df  tails  printed p  computed p  verdict"]
     for c in checks:
         line = (f"{c.table}  {c.dataset:<7}  {c.t:>5.2f}  {c.dof}  {c.tails}      {c.printed_p:<9}  "
                 f"{c.computed_p:<10.4g}  {c.verdict}")
         lines.append(line + (f": {c.reason}" if c.reason else ""))
-    agree, welch, truncated = (sum(c.verdict == verdict for c in checks) for verdict in
-                               ("agrees", "agrees with Welch's df", "agrees if truncated"))
-    failed = [c for c in checks if c.verdict == "does not reproduce"]
-    lines.append(
-        f"{agree} of {len(checks)} printed p values agree to the printed digits with Student's df; "
-        f"{welch} with a df Welch's test can have (where the paper prints none); "
-        f"{truncated} only if the paper truncated; {len(failed)} not"
-        + (f" ({', '.join(f'{c.table} {c.dataset}' for c in failed)})" if failed else "")
-    )
+    counts = []
+    for verdict in VERDICTS:
+        cells = [f"{c.table} {c.dataset}" for c in checks if c.verdict == verdict]
+        if verdict == "agrees" or cells:
+            counts.append(f"{len(cells)} {PLURAL[verdict]}" + (f" ({', '.join(cells)})" if cells and verdict != "agrees" else ""))
+    lines.append(f"{len(checks)} printed p values, with Student's df (64, 58): " + "; ".join(counts))
     return lines

@@ -29,7 +29,7 @@ td, th { border: 1px solid #bbb; padding: 0.2em 0.5em; text-align: center; }
 .warning { background: #fff3cd; border: 2px solid #d39e00; padding: 0.6em; font-weight: bold; }
 .changed { background: #f8d7da; }
 img { max-width: 100%; }
-.origin { font-weight: bold; color: #a00000; }
+.origin { font-weight: bold; }
 """
 
 
@@ -52,7 +52,9 @@ def counts_table(data: TrialData) -> pd.DataFrame:
                                     fill_value=0)
     counts = counts.reindex(index=scene_order(data.frame), columns=list(data.conditions), fill_value=0)
     counts.loc["all scenes"] = counts.sum()
-    return counts.T
+    counts = counts.T
+    counts.index.name = counts.columns.name = None  # one header row
+    return counts
 
 
 def presentation_html(data: TrialData) -> str:
@@ -83,12 +85,9 @@ def _study_section(result: StudyResult, folder: Path) -> str:
     data = result.data
     frame = data.frame
     status = frame.drop_duplicates("participant_id")["participant_status"].value_counts().to_dict()
-    parts = [f"<h2>{html.escape(data.label)}</h2>", f'<p class="origin">{html.escape(data.origin)}</p>']
-    if data.simulated:
-        parts.append('<p class="warning">These rows come from SIMULATED participants (an observer model), not people.</p>')
-    if data.stand_in_datasets:
-        parts.append(f'<p class="warning">DRY RUN: procedural stand-in phantoms replaced the volumes of '
-                     f'{html.escape(", ".join(data.stand_in_datasets))}.</p>')
+    flagged = data.simulated or data.stand_in_datasets
+    parts = [f"<h2>{html.escape(data.label)}</h2>",
+             f'<p class="{"warning" if flagged else "origin"}">{html.escape(data.origin)}</p>']
     parts.append("<ul>")
     parts.append(f"<li>data: <code>{html.escape(str(data.source))}</code></li>")
     parts.append(f"<li>protocol sha256: <code>{html.escape(', '.join(data.protocol_sha256) or '-')}</code></li>")

@@ -109,20 +109,29 @@ def test_demo_study_analyzes_without_a_crash(tmp_path, capsys):
     assert "no such file" in capsys.readouterr().err
 
 
-def test_paper_check_names_what_does_not_reproduce(capsys):
+def test_paper_check_counts_each_cell_under_its_true_verdict(capsys):
     checks = paper_check()
     assert len(checks) == 24
-    verdicts = {(c.table, c.dataset): c.verdict for c in checks}
-    assert verdicts.pop(("table5", "Head")) == "agrees if truncated"
-    assert verdicts.pop(("table5", "Brain")) == "agrees with Welch's df"
-    assert set(verdicts.values()) == {"agrees"}
+    verdicts = {(c.table, c.dataset): c for c in checks}
+    # Table 5 Head: p(1.32 +- 0.005, 58) lies in [0.095, 0.097]: it rounds to 0.10 and only truncation gives 0.09,
+    # while Table 3 Chest (p 0.0153, printed 0.02; truncated 0.01) shows the paper rounds.
+    assert 0.095 <= stats.t.sf(1.325, 58) and stats.t.sf(1.315, 58) < 0.0975
+    assert round(stats.t.sf(2.215, 64), 2) == round(stats.t.sf(2.205, 64), 2) == 0.02
+    head = verdicts.pop(("table5", "Head"))
+    assert head.verdict == "not explained" and "prove the paper rounds" in head.reason
+    # Table 5 Brain: Student's df 58 gives 0.00049-0.0005; Welch's df 45 would give 0.0006, a hypothesis only.
+    assert round(stats.t.sf(3.47, 45), 4) == 0.0006 and round(stats.t.sf(3.465, 58), 4) == 0.0005
+    brain = verdicts.pop(("table5", "Brain"))
+    assert brain.verdict == "not explained" and "hypothesis" in brain.reason
+    # Table 4 Brain: t = 1.39 gives 0.0849 (prints 0.08); t = 1.386 (prints 1.39) gives 0.0855 (prints 0.09).
+    assert round(stats.t.sf(1.39, 58), 2) == 0.08 and round(stats.t.sf(1.386, 58), 2) == 0.09
+    assert verdicts.pop(("table4", "Brain")).verdict == "agrees at the edge of t's rounding"
+    assert {c.verdict for c in verdicts.values()} == {"agrees"}
     chest = next(c for c in checks if (c.table, c.dataset) == ("table3", "Chest"))
     assert round(chest.computed_p, 3) == 0.015 and chest.printed_p == "0.02"
-    # Table 5 prints no df; Welch's df for two groups of 30 (29..58) includes 45, which gives the printed p.
-    assert round(stats.t.sf(3.47, 45), 4) == 0.0006 and round(stats.t.sf(3.47, 58), 4) == 0.0005
-    assert main(["analyze", "--paper-check"]) == 0
-    assert ("22 of 24 printed p values agree to the printed digits with Student's df; 1 with a df Welch's test "
-            "can have (where the paper prints none); 1 only if the paper truncated; 0 not") in capsys.readouterr().out
+    assert main(["analyze", "--paper-check"]) == 1  # cells the check cannot explain
+    assert ("24 printed p values, with Student's df (64, 58): 21 agree; 1 agree only at the edge of t's rounding "
+            "(table4 Brain); 2 not explained (table5 Head, table5 Brain)") in capsys.readouterr().out
 
 
 def test_power_null_type_one_error_is_nominal_and_analytic_matches():

@@ -89,7 +89,7 @@ def test_analyze_writes_tables_figures_and_report(studies, tmp_path, capsys):
         assert (out / f"{figure}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert "<svg" in (out / f"{figure}.svg").read_text()
     report = (out / "report.html").read_text()
-    assert "SIMULATED participants" in report and 'src="fig11.png"' in report
+    assert "SIMULATED participants" in report and report.count('src="data:image/png;base64,') == 12
     assert load_trials(studies["experiment1"]).protocol_sha256[0] in report
     assert f"report: {out / 'report.html'}" in capsys.readouterr().out
     assert "\\toprule" in (out / "table3.tex").read_text()
