@@ -16,6 +16,7 @@ Use: ``load_trials("e1.db").frame.groupby("condition")["correct"].mean()`` (a da
 
 from __future__ import annotations
 
+import re
 import sqlite3
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,7 +25,7 @@ import pandas as pd
 
 from analysis.presentation import excluded_by, exclusion_rules, presentation_table, session_records
 from renderer.errors import InputError, one_line
-from renderer.schemas import problem, schema, typed_cell
+from renderer.schemas import column_types, problem, schema, typed_cell
 from study.store import StudyStore, read_only_hint
 
 TRIAL_SCHEMA = schema("trial")
@@ -158,21 +159,68 @@ def _read_database(path: Path) -> tuple[list[dict], dict[str, str], dict]:
     return records, status, study
 
 
+REQUIRED_CSV_COLUMNS = ("participant_id", "scene", "condition")
+DELIMITERS = {",": "comma", ";": "semicolon", "\t": "tab"}
+DECIMAL_COMMA = re.compile(r"\s*[-+]?[0-9]+,[0-9]+([eE][-+]?[0-9]+)?\s*")
+SPREADSHEET_BOOLEANS = {"TRUE": "true", "FALSE": "false"}
+
+
+def csv_delimiter(path: Path) -> str:
+    """The delimiter whose split of the header line holds the trial columns: a comma, or the
+    semicolon (or tab) a spreadsheet saves in locales with a decimal comma; InputError naming
+    the delimiter the header seems to use otherwise."""
+    try:
+        with path.open(encoding="utf-8-sig", newline="") as handle:
+            header = handle.readline()
+    except (OSError, UnicodeDecodeError) as error:
+        raise InputError(one_line(f"{path}: not a readable CSV of trials ({error})")) from None
+    for delimiter in DELIMITERS:
+        names = [name.strip().strip('"') for name in header.rstrip("\r\n").split(delimiter)]
+        if all(column in names for column in REQUIRED_CSV_COLUMNS):
+            return delimiter
+    found = max(DELIMITERS, key=header.count)
+    missing = [c for c in REQUIRED_CSV_COLUMNS if c not in header]
+    raise InputError(
+        f"{path}: not a trial export (no column {', '.join(missing) or ', '.join(REQUIRED_CSV_COLUMNS)}"
+        + (f"; its header splits on the {DELIMITERS[found]} ({found!r}) into {header.count(found) + 1} fields"
+           if header.count(found) else "") + ")"
+    )
+
+
+def spreadsheet_cell(value: object, spec: dict, decimal_comma: bool) -> object:
+    """A cell as a spreadsheet saved it, in the export's form: TRUE/FALSE as true/false and, in a
+    semicolon CSV, a decimal comma as a point (only in number columns)."""
+    if not isinstance(value, str):
+        return value
+    types = column_types(spec)
+    if "boolean" in types and value.strip() in SPREADSHEET_BOOLEANS:
+        return SPREADSHEET_BOOLEANS[value.strip()]
+    if decimal_comma and {"number", "integer"} & set(types) and DECIMAL_COMMA.fullmatch(value):
+        return value.replace(",", ".")
+    return value
+
+
 def _read_csv(path: Path) -> tuple[list[dict], dict[str, str]]:
-    """Trial records and participant statuses of a CSV export."""
+    """Trial records and participant statuses of a CSV export, or of the CSV a spreadsheet saved
+    from it (semicolons and decimal commas, TRUE/FALSE)."""
+    delimiter = csv_delimiter(path)
     try:
         # Only an empty cell is missing: IDs such as NA, nan, null or None stay text.
-        table = pd.read_csv(path, dtype=object, keep_default_na=False, na_values=[""])
+        table = pd.read_csv(path, sep=delimiter, dtype=object, keep_default_na=False, na_values=[""],
+                            encoding="utf-8-sig")
     except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as error:
         raise InputError(one_line(f"{path}: not a readable CSV of trials ({error})")) from None
-    missing = [c for c in ("participant_id", "scene", "condition") if c not in table.columns]
-    if missing:
-        raise InputError(f"{path}: not a trial export (no column {', '.join(missing)})")
+    table.columns = [str(c).strip() for c in table.columns]
+    properties = TRIAL_SCHEMA["properties"]
+    for column in table.columns:
+        if column in properties:
+            table[column] = [spreadsheet_cell(v, properties[column], delimiter != ",") for v in table[column]]
     status: dict[str, str] = {}
     if "participant_status" in table.columns:
         status = dict(zip(table["participant_id"], table["participant_status"]))
         table = table.drop(columns="participant_status")
-    records = [{k: (None if v is pd.NA else v) for k, v in r.items()} for r in table.to_dict(orient="records")]
+    records = [{k: (None if v is pd.NA or (isinstance(v, float) and v != v) else v) for k, v in r.items()}
+               for r in table.to_dict(orient="records")]
     return records, status
 
 

@@ -177,3 +177,47 @@ def test_a_database_error_after_the_open_is_one_line(study, tmp_path, monkeypatc
     code, _, err = run_cli("analyze", study, "--out", tmp_path / "out")
     assert_one_line_error(code, err)
     assert f"{study}: cannot read the study database (database is locked)" in err
+
+
+def spreadsheet_csv(export: Path, path: Path) -> None:
+    """``export`` as a spreadsheet in a decimal-comma locale saves it: semicolons, decimal commas, TRUE/FALSE."""
+    table = pd.read_csv(export, dtype=object, keep_default_na=False)
+    for column in table.columns:
+        table[column] = [{"True": "TRUE", "False": "FALSE"}.get(v, v) for v in table[column]]
+        if all(v == "" or v.replace(".", "", 1).lstrip("-").isdigit() for v in table[column]):
+            table[column] = [v.replace(".", ",") for v in table[column]]
+    table.to_csv(path, sep=";", index=False)
+
+
+def test_a_spreadsheets_semicolon_csv_reads_as_its_export(study, tmp_path):
+    export, saved = tmp_path / "t.csv", tmp_path / "saved.csv"
+    assert run_cli("export", study, "--csv", export)[0] == 0
+    spreadsheet_csv(export, saved)
+    text = saved.read_text()
+    assert ";TRUE;" in text or ";FALSE;" in text
+    assert any("," in cell for cell in text.splitlines()[1].split(";"))  # a decimal comma
+    key = ["participant_id", "order_position"]
+    original, spreadsheet = load_trials(export), load_trials(saved)
+    assert not spreadsheet.bad_rows
+    pd.testing.assert_frame_equal(original.frame.sort_values(key).reset_index(drop=True),
+                                  spreadsheet.frame.sort_values(key).reset_index(drop=True))
+
+
+def test_a_csv_without_the_trial_columns_is_refused_naming_its_delimiter(tmp_path):
+    path = tmp_path / "other.csv"
+    path.write_text("participant;scene;method\np1;frog_A;ours\n")
+    code, _, err = run_cli("analyze", path, "--out", tmp_path / "out")
+    assert_one_line_error(code, err)
+    assert "semicolon (';')" in err and "participant_id" in err
+
+
+def test_the_csv_export_round_trips_through_pandas_unchanged(study, tmp_path):
+    """Read with pandas' defaults and written back, the export is the same text (IDs that look
+    missing aside: this study's are NA, nan, null and None, which pandas reads as missing)."""
+    export = tmp_path / "t.csv"
+    assert run_cli("export", study, "--csv", export)[0] == 0
+    table = pd.read_csv(export, keep_default_na=False, na_values=[""])
+    again = tmp_path / "again.csv"
+    table.to_csv(again, index=False)
+    assert again.read_text() == export.read_text()
+    assert table["correct"].dtype == bool and table["rating"].dtype.kind == "i"
