@@ -219,8 +219,7 @@ def _read_csv(path: Path) -> tuple[list[dict], dict[str, str]]:
     if "participant_status" in table.columns:
         status = dict(zip(table["participant_id"], table["participant_status"]))
         table = table.drop(columns="participant_status")
-    records = [{k: (None if v is pd.NA or (isinstance(v, float) and v != v) else v) for k, v in r.items()}
-               for r in table.to_dict(orient="records")]
+    records = [{k: (None if v is pd.NA else v) for k, v in r.items()} for r in table.to_dict(orient="records")]
     return records, status
 
 
