@@ -56,6 +56,9 @@ def test_exported_trial_columns_are_the_trial_schemas_in_its_order(name):
     columns = [c for c in properties if c != "participant_status"]
     assert [renamed.get(c, c) for c in columns][len(renamed):] == [c for c in TRIAL_COLUMNS if c not in renamed.values()]
     for column in columns:
+        if name == "bids_events" and column == "participant_id":  # the BIDS subject, sub-<label>
+            assert properties[column]["pattern"] == "^sub-[A-Za-z0-9]+$"
+            continue
         assert properties[column] == {"$ref": f"trial.schema.json#/properties/{renamed.get(column, column)}"}
     assert schema(name)["required"] == list(properties)
 
@@ -136,7 +139,7 @@ def test_every_bids_document_written_matches_its_schema(written):
         sidecar = json.loads(path.read_text())
         validate(sidecar, "bids_sidecar", str(path))
         columns = (path.with_suffix(".tsv").read_text().splitlines()[0]).split("\t")
-        assert set(sidecar) - {"TaskName", "TaskDescription", "StimulusPresentation"} == set(columns), path
+        assert set(sidecar) - {"TaskName", "TaskDescription", "Instructions", "StimulusPresentation"} == set(columns), path
 
 
 def _first_row(folder: Path, name: str) -> dict:
