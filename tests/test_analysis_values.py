@@ -323,18 +323,43 @@ def test_figure_data_are_the_per_scene_means(spec, expected):
         assert np.allclose(means[condition].to_numpy(dtype=float), values, equal_nan=True, rtol=1e-12)
 
 
+FIGURE_N = {"traditional": [2, 3, 2, 3], "thaumatrope": [4, 0, 3, 1]}  # trials per scene, from figure_rows
+
+
 @pytest.mark.parametrize("spec, expected, scale", [(TABLE2, FIGURE_RATINGS, 1), (TABLE3, FIGURE_CORRECT, 100)])
-def test_paper_figure_bars_show_the_means(spec, expected, scale, monkeypatch, tmp_path):
-    """The bars drawn in Fig. 8/9 are those means (correct rates in percent); a missing cell is 'n = 0'."""
+def test_paper_figure_bars_show_the_means_their_intervals_and_n(spec, expected, scale, monkeypatch, tmp_path):
+    """The bars drawn in Fig. 8/9 are those means (correct rates in percent), each with its 95% interval
+    (ratings: Student's t; rates: Wilson's) and its n; a missing cell is 'n = 0'."""
+    from matplotlib.container import BarContainer, ErrorbarContainer
+
     drawn = []
     monkeypatch.setattr(figures, "_save", lambda figure, folder, name, **_: drawn.append(figure) or [])
-    paper_figure(trial_data(figure_rows()), spec, tmp_path)
+    rows = figure_rows()
+    paper_figure(trial_data(rows), spec, tmp_path)
     axes = drawn[0].axes[0]
-    assert len(axes.containers) == 2
-    for container, condition in zip(axes.containers, ("traditional", "thaumatrope")):
+    bars = [c for c in axes.containers if isinstance(c, BarContainer)]
+    errors = [c for c in axes.containers if isinstance(c, ErrorbarContainer)]
+    assert len(bars) == 2 and len(errors) == 2
+    scenes = {"frog_A": ("Frog", "A"), "frog_B": ("Frog", "B"), "engine_A": ("Engine", "A"), "engine_B": ("Engine", "B")}
+    for container, error, condition in zip(bars, errors, ("traditional", "thaumatrope")):
         heights = [bar.get_height() for bar in container]
         assert np.allclose(heights, np.nan_to_num(np.array(expected[condition]) * scale), rtol=1e-12)
-    assert [t.get_text() for t in axes.texts] == ["n = 0"]
+        drawn_intervals = [tuple(segment[:, 1]) for segment in error.lines[2][0].get_segments()]
+        intervals = []
+        for (dataset, setting) in scenes.values():
+            values = np.array([r[spec.measure] for r in rows if (r["dataset"], r["setting"], r["condition"])
+                               == (dataset, setting, condition)], dtype=float)
+            if len(values) < 2 and spec.measure == "rating" or len(values) == 0:
+                continue  # no interval from one rating, no bar without trials
+            if spec.measure == "rating":
+                low, high = stats.t.interval(0.95, len(values) - 1, values.mean(), stats.sem(values))
+            else:
+                low, high = wilson(int(values.sum()), len(values))
+            intervals.append((low * scale, high * scale))
+        assert np.allclose(drawn_intervals, intervals, rtol=1e-9)
+    texts = [t.get_text() for t in axes.texts]
+    assert texts.count("n = 0") == 1
+    assert [t for t in texts if t.isdigit()] == [str(n) for c in ("traditional", "thaumatrope") for n in FIGURE_N[c] if n]
     figures.plt.close(drawn[0])
 
 
