@@ -58,12 +58,13 @@ def paired_values(rows: pd.DataFrame, spec: TableSpec) -> pd.DataFrame:
 
 
 def model_inputs(rows: pd.DataFrame, spec: TableSpec) -> pd.DataFrame:
-    """A dataset's trials with ``value`` (the measure), ``treated`` (1 in condition x) and ``setting_code``."""
+    """A dataset's trials with ``value`` (the measure), ``treated`` (1 in condition x) and ``setting_code``;
+    trials whose measure is blank left out."""
     return rows.assign(
         value=rows[spec.measure].astype(float),
         treated=(rows["condition"] == spec.x).astype(float),
         setting_code=rows["setting"].astype(str),
-    )
+    ).dropna(subset=["value"])
 
 
 def fixed_effects_formula(frame: pd.DataFrame) -> str:
@@ -201,12 +202,15 @@ def condition_model(rows: pd.DataFrame, spec: TableSpec, key: str) -> dict:
 
 
 def _significant(p: float) -> bool | None:
-    """The decision at alpha as the tables print it: from the p value at its printed digits
-    (a p of 0.0496 prints as 0.05, not significant, as 0.0504 does)."""
-    if math.isnan(p):
-        return None
-    printed = format_p(p)
-    return printed.startswith("<") or float(printed) < ALPHA
+    return None if math.isnan(p) else p < ALPHA
+
+
+def decisions_differ(p: float, other: float) -> bool:
+    """Whether two p values reach different decisions at alpha that the tables can show: on
+    opposite sides of alpha and printed differently (0.0496 and 0.0504 both print 0.05: no
+    reader of the tables could tell the two decisions apart, so they are not flagged)."""
+    first, second = _significant(p), _significant(other)
+    return first is not None and second is not None and first != second and format_p(p) != format_p(other)
 
 
 def model_frame(data: TrialData, spec: TableSpec) -> pd.DataFrame:
@@ -226,7 +230,7 @@ def model_frame(data: TrialData, spec: TableSpec) -> pd.DataFrame:
         changes = []
         for name, p in [("paired t", paired["p"])] + [(m["model"], m["p"]) for m in models]:
             verdict = _significant(p)
-            if verdict is not None and t_significant is not None and verdict != t_significant:
+            if decisions_differ(p, student.loc[dataset, "p"]):
                 changes.append(f"{name} {'significant' if verdict else 'not significant'} where Student's t is "
                                f"{'significant' if t_significant else 'not'}")
         record = {

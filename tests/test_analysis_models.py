@@ -96,7 +96,18 @@ def test_linear_mixed_model_at_the_boundary_is_least_squares():
     assert float(fitted.cov_re.iloc[0, 0]) < 1e-6
     assert math.isclose(fitted.params["treated"], ols.params[1], rel_tol=1e-6)
     assert math.isclose(fitted.bse["treated"], ols.bse[1], rel_tol=1e-5)
-    assert "boundary" in condition_model(trials, TABLE2, "lmm")["note"]
+    result = condition_model(trials, TABLE2, "lmm")
+    assert "boundary" in result["note"] and "t reference with df 77" in result["note"]
+    # OLS in effect, so the t reference: OLS's own p (df 80 trials - 3 parameters), not the normal one
+    assert ols.df_resid == 77 and math.isclose(result["p"], ols.pvalues[1], rel_tol=1e-4)
+    assert not math.isclose(result["p"], 2 * stats.norm.sf(abs(result["z"])), rel_tol=1e-3)
+
+
+@pytest.mark.parametrize("p, other, differ", [(0.0496, 0.0504, False), (0.046, 0.052, False), (0.044, 0.052, True),
+                                               (0.03, 0.20, True), (0.03, 0.04, False), (math.nan, 0.01, False)])
+def test_a_conclusion_changes_only_where_the_printed_decisions_differ(p, other, differ):
+    """Opposite sides of 0.05 and printed differently (0.0496 and 0.0504 both print 0.05)."""
+    assert models.decisions_differ(p, other) is differ
 
 
 def bernoulli_trials(seed: int, participants: int, settings: str, p_setting_b: float = 0.0) -> pd.DataFrame:

@@ -154,3 +154,25 @@ def test_a_blank_rating_keeps_its_depth_judgment_and_a_blank_judgment_its_rating
     table.loc[table.index[-1], "rating"] = "7"
     table.to_csv(csv, index=False)
     assert len(load_trials(csv).bad_rows) == 2
+
+
+def test_models_leave_out_only_the_blank_measure(dry_run, tmp_path):
+    """With one participant's ratings blank, the depth-judgment models see every trial and the rating
+    models the others: the paired test over participants has one pair fewer for ratings only."""
+    from analysis.models import model_frame, model_inputs
+
+    db, _ = dry_run
+    csv = tmp_path / "t.csv"
+    assert run_cli("export", db, "--csv", csv)[0] == 0
+    table = pd.read_csv(csv, dtype=object, keep_default_na=False)
+    skipper = table["participant_id"].iloc[0]
+    table.loc[table["participant_id"] == skipper, ["rating_key", "rating", "rating_rt_s"]] = ""
+    table.to_csv(csv, index=False)
+    data, full = load_trials(csv), load_trials(db)
+    rating, correct = TABLES[0], TABLES[1]
+    frog = data.frame[data.frame["dataset"] == "Frog"]
+    assert len(model_inputs(frog, rating)) == len(frog) - int((frog["participant_id"] == skipper).sum())
+    assert len(model_inputs(frog, correct)) == len(frog)
+    pd.testing.assert_frame_equal(model_frame(data, correct).drop(columns="student_p"),
+                                  model_frame(full, correct).drop(columns="student_p"))
+    assert (model_frame(data, rating)["paired_dof"] == model_frame(full, rating)["paired_dof"] - 1).all()
