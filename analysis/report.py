@@ -66,8 +66,9 @@ def presentation_html(data: TrialData) -> str:
     elif (table["display_mode"] == "simulated").all():
         parts.append(f"<p>All {len(table)} sessions simulated: no display, no refresh, no dropped frames.</p>")
     else:
-        shown = table.rename(columns={"dropped_percent": "dropped %"}).round({"refresh_hz": 1, "dropped %": 2})
-        parts.append(shown.to_html(escape=True, border=0, na_rep="-", index=False))
+        shown = table.dropna(axis="columns", how="all")  # pauses, where the rows have no such column
+        shown = shown.rename(columns={"dropped_percent": "dropped %"}).round({"refresh_hz": 1, "dropped %": 2})
+        parts.append(shown.astype(object).where(shown.notna(), "-").to_html(escape=True, border=0, index=False))
     return "\n".join(parts)
 
 
