@@ -22,6 +22,9 @@ def register_analyze(commands) -> None:
     parser.add_argument("data", type=Path, nargs="*", help="study database (SQLite) or CSV export, one per study")
     parser.add_argument("--out", type=Path, default=None, help="output folder")
     parser.add_argument("--paper-check", action="store_true", help="check the paper's 24 printed p values")
+    parser.add_argument("--exclusions-from", type=Path, default=None, metavar="PROTOCOL",
+                        help="take the [exclusions] rules from this protocol file (a CSV holds none; "
+                             "for a database it replaces the protocol the database holds)")
     parser.set_defaults(handler=run_analyze)
 
 
@@ -90,7 +93,13 @@ def run_analyze(args) -> int:
     from renderer.cli import package_version
     from renderer.output import ensure_folder
 
-    studies = [load_trials(path) for path in args.data]
+    rules_text = None
+    if args.exclusions_from is not None:
+        from study.protocol import load_protocol
+
+        load_protocol(args.exclusions_from)  # a protocol file, checked as every command checks one
+        rules_text = args.exclusions_from.read_text(encoding="utf-8")
+    studies = [load_trials(path, rules_text) for path in args.data]
     seen: dict[frozenset, Path] = {}
     for data in studies:
         pair = frozenset(data.conditions)

@@ -176,3 +176,19 @@ def test_models_leave_out_only_the_blank_measure(dry_run, tmp_path):
     pd.testing.assert_frame_equal(model_frame(data, correct).drop(columns="student_p"),
                                   model_frame(full, correct).drop(columns="student_p"))
     assert (model_frame(data, rating)["paired_dof"] == model_frame(full, rating)["paired_dof"] - 1).all()
+
+
+def test_a_csv_takes_its_exclusion_rules_from_a_protocol_file(bad_presentation, tmp_path):
+    """A CSV holds no protocol or presentation records: --exclusions-from gives the rules, and the
+    dropped-frames rule (on the rows) applies; a bad protocol file is one line."""
+    csv = tmp_path / "t.csv"
+    assert run_cli("export", bad_presentation, "--csv", csv)[0] == 0
+    protocol = write_protocol(tmp_path / "p", exclusions={"max_dropped_frames": 2})
+    code, out, _ = run_cli("analyze", csv, "--exclusions-from", protocol, "--out", tmp_path / "out")
+    assert code == 0 and ": 13 trials," in out
+    assert "Left out: 3 trials excluded by the protocol (more than 2 dropped frames)." in (
+        tmp_path / "out" / "table3.md").read_text()
+    bad = tmp_path / "bad.toml"
+    bad.write_text("name = \n")
+    code, _, err = run_cli("analyze", csv, "--exclusions-from", bad, "--out", tmp_path / "out")
+    assert code == 2 and len(err.strip().splitlines()) == 1
