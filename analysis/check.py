@@ -32,13 +32,14 @@ NAMED = (
     (r"table\d+_models\.csv", "analysis_models"),
     (r"table\d+\.csv", "analysis_paper_table"),
     (r"response_times_.*\.csv", "analysis_response_times"),
+    (r"presentation_.*\.csv", "analysis_presentation"),
     (r"figures\.json", "figures"),
     (r"render\.json", "render"),
     (r"stimulus\.json", "stimulus"),
     (r"display-checks\.json", "display_checks"),
 )
 TABLE_SCHEMAS = {"bids_participants", "bids_events", "analysis_comparison", "analysis_models", "analysis_paper_table",
-                 "analysis_response_times", "trials_csv", "brightness"}
+                 "analysis_response_times", "analysis_presentation", "trials_csv", "brightness"}
 
 
 def schema_names() -> list[str]:

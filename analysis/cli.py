@@ -71,6 +71,9 @@ def analyze_study(data, out: Path):
     result.figures.append(rating_figure(data, out)[0].name)
     result.figures.append(speed_accuracy_figure(data, out)[0].name)
     write_atomically(out / f"response_times_{data.study}.csv", result.response_times.assign(data_origin=data.origin).to_csv())
+    if data.presentation is not None:
+        write_atomically(out / f"presentation_{data.study}.csv",
+                         data.presentation.assign(data_origin=data.origin).to_csv(index=False))
     return result
 
 

@@ -153,3 +153,24 @@ def rules_text(rules: dict[str, object]) -> str:
     if rules.get("refresh_override"):
         parts.append("sessions run with --override-refresh")
     return "excluded by the protocol: " + (", ".join(parts) if parts else "nothing")
+
+
+def presentation_line(table: pd.DataFrame | None) -> str:
+    """The presentation of a study in one sentence, for the table notes."""
+    if table is None or table.empty:
+        return "Presentation: no session records."
+    if (table["display_mode"] == "simulated").all():
+        return f"Presentation: {len(table)} simulated sessions, no display."
+    refresh = table["refresh_hz"].dropna()
+    parts = [f"{len(table)} sessions, {', '.join(sorted(set(table['display_mode'])))}"
+             + (f" at {refresh.min():.0f}-{refresh.max():.0f} Hz" if len(refresh) else "")]
+    if (table["vsync"] == "NO").any():
+        parts.append(f"{int((table['vsync'] == 'NO').sum())} with vsync off")
+    if (table["overrides"] != "none").any():
+        parts.append(f"{int((table['overrides'] != 'none').sum())} with overrides")
+    verdicts = table["display_check"].value_counts()
+    parts.append("display check " + ", ".join(f"{n} {v}" for v, n in verdicts.items()))
+    dropped = table["dropped_frames"].dropna()
+    if len(dropped):
+        parts.append(f"{int(dropped.sum())} dropped frames")
+    return "Presentation: " + "; ".join(parts) + "."

@@ -26,6 +26,7 @@ import pandas as pd
 from statsmodels.stats.multitest import multipletests
 
 from analysis.data import TrialData
+from analysis.presentation import presentation_line
 from analysis.stats import NOT_TESTABLE, odds_ratio, risk_difference, student_t, welch_t
 from renderer.output import write_atomically
 
@@ -156,7 +157,7 @@ def comparison_frame(data: TrialData, spec: TableSpec) -> pd.DataFrame:
         records.append(record)
     frame = pd.DataFrame(records)
     frame.insert(frame.columns.get_loc("p") + 1, "p_holm", holm(frame["p"]) if len(frame) else [])
-    frame["left_out"] = left_out_note(data, spec)
+    frame["left_out"] = f"{left_out_note(data, spec)} {presentation_line(data.presentation)}"
     frame["data_origin"] = data.origin
     return frame
 

@@ -34,14 +34,15 @@ def test_every_file_analyze_writes_names_simulated_data_and_the_stand_ins(dry_ru
     _, out = dry_run
     files = sorted(p for p in out.iterdir() if p.is_file())
     assert {p.suffix for p in files} == {".csv", ".md", ".tex", ".png", ".svg", ".html"}
-    assert len(files) == 2 * 7 + 1 + 2 * 6 + 1  # per table 5 table and 2 model files; RTs; 6 figures; report
+    assert len(files) == 2 * 7 + 2 + 2 * 6 + 1  # per table 5 table and 2 model files; RTs, presentation; 6 figures; report
     for path in files:
         content = path.read_bytes()
         assert b"SIMULATED participants (observer model paper" in content, path.name
         assert b"stand-in phantoms replaced the volumes of Chest, Frog" in content, path.name
     for path in out.glob("table?.tex"):
         caption = next(line for line in path.read_text().splitlines() if line.startswith(r"\caption{"))
-        assert "SIMULATED participants" in caption and "Left out: nothing." in caption
+        assert "SIMULATED participants" in caption
+        assert "Left out: nothing. Presentation: 33 simulated sessions, no display." in caption
         assert r"Frog (stand-in)" in path.read_text()
     for path in out.glob("*.csv"):
         table = pd.read_csv(path)
@@ -120,6 +121,10 @@ def test_a_session_with_bad_presentation_is_shown_and_excluded_by_the_protocols_
     assert ("Left out: 3 trials excluded by the protocol (more than 2 dropped frames); 2 trials excluded by the "
             "protocol (session's display check did not pass (skipped)).") in table
     assert "Data: tiny, people (recorded sessions)." in table
+    assert ("Presentation: 4 sessions, row-interleaved at 15-120 Hz; 1 with vsync off; 1 with overrides; display check "
+            "3 passed, 1 skipped; 15 dropped frames.") in table
+    sessions = pd.read_csv(out / "presentation_tiny.csv")
+    assert sessions.set_index("participant_id").loc["p1", "dropped_frames"] == 10
 
 
 def test_an_unknown_exclusion_rule_is_refused_in_one_line(tmp_path):
@@ -148,7 +153,8 @@ def test_a_blank_rating_keeps_its_depth_judgment_and_a_blank_judgment_its_rating
         rows = table[table[spec.measure] != ""]
         assert int((comparison["n_x"] + comparison["n_y"]).sum()) == len(rows) == len(table) - blank
         kind = "rating" if spec.measure == "rating" else "depth judgment"
-        assert comparison["left_out"].iloc[0] == f"Left out: {blank} trials without a {kind} (blank)."
+        assert comparison["left_out"].iloc[0] == (f"Left out: {blank} trials without a {kind} (blank). "
+                                                  "Presentation: 33 simulated sessions, no display.")
     # a row with both measures blank, or a bad value in the other measure, still fails the schema
     table.loc[0, ["judgment_key", "answer", "correct", "judgment_rt_s"]] = ""
     table.loc[table.index[-1], "rating"] = "7"

@@ -30,7 +30,7 @@ def test_every_file_written_passes_check_with_the_schema_its_name_gives(written)
     assert {infer_schema(p) for p in files} == {
         "study_database", "trials_csv", "protocol", "scene", "bids_dataset_description", "bids_sidecar",
         "bids_participants", "bids_events", "analysis_paper_table", "analysis_comparison", "analysis_models",
-        "analysis_response_times"}
+        "analysis_response_times", "analysis_presentation"}
 
 
 def test_a_hand_edited_export_is_refused_naming_row_and_field(written, tmp_path):

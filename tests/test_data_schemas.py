@@ -110,14 +110,15 @@ def _tables(folder: Path) -> list[tuple[Path, str, str, tuple[str, ...]]]:
     tables += [(p, "analysis_comparison", ",", ("",)) for p in sorted(analysis.glob("table?_full.csv"))]
     tables += [(p, "analysis_models", ",", ("",)) for p in sorted(analysis.glob("table?_models.csv"))]
     tables += [(p, "analysis_response_times", ",", ("",)) for p in sorted(analysis.glob("response_times_*.csv"))]
+    tables += [(p, "analysis_presentation", ",", ("",)) for p in sorted(analysis.glob("presentation_*.csv"))]
     return tables
 
 
 def test_every_table_written_matches_its_schema(written):
     tables = _tables(written)
     assert sorted({name for _, name, _, _ in tables}) == [
-        "analysis_comparison", "analysis_models", "analysis_paper_table", "analysis_response_times",
-        "bids_events", "bids_participants", "trials_csv",
+        "analysis_comparison", "analysis_models", "analysis_paper_table", "analysis_presentation",
+        "analysis_response_times", "bids_events", "bids_participants", "trials_csv",
     ]
     assert len([t for t in tables if t[1] == "bids_events"]) == 4  # one per participant
     for path, name, separator, missing in tables:
@@ -155,6 +156,7 @@ CORRUPTED_ROWS = {
     "analysis_models": [("student_p", -0.1), ("glm_p", 0.5)],
     "analysis_paper_table": [("row", "mean"), ("Engine", "")],
     "analysis_response_times": [("condition", "traditional"), ("correct_rate", 1.2)],
+    "analysis_presentation": [("vsync", "maybe"), ("trials", 0)],
 }
 
 
