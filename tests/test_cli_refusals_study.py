@@ -292,7 +292,7 @@ def test_help_and_version_still_exit_0(capsys):
 def test_a_file_that_is_no_csv_is_one_line_even_where_pandas_says_more(tmp_path):
     """pandas' tokenizer error ends with a newline; main() makes every InputError one line."""
     text = tmp_path / "notes.csv"
-    text.write_text("a,b\n1,2\n1,2,3,4\n")
+    text.write_text("participant_id,scene,condition\n1,2,3\n1,2,3,4\n")
     code, _, err = run_cli("analyze", text, "--out", tmp_path / "out")
     assert_one_line_error(code, err)
     assert f"{text}: not a readable CSV of trials" in err and not (tmp_path / "out").exists()
