@@ -50,9 +50,9 @@ def scene_order(frame: pd.DataFrame) -> list[str]:
 
 
 def per_scene_means(data: TrialData, spec: TableSpec) -> pd.DataFrame:
-    """Mean of the table's measure per scene (rows) and condition (columns); NaN where no trials."""
-    frame = data.frame.assign(value=data.frame[spec.measure].astype(float))
-    means = frame.pivot_table(index="scene", columns="condition", values="value", aggfunc="mean")
+    """Mean of the table's measure per scene (rows) and condition (columns), as the figure draws it; NaN where no trials."""
+    table = summaries(data, spec, "scene")
+    means = table.pivot(index="scene", columns="condition", values="mean")
     conditions = [c for c in ("traditional", "static", "thaumatrope") if c in spec.conditions]
     return means.reindex(index=scene_order(data.frame), columns=conditions)
 
