@@ -4,8 +4,8 @@ Per session (participant and session ID) the table holds the display mode and re
 its trial rows, and, for a session a window presented (the ``presentation_sessions`` table the
 presenter writes into the study database), whether vsync held, the overrides taken, the display
 check's verdict and the flip statistics. Simulated sessions show no display ("simulated").
-Columns added to the trial rows later (pauses, a display-check verdict per row, a practice
-flag) are used where present: a per-row ``display_check`` verdict wins over the session's
+Optional trial columns are used where the rows carry them (pauses, a display-check verdict
+per row, a practice flag): a per-row ``display_check`` verdict wins over the session's
 record, a ``pauses`` or ``pause_count`` column is summed, a ``practice`` flag drives the
 ``practice_trials`` rule.
 
