@@ -1,1 +1,1 @@
-"""Statistics, tables, figures and reports from study data (issue 6)."""
+"""Statistics, tables, figures and reports from study data."""
