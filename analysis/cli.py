@@ -22,15 +22,33 @@ def register_analyze(commands) -> None:
     parser.add_argument("data", type=Path, nargs="*", help="study database (SQLite) or CSV export, one per study")
     parser.add_argument("--out", type=Path, default=None, help="output folder")
     parser.add_argument("--paper-check", action="store_true", help="check the paper's 24 printed p values")
+    parser.add_argument("--exclusions-from", type=Path, default=None, metavar="PROTOCOL",
+                        help="take the [exclusions] rules from this protocol file (a CSV holds none; "
+                             "for a database it replaces the protocol the database holds)")
     parser.set_defaults(handler=run_analyze)
 
 
 def analyze_study(data, out: Path):
     """Tables, figures, models and RT summary of one study, written to ``out``; the report's part."""
-    from analysis.figures import mean_response_times, paper_figure, speed_accuracy_figure
+    from analysis.figures import (
+        mean_response_times,
+        paper_figure,
+        pooled_figure,
+        rating_figure,
+        speed_accuracy_figure,
+    )
     from analysis.models import format_models, model_frame
     from analysis.report import StudyResult
-    from analysis.tables import beyond_layout, comparison_frame, paper_layout, specs_for, to_markdown, write_table
+    from analysis.tables import (
+        beyond_layout,
+        comparison_frame,
+        mark_stand_ins,
+        paper_layout,
+        specs_for,
+        table_notes,
+        to_markdown,
+        write_table,
+    )
     from renderer.output import write_atomically
 
     specs = specs_for(data)
@@ -39,16 +57,23 @@ def analyze_study(data, out: Path):
     result = StudyResult(data, [], [], mean_response_times(data))
     for spec in specs:
         comparison = comparison_frame(data, spec)
-        write_table(comparison, spec, out)
+        write_table(comparison, spec, out, data.stand_in_datasets)
         result.tables.append((spec, paper_layout(comparison, spec), beyond_layout(comparison, spec)))
-        models = model_frame(data, spec)
+        result.left_out[spec.name] = comparison["left_out"].iloc[0] if len(comparison) else ""
+        models = model_frame(data, spec).assign(data_origin=data.origin)
         formatted = format_models(models, spec)
         write_atomically(out / f"{spec.name}_models.csv", models.to_csv(index=False))
-        write_atomically(out / f"{spec.name}_models.md", to_markdown(formatted))
+        write_atomically(out / f"{spec.name}_models.md", f"{spec.caption} Paired test and models beside Student's t."
+                         f"\n\n{table_notes(comparison)}\n\n" + to_markdown(mark_stand_ins(formatted, data.stand_in_datasets)))
         result.models.append((spec, models, formatted))
         result.figures.append(paper_figure(data, spec, out)[0].name)
+        result.figures.append(pooled_figure(data, spec, out)[0].name)
+    result.figures.append(rating_figure(data, out)[0].name)
     result.figures.append(speed_accuracy_figure(data, out)[0].name)
-    write_atomically(out / f"response_times_{data.study}.csv", result.response_times.to_csv())
+    write_atomically(out / f"response_times_{data.study}.csv", result.response_times.assign(data_origin=data.origin).to_csv())
+    if data.presentation is not None:
+        write_atomically(out / f"presentation_{data.study}.csv",
+                         data.presentation.assign(data_origin=data.origin).to_csv(index=False))
     return result
 
 
@@ -61,7 +86,7 @@ def run_analyze(args) -> int:
         for line in format_check(checks):
             print(line)
         if not args.data:
-            return 0 if all(c.verdict != "does not reproduce" for c in checks) else 1
+            return 0 if all(c.verdict != "not explained" for c in checks) else 1
     if not args.data:
         raise InputError("analyze: give one or more study databases or CSV exports (or --paper-check)")
     if args.out is None:
@@ -71,7 +96,13 @@ def run_analyze(args) -> int:
     from renderer.cli import package_version
     from renderer.output import ensure_folder
 
-    studies = [load_trials(path) for path in args.data]
+    rules_text = None
+    if args.exclusions_from is not None:
+        from study.protocol import load_protocol
+
+        load_protocol(args.exclusions_from)  # a protocol file, checked as every command checks one
+        rules_text = args.exclusions_from.read_text(encoding="utf-8")
+    studies = [load_trials(path, rules_text) for path in args.data]
     seen: dict[frozenset, Path] = {}
     for data in studies:
         pair = frozenset(data.conditions)

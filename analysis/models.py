@@ -58,12 +58,13 @@ def paired_values(rows: pd.DataFrame, spec: TableSpec) -> pd.DataFrame:
 
 
 def model_inputs(rows: pd.DataFrame, spec: TableSpec) -> pd.DataFrame:
-    """A dataset's trials with ``value`` (the measure), ``treated`` (1 in condition x) and ``setting_code``."""
+    """A dataset's trials with ``value`` (the measure), ``treated`` (1 in condition x) and ``setting_code``;
+    trials whose measure is blank left out."""
     return rows.assign(
         value=rows[spec.measure].astype(float),
         treated=(rows["condition"] == spec.x).astype(float),
         setting_code=rows["setting"].astype(str),
-    )
+    ).dropna(subset=["value"])
 
 
 def fixed_effects_formula(frame: pd.DataFrame) -> str:
@@ -116,6 +117,18 @@ def _one_sided(z: float, p_two_sided: float, alternative: str) -> float:
     if alternative == "two-sided":
         return p_two_sided
     return float(stats.norm.sf(z) if alternative == "greater" else stats.norm.cdf(z))
+
+
+def _one_sided_t(t: float, dof: int, alternative: str) -> float:
+    if alternative == "two-sided":
+        return float(2 * stats.t.sf(abs(t), dof))
+    return float(stats.t.sf(t, dof) if alternative == "greater" else stats.t.cdf(t, dof))
+
+
+def ols_in_effect(fitted) -> bool:
+    """Whether a linear mixed fit put the participant variance at 0 (relative to the residual's):
+    then it is ordinary least squares, whose reference distribution is t, not normal."""
+    return float(np.asarray(fitted.cov_re).ravel()[0]) <= 1e-6 * float(fitted.scale)
 
 
 def _untestable_reason(frame: pd.DataFrame, key: str) -> str:
@@ -172,9 +185,16 @@ def condition_model(rows: pd.DataFrame, spec: TableSpec, key: str) -> dict:
     if not all(map(math.isfinite, (estimate, z, p))):
         result["note"] = f"{NOT_TESTABLE}: the model gives no finite estimate (separation or no variance)"
         return result
-    result.update(estimate=estimate, z=z, p=_one_sided(z, p, spec.alternative))
+    notes = []
+    if key == "lmm" and ols_in_effect(fitted):
+        dof = len(frame) - len(fitted.fe_params)
+        p = _one_sided_t(z, dof, spec.alternative)
+        notes.append(f"participant variance 0: ordinary least squares in effect, t reference with df {dof}")
+    else:
+        p = _one_sided(z, p, spec.alternative)
+    result.update(estimate=estimate, z=z, p=p)
     warned = sorted({str(w.message).split(".")[0] for w in caught if "Convergence" in type(w.message).__name__})
-    notes = [f"fit warning: {'; '.join(warned)}"] if warned else []
+    notes += [f"fit warning: {'; '.join(warned)}"] if warned else []
     if key == "ordinal" and (unused := _unused_ratings_note(frame)):
         notes.append(unused)
     result["note"] = "; ".join(notes)
@@ -183,6 +203,14 @@ def condition_model(rows: pd.DataFrame, spec: TableSpec, key: str) -> dict:
 
 def _significant(p: float) -> bool | None:
     return None if math.isnan(p) else p < ALPHA
+
+
+def decisions_differ(p: float, other: float) -> bool:
+    """Whether two p values reach different decisions at alpha that the tables can show: on
+    opposite sides of alpha and printed differently (0.0496 and 0.0504 both print 0.05: no
+    reader of the tables could tell the two decisions apart, so they are not flagged)."""
+    first, second = _significant(p), _significant(other)
+    return first is not None and second is not None and first != second and format_p(p) != format_p(other)
 
 
 def model_frame(data: TrialData, spec: TableSpec) -> pd.DataFrame:
@@ -202,7 +230,7 @@ def model_frame(data: TrialData, spec: TableSpec) -> pd.DataFrame:
         changes = []
         for name, p in [("paired t", paired["p"])] + [(m["model"], m["p"]) for m in models]:
             verdict = _significant(p)
-            if verdict is not None and t_significant is not None and verdict != t_significant:
+            if decisions_differ(p, student.loc[dataset, "p"]):
                 changes.append(f"{name} {'significant' if verdict else 'not significant'} where Student's t is "
                                f"{'significant' if t_significant else 'not'}")
         record = {

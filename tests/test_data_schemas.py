@@ -57,6 +57,9 @@ def test_exported_trial_columns_are_the_trial_schemas_in_its_order(name):
     assert [renamed.get(c, c) for c in columns][len(renamed):] == [c for c in TRIAL_COLUMNS if c not in renamed.values()]
     trial_rows = properties if name == "trials_csv" else {**properties, **schema(name)["else"]["properties"]}
     for column in columns:
+        if name == "bids_events" and column == "participant_id":  # the BIDS subject, sub-<label>
+            assert properties[column]["pattern"] == "^sub-[A-Za-z0-9]+$"
+            continue
         reference = {"$ref": f"trial.schema.json#/properties/{renamed.get(column, column)}"}
         assert trial_rows[column] == reference or reference in trial_rows[column].get("anyOf", [])  # trial_type: or pause
     required = schema(name)["required"] if name == "trials_csv" else schema(name)["else"]["required"]
@@ -79,7 +82,8 @@ def test_typed_cell_gives_the_columns_json_type():
 
 
 def test_infinities_may_pass_where_the_tables_allow_them_but_nan_never():
-    row = {"condition": "ours", "trials": 4, "mean_rating_rt_s": 1.0, "mean_judgment_time_s": float("inf"), "correct_rate": 0.5}
+    row = {"condition": "ours", "trials": 4, "mean_rating_rt_s": 1.0, "sd_rating_rt_s": 0.5,
+           "mean_judgment_time_s": float("inf"), "sd_judgment_time_s": 0.5, "correct_rate": 0.5, "data_origin": "Data: x."}
     validate(row, "analysis_response_times", "row", infinite_ok=True)
     with pytest.raises(InputError, match="mean_judgment_time_s: must be a finite number, got inf"):
         validate(row, "analysis_response_times", "row")
@@ -109,14 +113,15 @@ def _tables(folder: Path) -> list[tuple[Path, str, str, tuple[str, ...]]]:
     tables += [(p, "analysis_comparison", ",", ("",)) for p in sorted(analysis.glob("table?_full.csv"))]
     tables += [(p, "analysis_models", ",", ("",)) for p in sorted(analysis.glob("table?_models.csv"))]
     tables += [(p, "analysis_response_times", ",", ("",)) for p in sorted(analysis.glob("response_times_*.csv"))]
+    tables += [(p, "analysis_presentation", ",", ("",)) for p in sorted(analysis.glob("presentation_*.csv"))]
     return tables
 
 
 def test_every_table_written_matches_its_schema(written):
     tables = _tables(written)
     assert sorted({name for _, name, _, _ in tables}) == [
-        "analysis_comparison", "analysis_models", "analysis_paper_table", "analysis_response_times",
-        "bids_events", "bids_participants", "trials_csv",
+        "analysis_comparison", "analysis_models", "analysis_paper_table", "analysis_presentation",
+        "analysis_response_times", "bids_events", "bids_participants", "trials_csv",
     ]
     assert len([t for t in tables if t[1] == "bids_events"]) == 4  # one per participant
     for path, name, separator, missing in tables:
@@ -138,7 +143,7 @@ def test_every_bids_document_written_matches_its_schema(written):
         sidecar = json.loads(path.read_text())
         validate(sidecar, "bids_sidecar", str(path))
         columns = (path.with_suffix(".tsv").read_text().splitlines()[0]).split("\t")
-        assert set(sidecar) - {"TaskName", "TaskDescription", "StimulusPresentation"} == set(columns), path
+        assert set(sidecar) - {"TaskName", "TaskDescription", "Instructions", "StimulusPresentation"} == set(columns), path
 
 
 def _first_row(folder: Path, name: str) -> dict:
@@ -154,6 +159,7 @@ CORRUPTED_ROWS = {
     "analysis_models": [("student_p", -0.1), ("glm_p", 0.5)],
     "analysis_paper_table": [("row", "mean"), ("Engine", "")],
     "analysis_response_times": [("condition", "traditional"), ("correct_rate", 1.2)],
+    "analysis_presentation": [("vsync", "maybe"), ("trials", 0)],
 }
 
 
