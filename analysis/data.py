@@ -126,17 +126,19 @@ def validate_rows(records: list[dict]) -> tuple[list[dict], list[BadRow]]:
 
 
 def refuse_duplicates(records: list[dict], path: Path) -> None:
-    """Refuse two rows of one trial (a participant's scene, or order position, twice), numbered from 1
-    (positions compared as numbers: "1" and "1.0" are one position)."""
+    """Refuse two rows of one trial (a participant's scene, or order position, twice among the trials or among the
+    practice trials), numbered from 1 (positions compared as numbers: "1" and "1.0" are one position)."""
     for column in ("scene", "order_position"):
         seen: dict[tuple, int] = {}
         for number, record in enumerate(records, start=1):
             if record.get("participant_id") is None or record.get(column) is None:
                 continue  # such a row fails the schema check
-            key = (str(record["participant_id"]), str(typed_cell(record[column], TRIAL_SCHEMA["properties"][column])))
+            practice = str(record.get("practice")).lower() in ("true", "1")
+            key = (str(record["participant_id"]), practice, str(typed_cell(record[column], TRIAL_SCHEMA["properties"][column])))
             if key in seen:
                 raise InputError(
-                    f"{path}: rows {seen[key]} and {number} are both participant {key[0]}'s {column} {key[1]}: "
+                    f"{path}: rows {seen[key]} and {number} are both participant {key[0]}'s {'practice ' if key[1] else ''}"
+                    f"{column} {key[2]}: "
                     "a participant has one trial per scene and position (rows repeated?)"
                 )
             seen[key] = number
@@ -243,7 +245,6 @@ def load_trials(path: str | Path, protocol_text: str | None = None) -> TrialData
         records, status, study = _read_database(path)
     else:
         records, status = _read_csv(path)
-    records = [r for r in records if str(r.get("practice")).lower() not in ("true", "1")]  # practice is never analysed
     refuse_duplicates(records, path)
     good, bad = validate_rows(records)
     frame = pd.DataFrame(good, columns=list(TRIAL_COLUMNS))

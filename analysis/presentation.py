@@ -6,19 +6,20 @@ presenter writes into the study database), whether vsync held, the overrides tak
 check's verdict and the flip statistics. Simulated sessions show no display ("simulated").
 Optional trial columns are used where the rows carry them (pauses, a display-check verdict
 per row, a practice flag): a per-row ``display_check`` verdict wins over the session's
-record, a ``pauses`` or ``pause_count`` column is summed, a ``practice`` flag drives the
-``practice_trials`` rule.
+record, a ``pauses`` column is summed. Practice trials are never analysed: each is left out
+as "practice trial", before any rule.
 
 The rules come from the protocol's ``[exclusions]`` table (``data_schema/protocol.schema.json``)::
 
     [exclusions]
     max_dropped_frames = 2           # a trial with more dropped frames is left out
-    practice_trials = true           # trials flagged practice are left out (the default)
     failed_display_check = true      # sessions whose display check was skipped or did not pass
     refresh_override = true          # sessions run with --override-refresh (refresh or vsync refused)
 
 A protocol without the table excludes nothing but practice trials. Each trial left out counts
-under the first rule (in the order above) that removes it.
+under the first rule (in the order above) that removes it. A display check passes when its
+verdict is ``PASSED``, also ``PASSED (refresh overridden at R Hz)``: the override is
+``refresh_override``'s to exclude.
 """
 
 from __future__ import annotations
@@ -32,8 +33,8 @@ import pandas as pd
 from renderer.errors import InputError
 from renderer.schemas import Validator, schema
 
-RULE_ORDER = ("max_dropped_frames", "practice_trials", "failed_display_check", "refresh_override")
-DEFAULT_RULES: dict[str, object] = {"practice_trials": True}
+RULE_ORDER = ("max_dropped_frames", "failed_display_check", "refresh_override")
+DEFAULT_RULES: dict[str, object] = {}
 PRESENTATION_COLUMNS = ("participant_id", "session_id", "trials", "display_mode", "refresh_hz", "vsync",
                         "overrides", "display_check", "dropped_frames", "frames", "dropped_percent", "pauses")
 
@@ -91,7 +92,7 @@ def presentation_table(frame: pd.DataFrame, sessions: dict[tuple[str, int], dict
         dropped = pd.to_numeric(rows["dropped_frames"], errors="coerce")
         frames = session["frame_stats"].get("frames") if session else None
         total_dropped = int(dropped.sum()) if dropped.notna().any() else None
-        pause_column = next((c for c in ("pauses", "pause_count") if c in rows.columns), None)
+        pause_column = "pauses" if "pauses" in rows.columns else None
         records.append({
             "participant_id": participant,
             "session_id": int(session_id),
@@ -122,15 +123,15 @@ def excluded_by(frame: pd.DataFrame, presentation: pd.DataFrame, rules: dict[str
                          index=frame.index)
 
     conditions = []
+    if "practice" in frame.columns:
+        conditions.append((frame["practice"].fillna(False).astype(bool), "practice trial"))
     if rules.get("max_dropped_frames") is not None:
         limit = int(rules["max_dropped_frames"])
         dropped = pd.to_numeric(frame["dropped_frames"], errors="coerce")
         conditions.append((dropped > limit, f"more than {limit} dropped frames"))
-    if rules.get("practice_trials") and "practice" in frame.columns:
-        conditions.append((frame["practice"].fillna(False).astype(bool), "practice trial"))
     if rules.get("failed_display_check"):
         verdict = session_value("display_check").astype(str)
-        failed = ~verdict.isin(["passed", "none (simulated)", "None"])
+        failed = ~(verdict.str.lower().str.startswith("passed") | verdict.isin(["none (simulated)", "None"]))
         conditions.append((failed, "session's display check did not pass (" + verdict + ")"))
     if rules.get("refresh_override"):
         overrides = session_value("overrides").astype(str)
@@ -143,16 +144,14 @@ def excluded_by(frame: pd.DataFrame, presentation: pd.DataFrame, rules: dict[str
 
 def rules_text(rules: dict[str, object]) -> str:
     """The rules in words, for the report and the table notes."""
-    parts = []
+    parts = ["practice trials"]
     if rules.get("max_dropped_frames") is not None:
         parts.append(f"trials with more than {rules['max_dropped_frames']} dropped frames")
-    if rules.get("practice_trials"):
-        parts.append("practice trials")
     if rules.get("failed_display_check"):
         parts.append("sessions whose display check did not pass")
     if rules.get("refresh_override"):
         parts.append("sessions run with --override-refresh")
-    return "excluded by the protocol: " + (", ".join(parts) if parts else "nothing")
+    return "excluded by the protocol: " + ", ".join(parts)
 
 
 def presentation_line(table: pd.DataFrame | None) -> str:

@@ -114,7 +114,10 @@ def left_out_note(data: TrialData, spec: TableSpec) -> str:
         parts.append(f"{rows} row{'s' * (rows != 1)} of {len(data.withdrawn)} withdrawn participant"
                      f"{'s' * (len(data.withdrawn) != 1)}")
     for reason, count in sorted(data.excluded.items()):
-        parts.append(f"{count} trial{'s' * (count != 1)} excluded by the protocol ({reason})")
+        if reason == "practice trial":  # never analysed, whatever the protocol says
+            parts.append(f"{count} practice trial{'s' * (count != 1)}")
+        else:
+            parts.append(f"{count} trial{'s' * (count != 1)} excluded by the protocol ({reason})")
     return "Left out: " + ("; ".join(parts) if parts else "nothing") + "."
 
 

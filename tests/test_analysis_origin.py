@@ -42,7 +42,7 @@ def test_every_file_analyze_writes_names_simulated_data_and_the_stand_ins(dry_ru
     for path in out.glob("table?.tex"):
         caption = next(line for line in path.read_text().splitlines() if line.startswith(r"\caption{"))
         assert "SIMULATED participants" in caption
-        assert "Left out: nothing. Presentation: 33 simulated sessions, no display." in caption
+        assert "Left out: 66 practice trials. Presentation: 33 simulated sessions, no display." in caption
         assert r"Frog (stand-in)" in path.read_text()
     for path in out.glob("*.csv"):
         table = pd.read_csv(path)
@@ -59,13 +59,14 @@ def test_the_report_is_one_file_with_its_figures_embedded(dry_run):
 class DisplayedPerson(Person):
     """A person at a display: the refresh and the dropped frames of each trial as given."""
 
-    def __init__(self, refresh_hz: float, dropped: dict[int, int]) -> None:
+    def __init__(self, refresh_hz: float, dropped: dict[int, int], display_check: str = "PASSED") -> None:
         super().__init__()
-        self.refresh_hz, self.dropped = refresh_hz, dropped
+        self.refresh_hz, self.dropped, self.display_check = refresh_hz, dropped, display_check
 
     def present(self, trial: TrialStimulus) -> TrialResponse:
         return TrialResponse("3", 1.5, self.judgment_key, 2.5, 10.0 * trial.position, 2.5,
-                             self.dropped.get(trial.position, 0), "row-interleaved", self.refresh_hz)
+                             self.dropped.get(trial.position, 0), "row-interleaved", self.refresh_hz,
+                             dropped_keys=0, pauses=0, key_backend="scripted", key_clock="scripted")
 
 
 @pytest.fixture(scope="module")
@@ -78,7 +79,7 @@ def bad_presentation(tmp_path_factory) -> Path:
                                             exclusions={"max_dropped_frames": 2, "failed_display_check": True}))
     stimuli = StudyStimuli(protocol, stand_in=False)
     store = StudyStore.create(folder / "s.db", protocol, simulated=False, software_version="test")
-    people = {"p1": DisplayedPerson(15.0, {1: 5, 3: 5}), "p2": DisplayedPerson(120.0, {2: 3}),
+    people = {"p1": DisplayedPerson(15.0, {1: 5, 3: 5}, "skipped"), "p2": DisplayedPerson(120.0, {2: 3}),
               "p3": DisplayedPerson(120.0, {}), "p4": DisplayedPerson(120.0, {4: 2})}
     for participant, person in people.items():
         run_participant(protocol, store, stimuli, participant, person, "test")
@@ -110,7 +111,7 @@ def test_a_session_with_bad_presentation_is_shown_and_excluded_by_the_protocols_
     p1 = data.presentation.set_index("participant_id").loc["p1"]
     assert (p1["refresh_hz"], p1["vsync"], p1["display_check"], p1["dropped_frames"]) == (15.0, "NO", "skipped", 10)
     assert p1["overrides"] == "refresh: vsync is not in effect" and p1["dropped_percent"] == 100 * 10 / 125
-    assert data.presentation.set_index("participant_id").loc["p3", "display_check"] == "passed"
+    assert data.presentation.set_index("participant_id").loc["p3", "display_check"] == "PASSED"
     out = tmp_path / "out"
     assert run_cli("analyze", bad_presentation, "--out", out)[0] == 0
     report = (out / "report.html").read_text()
@@ -122,7 +123,7 @@ def test_a_session_with_bad_presentation_is_shown_and_excluded_by_the_protocols_
             "protocol (session's display check did not pass (skipped)).") in table
     assert "Data: tiny, people (recorded sessions)." in table
     assert ("Presentation: 4 sessions, row-interleaved at 15-120 Hz; 1 with vsync off; 1 with overrides; display check "
-            "3 passed, 1 skipped; 15 dropped frames.") in table
+            "3 PASSED, 1 skipped; 15 dropped frames.") in table
     sessions = pd.read_csv(out / "presentation_tiny.csv")
     assert sessions.set_index("participant_id").loc["p1", "dropped_frames"] == 10
 
@@ -138,6 +139,7 @@ def test_a_blank_rating_keeps_its_depth_judgment_and_a_blank_judgment_its_rating
     csv = tmp_path / "t.csv"
     assert run_cli("export", db, "--csv", csv)[0] == 0
     table = pd.read_csv(csv, dtype=object, keep_default_na=False)
+    table = table[table["practice"].str.lower() != "true"].reset_index(drop=True)  # practice is never analysed
     skipper, other = table["participant_id"].unique()[:2]
     table.loc[table["participant_id"] == skipper, ["rating_key", "rating", "rating_rt_s"]] = ""
     judged = table.index[table["participant_id"] == other][:3]
