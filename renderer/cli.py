@@ -82,6 +82,7 @@ def register_render(commands) -> None:
 
 def run_render(args) -> int:
     """Render a scene and write left.png, right.png and render.json (and the .npy files)."""
+    import numpy as np
     from tqdm import tqdm
 
     from renderer.gl import renderer_name
@@ -117,6 +118,10 @@ def run_render(args) -> int:
             "name": prepared.volume.name,
             "shape_xyz": list(prepared.volume.shape_xyz),
             "spacing_mm": prepared.volume.spacing.tolist(),
+            "spacing_from": "phantom" if "phantom" in scene.volume else "scene" if "spacing" in scene.volume else "file",
+            "direction": prepared.volume.direction.tolist(),
+            "mirrored": bool(np.linalg.det(prepared.volume.direction) < 0),
+            "origin_mm": prepared.volume.affine[:3, 3].tolist(),
             "extent_mm": prepared.volume.extent_mm.tolist(),
         },
         "step_mm_display": inputs.step_mm,

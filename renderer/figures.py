@@ -13,9 +13,10 @@ and 6 as PNG files, from the stages the stimuli are made with (``renderer.stimul
 - Fig. 6: the two thaumatrope frames, exactly as ``build_stimulus`` makes them (probes painted).
 
 Each distinct image is rendered once: Fig. 3 reuses the cue (and, for a scene without probes,
-the content) where its ``beta`` is the same. ``brightness`` tabulates per scene the
-time-averaged luminance of the thaumatrope and static stimuli relative to the traditional
-content, and on request what key calibration reaches.
+the content) where its ``beta`` is the same. ``brightness`` tabulates per scene and
+brightness mode (``paper``, ``linear``, ``perceptual``) the static and thaumatrope stimuli
+against the traditional one: time-averaged luminance and ``L*`` ratios, clipped share, the
+level the mode chose and whether the stimulus is within tolerance; ``--figure`` draws it.
 
 Like ``renderer.cli``, this module imports the pipeline only when a command runs.
 """
@@ -45,22 +46,25 @@ OPACITY_PANELS = {
 }
 #: Fig. 5's panels: file stem -> the key ``S_key`` of Eq. 3.
 KEY_PANELS = {"fig5a_key0.1": 0.1, "fig5b_key0.6": 0.6, "fig5c_key0.25": 0.25}
-#: Brightness table columns: CSV name -> Markdown heading.
+#: Brightness CSV columns (one row per scene and mode): CSV name -> Markdown heading.
 BRIGHTNESS_COLUMNS = {
     "scene": "scene",
-    "key": "key",
-    "thaumatrope_luminance": "thaumatrope L/L_trad",
-    "thaumatrope_display_values": "thaumatrope values/values_trad",
+    "mode": "mode",
     "static_luminance": "static L/L_trad",
-    "static_display_values": "static values/values_trad",
+    "static_lightness": "static L*/L*_trad",
+    "static_clipped": "static clipped",
+    "static_gain": "static gain",
+    "static_feature_weight": "static feature weight",
+    "static_within": "static in tolerance",
+    "thaumatrope_luminance": "thaumatrope L/L_trad",
+    "thaumatrope_lightness": "thaumatrope L*/L*_trad",
+    "thaumatrope_clipped": "thaumatrope clipped",
+    "thaumatrope_key": "thaumatrope key",
+    "thaumatrope_fill": "thaumatrope fill",
+    "thaumatrope_within": "thaumatrope in tolerance",
+    "note": "notes",
 }
-CALIBRATION_COLUMNS = {
-    "calibrated_key": "calibrated key",
-    "calibrated_luminance": "calibrated L/L_trad",
-    "calibration_reached": "within 2%",
-    "calibration_note": "why not",
-}
-
+BRIGHTNESS_MODES_SHOWN = ("paper", "linear", "perceptual")
 
 def resized(scene: Scene, width: int | None, height: int | None) -> Scene:
     """The scene rendered at ``width`` x ``height`` pixels (each kept where None)."""
@@ -105,7 +109,7 @@ def figure_panels(scene: Scene, caster, eye: str, progress) -> tuple[dict[str, n
 
     from renderer.errors import InputError
     from renderer.render import prepare_volume
-    from renderer.stimulus import content_key, render_intermediates, thaumatrope_frames, thaumatrope_key
+    from renderer.stimulus import brightness_level, content_key, render_intermediates, thaumatrope_frames
     from renderer.thaumatrope import gradient_magnitude, tone_map
 
     progress.set_postfix_str("volume")
@@ -144,9 +148,9 @@ def figure_panels(scene: Scene, caster, eye: str, progress) -> tuple[dict[str, n
     gradient = gradient_magnitude(cue)
     gradient_max = float(gradient.max())
     log_avg = content_key(parts, scene)
-    key, calibration = thaumatrope_key(parts, scene)
-    key_note = calibration and calibration["note"]
-    frames = thaumatrope_frames(parts, scene, key, log_avg)[eye]
+    level, key_note = brightness_level(parts, scene, "thaumatrope", log_avg)  # as build_stimulus shows it
+    key = level["key"]
+    frames = thaumatrope_frames(parts, scene, key, log_avg, level["fill"])[eye]
     settings = scene.pipeline
     for stem, panel_key in KEY_PANELS.items():
         mapped = [tone_map(image, log_avg, panel_key, settings.white, settings.gain) for image in (content, feature)]
@@ -231,29 +235,89 @@ def run_figures(args) -> int:
     return 0
 
 
-def brightness_row(scene: Scene, caster, calibrate: bool, progress) -> dict:
-    """One scene's thaumatrope and static luminance relative to the traditional content (and calibration)."""
+def brightness_rows(scene: Scene, caster, modes: tuple[str, ...], progress) -> list[dict]:
+    """One row per mode: the scene's static and thaumatrope stimuli against its traditional one."""
     from renderer.render import prepare_volume
-    from renderer.stimulus import CALIBRATION_TOLERANCE, build_stimulus
+    from renderer.stimulus import build_stimulus
 
     prepared = prepare_volume(scene)
-    plain = with_pipeline(scene, calibrate_key=False)
-    row = {"scene": scene.name, "key": plain.pipeline.key}
-    for condition in ("thaumatrope", "static"):
-        progress.set_postfix_str(f"{scene.name} {condition}")
-        luminance = build_stimulus(plain, condition, caster, prepared).record["luminance"]
-        row[f"{condition}_luminance"] = luminance["relative_to_traditional"]
-        row[f"{condition}_display_values"] = luminance["display_values_relative_to_traditional"]
-        progress.update()
-    if calibrate:
-        progress.set_postfix_str(f"{scene.name} calibration")
-        record = build_stimulus(with_pipeline(scene, calibrate_key=True), "thaumatrope", caster, prepared).record
-        reached = record["luminance"]["relative_to_traditional"]
-        within = record["key_calibration"]["note"] is None and reached is not None and abs(reached - 1) <= CALIBRATION_TOLERANCE
-        note = record["key_calibration"]["note"] or ("" if within else f"bisection ended at {reached:.3f} of the traditional luminance")
-        row.update(calibrated_key=record["key_used"], calibrated_luminance=reached, calibration_reached=within, calibration_note=note)
-        progress.update()
-    return row
+    rows = []
+    for mode in modes:
+        row: dict = {"scene": scene.name, "mode": mode}
+        notes = []
+        for condition in ("static", "thaumatrope"):
+            progress.set_postfix_str(f"{scene.name} {mode} {condition}")
+            brightness = build_stimulus(with_pipeline(scene, brightness=mode), condition, caster, prepared).record["brightness"]
+            level = brightness["level"]
+            row.update({
+                f"{condition}_luminance": brightness["luminance_ratio"],
+                f"{condition}_lightness": brightness["lightness_ratio"],
+                f"{condition}_clipped": brightness["clipped_share"],
+                **{f"{condition}_{name}": value for name, value in level.items()},
+                f"{condition}_within": brightness["within_tolerance"],
+            })
+            if brightness["note"]:
+                notes.append(f"{condition}: {brightness['note']}")
+            progress.update()
+        row["note"] = "; ".join(notes)
+        rows.append(row)
+    return rows
+
+
+def wide_table(rows: list[dict], modes: tuple[str, ...]) -> str:
+    """Markdown: one line per scene, the modes side by side (luminance ratio and clipped share
+    of static and thaumatrope each)."""
+    parts = [("static_luminance", "sta L"), ("static_clipped", "sta clip"), ("thaumatrope_luminance", "tha L"), ("thaumatrope_clipped", "tha clip")]
+    columns = {"scene": "scene"}
+    by_scene: dict[str, dict] = {}
+    for row in rows:
+        wide = by_scene.setdefault(row["scene"], {"scene": row["scene"]})
+        for name, _ in parts:
+            wide[f"{row['mode']}_{name}"] = row[name]
+    for mode in modes:
+        columns.update({f"{mode}_{name}": f"{mode} {label}" for name, label in parts})
+    return markdown_table(list(by_scene.values()), columns)
+
+
+def brightness_figure(path: Path, rows: list[dict], modes: tuple[str, ...]) -> None:
+    """Bars per scene and mode: luminance ratio (the 5% band shaded) and clipped share, static and thaumatrope."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from renderer.output import write_atomically
+    from renderer.stimulus import CLIPPING_TOLERANCE, LUMINANCE_TOLERANCE
+
+    scenes = list(dict.fromkeys(row["scene"] for row in rows))
+    lookup = {(row["scene"], row["mode"]): row for row in rows}
+    figure, axes = plt.subplots(2, 2, figsize=(12, 7), sharex=True, constrained_layout=True)
+    positions = np.arange(len(scenes))
+    width = 0.8 / len(modes)
+    for column, condition in enumerate(("static", "thaumatrope")):
+        for line, (field, label) in enumerate((("luminance", "L / L_trad (time average)"), ("clipped", "clipped share"))):
+            axis = axes[line, column]
+            for index, mode in enumerate(modes):
+                values = [lookup[(scene, mode)][f"{condition}_{field}"] for scene in scenes]
+                values = [np.nan if v is None else v for v in values]
+                axis.bar(positions + (index - (len(modes) - 1) / 2) * width, values, width, label=mode)
+            if field == "luminance":
+                axis.axhspan(1 - LUMINANCE_TOLERANCE, 1 + LUMINANCE_TOLERANCE, color="0.85", zorder=0)
+                axis.set_yscale("log")
+            else:
+                axis.axhline(CLIPPING_TOLERANCE, color="0.4", linestyle="--", linewidth=1)
+            axis.set_title(f"{condition}: {label}")
+            axis.set_xticks(positions, scenes, rotation=60, ha="right", fontsize=8)
+    axes[0, 0].legend(title="brightness mode")
+
+    def save(partial: Path) -> None:
+        figure.savefig(partial, format="png", dpi=110)
+
+    try:
+        write_atomically(path, save)
+    finally:
+        plt.close(figure)
 
 
 def markdown_table(rows: list[dict], columns: dict[str, str]) -> str:
@@ -283,37 +347,56 @@ def write_csv(path: Path, rows: list[dict], columns: dict[str, str]) -> None:
 
 
 def register_brightness(commands) -> None:
-    """``thaumatrope brightness SCENE [SCENE ...] [--csv FILE] [--calibrate] [--width W --height H]``."""
+    """``thaumatrope brightness SCENE [SCENE ...] [--modes M,...] [--csv FILE] [--figure PNG] [--width W --height H]``."""
     parser = commands.add_parser(
         "brightness",
-        help="tabulate thaumatrope and static luminance relative to the traditional content",
-        description="Per scene, the time-averaged luminance of the thaumatrope frames and of the static image relative to the traditional content, as a Markdown table.",
+        help="tabulate static and thaumatrope brightness against the traditional stimulus, per brightness mode",
+        description=(
+            "Per scene and brightness mode (paper, linear, perceptual): the static and thaumatrope stimuli's time-averaged "
+            "luminance and L* over the traditional stimulus's, the share of the foreground clipped, the level the mode chose. "
+            "A scene whose volume file is missing is skipped with the reason."
+        ),
     )
     parser.add_argument("scenes", type=Path, nargs="+", metavar="SCENE", help="scene files (TOML)")
-    parser.add_argument("--csv", type=Path, default=None, help="also write the table to this CSV file")
-    parser.add_argument("--calibrate", action="store_true", help="also calibrate the key and say whether it reached 2%%")
+    parser.add_argument("--modes", default=",".join(BRIGHTNESS_MODES_SHOWN), help="brightness modes, comma-separated (default paper,linear,perceptual)")
+    parser.add_argument("--csv", type=Path, default=None, help="also write the table (one row per scene and mode) to this CSV file")
+    parser.add_argument("--figure", type=Path, default=None, help="also draw the ratios and clipped shares into this PNG file")
     parser.add_argument("--width", type=int, default=None, help="image width in pixels (default: each scene's)")
     parser.add_argument("--height", type=int, default=None, help="image height in pixels (default: each scene's)")
     parser.set_defaults(handler=run_brightness)
 
 
 def run_brightness(args) -> int:
-    """Print the brightness table (and write it as CSV where asked)."""
+    """Print the tables (and write the CSV and figure where asked)."""
     from tqdm import tqdm
 
+    from renderer.errors import InputError
     from renderer.raycast import GpuRayCaster
+    from renderer.render import volume_file_present
     from renderer.scene import load_scene
 
-    scenes = [resized(load_scene(path), args.width, args.height) for path in args.scenes]
-    columns = {**BRIGHTNESS_COLUMNS, **(CALIBRATION_COLUMNS if args.calibrate else {})}
+    modes = tuple(m.strip() for m in args.modes.split(","))
+    if unknown := [m for m in modes if m not in BRIGHTNESS_MODES_SHOWN]:
+        raise InputError(f"--modes: unknown brightness mode {unknown[0]!r} (use {', '.join(BRIGHTNESS_MODES_SHOWN)})")
+    scenes = []
+    for path in args.scenes:
+        scene = resized(load_scene(path), args.width, args.height)
+        if not volume_file_present(scene):
+            print(f"thaumatrope: skipped {path}: its volume file {scene.volume['path']} is missing", file=sys.stderr)
+            continue
+        scenes.append(scene)
     caster = GpuRayCaster()
-    progress = tqdm(total=len(scenes) * (3 if args.calibrate else 2), desc="brightness", unit="stimulus", file=sys.stderr, disable=None)
+    progress = tqdm(total=len(scenes) * 2 * len(modes), desc="brightness", unit="stimulus", file=sys.stderr, disable=None)
     rows = []
     for scene in scenes:
-        rows.append(brightness_row(scene, caster, args.calibrate, progress))
+        rows += brightness_rows(scene, caster, modes, progress)
         caster.forget()
     progress.close()
-    print(markdown_table(rows, columns))
+    print(wide_table(rows, modes))
+    print()
+    print(markdown_table(rows, BRIGHTNESS_COLUMNS))
     if args.csv is not None:
-        write_csv(args.csv, rows, columns)
+        write_csv(args.csv, rows, BRIGHTNESS_COLUMNS)
+    if args.figure is not None and rows:
+        brightness_figure(args.figure, rows, modes)
     return 0

@@ -53,7 +53,7 @@ class Shading:
 
 @dataclass(frozen=True)
 class PipelineSettings:
-    """The thaumatrope pipeline's parameters (``[thaumatrope]``); defaults are the paper's."""
+    """The thaumatrope pipeline's parameters (``[thaumatrope]``); defaults are the paper's, but for ``brightness``."""
 
     penetration: float = 0.02
     epsilon: float = 1e-6
@@ -67,7 +67,9 @@ class PipelineSettings:
     log_delta: float = 1e-4
     period: int = 3
     feature_rows: int = 1
-    calibrate_key: bool = False
+    #: How static and thaumatrope are made as bright as the traditional (``renderer.stimulus``):
+    #: "linear" (default), "perceptual", or "paper" (the fixed ``key``, for replication).
+    brightness: str = "linear"
 
 
 @dataclass(frozen=True)

@@ -5,9 +5,23 @@ also the additional cue, the same scene with opacities scaled by Eq. 2's ``beta`
 probes, so that the probes leave no outline in the selected feature; content and cue come
 from one march that shares every sample) and runs the stages of
 ``renderer.thaumatrope``. Probe pixels are painted pure red and green in every final frame.
-Brightness is compared in linear light (sRGB-decoded display values, Rec. 709 weights),
-time-averaged over a condition's frames of both eyes, as the eye integrates an alternation
-(Talbot-Plateau); the same ratio on the display values themselves is recorded beside it.
+
+Brightness is matched and compared in display-referred light (:data:`DISPLAY_MODEL`), over the
+foreground of both eyes, each pixel time-averaged over a condition's frames, as the eye
+integrates an alternation at 120 Hz (Talbot-Plateau). ``[thaumatrope] brightness`` says how
+the static and thaumatrope stimuli are made as bright as the traditional one:
+
+- ``linear`` (default): one level per stimulus (the thaumatrope's key ``S_key``; a gain on the
+  static sum before its clamp) such that the mean time-averaged luminance equals the
+  traditional's;
+- ``perceptual``: the level such that the mean CIE ``L*`` of the time average equals the
+  traditional's (the paper's Sec. 5 asks for a match in perceived brightness);
+- ``paper``: the paper's fixed key and the unscaled static sum, for replication.
+
+In both matching modes the level is lowered where needed so that at most
+:data:`CLIPPING_TOLERANCE` of the foreground is clipped to white. A stimulus whose luminance
+lies more than :data:`LUMINANCE_TOLERANCE` from the traditional's, or that clips more, is out
+of tolerance: its record says so and carries a warning.
 """
 
 from __future__ import annotations
@@ -26,18 +40,24 @@ from renderer.errors import InputError, naming
 from renderer.render import PreparedVolume, march_inputs, prepare_volume, render_stereo, to_display_rgb
 from renderer.scene import Scene
 from renderer.thaumatrope import (
+    CLIPPED_VALUE,
+    REC709,
+    BrightnessStatistics,
     OpacityScale,
+    brightness_statistics,
     dimming_factor,
     dimming_sums,
     displayed_luminance,
     feature_mask,
     feature_row_pattern,
+    lightness,
     log_sum,
     luminance,
     mapping_factor,
     opacity_scale,
     paint_probes,
     scale_channels,
+    srgb_decode_table,
     static_combination,
     time_averaged,
 )
@@ -45,8 +65,20 @@ from renderer.thaumatrope import (
 CONDITIONS = ("traditional", "static", "thaumatrope")
 #: Content pixels more opaque than this are foreground for the log-average of Eq. 3.
 FOREGROUND_OPACITY = 1e-3
-#: Calibration matches the thaumatrope time-average to the traditional content within this.
-CALIBRATION_TOLERANCE = 0.02
+#: How static and thaumatrope are made as bright as the traditional stimulus (see the module docstring).
+BRIGHTNESS_MODES = ("paper", "linear", "perceptual")
+#: In tolerance: time-averaged foreground luminance within this of the traditional's ...
+LUMINANCE_TOLERANCE = 0.05
+#: ... and at most this share of the foreground clipped to white.
+CLIPPING_TOLERANCE = 0.05
+#: What light means here. The display check measures no gamma, so the display is taken to be sRGB.
+DISPLAY_MODEL = "sRGB decode (IEC 61966-2-1) of the display values, Rec. 709 luminance, display white 1"
+#: The match searches on at most this many foreground pixels, evenly strided over both eyes ...
+MATCH_SAMPLES = 8192
+#: ... and holds their clipped share to this, so that the whole foreground's stays under CLIPPING_TOLERANCE.
+CLIPPING_SEARCH_BOUND = 0.04
+#: Levels the match searches: the thaumatrope's key and the static gain.
+LEVEL_RANGE = {"thaumatrope": (1e-3, 8.0), "static": (1e-2, 8.0)}
 
 
 @dataclass
@@ -65,7 +97,11 @@ class Intermediates:
 
     content: dict[str, np.ndarray]
     probe_ids: dict[str, np.ndarray]
+    #: Per eye, the content more opaque than FOREGROUND_OPACITY, probes excluded (Eq. 3's log-average).
     foreground: dict[str, np.ndarray]
+    #: Per eye, where brightness is compared: the content or the cue more opaque than
+    #: FOREGROUND_OPACITY, probes excluded (the foreground itself when no cue was rendered).
+    object_foreground: dict[str, np.ndarray] = field(default_factory=dict)
     cue: dict[str, np.ndarray] | None = None
     mask: dict[str, np.ndarray] | None = None
     #: Per eye, on its support region: what the cue is multiplied with to give the selected
@@ -181,7 +217,11 @@ def render_intermediates(scene: Scene, caster, prepared: PreparedVolume | None =
     opacities = {eye: [content.images[eye][..., 3]] + ([content.cue_images[eye][..., 3]] if with_feature else []) for eye in EYES}
     out.region = {eye: support_region(opacities[eye], margin) for eye in EYES}
     if not with_feature:
+        out.object_foreground = out.foreground
         return out
+    out.object_foreground = {
+        eye: out.foreground[eye] | ((content.cue_images[eye][..., 3] > FOREGROUND_OPACITY) & (out.probe_ids[eye] == 0)) for eye in EYES
+    }
     out.cue = {eye: to_display_rgb(content.cue_images[eye]) for eye in EYES}
     start = time.perf_counter()
 
@@ -228,8 +268,12 @@ def content_key(parts: Intermediates, scene: Scene) -> float:
     return float(np.exp(total / count))
 
 
-def thaumatrope_frames(parts: Intermediates, scene: Scene, key: float, log_avg: float) -> dict[str, list[np.ndarray]]:
+def thaumatrope_frames(parts: Intermediates, scene: Scene, key: float, log_avg: float, fill: float = 0.0) -> dict[str, list[np.ndarray]]:
     """Tone-map content and feature with one key, interleave, paint the probes.
+
+    ``fill`` (0 in the paper) adds that fraction of the mapped content to the feature's rows
+    where the mask leaves them dark, weighted by ``1 - mask`` (before the clamp): the
+    brightness match's last resort where the key alone would clip. The cue keeps its pixels.
 
     ``thaumatrope.interleave(tone_map(content), tone_map(feature))`` with the probes painted,
     fused: each row of the support region is mapped straight into the frame that shows it,
@@ -247,6 +291,9 @@ def thaumatrope_frames(parts: Intermediates, scene: Scene, key: float, log_avg: 
         if not is_empty(region):
             content, cue, gain = parts.content[eye][region], parts.cue[eye][region], parts.feature_gain[eye]
             content_light, cue_light = parts.region_luminances[eye]
+            if fill > 0:
+                content_share = 1.0 - parts.mask[eye][region]
+                content_share *= np.float32(fill)
             views = [frame[region] for frame in pair]
             # The row pattern follows the image's rows, so the crop's first row sets the phase.
             pattern = feature_row_pattern(settings.period, settings.period, settings.feature_rows, region[0].start)
@@ -257,6 +304,8 @@ def thaumatrope_frames(parts: Intermediates, scene: Scene, key: float, log_avg: 
                 feature_factor = mapping_factor(gain[rows] * cue_light[rows], *map_args)
                 feature_factor *= gain[rows]
                 scale_channels(cue[rows], feature_factor, out=with_feature[rows])
+                if fill > 0:
+                    with_feature[rows] += content_share[rows][..., None] * with_content[rows]
             for view in views:
                 np.clip(view, 0.0, 1.0, out=view)
                 paint_probes(view, parts.probe_ids[eye][region], out=view)  # probes are opaque: inside the region
@@ -265,43 +314,166 @@ def thaumatrope_frames(parts: Intermediates, scene: Scene, key: float, log_avg: 
     return per_eye(frames_of)
 
 
-def calibrate_key(parts: Intermediates, scene: Scene, target: float) -> tuple[float, float, str | None]:
-    """Bisection on the key so the thaumatrope time-average matches ``target`` within 2%.
+@dataclass(frozen=True)
+class MatchSamples:
+    """Foreground pixels of both eyes (at most MATCH_SAMPLES, evenly strided) for the brightness
+    search: display values and luminances of the content and the selected feature, and the
+    traditional stimulus's linear luminance and its mean ``L*``."""
 
-    Returns the key, the luminance ratio it reaches, and a note when the target is out of reach.
+    content: np.ndarray  # (N, 3)
+    content_light: np.ndarray  # (N,)
+    feature: np.ndarray  # (N, 3)
+    feature_light: np.ndarray  # (N,)
+    mask: np.ndarray  # (N,)
+    reference: float  # mean linear luminance of the traditional stimulus on these pixels
+    reference_lightness: float
+
+
+def match_samples(parts: Intermediates) -> MatchSamples:
+    """The pixels the brightness search evaluates (see :class:`MatchSamples`)."""
+    picks = {}
+    for eye in EYES:
+        region = parts.region[eye]
+        picks[eye] = np.nonzero(parts.object_foreground[eye][region]) if not is_empty(region) else (np.zeros(0, int),) * 2
+    stride = max(1, -(-sum(p[0].size for p in picks.values()) // MATCH_SAMPLES))
+    pieces = []
+    for eye in EYES:
+        if picks[eye][0].size == 0:
+            continue
+        rows, cols = (index[::stride] for index in picks[eye])
+        region = parts.region[eye]
+        content_light, cue_light = parts.region_luminances[eye]
+        gain = parts.feature_gain[eye][rows, cols]
+        pieces.append((
+            parts.content[eye][region][rows, cols],
+            content_light[rows, cols],
+            parts.cue[eye][region][rows, cols] * gain[:, None],
+            cue_light[rows, cols] * gain,
+            parts.mask[eye][region][rows, cols],
+        ))
+    if not pieces:
+        empty = np.zeros((0, 3), np.float32)
+        return MatchSamples(empty, empty[:, 0], empty, empty[:, 0], empty[:, 0], 0.0, 0.0)
+    content, content_light, feature, feature_light, mask = (np.concatenate(column) for column in zip(*pieces))
+    reference = srgb_decode_table(content) @ REC709.astype(np.float32)
+    return MatchSamples(content, content_light, feature, feature_light, mask, float(reference.mean()), float(lightness(reference).mean()))
+
+
+def sampled_light(
+    samples: MatchSamples, condition: str, level: float, log_avg: float, scene: Scene, blend: float = 0.0
+) -> tuple[np.ndarray, float]:
+    """Per sampled pixel the time-averaged linear luminance of ``condition`` at ``level`` and
+    ``blend`` (thaumatrope: the key and the fill; static: the gain and one minus the feature
+    weight), and the share of the pixels clipped.
+
+    Each pixel shows the content in one thaumatrope frame and the feature in the other, so its
+    time average is the mean of the two, whatever the row pattern.
     """
-
-    log_avg = content_key(parts, scene)
-
-    def ratio(key: float) -> float:
-        frames = thaumatrope_frames(parts, scene, key, log_avg)
-        return shown_luminance(parts, frames) / target
-
-    low, high = 1e-3, 8.0
-    r_low, r_high = ratio(low), ratio(high)
-    if r_low > 1 + CALIBRATION_TOLERANCE:
-        return low, r_low, f"cannot calibrate: even key {low:g} gives {r_low:.3f} of the traditional luminance"
-    if r_high < 1 - CALIBRATION_TOLERANCE:
-        return high, r_high, f"cannot calibrate: even key {high:g} gives only {r_high:.3f} of the traditional luminance (clamping saturates)"
-    for _ in range(40):
-        middle = np.sqrt(low * high)
-        r = ratio(middle)
-        if abs(r - 1) <= CALIBRATION_TOLERANCE / 4:
-            return float(middle), r, None
-        low, high = (middle, high) if r < 1 else (low, middle)
-    return float(middle), r, None
+    weights = REC709.astype(np.float32)
+    if condition == "thaumatrope":
+        settings = scene.pipeline
+        args = (log_avg, level, settings.white, settings.gain)
+        content = samples.content * mapping_factor(samples.content_light, *args)[:, None]
+        feature = samples.feature * mapping_factor(samples.feature_light, *args)[:, None]
+        if blend > 0:
+            feature += (np.float32(blend) * (1.0 - samples.mask))[:, None] * content
+        shown = [content, feature]
+    else:
+        shown = [(samples.content + np.float32(1.0 - blend) * samples.feature) * np.float32(level)]
+    clipped = np.zeros(len(samples.content), dtype=bool)
+    light = np.zeros(len(samples.content), np.float32)
+    for image in shown:
+        clipped |= image.max(axis=1, initial=0.0) >= CLIPPED_VALUE
+        light += srgb_decode_table(image) @ weights
+    light /= len(shown)
+    return light, float(clipped.mean()) if clipped.size else 0.0
 
 
-def thaumatrope_key(parts: Intermediates, scene: Scene) -> tuple[float, dict | None]:
-    """The key the thaumatrope condition uses: the scene's, or calibrated when it asks.
+def match_level(samples: MatchSamples, condition: str, mode: str, log_avg: float, scene: Scene, blend: float = 0.0) -> tuple[float, bool, str | None]:
+    """The level (key or gain) at which ``condition`` matches the traditional stimulus in
+    ``mode`` (``linear`` or ``perceptual``) on the samples with at most CLIPPING_SEARCH_BOUND
+    clipped; whether clipping held it below the match; a note when it fell short.
 
-    Returns the key and, when calibrated, ``{"key", "luminance_ratio", "note"}``.
+    Brent's method on the log of the level (the match grows monotonically with it), then,
+    where the match clips too much, bisection for the highest level that does not.
     """
-    if not scene.pipeline.calibrate_key:
-        return scene.pipeline.key, None
-    target = shown_luminance(parts, traditional_frames(parts))
-    key, reached, note = calibrate_key(parts, scene, target)
-    return key, {"key": key, "luminance_ratio": reached, "note": note}
+    from scipy.optimize import brentq
+
+    reference = samples.reference_lightness if mode == "perceptual" else samples.reference
+    name = "key" if condition == "thaumatrope" else "gain"
+
+    def shown(log_level: float) -> tuple[np.ndarray, float]:
+        return sampled_light(samples, condition, float(np.exp(log_level)), log_avg, scene, blend)
+
+    def excess(log_level: float) -> float:
+        light, _ = shown(log_level)
+        reached = lightness(light).mean() if mode == "perceptual" else light.mean(dtype=np.float64)
+        return float(reached) / reference - 1.0
+
+    low, high = (float(np.log(bound)) for bound in LEVEL_RANGE[condition])
+    at_low, at_high = excess(low), excess(high)
+    note = None
+    if at_low > 0:
+        log_level, note = low, f"cannot match: even {name} {np.exp(low):g} is {1 + at_low:.3f}x as bright as the traditional stimulus"
+    elif at_high < 0:
+        log_level, note = high, f"cannot match: even {name} {np.exp(high):g} reaches only {1 + at_high:.3f} of the traditional brightness"
+    else:
+        log_level = brentq(excess, low, high, xtol=1e-4, rtol=1e-6)
+    if shown(log_level)[1] <= CLIPPING_SEARCH_BOUND:
+        return float(np.exp(log_level)), False, note
+    if shown(low)[1] > CLIPPING_SEARCH_BOUND:
+        return float(np.exp(low)), True, f"more than {CLIPPING_SEARCH_BOUND:.0%} of the foreground clips at every {name}"
+    matched, fits = log_level, low
+    for _ in range(20):
+        middle = 0.5 * (fits + log_level)
+        if shown(middle)[1] > CLIPPING_SEARCH_BOUND:
+            log_level = middle
+        else:
+            fits = middle
+    return float(np.exp(fits)), True, f"{name} held at {np.exp(fits):.4g} (the match needs {np.exp(matched):.4g}) to clip at most {CLIPPING_SEARCH_BOUND:.0%} of the samples"
+
+
+#: Bisection steps for the thaumatrope's fill and the static feature weight (a resolution of 1/1024).
+BLEND_STEPS = 10
+
+
+def brightness_level(parts: Intermediates, scene: Scene, condition: str, log_avg: float) -> tuple[dict, str | None]:
+    """What ``condition`` is shown at under the scene's ``brightness`` mode: ``{"key", "fill"}``
+    for the thaumatrope, ``{"gain", "feature_weight"}`` for the static sum; and a note when the
+    match fell short.
+
+    Where the level alone cannot match without clipping more than CLIPPING_SEARCH_BOUND, the
+    smallest departure from the paper's stimulus that lets a level match is taken (bisection):
+    the thaumatrope's feature rows take a fill of the mapped content where the mask leaves them
+    dark (a bright content: the feature's rows are dark, so the content's would have to be about
+    twice as bright); the static sum weighs the feature down (content and feature both bright
+    add up past white).
+    """
+    mode = scene.pipeline.brightness
+
+    def level_of(level: float, blend: float) -> dict:
+        return {"key": level, "fill": blend} if condition == "thaumatrope" else {"gain": level, "feature_weight": 1.0 - blend}
+
+    if mode == "paper":
+        return level_of(scene.pipeline.key if condition == "thaumatrope" else 1.0, 0.0), None
+    samples = match_samples(parts)
+    if (samples.reference_lightness if mode == "perceptual" else samples.reference) <= 0:  # a black traditional: nothing to match
+        return level_of(scene.pipeline.key if condition == "thaumatrope" else 1.0, 0.0), None
+    level, held, note = match_level(samples, condition, mode, log_avg, scene)
+    if not held:
+        return level_of(level, 0.0), note
+    full_level, full_held, full_note = match_level(samples, condition, mode, log_avg, scene, 1.0)
+    if full_held:
+        return level_of(full_level, 1.0), full_note
+    short, enough, found = 0.0, 1.0, (full_level, full_note)
+    for _ in range(BLEND_STEPS):
+        middle = 0.5 * (short + enough)
+        level, held, note = match_level(samples, condition, mode, log_avg, scene, middle)
+        if held:
+            short = middle
+        else:
+            enough, found = middle, (level, note)
+    return level_of(found[0], enough), found[1]
 
 
 def build_stimulus(scene: Scene, condition: str, caster, prepared: PreparedVolume | None = None) -> Stimulus:
@@ -310,20 +482,77 @@ def build_stimulus(scene: Scene, condition: str, caster, prepared: PreparedVolum
         raise InputError(f"unknown condition {condition!r} (use one of {', '.join(CONDITIONS)})")
     parts = render_intermediates(scene, caster, prepared, with_feature=condition != "traditional")
     start = time.perf_counter()
-    key, calibration = scene.pipeline.key, None
+    key, level, note = scene.pipeline.key, None, None
     if condition == "traditional":
         frames = traditional_frames(parts)
-    elif condition == "static":
-        frames = {eye: [paint_probes(static_combination(parts.content[eye], parts.feature[eye]), parts.probe_ids[eye])] for eye in EYES}
     else:
-        key, calibration = thaumatrope_key(parts, scene)
-        if calibration and calibration["note"]:
-            parts.warnings.append(calibration["note"])
-        frames = thaumatrope_frames(parts, scene, key, content_key(parts, scene))
+        log_avg = content_key(parts, scene)
+        level, note = brightness_level(parts, scene, condition, log_avg)
+        if condition == "static":
+            gain, weight = level["gain"], level["feature_weight"]
+            frames = {eye: [paint_probes(static_combination(parts.content[eye], parts.feature[eye], gain, weight), parts.probe_ids[eye])] for eye in EYES}
+        else:
+            key = level["key"]
+            frames = thaumatrope_frames(parts, scene, key, log_avg, level["fill"])
     parts.timings["mapping_and_fusion_s"] = time.perf_counter() - start
     traditional = frames if condition == "traditional" else traditional_frames(parts)  # the brightness reference
-    record = stimulus_record(scene, condition, parts, frames, traditional, key, calibration)
+    record = stimulus_record(scene, condition, parts, frames, traditional, key)
+    record["brightness"] = brightness_record(scene, condition, parts, frames, traditional, level, note)
+    if not record["brightness"]["within_tolerance"]:
+        parts.warnings.append(tolerance_warning(record["brightness"]))
+    elif note:
+        parts.warnings.append(note)
     return Stimulus(condition, frames, record)
+
+
+def condition_statistics(parts: Intermediates, frames, traditional) -> BrightnessStatistics:
+    """``thaumatrope.brightness_statistics`` of the frames on each eye's support region (black outside it)."""
+    crops = [parts.region[eye] for eye in EYES]
+    return brightness_statistics(
+        [[frame[crop] for frame in frames[eye]] for eye, crop in zip(EYES, crops)],
+        [traditional[eye][0][crop] for eye, crop in zip(EYES, crops)],
+        [parts.object_foreground[eye][crop] for eye, crop in zip(EYES, crops)],
+    )
+
+
+def brightness_record(scene: Scene, condition: str, parts: Intermediates, frames, traditional, level, note) -> dict:
+    """The ``brightness`` part of stimulus.json: mode, level, ratios, clipping, tolerance."""
+    stats = condition_statistics(parts, frames, traditional)
+    ratio = stats.luminance_ratio
+    clipped = stats.clipped_share
+    within = condition == "traditional" or (
+        ratio is not None and abs(ratio - 1) <= LUMINANCE_TOLERANCE and clipped <= CLIPPING_TOLERANCE
+    )
+    if stats.foreground_pixels == 0:
+        within = True  # nothing is shown: nothing to be brighter or darker
+    return {
+        "mode": scene.pipeline.brightness,
+        "condition": condition,
+        "display_model": DISPLAY_MODEL,
+        "level": level,
+        "luminance_ratio": 1.0 if condition == "traditional" and ratio is not None else ratio,
+        "lightness_ratio": 1.0 if condition == "traditional" and ratio is not None else stats.lightness_ratio,
+        "clipped_share": clipped,
+        "traditional_clipped_share": stats.reference_clipped_share,
+        "foreground_pixels": stats.foreground_pixels,
+        "tolerance": {"luminance": LUMINANCE_TOLERANCE, "clipped_share": CLIPPING_TOLERANCE},
+        "within_tolerance": bool(within),
+        "note": note,
+    }
+
+
+def tolerance_warning(brightness: dict) -> str:
+    """One line: how a stimulus misses the brightness tolerance, and what to do."""
+    ratio, clipped = brightness["luminance_ratio"], brightness["clipped_share"]
+    misses = []
+    if ratio is None or abs(ratio - 1) > LUMINANCE_TOLERANCE:
+        shown = "n/a" if ratio is None else f"{ratio:.3f}x"
+        misses.append(f"time-averaged luminance {shown} the traditional (tolerance {LUMINANCE_TOLERANCE:.0%})")
+    if clipped > CLIPPING_TOLERANCE:
+        misses.append(f"{clipped:.1%} of the foreground clipped (at most {CLIPPING_TOLERANCE:.0%})")
+    advice = ("set [thaumatrope] brightness = \"linear\" to match it" if brightness["mode"] == "paper"
+              else brightness["note"] or "no level of this mode reaches the tolerance")
+    return f"{brightness['condition']} stimulus out of brightness tolerance ({brightness['mode']} mode): {'; '.join(misses)}: {advice}"
 
 
 def shown_luminance(parts: Intermediates, frames: dict[str, list[np.ndarray]]) -> float:
@@ -337,7 +566,7 @@ def traditional_frames(parts: Intermediates) -> dict[str, list[np.ndarray]]:
     return {eye: [paint_probes(parts.content[eye], parts.probe_ids[eye])] for eye in EYES}
 
 
-def stimulus_record(scene, condition, parts: Intermediates, frames, traditional, key, calibration) -> dict:
+def stimulus_record(scene, condition, parts: Intermediates, frames, traditional, key) -> dict:
     """The JSON-ready description of a stimulus (see data_schema/stimulus.schema.json)."""
     per_frame = {f"{eye}_{i + 1}": displayed_luminance([frame], [parts.region[eye]]) for eye in EYES for i, frame in enumerate(frames[eye])}
     shown = [f for eye in EYES for f in frames[eye]]
@@ -350,7 +579,6 @@ def stimulus_record(scene, condition, parts: Intermediates, frames, traditional,
         "condition": condition,
         "settings": scene.settings(),
         "key_used": key,
-        "key_calibration": calibration,
         "opacity_scale": None if parts.scale is None else dataclasses.asdict(parts.scale),
         "probe_truth": parts.probe_truth,
         "timings_s": parts.timings,

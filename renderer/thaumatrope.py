@@ -302,9 +302,15 @@ def feature_row_pattern(height: int, period: int = 3, feature_rows: int = 1, row
     return ((np.arange(height) + row_phase) % period) >= period - feature_rows
 
 
-def static_combination(content: np.ndarray, feature: np.ndarray) -> np.ndarray:
-    """Sec. 4.2's static condition: content and selected feature added, clamped to [0, 1]."""
-    return np.clip(np.asarray(content) + feature, 0.0, 1.0)
+def static_combination(content: np.ndarray, feature: np.ndarray, gain: float = 1.0, feature_weight: float = 1.0) -> np.ndarray:
+    """Sec. 4.2's static condition: content and ``feature_weight`` times the selected feature
+    added, times ``gain`` (both 1 in the paper; the brightness match's levels otherwise),
+    clamped to [0, 1]."""
+    feature = np.asarray(feature)
+    combined = np.asarray(content) + (feature if feature_weight == 1.0 else np.asarray(feature_weight, dtype=feature.dtype) * feature)
+    if gain != 1.0:
+        combined *= np.asarray(gain, dtype=combined.dtype)
+    return np.clip(combined, 0.0, 1.0, out=combined)
 
 
 PROBE_RGB = np.array([(1.0, 0.0, 0.0), (0.0, 1.0, 0.0)])  # id 1 red, id 2 green
@@ -356,3 +362,91 @@ def displayed_luminance(frames: list[np.ndarray], regions: list[tuple[slice, sli
         total = float(luminance(srgb_to_linear(part)).sum(dtype=np.float64)) if part.size else 0.0
         means.append(total / (frame.shape[0] * frame.shape[1]))
     return float(np.mean(means))
+
+
+#: A display value at or above this shows as full white in 8 bits (it rounds to 255): clipped.
+CLIPPED_VALUE = 254.5 / 255
+
+
+@functools.cache
+def _decode_table() -> np.ndarray:
+    """:func:`srgb_to_linear` at 4097 evenly spaced display values, float32."""
+    return srgb_to_linear(np.linspace(0.0, 1.0, 4097)).astype(np.float32)
+
+
+def srgb_decode_table(values: np.ndarray) -> np.ndarray:
+    """:func:`srgb_to_linear` by lookup at the nearest of 4097 display values (clamped to [0, 1]),
+    float32: for a search that decodes the same pixels many times (off by under 4e-4 in linear
+    light; recorded statistics decode exactly)."""
+    index = np.clip(values, 0.0, 1.0) * 4096.0
+    index += 0.5
+    return _decode_table()[index.astype(np.intp)]
+
+
+def lightness(linear_luminance: np.ndarray) -> np.ndarray:
+    """CIE 1976 lightness ``L*`` of a linear-light luminance, display white ``Y_n = 1``.
+
+    >>> lightness(np.array([0.0, 0.18, 1.0])).round(1).tolist()
+    [0.0, 49.5, 100.0]
+    """
+    y = np.maximum(np.asarray(linear_luminance, dtype=np.float64), 0.0)
+    cube = np.cbrt(y)
+    return np.where(y > (6 / 29) ** 3, 116.0 * cube - 16.0, y * (116.0 * 841 / 108))
+
+
+@dataclass(frozen=True)
+class BrightnessStatistics:
+    """A condition's frames against the traditional stimulus over the foreground.
+
+    Light is display-referred: sRGB-decoded display values (IEC 61966-2-1), Rec. 709 weights,
+    display white 1. A pixel's light is its time average over the frames shown in alternation
+    (Talbot-Plateau); ``lightness`` is the mean CIE ``L*`` of that time average.
+    """
+
+    luminance: float  # mean time-averaged linear luminance over the foreground
+    reference_luminance: float
+    lightness: float
+    reference_lightness: float
+    clipped_share: float  # foreground pixels with a channel at full white in any frame
+    reference_clipped_share: float
+    foreground_pixels: int
+
+    @property
+    def luminance_ratio(self) -> float | None:
+        """Time-averaged luminance over the traditional's; None when the traditional is black."""
+        return self.luminance / self.reference_luminance if self.reference_luminance > 0 else None
+
+    @property
+    def lightness_ratio(self) -> float | None:
+        """Mean ``L*`` over the traditional's; None when the traditional is black."""
+        return self.lightness / self.reference_lightness if self.reference_lightness > 0 else None
+
+
+def brightness_statistics(
+    frames: list[list[np.ndarray]], references: list[np.ndarray], foregrounds: list[np.ndarray]
+) -> BrightnessStatistics:
+    """:class:`BrightnessStatistics` of one condition, pooled over images (both eyes).
+
+    Per image ``i``: ``frames[i]`` its frames (one, or two that alternate), ``references[i]``
+    the traditional stimulus and ``foregrounds[i]`` the boolean mask of the pixels compared.
+
+    >>> frame = np.full((2, 2, 3), 0.5); black = np.zeros((2, 2, 3)); fg = np.ones((2, 2), bool)
+    >>> round(brightness_statistics([[frame, black]], [frame], [fg]).luminance_ratio, 3)
+    0.5
+    """
+    sums = np.zeros(6)
+    count = 0
+    for shown, reference, foreground in zip(frames, references, foregrounds, strict=True):
+        foreground = np.asarray(foreground, dtype=bool)
+        pixels = [np.asarray(frame)[foreground][:, :3] for frame in shown]
+        light = np.mean([luminance(srgb_to_linear(p.astype(np.float64))) for p in pixels], axis=0)
+        plain = np.asarray(reference)[foreground][:, :3]
+        plain_light = luminance(srgb_to_linear(plain.astype(np.float64)))
+        clipped = np.zeros(len(plain), dtype=bool)
+        for p in pixels:
+            clipped |= p.max(axis=1, initial=0.0) >= CLIPPED_VALUE
+        sums += [light.sum(), plain_light.sum(), lightness(light).sum(), lightness(plain_light).sum(), clipped.sum(),
+                 (plain.max(axis=1, initial=0.0) >= CLIPPED_VALUE).sum()]
+        count += int(foreground.sum())
+    means = sums / count if count else np.zeros(6)
+    return BrightnessStatistics(*(float(m) for m in means), foreground_pixels=count)

@@ -47,6 +47,13 @@ class Volume:
         return np.linalg.norm(self.affine[:3, :3], axis=0)
 
     @property
+    def direction(self) -> np.ndarray:
+        """Direction cosines: column i is the unit vector, in the file's patient space, of voxel
+        axis i (x, y, z); the identity for an axis-aligned volume. The renderer keeps them, so a
+        negative determinant shows the volume mirrored against an axis-aligned reading."""
+        return self.affine[:3, :3] / self.spacing
+
+    @property
     def extent_mm(self) -> np.ndarray:
         """Physical size of the voxel grid along x, y, z in mm (voxel count times spacing)."""
         return self.spacing * np.asarray(self.shape_xyz, dtype=np.float64)

@@ -132,6 +132,11 @@ def register_run(commands) -> None:
         help="run although `thaumatrope display-check` has not passed in this mode on this machine (recorded)",
     )
     parser.add_argument(
+        "--override-brightness",
+        action="store_true",
+        help="show stimuli whose static or thaumatrope brightness lies outside tolerance (recorded in every trial row)",
+    )
+    parser.add_argument(
         "--stimulus-size",
         metavar="WxH",
         type=parse_size,
@@ -228,7 +233,7 @@ def run_run(args) -> int:
         store.check_simulated(True)
         if args.participant is not None:
             store.check_can_run(args.participant)
-    stimuli = StudyStimuli(protocol, args.stand_in)
+    stimuli = StudyStimuli(protocol, args.stand_in, args.override_brightness)
     if warning := stimuli.red_nearer_warning():
         print(f"thaumatrope: warning: {warning}", file=sys.stderr)
     version = package_version()
@@ -305,8 +310,10 @@ def run_person(args) -> int:
         if args.stimulus_size:
             overrides["stimulus_size"] = "x".join(map(str, args.stimulus_size))
         check_fits(window, [(s.scene.camera.height_px, s.scene.camera.width_px) for s in protocol.scenes])  # before rendering
-        stimuli = StudyStimuli(protocol, args.stand_in)
+        stimuli = StudyStimuli(protocol, args.stand_in, args.override_brightness)
         cached = prepare_cache(stimuli, protocol.conditions, default_cache_dir())
+        if args.override_brightness:
+            overrides["brightness"] = "override-brightness"
         check_fits(window, frame_sizes(cached))  # the frames themselves, before anything is written
         version = package_version()
         if store is None:

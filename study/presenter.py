@@ -336,7 +336,12 @@ def create_tables(connection: sqlite3.Connection) -> None:
 
 
 def prepare_cache(stimuli: StudyStimuli, conditions: tuple[str, ...], cache_dir: Path) -> dict[tuple[str, str], Path]:
-    """Every (scene, condition) stimulus in the stimulus cache, built where missing; its folder."""
+    """Every (scene, condition) stimulus in the stimulus cache, built where missing; its folder.
+
+    A stimulus out of brightness tolerance (its stimulus.json ``brightness.within_tolerance``)
+    is refused, all of them named in one line, unless ``stimuli.brightness_override``; the
+    stimuli stay cached either way.
+    """
     from renderer.cli import package_version
     from renderer.raycast import GpuRayCaster
     from renderer.stimulus import cached_stimulus
@@ -349,13 +354,30 @@ def prepare_cache(stimuli: StudyStimuli, conditions: tuple[str, ...], cache_dir:
         return casters[0]
 
     folders = {}
+    outside = []
     for name, prepared in stimuli.scenes.items():
         for condition in conditions:
             key = stimuli.stimulus_hash(name, condition)
-            folders[(name, condition)], _ = cached_stimulus(
+            folders[(name, condition)], built = cached_stimulus(
                 prepared.scene, condition, key, cache_dir, caster, None, {"software_version": package_version(), "scene_file": str(prepared.scene.source)},
             )
+            record = built.record if built is not None else json.loads((folders[(name, condition)] / "stimulus.json").read_text())
+            if not record["brightness"]["within_tolerance"]:
+                outside.append(f"{name} {condition}: {brightness_miss(record['brightness'])}")
+    if outside and not stimuli.brightness_override:
+        raise InputError(
+            f"{len(outside)} stimuli out of brightness tolerance: {'; '.join(outside)}; set [thaumatrope] brightness = \"linear\" "
+            "in their scenes, or run with --override-brightness (recorded in every trial row)"
+        )
     return folders
+
+
+def brightness_miss(brightness: dict) -> str:
+    """How a stimulus.json ``brightness`` misses its tolerance, in a few words."""
+    ratio, tolerance = brightness["luminance_ratio"], brightness["tolerance"]
+    shown = "n/a" if ratio is None else f"{ratio:.3f}"
+    return (f"luminance {shown} of the traditional (within {tolerance['luminance']:.0%}), "
+            f"{brightness['clipped_share']:.1%} clipped (at most {tolerance['clipped_share']:.0%}), mode {brightness['mode']}")
 
 
 def eye_letters(size: tuple[int, int]) -> dict[str, np.ndarray]:

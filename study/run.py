@@ -53,6 +53,7 @@ def trial_stimulus(
         depth_difference_mm=prepared.depth_difference_mm,
         stand_in=prepared.stand_in,
         volume_source=prepared.volume_source,
+        brightness_override=stimuli.brightness_override,
     )
 
 
@@ -109,6 +110,7 @@ def trial_row(
         "observer_model": responder.observer_model,
         "stand_in": trial.stand_in,
         "volume_source": trial.volume_source,
+        "brightness_override": trial.brightness_override,
     }
 
 

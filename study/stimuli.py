@@ -85,7 +85,10 @@ def probe_truth(scene: Scene, volume: Volume) -> dict:
 class StudyStimuli:
     """Every scene of a protocol, prepared; stimulus hashes computed once per (scene, condition)."""
 
-    def __init__(self, protocol: Protocol, stand_in: bool) -> None:
+    def __init__(self, protocol: Protocol, stand_in: bool, brightness_override: bool = False) -> None:
+        #: Stimuli out of brightness tolerance are shown anyway (``run --override-brightness``);
+        #: every trial row records it.
+        self.brightness_override = brightness_override
         missing = require_volumes(protocol, stand_in)
         volumes: dict[str, Volume] = {}
         self.scenes: dict[str, PreparedScene] = {}

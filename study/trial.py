@@ -35,6 +35,7 @@ class TrialStimulus:
     depth_difference_mm: float
     stand_in: bool
     volume_source: str
+    brightness_override: bool = False
 
 
 @dataclass(frozen=True)

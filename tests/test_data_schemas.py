@@ -189,12 +189,15 @@ def test_corrupted_bids_documents_are_refused(written):
         validate(broken, "bids_sidecar", "sidecar")
 
 
-def test_a_brightness_row_with_half_a_calibration_is_refused():
-    row = {"scene": "s", "key": 0.25, "thaumatrope_luminance": 1.1, "thaumatrope_display_values": 1.0,
-           "static_luminance": 1.3, "static_display_values": 1.2}
+def test_a_brightness_row_needs_both_conditions_and_a_known_mode():
+    row = {"scene": "s", "mode": "linear", "static_luminance": 1.0, "static_lightness": 1.02, "static_clipped": 0.0, "static_gain": 0.7,
+           "static_feature_weight": 1.0, "static_within": True, "thaumatrope_luminance": 0.99, "thaumatrope_lightness": 1.05,
+           "thaumatrope_clipped": 0.01, "thaumatrope_key": 0.3, "thaumatrope_fill": 0.0, "thaumatrope_within": True, "note": ""}
     validate(row, "brightness", "row")
-    with pytest.raises(InputError, match="calibration_reached"):
-        validate({**row, "calibrated_key": 0.2, "calibrated_luminance": 1.0, "calibration_note": None}, "brightness", "row")
+    with pytest.raises(InputError, match="thaumatrope_key"):
+        validate({k: v for k, v in row.items() if k != "thaumatrope_key"}, "brightness", "row")
+    with pytest.raises(InputError, match="mode"):
+        validate({**row, "mode": "calibrated"}, "brightness", "row")
 
 
 def test_the_study_database_matches_its_schema_and_json_text_is_checked(written):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import itertools
 import json
@@ -121,24 +120,29 @@ def test_fig6_frames_are_the_thaumatrope_stimulus(figures, scene_path, caster):
         np.testing.assert_array_equal(panel(figures, stem), panel(figures, fig1_stem))
 
 
-def test_brightness_table_has_a_row_per_scene(scene_path, tmp_path, capsys):
+def test_brightness_table_has_a_row_per_scene_and_mode(scene_path, tmp_path, capsys):
     second = tmp_path / "second.toml"
     second.write_text(SCENE)
-    table = tmp_path / "brightness.csv"
-    argv = ["brightness", str(scene_path), str(second), "--csv", str(table), "--calibrate", "--width", str(WIDTH), "--height", str(HEIGHT)]
+    missing = tmp_path / "missing.toml"
+    missing.write_text(SCENE.replace('phantom = "shells"', f'path = "{tmp_path / "nowhere.npz"}"'))
+    table, figure = tmp_path / "brightness.csv", tmp_path / "brightness.png"
+    argv = ["brightness", str(scene_path), str(second), str(missing), "--csv", str(table), "--figure", str(figure),
+            "--width", str(WIDTH), "--height", str(HEIGHT)]
     assert main(argv) == 0
-    markdown = [line for line in capsys.readouterr().out.splitlines() if line.startswith("|")]
-    assert len(markdown) == 2 + 2  # heading, rule, one row per scene
-    rows = list(csv.DictReader(table.open()))
-    assert [row["scene"] for row in rows] == ["shell", "second"]
-    assert len(validate_table(table, "brightness")) == 2  # data_schema/brightness.schema.json
+    captured = capsys.readouterr()
+    assert f"skipped {missing}" in captured.err and "is missing" in captured.err
+    markdown = [line for line in captured.out.splitlines() if line.startswith("|")]
+    assert len(markdown) == (2 + 2) + (2 + 2 * 3)  # wide: a row per scene; long: a row per scene and mode
+    rows = validate_table(table, "brightness")  # data_schema/brightness.schema.json
+    assert [(row["scene"], row["mode"]) for row in rows] == [(s, m) for s in ("shell", "second") for m in ("paper", "linear", "perceptual")]
     for row in rows:
-        assert float(row["static_luminance"]) > 1.0  # the selected feature adds light
-        assert float(row["thaumatrope_luminance"]) > 0.0
-        assert abs(float(row["calibrated_luminance"]) - 1) <= 0.02  # both scenes can be matched
-        assert row["calibration_reached"] == "True" and row["calibration_note"] == ""
-
-
+        if row["mode"] == "paper":
+            assert row["static_luminance"] > 1.0 and row["static_gain"] == 1.0  # the selected feature adds light
+        if row["mode"] == "linear":
+            assert abs(row["static_luminance"] - 1) <= 0.05 and abs(row["thaumatrope_luminance"] - 1) <= 0.05
+        if row["mode"] == "perceptual":
+            assert abs(row["static_lightness"] - 1) <= 0.02
+    assert Image.open(figure).size[0] > 500
 def test_bad_size_is_one_line_and_exit_2(scene_path, tmp_path, capsys):
     assert main(["figures", str(scene_path), "--out", str(tmp_path), "--width", "0"]) == 2
     assert capsys.readouterr().err.count("\n") == 1

@@ -13,7 +13,7 @@ from renderer.cli import main
 from renderer.errors import InputError
 from renderer.scene import scene_from_dict
 from renderer.schemas import validate
-from renderer.stimulus import CALIBRATION_TOLERANCE, build_stimulus, render_intermediates
+from renderer.stimulus import build_stimulus, render_intermediates
 from renderer.thaumatrope import feature_row_pattern
 
 SCENE = {
@@ -120,34 +120,9 @@ def test_records_are_valid_and_report_brightness(stimuli):
         linear = [np.where(f <= 0.04045, f / 12.92, ((f + 0.055) / 1.055) ** 2.4) for f in shown]  # sRGB decode
         assert lum["time_average"] == pytest.approx(np.mean([(f @ [0.2126, 0.7152, 0.0722]).mean() for f in linear]), rel=1e-6)
     assert stimuli["traditional"].record["luminance"]["relative_to_traditional"] == pytest.approx(1.0)
-    assert stimuli["static"].record["luminance"]["relative_to_traditional"] > 1.0  # the feature adds light
+    assert stimuli["static"].record["luminance"]["relative_to_traditional"] == pytest.approx(1.0, abs=0.05)  # matched by default
     scale = stimuli["thaumatrope"].record["opacity_scale"]
     assert scale["beta"] > 1 and scale["samples"] == 2  # floor(0.02 * 100 voxels)
-
-
-def test_key_calibration_matches_traditional_within_two_percent(caster):
-    scene = scene_from_dict({**SCENE, "thaumatrope": {"calibrate_key": True}})
-    stimulus = build_stimulus(scene, "thaumatrope", caster)
-    calibration = stimulus.record["key_calibration"]
-    assert calibration["note"] is None  # this scene can be matched (the next test: one that cannot)
-    assert abs(stimulus.record["luminance"]["relative_to_traditional"] - 1) <= CALIBRATION_TOLERANCE
-    assert calibration["key"] != 0.25
-
-
-def test_calibration_says_when_it_cannot(caster, tmp_path):
-    """A white, fully opaque content cannot be matched: the feature rows can only darken it."""
-    data = np.ones((8, 8, 8), np.float32)
-    document = {
-        "volume": {"path": str(save_volume(tmp_path / "white.npz", data))},
-        "window": {"mode": "fixed", "low": 0.0, "high": 1.0},
-        "transfer_function": {"points": [[0, 1, 1, 1, 1.0], [1, 1, 1, 1, 1.0]]},
-        "render": {"width": 16, "height": 12},
-        "view": {"volume_width_mm": 2000},  # the volume fills the view
-        "thaumatrope": {"calibrate_key": True, "penetration": 0.5},
-    }
-    stimulus = build_stimulus(scene_from_dict(document), "thaumatrope", caster)
-    assert "cannot calibrate" in stimulus.record["key_calibration"]["note"]
-    assert any("cannot calibrate" in w for w in stimulus.record["warnings"])
 
 
 def test_empty_volume_is_a_black_traditional_image_and_a_clear_error_for_the_cue(caster, tmp_path):

@@ -1,0 +1,189 @@
+"""Brightness matching: the statistics against an independent routine, the modes, the tolerance,
+and what a study does with a stimulus out of tolerance."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import save_volume
+from test_study_fixtures import Person, write_protocol
+
+from renderer.errors import InputError
+from renderer.scene import load_scene, scene_from_dict
+from renderer.schemas import validate
+from renderer.stimulus import CLIPPING_TOLERANCE, LUMINANCE_TOLERANCE, build_stimulus, render_intermediates
+from renderer.thaumatrope import brightness_statistics
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENE = {
+    "volume": {"phantom": "shells", "resolution": 64},
+    "window": {"mode": "fixed", "low": 0.0, "high": 1.0},
+    "transfer_function": {"points": [[0, 0, 0, 0, 0], [0.2, 0.3, 0.5, 1, 0], [0.5, 0.3, 0.6, 1, 0.04], [1, 1, 0.8, 0.4, 0.1]]},
+    "render": {"width": 64, "height": 50},
+    "probes": {"red": [0.42, 0.55, 0.5], "green": [0.45, 0.53, 0.52], "radius": 0.04},
+}
+WEIGHTS = (0.2126, 0.7152, 0.0722)
+
+
+def independent_statistics(frames: dict, traditional: dict, foreground: dict) -> tuple[float, float, float]:
+    """Luminance ratio, L* ratio and clipped share, from scratch in float64: each frame decoded
+    pixel by pixel with the sRGB formula, averaged over the frames, compared over the
+    foreground; clipped where any frame rounds to 255 in 8 bits in any channel."""
+
+    def decode(values: np.ndarray) -> np.ndarray:
+        v = np.asarray(values, dtype=np.float64)
+        return np.piecewise(v, [v <= 0.04045], [lambda x: x / 12.92, lambda x: ((x + 0.055) / 1.055) ** 2.4])
+
+    def star(y: np.ndarray) -> np.ndarray:
+        return np.array([116 * t ** (1 / 3) - 16 if t > 216 / 24389 else t * 24389 / 27 for t in y])
+
+    light, plain, clipped = [], [], []
+    for eye in ("left", "right"):
+        mask = foreground[eye]
+        y = sum(decode(frame) @ np.array(WEIGHTS) for frame in frames[eye]) / len(frames[eye])
+        light.append(y[mask])
+        plain.append((decode(traditional[eye][0]) @ np.array(WEIGHTS))[mask])
+        whites = [(np.rint(frame * 255) >= 255).any(axis=-1) for frame in frames[eye]]
+        clipped.append(np.logical_or.reduce(whites)[mask])
+    light, plain, clipped = (np.concatenate(v) for v in (light, plain, clipped))
+    return light.sum() / plain.sum(), star(light).mean() / star(plain).mean(), clipped.mean()
+
+
+def test_statistics_of_uniform_frames_have_a_closed_form():
+    grey, black = np.full((3, 4, 3), 0.5), np.zeros((3, 4, 3))
+    everywhere = np.ones((3, 4), bool)
+    stats = brightness_statistics([[grey, black]], [grey], [everywhere])
+    y = ((0.5 + 0.055) / 1.055) ** 2.4
+    assert stats.luminance_ratio == pytest.approx(0.5, rel=1e-12)
+    assert stats.lightness_ratio == pytest.approx((116 * (y / 2) ** (1 / 3) - 16) / (116 * y ** (1 / 3) - 16), rel=1e-12)
+    assert stats.clipped_share == 0.0 and stats.foreground_pixels == 12
+    white = grey.copy()
+    white[0, :2] = 1.0
+    assert brightness_statistics([[white]], [grey], [everywhere]).clipped_share == pytest.approx(2 / 12)
+
+
+@pytest.fixture(scope="module")
+def stimuli(caster):
+    out = {}
+    for mode in ("paper", "linear", "perceptual"):
+        scene = scene_from_dict({**SCENE, "thaumatrope": {"brightness": mode}})
+        out[mode] = {condition: build_stimulus(scene, condition, caster) for condition in ("traditional", "static", "thaumatrope")}
+    return out
+
+
+@pytest.mark.parametrize("mode", ["paper", "linear", "perceptual"])
+@pytest.mark.parametrize("condition", ["static", "thaumatrope"])
+def test_recorded_ratio_and_clipping_equal_an_independent_routine(caster, stimuli, mode, condition):
+    parts = render_intermediates(scene_from_dict(SCENE), caster)
+    stimulus = stimuli[mode][condition]
+    record = {**stimulus.record, "cache_key": "0" * 32, "software_version": "test", "scene_file": "x"}
+    validate(json.loads(json.dumps(record)), "stimulus", f"{mode} {condition}")
+    brightness = record["brightness"]
+    ratio, lightness_ratio, clipped = independent_statistics(
+        stimulus.frames, stimuli[mode]["traditional"].frames, parts.object_foreground
+    )
+    assert brightness["mode"] == mode and brightness["foreground_pixels"] == sum(m.sum() for m in parts.object_foreground.values())
+    assert brightness["luminance_ratio"] == pytest.approx(ratio, rel=1e-5)
+    assert brightness["lightness_ratio"] == pytest.approx(lightness_ratio, rel=1e-5)
+    assert brightness["clipped_share"] == pytest.approx(clipped, abs=1e-12)
+
+
+def test_paper_mode_keeps_the_fixed_key_and_the_plain_sum(stimuli):
+    paper = stimuli["paper"]
+    assert paper["thaumatrope"].record["brightness"]["level"] == {"key": 0.25, "fill": 0.0}
+    assert paper["static"].record["brightness"]["level"] == {"gain": 1.0, "feature_weight": 1.0}
+    assert paper["static"].record["brightness"]["luminance_ratio"] > 1 + LUMINANCE_TOLERANCE  # the feature adds light
+    assert not paper["static"].record["brightness"]["within_tolerance"]
+    assert any("out of brightness tolerance" in w for w in paper["static"].record["warnings"])
+
+
+def test_linear_mode_matches_and_perceptual_mode_matches_lightness(stimuli):
+    for condition in ("static", "thaumatrope"):
+        linear = stimuli["linear"][condition].record["brightness"]
+        assert abs(linear["luminance_ratio"] - 1) <= 0.01 and linear["clipped_share"] <= CLIPPING_TOLERANCE
+        assert linear["within_tolerance"] and not any("tolerance" in w for w in stimuli["linear"][condition].record["warnings"])
+        perceptual = stimuli["perceptual"][condition].record["brightness"]
+        assert abs(perceptual["lightness_ratio"] - 1) <= 0.01
+    assert stimuli["linear"]["traditional"].record["brightness"]["luminance_ratio"] == 1.0
+
+
+SHIPPED_PHANTOMS = sorted(p for p in (ROOT / "protocols" / "scenes").glob("*.toml") if "phantom" in p.read_text() and "path =" not in p.read_text())
+
+
+@pytest.mark.parametrize("path", SHIPPED_PHANTOMS, ids=lambda p: p.stem)
+def test_default_mode_is_within_tolerance_on_the_shipped_phantom_scenes(caster, path):
+    scene = load_scene(path)
+    assert scene.pipeline.brightness == "linear"  # the default: the scene does not ask otherwise
+    scene = dataclasses.replace(scene, camera=dataclasses.replace(scene.camera, width_px=256, height_px=192))
+    for condition in ("static", "thaumatrope"):
+        brightness = build_stimulus(scene, condition, caster).record["brightness"]
+        assert brightness["within_tolerance"], (condition, brightness)
+        assert abs(brightness["luminance_ratio"] - 1) <= LUMINANCE_TOLERANCE and brightness["clipped_share"] <= CLIPPING_TOLERANCE
+
+
+def test_a_content_no_level_can_match_is_out_of_tolerance_and_says_why(caster, tmp_path):
+    """White and fully opaque: the thaumatrope's feature rows can only darken it, and every
+    level that brightens the content clips it."""
+    document = {
+        "volume": {"path": str(save_volume(tmp_path / "white.npz", np.ones((8, 8, 8), np.float32)))},
+        "window": {"mode": "fixed", "low": 0.0, "high": 1.0},
+        "transfer_function": {"points": [[0, 1, 1, 1, 1.0], [1, 1, 1, 1, 1.0]]},
+        "render": {"width": 16, "height": 12},
+        "view": {"volume_width_mm": 2000},  # the volume fills the view
+        "thaumatrope": {"penetration": 0.5},
+    }
+    stimulus = build_stimulus(scene_from_dict(document), "thaumatrope", caster)
+    brightness = stimulus.record["brightness"]
+    assert not brightness["within_tolerance"] and brightness["note"]
+    assert any("out of brightness tolerance" in w for w in stimulus.record["warnings"])
+
+
+def paper_protocol(folder: Path) -> Path:
+    """A tiny protocol whose scenes all ask for the paper's fixed key."""
+    path = write_protocol(folder)
+    for scene in (folder / "scenes").glob("*.toml"):
+        scene.write_text(scene.read_text() + '\n[thaumatrope]\nbrightness = "paper"\npenetration = 0.5\n')
+    return path
+
+
+def test_preparing_a_study_refuses_stimuli_out_of_tolerance_unless_overridden(tmp_path):
+    from study.presenter import prepare_cache
+    from study.protocol import load_protocol
+    from study.run import run_participant
+    from study.stimuli import StudyStimuli
+    from study.store import StudyStore
+
+    protocol = load_protocol(paper_protocol(tmp_path))
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    for attempt in ("built", "cached"):  # a cache hit is checked as well as a new build
+        with pytest.raises(InputError, match="out of brightness tolerance") as refused:
+            prepare_cache(StudyStimuli(protocol, stand_in=False), protocol.conditions, cache)
+        assert "thaumatrope" in str(refused.value) and "--override-brightness" in str(refused.value), attempt
+    stimuli = StudyStimuli(protocol, stand_in=False, brightness_override=True)
+    folders = prepare_cache(stimuli, protocol.conditions, cache)
+    assert len(folders) == len(protocol.scenes) * 2
+    store = StudyStore.create(tmp_path / "s.db", protocol, simulated=False, software_version="test")
+    run_participant(protocol, store, stimuli, "P01", Person(), "test")
+    rows = store.trial_rows()
+    store.close()
+    assert len(rows) == len(protocol.scenes) and all(row["brightness_override"] is True for row in rows)
+    for row in rows:
+        validate(row, "trial", "row")
+
+
+def test_rows_without_the_override_say_so(tmp_path):
+    from study.protocol import load_protocol
+    from study.run import run_participant
+    from study.stimuli import StudyStimuli
+    from study.store import StudyStore
+
+    protocol = load_protocol(write_protocol(tmp_path))
+    store = StudyStore.create(tmp_path / "s.db", protocol, simulated=False, software_version="test")
+    run_participant(protocol, store, StudyStimuli(protocol, stand_in=False), "P01", Person(), "test")
+    assert [row["brightness_override"] for row in store.trial_rows()] == [False] * len(protocol.scenes)
+    store.close()
