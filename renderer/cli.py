@@ -8,6 +8,7 @@ own commands. Bad input ends with one line on stderr and exit code 2.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shutil
 import sys
@@ -174,9 +175,9 @@ def run_stimulus(args) -> int:
     folder, stimulus = cached_stimulus(scene, args.condition, key, cache_dir, GpuRayCaster, prepared, record)
     if stimulus is None:
         print(f"thaumatrope: {scene.name} {args.condition}: from the cache ({key})", file=sys.stderr)
-    else:
-        for note in stimulus.record["warnings"]:
-            print(f"thaumatrope: warning: {scene.name}: {note}", file=sys.stderr)
+    recorded = stimulus.record if stimulus is not None else json.loads((folder / "stimulus.json").read_text())
+    for note in recorded["warnings"]:  # a cached stimulus warns as it did when it was built
+        print(f"thaumatrope: warning: {scene.name}: {note}", file=sys.stderr)
     cache.copy_out(folder, args.out)
     print(args.out / "stimulus.json")
     return 0

@@ -18,10 +18,12 @@ the static and thaumatrope stimuli are made as bright as the traditional one:
   traditional's (the paper's Sec. 5 asks for a match in perceived brightness);
 - ``paper``: the paper's fixed key and the unscaled static sum, for replication.
 
-In both matching modes the level is lowered where needed so that at most
-:data:`CLIPPING_TOLERANCE` of the foreground is clipped to white. A stimulus whose luminance
-lies more than :data:`LUMINANCE_TOLERANCE` from the traditional's, or that clips more, is out
-of tolerance: its record says so and carries a warning.
+Both matching modes keep the clipped share within :data:`CLIPPING_SEARCH_BOUND` of the
+pixels they search on; where the level alone cannot match so, the smallest departure from the
+paper's stimulus that can is taken (:func:`brightness_level`). A stimulus whose luminance lies
+more than :data:`LUMINANCE_TOLERANCE` from the traditional's, or that clips more than
+:data:`CLIPPING_TOLERANCE` of the foreground, is out of tolerance: its record says so and
+carries a warning.
 """
 
 from __future__ import annotations

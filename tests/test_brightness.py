@@ -187,3 +187,15 @@ def test_rows_without_the_override_say_so(tmp_path):
     run_participant(protocol, store, StudyStimuli(protocol, stand_in=False), "P01", Person(), "test")
     assert [row["brightness_override"] for row in store.trial_rows()] == [False] * len(protocol.scenes)
     store.close()
+
+
+def test_stimulus_warns_on_stderr_when_out_of_tolerance(tmp_path):
+    from test_study_fixtures import run_cli, to_toml
+
+    scene = tmp_path / "paper.toml"
+    scene.write_text(to_toml({**SCENE, "render": {"width": 32, "height": 24}, "thaumatrope": {"brightness": "paper"}}))
+    (tmp_path / "cache").mkdir()
+    for attempt in ("built", "cached"):
+        code, _out, err = run_cli("stimulus", scene, "--condition", "static", "--out", tmp_path / "out", "--cache", tmp_path / "cache")
+        assert code == 0 and "warning" in err and "static stimulus out of brightness tolerance (paper mode)" in err, attempt
+    assert json.loads((tmp_path / "out" / "stimulus.json").read_text())["brightness"]["within_tolerance"] is False
