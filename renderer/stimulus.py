@@ -49,7 +49,6 @@ from renderer.thaumatrope import (
     brightness_statistics,
     dimming_factor,
     dimming_sums,
-    displayed_luminance,
     feature_mask,
     feature_row_pattern,
     lightness,
@@ -60,6 +59,7 @@ from renderer.thaumatrope import (
     paint_probes,
     scale_channels,
     srgb_decode_table,
+    srgb_to_linear,
     static_combination,
     time_averaged,
 )
@@ -76,7 +76,7 @@ CLIPPING_TOLERANCE = 0.05
 #: What light means here. The display check measures no gamma, so the display is taken to be sRGB.
 DISPLAY_MODEL = "sRGB decode (IEC 61966-2-1) of the display values, Rec. 709 luminance, display white 1"
 #: The match searches on at most this many foreground pixels, evenly strided over both eyes ...
-MATCH_SAMPLES = 8192
+MATCH_SAMPLES = 4096
 #: ... and holds their clipped share to this, so that the whole foreground's stays under CLIPPING_TOLERANCE.
 CLIPPING_SEARCH_BOUND = 0.04
 #: Levels the match searches: the thaumatrope's key and the static gain.
@@ -319,15 +319,18 @@ def thaumatrope_frames(parts: Intermediates, scene: Scene, key: float, log_avg: 
 @dataclass(frozen=True)
 class MatchSamples:
     """Foreground pixels of both eyes (at most MATCH_SAMPLES, evenly strided) for the brightness
-    search: display values and luminances of the content and the selected feature, and the
-    traditional stimulus's linear luminance and its mean ``L*``."""
+    search, channels first (``(3, N)``, float32): display values of the content and the selected
+    feature, their luminances and largest channels, the mask, and the traditional stimulus's
+    mean linear luminance and mean ``L*`` on these pixels."""
 
-    content: np.ndarray  # (N, 3)
-    content_light: np.ndarray  # (N,)
-    feature: np.ndarray  # (N, 3)
-    feature_light: np.ndarray  # (N,)
-    mask: np.ndarray  # (N,)
-    reference: float  # mean linear luminance of the traditional stimulus on these pixels
+    content: np.ndarray
+    content_light: np.ndarray
+    content_max: np.ndarray
+    feature: np.ndarray
+    feature_light: np.ndarray
+    feature_max: np.ndarray
+    mask: np.ndarray
+    reference: float
     reference_lightness: float
 
 
@@ -347,23 +350,31 @@ def match_samples(parts: Intermediates) -> MatchSamples:
         content_light, cue_light = parts.region_luminances[eye]
         gain = parts.feature_gain[eye][rows, cols]
         pieces.append((
-            parts.content[eye][region][rows, cols],
+            parts.content[eye][region][rows, cols].T,
             content_light[rows, cols],
-            parts.cue[eye][region][rows, cols] * gain[:, None],
+            parts.cue[eye][region][rows, cols].T * gain,
             cue_light[rows, cols] * gain,
             parts.mask[eye][region][rows, cols],
         ))
     if not pieces:
-        empty = np.zeros((0, 3), np.float32)
-        return MatchSamples(empty, empty[:, 0], empty, empty[:, 0], empty[:, 0], 0.0, 0.0)
-    content, content_light, feature, feature_light, mask = (np.concatenate(column) for column in zip(*pieces))
-    reference = srgb_decode_table(content) @ REC709.astype(np.float32)
-    return MatchSamples(content, content_light, feature, feature_light, mask, float(reference.mean()), float(lightness(reference).mean()))
+        flat, channels = np.zeros(0, np.float32), np.zeros((3, 0), np.float32)
+        return MatchSamples(channels, flat, flat, channels, flat, flat, flat, 0.0, 0.0)
+    content, feature = (np.ascontiguousarray(np.concatenate([p[k] for p in pieces], axis=1), dtype=np.float32) for k in (0, 2))
+    content_light, feature_light, mask = (np.concatenate([p[k] for p in pieces]).astype(np.float32) for k in (1, 3, 4))
+    reference = linear_luminance(content)
+    return MatchSamples(content, content_light, content.max(axis=0), feature, feature_light, feature.max(axis=0), mask,
+                        float(reference.mean(dtype=np.float64)), float(lightness(reference).mean()))
 
 
-def sampled_light(
-    samples: MatchSamples, condition: str, level: float, log_avg: float, scene: Scene, blend: float = 0.0
-) -> tuple[np.ndarray, float]:
+def linear_luminance(channels: np.ndarray) -> np.ndarray:
+    """Linear-light luminance of ``(3, N)`` display values (the table decode)."""
+    light = srgb_decode_table(channels[0]) * np.float32(REC709[0])
+    light += srgb_decode_table(channels[1]) * np.float32(REC709[1])
+    light += srgb_decode_table(channels[2]) * np.float32(REC709[2])
+    return light
+
+
+def sampled_light(samples: MatchSamples, condition: str, level: float, blend: float, log_avg: float, scene: Scene) -> tuple[np.ndarray, float]:
     """Per sampled pixel the time-averaged linear luminance of ``condition`` at ``level`` and
     ``blend`` (thaumatrope: the key and the fill; static: the gain and one minus the feature
     weight), and the share of the pixels clipped.
@@ -371,72 +382,58 @@ def sampled_light(
     Each pixel shows the content in one thaumatrope frame and the feature in the other, so its
     time average is the mean of the two, whatever the row pattern.
     """
-    weights = REC709.astype(np.float32)
     if condition == "thaumatrope":
         settings = scene.pipeline
         args = (log_avg, level, settings.white, settings.gain)
-        content = samples.content * mapping_factor(samples.content_light, *args)[:, None]
-        feature = samples.feature * mapping_factor(samples.feature_light, *args)[:, None]
+        content_factor = mapping_factor(samples.content_light, *args)
+        feature_factor = mapping_factor(samples.feature_light, *args)
+        feature = samples.feature * feature_factor
         if blend > 0:
-            feature += (np.float32(blend) * (1.0 - samples.mask))[:, None] * content
-        shown = [content, feature]
+            feature += samples.content * (np.float32(blend) * (1.0 - samples.mask) * content_factor)
+            feature_max = np.maximum(np.maximum(feature[0], feature[1]), feature[2])
+        else:
+            feature_max = samples.feature_max * feature_factor
+        clipped = (samples.content_max * content_factor >= CLIPPED_VALUE) | (feature_max >= CLIPPED_VALUE)
+        light = linear_luminance(samples.content * content_factor)
+        light += linear_luminance(feature)
+        light *= np.float32(0.5)
     else:
-        shown = [(samples.content + np.float32(1.0 - blend) * samples.feature) * np.float32(level)]
-    clipped = np.zeros(len(samples.content), dtype=bool)
-    light = np.zeros(len(samples.content), np.float32)
-    for image in shown:
-        clipped |= image.max(axis=1, initial=0.0) >= CLIPPED_VALUE
-        light += srgb_decode_table(image) @ weights
-    light /= len(shown)
+        combined = samples.content + np.float32(1.0 - blend) * samples.feature
+        combined *= np.float32(level)
+        clipped = np.maximum(np.maximum(combined[0], combined[1]), combined[2]) >= CLIPPED_VALUE
+        light = linear_luminance(combined)
     return light, float(clipped.mean()) if clipped.size else 0.0
 
 
-def match_level(samples: MatchSamples, condition: str, mode: str, log_avg: float, scene: Scene, blend: float = 0.0) -> tuple[float, bool, str | None]:
-    """The level (key or gain) at which ``condition`` matches the traditional stimulus in
-    ``mode`` (``linear`` or ``perceptual``) on the samples with at most CLIPPING_SEARCH_BOUND
-    clipped; whether clipping held it below the match; a note when it fell short.
+def clipping_level(samples: MatchSamples, condition: str, blend: float, log_avg: float, scene: Scene) -> float:
+    """The highest level (key or gain) at which at most CLIPPING_SEARCH_BOUND of the samples
+    clip, in closed form: each pixel's level of first clipping, and their quantile.
 
-    Brent's method on the log of the level (the match grows monotonically with it), then,
-    where the match clips too much, bisection for the highest level that does not.
+    A thaumatrope pixel's largest channel is ``c_max / L * I_hat(s L)`` with ``s = key / I_log``
+    (Eq. 3-4), at white ``T`` where ``I_hat(x) = T L / c_max``: a quadratic in ``x``
+    (fill 0; the fill's rows clip where the content does, so this is the bound the fill keeps).
+    A static pixel clips at gain ``T / max(c + w f)``.
     """
-    from scipy.optimize import brentq
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if condition == "thaumatrope":
+            settings = scene.pipeline
+            curvature = settings.gain / settings.white**2
 
-    reference = samples.reference_lightness if mode == "perceptual" else samples.reference
-    name = "key" if condition == "thaumatrope" else "gain"
+            def first_clip(light: np.ndarray, largest: np.ndarray) -> np.ndarray:
+                target = CLIPPED_VALUE * light.astype(np.float64) / largest
+                linear = settings.gain - target
+                x = (-linear + np.sqrt(linear * linear + 4 * curvature * target)) / (2 * curvature)
+                return np.where((light > 0) & (largest > 0), x / light * log_avg, np.inf)
 
-    def shown(log_level: float) -> tuple[np.ndarray, float]:
-        return sampled_light(samples, condition, float(np.exp(log_level)), log_avg, scene, blend)
-
-    def excess(log_level: float) -> float:
-        light, _ = shown(log_level)
-        reached = lightness(light).mean() if mode == "perceptual" else light.mean(dtype=np.float64)
-        return float(reached) / reference - 1.0
-
-    low, high = (float(np.log(bound)) for bound in LEVEL_RANGE[condition])
-    at_low, at_high = excess(low), excess(high)
-    note = None
-    if at_low > 0:
-        log_level, note = low, f"cannot match: even {name} {np.exp(low):g} is {1 + at_low:.3f}x as bright as the traditional stimulus"
-    elif at_high < 0:
-        log_level, note = high, f"cannot match: even {name} {np.exp(high):g} reaches only {1 + at_high:.3f} of the traditional brightness"
-    else:
-        log_level = brentq(excess, low, high, xtol=1e-4, rtol=1e-6)
-    if shown(log_level)[1] <= CLIPPING_SEARCH_BOUND:
-        return float(np.exp(log_level)), False, note
-    if shown(low)[1] > CLIPPING_SEARCH_BOUND:
-        return float(np.exp(low)), True, f"more than {CLIPPING_SEARCH_BOUND:.0%} of the foreground clips at every {name}"
-    matched, fits = log_level, low
-    for _ in range(20):
-        middle = 0.5 * (fits + log_level)
-        if shown(middle)[1] > CLIPPING_SEARCH_BOUND:
-            log_level = middle
+            crossing = np.minimum(first_clip(samples.content_light, samples.content_max), first_clip(samples.feature_light, samples.feature_max))
         else:
-            fits = middle
-    return float(np.exp(fits)), True, f"{name} held at {np.exp(fits):.4g} (the match needs {np.exp(matched):.4g}) to clip at most {CLIPPING_SEARCH_BOUND:.0%} of the samples"
-
-
-#: Bisection steps for the thaumatrope's fill and the static feature weight (a resolution of 1/1024).
-BLEND_STEPS = 10
+            combined = samples.content + np.float32(1.0 - blend) * samples.feature
+            peak = np.maximum(np.maximum(combined[0], combined[1]), combined[2]).astype(np.float64)
+            crossing = np.where(peak > 0, CLIPPED_VALUE / peak, np.inf)
+    allowed = int(np.floor(CLIPPING_SEARCH_BOUND * crossing.size))
+    if allowed >= crossing.size:
+        return np.inf
+    return float(np.partition(crossing, allowed)[allowed]) * (1 - 1e-6)
 
 
 def brightness_level(parts: Intermediates, scene: Scene, condition: str, log_avg: float) -> tuple[dict, str | None]:
@@ -444,38 +441,58 @@ def brightness_level(parts: Intermediates, scene: Scene, condition: str, log_avg
     for the thaumatrope, ``{"gain", "feature_weight"}`` for the static sum; and a note when the
     match fell short.
 
-    Where the level alone cannot match without clipping more than CLIPPING_SEARCH_BOUND, the
-    smallest departure from the paper's stimulus that lets a level match is taken (bisection):
-    the thaumatrope's feature rows take a fill of the mapped content where the mask leaves them
-    dark (a bright content: the feature's rows are dark, so the content's would have to be about
-    twice as bright); the static sum weighs the feature down (content and feature both bright
-    add up past white).
+    The level (key or gain) that matches, by Brent's method on its log (the match grows with
+    it), no higher than the level at which more than CLIPPING_SEARCH_BOUND of the samples would
+    clip (:func:`clipping_level`). Where that bound stops the match short, the smallest
+    departure from the paper's stimulus that reaches it is taken, by Brent's method again: the
+    thaumatrope's feature rows, at the bounded key, take a fill of the mapped content where the
+    mask leaves them dark (a bright content: the feature's rows are dark, so the content's
+    would have to be about twice as bright); the static sum weighs the feature down (content
+    and feature both bright add up past white), its gain at the bound.
     """
+    from scipy.optimize import brentq
+
     mode = scene.pipeline.brightness
 
     def level_of(level: float, blend: float) -> dict:
         return {"key": level, "fill": blend} if condition == "thaumatrope" else {"gain": level, "feature_weight": 1.0 - blend}
 
+    unmatched = level_of(scene.pipeline.key if condition == "thaumatrope" else 1.0, 0.0)
     if mode == "paper":
-        return level_of(scene.pipeline.key if condition == "thaumatrope" else 1.0, 0.0), None
+        return unmatched, None
     samples = match_samples(parts)
-    if (samples.reference_lightness if mode == "perceptual" else samples.reference) <= 0:  # a black traditional: nothing to match
-        return level_of(scene.pipeline.key if condition == "thaumatrope" else 1.0, 0.0), None
-    level, held, note = match_level(samples, condition, mode, log_avg, scene)
-    if not held:
-        return level_of(level, 0.0), note
-    full_level, full_held, full_note = match_level(samples, condition, mode, log_avg, scene, 1.0)
-    if full_held:
-        return level_of(full_level, 1.0), full_note
-    short, enough, found = 0.0, 1.0, (full_level, full_note)
-    for _ in range(BLEND_STEPS):
-        middle = 0.5 * (short + enough)
-        level, held, note = match_level(samples, condition, mode, log_avg, scene, middle)
-        if held:
-            short = middle
-        else:
-            enough, found = middle, (level, note)
-    return level_of(found[0], enough), found[1]
+    reference = samples.reference_lightness if mode == "perceptual" else samples.reference
+    if reference <= 0:  # a black traditional: nothing to match
+        return unmatched, None
+
+    def excess(level: float, blend: float) -> float:
+        light, _ = sampled_light(samples, condition, level, blend, log_avg, scene)
+        reached = lightness(light).mean() if mode == "perceptual" else light.mean(dtype=np.float64)
+        return float(reached) / reference - 1.0
+
+    name = "key" if condition == "thaumatrope" else "gain"
+    low, high = LEVEL_RANGE[condition]
+    bound = min(high, clipping_level(samples, condition, 0.0, log_avg, scene))
+    if bound <= low:
+        return level_of(low, 0.0), f"more than {CLIPPING_SEARCH_BOUND:.0%} of the foreground clips at every {name}"
+    if excess(low, 0.0) > 0:
+        return level_of(low, 0.0), f"cannot match: even {name} {low:g} is brighter than the traditional stimulus"
+    if excess(bound, 0.0) >= 0:
+        level = float(np.exp(brentq(lambda u: excess(float(np.exp(u)), 0.0), np.log(low), np.log(bound), xtol=1e-3)))
+        return level_of(level, 0.0), None
+    held = f"{name} held at {bound:.4g} to clip at most {CLIPPING_SEARCH_BOUND:.0%} of the samples"
+    if condition == "thaumatrope":
+        def short(blend: float) -> float:
+            return excess(bound, blend)
+    else:
+        def short(blend: float) -> float:
+            return excess(min(high, clipping_level(samples, condition, blend, log_avg, scene)), blend)
+    if short(1.0) < 0:
+        level = bound if condition == "thaumatrope" else min(high, clipping_level(samples, condition, 1.0, log_avg, scene))
+        return level_of(level, 1.0), f"cannot match: {held}, even with the {'fill' if condition == 'thaumatrope' else 'feature weight'} at its end"
+    blend = float(brentq(short, 0.0, 1.0, xtol=2e-3))
+    level = bound if condition == "thaumatrope" else min(high, clipping_level(samples, condition, blend, log_avg, scene))
+    return level_of(level, blend), None
 
 
 def build_stimulus(scene: Scene, condition: str, caster, prepared: PreparedVolume | None = None) -> Stimulus:
@@ -498,8 +515,10 @@ def build_stimulus(scene: Scene, condition: str, caster, prepared: PreparedVolum
             frames = thaumatrope_frames(parts, scene, key, log_avg, level["fill"])
     parts.timings["mapping_and_fusion_s"] = time.perf_counter() - start
     traditional = frames if condition == "traditional" else traditional_frames(parts)  # the brightness reference
-    record = stimulus_record(scene, condition, parts, frames, traditional, key)
-    record["brightness"] = brightness_record(scene, condition, parts, frames, traditional, level, note)
+    lights = region_lights(parts, frames)
+    traditional_lights = lights if condition == "traditional" else region_lights(parts, traditional)
+    record = stimulus_record(scene, condition, parts, frames, traditional, key, lights, traditional_lights)
+    record["brightness"] = brightness_record(scene, condition, parts, frames, traditional, level, note, lights, traditional_lights)
     if not record["brightness"]["within_tolerance"]:
         parts.warnings.append(tolerance_warning(record["brightness"]))
     elif note:
@@ -507,19 +526,27 @@ def build_stimulus(scene: Scene, condition: str, caster, prepared: PreparedVolum
     return Stimulus(condition, frames, record)
 
 
-def condition_statistics(parts: Intermediates, frames, traditional) -> BrightnessStatistics:
+def region_lights(parts: Intermediates, frames: dict[str, list[np.ndarray]]) -> dict[str, list[np.ndarray]]:
+    """Per eye and frame, the linear-light luminance of the frame on the eye's support region
+    (black outside it), decoded once for every brightness figure of the record."""
+    return per_eye(lambda eye: [luminance(srgb_to_linear(frame[parts.region[eye]])) for frame in frames[eye]])
+
+
+def condition_statistics(parts: Intermediates, frames, traditional, lights, traditional_lights) -> BrightnessStatistics:
     """``thaumatrope.brightness_statistics`` of the frames on each eye's support region (black outside it)."""
     crops = [parts.region[eye] for eye in EYES]
     return brightness_statistics(
         [[frame[crop] for frame in frames[eye]] for eye, crop in zip(EYES, crops)],
         [traditional[eye][0][crop] for eye, crop in zip(EYES, crops)],
         [parts.object_foreground[eye][crop] for eye, crop in zip(EYES, crops)],
+        [lights[eye] for eye in EYES],
+        [traditional_lights[eye][0] for eye in EYES],
     )
 
 
-def brightness_record(scene: Scene, condition: str, parts: Intermediates, frames, traditional, level, note) -> dict:
+def brightness_record(scene: Scene, condition: str, parts: Intermediates, frames, traditional, level, note, lights, traditional_lights) -> dict:
     """The ``brightness`` part of stimulus.json: mode, level, ratios, clipping, tolerance."""
-    stats = condition_statistics(parts, frames, traditional)
+    stats = condition_statistics(parts, frames, traditional, lights, traditional_lights)
     ratio = stats.luminance_ratio
     clipped = stats.clipped_share
     within = condition == "traditional" or (
@@ -557,24 +584,20 @@ def tolerance_warning(brightness: dict) -> str:
     return f"{brightness['condition']} stimulus out of brightness tolerance ({brightness['mode']} mode): {'; '.join(misses)}: {advice}"
 
 
-def shown_luminance(parts: Intermediates, frames: dict[str, list[np.ndarray]]) -> float:
-    """``displayed_luminance`` of every frame of both eyes, each decoded on its eye's support
-    region only: every frame is black outside it."""
-    return displayed_luminance([f for eye in EYES for f in frames[eye]], [parts.region[eye] for eye in EYES for _ in frames[eye]])
-
-
 def traditional_frames(parts: Intermediates) -> dict[str, list[np.ndarray]]:
     """The traditional condition: the content with its probes painted."""
     return {eye: [paint_probes(parts.content[eye], parts.probe_ids[eye])] for eye in EYES}
 
 
-def stimulus_record(scene, condition, parts: Intermediates, frames, traditional, key) -> dict:
-    """The JSON-ready description of a stimulus (see data_schema/stimulus.schema.json)."""
-    per_frame = {f"{eye}_{i + 1}": displayed_luminance([frame], [parts.region[eye]]) for eye in EYES for i, frame in enumerate(frames[eye])}
+def stimulus_record(scene, condition, parts: Intermediates, frames, traditional, key, lights, traditional_lights) -> dict:
+    """The JSON-ready description of a stimulus (see data_schema/stimulus.schema.json); ``lights``
+    and ``traditional_lights``: :func:`region_lights` of the frames and of the traditional's."""
+    pixels = {eye: frames[eye][0].shape[0] * frames[eye][0].shape[1] for eye in EYES}
+    per_frame = {f"{eye}_{i + 1}": float(light.sum(dtype=np.float64)) / pixels[eye] for eye in EYES for i, light in enumerate(lights[eye])}
     shown = [f for eye in EYES for f in frames[eye]]
     plain = [traditional[eye][0] for eye in EYES]
     time_average = float(np.mean(list(per_frame.values())))  # = displayed_luminance(shown), each frame once
-    reference = shown_luminance(parts, traditional)
+    reference = float(np.mean([traditional_lights[eye][0].sum(dtype=np.float64) / pixels[eye] for eye in EYES]))
     values_average = float(np.mean([luminance(f).mean() for f in shown]))
     values_reference = float(np.mean([luminance(f).mean() for f in plain]))
     return {

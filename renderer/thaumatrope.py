@@ -423,30 +423,44 @@ class BrightnessStatistics:
 
 
 def brightness_statistics(
-    frames: list[list[np.ndarray]], references: list[np.ndarray], foregrounds: list[np.ndarray]
+    frames: list[list[np.ndarray]],
+    references: list[np.ndarray],
+    foregrounds: list[np.ndarray],
+    lights: list[list[np.ndarray]] | None = None,
+    reference_lights: list[np.ndarray] | None = None,
 ) -> BrightnessStatistics:
     """:class:`BrightnessStatistics` of one condition, pooled over images (both eyes).
 
     Per image ``i``: ``frames[i]`` its frames (one, or two that alternate), ``references[i]``
-    the traditional stimulus and ``foregrounds[i]`` the boolean mask of the pixels compared.
+    the traditional stimulus and ``foregrounds[i]`` the boolean mask of the pixels compared;
+    ``lights[i]`` and ``reference_lights[i]``, when the caller has them, the frames' and the
+    reference's linear luminance (``luminance(srgb_to_linear(frame))``).
 
     >>> frame = np.full((2, 2, 3), 0.5); black = np.zeros((2, 2, 3)); fg = np.ones((2, 2), bool)
     >>> round(brightness_statistics([[frame, black]], [frame], [fg]).luminance_ratio, 3)
     0.5
     """
+    def largest(pixels: np.ndarray) -> np.ndarray:
+        return np.maximum(np.maximum(pixels[:, 0], pixels[:, 1]), pixels[:, 2])
+
+    if lights is None:
+        lights = [[luminance(srgb_to_linear(frame)) for frame in shown] for shown in frames]
+    if reference_lights is None:
+        reference_lights = [luminance(srgb_to_linear(reference)) for reference in references]
     sums = np.zeros(6)
     count = 0
-    for shown, reference, foreground in zip(frames, references, foregrounds, strict=True):
+    for shown, light_of, reference, plain_light, foreground in zip(frames, lights, references, reference_lights, foregrounds, strict=True):
         foreground = np.asarray(foreground, dtype=bool)
-        pixels = [np.asarray(frame)[foreground][:, :3] for frame in shown]
-        light = np.mean([luminance(srgb_to_linear(p.astype(np.float64))) for p in pixels], axis=0)
-        plain = np.asarray(reference)[foreground][:, :3]
-        plain_light = luminance(srgb_to_linear(plain.astype(np.float64)))
-        clipped = np.zeros(len(plain), dtype=bool)
-        for p in pixels:
-            clipped |= p.max(axis=1, initial=0.0) >= CLIPPED_VALUE
-        sums += [light.sum(), plain_light.sum(), lightness(light).sum(), lightness(plain_light).sum(), clipped.sum(),
-                 (plain.max(axis=1, initial=0.0) >= CLIPPED_VALUE).sum()]
+        light = np.asarray(light_of[0])[foreground].astype(np.float64)
+        for more in light_of[1:]:
+            light += np.asarray(more)[foreground]
+        light /= len(light_of)
+        plain_light = np.asarray(plain_light)[foreground].astype(np.float64)
+        clipped = np.zeros(len(plain_light), dtype=bool)
+        for frame in shown:
+            clipped |= largest(np.asarray(frame)[foreground]) >= CLIPPED_VALUE
+        plain_clipped = largest(np.asarray(reference)[foreground]) >= CLIPPED_VALUE
+        sums += [light.sum(), plain_light.sum(), lightness(light).sum(), lightness(plain_light).sum(), clipped.sum(), plain_clipped.sum()]
         count += int(foreground.sum())
     means = sums / count if count else np.zeros(6)
     return BrightnessStatistics(*(float(m) for m in means), foreground_pixels=count)

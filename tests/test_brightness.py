@@ -126,19 +126,20 @@ def test_default_mode_is_within_tolerance_on_the_shipped_phantom_scenes(caster, 
 
 
 def test_a_content_no_level_can_match_is_out_of_tolerance_and_says_why(caster, tmp_path):
-    """White and fully opaque: the thaumatrope's feature rows can only darken it, and every
-    level that brightens the content clips it."""
+    """White and fully opaque, with Eq. 4's gain C_B at 0.2: even the highest key maps white
+    to about half of it, fill or not."""
     document = {
         "volume": {"path": str(save_volume(tmp_path / "white.npz", np.ones((8, 8, 8), np.float32)))},
         "window": {"mode": "fixed", "low": 0.0, "high": 1.0},
         "transfer_function": {"points": [[0, 1, 1, 1, 1.0], [1, 1, 1, 1, 1.0]]},
         "render": {"width": 16, "height": 12},
         "view": {"volume_width_mm": 2000},  # the volume fills the view
-        "thaumatrope": {"penetration": 0.5},
+        "thaumatrope": {"penetration": 0.5, "gain": 0.2},
     }
     stimulus = build_stimulus(scene_from_dict(document), "thaumatrope", caster)
     brightness = stimulus.record["brightness"]
-    assert not brightness["within_tolerance"] and brightness["note"]
+    assert not brightness["within_tolerance"] and brightness["note"].startswith("cannot match")
+    assert brightness["luminance_ratio"] < 1 - LUMINANCE_TOLERANCE
     assert any("out of brightness tolerance" in w for w in stimulus.record["warnings"])
 
 
@@ -199,3 +200,29 @@ def test_stimulus_warns_on_stderr_when_out_of_tolerance(tmp_path):
         code, _out, err = run_cli("stimulus", scene, "--condition", "static", "--out", tmp_path / "out", "--cache", tmp_path / "cache")
         assert code == 0 and "warning" in err and "static stimulus out of brightness tolerance (paper mode)" in err, attempt
     assert json.loads((tmp_path / "out" / "stimulus.json").read_text())["brightness"]["within_tolerance"] is False
+
+
+def test_fill_adds_the_mapped_content_where_the_mask_leaves_the_feature_rows_dark(caster):
+    """thaumatrope_frames with a fill against the whole-image stages composed here."""
+    from renderer.stimulus import content_key, thaumatrope_frames
+    from renderer.thaumatrope import feature_row_pattern, paint_probes, tone_map
+
+    scene = scene_from_dict(SCENE)
+    parts = render_intermediates(scene, caster)
+    settings, key, fill = scene.pipeline, 0.4, 0.6
+    log_avg = content_key(parts, scene)
+    frames = thaumatrope_frames(parts, scene, key, log_avg, fill)
+    for eye in ("left", "right"):
+        content = tone_map(parts.content[eye], log_avg, key, settings.white, settings.gain).astype(np.float64)
+        mapped = parts.content[eye].astype(np.float64)
+        lum = mapped @ np.array(WEIGHTS)
+        scale = key / log_avg
+        factor = settings.gain * scale * (1 + scale * lum / settings.white**2) / (1 + scale * lum)  # Eq. 3-4 over I
+        feature_lum = parts.feature[eye].astype(np.float64) @ np.array(WEIGHTS)
+        feature_factor = settings.gain * scale * (1 + scale * feature_lum / settings.white**2) / (1 + scale * feature_lum)
+        filled = parts.feature[eye] * feature_factor[..., None] + fill * (1 - parts.mask[eye])[..., None] * mapped * factor[..., None]
+        rows = feature_row_pattern(content.shape[0], settings.period, settings.feature_rows)
+        expected_first = np.where(rows[:, None, None], np.clip(filled, 0, 1), content)
+        expected_second = np.where(rows[:, None, None], content, np.clip(filled, 0, 1))
+        for got, want in zip(frames[eye], (expected_first, expected_second)):
+            np.testing.assert_allclose(got, paint_probes(want, parts.probe_ids[eye]), atol=2e-6)

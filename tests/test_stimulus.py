@@ -47,8 +47,9 @@ def test_probe_pixels_stay_pure_in_every_frame(caster, stimuli, condition):
             np.testing.assert_array_equal(frame[ids == 2], np.tile([0, 1.0, 0], ((ids == 2).sum(), 1)))
 
 
-def test_thaumatrope_frames_interleave_mapped_content_and_feature(caster, stimuli):
-    first, second = stimuli["thaumatrope"].frames["left"]
+def test_thaumatrope_frames_interleave_mapped_content_and_feature(caster):
+    paper = scene_from_dict({**SCENE, "thaumatrope": {"brightness": "paper"}})  # no fill in the feature rows
+    first, second = build_stimulus(paper, "thaumatrope", caster).frames["left"]
     rows = feature_row_pattern(first.shape[0])
     # Rows that frame 1 takes from the feature, frame 2 takes from the content, and vice versa:
     # the feature is darker (masked), so frame 1's feature rows are darker than frame 2's there.
