@@ -75,7 +75,7 @@ LUMINANCE_TOLERANCE = 0.05
 CLIPPING_TOLERANCE = 0.05
 #: What light means here. The display check measures no gamma, so the display is taken to be sRGB.
 DISPLAY_MODEL = "sRGB decode (IEC 61966-2-1) of the display values, Rec. 709 luminance, display white 1"
-#: The match searches on at most this many foreground pixels, evenly strided over both eyes ...
+#: The match searches on at most this many foreground pixels of both eyes (a fixed pseudo-random subset) ...
 MATCH_SAMPLES = 4096
 #: ... and holds their clipped share to this, so that the whole foreground's stays under CLIPPING_TOLERANCE.
 CLIPPING_SEARCH_BOUND = 0.04
@@ -318,7 +318,7 @@ def thaumatrope_frames(parts: Intermediates, scene: Scene, key: float, log_avg: 
 
 @dataclass(frozen=True)
 class MatchSamples:
-    """Foreground pixels of both eyes (at most MATCH_SAMPLES, evenly strided) for the brightness
+    """Foreground pixels of both eyes (at most MATCH_SAMPLES, a fixed pseudo-random subset) for the brightness
     search, channels first (``(3, N)``, float32): display values of the content and the selected
     feature, their luminances and largest channels, the mask, and the traditional stimulus's
     mean linear luminance and mean ``L*`` on these pixels."""
@@ -340,12 +340,17 @@ def match_samples(parts: Intermediates) -> MatchSamples:
     for eye in EYES:
         region = parts.region[eye]
         picks[eye] = np.nonzero(parts.object_foreground[eye][region]) if not is_empty(region) else (np.zeros(0, int),) * 2
-    stride = max(1, -(-sum(p[0].size for p in picks.values()) // MATCH_SAMPLES))
+    sizes = [picks[eye][0].size for eye in EYES]
+    chosen = np.arange(sum(sizes))
+    if chosen.size > MATCH_SAMPLES:  # a fixed pseudo-random subset: a stride would alias with the image's rows
+        chosen = np.sort(np.random.default_rng(0).choice(chosen.size, MATCH_SAMPLES, replace=False))
     pieces = []
-    for eye in EYES:
-        if picks[eye][0].size == 0:
+    for number, eye in enumerate(EYES):
+        start = sum(sizes[:number])
+        mine = chosen[(chosen >= start) & (chosen < start + sizes[number])] - start
+        if mine.size == 0:
             continue
-        rows, cols = (index[::stride] for index in picks[eye])
+        rows, cols = (index[mine] for index in picks[eye])
         region = parts.region[eye]
         content_light, cue_light = parts.region_luminances[eye]
         gain = parts.feature_gain[eye][rows, cols]
