@@ -366,8 +366,8 @@ def prepare_cache(stimuli: StudyStimuli, conditions: tuple[str, ...], cache_dir:
                 outside.append(f"{name} {condition}: {brightness_miss(record['brightness'])}")
     if outside and not stimuli.brightness_override:
         raise InputError(
-            f"{len(outside)} stimuli out of brightness tolerance: {'; '.join(outside)}; set [thaumatrope] brightness = \"linear\" "
-            "in their scenes, or run with --override-brightness (recorded in every trial row)"
+            f"{len(outside)} stimuli out of brightness tolerance: {'; '.join(outside)}; a scene in mode paper can ask for "
+            "[thaumatrope] brightness = \"linear\", a small --stimulus-size matches worse; or run with --override-brightness (recorded in every trial row)"
         )
     return folders
 

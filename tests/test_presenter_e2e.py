@@ -32,7 +32,7 @@ def test_demo_participant_in_a_window_with_typed_keys(xvfb, config):  # noqa: F8
     data = config / "demo.sqlite"
     env = {**os.environ, "THAUMATROPE_CACHE": str(config / "cache")}
     command = [THAUMATROPE, "run", str(ROOT / "protocols/demo.toml"), "--participant", "P01", "--data", str(data),
-               "--display", "mono", "--override-refresh", "--skip-display-check", "--stimulus-size", "96x72",
+               "--display", "mono", "--override-refresh", "--skip-display-check", "--override-brightness", "--stimulus-size", "96x72",
                "--window-size", "320x240"]  # fmt: skip
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
@@ -88,7 +88,7 @@ def test_escape_confirmed_keeps_finished_trials_and_the_same_command_resumes(xvf
     data = config / "abort.sqlite"
     env = {**os.environ, "THAUMATROPE_CACHE": str(config / "cache")}
     command = [THAUMATROPE, "run", str(ROOT / "protocols/demo.toml"), "--participant", "P02", "--data", str(data),
-               "--display", "mono", "--override-refresh", "--skip-display-check", "--stimulus-size", "96x72",
+               "--display", "mono", "--override-refresh", "--skip-display-check", "--override-brightness", "--stimulus-size", "96x72",
                "--window-size", "320x240"]  # fmt: skip
 
     def session(answers: list[tuple[str, str]], abort: bool) -> subprocess.CompletedProcess:
@@ -142,7 +142,7 @@ def test_display_check_pass_is_what_lets_run_start_without_skipping(xvfb, config
     env = {**os.environ, "THAUMATROPE_CACHE": str(config / "cache")}
     window = ["--display", "rows", "--override-refresh", "--window-size", "320x240"]
     run = [THAUMATROPE, "run", str(ROOT / "protocols/demo.toml"), "--participant", "P03", "--data", str(config / "c.sqlite"),
-           *window, "--stimulus-size", "96x72"]  # fmt: skip
+           *window, "--stimulus-size", "96x72", "--override-brightness"]  # fmt: skip
     refused = subprocess.run(run, capture_output=True, text=True, env=env, timeout=120)
     assert refused.returncode == 2 and "no passed display check" in refused.stderr
     assert "Traceback" not in refused.stderr
@@ -210,7 +210,7 @@ def test_a_crash_mid_session_ends_both_session_records_interrupted(xvfb, config)
     cache = config / "cache"
     env = {**os.environ, "THAUMATROPE_CACHE": str(cache)}
     command = [THAUMATROPE, "run", str(ROOT / "protocols/demo.toml"), "--participant", "P04", "--data", str(data),
-               "--display", "mono", "--override-refresh", "--skip-display-check", "--stimulus-size", "96x72",
+               "--display", "mono", "--override-refresh", "--skip-display-check", "--override-brightness", "--stimulus-size", "96x72",
                "--window-size", "320x240"]  # fmt: skip
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
