@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import os
 import shutil
 import sys
@@ -83,6 +84,7 @@ def register_render(commands) -> None:
 
 def run_render(args) -> int:
     """Render a scene and write left.png, right.png and render.json (and the .npy files)."""
+    import numpy as np
     from tqdm import tqdm
 
     from renderer.gl import renderer_name
@@ -120,6 +122,10 @@ def run_render(args) -> int:
             "name": prepared.volume.name,
             "shape_xyz": list(prepared.volume.shape_xyz),
             "spacing_mm": prepared.volume.spacing.tolist(),
+            "spacing_from": "phantom" if "phantom" in scene.volume else "scene" if "spacing" in scene.volume else "file",
+            "direction": prepared.volume.direction.tolist(),
+            "mirrored": bool(np.linalg.det(prepared.volume.direction) < 0),
+            "origin_mm": prepared.volume.affine[:3, 3].tolist(),
             "extent_mm": prepared.volume.extent_mm.tolist(),
         },
         "step_mm_display": inputs.step_mm,
@@ -177,9 +183,9 @@ def run_stimulus(args) -> int:
     folder, stimulus = cached_stimulus(scene, args.condition, key, cache_dir, GpuRayCaster, prepared, record)
     if stimulus is None:
         print(f"thaumatrope: {scene.name} {args.condition}: from the cache ({key})", file=sys.stderr)
-    else:
-        for note in stimulus.record["warnings"]:
-            print(f"thaumatrope: warning: {scene.name}: {note}", file=sys.stderr)
+    recorded = stimulus.record if stimulus is not None else json.loads((folder / "stimulus.json").read_text())
+    for note in recorded["warnings"]:  # a cached stimulus warns as it did when it was built
+        print(f"thaumatrope: warning: {scene.name}: {note}", file=sys.stderr)
     cache.copy_out(folder, args.out)
     print(args.out / "stimulus.json")
     return 0

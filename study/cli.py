@@ -218,6 +218,11 @@ def register_run(commands) -> None:
         help="run although `thaumatrope display-check` has not passed in this mode on this machine (recorded)",
     )
     parser.add_argument(
+        "--override-brightness",
+        action="store_true",
+        help="show stimuli whose static or thaumatrope brightness lies outside tolerance (recorded in every trial row)",
+    )
+    parser.add_argument(
         "--stimulus-size",
         metavar="WxH",
         type=parse_size,
@@ -380,7 +385,7 @@ def run_run(args) -> int:
         store.check_simulated(True)
         if args.participant is not None:
             store.check_can_run(args.participant)
-    stimuli = StudyStimuli(protocol, args.stand_in)
+    stimuli = StudyStimuli(protocol, args.stand_in, args.override_brightness)
     if warning := stimuli.red_nearer_warning():
         print(f"thaumatrope: warning: {warning}", file=sys.stderr)
     version = package_version()
@@ -482,7 +487,7 @@ def run_person(args) -> int:
     if problem := interleave_problem(layout, args.fullscreen):
         reasons.append(problem)
     protocol, fits = shown_protocol(protocol, args, layout, reasons)
-    stimuli = _collect(reasons, StudyStimuli, protocol, args.stand_in)  # volumes missing, probes at one depth
+    stimuli = _collect(reasons, StudyStimuli, protocol, args.stand_in, args.override_brightness)  # volumes, probes
     store = None
     if args.data.exists():
         store = _collect(reasons, StudyStore.open, args.data)
@@ -523,6 +528,8 @@ def run_person(args) -> int:
                 file=sys.stderr,
             )
             return 130
+        if args.override_brightness:
+            overrides["brightness"] = "override-brightness"
         check_fits(window, frame_sizes(cached))  # the frames themselves, before anything is written
         window.show_text("Starting")
         version = package_version()

@@ -56,6 +56,7 @@ def trial_stimulus(
         stand_in=prepared.stand_in,
         volume_source=prepared.volume_source,
         practice=practice,
+        brightness_override=stimuli.brightness_override,
     )
 
 
@@ -118,6 +119,7 @@ def trial_row(
         "pauses": response.pauses,
         "key_backend": response.key_backend,
         "key_clock": response.key_clock,
+        "brightness_override": trial.brightness_override,
     }
 
 

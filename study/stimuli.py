@@ -110,7 +110,10 @@ def probe_truth(scene: Scene, volume: Volume) -> dict:
 class StudyStimuli:
     """Every scene of a protocol, prepared; stimulus hashes computed once per (scene, condition)."""
 
-    def __init__(self, protocol: Protocol, stand_in: bool) -> None:
+    def __init__(self, protocol: Protocol, stand_in: bool, brightness_override: bool = False) -> None:
+        #: Stimuli out of brightness tolerance are shown anyway (``run --override-brightness``);
+        #: every trial row records it.
+        self.brightness_override = brightness_override
         missing = require_volumes(protocol, stand_in)
         volumes: dict[str, Volume] = {}
         self.scenes: dict[str, PreparedScene] = {}
@@ -226,6 +229,9 @@ def prepare_stimuli(
     """Every ``(scene, condition)`` stimulus in the stimulus cache, rendered where missing; its folder.
 
     ``progress`` is told how far the rendering is (only the stimuli that must be rendered count).
+    A stimulus out of brightness tolerance (its stimulus.json ``brightness.within_tolerance``)
+    is refused, all of them named in one line, unless ``stimuli.brightness_override``; the
+    stimuli stay cached either way.
     """
     from renderer.cli import package_version
     from renderer.raycast import GpuRayCaster
@@ -241,17 +247,37 @@ def prepare_stimuli(
     missing = set(stimuli_to_render(stimuli, conditions, cache_dir))
     started, done = time.monotonic(), 0
     folders = {}
+    outside = []
     for name, prepared in stimuli.scenes.items():
         for condition in conditions:
             if progress is not None and (name, condition) in missing:
                 progress(done, len(missing), time.monotonic() - started)
             record = {"software_version": package_version(), "scene_file": str(prepared.scene.source)}
             key = stimuli.stimulus_hash(name, condition)
-            folders[(name, condition)], _ = cached_stimulus(prepared.scene, condition, key, cache_dir, caster, None, record)
+            folder, built = cached_stimulus(prepared.scene, condition, key, cache_dir, caster, None, record)
+            folders[(name, condition)] = folder
+            written = built.record if built is not None else json.loads((folder / "stimulus.json").read_text())
+            if not written["brightness"]["within_tolerance"]:
+                outside.append(f"{name} {condition}: {brightness_miss(written['brightness'])}")
             done += (name, condition) in missing
     if progress is not None and missing:
         progress(done, len(missing), time.monotonic() - started)
+    if outside and not stimuli.brightness_override:
+        raise InputError(
+            f"{len(outside)} stimuli out of brightness tolerance: {'; '.join(outside)}; a scene in mode paper can ask for "
+            "[thaumatrope] brightness = \"linear\", a small --stimulus-size matches worse; or run with "
+            "--override-brightness (recorded in every trial row)"
+        )
     return folders
+
+
+def brightness_miss(brightness: dict) -> str:
+    """How a stimulus.json ``brightness`` misses its tolerance, in a few words."""
+    ratio, tolerance = brightness["luminance_ratio"], brightness["tolerance"]
+    shown = "n/a" if ratio is None else f"{ratio:.3f}"
+    return (f"luminance {shown} of the traditional (within {tolerance['luminance']:.0%}), "
+            f"{brightness['clipped_share']:.1%} clipped (at most {tolerance['clipped_share']:.0%}), mode {brightness['mode']}")
+
 
 
 def time_left(done: int, total: int, elapsed_s: float) -> str:

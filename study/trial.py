@@ -36,6 +36,7 @@ class TrialStimulus:
     stand_in: bool
     volume_source: str
     practice: bool = False
+    brightness_override: bool = False
 
 
 @dataclass(frozen=True)
