@@ -511,7 +511,7 @@ def sampling_warning(scene: Scene) -> str | None:
 
     Cheap: reads the tune record the scene names (``[render] tuning``) and measures nothing.
     None when the scene names no record, or its sampling is within target and cost. ``stimulus``
-    prints it; ``prepare`` should too.
+    and ``prepare`` print it.
     """
     if scene.tuning is None:
         return None

@@ -632,10 +632,14 @@ def register_prepare(commands) -> None:
 def run_prepare(args) -> int:
     """Render what the cache lacks; report what is ready."""
     from renderer.cache import default_cache_dir
+    from renderer.tune import sampling_warning
     from study.protocol import load_protocol
     from study.stimuli import StudyStimuli, describe_fits, stimuli_to_render
 
     protocol = load_protocol(args.protocol)
+    for study_scene in protocol.scenes:  # as the scene file sets it: a fit to the view changes only the size
+        if (note := sampling_warning(study_scene.scene)) is not None:
+            print(f"thaumatrope: warning: {study_scene.scene.name}: {note}", file=sys.stderr)
     layout = display_layout(args) if args.display is not None else None
     reasons: list[str] = []
     protocol, fits = shown_protocol(protocol, args, layout, reasons)

@@ -24,7 +24,7 @@ SCENE = {
     "window": {"mode": "fixed", "low": 0.0, "high": 1.0},
     "transfer_function": {"points": [[0, 0, 0, 0, 0], [0.2, 0.3, 0.5, 1, 0], [0.5, 0.3, 0.6, 1, 0.04], [1, 1, 0.8, 0.4, 0.1]]},
     "render": {"width": 64, "height": 50},
-    "probes": {"red": [0.42, 0.55, 0.5], "green": [0.45, 0.53, 0.52], "radius": 0.04},
+    "probes": {"red": [0.308, 0.173, 0.674], "green": [0.336, 0.145, 0.646], "radius": 0.012},  # by place-probes
 }
 WEIGHTS = (0.2126, 0.7152, 0.0722)
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -288,3 +289,27 @@ def test_stimulus_warns_when_the_scene_misses_its_tuned_target(tuned_slab, tmp_p
     assert code == 0
     warnings = [line for line in capsys.readouterr().err.splitlines() if "misses the target" in line]
     assert len(warnings) == 1 and f"thaumatrope tune {copy} --write" in warnings[0]
+
+
+def test_prepare_warns_when_a_scene_misses_its_tuned_target(tmp_path, capsys, monkeypatch):
+    """Two shipped scenes whose records say their sampling misses the target: prepare names both and the fix."""
+    scenes = []
+    for setting in ("A", "B"):
+        name = f"shells_{setting}"
+        shutil.copy(SCENES / f"{name}.toml", tmp_path)
+        record = json.loads((SCENES / f"{name}.tune.json").read_text())
+        for row in record["candidates"]:
+            row["meets_target"] = False
+        (tmp_path / f"{name}.tune.json").write_text(json.dumps(record))
+        scenes.append(f'"{tmp_path / name}.toml"')
+    protocol = tmp_path / "p.toml"
+    protocol.write_text(
+        f'name = "p"\ntitle = "Missed"\nseed = 1\nparticipants = 2\nconditions = ["traditional", "thaumatrope"]\n'
+        f'scenes = [{", ".join(scenes)}]\ninstructions = "Look."\n'
+        '[responses]\nrating_keys = ["0", "1", "2", "3", "4", "5"]\nred_key = "r"\ngreen_key = "g"\n'
+        "[timing]\nfixation_s = 0.5\nmax_viewing_s = 10.0\n"
+    )
+    monkeypatch.setenv("THAUMATROPE_CACHE", str(tmp_path / "cache"))
+    main(["prepare", str(protocol), "--stimulus-size", "64x48"])  # small: brightness may then be refused, after the warnings
+    warnings = [line for line in capsys.readouterr().err.splitlines() if "misses the target" in line]
+    assert len(warnings) == 2 and all(f"thaumatrope tune {tmp_path}" in w and "--write" in w for w in warnings), warnings
