@@ -14,6 +14,30 @@ from renderer.errors import InputError, one_line
 
 #: The first 16 bytes of every SQLite database (a study's data).
 SQLITE_MAGIC = b"SQLite format 3\x00"
+#: The longest file name (one path component) Linux and macOS file systems take, in bytes.
+MAX_NAME_BYTES = 255
+
+
+def name_problem(name: str) -> str | None:
+    """Why ``name`` cannot be one plain file name inside a folder (None: it can): a separator,
+    ``.`` or ``..``, a NUL byte, or more than :data:`MAX_NAME_BYTES` bytes."""
+    if not name or name in (".", ".."):
+        return f"{name!r} is not a file name"
+    if "/" in name or "\\" in name:
+        return f"{name!r} holds a path separator: a file name stays in its folder"
+    if "\x00" in name:
+        return f"{name!r} holds a NUL byte"
+    if len(name.encode("utf-8", "surrogateescape")) > MAX_NAME_BYTES:
+        return f"{name[:40]!r}... is longer than {MAX_NAME_BYTES} bytes, the longest file name"
+    return None
+
+
+def file_in(folder: Path, name: str) -> Path:
+    """``folder / name`` where ``name`` (often built from data: a study's name) must be one plain
+    file name (:func:`name_problem`), so that the file stays in ``folder``."""
+    if found := name_problem(name):
+        raise InputError(f"{folder}: refusing to write {found}")
+    return Path(folder) / name
 
 
 def is_sqlite_file(path: Path) -> bool:
@@ -31,11 +55,18 @@ def write_atomically(path: Path, content: str | Callable[[Path], object]) -> Pat
 
     A failure leaves ``path`` as it was and removes the partial file; an ``OSError`` becomes an
     :class:`InputError` naming ``path``. A folder, an SQLite database or anything else that is
-    not a regular file (a pipe, a device) at ``path`` is refused (never read, never replaced);
-    any other existing file is replaced. A link is followed: the file it names is replaced and
-    the link kept.
+    not a regular file (a pipe, a device) at ``path`` is refused (never read, never replaced),
+    and so is a symbolic link (writing through it would replace a file elsewhere, outside the
+    output folder); any other existing file is replaced. A name longer than a file system takes
+    or with a NUL byte is refused in one line too.
     """
     path = Path(path)
+    if "\x00" in str(path):
+        raise InputError(f"{str(path)!r}: a path with a NUL byte names no file")
+    if found := name_problem(path.name):
+        raise InputError(f"{path.parent}: refusing to write {found}")
+    if path.is_symlink():
+        raise InputError(f"{path}: is a symbolic link; refusing to write through it (remove it or give another file name)")
     target = Path(os.path.realpath(path))
     if target.is_dir():
         raise InputError(f"{path}: is a folder, not a file to write")

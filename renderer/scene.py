@@ -8,12 +8,12 @@ stereo geometry, shading, cutting planes and the two depth probes. Every field b
 from __future__ import annotations
 
 import os
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from renderer.camera import StereoCamera
 from renderer.errors import InputError
+from renderer.inputs import load_toml
 from renderer.schemas import validate
 from renderer.transfer import POST_TABLE_SIZE, PRE_TABLE_SIZE, TransferFunction
 
@@ -161,15 +161,7 @@ def resolve_volume_path(text: str, base: Path) -> Path:
 def load_scene(path: str | Path) -> Scene:
     """Read, validate and fill in a scene file."""
     path = Path(path)
-    try:
-        document = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise InputError(f"{path}: scene file not found") from None
-    except (OSError, UnicodeDecodeError) as error:
-        raise InputError(f"{path}: cannot read scene file ({error})") from None
-    except tomllib.TOMLDecodeError as error:
-        raise InputError(f"{path}: not valid TOML ({error})") from None
-    return scene_from_dict(document, source=path)
+    return scene_from_dict(load_toml(path, "scene file"), source=path)
 
 
 def scene_from_dict(document: dict, source: Path | None = None) -> Scene:

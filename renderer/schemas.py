@@ -67,8 +67,19 @@ def _json_text(checker, content_schema: dict, instance, subschema: dict):
     yield from checker.descend(decoded, content_schema)
 
 
-#: Draft 2020-12, with ``contentSchema`` asserted instead of only annotated.
-Validator = jsonschema.validators.extend(jsonschema.Draft202012Validator, {"contentSchema": _json_text})
+def _is_integer(checker, instance) -> bool:
+    """An integer is written as one: JSON Schema's own check also passes ``64.0``, which the
+    platform's readers would then carry as a float into sizes, counts and ranges."""
+    return isinstance(instance, int) and not isinstance(instance, bool)
+
+
+#: Draft 2020-12, with ``contentSchema`` asserted instead of only annotated, and ``integer``
+#: meaning a number written as an integer (``64``, not ``64.0``).
+Validator = jsonschema.validators.extend(
+    jsonschema.Draft202012Validator,
+    {"contentSchema": _json_text},
+    type_checker=jsonschema.Draft202012Validator.TYPE_CHECKER.redefine("integer", _is_integer),
+)
 
 
 def validator(name: str) -> jsonschema.Draft202012Validator:
@@ -90,7 +101,11 @@ def problem(document: dict | list, schema_name: str, infinite_ok: bool = False) 
     errors = sorted(validator(schema_name).iter_errors(document), key=lambda e: list(e.absolute_path))
     if errors:
         error = jsonschema.exceptions.best_match(errors[:1])  # inside a oneOf: the branch that nearly fitted
-        return f"{'.'.join(str(p) for p in error.absolute_path) or '(top level)'}: {error.message}"
+        message = error.message
+        types = error.validator_value if error.validator == "type" else ()
+        if "integer" in types and isinstance(error.instance, float) and error.instance.is_integer():
+            message = f"must be written as an integer, got {error.instance!r}"
+        return f"{'.'.join(str(p) for p in error.absolute_path) or '(top level)'}: {message}"
     where = _non_finite(document, infinite_ok)
     if where is not None:
         return f"{'.'.join(map(str, where[0]))}: must be a finite number, got {where[1]}"

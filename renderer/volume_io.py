@@ -120,14 +120,16 @@ def _load(label, format, slice_shape, dtype, byte_order, spacing) -> Volume:
     if not path.exists():
         hint = " (a glob pattern needs format='slices')" if _GLOB_CHARS.search(path.name) else ""
         raise InputError(f"{label}: file not found{hint}")
+    if not path.is_dir() and not path.is_file():  # a pipe would block the reader forever, a device never end
+        raise InputError(f"{label}: is not a regular file (a pipe or a device); give a volume file")
     fmt = format or _detect(path, label)
     name = _stem(path)
     if fmt == "raw":
         data, affine = _load_raw(path, label, slice_shape, dtype, byte_order)
     elif fmt == "nrrd":
-        data, affine = _load_nrrd(path, label)
+        data, affine = _load_nrrd(path, label, spacing_xyz is not None)
     elif fmt == "nifti":
-        data, affine = _load_nifti(path, label)
+        data, affine = _load_nifti(path, label, spacing_xyz is not None)
     elif fmt == "metaimage":
         data, affine = _load_metaimage(path, label)
     elif fmt == "dicom":
@@ -427,8 +429,9 @@ def _load_slices(label: str, slice_shape, dtype, byte_order) -> tuple[np.ndarray
 # ----------------------------------------------------------------------------- nrrd
 
 
-def _load_nrrd(path: Path, label: str) -> tuple[np.ndarray, np.ndarray]:
-    """NRRD via pynrrd in C index order, so the array is already (z, y, x)."""
+def _load_nrrd(path: Path, label: str, spacing_given: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """NRRD via pynrrd in C index order, so the array is already (z, y, x); a zero or non-finite
+    spacing is refused unless the scene gives its own (``spacing_given``)."""
     import nrrd
 
     try:
@@ -451,8 +454,9 @@ def _load_nrrd(path: Path, label: str) -> tuple[np.ndarray, np.ndarray]:
         spacings = np.asarray(header.get("spacings", [1.0, 1.0, 1.0]), dtype=np.float64)
         if spacings.shape != (3,):
             raise InputError(f"{label}: NRRD spacings must have 3 values, got {spacings.tolist()}")
-        spacings = np.where(np.isfinite(spacings) & (spacings != 0), spacings, 1.0)
-        affine[:3, :3] = np.diag(spacings)
+        if not spacing_given and not np.all(np.isfinite(spacings) & (spacings > 0)):
+            raise InputError(f"{label}: NRRD spacings must be positive, finite mm, got {spacings.tolist()} (give [volume] spacing)")
+        affine[:3, :3] = np.diag(np.where(np.isfinite(spacings) & (spacings > 0), spacings, 1.0))  # replaced by the scene's
     origin = header.get("space origin")
     if origin is not None:
         origin = np.asarray(origin, dtype=np.float64)
@@ -483,8 +487,9 @@ def _rescale(raw: np.ndarray, slope, inter) -> np.ndarray:
     return values.astype(np.float32)
 
 
-def _load_nifti(path: Path, label: str) -> tuple[np.ndarray, np.ndarray]:
-    """NIfTI via nibabel; its arrays index [x, y, z], so the data is transposed to (z, y, x)."""
+def _load_nifti(path: Path, label: str, spacing_given: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """NIfTI via nibabel; its arrays index [x, y, z], so the data is transposed to (z, y, x); a
+    zero or non-finite pixdim is refused unless the scene gives its own spacing (``spacing_given``)."""
     import nibabel as nib
 
     try:
@@ -503,6 +508,9 @@ def _load_nifti(path: Path, label: str) -> tuple[np.ndarray, np.ndarray]:
     while data.ndim < 3:
         data = data[..., np.newaxis]
     data = _squeeze_to_3d(data, label, "F")
+    zooms = np.asarray(img.header["pixdim"][1:4] if "pixdim" in img.header else img.header.get_zooms()[:3], dtype=np.float64)
+    if not spacing_given and not np.all(np.isfinite(zooms) & (zooms > 0)):  # nibabel would take 1 mm for a 0
+        raise InputError(f"{label}: NIfTI pixdim must be positive, finite mm, got {zooms.tolist()} (give [volume] spacing)")
     affine = np.asarray(img.affine, dtype=np.float64)
     return data.transpose(2, 1, 0), affine
 

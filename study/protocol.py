@@ -3,7 +3,7 @@
 A protocol names its scenes (scene files, relative to the protocol file), the two conditions
 compared, the number of participant slots, the response keys, the instructions, the timing
 and the seed; ``[datasets.<name>]`` says what each scan is and the size of its stand-in.
-Beyond the schema the loader checks what a schema cannot: integers written as integers,
+Beyond the schema the loader checks what a schema cannot:
 scene files that exist and load, no scene twice, every dataset with exactly two scenes of
 different settings, every scene with probes, and response keys that the participant's window
 can produce (:data:`NAMED_KEYS` or one lower-case character; never ``escape``, which opens the
@@ -18,11 +18,11 @@ naming the file and the field.
 from __future__ import annotations
 
 import hashlib
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 from renderer.errors import InputError, one_line
+from renderer.inputs import parse_toml, read_bytes, read_text, regular_file_problem
 from renderer.scene import Scene, load_scene
 from renderer.schemas import validate
 
@@ -88,22 +88,14 @@ class Protocol:
 def load_protocol(path: str | Path) -> Protocol:
     """Read and check a protocol file and every scene file it names."""
     path = Path(path)
+    raw = read_bytes(path, "protocol file")
     try:
-        raw = path.read_bytes()
         text = raw.decode("utf-8")
-    except FileNotFoundError:
-        raise InputError(f"{path}: protocol file not found") from None
-    except IsADirectoryError:
-        raise InputError(f"{path}: is a folder, not a protocol file") from None
-    except (OSError, UnicodeDecodeError) as error:
+    except UnicodeDecodeError as error:
         raise InputError(one_line(f"{path}: cannot read protocol file ({error})")) from None
-    try:
-        document = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as error:
-        raise InputError(one_line(f"{path}: not valid TOML ({error})")) from None
+    document = parse_toml(text, path)
     _check_keys(document.get("responses"), path)  # before the schema, whose pattern would say less
     validate(document, "protocol", str(path))
-    _check_integers(document, path)
 
     responses = document["responses"]
 
@@ -182,33 +174,26 @@ def _check_keys(responses: object, path: Path) -> None:
         seen[key] = field
 
 
-def _check_integers(document: dict, path: Path) -> None:
-    """JSON Schema counts 33.0 as an integer; a protocol must write 33."""
-    fields = {"seed": document["seed"], "participants": document["participants"]}
-    for label, entry in document.get("datasets", {}).items():
-        if "stand_in_shape" in entry:
-            fields[f"datasets.{label}.stand_in_shape"] = entry["stand_in_shape"]
-    for where, value in fields.items():
-        values = value if isinstance(value, list) else [value]
-        if any(not isinstance(v, int) for v in values):
-            raise InputError(f"{path}: {where}: must be written as an integer, got {value!r}")
-
-
 def _load_scenes(entries: list[str], path: Path) -> tuple[list[StudyScene], dict[str, str]]:
     scenes, texts, seen_files, seen_names = [], {}, {}, {}
     for index, entry in enumerate(entries):
         where = f"{path}: scenes.{index}"
-        file = (path.parent / entry).resolve()
+        try:
+            file = (path.parent / entry).resolve()
+        except (OSError, ValueError) as error:
+            raise InputError(one_line(f"{where}: unknown scene: {entry[:80]!r} names no file ({error})")) from None
         if file in seen_files:
             raise InputError(
                 f"{where}: {entry} is the same scene file as scenes.{seen_files[file]}: a scene is listed once"
             )
         seen_files[file] = index
-        if not file.is_file():
+        if (found := regular_file_problem(file)) == "not found":
             raise InputError(f"{where}: unknown scene: no scene file {entry} (looked for {file})")
+        if found:
+            raise InputError(one_line(f"{where}: {entry}: {found}"))
         try:
             scene = load_scene(file)
-            texts[entry] = file.read_text()
+            texts[entry] = read_text(file, "scene file")
         except InputError as error:
             raise InputError(one_line(f"{where}: {error}")) from None
         except (OSError, UnicodeDecodeError) as error:

@@ -18,7 +18,7 @@ from renderer.errors import InputError
 from study.design import Assignment
 from study.protocol import Protocol
 from study.stimuli import StudyStimuli
-from study.store import StudyStore, utc_now
+from study.store import NotNew, StudyStore, utc_now
 from study.trial import Responder, TrialResponse, TrialStimulus
 
 
@@ -119,11 +119,13 @@ def run_participant(
     participant_id: str,
     responder: Responder,
     software_version: str,
+    new: bool = False,
 ) -> SessionResult:
-    """Run (or resume) one participant's session to the end; one transaction per trial."""
+    """Run (or resume) one participant's session to the end; one transaction per trial. With
+    ``new`` the ID must be new to the study (:class:`~study.store.NotNew` otherwise)."""
     store.check_simulated(responder.simulated)
     label = f"simulated: {responder.observer_model}" if responder.simulated else "person"
-    enrolment = store.enrol(participant_id, label, stimuli.stand_in_datasets(), software_version)
+    enrolment = store.enrol(participant_id, label, stimuli.stand_in_datasets(), software_version, new=new)
     remaining = enrolment.remaining
     total = len(enrolment.plan)
     first = remaining[0].position if remaining else total + 1
@@ -161,7 +163,11 @@ def run_simulated_study(
     make_observer: Callable[[], Responder],
     software_version: str,
 ) -> list[SessionResult]:
-    """Resume every unfinished participant, then fill every free slot with new simulated ones (``sim-NN``)."""
+    """Resume every unfinished participant, then fill every free slot with new simulated ones (``sim-NN``).
+
+    Another run on the same database at the same time takes IDs too: a new ID is enrolled only
+    if it is still new when its transaction runs (else the next number is tried).
+    """
     results = []
     known = {p["participant_id"]: p["status"] for p in store.participant_rows()}
     for participant_id, status in known.items():
@@ -171,6 +177,10 @@ def run_simulated_study(
     while store.free_slots():
         number += 1
         participant_id = simulated_id(number, protocol.participants)
-        if participant_id not in known:
-            results.append(run_participant(protocol, store, stimuli, participant_id, make_observer(), software_version))
+        if participant_id in known:
+            continue
+        try:
+            results.append(run_participant(protocol, store, stimuli, participant_id, make_observer(), software_version, new=True))
+        except NotNew:
+            continue
     return results

@@ -25,6 +25,7 @@ import json
 import os
 import re
 import sqlite3
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -42,6 +43,7 @@ STORE_FORMAT = 1
 PARTICIPANT_ID = re.compile(r"[A-Za-z0-9_-]{1,32}")
 TRIAL_PROPERTIES: dict[str, dict] = schema("trial")["properties"]
 TRIAL_COLUMNS: tuple[str, ...] = tuple(TRIAL_PROPERTIES)
+STUDY_NAME = re.compile(TRIAL_PROPERTIES["study"]["pattern"].removeprefix("^").removesuffix("$"))
 
 TABLES = """
 CREATE TABLE study (
@@ -92,6 +94,17 @@ CREATE TABLE sessions (
 );
 """
 REQUIRED_TABLES = ("study", "assignments", "participants", "sessions", "trials")
+#: SQLite's primary result codes of a write the disk refused: full, an I/O error, a quota or size limit.
+DISK_ERRORS = frozenset({sqlite3.SQLITE_FULL, sqlite3.SQLITE_IOERR})
+
+
+def _remove_database_files(path: Path) -> None:
+    """Remove ``path`` and the ``-wal``, ``-shm`` and ``-journal`` files SQLite keeps beside it."""
+    for name in (path.name, *(path.name + s for s in ("-wal", "-shm", "-journal"))):
+        try:
+            path.with_name(name).unlink(missing_ok=True)
+        except OSError:
+            pass
 
 
 def utc_now() -> str:
@@ -130,6 +143,10 @@ def trials_table_sql() -> str:
 BOOLEAN_COLUMNS = frozenset(n for n, s in TRIAL_PROPERTIES.items() if s.get("type") == "boolean")
 
 
+class NotNew(InputError):
+    """A participant ID meant to be new is already in the study (another process took it)."""
+
+
 @dataclass(frozen=True)
 class Enrolment:
     """A participant's place in the study for one session: slot, plan, and trials already written."""
@@ -146,8 +163,40 @@ class Enrolment:
         return [a for a in self.plan if a.position not in self.done_positions]
 
 
+def _wal_holds_pages(path: Path) -> bool:
+    """True when a ``-wal`` file beside ``path`` holds frames (more than its 32-byte header)."""
+    try:
+        return path.with_name(path.name + "-wal").stat().st_size > 32
+    except OSError:
+        return False
+
+
 def _check_file(path: Path) -> None:
-    """Refuse a file that is not a whole SQLite database, reading its header only."""
+    """Refuse a file that is not a whole SQLite database, reading its header only.
+
+    The header's page count may run ahead of the file's size while pages are still in the
+    ``-wal`` file: a checkpoint writes page 1 (the count) before the pages that extend the
+    file, and one stopped by a full disk leaves it so. SQLite reads such a database whole from
+    the WAL, so it is accepted when a ``-wal`` file holds frames; otherwise the header and size
+    are read once more (a checkpoint that just ended removes the WAL after the pages are in
+    place) before a database is called truncated.
+    """
+    for attempt in range(3):
+        size, header = _read_header(path)
+        if not _truncated(path, size, header) or _wal_holds_pages(path):
+            return
+        time.sleep(0.02 * (attempt + 1))
+    page_count = int.from_bytes(header[28:32], "big")
+    raise InputError(f"{path}: truncated SQLite database ({size} bytes of {page_count * _page_size(header)})")
+
+
+def _page_size(header: bytes) -> int:
+    page_size = int.from_bytes(header[16:18], "big")
+    return 65536 if page_size == 1 else page_size
+
+
+def _read_header(path: Path) -> tuple[int, bytes]:
+    """The size and the first 100 bytes of ``path``, checked to be an SQLite file of whole pages."""
     try:
         size = path.stat().st_size
         with path.open("rb") as handle:
@@ -158,15 +207,31 @@ def _check_file(path: Path) -> None:
         raise InputError(f"{path}: is empty, not a thaumatrope study database")
     if size < 100 or header[:16] != SQLITE_MAGIC:
         raise InputError(f"{path}: not an SQLite database (not a thaumatrope study database)")
-    page_size = int.from_bytes(header[16:18], "big")
-    page_size = 65536 if page_size == 1 else page_size
+    page_size = _page_size(header)
     if page_size < 512 or page_size & (page_size - 1) or size % page_size:
         raise InputError(
             f"{path}: damaged SQLite database (size {size} is not a whole number of {page_size}-byte pages)"
         )
+    return size, header
+
+
+def _truncated(path: Path, size: int, header: bytes) -> bool:
+    """The header's page count (where valid: its change counter is current) exceeds the file."""
     page_count = int.from_bytes(header[28:32], "big")
-    if page_count and header[24:28] == header[92:96] and size < page_count * page_size:
-        raise InputError(f"{path}: truncated SQLite database ({size} bytes of {page_count * page_size})")
+    return bool(page_count) and header[24:28] == header[92:96] and size < page_count * _page_size(header)
+
+
+def _check_study_row(path: Path, connection: sqlite3.Connection) -> None:
+    """Refuse a study row edited outside thaumatrope where its values steer what is done: the
+    name (it becomes part of file names) and the slot count (every slot is listed)."""
+    name, participants = connection.execute("SELECT name, participants FROM study").fetchone()
+    if not isinstance(name, str) or not STUDY_NAME.fullmatch(name):
+        raise InputError(
+            one_line(f"{path}: damaged study table: the study name {str(name)[:80]!r} is not 1 to 64 letters, digits, '_' or '-'")
+        )
+    most = schema("protocol")["properties"]["participants"]["maximum"]
+    if not isinstance(participants, int) or not 1 <= participants <= most:
+        raise InputError(f"{path}: damaged study table: {str(participants)[:40]} participant slots (a protocol has 1 to {most})")
 
 
 def connect_read_only(path: Path) -> sqlite3.Connection:
@@ -247,6 +312,7 @@ class StudyStore:
                 raise InputError(
                     f"{path}: study table of another thaumatrope version (store format {rows[0][0] if rows else 'missing'}, this version reads {STORE_FORMAT})"
                 )
+            _check_study_row(path, connection)
             columns = tuple(r[1] for r in connection.execute("PRAGMA table_info(trials)"))
             if columns != ("trial_id", *TRIAL_COLUMNS):
                 raise InputError(
@@ -275,12 +341,31 @@ class StudyStore:
             raise InputError(f"{protocol.path}: the design is not balanced: {problems[0]}")
         staging = path.parent / f".{path.name}.{os.getpid()}.creating"
         try:
-            staging.unlink(missing_ok=True)
+            _remove_database_files(staging)
             connection = sqlite3.connect(staging, isolation_level=None)
         except (OSError, sqlite3.Error) as error:
+            _remove_database_files(staging)
             raise InputError(one_line(f"{path}: cannot create the study database ({error})")) from None
         try:
-            connection.execute("PRAGMA journal_mode = WAL")
+            cls._fill(connection, protocol, plan, simulated, software_version)
+            connection.close()
+            try:
+                os.link(staging, path)
+            except FileExistsError:
+                pass  # created meanwhile by another process: open and check that one
+        except (OSError, sqlite3.Error) as error:  # a full disk, most often: nothing is left behind
+            raise InputError(one_line(f"{path}: cannot create the study database ({error}); nothing was written")) from None
+        finally:
+            connection.close()
+            _remove_database_files(staging)
+        return cls.open(path)
+
+    @staticmethod
+    def _fill(
+        connection: sqlite3.Connection, protocol: Protocol, plan: list[list[Assignment]], simulated: bool, software_version: str
+    ) -> None:
+        """Write the tables, the study row and the design into a new database, in one transaction."""
+        try:
             connection.execute("BEGIN")
             # executescript() would commit at once: the statements run one by one inside BEGIN
             for statement in (TABLES + trials_table_sql()).split(";"):
@@ -309,15 +394,15 @@ class StudyStore:
                 [(a.slot, a.position, a.scene, a.dataset, a.setting, a.condition) for trials in plan for a in trials],
             )
             connection.execute("COMMIT")
-        finally:
-            connection.close()
-        try:
-            os.link(staging, path)
-        except FileExistsError:
-            pass  # created meanwhile by another process: open and check that one
-        finally:
-            staging.unlink(missing_ok=True)
-        return cls.open(path)
+        except BaseException:
+            if connection.in_transaction:
+                connection.execute("ROLLBACK")
+            raise
+        # WAL only now that every page is in the file: the staging file is linked into place
+        # after this connection closes, and a checkpoint failing at the close (a full disk)
+        # would otherwise leave pages in a -wal file that the link does not take along.
+        if connection.execute("PRAGMA journal_mode = WAL").fetchone()[0] != "wal":
+            raise sqlite3.OperationalError("the database could not be switched to WAL")
 
     def close(self) -> None:
         """Close the connection."""
@@ -341,14 +426,29 @@ class StudyStore:
 
     @contextmanager
     def _transaction(self) -> Iterator[sqlite3.Connection]:
-        """``BEGIN IMMEDIATE`` ... ``COMMIT``; ``ROLLBACK`` on any exception."""
-        self.connection.execute("BEGIN IMMEDIATE")
+        """``BEGIN IMMEDIATE`` ... ``COMMIT``; ``ROLLBACK`` on any exception. A full disk (or an
+        I/O error) is one :class:`InputError`: the transactions committed before stay whole."""
         try:
-            yield self.connection
-        except BaseException:
-            self.connection.execute("ROLLBACK")
-            raise
-        self.connection.execute("COMMIT")
+            self.connection.execute("BEGIN IMMEDIATE")
+            try:
+                yield self.connection
+            except BaseException:
+                if self.connection.in_transaction:  # SQLite may have rolled back already (a full disk)
+                    self.connection.execute("ROLLBACK")
+                raise
+            self.connection.execute("COMMIT")
+        except sqlite3.OperationalError as error:
+            if getattr(error, "sqlite_errorcode", None) is None or error.sqlite_errorcode & 0xFF not in DISK_ERRORS:
+                raise
+            if self.connection.in_transaction:
+                try:
+                    self.connection.execute("ROLLBACK")
+                except sqlite3.Error:
+                    pass
+            raise InputError(
+                one_line(f"{self.path}: cannot write to the study database ({error}); every trial finished before is kept: "
+                         "free space and run the same command to resume")
+            ) from None
 
     # ------------------------------------------------------------------ participants
 
@@ -383,18 +483,21 @@ class StudyStore:
             )
 
     def enrol(
-        self, participant_id: str, responder: str, stand_in_datasets: list[str], software_version: str
+        self, participant_id: str, responder: str, stand_in_datasets: list[str], software_version: str, new: bool = False
     ) -> Enrolment:
         """Allocate a slot to a new participant, or resume an interrupted one; start a session.
 
         One transaction: the lowest free slot (never allocated, or given back) goes to a new
-        ID. A finished participant is refused, as is a withdrawn one.
+        ID. A finished participant is refused, as is a withdrawn one. With ``new`` an ID the
+        study already knows (another process enrolled it a moment ago) raises :class:`NotNew`.
         """
         check_participant_id(participant_id)
         with self._transaction() as db:
             row = db.execute(
                 "SELECT slot, status FROM participants WHERE participant_id = ?", (participant_id,)
             ).fetchone()
+            if new and (row is not None or not self.free_slots()):
+                raise NotNew(f"{self.path}: participant {participant_id} is already enrolled, or no slot is free")
             self._refuse(participant_id, row)
             if row is None:
                 slot = self.free_slots()[0]

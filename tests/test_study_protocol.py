@@ -119,7 +119,7 @@ SCENE_WITHOUT_PROBES = 'dataset = "Shells"\nsetting = "A"\n[volume]\nphantom = "
         ),
         (
             lambda d, f: d.update(datasets={"Shells": {"stand_in_shape": [8, 8.0, 8]}}),
-            "datasets.Shells.stand_in_shape: must be written as an integer",
+            "datasets.Shells.stand_in_shape.1: must be written as an integer, got 8.0",
         ),
         (lambda d, f: d.update(extra=1), "Additional properties are not allowed ('extra' was unexpected)"),
         (lambda d, f: d.pop("instructions"), "'instructions' is a required property"),
