@@ -31,7 +31,7 @@ def analyze_study(data, out: Path):
     from analysis.models import format_models, model_frame
     from analysis.report import StudyResult
     from analysis.tables import beyond_layout, comparison_frame, paper_layout, specs_for, to_markdown, write_table
-    from renderer.output import write_atomically
+    from renderer.output import file_in, write_atomically
 
     specs = specs_for(data)
     if not specs:
@@ -48,8 +48,27 @@ def analyze_study(data, out: Path):
         result.models.append((spec, models, formatted))
         result.figures.append(paper_figure(data, spec, out)[0].name)
     result.figures.append(speed_accuracy_figure(data, out)[0].name)
-    write_atomically(out / f"response_times_{data.study}.csv", result.response_times.to_csv())
+    write_atomically(file_in(out, f"response_times_{data.study}.csv"), result.response_times.to_csv())
     return result
+
+
+def refuse_inputs_in(out: Path, inputs: list[Path]) -> None:
+    """Refuse a CSV input that lies in the output folder, where the tables are written (a
+    Table 2 read from ``an/table2.csv`` would be replaced by ``--out an``). A database there is
+    no risk: the writer never replaces an SQLite file."""
+    from renderer.output import is_sqlite_file
+
+    try:
+        folder = out.resolve()
+    except (OSError, RuntimeError):
+        return
+    for path in inputs:
+        try:
+            inside = path.resolve().parent == folder
+        except (OSError, RuntimeError, ValueError):
+            continue
+        if inside and path.is_file() and not is_sqlite_file(path):
+            raise InputError(f"{path}: lies in the output folder {out}, where analyze writes its tables; give another --out")
 
 
 def run_analyze(args) -> int:
@@ -71,6 +90,7 @@ def run_analyze(args) -> int:
     from renderer.cli import package_version
     from renderer.output import ensure_folder
 
+    refuse_inputs_in(args.out, args.data)
     studies = [load_trials(path) for path in args.data]
     seen: dict[frozenset, Path] = {}
     for data in studies:

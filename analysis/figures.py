@@ -21,7 +21,7 @@ import pandas as pd
 
 from analysis.data import TrialData
 from analysis.tables import SHORT_NAMES, TableSpec, dataset_order
-from renderer.output import write_atomically
+from renderer.output import file_in, write_atomically
 
 COLOURS = {"traditional": "#7f7f7f", "static": "#e69f00", "thaumatrope": "#0072b2"}
 LABELS = {"traditional": "traditional method", "static": "static combination", "thaumatrope": "thaumatrope (ours)"}
@@ -50,7 +50,7 @@ def per_scene_means(data: TrialData, spec: TableSpec) -> pd.DataFrame:
 
 
 def _save(figure: plt.Figure, folder: Path, name: str) -> list[Path]:
-    paths = [folder / f"{name}.png", folder / f"{name}.svg"]
+    paths = [file_in(folder, f"{name}.png"), file_in(folder, f"{name}.svg")]
     try:
         for path in paths:
             options = {"format": path.suffix[1:], "dpi": 150 if path.suffix == ".png" else None, "bbox_inches": "tight"}

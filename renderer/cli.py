@@ -8,10 +8,14 @@ own commands. Bad input ends with one line on stderr and exit code 2.
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import shutil
 import sys
 import time
+import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from importlib.metadata import entry_points, version
 from pathlib import Path
 from typing import NoReturn
@@ -48,6 +52,37 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _HeldRecords(logging.Handler):
+    """Collects the WARNING (and worse) records of library loggers (nibabel's header checks)."""
+
+    def __init__(self, held: list[str]) -> None:
+        super().__init__(logging.WARNING)
+        self.held = held
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.held.append(one_line(record.getMessage()))
+
+
+@contextmanager
+def held_warnings() -> Iterator[list[str]]:
+    """Hold what libraries warn (``warnings`` and WARNING log records) during a command, as one
+    line each: printed after a command that succeeds, dropped before an error's one line.
+    Exceptions of the block (a bug's traceback) leave the held lines to be printed."""
+    held: list[str] = []
+    handler = _HeldRecords(held)
+    root = logging.getLogger()
+    root.addHandler(handler)
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("default")
+            try:
+                yield held
+            finally:
+                held.extend(f"{w.category.__name__}: {one_line(w.message)}" for w in caught)
+    finally:
+        root.removeHandler(handler)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one subcommand; return the exit code."""
     parser = build_parser()
@@ -55,20 +90,26 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as stop:  # --help, --version, or a usage error (one line, OneLineParser)
         return stop.code if isinstance(stop.code, int) else 2
-    try:
-        return int(args.handler(args) or 0)
-    except InputError as error:  # one line, whatever a quoted library message holds
-        print(f"thaumatrope: error: {one_line(error)}", file=sys.stderr)
-        return 2
-    except GLUnavailable as error:
-        print(f"thaumatrope: error: {error}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print("thaumatrope: interrupted", file=sys.stderr)
-        return 130
-    except BrokenPipeError:  # output piped into a reader that stopped (`| head`): end quietly
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 141
+    with held_warnings() as held:
+        try:
+            code = int(args.handler(args) or 0)
+        except InputError as error:  # one line, whatever a quoted library message holds
+            held.clear()  # a library's complaint about the same bad file would only precede the line
+            print(f"thaumatrope: error: {one_line(error)}", file=sys.stderr)
+            return 2
+        except GLUnavailable as error:
+            held.clear()
+            print(f"thaumatrope: error: {error}", file=sys.stderr)
+            return 1
+        except KeyboardInterrupt:
+            print("thaumatrope: interrupted", file=sys.stderr)
+            return 130
+        except BrokenPipeError:  # output piped into a reader that stopped (`| head`): end quietly
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            return 141
+    for note in dict.fromkeys(held):
+        print(f"thaumatrope: warning: {note}", file=sys.stderr)
+    return code
 
 
 def register_render(commands) -> None:

@@ -27,7 +27,8 @@ from renderer.march import (
     placement,
     rotation_matrix,
 )
-from renderer.phantoms import make_phantom
+from renderer.memory import PHANTOM_BYTES_PER_VOXEL, STIMULUS_BYTES_PER_PIXEL, require_memory
+from renderer.phantoms import DEFAULT_RESOLUTION, make_phantom, parse_resolution
 from renderer.scene import Scene
 from renderer.shading import light_occlusion
 from renderer.transfer import (
@@ -73,6 +74,9 @@ def load_scene_volume(scene: Scene) -> Volume:
     """The volume a scene names: a file (any supported format) or a phantom."""
     spec = scene.volume
     if "phantom" in spec:
+        nx, ny, nz = parse_resolution(spec.get("resolution", DEFAULT_RESOLUTION))
+        where = f"{scene.source or scene.name}: volume"
+        require_memory(PHANTOM_BYTES_PER_VOXEL * nx * ny * nz, f"{where}: a {nx}x{ny}x{nz} {spec['phantom']} phantom")
         return make_phantom(spec["phantom"], spec.get("resolution"))
     if not volume_file_present(scene):
         where = f"{scene.source}: volume.path" if scene.source else "volume.path"
@@ -236,6 +240,8 @@ def render_stereo(scene: Scene, inputs: MarchInputs, caster, cue: MarchInputs | 
     With ``cue`` (the same march under another classification) its images come from the same
     march (``GpuRayCaster.render_with_cue``).
     """
+    width, height = scene.camera.width_px, scene.camera.height_px
+    require_memory(STIMULUS_BYTES_PER_PIXEL * width * height, f"{scene.source or scene.name}: [render] {width}x{height} pixels")
     images, masks, timings, cue_images = {}, {}, {}, {}
     for eye in EYES:
         start = time.perf_counter()

@@ -214,8 +214,8 @@ def run_run(args) -> int:
                 "running a person needs the window presenter: add --display MODE (or --simulate MODEL for a simulated participant)"
             )
         return run_person(args)
-    if args.simulate_seed < 0 or args.simulate_delay < 0:
-        raise InputError("--simulate-seed and --simulate-delay must not be negative")
+    if args.simulate_seed < 0 or not 0 <= args.simulate_delay <= 3600:  # NaN fails too
+        raise InputError("--simulate-seed must not be negative, and --simulate-delay must be 0 to 3600 seconds")
     protocol = load_protocol(args.protocol)
     if args.participant is not None:
         check_participant_id(args.participant)
@@ -428,21 +428,27 @@ def register_export(commands) -> None:
     parser.add_argument("data", type=Path, help="study database (SQLite)")
     parser.add_argument("--csv", type=Path, default=None, metavar="FILE", help="CSV file, one row per trial")
     parser.add_argument("--bids", type=Path, default=None, metavar="DIR", help="BIDS dataset folder")
+    parser.add_argument(
+        "--force", action="store_true", help="replace an existing --csv file that is not an earlier export (never a database or its journal)"
+    )
     parser.set_defaults(handler=run_export)
 
 
 def run_export(args) -> int:
     """Export the database."""
-    from study.export import check_bids, export_bids, export_csv
+    from study.export import check_bids, check_csv_target, checked_rows, export_bids, export_csv
     from study.store import StudyStore
 
     if args.csv is None and args.bids is None:
         raise InputError("export: give --csv FILE, --bids DIR, or both")
     store = StudyStore.open(args.data, read_only=True)
-    try:
-        labels = check_bids(store, args.bids) if args.bids is not None else None  # before the CSV is written
+    try:  # every check before anything is written
         if args.csv is not None:
-            rows = export_csv(store, args.csv)
+            check_csv_target(args.csv, store, args.force)
+        labels = check_bids(store, args.bids) if args.bids is not None else None
+        checked_rows(store)
+        if args.csv is not None:
+            rows = export_csv(store, args.csv, args.force)
             print(f"{args.csv}: {rows} trials")
         if args.bids is not None:
             files = export_bids(store, args.bids, labels)

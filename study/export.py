@@ -33,8 +33,8 @@ import pandas as pd
 
 from renderer.cli import package_version
 from renderer.errors import InputError, one_line
-from renderer.output import write_atomically
-from renderer.schemas import schema
+from renderer.output import is_sqlite_file, write_atomically
+from renderer.schemas import schema, validate
 from study.store import TRIAL_COLUMNS, StudyStore
 
 BIDS_VERSION = "1.9.0"
@@ -67,18 +67,67 @@ def _refuse_database(path: Path, store: StudyStore) -> None:
             raise InputError(f"{path}: is {what}; give another file to export to")
 
 
+def checked_rows(store: StudyStore) -> list[dict]:
+    """Every trial row, each checked against the trial schema as ``analyze`` checks it, one trial
+    per participant's scene and position, and every participant known to the study: a database
+    changed outside thaumatrope is refused (naming the first damaged row), never exported."""
+    rows = store.trial_rows()
+    known = {p["participant_id"] for p in store.participant_rows()}
+    seen: dict[tuple, int] = {}
+    for number, row in enumerate(rows, start=1):
+        where = f"{store.path}: trial row {number} (participant {row.get('participant_id')}, scene {row.get('scene')})"
+        validate(row, "trial", f"{where}: damaged, not exported")
+        if row["participant_id"] not in known:
+            raise InputError(f"{where}: the participant is not in the participants table; damaged, not exported")
+        for column in ("scene", "order_position"):
+            key = (column, row["participant_id"], row[column])
+            if key in seen:
+                raise InputError(f"{where}: the same {column} as row {seen[key]}: a trial twice; damaged, not exported")
+            seen[key] = number
+    return rows
+
+
 def trials_frame(store: StudyStore) -> pd.DataFrame:
-    """All trials as a table (trial-schema columns, then ``participant_status``)."""
+    """All trials as a table (trial-schema columns, then ``participant_status``), checked (:func:`checked_rows`)."""
+    rows = checked_rows(store)
     status = {p["participant_id"]: p["status"] for p in store.participant_rows()}
-    frame = pd.DataFrame(store.trial_rows(), columns=list(TRIAL_COLUMNS))
+    frame = pd.DataFrame(rows, columns=list(TRIAL_COLUMNS))
     frame["participant_status"] = frame["participant_id"].map(status)
     return frame
 
 
-def export_csv(store: StudyStore, path: Path) -> int:
-    """Write every trial to ``path`` (CSV; an existing CSV is replaced, the database or any SQLite file refused); return the rows."""
+#: The first line of every CSV export: the trial columns, then ``participant_status``.
+CSV_HEADER = ",".join((*TRIAL_COLUMNS, "participant_status"))
+#: The files SQLite keeps beside a database; overwriting one destroys its trials.
+JOURNAL_SUFFIXES = ("-wal", "-shm", "-journal")
+
+
+def check_csv_target(path: Path, store: StudyStore, force: bool = False) -> None:
+    """Refuse a CSV target that is the study database or its journals, the journal of any
+    database (``-wal``, ``-shm``, ``-journal``: overwriting one destroys trials), or, unless
+    ``force``, an existing file that is not an earlier CSV export (a protocol, a scene, notes)."""
     path = Path(path)
     _refuse_database(path, store)
+    if path.name.endswith(JOURNAL_SUFFIXES):
+        raise InputError(f"{path}: is named as an SQLite journal (-wal, -shm, -journal); give another file to export to")
+    if is_sqlite_file(path):
+        raise InputError(f"{path}: is an SQLite database; refusing to overwrite it (give another file name)")
+    if force or path.is_symlink() or not path.is_file():
+        return  # a link, a folder or a pipe: the writer refuses it in one line
+    try:
+        with path.open("rb") as handle:
+            first = handle.read(len(CSV_HEADER) + 2).decode("utf-8", "replace").splitlines()[:1]
+    except OSError as error:
+        raise InputError(one_line(f"{path}: cannot read the existing file ({error.strerror or error})")) from None
+    if first != [CSV_HEADER]:
+        raise InputError(f"{path}: exists and is not a thaumatrope CSV export; refusing to replace it (--force replaces it)")
+
+
+def export_csv(store: StudyStore, path: Path, force: bool = False) -> int:
+    """Write every trial to ``path`` (CSV; an earlier export is replaced, any other file refused
+    unless ``force``, see :func:`check_csv_target`); return the rows."""
+    path = Path(path)
+    check_csv_target(path, store, force)
     frame = trials_frame(store)
     write_atomically(path, frame.to_csv(index=False))
     return len(frame)

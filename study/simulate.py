@@ -20,15 +20,16 @@ judgment); nothing waits unless ``pace_s`` asks for it (for tests that kill a se
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from renderer.errors import InputError, one_line
+from renderer.inputs import load_toml, regular_file_problem
 from study.design import SIMULATION_STREAM
 from study.protocol import Protocol
 from study.trial import TrialResponse, TrialStimulus
@@ -74,18 +75,29 @@ class ObserverModel:
     rating: dict[str, tuple[float, ...]]
     rt: dict[str, float]
     p_correct_by_dataset: dict[str, dict[str, float]] = field(default_factory=dict)
+    #: The model file, or None for a preset (whose per-dataset entries serve any protocol).
+    source: str | None = None
 
     def probability_correct(self, dataset: str, condition: str) -> float:
         """P(correct depth judgment) for a scene of ``dataset`` in ``condition``."""
         return self.p_correct_by_dataset.get(dataset, {}).get(condition, self.p_correct[condition])
 
     def check_covers(self, protocol: Protocol) -> None:
-        """Raise unless the model states every condition the protocol compares."""
+        """Raise unless the model states every condition the protocol compares, and (a model
+        file) names only datasets the protocol shows: another name is most likely a typo that
+        would leave the dataset at the general rate unnoticed."""
         for condition in protocol.conditions:
             if condition not in self.p_correct or condition not in self.rating:
                 raise InputError(
                     f"observer model {self.name!r} states nothing for condition {condition!r} (p_correct and rating)"
                 )
+        shown = protocol.datasets_in_order()
+        absent = sorted(set(self.p_correct_by_dataset) - set(shown))
+        if self.source is not None and absent:
+            raise InputError(
+                f"{self.source}: p_correct_by_dataset.{absent[0]}: the protocol {protocol.path} shows no dataset {absent[0]!r} "
+                f"(it shows {', '.join(shown)})"
+            )
 
 
 def model_from_dict(document: dict, source: str) -> ObserverModel:
@@ -152,15 +164,9 @@ def load_model(spec: str) -> ObserverModel:
     if spec in PRESETS:
         return model_from_dict(PRESETS[spec], f"preset {spec}")
     path = Path(spec)
-    if not path.is_file():
+    if regular_file_problem(path) == "not found":
         raise InputError(f"--simulate {spec}: neither a preset ({', '.join(PRESETS)}) nor a model file")
-    try:
-        document = tomllib.loads(path.read_text())
-    except (OSError, UnicodeDecodeError) as error:
-        raise InputError(one_line(f"{path}: cannot read model file ({error})")) from None
-    except tomllib.TOMLDecodeError as error:
-        raise InputError(one_line(f"{path}: not valid TOML ({error})")) from None
-    return model_from_dict(document, str(path))
+    return dataclasses.replace(model_from_dict(load_toml(path, "model file"), str(path)), source=str(path))
 
 
 class SimulatedObserver:

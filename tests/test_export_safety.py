@@ -51,8 +51,15 @@ def test_csv_onto_another_sqlite_file_is_refused_but_a_csv_is_replaced(db, tmp_p
     assert "is an SQLite database; refusing to overwrite" in err and digest(other) == before
     csv = tmp_path / "t.csv"
     csv.write_text("old\n")
-    assert run_cli("export", db, "--csv", csv)[0] == 0
+    code, _, err = run_cli("export", db, "--csv", csv)  # not an export: kept unless --force
+    assert_one_line_error(code, err)
+    assert "not a thaumatrope CSV export" in err and csv.read_text() == "old\n"
+    assert run_cli("export", db, "--csv", csv, "--force")[0] == 0
     assert len(pd.read_csv(csv)) == 8
+    assert run_cli("export", db, "--csv", csv)[0] == 0  # an earlier export is replaced
+    code, _, err = run_cli("export", db, "--csv", other, "--force")  # never a database
+    assert_one_line_error(code, err)
+    assert digest(other) == before
 
 
 def test_csv_onto_a_folder_and_bids_onto_a_file_are_one_line_errors(db, tmp_path):
@@ -143,11 +150,10 @@ def test_bids_gives_a_resumed_participant_one_events_file_per_session(tmp_path):
     assert code == 0 and "2 participants with trials" in out
 
 
-def test_a_pipe_is_refused_without_being_read_and_a_link_keeps_pointing_at_the_new_file(db, tmp_path):
+def test_a_pipe_and_a_link_are_refused_without_being_read_or_followed(db, tmp_path):
     """Reading a pipe's first bytes (the SQLite check) would block forever: it is refused
-    first. A link is followed: the file it names gets the new text, the link stays a link; a
-    link to itself is no file to keep and is replaced (the export's database check, which
-    resolves links, gave a traceback on it)."""
+    first. A link is never written through (the file it names may lie anywhere), a link to
+    itself neither (the export's database check, which resolves links, gave a traceback on it)."""
     pipe = tmp_path / "pipe"
     os.mkfifo(pipe)
     with pytest.raises(InputError, match="not a regular file"):
@@ -155,10 +161,11 @@ def test_a_pipe_is_refused_without_being_read_and_a_link_keeps_pointing_at_the_n
     real, link = tmp_path / "real.csv", tmp_path / "link.csv"
     real.write_text("old")
     link.symlink_to(real)
-    write_atomically(link, "new")
-    assert link.is_symlink() and real.read_text() == "new" and link.read_text() == "new"
+    with pytest.raises(InputError, match="symbolic link"):
+        write_atomically(link, "new")
+    assert link.is_symlink() and real.read_text() == "old"
     loop = tmp_path / "loop.csv"
     loop.symlink_to(loop)
     code, _, err = run_cli("export", db, "--csv", loop)
-    assert code == 0, err
-    assert not loop.is_symlink() and "participant_id" in loop.read_text().splitlines()[0]
+    assert_one_line_error(code, err)
+    assert loop.is_symlink() and "symbolic link" in err
