@@ -27,6 +27,16 @@ MAX_TEXT_BYTES = 4 * 1024 * 1024
 MAX_DEPTH = 32
 
 
+def path_problem(text: str) -> str | None:
+    """Why ``text`` can name no file on Linux or macOS (None: it can): a NUL byte, or a part
+    longer than 255 bytes."""
+    if "\x00" in text:
+        return "holds a NUL byte"
+    if any(len(part.encode("utf-8", "surrogateescape")) > 255 for part in Path(text).parts):
+        return "has a part longer than 255 bytes, the longest file name"
+    return None
+
+
 def regular_file_problem(path: Path) -> str | None:
     """Why ``path`` is no regular file to read (None: it is one); links are followed."""
     try:

@@ -67,7 +67,10 @@ def volume_file_present(scene: Scene) -> bool:
     if "path" not in scene.volume:
         return True
     path = scene.volume["path"]
-    return Path(path).exists() or bool(glob.glob(path))
+    try:
+        return Path(path).exists() or bool(glob.glob(path))
+    except (OSError, ValueError):  # a name too long, a NUL byte: no such file
+        return False
 
 
 def load_scene_volume(scene: Scene) -> Volume:

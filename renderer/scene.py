@@ -13,7 +13,7 @@ from pathlib import Path
 
 from renderer.camera import StereoCamera
 from renderer.errors import InputError
-from renderer.inputs import load_toml
+from renderer.inputs import load_toml, path_problem
 from renderer.schemas import validate
 from renderer.transfer import POST_TABLE_SIZE, PRE_TABLE_SIZE, TransferFunction
 
@@ -170,6 +170,8 @@ def scene_from_dict(document: dict, source: Path | None = None) -> Scene:
     validate(document, "scene", label)
     volume = dict(document["volume"])
     if "path" in volume:
+        if found := path_problem(volume["path"]):
+            raise InputError(f"{label}: volume.path: {volume['path'][:60]!r}... {found}")
         base = source.parent if source else Path.cwd()
         volume["path"] = str(resolve_volume_path(volume["path"], base))
     tf = document.get("transfer_function", {})

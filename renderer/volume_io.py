@@ -493,7 +493,9 @@ def _load_nifti(path: Path, label: str, spacing_given: bool = False) -> tuple[np
     import nibabel as nib
 
     try:
-        img = nib.load(str(path))
+        with _nibabel_log_held():
+            img = nib.load(str(path))
+            stored = _stored_header(path, img)
     except Exception as exc:
         raise InputError(f"{label}: unreadable NIfTI header: {exc}") from None
     proxy = img.dataobj
@@ -508,11 +510,41 @@ def _load_nifti(path: Path, label: str, spacing_given: bool = False) -> tuple[np
     while data.ndim < 3:
         data = data[..., np.newaxis]
     data = _squeeze_to_3d(data, label, "F")
-    zooms = np.asarray(img.header["pixdim"][1:4] if "pixdim" in img.header else img.header.get_zooms()[:3], dtype=np.float64)
+    zooms = np.asarray(stored["pixdim"][1:4], dtype=np.float64)
     if not spacing_given and not np.all(np.isfinite(zooms) & (zooms > 0)):  # nibabel would take 1 mm for a 0
         raise InputError(f"{label}: NIfTI pixdim must be positive, finite mm, got {zooms.tolist()} (give [volume] spacing)")
     affine = np.asarray(img.affine, dtype=np.float64)
     return data.transpose(2, 1, 0), affine
+
+
+@contextlib.contextmanager
+def _nibabel_log_held():
+    """nibabel prints its header complaints ("sizeof_hdr should be 348") through a handler of its
+    own; for the block they go to the root logger instead, where the command line holds them
+    behind its one error line (or prints them after a success)."""
+    import nibabel.imageglobals
+
+    logger = nibabel.imageglobals.logger
+    handlers = list(logger.handlers)
+    for handler in handlers:
+        logger.removeHandler(handler)
+    try:
+        yield
+    finally:
+        for handler in handlers:
+            logger.addHandler(handler)
+
+
+def _stored_header(path: Path, img):
+    """The NIfTI header as the file stores it: nibabel's own is repaired on load (a zero pixdim
+    becomes 1), which would hide a header that states no spacing."""
+    from nibabel.openers import ImageOpener
+
+    name = str(path)
+    if not name.endswith((".nii", ".nii.gz")):
+        return img.header
+    with ImageOpener(name) as handle:
+        return type(img.header).from_fileobj(handle, check=False)
 
 
 # ----------------------------------------------------------------------------- metaimage
