@@ -141,8 +141,10 @@ def damaged_copy(db, tmp_path, sql: str, name: str):
         "UPDATE trials SET scene = x'00ff' WHERE trial_id = 3;",
         "DELETE FROM participants WHERE participant_id = 'sim-01';",
         # duplicate rows: the table rebuilt without its UNIQUE keys, one row copied
-        "CREATE TABLE t2 AS SELECT * FROM trials; DROP TABLE trials; CREATE TABLE trials AS SELECT * FROM t2; "
-        "DROP TABLE t2; INSERT INTO trials SELECT * FROM trials LIMIT 1;",
+        (
+            "CREATE TABLE t2 AS SELECT * FROM trials; DROP TABLE trials; CREATE TABLE trials AS SELECT * FROM t2; "
+            "DROP TABLE t2; INSERT INTO trials SELECT * FROM trials LIMIT 1;"
+        ),
     ],
     ids=["rating-99", "correct-2", "blob", "missing-participant", "duplicate"],
 )
