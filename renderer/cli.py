@@ -126,13 +126,16 @@ def run_render(args) -> int:
     from tqdm import tqdm
 
     from renderer.gl import renderer_name
-    from renderer.output import write_json, write_npy, write_png
+    from renderer.output import check_target, ensure_folder, write_json, write_npy, write_png
     from renderer.raycast import GpuRayCaster
     from renderer.render import march_inputs, prepare_volume, render_stereo, to_display_rgb
     from renderer.scene import load_scene
 
-    progress = tqdm(total=4, desc="render", unit="stage", file=sys.stderr, disable=None)
     scene = load_scene(args.scene)
+    ensure_folder(args.out, "output", create=False)  # the outputs checked before the work that fills them
+    for name in ("left.png", "right.png", "render.json", *(("left.npy", "right.npy") if args.float else ())):
+        check_target(args.out / name)
+    progress = tqdm(total=4, desc="render", unit="stage", file=sys.stderr, disable=None)
     progress.set_postfix_str("volume")
     prepared = prepare_volume(scene)
     progress.update()

@@ -49,6 +49,31 @@ def is_sqlite_file(path: Path) -> bool:
         return False
 
 
+def check_target(path: Path) -> Path:
+    """The file ``path`` names, if :func:`write_atomically` may replace it; else an
+    :class:`InputError` (a command checks its outputs before the work that fills them)."""
+    path = Path(path)
+    if "\x00" in str(path):
+        raise InputError(f"{str(path)!r}: a path with a NUL byte names no file")
+    if found := name_problem(path.name):
+        raise InputError(f"{path.parent}: refusing to write {found}")
+    try:
+        link = path.is_symlink()
+        target = Path(os.path.realpath(path))
+        folder, exists, regular = target.is_dir(), target.exists(), target.is_file()
+    except OSError as error:  # a folder name too long, a permission
+        raise InputError(one_line(f"{path}: cannot write ({error.strerror or error})")) from None
+    if link:
+        raise InputError(f"{path}: is a symbolic link; refusing to write through it (remove it or give another file name)")
+    if folder:
+        raise InputError(f"{path}: is a folder, not a file to write")
+    if exists and not regular:
+        raise InputError(f"{path}: is not a regular file (a pipe or a device); give a file to write")
+    if is_sqlite_file(target):
+        raise InputError(f"{path}: is an SQLite database; refusing to overwrite it (give another file name)")
+    return target
+
+
 def write_atomically(path: Path, content: str | Callable[[Path], object]) -> Path:
     """Write ``content`` (text, or a function that writes the file it is given) to ``.<name>.partial``
     beside ``path``, sync it, then rename it onto ``path``; return ``path``.
@@ -61,19 +86,7 @@ def write_atomically(path: Path, content: str | Callable[[Path], object]) -> Pat
     or with a NUL byte is refused in one line too.
     """
     path = Path(path)
-    if "\x00" in str(path):
-        raise InputError(f"{str(path)!r}: a path with a NUL byte names no file")
-    if found := name_problem(path.name):
-        raise InputError(f"{path.parent}: refusing to write {found}")
-    if path.is_symlink():
-        raise InputError(f"{path}: is a symbolic link; refusing to write through it (remove it or give another file name)")
-    target = Path(os.path.realpath(path))
-    if target.is_dir():
-        raise InputError(f"{path}: is a folder, not a file to write")
-    if target.exists() and not target.is_file():
-        raise InputError(f"{path}: is not a regular file (a pipe or a device); give a file to write")
-    if is_sqlite_file(target):
-        raise InputError(f"{path}: is an SQLite database; refusing to overwrite it (give another file name)")
+    target = check_target(path)
     partial = target.parent / f".{target.name}.partial"
     try:
         target.parent.mkdir(parents=True, exist_ok=True)

@@ -98,6 +98,9 @@ def problem(document: dict | list, schema_name: str, infinite_ok: bool = False) 
     checked with ``infinite_ok`` (a NaN is still refused: these files write a missing value as
     empty).
     """
+    where = _non_finite(document, infinite_ok)  # first: a bound's message would hide what is wrong with inf
+    if where is not None:
+        return f"{'.'.join(map(str, where[0]))}: must be a finite number, got {where[1]}"
     errors = sorted(validator(schema_name).iter_errors(document), key=lambda e: list(e.absolute_path))
     if errors:
         error = jsonschema.exceptions.best_match(errors[:1])  # inside a oneOf: the branch that nearly fitted
@@ -106,9 +109,6 @@ def problem(document: dict | list, schema_name: str, infinite_ok: bool = False) 
         if "integer" in types and isinstance(error.instance, float) and error.instance.is_integer():
             message = f"must be written as an integer, got {error.instance!r}"
         return f"{'.'.join(str(p) for p in error.absolute_path) or '(top level)'}: {message}"
-    where = _non_finite(document, infinite_ok)
-    if where is not None:
-        return f"{'.'.join(map(str, where[0]))}: must be a finite number, got {where[1]}"
     return None
 
 

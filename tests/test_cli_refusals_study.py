@@ -50,8 +50,13 @@ def copy_of(study: Path, folder: Path, sql: str | None = None) -> Path:
 def test_a_database_without_both_conditions_is_refused_as_its_csv_export(study, tmp_path, sql, found):
     db = copy_of(study, tmp_path / "db", sql)
     csv = tmp_path / "t.csv"
-    assert run_cli("export", db, "--csv", csv)[0] == 0
-    for data in (db, csv):
+    code, _, err = run_cli("export", db, "--csv", csv)
+    if "99" in sql:  # damaged rows are never exported
+        assert_one_line_error(code, err)
+        assert "trial row 1" in err and "not exported" in err and not csv.exists()
+    else:
+        assert code == 0, err
+    for data in (db, csv) if csv.exists() else (db,):
         code, _, err = run_cli("analyze", data, "--out", tmp_path / "out")
         assert_one_line_error(code, err)
         assert f"{data}: the analysis compares two conditions; {found}" in err
