@@ -223,7 +223,8 @@ def _truncated(path: Path, size: int, header: bytes) -> bool:
 
 def _check_study_row(path: Path, connection: sqlite3.Connection) -> None:
     """Refuse a study row edited outside thaumatrope where its values steer what is done: the
-    name (it becomes part of file names) and the slot count (every slot is listed)."""
+    name (it becomes part of file names) and the slot count (every slot is listed); and
+    participant rows whose ID, slot or status no command could have written."""
     name, participants = connection.execute("SELECT name, participants FROM study").fetchone()
     if not isinstance(name, str) or not STUDY_NAME.fullmatch(name):
         raise InputError(
@@ -232,6 +233,17 @@ def _check_study_row(path: Path, connection: sqlite3.Connection) -> None:
     most = schema("protocol")["properties"]["participants"]["maximum"]
     if not isinstance(participants, int) or not 1 <= participants <= most:
         raise InputError(f"{path}: damaged study table: {str(participants)[:40]} participant slots (a protocol has 1 to {most})")
+    rows = connection.execute("SELECT rowid, participant_id, slot, status FROM participants ORDER BY rowid")
+    for number, (_, participant_id, slot, status) in enumerate(rows, start=1):
+        if not isinstance(participant_id, str) or not PARTICIPANT_ID.fullmatch(participant_id):
+            problem = f"participant ID {str(participant_id)[:40]!r} is not 1 to 32 letters, digits, '_' or '-'"
+        elif not isinstance(slot, int) or not 0 <= slot < participants:
+            problem = f"slot {str(slot)[:40]} of participant {participant_id} is not one of the {participants} slots"
+        elif status not in ("active", "finished", "withdrawn"):
+            problem = f"status {str(status)[:40]!r} of participant {participant_id} is not active, finished or withdrawn"
+        else:
+            continue
+        raise InputError(f"{path}: damaged participants table: row {number}: {problem}")
 
 
 def connect_read_only(path: Path) -> sqlite3.Connection:

@@ -68,16 +68,17 @@ def test_a_study_name_that_is_a_path_never_becomes_a_file_outside_out(study, tmp
 
 def test_a_database_with_an_edited_study_name_or_slot_count_is_refused(study, tmp_path):
     _, db = study
-    for column, value in (("name", "../../ESCAPED"), ("participants", 10**12)):
+    for table, column, value in (("study", "name", "../../ESCAPED"), ("study", "participants", 10**12),
+                                 ("participants", "participant_id", None), ("participants", "slot", 7)):
         copy = tmp_path / f"{column}.db"
         copy.write_bytes(db.read_bytes())
         with sqlite3.connect(copy) as connection:
-            connection.execute(f"UPDATE study SET {column} = ?", (value,))
+            connection.execute(f"UPDATE {table} SET {column} = ? WHERE rowid = 1", (value,))
         connection.close()
         for command in (("slots", copy), ("analyze", copy, "--out", tmp_path / "an"), ("export", copy, "--csv", tmp_path / "e.csv")):
             code, out, err = run_cli(*command)
             assert_one_line_error(code, err)
-            assert "damaged study table" in err and len(out.splitlines()) <= 1
+            assert f"damaged {table} table" in err and len(out.splitlines()) <= 1
     assert not (tmp_path.parent / "ESCAPED").exists()
 
 
