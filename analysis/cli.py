@@ -49,7 +49,7 @@ def analyze_study(data, out: Path):
         to_markdown,
         write_table,
     )
-    from renderer.output import write_atomically
+    from renderer.output import file_in, write_atomically
 
     specs = specs_for(data)
     if not specs:
@@ -70,11 +70,31 @@ def analyze_study(data, out: Path):
         result.figures.append(pooled_figure(data, spec, out)[0].name)
     result.figures.append(rating_figure(data, out)[0].name)
     result.figures.append(speed_accuracy_figure(data, out)[0].name)
-    write_atomically(out / f"response_times_{data.study}.csv", result.response_times.assign(data_origin=data.origin).to_csv())
+    write_atomically(file_in(out, f"response_times_{data.study}.csv"),
+                     result.response_times.assign(data_origin=data.origin).to_csv())
     if data.presentation is not None:
-        write_atomically(out / f"presentation_{data.study}.csv",
+        write_atomically(file_in(out, f"presentation_{data.study}.csv"),
                          data.presentation.assign(data_origin=data.origin).to_csv(index=False))
     return result
+
+
+def refuse_inputs_in(out: Path, inputs: list[Path]) -> None:
+    """Refuse a CSV input that lies in the output folder, where the tables are written (a
+    Table 2 read from ``an/table2.csv`` would be replaced by ``--out an``). A database there is
+    no risk: the writer never replaces an SQLite file."""
+    from renderer.output import is_sqlite_file
+
+    try:
+        folder = out.resolve()
+    except (OSError, RuntimeError):
+        return
+    for path in inputs:
+        try:
+            inside = path.resolve().parent == folder
+        except (OSError, RuntimeError, ValueError):
+            continue
+        if inside and path.is_file() and not is_sqlite_file(path):
+            raise InputError(f"{path}: lies in the output folder {out}, where analyze writes its tables; give another --out")
 
 
 def run_analyze(args) -> int:
@@ -102,6 +122,7 @@ def run_analyze(args) -> int:
 
         load_protocol(args.exclusions_from)  # a protocol file, checked as every command checks one
         rules_text = args.exclusions_from.read_text(encoding="utf-8")
+    refuse_inputs_in(args.out, args.data)
     studies = [load_trials(path, rules_text) for path in args.data]
     seen: dict[frozenset, Path] = {}
     for data in studies:

@@ -120,14 +120,16 @@ def _load(label, format, slice_shape, dtype, byte_order, spacing) -> Volume:
     if not path.exists():
         hint = " (a glob pattern needs format='slices')" if _GLOB_CHARS.search(path.name) else ""
         raise InputError(f"{label}: file not found{hint}")
+    if not path.is_dir() and not path.is_file():  # a pipe would block the reader forever, a device never end
+        raise InputError(f"{label}: is not a regular file (a pipe or a device); give a volume file")
     fmt = format or _detect(path, label)
     name = _stem(path)
     if fmt == "raw":
         data, affine = _load_raw(path, label, slice_shape, dtype, byte_order)
     elif fmt == "nrrd":
-        data, affine = _load_nrrd(path, label)
+        data, affine = _load_nrrd(path, label, spacing_xyz is not None)
     elif fmt == "nifti":
-        data, affine = _load_nifti(path, label)
+        data, affine = _load_nifti(path, label, spacing_xyz is not None)
     elif fmt == "metaimage":
         data, affine = _load_metaimage(path, label)
     elif fmt == "dicom":
@@ -427,8 +429,9 @@ def _load_slices(label: str, slice_shape, dtype, byte_order) -> tuple[np.ndarray
 # ----------------------------------------------------------------------------- nrrd
 
 
-def _load_nrrd(path: Path, label: str) -> tuple[np.ndarray, np.ndarray]:
-    """NRRD via pynrrd in C index order, so the array is already (z, y, x)."""
+def _load_nrrd(path: Path, label: str, spacing_given: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """NRRD via pynrrd in C index order, so the array is already (z, y, x); a zero or non-finite
+    spacing is refused unless the scene gives its own (``spacing_given``)."""
     import nrrd
 
     try:
@@ -451,8 +454,9 @@ def _load_nrrd(path: Path, label: str) -> tuple[np.ndarray, np.ndarray]:
         spacings = np.asarray(header.get("spacings", [1.0, 1.0, 1.0]), dtype=np.float64)
         if spacings.shape != (3,):
             raise InputError(f"{label}: NRRD spacings must have 3 values, got {spacings.tolist()}")
-        spacings = np.where(np.isfinite(spacings) & (spacings != 0), spacings, 1.0)
-        affine[:3, :3] = np.diag(spacings)
+        if not spacing_given and not np.all(np.isfinite(spacings) & (spacings > 0)):
+            raise InputError(f"{label}: NRRD spacings must be positive, finite mm, got {spacings.tolist()} (give [volume] spacing)")
+        affine[:3, :3] = np.diag(np.where(np.isfinite(spacings) & (spacings > 0), spacings, 1.0))  # replaced by the scene's
     origin = header.get("space origin")
     if origin is not None:
         origin = np.asarray(origin, dtype=np.float64)
@@ -483,12 +487,15 @@ def _rescale(raw: np.ndarray, slope, inter) -> np.ndarray:
     return values.astype(np.float32)
 
 
-def _load_nifti(path: Path, label: str) -> tuple[np.ndarray, np.ndarray]:
-    """NIfTI via nibabel; its arrays index [x, y, z], so the data is transposed to (z, y, x)."""
+def _load_nifti(path: Path, label: str, spacing_given: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """NIfTI via nibabel; its arrays index [x, y, z], so the data is transposed to (z, y, x); a
+    zero or non-finite pixdim is refused unless the scene gives its own spacing (``spacing_given``)."""
     import nibabel as nib
 
     try:
-        img = nib.load(str(path))
+        with _nibabel_log_held():
+            img = nib.load(str(path))
+            stored = _stored_header(path, img)
     except Exception as exc:
         raise InputError(f"{label}: unreadable NIfTI header: {exc}") from None
     proxy = img.dataobj
@@ -503,8 +510,41 @@ def _load_nifti(path: Path, label: str) -> tuple[np.ndarray, np.ndarray]:
     while data.ndim < 3:
         data = data[..., np.newaxis]
     data = _squeeze_to_3d(data, label, "F")
+    zooms = np.asarray(stored["pixdim"][1:4], dtype=np.float64)
+    if not spacing_given and not np.all(np.isfinite(zooms) & (zooms > 0)):  # nibabel would take 1 mm for a 0
+        raise InputError(f"{label}: NIfTI pixdim must be positive, finite mm, got {zooms.tolist()} (give [volume] spacing)")
     affine = np.asarray(img.affine, dtype=np.float64)
     return data.transpose(2, 1, 0), affine
+
+
+@contextlib.contextmanager
+def _nibabel_log_held():
+    """nibabel prints its header complaints ("sizeof_hdr should be 348") through a handler of its
+    own; for the block they go to the root logger instead, where the command line holds them
+    behind its one error line (or prints them after a success)."""
+    import nibabel.imageglobals
+
+    logger = nibabel.imageglobals.logger
+    handlers = list(logger.handlers)
+    for handler in handlers:
+        logger.removeHandler(handler)
+    try:
+        yield
+    finally:
+        for handler in handlers:
+            logger.addHandler(handler)
+
+
+def _stored_header(path: Path, img):
+    """The NIfTI header as the file stores it: nibabel's own is repaired on load (a zero pixdim
+    becomes 1), which would hide a header that states no spacing."""
+    from nibabel.openers import ImageOpener
+
+    name = str(path)
+    if not name.endswith((".nii", ".nii.gz")):
+        return img.header
+    with ImageOpener(name) as handle:
+        return type(img.header).from_fileobj(handle, check=False)
 
 
 # ----------------------------------------------------------------------------- metaimage
