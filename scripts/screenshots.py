@@ -52,7 +52,8 @@ def study_protocol(folder: Path, extra: str) -> Path:
 def start(protocol: Path, participant: str, data: Path, env: dict, window: str = WINDOW) -> subprocess.Popen:
     """``thaumatrope run`` in a mono window, stimuli at 96x72; returns once the stimuli are ready."""
     command = [THAUMATROPE, "run", str(protocol), "--participant", participant, "--data", str(data), "--display", "mono",
-               "--override-refresh", "--skip-display-check", "--stimulus-size", "96x72", "--window-size", window]  # fmt: skip
+               "--override-refresh", "--skip-display-check", "--stimulus-size", "96x72", "--window-size", window,
+               "--override-brightness"]  # fmt: skip
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     line = process.stderr.readline()
     if "trials" not in line:

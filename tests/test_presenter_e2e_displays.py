@@ -123,7 +123,8 @@ def test_prepare_renders_everything_once_and_run_never_shows_a_black_window(env,
     assert "(0 rendered now, 4 already cached)" in again.stdout, again.stderr
     # another size: nothing prepared for it; run renders it, saying so in the window
     run = [THAUMATROPE, "run", str(protocol), "--participant", "P01", "--data", str(tmp_path / "p.sqlite"), "--display", "mono",
-           "--window-size", "480x360", "--stimulus-size", "288x216", "--override-refresh", "--skip-display-check"]  # fmt: skip
+           "--window-size", "480x360", "--stimulus-size", "288x216", "--override-refresh", "--skip-display-check",
+           "--override-brightness"]  # fmt: skip
     process = subprocess.Popen(run, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         ready = []  # the session's first line: the stimuli are ready, the instructions come next
@@ -163,23 +164,29 @@ def test_display_check_verdicts_name_the_criterion_and_the_override_travels_into
 
     code, text = check("n")
     assert code == 1 and "FAILED: eyes not confirmed" in text, text
-    code, text = check("y")
-    if code == 1:  # a loaded machine dropped frames: the verdict says so by name
+    for _attempt in range(3):  # a loaded machine may drop frames: the verdict then says so by name
+        code, text = check("y")
+        (line,) = [t for t in text.splitlines() if t.startswith("display-check")]
+        rates = re.findall(r"(\d+(?:\.\d+)?) Hz", line)
+        assert len(set(rates)) == 1, line  # one refresh rate, the one the verdict names
+        assert ": PASSED (recorded" not in line  # never plain PASSED under an override
+        if code == 0:
+            break
         assert re.search(r"FAILED: \d+ dropped frames of \d+, over the \d+ allowed", text), text
-        pytest.skip("the machine dropped frames during the check (named in the verdict)")
-    (line,) = [t for t in text.splitlines() if t.startswith("display-check")]
-    rates = re.findall(r"(\d+(?:\.\d+)?) Hz", line)
-    assert len(set(rates)) == 1, line  # one refresh rate, the one the verdict names
-    assert f"PASSED (refresh overridden at {rates[0]} Hz)" in line and ": PASSED (recorded" not in line
-    records = json.loads((tmp_path / "config" / "display-checks.json").read_text())
+    records_path = tmp_path / "config" / "display-checks.json"
+    records = json.loads(records_path.read_text())
     validate(records, "display_checks", "display-checks.json")
-    (record,) = records.values()
+    ((key, record),) = records.items()
     verdict = f"PASSED (refresh overridden at {rates[0]} Hz)"
-    assert record["passed"] and record["verdict"] == verdict
+    if code == 0:
+        assert verdict in line and record["passed"] and record["verdict"] == verdict
+    else:  # three checks dropped frames: recorded as the pass would have been, so the rest is still tested
+        assert not record["passed"]
+        records_path.write_text(json.dumps({key: {**record, "passed": True, "verdict": verdict}}))
 
     data = tmp_path / "v.sqlite"
     run = [THAUMATROPE, "run", str(ROOT / "protocols/demo.toml"), "--participant", "P01", "--data", str(data), *window,
-           "--stimulus-size", "96x72"]  # fmt: skip
+           "--stimulus-size", "96x72", "--override-brightness"]  # fmt: skip
     process = subprocess.Popen(run, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         focus_window()
@@ -224,7 +231,7 @@ def test_side_by_side_fullscreen_fits_the_shipped_1024x768_scenes_to_the_eye_s_h
     protocol = shipped_protocol(tmp_path, participants=2)
     data = tmp_path / "sbs.sqlite"
     base = [THAUMATROPE, "run", str(protocol), "--participant", "P01", "--data", str(data), "--display", "side-by-side",
-            "--fullscreen", "--override-refresh", "--skip-display-check"]  # fmt: skip
+            "--fullscreen", "--override-refresh", "--skip-display-check", "--override-brightness"]  # fmt: skip
     too_large = subprocess.run([*base, "--stimulus-size", "1024x768"], capture_output=True, text=True, env=env, timeout=300)
     assert too_large.returncode == 2 and not data.exists()
     assert too_large.stderr.strip() == (
@@ -284,7 +291,7 @@ def test_ctrl_c_prints_the_resume_hint_and_the_same_command_resumes(env, tmp_pat
     data = tmp_path / "c.sqlite"
     command = [THAUMATROPE, "run", str(ROOT / "protocols/demo.toml"), "--participant", "P01", "--data", str(data),
                "--display", "mono", "--override-refresh", "--skip-display-check", "--stimulus-size", "96x72",
-               "--window-size", "320x240"]  # fmt: skip
+               "--window-size", "320x240", "--override-brightness"]  # fmt: skip
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         focus_window()

@@ -81,7 +81,8 @@ def start(protocol: Path, participant: str, data: Path, env: dict, before_ready=
     if shutil.which("xdotool") is None:
         pytest.fail("xdotool is missing: apt-get install -y xvfb xdotool", pytrace=False)
     command = [THAUMATROPE, "run", str(protocol), "--participant", participant, "--data", str(data), "--display", "mono",
-               "--override-refresh", "--skip-display-check", "--stimulus-size", "96x72", "--window-size", "320x240"]  # fmt: skip
+               "--override-refresh", "--skip-display-check", "--stimulus-size", "96x72", "--window-size", "320x240",
+               "--override-brightness"]  # pilot size: brightness matches worse  # fmt: skip
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     if before_ready is not None:
         xdotool("search", "--sync", "--onlyvisible", "--name", "thaumatrope")

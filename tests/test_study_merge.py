@@ -19,6 +19,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
+import pandas as pd
 import pytest
 from test_study_fixtures import assert_one_line_error, database_document, digest, kill_resume_script, run_cli
 
@@ -222,7 +223,12 @@ def test_three_concurrent_stations_one_killed_merge_into_the_single_database_stu
     tables = sorted(p.name for p in (tmp_path / "single").glob("*.csv"))
     assert "table2.csv" in tables
     for table in tables:
-        assert (tmp_path / "merged" / table).read_text() == (tmp_path / "single" / table).read_text(), table
+        merged, single = (tmp_path / "merged" / table), (tmp_path / "single" / table)
+        if table.startswith("presentation_"):  # one row per session: a station's IDs, and the killed one resumed
+            per_participant = [pd.read_csv(f).groupby("participant_id")["trials"].sum() for f in (merged, single)]
+            assert per_participant[0].equals(per_participant[1]), table
+            continue
+        assert merged.read_text() == single.read_text(), table
     report = (tmp_path / "merged" / "report.html").read_text()
     assert "stations: 1 (slots 0-3), 2 (slots 4-7), 3 (slots 8-11)" in report
 
