@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import ctypes
+from collections.abc import Iterator
+from contextlib import contextmanager
 from functools import lru_cache
 from pathlib import Path
 
@@ -24,6 +27,48 @@ def standalone_context() -> moderngl.Context:
         return moderngl.create_standalone_context(backend="egl", require=430)
     except Exception as error:  # moderngl raises plain Exceptions from the loader
         raise GLUnavailable(f"no OpenGL 4.3 context through EGL ({error}); {INSTALL_HINT}") from None
+
+
+@contextmanager
+def offscreen_rendering() -> Iterator[moderngl.Context]:
+    """:func:`standalone_context`, the only context current on this thread for the block; none current after it.
+
+    For a process that also shows a window (a GLX context, through glfw): with glvnd a thread has
+    one current context across GLX and EGL, and a make-current across the two fails with nothing
+    that moderngl raises. An EGL context made while the window's is current draws into the
+    window's context instead (its framebuffers and viewport: the window then shows a stale frame
+    and a stimulus-sized corner of the new ones), and the window's cannot be made current while
+    the EGL one is. So the block releases a current GLX context first and the EGL one after; the
+    window makes its own current again before it draws.
+    """
+    _release_glx()
+    context = standalone_context()  # made current when it is made
+    context.__enter__()  # current where it was made before (a context from an earlier block)
+    try:
+        yield context
+    finally:
+        _release_egl()
+
+
+def _release_glx() -> None:
+    """No GLX context current on this thread (nothing to do without libGL or a current context)."""
+    try:
+        glx = ctypes.CDLL("libGL.so.1")
+    except OSError:
+        return
+    glx.glXGetCurrentContext.restype = glx.glXGetCurrentDisplay.restype = ctypes.c_void_p
+    glx.glXMakeCurrent.argtypes = [ctypes.c_void_p, ctypes.c_ulong, ctypes.c_void_p]
+    if glx.glXGetCurrentContext():
+        glx.glXMakeCurrent(glx.glXGetCurrentDisplay(), 0, None)
+
+
+def _release_egl() -> None:
+    """No EGL context current on this thread."""
+    egl = ctypes.CDLL("libEGL.so.1")
+    egl.eglGetCurrentDisplay.restype = ctypes.c_void_p
+    egl.eglMakeCurrent.argtypes = [ctypes.c_void_p] * 4
+    if display := egl.eglGetCurrentDisplay():
+        egl.eglMakeCurrent(display, None, None, None)
 
 
 def shader_source(name: str, defines: tuple[str, ...] = ()) -> str:

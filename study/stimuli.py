@@ -24,6 +24,7 @@ import dataclasses
 import json
 import time
 from collections.abc import Callable
+from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -234,6 +235,7 @@ def prepare_stimuli(
     stimuli stay cached either way.
     """
     from renderer.cli import package_version
+    from renderer.gl import offscreen_rendering
     from renderer.raycast import GpuRayCaster
     from renderer.stimulus import cached_stimulus
 
@@ -254,7 +256,8 @@ def prepare_stimuli(
                 progress(done, len(missing), time.monotonic() - started)
             record = {"software_version": package_version(), "scene_file": str(prepared.scene.source)}
             key = stimuli.stimulus_hash(name, condition)
-            folder, built = cached_stimulus(prepared.scene, condition, key, cache_dir, caster, None, record)
+            with offscreen_rendering() if (name, condition) in missing else nullcontext():  # a window's context stays reachable
+                folder, built = cached_stimulus(prepared.scene, condition, key, cache_dir, caster, None, record)
             folders[(name, condition)] = folder
             written = built.record if built is not None else json.loads((folder / "stimulus.json").read_text())
             if not written["brightness"]["within_tolerance"]:
