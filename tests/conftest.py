@@ -12,9 +12,10 @@ from renderer.render import march_inputs, prepare_volume
 from renderer.scene import scene_from_dict, volumes_root
 
 SHARED_VOLUMES = volumes_root()  # where the scenes' {volumes} points: THAUMATROPE_VOLUMES honoured
-#: Test modules that open glfw (GLX) windows in this process. Mesa refuses a GLX context made
-#: current after an EGL one in the same process (X BadAccess, which exits), while EGL after GLX
-#: is fine; so these run first. The presenter itself opens its window before rendering.
+#: Test modules that open glfw (GLX) windows in this process. A thread has one current context
+#: across GLX and EGL: a GLX context made current while the session's EGL one is fails (X BadAccess,
+#: which exits), so these run first. The presenter renders only inside renderer.gl.offscreen_rendering,
+#: which releases the window's context and then its own.
 WINDOW_MODULES = ("test_presenter_gl.py",)
 
 

@@ -54,8 +54,7 @@ def shows(image: np.ndarray, text: str, where: str = "centre", align: str = "cen
 
 @pytest.fixture(scope="module")
 def cache(tmp_path_factory, xvfb):  # noqa: F811
-    """A stimulus cache filled by a first session (aborted): a process that rendered offscreen (EGL)
-    after opening its window shows nothing under Xvfb, so each test's session finds its stimuli cached."""
+    """A stimulus cache filled by a first session (aborted), so that each test's session starts at once."""
     folder = tmp_path_factory.mktemp("screens")
     env = {**os.environ, "THAUMATROPE_CACHE": str(folder / "cache"), "THAUMATROPE_CONFIG": str(folder / "config")}
     process = start(study(folder, ""), "P00", folder / "warm.sqlite", env)
