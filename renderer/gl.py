@@ -31,35 +31,41 @@ def standalone_context() -> moderngl.Context:
 
 @contextmanager
 def offscreen_rendering() -> Iterator[moderngl.Context]:
-    """:func:`standalone_context`, the only context current on this thread for the block; none current after it.
+    """:func:`standalone_context`, the only context current on this thread for the block.
 
     For a process that also shows a window (a GLX context, through glfw): with glvnd a thread has
     one current context across GLX and EGL, and a make-current across the two fails with nothing
     that moderngl raises. An EGL context made while the window's is current draws into the
     window's context instead (its framebuffers and viewport: the window then shows a stale frame
     and a stimulus-sized corner of the new ones), and the window's cannot be made current while
-    the EGL one is. So the block releases a current GLX context first and the EGL one after; the
-    window makes its own current again before it draws.
+    the EGL one is. So a GLX context current at the start is released for the block and made
+    current again after it, the EGL one released; without one, the EGL context stays current.
     """
-    _release_glx()
+    window = _release_glx()
     context = standalone_context()  # made current when it is made
     context.__enter__()  # current where it was made before (a context from an earlier block)
     try:
         yield context
     finally:
-        _release_egl()
+        if window is not None:
+            _release_egl()
+            window[0].glXMakeCurrent(*window[1:])
 
 
-def _release_glx() -> None:
-    """No GLX context current on this thread (nothing to do without libGL or a current context)."""
+def _release_glx() -> tuple | None:
+    """No GLX context current on this thread; ``(libGL, display, drawable, context)`` of the one that was, else None."""
     try:
         glx = ctypes.CDLL("libGL.so.1")
     except OSError:
-        return
+        return None
     glx.glXGetCurrentContext.restype = glx.glXGetCurrentDisplay.restype = ctypes.c_void_p
+    glx.glXGetCurrentDrawable.restype = ctypes.c_ulong
     glx.glXMakeCurrent.argtypes = [ctypes.c_void_p, ctypes.c_ulong, ctypes.c_void_p]
-    if glx.glXGetCurrentContext():
-        glx.glXMakeCurrent(glx.glXGetCurrentDisplay(), 0, None)
+    if not (current := glx.glXGetCurrentContext()):
+        return None
+    window = (glx, glx.glXGetCurrentDisplay(), glx.glXGetCurrentDrawable(), current)
+    glx.glXMakeCurrent(window[1], 0, None)
+    return window
 
 
 def _release_egl() -> None:

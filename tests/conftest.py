@@ -14,8 +14,8 @@ from renderer.scene import scene_from_dict, volumes_root
 SHARED_VOLUMES = volumes_root()  # where the scenes' {volumes} points: THAUMATROPE_VOLUMES honoured
 #: Test modules that open glfw (GLX) windows in this process. A thread has one current context
 #: across GLX and EGL: a GLX context made current while the session's EGL one is fails (X BadAccess,
-#: which exits), so these run first. The presenter renders only inside renderer.gl.offscreen_rendering,
-#: which releases the window's context and then its own.
+#: which exits), so these run first. `thaumatrope run` renders inside renderer.gl.offscreen_rendering,
+#: which releases the window's context for the rendering and makes it current again after it.
 WINDOW_MODULES = ("test_presenter_gl.py",)
 
 
