@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import ctypes
+from collections.abc import Iterator
+from contextlib import contextmanager
 from functools import lru_cache
 from pathlib import Path
 
@@ -24,6 +27,54 @@ def standalone_context() -> moderngl.Context:
         return moderngl.create_standalone_context(backend="egl", require=430)
     except Exception as error:  # moderngl raises plain Exceptions from the loader
         raise GLUnavailable(f"no OpenGL 4.3 context through EGL ({error}); {INSTALL_HINT}") from None
+
+
+@contextmanager
+def offscreen_rendering() -> Iterator[moderngl.Context]:
+    """:func:`standalone_context`, the only context current on this thread for the block.
+
+    For a process that also shows a window (a GLX context, through glfw): with glvnd a thread has
+    one current context across GLX and EGL, and a make-current across the two fails with nothing
+    that moderngl raises. An EGL context made while the window's is current draws into the
+    window's context instead (its framebuffers and viewport: the window then shows a stale frame
+    and a stimulus-sized corner of the new ones), and the window's cannot be made current while
+    the EGL one is. So a GLX context current at the start is released for the block and made
+    current again after it, the EGL one released; without one, the EGL context stays current.
+    """
+    window = _release_glx()
+    context = standalone_context()  # made current when it is made
+    context.__enter__()  # current where it was made before (a context from an earlier block)
+    try:
+        yield context
+    finally:
+        if window is not None:
+            _release_egl()
+            window[0].glXMakeCurrent(*window[1:])
+
+
+def _release_glx() -> tuple | None:
+    """No GLX context current on this thread; ``(libGL, display, drawable, context)`` of the one that was, else None."""
+    try:
+        glx = ctypes.CDLL("libGL.so.1")
+    except OSError:
+        return None
+    glx.glXGetCurrentContext.restype = glx.glXGetCurrentDisplay.restype = ctypes.c_void_p
+    glx.glXGetCurrentDrawable.restype = ctypes.c_ulong
+    glx.glXMakeCurrent.argtypes = [ctypes.c_void_p, ctypes.c_ulong, ctypes.c_void_p]
+    if not (current := glx.glXGetCurrentContext()):
+        return None
+    window = (glx, glx.glXGetCurrentDisplay(), glx.glXGetCurrentDrawable(), current)
+    glx.glXMakeCurrent(window[1], 0, None)
+    return window
+
+
+def _release_egl() -> None:
+    """No EGL context current on this thread."""
+    egl = ctypes.CDLL("libEGL.so.1")
+    egl.eglGetCurrentDisplay.restype = ctypes.c_void_p
+    egl.eglMakeCurrent.argtypes = [ctypes.c_void_p] * 4
+    if display := egl.eglGetCurrentDisplay():
+        egl.eglMakeCurrent(display, None, None, None)
 
 
 def shader_source(name: str, defines: tuple[str, ...] = ()) -> str:
