@@ -308,7 +308,8 @@ class Window:
         return keys
 
     def show_text(self, text: str) -> None:
-        """Show ``text`` centred on a black screen now (progress while nothing else can be shown); keys pressed meanwhile are dropped."""
+        """Show ``text`` centred on a black screen now (progress while nothing else can be shown). Keys pressed
+        meanwhile stay queued: the next screen that takes keys drops those before its onset and counts them."""
         from study.text import text_screen
 
         glfw.make_context_current(self.window)  # offscreen rendering in between may have made another context current
@@ -316,7 +317,6 @@ class Window:
         self.draw(None, overlay)
         self.flip()
         overlay.release()
-        self.take_keys()
 
     def read_back(self) -> np.ndarray:
         """The back buffer as ``(rows, columns, 3)`` uint8, row 0 at the top (call after :meth:`draw`)."""

@@ -26,24 +26,6 @@ def xdotool(*keys: str) -> None:
     subprocess.run(["xdotool", "key", *keys], check=True, timeout=20)
 
 
-def wait_for_text(timeout_s: float = 60.0) -> None:
-    """Until the thaumatrope window shows white pixels (text), as the X server shows it."""
-    from PIL import ImageGrab
-
-    window = subprocess.run(["xdotool", "search", "--onlyvisible", "--name", "thaumatrope"], check=True, timeout=20,
-                            capture_output=True, text=True).stdout.split()[0]  # fmt: skip
-    shell = subprocess.run(["xdotool", "getwindowgeometry", "--shell", window], check=True, timeout=20, capture_output=True,
-                           text=True).stdout  # fmt: skip
-    x, y, w, h = (int(line.split("=")[1]) for line in shell.splitlines() if line.split("=")[0] in ("X", "Y", "WIDTH", "HEIGHT"))
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        image = ImageGrab.grab(bbox=(x, y, x + w, y + h), xdisplay=os.environ["DISPLAY"]).convert("L")
-        if image.getextrema()[1] > 200:
-            return
-        time.sleep(0.1)
-    pytest.fail("the window showed no text within a minute", pytrace=False)
-
-
 def test_demo_participant_in_a_window_with_typed_keys(xvfb, config):  # noqa: F811
     if shutil.which("xdotool") is None:
         pytest.fail("xdotool is missing: apt-get install -y xvfb xdotool", pytrace=False)
@@ -174,8 +156,10 @@ def test_display_check_pass_is_what_lets_run_start_without_skipping(xvfb, config
     try:
         # L and R are where they should be: Y, once the window is mapped (focus on an unmapped one is BadMatch) and focused.
         subprocess.run(["xdotool", "search", "--sync", "--onlyvisible", "--name", "thaumatrope", "windowfocus", "--sync"], check=True, timeout=60)
-        wait_for_text()  # the L/R question is up: a key typed before it would be dropped
-        xdotool("y")
+        deadline = time.monotonic() + 60  # Y until the check goes on: a Y before the L/R question is dropped
+        while check.poll() is None and time.monotonic() < deadline:
+            xdotool("y")
+            time.sleep(1.0)
         out, err = check.communicate(timeout=60)
     finally:
         check.kill()
