@@ -1,9 +1,9 @@
-"""Tuned sampling against the scene's sampling before tuning, on every tuned shipped scene.
+"""Tuned sampling against the sampling every shipped scene had before tuning, on every tuned shipped scene.
 
 ``python -m benchmarks.tuning [--quick]``. For each shipped scene that names a tune record
-(``thaumatrope tune SCENE --write``), the sampling it had when tuned (the record's
-``scene_sampling``) and the one it has now (the tuned choice) are measured side by side in one
-run, as ``renderer.tune`` measures: the RMSE of the displayed 8-bit content and cue against the
+(``thaumatrope tune SCENE --write``), ``UNTUNED`` (one voxel, pre-integrated with 256 entries,
+termination at 0.99: the one choice every shipped scene took before it was tuned) and the
+sampling it has now (the tuned choice) are measured side by side in one run, as ``renderer.tune`` measures: the RMSE of the displayed 8-bit content and cue against the
 float64 reference on a fresh stratified ray sample (another seed than the tuning's), with its
 95% interval; the time on the caster of the content-and-cue march of one eye and of the
 content's march alone (the traditional condition's), round-robin, least of the rounds, on the
@@ -50,6 +50,8 @@ ROOT = Path(__file__).resolve().parent.parent
 PROTOCOLS = ROOT / "protocols"
 FULL = (256, 192, 2048, 3)
 QUICK = (128, 96, 1024, 2)
+#: The sampling every shipped scene had before it was tuned.
+UNTUNED = Sampling(1.0, True, 256, 0.99)
 SEED = 101
 RAY_STUDY_SCENE = "engine_A.toml"
 RAY_COUNTS = (256, 1024, 4096, 16384)
@@ -79,7 +81,7 @@ def measure_scene(path: Path, width: int, height: int, rays: int, rounds: int, c
     prepared = prepare_volume(scene)
     pixels = ray_sample(width, height, rays, SEED)
     reference = reference_rays(scene, prepared, pixels, "left")
-    samplings = {"before": Sampling(**record["scene_sampling"]), "tuned": Sampling.of(scene)}
+    samplings = {"before": UNTUNED, "tuned": Sampling.of(scene)}
     _, clock = march_clock(caster)
     rows, runs = [], []
     for which, sampling in samplings.items():
