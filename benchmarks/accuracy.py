@@ -29,7 +29,7 @@ out) do not decide the error: beyond the outer centres every renderer now sees a
 Timing as in ``benchmarks.run``: one warm-up per renderer, then repeats round-robin, median of
 wall and process CPU time; a render includes the read-back.
 
-The target (issue 7): at every time budget our error at most half the best peer's. For each
+The target: at every time budget our error at most half the best peer's. For each
 budget ``b`` among the measured times, ``ours(b)`` is the least error of our points with time
 at most ``b`` and ``peer(b)`` the least of all peers' points; the ratio ``ours(b) / peer(b)``
 is reported wherever both exist, in wall and in CPU time.

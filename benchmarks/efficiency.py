@@ -23,7 +23,7 @@
   the **lockstep factor** is sample passes over samples taken.
 
 Efficiency = samples that matter x ns per sample / our time (wall with wall, CPU with CPU).
-Target (issue 7): at least 50%. A figure near 100% means only fewer samples could be faster;
+Target: at least 50%. A figure near 100% means only fewer samples could be faster;
 our time also pays for ray setup, the empty-space tests and skipped-sample bookkeeping. The
 efficiency is the product of three factors, printed with it: samples that matter over samples
 taken (the air inside visible bricks), samples taken over sample passes (lockstep), and the

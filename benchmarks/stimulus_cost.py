@@ -11,7 +11,7 @@ warm-up each, median of wall and process CPU time:
 - each installed peer (``benchmarks.peers``): two plain renders of the same view, i.e. the
   traditional condition's content alone.
 
-Target (issue 7): ours at most 1.0x the fastest peer's two eyes. The benchmark scenes'
+Target: ours at most 1.0x the fastest peer's two eyes. The benchmark scenes'
 ``interocular_mm = 0`` (so that VTK's symmetric camera can match) makes both eyes the
 cyclopean view; each eye is still rendered, so the cost is that of a stereo pair.
 

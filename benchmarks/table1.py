@@ -10,7 +10,7 @@ the paper's 1024x768, after one warm-up, the median over repeats of:
 - processing: feature masking, luminance mapping and fusion, both eyes (``renderer.stimulus``);
 - Eq. 2: the opacity scale and the cue's march inputs (with shading, its light volume).
 
-Targets (issue 3): processing at most 0.1x the rendering time; the thaumatrope stimulus far
+Targets: processing at most 0.1x the rendering time; the thaumatrope stimulus far
 below twice the traditional one. Run: ``python -m benchmarks.table1 [--quick]``.
 """
 
