@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import ctypes
 import json
+import math
 import os
 import socket
 from dataclasses import dataclass
@@ -238,7 +239,7 @@ class Window:
         self._set("cyan_gain", layout.cyan_gain)
         self._draw_buffer = None
         self.pace_s: float | None = None
-        self._last_flip = 0.0
+        self._tick = 0.0  # the software clock's last tick (pace)
         if layout.mode == "quad":
             address = glfw.get_proc_address("glDrawBuffer")
             self._draw_buffer = ctypes.CFUNCTYPE(None, ctypes.c_uint)(address)
@@ -292,13 +293,14 @@ class Window:
     def flip(self) -> float:
         """Poll the keys, swap at the next vertical blank, wait until done, poll again; the flip's time (glfw clock, s)."""
         glfw.poll_events()  # keys pressed before this swap are stamped before it
-        if self.pace_s is not None:
-            deadline = self._last_flip + self.pace_s
-            while (wait := deadline - glfw.get_time()) > 0:
+        if self.pace_s is not None:  # the next tick of a fixed clock, as a vertical blank: a late frame waits for the next
+            ticks = max(1, math.ceil((glfw.get_time() - self._tick) / self.pace_s))
+            self._tick += ticks * self.pace_s
+            while (wait := self._tick - glfw.get_time()) > 0:
                 glfw.wait_events_timeout(wait)  # returns at each event: its key is stamped as it arrives
         glfw.swap_buffers(self.window)
         self.ctx.finish()
-        now = self._last_flip = glfw.get_time()
+        now = glfw.get_time()
         glfw.poll_events()
         return now
 
@@ -348,6 +350,7 @@ class Window:
     def pace(self, hz: float, overlay: moderngl.Texture | None = None) -> Refresh:
         """Pace the flips by a software clock at ``hz`` (where vsync is not in effect: Xvfb, some VMs); re-measure."""
         self.pace_s = 1.0 / hz
+        self._tick = glfw.get_time()
         return self.measure_refresh(overlay=overlay)
 
     def renderer(self) -> str:
