@@ -75,7 +75,8 @@ def _refuse_database(path: Path, store: StudyStore) -> None:
 
 def checked_rows(store: StudyStore) -> list[dict]:
     """Every trial row, each checked against the trial schema as ``analyze`` checks it, one trial
-    per participant's scene and position, and every participant known to the study: a database
+    per participant's scene and position (among the trials, and among the practice trials), and
+    every participant known to the study: a database
     changed outside thaumatrope is refused (naming the first damaged row), never exported."""
     rows = store.trial_rows()
     known = {p["participant_id"] for p in store.participant_rows()}
@@ -86,7 +87,7 @@ def checked_rows(store: StudyStore) -> list[dict]:
         if row["participant_id"] not in known:
             raise InputError(f"{where}: the participant is not in the participants table; damaged, not exported")
         for column in ("scene", "order_position"):
-            key = (column, row["participant_id"], row[column])
+            key = (column, row["participant_id"], bool(row["practice"]), row[column])
             if key in seen:
                 raise InputError(f"{where}: the same {column} as row {seen[key]}: a trial twice; damaged, not exported")
             seen[key] = number
