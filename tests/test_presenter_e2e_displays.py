@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from test_presenter_gl import ROOT, THAUMATROPE
+from test_presenter_gl import ROOT, THAUMATROPE, x_server_accepts
 from test_study_fixtures import database_document
 
 from renderer.schemas import validate
@@ -39,7 +39,7 @@ def screen():
         stderr=subprocess.DEVNULL,
     )
     deadline = time.monotonic() + 10
-    while not Path(f"/tmp/.X11-unix/X{number}").exists():
+    while not x_server_accepts(number):
         if server.poll() is not None or time.monotonic() > deadline:
             server.kill()
             pytest.fail(f"Xvfb :{number} did not start", pytrace=False)
@@ -220,7 +220,7 @@ def test_display_check_verdicts_name_the_criterion_and_the_override_travels_into
     from analysis.report import _study_section
 
     result = SimpleNamespace(data=load_trials(data), tables=[], figures=[], models=[], response_times=pd.DataFrame())
-    section = _study_section(result)  # the report's part on this study
+    section = _study_section(result, tmp_path)  # the report's part on this study
     assert f"display checks of the trials: 4 {verdict}" in section
 
 

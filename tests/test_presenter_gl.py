@@ -19,6 +19,18 @@ ROOT = Path(__file__).resolve().parents[1]
 THAUMATROPE = str(Path(sys.executable).with_name("thaumatrope"))
 
 
+def x_server_accepts(number: int) -> bool:
+    """Whether X server ``:number`` takes connections (its socket file appears before it listens)."""
+    import socket
+
+    with socket.socket(socket.AF_UNIX) as probe:
+        try:
+            probe.connect(f"/tmp/.X11-unix/X{number}")
+        except OSError:
+            return False
+    return True
+
+
 @pytest.fixture(scope="session")
 def xvfb():
     """A private X server (``Xvfb :N -screen 0 1280x1024x24``); DISPLAY set to it for the session."""
@@ -30,9 +42,8 @@ def xvfb():
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
-    socket = Path(f"/tmp/.X11-unix/X{number}")
     deadline = time.monotonic() + 10
-    while not socket.exists():
+    while not x_server_accepts(number):
         if server.poll() is not None or time.monotonic() > deadline:
             server.kill()
             pytest.fail(f"Xvfb :{number} did not start", pytrace=False)
