@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import shutil
 import signal
 import sqlite3
 import subprocess
@@ -17,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from test_presenter_gl import ROOT, THAUMATROPE, x_server_accepts
+from test_presenter_gl import ROOT, THAUMATROPE, private_x_server
 from test_study_fixtures import database_document
 
 from renderer.schemas import validate
@@ -29,30 +28,7 @@ SCREEN = (1920, 1080)
 @pytest.fixture(scope="module")
 def screen():
     """A private 1920x1080 X server for this module; DISPLAY set to it meanwhile."""
-    for tool in ("Xvfb", "xdotool"):
-        if shutil.which(tool) is None:
-            pytest.fail(f"{tool} is missing: apt-get install -y xvfb xdotool", pytrace=False)
-    number = next(n for n in range(200, 300) if not Path(f"/tmp/.X{n}-lock").exists() and not Path(f"/tmp/.X11-unix/X{n}").exists())
-    server = subprocess.Popen(
-        ["Xvfb", f":{number}", "-screen", "0", f"{SCREEN[0]}x{SCREEN[1]}x24", "-nolisten", "tcp"],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    deadline = time.monotonic() + 10
-    while not x_server_accepts(number):
-        if server.poll() is not None or time.monotonic() > deadline:
-            server.kill()
-            pytest.fail(f"Xvfb :{number} did not start", pytrace=False)
-        time.sleep(0.05)
-    previous = os.environ.get("DISPLAY")
-    os.environ["DISPLAY"] = f":{number}"
-    yield f":{number}"
-    if previous is None:
-        os.environ.pop("DISPLAY", None)
-    else:
-        os.environ["DISPLAY"] = previous
-    server.terminate()
-    server.wait(timeout=10)
+    yield from private_x_server(SCREEN, 200)
 
 
 @pytest.fixture

@@ -31,14 +31,16 @@ def x_server_accepts(number: int) -> bool:
     return True
 
 
-@pytest.fixture(scope="session")
-def xvfb():
-    """A private X server (``Xvfb :N -screen 0 1280x1024x24``); DISPLAY set to it for the session."""
-    if shutil.which("Xvfb") is None:
-        pytest.fail("Xvfb is missing: apt-get install -y xvfb xdotool (the presenter tests open real windows)", pytrace=False)
-    number = next(n for n in range(90, 200) if not Path(f"/tmp/.X{n}-lock").exists() and not Path(f"/tmp/.X11-unix/X{n}").exists())
+def private_x_server(size: tuple[int, int], first: int):
+    """A private ``Xvfb`` of ``size`` on the first free display from ``:first``, DISPLAY set to it until the
+    generator is closed (for a fixture to yield from)."""
+    if shutil.which("Xvfb") is None or shutil.which("xdotool") is None:
+        pytest.fail("Xvfb or xdotool is missing: apt-get install -y xvfb xdotool (the presenter tests open real windows)",
+                    pytrace=False)  # fmt: skip
+    number = next(n for n in range(first, first + 100)
+                  if not Path(f"/tmp/.X{n}-lock").exists() and not Path(f"/tmp/.X11-unix/X{n}").exists())  # fmt: skip
     server = subprocess.Popen(
-        ["Xvfb", f":{number}", "-screen", "0", "1280x1024x24", "-nolisten", "tcp"],
+        ["Xvfb", f":{number}", "-screen", "0", f"{size[0]}x{size[1]}x24", "-nolisten", "tcp"],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
@@ -50,13 +52,21 @@ def xvfb():
         time.sleep(0.05)
     previous = os.environ.get("DISPLAY")
     os.environ["DISPLAY"] = f":{number}"
-    yield f":{number}"
-    if previous is None:
-        os.environ.pop("DISPLAY", None)
-    else:
-        os.environ["DISPLAY"] = previous
-    server.terminate()
-    server.wait(timeout=10)
+    try:
+        yield f":{number}"
+    finally:
+        if previous is None:
+            os.environ.pop("DISPLAY", None)
+        else:
+            os.environ["DISPLAY"] = previous
+        server.terminate()
+        server.wait(timeout=10)
+
+
+@pytest.fixture(scope="session")
+def xvfb():
+    """A private X server (``Xvfb :N -screen 0 1280x1024x24``); DISPLAY set to it for the session."""
+    yield from private_x_server((1280, 1024), 90)
 
 
 @pytest.fixture
