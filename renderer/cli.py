@@ -22,6 +22,7 @@ from importlib.metadata import entry_points, version
 from pathlib import Path
 from typing import NoReturn
 
+from renderer import camera
 from renderer.errors import InputError, naming, one_line
 from renderer.gl import GLUnavailable
 
@@ -233,6 +234,17 @@ def run_stimulus(args) -> int:
     cache.copy_out(folder, args.out)
     print(args.out / "stimulus.json")
     return 0
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``"640x480"`` -> ``(640, 480)`` (argparse type; sides 1 to ``MAX_IMAGE_SIDE``)."""
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not WxH (e.g. 640x480)") from None
+    if not (1 <= width <= camera.MAX_IMAGE_SIDE and 1 <= height <= camera.MAX_IMAGE_SIDE):
+        raise argparse.ArgumentTypeError(f"{text!r}: width and height must be 1 to {camera.MAX_IMAGE_SIDE}")
+    return width, height
 
 
 def seed(text: str) -> int:

@@ -539,19 +539,6 @@ def sampling_warning(scene: Scene) -> str | None:
     return None
 
 
-def parse_size(text: str) -> tuple[int, int]:
-    """``WxH`` (argparse type)."""
-    import argparse
-
-    try:
-        width, height = (int(part) for part in text.lower().split("x"))
-    except ValueError:
-        width = height = 0
-    if width < 1 or height < 1:
-        raise argparse.ArgumentTypeError(f"must be WIDTHxHEIGHT in pixels, got {text!r}")
-    return width, height
-
-
 def positive(text: str) -> float:
     """A number > 0 (argparse type)."""
     import argparse
@@ -580,7 +567,7 @@ def ray_count(text: str) -> int:
 
 def register_tune(commands) -> None:
     """``thaumatrope tune SCENE [--error E] [--rays N] [--size WxH] [--out DIR] [--write]``."""
-    from renderer.cli import seed
+    from renderer.cli import parse_size, seed
 
     parser = commands.add_parser(
         "tune",

@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from renderer.camera import MAX_IMAGE_SIDE
+from renderer.cli import parse_size
 from renderer.errors import InputError
 
 if TYPE_CHECKING:
@@ -230,17 +230,6 @@ def register_run(commands) -> None:
         help="render every scene at W x H pixels instead of its own size (piloting, tests; the stimulus hash records it)",
     )
     parser.set_defaults(handler=run_run)
-
-
-def parse_size(text: str) -> tuple[int, int]:
-    """``"640x480"`` -> ``(640, 480)``."""
-    try:
-        width, height = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not WxH (e.g. 640x480)") from None
-    if not (1 <= width <= MAX_IMAGE_SIDE and 1 <= height <= MAX_IMAGE_SIDE):
-        raise argparse.ArgumentTypeError(f"{text!r}: width and height must be 1 to {MAX_IMAGE_SIDE}")
-    return width, height
 
 
 def parse_slots(text: str) -> tuple[int, int]:

@@ -229,8 +229,9 @@ def test_tune_refuses_bad_input_in_one_line(tmp_path, capsys):
     assert main(["tune", str(SCENES / "shells_A.toml"), "--size", "64by48"]) == 2
     assert main(["tune", str(SCENES / "shells_A.toml"), "--error", "0"]) == 2
     assert main(["tune", str(SCENES / "shells_A.toml"), "--seed", "-1"]) == 2
+    assert main(["tune", str(SCENES / "shells_A.toml"), "--size", "100000x48"]) == 2  # over the GL's image sides
     lines = capsys.readouterr().err.strip().splitlines()
-    assert len(lines) == 4 and all(line.startswith("thaumatrope: error: ") for line in lines)
+    assert len(lines) == 5 and all(line.startswith("thaumatrope: error: ") for line in lines)
 
 
 SHIPPED = sorted(SCENES.glob("*.toml"))
