@@ -18,9 +18,9 @@ import sqlite3
 import tomllib
 from pathlib import Path
 
-from renderer.errors import InputError, one_line
-from renderer.output import SQLITE_MAGIC
-from renderer.schemas import SCHEMA_DIR, schema, typed_cell, validate, validate_table
+from data_schema import SCHEMA_DIR, schema, typed_cell, validate, validate_table
+from thaumatrope.errors import InputError, one_line
+from thaumatrope.output import SQLITE_MAGIC
 
 #: file-name patterns the platform writes -> schema name
 NAMED = (
@@ -71,7 +71,7 @@ def infer_schema(path: Path) -> str:
 def database_document(path: Path) -> dict[str, list[dict]]:
     """A study database as its schema describes it: every table's rows, the trials' typed and
     without ``trial_id``."""
-    from study.store import StudyStore
+    from study.data.store import StudyStore
 
     trial = schema("trial")["properties"]
     store = StudyStore.open(path, read_only=True)
@@ -102,7 +102,7 @@ def check_file(path: Path, name: str | None = None) -> str:
         raise InputError(f"--schema {name}: no such schema ({', '.join(schema_names())})")
     where = f"data_schema/{name}.schema.json"
     if name == "protocol":
-        from study.protocol import load_protocol
+        from study.design.protocol import load_protocol
 
         load_protocol(path)
         return f"{path}: a valid protocol ({where} and the loader's checks)"
@@ -129,23 +129,3 @@ def check_file(path: Path, name: str | None = None) -> str:
         raise InputError(one_line(f"{path}: not JSON ({error})")) from None
     validate(document, name, str(path))
     return f"{path}: valid against {where}"
-
-
-def register_check(commands) -> None:
-    """``thaumatrope check FILE [FILE ...] [--schema NAME]``."""
-    parser = commands.add_parser(
-        "check",
-        help="validate files the platform wrote (exports, tables, databases, JSON) against their schemas",
-        description="Validate each FILE against its JSON Schema in data_schema/, inferred from the file's name "
-                    "or given with --schema.",
-    )
-    parser.add_argument("files", type=Path, nargs="+", metavar="FILE")
-    parser.add_argument("--schema", default=None, metavar="NAME", help="schema name (data_schema/NAME.schema.json)")
-    parser.set_defaults(handler=run_check)
-
-
-def run_check(args) -> int:
-    """Check every file; stop at the first invalid one (one error line, exit 2)."""
-    for path in args.files:
-        print(check_file(path, args.schema))
-    return 0

@@ -1,11 +1,11 @@
-"""The analysis commands: ``analyze`` and ``power`` (registered in ``pyproject.toml``)."""
+"""The analysis commands: ``analyze``, ``power`` and ``check`` (in the table of ``thaumatrope.cli``)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from renderer.cli import seed
-from renderer.errors import InputError
+from thaumatrope.arguments import seed
+from thaumatrope.errors import InputError
 
 
 def register_analyze(commands) -> None:
@@ -49,7 +49,7 @@ def analyze_study(data, out: Path):
         to_markdown,
         write_table,
     )
-    from renderer.output import file_in, write_atomically
+    from thaumatrope.output import file_in, write_atomically
 
     specs = specs_for(data)
     if not specs:
@@ -82,7 +82,7 @@ def refuse_inputs_in(out: Path, inputs: list[Path]) -> None:
     """Refuse a CSV input that lies in the output folder, where the tables are written (a
     Table 2 read from ``an/table2.csv`` would be replaced by ``--out an``). A database there is
     no risk: the writer never replaces an SQLite file."""
-    from renderer.output import is_sqlite_file
+    from thaumatrope.output import is_sqlite_file
 
     try:
         folder = out.resolve()
@@ -113,12 +113,12 @@ def run_analyze(args) -> int:
         raise InputError("analyze: give --out DIR")
     from analysis.data import load_trials
     from analysis.report import write_report
-    from renderer.cli import package_version
-    from renderer.output import ensure_folder
+    from thaumatrope.output import ensure_folder
+    from thaumatrope.version import package_version
 
     rules_text = None
     if args.exclusions_from is not None:
-        from study.protocol import load_protocol
+        from study.design.protocol import load_protocol
 
         load_protocol(args.exclusions_from)  # a protocol file, checked as every command checks one
         rules_text = args.exclusions_from.read_text(encoding="utf-8")
@@ -180,8 +180,8 @@ def run_power(args) -> int:
 
     from analysis.power import analytic_participants, search_participants, simulate_power, table_for
     from analysis.tables import TABLES
-    from study.protocol import load_protocol
-    from study.simulate import load_model
+    from study.design.protocol import load_protocol
+    from study.observers.simulate import load_model
 
     if not 0 < args.alpha < 1 or not 0 < args.power < 1:
         raise InputError("--alpha and --power must lie strictly between 0 and 1")
@@ -247,3 +247,25 @@ def print_search(found, seed: int) -> None:
             print(f"{r.table}  {r.dataset:<7}  {r.participants:>12}  {interval}")
         else:
             print(f"{r.table}  {r.dataset:<7}  not reached by {r.participants} (range exhausted): power {interval}")
+
+
+def register_check(commands) -> None:
+    """``thaumatrope check FILE [FILE ...] [--schema NAME]``."""
+    parser = commands.add_parser(
+        "check",
+        help="validate files the platform wrote (exports, tables, databases, JSON) against their schemas",
+        description="Validate each FILE against its JSON Schema in data_schema/, inferred from the file's name "
+                    "or given with --schema.",
+    )
+    parser.add_argument("files", type=Path, nargs="+", metavar="FILE")
+    parser.add_argument("--schema", default=None, metavar="NAME", help="schema name (data_schema/NAME.schema.json)")
+    parser.set_defaults(handler=run_check)
+
+
+def run_check(args) -> int:
+    """Check every file; stop at the first invalid one (one error line, exit 2)."""
+    from analysis.check import check_file
+
+    for path in args.files:
+        print(check_file(path, args.schema))
+    return 0

@@ -24,9 +24,9 @@ from pathlib import Path
 import pandas as pd
 
 from analysis.presentation import excluded_by, exclusion_rules, presentation_table, session_records
-from renderer.errors import InputError, one_line
-from renderer.schemas import column_types, problem, schema, typed_cell
-from study.store import StudyStore, read_only_hint
+from data_schema import column_types, problem, schema, typed_cell
+from study.data.store import StudyStore, read_only_hint
+from thaumatrope.errors import InputError, one_line
 
 TRIAL_SCHEMA = schema("trial")
 TRIAL_COLUMNS: tuple[str, ...] = tuple(TRIAL_SCHEMA["properties"])

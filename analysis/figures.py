@@ -29,7 +29,7 @@ import pandas as pd
 from analysis.data import TrialData
 from analysis.stats import mean_interval, rate_interval
 from analysis.tables import SHORT_NAMES, TableSpec, dataset_order
-from renderer.output import file_in, write_atomically
+from thaumatrope.output import file_in, write_atomically
 
 COLOURS = {"traditional": "#7f7f7f", "static": "#e69f00", "thaumatrope": "#0072b2"}
 LABELS = {"traditional": "traditional method", "static": "static combination", "thaumatrope": "thaumatrope (ours)"}

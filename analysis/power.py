@@ -3,8 +3,8 @@
 - :func:`analytic_participants`: participants needed for a Cohen's d (ratings) or a pair of
   correct rates (correctness, via Cohen's h) with Student's / the normal test. Each participant
   gives one trial per condition and dataset, so participants = trials per condition.
-- :func:`simulate_power`: whole studies drawn from an observer model (``study.simulate``) on
-  the protocol's own design (``study.design``) with a given number of participants; each
+- :func:`simulate_power`: whole studies drawn from an observer model (``study.observers.simulate``) on
+  the protocol's own design (``study.design.assignment``) with a given number of participants; each
   dataset's table test (the paper's trial-level Student t) is run on every simulated study and
   the rejection rate is reported with its Clopper-Pearson 95% interval. Under the ``null``
   model the rate is the type-I error rate and should be near alpha.
@@ -30,9 +30,9 @@ from statsmodels.stats.proportion import proportion_confint, proportion_effectsi
 from statsmodels.tools.sm_exceptions import ConvergenceWarning
 
 from analysis.tables import TABLES, TableSpec
-from study.design import design
-from study.protocol import Protocol
-from study.simulate import ObserverModel
+from study.design.assignment import design
+from study.design.protocol import Protocol
+from study.observers.simulate import ObserverModel
 
 ALTERNATIVE_NAMES = {"two-sided": "two-sided", "greater": "larger", "less": "smaller"}
 #: The fewest participants an analytic answer gives (Student's t needs two per group).

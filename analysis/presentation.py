@@ -30,8 +30,8 @@ import tomllib
 
 import pandas as pd
 
-from renderer.errors import InputError
-from renderer.schemas import Validator, schema
+from data_schema import Validator, schema
+from thaumatrope.errors import InputError
 
 RULE_ORDER = ("max_dropped_frames", "failed_display_check", "refresh_override")
 DEFAULT_RULES: dict[str, object] = {}

@@ -20,7 +20,7 @@ from analysis.data import TrialData
 from analysis.figures import scene_order
 from analysis.presentation import rules_text
 from analysis.tables import TableSpec, mark_stand_ins
-from renderer.output import write_atomically
+from thaumatrope.output import write_atomically
 
 STYLE = """
 body { font-family: sans-serif; max-width: 70em; margin: 1em auto; line-height: 1.4; }

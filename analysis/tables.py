@@ -28,7 +28,7 @@ from statsmodels.stats.multitest import multipletests
 from analysis.data import TrialData
 from analysis.presentation import presentation_line
 from analysis.stats import NOT_TESTABLE, odds_ratio, risk_difference, student_t, welch_t
-from renderer.output import write_atomically
+from thaumatrope.output import write_atomically
 
 PAPER_DATASETS = ("Frog", "Engine", "Head", "Brain", "Bonsai", "Chest")
 SHORT_NAMES = {"traditional": "trad", "static": "static", "thaumatrope": "ours"}

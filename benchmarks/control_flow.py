@@ -28,7 +28,7 @@ import moderngl
 
 from benchmarks.throughput import FULL, QUICK, VERTEX_SHADER, ThroughputBench, set_uniforms
 from benchmarks.timing import RESULTS, write_rows
-from renderer.gl import standalone_context
+from thaumatrope.gl import standalone_context
 
 SHADER = Path(__file__).resolve().parent / "control_flow.frag.glsl"
 #: Case name -> the define that selects it in the shader (None: the baseline).

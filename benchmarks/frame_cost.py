@@ -13,9 +13,9 @@ import time
 
 import numpy as np
 
-from renderer.errors import InputError
-from study.compose import Layout, frame_stats
-from study.display import Window
+from study.presentation.compose import Layout, frame_stats
+from study.presentation.display import Window
+from thaumatrope.errors import InputError
 
 
 def main() -> None:

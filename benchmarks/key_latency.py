@@ -6,11 +6,11 @@ A 320x240 mono window flips at a software-paced 60 Hz (Xvfb has no vsync), as ``
 intervals (50-200 ms) with the XTest extension (``XTestFakeKeyEvent``, the request ``xdotool
 key`` makes) on its own X connection, reading ``glfw.get_time()`` just before the request (t0)
 and just after ``XSync`` returned (t1): the X server had the event between the two (t1 - t0 is
-printed). The window's key callback stamps each key (:data:`study.display.KEY_BACKEND`); the
+printed). The window's key callback stamps each key (:data:`study.presentation.display.KEY_BACKEND`); the
 stamp minus t1 is a lower bound of its lateness, the stamp minus t0 an upper bound. Two flip
 loops side by side:
 
-- ``polled around the swap``: :meth:`study.display.Window.flip` as the presenter runs it
+- ``polled around the swap``: :meth:`study.presentation.display.Window.flip` as the presenter runs it
   (events polled before and after each swap, and waited for during the paced wait);
 - ``polled after the swap only``: events polled once per flip, after the swap.
 
@@ -31,9 +31,9 @@ import time
 import glfw
 import numpy as np
 
-from renderer.errors import InputError
-from study.compose import Layout
-from study.display import Window
+from study.presentation.compose import Layout
+from study.presentation.display import Window
+from thaumatrope.errors import InputError
 
 
 class PolledAfterSwap(Window):

@@ -56,8 +56,8 @@ import moderngl
 import numpy as np
 
 from benchmarks.timing import command_line, print_facts
-from renderer.gl import standalone_context
 from renderer.transfer import POST_TABLE_SIZE
+from thaumatrope.gl import standalone_context
 
 SHADER = Path(__file__).resolve().parent / "throughput.frag.glsl"
 VERTEX_SHADER = Path(__file__).resolve().parent / "throughput.vert.glsl"

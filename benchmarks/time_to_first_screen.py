@@ -45,7 +45,7 @@ def lit_pixels() -> int:
 
 def waiting_limit() -> int:
     """1.5 times the lit pixels of the largest waiting screen (as the window draws it: 1024x768, mono)."""
-    from study.text import text_screen
+    from study.presentation.text import text_screen
 
     return int(1.5 * max(np.count_nonzero(text_screen(t, (768, 1024))[..., 3] > 128) for t in WAITING_TEXTS))
 

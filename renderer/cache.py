@@ -17,9 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from renderer.errors import InputError
-from renderer.output import write_atomically
 from renderer.volume import Volume
+from thaumatrope.errors import InputError
+from thaumatrope.output import write_atomically
 
 RENDERER_DIR = Path(__file__).resolve().parent
 

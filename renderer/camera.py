@@ -13,11 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from renderer.errors import InputError
+from thaumatrope.errors import InputError
+from thaumatrope.gl import MAX_IMAGE_SIDE
 
 EYES = ("left", "right")
-#: Largest image side: llvmpipe's largest render target (the scene schema's render.width maximum).
-MAX_IMAGE_SIDE = 16384
 
 
 @dataclass(frozen=True)

@@ -1,8 +1,8 @@
-"""The ``thaumatrope`` command line.
+"""The renderer's commands: ``render``, ``stimulus``, ``place-probes``, ``figures``, ``brightness``, ``tune``.
 
-Subcommands are registered through the entry-point group ``thaumatrope.commands`` (see
-``pyproject.toml``), so this dispatcher imports no later stage: each package contributes its
-own commands. Bad input ends with one line on stderr and exit code 2.
+Each ``register_*`` adds a parser to the ``thaumatrope`` dispatcher (``thaumatrope.cli``); each
+``run_*`` parses nothing more, calls the library and prints. The pipeline is imported when a
+command runs, so that ``thaumatrope --help`` does not load it.
 """
 
 from __future__ import annotations
@@ -10,109 +10,27 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import logging
-import os
 import shutil
 import sys
 import time
-import warnings
-from collections.abc import Iterator
-from contextlib import contextmanager
-from importlib.metadata import entry_points, version
 from pathlib import Path
-from typing import NoReturn
 
-from renderer import camera
-from renderer.errors import InputError, naming, one_line
-from renderer.gl import GLUnavailable
-
-
-def package_version() -> str:
-    """The installed distribution's version."""
-    try:
-        return version("thaumatrope")
-    except Exception:
-        return "0+unknown"
-
-
-class OneLineParser(argparse.ArgumentParser):
-    """A parser whose usage errors are one line, as every other bad input's (exit code 2)."""
-
-    def error(self, message: str) -> NoReturn:
-        """``thaumatrope: error: <command>: <problem> (see <command> --help)``, then exit 2."""
-        command = self.prog.removeprefix("thaumatrope").strip()
-        where = f"{command}: " if command else ""
-        self.exit(2, f"thaumatrope: error: {where}{message} (see {self.prog} --help)\n")
-
-
-def build_parser() -> argparse.ArgumentParser:
-    """The parser with every registered subcommand (their parsers are of its class)."""
-    parser = OneLineParser(prog="thaumatrope", description="Stereoscopic volume rendering studies (thaumatrope approach).")
-    parser.add_argument("--version", action="version", version=package_version())
-    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for entry in sorted(entry_points(group="thaumatrope.commands"), key=lambda e: e.name):
-        entry.load()(commands)
-    return parser
-
-
-class _HeldRecords(logging.Handler):
-    """Collects the WARNING (and worse) records of library loggers (nibabel's header checks)."""
-
-    def __init__(self, held: list[str]) -> None:
-        super().__init__(logging.WARNING)
-        self.held = held
-
-    def emit(self, record: logging.LogRecord) -> None:
-        self.held.append(one_line(record.getMessage()))
-
-
-@contextmanager
-def held_warnings() -> Iterator[list[str]]:
-    """Hold what libraries warn (``warnings`` and WARNING log records) during a command, as one
-    line each: printed after a command that succeeds, dropped before an error's one line.
-    Exceptions of the block (a bug's traceback) leave the held lines to be printed."""
-    held: list[str] = []
-    handler = _HeldRecords(held)
-    root = logging.getLogger()
-    root.addHandler(handler)
-    try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("default")
-            try:
-                yield held
-            finally:
-                held.extend(f"{w.category.__name__}: {one_line(w.message)}" for w in caught)
-    finally:
-        root.removeHandler(handler)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Run one subcommand; return the exit code."""
-    parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as stop:  # --help, --version, or a usage error (one line, OneLineParser)
-        return stop.code if isinstance(stop.code, int) else 2
-    with held_warnings() as held:
-        try:
-            code = int(args.handler(args) or 0)
-        except InputError as error:  # one line, whatever a quoted library message holds
-            held.clear()  # a library's complaint about the same bad file would only precede the line
-            print(f"thaumatrope: error: {one_line(error)}", file=sys.stderr)
-            return 2
-        except GLUnavailable as error:
-            held.clear()
-            print(f"thaumatrope: error: {error}", file=sys.stderr)
-            return 1
-        except KeyboardInterrupt:
-            print("thaumatrope: interrupted", file=sys.stderr)
-            return 130
-        except BrokenPipeError:  # output piped into a reader that stopped (`| head`): end quietly
-            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-            return 141
-    for note in dict.fromkeys(held):
-        print(f"thaumatrope: warning: {note}", file=sys.stderr)
-    return code
+from renderer.figures import (
+    BRIGHTNESS_COLUMNS,
+    BRIGHTNESS_MODES_SHOWN,
+    OPACITY_PANELS,
+    brightness_figure,
+    brightness_rows,
+    figure_panels,
+    markdown_table,
+    resized,
+    wide_table,
+    write_csv,
+)
+from renderer.tune import DEFAULT_ERROR, DEFAULT_RAYS, Measurement, Sampling, chart, tune, write_choice
+from thaumatrope.arguments import parse_size, seed
+from thaumatrope.errors import InputError, naming
+from thaumatrope.version import package_version
 
 
 def register_render(commands) -> None:
@@ -129,12 +47,12 @@ def run_render(args) -> int:
     import numpy as np
     from tqdm import tqdm
 
-    from renderer.gl import renderer_name
-    from renderer.output import check_target, ensure_folder, write_json, write_npy, write_png
     from renderer.probes import check_scene_probes
     from renderer.raycast import GpuRayCaster
     from renderer.render import march_inputs, prepare_volume, render_stereo, to_display_rgb
     from renderer.scene import load_scene
+    from thaumatrope.gl import renderer_name
+    from thaumatrope.output import check_target, ensure_folder, write_json, write_npy, write_png
 
     scene = load_scene(args.scene)
     ensure_folder(args.out, "output", create=False)  # the outputs checked before the work that fills them
@@ -204,13 +122,13 @@ def register_stimulus(commands) -> None:
 def run_stimulus(args) -> int:
     """Build (or fetch from the cache) one condition's stimulus and write it to ``--out``."""
     from renderer import cache
-    from renderer.output import ensure_folder
     from renderer.probes import check_scene_probes
     from renderer.raycast import GpuRayCaster
     from renderer.render import prepare_volume
     from renderer.scene import load_scene
     from renderer.stimulus import cached_stimulus
     from renderer.tune import sampling_warning
+    from thaumatrope.output import ensure_folder
 
     scene = load_scene(args.scene)
     if (note := sampling_warning(scene)) is not None:
@@ -234,28 +152,6 @@ def run_stimulus(args) -> int:
     cache.copy_out(folder, args.out)
     print(args.out / "stimulus.json")
     return 0
-
-
-def parse_size(text: str) -> tuple[int, int]:
-    """``"640x480"`` -> ``(640, 480)`` (argparse type; sides 1 to ``MAX_IMAGE_SIDE``)."""
-    try:
-        width, height = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not WxH (e.g. 640x480)") from None
-    if not (1 <= width <= camera.MAX_IMAGE_SIDE and 1 <= height <= camera.MAX_IMAGE_SIDE):
-        raise argparse.ArgumentTypeError(f"{text!r}: width and height must be 1 to {camera.MAX_IMAGE_SIDE}")
-    return width, height
-
-
-def seed(text: str) -> int:
-    """A non-negative integer seed (argparse type)."""
-    try:
-        value = int(text)
-    except ValueError:
-        value = -1
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {text!r}")
-    return value
 
 
 def transmittance(text: str) -> float:
@@ -308,5 +204,204 @@ def run_place_probes(args) -> int:
     return 0
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+def register_figures(commands) -> None:
+    """``thaumatrope figures SCENE --out DIR [--width W --height H] [--eye left]``."""
+    parser = commands.add_parser(
+        "figures",
+        help="regenerate the panels of the paper's Figs. 1, 3, 4, 5 and 6 for a scene",
+        description="Write the panels of the paper's method figures (Figs. 1, 3, 4, 5, 6) for one eye of a scene as PNG, and figures.json.",
+    )
+    parser.add_argument("scene", type=Path, help="scene file (TOML)")
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--width", type=int, default=None, help="image width in pixels (default: the scene's)")
+    parser.add_argument("--height", type=int, default=None, help="image height in pixels (default: the scene's)")
+    parser.add_argument("--eye", choices=("left", "right"), default="left", help="which eye's images (default left)")
+    parser.set_defaults(handler=run_figures)
+
+
+def run_figures(args) -> int:
+    """Render the panels, write them as PNG and ``figures.json`` (files, betas, keys, timings)."""
+    from tqdm import tqdm
+
+    from renderer.raycast import GpuRayCaster
+    from renderer.scene import load_scene
+    from thaumatrope.output import write_json, write_png
+
+    start = time.perf_counter()
+    scene = resized(load_scene(args.scene), args.width, args.height)
+    progress = tqdm(total=len(OPACITY_PANELS) + 4, desc="figures", unit="stage", file=sys.stderr, disable=None)
+    panels, record = figure_panels(scene, GpuRayCaster(), args.eye, progress)
+    progress.set_postfix_str("writing")
+    write_start = time.perf_counter()
+    files = []
+    for stem, image in sorted(panels.items()):
+        write_png(args.out / f"{stem}.png", image)
+        files.append(f"{stem}.png")
+    for stem in OPACITY_PANELS.keys() - panels.keys():  # a panel left out: not an earlier run's in its place
+        (args.out / f"{stem}.png").unlink(missing_ok=True)
+    record["timings_s"]["write_s"] = time.perf_counter() - write_start
+    progress.update()
+    progress.close()
+    for note in record["warnings"]:
+        print(f"thaumatrope: warning: {scene.name}: {note}", file=sys.stderr)
+    record["timings_s"]["total_s"] = time.perf_counter() - start
+    write_json(args.out / "figures.json", {"software_version": package_version(), "scene_file": str(args.scene), "files": files, **record})
+    print(args.out / "figures.json")
+    return 0
+
+
+def register_brightness(commands) -> None:
+    """``thaumatrope brightness SCENE [SCENE ...] [--modes M,...] [--csv FILE] [--figure PNG] [--width W --height H]``."""
+    parser = commands.add_parser(
+        "brightness",
+        help="tabulate static and thaumatrope brightness against the traditional stimulus, per brightness mode",
+        description=(
+            "Per scene and brightness mode (paper, linear, perceptual): the static and thaumatrope stimuli's time-averaged "
+            "luminance and L* over the traditional stimulus's, the share of the foreground clipped, the level the mode chose. "
+            "A scene whose volume file is missing is skipped with the reason."
+        ),
+    )
+    parser.add_argument("scenes", type=Path, nargs="+", metavar="SCENE", help="scene files (TOML)")
+    parser.add_argument("--modes", default=",".join(BRIGHTNESS_MODES_SHOWN), help="brightness modes, comma-separated (default paper,linear,perceptual)")
+    parser.add_argument("--csv", type=Path, default=None, help="also write the table (one row per scene and mode) to this CSV file")
+    parser.add_argument("--figure", type=Path, default=None, help="also draw the ratios and clipped shares into this PNG file")
+    parser.add_argument("--width", type=int, default=None, help="image width in pixels (default: each scene's)")
+    parser.add_argument("--height", type=int, default=None, help="image height in pixels (default: each scene's)")
+    parser.set_defaults(handler=run_brightness)
+
+
+def run_brightness(args) -> int:
+    """Print the tables (and write the CSV and figure where asked)."""
+    from tqdm import tqdm
+
+    from renderer.raycast import GpuRayCaster
+    from renderer.render import volume_file_present
+    from renderer.scene import load_scene
+
+    modes = tuple(m.strip() for m in args.modes.split(","))
+    if unknown := [m for m in modes if m not in BRIGHTNESS_MODES_SHOWN]:
+        raise InputError(f"--modes: unknown brightness mode {unknown[0]!r} (use {', '.join(BRIGHTNESS_MODES_SHOWN)})")
+    scenes = []
+    for path in args.scenes:
+        scene = resized(load_scene(path), args.width, args.height)
+        if not volume_file_present(scene):
+            print(f"thaumatrope: skipped {path}: its volume file {scene.volume['path']} is missing", file=sys.stderr)
+            continue
+        scenes.append(scene)
+    caster = GpuRayCaster()
+    progress = tqdm(total=len(scenes) * 2 * len(modes), desc="brightness", unit="stimulus", file=sys.stderr, disable=None)
+    rows = []
+    for scene in scenes:
+        rows += brightness_rows(scene, caster, modes, progress)
+        caster.forget()
+    progress.close()
+    print(wide_table(rows, modes))
+    print()
+    print(markdown_table(rows, BRIGHTNESS_COLUMNS))
+    if args.csv is not None:
+        write_csv(args.csv, rows, BRIGHTNESS_COLUMNS)
+    if args.figure is not None and rows:
+        brightness_figure(args.figure, rows, modes)
+    return 0
+
+
+def positive(text: str) -> float:
+    """A number > 0 (argparse type)."""
+    import argparse
+
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text!r}")
+    return value
+
+
+def ray_count(text: str) -> int:
+    """An integer >= 16 (argparse type)."""
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 16:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 16, got {text!r}")
+    return value
+
+
+def register_tune(commands) -> None:
+    """``thaumatrope tune SCENE [--error E] [--rays N] [--size WxH] [--out DIR] [--write]``."""
+    parser = commands.add_parser(
+        "tune",
+        help="choose a scene's sampling from its measured error",
+        description="Measure candidate samplings of a scene's content and cue against the float64 reference and choose the cheapest within the target.",
+    )
+    parser.add_argument("scene", type=Path, help="scene file (TOML)")
+    parser.add_argument("--error", type=positive, default=DEFAULT_ERROR,
+                        help=f"target RMSE of the displayed 8-bit stimulus, in codes (default {DEFAULT_ERROR:g})")
+    parser.add_argument("--rays", type=ray_count, default=DEFAULT_RAYS, help=f"rays in the sample (default {DEFAULT_RAYS})")
+    parser.add_argument("--size", type=parse_size, default=None, help="image size to measure at, WxH (default the scene's)")
+    parser.add_argument("--seed", type=seed, default=0, help="seed of the ray sample, a non-negative integer (default 0)")
+    parser.add_argument("--out", type=Path, default=Path("."), help="folder for the chart and the record (default .)")
+    parser.add_argument("--write", action="store_true",
+                        help="write the choice into the scene file and the record beside it as SCENE.tune.json, named by the scene")
+    parser.set_defaults(handler=run_tune)
+
+
+def run_tune(args) -> int:
+    """Tune, print the choice and the next cheaper setting that failed, write chart and record."""
+    from data_schema import validate
+    from renderer.raycast import GpuRayCaster
+    from renderer.render import prepare_volume
+    from renderer.scene import load_scene
+    from thaumatrope.output import ensure_folder, write_json
+
+    scene = load_scene(args.scene)
+    ensure_folder(args.out, "output")
+    if args.size is not None:
+        scene = dataclasses.replace(scene, camera=dataclasses.replace(scene.camera, width_px=args.size[0], height_px=args.size[1]))
+    prepared = prepare_volume(scene)
+    caster = GpuRayCaster()
+    report = lambda m: print(f"  {m.sampling.label:42} {m.ms:8.1f} ms  content {m.errors['content'].rmse:6.2f} "
+                             f"[{m.errors['content'].low:.2f}, {m.errors['content'].high:.2f}]  cue {m.errors['cue'].rmse:6.2f} "
+                             f"[{m.errors['cue'].low:.2f}, {m.errors['cue'].high:.2f}]", file=sys.stderr, flush=True)
+    width, height = scene.camera.width_px, scene.camera.height_px
+    print(f"thaumatrope: tune {scene.name}: {width}x{height}, {min(args.rays, width * height)} rays, target RMSE {args.error:g} codes",
+          file=sys.stderr, flush=True)
+    result = tune(scene, caster, args.error, args.rays, args.seed, prepared=prepared, progress=report)
+    record = result.record()
+    validate(record, "tune", "tune record")
+    stem = Path(args.scene).stem
+    chart_path = chart(result, args.out / f"tune_{stem}.png")
+    write_json(args.out / f"tune_{stem}.json", record)
+    print(f"8-bit floor: content {result.floors['content']:.3f}, cue {result.floors['cue']:.3f} codes")
+    current = next(m for m in result.measurements if m.sampling == Sampling.of(scene))
+    print(f"scene now:    {describe(current)}")
+    if result.chosen is None:
+        best = min(result.measurements, key=lambda m: max(e.high for e in m.errors.values()))
+        below = " (below the 8-bit floor: no 8-bit image can meet it)" if args.error < max(result.floors.values()) else ""
+        print(f"no candidate meets target RMSE {args.error:g}{below}; the most accurate: {describe(best)}")
+        for dropped in result.dropped:
+            print(f"  (met it on the left eye, failed on the right eye: {dropped.sampling.label})")
+        print(chart_path)
+        return 1
+    print(f"chosen:       {describe(result.chosen)}")
+    print(f"  checked on the right eye, fresh rays: content <= {result.check['content'].high:.2f}, cue <= {result.check['cue'].high:.2f}")
+    for dropped in result.dropped:
+        print(f"  (cheaper, dropped: failed on the right eye: {dropped.sampling.label})")
+    print(f"next cheaper: {describe(result.next_cheaper)} (fails)" if result.next_cheaper else "next cheaper: none (the cheapest candidate)")
+    if args.write:
+        record_path = Path(args.scene).with_name(f"{stem}.tune.json")
+        write_json(record_path, record)
+        write_choice(Path(args.scene), result.chosen.sampling, record_path.name, args.error)
+        print(f"wrote {args.scene} and {record_path}")
+    print(chart_path)
+    return 0
+
+
+def describe(m: Measurement) -> str:
+    """``step 1 ... : 12.3 ms, content 0.84 [0.80, 0.88], cue ...``."""
+    parts = ", ".join(f"{part} {e.rmse:.2f} [{e.low:.2f}, {e.high:.2f}]" for part, e in m.errors.items())
+    return f"{m.sampling.label}: {m.ms:.1f} ms, {parts}"

@@ -26,7 +26,6 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
-import sys
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -107,10 +106,10 @@ def figure_panels(scene: Scene, caster, eye: str, progress) -> tuple[dict[str, n
     """Every panel (file stem -> RGB image in [0, 1]) and a record of betas, keys, timings and warnings."""
     import numpy as np
 
-    from renderer.errors import InputError
     from renderer.render import prepare_volume
     from renderer.stimulus import brightness_level, content_key, render_intermediates, thaumatrope_frames
     from renderer.thaumatrope import gradient_magnitude, tone_map
+    from thaumatrope.errors import InputError
 
     progress.set_postfix_str("volume")
     prepared = prepare_volume(scene)
@@ -188,53 +187,6 @@ def figure_panels(scene: Scene, caster, eye: str, progress) -> tuple[dict[str, n
     return panels, record
 
 
-def register_figures(commands) -> None:
-    """``thaumatrope figures SCENE --out DIR [--width W --height H] [--eye left]``."""
-    parser = commands.add_parser(
-        "figures",
-        help="regenerate the panels of the paper's Figs. 1, 3, 4, 5 and 6 for a scene",
-        description="Write the panels of the paper's method figures (Figs. 1, 3, 4, 5, 6) for one eye of a scene as PNG, and figures.json.",
-    )
-    parser.add_argument("scene", type=Path, help="scene file (TOML)")
-    parser.add_argument("--out", type=Path, required=True, help="output folder")
-    parser.add_argument("--width", type=int, default=None, help="image width in pixels (default: the scene's)")
-    parser.add_argument("--height", type=int, default=None, help="image height in pixels (default: the scene's)")
-    parser.add_argument("--eye", choices=("left", "right"), default="left", help="which eye's images (default left)")
-    parser.set_defaults(handler=run_figures)
-
-
-def run_figures(args) -> int:
-    """Render the panels, write them as PNG and ``figures.json`` (files, betas, keys, timings)."""
-    from tqdm import tqdm
-
-    from renderer.cli import package_version
-    from renderer.output import write_json, write_png
-    from renderer.raycast import GpuRayCaster
-    from renderer.scene import load_scene
-
-    start = time.perf_counter()
-    scene = resized(load_scene(args.scene), args.width, args.height)
-    progress = tqdm(total=len(OPACITY_PANELS) + 4, desc="figures", unit="stage", file=sys.stderr, disable=None)
-    panels, record = figure_panels(scene, GpuRayCaster(), args.eye, progress)
-    progress.set_postfix_str("writing")
-    write_start = time.perf_counter()
-    files = []
-    for stem, image in sorted(panels.items()):
-        write_png(args.out / f"{stem}.png", image)
-        files.append(f"{stem}.png")
-    for stem in OPACITY_PANELS.keys() - panels.keys():  # a panel left out: not an earlier run's in its place
-        (args.out / f"{stem}.png").unlink(missing_ok=True)
-    record["timings_s"]["write_s"] = time.perf_counter() - write_start
-    progress.update()
-    progress.close()
-    for note in record["warnings"]:
-        print(f"thaumatrope: warning: {scene.name}: {note}", file=sys.stderr)
-    record["timings_s"]["total_s"] = time.perf_counter() - start
-    write_json(args.out / "figures.json", {"software_version": package_version(), "scene_file": str(args.scene), "files": files, **record})
-    print(args.out / "figures.json")
-    return 0
-
-
 def brightness_rows(scene: Scene, caster, modes: tuple[str, ...], progress) -> list[dict]:
     """One row per mode: the scene's static and thaumatrope stimuli against its traditional one."""
     from renderer.render import prepare_volume
@@ -287,8 +239,8 @@ def brightness_figure(path: Path, rows: list[dict], modes: tuple[str, ...]) -> N
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from renderer.output import write_atomically
     from renderer.stimulus import CLIPPING_TOLERANCE, LUMINANCE_TOLERANCE
+    from thaumatrope.output import write_atomically
 
     scenes = list(dict.fromkeys(row["scene"] for row in rows))
     lookup = {(row["scene"], row["mode"]): row for row in rows}
@@ -337,66 +289,10 @@ def markdown_table(rows: list[dict], columns: dict[str, str]) -> str:
 
 def write_csv(path: Path, rows: list[dict], columns: dict[str, str]) -> None:
     """The rows as CSV (full precision), written to a temporary name first."""
-    from renderer.output import write_atomically
+    from thaumatrope.output import write_atomically
 
     text = io.StringIO()
     writer = csv.DictWriter(text, fieldnames=list(columns), lineterminator="\n")
     writer.writeheader()
     writer.writerows(rows)
     write_atomically(path, text.getvalue())
-
-
-def register_brightness(commands) -> None:
-    """``thaumatrope brightness SCENE [SCENE ...] [--modes M,...] [--csv FILE] [--figure PNG] [--width W --height H]``."""
-    parser = commands.add_parser(
-        "brightness",
-        help="tabulate static and thaumatrope brightness against the traditional stimulus, per brightness mode",
-        description=(
-            "Per scene and brightness mode (paper, linear, perceptual): the static and thaumatrope stimuli's time-averaged "
-            "luminance and L* over the traditional stimulus's, the share of the foreground clipped, the level the mode chose. "
-            "A scene whose volume file is missing is skipped with the reason."
-        ),
-    )
-    parser.add_argument("scenes", type=Path, nargs="+", metavar="SCENE", help="scene files (TOML)")
-    parser.add_argument("--modes", default=",".join(BRIGHTNESS_MODES_SHOWN), help="brightness modes, comma-separated (default paper,linear,perceptual)")
-    parser.add_argument("--csv", type=Path, default=None, help="also write the table (one row per scene and mode) to this CSV file")
-    parser.add_argument("--figure", type=Path, default=None, help="also draw the ratios and clipped shares into this PNG file")
-    parser.add_argument("--width", type=int, default=None, help="image width in pixels (default: each scene's)")
-    parser.add_argument("--height", type=int, default=None, help="image height in pixels (default: each scene's)")
-    parser.set_defaults(handler=run_brightness)
-
-
-def run_brightness(args) -> int:
-    """Print the tables (and write the CSV and figure where asked)."""
-    from tqdm import tqdm
-
-    from renderer.errors import InputError
-    from renderer.raycast import GpuRayCaster
-    from renderer.render import volume_file_present
-    from renderer.scene import load_scene
-
-    modes = tuple(m.strip() for m in args.modes.split(","))
-    if unknown := [m for m in modes if m not in BRIGHTNESS_MODES_SHOWN]:
-        raise InputError(f"--modes: unknown brightness mode {unknown[0]!r} (use {', '.join(BRIGHTNESS_MODES_SHOWN)})")
-    scenes = []
-    for path in args.scenes:
-        scene = resized(load_scene(path), args.width, args.height)
-        if not volume_file_present(scene):
-            print(f"thaumatrope: skipped {path}: its volume file {scene.volume['path']} is missing", file=sys.stderr)
-            continue
-        scenes.append(scene)
-    caster = GpuRayCaster()
-    progress = tqdm(total=len(scenes) * 2 * len(modes), desc="brightness", unit="stimulus", file=sys.stderr, disable=None)
-    rows = []
-    for scene in scenes:
-        rows += brightness_rows(scene, caster, modes, progress)
-        caster.forget()
-    progress.close()
-    print(wide_table(rows, modes))
-    print()
-    print(markdown_table(rows, BRIGHTNESS_COLUMNS))
-    if args.csv is not None:
-        write_csv(args.csv, rows, BRIGHTNESS_COLUMNS)
-    if args.figure is not None and rows:
-        brightness_figure(args.figure, rows, modes)
-    return 0

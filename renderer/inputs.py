@@ -18,7 +18,7 @@ import stat
 import tomllib
 from pathlib import Path
 
-from renderer.errors import InputError, one_line
+from thaumatrope.errors import InputError, one_line
 
 #: The largest text file (scene, protocol, observer model) read, bytes: these files are a few kilobytes.
 MAX_TEXT_BYTES = 4 * 1024 * 1024

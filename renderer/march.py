@@ -21,8 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from renderer.errors import InputError
 from renderer.transfer import visible_value_ranges
+from thaumatrope.errors import InputError
 
 #: Edge of an empty-space-skipping brick, in voxels; ``COARSE_BRICK_SIZE`` from steps of ``COARSE_STEP`` voxels on.
 BRICK_SIZE = 4

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import os
 
-from renderer.errors import InputError
+from thaumatrope.errors import InputError
 
 #: Peak bytes per voxel of a phantom volume, computed and windowed.
 PHANTOM_BYTES_PER_VOXEL = 48

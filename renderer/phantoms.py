@@ -28,8 +28,8 @@ from numbers import Integral
 
 import numpy as np
 
-from renderer.errors import InputError
 from renderer.volume import Volume, affine_from_spacing
+from thaumatrope.errors import InputError
 
 PHANTOM_SIZE_MM = 100.0
 """Distance in mm between the first and last sample on every axis (the span of [-1, 1])."""
@@ -410,7 +410,7 @@ def make_phantom(
     >>> make_phantom("teapot")
     Traceback (most recent call last):
     ...
-    renderer.errors.InputError: unknown phantom 'teapot'; known phantoms: shells, machined_part, shepp_logan, marschner_lobb
+    thaumatrope.errors.InputError: unknown phantom 'teapot'; known phantoms: shells, machined_part, shepp_logan, marschner_lobb
     """
     key = name.strip().lower().replace("-", "_") if isinstance(name, str) else None
     if key not in PHANTOMS:

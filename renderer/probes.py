@@ -21,11 +21,11 @@ import numpy as np
 from scipy.ndimage import distance_transform_edt
 
 from renderer.camera import StereoCamera
-from renderer.errors import InputError
 from renderer.march import MarchInputs
 from renderer.reference import trilinear
 from renderer.render import PreparedVolume, march_inputs
 from renderer.scene import Scene
+from thaumatrope.errors import InputError
 
 #: The paper's bound on the probe distance, as a fraction of the volume width.
 MAX_SEPARATION = 0.05

@@ -9,15 +9,17 @@ from __future__ import annotations
 
 import hashlib
 from collections import OrderedDict
+from pathlib import Path
 
 import moderngl
 import numpy as np
 
 from renderer.camera import StereoCamera
-from renderer.errors import InputError
-from renderer.gl import shader_source, standalone_context
 from renderer.march import END_TOLERANCE, PROBE_COLOURS, MarchInputs, check_inputs, octant_distances, proxy_box
+from thaumatrope.errors import InputError
+from thaumatrope.gl import shader_source, standalone_context
 
+HERE = Path(__file__).parent
 #: Textures kept uploaded (volume, light volumes, tables, empty-space distances), least recent first out.
 TEXTURE_CACHE_SIZE = 12
 
@@ -44,8 +46,8 @@ class GpuRayCaster:
             switches = (("PREINTEGRATED", preintegrated), ("SHADING", shading), ("WITH_CUE", with_cue), ("COUNT_SAMPLES", self.count_samples))
             defines = (*(name for name, on in switches if on), f"CUT_COUNT {cuts}", f"PROBE_COUNT {probes}")
             self._programs[key] = self.ctx.program(
-                vertex_shader=shader_source("raycast.vert.glsl"),
-                fragment_shader=shader_source("raycast.frag.glsl", defines),
+                vertex_shader=shader_source(HERE / "raycast.vert.glsl"),
+                fragment_shader=shader_source(HERE / "raycast.frag.glsl", defines),
             )
         return self._programs[key]
 

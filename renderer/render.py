@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 
 from renderer.camera import EYES, probe_depth_truth
-from renderer.errors import InputError, naming
 from renderer.march import (
     BRICK_SIZE,
     MarchInputs,
@@ -40,6 +39,7 @@ from renderer.transfer import (
 )
 from renderer.volume import Volume, apply_window, check_values, value_histogram, window_bounds
 from renderer.volume_io import load_volume
+from thaumatrope.errors import InputError, naming
 
 #: A probe whose best pixel lets less than this fraction of its colour through is "hidden".
 HIDDEN_PROBE_VISIBILITY = 0.25

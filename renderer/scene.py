@@ -11,11 +11,11 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from data_schema import validate
 from renderer.camera import StereoCamera
-from renderer.errors import InputError
 from renderer.inputs import load_toml, path_problem
-from renderer.schemas import validate
 from renderer.transfer import POST_TABLE_SIZE, PRE_TABLE_SIZE, TransferFunction
+from thaumatrope.errors import InputError
 
 #: Where ``{volumes}`` in a volume path points unless ``THAUMATROPE_VOLUMES`` is set.
 DEFAULT_VOLUMES = Path(__file__).resolve().parent.parent.parent / "shared" / "volumes"

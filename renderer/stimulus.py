@@ -38,7 +38,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from renderer.camera import EYES
-from renderer.errors import InputError, naming
 from renderer.render import PreparedVolume, march_inputs, prepare_volume, render_stereo, to_display_rgb
 from renderer.scene import Scene
 from renderer.thaumatrope import (
@@ -63,6 +62,7 @@ from renderer.thaumatrope import (
     static_combination,
     time_averaged,
 )
+from thaumatrope.errors import InputError, naming
 
 CONDITIONS = ("traditional", "static", "thaumatrope")
 #: Content pixels more opaque than this are foreground for the log-average of Eq. 3.
@@ -643,7 +643,7 @@ def write_stimulus(stimulus: Stimulus, out_dir) -> list:
 
     from PIL import Image
 
-    from renderer.output import write_atomically, write_json, write_png
+    from thaumatrope.output import write_atomically, write_json, write_png
 
     out_dir = Path(out_dir)
     written = []
@@ -673,7 +673,7 @@ def cached_stimulus(scene: Scene, condition: str, key: str, cache_dir, caster_fa
     from pathlib import Path
 
     from renderer import cache
-    from renderer.output import ensure_folder
+    from thaumatrope.output import ensure_folder
 
     hit = cache.lookup(Path(cache_dir), key)
     if hit is not None:

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from renderer.errors import InputError
+from thaumatrope.errors import InputError
 
 REC709 = np.array([0.2126, 0.7152, 0.0722])
 

@@ -22,7 +22,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from renderer.errors import InputError
+from thaumatrope.errors import InputError
 
 #: Default entries of a post-classification table (nearest entry) and per axis of a pre-integrated one (bilinear).
 POST_TABLE_SIZE = 4096

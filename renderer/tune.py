@@ -54,7 +54,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -62,7 +61,6 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import norm
 
-from renderer.errors import InputError
 from renderer.march import MarchInputs
 from renderer.reference import render_reference_pixels
 from renderer.render import PreparedVolume, march_inputs, prepare_volume, scene_light_occlusion
@@ -70,6 +68,7 @@ from renderer.scene import Scene
 from renderer.stimulus import FOREGROUND_OPACITY, cue_opacity_scale
 from renderer.thaumatrope import dimming_factor, dimming_sums, log_average, luminance, tone_map
 from renderer.transfer import POST_TABLE_SIZE
+from thaumatrope.errors import InputError
 
 DEFAULT_ERROR = 2.0
 DEFAULT_RAYS = 4096
@@ -426,7 +425,7 @@ def chart(result: TuneResult, path: Path) -> Path:
     import matplotlib.pyplot as plt
     import matplotlib.ticker
 
-    from renderer.output import write_atomically
+    from thaumatrope.output import write_atomically
 
     plain = matplotlib.ticker.FuncFormatter(lambda value, _: f"{value:g}")
     figure, axes = plt.subplots(1, 2, figsize=(11, 4.4), sharey=True)
@@ -476,7 +475,7 @@ def write_choice(scene_path: Path, sampling: Sampling, record_name: str, target:
     """
     import tomlkit
 
-    from renderer.output import write_atomically
+    from thaumatrope.output import write_atomically
 
     document = tomlkit.parse(scene_path.read_text())
     note = f"chosen by `thaumatrope tune` (target RMSE {target:g})"
@@ -494,7 +493,7 @@ def write_choice(scene_path: Path, sampling: Sampling, record_name: str, target:
 
 def read_record(path: Path) -> dict:
     """A tune record, validated."""
-    from renderer.schemas import validate
+    from data_schema import validate
 
     try:
         record = json.loads(path.read_text())
@@ -537,106 +536,3 @@ def sampling_warning(scene: Scene) -> str | None:
         return (f"sampling {Sampling(**current).label} costs {row['ms'] / chosen_row['ms']:.1f}x the tuned choice "
                 f"({Sampling(**chosen).label}); {fix}")
     return None
-
-
-def positive(text: str) -> float:
-    """A number > 0 (argparse type)."""
-    import argparse
-
-    try:
-        value = float(text)
-    except ValueError:
-        value = float("nan")
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text!r}")
-    return value
-
-
-def ray_count(text: str) -> int:
-    """An integer >= 16 (argparse type)."""
-    import argparse
-
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 16:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 16, got {text!r}")
-    return value
-
-
-def register_tune(commands) -> None:
-    """``thaumatrope tune SCENE [--error E] [--rays N] [--size WxH] [--out DIR] [--write]``."""
-    from renderer.cli import parse_size, seed
-
-    parser = commands.add_parser(
-        "tune",
-        help="choose a scene's sampling from its measured error",
-        description="Measure candidate samplings of a scene's content and cue against the float64 reference and choose the cheapest within the target.",
-    )
-    parser.add_argument("scene", type=Path, help="scene file (TOML)")
-    parser.add_argument("--error", type=positive, default=DEFAULT_ERROR,
-                        help=f"target RMSE of the displayed 8-bit stimulus, in codes (default {DEFAULT_ERROR:g})")
-    parser.add_argument("--rays", type=ray_count, default=DEFAULT_RAYS, help=f"rays in the sample (default {DEFAULT_RAYS})")
-    parser.add_argument("--size", type=parse_size, default=None, help="image size to measure at, WxH (default the scene's)")
-    parser.add_argument("--seed", type=seed, default=0, help="seed of the ray sample, a non-negative integer (default 0)")
-    parser.add_argument("--out", type=Path, default=Path("."), help="folder for the chart and the record (default .)")
-    parser.add_argument("--write", action="store_true",
-                        help="write the choice into the scene file and the record beside it as SCENE.tune.json, named by the scene")
-    parser.set_defaults(handler=run_tune)
-
-
-def run_tune(args) -> int:
-    """Tune, print the choice and the next cheaper setting that failed, write chart and record."""
-    from renderer.output import ensure_folder, write_json
-    from renderer.raycast import GpuRayCaster
-    from renderer.scene import load_scene
-    from renderer.schemas import validate
-
-    scene = load_scene(args.scene)
-    ensure_folder(args.out, "output")
-    if args.size is not None:
-        scene = dataclasses.replace(scene, camera=dataclasses.replace(scene.camera, width_px=args.size[0], height_px=args.size[1]))
-    prepared = prepare_volume(scene)
-    caster = GpuRayCaster()
-    report = lambda m: print(f"  {m.sampling.label:42} {m.ms:8.1f} ms  content {m.errors['content'].rmse:6.2f} "
-                             f"[{m.errors['content'].low:.2f}, {m.errors['content'].high:.2f}]  cue {m.errors['cue'].rmse:6.2f} "
-                             f"[{m.errors['cue'].low:.2f}, {m.errors['cue'].high:.2f}]", file=sys.stderr, flush=True)
-    width, height = scene.camera.width_px, scene.camera.height_px
-    print(f"thaumatrope: tune {scene.name}: {width}x{height}, {min(args.rays, width * height)} rays, target RMSE {args.error:g} codes",
-          file=sys.stderr, flush=True)
-    result = tune(scene, caster, args.error, args.rays, args.seed, prepared=prepared, progress=report)
-    record = result.record()
-    validate(record, "tune", "tune record")
-    stem = Path(args.scene).stem
-    chart_path = chart(result, args.out / f"tune_{stem}.png")
-    write_json(args.out / f"tune_{stem}.json", record)
-    print(f"8-bit floor: content {result.floors['content']:.3f}, cue {result.floors['cue']:.3f} codes")
-    current = next(m for m in result.measurements if m.sampling == Sampling.of(scene))
-    print(f"scene now:    {describe(current)}")
-    if result.chosen is None:
-        best = min(result.measurements, key=lambda m: max(e.high for e in m.errors.values()))
-        below = " (below the 8-bit floor: no 8-bit image can meet it)" if args.error < max(result.floors.values()) else ""
-        print(f"no candidate meets target RMSE {args.error:g}{below}; the most accurate: {describe(best)}")
-        for dropped in result.dropped:
-            print(f"  (met it on the left eye, failed on the right eye: {dropped.sampling.label})")
-        print(chart_path)
-        return 1
-    print(f"chosen:       {describe(result.chosen)}")
-    print(f"  checked on the right eye, fresh rays: content <= {result.check['content'].high:.2f}, cue <= {result.check['cue'].high:.2f}")
-    for dropped in result.dropped:
-        print(f"  (cheaper, dropped: failed on the right eye: {dropped.sampling.label})")
-    print(f"next cheaper: {describe(result.next_cheaper)} (fails)" if result.next_cheaper else "next cheaper: none (the cheapest candidate)")
-    if args.write:
-        record_path = Path(args.scene).with_name(f"{stem}.tune.json")
-        write_json(record_path, record)
-        write_choice(Path(args.scene), result.chosen.sampling, record_path.name, args.error)
-        print(f"wrote {args.scene} and {record_path}")
-    print(chart_path)
-    return 0
-
-
-def describe(m: Measurement) -> str:
-    """``step 1 ... : 12.3 ms, content 0.84 [0.80, 0.88], cue ...``."""
-    parts = ", ".join(f"{part} {e.rmse:.2f} [{e.low:.2f}, {e.high:.2f}]" for part, e in m.errors.items())
-    return f"{m.sampling.label}: {m.ms:.1f} ms, {parts}"

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from renderer.errors import InputError
+from thaumatrope.errors import InputError
 
 
 @dataclass(frozen=True)

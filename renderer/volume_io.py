@@ -42,8 +42,8 @@ from pathlib import Path
 
 import numpy as np
 
-from renderer.errors import InputError, one_line
 from renderer.volume import Volume, affine_from_spacing
+from thaumatrope.errors import InputError, one_line
 
 __all__ = ["FORMATS", "RAW_TYPES", "load_volume"]
 

@@ -70,7 +70,7 @@ def write_quick_protocol(folder: Path, participants: int, resolution: int = 20) 
 
 def run_command(protocol: Path, db: Path, delay: float = 0.0) -> list[str]:
     """The simulated-study command line."""
-    command = [sys.executable, "-m", "renderer.cli", "run", str(protocol), "--simulate-study", "--data", str(db)]
+    command = [sys.executable, "-m", "thaumatrope", "run", str(protocol), "--simulate-study", "--data", str(db)]
     return command + (["--simulate-delay", str(delay)] if delay else [])
 
 
@@ -135,8 +135,8 @@ def kill_and_resume(
 
 def study_problems(protocol_path: Path, db: Path, reference: Path) -> list[str]:
     """What is wrong with the killed-and-resumed study ``db``, against the design and an uninterrupted ``reference``."""
-    from study.design import assign
-    from study.protocol import load_protocol
+    from study.design.assignment import assign
+    from study.design.protocol import load_protocol
 
     protocol = load_protocol(protocol_path)
     rows = snapshot(db)

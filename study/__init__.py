@@ -1,11 +1,8 @@
-"""Running studies: design, presentation, sessions and their data.
+"""Running studies, in packages by role.
 
-``protocol`` (what a study is, from ``protocols/*.toml``), ``design`` (who sees which scene in
-which condition, in which order; station blocks), ``stimuli`` (volumes, stand-ins, stimulus
-hashes, probe truth, preparing the cache), ``trial`` (the interface to a responder),
-``simulate`` (simulated observers), ``display``, ``compose``, ``text`` and ``presenter`` (the
-window and what it shows), ``store`` (the SQLite study database), ``merge`` (station
-databases into one study), ``run`` (the session loop), ``export`` (CSV and BIDS) and ``cli``
-(the commands). ``study``
-imports ``renderer``, never ``analysis``. See ``docs/study.md``.
+``design`` (the protocol, the assignment of conditions and orders, the stimuli and their probe
+truth), ``presentation`` (the window, composition, text screens, the presenter and the display
+check), ``session`` (the trial interface and the session loop), ``data`` (the store, export and
+merge) and ``observers`` (simulated participants); ``cli`` holds the commands. ``study``
+imports ``renderer``, never ``analysis``. See ``docs/study.md`` and ``docs/architecture.md``.
 """

@@ -15,11 +15,11 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from renderer.cli import parse_size
-from renderer.errors import InputError
+from thaumatrope.arguments import parse_size
+from thaumatrope.errors import InputError
 
 if TYPE_CHECKING:
-    from study.display import Refresh, Window
+    from study.presentation.display import Refresh, Window
 
 ABBREVIATIONS = {"traditional": "trd", "static": "sta", "thaumatrope": "tha"}
 #: Shortest and longest alternation test of ``display-check``, seconds.
@@ -53,7 +53,7 @@ def register_plan(commands) -> None:
 
 def format_plan(protocol, plan: list) -> list[str]:
     """The design as text lines: a header, one line per slot, the per-scene counts."""
-    from study.design import condition_counts
+    from study.design.assignment import condition_counts
 
     names = [s.name for s in protocol.scenes]
     width = max(7, *(len(n) for n in names))
@@ -82,9 +82,9 @@ def format_plan(protocol, plan: list) -> list[str]:
 def run_plan(args) -> int:
     """Print the design; exit 1 if it is not balanced (it always should be)."""
     from renderer.probes import place_probes_hint
-    from study.design import balance_problems, design
-    from study.protocol import load_protocol
-    from study.stimuli import missing_volume_files, protocol_probe_problems
+    from study.design.assignment import balance_problems, design
+    from study.design.protocol import load_protocol
+    from study.design.stimuli import missing_volume_files, protocol_probe_problems
 
     protocol = load_protocol(args.protocol)
     stations = protocol.stations if args.stations is None else args.stations
@@ -118,7 +118,7 @@ def run_plan(args) -> int:
 
 def requested_blocks(protocol, stations: int, first_slot: int) -> list[tuple[int, int]]:
     """The station blocks ``plan --stations N --first-slot S`` asks for (InputError if there cannot be such)."""
-    from study.design import station_blocks
+    from study.design.assignment import station_blocks
 
     try:
         return station_blocks(protocol.participants, stations, first_slot)
@@ -128,7 +128,7 @@ def requested_blocks(protocol, stations: int, first_slot: int) -> list[tuple[int
 
 def print_station_blocks(protocol, plan: list, blocks: list[tuple[int, int]], first_slot: int) -> int:
     """Print each station's block, its balance and its run command; exit 1 if a block is unbalanced."""
-    from study.design import balance_problems, block_plan, condition_counts
+    from study.design.assignment import balance_problems, block_plan, condition_counts
 
     stations = len(blocks)
     first, second = protocol.conditions
@@ -243,8 +243,8 @@ def parse_slots(text: str) -> tuple[int, int]:
 
 def requested_station(args, protocol, store):
     """The station ``run --station NAME [--slots A-B]`` names (None without), checked against the protocol and ``store``."""
-    from study.design import block_problem, station_blocks
-    from study.store import Station, check_station_name
+    from study.data.store import Station, check_station_name
+    from study.design.assignment import block_problem, station_blocks
 
     if args.station is None:
         if args.slots is not None:
@@ -273,7 +273,7 @@ def requested_station(args, protocol, store):
 
 def add_display_arguments(parser) -> None:
     """``--display MODE``, ``--screen``, ``--fullscreen``, the layout settings and ``--override-refresh``."""
-    from study.compose import MODES
+    from study.presentation.compose import MODES
 
     parser.add_argument("--display", choices=MODES, default=None, metavar="MODE", help=f"stereo display: {', '.join(MODES)}")
     parser.add_argument("--screen", type=int, default=0, metavar="N", help="monitor number, from 0 (default 0)")
@@ -295,15 +295,15 @@ def add_display_arguments(parser) -> None:
 
 
 def display_layout(args):
-    """The :class:`~study.compose.Layout` the display arguments name."""
-    from study.compose import Layout
+    """The :class:`~study.presentation.compose.Layout` the display arguments name."""
+    from study.presentation.compose import Layout
 
     return Layout(args.display, args.first_eye, args.mono_eye, args.red_gain, args.cyan_gain)
 
 
 def open_window(args, layout):
     """The window (InputError if it cannot open), showing what it does until the first screen."""
-    from study.display import Window
+    from study.presentation.display import Window
 
     return Window(
         layout,
@@ -317,8 +317,8 @@ def open_window(args, layout):
 
 def measure_display(window: Window, args) -> tuple[Refresh, dict, str | None]:
     """The window's refresh, the overrides taken, and why it cannot alternate frames (None: it can, or it was overridden)."""
-    from study.display import refresh_problem
-    from study.text import text_screen
+    from study.presentation.display import refresh_problem
+    from study.presentation.text import text_screen
 
     overlay = window.texture(text_screen("Checking the display", window.view))
     try:
@@ -345,12 +345,12 @@ def refused(reasons: list[str]) -> InputError:
 
 def run_run(args) -> int:
     """Check everything, prepare the stimuli, then run the participant(s)."""
-    from renderer.cli import package_version
-    from study.protocol import load_protocol
-    from study.run import run_participant, run_simulated_study
-    from study.simulate import SimulatedObserver, load_model
-    from study.stimuli import StudyStimuli, require_volumes
-    from study.store import StudyStore, check_participant_id
+    from study.data.store import StudyStore, check_participant_id
+    from study.design.protocol import load_protocol
+    from study.design.stimuli import StudyStimuli, require_volumes
+    from study.observers.simulate import SimulatedObserver, load_model
+    from study.session.run import run_participant, run_simulated_study
+    from thaumatrope.version import package_version
 
     simulating = args.simulate_study or args.simulate is not None
     if not simulating:
@@ -423,13 +423,13 @@ def scaled_protocol(protocol, size: tuple[int, int] | None):
 
 def shown_protocol(protocol, args, layout, reasons: list[str] | None = None):
     """The protocol as the display will show it, and what was fitted: ``--stimulus-size`` if given, else every scene
-    larger than one eye's view fitted to it (:func:`study.stimuli.fitted_protocol`).
+    larger than one eye's view fitted to it (:func:`study.design.stimuli.fitted_protocol`).
 
     A ``--stimulus-size`` that does not fit the view is a reason to refuse (added to ``reasons``).
     Without a display (``prepare`` without ``--display``) the scenes keep their size.
     """
-    from study.display import eye_view, planned_framebuffer
-    from study.stimuli import fitted_protocol
+    from study.design.stimuli import fitted_protocol
+    from study.presentation.display import eye_view, planned_framebuffer
 
     framebuffer = planned_framebuffer(args.screen, args.fullscreen, args.window_size) if layout is not None else None
     if args.stimulus_size is not None:
@@ -461,13 +461,13 @@ def run_person(args) -> int:
     """A person at the window: every check (all reasons to refuse at once, the window-free ones before it
     opens), the stimuli rendered where not prepared (progress in the window and the terminal), then the session."""
     from renderer.cache import default_cache_dir
-    from renderer.cli import package_version
-    from study.display import interleave_problem, passed_check
-    from study.presenter import SessionAborted, WindowPresenter, check_fits, create_tables, frame_sizes
-    from study.protocol import load_protocol
-    from study.run import run_participant
-    from study.stimuli import StudyStimuli, describe_fits
-    from study.store import StudyStore, check_participant_id
+    from study.data.store import StudyStore, check_participant_id
+    from study.design.protocol import load_protocol
+    from study.design.stimuli import StudyStimuli, describe_fits
+    from study.presentation.display import interleave_problem, passed_check
+    from study.presentation.presenter import SessionAborted, WindowPresenter, check_fits, create_tables, frame_sizes
+    from study.session.run import run_participant
+    from thaumatrope.version import package_version
 
     protocol = load_protocol(args.protocol)
     layout = display_layout(args)
@@ -576,10 +576,10 @@ def display_check_verdict(check: dict | None, refresh_override: str | None, refr
 
 
 def prepare_with_progress(stimuli, conditions, cache_dir: Path, window=None) -> dict:
-    """:func:`study.stimuli.prepare_stimuli` with a progress bar on the terminal (tqdm) and, given a window, a text screen in it."""
+    """:func:`study.design.stimuli.prepare_stimuli` with a progress bar on the terminal (tqdm) and, given a window, a text screen in it."""
     from tqdm import tqdm
 
-    from study.stimuli import prepare_stimuli, time_left
+    from study.design.stimuli import prepare_stimuli, time_left
 
     bars = []
 
@@ -622,8 +622,8 @@ def run_prepare(args) -> int:
     """Render what the cache lacks; report what is ready."""
     from renderer.cache import default_cache_dir
     from renderer.tune import sampling_warning
-    from study.protocol import load_protocol
-    from study.stimuli import StudyStimuli, describe_fits, stimuli_to_render
+    from study.design.protocol import load_protocol
+    from study.design.stimuli import StudyStimuli, describe_fits, stimuli_to_render
 
     protocol = load_protocol(args.protocol)
     for study_scene in protocol.scenes:  # as the scene file sets it: a fit to the view changes only the size
@@ -687,9 +687,16 @@ def run_display_check(args) -> int:
     The result line gives one refresh rate: the one measured over the alternation test (its
     median flip interval), which the refresh criterion judges too.
     """
-    from study.display import Refresh, check_verdict, interleave_problem, load_checks, record_check, refresh_problem
-    from study.presenter import display_check
-    from study.store import utc_now
+    from study.data.store import utc_now
+    from study.presentation.display import (
+        Refresh,
+        check_verdict,
+        interleave_problem,
+        load_checks,
+        record_check,
+        refresh_problem,
+    )
+    from study.presentation.presenter import display_check
 
     if args.display is None:
         raise InputError("display-check needs --display MODE")
@@ -755,8 +762,8 @@ def register_export(commands) -> None:
 
 def run_export(args) -> int:
     """Export the database."""
-    from study.export import check_bids, check_csv_target, checked_rows, export_bids, export_csv
-    from study.store import StudyStore
+    from study.data.export import check_bids, check_csv_target, checked_rows, export_bids, export_csv
+    from study.data.store import StudyStore
 
     if args.csv is None and args.bids is None:
         raise InputError("export: give --csv FILE, --bids DIR, or both")
@@ -808,7 +815,7 @@ def register_slots(commands) -> None:
 
 def run_slots(args) -> int:
     """List the slots, or give one back."""
-    from study.store import StudyStore
+    from study.data.store import StudyStore
 
     if (args.hand_over is None) != (args.to is None) or (args.take_over is None) != (args.from_station is None):
         raise InputError("slots: --hand-over SLOT goes with --to STATION, --take-over SLOT with --from STATION")
@@ -857,8 +864,8 @@ def reassign_slot(store, args) -> int:
     """``slots DB --hand-over SLOT --to STATION`` or ``--take-over SLOT --from STATION`` (one end of a
     reassignment), or ``--as-station NAME --slots 0-B``."""
     if args.as_station is not None:
-        from study.design import block_problem
-        from study.store import Station
+        from study.data.store import Station
+        from study.design.assignment import block_problem
 
         if problem := block_problem(store.participants, *args.slots):
             raise InputError(f"--slots {args.slots[0]}-{args.slots[1]}: {problem}")
@@ -906,7 +913,7 @@ def register_merge(commands) -> None:
 
 def run_merge(args) -> int:
     """Merge; print what each station added."""
-    from study.merge import merge_stations
+    from study.data.merge import merge_stations
 
     changes = merge_stations(args.stations, args.out)
     for change in changes:
@@ -921,7 +928,7 @@ def run_merge(args) -> int:
     if not any(c.changed for c in changes):
         print(f"{args.out}: unchanged")
         return 0
-    from study.store import StudyStore
+    from study.data.store import StudyStore
 
     store = StudyStore.open(args.out, read_only=True)
     try:

@@ -7,14 +7,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from renderer.gl import GLUnavailable
 from renderer.render import march_inputs, prepare_volume
 from renderer.scene import scene_from_dict, volumes_root
+from thaumatrope.gl import GLUnavailable
 
 SHARED_VOLUMES = volumes_root()  # where the scenes' {volumes} points: THAUMATROPE_VOLUMES honoured
 #: Test modules that open glfw (GLX) windows in this process. A thread has one current context
 #: across GLX and EGL: a GLX context made current while the session's EGL one is fails (X BadAccess,
-#: which exits), so these run first. `thaumatrope run` renders inside renderer.gl.offscreen_rendering,
+#: which exits), so these run first. `thaumatrope run` renders inside thaumatrope.gl.offscreen_rendering,
 #: which releases the window's context for the rendering and makes it current again after it.
 WINDOW_MODULES = ("test_presenter_gl.py",)
 

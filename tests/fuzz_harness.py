@@ -56,7 +56,7 @@ def _child(case_dir: str, command: list[str]) -> None:
     os.dup2(err, 2)
     sys.stdout = os.fdopen(1, "w", buffering=1)
     sys.stderr = os.fdopen(2, "w", buffering=1)
-    from renderer.cli import main
+    from thaumatrope.cli import main
 
     try:
         code = main(command)
@@ -81,7 +81,7 @@ def context():
     if _CONTEXT is None:
         _CONTEXT = multiprocessing.get_context("forkserver")
         _CONTEXT.set_forkserver_preload(["fuzz_harness", "renderer.cli", "study.cli", "analysis.cli", "numpy", "pandas",
-                                         "jsonschema", "renderer.render", "study.stimuli", "study.export", "analysis.data"])
+                                         "jsonschema", "renderer.render", "study.design.stimuli", "study.data.export", "analysis.data"])
     return _CONTEXT
 
 

@@ -14,11 +14,11 @@ from test_study_fixtures import PROTOCOLS, assert_one_line_error, digest, run_cl
 
 from analysis.data import load_trials
 from analysis.tables import comparison_frame, specs_for
-from study.protocol import load_protocol
-from study.run import run_participant
-from study.simulate import SimulatedObserver, load_model
-from study.stimuli import StudyStimuli
-from study.store import StudyStore
+from study.data.store import StudyStore
+from study.design.protocol import load_protocol
+from study.design.stimuli import StudyStimuli
+from study.observers.simulate import SimulatedObserver, load_model
+from study.session.run import run_participant
 
 LOOK_MISSING = ("NA", "nan", "null", "None")
 
@@ -57,7 +57,7 @@ def test_text_in_a_number_column_of_a_csv_is_named_not_taken_as_missing(study, t
     """A cell that is no number fails the row's schema check (named, left out); a silent NaN
     would pass as a number and enter the statistics."""
     from analysis.data import TRIAL_SCHEMA
-    from renderer.schemas import column_types
+    from data_schema import column_types
 
     csv = tmp_path / "t.csv"
     assert run_cli("export", study, "--csv", csv)[0] == 0

@@ -12,12 +12,12 @@ from test_study_fixtures import ROOT, Person, run_cli, write_protocol
 
 from analysis.data import load_trials
 from analysis.tables import TABLES, comparison_frame
-from study.presenter import create_tables
-from study.protocol import load_protocol
-from study.run import run_participant
-from study.stimuli import StudyStimuli
-from study.store import StudyStore
-from study.trial import TrialResponse, TrialStimulus
+from study.data.store import StudyStore
+from study.design.protocol import load_protocol
+from study.design.stimuli import StudyStimuli
+from study.presentation.presenter import create_tables
+from study.session.run import run_participant
+from study.session.trial import TrialResponse, TrialStimulus
 
 
 @pytest.fixture(scope="module")

@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 
 from analysis.power import analytic_participants, rejection_rates, search_participants, simulate_studies
-from renderer.cli import main
-from study.protocol import load_protocol
-from study.simulate import load_model
+from study.design.protocol import load_protocol
+from study.observers.simulate import load_model
+from thaumatrope.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 EXPERIMENT1 = load_protocol(ROOT / "protocols" / "experiment1.toml")

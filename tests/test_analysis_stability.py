@@ -15,9 +15,9 @@ from analysis.paper import paper_check
 from analysis.power import analytic_participants, simulate_power
 from analysis.stats import odds_ratio, paired_t, risk_difference, student_t, welch_t
 from analysis.tables import TABLES, comparison_frame, paper_layout
-from renderer.cli import main
-from study.protocol import load_protocol
-from study.simulate import load_model
+from study.design.protocol import load_protocol
+from study.observers.simulate import load_model
+from thaumatrope.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLE2, TABLE3 = (next(s for s in TABLES if s.name == name) for name in ("table2", "table3"))

@@ -12,7 +12,7 @@ from scipy import stats
 
 from analysis.data import load_trials
 from analysis.tables import TABLES, comparison_frame, paper_layout, specs_for
-from renderer.cli import main
+from thaumatrope.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -12,11 +12,11 @@ import pytest
 from conftest import save_volume
 from test_study_fixtures import Person, write_protocol
 
-from renderer.errors import InputError
+from data_schema import validate
 from renderer.scene import load_scene, scene_from_dict
-from renderer.schemas import validate
 from renderer.stimulus import CLIPPING_TOLERANCE, LUMINANCE_TOLERANCE, build_stimulus, render_intermediates
 from renderer.thaumatrope import brightness_statistics
+from thaumatrope.errors import InputError
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENE = {
@@ -152,10 +152,10 @@ def paper_protocol(folder: Path) -> Path:
 
 
 def test_preparing_a_study_refuses_stimuli_out_of_tolerance_unless_overridden(tmp_path):
-    from study.protocol import load_protocol
-    from study.run import run_participant
-    from study.stimuli import StudyStimuli, prepare_stimuli
-    from study.store import StudyStore
+    from study.data.store import StudyStore
+    from study.design.protocol import load_protocol
+    from study.design.stimuli import StudyStimuli, prepare_stimuli
+    from study.session.run import run_participant
 
     protocol = load_protocol(paper_protocol(tmp_path))
     cache = tmp_path / "cache"
@@ -177,10 +177,10 @@ def test_preparing_a_study_refuses_stimuli_out_of_tolerance_unless_overridden(tm
 
 
 def test_rows_without_the_override_say_so(tmp_path):
-    from study.protocol import load_protocol
-    from study.run import run_participant
-    from study.stimuli import StudyStimuli
-    from study.store import StudyStore
+    from study.data.store import StudyStore
+    from study.design.protocol import load_protocol
+    from study.design.stimuli import StudyStimuli
+    from study.session.run import run_participant
 
     protocol = load_protocol(write_protocol(tmp_path))
     store = StudyStore.create(tmp_path / "s.db", protocol, simulated=False, software_version="test")

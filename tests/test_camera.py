@@ -7,7 +7,7 @@ import pytest
 from conftest import build, save_volume
 
 from renderer.camera import StereoCamera, probe_depth_truth
-from renderer.errors import InputError
+from thaumatrope.errors import InputError
 
 
 def test_rays_pass_through_pixel_centres_on_the_screen():

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from renderer.cli import main
-from renderer.schemas import validate
+from data_schema import validate
+from thaumatrope.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -104,7 +104,7 @@ def test_missing_gl_stack_fails_with_install_hint():
         "def refuse(**kw):\n"
         "    raise Exception('libEGL.so.1: cannot open shared object file')\n"
         "moderngl.create_standalone_context = refuse\n"
-        "from renderer.gl import standalone_context, GLUnavailable\n"
+        "from thaumatrope.gl import standalone_context, GLUnavailable\n"
         "try:\n"
         "    standalone_context()\n"
         "except GLUnavailable as e:\n"

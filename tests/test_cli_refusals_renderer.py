@@ -13,10 +13,10 @@ import moderngl
 import numpy as np
 import pytest
 
-from renderer.cli import main
-from renderer.errors import InputError
-from renderer.schemas import validate
+from data_schema import validate
 from renderer.volume_io import load_volume
+from thaumatrope.cli import main
+from thaumatrope.errors import InputError
 
 ROOT = Path(__file__).resolve().parents[1]
 SHELLS = '[volume]\nphantom = "shells"\nresolution = 24\n[render]\nwidth = 24\nheight = 18\n'

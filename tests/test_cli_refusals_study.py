@@ -14,9 +14,9 @@ import pytest
 from test_study_fixtures import PROTOCOLS, assert_one_line_error, digest, run_cli, write_protocol
 
 from analysis.data import load_trials
-from renderer.cli import main
-from renderer.errors import InputError
-from study.display import passed_check
+from study.presentation.display import passed_check
+from thaumatrope.cli import main
+from thaumatrope.errors import InputError
 
 MODEL = "[p_correct]\ntraditional = 0.5\nthaumatrope = 0.7\n[rating]\ntraditional = [0, 0, 0, 0.5, 0.5, 0]\nthaumatrope = [0, 0, 0, 0.5, 0.5, 0]\n[rt]\n"
 
@@ -240,7 +240,7 @@ def test_a_database_in_a_read_only_folder_is_read_and_a_write_names_the_folder(s
 @pytest.mark.parametrize("flag", ["--window-size", "--stimulus-size"])
 def test_window_and_stimulus_sizes_are_bounded_by_the_largest_render_target(flag, capsys):
     """100000x100000 gave an X BadValue error (several lines) instead of one line."""
-    from renderer.cli import main
+    from thaumatrope.cli import main
 
     code = main(["run", str(PROTOCOLS / "demo.toml"), "--participant", "P01", "--display", "mono", flag, "100000x100000"])
     err = capsys.readouterr().err
@@ -249,7 +249,7 @@ def test_window_and_stimulus_sizes_are_bounded_by_the_largest_render_target(flag
 
 
 def test_an_unreadable_database_in_a_read_only_folder_with_a_wal_file_says_so(tmp_path, monkeypatch):
-    from study.store import read_only_hint
+    from study.data.store import read_only_hint
 
     db = tmp_path / "s.db"
     db.write_bytes(b"")
@@ -288,7 +288,7 @@ def test_a_usage_error_of_any_command_is_one_line_naming_the_command(argv, named
 
 
 def test_help_and_version_still_exit_0(capsys):
-    from renderer.cli import main
+    from thaumatrope.cli import main
 
     assert main(["--version"]) == 0 and capsys.readouterr().out.strip()
     assert main(["render", "--help"]) == 0 and "usage: thaumatrope render" in capsys.readouterr().out

@@ -392,7 +392,7 @@ def test_suggested_probes_meet_the_documented_conditions(caster, suggested, sear
 
 def test_place_probes_cli_prints_a_probes_table(tmp_path, capsys, suggested):
     """``place-probes`` passes its flags on, prints the suggestion as a [probes] table, exits 0."""
-    from renderer.cli import main
+    from thaumatrope.cli import main
 
     text, _ = small_phantom_scene()
     path = tmp_path / "scene.toml"

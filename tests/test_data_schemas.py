@@ -13,9 +13,9 @@ import jsonschema
 import pytest
 from test_study_fixtures import database_document, run_cli, write_protocol
 
-from renderer.errors import InputError
-from renderer.schemas import SCHEMA_DIR, Validator, _registry, schema, typed_cell, validate, validate_table
-from study.store import TRIAL_COLUMNS
+from data_schema import SCHEMA_DIR, Validator, _registry, schema, typed_cell, validate, validate_table
+from study.data.store import TRIAL_COLUMNS
+from thaumatrope.errors import InputError
 
 ROOT = Path(__file__).resolve().parent.parent
 NAMES = sorted(p.name.removesuffix(".schema.json") for p in SCHEMA_DIR.glob("*.schema.json"))

@@ -16,12 +16,12 @@ import textwrap
 import pytest
 from test_study_fixtures import ROOT, assert_one_line_error, digest, run_cli, write_protocol
 
-from renderer.errors import InputError
-from study.protocol import load_protocol
-from study.run import run_simulated_study
-from study.simulate import SimulatedObserver, load_model
-from study.stimuli import StudyStimuli
-from study.store import StudyStore, _check_file
+from study.data.store import StudyStore, _check_file
+from study.design.protocol import load_protocol
+from study.design.stimuli import StudyStimuli
+from study.observers.simulate import SimulatedObserver, load_model
+from study.session.run import run_simulated_study
+from thaumatrope.errors import InputError
 
 ANSWERS = "participant_id, order_position, scene, condition, rating, rating_rt_s, answer, correct, judgment_rt_s"
 
@@ -40,7 +40,7 @@ def limited(command: list[str], file_size: int) -> subprocess.CompletedProcess:
         import resource, signal, sys
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
         resource.setrlimit(resource.RLIMIT_FSIZE, ({file_size}, {file_size}))
-        from renderer.cli import main
+        from thaumatrope.cli import main
         sys.exit(main({[str(c) for c in command]!r}))
         """
     )
@@ -90,11 +90,11 @@ def test_a_full_database_at_random_moments_loses_nothing_and_resumes(protocol, r
 CHECKPOINT_ON_A_FULL_DISK = textwrap.dedent(
     """
     import os, resource, signal, sys
-    from study.protocol import load_protocol
-    from study.run import run_simulated_study
-    from study.simulate import SimulatedObserver, load_model
-    from study.stimuli import StudyStimuli
-    from study.store import StudyStore
+    from study.design.protocol import load_protocol
+    from study.session.run import run_simulated_study
+    from study.observers.simulate import SimulatedObserver, load_model
+    from study.design.stimuli import StudyStimuli
+    from study.data.store import StudyStore
     protocol = load_protocol(sys.argv[1])
     store = StudyStore.open(sys.argv[2])
     store.connection.execute("PRAGMA wal_autocheckpoint = 0")  # every new trial stays in the WAL

@@ -9,15 +9,15 @@ import pandas as pd
 import pytest
 from test_study_fixtures import assert_one_line_error, digest, run_cli, write_protocol
 
-from renderer.errors import InputError
-from renderer.output import write_atomically
-from study.export import export_bids
-from study.protocol import load_protocol
-from study.run import run_participant
-from study.simulate import SimulatedObserver, load_model
-from study.stimuli import StudyStimuli
-from study.store import StudyStore
-from study.trial import TrialResponse, TrialStimulus
+from study.data.export import export_bids
+from study.data.store import StudyStore
+from study.design.protocol import load_protocol
+from study.design.stimuli import StudyStimuli
+from study.observers.simulate import SimulatedObserver, load_model
+from study.session.run import run_participant
+from study.session.trial import TrialResponse, TrialStimulus
+from thaumatrope.errors import InputError
+from thaumatrope.output import write_atomically
 
 
 @pytest.fixture

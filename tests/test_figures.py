@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from renderer.cli import main
+from data_schema import validate, validate_table
 from renderer.scene import load_scene
-from renderer.schemas import validate, validate_table
 from renderer.stimulus import build_stimulus
 from renderer.thaumatrope import feature_mask
+from thaumatrope.cli import main
 
 WIDTH, HEIGHT = 48, 36
 # One thin grey shell (the outer shell's crest, values above 0.85) with flat opacity, so that

@@ -20,12 +20,12 @@ import pandas as pd
 import pytest
 from test_study_fixtures import ROOT, assert_one_line_error, digest, run_cli, to_toml, write_protocol
 
-from renderer.errors import InputError
-from renderer.output import write_atomically
 from renderer.scene import load_scene, scene_from_dict
 from renderer.volume_io import load_volume
-from study.protocol import load_protocol
-from study.store import StudyStore
+from study.data.store import StudyStore
+from study.design.protocol import load_protocol
+from thaumatrope.errors import InputError
+from thaumatrope.output import write_atomically
 
 SCENE = {"volume": {"phantom": "shells", "resolution": 8}, "render": {"width": 16, "height": 12}}
 
@@ -83,7 +83,7 @@ def test_a_database_with_an_edited_study_name_or_slot_count_is_refused(study, tm
 
 
 def test_file_in_and_the_writer_refuse_names_that_leave_the_folder(tmp_path):
-    from renderer.output import file_in
+    from thaumatrope.output import file_in
 
     for name in ("..", "../x", "a/b", "a\x00b", "é" * 200):
         with pytest.raises(InputError, match="refusing to write"):
@@ -286,7 +286,7 @@ def test_two_simulated_studies_at_once_share_the_slots(tmp_path):
     protocol = write_protocol(tmp_path, participants=6)
     db = tmp_path / "s.db"
     assert run_cli("plan", protocol)[0] == 0
-    command = [sys.executable, "-m", "renderer.cli", "run", str(protocol), "--simulate-study", "--data", str(db),
+    command = [sys.executable, "-m", "thaumatrope", "run", str(protocol), "--simulate-study", "--data", str(db),
                "--simulate-delay", "0.02"]
     first = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     threading.Event().wait(1.0)
@@ -338,7 +338,7 @@ def test_library_warnings_stay_behind_the_one_error_line(tmp_path):
     path.write_bytes(bytes(raw))
     scene = tmp_path / "scene.toml"
     scene.write_text(to_toml({"volume": {"path": "v.nii"}, "render": {"width": 16, "height": 12}}))
-    result = subprocess.run([sys.executable, "-m", "renderer.cli", "render", str(scene), "--out", str(tmp_path / "out")],
+    result = subprocess.run([sys.executable, "-m", "thaumatrope", "render", str(scene), "--out", str(tmp_path / "out")],
                             cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert_one_line_error(result.returncode, result.stderr)
 

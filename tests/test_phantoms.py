@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from renderer import phantoms
-from renderer.errors import InputError
 from renderer.phantoms import (
     FIELDS,
     PHANTOMS,
@@ -20,6 +19,7 @@ from renderer.phantoms import (
     shepp_logan,
     shepp_logan_field,
 )
+from thaumatrope.errors import InputError
 
 NAMES = ["shells", "machined_part", "shepp_logan", "marschner_lobb"]
 NON_CUBIC = (20, 30, 40)  # (nx, ny, nz)

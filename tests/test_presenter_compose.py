@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from renderer.errors import InputError
 from renderer.thaumatrope import interleave
-from study.compose import MODES, Layout, compose, eye_lines, frame_stats, retarget_scanlines
+from study.presentation.compose import MODES, Layout, compose, eye_lines, frame_stats, retarget_scanlines
+from thaumatrope.errors import InputError
 
 LEFT = np.full((2, 4, 3), 200, np.uint8)
 RIGHT = np.full((2, 4, 3), 50, np.uint8)
@@ -118,7 +118,7 @@ def test_frame_stats_counts_intervals_over_one_and_a_half_periods():
 def test_display_check_verdict_names_what_failed_and_never_reads_passed_when_overridden():
     """At most 1% of the frames dropped (one at least), eyes confirmed, a fit refresh; a FAILED verdict names each
     failed criterion; an overridden refresh reads PASSED (refresh overridden at R Hz), never plain PASSED."""
-    from study.display import check_verdict
+    from study.presentation.display import check_verdict
 
     assert check_verdict(True, 600, 6, None, False, 60.0) == (True, "PASSED")
     assert check_verdict(True, 600, 7, None, False, 60.0) == (False, "FAILED: 7 dropped frames of 600, over the 6 allowed (1%)")
@@ -136,7 +136,7 @@ def test_frames_larger_than_the_view_are_refused_from_the_cache_headers(tmp_path
 
     from PIL import Image
 
-    from study.presenter import check_fits, frame_sizes
+    from study.presentation.presenter import check_fits, frame_sizes
 
     cached = {}
     for name, (columns, rows) in {"small": (96, 72), "large": (640, 480)}.items():
@@ -163,7 +163,7 @@ def test_a_killed_session_s_presentation_record_is_closed_when_the_participant_r
     neither the new record nor another participant's."""
     import sqlite3
 
-    from study.presenter import PRESENTATION_TABLES, close_stale_presentations
+    from study.presentation.presenter import PRESENTATION_TABLES, close_stale_presentations
 
     connection = sqlite3.connect(":memory:")
     connection.executescript(PRESENTATION_TABLES)

@@ -13,9 +13,9 @@ import pytest
 from test_presenter_gl import ROOT, THAUMATROPE, config, xvfb  # noqa: F401  (fixtures)
 from test_study_fixtures import database_document, digest
 
-from renderer.schemas import validate
-from study.protocol import load_protocol
-from study.store import StudyStore
+from data_schema import validate
+from study.data.store import StudyStore
+from study.design.protocol import load_protocol
 
 #: Per trial: the rating and the judgment typed. Trial 1 also gets an early judgment key and an unmapped key.
 ANSWERS = [("3", "g"), ("5", "r"), ("0", "r"), ("2", "g")]

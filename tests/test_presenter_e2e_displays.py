@@ -19,8 +19,8 @@ import pytest
 from test_presenter_gl import ROOT, THAUMATROPE, private_x_server
 from test_study_fixtures import database_document
 
-from renderer.schemas import validate
-from study.store import StudyStore
+from data_schema import validate
+from study.data.store import StudyStore
 
 SCREEN = (1920, 1080)
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from study.compose import MODES, Layout, compose, frame_stats
+from study.presentation.compose import MODES, Layout, compose, frame_stats
 
 ROOT = Path(__file__).resolve().parents[1]
 THAUMATROPE = str(Path(sys.executable).with_name("thaumatrope"))
@@ -84,7 +84,7 @@ def config(tmp_path, monkeypatch):
     ids=lambda layout: layout.describe(),
 )
 def test_gl_composition_matches_the_numpy_reference_pixel_for_pixel(xvfb, layout):
-    from study.display import Window
+    from study.presentation.display import Window
 
     rng = np.random.default_rng(1)
     left, right = (rng.integers(0, 256, (37, 45, 3), dtype=np.uint8) for _ in range(2))
@@ -116,7 +116,7 @@ def test_quad_stops_with_one_clear_line_and_exit_code_2(xvfb, config):
 
 
 def test_alternation_flip_log_counts_a_deliberately_slowed_frame(xvfb):
-    from study.display import Window
+    from study.presentation.display import Window
 
     window = Window(Layout("mono"), size=(160, 120))
     try:
@@ -144,8 +144,8 @@ def test_the_key_names_the_window_reports_are_the_ones_a_protocol_may_use(xvfb):
     """Every key the window reports, with and without Shift: a protocol accepts exactly the names it reports, never Escape."""
     import glfw
 
-    from study.display import KEY_NAMES, Window
-    from study.protocol import ABORT_KEY, NAMED_KEYS, key_problem
+    from study.design.protocol import ABORT_KEY, NAMED_KEYS, key_problem
+    from study.presentation.display import KEY_NAMES, Window
 
     window = Window(Layout("mono"), size=(64, 48))
     try:

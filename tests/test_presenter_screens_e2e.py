@@ -17,11 +17,11 @@ from PIL import ImageGrab
 from test_presenter_gl import ROOT, THAUMATROPE, xvfb  # noqa: F401  (fixture)
 from test_study_fixtures import database_document
 
-from renderer.schemas import validate, validate_table
-from study.presenter import progress_text, screen_texts
-from study.protocol import load_protocol
-from study.store import StudyStore
-from study.text import text_screen
+from data_schema import validate, validate_table
+from study.data.store import StudyStore
+from study.design.protocol import load_protocol
+from study.presentation.presenter import progress_text, screen_texts
+from study.presentation.text import text_screen
 
 VIEW = (240, 320)
 ANSWERS = [("3", "g"), ("5", "r"), ("0", "r"), ("2", "g")]

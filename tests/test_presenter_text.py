@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from test_presenter_gl import ROOT
 
-from study.presenter import judgment_prompt, rating_prompt, screen_texts
-from study.protocol import load_protocol
-from study.text import font, text_screen, wrap_text
+from study.design.protocol import load_protocol
+from study.presentation.presenter import judgment_prompt, rating_prompt, screen_texts
+from study.presentation.text import font, text_screen, wrap_text
 
 PARAGRAPH = (
     "You will see several stereoscopic volume renderings, one at a time, through the glasses, and answer two "

@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 from conftest import build
 
-from renderer.cli import main
 from renderer.probes import (
     MAX_SEPARATION,
     TIE_THRESHOLD_ARCMIN,
@@ -20,6 +19,7 @@ from renderer.probes import (
     suggest_probes,
     vergence_arcmin,
 )
+from thaumatrope.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 #: Only the steel insert of the machined part is visible: a sparse, "bone only" setting.

@@ -9,8 +9,8 @@ import nrrd
 import numpy as np
 from conftest import save_volume
 
-from renderer.cli import main
-from renderer.schemas import validate
+from data_schema import validate
+from thaumatrope.cli import main
 
 
 def rendered_geometry(tmp_path: Path, volume: str) -> dict:

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from conftest import SHARED_VOLUMES, build
 
-from renderer.errors import InputError
 from renderer.probes import MAX_SEPARATION, scene_probe_problems
 from renderer.render import hidden_probe_warnings, march_inputs, prepare_volume
 from renderer.scene import load_scene
+from thaumatrope.errors import InputError
 
 ALL_SCENES = sorted((Path(__file__).resolve().parents[1] / "protocols" / "scenes").glob("*.toml"))
 #: The paper's Frog and Chest are not on this machine: the experimenter supplies their files.

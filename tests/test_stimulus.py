@@ -9,12 +9,12 @@ import pytest
 from conftest import save_volume
 from PIL import Image
 
-from renderer.cli import main
-from renderer.errors import InputError
+from data_schema import validate
 from renderer.scene import scene_from_dict
-from renderer.schemas import validate
 from renderer.stimulus import build_stimulus, render_intermediates
 from renderer.thaumatrope import feature_row_pattern
+from thaumatrope.cli import main
+from thaumatrope.errors import InputError
 
 SCENE = {
     "volume": {"phantom": "shells", "resolution": 100},

@@ -10,8 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from test_study_fixtures import PROTOCOLS
 
-from study.design import assign, balance_problems, condition_counts, design
-from study.protocol import Protocol, StudyScene, load_protocol
+from study.design.assignment import assign, balance_problems, condition_counts, design
+from study.design.protocol import Protocol, StudyScene, load_protocol
 
 
 def fake_protocol(datasets: int, participants: int, seed: int, conditions=("traditional", "thaumatrope")) -> Protocol:

@@ -8,13 +8,13 @@ import pandas as pd
 import pytest
 from test_study_fixtures import Person, assert_one_line_error, database_document, run_cli, write_protocol
 
-from renderer.errors import InputError
-from renderer.schemas import validate
-from study.export import bids_label, export_bids
-from study.protocol import load_protocol
-from study.run import run_participant
-from study.stimuli import StudyStimuli
-from study.store import TRIAL_COLUMNS, StudyStore
+from data_schema import validate
+from study.data.export import bids_label, export_bids
+from study.data.store import TRIAL_COLUMNS, StudyStore
+from study.design.protocol import load_protocol
+from study.design.stimuli import StudyStimuli
+from study.session.run import run_participant
+from thaumatrope.errors import InputError
 
 
 @pytest.fixture(scope="module")

@@ -7,8 +7,8 @@ import dataclasses
 import pytest
 from test_presenter_gl import ROOT
 
-from study.protocol import load_protocol
-from study.stimuli import fit_size, fitted_protocol
+from study.design.protocol import load_protocol
+from study.design.stimuli import fit_size, fitted_protocol
 
 
 def largest_by_search(size: tuple[int, int], view: tuple[int, int]) -> tuple[int, int]:

@@ -12,9 +12,9 @@ import sys
 from contextlib import redirect_stderr, redirect_stdout
 from pathlib import Path
 
-from renderer.cli import main
-from renderer.schemas import schema, typed_cell
-from study.trial import TrialResponse, TrialStimulus
+from data_schema import schema, typed_cell
+from study.session.trial import TrialResponse, TrialStimulus
+from thaumatrope.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 PROTOCOLS = ROOT / "protocols"

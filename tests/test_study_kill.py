@@ -13,8 +13,8 @@ import sqlite3
 
 from test_study_fixtures import kill_resume_script, run_cli
 
-from study.design import assign
-from study.protocol import load_protocol
+from study.design.assignment import assign
+from study.design.protocol import load_protocol
 
 
 def test_sigkill_at_random_moments_loses_and_duplicates_nothing(tmp_path):

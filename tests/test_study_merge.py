@@ -24,10 +24,10 @@ import pandas as pd
 import pytest
 from test_study_fixtures import assert_one_line_error, database_document, digest, kill_resume_script, run_cli
 
-from renderer.schemas import validate
-from study.design import assign, station_blocks
-from study.protocol import load_protocol
-from study.store import StudyStore
+from data_schema import validate
+from study.data.store import StudyStore
+from study.design.assignment import assign, station_blocks
+from study.design.protocol import load_protocol
 
 ROOT = Path(__file__).resolve().parents[1]
 #: Trial columns that say when and in which session a trial ran: they differ between stations and one database.
@@ -156,7 +156,7 @@ def test_three_concurrent_stations_one_killed_merge_into_the_single_database_stu
 
     def command(n: int, delay: float) -> list[str]:
         first, last = blocks[n]
-        return [sys.executable, "-m", "renderer.cli", "run", str(quick), "--simulate-study", "--station", str(n + 1),
+        return [sys.executable, "-m", "thaumatrope", "run", str(quick), "--simulate-study", "--station", str(n + 1),
                 "--slots", f"{first}-{last}", "--data", str(dbs[n]), "--simulate-delay", str(delay)]
 
     processes = [
@@ -382,7 +382,7 @@ def test_a_slot_given_back_runs_at_another_station_through_an_explicit_reassignm
 
 def test_merge_carries_every_table_of_a_station_generically(tmp_path, quick):
     """The presenter's tables, and tables the store does not know yet (one by participant, one by session only)."""
-    from study.presenter import create_tables
+    from study.presentation.presenter import create_tables
 
     a, b = two_stations(tmp_path, quick)
     for db, station in ((a, "a"), (b, "b")):
@@ -426,19 +426,19 @@ def test_run_takes_a_stations_block_from_the_protocol(tmp_path, quick):
 
 
 def test_a_merge_that_fails_midway_leaves_the_merged_study_as_it_was(tmp_path, quick, monkeypatch):
-    import study.merge
+    import study.data.merge
 
     a, b = two_stations(tmp_path, quick)
     study_db = tmp_path / "study.db"
     assert run_cli("merge", a, "--out", study_db)[0] == 0
     before = digest(study_db)
-    replace = study.merge._replace_station
+    replace = study.data.merge._replace_station
 
     def fail_after_copying(connection, source, *args):
         replace(connection, source, *args)
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(study.merge, "_replace_station", fail_after_copying)
+    monkeypatch.setattr(study.data.merge, "_replace_station", fail_after_copying)
     code, _, err = run_cli("merge", a, b, "--out", study_db)
     assert_one_line_error(code, err)
     assert "No space left on device" in err

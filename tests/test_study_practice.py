@@ -6,12 +6,12 @@ import pytest
 from test_study_fixtures import Person, run_cli, write_protocol
 
 from analysis.data import load_trials
-from renderer.errors import InputError
-from study.protocol import load_protocol
-from study.run import run_participant, run_simulated_study
-from study.simulate import SimulatedObserver, load_model
-from study.stimuli import StudyStimuli
-from study.store import StudyStore
+from study.data.store import StudyStore
+from study.design.protocol import load_protocol
+from study.design.stimuli import StudyStimuli
+from study.observers.simulate import SimulatedObserver, load_model
+from study.session.run import run_participant, run_simulated_study
+from thaumatrope.errors import InputError
 
 SCREENS = {"continue_key": "return", "break": "Rest.", "end": "Done."}
 

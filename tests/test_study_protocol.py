@@ -23,10 +23,10 @@ from test_study_fixtures import (
     write_protocol,
 )
 
-from renderer.errors import InputError
-from renderer.schemas import validate
-from study.protocol import load_protocol
-from study.stimuli import require_volumes
+from data_schema import validate
+from study.design.protocol import load_protocol
+from study.design.stimuli import require_volumes
+from thaumatrope.errors import InputError
 
 PAPER_DATASETS = ["Frog", "Engine", "Head", "Brain", "Bonsai", "Chest"]
 

@@ -10,18 +10,18 @@ from collections import Counter
 import pytest
 from test_study_fixtures import PROTOCOLS, ROOT, Person, assert_one_line_error, run_cli, write_protocol
 
+from data_schema import validate
 from renderer.camera import probe_depth_truth
-from renderer.errors import InputError
 from renderer.render import march_inputs, prepare_volume
 from renderer.scene import load_scene
-from renderer.schemas import validate
-from study.design import assign
-from study.protocol import load_protocol
-from study.run import run_participant
-from study.simulate import SimulatedObserver, load_model
-from study.stimuli import StudyStimuli, probe_truth
-from study.store import StudyStore
-from study.trial import TrialResponse, TrialStimulus
+from study.data.store import StudyStore
+from study.design.assignment import assign
+from study.design.protocol import load_protocol
+from study.design.stimuli import StudyStimuli, probe_truth
+from study.observers.simulate import SimulatedObserver, load_model
+from study.session.run import run_participant
+from study.session.trial import TrialResponse, TrialStimulus
+from thaumatrope.errors import InputError
 
 SIX_DATASETS = {
     name: f'phantom = "{phantom}"\nresolution = 10'

@@ -12,10 +12,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_study_fixtures import assert_one_line_error, digest, run_cli, write_protocol
 
-from renderer.errors import InputError
-from study.design import design
-from study.protocol import load_protocol
-from study.store import STORE_FORMAT, TRIAL_COLUMNS, StudyStore, check_participant_id
+from study.data.store import STORE_FORMAT, TRIAL_COLUMNS, StudyStore, check_participant_id
+from study.design.assignment import design
+from study.design.protocol import load_protocol
+from thaumatrope.errors import InputError
 
 
 @pytest.fixture

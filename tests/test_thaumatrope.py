@@ -8,7 +8,6 @@ from conftest import build, save_volume
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from renderer.errors import InputError
 from renderer.thaumatrope import (
     displayed_luminance,
     feature_mask,
@@ -30,6 +29,7 @@ from renderer.thaumatrope import (
     time_averaged,
     tone_map,
 )
+from thaumatrope.errors import InputError
 
 # --- Eq. 2 -------------------------------------------------------------------------------
 

@@ -7,7 +7,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from renderer.errors import InputError
 from renderer.transfer import (
     TransferFunction,
     classification_table,
@@ -17,6 +16,7 @@ from renderer.transfer import (
     preintegration_table,
     visible_value_ranges,
 )
+from thaumatrope.errors import InputError
 
 TF = TransferFunction.from_points(
     [[0.0, 0, 0, 0, 0], [0.2, 1.0, 0.5, 0.0, 0.0], [0.4, 0.2, 0.9, 1.0, 0.6], [0.7, 1.0, 1.0, 0.5, 0.1], [1.0, 0.3, 0.3, 1.0, 0.95]]

@@ -14,11 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from renderer.cli import main
+from data_schema import validate
 from renderer.reference import ray_intervals
 from renderer.render import prepare_volume
 from renderer.scene import load_scene, scene_from_dict
-from renderer.schemas import validate
 from renderer.stimulus import cue_opacity_scale
 from renderer.tune import (
     DEFAULT_ERROR,
@@ -37,6 +36,7 @@ from renderer.tune import (
     write_choice,
 )
 from tests.conftest import save_volume
+from thaumatrope.cli import main
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENES = ROOT / "protocols" / "scenes"

@@ -16,8 +16,8 @@ from conftest import SHARED_VOLUMES
 from pydicom.dataset import FileDataset, FileMetaDataset
 from pydicom.uid import CTImageStorage, ExplicitVRLittleEndian, generate_uid
 
-from renderer.errors import InputError
 from renderer.volume_io import load_volume
+from thaumatrope.errors import InputError
 
 NZ, NY, NX = 5, 6, 7
 SPACING = (0.5, 0.75, 2.0)  # x, y, z mm

@@ -2,7 +2,7 @@
 
 :class:`Window` opens one window (fullscreen on a chosen monitor, or a plain one) with an
 OpenGL 3.3 core context and swap interval 1, compiles ``compose.*.glsl`` (the GLSL twin of
-:func:`study.compose.compose`) and flips: :meth:`Window.flip` swaps, waits for the GPU
+:func:`study.presentation.compose.compose`) and flips: :meth:`Window.flip` swaps, waits for the GPU
 (``glFinish``) and returns ``glfw.get_time()``: the time the frame went on screen. ``quad``
 asks the driver for a quad-buffered stereo context and stops with :class:`InputError` when it
 is refused: never a silent mono fallback.
@@ -25,10 +25,10 @@ import glfw
 import moderngl
 import numpy as np
 
-from renderer.errors import InputError, one_line
-from renderer.output import write_atomically
-from renderer.schemas import validate
-from study.compose import FRAME_SEQUENTIAL, MODE_CODES, Layout, image_offset, view_size
+from data_schema import validate
+from study.presentation.compose import FRAME_SEQUENTIAL, MODE_CODES, Layout, image_offset, view_size
+from thaumatrope.errors import InputError, one_line
+from thaumatrope.output import write_atomically
 
 HERE = Path(__file__).resolve().parent
 GL_BACK_LEFT, GL_BACK_RIGHT, GL_BACK = 0x0402, 0x0403, 0x0405
@@ -205,7 +205,7 @@ class Window:
                     "Quadro with 3D Vision); choose another --display mode"
                 )
             raise InputError(f"cannot open a {width}x{height} window ({reason})")
-        from renderer.gl import standalone_context
+        from thaumatrope.gl import standalone_context
 
         if standalone_context.cache_info().currsize:
             # Mesa (through libglvnd) answers a GLX MakeCurrent after an EGL context in the same
@@ -312,7 +312,7 @@ class Window:
     def show_text(self, text: str) -> None:
         """Show ``text`` centred on a black screen now (progress while nothing else can be shown). Keys pressed
         meanwhile stay queued: the next screen that takes keys drops those before its onset and counts them."""
-        from study.text import text_screen
+        from study.presentation.text import text_screen
 
         glfw.make_context_current(self.window)  # offscreen rendering in between may have made another context current
         overlay = self.texture(text_screen(text, self.view))

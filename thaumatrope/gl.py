@@ -10,6 +10,8 @@ from pathlib import Path
 
 import moderngl
 
+#: Largest image side: llvmpipe's largest render target (the scene schema's render.width maximum).
+MAX_IMAGE_SIDE = 16384
 INSTALL_HINT = (
     "install the EGL/OpenGL stack: apt-get install -y --no-install-recommends "
     "libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri"
@@ -77,9 +79,9 @@ def _release_egl() -> None:
         egl.eglMakeCurrent(display, None, None, None)
 
 
-def shader_source(name: str, defines: tuple[str, ...] = ()) -> str:
-    """Text of a ``.glsl`` file beside this module, with ``#define`` lines after ``#version``."""
-    text = (Path(__file__).parent / name).read_text()
+def shader_source(path: Path, defines: tuple[str, ...] = ()) -> str:
+    """Text of a ``.glsl`` file, with ``#define`` lines after ``#version``."""
+    text = path.read_text()
     first, _, rest = text.partition("\n")
     return "\n".join([first, *(f"#define {d}" for d in defines), rest])
 

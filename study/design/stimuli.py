@@ -30,12 +30,12 @@ from pathlib import Path
 
 from renderer.cache import stimulus_key
 from renderer.camera import probe_depth_truth
-from renderer.errors import InputError
 from renderer.march import placement, rotation_matrix
 from renderer.render import load_scene_volume, probe_world_centre, volume_file_present
 from renderer.scene import Scene
 from renderer.volume import Volume
-from study.protocol import Protocol, StudyScene
+from study.design.protocol import Protocol, StudyScene
+from thaumatrope.errors import InputError
 
 
 @dataclass(frozen=True)
@@ -234,10 +234,10 @@ def prepare_stimuli(
     is refused, all of them named in one line, unless ``stimuli.brightness_override``; the
     stimuli stay cached either way.
     """
-    from renderer.cli import package_version
-    from renderer.gl import offscreen_rendering
     from renderer.raycast import GpuRayCaster
     from renderer.stimulus import cached_stimulus
+    from thaumatrope.gl import offscreen_rendering
+    from thaumatrope.version import package_version
 
     casters: list[GpuRayCaster] = []
 

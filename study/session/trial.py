@@ -1,7 +1,7 @@
 """What a trial shows and what comes back: the interface between the session loop and a responder.
 
 A :class:`Responder` is whatever answers trials: the simulated observer
-(:class:`study.simulate.SimulatedObserver`) now, the window presenter later. It gets a
+(:class:`study.observers.simulate.SimulatedObserver`) now, the window presenter later. It gets a
 :class:`TrialStimulus` (prepared before the trial) and returns a :class:`TrialResponse`: the
 keys pressed, their response times from the stimulus onset flip, the onset itself and what
 the display did. The session loop maps the keys to a rating and an answer with the
@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol as Interface
 
-from study.protocol import Protocol
+from study.design.protocol import Protocol
 
 
 @dataclass(frozen=True)

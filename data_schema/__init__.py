@@ -21,9 +21,9 @@ import jsonschema
 from referencing import Registry, Resource
 from referencing.jsonschema import DRAFT202012
 
-from renderer.errors import InputError
+from thaumatrope.errors import InputError
 
-SCHEMA_DIR = Path(__file__).resolve().parent.parent / "data_schema"
+SCHEMA_DIR = Path(__file__).resolve().parent
 #: Text a number cell may hold: a JSON number (ASCII digits), inf or nan, ASCII spaces around.
 NUMBER_TEXT = re.compile(r"\s*[-+]?(([0-9]+(\.[0-9]*)?|\.[0-9]+)([eE][-+]?[0-9]+)?|inf(inity)?|nan)\s*", re.IGNORECASE | re.ASCII)
 INTEGER_TEXT = re.compile(r"\s*[-+]?[0-9]{1,4300}\s*", re.ASCII)  # 4300: int()'s limit of digits

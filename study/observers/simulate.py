@@ -28,11 +28,11 @@ from pathlib import Path
 
 import numpy as np
 
-from renderer.errors import InputError, one_line
 from renderer.inputs import load_toml, regular_file_problem
-from study.design import SIMULATION_STREAM
-from study.protocol import Protocol
-from study.trial import TrialResponse, TrialStimulus
+from study.design.assignment import SIMULATION_STREAM
+from study.design.protocol import Protocol
+from study.session.trial import TrialResponse, TrialStimulus
+from thaumatrope.errors import InputError, one_line
 
 CONDITIONS = ("traditional", "static", "thaumatrope")
 
@@ -170,7 +170,7 @@ def load_model(spec: str) -> ObserverModel:
 
 
 class SimulatedObserver:
-    """A :class:`~study.trial.Responder` that draws answers from an :class:`ObserverModel`; one per session."""
+    """A :class:`~study.session.trial.Responder` that draws answers from an :class:`ObserverModel`; one per session."""
 
     simulated = True
 

@@ -1,4 +1,4 @@
-"""The window presenter: the :class:`~study.trial.Responder` a person answers, frame by frame.
+"""The window presenter: the :class:`~study.session.trial.Responder` a person answers, frame by frame.
 
 Per trial: the stimulus is read from the stimulus cache and uploaded as textures (on a
 ``rows`` / ``top-bottom-half`` display the thaumatrope pair is first re-interleaved so its
@@ -35,14 +35,14 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from renderer.errors import InputError
-from study.compose import FrameStats, eye_lines, frame_stats, retarget_scanlines
-from study.display import KEY_BACKEND, KEY_CLOCK, Key, Refresh, Window
-from study.protocol import Protocol
-from study.stimuli import StudyStimuli
-from study.store import utc_now
-from study.text import fixation_cross, glued, text_screen
-from study.trial import TrialResponse, TrialStimulus
+from study.data.store import utc_now
+from study.design.protocol import Protocol
+from study.design.stimuli import StudyStimuli
+from study.presentation.compose import FrameStats, eye_lines, frame_stats, retarget_scanlines
+from study.presentation.display import KEY_BACKEND, KEY_CLOCK, Key, Refresh, Window
+from study.presentation.text import fixation_cross, glued, text_screen
+from study.session.trial import TrialResponse, TrialStimulus
+from thaumatrope.errors import InputError
 
 PRESENTATION_TABLES = """
 CREATE TABLE IF NOT EXISTS presentation_sessions (
@@ -159,7 +159,7 @@ def progress_text(protocol: Protocol, name: str, practice: bool, position: int, 
 
 
 class WindowPresenter:
-    """Shows trials in a :class:`~study.display.Window` and reads the participant's keys."""
+    """Shows trials in a :class:`~study.presentation.display.Window` and reads the participant's keys."""
 
     simulated = False
     observer_model = None

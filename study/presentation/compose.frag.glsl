@@ -1,9 +1,9 @@
 #version 330
-// The stereo composer: study/compose.py's compose() per fragment, in the same integer steps.
+// The stereo composer: study/presentation/compose.py's compose() per fragment, in the same integer steps.
 uniform sampler2D left_image;   // RGB8, row 0 = top of the image (uploaded as is)
 uniform sampler2D right_image;
 uniform sampler2D overlay;      // RGBA8, one view (virtual screen) in size, row 0 = top
-uniform int mode;               // study.compose.MODE_CODES
+uniform int mode;               // study.presentation.compose.MODE_CODES
 uniform int first_eye;          // rows/columns: eye of framebuffer line 0 (0 left, 1 right)
 uniform int shown_eye;          // mono (and each quad buffer): the eye shown
 uniform ivec2 framebuffer;      // (columns, rows)

@@ -1,6 +1,6 @@
 """Running participants: enrol or resume, then one trial after another, one row each.
 
-:func:`run_participant` is the session loop. It takes any :class:`~study.trial.Responder`
+:func:`run_participant` is the session loop. It takes any :class:`~study.session.trial.Responder`
 (the simulated observer now, the window presenter later), asks it to present each remaining
 trial of the participant's recorded plan, maps the keys to a rating and an answer, scores
 the answer against the geometry, and writes the row in its own transaction. A participant
@@ -16,12 +16,12 @@ import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from renderer.errors import InputError
-from study.design import Assignment, practice_plan
-from study.protocol import Protocol
-from study.stimuli import StudyStimuli
-from study.store import NotNew, StudyStore, utc_now
-from study.trial import Responder, TrialResponse, TrialStimulus
+from study.data.store import NotNew, StudyStore, utc_now
+from study.design.assignment import Assignment, practice_plan
+from study.design.protocol import Protocol
+from study.design.stimuli import StudyStimuli
+from study.session.trial import Responder, TrialResponse, TrialStimulus
+from thaumatrope.errors import InputError
 
 
 @dataclass(frozen=True)
@@ -133,7 +133,7 @@ def run_participant(
     new: bool = False,
 ) -> SessionResult:
     """Run (or resume) one participant's session to the end; one transaction per trial. With
-    ``new`` the ID must be new to the study (:class:`~study.store.NotNew` otherwise)."""
+    ``new`` the ID must be new to the study (:class:`~study.data.store.NotNew` otherwise)."""
     store.check_simulated(responder.simulated)
     label = f"simulated: {responder.observer_model}" if responder.simulated else "person"
     enrolment = store.enrol(participant_id, label, stimuli.stand_in_datasets(), software_version, new=new)

@@ -1,7 +1,7 @@
 """Merging station databases into one study database (``thaumatrope merge``).
 
 Each station (laptop) of a study runs its own block of slots into its own database
-(:meth:`StudyStore.create` with a :class:`~study.store.Station`). :func:`merge_stations` brings
+(:meth:`StudyStore.create` with a :class:`~study.data.store.Station`). :func:`merge_stations` brings
 them together in one study database that ``analyze``, ``export`` and ``slots`` read as any other.
 
 What is copied. Every table of a station's database, generically, by the schema its file
@@ -12,7 +12,7 @@ indexes, so tables added to the store later are carried too), except the study-l
 ``sqlite_*``. A table with a ``participant_id`` column belongs to that participant's station; a
 table with only a ``session_id`` column to that session's; any other table must hold the same
 rows in every station. Values are copied as they are; session IDs are unique across stations
-by construction (:data:`~study.store.SESSION_ID_SPACING`). Only a table's own row number, an
+by construction (:data:`~study.data.store.SESSION_ID_SPACING`). Only a table's own row number, an
 ``INTEGER PRIMARY KEY`` other than ``session_id`` (``trials.trial_id``), is numbered by the
 merged file.
 
@@ -41,8 +41,8 @@ from dataclasses import dataclass
 from itertools import pairwise
 from pathlib import Path
 
-from renderer.errors import InputError, one_line
-from study.store import StudyStore, utc_now
+from study.data.store import StudyStore, utc_now
+from thaumatrope.errors import InputError, one_line
 
 #: Tables merge handles itself (or SQLite keeps), never copied generically.
 OWN_TABLES = frozenset({"study", "assignments", "stations", "slot_transfers", "station_participants"})

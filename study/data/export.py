@@ -37,11 +37,11 @@ from pathlib import Path
 
 import pandas as pd
 
-from renderer.cli import package_version
-from renderer.errors import InputError, one_line
-from renderer.output import is_sqlite_file, write_atomically
-from renderer.schemas import schema, validate
-from study.store import TRIAL_COLUMNS, StudyStore
+from data_schema import schema, validate
+from study.data.store import TRIAL_COLUMNS, StudyStore
+from thaumatrope.errors import InputError, one_line
+from thaumatrope.output import is_sqlite_file, write_atomically
+from thaumatrope.version import package_version
 
 BIDS_VERSION = "1.9.0"
 CONDITION_LEVELS = {

@@ -1,7 +1,7 @@
 """Stereo layouts as pure NumPy: where each eye's image lands in the framebuffer, per display mode.
 
 Everything here is integer pixel arithmetic on arrays, so the GLSL composer
-(``study/compose.frag.glsl``) can match it pixel for pixel. Conventions:
+(``study/presentation/compose.frag.glsl``) can match it pixel for pixel. Conventions:
 
 - Images are ``(rows, columns, 3)`` ``uint8`` arrays, row 0 at the top of the screen; the
   framebuffer is returned the same way (a GL read-back is bottom row first: flip it).
@@ -29,8 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from renderer.errors import InputError
 from renderer.thaumatrope import feature_row_pattern
+from thaumatrope.errors import InputError
 
 MODES = (
     "quad",

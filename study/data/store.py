@@ -9,7 +9,7 @@ several) and ``trials`` (one row per finished trial, one column per property of
 trials are rows with ``practice`` set, numbered apart from the trials); and ``stations``,
 ``slot_transfers`` and ``station_participants`` for a study run on several laptops: a station's
 database records its block of slots and allocates only those, a merged study
-(``study/merge.py``) records every station and each participant's station.
+(``study/data/merge.py``) records every station and each participant's station.
 
 Crash safety: the database is created under a temporary name and linked into place only when
 complete; every trial is one transaction (``synchronous = FULL``), so a killed session loses
@@ -36,11 +36,11 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 
-from renderer.errors import InputError, one_line
-from renderer.output import SQLITE_MAGIC
-from renderer.schemas import schema, typed_cell, validate
-from study.design import Assignment, balance_problems, design
-from study.protocol import Protocol
+from data_schema import schema, typed_cell, validate
+from study.design.assignment import Assignment, balance_problems, design
+from study.design.protocol import Protocol
+from thaumatrope.errors import InputError, one_line
+from thaumatrope.output import SQLITE_MAGIC
 
 #: Version of the table layout below; a database of another layout is refused.
 STORE_FORMAT = 1

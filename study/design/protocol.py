@@ -9,7 +9,7 @@ different settings, every scene with probes, and response keys that the particip
 can produce (:data:`NAMED_KEYS` or one lower-case character; never ``escape``, which opens the
 abort prompt), all different, and a continue key (``screens.continue_key``) of the same kind.
 Optional: ``[practice] trials``, ``[breaks] every`` and the texts of ``[screens]`` (docs/study.md).
-Any problem is one :class:`~renderer.errors.InputError` line naming the file and the field.
+Any problem is one :class:`~thaumatrope.errors.InputError` line naming the file and the field.
 
 >>> protocol = load_protocol("protocols/demo.toml")
 >>> protocol.participants, protocol.conditions, [s.name for s in protocol.scenes]
@@ -23,14 +23,14 @@ import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
-from renderer.errors import InputError, one_line
+from data_schema import validate
 from renderer.inputs import parse_toml, read_bytes, read_text, regular_file_problem
 from renderer.scene import Scene, load_scene
-from renderer.schemas import validate
+from thaumatrope.errors import InputError, one_line
 
 #: The phantom a missing dataset's stand-in uses unless ``stand_in_phantom`` says otherwise.
 DEFAULT_STAND_IN_PHANTOM = "shepp_logan"
-#: Key names of more than one character that the window (``study.display.KEY_NAMES``) produces for a response.
+#: Key names of more than one character that the window (``study.presentation.display.KEY_NAMES``) produces for a response.
 NAMED_KEYS = ("space", "return")
 #: The key that opens the abort prompt during a session: never a response.
 ABORT_KEY = "escape"

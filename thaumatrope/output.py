@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from renderer.errors import InputError, one_line
+from thaumatrope.errors import InputError, one_line
 
 #: The first 16 bytes of every SQLite database (a study's data).
 SQLITE_MAGIC = b"SQLite format 3\x00"

@@ -18,7 +18,7 @@ the simulated observers use :data:`SIMULATION_STREAM`). The design is recorded i
 database when the study is created, so a later change of numpy or of this module never changes
 a running study.
 
->>> from study.protocol import load_protocol
+>>> from study.design.protocol import load_protocol
 >>> trials = assign(load_protocol("protocols/demo.toml"), 0)
 >>> sorted(t.condition for t in trials)
 ['thaumatrope', 'thaumatrope', 'traditional', 'traditional']
@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from study.protocol import Protocol
+from study.design.protocol import Protocol
 
 ORDER_STREAM = 0
 PATTERN_STREAM = 1

@@ -1,0 +1,1 @@
+"""Simulated observers that answer trials as the paper's participants might (``simulate``)."""
