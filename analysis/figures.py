@@ -20,11 +20,10 @@ import textwrap
 from pathlib import Path
 
 import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 
 from analysis.data import TrialData
 from analysis.stats import mean_interval, rate_interval
@@ -57,20 +56,24 @@ def per_scene_means(data: TrialData, spec: TableSpec) -> pd.DataFrame:
     return means.reindex(index=scene_order(data.frame), columns=conditions)
 
 
-def _save(figure: plt.Figure, folder: Path, name: str, description: str = "") -> list[Path]:
+def _subplots(figsize: tuple[float, float]):
+    """A figure of one axes on the Agg canvas (no pyplot: nothing process-wide is chosen), and its axes."""
+    figure = Figure(figsize=figsize)
+    FigureCanvasAgg(figure)
+    return figure, figure.subplots()
+
+
+def _save(figure: Figure, folder: Path, name: str, description: str = "") -> list[Path]:
     """PNG and SVG, ``description`` (the data's origin) in their metadata too, beside the footer."""
     paths = [file_in(folder, f"{name}.png"), file_in(folder, f"{name}.svg")]
-    try:
-        for path in paths:
-            options = {"format": path.suffix[1:], "dpi": 150 if path.suffix == ".png" else None, "bbox_inches": "tight",
-                       "metadata": {"Description": description} if description else None}
-            write_atomically(path, lambda temporary, options=options: figure.savefig(temporary, **options))
-    finally:
-        plt.close(figure)
+    for path in paths:
+        options = {"format": path.suffix[1:], "dpi": 150 if path.suffix == ".png" else None, "bbox_inches": "tight",
+                   "metadata": {"Description": description} if description else None}
+        write_atomically(path, lambda temporary, options=options: figure.savefig(temporary, **options))
     return paths
 
 
-def _footer(figure: plt.Figure, data: TrialData) -> None:
+def _footer(figure: Figure, data: TrialData) -> None:
     """The data's origin under the axes and their tick labels (kept by ``bbox_inches="tight"``)."""
     renderer = figure.canvas.get_renderer()
     bottom = min(axes.get_tightbbox(renderer).y0 for axes in figure.axes) / (figure.dpi * figure.get_figheight())
@@ -146,7 +149,7 @@ def paper_figure(data: TrialData, spec: TableSpec, folder: Path) -> list[Path]:
     dataset_of = dict(zip(data.frame["scene"], data.frame["dataset"]))
     table["scene"] = [_label(s, data, dataset_of) for s in table["scene"]]
     scenes = table["scene"].nunique()
-    figure, axes = plt.subplots(figsize=(max(4.5, 0.75 * scenes + 1.8), 3.6))
+    figure, axes = _subplots(figsize=(max(4.5, 0.75 * scenes + 1.8), 3.6))
     _bars(axes, table, "scene", spec)
     simulated = " (SIMULATED)" if data.simulated else ""
     axes.set_title(FIGURE_TITLES[spec.figure] + simulated, fontsize=9)
@@ -159,7 +162,7 @@ def pooled_figure(data: TrialData, spec: TableSpec, folder: Path) -> list[Path]:
     """Per dataset, scenes A and B pooled, the two conditions the table's test compares (95% intervals, n)."""
     table = summaries(data, spec, "dataset")
     table["dataset"] = [_label(d, data, {}) for d in table["dataset"]]
-    figure, axes = plt.subplots(figsize=(max(4.5, 0.75 * table["dataset"].nunique() + 1.8), 3.6))
+    figure, axes = _subplots(figsize=(max(4.5, 0.75 * table["dataset"].nunique() + 1.8), 3.6))
     _bars(axes, table, "dataset", spec)
     simulated = " (SIMULATED)" if data.simulated else ""
     axes.set_title(f"{spec.name.replace('table', 'Table ')}'s contrast: scenes A and B pooled{simulated}", fontsize=9)
@@ -181,8 +184,8 @@ def rating_figure(data: TrialData, folder: Path) -> list[Path]:
     """The share of each rating per dataset and condition, one stacked bar each, n on top."""
     table = rating_distribution(data)
     datasets = list(dict.fromkeys(table["dataset"]))
-    figure, axes = plt.subplots(figsize=(max(4.5, 0.9 * len(datasets) + 2.0), 3.6))
-    colours = plt.get_cmap("RdYlGn")(np.linspace(0.05, 0.95, 6))
+    figure, axes = _subplots(figsize=(max(4.5, 0.9 * len(datasets) + 2.0), 3.6))
+    colours = matplotlib.colormaps["RdYlGn"](np.linspace(0.05, 0.95, 6))
     width = 0.38
     for offset, condition in zip((-width / 2, width / 2), data.conditions):
         rows = table[table["condition"] == condition].pivot(index="dataset", columns="rating", values="trials")
@@ -231,7 +234,7 @@ def conditional_accuracy(data: TrialData, bins: int = 5) -> pd.DataFrame:
 def speed_accuracy_figure(data: TrialData, folder: Path, bins: int = 5) -> list[Path]:
     """Conditional accuracy chart: correct rate against the median judgment time of each quantile bin."""
     table = conditional_accuracy(data, bins)
-    figure, axes = plt.subplots(figsize=(4.5, 3.2))
+    figure, axes = _subplots(figsize=(4.5, 3.2))
     for condition in data.conditions:
         rows = table[table["condition"] == condition]
         rate = 100 * rows["correct_rate"].to_numpy(dtype=float)

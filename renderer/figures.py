@@ -233,18 +233,18 @@ def wide_table(rows: list[dict], modes: tuple[str, ...]) -> str:
 
 def brightness_figure(path: Path, rows: list[dict], modes: tuple[str, ...]) -> None:
     """Bars per scene and mode: luminance ratio (the 5% band shaded) and clipped share, static and thaumatrope."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     from renderer.stimulus import CLIPPING_TOLERANCE, LUMINANCE_TOLERANCE
     from thaumatrope.output import write_atomically
 
     scenes = list(dict.fromkeys(row["scene"] for row in rows))
     lookup = {(row["scene"], row["mode"]): row for row in rows}
-    figure, axes = plt.subplots(2, 2, figsize=(12, 7), sharex=True, constrained_layout=True)
+    figure = Figure(figsize=(12, 7), constrained_layout=True)  # no pyplot: nothing process-wide is chosen
+    FigureCanvasAgg(figure)
+    axes = figure.subplots(2, 2, sharex=True)
     positions = np.arange(len(scenes))
     width = 0.8 / len(modes)
     for column, condition in enumerate(("static", "thaumatrope")):
@@ -266,10 +266,7 @@ def brightness_figure(path: Path, rows: list[dict], modes: tuple[str, ...]) -> N
     def save(partial: Path) -> None:
         figure.savefig(partial, format="png", dpi=110)
 
-    try:
-        write_atomically(path, save)
-    finally:
-        plt.close(figure)
+    write_atomically(path, save)
 
 
 def markdown_table(rows: list[dict], columns: dict[str, str]) -> str:

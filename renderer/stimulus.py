@@ -134,12 +134,22 @@ class Intermediates:
         return features
 
 
-_EYE_WORKERS = ThreadPoolExecutor(max_workers=len(EYES), thread_name_prefix="eye")
+@functools.cache
+def _eye_workers() -> ThreadPoolExecutor:
+    """The two threads the eyes' stages run on, made at the first stimulus (not at import).
+
+    The eyes already run in parallel, so OpenCV's own pool (the mask's blur) is set here to one
+    thread: a setting of OpenCV's for the whole process, made where the process's threads are.
+    """
+    import cv2
+
+    cv2.setNumThreads(1)
+    return ThreadPoolExecutor(max_workers=len(EYES), thread_name_prefix="eye")
 
 
 def per_eye(stage: Callable[[str], object]) -> dict:
     """``{eye: stage(eye)}``, both eyes at once: the stages are pure and NumPy drops the GIL."""
-    return dict(zip(EYES, _EYE_WORKERS.map(stage, EYES)))
+    return dict(zip(EYES, _eye_workers().map(stage, EYES)))
 
 
 def cue_opacity_scale(scene: Scene, prepared: PreparedVolume) -> OpacityScale:

@@ -260,11 +260,10 @@ def scale_channels(rgb: np.ndarray, factor: np.ndarray, out: np.ndarray | None =
 
 @functools.cache
 def _opencv():
-    """OpenCV, imported on first use, on one thread: callers run the eyes in parallel already
-    (``renderer.stimulus.per_eye``)."""
+    """OpenCV, imported on first use (its thread count is set where the eyes' threads are made:
+    ``renderer.stimulus.per_eye``)."""
     import cv2
 
-    cv2.setNumThreads(1)
     return cv2
 
 

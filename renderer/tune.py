@@ -419,16 +419,16 @@ def tune(scene: Scene, caster, target: float = DEFAULT_ERROR, rays: int = DEFAUL
 
 def chart(result: TuneResult, path: Path) -> Path:
     """Speed against accuracy, content and cue: every candidate with its interval, target and floor, the choice marked."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import matplotlib.ticker
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     from thaumatrope.output import write_atomically
 
     plain = matplotlib.ticker.FuncFormatter(lambda value, _: f"{value:g}")
-    figure, axes = plt.subplots(1, 2, figsize=(11, 4.4), sharey=True)
+    figure = Figure(figsize=(11, 4.4))  # no pyplot: nothing process-wide is chosen
+    FigureCanvasAgg(figure)
+    axes = figure.subplots(1, 2, sharey=True)
     series = sorted({(m.sampling.preintegrated, m.sampling.table_size, m.sampling.termination) for m in result.measurements})
     for axis, part in zip(axes, ("content", "cue")):
         for preintegrated, size, stop in series:
@@ -463,7 +463,6 @@ def chart(result: TuneResult, path: Path) -> Path:
     figure.suptitle(f"{result.scene.name}, {width}x{height}, {result.rays} rays: speed against accuracy (labels: step in voxels)")
     figure.tight_layout()
     write_atomically(path, lambda partial: figure.savefig(partial, dpi=100, format="png"))
-    plt.close(figure)
     return path
 
 

@@ -34,7 +34,6 @@ HERE = Path(__file__).resolve().parent
 GL_BACK_LEFT, GL_BACK_RIGHT, GL_BACK = 0x0402, 0x0403, 0x0405
 #: Per-eye rate below which the thaumatrope condition is refused (100 Hz frame-sequential).
 MIN_EYE_HZ = 50.0
-glfw.ERROR_REPORTING = "ignore"  # errors are read with glfw.get_error() and reported in one line
 KEY_NAMES = {glfw.KEY_ESCAPE: "escape", glfw.KEY_SPACE: "space", glfw.KEY_ENTER: "return", glfw.KEY_KP_ENTER: "return"}
 #: What stamps a key, and on which clock (recorded in every trial row). glfw hands events to its key
 #: callback while it polls; the callback stamps each with ``glfw.get_time()`` at once. Events are polled
@@ -143,6 +142,13 @@ def interleave_problem(layout: Layout, fullscreen: bool) -> str | None:
     return None
 
 
+def _init_glfw() -> bool:
+    """``glfw.init()``, glfw's errors read with ``glfw.get_error()`` and reported in one line
+    rather than raised or warned by pyGLFW (its process-wide setting, made when glfw is first used)."""
+    glfw.ERROR_REPORTING = "ignore"
+    return glfw.init()
+
+
 def planned_framebuffer(screen: int, fullscreen: bool, size: tuple[int, int]) -> tuple[int, int] | None:
     """``(rows, columns)`` the window will have, asked of the monitor without opening it (None: no such screen or no display).
 
@@ -151,7 +157,7 @@ def planned_framebuffer(screen: int, fullscreen: bool, size: tuple[int, int]) ->
     """
     if not fullscreen:
         return size[1], size[0]
-    if not glfw.init():
+    if not _init_glfw():
         return None
     try:
         monitors = glfw.get_monitors()
@@ -176,7 +182,7 @@ class Window:
         first_text: str | None = None,
     ) -> None:
         """``first_text``: a windowed window stays hidden until it shows this text, so it is never seen black."""
-        if not glfw.init():
+        if not _init_glfw():
             raise InputError(
                 f"cannot open a window: no display ({(glfw.get_error()[1] or b'glfw.init failed').decode(errors='replace')}); is DISPLAY set?"
             )
@@ -360,10 +366,6 @@ class Window:
     def machine(self) -> str:
         """What a display check is valid for: host, monitor and GL renderer."""
         return f"{socket.gethostname()} / {self.monitor_name} / {self.renderer()}"
-
-    def should_close(self) -> bool:
-        """Whether the window manager asked the window to close."""
-        return bool(glfw.window_should_close(self.window))
 
     def close(self) -> None:
         """Destroy the window and end glfw."""
