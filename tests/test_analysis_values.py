@@ -360,7 +360,6 @@ def test_paper_figure_bars_show_the_means_their_intervals_and_n(spec, expected, 
     texts = [t.get_text() for t in axes.texts]
     assert texts.count("n = 0") == 1
     assert [t for t in texts if t.isdigit()] == [str(n) for c in ("traditional", "thaumatrope") for n in FIGURE_N[c] if n]
-    figures.plt.close(drawn[0])
 
 
 def test_figs_10_11_data_static_vs_thaumatrope():
