@@ -5,6 +5,11 @@ contexts, EGL displays and peak memory of one cannot disturb the next; the prese
 cost runs under ``xvfb-run``. Every one writes its CSV (and charts) to ``results/``; this
 command prints their output as it comes and, at the end, which succeeded and how long each
 took. A benchmark that fails does not stop the others; the exit code is 1 if any failed.
+
+Only the benchmarks that answer the paper and the users run here; the GL-tuning tools of
+``benchmarks.dev`` (throughput, control flow, samples, efficiency, revisions) measure the
+caster's shader against this machine's GL, matter only to whoever changes that shader, and are
+run by hand (``python -m benchmarks.dev.<name>``).
 """
 
 from __future__ import annotations
@@ -18,15 +23,11 @@ import time
 
 #: (module, takes --quick, needs a display) in the order they run.
 BENCHMARKS = (
-    ("throughput", True, False),   # the GL's trilinear-sample cost: the limit
-    ("control_flow", True, False),  # what a branch and an idle lane cost on the GL
     ("run", True, False),          # ours beside VTK FP, VTK GPU and vispy on the four scans
     ("accuracy", True, False),     # speed against accuracy to a float64 reference
     ("stimulus_cost", True, False),  # the whole thaumatrope stimulus against two peer eyes
-    ("efficiency", True, False),   # the samples that matter at the GL's throughput / our time
     ("table1", True, False),       # the paper's Table 1 on the shipped scenes
     ("tuning", True, False),       # tuned sampling against the sampling before tuning, shipped scenes
-    ("samples", False, False),     # where the caster's time goes
     ("scale", True, False),        # volumes 64^3..512^3, images 256x192..1920x1080
     ("failures", True, False),     # where methods fail
     ("frame_cost", False, True),   # one presented frame

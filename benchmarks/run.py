@@ -32,7 +32,7 @@ from benchmarks import peers
 from benchmarks.compare import displayed_uint8, error_8bit
 from benchmarks.peers import vtk_peer
 from benchmarks.scenes import SCANS, bench_scene
-from benchmarks.timing import RESULTS, command_line, print_facts, time_round_robin
+from benchmarks.timing import RESULTS, command_line, cpu_jiffies, cpu_model, print_facts, steal_share, time_round_robin
 from renderer.raycast import GpuRayCaster
 from renderer.render import march_inputs, prepare_volume
 
@@ -87,33 +87,6 @@ def machine_facts(caster: GpuRayCaster, command: str) -> dict[str, str]:
         facts["vtk_gl_renderer"] = vtk_peer.gl_renderer()
         facts["vtk_threads"] = f"{vtk_peer.vtk_default_threads()} (vtkMultiThreader default)"
     return facts
-
-
-def cpu_model() -> str:
-    """The CPU's model name from /proc/cpuinfo, or the platform's processor string."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
-def cpu_jiffies() -> np.ndarray | None:
-    """Machine-wide CPU time so far (user, nice, system, idle, iowait, irq, softirq, steal)."""
-    try:
-        return np.array(Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:9], dtype=np.int64)
-    except (OSError, ValueError):
-        return None
-
-
-def steal_share(before: np.ndarray | None, after: np.ndarray | None) -> str:
-    """Share of CPU time the hypervisor took between two :func:`cpu_jiffies` readings."""
-    if before is None or after is None or (after - before).sum() <= 0:
-        return "unknown"
-    spent = after - before
-    return f"{100.0 * spent[7] / spent.sum():.0f}%"
 
 
 def bench_scan(name: str, width: int, height: int, repeats: int, caster: GpuRayCaster) -> list[Measurement]:

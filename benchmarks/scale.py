@@ -42,7 +42,7 @@ Choices that keep the points comparable:
   buffer, assuming VTK uploads float scalars unconverted (VTK does not report it); VTK FP
   renders on the CPU and only draws its RGBA8 image.
 - Work: rays x visible samples, the sum over pixels of the samples with non-zero opacity,
-  counted by our caster's ``COUNT_SAMPLES`` mode (``benchmarks.samples``); it is a property
+  counted by our caster's ``COUNT_SAMPLES`` mode (``benchmarks.dev.samples``); it is a property
   of the scene, used as the x axis for all renderers. Per renderer, ``time = c * S^k`` is
   fitted by least squares in log-log over all its points (wall and CPU time separately).
 
@@ -69,7 +69,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.scenes import TERMINATION_OPACITY
-from benchmarks.timing import command_line, print_facts
+from benchmarks.timing import command_line, cpu_jiffies, print_facts, steal_share
 from renderer.march import MarchInputs
 from renderer.render import PreparedVolume, march_inputs, prepare_volume
 from renderer.scene import Scene, scene_from_dict
@@ -488,7 +488,7 @@ def main(argv: list[str] | None = None) -> int:
     plan = QUICK if args.quick else FULL
     # Imported here, not at the top: benchmarks.run imports VTK, which a child rendering ours must not load.
     from benchmarks import peers
-    from benchmarks.run import RESULTS, cpu_jiffies, machine_facts, steal_share
+    from benchmarks.run import RESULTS, machine_facts
     facts = machine_facts(peers.our_caster(), command_line("benchmarks.scale", argv))
     print_facts(facts)
     installed = peers.factories()

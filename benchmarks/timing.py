@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 import os
+import platform
 import shlex
 import sys
 import time
@@ -59,3 +60,30 @@ def print_facts(facts: dict[str, str]) -> None:
     """Machine facts, one per line, aligned."""
     for key, value in facts.items():
         print(f"{key:>17}: {value}", flush=True)
+
+
+def cpu_model() -> str:
+    """The CPU's model name from /proc/cpuinfo, or the platform's processor string."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def cpu_jiffies() -> np.ndarray | None:
+    """Machine-wide CPU time so far (user, nice, system, idle, iowait, irq, softirq, steal)."""
+    try:
+        return np.array(Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:9], dtype=np.int64)
+    except (OSError, ValueError):
+        return None
+
+
+def steal_share(before: np.ndarray | None, after: np.ndarray | None) -> str:
+    """Share of CPU time the hypervisor took between two :func:`cpu_jiffies` readings."""
+    if before is None or after is None or (after - before).sum() <= 0:
+        return "unknown"
+    spent = after - before
+    return f"{100.0 * spent[7] / spent.sum():.0f}%"

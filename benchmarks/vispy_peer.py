@@ -78,7 +78,7 @@ from vispy.visuals.transforms import MatrixTransform
 
 from benchmarks.compare import displayed_uint8, error_8bit
 from benchmarks.scenes import SCANS, bench_scene
-from benchmarks.timing import time_round_robin
+from benchmarks.timing import RESULTS, time_round_robin
 from renderer.march import MarchInputs
 from renderer.raycast import GpuRayCaster
 from renderer.render import march_inputs, prepare_volume
@@ -219,8 +219,6 @@ class VispyPeer:
 
 def check_scan(name: str, size: tuple[int, int], repeats: int, caster: GpuRayCaster) -> str:
     """One scan with ours and with vispy: a line with RMSE, maximum difference and times; the images side by side."""
-    from benchmarks import run as bench_run  # not at the top: benchmarks.run imports this module (benchmarks.peers)
-
     scene = bench_scene(name, *size)
     inputs = march_inputs(scene, prepare_volume(scene))
     peer = VispyPeer("vispy", scene, inputs)
@@ -237,8 +235,8 @@ def check_scan(name: str, size: tuple[int, int], repeats: int, caster: GpuRayCas
         with caster.ctx:
             caster.forget()
     difference = np.abs(images["vispy"].astype(np.int16) - images["ours"])
-    path = bench_run.RESULTS / f"vispy_check_{name}.png"
-    bench_run.RESULTS.mkdir(exist_ok=True)
+    path = RESULTS / f"vispy_check_{name}.png"
+    RESULTS.mkdir(exist_ok=True)
     strip = np.concatenate([images["ours"], images["vispy"], np.clip(8 * difference, 0, 255).astype(np.uint8)], axis=1)
     Image.fromarray(strip).save(path)
     times = "  ".join(f"{statistics.median(wall[k]):7.0f} ({statistics.median(cpu[k]):5.0f})" for k in renderers)

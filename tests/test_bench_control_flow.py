@@ -1,4 +1,4 @@
-"""The control-flow microbenchmark (benchmarks/control_flow.py) runs the work it says, per case.
+"""The control-flow microbenchmark (benchmarks/dev/control_flow.py) runs the work it says, per case.
 
 Each case's shader is run on a small image and two fragments' sums compared with the same
 fetches taken in NumPy (trilinear, clamped to edge): a branch or loop that no lane takes adds
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from scipy.ndimage import map_coordinates
 
-from benchmarks.control_flow import CASES, ControlFlowBench
+from benchmarks.dev.control_flow import CASES, ControlFlowBench
 
 SIZE = (8, 6)
 SAMPLES = 12

@@ -1,4 +1,4 @@
-"""The revision comparison's arithmetic and argument checks (benchmarks/revisions.py)."""
+"""The revision comparison's arithmetic and argument checks (benchmarks/dev/revisions.py)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import argparse
 
 import pytest
 
-from benchmarks.revisions import CHILD, merge, parse_size, table
+from benchmarks.dev.revisions import CHILD, merge, parse_size, table
 
 
 def test_merge_takes_the_least_time_over_rounds_and_table_the_ratio_to_the_first():

@@ -1,4 +1,4 @@
-"""The GL throughput microbenchmark (benchmarks/throughput.py) samples what it says it samples.
+"""The GL throughput microbenchmark (benchmarks/dev/throughput.py) samples what it says it samples.
 
 Each case's shader is run for one small image and its bottom-left pixel compared with the same
 K samples taken in NumPy (trilinear, clamped to edge; the table read at the nearest entry), so
@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from scipy.ndimage import map_coordinates
 
-from benchmarks import throughput
-from benchmarks.throughput import ThroughputBench
+from benchmarks.dev import throughput
+from benchmarks.dev.throughput import ThroughputBench
 from renderer.transfer import nearest_entry
 
 SIZE = (8, 6)

@@ -34,7 +34,7 @@ waited); the CPU figure is then the one to compare.
 :func:`trilinear_throughput` gives the coherent classified case along the fastest axis (the
 tightest limit), for efficiency figures ("the time the samples that matter need at this
 throughput / our render time").
-``python -m benchmarks.throughput [--quick]`` prints the table and writes
+``python -m benchmarks.dev.throughput [--quick]`` prints the table and writes
 ``results/bench_throughput.csv`` with the machine facts in every row.
 """
 
@@ -55,7 +55,7 @@ from pathlib import Path
 import moderngl
 import numpy as np
 
-from benchmarks.timing import command_line, print_facts
+from benchmarks.timing import RESULTS, command_line, cpu_jiffies, cpu_model, print_facts, steal_share
 from renderer.gl import standalone_context
 from renderer.transfer import POST_TABLE_SIZE
 
@@ -237,14 +237,12 @@ def trilinear_throughput(
 
 def machine_facts(ctx: moderngl.Context, command: str) -> dict[str, str]:
     """Date, CPU and OpenGL facts that the numbers depend on (as ``benchmarks.run``, without the peers')."""
-    from benchmarks import run as bench_run  # not at the top: it loads the peers (VTK, vispy and their EGL)
-
     return {
         "date": datetime.now().astimezone().isoformat(timespec="seconds"),
         "command": command,
         "host_cpus": str(os.cpu_count()),
         "usable_cpus": str(len(os.sched_getaffinity(0))),
-        "cpu_model": bench_run.cpu_model(),
+        "cpu_model": cpu_model(),
         "load_average_1min": f"{os.getloadavg()[0]:.2f}",
         "python": platform.python_version(),
         "gl_renderer": ctx.info["GL_RENDERER"],
@@ -266,9 +264,7 @@ def print_table(rows: list[Throughput]) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Measure every case; see the module docstring."""
-    from benchmarks import run as bench_run  # as in machine_facts
-
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.throughput", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.dev.throughput", description=__doc__.splitlines()[0])
     parser.add_argument(
         "--quick", action="store_true", help="256x192 fragments, K up to 64 (default 384x288, K up to 128)"
     )
@@ -276,22 +272,22 @@ def main(argv: list[str] | None = None) -> int:
     size, counts, repeats = QUICK if args.quick else FULL
 
     ctx = standalone_context()
-    facts = machine_facts(ctx, command_line("benchmarks.throughput", argv))
+    facts = machine_facts(ctx, command_line("benchmarks.dev.throughput", argv))
     print_facts(facts)
     rows: list[Throughput] = []
-    before = bench_run.cpu_jiffies()
+    before = cpu_jiffies()
     for texture_size in TEXTURE_SIZES:
         bench = ThroughputBench(ctx, texture_size)
         try:
             rows += [bench.measure(p, c, size, counts, repeats) for p in PATTERNS for c in (False, True)]
         finally:
             bench.release()
-    facts["cpu_steal"] = bench_run.steal_share(before, bench_run.cpu_jiffies())
+    facts["cpu_steal"] = steal_share(before, cpu_jiffies())
     print(f"\n{size[0]}x{size[1]} fragments, K = {' '.join(map(str, counts))} samples each, median of {repeats};")
     print("time = a + b * samples fitted; b per sample (CPU: all llvmpipe threads), a the baseline.")
     print_table(rows)
-    bench_run.RESULTS.mkdir(exist_ok=True)
-    out = bench_run.RESULTS / "bench_throughput.csv"
+    RESULTS.mkdir(exist_ok=True)
+    out = RESULTS / "bench_throughput.csv"
     records = [
         {**{k: round(v, 4) if isinstance(v, float) else v for k, v in asdict(row).items()}, **facts} for row in rows
     ]

@@ -6,7 +6,7 @@ opacity, and the CPU time per sample taken. If nearly every sample taken meets m
 better skipping cannot buy much; the cost per sample is then the limit. Also the time to
 build the empty-space octant maps (``renderer.march.octant_distances``) once per transfer
 function, least of 3.
-Run: ``python -m benchmarks.samples``.
+Run: ``python -m benchmarks.dev.samples``.
 """
 
 from __future__ import annotations

@@ -1,12 +1,12 @@
 """How close our caster runs to this machine's limit: the samples that matter at measured throughput.
 
-``python -m benchmarks.efficiency [--quick]``. For each shared scan (benchmark scenes, 512x384;
+``python -m benchmarks.dev.efficiency [--quick]``. For each shared scan (benchmark scenes, 512x384;
 ``--quick`` 160x120), one eye:
 
 - **samples that matter**: from the float64 reference (``renderer.reference``, which skips
   nothing), per ray the samples with non-zero opacity composited before the transmittance
   falls to 1% (opacity 0.99): empty space and what lies behind opaque material excluded;
-- **throughput**: ``benchmarks.throughput.trilinear_throughput``: the measured cost of one
+- **throughput**: ``benchmarks.dev.throughput.trilinear_throughput``: the measured cost of one
   classified ray-march sample (a filtered 3D fetch, a table fetch, a composite) on this
   machine's GL, in wall and CPU ns, marching along the texture axis where it is cheapest;
 - **our time**: ``GpuRayCaster.render`` of the same scene, early termination at the same
@@ -17,7 +17,7 @@
   counting variant), for comparison, and the passes the SIMD groups ran: llvmpipe shades 8
   fragments at once (two 2x2 quads) and runs each pass of a loop for all 8 lanes while any is
   in it, so a group runs its longest run in every brick, its idle lanes along (at about 80%
-  of a busy lane's cost, ``benchmarks.control_flow``). The counting variant measures them
+  of a busy lane's cost, ``benchmarks.dev.control_flow``). The counting variant measures them
   (``lane_share`` in ``raycast.frag.glsl``, by ballot; a lower bound, and not measured on a GL
   without GL_ARB_shader_ballot): the **sample passes** and the **brick-test passes**, in lanes;
   the **lockstep factor** is sample passes over samples taken.
@@ -42,8 +42,8 @@ import time
 
 import numpy as np
 
+from benchmarks.dev.throughput import trilinear_throughput
 from benchmarks.scenes import SCANS, bench_scene
-from benchmarks.throughput import trilinear_throughput
 from benchmarks.timing import RESULTS, write_rows
 from renderer.raycast import GpuRayCaster
 from renderer.reference import render_reference
@@ -88,7 +88,7 @@ def measure_scan(name: str, width: int, height: int, repeats: int, caster: GpuRa
 
 def main(argv: list[str] | None = None) -> int:
     """Print one line per scan and write the CSV."""
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.efficiency", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.dev.efficiency", description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help=f"{QUICK[0]}x{QUICK[1]}, one repeat (default {FULL[0]}x{FULL[1]}, {FULL[2]})")
     args = parser.parse_args(argv)
     width, height, repeats = QUICK if args.quick else FULL

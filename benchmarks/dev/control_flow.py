@@ -1,8 +1,8 @@
 """What a branch and an idle lane cost on this machine's GL: the facts the ray march is shaped by.
 
-``python -m benchmarks.control_flow [--quick]``. llvmpipe shades 8 fragments at once (two 2x2
+``python -m benchmarks.dev.control_flow [--quick]``. llvmpipe shades 8 fragments at once (two 2x2
 quads) on 8-wide vectors. Every case marches ``K`` filtered fetches per fragment through a
-random R32F 3D texture (``control_flow.frag.glsl``, the coherent march of ``benchmarks.throughput``
+random R32F 3D texture (``control_flow.frag.glsl``, the coherent march of ``benchmarks.dev.throughput``
 along x) and is fitted, as there, to ``time = a + b * (W * H * K)``; ``b`` is the cost of one
 step of one fragment:
 
@@ -26,7 +26,7 @@ from pathlib import Path
 
 import moderngl
 
-from benchmarks.throughput import FULL, QUICK, VERTEX_SHADER, ThroughputBench, set_uniforms
+from benchmarks.dev.throughput import FULL, QUICK, VERTEX_SHADER, ThroughputBench, set_uniforms
 from benchmarks.timing import RESULTS, write_rows
 from renderer.gl import standalone_context
 
@@ -62,7 +62,7 @@ class ControlFlowBench(ThroughputBench):
 
 def main(argv: list[str] | None = None) -> int:
     """Print ns per fragment step per case and the idle lane's cost; write the CSV."""
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.control_flow", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.dev.control_flow", description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help=f"{QUICK[0][0]}x{QUICK[0][1]} fragments (default {FULL[0][0]}x{FULL[0][1]})")
     args = parser.parse_args(argv)
     size, counts, repeats = QUICK if args.quick else FULL

@@ -1,11 +1,11 @@
 """Our renderer at two or more git revisions, side by side: CPU ms per image and the ratio.
 
-``python -m benchmarks.revisions REV_A REV_B [...] [--scans engine,bonsai] [--size 1024x768]
+``python -m benchmarks.dev.revisions REV_A REV_B [...] [--scans engine,bonsai] [--size 1024x768]
 [--repeats 5] [--rounds 2]``. Each revision is checked out into a temporary git worktree and
 timed in its own process, the revisions taking turns for ``--rounds`` rounds, so that load
 swings hit them alike; per scan the least CPU time over all its renders (after a warm-up) is
 reported, with the samples taken (the caster's counting variant) and each revision's ratio to
-the first. This is how the "what changed" effects in ``docs/benchmarks.md`` are measured.
+the first. This is how a change to the caster is shown no slower (``docs/benchmarks-dev.md``).
 
 The timed code is the child below, run with ``python -c`` inside each worktree: it uses only
 ``benchmarks.scenes.bench_scene``, ``renderer.render.march_inputs``/``prepare_volume`` and
@@ -27,7 +27,7 @@ from pathlib import Path
 from benchmarks.scenes import SCANS
 from renderer.scene import volumes_root
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 #: Times the scans at one revision (its own modules on the path) and prints JSON per scan.
 CHILD = """
@@ -95,7 +95,7 @@ def parse_size(text: str) -> tuple[int, int]:
 
 def main(argv: list[str] | None = None) -> int:
     """Check the revisions out, time them in turns, print the table."""
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.revisions", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.dev.revisions", description=__doc__.splitlines()[0])
     parser.add_argument("revisions", nargs="+", help="git revisions (the first is the baseline)")
     parser.add_argument("--scans", default=",".join(SCANS), help=f"comma-separated, of {', '.join(SCANS)} (default all)")
     parser.add_argument("--size", type=parse_size, default=(1024, 768), help="image size (default 1024x768)")
