@@ -1,5 +1,5 @@
 #version 430
-// What a branch and an idle lane cost on this GL (benchmarks/control_flow.py). Each fragment
+// What a branch and an idle lane cost on this GL (benchmarks/dev/control_flow.py). Each fragment
 // marches `sample_count` filtered fetches through an R32F 3D texture, as throughput.frag.glsl
 // does along x, and accumulates them. The driver prepends one case after the version line:
 //   BRANCH_NEVER   per sample, a branch no lane takes (value < branch_threshold, 0 in the

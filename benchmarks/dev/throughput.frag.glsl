@@ -1,5 +1,5 @@
 #version 430
-// Trilinear-sample throughput (benchmarks/throughput.py): every fragment takes `sample_count`
+// Trilinear-sample throughput (benchmarks/dev/throughput.py): every fragment takes `sample_count`
 // filtered fetches from an R32F 3D texture and accumulates them, so none can be dropped.
 // The driver prepends "#define RANDOM" (scattered positions instead of a ray march) and/or
 // "#define CLASSIFIED" (each value then looked up in a 4096 x 1 RGBA32F table at the nearest
