@@ -1,4 +1,4 @@
-"""``thaumatrope figures`` and ``thaumatrope brightness``: the paper's method figures, and brightness.
+"""The paper's method figures and the brightness table (the library behind ``thaumatrope figures`` and ``brightness``).
 
 ``figures`` regenerates, for any scene and one eye, the panels of the paper's Figs. 1, 3, 4, 5
 and 6 as PNG files, from the stages the stimuli are made with (``renderer.stimulus``,
@@ -18,7 +18,8 @@ brightness mode (``paper``, ``linear``, ``perceptual``) the static and thaumatro
 against the traditional one: time-averaged luminance and ``L*`` ratios, clipped share, the
 level the mode chose and whether the stimulus is within tolerance; ``--figure`` draws it.
 
-Like ``renderer.cli``, this module imports the pipeline only when a command runs.
+The pipeline is imported inside the functions that render, so that ``renderer.cli`` (which
+imports this module for its defaults) keeps ``thaumatrope --help`` quick.
 """
 
 from __future__ import annotations

@@ -285,7 +285,7 @@ def interleave(content: np.ndarray, feature: np.ndarray, period: int = 3, featur
     ([0.0, 0.0, 1.0, 0.0, 0.0, 1.0], [1.0, 1.0, 0.0, 1.0, 1.0, 0.0])
     """
     if content.shape != feature.shape:
-        raise InputError(f"content {content.shape} and feature {feature.shape} differ in size")
+        raise ValueError(f"content {content.shape} and feature {feature.shape} differ in size")
     pattern = feature_row_pattern(period, period, feature_rows, row_phase)  # rows 0..period-1; repeats
     first, second = np.empty_like(content), np.empty_like(feature)
     for residue, shows_feature in enumerate(pattern):  # rows residue, residue + period, ...: each written once

@@ -1,4 +1,4 @@
-"""``thaumatrope tune``: a scene's sampling chosen from its measured error.
+"""A scene's sampling chosen from its measured error (the library behind ``thaumatrope tune``).
 
 For the content and, separately, the additional cue (the same march with opacities scaled by
 Eq. 2's ``beta``), every candidate :class:`Sampling` (step 1/4 to 4 voxels, post-classified or

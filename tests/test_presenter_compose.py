@@ -172,3 +172,10 @@ def test_a_killed_session_s_presentation_record_is_closed_when_the_participant_r
     assert close_stale_presentations(connection, "P01", 4) == 1
     outcomes = dict(connection.execute("SELECT session_id, outcome FROM presentation_sessions"))
     assert outcomes == {1: "interrupted", 2: None, 3: "finished", 4: None}
+
+
+def test_eyes_of_different_sizes_are_a_programming_error_not_bad_input():
+    """Both eyes come from one stimulus: unequal sizes are a broken contract (ValueError), never a user's input."""
+    with pytest.raises(ValueError, match="differ in size") as caught:
+        compose(np.zeros((4, 6, 3), np.uint8), np.zeros((4, 5, 3), np.uint8), Layout("side-by-side"), (4, 12))
+    assert not isinstance(caught.value, InputError)

@@ -355,3 +355,10 @@ def test_time_averaged_frames_fuse_in_linear_light():
     np.testing.assert_allclose(time_averaged([grey, grey]), 0.3, atol=1e-12)
     values = np.linspace(0.0, 1.0, 1001)
     np.testing.assert_allclose(linear_to_srgb(srgb_to_linear(values)), values, atol=1e-12)
+
+
+def test_interleaving_images_of_different_sizes_is_a_programming_error_not_bad_input():
+    """The content and the feature are rendered at one size: a mismatch is a broken contract (ValueError)."""
+    with pytest.raises(ValueError, match="differ in size") as caught:
+        interleave(np.zeros((6, 4, 3)), np.zeros((6, 5, 3)))
+    assert not isinstance(caught.value, InputError)

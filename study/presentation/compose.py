@@ -146,7 +146,7 @@ def compose(
     colour = np.zeros(eye.shape + (3,), dtype=np.float64)
     if left is not None:
         if left.shape != right.shape:
-            raise InputError(f"left {left.shape} and right {right.shape} images differ in size")
+            raise ValueError(f"left {left.shape} and right {right.shape} images differ in size")
         top, side = image_offset(layout, framebuffer, left.shape[:2])
         rows, columns = view_row - top, view_column - side
         samples = [_sample(np.asarray(image, np.float64) / 255.0, rows, columns) for image in (left, right)]
