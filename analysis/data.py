@@ -27,6 +27,7 @@ from analysis.presentation import excluded_by, exclusion_rules, presentation_tab
 from data_schema import column_types, problem, schema, typed_cell
 from study.data.store import StudyStore, read_only_hint
 from thaumatrope.errors import InputError, one_line
+from thaumatrope.output import SQLITE_MAGIC
 
 TRIAL_SCHEMA = schema("trial")
 TRIAL_COLUMNS: tuple[str, ...] = tuple(TRIAL_SCHEMA["properties"])
@@ -237,7 +238,7 @@ def load_trials(path: str | Path, protocol_text: str | None = None) -> TrialData
         raise InputError(f"{path}: no such file")
     try:
         with path.open("rb") as handle:
-            is_sqlite = handle.read(16) == b"SQLite format 3\x00"
+            is_sqlite = handle.read(len(SQLITE_MAGIC)) == SQLITE_MAGIC
     except OSError as error:
         raise InputError(f"{path}: cannot read ({error.strerror or error})") from None
     study: dict = {}

@@ -17,9 +17,6 @@ from renderer.inputs import load_toml, path_problem
 from renderer.transfer import POST_TABLE_SIZE, PRE_TABLE_SIZE, TransferFunction
 from thaumatrope.errors import InputError
 
-#: Where ``{volumes}`` in a volume path points unless ``THAUMATROPE_VOLUMES`` is set.
-DEFAULT_VOLUMES = Path(__file__).resolve().parent.parent.parent / "shared" / "volumes"
-
 DEFAULT_POINTS = [[0.0, 0.0, 0.0, 0.0, 0.0], [0.3, 0.9, 0.6, 0.3, 0.0], [0.6, 1.0, 0.9, 0.7, 0.08], [1.0, 1.0, 1.0, 1.0, 0.4]]
 
 
@@ -153,8 +150,11 @@ class Scene:
 
 
 def volumes_root() -> Path:
-    """The folder ``{volumes}`` stands for: ``THAUMATROPE_VOLUMES``, else ``../shared/volumes``."""
-    return Path(os.environ.get("THAUMATROPE_VOLUMES", DEFAULT_VOLUMES))
+    """The folder ``{volumes}`` stands for: ``THAUMATROPE_VOLUMES``, else ``../shared/volumes`` from the folder the
+    command runs in (a checkout's root: the scans beside the project), never from where the package is installed."""
+    if (named := os.environ.get("THAUMATROPE_VOLUMES")) is not None:
+        return Path(named)
+    return Path.cwd().parent / "shared" / "volumes"
 
 
 def resolve_volume_path(text: str, base: Path) -> Path:

@@ -10,7 +10,7 @@ from conftest import SHARED_VOLUMES, build
 
 from renderer.probes import MAX_SEPARATION, scene_probe_problems
 from renderer.render import hidden_probe_warnings, march_inputs, prepare_volume
-from renderer.scene import load_scene
+from renderer.scene import load_scene, volumes_root
 from thaumatrope.errors import InputError
 
 ALL_SCENES = sorted((Path(__file__).resolve().parents[1] / "protocols" / "scenes").glob("*.toml"))
@@ -127,3 +127,13 @@ def test_real_scans_render_with_correct_proportions(caster, name):
         assert abs(max(width, height) - max(extent[axes[0]], extent[axes[1]]) * pixels_per_mm) <= 2
     for measured, expected in ratios.values():
         assert measured == pytest.approx(expected, abs=0.02)
+
+
+def test_volumes_default_to_the_scans_beside_the_working_folder_not_the_package(tmp_path, monkeypatch):
+    """``{volumes}`` without ``THAUMATROPE_VOLUMES``: ``../shared/volumes`` from where the command runs."""
+    monkeypatch.delenv("THAUMATROPE_VOLUMES", raising=False)
+    (tmp_path / "project").mkdir()
+    monkeypatch.chdir(tmp_path / "project")
+    assert volumes_root() == tmp_path / "shared" / "volumes"
+    monkeypatch.setenv("THAUMATROPE_VOLUMES", str(tmp_path / "elsewhere"))
+    assert volumes_root() == tmp_path / "elsewhere"
