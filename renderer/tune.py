@@ -59,7 +59,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.stats import norm
 
 from renderer.march import MarchInputs
 from renderer.reference import render_reference_pixels
@@ -139,6 +138,8 @@ class Estimate:
         >>> e.rmse, e.low, e.high
         (1.0, 1.0, 1.0)
         """
+        from scipy.stats import norm  # here, not at the top: scipy.stats alone is 2 s of every `thaumatrope --help`
+
         squared = np.asarray(squared, dtype=np.float64)
         n = squared.size
         mean = float(squared.mean())
