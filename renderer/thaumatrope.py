@@ -15,7 +15,7 @@ Choices the paper leaves open, with the reading taken here:
   differences; "dimmed to match the intensity of the actual content" means the selected
   feature is scaled (never brightened) so that its mask-weighted mean luminance equals the
   content's over the same pixels.
-- Luminance mapping: Eq. 3 and Eq. 4 as NOTES.md reads them, on luminance with RGB rescaled
+- Luminance mapping: Eq. 3, and Eq. 4 read as :func:`reinhard_extended` states it, on luminance with RGB rescaled
   by the same factor (hue kept), clamped to [0, 1]. The log-average is the content's, taken
   over foreground pixels (background would pull the key down), and the same key scales the
   content and the selected feature, so the two stay consistent (Sec. 3.2.2).
@@ -205,7 +205,7 @@ def log_sum(
 
 
 def reinhard_extended(scaled: np.ndarray, white: float = 2.0, gain: float = 1.5) -> np.ndarray:
-    """Eq. 4 as NOTES.md reads it: ``C_B I' (1 + I' / C_white^2) / (1 + I')``.
+    """Eq. 4, as read here (the printed equation is garbled): ``C_B I' (1 + I' / C_white^2) / (1 + I')``.
 
     >>> reinhard_extended(np.array([0.0, 1.0])).round(4).tolist()
     [0.0, 0.9375]

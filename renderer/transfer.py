@@ -117,8 +117,8 @@ def classification_table(tf: TransferFunction, step_ratio: float, size: int = PO
 def preintegration_table(tf: TransferFunction, step_ratio: float, size: int = PRE_TABLE_SIZE, substeps: int = 64) -> np.ndarray:
     """Pre-integrated table (Engel, Kraus, Ertl 2001), shape ``(size, size, 4)``, read-only.
 
-    Built once per transfer function, step and size and kept (a few recent ones): NOTES asks to
-    rebuild it only when the step or the transfer function changes, and every condition,
+    Built once per transfer function, step and size and kept (a few recent ones): it is
+    rebuilt only when the step or the transfer function changes, and every condition,
     figure and eye of a scene uses the same tables.
 
     Entry ``[b, f]`` (row = back value, column = front value, so that texture coordinates are
@@ -127,7 +127,7 @@ def preintegration_table(tf: TransferFunction, step_ratio: float, size: int = PR
 
     The segment is integrated by compositing ``substeps`` equal sub-segments front to back in
     float64 (midpoint rule), which keeps the order of emission and absorption inside the
-    segment. The closed form of NOTES.md (``C = d / (s_b - s_f) * (K(s_b) - K(s_f))``) drops
+    segment. The usual closed form (``C = d / (s_b - s_f) * (K(s_b) - K(s_f))``) drops
     that order and errs by up to 0.05 in colour for a segment of opacity 0.77; the opacity
     agrees with its ``1 - exp(-d * mean(tau))`` to the midpoint rule's accuracy.
     """

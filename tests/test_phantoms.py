@@ -135,7 +135,7 @@ def test_docstring_examples_run():
 
 
 def marschner_lobb_reference(x, y, z, f_m=6.0, a=0.25):
-    """The formula of NOTES.md, in float64, written out independently."""
+    """Marschner and Lobb's formula (1994), in float64, written out independently."""
     r = np.sqrt(x**2 + y**2)
     rho_r = np.cos(2.0 * np.pi * f_m * np.cos(np.pi * r / 2.0))
     return (1.0 - np.sin(np.pi * z / 2.0) + a * (1.0 + rho_r)) / (2.0 * (1.0 + a))
