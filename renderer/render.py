@@ -29,6 +29,7 @@ from renderer.march import (
 )
 from renderer.memory import PHANTOM_BYTES_PER_VOXEL, STIMULUS_BYTES_PER_PIXEL, require_memory
 from renderer.phantoms import DEFAULT_RESOLUTION, make_phantom, parse_resolution
+from renderer.readers import load_volume
 from renderer.scene import Scene
 from renderer.shading import light_occlusion
 from renderer.transfer import (
@@ -39,7 +40,6 @@ from renderer.transfer import (
     preintegration_table,
 )
 from renderer.volume import Volume, apply_window, check_values, value_histogram, window_bounds
-from renderer.volume_io import load_volume
 
 #: A probe whose best pixel lets less than this fraction of its colour through is "hidden".
 HIDDEN_PROBE_VISIBILITY = 0.25

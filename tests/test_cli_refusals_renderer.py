@@ -15,8 +15,8 @@ import pytest
 
 from renderer.cli import main
 from renderer.errors import InputError
+from renderer.readers import load_volume
 from renderer.schemas import validate
-from renderer.volume_io import load_volume
 
 ROOT = Path(__file__).resolve().parents[1]
 SHELLS = '[volume]\nphantom = "shells"\nresolution = 24\n[render]\nwidth = 24\nheight = 18\n'

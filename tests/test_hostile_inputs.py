@@ -22,8 +22,8 @@ from test_study_fixtures import ROOT, assert_one_line_error, digest, run_cli, to
 
 from renderer.errors import InputError
 from renderer.output import write_atomically
+from renderer.readers import load_volume
 from renderer.scene import load_scene, scene_from_dict
-from renderer.volume_io import load_volume
 from study.protocol import load_protocol
 from study.store import StudyStore
 

@@ -1,4 +1,4 @@
-"""Tests for renderer.volume_io: every format round-trips an asymmetric volume, real scans load."""
+"""Tests for renderer.readers: every format round-trips an asymmetric volume, real scans load."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from pydicom.dataset import FileDataset, FileMetaDataset
 from pydicom.uid import CTImageStorage, ExplicitVRLittleEndian, generate_uid
 
 from renderer.errors import InputError
-from renderer.volume_io import load_volume
+from renderer.readers import FORMATS, READERS, load_volume
 
 NZ, NY, NX = 5, 6, 7
 SPACING = (0.5, 0.75, 2.0)  # x, y, z mm
@@ -267,6 +267,19 @@ def test_dicom_series(tmp_path):
     # One file of the series loads the whole series.
     one = load_volume(next(directory.glob("IM*")), format="dicom")
     np.testing.assert_array_equal(one.data, vol.data)
+
+
+def test_dicom_file_found_by_its_suffix_loads_its_series(tmp_path):
+    """A ``.dcm`` name (any case) picks the DICOM reader without ``format``."""
+    stored = make_zyx(np.uint16)
+    directory = tmp_path / "series"
+    write_dicom_series(directory, stored, 1.0, 0.0, [1, 0, 0, 0, 1, 0], np.array([0, 0, SPACING[2]]), ORIGIN)
+    first = next(directory.glob("IM*"))
+    named = first.rename(first.with_name(first.name + ".DCM"))
+    vol = load_volume(named)
+    check_data(vol, stored)
+    np.testing.assert_allclose(vol.spacing, SPACING)
+    assert vol.name == "series"
 
 
 def test_dicom_fractional_rescale_gives_float(tmp_path):
@@ -538,6 +551,13 @@ def test_error_empty_directory(tmp_path):
 def test_error_directory_without_dicom(tmp_path):
     write_slices(tmp_path / "plain", make_zyx(np.uint16), ">u2")
     assert_input_error(tmp_path / "plain", ["no DICOM", "slices"])
+
+
+def test_every_format_but_slices_has_name_endings():
+    """The registry lists the formats in the order the unknown-format message names them."""
+    assert FORMATS == ("raw", "nrrd", "nifti", "metaimage", "dicom", "slices", "numpy")
+    assert [reader.format for reader in READERS] == list(FORMATS)
+    assert {reader.format for reader in READERS if reader.suffixes} == set(FORMATS) - {"slices"}
 
 
 def test_error_bad_arguments(tmp_path):
