@@ -30,10 +30,10 @@ def default_cache_dir() -> Path:
 
 
 def code_version() -> str:
-    """Digest of the renderer's own sources (Python and GLSL): any edit changes it."""
+    """Digest of the renderer's own sources (Python and GLSL, its sub-packages' too): any edit changes it."""
     digest = hashlib.sha256()
-    for path in sorted(RENDERER_DIR.glob("*.py")) + sorted(RENDERER_DIR.glob("*.glsl")):
-        digest.update(path.name.encode())
+    for path in sorted(RENDERER_DIR.rglob("*.py")) + sorted(RENDERER_DIR.rglob("*.glsl")):
+        digest.update(path.relative_to(RENDERER_DIR).as_posix().encode())
         digest.update(path.read_bytes())
     return digest.hexdigest()[:16]
 

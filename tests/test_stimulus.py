@@ -206,7 +206,7 @@ def test_cache_key_covers_the_renderer_sources(tmp_path, monkeypatch):
     shutil.copytree(cache.RENDERER_DIR, copy, ignore=shutil.ignore_patterns("__pycache__"))
     monkeypatch.setattr(cache, "RENDERER_DIR", copy)
     before = cache.stimulus_key(volume, settings, "static")
-    for name in ("raycast.frag.glsl", "thaumatrope.py"):
+    for name in ("raycast.frag.glsl", "thaumatrope.py", "readers/dicom.py"):
         path = copy / name
         path.write_text(path.read_text() + "\n")
         after = cache.stimulus_key(volume, settings, "static")
