@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from data_schema import validate
-from renderer.volume_io import load_volume
+from renderer.readers import load_volume
 from thaumatrope.cli import main
 from thaumatrope.errors import InputError
 

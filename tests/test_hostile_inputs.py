@@ -20,8 +20,8 @@ import pandas as pd
 import pytest
 from test_study_fixtures import ROOT, assert_one_line_error, digest, run_cli, to_toml, write_protocol
 
+from renderer.readers import load_volume
 from renderer.scene import load_scene, scene_from_dict
-from renderer.volume_io import load_volume
 from study.data.store import StudyStore
 from study.design.protocol import load_protocol
 from thaumatrope.errors import InputError
