@@ -155,7 +155,7 @@ def _read_database(path: Path) -> tuple[list[dict], dict[str, str], dict]:
         study = {"study": store.name, "conditions": store.conditions, "simulated": store.simulated,
                  "stations": [f"{r['station']} (slots {r['first_slot']}-{r['last_slot']})" for r in store.station_rows()],
                  "protocol_text": store.connection.execute("SELECT protocol_text FROM study").fetchone()[0],
-                 "sessions": session_records(store.connection)}
+                 "sessions": session_records(store)}
     except sqlite3.Error as error:  # locked, or an I/O error after the open
         raise InputError(one_line(f"{path}: cannot read the study database ({error}){read_only_hint(path)}")) from None
     finally:

@@ -25,12 +25,12 @@ verdict is ``PASSED``, also ``PASSED (refresh overridden at R Hz)``: the overrid
 from __future__ import annotations
 
 import json
-import sqlite3
 import tomllib
 
 import pandas as pd
 
 from data_schema import Validator, schema
+from study.data.store import StudyStore
 from thaumatrope.errors import InputError
 
 RULE_ORDER = ("max_dropped_frames", "failed_display_check", "refresh_override")
@@ -55,14 +55,10 @@ def exclusion_rules(protocol_text: str | None, source: str) -> dict[str, object]
     return {**DEFAULT_RULES, **rules}
 
 
-def session_records(connection: sqlite3.Connection) -> dict[tuple[str, int], dict]:
+def session_records(store: StudyStore) -> dict[tuple[str, int], dict]:
     """``presentation_sessions`` by (participant, session): refresh, overrides, frame statistics ({} if none)."""
-    tables = {r[0] for r in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
-    if "presentation_sessions" not in tables:
-        return {}
     records = {}
-    rows = connection.execute("SELECT participant_id, session_id, refresh, overrides, frame_stats FROM presentation_sessions")
-    for participant, session, refresh, overrides, stats in rows:
+    for participant, session, refresh, overrides, stats in store.presentation_sessions():
         records[(participant, int(session))] = {
             "refresh": json.loads(refresh or "{}"), "overrides": json.loads(overrides or "{}"),
             "frame_stats": json.loads(stats or "{}"),

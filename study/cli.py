@@ -465,7 +465,7 @@ def run_person(args) -> int:
     from study.design.protocol import load_protocol
     from study.design.stimuli import StudyStimuli, describe_fits
     from study.presentation.display import interleave_problem, passed_check
-    from study.presentation.presenter import SessionAborted, WindowPresenter, check_fits, create_tables, frame_sizes
+    from study.presentation.presenter import SessionAborted, WindowPresenter, check_fits, frame_sizes
     from study.session.run import run_participant
     from thaumatrope.version import package_version
 
@@ -526,8 +526,8 @@ def run_person(args) -> int:
             store = StudyStore.create(args.data, protocol, simulated=False, software_version=version, station=station)
             store.check_protocol(protocol)
             store.check_station(station)
-        create_tables(store.connection)
-        presenter = WindowPresenter(window, refresh, stimuli, cached, store.connection, overrides)
+        store.create_presentation_tables()
+        presenter = WindowPresenter(window, refresh, stimuli, cached, store, overrides)
         presenter.display_check = display_check_verdict(check, overrides.get("refresh"), refresh)
         resume = "the finished trials are kept; run the same command to resume"
         try:

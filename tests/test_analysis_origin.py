@@ -15,7 +15,6 @@ from analysis.tables import TABLES, comparison_frame
 from study.data.store import StudyStore
 from study.design.protocol import load_protocol
 from study.design.stimuli import StudyStimuli
-from study.presentation.presenter import create_tables
 from study.session.run import run_participant
 from study.session.trial import TrialResponse, TrialStimulus
 
@@ -83,7 +82,7 @@ def bad_presentation(tmp_path_factory) -> Path:
               "p3": DisplayedPerson(120.0, {}), "p4": DisplayedPerson(120.0, {4: 2})}
     for participant, person in people.items():
         run_participant(protocol, store, stimuli, participant, person, "test")
-    create_tables(store.connection)
+    store.create_presentation_tables()
     sessions = store.connection.execute("SELECT session_id, participant_id FROM sessions").fetchall()
     for session_id, participant in sessions:
         bad = participant == "p1"

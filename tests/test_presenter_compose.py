@@ -157,18 +157,21 @@ def test_frames_larger_than_the_view_are_refused_from_the_cache_headers(tmp_path
         check_fits(SimpleNamespace(**{**vars(side_by_side), "fullscreen": True}), [(72, 192)])
 
 
-def test_a_killed_session_s_presentation_record_is_closed_when_the_participant_resumes():
+def test_a_killed_session_s_presentation_record_is_closed_when_the_participant_resumes(tmp_path):
     """A killed process leaves its presentation record without an outcome; the participant's
     next session marks it interrupted, as the store does the session itself, and touches
     neither the new record nor another participant's."""
-    import sqlite3
+    from test_study_fixtures import write_protocol
 
-    from study.presentation.presenter import PRESENTATION_TABLES, close_stale_presentations
+    from study.data.store import StudyStore
+    from study.design.protocol import load_protocol
 
-    connection = sqlite3.connect(":memory:")
-    connection.executescript(PRESENTATION_TABLES)
+    store = StudyStore.create(tmp_path / "s.db", load_protocol(write_protocol(tmp_path)), simulated=False, software_version="test")
+    store.create_presentation_tables()
+    connection = store.connection
     rows = [(1, "P01", None), (2, "P02", None), (3, "P01", "finished"), (4, "P01", None)]
     connection.executemany("INSERT INTO presentation_sessions VALUES (?, ?, 'mono', 'm', '{}', '{}', ?, NULL, 't')", rows)
-    assert close_stale_presentations(connection, "P01", 4) == 1
+    assert store.close_stale_presentations("P01", 4) == 1
     outcomes = dict(connection.execute("SELECT session_id, outcome FROM presentation_sessions"))
+    store.close()
     assert outcomes == {1: "interrupted", 2: None, 3: "finished", 4: None}

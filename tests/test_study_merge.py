@@ -382,12 +382,10 @@ def test_a_slot_given_back_runs_at_another_station_through_an_explicit_reassignm
 
 def test_merge_carries_every_table_of_a_station_generically(tmp_path, quick):
     """The presenter's tables, and tables the store does not know yet (one by participant, one by session only)."""
-    from study.presentation.presenter import create_tables
-
     a, b = two_stations(tmp_path, quick)
     for db, station in ((a, "a"), (b, "b")):
         store = StudyStore.open(db)
-        create_tables(store.connection)
+        store.create_presentation_tables()
         store.close()
         connection = sqlite3.connect(db)
         sessions = connection.execute("SELECT session_id, participant_id FROM sessions").fetchall()

@@ -156,10 +156,8 @@ def pauses_path(path: Path) -> Path:
 def pauses_frame(store: StudyStore) -> pd.DataFrame:
     """Every Escape dialog of the study (``data_schema/pauses_csv.schema.json``): empty where no
     person's session has run (the table is the presenter's)."""
-    connection = store.connection
-    exists = connection.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'pause_events'").fetchone()
-    rows = connection.execute(f"SELECT {', '.join(PAUSE_COLUMNS)} FROM pause_events ORDER BY rowid").fetchall() if exists else []
-    frame = pd.DataFrame(rows, columns=list(PAUSE_COLUMNS)).astype({"order_position": "Int64", "practice": "boolean"})
+    frame = pd.DataFrame(store.pause_events(PAUSE_COLUMNS), columns=list(PAUSE_COLUMNS))
+    frame = frame.astype({"order_position": "Int64", "practice": "boolean"})
     frame.insert(0, "study", store.name)
     return frame
 

@@ -9,7 +9,10 @@ several) and ``trials`` (one row per finished trial, one column per property of
 trials are rows with ``practice`` set, numbered apart from the trials); and ``stations``,
 ``slot_transfers`` and ``station_participants`` for a study run on several laptops: a station's
 database records its block of slots and allocates only those, a merged study
-(``study/data/merge.py``) records every station and each participant's station.
+(``study/data/merge.py``) records every station and each participant's station; and, once a
+person's session has run, the window presenter's ``presentation_sessions``,
+``presentation_trials`` and ``pause_events`` (:data:`PRESENTATION_TABLES`), written through the
+methods here like every other table.
 
 Crash safety: the database is created under a temporary name and linked into place only when
 complete; every trial is one transaction (``synchronous = FULL``), so a killed session loses
@@ -131,6 +134,47 @@ WHEN NOT (
     OR NEW.slot IN (SELECT slot FROM slot_transfers WHERE to_station = (SELECT station FROM stations))
 )
 BEGIN SELECT RAISE(ABORT, 'slot outside this station''s block'); END
+"""
+#: The window presenter's records (:mod:`study.presentation.presenter`), made when a person's
+#: session first runs: what a trial row has no column for (ignored keys, each trial's flip
+#: intervals, the session's interval statistics, the refresh measurement, any override) and the
+#: experimenter's Escape dialogs. A simulated study has none of them.
+PRESENTATION_TABLES = """
+CREATE TABLE IF NOT EXISTS presentation_sessions (
+    session_id INTEGER PRIMARY KEY,
+    participant_id TEXT NOT NULL,
+    display_mode TEXT NOT NULL,
+    machine TEXT NOT NULL,
+    refresh TEXT NOT NULL,
+    overrides TEXT NOT NULL,
+    outcome TEXT,
+    frame_stats TEXT,
+    updated_utc TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS presentation_trials (
+    participant_id TEXT NOT NULL,
+    order_position INTEGER NOT NULL,
+    practice INTEGER NOT NULL,
+    session_id INTEGER NOT NULL,
+    ignored_early INTEGER NOT NULL,
+    ignored_repeat INTEGER NOT NULL,
+    ignored_unmapped INTEGER NOT NULL,
+    frame_stats TEXT NOT NULL,
+    flip_intervals TEXT NOT NULL,
+    PRIMARY KEY (participant_id, practice, order_position, session_id)
+);
+CREATE TABLE IF NOT EXISTS pause_events (
+    participant_id TEXT NOT NULL,
+    session_id INTEGER NOT NULL,
+    order_position INTEGER,
+    practice INTEGER,
+    screen TEXT NOT NULL,
+    onset_s REAL,
+    shown_s REAL NOT NULL,
+    dialog_s REAL NOT NULL,
+    outcome TEXT NOT NULL,
+    recorded_utc TEXT NOT NULL
+);
 """
 #: Session IDs of a station start at ``first_slot * SESSION_ID_SPACING + 1``: unique across the
 #: stations of a study (their blocks start at different slots), so merged rows keep them.
@@ -710,6 +754,136 @@ class StudyStore:
                 (participant_id,),
             )
         return slot
+
+    # ------------------------------------------------------------------ presentation records
+
+    def create_presentation_tables(self) -> None:
+        """The window presenter's tables (:data:`PRESENTATION_TABLES`), where missing."""
+        with self.connection:
+            for statement in PRESENTATION_TABLES.split(";"):
+                if statement.strip():
+                    self.connection.execute(statement)
+
+    def close_stale_presentations(self, participant_id: str, session_id: int) -> int:
+        """Mark ``interrupted`` the participant's earlier presentation records still without an
+        outcome (their process was killed), as :meth:`enrol` does their sessions on resume;
+        return how many."""
+        with self.connection:
+            cursor = self.connection.execute(
+                "UPDATE presentation_sessions SET outcome = 'interrupted', updated_utc = ? "
+                "WHERE participant_id = ? AND session_id != ? AND outcome IS NULL",
+                (utc_now(), participant_id, session_id),
+            )
+        return cursor.rowcount
+
+    def write_presentation_session(
+        self,
+        session_id: int,
+        participant_id: str,
+        display_mode: str,
+        machine: str,
+        refresh: dict,
+        overrides: dict,
+        outcome: str | None,
+        frame_stats: dict,
+    ) -> None:
+        """A session's presentation record (replaced as it goes on): the display, its refresh, the
+        overrides taken, the outcome (None while it runs) and the interval statistics so far."""
+        with self.connection:
+            self.connection.execute(
+                "INSERT OR REPLACE INTO presentation_sessions VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (
+                    session_id,
+                    participant_id,
+                    display_mode,
+                    machine,
+                    json.dumps(refresh),
+                    json.dumps(overrides),
+                    outcome,
+                    json.dumps(frame_stats),
+                    utc_now(),
+                ),
+            )
+
+    def write_presentation_trial(
+        self,
+        participant_id: str,
+        order_position: int,
+        practice: bool,
+        session_id: int,
+        ignored_early: int,
+        ignored_repeat: int,
+        ignored_unmapped: int,
+        frame_stats: dict,
+        flip_intervals: list[float],
+    ) -> None:
+        """A shown trial's presentation record: the keys ignored (early, auto-repeat, unmapped),
+        its frame statistics and flip intervals."""
+        with self.connection:
+            self.connection.execute(
+                "INSERT OR REPLACE INTO presentation_trials VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (
+                    participant_id,
+                    order_position,
+                    int(practice),
+                    session_id,
+                    ignored_early,
+                    ignored_repeat,
+                    ignored_unmapped,
+                    json.dumps(frame_stats),
+                    json.dumps(flip_intervals),
+                ),
+            )
+
+    def write_pause_event(
+        self,
+        participant_id: str,
+        session_id: int,
+        order_position: int | None,
+        practice: bool | None,
+        screen: str,
+        onset_s: float | None,
+        shown_s: float,
+        dialog_s: float,
+        outcome: str,
+    ) -> None:
+        """One Escape dialog: the trial (None: between trials) and screen it interrupted, when it
+        came up on the session clock, for how long each was up, and its answer."""
+        with self.connection:
+            self.connection.execute(
+                "INSERT INTO pause_events VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (
+                    participant_id,
+                    session_id,
+                    order_position,
+                    None if practice is None else int(practice),
+                    screen,
+                    onset_s,
+                    shown_s,
+                    dialog_s,
+                    outcome,
+                    utc_now(),
+                ),
+            )
+
+    def presentation_sessions(self) -> list[tuple]:
+        """``(participant_id, session_id, refresh, overrides, frame_stats)`` of every presentation
+        record, the last three as stored (JSON text); none where no person's session has run."""
+        tables = {r[0] for r in self.connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        if "presentation_sessions" not in tables:
+            return []
+        return self.connection.execute(
+            "SELECT participant_id, session_id, refresh, overrides, frame_stats FROM presentation_sessions"
+        ).fetchall()
+
+    def pause_events(self, columns: tuple[str, ...]) -> list[tuple]:
+        """``columns`` of every Escape dialog, in the order they were written; none where no person's session has run."""
+        exists = self.connection.execute(
+            "SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'pause_events'"
+        ).fetchone()
+        if not exists:
+            return []
+        return self.connection.execute(f"SELECT {', '.join(columns)} FROM pause_events ORDER BY rowid").fetchall()
 
     # ------------------------------------------------------------------ reading
 

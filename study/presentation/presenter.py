@@ -20,14 +20,14 @@ those of an uninterrupted showing; each dialog is a row of ``pause_events``.
 
 What the trial row has no column for (ignored keys, each trial's flip intervals, the
 session's interval statistics, the refresh measurement, any override, the Escape dialogs)
-goes to three tables of the study database this module owns: ``presentation_sessions``,
-``presentation_trials`` and ``pause_events``.
+goes to the study database's three presentation tables, through the store
+(:data:`study.data.store.PRESENTATION_TABLES`): ``presentation_sessions``,
+``presentation_trials`` and ``pause_events``. The session is the one the session loop enrolled
+(:attr:`TrialStimulus.session_id <study.session.trial.TrialStimulus>`).
 """
 
 from __future__ import annotations
 
-import json
-import sqlite3
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from study.data.store import utc_now
+from study.data.store import StudyStore
 from study.design.protocol import Protocol
 from study.design.stimuli import StudyStimuli
 from study.presentation.compose import FrameStats, eye_lines, frame_stats, retarget_scanlines
@@ -43,44 +43,6 @@ from study.presentation.display import KEY_BACKEND, KEY_CLOCK, Key, Refresh, Win
 from study.presentation.text import fixation_cross, glued, text_screen
 from study.session.trial import TrialResponse, TrialStimulus
 from thaumatrope.errors import InputError
-
-PRESENTATION_TABLES = """
-CREATE TABLE IF NOT EXISTS presentation_sessions (
-    session_id INTEGER PRIMARY KEY,
-    participant_id TEXT NOT NULL,
-    display_mode TEXT NOT NULL,
-    machine TEXT NOT NULL,
-    refresh TEXT NOT NULL,
-    overrides TEXT NOT NULL,
-    outcome TEXT,
-    frame_stats TEXT,
-    updated_utc TEXT NOT NULL
-);
-CREATE TABLE IF NOT EXISTS presentation_trials (
-    participant_id TEXT NOT NULL,
-    order_position INTEGER NOT NULL,
-    practice INTEGER NOT NULL,
-    session_id INTEGER NOT NULL,
-    ignored_early INTEGER NOT NULL,
-    ignored_repeat INTEGER NOT NULL,
-    ignored_unmapped INTEGER NOT NULL,
-    frame_stats TEXT NOT NULL,
-    flip_intervals TEXT NOT NULL,
-    PRIMARY KEY (participant_id, practice, order_position, session_id)
-);
-CREATE TABLE IF NOT EXISTS pause_events (
-    participant_id TEXT NOT NULL,
-    session_id INTEGER NOT NULL,
-    order_position INTEGER,
-    practice INTEGER,
-    screen TEXT NOT NULL,
-    onset_s REAL,
-    shown_s REAL NOT NULL,
-    dialog_s REAL NOT NULL,
-    outcome TEXT NOT NULL,
-    recorded_utc TEXT NOT NULL
-);
-"""
 
 
 class SessionAborted(KeyboardInterrupt):
@@ -171,7 +133,7 @@ class WindowPresenter:
         refresh: Refresh,
         stimuli: StudyStimuli,
         cached: dict[tuple[str, str], Path],
-        connection: sqlite3.Connection,
+        store: StudyStore,
         overrides: dict,
     ) -> None:
         self.window = window
@@ -179,7 +141,7 @@ class WindowPresenter:
         self.period_s = 1.0 / refresh.measured_hz
         self.stimuli = stimuli
         self.cached = cached
-        self.connection = connection
+        self.store = store
         self.overrides = overrides
         self.session_id: int | None = None
         self.intervals: list[np.ndarray] = []
@@ -234,13 +196,10 @@ class WindowPresenter:
 
     def _start_session(self, trial: TrialStimulus, log: TrialLog) -> None:
         """The session's record, then the instructions (first trial of a participant) or the resume screen."""
-        row = self.connection.execute(
-            "SELECT MAX(session_id) FROM sessions WHERE participant_id = ?", (trial.participant_id,)
-        ).fetchone()
-        self.session_id = row[0]
+        self.session_id = trial.session_id
         self.participant_id = trial.participant_id
         self.prepare_screens(trial.protocol)
-        close_stale_presentations(self.connection, self.participant_id, self.session_id)
+        self.store.close_stale_presentations(self.participant_id, self.session_id)
         self._write_session(None)
         first = trial.position == 1 and (trial.practice or trial.protocol.practice_trials == 0)
         self._wait_for("instructions" if first else self._progress_screen("resume", trial), trial, log)
@@ -396,38 +355,29 @@ class WindowPresenter:
     def _write_session(self, outcome: str | None) -> None:
         if self.session_id is None:
             return
-        with self.connection:
-            self.connection.execute(
-                "INSERT OR REPLACE INTO presentation_sessions VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                (
-                    self.session_id,
-                    self.participant_id,
-                    self.window.layout.describe(),
-                    self.window.machine(),
-                    json.dumps(self.refresh.as_dict()),
-                    json.dumps(self.overrides),
-                    outcome,
-                    json.dumps(self.session_stats().as_dict()),
-                    utc_now(),
-                ),
-            )
+        self.store.write_presentation_session(
+            self.session_id,
+            self.participant_id,
+            self.window.layout.describe(),
+            self.window.machine(),
+            self.refresh.as_dict(),
+            self.overrides,
+            outcome,
+            self.session_stats().as_dict(),
+        )
 
     def _write_trial(self, trial: TrialStimulus, log: TrialLog, stats: FrameStats) -> None:
-        with self.connection:
-            self.connection.execute(
-                "INSERT OR REPLACE INTO presentation_trials VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                (
-                    trial.participant_id,
-                    trial.position,
-                    int(trial.practice),
-                    self.session_id,
-                    log.early,
-                    log.repeat,
-                    log.unmapped,
-                    json.dumps(stats.as_dict()),
-                    json.dumps(np.round(np.diff(log.flips), 6).tolist()),
-                ),
-            )
+        self.store.write_presentation_trial(
+            trial.participant_id,
+            trial.position,
+            trial.practice,
+            self.session_id,
+            log.early,
+            log.repeat,
+            log.unmapped,
+            stats.as_dict(),
+            np.round(np.diff(log.flips), 6).tolist(),
+        )
 
     def finish(self, outcome: str) -> None:
         """Record the session's outcome and interval statistics; after the last trial, the end screen
@@ -440,35 +390,17 @@ class WindowPresenter:
         self, trial: TrialStimulus | None, screen: str, shown_s: float, dialog_onset: float, dialog_s: float, outcome: str
     ) -> None:
         """One Escape dialog: which trial and screen it interrupted, for how long each was up, and its answer."""
-        with self.connection:
-            self.connection.execute(
-                "INSERT INTO pause_events VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                (
-                    self.participant_id,
-                    self.session_id,
-                    trial.position if trial is not None else None,
-                    int(trial.practice) if trial is not None else None,
-                    screen,
-                    None if self.clock_zero is None else round(dialog_onset - self.clock_zero, 6),
-                    round(shown_s, 6),
-                    round(dialog_s, 6),
-                    outcome,
-                    utc_now(),
-                ),
-            )
-
-
-def close_stale_presentations(connection: sqlite3.Connection, participant_id: str, session_id: int) -> int:
-    """Mark ``interrupted`` the participant's earlier presentation records still without an
-    outcome (their process was killed), as ``StudyStore.enrol`` does their sessions on resume;
-    return how many."""
-    with connection:
-        cursor = connection.execute(
-            "UPDATE presentation_sessions SET outcome = 'interrupted', updated_utc = ? "
-            "WHERE participant_id = ? AND session_id != ? AND outcome IS NULL",
-            (utc_now(), participant_id, session_id),
+        self.store.write_pause_event(
+            self.participant_id,
+            self.session_id,
+            trial.position if trial is not None else None,
+            trial.practice if trial is not None else None,
+            screen,
+            None if self.clock_zero is None else round(dialog_onset - self.clock_zero, 6),
+            round(shown_s, 6),
+            round(dialog_s, 6),
+            outcome,
         )
-    return cursor.rowcount
 
 
 def check_fits(window: Window, sizes: Iterable[tuple[int, int]]) -> None:
@@ -495,14 +427,6 @@ def frame_sizes(cached: dict[tuple[str, str], Path]) -> list[tuple[int, int]]:
 def _rt(key: Key, onset: float) -> float:
     """Response time from the onset flip, at least a microsecond (a key polled with the onset flip)."""
     return max(key.time_s - onset, 1e-6)
-
-
-def create_tables(connection: sqlite3.Connection) -> None:
-    """The presenter's tables (if missing) in a study database."""
-    with connection:
-        for statement in PRESENTATION_TABLES.split(";"):
-            if statement.strip():
-                connection.execute(statement)
 
 
 def eye_letters(size: tuple[int, int]) -> dict[str, np.ndarray]:

@@ -1,7 +1,7 @@
 """Running participants: enrol or resume, then one trial after another, one row each.
 
 :func:`run_participant` is the session loop. It takes any :class:`~study.session.trial.Responder`
-(the simulated observer now, the window presenter later), asks it to present each remaining
+(the simulated observer or the window presenter), asks it to present each remaining
 trial of the participant's recorded plan, maps the keys to a rating and an answer, scores
 the answer against the geometry, and writes the row in its own transaction. A participant
 whose session was interrupted resumes at the first unwritten trial of the same order. A
@@ -16,7 +16,7 @@ import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from study.data.store import NotNew, StudyStore, utc_now
+from study.data.store import Enrolment, NotNew, StudyStore, utc_now
 from study.design.assignment import Assignment, practice_plan
 from study.design.protocol import Protocol
 from study.design.stimuli import StudyStimuli
@@ -35,13 +35,14 @@ class SessionResult:
 
 
 def trial_stimulus(
-    protocol: Protocol, stimuli: StudyStimuli, participant_id: str, assignment: Assignment, practice: bool = False
+    protocol: Protocol, stimuli: StudyStimuli, enrolment: Enrolment, assignment: Assignment, practice: bool = False
 ) -> TrialStimulus:
-    """The prepared trial for one planned (or ``practice``) assignment."""
+    """The prepared trial for one planned (or ``practice``) assignment of an enrolled participant's session."""
     prepared = stimuli.scenes[assignment.scene]
     return TrialStimulus(
         protocol=protocol,
-        participant_id=participant_id,
+        participant_id=enrolment.participant_id,
+        session_id=enrolment.session_id,
         slot=assignment.slot,
         position=assignment.position,
         trials=len(protocol.scenes),
@@ -64,7 +65,6 @@ def trial_row(
     trial: TrialStimulus,
     response: TrialResponse,
     responder: Responder,
-    session_id: int,
     started_utc: str,
     software_version: str,
 ) -> dict:
@@ -85,7 +85,7 @@ def trial_row(
         "protocol_sha256": protocol.sha256,
         "participant_id": trial.participant_id,
         "slot": trial.slot,
-        "session_id": session_id,
+        "session_id": trial.session_id,
         "order_position": trial.position,
         "scene": trial.scene,
         "dataset": trial.dataset,
@@ -150,15 +150,15 @@ def run_participant(
     practice = [a for a in practice if a.position not in store.practice_done(participant_id)]
     try:
         for assignment in practice:  # before the first trial only; a resumed session skips what is done
-            trial = trial_stimulus(protocol, stimuli, participant_id, assignment, practice=True)
+            trial = trial_stimulus(protocol, stimuli, enrolment, assignment, practice=True)
             started = utc_now()
-            row = trial_row(trial, responder.present(trial), responder, enrolment.session_id, started, software_version)
+            row = trial_row(trial, responder.present(trial), responder, started, software_version)
             store.record_trial(row, last=False)
         for assignment in remaining:
-            trial = trial_stimulus(protocol, stimuli, participant_id, assignment)
+            trial = trial_stimulus(protocol, stimuli, enrolment, assignment)
             started = utc_now()
             response = responder.present(trial)
-            row = trial_row(trial, response, responder, enrolment.session_id, started, software_version)
+            row = trial_row(trial, response, responder, started, software_version)
             store.record_trial(row, last=assignment is remaining[-1])
     except BaseException as error:  # Ctrl-C, an abort, a crash: the session never stays without an outcome
         try:

@@ -1,7 +1,8 @@
 """What a trial shows and what comes back: the interface between the session loop and a responder.
 
 A :class:`Responder` is whatever answers trials: the simulated observer
-(:class:`study.observers.simulate.SimulatedObserver`) now, the window presenter later. It gets a
+(:class:`study.observers.simulate.SimulatedObserver`) or the window presenter
+(:class:`study.presentation.presenter.WindowPresenter`). It gets a
 :class:`TrialStimulus` (prepared before the trial) and returns a :class:`TrialResponse`: the
 keys pressed, their response times from the stimulus onset flip, the onset itself and what
 the display did. The session loop maps the keys to a rating and an answer with the
@@ -18,10 +19,15 @@ from study.design.protocol import Protocol
 
 @dataclass(frozen=True)
 class TrialStimulus:
-    """One trial, ready to show: who, where in the sequence, which stimulus, and the truth."""
+    """One trial, ready to show: who, in which session, where in the sequence, which stimulus, and the truth.
+
+    ``session_id`` is the session the session loop enrolled (:meth:`study.data.store.StudyStore.enrol`):
+    a responder that keeps records of its own (the window presenter) files them under it.
+    """
 
     protocol: Protocol
     participant_id: str
+    session_id: int
     slot: int
     position: int
     trials: int
@@ -62,7 +68,12 @@ class TrialResponse:
 
 
 class Responder(Interface):
-    """Answers trials. ``simulated`` marks every row it produces; ``observer_model`` names the model (None for a person)."""
+    """Answers trials. ``simulated`` marks every row it produces; ``observer_model`` names the model (None for a person).
+
+    A responder is handed its session, never looks it up: every :class:`TrialStimulus` carries the
+    ``session_id`` the session loop enrolled (the simulated observer ignores it; the window
+    presenter writes its presentation records under it).
+    """
 
     simulated: bool
     observer_model: str | None
