@@ -464,7 +464,8 @@ def run_person(args) -> int:
     from study.data.store import StudyStore, check_participant_id
     from study.design.protocol import load_protocol
     from study.design.stimuli import StudyStimuli, describe_fits
-    from study.presentation.display import interleave_problem, passed_check
+    from study.presentation.display import interleave_problem
+    from study.presentation.display_check import display_check_verdict, passed_check
     from study.presentation.presenter import SessionAborted, WindowPresenter, check_fits, frame_sizes
     from study.session.run import run_participant
     from thaumatrope.version import package_version
@@ -557,22 +558,6 @@ def run_person(args) -> int:
             window.close()
         if store is not None:
             store.close()
-
-
-def display_check_verdict(check: dict | None, refresh_override: str | None, refresh) -> str:
-    """What every trial row of a session says of its display check: the check's verdict (``PASSED``,
-    ``PASSED (refresh overridden at 52.7 Hz)``), ``skipped``; never plain ``PASSED`` when this run overrode the refresh."""
-    if check is None:
-        verdict = "skipped"
-    elif "verdict" in check:
-        verdict = check["verdict"]
-    elif check["overrides"].get("refresh"):  # a record without its verdict: read from what it holds
-        verdict = f"PASSED (refresh overridden at {check['refresh']['measured_hz']:.1f} Hz)"
-    else:
-        verdict = "PASSED"
-    if refresh_override is not None and "overridden" not in verdict:
-        verdict += f"; refresh overridden in this run at {refresh.measured_hz:.1f} Hz"
-    return verdict
 
 
 def prepare_with_progress(stimuli, conditions, cache_dir: Path, window=None) -> dict:
@@ -688,15 +673,8 @@ def run_display_check(args) -> int:
     median flip interval), which the refresh criterion judges too.
     """
     from study.data.store import utc_now
-    from study.presentation.display import (
-        Refresh,
-        check_verdict,
-        interleave_problem,
-        load_checks,
-        record_check,
-        refresh_problem,
-    )
-    from study.presentation.presenter import display_check
+    from study.presentation.display import Refresh, interleave_problem, refresh_problem
+    from study.presentation.display_check import check_verdict, display_check, load_checks, record_check
 
     if args.display is None:
         raise InputError("display-check needs --display MODE")

@@ -14,7 +14,7 @@ import pytest
 from test_study_fixtures import PROTOCOLS, assert_one_line_error, digest, run_cli, write_protocol
 
 from analysis.data import load_trials
-from study.presentation.display import passed_check
+from study.presentation.display_check import passed_check
 from thaumatrope.cli import main
 from thaumatrope.errors import InputError
 

@@ -118,7 +118,7 @@ def test_frame_stats_counts_intervals_over_one_and_a_half_periods():
 def test_display_check_verdict_names_what_failed_and_never_reads_passed_when_overridden():
     """At most 1% of the frames dropped (one at least), eyes confirmed, a fit refresh; a FAILED verdict names each
     failed criterion; an overridden refresh reads PASSED (refresh overridden at R Hz), never plain PASSED."""
-    from study.presentation.display import check_verdict
+    from study.presentation.display_check import check_verdict
 
     assert check_verdict(True, 600, 6, None, False, 60.0) == (True, "PASSED")
     assert check_verdict(True, 600, 7, None, False, 60.0) == (False, "FAILED: 7 dropped frames of 600, over the 6 allowed (1%)")

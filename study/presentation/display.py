@@ -7,16 +7,13 @@ OpenGL 3.3 core context and swap interval 1, compiles ``compose.*.glsl`` (the GL
 asks the driver for a quad-buffered stereo context and stops with :class:`InputError` when it
 is refused: never a silent mono fallback.
 
-Passed display checks are recorded in ``display-checks.json`` under ``$THAUMATROPE_CONFIG``
-(default ``~/.config/thaumatrope``), keyed by mode and machine (host, monitor, GL renderer).
+The display check and its record: :mod:`study.presentation.display_check`.
 """
 
 from __future__ import annotations
 
 import ctypes
-import json
 import math
-import os
 import socket
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,10 +22,8 @@ import glfw
 import moderngl
 import numpy as np
 
-from data_schema import validate
 from study.presentation.compose import FRAME_SEQUENTIAL, MODE_CODES, Layout, image_offset, view_size
 from thaumatrope.errors import InputError, one_line
-from thaumatrope.output import write_atomically
 
 HERE = Path(__file__).resolve().parent
 GL_BACK_LEFT, GL_BACK_RIGHT, GL_BACK = 0x0402, 0x0403, 0x0405
@@ -90,36 +85,6 @@ def refresh_problem(layout: Layout, refresh: Refresh) -> str | None:
             f"gives {per_eye:.1f} Hz per eye, under {MIN_EYE_HZ:g} Hz (the paper: 60 Hz per eye, 120 Hz frame-sequential)"
         )
     return None
-
-
-def check_verdict(
-    eyes_confirmed: bool, frames: int, dropped: int, refresh_issue: str | None, override_refresh: bool, refresh_hz: float
-) -> tuple[bool, str]:
-    """The display check's verdict and its words: eyes confirmed, at most 1% of the frames dropped
-    (at least one allowed), and a refresh fit for the alternation.
-
-    A FAILED verdict names every criterion that failed. A refresh the experimenter overrode never
-    reads plain PASSED: it reads ``PASSED (refresh overridden at 52.7 Hz)``, and that verdict is
-    what the trial rows of a session that relies on the check carry.
-
-    >>> check_verdict(True, 600, 0, "vsync is not in effect", True, 52.7)
-    (True, 'PASSED (refresh overridden at 52.7 Hz)')
-    >>> check_verdict(False, 600, 9, None, False, 60.0)[1]
-    'FAILED: eyes not confirmed (N or Escape: swapped or both); 9 dropped frames of 600, over the 6 allowed (1%)'
-    """
-    allowed = max(1, frames // 100)
-    failed = []
-    if not eyes_confirmed:
-        failed.append("eyes not confirmed (N or Escape: swapped or both)")
-    if dropped > allowed:
-        failed.append(f"{dropped} dropped frames of {frames}, over the {allowed} allowed (1%)")
-    if refresh_issue is not None and not override_refresh:
-        failed.append(f"refresh: {refresh_issue}")
-    if failed:
-        return False, "FAILED: " + "; ".join(failed)
-    if refresh_issue is not None:
-        return True, f"PASSED (refresh overridden at {refresh_hz:.1f} Hz)"
-    return True, "PASSED"
 
 
 def eye_view(mode: str, framebuffer: tuple[int, int]) -> tuple[int, int]:
@@ -370,39 +335,3 @@ class Window:
         self.ctx.release()
         glfw.destroy_window(self.window)
         glfw.terminate()
-
-
-def checks_path() -> Path:
-    """``$THAUMATROPE_CONFIG/display-checks.json`` (default ``~/.config/thaumatrope``)."""
-    root = Path(os.environ.get("THAUMATROPE_CONFIG", Path.home() / ".config" / "thaumatrope"))
-    return root / "display-checks.json"
-
-
-def load_checks() -> dict:
-    """Every recorded check, keyed ``"MODE @ MACHINE"``; InputError naming the file when it is not such a record."""
-    path = checks_path()
-    if not path.is_file():
-        return {}
-    advice = "delete it and rerun display-check"
-    try:
-        checks = json.loads(path.read_bytes().decode("utf-8"))
-    except (OSError, ValueError) as error:  # ValueError: not UTF-8, not JSON
-        raise InputError(one_line(f"{path}: unreadable display-check record ({error}); {advice}")) from None
-    try:
-        validate(checks, "display_checks", f"{path}: unreadable display-check record")  # data_schema/display_checks.schema.json
-    except InputError as error:
-        raise InputError(one_line(f"{error}; {advice}")) from None
-    return checks
-
-
-def record_check(layout: Layout, machine: str, result: dict) -> Path:
-    """Store a display check's result (replacing the previous one of this mode and machine), atomically."""
-    checks = load_checks()
-    checks[f"{layout.describe()} @ {machine}"] = result
-    return write_atomically(checks_path(), json.dumps(checks, indent=2, sort_keys=True) + "\n")
-
-
-def passed_check(layout: Layout, machine: str) -> dict | None:
-    """The recorded check of this mode on this machine, if it passed."""
-    result = load_checks().get(f"{layout.describe()} @ {machine}")
-    return result if result and result.get("passed") else None
