@@ -4,7 +4,8 @@
 Every check that can refuse a command runs before anything is written: the protocol, the
 participant ID, the observer model, the volume files, the database (and that it belongs to
 this protocol); for a person also the display (all the reasons reported together); then the
-stimuli are prepared; only then is the database created or written.
+stimuli are prepared; only then is the database created or written. ``run``'s sequence, for a
+simulated participant and a person alike, is :mod:`study.session.checks`.
 """
 
 from __future__ import annotations
@@ -241,36 +242,6 @@ def parse_slots(text: str) -> tuple[int, int]:
     return first, last
 
 
-def requested_station(args, protocol, store):
-    """The station ``run --station NAME [--slots A-B]`` names (None without), checked against the protocol and ``store``."""
-    from study.data.store import Station, check_station_name
-    from study.design.assignment import block_problem, station_blocks
-
-    if args.station is None:
-        if args.slots is not None:
-            raise InputError("--slots needs --station NAME: a block of slots is a station's")
-        if store is not None:
-            store.check_station(None)
-        return None
-    check_station_name(args.station)
-    if args.slots is not None:
-        first, last = args.slots
-    elif store is not None and store.station is not None and store.station.name == args.station:
-        first, last = store.station.first_slot, store.station.last_slot
-    elif args.station.isdigit() and 1 <= int(args.station) <= protocol.stations and protocol.stations > 1:
-        first, last = station_blocks(protocol.participants, protocol.stations)[int(args.station) - 1]
-    else:
-        raise InputError(
-            f"--station {args.station}: give its block with --slots A-B (`thaumatrope plan {protocol.path} --stations N` prints them)"
-        )
-    if problem := block_problem(protocol.participants, first, last):
-        raise InputError(f"--slots {first}-{last}: {problem}")
-    station = Station(args.station, first, last)
-    if store is not None:
-        store.check_station(station)
-    return station
-
-
 def add_display_arguments(parser) -> None:
     """``--display MODE``, ``--screen``, ``--fullscreen``, the layout settings and ``--override-refresh``."""
     from study.presentation.compose import MODES
@@ -335,20 +306,13 @@ def measure_display(window: Window, args) -> tuple[Refresh, dict, str | None]:
     return refresh, overrides, problem
 
 
-def refused(reasons: list[str]) -> InputError:
-    """One error naming every reason a command refuses to start (each once)."""
-    reasons = list(dict.fromkeys(reasons))
-    if len(reasons) == 1:
-        return InputError(reasons[0])
-    return InputError(f"refused for {len(reasons)} reasons: " + " ".join(f"({n}) {r};" for n, r in enumerate(reasons, 1))[:-1])
-
-
 def run_run(args) -> int:
     """Check everything, prepare the stimuli, then run the participant(s)."""
-    from study.data.store import StudyStore, check_participant_id
+    from study.data.store import check_participant_id
     from study.design.protocol import load_protocol
     from study.design.stimuli import StudyStimuli, require_volumes
     from study.observers.simulate import SimulatedObserver, load_model
+    from study.session.checks import Checks, check_store, create_store
     from study.session.run import run_participant, run_simulated_study
     from thaumatrope.version import package_version
 
@@ -361,27 +325,21 @@ def run_run(args) -> int:
         return run_person(args)
     if args.simulate_seed < 0 or not 0 <= args.simulate_delay <= 3600:  # NaN fails too
         raise InputError("--simulate-seed must not be negative, and --simulate-delay must be 0 to 3600 seconds")
+    checks = Checks(collect=False)  # a simulated run stops at the first reason
     protocol = load_protocol(args.protocol)
     if args.participant is not None:
-        check_participant_id(args.participant)
+        checks.run(check_participant_id, args.participant)
     model = load_model(args.simulate or "paper")
     model.check_covers(protocol)
     require_volumes(protocol, args.stand_in)
-    store = StudyStore.open(args.data) if args.data.exists() else None
-    station = requested_station(args, protocol, store)
-    if store is not None:
-        store.check_protocol(protocol)
-        store.check_simulated(True)
-        if args.participant is not None:
-            store.check_can_run(args.participant)
+    store, station = check_store(
+        checks, args.data, protocol, True, args.participant, args.station, args.slots, station_first=True
+    )
     stimuli = StudyStimuli(protocol, args.stand_in, args.override_brightness)
     if warning := stimuli.red_nearer_warning():
         print(f"thaumatrope: warning: {warning}", file=sys.stderr)
     version = package_version()
-    if store is None:
-        store = StudyStore.create(args.data, protocol, simulated=True, software_version=version, station=station)
-        store.check_protocol(protocol)  # another process may have created it a moment ago
-        store.check_station(station)
+    store = create_store(store, args.data, protocol, True, version, station)
 
     def observer() -> SimulatedObserver:
         return SimulatedObserver(model, protocol, seed=args.simulate_seed, pace_s=args.simulate_delay)
@@ -448,62 +406,46 @@ def shown_protocol(protocol, args, layout, reasons: list[str] | None = None):
     return fitted_protocol(protocol, eye_view(layout.mode, framebuffer))
 
 
-def _collect(reasons: list[str], check, *args):
-    """``check(*args)``; an InputError it raises becomes one more reason (None returned)."""
-    try:
-        return check(*args)
-    except InputError as error:
-        reasons.append(str(error))
-        return None
-
-
 def run_person(args) -> int:
     """A person at the window: every check (all reasons to refuse at once, the window-free ones before it
     opens), the stimuli rendered where not prepared (progress in the window and the terminal), then the session."""
     from renderer.cache import default_cache_dir
-    from study.data.store import StudyStore, check_participant_id
+    from study.data.store import check_participant_id
     from study.design.protocol import load_protocol
     from study.design.stimuli import StudyStimuli, describe_fits
     from study.presentation.display import interleave_problem
     from study.presentation.display_check import display_check_verdict, passed_check
     from study.presentation.presenter import SessionAborted, WindowPresenter, check_fits, frame_sizes
+    from study.session.checks import Checks, check_store, create_store
     from study.session.run import run_participant
     from thaumatrope.version import package_version
 
     protocol = load_protocol(args.protocol)
     layout = display_layout(args)
-    reasons: list[str] = []
-    _collect(reasons, check_participant_id, args.participant)
+    checks = Checks(collect=True)  # a person's run names every reason at once
+    checks.run(check_participant_id, args.participant)
     if problem := interleave_problem(layout, args.fullscreen):
-        reasons.append(problem)
-    protocol, fits = shown_protocol(protocol, args, layout, reasons)
-    stimuli = _collect(reasons, StudyStimuli, protocol, args.stand_in, args.override_brightness)  # volumes, probes
-    store = None
-    if args.data.exists():
-        store = _collect(reasons, StudyStore.open, args.data)
-        if store is not None:
-            _collect(reasons, store.check_protocol, protocol)
-            _collect(reasons, store.check_simulated, False)
-            _collect(reasons, store.check_can_run, args.participant)
-    station = _collect(reasons, requested_station, args, protocol, store)  # None: no station, or refused above
+        checks.add(problem)
+    protocol, fits = shown_protocol(protocol, args, layout, checks.reasons)
+    stimuli = checks.run(StudyStimuli, protocol, args.stand_in, args.override_brightness)  # volumes, probes
+    store, station = check_store(checks, args.data, protocol, False, args.participant, args.station, args.slots)
     window = None
     try:
-        window = _collect(reasons, open_window, args, layout)
-        if window is None:
-            raise refused(reasons)
-        _collect(reasons, check_fits, window, [(s.scene.camera.height_px, s.scene.camera.width_px) for s in protocol.scenes])
+        window = checks.run(open_window, args, layout)
+        if window is None:  # it could not open: refused with the reasons so far
+            checks.raise_if_any()
+        checks.run(check_fits, window, [(s.scene.camera.height_px, s.scene.camera.width_px) for s in protocol.scenes])
         refresh, overrides, problem = measure_display(window, args)
         if problem and "thaumatrope" in protocol.conditions:
-            reasons.append(f"the thaumatrope condition is refused on this display: {problem}; --override-refresh to run anyway (recorded)")
+            checks.add(f"the thaumatrope condition is refused on this display: {problem}; --override-refresh to run anyway (recorded)")
         check = passed_check(window.layout, window.machine())
         if check is None and not args.skip_display_check:
-            reasons.append(
+            checks.add(
                 f"no passed display check for {window.layout.describe()} on this machine: run "
                 f"`thaumatrope display-check --display {args.display}{' --fullscreen' if args.fullscreen else ''}` first, "
                 "or --skip-display-check (recorded)"
             )
-        if reasons:
-            raise refused(reasons)
+        checks.raise_if_any()
         overrides["display_check"] = check["checked_utc"] if check else "skipped"
         if args.stimulus_size:
             overrides["stimulus_size"] = "x".join(map(str, args.stimulus_size))
@@ -523,10 +465,7 @@ def run_person(args) -> int:
         check_fits(window, frame_sizes(cached))  # the frames themselves, before anything is written
         window.show_text("Starting")
         version = package_version()
-        if store is None:
-            store = StudyStore.create(args.data, protocol, simulated=False, software_version=version, station=station)
-            store.check_protocol(protocol)
-            store.check_station(station)
+        store = create_store(store, args.data, protocol, False, version, station)
         store.create_presentation_tables()
         presenter = WindowPresenter(window, refresh, stimuli, cached, store, overrides)
         presenter.display_check = display_check_verdict(check, overrides.get("refresh"), refresh)
@@ -609,16 +548,16 @@ def run_prepare(args) -> int:
     from renderer.tune import sampling_warning
     from study.design.protocol import load_protocol
     from study.design.stimuli import StudyStimuli, describe_fits, stimuli_to_render
+    from study.session.checks import Checks
 
     protocol = load_protocol(args.protocol)
     for study_scene in protocol.scenes:  # as the scene file sets it: a fit to the view changes only the size
         if (note := sampling_warning(study_scene.scene)) is not None:
             print(f"thaumatrope: warning: {study_scene.scene.name}: {note}", file=sys.stderr)
     layout = display_layout(args) if args.display is not None else None
-    reasons: list[str] = []
-    protocol, fits = shown_protocol(protocol, args, layout, reasons)
-    if reasons:
-        raise refused(reasons)
+    checks = Checks(collect=True)
+    protocol, fits = shown_protocol(protocol, args, layout, checks.reasons)
+    checks.raise_if_any()
     stimuli = StudyStimuli(protocol, args.stand_in)
     cache_dir = default_cache_dir()
     todo = len(stimuli_to_render(stimuli, protocol.conditions, cache_dir))
@@ -675,16 +614,16 @@ def run_display_check(args) -> int:
     from study.data.store import utc_now
     from study.presentation.display import Refresh, interleave_problem, refresh_problem
     from study.presentation.display_check import check_verdict, display_check, load_checks, record_check
+    from study.session.checks import Checks
 
     if args.display is None:
         raise InputError("display-check needs --display MODE")
     layout = display_layout(args)
-    reasons: list[str] = []
-    _collect(reasons, load_checks)  # a damaged record is reported before the check, not after it
+    checks = Checks(collect=True)
+    checks.run(load_checks)  # a damaged record is reported before the check, not after it
     if problem := interleave_problem(layout, args.fullscreen):
-        reasons.append(problem)
-    if reasons:
-        raise refused(reasons)
+        checks.add(problem)
+    checks.raise_if_any()
     window = open_window(args, layout)
     try:
         measured, overrides, _ = measure_display(window, args)
