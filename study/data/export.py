@@ -155,7 +155,7 @@ def pauses_path(path: Path) -> Path:
 
 def pauses_frame(store: StudyStore) -> pd.DataFrame:
     """Every Escape dialog of the study (``data_schema/pauses_csv.schema.json``): empty where no
-    person's session has run (the table is the presenter's)."""
+    person's session has run (the store makes the presenter's tables then)."""
     frame = pd.DataFrame(store.pause_events(PAUSE_COLUMNS), columns=list(PAUSE_COLUMNS))
     frame = frame.astype({"order_position": "Int64", "practice": "boolean"})
     frame.insert(0, "study", store.name)
