@@ -64,7 +64,7 @@ def measure_scan(name: str, width: int, height: int, repeats: int, caster: GpuRa
     render_reference(inputs, scene.camera, "left", counts=counts)
     reference_s = time.perf_counter() - start
     with caster.ctx:
-        counted = counter.render(inputs, scene.camera, "left")[1].astype(np.float64)
+        counted = counter.sample_counts(inputs, scene.camera, "left").astype(np.float64)
         caster.render(inputs, scene.camera, "left")  # warm-up
         wall, cpu = [], []
         for _ in range(repeats):
@@ -93,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     width, height, repeats = QUICK if args.quick else FULL
     caster = GpuRayCaster()
-    counter = GpuRayCaster(caster.ctx, count_samples=True)
+    counter = GpuRayCaster(caster.ctx)
     throughput_settings = {"size": (256, 192), "counts": (0, 16, 64), "repeats": 3} if args.quick else {}
     throughput = trilinear_throughput(caster.ctx, **throughput_settings)
     wall_ns, cpu_ns = throughput["wall_ns_per_sample"], throughput["cpu_ns_per_sample"]

@@ -49,7 +49,7 @@ where the case asks for one); for a finished render, ``differs from reference`` 
 RMSE against the same-inputs reference exceeds the renderer's own baseline row's by more
 than ``ARTEFACT_RMSE``, ``artefact`` where its RMSE against the fine reference does, both,
 or ``ok``; ``non-finite pixels`` where ours wrote NaN or infinity. For ours the samples
-taken and those with non-zero opacity are counted too (``COUNT_SAMPLES``), which shows
+taken and those with non-zero opacity are counted too (``GpuRayCaster.sample_counts``), which shows
 what noise does to empty-space skipping.
 
 Prints the table and writes ``results/bench_failures.csv`` (machine facts in every row),
@@ -311,7 +311,7 @@ def run_role(case: Case, role: str, cache: Path) -> tuple[np.ndarray, dict]:
         caster = GpuRayCaster()
         rgba, timing = timed(lambda: caster.render(inputs, scene.camera, "left")[0])
         timing["nonfinite_pixels"] = int(np.count_nonzero(~np.isfinite(rgba)))
-        counts = GpuRayCaster(caster.ctx, count_samples=True).render(inputs, scene.camera, "left")[1]
+        counts = GpuRayCaster(caster.ctx).sample_counts(inputs, scene.camera, "left")
         timing["samples_taken"] = int(counts[..., 0].sum(dtype=np.float64))
         timing["visible_samples"] = int(counts[..., 1].sum(dtype=np.float64))
         return displayed_uint8(rgba), timing

@@ -10,7 +10,8 @@ the first. This is how the "what changed" effects in ``docs/benchmarks.md`` are 
 The timed code is the child below, run with ``python -c`` inside each worktree: it uses only
 ``benchmarks.scenes.bench_scene``, ``renderer.render.march_inputs``/``prepare_volume`` and
 ``renderer.raycast.GpuRayCaster``, which every revision since the benchmarks began has, so a
-revision older than this file can be timed too. The scans come from ``THAUMATROPE_VOLUMES``
+revision older than this file can be timed too (its counting variant is the caster's
+``sample_counts`` where a revision has it, else the probe image of ``count_samples=True``). The scans come from ``THAUMATROPE_VOLUMES``
 (else ``../shared/volumes`` of this checkout), passed on to every worktree.
 """
 
@@ -36,13 +37,18 @@ from benchmarks.scenes import bench_scene
 from renderer.raycast import GpuRayCaster
 from renderer.render import march_inputs, prepare_volume
 scans, width, height, repeats = sys.argv[1].split(","), int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
-timing, counting = GpuRayCaster(), None
+timing = GpuRayCaster()
+if hasattr(GpuRayCaster, "sample_counts"):
+    counting = GpuRayCaster(timing.ctx)
+    count = lambda inputs, camera: counting.sample_counts(inputs, camera, "left")
+else:
+    counting = GpuRayCaster(timing.ctx, count_samples=True)
+    count = lambda inputs, camera: counting.render(inputs, camera, "left")[1]
 out = {}
 for name in scans:
     scene = bench_scene(name, width, height)
     inputs = march_inputs(scene, prepare_volume(scene))
-    counting = counting or GpuRayCaster(timing.ctx, count_samples=True)
-    taken = float(counting.render(inputs, scene.camera, "left")[1][..., 0].sum())
+    taken = float(count(inputs, scene.camera)[..., 0].sum())
     timing.render(inputs, scene.camera, "left")
     cpu = []
     for _ in range(repeats):

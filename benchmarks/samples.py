@@ -22,12 +22,12 @@ from renderer.render import march_inputs, prepare_volume
 
 def main() -> int:
     """Print one line per scan."""
-    counting, timing = GpuRayCaster(count_samples=True), GpuRayCaster()
+    counting, timing = GpuRayCaster(), GpuRayCaster()
     print("scan    samples taken  with opacity > 0  CPU ms  ns per sample (all threads)  octant maps ms")
     for name in SCANS:
         scene = bench_scene(name, 1024, 768)
         inputs = march_inputs(scene, prepare_volume(scene))
-        counts = counting.render(inputs, scene.camera, "left")[1]
+        counts = counting.sample_counts(inputs, scene.camera, "left")
         taken, visible = float(counts[..., 0].sum()), float(counts[..., 1].sum())
         timing.render(inputs, scene.camera, "left")  # warm-up
         cpu = []

@@ -42,7 +42,7 @@ Choices that keep the points comparable:
   buffer, assuming VTK uploads float scalars unconverted (VTK does not report it); VTK FP
   renders on the CPU and only draws its RGBA8 image.
 - Work: rays x visible samples, the sum over pixels of the samples with non-zero opacity,
-  counted by our caster's ``COUNT_SAMPLES`` mode (``benchmarks.samples``); it is a property
+  counted by our caster's counting variant (``GpuRayCaster.sample_counts``, ``benchmarks.samples``); it is a property
   of the scene, used as the x axis for all renderers. Per renderer, ``time = c * S^k`` is
   fitted by least squares in log-log over all its points (wall and CPU time separately).
 
@@ -268,7 +268,7 @@ def measure_point(renderer: str, resolution: int, width: int, height: int, cache
         "texture_mib": texture_bytes(renderer, inputs, width, height) / MIB,
     }
     if renderer == OURS:
-        counts = GpuRayCaster(caster.ctx, count_samples=True).render(inputs, scene.camera, "left")[1]
+        counts = GpuRayCaster(caster.ctx).sample_counts(inputs, scene.camera, "left")
         result["samples_taken"] = int(counts[..., 0].sum(dtype=np.float64))
         result["visible_samples"] = int(counts[..., 1].sum(dtype=np.float64))
     return result

@@ -1,26 +1,27 @@
 #version 430
 // Front-to-back emission-absorption ray march (paper Eq. 1), one ray per pixel.
 // Textures are read with textureLod (level 0): implicit derivatives, which a software
-// rasteriser computes per quad, are never needed. The driver (raycast.py) prepends
-// "#define PREINTEGRATED", "#define SHADING" and/or "#define WITH_CUE" after the version line;
-// "#define CUT_COUNT n" and "#define PROBE_COUNT n" fix the loops over cuts and probes at
-// compile time (a loop over a uniform count costs per pixel even when the count is zero);
-// renderer/reference.py is the float64 twin of this file. WITH_CUE marches a second
-// classification (the thaumatrope's additional cue: no probes) along the same samples, so
-// the expensive part, the trilinear fetch, is shared. COUNT_SAMPLES (benchmarks only) writes
-// into the probe target instead: the samples taken, those with non-zero opacity, and the sample
-// passes and brick-test passes the fragment's SIMD group ran (lane_share).
-
-#ifdef COUNT_SAMPLES
-#extension GL_ARB_shader_ballot : enable
-#extension GL_ARB_gpu_shader_int64 : enable
-#endif
+// rasteriser computes per quad, are never needed. renderer/reference.py is the float64 twin
+// of this file. This file is the march every mode shares; raycast.py (fragment_source) puts
+// one piece per stage, raycast_<stage>_<mode>.glsl, in place of the placeholder line below, each
+// defining that stage's functions:
+//   classify   (post, preintegrated): segment_length_mm(), skippable_steps(steps_to_exit),
+//              segment_front(p), classify(table, light, front, back)
+//   light      (none, occlusion): light_factors(p)
+//   composite  (content, with_cue): march_end(t_exit, t_content_stop),
+//              marching(acc, acc_cue, t_end, t_content_stop),
+//              composite(acc, acc_cue, lit, front, back, t_end, t_content_stop), write_cue(acc_cue)
+//   count      (none, samples): count_brick_test(), count_sample(lit, front, back), write_counts()
+// A mode is chosen when the program is assembled, so each combination compiles to its own
+// straight code, without a branch on a mode. "#define CUT_COUNT n" and "#define PROBE_COUNT n"
+// fix the loops over cuts and probes at compile time (a loop over a uniform count costs per
+// pixel even when the count is zero).
 
 uniform sampler3D volume_values;     // windowed values in [0, 1], linear filtering
 uniform sampler2D classification;    // N x 1 (colour, step-corrected opacity) or N x N pre-integrated
 uniform usampler3D empty_distance;   // per ray octant and brick: side of the empty cube ahead, 0 if visible
-uniform sampler3D light_occlusion;   // gradient-free shading: 0 = fully lit; WITH_CUE: .g the cue's
-uniform sampler2D cue_classification;   // WITH_CUE: the cue's table, same layout
+uniform sampler3D light_occlusion;   // gradient-free shading: 0 = fully lit; with the cue: .g the cue's
+uniform sampler2D cue_classification;   // with the cue: the cue's table, same layout
 
 uniform mat4 world_to_texture;
 uniform vec3 eye_world;
@@ -43,12 +44,8 @@ uniform vec4 probe_spheres[2];       // world centre, radius
 uniform vec3 probe_colours[2];
 
 layout(location = 0) out vec4 out_colour;  // associated colour, opacity
-#ifdef COUNT_SAMPLES
-layout(location = 1) out vec4 out_probe;   // taken, with opacity > 0, sample passes, brick-test passes
-#else
 layout(location = 1) out vec2 out_probe;   // probe id (1 red, 2 green), its visibility
-#endif
-layout(location = 2) out vec4 out_cue;     // WITH_CUE: the cue's associated colour, opacity
+layout(location = 2) out vec4 out_cue;     // with the cue: the cue's associated colour, opacity
 
 uint pcg_hash(uint v) {
     uint state = v * 747796405u + 2891336453u;
@@ -63,45 +60,7 @@ float pixel_jitter() {
     return float(h >> 8u) / 16777216.0;
 }
 
-#ifdef COUNT_SAMPLES
-// This fragment's share of one pass of the loop it is in: a SIMD group (llvmpipe: 8 fragments,
-// two 2x2 quads) runs each pass for all its lanes while any is active, so the shares summed
-// over an image are the lane-passes the groups ran, the idle lanes' included. A pass that no
-// lane of the group is in (llvmpipe runs a loop's first pass regardless) adds nothing: the
-// sums are a lower bound. Without ballot the shares are 0: not measured.
-float lane_share() {
-#if defined(GL_ARB_shader_ballot) && defined(GL_ARB_gpu_shader_int64)
-    uvec2 lanes = unpackUint2x32(ballotARB(true));
-    return float(gl_SubGroupSizeARB) / float(bitCount(lanes.x) + bitCount(lanes.y));
-#else
-    return 0.0;
-#endif
-}
-#endif
-
 float sample_value(vec3 p) { return textureLod(volume_values, p, 0.0).r; }
-
-// Light factors at p: x for the content, y for the cue (WITH_CUE), 1 without shading.
-vec2 light_factors(vec3 p) {
-#ifdef SHADING
-    return ambient + diffuse * (1.0 - textureLod(light_occlusion, p + light_offset, 0.0).rg);
-#else
-    return vec2(1.0);
-#endif
-}
-
-// Associated colour and opacity of one step: the segment (front, back) pre-integrated, or
-// the sample `back` post-classified, lit by `light`.
-vec4 classify(sampler2D table, float light, float front, float back) {
-#ifdef PREINTEGRATED
-    vec4 segment = textureLod(table, vec2(front, back), 0.0);
-    segment.rgb *= light;
-    return segment;
-#else
-    vec4 entry = textureLod(table, vec2(back, 0.5), 0.0);
-    return vec4(entry.rgb * entry.a * light, entry.a);
-#endif
-}
 
 // Ray parameter where the ray leaves the cube of `side` bricks that has `brick` as its corner
 // and extends along the ray's octant, in brick coordinates (ray ob + t db, see main). Bricks lie
@@ -115,6 +74,8 @@ float bricks_exit(ivec3 brick, int side, bvec3 backwards, vec3 ob, vec3 db_inv) 
     vec3 t_out = (mix(ahead, behind, backwards) - ob) * db_inv;
     return min(min(t_out.x, t_out.y), t_out.z);
 }
+
+$pieces
 
 void main() {
     vec2 pixel = gl_FragCoord.xy / image_size_px;              // (0, 0) bottom left
@@ -149,34 +110,16 @@ void main() {
         if (t_hit >= 0.0 && t_hit < t_probe) { t_probe = t_hit; probe = s; }
     }
     float t_content_stop = min(t_exit, t_probe) + end_tolerance;
-#ifdef WITH_CUE
-    float t_stop = t_exit + end_tolerance;  // the cue has no probes
-#else
-    float t_stop = t_content_stop;
-#endif
+    float t_stop = march_end(t_exit, t_content_stop);
 
     float jitter = pixel_jitter();
     int k = int(max(ceil((t_enter - t_box) / step_mm - jitter), 0.0));
     int k_limit = k + max_steps;  // at most max_steps samples, as the reference takes
-#ifdef PREINTEGRATED
-    float segment_mm = step_mm;   // a sample at t closes the segment ending at t + step
-#else
-    float segment_mm = 0.0;
-#endif
-#ifdef WITH_CUE
-#define MARCHING (acc_cue.a < termination_opacity || (acc.a < termination_opacity && t + segment_mm <= t_content_stop))
-#else
-#define MARCHING (acc.a < termination_opacity)
-#endif
+    float segment_mm = segment_length_mm();
     vec4 acc = vec4(0.0);
     vec4 acc_cue = vec4(0.0);
-#ifdef COUNT_SAMPLES
-    vec4 counted = vec4(0.0);  // see out_probe
-#endif
     float t = t_box + (float(k) + jitter) * step_mm;
-#ifdef PREINTEGRATED
     float front;
-#endif
     // The ray in brick coordinates: brick b spans [b, b + 1) along each axis.
     vec3 to_bricks = vec3(volume_dims) / float(brick_size);
     vec3 ob = o * to_bricks - 0.5 / float(brick_size);
@@ -198,22 +141,17 @@ void main() {
     // in it. Hence two inner loops: jumps over empty space until the ray is in a brick that may
     // be visible, then that brick's samples. A jump pays for a brick test only, not for a masked
     // sample pass as well, and the lanes of a group leave the jumps together.
-    while (k < k_limit && t + segment_mm <= t_stop && MARCHING) {
+    while (k < k_limit && t + segment_mm <= t_stop && marching(acc, acc_cue, t + segment_mm, t_content_stop)) {
         float exit_t;
         bool jumped;
         do {
             // 0 if the brick holding the sample may be visible; else d: the cube of d bricks from
             // it along the ray's octant is empty. One exit serves both: the cube's, or the brick's own.
-#ifdef COUNT_SAMPLES
-            counted.w += lane_share();
-#endif
+            count_brick_test();
             ivec3 brick = clamp(ivec3(floor(ob + t * db)), ivec3(0), last_brick);
             int empty = int(texelFetch(empty_distance, brick + octant_offset, 0)[octant_channel]);
             exit_t = bricks_exit(brick, max(empty, 1), backwards, ob, db_inv);
-            float skipped = floor((exit_t - t) * per_step);
-#ifndef PREINTEGRATED
-            skipped += 1.0;
-#endif
+            float skipped = skippable_steps((exit_t - t) * per_step);
             jumped = empty > 0 && skipped >= 1.0;
             if (jumped) {
                 k += int(skipped);
@@ -227,47 +165,26 @@ void main() {
         // far face (to rounding) is taken here where a test would have looked up the next
         // brick: an extra sample of zero opacity at most, as neighbouring bricks share the
         // voxels of their common face. Ending on the brick index instead is exact and 4-7% slower.
-#ifdef PREINTEGRATED
-        front = sample_value(o + t * d);  // the run's first segment starts here
-#endif
+        front = segment_front(o + t * d);  // the run's first segment starts here
         do {
             float t_end = t + segment_mm;
             vec3 p_end = o + t_end * d;
             float back = sample_value(p_end);
-#ifndef PREINTEGRATED
-            float front = back;  // unused post-classified
-#endif
             vec2 lit = light_factors(p_end);
-#ifdef COUNT_SAMPLES
-            counted.xyz += vec3(1.0, classify(classification, lit.x, front, back).a > 0.0 ? 1.0 : 0.0, lane_share());
-#endif
-#ifdef WITH_CUE
-            if (acc.a < termination_opacity && t_end <= t_content_stop)
-                acc += (1.0 - acc.a) * classify(classification, lit.x, front, back);
-            if (acc_cue.a < termination_opacity)
-                acc_cue += (1.0 - acc_cue.a) * classify(cue_classification, lit.y, front, back);
-#else
-            acc += (1.0 - acc.a) * classify(classification, lit.x, front, back);  // MARCHING: still open
-#endif
-#ifdef PREINTEGRATED
+            count_sample(lit, front, back);
+            composite(acc, acc_cue, lit, front, back, t_end, t_content_stop);
             front = back;
-#endif
             k += 1;
             t = t_box + (float(k) + jitter) * step_mm;
-        } while (k < k_limit && t + segment_mm <= t_stop && t <= exit_t && MARCHING);
+        } while (k < k_limit && t + segment_mm <= t_stop && t <= exit_t && marching(acc, acc_cue, t + segment_mm, t_content_stop));
     }
-#ifdef WITH_CUE
-    out_cue = acc_cue;
-#endif
+    write_cue(acc_cue);
     vec2 probe_seen = vec2(0.0);
     if (probe >= 0) {
         probe_seen = vec2(float(probe + 1), 1.0 - acc.a);
         acc = vec4(acc.rgb + (1.0 - acc.a) * probe_colours[probe], 1.0);
     }
     out_colour = acc;
-#ifdef COUNT_SAMPLES
-    out_probe = counted;
-#else
     out_probe = probe_seen;
-#endif
+    write_counts();
 }

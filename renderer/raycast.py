@@ -1,7 +1,8 @@
 """GLSL ray caster driving ``raycast.vert.glsl`` / ``raycast.frag.glsl`` through moderngl.
 
 One march for every purpose (content, additional cue, probes): what differs is the
-classification table and the ``#define`` switches (``PREINTEGRATED``, ``SHADING``). Render
+classification table and the mode of each stage of the march (:data:`STAGES`), whose piece
+``raycast_<stage>_<mode>.glsl`` :func:`fragment_source` puts into ``raycast.frag.glsl``. Render
 targets are float32; the result is read back as arrays with row 0 at the top.
 """
 
@@ -9,6 +10,8 @@ from __future__ import annotations
 
 import hashlib
 from collections import OrderedDict
+from pathlib import Path
+from string import Template
 
 import moderngl
 import numpy as np
@@ -21,31 +24,53 @@ from renderer.march import END_TOLERANCE, PROBE_COLOURS, MarchInputs, check_inpu
 #: Textures kept uploaded (volume, light volumes, tables, empty-space distances), least recent first out.
 TEXTURE_CACHE_SIZE = 12
 
+#: The stages of the march that have modes, in the order their pieces are assembled (a piece may
+#: call the functions of the pieces before it), and each stage's modes: the piece of ``stage``
+#: in ``mode`` is ``raycast_<stage>_<mode>.glsl``, and it defines the functions that the
+#: comment at the top of ``raycast.frag.glsl`` lists for its stage. A new mode is a new piece.
+STAGES = {
+    "classify": ("post", "preintegrated"),
+    "light": ("none", "occlusion"),
+    "composite": ("content", "with_cue"),
+    "count": ("none", "samples"),
+}
+
+SHADER_DIR = Path(__file__).resolve().parent
+
+
+def fragment_source(modes: dict[str, str], cuts: int, probes: int) -> str:
+    """The ray caster's fragment shader for one mode per stage and fixed cut and probe counts.
+
+    ``raycast.frag.glsl`` with the stages' pieces, in :data:`STAGES` order, in place of its
+    ``$pieces`` line, and ``#define CUT_COUNT`` / ``PROBE_COUNT`` after its ``#version`` line; a
+    piece's ``#extension`` lines move up there too, as GLSL wants them before any declaration.
+    Modes are fixed here, when the program is assembled: the compiled march has no branch on one.
+    """
+    if set(modes) != set(STAGES) or any(modes[stage] not in known for stage, known in STAGES.items()):
+        raise ValueError(f"one mode per stage of {STAGES}, got {modes}")
+    pieces = [(SHADER_DIR / f"raycast_{stage}_{modes[stage]}.glsl").read_text() for stage in STAGES]
+    extensions = [line for piece in pieces for line in piece.splitlines() if line.startswith("#extension")]
+    code = "\n".join(line for piece in pieces for line in piece.splitlines() if not line.startswith("#extension"))
+    version, _, march = (SHADER_DIR / "raycast.frag.glsl").read_text().partition("\n")
+    header = [version, *extensions, f"#define CUT_COUNT {cuts}", f"#define PROBE_COUNT {probes}"]
+    return "\n".join(header) + "\n" + Template(march).substitute(pieces=code)
+
 
 class GpuRayCaster:
     """Uploads volumes once and renders eye images from :class:`MarchInputs`."""
 
-    def __init__(self, ctx: moderngl.Context | None = None, count_samples: bool = False) -> None:
-        """``count_samples`` (benchmarks): the probe image holds, per ray, the samples taken,
-        those with non-zero opacity, and this ray's shares of the sample passes and of the
-        brick-test passes its SIMD group ran (summed over an image: the lane-passes the groups
-        ran, idle lanes included; a lower bound, see ``lane_share`` in the shader) instead of
-        the probe mask. The shares need GL_ARB_shader_ballot and GL_ARB_gpu_shader_int64 and
-        are 0 without them."""
+    def __init__(self, ctx: moderngl.Context | None = None) -> None:
         self.ctx = ctx or standalone_context()
-        self.count_samples = count_samples
-        self._programs: dict[tuple[bool, bool, bool, int, int], moderngl.Program] = {}
+        self._programs: dict[tuple[tuple[str, ...], int, int], moderngl.Program] = {}
         self._textures: OrderedDict[tuple[tuple[int, ...], str], tuple[tuple[np.ndarray, ...], moderngl.Texture | moderngl.Texture3D]] = OrderedDict()
 
-    def _program(self, preintegrated: bool, shading: bool, with_cue: bool, cuts: int, probes: int) -> moderngl.Program:
-        """The march for one combination of switches and counts, compiled on first use."""
-        key = (preintegrated, shading, with_cue, cuts, probes)
+    def _program(self, modes: dict[str, str], cuts: int, probes: int) -> moderngl.Program:
+        """The march for one mode per stage and cut and probe counts, compiled on first use."""
+        key = (tuple(modes[stage] for stage in STAGES), cuts, probes)
         if key not in self._programs:
-            switches = (("PREINTEGRATED", preintegrated), ("SHADING", shading), ("WITH_CUE", with_cue), ("COUNT_SAMPLES", self.count_samples))
-            defines = (*(name for name, on in switches if on), f"CUT_COUNT {cuts}", f"PROBE_COUNT {probes}")
             self._programs[key] = self.ctx.program(
                 vertex_shader=shader_source("raycast.vert.glsl"),
-                fragment_shader=shader_source("raycast.frag.glsl", defines),
+                fragment_shader=fragment_source(modes, cuts, probes),
             )
         return self._programs[key]
 
@@ -102,8 +127,17 @@ class GpuRayCaster:
 
     def render(self, inputs: MarchInputs, camera: StereoCamera, eye: str) -> tuple[np.ndarray, np.ndarray]:
         """RGBA (H, W, 4) associated colour and opacity, and probe mask (H, W, 2)."""
-        rgba, probe, _ = self._march(inputs, None, camera, eye)
+        rgba, probe, _, _ = self._march(inputs, None, camera, eye)
         return rgba, probe
+
+    def sample_counts(self, inputs: MarchInputs, camera: StereoCamera, eye: str) -> np.ndarray:
+        """The counting variant of :meth:`render` (benchmarks, tests): per ray (H, W, 4) the
+        samples taken, those with non-zero opacity, and this ray's shares of the sample passes
+        and of the brick-test passes its SIMD group ran (summed over an image: the lane-passes
+        the groups ran, idle lanes included; a lower bound, see ``lane_share`` in
+        ``raycast_count_samples.glsl``). The shares need GL_ARB_shader_ballot and
+        GL_ARB_gpu_shader_int64 and are 0 without them."""
+        return self._march(inputs, None, camera, eye, count_samples=True)[3]
 
     def render_with_cue(self, inputs: MarchInputs, cue: MarchInputs, camera: StereoCamera, eye: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The content (with probes) and the cue (another classification, no probes) in one march.
@@ -126,13 +160,20 @@ class GpuRayCaster:
         )
         if not same:
             raise ValueError("the cue must share the content's volume, sampling, cuts and empty space")
-        return self._march(inputs, cue, camera, eye)
+        return self._march(inputs, cue, camera, eye)[:3]
 
-    def _march(self, inputs: MarchInputs, cue: MarchInputs | None, camera: StereoCamera, eye: str):
+    def _march(self, inputs: MarchInputs, cue: MarchInputs | None, camera: StereoCamera, eye: str, count_samples: bool = False):
+        """Colour, probe mask, the cue's colour (None without a cue) and the sample counts (None unless counted)."""
         check_inputs(inputs)
         ctx = self.ctx
         shading = inputs.light_occlusion is not None
-        program = self._program(inputs.preintegrated, shading, cue is not None, len(inputs.cut_planes), len(inputs.probes))
+        modes = {
+            "classify": "preintegrated" if inputs.preintegrated else "post",
+            "light": "occlusion" if shading else "none",
+            "composite": "with_cue" if cue is not None else "content",
+            "count": "samples" if count_samples else "none",
+        }
+        program = self._program(modes, len(inputs.cut_planes), len(inputs.probes))
         volume = lambda array: self._texture3d(array, "f4", True)
         self._cached(inputs.values, "volume", volume).use(0)
         self._cached(inputs.classification, "table", self._table_texture).use(1)
@@ -184,9 +225,12 @@ class GpuRayCaster:
             program["texture_to_clip"].write(texture_to_clip.T.astype(np.float32).tobytes())
 
         width, height = camera.width_px, camera.height_px
-        # The probe image is all zero without probes (and without counting): not drawn, not read.
-        with_probe_image = len(inputs.probes) > 0 or self.count_samples or cue is not None  # the cue is location 2
-        components = [4, *([4 if self.count_samples else 2] if with_probe_image else []), *([4] if cue is not None else [])]
+        # One target per output location up to the last one written: colour 0, probe mask 1, cue 2,
+        # sample counts 3. The probe image is all zero without probes: not drawn unless a later
+        # location is, not read.
+        with_probe_image = len(inputs.probes) > 0 or cue is not None or count_samples
+        with_cue_image = cue is not None or count_samples  # without a cue, location 2 is not written
+        components = [4, *([2] if with_probe_image else []), *([4] if with_cue_image else []), *([4] if count_samples else [])]
         targets = []
         try:
             targets.extend(ctx.texture((width, height), count, dtype="f4") for count in components)
@@ -223,7 +267,7 @@ class GpuRayCaster:
                 texture.release()
         if not with_probe_image:
             images.insert(1, np.zeros((height, width, 2), np.float32))
-        return images[0], images[1], images[2] if cue is not None else None
+        return images[0], images[1], images[2] if cue is not None else None, images[3] if count_samples else None
 
 
 def _padded(rows: np.ndarray, count: int, width: int) -> bytes:

@@ -80,7 +80,7 @@ def test_skipping_keeps_every_sample_that_matters(caster, variant):
     from renderer.raycast import GpuRayCaster
 
     scene, _, inputs = build(phantom_scene(**VARIANTS[variant]))
-    counted = GpuRayCaster(caster.ctx, count_samples=True).render(inputs, scene.camera, "left")[1]
+    counted = GpuRayCaster(caster.ctx).sample_counts(inputs, scene.camera, "left")
     reference = np.zeros(counted.shape[:2], dtype=np.int64)
     render_reference(inputs, scene.camera, "left", counts=reference)
     assert reference.sum() > 1000, "the view must hold visible samples"
@@ -93,12 +93,12 @@ def test_skipping_keeps_every_sample_that_matters_in_every_ray_octant(caster):
     diagonals of texture space, on a volume no side of which is a multiple of the brick size."""
     from renderer.raycast import GpuRayCaster
 
-    counter = GpuRayCaster(caster.ctx, count_samples=True)
+    counter = GpuRayCaster(caster.ctx)
     octants_seen = set()
     for azimuth in (45, 135, 225, 315):
         for elevation in (-35, 35):
             scene, _, inputs = build(phantom_scene(volume={"resolution": [27, 23, 21]}, view={"azimuth": azimuth, "elevation": elevation, "roll": 0}))
-            counted = counter.render(inputs, scene.camera, "left")[1]
+            counted = counter.sample_counts(inputs, scene.camera, "left")
             reference = np.zeros(counted.shape[:2], dtype=np.int64)
             render_reference(inputs, scene.camera, "left", counts=reference)
             assert reference.sum() > 500, "the view must hold visible samples"
@@ -303,7 +303,7 @@ def test_samples_that_matter_counted_alike_and_in_closed_form(caster, tmp_path, 
     document = slab_scene(tmp_path, step, False, alpha=alpha)
     document["render"]["early_termination"] = 0.99
     scene, _, inputs = build(document)
-    counted = GpuRayCaster(caster.ctx, count_samples=True).render(inputs, scene.camera, "left")[1]
+    counted = GpuRayCaster(caster.ctx).sample_counts(inputs, scene.camera, "left")
     reference = np.zeros((5, 5), dtype=np.int64)
     render_reference(inputs, scene.camera, "left", counts=reference)
     per_step = 1 - (1 - alpha) ** step
@@ -413,7 +413,7 @@ def lane_shares(caster, inputs, camera) -> tuple[np.ndarray, bool]:
     size is checked (a busy lane's share of a pass is at least 1)."""
     from renderer.raycast import GpuRayCaster
 
-    counted = GpuRayCaster(caster.ctx, count_samples=True).render(inputs, camera, "left")[1].astype(np.float64)
+    counted = GpuRayCaster(caster.ctx).sample_counts(inputs, camera, "left").astype(np.float64)
     return counted, "llvmpipe" in caster.ctx.info["GL_RENDERER"]
 
 
