@@ -249,6 +249,21 @@ def test_cut_and_probe_counts_compiled_in_match_the_reference(caster, cuts, prob
     assert set(np.unique(ref_probe[..., 0])) == set(range(probes + 1))
 
 
+def test_every_combination_of_modes_assembles_and_compiles(caster):
+    """Each stage's pieces define what the march calls, in every combination of modes (the
+    tests above render the modes against the reference); a stage without a mode is refused."""
+    import itertools
+
+    from renderer.gl import shader_source
+    from renderer.raycast import STAGES, fragment_source
+
+    for combination in itertools.product(*STAGES.values()):
+        source = fragment_source(dict(zip(STAGES, combination)), 1, 1)
+        assert "$" not in source and source.startswith("#version"), combination
+        caster.ctx.program(vertex_shader=shader_source("raycast.vert.glsl"), fragment_shader=source).release()
+    with pytest.raises(ValueError):
+        fragment_source({"classify": "post", "light": "none", "composite": "content"}, 0, 0)
+
 def test_early_termination_error_is_bounded(caster):
     scene, _, inputs = build(phantom_scene(render={"width": 48, "height": 36, "early_termination": 0.8}))
     full = build(phantom_scene())[2]
