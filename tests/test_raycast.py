@@ -80,7 +80,7 @@ def test_skipping_keeps_every_sample_that_matters(caster, variant):
     from renderer.raycast import GpuRayCaster
 
     scene, _, inputs = build(phantom_scene(**VARIANTS[variant]))
-    counted = GpuRayCaster(caster.ctx, count_samples=True).render(inputs, scene.camera, "left")[1]
+    counted = GpuRayCaster(caster.ctx).sample_counts(inputs, scene.camera, "left")
     reference = np.zeros(counted.shape[:2], dtype=np.int64)
     render_reference(inputs, scene.camera, "left", counts=reference)
     assert reference.sum() > 1000, "the view must hold visible samples"
@@ -93,12 +93,12 @@ def test_skipping_keeps_every_sample_that_matters_in_every_ray_octant(caster):
     diagonals of texture space, on a volume no side of which is a multiple of the brick size."""
     from renderer.raycast import GpuRayCaster
 
-    counter = GpuRayCaster(caster.ctx, count_samples=True)
+    counter = GpuRayCaster(caster.ctx)
     octants_seen = set()
     for azimuth in (45, 135, 225, 315):
         for elevation in (-35, 35):
             scene, _, inputs = build(phantom_scene(volume={"resolution": [27, 23, 21]}, view={"azimuth": azimuth, "elevation": elevation, "roll": 0}))
-            counted = counter.render(inputs, scene.camera, "left")[1]
+            counted = counter.sample_counts(inputs, scene.camera, "left")
             reference = np.zeros(counted.shape[:2], dtype=np.int64)
             render_reference(inputs, scene.camera, "left", counts=reference)
             assert reference.sum() > 500, "the view must hold visible samples"
@@ -249,6 +249,20 @@ def test_cut_and_probe_counts_compiled_in_match_the_reference(caster, cuts, prob
     assert set(np.unique(ref_probe[..., 0])) == set(range(probes + 1))
 
 
+def test_every_combination_of_modes_assembles_and_compiles(caster):
+    """Each stage's pieces define what the march calls, in every combination of modes (the
+    tests above render the modes against the reference); a stage without a mode is refused."""
+    import itertools
+
+    from renderer.raycast import SHADER_DIR, STAGES, fragment_source
+
+    for combination in itertools.product(*STAGES.values()):
+        source = fragment_source(dict(zip(STAGES, combination)), 1, 1)
+        assert "$" not in source and source.startswith("#version"), combination
+        caster.ctx.program(vertex_shader=(SHADER_DIR / "raycast.vert.glsl").read_text(), fragment_shader=source).release()
+    with pytest.raises(ValueError):
+        fragment_source({"classify": "post", "light": "none", "composite": "content"}, 0, 0)
+
 def test_early_termination_error_is_bounded(caster):
     scene, _, inputs = build(phantom_scene(render={"width": 48, "height": 36, "early_termination": 0.8}))
     full = build(phantom_scene())[2]
@@ -303,7 +317,7 @@ def test_samples_that_matter_counted_alike_and_in_closed_form(caster, tmp_path, 
     document = slab_scene(tmp_path, step, False, alpha=alpha)
     document["render"]["early_termination"] = 0.99
     scene, _, inputs = build(document)
-    counted = GpuRayCaster(caster.ctx, count_samples=True).render(inputs, scene.camera, "left")[1]
+    counted = GpuRayCaster(caster.ctx).sample_counts(inputs, scene.camera, "left")
     reference = np.zeros((5, 5), dtype=np.int64)
     render_reference(inputs, scene.camera, "left", counts=reference)
     per_step = 1 - (1 - alpha) ** step
@@ -413,7 +427,7 @@ def lane_shares(caster, inputs, camera) -> tuple[np.ndarray, bool]:
     size is checked (a busy lane's share of a pass is at least 1)."""
     from renderer.raycast import GpuRayCaster
 
-    counted = GpuRayCaster(caster.ctx, count_samples=True).render(inputs, camera, "left")[1].astype(np.float64)
+    counted = GpuRayCaster(caster.ctx).sample_counts(inputs, camera, "left").astype(np.float64)
     return counted, "llvmpipe" in caster.ctx.info["GL_RENDERER"]
 
 

@@ -6,7 +6,6 @@ import ctypes
 from collections.abc import Iterator
 from contextlib import contextmanager
 from functools import lru_cache
-from pathlib import Path
 
 import moderngl
 
@@ -77,13 +76,6 @@ def _release_egl() -> None:
     egl.eglMakeCurrent.argtypes = [ctypes.c_void_p] * 4
     if display := egl.eglGetCurrentDisplay():
         egl.eglMakeCurrent(display, None, None, None)
-
-
-def shader_source(path: Path, defines: tuple[str, ...] = ()) -> str:
-    """Text of a ``.glsl`` file, with ``#define`` lines after ``#version``."""
-    text = path.read_text()
-    first, _, rest = text.partition("\n")
-    return "\n".join([first, *(f"#define {d}" for d in defines), rest])
 
 
 def renderer_name() -> str:
