@@ -1,4 +1,4 @@
-"""Stimulus cache: keyed by the volume's bytes, the scene's settings and the code version.
+"""Stimulus cache: keyed by the volume's bytes, the scene's settings and the code that shapes a stimulus.
 
 A study prepares every stimulus before its first trial and shows only cached files, so it
 never renders during a trial; because the key covers everything that shapes the image, a
@@ -21,7 +21,45 @@ from renderer.errors import InputError
 from renderer.output import write_atomically
 from renderer.volume import Volume
 
-RENDERER_DIR = Path(__file__).resolve().parent
+#: The folder holding the ``renderer`` package: :data:`STIMULUS_SOURCES` are relative to it.
+SOURCE_ROOT = Path(__file__).resolve().parent.parent
+
+#: The sources that shape a stimulus, as ``Path.glob`` patterns under :data:`SOURCE_ROOT`, along
+#: the way a stimulus is made: scene file -> volume (its readers and phantoms, windowing) ->
+#: transfer function (tables) -> march inputs (placement, probes, light volume) -> the GPU
+#: march (caster, GL, shaders) -> thaumatrope stages -> stimulus files. Patterns, so that a
+#: stage split into a folder of modules (``renderer/readers/*.py``) or a shader split into
+#: pieces (every ``.glsl`` under ``renderer/``, at any depth) is covered without an edit here.
+#: What a stimulus imports but that shapes none of its bytes (messages, checks, file guards,
+#: the cache itself) is in :data:`NOT_SHAPING`; ``tests/test_stimulus.py`` walks the imports of
+#: ``renderer.stimulus`` and ``renderer.raycast`` and fails on a module in neither list.
+STIMULUS_SOURCES = (
+    "renderer/scene.py",
+    "renderer/volume_io.py",
+    "renderer/readers/*.py",
+    "renderer/phantoms.py",
+    "renderer/volume.py",
+    "renderer/transfer.py",
+    "renderer/march.py",
+    "renderer/render.py",
+    "renderer/camera.py",
+    "renderer/shading.py",
+    "renderer/raycast.py",
+    "renderer/gl.py",
+    "renderer/**/*.glsl",
+    "renderer/thaumatrope.py",
+    "renderer/stimulus.py",
+    "renderer/output.py",
+)
+#: On the stimulus's way, shaping none of its bytes.
+NOT_SHAPING = (
+    "renderer/__init__.py",
+    "renderer/errors.py",
+    "renderer/memory.py",
+    "renderer/inputs.py",
+    "renderer/schemas.py",
+    "renderer/cache.py",
+)
 
 
 def default_cache_dir() -> Path:
@@ -29,11 +67,16 @@ def default_cache_dir() -> Path:
     return Path(os.environ.get("THAUMATROPE_CACHE", Path.home() / ".cache" / "thaumatrope" / "stimuli"))
 
 
+def stimulus_source_files() -> list[Path]:
+    """The files :data:`STIMULUS_SOURCES` names, sorted, each once (a pattern that matches none adds none)."""
+    return sorted({path for pattern in STIMULUS_SOURCES for path in SOURCE_ROOT.glob(pattern) if path.is_file()})
+
+
 def code_version() -> str:
-    """Digest of the renderer's own sources (Python and GLSL): any edit changes it."""
+    """Digest of the sources that shape a stimulus (:data:`STIMULUS_SOURCES`): an edit of any changes it."""
     digest = hashlib.sha256()
-    for path in sorted(RENDERER_DIR.glob("*.py")) + sorted(RENDERER_DIR.glob("*.glsl")):
-        digest.update(path.name.encode())
+    for path in stimulus_source_files():
+        digest.update(path.relative_to(SOURCE_ROOT).as_posix().encode())
         digest.update(path.read_bytes())
     return digest.hexdigest()[:16]
 

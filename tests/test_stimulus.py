@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +16,8 @@ from renderer.scene import scene_from_dict
 from renderer.schemas import validate
 from renderer.stimulus import build_stimulus, render_intermediates
 from renderer.thaumatrope import feature_row_pattern
+
+ROOT = Path(__file__).resolve().parent.parent
 
 SCENE = {
     "volume": {"phantom": "shells", "resolution": 100},
@@ -193,8 +196,9 @@ def test_cache_key_covers_the_volume_bytes(tmp_path):
     assert stimulus_key(a, settings, "static") != stimulus_key(as_float, settings, "static")
 
 
-def test_cache_key_covers_the_renderer_sources(tmp_path, monkeypatch):
-    """An edit of any renderer source (Python or GLSL) is another key: never a stale stimulus."""
+def test_cache_key_covers_the_sources_that_shape_a_stimulus(tmp_path, monkeypatch):
+    """An edit of a source that shapes a stimulus (Python or GLSL, also a reader or shader piece
+    added in a folder) is another key: never a stale stimulus; an edited error message is not."""
     import shutil
 
     from renderer import cache
@@ -203,15 +207,66 @@ def test_cache_key_covers_the_renderer_sources(tmp_path, monkeypatch):
     volume = Volume(np.zeros((2, 2, 2), np.uint8), np.eye(4))
     settings = scene_from_dict(SCENE).settings()
     copy = tmp_path / "renderer"
-    shutil.copytree(cache.RENDERER_DIR, copy, ignore=shutil.ignore_patterns("__pycache__"))
-    monkeypatch.setattr(cache, "RENDERER_DIR", copy)
+    shutil.copytree(cache.SOURCE_ROOT / "renderer", copy, ignore=shutil.ignore_patterns("__pycache__"))
+    monkeypatch.setattr(cache, "SOURCE_ROOT", tmp_path)
     before = cache.stimulus_key(volume, settings, "static")
-    for name in ("raycast.frag.glsl", "thaumatrope.py"):
+    (copy / "readers").mkdir(exist_ok=True)
+    (copy / "shaders").mkdir(exist_ok=True)
+    for name in ("raycast.frag.glsl", "thaumatrope.py", "readers/npz.py", "shaders/march.glsl"):
         path = copy / name
-        path.write_text(path.read_text() + "\n")
+        path.write_text((path.read_text() if path.exists() else "") + "\n")
         after = cache.stimulus_key(volume, settings, "static")
         assert after != before, name
         before = after
+    errors = copy / "errors.py"
+    errors.write_text(errors.read_text() + "\n")
+    assert cache.stimulus_key(volume, settings, "static") == before
+
+
+def renderer_imports(module: str) -> set[str]:
+    """The project modules ``module`` imports, at its top or inside a function (read with ``ast``)."""
+    import ast
+    import importlib.util
+
+    found = set()
+    tree = ast.parse(Path(importlib.util.find_spec(module).origin).read_text())
+    for node in ast.walk(tree):
+        names = []
+        if isinstance(node, ast.Import):
+            names = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            names = [node.module] + [f"{node.module}.{alias.name}" for alias in node.names]
+        for name in names:
+            try:
+                spec = importlib.util.find_spec(name)
+            except ModuleNotFoundError:  # a name imported from a module, not a module
+                continue
+            origin = Path(spec.origin) if spec is not None and spec.origin else None
+            if origin is not None and origin.is_file() and origin.resolve().is_relative_to(ROOT) and ".venv" not in origin.parts:
+                found.add(name)
+    return found
+
+
+def test_cache_key_sources_hold_every_module_a_stimulus_imports():
+    """Every project module the stimulus and the caster import, directly or not, is hashed
+    (``STIMULUS_SOURCES``) or named as shaping nothing (``NOT_SHAPING``), and so is every shader."""
+    import importlib.util
+
+    from renderer import cache
+
+    listed = set(cache.stimulus_source_files())
+    skipped = {path for pattern in cache.NOT_SHAPING for path in cache.SOURCE_ROOT.glob(pattern)}
+    seen, todo = set(), ["renderer.stimulus", "renderer.raycast"]
+    while todo:
+        module = todo.pop()
+        if module not in seen:
+            seen.add(module)
+            todo += sorted(renderer_imports(module))
+    files = {Path(importlib.util.find_spec(module).origin).resolve() for module in seen}
+    assert {ROOT / "renderer" / "stimulus.py", ROOT / "renderer" / "volume.py", ROOT / "renderer" / "errors.py"} <= files
+    assert not files & listed & skipped
+    assert sorted(str(path.relative_to(ROOT)) for path in files - listed - skipped) == []
+    assert set((ROOT / "renderer").rglob("*.glsl")) <= listed
 
 
 def test_storing_a_stimulus_twice_keeps_the_whole_entry_and_replaces_a_damaged_one(tmp_path):
