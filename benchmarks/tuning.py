@@ -67,9 +67,9 @@ def content_ms(scene, inputs, caster, clock) -> float:
 
 def with_cue_ms(scene, inputs, caster, clock) -> float:
     """ms of the content-and-cue march, one eye (one untimed march first)."""
-    caster.render_with_cue(inputs["content"], inputs["cue"], scene.camera, "left")
+    caster.render_with_cue(inputs["content"], scene.camera, "left")
     start = clock()
-    caster.render_with_cue(inputs["content"], inputs["cue"], scene.camera, "left")
+    caster.render_with_cue(inputs["content"], scene.camera, "left")
     return 1000.0 * (clock() - start)
 
 

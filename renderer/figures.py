@@ -147,10 +147,10 @@ def figure_panels(scene: Scene, caster, eye: str, progress) -> tuple[dict[str, n
     start = time.perf_counter()
     gradient = gradient_magnitude(cue)
     gradient_max = float(gradient.max())
-    log_avg = content_key(parts, scene)
-    level, key_note = brightness_level(parts, scene, "thaumatrope", log_avg)  # as build_stimulus shows it
+    log_avg = content_key(parts, scene.pipeline)
+    level, key_note = brightness_level(parts, scene.pipeline, "thaumatrope", log_avg)  # as build_stimulus shows it
     key = level["key"]
-    frames = thaumatrope_frames(parts, scene, key, log_avg, level["fill"])[eye]
+    frames = thaumatrope_frames(parts, scene.pipeline, key, log_avg, level["fill"])[eye]
     settings = scene.pipeline
     for stem, panel_key in KEY_PANELS.items():
         mapped = [tone_map(image, log_avg, panel_key, settings.white, settings.gain) for image in (content, feature)]

@@ -38,6 +38,15 @@ PROBE_NAMES = ("red", "green")
 
 
 @dataclass(frozen=True)
+class CuePass:
+    """A second classification marched along the content's samples (the thaumatrope's additional
+    cue): it shares the content's volume, sampling, cuts and empty space, and has no probes."""
+
+    classification: np.ndarray  # shaped as the content's: (N, 4) or (N, N, 4)
+    light_occlusion: np.ndarray | None = None  # its own light volume, present exactly when the content's is
+
+
+@dataclass(frozen=True)
 class MarchInputs:
     """One fully specified emission-absorption march (see module docstring)."""
 
@@ -56,6 +65,7 @@ class MarchInputs:
     cut_planes: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))  # n.x + w > 0 removed
     probes: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))  # centre xyz, radius (world)
     jitter_seed: int | None = None
+    cue: CuePass | None = None  # marched with the content by ``GpuRayCaster.render_with_cue``
 
     @property
     def world_to_texture(self) -> np.ndarray:
@@ -276,3 +286,6 @@ def check_inputs(inputs: MarchInputs) -> None:
         raise ValueError(f"occupancy {inputs.occupancy.shape} does not match bricks of {inputs.brick_size} over {inputs.values.shape}")
     if inputs.cut_planes.shape[0] > MAX_CUTS:
         raise InputError(f"at most {MAX_CUTS} cutting planes, got {inputs.cut_planes.shape[0]}")
+    cue = inputs.cue
+    if cue is not None and (cue.classification.ndim != inputs.classification.ndim or (cue.light_occlusion is None) != (inputs.light_occlusion is None)):
+        raise ValueError("the cue pass must be classified (post or pre-integrated) and lit as the content is")

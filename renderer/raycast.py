@@ -16,7 +16,7 @@ import numpy as np
 from renderer.camera import StereoCamera
 from renderer.errors import InputError
 from renderer.gl import shader_source, standalone_context
-from renderer.march import END_TOLERANCE, PROBE_COLOURS, MarchInputs, check_inputs, octant_distances, proxy_box
+from renderer.march import END_TOLERANCE, PROBE_COLOURS, CuePass, MarchInputs, check_inputs, octant_distances, proxy_box
 
 #: Textures kept uploaded (volume, light volumes, tables, empty-space distances), least recent first out.
 TEXTURE_CACHE_SIZE = 12
@@ -105,30 +105,14 @@ class GpuRayCaster:
         rgba, probe, _ = self._march(inputs, None, camera, eye)
         return rgba, probe
 
-    def render_with_cue(self, inputs: MarchInputs, cue: MarchInputs, camera: StereoCamera, eye: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The content (with probes) and the cue (another classification, no probes) in one march.
+    def render_with_cue(self, inputs: MarchInputs, camera: StereoCamera, eye: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The content (with probes) and ``inputs.cue`` (its own classification and light volume,
+        no probes) in one march: equal to two separate renders, sharing every sample fetch."""
+        if inputs.cue is None:
+            raise ValueError("these march inputs have no cue pass (march_inputs(..., cue_transfer=...) adds one)")
+        return self._march(inputs, inputs.cue, camera, eye)
 
-        ``cue`` must differ from ``inputs`` only in its classification and light volume; the
-        result equals two separate renders, sharing every sample fetch.
-        """
-        same = (
-            cue.values is inputs.values
-            and cue.preintegrated == inputs.preintegrated
-            and cue.step_mm == inputs.step_mm
-            and cue.termination_opacity == inputs.termination_opacity
-            and cue.jitter_seed == inputs.jitter_seed
-            and np.array_equal(cue.texture_to_world, inputs.texture_to_world)
-            and np.array_equal(cue.cut_planes, inputs.cut_planes)
-            and cue.brick_size == inputs.brick_size
-            and np.array_equal(cue.occupancy, inputs.occupancy)
-            and (cue.light_occlusion is None) == (inputs.light_occlusion is None)
-            and np.array_equal(cue.light_offset, inputs.light_offset)
-        )
-        if not same:
-            raise ValueError("the cue must share the content's volume, sampling, cuts and empty space")
-        return self._march(inputs, cue, camera, eye)
-
-    def _march(self, inputs: MarchInputs, cue: MarchInputs | None, camera: StereoCamera, eye: str):
+    def _march(self, inputs: MarchInputs, cue: CuePass | None, camera: StereoCamera, eye: str):
         check_inputs(inputs)
         ctx = self.ctx
         shading = inputs.light_occlusion is not None

@@ -2,7 +2,9 @@
 
 The stages are kept apart so that later stages (the additional cue of the thaumatrope
 pipeline) can reuse the loaded volume and its brick ranges and change only the transfer
-function.
+function. Where the probes lie is computed once, by :func:`probe_spheres`: the march draws
+them there and :func:`probe_truth`, the answer a depth judgment is scored against, reads them
+from there.
 """
 
 from __future__ import annotations
@@ -15,10 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
-from renderer.camera import EYES, probe_depth_truth
+from renderer.camera import EYES, StereoCamera, probe_depth_truth
 from renderer.errors import InputError, naming
 from renderer.march import (
     BRICK_SIZE,
+    CuePass,
     MarchInputs,
     brick_size_for,
     brick_value_ranges,
@@ -98,10 +101,10 @@ def load_scene_volume(scene: Scene) -> Volume:
     return volume
 
 
-def prepare_volume(scene: Scene) -> PreparedVolume:
-    """Load, window and brick the scene's volume."""
+def prepare_volume(scene: Scene, volume: Volume | None = None) -> PreparedVolume:
+    """Load (unless ``volume``, the scene's volume already loaded, is given), window and brick the scene's volume."""
     start = time.perf_counter()
-    volume = load_scene_volume(scene)
+    volume = load_scene_volume(scene) if volume is None else volume
     window = scene.window
     check_values(volume.data, volume.name)  # the volume's fault, not the window's
     with naming(f"{scene.source or scene.name}: [window]"):
@@ -111,25 +114,37 @@ def prepare_volume(scene: Scene) -> PreparedVolume:
     return PreparedVolume(volume, values, lows, highs, bounds, time.perf_counter() - start)
 
 
-def march_inputs(scene: Scene, prepared: PreparedVolume, transfer: TransferFunction | None = None) -> MarchInputs:
-    """Everything the ray march needs for this scene, with ``transfer`` replacing the scene's."""
+def march_inputs(
+    scene: Scene,
+    prepared: PreparedVolume,
+    transfer: TransferFunction | None = None,
+    cue_transfer: TransferFunction | None = None,
+) -> MarchInputs:
+    """Everything the ray march needs for this scene, with ``transfer`` replacing the scene's.
+
+    With ``cue_transfer`` (the additional cue's classification, e.g. Eq. 2's opacity scaling)
+    the inputs carry a :class:`~renderer.march.CuePass` marched along the content's samples:
+    its table and light volume; the empty space is what neither classification can see.
+    """
     transfer = transfer or scene.transfer
     volume = prepared.volume
-    rotation = rotation_matrix(scene.azimuth, scene.elevation, scene.roll)
-    texture_to_world, scale = placement(volume.affine, volume.shape_xyz, rotation, scene.volume_width_mm)
+    rotation, texture_to_world, scale = view_placement(scene, volume)
     voxel_mm = float(volume.spacing.min()) * scale
     step_mm = scene.step * voxel_mm
     step_ratio = scene.step / scene.opacity_unit_distance
-    if scene.preintegrated:
-        table = preintegration_table(transfer, step_ratio, scene.classification_size)
-    else:
-        table = classification_table(transfer, step_ratio, scene.classification_size)
+    table = march_table(scene, transfer, step_ratio)
+    cue_table = None if cue_transfer is None else march_table(scene, cue_transfer, step_ratio)
     brick_size = brick_size_for(scene.step)
-    occupancy = occupancy_grid(*coarser_ranges(prepared.brick_lows, prepared.brick_highs, brick_size // BRICK_SIZE), table)
+    ranges = coarser_ranges(prepared.brick_lows, prepared.brick_highs, brick_size // BRICK_SIZE)
+    occupancy = occupancy_grid(*ranges, table)
+    if cue_table is not None:
+        occupancy |= occupancy_grid(*ranges, cue_table)
 
-    occlusion, offset = None, np.zeros(3)
+    occlusion, cue_occlusion, offset = None, None, np.zeros(3)
     if scene.shading.enabled:
         occlusion = scene_light_occlusion(scene, prepared, transfer, texture_to_world)
+        if cue_transfer is not None:
+            cue_occlusion = scene_light_occlusion(scene, prepared, cue_transfer, texture_to_world)
         offset = light_receiver_offset(scene, prepared, texture_to_world, step_mm)
 
     cut_planes = []
@@ -138,12 +153,6 @@ def march_inputs(scene: Scene, prepared: PreparedVolume, transfer: TransferFunct
         normal_world /= np.linalg.norm(normal_world)
         point_world = (texture_to_world @ np.append(cut.point, 1.0))[:3]
         cut_planes.append(np.append(normal_world, -normal_world @ point_world))
-
-    probes = np.zeros((0, 4))
-    if scene.probes is not None:
-        radius = scene.probes.radius * scene.volume_width_mm
-        centres = [probe_world_centre(texture_to_world, c) for c in (scene.probes.red, scene.probes.green)]
-        probes = np.array([np.append(c, radius) for c in centres])
 
     return MarchInputs(
         values=prepared.values,
@@ -159,9 +168,45 @@ def march_inputs(scene: Scene, prepared: PreparedVolume, transfer: TransferFunct
         ambient=scene.shading.ambient,
         diffuse=scene.shading.diffuse,
         cut_planes=np.array(cut_planes).reshape(-1, 4),
-        probes=probes,
+        probes=probe_spheres(scene, texture_to_world),
         jitter_seed=scene.jitter_seed,
+        cue=None if cue_table is None else CuePass(cue_table, cue_occlusion),
     )
+
+
+def march_table(scene: Scene, transfer: TransferFunction, step_ratio: float) -> np.ndarray:
+    """The scene's classification table of ``transfer`` (pre-integrated or post-classification) at ``step_ratio``."""
+    if scene.preintegrated:
+        return preintegration_table(transfer, step_ratio, scene.classification_size)
+    return classification_table(transfer, step_ratio, scene.classification_size)
+
+
+def view_placement(scene: Scene, volume: Volume) -> tuple[np.ndarray, np.ndarray, float]:
+    """The scene's view rotation, the volume's texture-to-world matrix under it and the physical-to-display scale."""
+    rotation = rotation_matrix(scene.azimuth, scene.elevation, scene.roll)
+    texture_to_world, scale = placement(volume.affine, volume.shape_xyz, rotation, scene.volume_width_mm)
+    return rotation, texture_to_world, scale
+
+
+def probe_spheres(scene: Scene, texture_to_world: np.ndarray) -> np.ndarray:
+    """The probes the march draws: world centre xyz and radius, red then green, ``(2, 4)``; ``(0, 4)`` without probes."""
+    if scene.probes is None:
+        return np.zeros((0, 4))
+    radius = scene.probes.radius * scene.volume_width_mm
+    centres = [probe_world_centre(texture_to_world, c) for c in (scene.probes.red, scene.probes.green)]
+    return np.array([np.append(c, radius) for c in centres])
+
+
+def spheres_truth(camera: StereoCamera, spheres: np.ndarray) -> dict:
+    """Which of the probe spheres (:func:`probe_spheres`) is nearer, and by how much (:func:`renderer.camera.probe_depth_truth`)."""
+    return probe_depth_truth(camera, spheres[0, :3], spheres[1, :3])
+
+
+def probe_truth(scene: Scene, volume: Volume) -> dict:
+    """The answer a depth judgment of this scene is scored against: :func:`spheres_truth` of the
+    probes placed as :func:`march_inputs` places them (the geometry alone, no rendering)."""
+    _, texture_to_world, _ = view_placement(scene, volume)
+    return spheres_truth(scene.camera, probe_spheres(scene, texture_to_world))
 
 
 def probe_world_centre(texture_to_world: np.ndarray, volume_coordinates) -> np.ndarray:
@@ -275,28 +320,28 @@ class StereoRender:
     cue_images: dict[str, np.ndarray] | None = None
 
 
-def render_stereo(scene: Scene, inputs: MarchInputs, caster, cue: MarchInputs | None = None) -> StereoRender:
+def render_stereo(scene: Scene, inputs: MarchInputs, caster) -> StereoRender:
     """Render the left and right eye images with ``caster`` (a ``GpuRayCaster``).
 
-    With ``cue`` (the same march under another classification) its images come from the same
-    march (``GpuRayCaster.render_with_cue``).
+    When ``inputs`` carry a cue pass its images come from the same march
+    (``GpuRayCaster.render_with_cue``).
     """
     width, height = scene.camera.width_px, scene.camera.height_px
     require_memory(STIMULUS_BYTES_PER_PIXEL * width * height, f"{scene.source or scene.name}: [render] {width}x{height} pixels")
     images, masks, timings, cue_images = {}, {}, {}, {}
     for eye in EYES:
         start = time.perf_counter()
-        if cue is None:
+        if inputs.cue is None:
             images[eye], masks[eye] = caster.render(inputs, scene.camera, eye)
         else:
-            images[eye], masks[eye], cue_images[eye] = caster.render_with_cue(inputs, cue, scene.camera, eye)
+            images[eye], masks[eye], cue_images[eye] = caster.render_with_cue(inputs, scene.camera, eye)
         timings[f"{eye}_s"] = time.perf_counter() - start
     truth = None
     notes = []
     if scene.probes is not None:
-        truth = probe_depth_truth(scene.camera, inputs.probes[0, :3], inputs.probes[1, :3])
+        truth = spheres_truth(scene.camera, inputs.probes)
         notes = hidden_probe_warnings(masks)
-    return StereoRender(images, masks, truth, timings, notes, cue_images if cue is not None else None)
+    return StereoRender(images, masks, truth, timings, notes, cue_images if inputs.cue is not None else None)
 
 
 def hidden_probe_warnings(masks: dict[str, np.ndarray]) -> list[str]:

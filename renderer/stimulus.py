@@ -40,7 +40,7 @@ import numpy as np
 from renderer.camera import EYES
 from renderer.errors import InputError, naming
 from renderer.render import PreparedVolume, march_inputs, prepare_volume, render_stereo, to_display_rgb
-from renderer.scene import Scene
+from renderer.scene import PipelineSettings, Scene
 from renderer.thaumatrope import (
     CLIPPED_VALUE,
     REC709,
@@ -193,18 +193,15 @@ def render_intermediates(scene: Scene, caster, prepared: PreparedVolume | None =
     luminances the mapping reuses)."""
     timings = {}
     prepared = prepared or prepare_volume(scene)
-    start = time.perf_counter()
-    content_inputs, cue_inputs, scale = march_inputs(scene, prepared), None, None
-    content_inputs_s = time.perf_counter() - start  # tables, empty space, light volume: part of rendering
+    scale, cue_transfer = None, None
     if with_feature:
         start = time.perf_counter()
         scale = cue_opacity_scale(scene, prepared)
         cue_transfer = scene.transfer.scaled_opacity(scale.beta)
-        cue_inputs = dataclasses.replace(march_inputs(scene, prepared, cue_transfer), probes=np.zeros((0, 4)))
         timings["opacity_scale_s"] = time.perf_counter() - start
-    start = time.perf_counter()
-    content = render_stereo(scene, content_inputs, caster, cue_inputs)
-    timings["render_s"] = content_inputs_s + time.perf_counter() - start
+    start = time.perf_counter()  # tables, empty space, light volumes: part of rendering
+    content = render_stereo(scene, march_inputs(scene, prepared, cue_transfer=cue_transfer), caster)
+    timings["render_s"] = time.perf_counter() - start
     out = Intermediates(
         content={eye: to_display_rgb(content.images[eye]) for eye in EYES},
         probe_ids={eye: content.probe_masks[eye][..., 0].astype(np.int8) for eye in EYES},
@@ -249,13 +246,13 @@ def render_intermediates(scene: Scene, caster, prepared: PreparedVolume | None =
     return out
 
 
-def content_key(parts: Intermediates, scene: Scene) -> float:
+def content_key(parts: Intermediates, settings: PipelineSettings) -> float:
     """Log-average luminance of the content over the foreground of both eyes (one key for both).
 
     A pair with no foreground at all (an empty classification) averages over every pixel.
     Each eye's sum is taken in its own thread; the pair's average is their sums over their counts.
     """
-    delta = scene.pipeline.log_delta
+    delta = settings.log_delta
     if any(np.any(parts.foreground[eye]) for eye in EYES):  # the foreground lies in the support region
 
         def region_sum(eye: str) -> tuple[float, int]:
@@ -270,7 +267,7 @@ def content_key(parts: Intermediates, scene: Scene) -> float:
     return float(np.exp(total / count))
 
 
-def thaumatrope_frames(parts: Intermediates, scene: Scene, key: float, log_avg: float, fill: float = 0.0) -> dict[str, list[np.ndarray]]:
+def thaumatrope_frames(parts: Intermediates, settings: PipelineSettings, key: float, log_avg: float, fill: float = 0.0) -> dict[str, list[np.ndarray]]:
     """Tone-map content and feature with one key, interleave, paint the probes.
 
     ``fill`` (0 in the paper) adds that fraction of the mapped content to the feature's rows
@@ -283,7 +280,6 @@ def thaumatrope_frames(parts: Intermediates, scene: Scene, key: float, log_avg: 
     gain (``tone_map(g c)`` is ``c`` times ``g mapping_factor(g L(c))``), so neither the
     feature nor the mapped images are built whole.
     """
-    settings = scene.pipeline
     map_args = (log_avg, key, settings.white, settings.gain)
 
     def frames_of(eye: str) -> list[np.ndarray]:
@@ -379,7 +375,7 @@ def linear_luminance(channels: np.ndarray) -> np.ndarray:
     return light
 
 
-def sampled_light(samples: MatchSamples, condition: str, level: float, blend: float, log_avg: float, scene: Scene) -> tuple[np.ndarray, float]:
+def sampled_light(samples: MatchSamples, condition: str, level: float, blend: float, log_avg: float, settings: PipelineSettings) -> tuple[np.ndarray, float]:
     """Per sampled pixel the time-averaged linear luminance of ``condition`` at ``level`` and
     ``blend`` (thaumatrope: the key and the fill; static: the gain and one minus the feature
     weight), and the share of the pixels clipped.
@@ -388,7 +384,6 @@ def sampled_light(samples: MatchSamples, condition: str, level: float, blend: fl
     time average is the mean of the two, whatever the row pattern.
     """
     if condition == "thaumatrope":
-        settings = scene.pipeline
         args = (log_avg, level, settings.white, settings.gain)
         content_factor = mapping_factor(samples.content_light, *args)
         feature_factor = mapping_factor(samples.feature_light, *args)
@@ -410,7 +405,7 @@ def sampled_light(samples: MatchSamples, condition: str, level: float, blend: fl
     return light, float(clipped.mean()) if clipped.size else 0.0
 
 
-def clipping_level(samples: MatchSamples, condition: str, blend: float, log_avg: float, scene: Scene) -> float:
+def clipping_level(samples: MatchSamples, condition: str, blend: float, log_avg: float, settings: PipelineSettings) -> float:
     """The highest level (key or gain) at which at most CLIPPING_SEARCH_BOUND of the samples
     clip, in closed form: each pixel's level of first clipping, and their quantile.
 
@@ -421,7 +416,6 @@ def clipping_level(samples: MatchSamples, condition: str, blend: float, log_avg:
     """
     with np.errstate(divide="ignore", invalid="ignore"):
         if condition == "thaumatrope":
-            settings = scene.pipeline
             curvature = settings.gain / settings.white**2
 
             def first_clip(light: np.ndarray, largest: np.ndarray) -> np.ndarray:
@@ -441,7 +435,7 @@ def clipping_level(samples: MatchSamples, condition: str, blend: float, log_avg:
     return float(np.partition(crossing, allowed)[allowed]) * (1 - 1e-6)
 
 
-def brightness_level(parts: Intermediates, scene: Scene, condition: str, log_avg: float) -> tuple[dict, str | None]:
+def brightness_level(parts: Intermediates, settings: PipelineSettings, condition: str, log_avg: float) -> tuple[dict, str | None]:
     """What ``condition`` is shown at under the scene's ``brightness`` mode: ``{"key", "fill"}``
     for the thaumatrope, ``{"gain", "feature_weight"}`` for the static sum; and a note when the
     match fell short.
@@ -457,12 +451,12 @@ def brightness_level(parts: Intermediates, scene: Scene, condition: str, log_avg
     """
     from scipy.optimize import brentq
 
-    mode = scene.pipeline.brightness
+    mode = settings.brightness
 
     def level_of(level: float, blend: float) -> dict:
         return {"key": level, "fill": blend} if condition == "thaumatrope" else {"gain": level, "feature_weight": 1.0 - blend}
 
-    unmatched = level_of(scene.pipeline.key if condition == "thaumatrope" else 1.0, 0.0)
+    unmatched = level_of(settings.key if condition == "thaumatrope" else 1.0, 0.0)
     if mode == "paper":
         return unmatched, None
     samples = match_samples(parts)
@@ -471,13 +465,13 @@ def brightness_level(parts: Intermediates, scene: Scene, condition: str, log_avg
         return unmatched, None
 
     def excess(level: float, blend: float) -> float:
-        light, _ = sampled_light(samples, condition, level, blend, log_avg, scene)
+        light, _ = sampled_light(samples, condition, level, blend, log_avg, settings)
         reached = lightness(light).mean() if mode == "perceptual" else light.mean(dtype=np.float64)
         return float(reached) / reference - 1.0
 
     name = "key" if condition == "thaumatrope" else "gain"
     low, high = LEVEL_RANGE[condition]
-    bound = min(high, clipping_level(samples, condition, 0.0, log_avg, scene))
+    bound = min(high, clipping_level(samples, condition, 0.0, log_avg, settings))
     if bound <= low:
         return level_of(low, 0.0), f"more than {CLIPPING_SEARCH_BOUND:.0%} of the foreground clips at every {name}"
     if excess(low, 0.0) > 0:
@@ -491,12 +485,12 @@ def brightness_level(parts: Intermediates, scene: Scene, condition: str, log_avg
             return excess(bound, blend)
     else:
         def short(blend: float) -> float:
-            return excess(min(high, clipping_level(samples, condition, blend, log_avg, scene)), blend)
+            return excess(min(high, clipping_level(samples, condition, blend, log_avg, settings)), blend)
     if short(1.0) < 0:
-        level = bound if condition == "thaumatrope" else min(high, clipping_level(samples, condition, 1.0, log_avg, scene))
+        level = bound if condition == "thaumatrope" else min(high, clipping_level(samples, condition, 1.0, log_avg, settings))
         return level_of(level, 1.0), f"cannot match: {held}, even with the {'fill' if condition == 'thaumatrope' else 'feature weight'} at its end"
     blend = float(brentq(short, 0.0, 1.0, xtol=2e-3))
-    level = bound if condition == "thaumatrope" else min(high, clipping_level(samples, condition, blend, log_avg, scene))
+    level = bound if condition == "thaumatrope" else min(high, clipping_level(samples, condition, blend, log_avg, settings))
     return level_of(level, blend), None
 
 
@@ -510,20 +504,20 @@ def build_stimulus(scene: Scene, condition: str, caster, prepared: PreparedVolum
     if condition == "traditional":
         frames = traditional_frames(parts)
     else:
-        log_avg = content_key(parts, scene)
-        level, note = brightness_level(parts, scene, condition, log_avg)
+        log_avg = content_key(parts, scene.pipeline)
+        level, note = brightness_level(parts, scene.pipeline, condition, log_avg)
         if condition == "static":
             gain, weight = level["gain"], level["feature_weight"]
             frames = {eye: [paint_probes(static_combination(parts.content[eye], parts.feature[eye], gain, weight), parts.probe_ids[eye])] for eye in EYES}
         else:
             key = level["key"]
-            frames = thaumatrope_frames(parts, scene, key, log_avg, level["fill"])
+            frames = thaumatrope_frames(parts, scene.pipeline, key, log_avg, level["fill"])
     parts.timings["mapping_and_fusion_s"] = time.perf_counter() - start
     traditional = frames if condition == "traditional" else traditional_frames(parts)  # the brightness reference
     lights = region_lights(parts, frames)
     traditional_lights = lights if condition == "traditional" else region_lights(parts, traditional)
     record = stimulus_record(scene, condition, parts, frames, traditional, key, lights, traditional_lights)
-    record["brightness"] = brightness_record(scene, condition, parts, frames, traditional, level, note, lights, traditional_lights)
+    record["brightness"] = brightness_record(scene.pipeline, condition, parts, frames, traditional, level, note, lights, traditional_lights)
     if not record["brightness"]["within_tolerance"]:
         parts.warnings.append(tolerance_warning(record["brightness"]))
     elif note:
@@ -549,7 +543,7 @@ def condition_statistics(parts: Intermediates, frames, traditional, lights, trad
     )
 
 
-def brightness_record(scene: Scene, condition: str, parts: Intermediates, frames, traditional, level, note, lights, traditional_lights) -> dict:
+def brightness_record(settings: PipelineSettings, condition: str, parts: Intermediates, frames, traditional, level, note, lights, traditional_lights) -> dict:
     """The ``brightness`` part of stimulus.json: mode, level, ratios, clipping, tolerance."""
     stats = condition_statistics(parts, frames, traditional, lights, traditional_lights)
     ratio = stats.luminance_ratio
@@ -560,7 +554,7 @@ def brightness_record(scene: Scene, condition: str, parts: Intermediates, frames
     if stats.foreground_pixels == 0:
         within = True  # nothing is shown: nothing to be brighter or darker
     return {
-        "mode": scene.pipeline.brightness,
+        "mode": settings.brightness,
         "condition": condition,
         "display_model": DISPLAY_MODEL,
         "level": level,

@@ -63,7 +63,7 @@ import numpy as np
 from scipy.stats import norm
 
 from renderer.errors import InputError
-from renderer.march import MarchInputs
+from renderer.march import CuePass, MarchInputs
 from renderer.reference import render_reference_pixels
 from renderer.render import PreparedVolume, march_inputs, prepare_volume, scene_light_occlusion
 from renderer.scene import Scene
@@ -215,7 +215,8 @@ def floor_of(reference: dict[str, np.ndarray], scene: Scene) -> dict[str, float]
 
 
 def part_inputs(scene: Scene, prepared: PreparedVolume, lights: dict | None = None) -> dict[str, MarchInputs]:
-    """The march inputs of the content and of the cue (Eq. 2's ``beta``), without probes.
+    """The march inputs of the content and of the cue (Eq. 2's ``beta``), without probes; the
+    content's carry the cue's classification and light volume as their cue pass (one march).
 
     ``lights`` keeps the light volumes between samplings that share them (their classification
     table size: ``scene_light_occlusion`` reads a post-classification table), so that each is
@@ -236,6 +237,7 @@ def part_inputs(scene: Scene, prepared: PreparedVolume, lights: dict | None = No
                 lights[key] = light
             inputs = dataclasses.replace(inputs, light_occlusion=lights[key])
         out[part] = inputs
+    out["content"] = dataclasses.replace(out["content"], cue=CuePass(out["cue"].classification, out["cue"].light_occlusion))
     return out
 
 
@@ -247,7 +249,7 @@ def reference_rays(scene: Scene, prepared: PreparedVolume, pixels: np.ndarray, e
 
 def caster_images(scene: Scene, inputs: dict[str, MarchInputs], caster, eye: str) -> dict[str, np.ndarray]:
     """Content and cue of one eye from the caster (one march), full images."""
-    content, _, cue = caster.render_with_cue(inputs["content"], inputs["cue"], scene.camera, eye)
+    content, _, cue = caster.render_with_cue(inputs["content"], scene.camera, eye)
     return {"content": content, "cue": cue}
 
 
@@ -265,9 +267,9 @@ def march_ms(scene: Scene, inputs: dict[str, MarchInputs], caster, eye: str, clo
     One untimed march first: the caster keeps a few textures, and a round over every candidate
     evicts the others' tables and light volumes, which a stimulus uploads once for both eyes.
     """
-    caster.render_with_cue(inputs["content"], inputs["cue"], scene.camera, eye)
+    caster.render_with_cue(inputs["content"], scene.camera, eye)
     start = clock()
-    caster.render_with_cue(inputs["content"], inputs["cue"], scene.camera, eye)
+    caster.render_with_cue(inputs["content"], scene.camera, eye)
     return 1000.0 * (clock() - start)
 
 

@@ -2,9 +2,9 @@
 
 Each distinct volume is loaded once per process. A trial's stimulus is named by its cache key
 (:func:`renderer.cache.stimulus_key`: the volume's bytes, the scene's settings, the condition
-and the renderer's code), which is what the window presenter looks up in the stimulus cache;
-which probe is nearer comes from the geometry alone (:func:`renderer.camera.probe_depth_truth`
-on the probes placed as the ray march places them).
+and the sources that shape a stimulus), which is what the window presenter looks up in the stimulus cache;
+which probe is nearer comes from the geometry alone (:func:`renderer.render.probe_truth`: the
+probes placed by the function that places them for the ray march).
 
 Before a session the stimuli are rendered into the stimulus cache (:func:`prepare_stimuli`,
 also ``thaumatrope prepare``), so that a prepared study starts without rendering. A scene
@@ -29,10 +29,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from renderer.cache import stimulus_key
-from renderer.camera import probe_depth_truth
 from renderer.errors import InputError
-from renderer.march import placement, rotation_matrix
-from renderer.render import load_scene_volume, probe_world_centre, volume_file_present
+from renderer.render import load_scene_volume, probe_truth, volume_file_present
 from renderer.scene import Scene
 from renderer.volume import Volume
 from study.protocol import Protocol, StudyScene
@@ -97,15 +95,6 @@ def protocol_probe_problems(protocol: Protocol) -> list[str]:
             where = str(study_scene.path)
             problems += [f"{where}: {line}" for line in scene_probe_problems(study_scene.scene, prepare_volume(study_scene.scene))]
     return problems
-
-
-def probe_truth(scene: Scene, volume: Volume) -> dict:
-    """Which probe is nearer, placed as :func:`renderer.render.march_inputs` places them."""
-    rotation = rotation_matrix(scene.azimuth, scene.elevation, scene.roll)
-    texture_to_world, _ = placement(volume.affine, volume.shape_xyz, rotation, scene.volume_width_mm)
-    red = probe_world_centre(texture_to_world, scene.probes.red)
-    green = probe_world_centre(texture_to_world, scene.probes.green)
-    return probe_depth_truth(scene.camera, red, green)
 
 
 class StudyStimuli:
@@ -229,6 +218,9 @@ def prepare_stimuli(
 ) -> dict[tuple[str, str], Path]:
     """Every ``(scene, condition)`` stimulus in the stimulus cache, rendered where missing; its folder.
 
+    Each scene is rendered from the volume ``stimuli`` loaded for it (once per distinct
+    volume), windowed and bricked once for all of its conditions.
+
     ``progress`` is told how far the rendering is (only the stimuli that must be rendered count).
     A stimulus out of brightness tolerance (its stimulus.json ``brightness.within_tolerance``)
     is refused, all of them named in one line, unless ``stimuli.brightness_override``; the
@@ -237,6 +229,7 @@ def prepare_stimuli(
     from renderer.cli import package_version
     from renderer.gl import offscreen_rendering
     from renderer.raycast import GpuRayCaster
+    from renderer.render import prepare_volume
     from renderer.stimulus import cached_stimulus
 
     casters: list[GpuRayCaster] = []
@@ -251,13 +244,16 @@ def prepare_stimuli(
     folders = {}
     outside = []
     for name, prepared in stimuli.scenes.items():
+        windowed = None  # the scene's loaded volume windowed and bricked, once for all its conditions
         for condition in conditions:
             if progress is not None and (name, condition) in missing:
                 progress(done, len(missing), time.monotonic() - started)
             record = {"software_version": package_version(), "scene_file": str(prepared.scene.source)}
             key = stimuli.stimulus_hash(name, condition)
+            if (name, condition) in missing and windowed is None:
+                windowed = prepare_volume(prepared.scene, prepared.volume)
             with offscreen_rendering() if (name, condition) in missing else nullcontext():  # a window's context stays reachable
-                folder, built = cached_stimulus(prepared.scene, condition, key, cache_dir, caster, None, record)
+                folder, built = cached_stimulus(prepared.scene, condition, key, cache_dir, caster, windowed, record)
             folders[(name, condition)] = folder
             written = built.record if built is not None else json.loads((folder / "stimulus.json").read_text())
             if not written["brightness"]["within_tolerance"]:

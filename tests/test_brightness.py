@@ -209,8 +209,8 @@ def test_fill_adds_the_mapped_content_where_the_mask_leaves_the_feature_rows_dar
     scene = scene_from_dict(SCENE)
     parts = render_intermediates(scene, caster)
     settings, key, fill = scene.pipeline, 0.4, 0.6
-    log_avg = content_key(parts, scene)
-    frames = thaumatrope_frames(parts, scene, key, log_avg, fill)
+    log_avg = content_key(parts, settings)
+    frames = thaumatrope_frames(parts, settings, key, log_avg, fill)
     for eye in ("left", "right"):
         content = tone_map(parts.content[eye], log_avg, key, settings.white, settings.gain).astype(np.float64)
         mapped = parts.content[eye].astype(np.float64)

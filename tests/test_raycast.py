@@ -364,8 +364,9 @@ def test_one_march_for_content_and_cue_equals_two_renders(caster, variant):
     from renderer.render import march_inputs
 
     scene, prepared, content = build(phantom_scene(**CUE_VARIANTS[variant]))
-    cue = dataclasses.replace(march_inputs(scene, prepared, scene.transfer.scaled_opacity(6.0)), probes=np.zeros((0, 4)))
-    both = caster.render_with_cue(content, cue, scene.camera, "left")
+    cue_transfer = scene.transfer.scaled_opacity(6.0)
+    cue = dataclasses.replace(march_inputs(scene, prepared, cue_transfer), probes=np.zeros((0, 4)))
+    both = caster.render_with_cue(march_inputs(scene, prepared, cue_transfer=cue_transfer), scene.camera, "left")
     alone_content = caster.render(content, scene.camera, "left")
     alone_cue = caster.render(cue, scene.camera, "left")[0]
     np.testing.assert_allclose(both[0], alone_content[0], atol=1e-6)
@@ -377,12 +378,39 @@ def test_one_march_for_content_and_cue_equals_two_renders(caster, variant):
     assert np.abs(both[2] - both[0]).max() > 0.1  # the cue really is another image
 
 
-def test_cue_must_share_the_march(caster):
+def test_cue_pass_must_be_classified_and_lit_as_the_content(caster):
     import dataclasses
 
+    from renderer.march import CuePass
+
     scene, _, content = build(phantom_scene())
-    with pytest.raises(ValueError, match="share"):
-        caster.render_with_cue(content, dataclasses.replace(content, step_mm=content.step_mm * 2), scene.camera, "left")
+    with pytest.raises(ValueError, match="no cue pass"):
+        caster.render_with_cue(content, scene.camera, "left")
+    table = content.classification
+    for cue in (CuePass(table[:, None, :].repeat(len(table), axis=1)), CuePass(table, np.zeros(content.values.shape, np.float32))):
+        with pytest.raises(ValueError, match="classified .* and lit"):
+            caster.render_with_cue(dataclasses.replace(content, cue=cue), scene.camera, "left")
+
+
+def test_cue_pass_sees_the_empty_space_either_classification_can(caster):
+    """A brick only the cue's classification makes visible is marched: the one march's cue
+    equals the cue's own render."""
+    import dataclasses
+
+    from renderer.march import occupancy_grid
+    from renderer.render import march_inputs
+    from renderer.transfer import TransferFunction
+
+    scene, prepared, _ = build(phantom_scene())
+    lows, highs = prepared.brick_lows, prepared.brick_highs
+    clear = TransferFunction.from_points([[0.0, 0, 0, 0, 0], [1.0, 0, 0, 0, 0]])
+    joined = march_inputs(scene, prepared, clear, cue_transfer=scene.transfer)
+    assert not occupancy_grid(lows, highs, joined.classification).any()
+    np.testing.assert_array_equal(joined.occupancy, occupancy_grid(lows, highs, joined.cue.classification))
+    _, _, cue = caster.render_with_cue(joined, scene.camera, "left")
+    alone = caster.render(dataclasses.replace(march_inputs(scene, prepared), probes=np.zeros((0, 4))), scene.camera, "left")[0]
+    assert alone[..., 3].max() > 0.1
+    np.testing.assert_allclose(cue, alone, atol=1e-6)
 
 
 def test_octant_maps_are_built_once_per_occupancy_content(caster, monkeypatch):

@@ -82,8 +82,8 @@ def test_stages_on_the_support_region_equal_the_stages_on_the_whole_image(caster
     for eye in eyes:
         np.testing.assert_allclose(parts.feature[eye], features[eye], atol=1e-6)
     key = log_average(np.stack([parts.content[e] for e in eyes]), np.stack([parts.foreground[e] for e in eyes]), settings.log_delta)
-    assert content_key(parts, scene) == pytest.approx(key, rel=1e-6)
-    frames = thaumatrope_frames(parts, scene, settings.key, key)
+    assert content_key(parts, settings) == pytest.approx(key, rel=1e-6)
+    frames = thaumatrope_frames(parts, settings, settings.key, key)
     for eye in eyes:
         mapped = [tone_map(image, key, settings.key, settings.white, settings.gain) for image in (parts.content[eye], features[eye])]
         expected = [paint_probes(frame, parts.probe_ids[eye]) for frame in interleave(*mapped, settings.period, settings.feature_rows)]
