@@ -192,6 +192,32 @@ def test_probe_truth_matches_the_ray_march_placement():
     assert probe_truth(scene, prepared.volume) == pytest.approx(expected)
 
 
+def test_preparing_renders_from_the_loaded_volume_windowed_once_per_scene(tmp_path, monkeypatch):
+    """A cold cache loads no volume again: each scene's loaded volume is windowed once, for all its conditions."""
+    from renderer import render, stimulus
+    from study import stimuli as study_stimuli
+
+    path = write_protocol(tmp_path)
+    for scene in (tmp_path / "scenes").glob("*.toml"):  # Eq. 2 needs a penetration of more than a step of these small phantoms
+        scene.write_text(scene.read_text() + "\n[thaumatrope]\npenetration = 0.5\n")
+    protocol = load_protocol(path)
+    loads = Counter()
+    loader = study_stimuli.load_scene_volume
+    monkeypatch.setattr(study_stimuli, "load_scene_volume", lambda scene: loads.update([scene.name]) or loader(scene))
+    prepared = StudyStimuli(protocol, stand_in=False, brightness_override=True)
+    assert sum(loads.values()) == 2  # two datasets, each shown by two scenes
+    windowed = Counter()
+    window = render.prepare_volume
+    monkeypatch.setattr(render, "prepare_volume", lambda scene, volume=None: windowed.update([(scene.source, volume is not None)]) or window(scene, volume))
+    monkeypatch.setattr(stimulus, "prepare_volume", lambda scene: pytest.fail(f"{scene.name}: volume loaded again"))
+    monkeypatch.setattr(render, "load_scene_volume", lambda scene: pytest.fail(f"{scene.name}: volume loaded again"))
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    folders = study_stimuli.prepare_stimuli(prepared, protocol.conditions, cache)
+    assert len(folders) == len(protocol.scenes) * len(protocol.conditions) >= 2 * len(protocol.scenes)
+    assert windowed == {(scene.scene.source, True): 1 for scene in protocol.scenes}
+
+
 def test_experiment1_dry_run_puts_red_nearer_in_half_the_scenes():
     stimuli = StudyStimuli(load_protocol(PROTOCOLS / "experiment1.toml"), stand_in=True)
     assert stimuli.stand_in_datasets() == ["Frog", "Chest"]
