@@ -287,5 +287,7 @@ def check_inputs(inputs: MarchInputs) -> None:
     if inputs.cut_planes.shape[0] > MAX_CUTS:
         raise InputError(f"at most {MAX_CUTS} cutting planes, got {inputs.cut_planes.shape[0]}")
     cue = inputs.cue
-    if cue is not None and (cue.classification.ndim != inputs.classification.ndim or (cue.light_occlusion is None) != (inputs.light_occlusion is None)):
-        raise ValueError("the cue pass must be classified (post or pre-integrated) and lit as the content is")
+    if cue is not None:
+        content_kind = (inputs.classification.ndim, inputs.light_occlusion is None)
+        if (cue.classification.ndim, cue.light_occlusion is None) != content_kind:
+            raise ValueError("the cue pass must be classified (post or pre-integrated) and lit as the content is")

@@ -189,7 +189,8 @@ def view_placement(scene: Scene, volume: Volume) -> tuple[np.ndarray, np.ndarray
 
 
 def probe_spheres(scene: Scene, texture_to_world: np.ndarray) -> np.ndarray:
-    """The probes the march draws: world centre xyz and radius, red then green, ``(2, 4)``; ``(0, 4)`` without probes."""
+    """The probes the march draws: world centre xyz and radius, red then green, ``(2, 4)``;
+    ``(0, 4)`` without probes."""
     if scene.probes is None:
         return np.zeros((0, 4))
     radius = scene.probes.radius * scene.volume_width_mm
@@ -198,7 +199,8 @@ def probe_spheres(scene: Scene, texture_to_world: np.ndarray) -> np.ndarray:
 
 
 def spheres_truth(camera: StereoCamera, spheres: np.ndarray) -> dict:
-    """Which of the probe spheres (:func:`probe_spheres`) is nearer, and by how much (:func:`renderer.camera.probe_depth_truth`)."""
+    """Which of the probe spheres (:func:`probe_spheres`) is nearer, and by how much
+    (:func:`renderer.camera.probe_depth_truth`)."""
     return probe_depth_truth(camera, spheres[0, :3], spheres[1, :3])
 
 

@@ -237,7 +237,8 @@ def part_inputs(scene: Scene, prepared: PreparedVolume, lights: dict | None = No
                 lights[key] = light
             inputs = dataclasses.replace(inputs, light_occlusion=lights[key])
         out[part] = inputs
-    out["content"] = dataclasses.replace(out["content"], cue=CuePass(out["cue"].classification, out["cue"].light_occlusion))
+    cue = CuePass(out["cue"].classification, out["cue"].light_occlusion)
+    out["content"] = dataclasses.replace(out["content"], cue=cue)
     return out
 
 

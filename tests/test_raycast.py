@@ -387,7 +387,8 @@ def test_cue_pass_must_be_classified_and_lit_as_the_content(caster):
     with pytest.raises(ValueError, match="no cue pass"):
         caster.render_with_cue(content, scene.camera, "left")
     table = content.classification
-    for cue in (CuePass(table[:, None, :].repeat(len(table), axis=1)), CuePass(table, np.zeros(content.values.shape, np.float32))):
+    preintegrated = CuePass(table[:, None, :].repeat(len(table), axis=1))
+    for cue in (preintegrated, CuePass(table, np.zeros(content.values.shape, np.float32))):
         with pytest.raises(ValueError, match="classified .* and lit"):
             caster.render_with_cue(dataclasses.replace(content, cue=cue), scene.camera, "left")
 
@@ -408,7 +409,8 @@ def test_cue_pass_sees_the_empty_space_either_classification_can(caster):
     assert not occupancy_grid(lows, highs, joined.classification).any()
     np.testing.assert_array_equal(joined.occupancy, occupancy_grid(lows, highs, joined.cue.classification))
     _, _, cue = caster.render_with_cue(joined, scene.camera, "left")
-    alone = caster.render(dataclasses.replace(march_inputs(scene, prepared), probes=np.zeros((0, 4))), scene.camera, "left")[0]
+    without_probes = dataclasses.replace(march_inputs(scene, prepared), probes=np.zeros((0, 4)))
+    alone = caster.render(without_probes, scene.camera, "left")[0]
     assert alone[..., 3].max() > 0.1
     np.testing.assert_allclose(cue, alone, atol=1e-6)
 

@@ -242,7 +242,8 @@ def renderer_imports(module: str) -> set[str]:
             except ModuleNotFoundError:  # a name imported from a module, not a module
                 continue
             origin = Path(spec.origin) if spec is not None and spec.origin else None
-            if origin is not None and origin.is_file() and origin.resolve().is_relative_to(ROOT) and ".venv" not in origin.parts:
+            project = origin is not None and origin.is_file() and origin.resolve().is_relative_to(ROOT)
+            if project and ".venv" not in origin.parts:
                 found.add(name)
     return found
 
@@ -263,7 +264,7 @@ def test_cache_key_sources_hold_every_module_a_stimulus_imports():
             seen.add(module)
             todo += sorted(renderer_imports(module))
     files = {Path(importlib.util.find_spec(module).origin).resolve() for module in seen}
-    assert {ROOT / "renderer" / "stimulus.py", ROOT / "renderer" / "volume.py", ROOT / "renderer" / "errors.py"} <= files
+    assert {ROOT / "renderer" / name for name in ("stimulus.py", "volume.py", "errors.py")} <= files
     assert not files & listed & skipped
     assert sorted(str(path.relative_to(ROOT)) for path in files - listed - skipped) == []
     assert set((ROOT / "renderer").rglob("*.glsl")) <= listed

@@ -198,7 +198,7 @@ def test_preparing_renders_from_the_loaded_volume_windowed_once_per_scene(tmp_pa
     from study import stimuli as study_stimuli
 
     path = write_protocol(tmp_path)
-    for scene in (tmp_path / "scenes").glob("*.toml"):  # Eq. 2 needs a penetration of more than a step of these small phantoms
+    for scene in (tmp_path / "scenes").glob("*.toml"):  # Eq. 2 needs more than a step of these small phantoms
         scene.write_text(scene.read_text() + "\n[thaumatrope]\npenetration = 0.5\n")
     protocol = load_protocol(path)
     loads = Counter()
@@ -208,7 +208,11 @@ def test_preparing_renders_from_the_loaded_volume_windowed_once_per_scene(tmp_pa
     assert sum(loads.values()) == 2  # two datasets, each shown by two scenes
     windowed = Counter()
     window = render.prepare_volume
-    monkeypatch.setattr(render, "prepare_volume", lambda scene, volume=None: windowed.update([(scene.source, volume is not None)]) or window(scene, volume))
+    def counted(scene, volume=None):
+        windowed.update([(scene.source, volume is not None)])
+        return window(scene, volume)
+
+    monkeypatch.setattr(render, "prepare_volume", counted)
     monkeypatch.setattr(stimulus, "prepare_volume", lambda scene: pytest.fail(f"{scene.name}: volume loaded again"))
     monkeypatch.setattr(render, "load_scene_volume", lambda scene: pytest.fail(f"{scene.name}: volume loaded again"))
     cache = tmp_path / "cache"
