@@ -207,7 +207,8 @@ def test_cache_key_covers_the_sources_that_shape_a_stimulus(tmp_path, monkeypatc
     volume = Volume(np.zeros((2, 2, 2), np.uint8), np.eye(4))
     settings = scene_from_dict(SCENE).settings()
     copy = tmp_path / "renderer"
-    shutil.copytree(cache.SOURCE_ROOT / "renderer", copy, ignore=shutil.ignore_patterns("__pycache__"))
+    for package in ("renderer", "thaumatrope"):
+        shutil.copytree(cache.SOURCE_ROOT / package, tmp_path / package, ignore=shutil.ignore_patterns("__pycache__"))
     monkeypatch.setattr(cache, "SOURCE_ROOT", tmp_path)
     before = cache.stimulus_key(volume, settings, "static")
     (copy / "readers").mkdir(exist_ok=True)
@@ -218,7 +219,7 @@ def test_cache_key_covers_the_sources_that_shape_a_stimulus(tmp_path, monkeypatc
         after = cache.stimulus_key(volume, settings, "static")
         assert after != before, name
         before = after
-    errors = copy / "errors.py"
+    errors = tmp_path / "thaumatrope" / "errors.py"
     errors.write_text(errors.read_text() + "\n")
     assert cache.stimulus_key(volume, settings, "static") == before
 
@@ -264,7 +265,7 @@ def test_cache_key_sources_hold_every_module_a_stimulus_imports():
             seen.add(module)
             todo += sorted(renderer_imports(module))
     files = {Path(importlib.util.find_spec(module).origin).resolve() for module in seen}
-    assert {ROOT / "renderer" / name for name in ("stimulus.py", "volume.py", "errors.py")} <= files
+    assert {ROOT / "renderer" / "stimulus.py", ROOT / "renderer" / "volume.py", ROOT / "thaumatrope" / "errors.py"} <= files
     assert not files & listed & skipped
     assert sorted(str(path.relative_to(ROOT)) for path in files - listed - skipped) == []
     assert set((ROOT / "renderer").rglob("*.glsl")) <= listed

@@ -195,7 +195,7 @@ def test_probe_truth_matches_the_ray_march_placement():
 def test_preparing_renders_from_the_loaded_volume_windowed_once_per_scene(tmp_path, monkeypatch):
     """A cold cache loads no volume again: each scene's loaded volume is windowed once, for all its conditions."""
     from renderer import render, stimulus
-    from study import stimuli as study_stimuli
+    from study.design import stimuli as study_stimuli
 
     path = write_protocol(tmp_path)
     for scene in (tmp_path / "scenes").glob("*.toml"):  # Eq. 2 needs more than a step of these small phantoms
