@@ -33,8 +33,9 @@ END_TOLERANCE = 1e-3
 #: Cutting planes the shader takes (``cut_planes[4]`` in ``raycast.frag.glsl``).
 MAX_CUTS = 4
 
-PROBE_COLOURS = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # red, green
+#: The two probes, in the order of ``MarchInputs.probes`` and of the probe ids (1, 2) painted into a stimulus.
 PROBE_NAMES = ("red", "green")
+PROBE_COLOURS = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 
 
 @dataclass(frozen=True)

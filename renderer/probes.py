@@ -21,9 +21,9 @@ import numpy as np
 from scipy.ndimage import distance_transform_edt
 
 from renderer.camera import StereoCamera
-from renderer.march import MarchInputs
+from renderer.march import PROBE_NAMES, MarchInputs
 from renderer.reference import trilinear
-from renderer.render import PreparedVolume, march_inputs
+from renderer.render import HIDDEN_PROBE_VISIBILITY, PreparedVolume, march_inputs
 from renderer.scene import Scene
 from thaumatrope.errors import InputError
 
@@ -269,13 +269,9 @@ TIE_THRESHOLD_ARCMIN = 2.0
 NEIGHBOURHOOD = 0.05
 #: Material: a voxel whose opacity per ray step is at least this.
 MATERIAL_OPACITY = 0.01
-#: A probe is hidden from an eye when no point of its visible disc has this transmittance
-#: (the renderer's hidden-probe warning, ``renderer.render.HIDDEN_PROBE_VISIBILITY``).
-HIDDEN_VISIBILITY = 0.25
 #: The probes overlap on screen when their projected centres are closer than this many
 #: projected radii summed (1: the discs touch).
 OVERLAP_GAP = 1.0
-PROBE_NAMES = ("red", "green")
 
 
 def vergence_arcmin(camera: StereoCamera, points: np.ndarray) -> np.ndarray:
@@ -345,7 +341,7 @@ def probe_problems(inputs: MarchInputs, camera: StereoCamera) -> list[str]:
     - in empty space: no material (per-step opacity >= ``MATERIAL_OPACITY``) within
       ``NEIGHBOURHOOD`` of the volume width, so there is no transparency to resolve;
     - hidden from an eye: off its image, or no point of its disc with transmittance
-      ``HIDDEN_VISIBILITY``;
+      ``renderer.render.HIDDEN_PROBE_VISIBILITY`` (the renderer's hidden-probe warning);
     - overlapping on screen in an eye.
     """
     if inputs.probes.shape[0] != 2:
@@ -373,10 +369,10 @@ def probe_problems(inputs: MarchInputs, camera: StereoCamera) -> list[str]:
                 problems.append(f"{name} probe is hidden from the {eye} eye: it lies outside the image; move it into view")
                 continue
             visibility = disc_visibility(inputs, camera, eye, centre, radius)
-            if visibility < HIDDEN_VISIBILITY:
+            if visibility < HIDDEN_PROBE_VISIBILITY:
                 problems.append(
                     f"{name} probe is hidden from the {eye} eye: at most {visibility:.2f} of it shows through the material "
-                    f"in front (at least {HIDDEN_VISIBILITY} needed); move it nearer the viewer"
+                    f"in front (at least {HIDDEN_PROBE_VISIBILITY} needed); move it nearer the viewer"
                 )
     for eye in ("left", "right"):
         gap = float(_screen_gap(camera, eye, centres[:1], centres[1:], radius)[0])

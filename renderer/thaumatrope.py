@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from renderer.march import PROBE_COLOURS
 from thaumatrope.errors import InputError
 
 REC709 = np.array([0.2126, 0.7152, 0.0722])
@@ -312,9 +313,6 @@ def static_combination(content: np.ndarray, feature: np.ndarray, gain: float = 1
     return np.clip(combined, 0.0, 1.0, out=combined)
 
 
-PROBE_RGB = np.array([(1.0, 0.0, 0.0), (0.0, 1.0, 0.0)])  # id 1 red, id 2 green
-
-
 def paint_probes(image: np.ndarray, probe_ids: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """Probe pixels in pure red (id 1) and pure green (id 2), as the paper shows them.
 
@@ -327,7 +325,7 @@ def paint_probes(image: np.ndarray, probe_ids: np.ndarray, out: np.ndarray | Non
     ids = np.asarray(probe_ids)
     where = np.flatnonzero(ids)  # probes cover few pixels: find them once, by position
     rows, cols = np.unravel_index(where, ids.shape)
-    out[rows, cols] = PROBE_RGB[ids.reshape(-1)[where] - 1]
+    out[rows, cols] = PROBE_COLOURS[ids.reshape(-1)[where] - 1]  # id 1 red, id 2 green
     return out
 
 
