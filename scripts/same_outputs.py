@@ -46,9 +46,6 @@ from PIL import Image
 #: The float64 reference's tolerance of the GPU caster, per channel in [0, 1] units
 #: (``TOLERANCE`` in tests/test_raycast.py: "a quarter of an 8-bit level").
 FLOAT_TOLERANCE = 1e-3
-#: The same in 8-bit images: a float that moves by at most ``FLOAT_TOLERANCE`` can change its
-#: rounding to 8 bits by one level, never more.
-LEVEL_TOLERANCE = 1
 
 CONDITIONS = ("traditional", "static", "thaumatrope")
 #: Figures are drawn at this size (same before and after) to keep the whole run within minutes.
@@ -60,14 +57,17 @@ WORK_DIR = "_work"
 
 # --- noise: what may differ between two runs of the same code, and why --------------------------
 
-#: JSON keys dropped wherever they occur (timings, clocks, versions, host).
+#: JSON keys whose value (a number or a string, not a folder of values such as a BIDS sidecar's
+#: column description) is dropped wherever they occur: clocks, durations, versions, host.
 NOISE_KEY = re.compile(
-    r"(^|_)(utc|time|times|timestamp|timings|timings_s|duration|elapsed|seconds|wall_s|date|created|host|hostname"
+    r"(^|_)(utc|time|timestamp|duration|elapsed|seconds|wall_s|date|created|host|hostname"
     r"|software_version|package_version|version|git_commit|commit|gl_renderer|python|platform|thaumatrope_path)$"
 )
+#: JSON keys dropped whatever their value: the measured durations of a command's stages.
+TIMINGS_KEY = re.compile(r"^timings(_s)?$")
 #: Keys whose value is the stimulus cache key: it hashes the renderer's source files, so any code
 #: edit changes it by design.
-CODE_HASH_KEY = re.compile(r"^(cache_key|stimulus_hash|key)$")
+CODE_HASH_KEY = re.compile(r"^(cache_key|stimulus_hash)$")
 #: Table columns set aside: clocks, the software version, and the code-derived stimulus hash.
 NOISE_COLUMN = re.compile(r"(_utc|_time|timestamp|software_version|stimulus_hash|GeneratedBy)$", re.IGNORECASE)
 #: A clock reading inside text (a line of stdout, Markdown, HTML, a JSON string): masked in place.
@@ -78,8 +78,12 @@ DURATION = re.compile(r"\b\d+(\.\d+)?\s?(s|ms|sec|seconds|min)\b")
 SVG_ID = re.compile(r"\b([a-z])([0-9a-f]{10})\b")
 
 
-def noise_key(key: str) -> str | None:
-    """Why a JSON key is noise (``None``: it is not)."""
+def noise_key(key: str, value: Any) -> str | None:
+    """Why a JSON key and its value are noise (``None``: they are not)."""
+    if TIMINGS_KEY.match(key):
+        return "durations"
+    if isinstance(value, (dict, list)):
+        return None
     if CODE_HASH_KEY.match(key):
         return "code-derived hash"
     if NOISE_KEY.search(key.lower()):
@@ -281,7 +285,7 @@ def strip_json(value: Any, dropped: dict[str, Any], where: str = "", durations: 
     if isinstance(value, dict):
         kept = {}
         for key, item in value.items():
-            if (why := noise_key(str(key))) is not None:
+            if (why := noise_key(str(key), item)) is not None:
                 dropped[f"{where}/{key} ({why})"] = item
             else:
                 kept[key] = strip_json(item, dropped, f"{where}/{key}", durations)
@@ -328,11 +332,11 @@ def compare_tables(left: pd.DataFrame, right: pd.DataFrame, tolerance: float, la
         return Verdict("different", detail=f"{label}columns differ: {list(left.columns)} vs {list(right.columns)}")
     noise = [c for c in left.columns if NOISE_COLUMN.search(str(c))]
     set_aside = [f"{label}column {c}" for c in noise if not left[c].equals(right[c])]
-    rows = [frame_records(frame.drop(columns=noise))[1] for frame in (left, right)]
+    kept, rows = zip(*(frame_records(frame.drop(columns=noise)) for frame in (left, right)), strict=True)
     if sort:
-        rows = [sorted(r, key=lambda row: [(v is None, str(v)) for v in row]) for r in rows]
+        rows = tuple(sorted(r, key=lambda row: [(v is None, str(v)) for v in row]) for r in rows)
     diff = TreeDiff(tolerance)
-    diff.walk(rows[0], rows[1], label)
+    diff.walk(*([dict(zip(kept[0], row, strict=True)) for row in r] for r in rows), f"{label}row")
     return diff.verdict(set_aside)
 
 
@@ -382,7 +386,13 @@ def load_array(path: Path) -> dict[str, np.ndarray]:
         return {"": np.asarray(image), "(mode)": np.array(image.mode)}
 
 
-def compare_arrays(a: Path, b: Path, float_tolerance: float, level_tolerance: int) -> Verdict:
+def level_tolerance(dtype: np.dtype, tolerance: float) -> int:
+    """Integer pixels: a float in [0, 1] that moves by ``tolerance`` moves its rounding by this many levels
+    (1 in 8 bits for 1e-3)."""
+    return math.ceil(tolerance * np.iinfo(dtype).max)
+
+
+def compare_arrays(a: Path, b: Path, float_tolerance: float) -> Verdict:
     left, right = load_array(a), load_array(b)
     if left.keys() != right.keys():
         return Verdict("different", detail=f"arrays differ: {sorted(set(left) ^ set(right))}")
@@ -402,7 +412,7 @@ def compare_arrays(a: Path, b: Path, float_tolerance: float, level_tolerance: in
             within &= diff <= float_tolerance and bool((np.isnan(x) == np.isnan(y)).all())
         else:
             worst.append(f"{name or 'pixels'} max |diff| {diff:.0f} level(s) of {np.iinfo(x.dtype).max}")
-            within &= diff <= level_tolerance
+            within &= diff <= level_tolerance(x.dtype, float_tolerance)
     if not worst:
         return Verdict("same", ["image metadata/compression"] if a.suffix == ".png" else ["array container bytes"])
     return Verdict("close" if within else "different", detail="; ".join(worst))
@@ -456,7 +466,7 @@ def compare_file(path: str, a: Path, b: Path, args: argparse.Namespace) -> tuple
         if data_a.startswith(b"SQLite format 3\x00"):
             return "SQLite", compare_sqlite(a, b, args.tolerance)
         if suffix in (".png", ".npy", ".npz"):
-            return "image/array", compare_arrays(a, b, args.tolerance, args.level_tolerance)
+            return "image/array", compare_arrays(a, b, args.tolerance)
         if suffix in TEXT_SUFFIXES:
             return "text", compare_text(data_a, data_b, suffix == ".svg")
     except (ValueError, sqlite3.Error, OSError, pd.errors.ParserError) as error:
@@ -488,15 +498,14 @@ def compare(args: argparse.Namespace) -> int:
         if verdict.outcome == "different":
             different.append((path, f"{kind}: {verdict.detail}"))
         elif verdict.outcome == "close":
-            close.append((path, f"{kind}: {verdict.detail}"))
+            aside = f" (set aside: {', '.join(verdict.set_aside)})" if verdict.set_aside else ""
+            close.append((path, f"{kind}: {verdict.detail}{aside}"))
         elif kind == "bytes":
             identical.append(path)
         else:
             noise.setdefault(kind, []).append(path)
             names = noise_names.setdefault(kind, set())
             names.update(re.sub(r"/(sub-[^/]+|[a-z]+_[AB])(?=/|$)", "/*", n) for n in verdict.set_aside)
-        if verdict.outcome == "close" and verdict.set_aside:
-            noise_names.setdefault(kind, set()).update(verdict.set_aside)
 
     print(f"Compared {args.before} (BEFORE) with {args.after} (AFTER): {len(before | after)} files "
           f"(the run's working folder {WORK_DIR}/ aside: stimulus cache, keyed by a hash of the source files, "
@@ -506,7 +515,7 @@ def compare(args: argparse.Namespace) -> int:
     for kind in sorted(noise):
         print(f"    {kind}: {len(noise[kind])} file(s); set aside: {', '.join(sorted(noise_names[kind])) or '-'}")
     print(f"  {len(close)} within float tolerance ({args.tolerance:g} per channel in [0, 1] units / relative above 1, "
-          f"{args.level_tolerance} level in 8 bits: the float64 reference's TOLERANCE in tests/test_raycast.py)")
+          f"{level_tolerance(np.dtype(np.uint8), args.tolerance)} level(s) in 8 bits: the float64 reference's TOLERANCE in tests/test_raycast.py)")
     for path, detail in close:
         print(f"    {path}: {detail}")
     print(f"  {len(different)} DIFFERENT")
@@ -532,8 +541,6 @@ def main(argv: list[str] | None = None) -> int:
     compare_parser.add_argument("after", type=Path)
     compare_parser.add_argument("--tolerance", type=float, default=FLOAT_TOLERANCE,
                                 help=f"float tolerance (default {FLOAT_TOLERANCE:g}, tests/test_raycast.py TOLERANCE)")
-    compare_parser.add_argument("--level-tolerance", type=int, default=LEVEL_TOLERANCE,
-                                help=f"tolerance of 8/16-bit pixels in levels (default {LEVEL_TOLERANCE})")
     compare_parser.set_defaults(handler=compare)
     args = parser.parse_args(argv)
     return args.handler(args)
