@@ -58,11 +58,13 @@ WORK_DIR = "_work"
 # --- noise: what may differ between two runs of the same code, and why --------------------------
 
 #: JSON keys whose value (a number or a string, not a folder of values such as a BIDS sidecar's
-#: column description) is dropped wherever they occur: clocks, durations, versions, host.
-NOISE_KEY = re.compile(
-    r"(^|_)(utc|time|timestamp|duration|elapsed|seconds|wall_s|date|created|host|hostname"
-    r"|software_version|package_version|version|git_commit|commit|gl_renderer|python|platform|thaumatrope_path)$"
-)
+#: column description) is dropped wherever they occur, by why.
+NOISE_KEYS = {
+    "clock": re.compile(r"(^|_)(utc|time|timestamp|date|created)$"),
+    "duration": re.compile(r"(^|_)(duration|elapsed|seconds|wall_s)$"),
+    "version": re.compile(r"(^|_)(software_version|package_version|version|git_commit|commit)$"),
+    "host": re.compile(r"(^|_)(host|hostname|gl_renderer|python|platform|thaumatrope_path)$"),
+}
 #: JSON keys dropped whatever their value: the measured durations of a command's stages.
 TIMINGS_KEY = re.compile(r"^timings(_s)?$")
 #: Keys whose value is the stimulus cache key: it hashes the renderer's source files, so any code
@@ -86,9 +88,7 @@ def noise_key(key: str, value: Any) -> str | None:
         return None
     if CODE_HASH_KEY.match(key):
         return "code-derived hash"
-    if NOISE_KEY.search(key.lower()):
-        return "time/version/host"
-    return None
+    return next((why for why, pattern in NOISE_KEYS.items() if pattern.search(key.lower())), None)
 
 
 # --- produce -------------------------------------------------------------------------------------
@@ -510,6 +510,13 @@ def compare(args: argparse.Namespace) -> int:
     print(f"Compared {args.before} (BEFORE) with {args.after} (AFTER): {len(before | after)} files "
           f"(the run's working folder {WORK_DIR}/ aside: stimulus cache, keyed by a hash of the source files, "
           "whose frames are the stimulus/ copies, and the empty display config)")
+    for label, root in (("BEFORE", args.before), ("AFTER", args.after)):
+        record = json.loads((root / "commands.json").read_text())
+        failed = [" ".join(c["argv"][:2] + c["argv"][2:3]) + f" (exit {c['returncode']})"
+                  for c in record["commands"] if c["returncode"] != 0]
+        print(f"  {label}: {len(record['commands'])} commands by {record.get('thaumatrope_path')} at "
+              f"{record.get('git_commit') or '?'} in {record.get('seconds')} s; non-zero exits: {', '.join(failed) or 'none'}; "
+              f"scenes skipped (volume missing): {', '.join(s['scene'] for s in record['skipped_scenes']) or 'none'}")
     print(f"  {len(identical)} identical byte for byte")
     print(f"  {sum(map(len, noise.values()))} equal with noise set aside")
     for kind in sorted(noise):
