@@ -80,6 +80,11 @@ DURATION = re.compile(r"\b\d+(\.\d+)?\s?(s|ms|sec|seconds|min)\b")
 SVG_ID = re.compile(r"\b([a-z])([0-9a-f]{10})\b")
 
 
+#: Every subcommand, whose ``--help`` (its arguments, defaults and texts) is an output too.
+HELP_COMMANDS = ("analyze", "brightness", "check", "display-check", "export", "figures", "merge", "place-probes", "plan",
+                 "power", "prepare", "render", "run", "slots", "stimulus", "tune")
+
+
 def noise_key(key: str, value: Any) -> str | None:
     """Why a JSON key and its value are noise (``None``: they are not)."""
     if TIMINGS_KEY.match(key):
@@ -145,7 +150,7 @@ def produce(args: argparse.Namespace) -> int:
     shutil.copytree(repo / "protocols", outdir / "inputs" / "protocols")
     env = dict(os.environ, THAUMATROPE_CACHE=str(outdir / WORK_DIR / "cache"),
                THAUMATROPE_CONFIG=str(outdir / WORK_DIR / "config"), THAUMATROPE_VOLUMES=str(volumes),
-               TZ="UTC", LC_ALL="C.UTF-8")
+               TZ="UTC", LC_ALL="C.UTF-8", COLUMNS="100")  # COLUMNS: argparse wraps --help to it
     run = Recorder(outdir, executable, env)
     started = time.perf_counter()
 
@@ -167,6 +172,7 @@ def produce(args: argparse.Namespace) -> int:
                        ["export", database, "--csv", f"study/{study}.csv", "--bids", f"study/{study}_bids"],
                        ["analyze", database, "--out", f"analysis/{study}"]])
     chains.append([["analyze", "--paper-check"]])
+    chains.append([["--help"], *([command, "--help"] for command in HELP_COMMANDS)])  # the command line itself
     width, height = FIGURE_SIZE
     for scene in scenes:
         name = Path(scene).stem
