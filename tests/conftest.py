@@ -1,17 +1,13 @@
-"""Shared fixtures. GL tests run for real: a missing GL stack fails the run with the install hint."""
+"""The shared pytest fixtures (the plain helpers are in ``helpers.py``). GL tests run for real: a missing GL
+stack fails the run with the install hint."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
-import numpy as np
 import pytest
+from helpers import private_x_server
 
-from renderer.render import march_inputs, prepare_volume
-from renderer.scene import scene_from_dict, volumes_root
 from thaumatrope.gl import GLUnavailable
 
-SHARED_VOLUMES = volumes_root()  # where the scenes' {volumes} points: THAUMATROPE_VOLUMES honoured
 #: Test modules that open glfw (GLX) windows in this process. A thread has one current context
 #: across GLX and EGL: a GLX context made current while the session's EGL one is fails (X BadAccess,
 #: which exits), so these run first. `thaumatrope run` renders inside thaumatrope.gl.offscreen_rendering,
@@ -35,14 +31,14 @@ def caster():
         pytest.fail(str(error), pytrace=False)
 
 
-def build(document: dict, source: Path | None = None):
-    """Scene, prepared volume and march inputs from a scene dict."""
-    scene = scene_from_dict(document, source=source)
-    prepared = prepare_volume(scene)
-    return scene, prepared, march_inputs(scene, prepared)
+@pytest.fixture(scope="session")
+def xvfb():
+    """A private X server (``Xvfb :N -screen 0 1280x1024x24``); DISPLAY set to it for the session."""
+    yield from private_x_server((1280, 1024), 90)
 
 
-def save_volume(path: Path, data: np.ndarray, spacing=(1.0, 1.0, 1.0)) -> Path:
-    """An .npz volume file the loaders read (data as (nz, ny, nx))."""
-    np.savez(path, data=data, spacing=np.asarray(spacing, dtype=np.float64))
-    return path
+@pytest.fixture
+def config(tmp_path, monkeypatch):
+    """A private display-check record and stimulus cache."""
+    monkeypatch.setenv("THAUMATROPE_CONFIG", str(tmp_path / "config"))
+    return tmp_path

@@ -10,7 +10,7 @@ from pathlib import Path
 import matplotlib.figure
 import pandas as pd
 import pytest
-from test_study_fixtures import PROTOCOLS, assert_one_line_error, digest, run_cli, write_protocol
+from helpers import PROTOCOLS, assert_one_line_error, digest, run_cli, write_protocol
 
 from analysis.data import load_trials
 from analysis.tables import comparison_frame, specs_for

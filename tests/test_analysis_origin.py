@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from test_study_fixtures import ROOT, Person, run_cli, write_protocol
+from helpers import ROOT, Person, run_cli, write_protocol
 
 from analysis.data import load_trials
 from analysis.tables import TABLES, comparison_frame

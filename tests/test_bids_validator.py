@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from test_study_fixtures import run_cli, write_protocol
+from helpers import run_cli, write_protocol
 
 #: What the validator may still say: nothing in the data fills these (docs/study.md).
 UNFILLABLE = {("JSON_KEY_RECOMMENDED", "HEDVersion"), ("JSON_KEY_RECOMMENDED", "SourceDatasets"),

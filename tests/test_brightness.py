@@ -9,8 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import save_volume
-from test_study_fixtures import Person, write_protocol
+from helpers import Person, save_volume, write_protocol
 
 from data_schema import validate
 from renderer.scene import load_scene, scene_from_dict
@@ -190,7 +189,7 @@ def test_rows_without_the_override_say_so(tmp_path):
 
 
 def test_stimulus_warns_on_stderr_when_out_of_tolerance(tmp_path):
-    from test_study_fixtures import run_cli, to_toml
+    from helpers import run_cli, to_toml
 
     scene = tmp_path / "paper.toml"
     scene.write_text(to_toml({**SCENE, "render": {"width": 32, "height": 24}, "thaumatrope": {"brightness": "paper"}}))

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from test_study_fixtures import assert_one_line_error, run_cli, write_protocol
+from helpers import assert_one_line_error, run_cli, write_protocol
 
 from analysis.check import infer_schema
 

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from test_study_fixtures import PROTOCOLS, assert_one_line_error, digest, run_cli, write_protocol
+from helpers import PROTOCOLS, assert_one_line_error, digest, run_cli, write_protocol
 
 from analysis.data import load_trials
 from study.presentation.display_check import passed_check

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import build, save_volume
+from helpers import build, save_volume
 
 from renderer.march import rotation_matrix
 from renderer.reference import render_reference

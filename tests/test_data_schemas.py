@@ -11,7 +11,7 @@ from pathlib import Path
 
 import jsonschema
 import pytest
-from test_study_fixtures import database_document, run_cli, write_protocol
+from helpers import database_document, run_cli, write_protocol
 
 from data_schema import SCHEMA_DIR, Validator, _registry, schema, typed_cell, validate, validate_table
 from study.data.store import TRIAL_COLUMNS

@@ -14,7 +14,7 @@ import sys
 import textwrap
 
 import pytest
-from test_study_fixtures import ROOT, assert_one_line_error, digest, run_cli, write_protocol
+from helpers import ROOT, assert_one_line_error, digest, run_cli, write_protocol
 
 from study.data.store import StudyStore, _check_file
 from study.design.protocol import load_protocol

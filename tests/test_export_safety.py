@@ -7,7 +7,7 @@ import os
 
 import pandas as pd
 import pytest
-from test_study_fixtures import assert_one_line_error, digest, run_cli, write_protocol
+from helpers import assert_one_line_error, digest, run_cli, write_protocol
 
 from study.data.export import export_bids
 from study.data.store import StudyStore

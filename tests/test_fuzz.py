@@ -23,9 +23,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fuzz_harness import GOOD, Case, run_case
+from helpers import protocol_document, run_cli, to_toml, write_protocol
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from test_study_fixtures import protocol_document, run_cli, to_toml, write_protocol
 
 CASES = int(os.environ.get("FUZZ_CASES", "8"))
 REPORT = os.environ.get("FUZZ_REPORT")

@@ -18,7 +18,7 @@ import nrrd
 import numpy as np
 import pandas as pd
 import pytest
-from test_study_fixtures import ROOT, assert_one_line_error, digest, run_cli, to_toml, write_protocol
+from helpers import ROOT, assert_one_line_error, digest, run_cli, to_toml, write_protocol
 
 from renderer.readers import load_volume
 from renderer.scene import load_scene, scene_from_dict

@@ -161,7 +161,7 @@ def test_a_killed_session_s_presentation_record_is_closed_when_the_participant_r
     """A killed process leaves its presentation record without an outcome; the participant's
     next session marks it interrupted, as the store does the session itself, and touches
     neither the new record nor another participant's."""
-    from test_study_fixtures import write_protocol
+    from helpers import write_protocol
 
     from study.data.store import StudyStore
     from study.design.protocol import load_protocol

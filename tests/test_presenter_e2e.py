@@ -10,8 +10,7 @@ import subprocess
 import time
 
 import pytest
-from test_presenter_gl import ROOT, THAUMATROPE, config, xvfb  # noqa: F401  (fixtures)
-from test_study_fixtures import database_document, digest
+from helpers import ROOT, THAUMATROPE, database_document, digest
 
 from data_schema import validate
 from study.data.store import StudyStore
@@ -26,7 +25,7 @@ def xdotool(*keys: str) -> None:
     subprocess.run(["xdotool", "key", *keys], check=True, timeout=20)
 
 
-def test_demo_participant_in_a_window_with_typed_keys(xvfb, config):  # noqa: F811
+def test_demo_participant_in_a_window_with_typed_keys(xvfb, config):
     if shutil.which("xdotool") is None:
         pytest.fail("xdotool is missing: apt-get install -y xvfb xdotool", pytrace=False)
     data = config / "demo.sqlite"
@@ -85,7 +84,7 @@ def test_demo_participant_in_a_window_with_typed_keys(xvfb, config):  # noqa: F8
         store.close()
 
 
-def test_escape_confirmed_keeps_finished_trials_and_the_same_command_resumes(xvfb, config):  # noqa: F811
+def test_escape_confirmed_keeps_finished_trials_and_the_same_command_resumes(xvfb, config):
     """Escape then Y mid-session: exit 3, trial 1 kept; the same command resumes at trial 2."""
     data = config / "abort.sqlite"
     env = {**os.environ, "THAUMATROPE_CACHE": str(config / "cache")}
@@ -142,7 +141,7 @@ def test_escape_confirmed_keeps_finished_trials_and_the_same_command_resumes(xvf
     assert [s["outcome"] for s in document["presentation_sessions"]] == ["aborted", "finished"]
 
 
-def test_display_check_pass_is_what_lets_run_start_without_skipping(xvfb, config):  # noqa: F811
+def test_display_check_pass_is_what_lets_run_start_without_skipping(xvfb, config):
     """No check: run refuses the mode; a check answered Y is recorded; then run starts."""
     env = {**os.environ, "THAUMATROPE_CACHE": str(config / "cache")}
     window = ["--display", "top-bottom", "--override-refresh", "--window-size", "320x240"]
@@ -182,7 +181,7 @@ def test_display_check_pass_is_what_lets_run_start_without_skipping(xvfb, config
         started.communicate(timeout=30)
 
 
-def test_a_stimulus_larger_than_the_view_is_refused_before_anything_is_written(xvfb, config):  # noqa: F811
+def test_a_stimulus_larger_than_the_view_is_refused_before_anything_is_written(xvfb, config):
     """640x480 frames in a 320x240 window: one line, exit 2; no database made, an existing one left byte for byte."""
     data = config / "fit.sqlite"
     env = {**os.environ, "THAUMATROPE_CACHE": str(config / "cache")}
@@ -211,7 +210,7 @@ def test_a_stimulus_larger_than_the_view_is_refused_before_anything_is_written(x
     connection.close()
 
 
-def test_a_crash_mid_session_ends_both_session_records_interrupted(xvfb, config):  # noqa: F811
+def test_a_crash_mid_session_ends_both_session_records_interrupted(xvfb, config):
     """The cached frames vanish after trial 1 began: one line, exit 2, trial 1 kept, no session without an outcome."""
     data = config / "crash.sqlite"
     cache = config / "cache"

@@ -16,8 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from test_presenter_gl import ROOT, THAUMATROPE, private_x_server
-from test_study_fixtures import database_document
+from helpers import ROOT, THAUMATROPE, database_document, private_x_server
 
 from data_schema import validate
 from study.data.store import StudyStore

@@ -2,78 +2,15 @@
 
 from __future__ import annotations
 
-import os
-import shutil
 import string
 import subprocess
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import ROOT, THAUMATROPE
 
 from study.presentation.compose import MODES, Layout, compose, frame_stats
-
-ROOT = Path(__file__).resolve().parents[1]
-THAUMATROPE = str(Path(sys.executable).with_name("thaumatrope"))
-
-
-def x_server_accepts(number: int) -> bool:
-    """Whether X server ``:number`` takes connections (its socket file appears before it listens)."""
-    import socket
-
-    with socket.socket(socket.AF_UNIX) as probe:
-        try:
-            probe.connect(f"/tmp/.X11-unix/X{number}")
-        except OSError:
-            return False
-    return True
-
-
-def private_x_server(size: tuple[int, int], first: int):
-    """A private ``Xvfb`` of ``size`` on the first free display from ``:first``, DISPLAY set to it until the
-    generator is closed (for a fixture to yield from)."""
-    if shutil.which("Xvfb") is None or shutil.which("xdotool") is None:
-        pytest.fail("Xvfb or xdotool is missing: apt-get install -y xvfb xdotool (the presenter tests open real windows)",
-                    pytrace=False)  # fmt: skip
-    number = next(n for n in range(first, first + 100)
-                  if not Path(f"/tmp/.X{n}-lock").exists() and not Path(f"/tmp/.X11-unix/X{n}").exists())  # fmt: skip
-    server = subprocess.Popen(
-        ["Xvfb", f":{number}", "-screen", "0", f"{size[0]}x{size[1]}x24", "-nolisten", "tcp"],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    deadline = time.monotonic() + 10
-    while not x_server_accepts(number):
-        if server.poll() is not None or time.monotonic() > deadline:
-            server.kill()
-            pytest.fail(f"Xvfb :{number} did not start", pytrace=False)
-        time.sleep(0.05)
-    previous = os.environ.get("DISPLAY")
-    os.environ["DISPLAY"] = f":{number}"
-    try:
-        yield f":{number}"
-    finally:
-        if previous is None:
-            os.environ.pop("DISPLAY", None)
-        else:
-            os.environ["DISPLAY"] = previous
-        server.terminate()
-        server.wait(timeout=10)
-
-
-@pytest.fixture(scope="session")
-def xvfb():
-    """A private X server (``Xvfb :N -screen 0 1280x1024x24``); DISPLAY set to it for the session."""
-    yield from private_x_server((1280, 1024), 90)
-
-
-@pytest.fixture
-def config(tmp_path, monkeypatch):
-    """A private display-check record and stimulus cache."""
-    monkeypatch.setenv("THAUMATROPE_CONFIG", str(tmp_path / "config"))
-    return tmp_path
 
 
 @pytest.mark.parametrize(

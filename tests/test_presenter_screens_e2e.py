@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import shutil
 import subprocess
 import time
@@ -13,9 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from PIL import ImageGrab
-from test_presenter_gl import ROOT, THAUMATROPE, xvfb  # noqa: F401  (fixture)
-from test_study_fixtures import database_document
+from helpers import ROOT, THAUMATROPE, answer, coloured, database_document, grab, xdotool
 
 from data_schema import validate, validate_table
 from study.data.store import StudyStore
@@ -27,23 +24,6 @@ VIEW = (240, 320)
 ANSWERS = [("3", "g"), ("5", "r"), ("0", "r"), ("2", "g")]
 
 
-def xdotool(*args: str) -> str:
-    return subprocess.run(["xdotool", *args], check=True, timeout=60, capture_output=True, text=True).stdout
-
-
-def grab() -> np.ndarray:
-    """The thaumatrope window as the X server shows it: ``(rows, columns, 3)`` uint8."""
-    window = xdotool("search", "--sync", "--onlyvisible", "--name", "thaumatrope").split()[0]
-    shell = dict(re.findall(r"(\w+)=(\d+)", xdotool("getwindowgeometry", "--shell", window)))
-    x, y, w, h = (int(shell[k]) for k in ("X", "Y", "WIDTH", "HEIGHT"))
-    return np.asarray(ImageGrab.grab(bbox=(x, y, x + w, y + h), xdisplay=os.environ["DISPLAY"]).convert("RGB"))
-
-
-def coloured(image: np.ndarray) -> int:
-    """Pixels that are not grey: the stimulus (text and the fixation cross are white on black)."""
-    return int(((image.max(axis=2).astype(int) - image.min(axis=2)) > 40).sum())
-
-
 def shows(image: np.ndarray, text: str, where: str = "centre", align: str = "center", band: int = 0) -> bool:
     """Whether the bright pixels of ``image`` (of its bottom ``band`` rows, where given) are those of
     ``text`` drawn as the presenter draws it (intersection over union above 0.9)."""
@@ -53,7 +33,7 @@ def shows(image: np.ndarray, text: str, where: str = "centre", align: str = "cen
 
 
 @pytest.fixture(scope="module")
-def cache(tmp_path_factory, xvfb):  # noqa: F811
+def cache(tmp_path_factory, xvfb):
     """A stimulus cache filled by a first session (aborted), so that each test's session starts at once."""
     folder = tmp_path_factory.mktemp("screens")
     env = {**os.environ, "THAUMATROPE_CACHE": str(folder / "cache"), "THAUMATROPE_CONFIG": str(folder / "config")}
@@ -89,13 +69,6 @@ def start(protocol: Path, participant: str, data: Path, env: dict, before_ready=
     line = process.stderr.readline()
     assert "trials" in line, line + process.stderr.read()
     return process
-
-
-def answer(rating: str, judgment: str) -> None:
-    time.sleep(1.0)  # the fixation (0.5 s) is over
-    xdotool("key", rating)
-    time.sleep(0.3)
-    xdotool("key", judgment)
 
 
 def environment(tmp_path: Path, cache: Path) -> dict:

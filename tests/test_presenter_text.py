@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_presenter_gl import ROOT
+from helpers import ROOT
 
 from study.design.protocol import load_protocol
 from study.presentation.presenter import judgment_prompt, rating_prompt, screen_texts

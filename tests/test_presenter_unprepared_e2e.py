@@ -12,8 +12,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from test_presenter_gl import ROOT, THAUMATROPE, xvfb  # noqa: F401  (fixture)
-from test_presenter_screens_e2e import answer, coloured, grab, xdotool
+from helpers import ROOT, THAUMATROPE, answer, coloured, grab, xdotool
 
 ANSWERS = [("3", "g"), ("5", "r"), ("0", "r"), ("2", "g")]
 DISPLAY_ARGS = ["--display", "mono", "--window-size", "320x240", "--stimulus-size", "160x120", "--override-refresh"]
@@ -50,7 +49,7 @@ def session_trial_one(folder: Path, cache: Path) -> np.ndarray:
     return shown
 
 
-def test_stimuli_rendered_after_the_window_opened_are_shown(tmp_path, xvfb):  # noqa: F811
+def test_stimuli_rendered_after_the_window_opened_are_shown(tmp_path, xvfb):
     prepared_cache = tmp_path / "prepared" / "cache"
     env = {**os.environ, "THAUMATROPE_CACHE": str(prepared_cache), "THAUMATROPE_CONFIG": str(tmp_path / "prepared" / "config")}
     subprocess.run([THAUMATROPE, "prepare", str(ROOT / "protocols/demo.toml"), *DISPLAY_ARGS], check=True, timeout=600, env=env,

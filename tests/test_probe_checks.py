@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import build
+from helpers import build
 
 from renderer.probes import (
     MAX_SEPARATION,

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import nrrd
 import numpy as np
-from conftest import save_volume
+from helpers import save_volume
 
 from data_schema import validate
 from thaumatrope.cli import main

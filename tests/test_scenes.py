@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import SHARED_VOLUMES, build
+from helpers import SHARED_VOLUMES, build
 
 from renderer.probes import MAX_SEPARATION, scene_probe_problems
 from renderer.render import hidden_probe_warnings, march_inputs, prepare_volume

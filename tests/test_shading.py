@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import build
+from helpers import build
 
 from renderer.shading import light_occlusion
 

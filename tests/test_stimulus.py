@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import save_volume
+from helpers import save_volume
 from PIL import Image
 
 from data_schema import validate

@@ -6,9 +6,9 @@ import dataclasses
 from collections import Counter
 from pathlib import Path
 
+from helpers import PROTOCOLS
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from test_study_fixtures import PROTOCOLS
 
 from study.design.assignment import assign, balance_problems, condition_counts, design
 from study.design.protocol import Protocol, StudyScene, load_protocol

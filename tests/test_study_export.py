@@ -6,7 +6,7 @@ import json
 
 import pandas as pd
 import pytest
-from test_study_fixtures import Person, assert_one_line_error, database_document, run_cli, write_protocol
+from helpers import Person, assert_one_line_error, database_document, run_cli, write_protocol
 
 from data_schema import validate
 from study.data.export import bids_label, export_bids

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 import pytest
-from test_presenter_gl import ROOT
+from helpers import ROOT
 
 from study.design.protocol import load_protocol
 from study.design.stimuli import fit_size, fitted_protocol

@@ -11,7 +11,7 @@ import random
 import signal
 import sqlite3
 
-from test_study_fixtures import kill_resume_script, run_cli
+from helpers import kill_resume_script, run_cli
 
 from study.design.assignment import assign
 from study.design.protocol import load_protocol

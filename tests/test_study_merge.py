@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from test_study_fixtures import assert_one_line_error, database_document, digest, kill_resume_script, run_cli
+from helpers import assert_one_line_error, database_document, digest, kill_resume_script, run_cli
 
 from data_schema import validate
 from study.data.store import StudyStore

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from test_study_fixtures import Person, run_cli, write_protocol
+from helpers import Person, run_cli, write_protocol
 
 from analysis.data import load_trials
 from study.data.store import StudyStore

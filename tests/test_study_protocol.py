@@ -11,9 +11,7 @@ import string
 import tomllib
 
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
-from hypothesis import strategies as st
-from test_study_fixtures import (
+from helpers import (
     PROTOCOLS,
     assert_one_line_error,
     digest,
@@ -22,6 +20,8 @@ from test_study_fixtures import (
     to_toml,
     write_protocol,
 )
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
 
 from data_schema import validate
 from study.design.protocol import load_protocol

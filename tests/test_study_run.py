@@ -8,7 +8,7 @@ import sqlite3
 from collections import Counter
 
 import pytest
-from test_study_fixtures import PROTOCOLS, ROOT, Person, assert_one_line_error, run_cli, write_protocol
+from helpers import PROTOCOLS, ROOT, Person, assert_one_line_error, run_cli, write_protocol
 
 from data_schema import validate
 from renderer.camera import probe_depth_truth

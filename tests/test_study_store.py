@@ -8,9 +8,9 @@ import sqlite3
 import string
 
 import pytest
+from helpers import assert_one_line_error, digest, run_cli, write_protocol
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from test_study_fixtures import assert_one_line_error, digest, run_cli, write_protocol
 
 from study.data.store import STORE_FORMAT, TRIAL_COLUMNS, StudyStore, check_participant_id
 from study.design.assignment import design

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import build, save_volume
+from helpers import build, save_volume
 from hypothesis import given, settings
 from hypothesis import strategies as st
 

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import save_volume
 
 from data_schema import validate
 from renderer.reference import ray_intervals
@@ -35,7 +36,6 @@ from renderer.tune import (
     tune,
     write_choice,
 )
-from tests.conftest import save_volume
 from thaumatrope.cli import main
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -1,4 +1,10 @@
-"""Helpers shared by the study tests (this module holds no tests): small protocols, the CLI in-process."""
+"""Plain helpers the test modules share (the shared pytest fixtures are in ``conftest.py``).
+
+Paths (``ROOT``, ``PROTOCOLS``, the ``thaumatrope`` executable, the volumes folder), scenes and volumes
+built in a test's folder, small protocols written as TOML, the CLI run in this process, a study
+database read back as its schema describes it, the one-line error check, private X servers and the
+window read back from one, keys typed into it.
+"""
 
 from __future__ import annotations
 
@@ -7,17 +13,42 @@ import importlib.util
 import io
 import json
 import math
+import os
+import re
+import shutil
 import sqlite3
+import subprocess
 import sys
+import time
 from contextlib import redirect_stderr, redirect_stdout
 from pathlib import Path
 
+import numpy as np
+import pytest
+
 from data_schema import schema, typed_cell
+from renderer.render import march_inputs, prepare_volume
+from renderer.scene import scene_from_dict, volumes_root
 from study.session.trial import TrialResponse, TrialStimulus
 from thaumatrope.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 PROTOCOLS = ROOT / "protocols"
+THAUMATROPE = str(Path(sys.executable).with_name("thaumatrope"))
+SHARED_VOLUMES = volumes_root()  # where the scenes' {volumes} points: THAUMATROPE_VOLUMES honoured
+
+
+def build(document: dict, source: Path | None = None):
+    """Scene, prepared volume and march inputs from a scene dict."""
+    scene = scene_from_dict(document, source=source)
+    prepared = prepare_volume(scene)
+    return scene, prepared, march_inputs(scene, prepared)
+
+
+def save_volume(path: Path, data: np.ndarray, spacing=(1.0, 1.0, 1.0)) -> Path:
+    """An .npz volume file the loaders read (data as (nz, ny, nx))."""
+    np.savez(path, data=data, spacing=np.asarray(spacing, dtype=np.float64))
+    return path
 
 
 def write_scene(folder: Path, name: str, dataset: str, setting: str, volume: str, red_nearer: bool) -> str:
@@ -155,3 +186,73 @@ def kill_resume_script():
     sys.modules[spec.name] = module  # dataclasses look their module up there
     spec.loader.exec_module(module)
     return module
+
+
+def x_server_accepts(number: int) -> bool:
+    """Whether X server ``:number`` takes connections (its socket file appears before it listens)."""
+    import socket
+
+    with socket.socket(socket.AF_UNIX) as probe:
+        try:
+            probe.connect(f"/tmp/.X11-unix/X{number}")
+        except OSError:
+            return False
+    return True
+
+
+def private_x_server(size: tuple[int, int], first: int):
+    """A private ``Xvfb`` of ``size`` on the first free display from ``:first``, DISPLAY set to it until the
+    generator is closed (for a fixture to yield from)."""
+    if shutil.which("Xvfb") is None or shutil.which("xdotool") is None:
+        pytest.fail("Xvfb or xdotool is missing: apt-get install -y xvfb xdotool (the presenter tests open real windows)",
+                    pytrace=False)  # fmt: skip
+    number = next(n for n in range(first, first + 100)
+                  if not Path(f"/tmp/.X{n}-lock").exists() and not Path(f"/tmp/.X11-unix/X{n}").exists())  # fmt: skip
+    server = subprocess.Popen(
+        ["Xvfb", f":{number}", "-screen", "0", f"{size[0]}x{size[1]}x24", "-nolisten", "tcp"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    deadline = time.monotonic() + 10
+    while not x_server_accepts(number):
+        if server.poll() is not None or time.monotonic() > deadline:
+            server.kill()
+            pytest.fail(f"Xvfb :{number} did not start", pytrace=False)
+        time.sleep(0.05)
+    previous = os.environ.get("DISPLAY")
+    os.environ["DISPLAY"] = f":{number}"
+    try:
+        yield f":{number}"
+    finally:
+        if previous is None:
+            os.environ.pop("DISPLAY", None)
+        else:
+            os.environ["DISPLAY"] = previous
+        server.terminate()
+        server.wait(timeout=10)
+
+
+def xdotool(*args: str) -> str:
+    return subprocess.run(["xdotool", *args], check=True, timeout=60, capture_output=True, text=True).stdout
+
+
+def grab() -> np.ndarray:
+    """The thaumatrope window as the X server shows it: ``(rows, columns, 3)`` uint8."""
+    from PIL import ImageGrab
+
+    window = xdotool("search", "--sync", "--onlyvisible", "--name", "thaumatrope").split()[0]
+    shell = dict(re.findall(r"(\w+)=(\d+)", xdotool("getwindowgeometry", "--shell", window)))
+    x, y, w, h = (int(shell[k]) for k in ("X", "Y", "WIDTH", "HEIGHT"))
+    return np.asarray(ImageGrab.grab(bbox=(x, y, x + w, y + h), xdisplay=os.environ["DISPLAY"]).convert("RGB"))
+
+
+def coloured(image: np.ndarray) -> int:
+    """Pixels that are not grey: the stimulus (text and the fixation cross are white on black)."""
+    return int(((image.max(axis=2).astype(int) - image.min(axis=2)) > 40).sum())
+
+
+def answer(rating: str, judgment: str) -> None:
+    time.sleep(1.0)  # the fixation (0.5 s) is over
+    xdotool("key", rating)
+    time.sleep(0.3)
+    xdotool("key", judgment)
