@@ -77,7 +77,12 @@ QUICK = (192, 144, 1)
 #: at most 0.1% of full scale (0.26 in 8-bit units) instead of 1/255 (1.0).
 FINE_TERMINATION = 0.999
 OURS = ("ours_post", "ours_preint", "ours_post_fine")
-LABELS = {"ours_post": "ours", "ours_preint": "ours, pre-integrated", "ours_post_fine": f"ours, termination {FINE_TERMINATION:g}", **peers.LABELS}
+LABELS = {
+    "ours_post": "ours",
+    "ours_preint": "ours, pre-integrated",
+    "ours_post_fine": f"ours, termination {FINE_TERMINATION:g}",
+    **peers.LABELS,
+}
 
 #: The Marschner-Lobb signal on its 41^3 lattice with one translucent iso-band (as the shipped scene).
 MARSCHNER_LOBB = {
@@ -110,19 +115,28 @@ class Point:
     max_error: float
 
 
-def accuracy_scene(name: str, width: int, height: int, step: float, preintegrated: bool = False,
-                   termination: float = TERMINATION_OPACITY) -> Scene:
+def accuracy_scene(
+    name: str,
+    width: int,
+    height: int,
+    step: float,
+    preintegrated: bool = False,
+    termination: float = TERMINATION_OPACITY,
+) -> Scene:
     """The benchmark scene ``name`` at ``step`` voxels (cyclopean eye, no probes, no shading)."""
     spec = SCENES[name]
-    return scene_from_dict({
-        "name": name,
-        "dataset": spec["dataset"],
-        "volume": spec["volume"],
-        "window": spec["window"],
-        "transfer_function": {"points": spec["points"], "preintegrated": preintegrated},
-        "render": {"width": width, "height": height, "step": step, "early_termination": termination},
-        "stereo": {"interocular_mm": 0.0},
-    }, source=Path(__file__).resolve().parent / f"{name}.toml")
+    return scene_from_dict(
+        {
+            "name": name,
+            "dataset": spec["dataset"],
+            "volume": spec["volume"],
+            "window": spec["window"],
+            "transfer_function": {"points": spec["points"], "preintegrated": preintegrated},
+            "render": {"width": width, "height": height, "step": step, "early_termination": termination},
+            "stereo": {"interocular_mm": 0.0},
+        },
+        source=Path(__file__).resolve().parent / f"{name}.toml",
+    )
 
 
 def padded(prepared: PreparedVolume, voxels: int = PAD_VOXELS) -> PreparedVolume:
@@ -140,17 +154,26 @@ def padded(prepared: PreparedVolume, voxels: int = PAD_VOXELS) -> PreparedVolume
 def reference_image(scene: Scene, prepared: PreparedVolume) -> np.ndarray:
     """The float64 reference in 8-bit units (H, W, 3), cached under results/ by its inputs."""
     camera = scene.camera
-    reference_scene = accuracy_scene(scene.name, camera.width_px, camera.height_px, REFERENCE_STEP,
-                                     termination=REFERENCE_TERMINATION)
+    reference_scene = accuracy_scene(
+        scene.name, camera.width_px, camera.height_px, REFERENCE_STEP, termination=REFERENCE_TERMINATION
+    )
     inputs = march_inputs(reference_scene, prepared)
     digest = hashlib.sha256()
-    for part in (inputs.values, inputs.classification, inputs.texture_to_world, np.array([inputs.step_mm, inputs.termination_opacity])):
+    for part in (
+        inputs.values,
+        inputs.classification,
+        inputs.texture_to_world,
+        np.array([inputs.step_mm, inputs.termination_opacity]),
+    ):
         digest.update(np.ascontiguousarray(part).tobytes())
     digest.update(f"{camera}".encode())
     path = RESULTS / f"reference_{scene.name}_{camera.width_px}x{camera.height_px}_{digest.hexdigest()[:12]}.npy"
     if path.exists():
         return np.load(path)
-    print(f"  float64 reference of {scene.name} at {camera.width_px}x{camera.height_px}, step {REFERENCE_STEP} voxel ...", flush=True)
+    print(
+        f"  float64 reference of {scene.name} at {camera.width_px}x{camera.height_px}, step {REFERENCE_STEP} voxel ...",
+        flush=True,
+    )
     start = time.perf_counter()
     rgba = render_reference(inputs, reference_scene.camera, "left")[0]
     image = 255.0 * np.clip(rgba[..., :3], 0.0, 1.0)
@@ -174,9 +197,11 @@ def measure_scene(name: str, width: int, height: int, repeats: int, caster: GpuR
     print(f"  8-bit floor (the reference rounded to 8 bits): RMSE {floor:.3f}", flush=True)
     points = []
     for step in STEPS:
-        scenes = {"ours_post": accuracy_scene(name, width, height, step),
-                  "ours_preint": accuracy_scene(name, width, height, step, preintegrated=True),
-                  "ours_post_fine": accuracy_scene(name, width, height, step, termination=FINE_TERMINATION)}
+        scenes = {
+            "ours_post": accuracy_scene(name, width, height, step),
+            "ours_preint": accuracy_scene(name, width, height, step, preintegrated=True),
+            "ours_post_fine": accuracy_scene(name, width, height, step, termination=FINE_TERMINATION),
+        }
         inputs = {key: march_inputs(scene, prepared) for key, scene in scenes.items()}
 
         def ours(key: str) -> Callable[[], np.ndarray]:
@@ -184,6 +209,7 @@ def measure_scene(name: str, width: int, height: int, repeats: int, caster: GpuR
                 with caster.ctx:
                     rgba = caster.render(inputs[key], scenes[key].camera, "left")[0]
                 return displayed_uint8(rgba)
+
             return render
 
         renderers = {key: ours(key) for key in OURS}
@@ -198,13 +224,32 @@ def measure_scene(name: str, width: int, height: int, repeats: int, caster: GpuR
                 caster.forget()
         for key, image in images.items():
             rmse, worst = error_8bit(image, reference)
-            points.append(Point(name, key, step, width, height, statistics.median(wall[key]), statistics.median(cpu[key]), rmse, worst))
-        print(f"  step {step:g}: " + ", ".join(f"{LABELS[p.renderer]} {p.median_ms:.0f} ms / RMSE {p.rmse:.2f}"
-                                               for p in points if p.step == step), flush=True)
+            points.append(
+                Point(
+                    name,
+                    key,
+                    step,
+                    width,
+                    height,
+                    statistics.median(wall[key]),
+                    statistics.median(cpu[key]),
+                    rmse,
+                    worst,
+                )
+            )
+        print(
+            f"  step {step:g}: "
+            + ", ".join(
+                f"{LABELS[p.renderer]} {p.median_ms:.0f} ms / RMSE {p.rmse:.2f}" for p in points if p.step == step
+            ),
+            flush=True,
+        )
     return points, floor
 
 
-def budget_ratios(points: list[Point], time_key: str = "median_ms", ours_keys: tuple[str, ...] = OURS) -> list[tuple[float, float, float]]:
+def budget_ratios(
+    points: list[Point], time_key: str = "median_ms", ours_keys: tuple[str, ...] = OURS
+) -> list[tuple[float, float, float]]:
     """``(budget, our least RMSE within it, the peers' least)`` at each measured time where both exist.
 
     ``ours_keys``: which of our series count (all by default; the summary also reports them
@@ -246,7 +291,9 @@ def chart(points: list[Point], path: Path, floor: float | None = None) -> None:
         axis.set_yscale("log")
         plain = matplotlib.ticker.FuncFormatter(lambda value, _: f"{value:g}")
         axis.xaxis.set_major_formatter(plain)
-        axis.xaxis.set_minor_formatter(matplotlib.ticker.FuncFormatter(lambda value, _: f"{value:g}" if str(value)[0] in "25" else ""))
+        axis.xaxis.set_minor_formatter(
+            matplotlib.ticker.FuncFormatter(lambda value, _: f"{value:g}" if str(value)[0] in "25" else "")
+        )
         axis.set_xlabel("ms per image (wall, median)")
         axis.set_ylabel(f"{title} to the float64 reference (8-bit units)")
         axis.grid(True, which="both", alpha=0.3)
@@ -260,9 +307,14 @@ def chart(points: list[Point], path: Path, floor: float | None = None) -> None:
 def print_budget_summary(points: list[Point], floors: dict[str, float]) -> None:
     """Per scene, clock and choice of our series: the range of budget ratios and the verdict."""
     print("\nAt each time budget: our least RMSE / the peers' least RMSE (target: at most 0.5)")
-    choices = {"all of ours": OURS, "ours at the peers' termination": tuple(key for key in OURS if key != "ours_post_fine")}
+    choices = {
+        "all of ours": OURS,
+        "ours at the peers' termination": tuple(key for key in OURS if key != "ours_post_fine"),
+    }
     for name in dict.fromkeys(p.scene for p in points):
-        for (choice, keys), (time_key, clock) in itertools.product(choices.items(), (("median_ms", "wall"), ("median_cpu_ms", "CPU"))):
+        for (choice, keys), (time_key, clock) in itertools.product(
+            choices.items(), (("median_ms", "wall"), ("median_cpu_ms", "CPU"))
+        ):
             budgets = budget_ratios([p for p in points if p.scene == name], time_key, keys)
             heading = f"  {name:15} {clock:4} {choice:31}"
             if not budgets:
@@ -271,15 +323,25 @@ def print_budget_summary(points: list[Point], floors: dict[str, float]) -> None:
             ratios = [ours / theirs if theirs > 0 else float("inf") for _, ours, theirs in budgets]
             failing = [theirs for (_, _, theirs), ratio in zip(budgets, ratios) if ratio > 0.5]
             impossible = sum(theirs / 2 < floors[name] for theirs in failing)
-            floor_note = f" ({impossible} of the {len(failing)} failing ask for less than the 8-bit floor {floors[name]:.3f})" if failing else ""
-            print(f"{heading}: ratio {min(ratios):.2f} to {max(ratios):.2f} over {len(ratios)} budgets: "
-                  f"{'met' if not failing else 'not met'}{floor_note}")
+            floor_note = (
+                f" ({impossible} of the {len(failing)} failing ask for less than the 8-bit floor {floors[name]:.3f})"
+                if failing
+                else ""
+            )
+            print(
+                f"{heading}: ratio {min(ratios):.2f} to {max(ratios):.2f} over {len(ratios)} budgets: "
+                f"{'met' if not failing else 'not met'}{floor_note}"
+            )
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run both scenes; print the points and the budget ratios; write CSV and charts."""
     parser = argparse.ArgumentParser(prog="python -m benchmarks.accuracy", description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help=f"{QUICK[0]}x{QUICK[1]}, one repeat (default {FULL[0]}x{FULL[1]}, {FULL[2]})")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"{QUICK[0]}x{QUICK[1]}, one repeat (default {FULL[0]}x{FULL[1]}, {FULL[2]})",
+    )
     args = parser.parse_args(argv)
     width, height, repeats = QUICK if args.quick else FULL
     caster = peers.our_caster()
@@ -294,7 +356,9 @@ def main(argv: list[str] | None = None) -> int:
     with (RESULTS / "bench_accuracy.csv").open("w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=[f.name for f in dataclasses.fields(Point)])
         writer.writeheader()
-        writer.writerows({k: round(v, 4) if isinstance(v, float) else v for k, v in dataclasses.asdict(p).items()} for p in points)
+        writer.writerows(
+            {k: round(v, 4) if isinstance(v, float) else v for k, v in dataclasses.asdict(p).items()} for p in points
+        )
     print_budget_summary(points, floors)
     print(f"wrote {RESULTS / 'bench_accuracy.csv'} and bench_accuracy_<scene>.png")
     return 0

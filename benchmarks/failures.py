@@ -100,7 +100,14 @@ VTK_PEERS = ("vtk_fixedpoint", "vtk_gpu")
 PEERS = (*VTK_PEERS, "vispy")
 REFERENCE, FINE_REFERENCE = "reference", "fine_reference"
 Result = TypeVar("Result")
-LABELS = {OURS: "ours", "vtk_fixedpoint": "VTK FP", "vtk_gpu": "VTK GPU", "vispy": "vispy", REFERENCE: "reference", FINE_REFERENCE: "fine reference"}
+LABELS = {
+    OURS: "ours",
+    "vtk_fixedpoint": "VTK FP",
+    "vtk_gpu": "VTK GPU",
+    "vispy": "vispy",
+    REFERENCE: "reference",
+    FINE_REFERENCE: "fine reference",
+}
 
 
 @dataclass(frozen=True)
@@ -128,11 +135,31 @@ CASES = (
     Case("opacity_1", "every non-zero opacity 1.0 per reference step", "engine", False, opacity=1.0),
     Case("opacity_1e-4", "every non-zero opacity 1e-4 per reference step", "engine", False, opacity=1e-4),
     Case("grazing", "elevation 89.9 deg: the large faces edge-on", "engine", True, elevation=89.9),
-    Case("inside", "eye 20 mm inside the volume (viewing distance 30 mm < half depth 50 mm)", "engine", True, viewing_distance_mm=30.0),
+    Case(
+        "inside",
+        "eye 20 mm inside the volume (viewing distance 30 mm < half depth 50 mm)",
+        "engine",
+        True,
+        viewing_distance_mm=30.0,
+    ),
     Case("mni", "MNI scan, renderer defaults", "mni", True),
     Case("mni_noise_0.05", "MNI + Gaussian noise, sigma 5% of the window", "mni", False, noise_sigma=0.05),
-    Case("mni_noise_0.15", "MNI + Gaussian noise, sigma 15% of the window (air reaches the visible range)", "mni", True, noise_sigma=0.15),
-    Case("eta_1e-4", "stimulus, penetration 1e-4 (Eq. 2: n = 0)", "engine", True, with_peers=False, penetration=1e-4, error_expected="n = 0"),
+    Case(
+        "mni_noise_0.15",
+        "MNI + Gaussian noise, sigma 15% of the window (air reaches the visible range)",
+        "mni",
+        True,
+        noise_sigma=0.15,
+    ),
+    Case(
+        "eta_1e-4",
+        "stimulus, penetration 1e-4 (Eq. 2: n = 0)",
+        "engine",
+        True,
+        with_peers=False,
+        penetration=1e-4,
+        error_expected="n = 0",
+    ),
     Case("eta_1", "stimulus, penetration 1.0", "engine", False, with_peers=False, penetration=1.0),
 )
 CASES_BY_NAME = {case.name: case for case in CASES}
@@ -190,7 +217,9 @@ def case_scene(case: Case) -> Scene:
     if case.penetration is not None:
         scene = load_scene(STIMULUS_SCENE)
         camera = dataclasses.replace(scene.camera, width_px=width, height_px=height)
-        return dataclasses.replace(scene, camera=camera, pipeline=dataclasses.replace(scene.pipeline, penetration=case.penetration))
+        return dataclasses.replace(
+            scene, camera=camera, pipeline=dataclasses.replace(scene.pipeline, penetration=case.penetration)
+        )
     scene = bench_scene(case.scan, width, height)
     changes: dict = {"elevation": case.elevation}
     if case.step is not None:
@@ -200,7 +229,9 @@ def case_scene(case: Case) -> Scene:
     if case.viewing_distance_mm is not None:
         shrink = case.viewing_distance_mm / scene.camera.viewing_distance_mm
         changes["camera"] = dataclasses.replace(
-            scene.camera, viewing_distance_mm=case.viewing_distance_mm, screen_width_mm=scene.camera.screen_width_mm * shrink
+            scene.camera,
+            viewing_distance_mm=case.viewing_distance_mm,
+            screen_width_mm=scene.camera.screen_width_mm * shrink,
         )
     return dataclasses.replace(scene, **changes)
 
@@ -215,13 +246,22 @@ def case_volume(case: Case, scene: Scene, cache: Path) -> PreparedVolume:
     names = ("data", "values", "brick_lows", "brick_highs", "affine", "window")
     if folder.is_dir():
         data, values, lows, highs, affine, window = (np.load(folder / f"{name}.npy") for name in names)
-        return PreparedVolume(Volume(data, affine, scene.name), values, lows, highs, (float(window[0]), float(window[1])), 0.0)
+        return PreparedVolume(
+            Volume(data, affine, scene.name), values, lows, highs, (float(window[0]), float(window[1])), 0.0
+        )
     prepared = prepare_volume(scene)
     if case.noise_sigma > 0:
         prepared = with_noise(prepared, case.noise_sigma)
     partial = cache / f"{folder.name}.partial"
     partial.mkdir()
-    arrays = (prepared.volume.data, prepared.values, prepared.brick_lows, prepared.brick_highs, prepared.volume.affine, np.array(prepared.window))
+    arrays = (
+        prepared.volume.data,
+        prepared.values,
+        prepared.brick_lows,
+        prepared.brick_highs,
+        prepared.volume.affine,
+        np.array(prepared.window),
+    )
     for name, array in zip(names, arrays):
         np.save(partial / f"{name}.npy", array)
     partial.rename(folder)
@@ -279,7 +319,9 @@ def stimulus_role(case: Case, role: str, cache: Path) -> tuple[np.ndarray, dict]
         timing["nonfinite_pixels"] = int(sum(np.count_nonzero(~np.isfinite(frame)) for frame in frames))
         notes = stimulus.record["warnings"]
     scale = cue_opacity_scale(scene, prepared)
-    cue = dataclasses.replace(march_inputs(scene, prepared, scene.transfer.scaled_opacity(scale.beta)), probes=np.zeros((0, 4)))
+    cue = dataclasses.replace(
+        march_inputs(scene, prepared, scene.transfer.scaled_opacity(scale.beta)), probes=np.zeros((0, 4))
+    )
     if role == REFERENCE:
         from renderer.reference import render_reference
 
@@ -394,8 +436,16 @@ def outcome(row: Row, case: Case, floors: tuple[float, float | None] | None) -> 
     return ", ".join(findings) or "ok"
 
 
-def case_rows(case: Case, renderers: tuple[str, ...], fine: bool, folder: Path, timeout_s: float, floors: dict,
-              images: dict, log: Callable[[str], None]) -> list[Row]:
+def case_rows(
+    case: Case,
+    renderers: tuple[str, ...],
+    fine: bool,
+    folder: Path,
+    timeout_s: float,
+    floors: dict,
+    images: dict,
+    log: Callable[[str], None],
+) -> list[Row]:
     """The references and every renderer on one case, compared; their images go into ``images``."""
     references: dict[str, np.ndarray | None] = {}
     rows = []
@@ -404,10 +454,19 @@ def case_rows(case: Case, renderers: tuple[str, ...], fine: bool, folder: Path, 
     roles += [OURS] + ([peer for peer in renderers if peer in PEERS] if case.with_peers else [])
     for role in roles:
         result, image = run_child(case, role, folder, timeout_s)
-        row = Row(case.name, role, status=result["status"], message=result.get("message", ""), repeats=result.get("repeats", 0),
-                  median_ms=result.get("median_ms"), median_cpu_ms=result.get("median_cpu_ms"),
-                  nonfinite_pixels=result.get("nonfinite_pixels"), samples_taken=result.get("samples_taken"),
-                  visible_samples=result.get("visible_samples"), notes=result.get("notes", ""))
+        row = Row(
+            case.name,
+            role,
+            status=result["status"],
+            message=result.get("message", ""),
+            repeats=result.get("repeats", 0),
+            median_ms=result.get("median_ms"),
+            median_cpu_ms=result.get("median_cpu_ms"),
+            nonfinite_pixels=result.get("nonfinite_pixels"),
+            samples_taken=result.get("samples_taken"),
+            visible_samples=result.get("visible_samples"),
+            notes=result.get("notes", ""),
+        )
         images[(case.name, role)] = image
         if role in (REFERENCE, FINE_REFERENCE):
             references[role] = image
@@ -421,9 +480,12 @@ def case_rows(case: Case, renderers: tuple[str, ...], fine: bool, folder: Path, 
         if case.name == BASELINES.get(case.scan) and row.rmse_vs_reference is not None:
             floors[(case.scan, role)] = (row.rmse_vs_reference, row.rmse_vs_fine)
         row.outcome = outcome(row, case, floors.get((case.scan, role)))
-        log(f"{case.name} {LABELS[role]}: {row.outcome}" + (f" ({row.message})" if row.message else "")
+        log(
+            f"{case.name} {LABELS[role]}: {row.outcome}"
+            + (f" ({row.message})" if row.message else "")
             + (f", {row.median_ms:.0f} ms" if row.median_ms is not None else "")
-            + (f", RMSE {row.rmse_vs_reference:.2f}" if row.rmse_vs_reference is not None else ""))
+            + (f", RMSE {row.rmse_vs_reference:.2f}" if row.rmse_vs_reference is not None else "")
+        )
         rows.append(row)
     return rows
 
@@ -433,18 +495,40 @@ def cell(value: float | None, digits: int = 1) -> str:
     return "-" if value is None else f"{value:.{digits}f}"
 
 
-TABLE_HEADER = ["case", "renderer", "outcome", "ms", "CPU ms", "RMSE vs ref", "max vs ref", "RMSE vs fine", "max vs fine",
-                "samples M (visible)", "message / notes"]
+TABLE_HEADER = [
+    "case",
+    "renderer",
+    "outcome",
+    "ms",
+    "CPU ms",
+    "RMSE vs ref",
+    "max vs ref",
+    "RMSE vs fine",
+    "max vs fine",
+    "samples M (visible)",
+    "message / notes",
+]
 
 
 def table_lines(rows: list[Row]) -> list[list[str]]:
     """The table's header and one line per row."""
     lines = [TABLE_HEADER]
     for r in rows:
-        lines.append([r.case, LABELS[r.renderer], r.outcome, cell(r.median_ms, 0), cell(r.median_cpu_ms, 0),
-                      cell(r.rmse_vs_reference, 2), cell(r.max_vs_reference, 0), cell(r.rmse_vs_fine, 2), cell(r.max_vs_fine, 0),
-                      "-" if r.samples_taken is None else f"{r.samples_taken / 1e6:.2f} ({r.visible_samples / 1e6:.2f})",
-                      "; ".join(part for part in (r.message, r.notes) if part)])
+        lines.append(
+            [
+                r.case,
+                LABELS[r.renderer],
+                r.outcome,
+                cell(r.median_ms, 0),
+                cell(r.median_cpu_ms, 0),
+                cell(r.rmse_vs_reference, 2),
+                cell(r.max_vs_reference, 0),
+                cell(r.rmse_vs_fine, 2),
+                cell(r.max_vs_fine, 0),
+                "-" if r.samples_taken is None else f"{r.samples_taken / 1e6:.2f} ({r.visible_samples / 1e6:.2f})",
+                "; ".join(part for part in (r.message, r.notes) if part),
+            ]
+        )
     return lines
 
 
@@ -477,7 +561,10 @@ def chart_images(path: Path, rows: list[Row], images: dict) -> None:
             if image is not None:
                 ax.imshow(image)
             if row is not None:
-                ax.set_xlabel(row.outcome if row.rmse_vs_fine is None else f"{row.outcome}\nfine RMSE {row.rmse_vs_fine:.1f}", fontsize=6)
+                ax.set_xlabel(
+                    row.outcome if row.rmse_vs_fine is None else f"{row.outcome}\nfine RMSE {row.rmse_vs_fine:.1f}",
+                    fontsize=6,
+                )
             elif image is not None:
                 ax.set_xlabel("the reference (as fine)", fontsize=6)
             if i == 0:
@@ -494,14 +581,22 @@ def write_markdown(path: Path, rows: list[Row], cases: list[Case], facts: dict[s
     lines = [
         "# Where methods fail",
         "",
-        (f"`{facts['command']}`, {facts['date']}; {facts['host_cpus']} CPUs ({facts['cpu_model']}), "
-         f"{facts['gl_renderer']}, {facts['gl_version']}; VTK {facts['vtk_version']}; load average {facts['load_average_1min']}."),
+        (
+            f"`{facts['command']}`, {facts['date']}; {facts['host_cpus']} CPUs ({facts['cpu_model']}), "
+            f"{facts['gl_renderer']}, {facts['gl_version']}; VTK {facts['vtk_version']}; load average "
+            f"{facts['load_average_1min']}."
+        ),
         "",
-        (f"{IMAGE_SIZE[0]}x{IMAGE_SIZE[1]} pixels, one cyclopean image per case and renderer, each in its own process with a timeout. "
-         "Errors in 8-bit units against the float64 reference on the same inputs (ref) and at a 1/8-voxel step (fine). "
-         f"Outcome: 'differs from reference' where the RMSE against ref is more than {ARTEFACT_RMSE:g} above the renderer's "
-         "own baseline row's (engine: baseline, MNI: mni), 'artefact' where the RMSE against fine is. "
-         "Samples: ours, taken (with non-zero opacity), in millions."),
+        (
+            f"{IMAGE_SIZE[0]}x{IMAGE_SIZE[1]} pixels, one cyclopean image per case and renderer, each in its own "
+            "process with a timeout. "
+            "Errors in 8-bit units against the float64 reference on the same inputs (ref) and at a 1/8-voxel step "
+            "(fine). "
+            f"Outcome: 'differs from reference' where the RMSE against ref is more than {ARTEFACT_RMSE:g} above the "
+            "renderer's "
+            "own baseline row's (engine: baseline, MNI: mni), 'artefact' where the RMSE against fine is. "
+            "Samples: ours, taken (with non-zero opacity), in millions."
+        ),
         "",
         "| case | what |",
         "|---|---|",
@@ -519,7 +614,9 @@ def main(argv: list[str] | None = None) -> int:
     """Run the cases; see the module docstring."""
     parser = argparse.ArgumentParser(prog="python -m benchmarks.failures", description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="a subset of the cases, no fine reference")
-    parser.add_argument("--timeout", type=float, help="seconds before a case's render is cut off (default 120, --quick 60)")
+    parser.add_argument(
+        "--timeout", type=float, help="seconds before a case's render is cut off (default 120, --quick 60)"
+    )
     parser.add_argument("--child", nargs=3, metavar=("CASE", "ROLE", "IMAGE"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child:
@@ -529,6 +626,7 @@ def main(argv: list[str] | None = None) -> int:
     # Imported here, not at the top: benchmarks.run imports VTK, which a child rendering ours must not load.
     from benchmarks import peers
     from benchmarks.run import RESULTS, machine_facts
+
     facts = machine_facts(peers.our_caster(), command_line("benchmarks.failures", argv))
     print_facts(facts)
     installed = peers.factories()
@@ -552,14 +650,20 @@ def main(argv: list[str] | None = None) -> int:
     print()
     print_table(rows)
     RESULTS.mkdir(exist_ok=True)
-    records = [{k: round(v, 3) if isinstance(v, float) else v for k, v in dataclasses.asdict(row).items()} | facts for row in rows]
+    records = [
+        {k: round(v, 3) if isinstance(v, float) else v for k, v in dataclasses.asdict(row).items()} | facts
+        for row in rows
+    ]
     with (RESULTS / "bench_failures.csv").open("w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=list(records[0]))
         writer.writeheader()
         writer.writerows(records)
     write_markdown(RESULTS / "bench_failures.md", rows, cases, facts)
     chart_images(RESULTS / "bench_failures.png", rows, images)
-    print(f"\nrun took {facts['run_seconds']} s; wrote {RESULTS}/bench_failures.csv, bench_failures.md and bench_failures.png")
+    print(
+        f"\nrun took {facts['run_seconds']} s; wrote {RESULTS}/bench_failures.csv, bench_failures.md and "
+        "bench_failures.png"
+    )
     return 0
 
 

@@ -29,7 +29,15 @@ def main() -> None:
     window = Window(Layout(args.mode), size=(width, height))
     try:
         rng = np.random.default_rng(0)
-        frames = [rng.integers(0, 256, (min(height, 768), min(width, 1024) // 2 * 2 // (2 if "side" in args.mode else 1), 3), dtype=np.uint8) for _ in range(2)]
+        frames = [
+            rng.integers(
+                0,
+                256,
+                (min(height, 768), min(width, 1024) // 2 * 2 // (2 if "side" in args.mode else 1), 3),
+                dtype=np.uint8,
+            )
+            for _ in range(2)
+        ]
         pairs = [(window.texture(f), window.texture(f)) for f in frames]
         overlay = window.texture(np.zeros((*window.view, 4), np.uint8))
         before, whole, wall, flips = [], [], [], []

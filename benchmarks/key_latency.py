@@ -1,4 +1,5 @@
-"""How late a key's stamp is: synthetic X key events (XTest, as xdotool sends them) against the stamps the window gives them.
+"""How late a key's stamp is: synthetic X key events (XTest, as xdotool sends them) against the stamps the
+window gives them.
 
 Run under a display (``xvfb-run -a .venv/bin/python -m benchmarks.key_latency [--keys 40]``).
 A 320x240 mono window flips at a software-paced 60 Hz (Xvfb has no vsync), as ``run
@@ -59,7 +60,12 @@ class KeySender:
         self.xtst = ctypes.CDLL(ctypes.util.find_library("Xtst") or "libXtst.so.6")
         self.x11.XOpenDisplay.restype = ctypes.c_void_p
         self.x11.XStringToKeysym.restype = ctypes.c_ulong
-        for function in (self.x11.XKeysymToKeycode, self.x11.XSync, self.x11.XCloseDisplay, self.xtst.XTestFakeKeyEvent):
+        for function in (
+            self.x11.XKeysymToKeycode,
+            self.x11.XSync,
+            self.x11.XCloseDisplay,
+            self.xtst.XTestFakeKeyEvent,
+        ):
             function.argtypes = None
         self.connection = ctypes.c_void_p(self.x11.XOpenDisplay(display.encode()))
         if not self.connection:
@@ -112,15 +118,19 @@ def measure(window: Window, keys: int, seed: int) -> np.ndarray:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     parser.add_argument("--keys", type=int, default=40)
     args = parser.parse_args()
     results = {}
     for name, kind in (("polled around the swap", Window), ("polled after the swap only", PolledAfterSwap)):
         window = kind(Layout("mono"), size=(320, 240))
         try:
-            subprocess.run(["xdotool", "search", "--sync", "--onlyvisible", "--name", "thaumatrope", "windowfocus", "--sync"],
-                           check=True, timeout=30, capture_output=True)  # fmt: skip
+            subprocess.run(
+                ["xdotool", "search", "--sync", "--onlyvisible", "--name", "thaumatrope", "windowfocus", "--sync"],
+                check=True,
+                timeout=30,
+                capture_output=True,
+            )
             renderer = window.renderer()
             results[name] = measure(window, args.keys, seed=1)
         finally:

@@ -46,7 +46,9 @@ def missing() -> list[str]:
     if vtk_peer is None:
         lines.append("VTK is not installed (pip install -e '.[bench]'): no VTK peers")
     if vispy_peer is None:
-        lines.append("vispy is not installed, or its EGL backend cannot start (pip install -e '.[bench]'): no vispy peer")
+        lines.append(
+            "vispy is not installed, or its EGL backend cannot start (pip install -e '.[bench]'): no vispy peer"
+        )
     return lines
 
 

@@ -129,7 +129,8 @@ def bench_scan(name: str, width: int, height: int, repeats: int, caster: GpuRayC
 
 
 def print_table(rows: list[Measurement]) -> None:
-    """Per scan: median wall and CPU ms per eye image, ours / faster VTK and / fastest peer, RMSE of each peer against ours."""
+    """Per scan: median wall and CPU ms per eye image, ours / faster VTK and / fastest peer, RMSE of each peer
+    against ours."""
     renderers = (OURS, *PEERS)
     header = ["scan", "size", "N", *(f"{LABELS[k]} ms" for k in renderers), "ours / faster VTK", "ours / fastest peer"]
     header += [f"{LABELS[k]} CPU ms" for k in renderers] + ["CPU ratio"]

@@ -19,9 +19,9 @@ Choices that keep the points comparable:
   A's control points, post-classified) is the same, and its opacity unit distance is
   ``(N - 1) / 127`` voxels, i.e. the same physical length (one voxel of the 128^3 phantom,
   whose voxels are ``100 / (N - 1)`` mm apart) at every ``N``; otherwise a finer volume
-  would also be a more opaque one and early termination would hide the growth. The step is the scene's default, half a voxel, so the samples per
-  ray double with ``N``. Cyclopean eye, front view, termination at ``1 - 1/255`` as in
-  ``benchmarks.scenes``.
+  would also be a more opaque one and early termination would hide the growth. The step is the scene's
+  default, half a voxel, so the samples per ray double with ``N``. Cyclopean eye, front view, termination at
+  ``1 - 1/255`` as in ``benchmarks.scenes``.
 - One subprocess per point and renderer, so that no point inherits another's caches, heap
   or textures, and a point that runs past its time limit is cut off and reported as such.
   The phantom is generated and bricked once per resolution in the parent and handed over
@@ -42,7 +42,8 @@ Choices that keep the points comparable:
   buffer, assuming VTK uploads float scalars unconverted (VTK does not report it); VTK FP
   renders on the CPU and only draws its RGBA8 image.
 - Work: rays x visible samples, the sum over pixels of the samples with non-zero opacity,
-  counted by our caster's counting variant (``GpuRayCaster.sample_counts``, ``benchmarks.dev.samples``); it is a property
+  counted by our caster's counting variant (``GpuRayCaster.sample_counts``, ``benchmarks.dev.samples``); it
+  is a property
   of the scene, used as the x axis for all renderers. Per renderer, ``time = c * S^k`` is
   fitted by least squares in log-log over all its points (wall and CPU time separately).
 
@@ -113,7 +114,9 @@ class Plan:
     point_timeout_s: float
 
 
-FULL = Plan((64, 96, 128, 192, 256, 384, 512), (512, 384), ((256, 192), (512, 384), (1024, 768), (1920, 1080)), 256, 300.0)
+FULL = Plan(
+    (64, 96, 128, 192, 256, 384, 512), (512, 384), ((256, 192), (512, 384), (1024, 768), (1920, 1080)), 256, 300.0
+)
 QUICK = Plan((64, 128), (256, 192), ((256, 192), (512, 384)), 128, 60.0)
 
 
@@ -171,7 +174,10 @@ def scale_scene(resolution: int, width: int, height: int) -> Scene:
             "name": f"{PHANTOM}_{resolution}",
             "volume": {"phantom": PHANTOM, "resolution": resolution},
             "window": {"mode": "fixed", "low": 0.0, "high": 1.0},
-            "transfer_function": {"points": TRANSFER_POINTS, "opacity_unit_distance": (resolution - 1) / (OPACITY_RESOLUTION - 1)},
+            "transfer_function": {
+                "points": TRANSFER_POINTS,
+                "opacity_unit_distance": (resolution - 1) / (OPACITY_RESOLUTION - 1),
+            },
             "render": {"width": width, "height": height, "early_termination": TERMINATION_OPACITY},
             "stereo": {"interocular_mm": 0.0},
         }
@@ -197,7 +203,9 @@ def load_prepared(folder: Path) -> PreparedVolume:
     """What :func:`cache_prepared` saved; the windowed values double as the volume's data."""
     values = np.load(folder / "values.npy")
     volume = Volume(values, np.load(folder / "affine.npy"), PHANTOM)
-    return PreparedVolume(volume, values, np.load(folder / "brick_lows.npy"), np.load(folder / "brick_highs.npy"), (0.0, 1.0), 0.0)
+    return PreparedVolume(
+        volume, values, np.load(folder / "brick_lows.npy"), np.load(folder / "brick_highs.npy"), (0.0, 1.0), 0.0
+    )
 
 
 def memory_kib(field_name: str) -> int:
@@ -289,10 +297,25 @@ def run_point(renderer: str, point: Point, cache: Path, timeout_s: float) -> Mea
         rays=point.width * point.height,
         status="ok",
     )
-    request = json.dumps({"renderer": renderer, "resolution": point.resolution, "width": point.width, "height": point.height, "cache": str(cache)})
+    request = json.dumps(
+        {
+            "renderer": renderer,
+            "resolution": point.resolution,
+            "width": point.width,
+            "height": point.height,
+            "cache": str(cache),
+        }
+    )
     command = [sys.executable, "-m", "benchmarks.scale", "--child", request]
     try:
-        done = subprocess.run(command, check=False, capture_output=True, text=True, timeout=timeout_s, cwd=Path(__file__).resolve().parent.parent)
+        done = subprocess.run(
+            command,
+            check=False,
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+            cwd=Path(__file__).resolve().parent.parent,
+        )
     except subprocess.TimeoutExpired:
         row.status, row.error = "timed out", f"no result within {timeout_s:.0f} s"
         return row
@@ -323,7 +346,15 @@ def fits(rows: list[Measurement]) -> list[dict]:
         work = np.array([r.visible_samples for r in mine], dtype=np.float64)
         for clock, attribute in (("wall", "median_ms"), ("cpu", "median_cpu_ms")):
             slope, constant = fit_power_law(work, np.array([getattr(r, attribute) for r in mine]))
-            out.append({"renderer": renderer, "clock": clock, "points": len(mine), "slope_k": round(slope, 4), "constant_c_ms": constant})
+            out.append(
+                {
+                    "renderer": renderer,
+                    "clock": clock,
+                    "points": len(mine),
+                    "slope_k": round(slope, 4),
+                    "constant_c_ms": constant,
+                }
+            )
     return out
 
 
@@ -363,14 +394,23 @@ def chart_time(rows: list[Measurement], sweep: str, path: Path) -> None:
         missing = sum(1 for r in rows if r.renderer == renderer and sweep in r.sweeps and r.status != "ok")
         note = f" ({missing} point{'s' * (missing > 1)} did not finish)" if missing else ""
         ax.plot(xs, [r.median_ms for r in mine], "o-", color=COLOURS[renderer], label=f"{LABELS[renderer]} wall{note}")
-        ax.plot(xs, [r.median_cpu_ms for r in mine], "s--", color=COLOURS[renderer], mfc="none", label=f"{LABELS[renderer]} CPU")
+        ax.plot(
+            xs,
+            [r.median_cpu_ms for r in mine],
+            "s--",
+            color=COLOURS[renderer],
+            mfc="none",
+            label=f"{LABELS[renderer]} CPU",
+        )
     log_axes(ax)
     fixed = [r for r in rows if sweep in r.sweeps][:1]
     if sweep == "volume":
         ticks = sorted({r.voxels for r in rows if "volume" in r.sweeps})
         label_x(ax, ticks, [f"{round(t ** (1 / 3))}³" for t in ticks])
         ax.set_xlabel("volume (voxels)")
-        title = f"Time against volume size at {fixed[0].width}x{fixed[0].height}" if fixed else "Time against volume size"
+        title = (
+            f"Time against volume size at {fixed[0].width}x{fixed[0].height}" if fixed else "Time against volume size"
+        )
     else:
         sizes = sorted({(r.rays, r.width, r.height) for r in rows if "image" in r.sweeps})
         label_x(ax, [s[0] for s in sizes], [f"{w}x{h}" for _, w, h in sizes])
@@ -400,7 +440,14 @@ def chart_work(rows: list[Measurement], fitted: list[dict], path: Path) -> None:
         work = np.array([r.visible_samples for r in mine], dtype=np.float64)
         span = np.geomspace(work.min(), work.max(), 50)
         for clock, attribute, marker, line in (("wall", "median_ms", "o", "-"), ("cpu", "median_cpu_ms", "s", "--")):
-            ax.plot(work, [getattr(r, attribute) for r in mine], marker, color=COLOURS[renderer], mfc=None if clock == "wall" else "none", ls="none")
+            ax.plot(
+                work,
+                [getattr(r, attribute) for r in mine],
+                marker,
+                color=COLOURS[renderer],
+                mfc=None if clock == "wall" else "none",
+                ls="none",
+            )
             fit = next((f for f in fitted if f["renderer"] == renderer and f["clock"] == clock), None)
             if fit:
                 label = f"{LABELS[renderer]} {clock}: {fit['constant_c_ms']:.2e} S^{fit['slope_k']:.2f} ms"
@@ -428,17 +475,37 @@ def chart_memory(rows: list[Measurement], path: Path) -> None:
     for renderer in RENDERERS:
         mine = [r for r in sweep if r.renderer == renderer and r.peak_rss_mib]
         if mine:
-            ax.plot([r.voxels for r in mine], [r.peak_rss_mib for r in mine], "o-", color=COLOURS[renderer], label=f"{LABELS[renderer]} peak RSS")
+            ax.plot(
+                [r.voxels for r in mine],
+                [r.peak_rss_mib for r in mine],
+                "o-",
+                color=COLOURS[renderer],
+                label=f"{LABELS[renderer]} peak RSS",
+            )
     ours = [r for r in sweep if r.renderer == OURS and r.texture_mib]
     if ours:
-        ax.plot([r.voxels for r in ours], [r.texture_mib for r in ours], "^:", color=COLOURS[OURS], label="ours: texture bytes")
-        ax.plot([r.voxels for r in ours], [r.rss_inputs_mib for r in ours], "k:", label="ours: resident before rendering (inputs)")
+        ax.plot(
+            [r.voxels for r in ours],
+            [r.texture_mib for r in ours],
+            "^:",
+            color=COLOURS[OURS],
+            label="ours: texture bytes",
+        )
+        ax.plot(
+            [r.voxels for r in ours],
+            [r.rss_inputs_mib for r in ours],
+            "k:",
+            label="ours: resident before rendering (inputs)",
+        )
     ticks = sorted({r.voxels for r in sweep})
     log_axes(ax)
     label_x(ax, ticks, [f"{round(t ** (1 / 3))}³" for t in ticks])
     ax.set_xlabel("volume (voxels, float32)")
     ax.set_ylabel("MiB")
-    ax.set_title(f"Peak memory against volume size at {sweep[0].width}x{sweep[0].height}" if sweep else "Peak memory", fontsize=10)
+    ax.set_title(
+        f"Peak memory against volume size at {sweep[0].width}x{sweep[0].height}" if sweep else "Peak memory",
+        fontsize=10,
+    )
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
@@ -460,17 +527,45 @@ def print_table(rows: list[Measurement]) -> None:
     def cell(value: float | None, digits: int = 0) -> str:
         return "-" if value is None else f"{value:.{digits}f}"
 
-    header = ["sweeps", "volume", "image", "renderer", "status", "N", "wall ms", "CPU ms", "peak MiB", "tex MiB", "visible M", "ns/visible (CPU)"]
+    header = [
+        "sweeps",
+        "volume",
+        "image",
+        "renderer",
+        "status",
+        "N",
+        "wall ms",
+        "CPU ms",
+        "peak MiB",
+        "tex MiB",
+        "visible M",
+        "ns/visible (CPU)",
+    ]
     lines = [header]
     for r in rows:
-        lines.append([
-            r.sweeps, f"{r.resolution}^3", f"{r.width}x{r.height}", LABELS[r.renderer], r.status, str(r.repeats),
-            cell(r.median_ms), cell(r.median_cpu_ms), cell(r.peak_rss_mib), cell(r.texture_mib),
-            cell(None if r.visible_samples is None else r.visible_samples / 1e6, 1), cell(r.ns_per_visible_sample, 1),
-        ])
+        lines.append(
+            [
+                r.sweeps,
+                f"{r.resolution}^3",
+                f"{r.width}x{r.height}",
+                LABELS[r.renderer],
+                r.status,
+                str(r.repeats),
+                cell(r.median_ms),
+                cell(r.median_cpu_ms),
+                cell(r.peak_rss_mib),
+                cell(r.texture_mib),
+                cell(None if r.visible_samples is None else r.visible_samples / 1e6, 1),
+                cell(r.ns_per_visible_sample, 1),
+            ]
+        )
     widths = [max(len(line[i]) for line in lines) for i in range(len(header))]
     for line in lines:
-        print("  ".join(text.rjust(width) if i > 3 else text.ljust(width) for i, (text, width) in enumerate(zip(line, widths))))
+        print(
+            "  ".join(
+                text.rjust(width) if i > 3 else text.ljust(width) for i, (text, width) in enumerate(zip(line, widths))
+            )
+        )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -481,7 +576,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.child:
         request = json.loads(args.child)
-        result = measure_point(request["renderer"], request["resolution"], request["width"], request["height"], Path(request["cache"]))
+        result = measure_point(
+            request["renderer"], request["resolution"], request["width"], request["height"], Path(request["cache"])
+        )
         print(json.dumps(result), flush=True)
         return 0
 
@@ -489,6 +586,7 @@ def main(argv: list[str] | None = None) -> int:
     # Imported here, not at the top: benchmarks.run imports VTK, which a child rendering ours must not load.
     from benchmarks import peers
     from benchmarks.run import RESULTS, machine_facts
+
     facts = machine_facts(peers.our_caster(), command_line("benchmarks.scale", argv))
     print_facts(facts)
     installed = peers.factories()
@@ -501,14 +599,25 @@ def main(argv: list[str] | None = None) -> int:
         caches: dict[int, Path] = {}
         for number, point in enumerate(todo, start=1):
             if point.resolution not in caches:
-                print(f"[{time.perf_counter() - started:6.0f} s] preparing {PHANTOM} at {point.resolution}^3 ...", flush=True)
+                print(
+                    f"[{time.perf_counter() - started:6.0f} s] preparing {PHANTOM} at {point.resolution}^3 ...",
+                    flush=True,
+                )
                 caches[point.resolution] = cache_prepared(point.resolution, Path(scratch))
             point_rows = []
             for renderer in renderers:
                 row = run_point(renderer, point, caches[point.resolution], plan.point_timeout_s)
                 point_rows.append(row)
-                timing = f"{row.median_ms:.0f} ms wall, {row.median_cpu_ms:.0f} ms CPU, peak {row.peak_rss_mib:.0f} MiB" if row.status == "ok" else f"{row.status}: {row.error}"
-                print(f"[{time.perf_counter() - started:6.0f} s] point {number}/{len(todo)} {point.resolution}^3 {point.width}x{point.height} {LABELS[renderer]}: {timing}", flush=True)
+                timing = (
+                    f"{row.median_ms:.0f} ms wall, {row.median_cpu_ms:.0f} ms CPU, peak {row.peak_rss_mib:.0f} MiB"
+                    if row.status == "ok"
+                    else f"{row.status}: {row.error}"
+                )
+                print(
+                    f"[{time.perf_counter() - started:6.0f} s] point {number}/{len(todo)} {point.resolution}^3 "
+                    f"{point.width}x{point.height} {LABELS[renderer]}: {timing}",
+                    flush=True,
+                )
             visible = point_rows[0].visible_samples if point_rows[0].renderer == OURS else None
             for row in point_rows:
                 row.visible_samples = visible
@@ -523,7 +632,9 @@ def main(argv: list[str] | None = None) -> int:
     records = [{k: round(v, 3) if isinstance(v, float) else v for k, v in asdict(r).items()} | facts for r in rows]
     write_csv(RESULTS / "bench_scale.csv", records)
     if fitted:
-        write_csv(RESULTS / "bench_scale_fit.csv", [f | {"date": facts["date"], "command": facts["command"]} for f in fitted])
+        write_csv(
+            RESULTS / "bench_scale_fit.csv", [f | {"date": facts["date"], "command": facts["command"]} for f in fitted]
+        )
     chart_time(rows, "volume", RESULTS / "bench_scale_volume.png")
     chart_time(rows, "image", RESULTS / "bench_scale_image.png")
     chart_work(rows, fitted, RESULTS / "bench_scale_work.png")
@@ -534,8 +645,14 @@ def main(argv: list[str] | None = None) -> int:
     print_table(rows)
     print("\nPower law time = c * S^k, S = rays x visible samples (least squares in log-log):")
     for f in fitted:
-        print(f"  {LABELS[f['renderer']]:8} {f['clock']:4}  k = {f['slope_k']:.3f}  c = {f['constant_c_ms']:.3e} ms  ({f['points']} points)")
-    print(f"\nCPU time taken by the hypervisor (steal) during the run: {facts['cpu_steal']}; run took {facts['run_seconds']} s")
+        print(
+            f"  {LABELS[f['renderer']]:8} {f['clock']:4}  k = {f['slope_k']:.3f}  c = {f['constant_c_ms']:.3e} ms  "
+            f"({f['points']} points)"
+        )
+    print(
+        f"\nCPU time taken by the hypervisor (steal) during the run: {facts['cpu_steal']}; run took "
+        f"{facts['run_seconds']} s"
+    )
     print(f"wrote {RESULTS}/bench_scale.csv, bench_scale_fit.csv and bench_scale_{{volume,image,work,memory}}.png")
     return 0
 

@@ -143,7 +143,8 @@ def band_density(image: np.ndarray, interior: np.ndarray) -> float:
             if where.size < 10 or not row[where[0] : where[-1] + 1].all():
                 continue
             run = line[where[0] : where[-1] + 1]
-            extrema += find_peaks(run, prominence=BAND_PROMINENCE)[0].size + find_peaks(-run, prominence=BAND_PROMINENCE)[0].size
+            extrema += find_peaks(run, prominence=BAND_PROMINENCE)[0].size
+            extrema += find_peaks(-run, prominence=BAND_PROMINENCE)[0].size
             length += run.size
     return 100.0 * extrema / max(length, 1)
 
@@ -183,10 +184,16 @@ def main() -> None:
         np.savez(path, data=tilted_ellipsoid(), spacing=np.ones(3))
         images = cue_renderings(ellipsoid_scene(path))
     interior = cue_interior(images["converged"])
-    rows = {name: (band_density(image, interior), mean_difference(image, images["converged"], interior)) for name, image in images.items()}
+    rows = {
+        name: (band_density(image, interior), mean_difference(image, images["converged"], interior))
+        for name, image in images.items()
+    }
     for name, (density, difference) in rows.items():
         verdict = "pass" if density < BAND_LIMIT else "FAIL"
-        print(f"{name}: {density:.2f} band extrema per 100 px ({verdict} below {BAND_LIMIT}), mean |difference| to converged {difference:.4f}")
+        print(
+            f"{name}: {density:.2f} band extrema per 100 px ({verdict} below {BAND_LIMIT}), mean |difference| to "
+            f"converged {difference:.4f}"
+        )
     figure, axes = plt.subplots(1, 5, figsize=(15, 3.2))
     for axis, name in zip(axes, ("unbiased", "biased", "converged")):
         axis.imshow(np.clip(images[name][..., :3], 0, 1))

@@ -83,18 +83,31 @@ def measure_scan(name: str, width: int, height: int, repeats: int, caster: GpuRa
 def main(argv: list[str] | None = None) -> int:
     """Print one line per scan and write the CSV."""
     parser = argparse.ArgumentParser(prog="python -m benchmarks.stimulus_cost", description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help=f"{QUICK[0]}x{QUICK[1]}, one repeat (default {FULL[0]}x{FULL[1]}, {FULL[2]})")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"{QUICK[0]}x{QUICK[1]}, one repeat (default {FULL[0]}x{FULL[1]}, {FULL[2]})",
+    )
     args = parser.parse_args(argv)
     width, height, repeats = QUICK if args.quick else FULL
     caster = peers.our_caster()
     rows = []
-    print(f"ms, median of {repeats}: our whole thaumatrope stimulus (both eyes) / the fastest peer's two plain eye renders")
+    print(
+        f"ms, median of {repeats}: our whole thaumatrope stimulus (both eyes) / the fastest peer's two plain eye "
+        "renders"
+    )
     for name in SCANS:
         row = measure_scan(name, width, height, repeats, caster)
         rows.append(row)
-        peer_cells = ", ".join(f"{peers.LABELS[k]} {row[f'{k}_ms']:.0f} (CPU {row[f'{k}_cpu_ms']:.0f})" for k in peers.factories())
+        peer_cells = ", ".join(
+            f"{peers.LABELS[k]} {row[f'{k}_ms']:.0f} (CPU {row[f'{k}_cpu_ms']:.0f})" for k in peers.factories()
+        )
         ratio = f"; ratio {row['ratio']:.2f}, CPU {row['cpu_ratio']:.2f}" if "ratio" in row else ""
-        print(f"  {name:7} ours {row['ours_thaumatrope_ms']:.0f} (CPU {row['ours_thaumatrope_cpu_ms']:.0f}); {peer_cells}{ratio}", flush=True)
+        print(
+            f"  {name:7} ours {row['ours_thaumatrope_ms']:.0f} (CPU {row['ours_thaumatrope_cpu_ms']:.0f}); "
+            f"{peer_cells}{ratio}",
+            flush=True,
+        )
     out = write_rows(RESULTS / "bench_stimulus_cost.csv", rows)
     if rows and "ratio" in rows[0]:
         worst = max(row["ratio"] for row in rows)

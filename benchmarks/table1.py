@@ -37,7 +37,9 @@ def time_scene(path: Path, caster: GpuRayCaster, repeats: int, size: tuple[int, 
     """Median seconds per stage of the thaumatrope stimulus, and of the traditional one."""
     scene = load_scene(path)
     if size is not None:
-        scene = dataclasses.replace(scene, camera=dataclasses.replace(scene.camera, width_px=size[0], height_px=size[1]))
+        scene = dataclasses.replace(
+            scene, camera=dataclasses.replace(scene.camera, width_px=size[0], height_px=size[1])
+        )
     prepared = prepare_volume(scene)
     runs: dict[str, list[dict]] = {"traditional": [], "thaumatrope": []}
     for condition, records in runs.items():
@@ -63,24 +65,37 @@ def time_scene(path: Path, caster: GpuRayCaster, repeats: int, size: tuple[int, 
 def main(argv: list[str] | None = None) -> int:
     """Print the table and write results/table1.csv."""
     parser = argparse.ArgumentParser(prog="python -m benchmarks.table1", description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="256x192 images and one repeat (default: each scene's 1024x768, 3)")
+    parser.add_argument(
+        "--quick", action="store_true", help="256x192 images and one repeat (default: each scene's 1024x768, 3)"
+    )
     args = parser.parse_args(argv)
     size, repeats = ((256, 192), 1) if args.quick else (None, 3)
     caster = GpuRayCaster()
     rows = []
     for dataset in DATASETS:
         for setting in ("A", "B"):
-            row = {"scene": f"{dataset}_{setting}", **time_scene(SCENES / f"{dataset}_{setting}.toml", caster, repeats, size)}
+            row = {
+                "scene": f"{dataset}_{setting}",
+                **time_scene(SCENES / f"{dataset}_{setting}.toml", caster, repeats, size),
+            }
             row["processing_over_rendering"] = row["processing_s"] / row["rendering_s"]
-            row["thaumatrope_over_traditional"] = (row["content_and_cue_s"] + row["processing_s"] + row["eq2_s"]) / row["rendering_s"]
+            row["thaumatrope_over_traditional"] = (row["content_and_cue_s"] + row["processing_s"] + row["eq2_s"]) / row[
+                "rendering_s"
+            ]
             rows.append(row)
             print(f"{row['scene']}: " + ", ".join(f"{k} {v:.3f}" for k, v in row.items() if k != "scene"), flush=True)
     print(f"\nTable 1 layout (seconds, median of {repeats}; rendering = content, both eyes):")
-    print("| dataset | rendering (A/B) | content + cue (A/B) | processing (A/B) | Eq. 2 (A/B) | processing / rendering (A/B) | thaumatrope / traditional (A/B) |")
+    print(
+        "| dataset | rendering (A/B) | content + cue (A/B) | processing (A/B) | Eq. 2 (A/B) | processing / rendering "
+        "(A/B) | thaumatrope / traditional (A/B) |"
+    )
     print("|---|---|---|---|---|---|---|")
     for a, b in zip(rows[::2], rows[1::2]):
         pair = lambda key, digits=2: f"{a[key]:.{digits}f}/{b[key]:.{digits}f}"
-        print(f"| {a['scene'][:-2]} | {pair('rendering_s')} | {pair('content_and_cue_s')} | {pair('processing_s')} | {pair('eq2_s')} | {pair('processing_over_rendering')} | {pair('thaumatrope_over_traditional')} |")
+        print(
+            f"| {a['scene'][:-2]} | {pair('rendering_s')} | {pair('content_and_cue_s')} | {pair('processing_s')} | "
+            f"{pair('eq2_s')} | {pair('processing_over_rendering')} | {pair('thaumatrope_over_traditional')} |"
+        )
     print(f"wrote {write_rows(RESULTS / 'table1.csv', rows)}")
     return 0
 

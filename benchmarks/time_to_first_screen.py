@@ -102,7 +102,9 @@ def one_start(env: dict, data: Path, limit: int, timeout_s: float = 120.0) -> di
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.time_to_first_screen", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m benchmarks.time_to_first_screen", description=__doc__.splitlines()[0]
+    )
     parser.add_argument("--repeats", type=int, default=5, help="session starts timed (default 5)")
     parser.add_argument("--quick", action="store_true", help="2 starts")
     args = parser.parse_args(argv)
@@ -112,7 +114,9 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as folder:
         env = {**os.environ, "THAUMATROPE_CACHE": f"{folder}/cache", "THAUMATROPE_CONFIG": f"{folder}/config"}
         start = time.perf_counter()
-        prepared = subprocess.run([THAUMATROPE, "prepare", str(PROTOCOL), *DISPLAY_ARGUMENTS], env=env, capture_output=True, text=True)
+        prepared = subprocess.run(
+            [THAUMATROPE, "prepare", str(PROTOCOL), *DISPLAY_ARGUMENTS], env=env, capture_output=True, text=True
+        )
         prepare_s = time.perf_counter() - start
         if prepared.returncode != 0:
             raise SystemExit(prepared.stderr)
@@ -125,12 +129,19 @@ def main(argv: list[str] | None = None) -> int:
     instructions = [r["instructions_s"] for r in rows]
     first = [r["first_text_s"] for r in rows]
     print(f"prepare (8 stimuli, demo): {prepare_s:.1f} s")
-    print(f"first text in the window: median {statistics.median(first):.2f} s (min {min(first):.2f}, max {max(first):.2f})")
+    print(
+        f"first text in the window: median {statistics.median(first):.2f} s (min {min(first):.2f}, max "
+        f"{max(first):.2f})"
+    )
     cpu = [r["cpu_s"] for r in rows]
-    print(f"CPU time of run until then: median {statistics.median(cpu):.2f} s (all threads; a free machine adds the X server's share and the paced flips' waits)")
+    print(
+        f"CPU time of run until then: median {statistics.median(cpu):.2f} s (all threads; a free machine adds the X "
+        "server's share and the paced flips' waits)"
+    )
     print(
         f"first instruction screen: median {statistics.median(instructions):.2f} s (min {min(instructions):.2f}, "
-        f"max {max(instructions):.2f}) over {repeats} starts; goal under 5 s: {'met' if max(instructions) < 5 else 'NOT met'}"
+        f"max {max(instructions):.2f}) over {repeats} starts; goal under 5 s: "
+        f"{'met' if max(instructions) < 5 else 'NOT met'}"
     )
     print_facts({"command": command_line("benchmarks.time_to_first_screen", argv), "results": str(path)})
     return 0

@@ -3,7 +3,8 @@
 ``python -m benchmarks.tuning [--quick]``. For each shipped scene that names a tune record
 (``thaumatrope tune SCENE --write``), ``UNTUNED`` (one voxel, pre-integrated with 256 entries,
 termination at 0.99: the one choice every shipped scene took before it was tuned) and the
-sampling it has now (the tuned choice) are measured side by side in one run, as ``renderer.tune`` measures: the RMSE of the displayed 8-bit content and cue against the
+sampling it has now (the tuned choice) are measured side by side in one run, as ``renderer.tune`` measures:
+the RMSE of the displayed 8-bit content and cue against the
 float64 reference on a fresh stratified ray sample (another seed than the tuning's), with its
 95% interval; the time on the caster of the content-and-cue march of one eye and of the
 content's march alone (the traditional condition's), round-robin, least of the rounds, on the
@@ -90,9 +91,21 @@ def measure_scene(path: Path, width: int, height: int, rays: int, rounds: int, c
         images = caster_images(applied, inputs, caster, "left")
         flat = {part: image.reshape(-1, 4)[pixels].astype(np.float64) for part, image in images.items()}
         errors = {part: Estimate.of(sq) for part, sq in squared_errors(flat, reference, scene).items()}
-        rows.append({"scene": path.stem, "which": which, "sampling": sampling.label, "target": record["target_rmse"],
-                     **{f"{part}_{k}": round(getattr(e, k), 3) for part, e in errors.items() for k in ("rmse", "low", "high")},
-                     "with_cue_ms": float("inf"), "content_ms": float("inf")})
+        rows.append(
+            {
+                "scene": path.stem,
+                "which": which,
+                "sampling": sampling.label,
+                "target": record["target_rmse"],
+                **{
+                    f"{part}_{k}": round(getattr(e, k), 3)
+                    for part, e in errors.items()
+                    for k in ("rmse", "low", "high")
+                },
+                "with_cue_ms": float("inf"),
+                "content_ms": float("inf"),
+            }
+        )
         runs.append((applied, inputs))
     for _ in range(rounds):
         for row, (applied, inputs) in zip(rows, runs):
@@ -117,8 +130,17 @@ def ray_study(path: Path, width: int, height: int, counts: tuple[int, ...], cast
         flat = {part: image.reshape(-1, 4)[pixels].astype(np.float64) for part, image in images.items()}
         for part, sq in squared_errors(flat, reference, scene).items():
             e = Estimate.of(sq)
-            rows.append({"scene": path.stem, "rays": e.rays, "part": part, "rmse": round(e.rmse, 3), "low": round(e.low, 3),
-                         "high": round(e.high, 3), "half_width_percent": round(50 * (e.high - e.low) / e.rmse, 1) if e.rmse else 0.0})
+            rows.append(
+                {
+                    "scene": path.stem,
+                    "rays": e.rays,
+                    "part": part,
+                    "rmse": round(e.rmse, 3),
+                    "low": round(e.low, 3),
+                    "high": round(e.high, 3),
+                    "half_width_percent": round(50 * (e.high - e.low) / e.rmse, 1) if e.rmse else 0.0,
+                }
+            )
     return rows
 
 
@@ -145,29 +167,50 @@ def study_cost(rows: list[dict]) -> tuple[dict[str, dict[str, float]], list[str]
 def main(argv: list[str] | None = None) -> int:
     """Measure every tuned shipped scene; write the CSV; print the table and the study's cost."""
     parser = argparse.ArgumentParser(prog="python -m benchmarks.tuning", description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help=f"{QUICK[0]}x{QUICK[1]}, {QUICK[2]} rays (default {FULL[0]}x{FULL[1]}, {FULL[2]})")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"{QUICK[0]}x{QUICK[1]}, {QUICK[2]} rays (default {FULL[0]}x{FULL[1]}, {FULL[2]})",
+    )
     args = parser.parse_args(argv)
     width, height, rays, rounds = QUICK if args.quick else FULL
     caster = GpuRayCaster()
     clock_name, _ = march_clock(caster)
-    print(f"command: {command_line('benchmarks.tuning', argv)}; {width}x{height}, {rays} rays, clock {clock_name}", flush=True)
+    print(
+        f"command: {command_line('benchmarks.tuning', argv)}; {width}x{height}, {rays} rays, clock {clock_name}",
+        flush=True,
+    )
     rows = []
     for path in sorted((PROTOCOLS / "scenes").glob("*.toml")):
         if load_scene(path).tuning is None:
             continue
         rows += measure_scene(path, width, height, rays, rounds, caster)
-        print(f"  {path.stem}: " + "; ".join(f"{r['which']} {r['sampling']} {r['with_cue_ms']:.1f} ms" for r in rows[-2:]), flush=True)
+        print(
+            f"  {path.stem}: "
+            + "; ".join(f"{r['which']} {r['sampling']} {r['with_cue_ms']:.1f} ms" for r in rows[-2:]),
+            flush=True,
+        )
     write_rows(RESULTS / "bench_tuning.csv", rows)
     study = ray_study(PROTOCOLS / "scenes" / RAY_STUDY_SCENE, width, height, RAY_COUNTS, caster)
     write_rows(RESULTS / "bench_tuning_rays.csv", study)
-    print(f"\nrays against the estimate, {RAY_STUDY_SCENE} at its tuned sampling:\n\n| rays | part | RMSE | 95% interval | half-width |\n|---|---|---|---|---|")
+    print(
+        f"\nrays against the estimate, {RAY_STUDY_SCENE} at its tuned sampling:\n\n| rays | part | RMSE | 95% interval "
+        "| half-width |\n|---|---|---|---|---|"
+    )
     for row in study:
-        print(f"| {row['rays']} | {row['part']} | {row['rmse']:.2f} | [{row['low']:.2f}, {row['high']:.2f}] | {row['half_width_percent']:.0f}% |")
+        print(
+            f"| {row['rays']} | {row['part']} | {row['rmse']:.2f} | [{row['low']:.2f}, {row['high']:.2f}] | "
+            f"{row['half_width_percent']:.0f}% |"
+        )
     print("\n| scene | sampling | | content RMSE [95%] | cue RMSE [95%] | ms content + cue | ms content |")
     print("|---|---|---|---|---|---|---|")
     for row in rows:
-        print(f"| {row['scene']} | {row['which']} | {row['sampling']} | {row['content_rmse']:.2f} [{row['content_low']:.2f}, {row['content_high']:.2f}] "
-              f"| {row['cue_rmse']:.2f} [{row['cue_low']:.2f}, {row['cue_high']:.2f}] | {row['with_cue_ms']:.1f} | {row['content_ms']:.1f} |")
+        print(
+            f"| {row['scene']} | {row['which']} | {row['sampling']} | {row['content_rmse']:.2f} "
+            f"[{row['content_low']:.2f}, {row['content_high']:.2f}] "
+            f"| {row['cue_rmse']:.2f} [{row['cue_low']:.2f}, {row['cue_high']:.2f}] | {row['with_cue_ms']:.1f} | "
+            f"{row['content_ms']:.1f} |"
+        )
     costs, untuned = study_cost(rows)
     print("\n| protocol | ms before | ms tuned | saved |")
     print("|---|---|---|---|")

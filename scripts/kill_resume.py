@@ -201,7 +201,8 @@ def main(argv: list[str] | None = None) -> int:
         ]
         progressed = sum(k.rows_after > k.rows_before for k in kills)
         print(
-            f"{len(kills)} SIGKILLs in {time.perf_counter() - start:.0f} s; {progressed} of them after at least one new trial; "
+            f"{len(kills)} SIGKILLs in {time.perf_counter() - start:.0f} s; {progressed} of them after at least one "
+            "new trial; "
             f"rows after each kill: {' '.join(str(k.rows_after) for k in kills)}; final {len(snapshot(db))} rows"
         )
     for problem in problems:

@@ -51,9 +51,24 @@ def study_protocol(folder: Path, extra: str) -> Path:
 
 def start(protocol: Path, participant: str, data: Path, env: dict, window: str = WINDOW) -> subprocess.Popen:
     """``thaumatrope run`` in a mono window, stimuli at 96x72; returns once the stimuli are ready."""
-    command = [THAUMATROPE, "run", str(protocol), "--participant", participant, "--data", str(data), "--display", "mono",
-               "--override-refresh", "--skip-display-check", "--stimulus-size", "96x72", "--window-size", window,
-               "--override-brightness"]  # fmt: skip
+    command = [
+        THAUMATROPE,
+        "run",
+        str(protocol),
+        "--participant",
+        participant,
+        "--data",
+        str(data),
+        "--display",
+        "mono",
+        "--override-refresh",
+        "--skip-display-check",
+        "--stimulus-size",
+        "96x72",
+        "--window-size",
+        window,
+        "--override-brightness",
+    ]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     line = process.stderr.readline()
     if "trials" not in line:
@@ -75,7 +90,11 @@ def main() -> int:
     try:
         with tempfile.TemporaryDirectory() as temporary:
             folder = Path(temporary)
-            env = {**os.environ, "THAUMATROPE_CACHE": str(folder / "cache"), "THAUMATROPE_CONFIG": str(folder / "config")}
+            env = {
+                **os.environ,
+                "THAUMATROPE_CACHE": str(folder / "cache"),
+                "THAUMATROPE_CONFIG": str(folder / "config"),
+            }
             protocol = study_protocol(folder, "[practice]\ntrials = 1\n\n[breaks]\nevery = 2\n")
             data = folder / "study.sqlite"
 

@@ -80,8 +80,21 @@ def context():
     global _CONTEXT
     if _CONTEXT is None:
         _CONTEXT = multiprocessing.get_context("forkserver")
-        _CONTEXT.set_forkserver_preload(["fuzz_harness", "renderer.cli", "study.cli", "analysis.cli", "numpy", "pandas",
-                                         "jsonschema", "renderer.render", "study.design.stimuli", "study.data.export", "analysis.data"])
+        _CONTEXT.set_forkserver_preload(
+            [
+                "fuzz_harness",
+                "renderer.cli",
+                "study.cli",
+                "analysis.cli",
+                "numpy",
+                "pandas",
+                "jsonschema",
+                "renderer.render",
+                "study.design.stimuli",
+                "study.data.export",
+                "analysis.data",
+            ]
+        )
     return _CONTEXT
 
 
@@ -117,7 +130,9 @@ def _materialise(case: Case, case_dir: Path) -> None:
         if content == "fifo":
             os.mkfifo(path)
         elif isinstance(content, str) and content.startswith("link:"):
-            path.symlink_to(content.removeprefix("link:").replace("{in}", str(inputs)).replace("{jail}", str(case_dir.parent)))
+            path.symlink_to(
+                content.removeprefix("link:").replace("{in}", str(inputs)).replace("{jail}", str(case_dir.parent))
+            )
         else:
             path.write_bytes(content if isinstance(content, bytes) else content.encode())
     for entry in case.setup:
@@ -157,7 +172,12 @@ def run_case(case: Case, jail: Path) -> str:
         return "traceback"
     lines = stderr.strip().splitlines()
     errors = [line for line in lines if line.startswith("thaumatrope: error: ")]
-    if process.exitcode == 2 and len(errors) == 1 and lines[-1] == errors[0] and not any("warning" in x.lower() for x in lines):
+    if (
+        process.exitcode == 2
+        and len(errors) == 1
+        and lines[-1] == errors[0]
+        and not any("warning" in x.lower() for x in lines)
+    ):
         return "one-line"
     if process.exitcode == 0:
         return "wrong-success" if case.refuse else "success"

@@ -107,7 +107,8 @@ def protocol_document(scenes: list[str], participants: int = 4, **changes) -> di
 
 
 def write_protocol(folder: Path, volumes: dict[str, str] | None = None, participants: int = 4, **changes) -> Path:
-    """A protocol with two scenes (A: red nearer, B: green nearer) per dataset; ``volumes`` maps dataset -> [volume] body."""
+    """A protocol with two scenes (A: red nearer, B: green nearer) per dataset; ``volumes`` maps dataset ->
+    [volume] body."""
     volumes = volumes or {
         "Shells": 'phantom = "shells"\nresolution = 12',
         "Part": 'phantom = "machined_part"\nresolution = 12',
@@ -204,8 +205,10 @@ def private_x_server(size: tuple[int, int], first: int):
     """A private ``Xvfb`` of ``size`` on the first free display from ``:first``, DISPLAY set to it until the
     generator is closed (for a fixture to yield from)."""
     if shutil.which("Xvfb") is None or shutil.which("xdotool") is None:
-        pytest.fail("Xvfb or xdotool is missing: apt-get install -y xvfb xdotool (the presenter tests open real windows)",
-                    pytrace=False)  # fmt: skip
+        pytest.fail(
+            "Xvfb or xdotool is missing: apt-get install -y xvfb xdotool (the presenter tests open real windows)",
+            pytrace=False,
+        )
     number = next(n for n in range(first, first + 100)
                   if not Path(f"/tmp/.X{n}-lock").exists() and not Path(f"/tmp/.X11-unix/X{n}").exists())  # fmt: skip
     server = subprocess.Popen(

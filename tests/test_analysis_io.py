@@ -62,7 +62,11 @@ def test_text_in_a_number_column_of_a_csv_is_named_not_taken_as_missing(study, t
     csv = tmp_path / "t.csv"
     assert run_cli("export", study, "--csv", csv)[0] == 0
     table = pd.read_csv(csv, dtype=object, keep_default_na=False)
-    column = next(n for n, spec in TRIAL_SCHEMA["properties"].items() if set(column_types(spec)) - {"null"} == {"number"} and n in table.columns)
+    column = next(
+        n
+        for n, spec in TRIAL_SCHEMA["properties"].items()
+        if set(column_types(spec)) - {"null"} == {"number"} and n in table.columns
+    )
     table.loc[3, column] = "fast"
     table.to_csv(csv, index=False)
     data = load_trials(csv)
@@ -152,7 +156,9 @@ def test_a_damaged_boolean_cell_in_a_database_is_named_not_counted_true(study, t
     data = load_trials(copy)
     assert len(data.frame) == 14 and len(data.bad_rows) == 2
     assert sorted(str(b).split(": ", 1)[1] for b in data.bad_rows) == [
-        "correct: 'no' is not of type 'boolean'", "stand_in: 2 is not of type 'boolean'"]
+        "correct: 'no' is not of type 'boolean'",
+        "stand_in: 2 is not of type 'boolean'",
+    ]
 
 
 def test_number_text_beyond_what_a_number_holds_is_a_named_row_not_a_crash(study, tmp_path):
@@ -199,8 +205,10 @@ def test_a_spreadsheets_semicolon_csv_reads_as_its_export(study, tmp_path):
     key = ["participant_id", "order_position"]
     original, spreadsheet = load_trials(export), load_trials(saved)
     assert not spreadsheet.bad_rows
-    pd.testing.assert_frame_equal(original.frame.sort_values(key).reset_index(drop=True),
-                                  spreadsheet.frame.sort_values(key).reset_index(drop=True))
+    pd.testing.assert_frame_equal(
+        original.frame.sort_values(key).reset_index(drop=True),
+        spreadsheet.frame.sort_values(key).reset_index(drop=True),
+    )
 
 
 def test_a_csv_without_the_trial_columns_is_refused_naming_its_delimiter(tmp_path):

@@ -24,7 +24,9 @@ def dry_run(tmp_path_factory) -> tuple[Path, Path]:
     """Experiment 1 simulated with stand-in phantoms (Frog and Chest have no scan), and its analysis."""
     folder = tmp_path_factory.mktemp("origin")
     db = folder / "e1.db"
-    assert run_cli("run", ROOT / "protocols" / "experiment1.toml", "--simulate-study", "--stand-in", "--data", db)[0] == 0
+    assert (
+        run_cli("run", ROOT / "protocols" / "experiment1.toml", "--simulate-study", "--stand-in", "--data", db)[0] == 0
+    )
     assert run_cli("analyze", db, "--out", folder / "out")[0] == 0
     return db, folder / "out"
 
@@ -33,7 +35,8 @@ def test_every_file_analyze_writes_names_simulated_data_and_the_stand_ins(dry_ru
     _, out = dry_run
     files = sorted(p for p in out.iterdir() if p.is_file())
     assert {p.suffix for p in files} == {".csv", ".md", ".tex", ".png", ".svg", ".html"}
-    assert len(files) == 2 * 7 + 2 + 2 * 6 + 1  # per table 5 table and 2 model files; RTs, presentation; 6 figures; report
+    # per table 5 table and 2 model files; RTs, presentation; 6 figures; report
+    assert len(files) == 2 * 7 + 2 + 2 * 6 + 1
     for path in files:
         content = path.read_bytes()
         assert b"SIMULATED participants (observer model paper" in content, path.name
@@ -63,9 +66,21 @@ class DisplayedPerson(Person):
         self.refresh_hz, self.dropped, self.display_check = refresh_hz, dropped, display_check
 
     def present(self, trial: TrialStimulus) -> TrialResponse:
-        return TrialResponse("3", 1.5, self.judgment_key, 2.5, 10.0 * trial.position, 2.5,
-                             self.dropped.get(trial.position, 0), "row-interleaved", self.refresh_hz,
-                             dropped_keys=0, pauses=0, key_backend="scripted", key_clock="scripted")
+        return TrialResponse(
+            "3",
+            1.5,
+            self.judgment_key,
+            2.5,
+            10.0 * trial.position,
+            2.5,
+            self.dropped.get(trial.position, 0),
+            "row-interleaved",
+            self.refresh_hz,
+            dropped_keys=0,
+            pauses=0,
+            key_backend="scripted",
+            key_clock="scripted",
+        )
 
 
 @pytest.fixture(scope="module")
@@ -74,26 +89,48 @@ def bad_presentation(tmp_path_factory) -> Path:
     3 with 5 dropped frames; p2 one trial with 3 dropped frames; the protocol excludes trials with more
     than 2 dropped frames and sessions whose display check did not pass."""
     folder = tmp_path_factory.mktemp("presentation")
-    protocol = load_protocol(write_protocol(folder, participants=4,
-                                            exclusions={"max_dropped_frames": 2, "failed_display_check": True}))
+    protocol = load_protocol(
+        write_protocol(folder, participants=4, exclusions={"max_dropped_frames": 2, "failed_display_check": True})
+    )
     stimuli = StudyStimuli(protocol, stand_in=False)
     store = StudyStore.create(folder / "s.db", protocol, simulated=False, software_version="test")
-    people = {"p1": DisplayedPerson(15.0, {1: 5, 3: 5}, "skipped"), "p2": DisplayedPerson(120.0, {2: 3}),
-              "p3": DisplayedPerson(120.0, {}), "p4": DisplayedPerson(120.0, {4: 2})}
+    people = {
+        "p1": DisplayedPerson(15.0, {1: 5, 3: 5}, "skipped"),
+        "p2": DisplayedPerson(120.0, {2: 3}),
+        "p3": DisplayedPerson(120.0, {}),
+        "p4": DisplayedPerson(120.0, {4: 2}),
+    }
     for participant, person in people.items():
         run_participant(protocol, store, stimuli, participant, person, "test")
     store.create_presentation_tables()
     sessions = store.connection.execute("SELECT session_id, participant_id FROM sessions").fetchall()
     for session_id, participant in sessions:
         bad = participant == "p1"
-        refresh = {"measured_hz": 15.0 if bad else 120.0, "nominal_hz": 60.0 if bad else 120.0, "vsync": not bad,
-                   "paced_hz": 15.0 if bad else None}
-        overrides = {"refresh": "vsync is not in effect", "display_check": "skipped"} if bad else {
-            "display_check": "2026-12-01T10:00:00.000Z"}
+        refresh = {
+            "measured_hz": 15.0 if bad else 120.0,
+            "nominal_hz": 60.0 if bad else 120.0,
+            "vsync": not bad,
+            "paced_hz": 15.0 if bad else None,
+        }
+        overrides = (
+            {"refresh": "vsync is not in effect", "display_check": "skipped"}
+            if bad
+            else {"display_check": "2026-12-01T10:00:00.000Z"}
+        )
         store.connection.execute(
             "INSERT INTO presentation_sessions VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-            (session_id, participant, "row-interleaved", "lab", json.dumps(refresh), json.dumps(overrides), "finished",
-             json.dumps({"frames": 125}), "2026-12-01T10:00:00.000Z"))
+            (
+                session_id,
+                participant,
+                "row-interleaved",
+                "lab",
+                json.dumps(refresh),
+                json.dumps(overrides),
+                "finished",
+                json.dumps({"frames": 125}),
+                "2026-12-01T10:00:00.000Z",
+            ),
+        )
     store.close()
     return folder / "s.db"
 
@@ -118,11 +155,15 @@ def test_a_session_with_bad_presentation_is_shown_and_excluded_by_the_protocols_
     assert "3 trials: more than 2 dropped frames" in report
     assert "2 trials: session&#x27;s display check did not pass (skipped)" in report
     table = (out / "table2.md").read_text()
-    assert ("Left out: 3 trials excluded by the protocol (more than 2 dropped frames); 2 trials excluded by the "
-            "protocol (session's display check did not pass (skipped)).") in table
+    assert (
+        "Left out: 3 trials excluded by the protocol (more than 2 dropped frames); 2 trials excluded by the "
+        "protocol (session's display check did not pass (skipped))."
+    ) in table
     assert "Data: tiny, people (recorded sessions)." in table
-    assert ("Presentation: 4 sessions, row-interleaved at 15-120 Hz; 1 with vsync off; 1 with overrides; display check "
-            "3 PASSED, 1 skipped; 15 dropped frames.") in table
+    assert (
+        "Presentation: 4 sessions, row-interleaved at 15-120 Hz; 1 with vsync off; 1 with overrides; display check "
+        "3 PASSED, 1 skipped; 15 dropped frames."
+    ) in table
     sessions = pd.read_csv(out / "presentation_tiny.csv")
     assert sessions.set_index("participant_id").loc["p1", "dropped_frames"] == 10
 
@@ -154,8 +195,9 @@ def test_a_blank_rating_keeps_its_depth_judgment_and_a_blank_judgment_its_rating
         rows = table[table[spec.measure] != ""]
         assert int((comparison["n_x"] + comparison["n_y"]).sum()) == len(rows) == len(table) - blank
         kind = "rating" if spec.measure == "rating" else "depth judgment"
-        assert comparison["left_out"].iloc[0] == (f"Left out: {blank} trials without a {kind} (blank). "
-                                                  "Presentation: 33 simulated sessions, no display.")
+        assert comparison["left_out"].iloc[0] == (
+            f"Left out: {blank} trials without a {kind} (blank). Presentation: 33 simulated sessions, no display."
+        )
     # a row with both measures blank, or a bad value in the other measure, still fails the schema
     table.loc[0, ["judgment_key", "answer", "correct", "judgment_rt_s"]] = ""
     table.loc[table.index[-1], "rating"] = "7"
@@ -180,8 +222,9 @@ def test_models_leave_out_only_the_blank_measure(dry_run, tmp_path):
     frog = data.frame[data.frame["dataset"] == "Frog"]
     assert len(model_inputs(frog, rating)) == len(frog) - int((frog["participant_id"] == skipper).sum())
     assert len(model_inputs(frog, correct)) == len(frog)
-    pd.testing.assert_frame_equal(model_frame(data, correct).drop(columns="student_p"),
-                                  model_frame(full, correct).drop(columns="student_p"))
+    pd.testing.assert_frame_equal(
+        model_frame(data, correct).drop(columns="student_p"), model_frame(full, correct).drop(columns="student_p")
+    )
     assert (model_frame(data, rating)["paired_dof"] == model_frame(full, rating)["paired_dof"] - 1).all()
 
 
@@ -193,8 +236,10 @@ def test_a_csv_takes_its_exclusion_rules_from_a_protocol_file(bad_presentation, 
     protocol = write_protocol(tmp_path / "p", exclusions={"max_dropped_frames": 2})
     code, out, _ = run_cli("analyze", csv, "--exclusions-from", protocol, "--out", tmp_path / "out")
     assert code == 0 and ": 13 trials," in out
-    assert "Left out: 3 trials excluded by the protocol (more than 2 dropped frames)." in (
-        tmp_path / "out" / "table3.md").read_text()
+    assert (
+        "Left out: 3 trials excluded by the protocol (more than 2 dropped frames)."
+        in (tmp_path / "out" / "table3.md").read_text()
+    )
     bad = tmp_path / "bad.toml"
     bad.write_text("name = \n")
     code, _, err = run_cli("analyze", csv, "--exclusions-from", bad, "--out", tmp_path / "out")

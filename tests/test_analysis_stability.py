@@ -52,7 +52,11 @@ def rows_for(values: dict[str, list[bool]]) -> list[dict]:
 def test_untestable_cells_say_why(outcomes, reason):
     data = trial_data(rows_for(outcomes))
     table = comparison_frame(data, TABLE3)
-    assert math.isnan(table.loc[0, "T"]) and table.loc[0, "note"].startswith("not testable") and reason in table.loc[0, "note"]
+    assert (
+        math.isnan(table.loc[0, "T"])
+        and table.loc[0, "note"].startswith("not testable")
+        and reason in table.loc[0, "note"]
+    )
     layout = paper_layout(table, TABLE3)
     assert layout.loc["t-value", "Frog"].startswith("not testable") and reason in layout.loc["p-value", "Frog"]
     models = model_frame(data, TABLE3)
@@ -82,7 +86,10 @@ def test_effect_sizes_with_empty_cells():
     ratio = odds_ratio([True] * 5, [True, False, False])
     assert ratio["effect_size"] > 1 and "Haldane" in ratio["note"] and math.isfinite(ratio["effect_CI95_high"])
     difference = risk_difference([True, True, False], [False, False])
-    assert math.isclose(difference["effect_size"], 2 / 3) and difference["effect_CI95_low"] < 2 / 3 < difference["effect_CI95_high"]
+    assert (
+        math.isclose(difference["effect_size"], 2 / 3)
+        and difference["effect_CI95_low"] < 2 / 3 < difference["effect_CI95_high"]
+    )
 
 
 def test_bad_rows_are_named_and_left_out(tmp_path):
@@ -130,8 +137,10 @@ def test_paper_check_counts_each_cell_under_its_true_verdict(capsys):
     chest = next(c for c in checks if (c.table, c.dataset) == ("table3", "Chest"))
     assert round(chest.computed_p, 3) == 0.015 and chest.printed_p == "0.02"
     assert main(["analyze", "--paper-check"]) == 1  # cells the check cannot explain
-    assert ("24 printed p values, with Student's df (64, 58): 21 agree; 1 agree only at the edge of t's rounding "
-            "(table4 Brain); 2 not explained (table5 Head, table5 Brain)") in capsys.readouterr().out
+    assert (
+        "24 printed p values, with Student's df (64, 58): 21 agree; 1 agree only at the edge of t's rounding "
+        "(table4 Brain); 2 not explained (table5 Head, table5 Brain)"
+    ) in capsys.readouterr().out
 
 
 def test_power_null_type_one_error_is_nominal_and_analytic_matches():

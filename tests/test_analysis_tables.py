@@ -32,7 +32,9 @@ def studies(tmp_path_factory) -> dict[str, Path]:
 def scipy_rows(path: Path, dataset: str, condition: str, column: str) -> np.ndarray:
     """A dataset's trial values in one condition (practice never analysed), read straight from SQLite."""
     with sqlite3.connect(f"file:{path}?mode=ro", uri=True) as db:
-        rows = db.execute(f"SELECT {column} FROM trials WHERE dataset = ? AND condition = ? AND practice = 0", (dataset, condition))
+        rows = db.execute(
+            f"SELECT {column} FROM trials WHERE dataset = ? AND condition = ? AND practice = 0", (dataset, condition)
+        )
         return np.array([r[0] for r in rows], dtype=float)
 
 

@@ -122,7 +122,9 @@ def test_holm_adjustment_matches_the_step_down_closed_form():
     assert list(table.index) == ["Frog", "Engine", "Head", "Bonsai"]
     assert math.isnan(table.loc["Bonsai", "p"]) and math.isnan(table.loc["Bonsai", "p_holm"])
     testable = table.loc[["Frog", "Engine", "Head"]]
-    raw = np.array([stats.ttest_ind(RATINGS[d]["thaumatrope"], RATINGS[d]["traditional"]).pvalue for d in testable.index])
+    raw = np.array(
+        [stats.ttest_ind(RATINGS[d]["thaumatrope"], RATINGS[d]["traditional"]).pvalue for d in testable.index]
+    )
     assert np.allclose(testable["p"], raw, rtol=1e-12)
     expected = holm_closed_form(raw)  # m = 3: the untestable dataset does not count
     assert np.allclose(expected, multipletests(raw, method="holm")[1], rtol=1e-12)
@@ -133,7 +135,8 @@ def test_holm_adjustment_matches_the_step_down_closed_form():
     cells = beyond.loc["p (Holm over the datasets)"]
     assert cells["Bonsai"] == "-"
     assert [cells[d] for d in testable.index] == [
-        f"{p:.2f}" if p >= 0.01 else f"{p:.{1 - math.floor(math.log10(p))}f}" for p in expected]
+        f"{p:.2f}" if p >= 0.01 else f"{p:.{1 - math.floor(math.log10(p))}f}" for p in expected
+    ]
 
 
 def test_cohen_d_and_its_interval_match_the_closed_form():
@@ -142,8 +145,9 @@ def test_cohen_d_and_its_interval_match_the_closed_form():
     row = student_t(x, y, "greater")
     # by hand: means 4 and 2.25, squared deviations 2 and 2.75, pooled SD sqrt(4.75 / 6)
     assert math.isclose(row["effect_size"], 1.75 / math.sqrt(4.75 / 6), rel_tol=1e-12)
-    for d, expected in zip((row["effect_size"], row["effect_CI95_low"], row["effect_CI95_high"]),
-                           cohen_d_closed_form(x, y)):
+    for d, expected in zip(
+        (row["effect_size"], row["effect_CI95_low"], row["effect_CI95_high"]), cohen_d_closed_form(x, y)
+    ):
         assert math.isclose(d, expected, rel_tol=1e-6)
     table = comparison_frame(ratings_data(), TABLE2).set_index("dataset")
     for dataset in ("Frog", "Engine", "Head"):
@@ -154,7 +158,8 @@ def test_cohen_d_and_its_interval_match_the_closed_form():
 
 
 def test_odds_ratio_matches_woolf_and_table2x2():
-    """The odds ratio and its logit interval: Woolf's closed form and statsmodels' Table2x2, 0.5 added on an empty cell."""
+    """The odds ratio and its logit interval: Woolf's closed form and statsmodels' Table2x2, 0.5 added on an
+    empty cell."""
     x = [True, True, True, False, True, False, True]  # 5 of 7
     y = [True, False, False, True, False, False]  # 2 of 6
     row = odds_ratio(x, y)
@@ -162,15 +167,20 @@ def test_odds_ratio_matches_woolf_and_table2x2():
     assert math.isclose(expected[0], 5.0) and row["note"] == ""
     assert np.allclose([row["effect_size"], row["effect_CI95_low"], row["effect_CI95_high"]], expected, rtol=1e-6)
     table = Table2x2(np.array([[5, 2], [2, 4]]))
-    assert np.allclose([row["effect_CI95_low"], row["effect_CI95_high"]], table.oddsratio_confint(0.05, "normal"),
-                       rtol=1e-6)
+    assert np.allclose(
+        [row["effect_CI95_low"], row["effect_CI95_high"]], table.oddsratio_confint(0.05, "normal"), rtol=1e-6
+    )
     empty = odds_ratio([True] * 5, [True, False, False])  # a = 5, b = 0, c = 1, d = 2
     haldane = Table2x2(np.array([[5.5, 0.5], [1.5, 2.5]]))
     assert math.isclose(empty["effect_size"], haldane.oddsratio, rel_tol=1e-12)
-    assert np.allclose([empty["effect_CI95_low"], empty["effect_CI95_high"]], haldane.oddsratio_confint(0.05, "normal"),
-                       rtol=1e-6)
-    assert np.allclose([empty["effect_size"], empty["effect_CI95_low"], empty["effect_CI95_high"]],
-                       woolf(5.5, 0.5, 1.5, 2.5), rtol=1e-6)
+    assert np.allclose(
+        [empty["effect_CI95_low"], empty["effect_CI95_high"]], haldane.oddsratio_confint(0.05, "normal"), rtol=1e-6
+    )
+    assert np.allclose(
+        [empty["effect_size"], empty["effect_CI95_low"], empty["effect_CI95_high"]],
+        woolf(5.5, 0.5, 1.5, 2.5),
+        rtol=1e-6,
+    )
 
 
 def test_table3_effect_sizes_and_one_sided_interval_match_closed_forms():
@@ -194,8 +204,11 @@ def test_table3_effect_sizes_and_one_sided_interval_match_closed_forms():
         assert table.loc[dataset, "CI95_high"] == math.inf
     assert "Haldane" in table.loc["Brain", "note"]
     rd = risk_difference([True, True, False], [False, False])
-    assert np.allclose([rd["effect_CI95_low"], rd["effect_CI95_high"]],
-                       newcombe(np.array([1.0, 1.0, 0.0]), np.array([0.0, 0.0])), rtol=1e-9)
+    assert np.allclose(
+        [rd["effect_CI95_low"], rd["effect_CI95_high"]],
+        newcombe(np.array([1.0, 1.0, 0.0]), np.array([0.0, 0.0])),
+        rtol=1e-9,
+    )
 
 
 PAIRED_X = np.array([3.1, 4.0, 2.2, 5.0, 3.7, 4.4, 2.9, 3.3])
@@ -217,8 +230,9 @@ def test_paired_t_matches_ttest_rel_and_the_closed_form(alternative):
     assert np.allclose([row["CI95_low"], row["CI95_high"]], [interval.low, interval.high], rtol=1e-9)
     d_z = mean / sd
     half = Z975 * math.sqrt(1 / n + d_z * d_z / (2 * n))
-    assert np.allclose([row["effect_size"], row["effect_CI95_low"], row["effect_CI95_high"]],
-                       [d_z, d_z - half, d_z + half], rtol=1e-6)
+    assert np.allclose(
+        [row["effect_size"], row["effect_CI95_low"], row["effect_CI95_high"]], [d_z, d_z - half, d_z + half], rtol=1e-6
+    )
     independent = stats.ttest_ind(PAIRED_X, PAIRED_Y, alternative=alternative)
     assert not math.isclose(row["T"], independent.statistic, rel_tol=1e-3)
 
@@ -258,9 +272,22 @@ def test_mean_difference_interval_uses_the_right_t_quantile(alternative):
 
 @pytest.mark.parametrize(
     "p, printed",
-    [(0.5, "0.50"), (0.0456, "0.05"), (0.123, "0.12"), (0.994, "0.99"), (0.0125, "0.01"), (0.01, "0.01"),
-     (0.00987, "0.0099"), (0.00456, "0.0046"), (0.0001, "0.00010"), (0.00009, "< 0.0001"),
-     (0.001, "0.0010"), (0.000999, "0.0010"), (0.00999, "0.01"), (0.0030, "0.0030")],
+    [
+        (0.5, "0.50"),
+        (0.0456, "0.05"),
+        (0.123, "0.12"),
+        (0.994, "0.99"),
+        (0.0125, "0.01"),
+        (0.01, "0.01"),
+        (0.00987, "0.0099"),
+        (0.00456, "0.0046"),
+        (0.0001, "0.00010"),
+        (0.00009, "< 0.0001"),
+        (0.001, "0.0010"),
+        (0.000999, "0.0010"),
+        (0.00999, "0.01"),
+        (0.0030, "0.0030"),
+    ],
 )
 def test_format_p_prints_as_the_paper(p, printed):
     """Two decimals; two significant digits below 0.01, trailing zeros kept; '< 0.0001' below that."""
@@ -270,12 +297,18 @@ def test_format_p_prints_as_the_paper(p, printed):
 def test_paper_layout_prints_t_df_and_p_to_the_papers_digits():
     """Table 2's cells from data with a hand-checked p: t to two decimals, df, p as the paper prints it."""
     expected = stats.ttest_ind(RATINGS["Engine"]["thaumatrope"], RATINGS["Engine"]["traditional"])
-    assert math.isclose(expected.statistic, 1.7541, abs_tol=1e-4) and math.isclose(expected.pvalue, 0.1099, abs_tol=1e-4)
+    assert math.isclose(expected.statistic, 1.7541, abs_tol=1e-4) and math.isclose(
+        expected.pvalue, 0.1099, abs_tol=1e-4
+    )
     column = paper_layout(comparison_frame(ratings_data(), TABLE2), TABLE2)["Engine"]
     sd = {c: np.std(RATINGS["Engine"][c], ddof=1) for c in ("traditional", "thaumatrope")}
-    assert column.to_dict() == {"trad, M (SD) score": f"2.50 ({sd['traditional']:.2f})",
-                                "ours, M (SD) score": f"3.17 ({sd['thaumatrope']:.2f})", "t-value": "1.75", "df": "10",
-                                "p-value": "0.11"}
+    assert column.to_dict() == {
+        "trad, M (SD) score": f"2.50 ({sd['traditional']:.2f})",
+        "ours, M (SD) score": f"3.17 ({sd['thaumatrope']:.2f})",
+        "t-value": "1.75",
+        "df": "10",
+        "p-value": "0.11",
+    }
     frog = stats.ttest_ind(RATINGS["Frog"]["thaumatrope"], RATINGS["Frog"]["traditional"]).pvalue
     assert math.isclose(frog, 0.002347, abs_tol=1e-6)  # below 0.01: two significant digits
     assert paper_layout(comparison_frame(ratings_data(), TABLE2), TABLE2).loc["p-value", "Frog"] == "0.0023"
@@ -340,15 +373,26 @@ def test_paper_figure_bars_show_the_means_their_intervals_and_n(spec, expected, 
     bars = [c for c in axes.containers if isinstance(c, BarContainer)]
     errors = [c for c in axes.containers if isinstance(c, ErrorbarContainer)]
     assert len(bars) == 2 and len(errors) == 2
-    scenes = {"frog_A": ("Frog", "A"), "frog_B": ("Frog", "B"), "engine_A": ("Engine", "A"), "engine_B": ("Engine", "B")}
+    scenes = {
+        "frog_A": ("Frog", "A"),
+        "frog_B": ("Frog", "B"),
+        "engine_A": ("Engine", "A"),
+        "engine_B": ("Engine", "B"),
+    }
     for container, error, condition in zip(bars, errors, ("traditional", "thaumatrope")):
         heights = [bar.get_height() for bar in container]
         assert np.allclose(heights, np.nan_to_num(np.array(expected[condition]) * scale), rtol=1e-12)
         drawn_intervals = [tuple(segment[:, 1]) for segment in error.lines[2][0].get_segments()]
         intervals = []
-        for (dataset, setting) in scenes.values():
-            values = np.array([r[spec.measure] for r in rows if (r["dataset"], r["setting"], r["condition"])
-                               == (dataset, setting, condition)], dtype=float)
+        for dataset, setting in scenes.values():
+            values = np.array(
+                [
+                    r[spec.measure]
+                    for r in rows
+                    if (r["dataset"], r["setting"], r["condition"]) == (dataset, setting, condition)
+                ],
+                dtype=float,
+            )
             if len(values) < 2 and spec.measure == "rating" or len(values) == 0:
                 continue  # no interval from one rating, no bar without trials
             if spec.measure == "rating":
@@ -359,7 +403,9 @@ def test_paper_figure_bars_show_the_means_their_intervals_and_n(spec, expected, 
         assert np.allclose(drawn_intervals, intervals, rtol=1e-9)
     texts = [t.get_text() for t in axes.texts]
     assert texts.count("n = 0") == 1
-    assert [t for t in texts if t.isdigit()] == [str(n) for c in ("traditional", "thaumatrope") for n in FIGURE_N[c] if n]
+    assert [t for t in texts if t.isdigit()] == [
+        str(n) for c in ("traditional", "thaumatrope") for n in FIGURE_N[c] if n
+    ]
 
 
 def test_figs_10_11_data_static_vs_thaumatrope():
@@ -389,8 +435,12 @@ TIMED = [
 
 
 def timed_data() -> TrialData:
-    return trial_data([trial(f"p{i}", "Frog", "A", condition, 3, bool(right), rating_rt, judgment_rt)
-                       for i, (condition, rating_rt, judgment_rt, right) in enumerate(TIMED)])
+    return trial_data(
+        [
+            trial(f"p{i}", "Frog", "A", condition, 3, bool(right), rating_rt, judgment_rt)
+            for i, (condition, rating_rt, judgment_rt, right) in enumerate(TIMED)
+        ]
+    )
 
 
 def test_judgment_time_is_judgment_rt_minus_rating_rt():
@@ -402,15 +452,33 @@ def test_judgment_time_is_judgment_rt_minus_rating_rt():
 @pytest.mark.parametrize(
     "bins, expected",
     [
-        (5, [(1, "thaumatrope", 0.5, 0.0, 1), (1, "traditional", 1.0, 1.0, 1), (2, "thaumatrope", 1.75, 1.0, 2),
-             (3, "traditional", 2.75, 0.5, 2), (4, "thaumatrope", 3.5, 1.0, 1), (4, "traditional", 4.0, 0.0, 1),
-             (5, "thaumatrope", 4.5, 1.0, 1), (5, "traditional", 9.0, 1.0, 1)]),
-        (2, [(1, "thaumatrope", 1.5, 2 / 3, 3), (1, "traditional", 1.75, 0.5, 2),
-             (2, "thaumatrope", 4.0, 1.0, 2), (2, "traditional", 4.0, 2 / 3, 3)]),
+        (
+            5,
+            [
+                (1, "thaumatrope", 0.5, 0.0, 1),
+                (1, "traditional", 1.0, 1.0, 1),
+                (2, "thaumatrope", 1.75, 1.0, 2),
+                (3, "traditional", 2.75, 0.5, 2),
+                (4, "thaumatrope", 3.5, 1.0, 1),
+                (4, "traditional", 4.0, 0.0, 1),
+                (5, "thaumatrope", 4.5, 1.0, 1),
+                (5, "traditional", 9.0, 1.0, 1),
+            ],
+        ),
+        (
+            2,
+            [
+                (1, "thaumatrope", 1.5, 2 / 3, 3),
+                (1, "traditional", 1.75, 0.5, 2),
+                (2, "thaumatrope", 4.0, 1.0, 2),
+                (2, "traditional", 4.0, 2 / 3, 3),
+            ],
+        ),
     ],
 )
 def test_conditional_accuracy_bins_by_judgment_time_quantile(bins, expected):
-    """Quantile bins of the judgment time over all trials; per bin and condition the median time, correct rate, count."""
+    """Quantile bins of the judgment time over all trials; per bin and condition the median time, correct rate,
+    count."""
     table = conditional_accuracy(timed_data(), bins)
     assert list(zip(table["bin"], table["condition"])) == [(b, c) for b, c, *_ in expected]
     assert np.allclose(table["median_time_s"], [e[2] for e in expected], rtol=1e-12)

@@ -68,7 +68,9 @@ def imports_of(source: str, name: str, is_package: bool, known: set[str]) -> set
 def import_graph(modules: dict[str, Path]) -> dict[str, set[str]]:
     """Module -> the project modules it imports."""
     known = set(modules)
-    return {name: imports_of(path.read_text(), name, path.name == "__init__.py", known) for name, path in modules.items()}
+    return {
+        name: imports_of(path.read_text(), name, path.name == "__init__.py", known) for name, path in modules.items()
+    }
 
 
 def layer_of(name: str) -> int:
@@ -86,15 +88,24 @@ def layer_of(name: str) -> int:
 
 def layer_violations(graph: dict[str, set[str]]) -> list[str]:
     """``a imports b`` for every import of a higher layer."""
-    return sorted(f"{a} ({LAYERS[layer_of(a)][0]}) imports {b} ({LAYERS[layer_of(b)][0]})"
-                  for a, targets in graph.items() for b in targets if layer_of(b) > layer_of(a))
+    return sorted(
+        f"{a} ({LAYERS[layer_of(a)][0]}) imports {b} ({LAYERS[layer_of(b)][0]})"
+        for a, targets in graph.items()
+        for b in targets
+        if layer_of(b) > layer_of(a)
+    )
 
 
 def command_violations(graph: dict[str, set[str]]) -> list[str]:
     """A module other than the dispatcher importing a command-line module."""
     dispatcher = {"thaumatrope.cli", "thaumatrope.__main__"}
-    return sorted(f"{a} imports the command module {b}" for a, targets in graph.items() if a not in dispatcher
-                  for b in targets if b in COMMAND_MODULES)
+    return sorted(
+        f"{a} imports the command module {b}"
+        for a, targets in graph.items()
+        if a not in dispatcher
+        for b in targets
+        if b in COMMAND_MODULES
+    )
 
 
 def cycles(graph: dict[str, set[str]]) -> list[list[str]]:

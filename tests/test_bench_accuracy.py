@@ -25,11 +25,18 @@ def test_budget_ratios_take_the_least_error_within_each_budget():
     # 10 ms: no peer yet; every series of ours (the stricter termination too) counts as ours
     assert budget_ratios(points) == [(20, 4.0, 3.0), (25, 2.0, 3.0), (30, 1.0, 3.0), (40, 1.0, 0.5)]
     # without the stricter termination: its point is neither ours nor a peer's
-    assert budget_ratios(points, ours_keys=("ours_post", "ours_preint")) == [(20, 4.0, 3.0), (25, 4.0, 3.0), (30, 1.0, 3.0), (40, 1.0, 0.5)]
+    assert budget_ratios(points, ours_keys=("ours_post", "ours_preint")) == [
+        (20, 4.0, 3.0),
+        (25, 4.0, 3.0),
+        (30, 1.0, 3.0),
+        (40, 1.0, 0.5),
+    ]
 
 
 def test_displayed_uint8_rounds_clamps_and_zeroes_non_finite_values():
     from benchmarks.compare import displayed_uint8
 
-    rgba = np.array([[[0.5, 1.5, -0.2, 1.0], [np.nan, np.inf, -np.inf, 0.3], [0.002, 0.998, 1.0 / 255, 0.0]]], dtype=np.float32)
+    rgba = np.array(
+        [[[0.5, 1.5, -0.2, 1.0], [np.nan, np.inf, -np.inf, 0.3], [0.002, 0.998, 1.0 / 255, 0.0]]], dtype=np.float32
+    )
     np.testing.assert_array_equal(displayed_uint8(rgba), [[[128, 255, 0], [0, 255, 0], [1, 254, 1]]])

@@ -38,14 +38,21 @@ def expected_sum(bench: ControlFlowBench, case: str, column: int, threshold: flo
     trips = 1 if case == "idle lanes" and column & 2 else SAMPLES
     positions = origin + ((np.arange(trips) + 0.5) * step)[:, None] * direction
     total = fetch(bench, positions).sum()
-    passes = {"branch every lane takes": 1, "branch no lane takes": int(threshold > 1), "loop no lane enters": 2 * int(threshold > 1)}.get(case, 0)
+    passes = {
+        "branch every lane takes": 1,
+        "branch no lane takes": int(threshold > 1),
+        "loop no lane enters": 2 * int(threshold > 1),
+    }.get(case, 0)
     shifted = direction[[2, 0, 1]]  # the shader's dir.zxy
     for extra in range(1, EXTRA_FETCHES + 1):
         total += passes * fetch(bench, positions + extra * step * shifted).sum()
     return float(total)
 
 
-@pytest.mark.parametrize(("case", "threshold"), [(case, 0.0) for case in CASES] + [("branch no lane takes", 2.0), ("loop no lane enters", 2.0)])
+@pytest.mark.parametrize(
+    ("case", "threshold"),
+    [(case, 0.0) for case in CASES] + [("branch no lane takes", 2.0), ("loop no lane enters", 2.0)],
+)
 def test_each_case_takes_the_documented_fetches(caster, case: str, threshold: float) -> None:
     bench = ControlFlowBench(caster.ctx, texture_size=16)
     try:

@@ -75,9 +75,19 @@ def test_outcome_rules():
     assert failures.outcome(row, plain, floors=None) == "differs from reference, artefact"
     assert failures.outcome(dataclasses.replace(row, nonfinite_pixels=3), plain, (1.0, 1.5)) == "non-finite pixels"
     assert failures.outcome(failures.Row("x", "ours", status="timed out"), plain, None) == "timed out"
-    assert failures.outcome(failures.Row("x", "ours", status="error", message="InputError: Eq. 2 has n = 0"), required, None) == "clear error, as required"
-    assert failures.outcome(failures.Row("x", "ours", status="error", message="ValueError: other"), required, None) == "error"
-    assert failures.outcome(failures.Row("x", "ours", status="ok"), required, None) == "no error, though one is required"
+    assert (
+        failures.outcome(
+            failures.Row("x", "ours", status="error", message="InputError: Eq. 2 has n = 0"), required, None
+        )
+        == "clear error, as required"
+    )
+    assert (
+        failures.outcome(failures.Row("x", "ours", status="error", message="ValueError: other"), required, None)
+        == "error"
+    )
+    assert (
+        failures.outcome(failures.Row("x", "ours", status="ok"), required, None) == "no error, though one is required"
+    )
 
 
 def test_case_names_are_unique_and_every_scan_has_a_baseline():

@@ -21,7 +21,9 @@ ROOT = Path(__file__).resolve().parents[1]
 SCENE = {
     "volume": {"phantom": "shells", "resolution": 64},
     "window": {"mode": "fixed", "low": 0.0, "high": 1.0},
-    "transfer_function": {"points": [[0, 0, 0, 0, 0], [0.2, 0.3, 0.5, 1, 0], [0.5, 0.3, 0.6, 1, 0.04], [1, 1, 0.8, 0.4, 0.1]]},
+    "transfer_function": {
+        "points": [[0, 0, 0, 0, 0], [0.2, 0.3, 0.5, 1, 0], [0.5, 0.3, 0.6, 1, 0.04], [1, 1, 0.8, 0.4, 0.1]]
+    },
     "render": {"width": 64, "height": 50},
     "probes": {"red": [0.308, 0.173, 0.674], "green": [0.336, 0.145, 0.646], "radius": 0.012},  # by place-probes
 }
@@ -58,7 +60,9 @@ def test_statistics_of_uniform_frames_have_a_closed_form():
     stats = brightness_statistics([[grey, black]], [grey], [everywhere])
     y = ((0.5 + 0.055) / 1.055) ** 2.4
     assert stats.luminance_ratio == pytest.approx(0.5, rel=1e-12)
-    assert stats.lightness_ratio == pytest.approx((116 * (y / 2) ** (1 / 3) - 16) / (116 * y ** (1 / 3) - 16), rel=1e-12)
+    assert stats.lightness_ratio == pytest.approx(
+        (116 * (y / 2) ** (1 / 3) - 16) / (116 * y ** (1 / 3) - 16), rel=1e-12
+    )
     assert stats.clipped_share == 0.0 and stats.foreground_pixels == 12
     white = grey.copy()
     white[0, :2] = 1.0
@@ -70,7 +74,10 @@ def stimuli(caster):
     out = {}
     for mode in ("paper", "linear", "perceptual"):
         scene = scene_from_dict({**SCENE, "thaumatrope": {"brightness": mode}})
-        out[mode] = {condition: build_stimulus(scene, condition, caster) for condition in ("traditional", "static", "thaumatrope")}
+        out[mode] = {
+            condition: build_stimulus(scene, condition, caster)
+            for condition in ("traditional", "static", "thaumatrope")
+        }
     return out
 
 
@@ -85,7 +92,9 @@ def test_recorded_ratio_and_clipping_equal_an_independent_routine(caster, stimul
     ratio, lightness_ratio, clipped = independent_statistics(
         stimulus.frames, stimuli[mode]["traditional"].frames, parts.object_foreground
     )
-    assert brightness["mode"] == mode and brightness["foreground_pixels"] == sum(m.sum() for m in parts.object_foreground.values())
+    assert brightness["mode"] == mode and brightness["foreground_pixels"] == sum(
+        m.sum() for m in parts.object_foreground.values()
+    )
     assert brightness["luminance_ratio"] == pytest.approx(ratio, rel=1e-5)
     assert brightness["lightness_ratio"] == pytest.approx(lightness_ratio, rel=1e-5)
     assert brightness["clipped_share"] == pytest.approx(clipped, abs=1e-12)
@@ -104,13 +113,19 @@ def test_linear_mode_matches_and_perceptual_mode_matches_lightness(stimuli):
     for condition in ("static", "thaumatrope"):
         linear = stimuli["linear"][condition].record["brightness"]
         assert abs(linear["luminance_ratio"] - 1) <= 0.01 and linear["clipped_share"] <= CLIPPING_TOLERANCE
-        assert linear["within_tolerance"] and not any("tolerance" in w for w in stimuli["linear"][condition].record["warnings"])
+        assert linear["within_tolerance"] and not any(
+            "tolerance" in w for w in stimuli["linear"][condition].record["warnings"]
+        )
         perceptual = stimuli["perceptual"][condition].record["brightness"]
         assert abs(perceptual["lightness_ratio"] - 1) <= 0.01
     assert stimuli["linear"]["traditional"].record["brightness"]["luminance_ratio"] == 1.0
 
 
-SHIPPED_PHANTOMS = sorted(p for p in (ROOT / "protocols" / "scenes").glob("*.toml") if "phantom" in p.read_text() and "path =" not in p.read_text())
+SHIPPED_PHANTOMS = sorted(
+    p
+    for p in (ROOT / "protocols" / "scenes").glob("*.toml")
+    if "phantom" in p.read_text() and "path =" not in p.read_text()
+)
 
 
 @pytest.mark.parametrize("path", SHIPPED_PHANTOMS, ids=lambda p: p.stem)
@@ -121,7 +136,10 @@ def test_default_mode_is_within_tolerance_on_the_shipped_phantom_scenes(caster, 
     for condition in ("static", "thaumatrope"):
         brightness = build_stimulus(scene, condition, caster).record["brightness"]
         assert brightness["within_tolerance"], (condition, brightness)
-        assert abs(brightness["luminance_ratio"] - 1) <= LUMINANCE_TOLERANCE and brightness["clipped_share"] <= CLIPPING_TOLERANCE
+        assert (
+            abs(brightness["luminance_ratio"] - 1) <= LUMINANCE_TOLERANCE
+            and brightness["clipped_share"] <= CLIPPING_TOLERANCE
+        )
 
 
 def test_a_content_no_level_can_match_is_out_of_tolerance_and_says_why(caster, tmp_path):
@@ -195,8 +213,12 @@ def test_stimulus_warns_on_stderr_when_out_of_tolerance(tmp_path):
     scene.write_text(to_toml({**SCENE, "render": {"width": 32, "height": 24}, "thaumatrope": {"brightness": "paper"}}))
     (tmp_path / "cache").mkdir()
     for attempt in ("built", "cached"):
-        code, _out, err = run_cli("stimulus", scene, "--condition", "static", "--out", tmp_path / "out", "--cache", tmp_path / "cache")
-        assert code == 0 and "warning" in err and "static stimulus out of brightness tolerance (paper mode)" in err, attempt
+        code, _out, err = run_cli(
+            "stimulus", scene, "--condition", "static", "--out", tmp_path / "out", "--cache", tmp_path / "cache"
+        )
+        assert code == 0 and "warning" in err and "static stimulus out of brightness tolerance (paper mode)" in err, (
+            attempt
+        )
     assert json.loads((tmp_path / "out" / "stimulus.json").read_text())["brightness"]["within_tolerance"] is False
 
 
@@ -217,8 +239,13 @@ def test_fill_adds_the_mapped_content_where_the_mask_leaves_the_feature_rows_dar
         scale = key / log_avg
         factor = settings.gain * scale * (1 + scale * lum / settings.white**2) / (1 + scale * lum)  # Eq. 3-4 over I
         feature_lum = parts.feature[eye].astype(np.float64) @ np.array(WEIGHTS)
-        feature_factor = settings.gain * scale * (1 + scale * feature_lum / settings.white**2) / (1 + scale * feature_lum)
-        filled = parts.feature[eye] * feature_factor[..., None] + fill * (1 - parts.mask[eye])[..., None] * mapped * factor[..., None]
+        feature_factor = (
+            settings.gain * scale * (1 + scale * feature_lum / settings.white**2) / (1 + scale * feature_lum)
+        )
+        filled = (
+            parts.feature[eye] * feature_factor[..., None]
+            + fill * (1 - parts.mask[eye])[..., None] * mapped * factor[..., None]
+        )
         rows = feature_row_pattern(content.shape[0], settings.period, settings.feature_rows)
         expected_first = np.where(rows[:, None, None], np.clip(filled, 0, 1), content)
         expected_second = np.where(rows[:, None, None], content, np.clip(filled, 0, 1))

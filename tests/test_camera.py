@@ -25,7 +25,9 @@ def test_rays_pass_through_pixel_centres_on_the_screen():
 
 def test_clip_matrix_puts_points_where_their_rays_cross_the_screen():
     """The proxy box's projection (``world_to_clip``) against ``project``, an independent form."""
-    camera = StereoCamera(width_px=64, height_px=48, interocular_mm=63, viewing_distance_mm=500, screen_width_mm=300, screen_z_mm=20)
+    camera = StereoCamera(
+        width_px=64, height_px=48, interocular_mm=63, viewing_distance_mm=500, screen_width_mm=300, screen_z_mm=20
+    )
     points = np.random.default_rng(3).uniform([-300, -200, -400], [300, 200, 450], size=(200, 3))  # eyes at z = 520
     for eye in ("left", "right"):
         clip = np.c_[points, np.ones(len(points))] @ camera.world_to_clip(eye).T

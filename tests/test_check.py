@@ -21,16 +21,32 @@ def written(tmp_path_factory) -> Path:
 
 
 def test_every_file_written_passes_check_with_the_schema_its_name_gives(written):
-    files = [written / "s.db", written / "trials.csv", written / "protocol.toml", *sorted(written.glob("scenes/*.toml"))]
+    files = [
+        written / "s.db",
+        written / "trials.csv",
+        written / "protocol.toml",
+        *sorted(written.glob("scenes/*.toml")),
+    ]
     files += sorted(p for p in (written / "bids").rglob("*") if p.is_file() and p.name != "README.md")  # free text
     files += sorted(p for p in (written / "analysis").glob("*.csv"))
     code, out, err = run_cli("check", *files)
     assert code == 0, err
     assert len(out.strip().splitlines()) == len(files)
     assert {infer_schema(p) for p in files} == {
-        "study_database", "trials_csv", "protocol", "scene", "bids_dataset_description", "bids_sidecar",
-        "bids_participants", "bids_events", "analysis_paper_table", "analysis_comparison", "analysis_models",
-        "analysis_response_times", "analysis_presentation"}
+        "study_database",
+        "trials_csv",
+        "protocol",
+        "scene",
+        "bids_dataset_description",
+        "bids_sidecar",
+        "bids_participants",
+        "bids_events",
+        "analysis_paper_table",
+        "analysis_comparison",
+        "analysis_models",
+        "analysis_response_times",
+        "analysis_presentation",
+    }
 
 
 def test_a_hand_edited_export_is_refused_naming_row_and_field(written, tmp_path):

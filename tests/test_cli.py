@@ -26,7 +26,11 @@ def scene_file(tmp_path: Path, volume: str, extra: str = "") -> Path:
 
 
 def test_render_writes_pngs_json_and_floats(tmp_path):
-    scene = scene_file(tmp_path, 'phantom = "shells"\nresolution = 32', "[probes]\nred = [0.765, 0.401, 0.617]\ngreen = [0.793, 0.429, 0.589]\n")
+    scene = scene_file(
+        tmp_path,
+        'phantom = "shells"\nresolution = 32',
+        "[probes]\nred = [0.765, 0.401, 0.617]\ngreen = [0.793, 0.429, 0.589]\n",
+    )
     out = tmp_path / "out"
     assert main(["render", str(scene), "--out", str(out), "--float"]) == 0
     left = np.asarray(Image.open(out / "left.png"))
@@ -91,7 +95,9 @@ def test_console_script_runs_without_traceback(tmp_path):
     gz = tmp_path / "cut_4x4x4_uint8.raw.gz"
     gz.write_bytes(gzip.compress(bytes(10)))
     scene = scene_file(tmp_path, f'path = "{gz}"')
-    bad_file = subprocess.run([str(exe), "render", str(scene), "--out", str(tmp_path / "o")], capture_output=True, text=True)
+    bad_file = subprocess.run(
+        [str(exe), "render", str(scene), "--out", str(tmp_path / "o")], capture_output=True, text=True
+    )
     assert bad_file.returncode == 2 and "Traceback" not in bad_file.stderr
     assert str(gz) in bad_file.stderr
     assert subprocess.run([str(exe), "render", "--help"], capture_output=True).returncode == 0

@@ -54,7 +54,10 @@ def test_a_nan_or_infinity_anywhere_in_a_scene_is_refused_by_its_field(tmp_path,
     [
         (SHELLS.replace("width = 24", "width = 16385"), "render.width: 16385 is greater than the maximum of 16384"),
         (SHELLS + "step = 0.001\n", "render.step: 0.001 is less than the minimum of 0.01"),
-        (SHELLS.replace("resolution = 24", "resolution = 100000"), "volume.resolution: 100000 is greater than the maximum of 1024"),
+        (
+            SHELLS.replace("resolution = 24", "resolution = 100000"),
+            "volume.resolution: 100000 is greater than the maximum of 1024",
+        ),
     ],
 )
 def test_sizes_no_machine_could_render_are_refused_at_load(tmp_path, capsys, text, message):
@@ -94,7 +97,9 @@ def stimulus(tmp_path: Path, condition: str, out: Path) -> int:
     scene = tmp_path / "scene.toml"
     text = SHELLS.replace("resolution = 24", "resolution = 64")  # 2% of 64 voxels: one step of Eq. 2
     scene.write_text(text + "[probes]\nred = [0.765, 0.401, 0.617]\ngreen = [0.62, 0.4, 0.55]\nradius = 0.04\n")
-    return main(["stimulus", str(scene), "--condition", condition, "--out", str(out), "--cache", str(tmp_path / "cache")])
+    return main(
+        ["stimulus", str(scene), "--condition", condition, "--out", str(out), "--cache", str(tmp_path / "cache")]
+    )
 
 
 def test_a_folder_in_the_way_of_an_output_file_is_one_line_and_leaves_no_partial_file(tmp_path, capsys):
@@ -126,9 +131,14 @@ def test_a_damaged_cache_entry_is_built_again_not_shown(tmp_path, capsys):
     assert "from the cache" in capsys.readouterr().err  # the rebuilt entry is
 
 
-@pytest.mark.parametrize(("flags", "message"), [(["--seed", "-1"], "--seed: must be a non-negative integer"),
-                                                (["--min-visibility", "nan"], "--min-visibility: must be a number in (0, 1]"),
-                                                (["--min-visibility", "2"], "--min-visibility: must be a number in (0, 1]")])  # fmt: skip
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (["--seed", "-1"], "--seed: must be a non-negative integer"),
+        (["--min-visibility", "nan"], "--min-visibility: must be a number in (0, 1]"),
+        (["--min-visibility", "2"], "--min-visibility: must be a number in (0, 1]"),
+    ],
+)
 def test_place_probes_flags_are_checked(tmp_path, capsys, flags, message):
     scene = tmp_path / "scene.toml"
     scene.write_text(SHELLS)
@@ -168,8 +178,18 @@ def test_a_slice_stack_numbered_in_even_steps_loads(tmp_path):
 
 
 def test_a_stimulus_of_a_bad_scene_creates_no_folder(tmp_path, capsys):
-    code = main(["stimulus", str(tmp_path / "missing.toml"), "--condition", "static", "--out", str(tmp_path / "a" / "b"),
-                 "--cache", str(tmp_path / "cache")])  # fmt: skip
+    code = main(
+        [
+            "stimulus",
+            str(tmp_path / "missing.toml"),
+            "--condition",
+            "static",
+            "--out",
+            str(tmp_path / "a" / "b"),
+            "--cache",
+            str(tmp_path / "cache"),
+        ]
+    )
     assert "scene file not found" in one_line_error(capsys, code)
     assert sorted(p.name for p in tmp_path.iterdir()) == []
 
@@ -193,7 +213,18 @@ def test_eq2_failing_on_a_scene_names_the_scene_file(tmp_path, capsys):
     """A 24-voxel lattice has no reference step in 2% of its width: the error says which file to change."""
     scene = tmp_path / "small.toml"
     scene.write_text(SHELLS)
-    code = main(["stimulus", str(scene), "--condition", "thaumatrope", "--out", str(tmp_path / "out"), "--cache", str(tmp_path / "cache")])
+    code = main(
+        [
+            "stimulus",
+            str(scene),
+            "--condition",
+            "thaumatrope",
+            "--out",
+            str(tmp_path / "out"),
+            "--cache",
+            str(tmp_path / "cache"),
+        ]
+    )
     assert f"{scene}: [thaumatrope]: penetration 0.02" in one_line_error(capsys, code)
 
 

@@ -18,7 +18,10 @@ from study.presentation.display_check import passed_check
 from thaumatrope.cli import main
 from thaumatrope.errors import InputError
 
-MODEL = "[p_correct]\ntraditional = 0.5\nthaumatrope = 0.7\n[rating]\ntraditional = [0, 0, 0, 0.5, 0.5, 0]\nthaumatrope = [0, 0, 0, 0.5, 0.5, 0]\n[rt]\n"
+MODEL = (
+    "[p_correct]\ntraditional = 0.5\nthaumatrope = 0.7\n"
+    "[rating]\ntraditional = [0, 0, 0, 0.5, 0.5, 0]\nthaumatrope = [0, 0, 0, 0.5, 0.5, 0]\n[rt]\n"
+)
 
 
 @pytest.fixture(scope="module")
@@ -44,9 +47,12 @@ def copy_of(study: Path, folder: Path, sql: str | None = None) -> Path:
 
 @pytest.mark.parametrize(
     ("sql", "found"),
-    [("DELETE FROM trials", "the data has 0 (no valid rows)"), ("UPDATE trials SET rating = 99", "the data has 0 (no valid rows); 8 rows failed"),
-     ("DELETE FROM trials WHERE condition = 'thaumatrope'", "the data has 1 (traditional)")],
-)  # fmt: skip
+    [
+        ("DELETE FROM trials", "the data has 0 (no valid rows)"),
+        ("UPDATE trials SET rating = 99", "the data has 0 (no valid rows); 8 rows failed"),
+        ("DELETE FROM trials WHERE condition = 'thaumatrope'", "the data has 1 (traditional)"),
+    ],
+)
 def test_a_database_without_both_conditions_is_refused_as_its_csv_export(study, tmp_path, sql, found):
     db = copy_of(study, tmp_path / "db", sql)
     csv = tmp_path / "t.csv"
@@ -82,11 +88,16 @@ def test_a_csv_with_a_trial_twice_is_refused_and_an_infinite_time_is_named(study
     table.to_csv(csv, index=False)
     data = load_trials(csv)
     assert len(data.frame) == 7 and [str(b) for b in data.bad_rows] == [
-        f"row 4 (participant {table.loc[3, 'participant_id']}, scene {table.loc[3, 'scene']}): judgment_rt_s: must be a finite number, got inf"
+        (
+            f"row 4 (participant {table.loc[3, 'participant_id']}, scene {table.loc[3, 'scene']}): "
+            "judgment_rt_s: must be a finite number, got inf"
+        )
     ]
 
 
-@pytest.mark.parametrize("content", [b"\xff\xfe{}", b"[1, 2]", b'{"rows @ here": [1]}', b'{"rows @ here": {"passed": "false"}}'])
+@pytest.mark.parametrize(
+    "content", [b"\xff\xfe{}", b"[1, 2]", b'{"rows @ here": [1]}', b'{"rows @ here": {"passed": "false"}}']
+)
 def test_a_damaged_display_check_record_is_one_line_before_any_window(tmp_path, monkeypatch, content):
     monkeypatch.setenv("THAUMATROPE_CONFIG", str(tmp_path))
     record = tmp_path / "display-checks.json"
@@ -100,10 +111,14 @@ def test_a_damaged_display_check_record_is_one_line_before_any_window(tmp_path, 
 
 @pytest.mark.parametrize(
     ("flags", "named"),
-    [(["--cohen-d", "0"], "--cohen-d 0.0: an effect of 0"), (["--cohen-d", "nan"], "--cohen-d nan: the effect must be a finite number"),
-     (["--cohen-d", "inf"], "--cohen-d inf: the effect must be a finite number"), (["--rates", "0.7", "0.7"], "--rates 0.7 0.7: an effect of 0"),
-     (["--rates", "nan", "0.5"], "--rates nan 0.5: must be probabilities")],
-)  # fmt: skip
+    [
+        (["--cohen-d", "0"], "--cohen-d 0.0: an effect of 0"),
+        (["--cohen-d", "nan"], "--cohen-d nan: the effect must be a finite number"),
+        (["--cohen-d", "inf"], "--cohen-d inf: the effect must be a finite number"),
+        (["--rates", "0.7", "0.7"], "--rates 0.7 0.7: an effect of 0"),
+        (["--rates", "nan", "0.5"], "--rates nan 0.5: must be probabilities"),
+    ],
+)
 def test_power_refuses_effects_it_cannot_solve_for(flags, named):
     code, _, err = run_cli("power", PROTOCOLS / "demo.toml", *flags, "--simulations", "2")
     assert_one_line_error(code, err)
@@ -111,7 +126,9 @@ def test_power_refuses_effects_it_cannot_solve_for(flags, named):
 
 
 def test_power_answers_the_least_count_for_an_effect_too_large_for_the_solver():
-    code, out, err = run_cli("power", PROTOCOLS / "demo.toml", "--rates", "1", "0", "--cohen-d", "100", "--simulations", "2")
+    code, out, err = run_cli(
+        "power", PROTOCOLS / "demo.toml", "--rates", "1", "0", "--cohen-d", "100", "--simulations", "2"
+    )
     assert code == 0 and not err.strip(), err
     assert "d = 100.0 needs 2 participants" in out and "rates 1.0 vs 0.0 need 2 participants" in out
 
@@ -144,15 +161,25 @@ def test_a_protocol_number_that_is_not_finite_is_refused_before_the_database(tmp
 
 @pytest.mark.parametrize(
     ("rt", "field"),
-    [("rating_median_s = 4\nrating_sigma = 9999\njudgment_median_s = 2\njudgment_sigma = 0.5", "rt.rating_sigma"),
-     ("rating_median_s = 4\nrating_sigma = 0.5\njudgment_median_s = 9999\njudgment_sigma = 0.5", "rt.judgment_median_s"),
-     ("rating_median_s = 1e-300\nrating_sigma = 0.5\njudgment_median_s = 2\njudgment_sigma = 0.5", "rt.rating_median_s"),
-     ("rating_median_s = 4\nrating_sigma = 0.5\njudgment_median_s = 2\njudgment_sigma = nan", "rt.judgment_sigma")],
-)  # fmt: skip
+    [
+        ("rating_median_s = 4\nrating_sigma = 9999\njudgment_median_s = 2\njudgment_sigma = 0.5", "rt.rating_sigma"),
+        (
+            "rating_median_s = 4\nrating_sigma = 0.5\njudgment_median_s = 9999\njudgment_sigma = 0.5",
+            "rt.judgment_median_s",
+        ),
+        (
+            "rating_median_s = 1e-300\nrating_sigma = 0.5\njudgment_median_s = 2\njudgment_sigma = 0.5",
+            "rt.rating_median_s",
+        ),
+        ("rating_median_s = 4\nrating_sigma = 0.5\njudgment_median_s = 2\njudgment_sigma = nan", "rt.judgment_sigma"),
+    ],
+)
 def test_observer_model_times_outside_their_bounds_are_refused_before_the_database(tmp_path, rt, field):
     model = tmp_path / "model.toml"
     model.write_text(MODEL + rt + "\n")
-    code, _, err = run_cli("run", write_protocol(tmp_path), "--simulate", model, "--simulate-study", "--data", tmp_path / "s.db")
+    code, _, err = run_cli(
+        "run", write_protocol(tmp_path), "--simulate", model, "--simulate-study", "--data", tmp_path / "s.db"
+    )
     assert_one_line_error(code, err)
     assert f"{model}: {field}: must be a number from" in err
     assert not (tmp_path / "s.db").exists()
@@ -197,7 +224,9 @@ def test_bids_export_with_its_csv_inside_and_into_folders_made_for_it(study, tmp
     description = both / "dataset_description.json"
     old = json.loads(description.read_text())
     source = old["GeneratedBy"][0]["Description"]
-    old["GeneratedBy"][0]["Description"] = source[: source.index(" (database created")] + source[source.index(")") + 1 :]
+    old["GeneratedBy"][0]["Description"] = (
+        source[: source.index(" (database created")] + source[source.index(")") + 1 :]
+    )
     assert old["GeneratedBy"][0]["Description"].count(",") == 1  # "study NAME, protocol sha256 HASH", as before
     description.write_text(json.dumps(old))
     assert run_cli("export", study, "--bids", both)[0] == 0
@@ -219,18 +248,29 @@ def read_only_folder(tmp_path):
     protect(False)
 
 
-def test_a_database_in_a_read_only_folder_is_read_and_a_write_names_the_folder(study, tmp_path, read_only_folder, monkeypatch):
+def test_a_database_in_a_read_only_folder_is_read_and_a_write_names_the_folder(
+    study, tmp_path, read_only_folder, monkeypatch
+):
     folder, protect = read_only_folder
     db = Path(shutil.copy(study, folder / "s.db"))
     if not protect(True):  # root without the immutable attribute (a container): the folder reads as read-only
         real_access = os.access
-        monkeypatch.setattr(os, "access", lambda p, mode: real_access(p, mode) and not (mode & os.W_OK and Path(p).resolve() in (folder.resolve(), db.resolve())))
+        monkeypatch.setattr(
+            os,
+            "access",
+            lambda p, mode: (
+                real_access(p, mode) and not (mode & os.W_OK and Path(p).resolve() in (folder.resolve(), db.resolve()))
+            ),
+        )
     assert run_cli("analyze", db, "--out", tmp_path / "out")[0] == 0
     code, out, err = run_cli("export", db, "--csv", tmp_path / "t.csv")
     assert code == 0 and "8 trials" in out, err
     code, out, err = run_cli("slots", db)
     assert code == 0 and "sim-01  finished  4 trials" in out, err
-    for command in (["slots", db, "--give-back", "sim-01"], ["run", PROTOCOLS / "demo.toml", "--simulate-study", "--data", db]):
+    for command in (
+        ["slots", db, "--give-back", "sim-01"],
+        ["run", PROTOCOLS / "demo.toml", "--simulate-study", "--data", db],
+    ):
         code, _, err = run_cli(*command)
         assert_one_line_error(code, err)
         assert f"its folder {folder} is read-only" in err
@@ -242,7 +282,9 @@ def test_window_and_stimulus_sizes_are_bounded_by_the_largest_render_target(flag
     """100000x100000 gave an X BadValue error (several lines) instead of one line."""
     from thaumatrope.cli import main
 
-    code = main(["run", str(PROTOCOLS / "demo.toml"), "--participant", "P01", "--display", "mono", flag, "100000x100000"])
+    code = main(
+        ["run", str(PROTOCOLS / "demo.toml"), "--participant", "P01", "--display", "mono", flag, "100000x100000"]
+    )
     err = capsys.readouterr().err
     assert_one_line_error(code, err)
     assert "width and height must be 1 to 16384" in err
@@ -256,7 +298,9 @@ def test_an_unreadable_database_in_a_read_only_folder_with_a_wal_file_says_so(tm
     assert read_only_hint(db) == ""  # a writable folder: nothing to add
     (tmp_path / "s.db-wal").write_bytes(b"")
     real_access = os.access
-    monkeypatch.setattr(os, "access", lambda p, mode: real_access(p, mode) and not (mode & os.W_OK and Path(p) == tmp_path))
+    monkeypatch.setattr(
+        os, "access", lambda p, mode: real_access(p, mode) and not (mode & os.W_OK and Path(p) == tmp_path)
+    )
     assert "read-only and a -wal file lies beside it" in read_only_hint(db)
 
 
@@ -273,9 +317,18 @@ def test_power_refuses_rates_on_the_side_a_one_sided_test_never_looks_at():
     [
         (["bogus"], "invalid choice: 'bogus'"),
         (["render"], "render: the following arguments are required: scene, --out"),
-        (["stimulus", "s.toml", "--out", "o", "--condition", "plain"], "stimulus: argument --condition: invalid choice"),
-        (["power", str(PROTOCOLS / "demo.toml"), "--seed", "-1"], "power: argument --seed: must be a non-negative integer"),
-        (["power", str(PROTOCOLS / "demo.toml"), "--simulations", "many"], "power: argument --simulations: invalid int value"),
+        (
+            ["stimulus", "s.toml", "--out", "o", "--condition", "plain"],
+            "stimulus: argument --condition: invalid choice",
+        ),
+        (
+            ["power", str(PROTOCOLS / "demo.toml"), "--seed", "-1"],
+            "power: argument --seed: must be a non-negative integer",
+        ),
+        (
+            ["power", str(PROTOCOLS / "demo.toml"), "--simulations", "many"],
+            "power: argument --simulations: invalid int value",
+        ),
         (["analyze", "--bogus"], "unrecognized arguments: --bogus"),
         (["run", str(PROTOCOLS / "demo.toml"), "--display", "holo"], "run: argument --display: invalid choice"),
     ],

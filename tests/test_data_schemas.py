@@ -54,14 +54,17 @@ def test_exported_trial_columns_are_the_trial_schemas_in_its_order(name):
     renamed = {"onset": "onset_s", "duration": "duration_s", "trial_type": "condition"} if name == "bids_events" else {}
     properties = schema(name)["properties"]
     columns = [c for c in properties if c != "participant_status" and not c.startswith("pause_")]  # pause rows' own
-    assert [renamed.get(c, c) for c in columns][len(renamed):] == [c for c in TRIAL_COLUMNS if c not in renamed.values()]
+    assert [renamed.get(c, c) for c in columns][len(renamed) :] == [
+        c for c in TRIAL_COLUMNS if c not in renamed.values()
+    ]
     trial_rows = properties if name == "trials_csv" else {**properties, **schema(name)["else"]["properties"]}
     for column in columns:
         if name == "bids_events" and column == "participant_id":  # the BIDS subject, sub-<label>
             assert properties[column]["pattern"] == "^sub-[A-Za-z0-9]+$"
             continue
         reference = {"$ref": f"trial.schema.json#/properties/{renamed.get(column, column)}"}
-        assert trial_rows[column] == reference or reference in trial_rows[column].get("anyOf", [])  # trial_type: or pause
+        # trial_type: or pause
+        assert trial_rows[column] == reference or reference in trial_rows[column].get("anyOf", [])
     required = schema(name)["required"] if name == "trials_csv" else schema(name)["else"]["required"]
     assert required == [c for c in properties if not c.startswith("pause_")]
 
@@ -82,8 +85,16 @@ def test_typed_cell_gives_the_columns_json_type():
 
 
 def test_infinities_may_pass_where_the_tables_allow_them_but_nan_never():
-    row = {"condition": "ours", "trials": 4, "mean_rating_rt_s": 1.0, "sd_rating_rt_s": 0.5,
-           "mean_judgment_time_s": float("inf"), "sd_judgment_time_s": 0.5, "correct_rate": 0.5, "data_origin": "Data: x."}
+    row = {
+        "condition": "ours",
+        "trials": 4,
+        "mean_rating_rt_s": 1.0,
+        "sd_rating_rt_s": 0.5,
+        "mean_judgment_time_s": float("inf"),
+        "sd_judgment_time_s": 0.5,
+        "correct_rate": 0.5,
+        "data_origin": "Data: x.",
+    }
     validate(row, "analysis_response_times", "row", infinite_ok=True)
     with pytest.raises(InputError, match="mean_judgment_time_s: must be a finite number, got inf"):
         validate(row, "analysis_response_times", "row")
@@ -106,7 +117,10 @@ def written(tmp_path_factory) -> Path:
 def _tables(folder: Path) -> list[tuple[Path, str, str, tuple[str, ...]]]:
     """Every table written, with its schema, separator and missing-cell marks."""
     bids = folder / "bids"
-    tables = [(folder / "trials.csv", "trials_csv", ",", ("",)), (bids / "participants.tsv", "bids_participants", "\t", ("n/a",))]
+    tables = [
+        (folder / "trials.csv", "trials_csv", ",", ("",)),
+        (bids / "participants.tsv", "bids_participants", "\t", ("n/a",)),
+    ]
     tables += [(p, "bids_events", "\t", ("n/a",)) for p in sorted(bids.glob("sub-*/beh/*_events.tsv"))]
     analysis = folder / "analysis"
     tables += [(p, "analysis_paper_table", ",", ("",)) for p in sorted(analysis.glob("table?.csv"))]
@@ -120,8 +134,14 @@ def _tables(folder: Path) -> list[tuple[Path, str, str, tuple[str, ...]]]:
 def test_every_table_written_matches_its_schema(written):
     tables = _tables(written)
     assert sorted({name for _, name, _, _ in tables}) == [
-        "analysis_comparison", "analysis_models", "analysis_paper_table", "analysis_presentation",
-        "analysis_response_times", "bids_events", "bids_participants", "trials_csv",
+        "analysis_comparison",
+        "analysis_models",
+        "analysis_paper_table",
+        "analysis_presentation",
+        "analysis_response_times",
+        "bids_events",
+        "bids_participants",
+        "trials_csv",
     ]
     assert len([t for t in tables if t[1] == "bids_events"]) == 4  # one per participant
     for path, name, separator, missing in tables:
@@ -143,7 +163,9 @@ def test_every_bids_document_written_matches_its_schema(written):
         sidecar = json.loads(path.read_text())
         validate(sidecar, "bids_sidecar", str(path))
         columns = (path.with_suffix(".tsv").read_text().splitlines()[0]).split("\t")
-        assert set(sidecar) - {"TaskName", "TaskDescription", "Instructions", "StimulusPresentation"} == set(columns), path
+        assert set(sidecar) - {"TaskName", "TaskDescription", "Instructions", "StimulusPresentation"} == set(columns), (
+            path
+        )
 
 
 def _first_row(folder: Path, name: str) -> dict:
@@ -199,9 +221,23 @@ def test_corrupted_bids_documents_are_refused(written):
 
 
 def test_a_brightness_row_needs_both_conditions_and_a_known_mode():
-    row = {"scene": "s", "mode": "linear", "static_luminance": 1.0, "static_lightness": 1.02, "static_clipped": 0.0, "static_gain": 0.7,
-           "static_feature_weight": 1.0, "static_within": True, "thaumatrope_luminance": 0.99, "thaumatrope_lightness": 1.05,
-           "thaumatrope_clipped": 0.01, "thaumatrope_key": 0.3, "thaumatrope_fill": 0.0, "thaumatrope_within": True, "note": ""}
+    row = {
+        "scene": "s",
+        "mode": "linear",
+        "static_luminance": 1.0,
+        "static_lightness": 1.02,
+        "static_clipped": 0.0,
+        "static_gain": 0.7,
+        "static_feature_weight": 1.0,
+        "static_within": True,
+        "thaumatrope_luminance": 0.99,
+        "thaumatrope_lightness": 1.05,
+        "thaumatrope_clipped": 0.01,
+        "thaumatrope_key": 0.3,
+        "thaumatrope_fill": 0.0,
+        "thaumatrope_within": True,
+        "note": "",
+    }
     validate(row, "brightness", "row")
     with pytest.raises(InputError, match="thaumatrope_key"):
         validate({k: v for k, v in row.items() if k != "thaumatrope_key"}, "brightness", "row")
@@ -237,8 +273,16 @@ def test_json_text_is_checked_through_a_reference_to_a_whole_file():
     """jsonschema switches to its stock validator (which only annotates contentSchema) where a
     reference enters a resource that names its dialect; the registry's copies name none."""
     checker = Validator({"$ref": schema("study_database")["$id"]}, registry=_registry())
-    row = {"session_id": 1, "participant_id": "P01", "started_utc": "2026-01-01T00:00:00Z", "ended_utc": None,
-           "outcome": None, "software_version": "test", "responder": "keys", "stand_in_datasets": "[1]"}
+    row = {
+        "session_id": 1,
+        "participant_id": "P01",
+        "started_utc": "2026-01-01T00:00:00Z",
+        "ended_utc": None,
+        "outcome": None,
+        "software_version": "test",
+        "responder": "keys",
+        "stand_in_datasets": "[1]",
+    }
     document = {"study": [], "assignments": [], "participants": [], "sessions": [row], "trials": []}
     paths = [list(e.absolute_path) for e in checker.iter_errors(document)]
     assert ["sessions", 0, "stand_in_datasets", 0] in paths or ["sessions", 0, "stand_in_datasets"] in paths, paths

@@ -99,7 +99,9 @@ CHECKPOINT_ON_A_FULL_DISK = textwrap.dedent(
     store = StudyStore.open(sys.argv[2])
     store.connection.execute("PRAGMA wal_autocheckpoint = 0")  # every new trial stays in the WAL
     model = load_model("paper")
-    run_simulated_study(protocol, store, StudyStimuli(protocol, False), lambda: SimulatedObserver(model, protocol), "test")
+    run_simulated_study(
+        protocol, store, StudyStimuli(protocol, False), lambda: SimulatedObserver(model, protocol), "test"
+    )
     size = os.path.getsize(sys.argv[2])
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     resource.setrlimit(resource.RLIMIT_FSIZE, (size, size))  # the disk is full now
@@ -117,8 +119,13 @@ def test_a_checkpoint_stopped_by_a_full_disk_leaves_a_database_every_command_rea
     pages stay in the WAL, SQLite reads them all, and so must every command."""
     db = tmp_path / "s.db"
     assert run_cli("run", protocol, "--simulate", "paper", "--participant", "sim-01", "--data", db)[0] == 0
-    result = subprocess.run([sys.executable, "-c", CHECKPOINT_ON_A_FULL_DISK, str(protocol), str(db)], cwd=ROOT,
-                            capture_output=True, text=True, timeout=300)
+    result = subprocess.run(
+        [sys.executable, "-c", CHECKPOINT_ON_A_FULL_DISK, str(protocol), str(db)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert result.returncode == 0, result.stderr
     size = db.stat().st_size
     header = db.read_bytes()[:100]
@@ -151,7 +158,9 @@ def test_runs_and_exports_under_a_file_size_limit_end_in_one_line_and_resume(pro
     assert answers(db) == reference
     assert run_cli("export", db, "--csv", csv)[0] == 0
     earlier = digest(csv)
-    result = limited(["export", db, "--csv", csv, "--bids", tmp_path / "bids"], rng.randint(100, csv.stat().st_size - 1))
+    result = limited(
+        ["export", db, "--csv", csv, "--bids", tmp_path / "bids"], rng.randint(100, csv.stat().st_size - 1)
+    )
     assert_one_line_error(result.returncode, result.stderr)
     assert digest(csv) == earlier and not list(tmp_path.rglob(".*.partial"))
 

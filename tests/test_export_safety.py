@@ -1,4 +1,5 @@
-"""Export targets: the database is never overwritten, bad targets are one-line errors, resumed participants' BIDS runs."""
+"""Export targets: the database is never overwritten, bad targets are one-line errors, resumed participants'
+BIDS runs."""
 
 from __future__ import annotations
 
@@ -135,7 +136,9 @@ def test_bids_gives_a_resumed_participant_one_events_file_per_session(tmp_path):
     runs = [beh / "sub-p1_task-depth_run-1_events.tsv", beh / "sub-p1_task-depth_run-2_events.tsv"]
     assert written == {"p-1": runs, "p-2": [bids / "sub-p2" / "beh" / "sub-p2_task-depth_events.tsv"]}
     # the earlier export's single file is gone: no trial is in the dataset twice
-    assert sorted(p.name for p in beh.iterdir()) == sorted([*(p.name for p in runs), *(p.with_suffix(".json").name for p in runs)])
+    assert sorted(p.name for p in beh.iterdir()) == sorted(
+        [*(p.name for p in runs), *(p.with_suffix(".json").name for p in runs)]
+    )
     tables = [events(p) for p in runs]
     assert [len(t) for t in tables] == [2, 2]
     assert tables[0]["session_id"].nunique() == tables[1]["session_id"].nunique() == 1

@@ -30,7 +30,9 @@ mode = "fixed"
 low = 0.0
 high = 1.0
 [transfer_function]
-points = [[0.0, 0.8, 0.8, 0.8, 0.0], [0.84, 0.8, 0.8, 0.8, 0.0], [0.86, 0.8, 0.8, 0.8, 0.05], [1.0, 0.8, 0.8, 0.8, 0.05]]
+points = [
+    [0.0, 0.8, 0.8, 0.8, 0.0], [0.84, 0.8, 0.8, 0.8, 0.0], [0.86, 0.8, 0.8, 0.8, 0.05], [1.0, 0.8, 0.8, 0.8, 0.05],
+]
 [render]
 width = 64
 height = 48
@@ -126,15 +128,29 @@ def test_brightness_table_has_a_row_per_scene_and_mode(scene_path, tmp_path, cap
     missing = tmp_path / "missing.toml"
     missing.write_text(SCENE.replace('phantom = "shells"', f'path = "{tmp_path / "nowhere.npz"}"'))
     table, figure = tmp_path / "brightness.csv", tmp_path / "brightness.png"
-    argv = ["brightness", str(scene_path), str(second), str(missing), "--csv", str(table), "--figure", str(figure),
-            "--width", str(WIDTH), "--height", str(HEIGHT)]
+    argv = [
+        "brightness",
+        str(scene_path),
+        str(second),
+        str(missing),
+        "--csv",
+        str(table),
+        "--figure",
+        str(figure),
+        "--width",
+        str(WIDTH),
+        "--height",
+        str(HEIGHT),
+    ]
     assert main(argv) == 0
     captured = capsys.readouterr()
     assert f"skipped {missing}" in captured.err and "is missing" in captured.err
     markdown = [line for line in captured.out.splitlines() if line.startswith("|")]
     assert len(markdown) == (2 + 2) + (2 + 2 * 3)  # wide: a row per scene; long: a row per scene and mode
     rows = validate_table(table, "brightness")  # data_schema/brightness.schema.json
-    assert [(row["scene"], row["mode"]) for row in rows] == [(s, m) for s in ("shell", "second") for m in ("paper", "linear", "perceptual")]
+    assert [(row["scene"], row["mode"]) for row in rows] == [
+        (s, m) for s in ("shell", "second") for m in ("paper", "linear", "perceptual")
+    ]
     for row in rows:
         if row["mode"] == "paper":
             assert row["static_luminance"] > 1.0 and row["static_gain"] == 1.0  # the selected feature adds light
@@ -143,6 +159,8 @@ def test_brightness_table_has_a_row_per_scene_and_mode(scene_path, tmp_path, cap
         if row["mode"] == "perceptual":
             assert abs(row["static_lightness"] - 1) <= 0.02
     assert Image.open(figure).size[0] > 500
+
+
 def test_bad_size_is_one_line_and_exit_2(scene_path, tmp_path, capsys):
     assert main(["figures", str(scene_path), "--out", str(tmp_path), "--width", "0"]) == 2
     assert capsys.readouterr().err.count("\n") == 1

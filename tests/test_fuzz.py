@@ -35,7 +35,10 @@ COUNTS: Counter = Counter()
 def fuzz_settings(category: str) -> settings:
     """``FUZZ_CASES_<CATEGORY>`` examples (``FUZZ_CASES_TRIALS_CSV``), else ``FUZZ_CASES``; reproducible."""
     cases = int(os.environ.get(f"FUZZ_CASES_{category.upper().replace('-', '_')}", CASES))
-    return settings(max_examples=cases, derandomize=True, database=None, deadline=None, suppress_health_check=list(HealthCheck))
+    return settings(
+        max_examples=cases, derandomize=True, database=None, deadline=None, suppress_health_check=list(HealthCheck)
+    )
+
 
 SCENE = {
     "name": "fz",
@@ -51,14 +54,54 @@ SCENE = {
     "probes": {"red": [0.4, 0.5, 0.5], "green": [0.6, 0.5, 0.5]},
 }
 
-HOSTILE_NUMBERS = [0, -1, 1, 2, 3.0, 64.0, 1e300, -1e300, 1e-300, float("nan"), float("inf"), float("-inf"), 10**12,
-                   2**63, 10**400, 1000000001, 0.5, True]
-HOSTILE_TEXT = ["", " ", "..", "../../ESCAPED", "a/b", "/dev/zero", "x" * 300, "nul\x00byte", "é", "{volumes}/nothing",
-                "%s%n", "'; DROP TABLE trials; --", "\n", "NaN"]
+HOSTILE_NUMBERS = [
+    0,
+    -1,
+    1,
+    2,
+    3.0,
+    64.0,
+    1e300,
+    -1e300,
+    1e-300,
+    float("nan"),
+    float("inf"),
+    float("-inf"),
+    10**12,
+    2**63,
+    10**400,
+    1000000001,
+    0.5,
+    True,
+]
+HOSTILE_TEXT = [
+    "",
+    " ",
+    "..",
+    "../../ESCAPED",
+    "a/b",
+    "/dev/zero",
+    "x" * 300,
+    "nul\x00byte",
+    "é",
+    "{volumes}/nothing",
+    "%s%n",
+    "'; DROP TABLE trials; --",
+    "\n",
+    "NaN",
+]
 values = st.recursive(
-    st.one_of(st.sampled_from(HOSTILE_NUMBERS), st.sampled_from(HOSTILE_TEXT), st.integers(), st.booleans(),
-              st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=40)),
-    lambda inner: st.one_of(st.lists(inner, max_size=5), st.dictionaries(st.sampled_from(["a", "path", "x"]), inner, max_size=3)),
+    st.one_of(
+        st.sampled_from(HOSTILE_NUMBERS),
+        st.sampled_from(HOSTILE_TEXT),
+        st.integers(),
+        st.booleans(),
+        st.floats(allow_nan=True, allow_infinity=True),
+        st.text(max_size=40),
+    ),
+    lambda inner: st.one_of(
+        st.lists(inner, max_size=5), st.dictionaries(st.sampled_from(["a", "path", "x"]), inner, max_size=3)
+    ),
     max_leaves=8,
 )
 
@@ -83,7 +126,10 @@ def check(case: Case, jail: Path) -> None:
     outcome = run_case(case, jail / "j")
     record(case.category, outcome)
     stderr = jail / "j" / "case" / "stderr"
-    assert outcome in GOOD, f"{case.category}/{case.name}: {outcome}: {stderr.read_text(errors='replace')[-800:] if stderr.exists() else ''}"
+    assert outcome in GOOD, (
+        f"{case.category}/{case.name}: {outcome}: "
+        f"{stderr.read_text(errors='replace')[-800:] if stderr.exists() else ''}"
+    )
 
 
 @st.composite
@@ -124,8 +170,14 @@ def toml_text(document: dict) -> bytes:
 @given(data=st.data())
 def test_generated_scenes(data, jail):
     document, changes = data.draw(mutated(SCENE))
-    command = data.draw(st.sampled_from([["render", "{in}/scene.toml", "--out", "{out}"],
-                                         ["stimulus", "{in}/scene.toml", "--condition", "thaumatrope", "--out", "{out}"]]))
+    command = data.draw(
+        st.sampled_from(
+            [
+                ["render", "{in}/scene.toml", "--out", "{out}"],
+                ["stimulus", "{in}/scene.toml", "--condition", "thaumatrope", "--out", "{out}"],
+            ]
+        )
+    )
     check(Case("scene", changes, {"scene.toml": toml_text(document)}, command), jail)
 
 
@@ -134,7 +186,11 @@ def protocol_files() -> dict[str, bytes]:
     """A valid protocol's scene files (relative path -> bytes), made once."""
     with tempfile.TemporaryDirectory() as folder:
         write_protocol(Path(folder))
-        return {str(p.relative_to(folder)): p.read_bytes() for p in Path(folder).rglob("*.toml") if p.name != "protocol.toml"}
+        return {
+            str(p.relative_to(folder)): p.read_bytes()
+            for p in Path(folder).rglob("*.toml")
+            if p.name != "protocol.toml"
+        }
 
 
 @fuzz_settings("protocol")
@@ -142,8 +198,11 @@ def protocol_files() -> dict[str, bytes]:
 def test_generated_protocols(data, jail):
     scenes = sorted(protocol_files())
     document, changes = data.draw(mutated(protocol_document(scenes, participants=2)))
-    command = data.draw(st.sampled_from([["plan", "{in}/protocol.toml"],
-                                         ["run", "{in}/protocol.toml", "--simulate-study", "--data", "{out}/s.db"]]))
+    command = data.draw(
+        st.sampled_from(
+            [["plan", "{in}/protocol.toml"], ["run", "{in}/protocol.toml", "--simulate-study", "--data", "{out}/s.db"]]
+        )
+    )
     files = {**protocol_files(), "protocol.toml": toml_text(document)}
     check(Case("protocol", changes, files, command), jail)
 
@@ -173,7 +232,7 @@ def test_generated_trial_csvs(data, jail):
             rows[row][column] = data.draw(CELL).replace("\x00", "")
     elif action == "drop-column":
         column = data.draw(st.integers(0, len(rows[0]) - 1))
-        rows = [r[:column] + r[column + 1:] for r in rows]
+        rows = [r[:column] + r[column + 1 :] for r in rows]
     elif action == "duplicate-row":
         rows.append(rows[data.draw(st.integers(1, len(rows) - 1))])
     buffer = io.StringIO()
@@ -188,8 +247,21 @@ DATABASE_COLUMNS = {
     "study": ["name", "title", "participants", "conditions", "seed", "store_format", "protocol_text"],
     "participants": ["participant_id", "slot", "status", "simulated"],
     "sessions": ["participant_id", "outcome", "stand_in_datasets"],
-    "trials": ["study", "participant_id", "rating", "correct", "scene", "dataset", "session_id", "onset_s", "refresh_hz",
-               "simulated", "observer_model", "stand_in", "order_position"],
+    "trials": [
+        "study",
+        "participant_id",
+        "rating",
+        "correct",
+        "scene",
+        "dataset",
+        "session_id",
+        "onset_s",
+        "refresh_hz",
+        "simulated",
+        "observer_model",
+        "stand_in",
+        "order_position",
+    ],
 }
 
 
@@ -201,14 +273,18 @@ def test_generated_databases(data, jail):
     if action == "update":
         table = data.draw(st.sampled_from(sorted(DATABASE_COLUMNS)))
         column = data.draw(st.sampled_from(DATABASE_COLUMNS[table]))
-        value = data.draw(st.one_of(st.sampled_from(HOSTILE_NUMBERS[:-3] + HOSTILE_TEXT), st.binary(max_size=8), st.none()))
+        value = data.draw(
+            st.one_of(st.sampled_from(HOSTILE_NUMBERS[:-3] + HOSTILE_TEXT), st.binary(max_size=8), st.none())
+        )
         value = float(value) if isinstance(value, int) and abs(value) > 2**63 - 1 else value
         with tempfile.TemporaryDirectory() as folder:
             path = Path(folder) / "s.db"
             path.write_bytes(bytes(content))
             connection = sqlite3.connect(path)
             try:
-                connection.execute(f"UPDATE {table} SET {column} = ? WHERE rowid = (SELECT MIN(rowid) FROM {table})", (value,))
+                connection.execute(
+                    f"UPDATE {table} SET {column} = ? WHERE rowid = (SELECT MIN(rowid) FROM {table})", (value,)
+                )
                 connection.commit()
             except sqlite3.Error:
                 pass  # a NOT NULL or CHECK constraint: the unchanged database is a case too
@@ -222,8 +298,15 @@ def test_generated_databases(data, jail):
             content[offset] = data.draw(st.integers(0, 255))
     else:
         content = content[: data.draw(st.integers(0, len(content)))]
-    command = data.draw(st.sampled_from([["slots", "{in}/s.db"], ["export", "{in}/s.db", "--csv", "{out}/t.csv", "--bids", "{out}/bids"],
-                                         ["analyze", "{in}/s.db", "--out", "{out}"]]))
+    command = data.draw(
+        st.sampled_from(
+            [
+                ["slots", "{in}/s.db"],
+                ["export", "{in}/s.db", "--csv", "{out}/t.csv", "--bids", "{out}/bids"],
+                ["analyze", "{in}/s.db", "--out", "{out}"],
+            ]
+        )
+    )
     check(Case("database", action, {"s.db": bytes(content)}, command), jail)
 
 
@@ -240,30 +323,113 @@ def hostile_cases() -> list[Case]:
         Case("hostile", "scene is a fifo", {"scene.toml": "fifo"}, render, refuse=True),
         Case("hostile", "scene is /dev/zero", {"scene.toml": "link:/dev/zero"}, render, refuse=True),
         Case("hostile", "scene is a link loop", {"scene.toml": "link:{in}/scene.toml"}, render, refuse=True),
-        Case("hostile", "scene nested 1000 deep", {"scene.toml": b"x = " + b"[" * 1000 + b"]" * 1000}, render, refuse=True),
-        Case("hostile", "scene with a 5000-digit integer", {"scene.toml": scene.replace(b'"width" = 16', b'"width" = ' + b"9" * 5000)},
-             render, refuse=True),
+        Case(
+            "hostile",
+            "scene nested 1000 deep",
+            {"scene.toml": b"x = " + b"[" * 1000 + b"]" * 1000},
+            render,
+            refuse=True,
+        ),
+        Case(
+            "hostile",
+            "scene with a 5000-digit integer",
+            {"scene.toml": scene.replace(b'"width" = 16', b'"width" = ' + b"9" * 5000)},
+            render,
+            refuse=True,
+        ),
         Case("hostile", "scene of 6 MiB", {"scene.toml": scene + b"#" * (6 * 2**20)}, render, refuse=True),
-        Case("hostile", "volume is a fifo", {"scene.toml": with_volume({"path": "v.raw", "format": "raw", "dtype": "uint8",
-                                                                        "slice_shape": [4, 4]}), "v.raw": "fifo"}, render, refuse=True),
-        Case("hostile", "volume is /dev/zero", {"scene.toml": with_volume({"path": "/dev/zero", "format": "raw", "dtype": "uint8",
-                                                                           "slice_shape": [4, 4]})}, render, refuse=True),
-        Case("hostile", "npy cut short", {"scene.toml": with_volume({"path": "v.npy"}), "v.npy": cut_npy}, render, refuse=True),
-        Case("hostile", "nrrd sizes lie", {"scene.toml": with_volume({"path": "v.nrrd"}),
-                                           "v.nrrd": b"NRRD0004\ntype: uint8\ndimension: 3\nsizes: 100000 100000 100000\nencoding: raw\n\n\x00"},
-             render, refuse=True),
-        Case("hostile", "nifti header lies", {"scene.toml": with_volume({"path": "v.nii"}), "v.nii": b"\x5c\x01" + b"\x00" * 400},
-             render, refuse=True),
-        Case("hostile", "sqlite header lies", {"s.db": db[:16] + b"\x00\x03" + db[18:]}, ["slots", "{in}/s.db"], refuse=True),
+        Case(
+            "hostile",
+            "volume is a fifo",
+            {
+                "scene.toml": with_volume({"path": "v.raw", "format": "raw", "dtype": "uint8", "slice_shape": [4, 4]}),
+                "v.raw": "fifo",
+            },
+            render,
+            refuse=True,
+        ),
+        Case(
+            "hostile",
+            "volume is /dev/zero",
+            {
+                "scene.toml": with_volume(
+                    {"path": "/dev/zero", "format": "raw", "dtype": "uint8", "slice_shape": [4, 4]}
+                )
+            },
+            render,
+            refuse=True,
+        ),
+        Case(
+            "hostile",
+            "npy cut short",
+            {"scene.toml": with_volume({"path": "v.npy"}), "v.npy": cut_npy},
+            render,
+            refuse=True,
+        ),
+        Case(
+            "hostile",
+            "nrrd sizes lie",
+            {
+                "scene.toml": with_volume({"path": "v.nrrd"}),
+                "v.nrrd": b"NRRD0004\ntype: uint8\ndimension: 3\nsizes: 100000 100000 100000\nencoding: raw\n\n\x00",
+            },
+            render,
+            refuse=True,
+        ),
+        Case(
+            "hostile",
+            "nifti header lies",
+            {"scene.toml": with_volume({"path": "v.nii"}), "v.nii": b"\x5c\x01" + b"\x00" * 400},
+            render,
+            refuse=True,
+        ),
+        Case(
+            "hostile",
+            "sqlite header lies",
+            {"s.db": db[:16] + b"\x00\x03" + db[18:]},
+            ["slots", "{in}/s.db"],
+            refuse=True,
+        ),
         Case("hostile", "database is a fifo", {"s.db": "fifo"}, ["slots", "{in}/s.db"], refuse=True),
         Case("hostile", "csv is a fifo", {"t.csv": "fifo"}, ["analyze", "{in}/t.csv", "--out", "{out}"], refuse=True),
         Case("hostile", "protocol is a fifo", {"p.toml": "fifo"}, ["plan", "{in}/p.toml"], refuse=True),
-        Case("hostile", "left.png links outside", {"scene.toml": scene}, render, refuse=True, setup=["link:left.png={jail}/outside"]),
-        Case("hostile", "csv onto a link outside", {"s.db": db}, ["export", "{in}/s.db", "--csv", "{out}/t.csv"], refuse=True,
-             setup=["link:t.csv={jail}/outside"]),
-        Case("hostile", "csv onto the database's wal", {"s.db": db}, ["export", "{in}/s.db", "--csv", "{in}/s.db-wal"], refuse=True),
-        Case("hostile", "analyze into its input's folder", {"t.csv": table}, ["analyze", "{in}/t.csv", "--out", "{in}"], refuse=True),
-        Case("hostile", "out is a file", {"scene.toml": scene, "f": b"x"}, ["render", "{in}/scene.toml", "--out", "{in}/f"], refuse=True),
+        Case(
+            "hostile",
+            "left.png links outside",
+            {"scene.toml": scene},
+            render,
+            refuse=True,
+            setup=["link:left.png={jail}/outside"],
+        ),
+        Case(
+            "hostile",
+            "csv onto a link outside",
+            {"s.db": db},
+            ["export", "{in}/s.db", "--csv", "{out}/t.csv"],
+            refuse=True,
+            setup=["link:t.csv={jail}/outside"],
+        ),
+        Case(
+            "hostile",
+            "csv onto the database's wal",
+            {"s.db": db},
+            ["export", "{in}/s.db", "--csv", "{in}/s.db-wal"],
+            refuse=True,
+        ),
+        Case(
+            "hostile",
+            "analyze into its input's folder",
+            {"t.csv": table},
+            ["analyze", "{in}/t.csv", "--out", "{in}"],
+            refuse=True,
+        ),
+        Case(
+            "hostile",
+            "out is a file",
+            {"scene.toml": scene, "f": b"x"},
+            ["render", "{in}/scene.toml", "--out", "{in}/f"],
+            refuse=True,
+        ),
     ]
     return cases
 

@@ -75,7 +75,11 @@ def test_a_database_with_an_edited_study_name_or_slot_count_is_refused(study, tm
         with sqlite3.connect(copy) as connection:
             connection.execute(f"UPDATE {table} SET {column} = ? WHERE rowid = 1", (value,))
         connection.close()
-        for command in (("slots", copy), ("analyze", copy, "--out", tmp_path / "an"), ("export", copy, "--csv", tmp_path / "e.csv")):
+        for command in (
+            ("slots", copy),
+            ("analyze", copy, "--out", tmp_path / "an"),
+            ("export", copy, "--csv", tmp_path / "e.csv"),
+        ):
             code, out, err = run_cli(*command)
             assert_one_line_error(code, err)
             assert f"damaged {table} table" in err and len(out.splitlines()) <= 1
@@ -195,7 +199,10 @@ def test_a_stand_in_larger_than_memory_is_refused_with_the_estimate(tmp_path, mo
     monkeypatch.setattr(memory, "available_bytes", lambda: 4 * 2**30)
     protocol = write_protocol(
         tmp_path,
-        volumes={"Frog": 'path = "missing.raw"\nformat = "raw"\ndtype = "uint8"', "Part": 'phantom = "machined_part"\nresolution = 12'},
+        volumes={
+            "Frog": 'path = "missing.raw"\nformat = "raw"\ndtype = "uint8"',
+            "Part": 'phantom = "machined_part"\nresolution = 12',
+        },
         datasets={"Frog": {"stand_in_shape": [1024, 1024, 1024]}},
     )
     code, _, err = run_cli("run", protocol, "--simulate-study", "--stand-in", "--data", tmp_path / "s.db")
@@ -228,7 +235,9 @@ def test_pipes_devices_deep_and_huge_toml_are_one_line(tmp_path):
             assert_one_line_error(code, err)
     with pytest.raises(InputError, match="not a regular file"):
         load_volume(fifo, format="raw", dtype="uint8", slice_shape=(2, 2))
-    code, _, err = run_cli("run", write_protocol(tmp_path), "--simulate", str(fifo), "--participant", "p1", "--data", tmp_path / "s.db")
+    code, _, err = run_cli(
+        "run", write_protocol(tmp_path), "--simulate", str(fifo), "--participant", "p1", "--data", tmp_path / "s.db"
+    )
     assert_one_line_error(code, err)
     assert not (tmp_path / "out").exists() and not (tmp_path / "s.db").exists()
 
@@ -246,7 +255,9 @@ def test_nul_long_names_and_bad_delays_are_refused_before_a_database_exists(tmp_
     code, _, err = run_cli("render", long_volume, "--out", tmp_path / "out")
     assert_one_line_error(code, err)
     for delay in ("nan", "inf", "-1"):
-        code, _, err = run_cli("run", protocol, "--simulate-study", "--data", tmp_path / "s.db", "--simulate-delay", delay)
+        code, _, err = run_cli(
+            "run", protocol, "--simulate-study", "--data", tmp_path / "s.db", "--simulate-delay", delay
+        )
         assert_one_line_error(code, err)
         assert "--simulate-delay" in err and not (tmp_path / "s.db").exists()
 
@@ -272,22 +283,44 @@ def test_zero_or_nan_spacings_in_volume_headers_are_refused(tmp_path):
 def test_an_observer_model_naming_an_absent_dataset_is_refused(tmp_path):
     model = tmp_path / "model.toml"
     model.write_text(
-        to_toml({"p_correct": {"traditional": 0.5, "thaumatrope": 0.7}, "p_correct_by_dataset": {"Hed": {"thaumatrope": 0.6}},
-                 "rating": {"traditional": [0.1] * 5 + [0.5], "thaumatrope": [0.1] * 5 + [0.5]},
-                 "rt": {"rating_median_s": 4.0, "rating_sigma": 0.5, "judgment_median_s": 2.5, "judgment_sigma": 0.5}})
+        to_toml(
+            {
+                "p_correct": {"traditional": 0.5, "thaumatrope": 0.7},
+                "p_correct_by_dataset": {"Hed": {"thaumatrope": 0.6}},
+                "rating": {"traditional": [0.1] * 5 + [0.5], "thaumatrope": [0.1] * 5 + [0.5]},
+                "rt": {"rating_median_s": 4.0, "rating_sigma": 0.5, "judgment_median_s": 2.5, "judgment_sigma": 0.5},
+            }
+        )
     )
-    code, _, err = run_cli("run", write_protocol(tmp_path), "--simulate", model, "--participant", "p1", "--data", tmp_path / "s.db")
+    code, _, err = run_cli(
+        "run", write_protocol(tmp_path), "--simulate", model, "--participant", "p1", "--data", tmp_path / "s.db"
+    )
     assert_one_line_error(code, err)
     assert "p_correct_by_dataset.Hed" in err and not (tmp_path / "s.db").exists()
-    assert run_cli("run", write_protocol(tmp_path), "--simulate", "paper", "--participant", "p1", "--data", tmp_path / "s.db")[0] == 0
+    assert (
+        run_cli(
+            "run", write_protocol(tmp_path), "--simulate", "paper", "--participant", "p1", "--data", tmp_path / "s.db"
+        )[0]
+        == 0
+    )
 
 
 def test_two_simulated_studies_at_once_share_the_slots(tmp_path):
     protocol = write_protocol(tmp_path, participants=6)
     db = tmp_path / "s.db"
     assert run_cli("plan", protocol)[0] == 0
-    command = [sys.executable, "-m", "thaumatrope", "run", str(protocol), "--simulate-study", "--data", str(db),
-               "--simulate-delay", "0.02"]
+    command = [
+        sys.executable,
+        "-m",
+        "thaumatrope",
+        "run",
+        str(protocol),
+        "--simulate-study",
+        "--data",
+        str(db),
+        "--simulate-delay",
+        "0.02",
+    ]
     first = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     threading.Event().wait(1.0)
     second = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -338,8 +371,13 @@ def test_library_warnings_stay_behind_the_one_error_line(tmp_path):
     path.write_bytes(bytes(raw))
     scene = tmp_path / "scene.toml"
     scene.write_text(to_toml({"volume": {"path": "v.nii"}, "render": {"width": 16, "height": 12}}))
-    result = subprocess.run([sys.executable, "-m", "thaumatrope", "render", str(scene), "--out", str(tmp_path / "out")],
-                            cwd=ROOT, capture_output=True, text=True, timeout=120)
+    result = subprocess.run(
+        [sys.executable, "-m", "thaumatrope", "render", str(scene), "--out", str(tmp_path / "out")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert_one_line_error(result.returncode, result.stderr)
 
 

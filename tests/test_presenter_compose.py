@@ -121,12 +121,25 @@ def test_display_check_verdict_names_what_failed_and_never_reads_passed_when_ove
     from study.presentation.display_check import check_verdict
 
     assert check_verdict(True, 600, 6, None, False, 60.0) == (True, "PASSED")
-    assert check_verdict(True, 600, 7, None, False, 60.0) == (False, "FAILED: 7 dropped frames of 600, over the 6 allowed (1%)")
+    assert check_verdict(True, 600, 7, None, False, 60.0) == (
+        False,
+        "FAILED: 7 dropped frames of 600, over the 6 allowed (1%)",
+    )
     assert check_verdict(True, 50, 1, None, False, 60.0)[0] and not check_verdict(True, 50, 2, None, False, 60.0)[0]
-    assert check_verdict(False, 600, 0, None, False, 60.0) == (False, "FAILED: eyes not confirmed (N or Escape: swapped or both)")
-    assert check_verdict(True, 600, 0, "vsync is not in effect", False, 60.0) == (False, "FAILED: refresh: vsync is not in effect")
-    assert check_verdict(True, 600, 0, "vsync is not in effect", True, 4.94) == (True, "PASSED (refresh overridden at 4.9 Hz)")
-    passed, verdict = check_verdict(False, 600, 0, "vsync is not in effect", True, 4.94)  # an override keeps the other criteria
+    assert check_verdict(False, 600, 0, None, False, 60.0) == (
+        False,
+        "FAILED: eyes not confirmed (N or Escape: swapped or both)",
+    )
+    assert check_verdict(True, 600, 0, "vsync is not in effect", False, 60.0) == (
+        False,
+        "FAILED: refresh: vsync is not in effect",
+    )
+    assert check_verdict(True, 600, 0, "vsync is not in effect", True, 4.94) == (
+        True,
+        "PASSED (refresh overridden at 4.9 Hz)",
+    )
+    # an override keeps the other criteria
+    passed, verdict = check_verdict(False, 600, 0, "vsync is not in effect", True, 4.94)
     assert not passed and verdict.startswith("FAILED: eyes not confirmed") and "refresh" not in verdict
 
 
@@ -147,13 +160,16 @@ def test_frames_larger_than_the_view_are_refused_from_the_cache_headers(tmp_path
         Image.new("RGB", (2 * columns, rows)).save(folder / "preview.png")  # not a frame
         cached[(name, "traditional")] = folder
     assert sorted(set(frame_sizes(cached))) == [(72, 96), (480, 640)]
-    side_by_side = SimpleNamespace(view=(240, 160), layout=Layout("side-by-side"), fullscreen=False)  # a 320x240 window, halved
+    # a 320x240 window, halved
+    side_by_side = SimpleNamespace(view=(240, 160), layout=Layout("side-by-side"), fullscreen=False)
     check_fits(side_by_side, frame_sizes({k: v for k, v in cached.items() if k[0] == "small"}))
     with pytest.raises(InputError, match="stimulus 640x480 does not fit the side-by-side view of 160x240 pixels"):
         check_fits(side_by_side, frame_sizes(cached))
     with pytest.raises(InputError, match="stimulus 192x72 does not fit"):
         check_fits(side_by_side, [(72, 192)])
-    with pytest.raises(InputError, match="pixels: use a larger screen or a smaller --stimulus-size$"):  # --fullscreen given
+    with pytest.raises(
+        InputError, match="pixels: use a larger screen or a smaller --stimulus-size$"
+    ):  # --fullscreen given
         check_fits(SimpleNamespace(**{**vars(side_by_side), "fullscreen": True}), [(72, 192)])
 
 
@@ -166,11 +182,15 @@ def test_a_killed_session_s_presentation_record_is_closed_when_the_participant_r
     from study.data.store import StudyStore
     from study.design.protocol import load_protocol
 
-    store = StudyStore.create(tmp_path / "s.db", load_protocol(write_protocol(tmp_path)), simulated=False, software_version="test")
+    store = StudyStore.create(
+        tmp_path / "s.db", load_protocol(write_protocol(tmp_path)), simulated=False, software_version="test"
+    )
     store.create_presentation_tables()
     connection = store.connection
     rows = [(1, "P01", None), (2, "P02", None), (3, "P01", "finished"), (4, "P01", None)]
-    connection.executemany("INSERT INTO presentation_sessions VALUES (?, ?, 'mono', 'm', '{}', '{}', ?, NULL, 't')", rows)
+    connection.executemany(
+        "INSERT INTO presentation_sessions VALUES (?, ?, 'mono', 'm', '{}', '{}', ?, NULL, 't')", rows
+    )
     assert store.close_stale_presentations("P01", 4) == 1
     outcomes = dict(connection.execute("SELECT session_id, outcome FROM presentation_sessions"))
     store.close()

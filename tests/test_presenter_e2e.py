@@ -30,9 +30,24 @@ def test_demo_participant_in_a_window_with_typed_keys(xvfb, config):
         pytest.fail("xdotool is missing: apt-get install -y xvfb xdotool", pytrace=False)
     data = config / "demo.sqlite"
     env = {**os.environ, "THAUMATROPE_CACHE": str(config / "cache")}
-    command = [THAUMATROPE, "run", str(ROOT / "protocols/demo.toml"), "--participant", "P01", "--data", str(data),
-               "--display", "mono", "--override-refresh", "--skip-display-check", "--override-brightness", "--stimulus-size", "96x72",
-               "--window-size", "320x240"]  # fmt: skip
+    command = [
+        THAUMATROPE,
+        "run",
+        str(ROOT / "protocols/demo.toml"),
+        "--participant",
+        "P01",
+        "--data",
+        str(data),
+        "--display",
+        "mono",
+        "--override-refresh",
+        "--skip-display-check",
+        "--override-brightness",
+        "--stimulus-size",
+        "96x72",
+        "--window-size",
+        "320x240",
+    ]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         assert "trials 1-4 of 4" in process.stderr.readline()  # stimuli ready: the instructions come next
@@ -64,14 +79,19 @@ def test_demo_participant_in_a_window_with_typed_keys(xvfb, config):
             assert 0.05 < row["rating_rt_s"] < 5.0 and row["rating_rt_s"] + 0.1 < row["judgment_rt_s"] < 6.0
             assert row["duration_s"] == pytest.approx(row["judgment_rt_s"], abs=0.1)
             assert row["simulated"] is False and row["observer_model"] is None
-            assert row["display_mode"] == "mono (left eye)" and 20 < row["refresh_hz"] <= 66  # paced at 60 Hz on llvmpipe
+            # paced at 60 Hz on llvmpipe
+            assert row["display_mode"] == "mono (left eye)" and 20 < row["refresh_hz"] <= 66
             assert row["dropped_frames"] is not None
         assert store.participant_status("P01") == "finished"
         connection = sqlite3.connect(data)
-        session = connection.execute("SELECT outcome, overrides, frame_stats, refresh FROM presentation_sessions").fetchone()
+        session = connection.execute(
+            "SELECT outcome, overrides, frame_stats, refresh FROM presentation_sessions"
+        ).fetchone()
         assert session[0] == "finished"
         overrides = json.loads(session[1])
-        assert "refresh" in overrides and overrides["display_check"] == "skipped" and overrides["stimulus_size"] == "96x72"
+        assert (
+            "refresh" in overrides and overrides["display_check"] == "skipped" and overrides["stimulus_size"] == "96x72"
+        )
         assert json.loads(session[2])["frames"] > 4 * 30 and json.loads(session[3])["paced_hz"] == 60
         ignored = connection.execute(
             "SELECT order_position, ignored_early, ignored_unmapped FROM presentation_trials ORDER BY order_position"
@@ -88,9 +108,24 @@ def test_escape_confirmed_keeps_finished_trials_and_the_same_command_resumes(xvf
     """Escape then Y mid-session: exit 3, trial 1 kept; the same command resumes at trial 2."""
     data = config / "abort.sqlite"
     env = {**os.environ, "THAUMATROPE_CACHE": str(config / "cache")}
-    command = [THAUMATROPE, "run", str(ROOT / "protocols/demo.toml"), "--participant", "P02", "--data", str(data),
-               "--display", "mono", "--override-refresh", "--skip-display-check", "--override-brightness", "--stimulus-size", "96x72",
-               "--window-size", "320x240"]  # fmt: skip
+    command = [
+        THAUMATROPE,
+        "run",
+        str(ROOT / "protocols/demo.toml"),
+        "--participant",
+        "P02",
+        "--data",
+        str(data),
+        "--display",
+        "mono",
+        "--override-refresh",
+        "--skip-display-check",
+        "--override-brightness",
+        "--stimulus-size",
+        "96x72",
+        "--window-size",
+        "320x240",
+    ]
 
     def session(answers: list[tuple[str, str]], abort: bool) -> subprocess.CompletedProcess:
         process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
@@ -145,16 +180,32 @@ def test_display_check_pass_is_what_lets_run_start_without_skipping(xvfb, config
     """No check: run refuses the mode; a check answered Y is recorded; then run starts."""
     env = {**os.environ, "THAUMATROPE_CACHE": str(config / "cache")}
     window = ["--display", "top-bottom", "--override-refresh", "--window-size", "320x240"]
-    run = [THAUMATROPE, "run", str(ROOT / "protocols/demo.toml"), "--participant", "P03", "--data", str(config / "c.sqlite"),
-           *window, "--stimulus-size", "96x72", "--override-brightness"]  # fmt: skip
+    run = [
+        THAUMATROPE,
+        "run",
+        str(ROOT / "protocols/demo.toml"),
+        "--participant",
+        "P03",
+        "--data",
+        str(config / "c.sqlite"),
+        *window,
+        "--stimulus-size",
+        "96x72",
+        "--override-brightness",
+    ]
     refused = subprocess.run(run, capture_output=True, text=True, env=env, timeout=120)
     assert refused.returncode == 2 and "no passed display check" in refused.stderr
     assert "Traceback" not in refused.stderr
     check = subprocess.Popen([THAUMATROPE, "display-check", *window, "--seconds", "1"], stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE, text=True, env=env)  # fmt: skip
     try:
-        # L and R are where they should be: Y, once the window is mapped (focus on an unmapped one is BadMatch) and focused.
-        subprocess.run(["xdotool", "search", "--sync", "--onlyvisible", "--name", "thaumatrope", "windowfocus", "--sync"], check=True, timeout=60)
+        # L and R are where they should be: Y, once the window is mapped (focus on an unmapped one is BadMatch)
+        # and focused.
+        subprocess.run(
+            ["xdotool", "search", "--sync", "--onlyvisible", "--name", "thaumatrope", "windowfocus", "--sync"],
+            check=True,
+            timeout=60,
+        )
         deadline = time.monotonic() + 60  # Y until the check goes on: a Y before the L/R question is dropped
         while check.poll() is None and time.monotonic() < deadline:
             xdotool("y")
@@ -200,7 +251,9 @@ def test_a_stimulus_larger_than_the_view_is_refused_before_anything_is_written(x
 
     refused()
     assert not data.exists()
-    StudyStore.create(data, load_protocol(ROOT / "protocols/demo.toml"), simulated=False, software_version="test").close()
+    StudyStore.create(
+        data, load_protocol(ROOT / "protocols/demo.toml"), simulated=False, software_version="test"
+    ).close()
     before = digest(data)
     refused()
     assert digest(data) == before
@@ -215,9 +268,24 @@ def test_a_crash_mid_session_ends_both_session_records_interrupted(xvfb, config)
     data = config / "crash.sqlite"
     cache = config / "cache"
     env = {**os.environ, "THAUMATROPE_CACHE": str(cache)}
-    command = [THAUMATROPE, "run", str(ROOT / "protocols/demo.toml"), "--participant", "P04", "--data", str(data),
-               "--display", "mono", "--override-refresh", "--skip-display-check", "--override-brightness", "--stimulus-size", "96x72",
-               "--window-size", "320x240"]  # fmt: skip
+    command = [
+        THAUMATROPE,
+        "run",
+        str(ROOT / "protocols/demo.toml"),
+        "--participant",
+        "P04",
+        "--data",
+        str(data),
+        "--display",
+        "mono",
+        "--override-refresh",
+        "--skip-display-check",
+        "--override-brightness",
+        "--stimulus-size",
+        "96x72",
+        "--window-size",
+        "320x240",
+    ]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         assert "trials 1-4 of 4" in process.stderr.readline()

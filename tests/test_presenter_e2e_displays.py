@@ -42,7 +42,8 @@ def shipped_protocol(folder: Path, participants: int = 2) -> Path:
     path = folder / "shipped.toml"
     path.write_text(
         f'name = "shipped"\ntitle = "Two shipped scenes"\nseed = 3\nparticipants = {participants}\n'
-        f'conditions = ["traditional", "thaumatrope"]\nscenes = [{scenes}]\ninstructions = "Rate each rendering, then judge the probes."\n'
+        f'conditions = ["traditional", "thaumatrope"]\nscenes = [{scenes}]\ninstructions = "Rate each rendering, then '
+        'judge the probes."\n'
         '[responses]\nrating_keys = ["0", "1", "2", "3", "4", "5"]\nred_key = "r"\ngreen_key = "g"\n'
         "[timing]\nfixation_s = 0.5\nmax_viewing_s = 10.0\n"
     )
@@ -58,7 +59,11 @@ def grab() -> np.ndarray:
 
 def focus_window() -> None:
     """Wait until the thaumatrope window is mapped, then focus it (keys go to the focused window)."""
-    subprocess.run(["xdotool", "search", "--sync", "--onlyvisible", "--name", "thaumatrope", "windowfocus", "--sync"], check=True, timeout=120)
+    subprocess.run(
+        ["xdotool", "search", "--sync", "--onlyvisible", "--name", "thaumatrope", "windowfocus", "--sync"],
+        check=True,
+        timeout=120,
+    )
 
 
 def xdotool(*keys: str) -> None:
@@ -91,15 +96,34 @@ def test_prepare_renders_everything_once_and_run_never_shows_a_black_window(env,
     is mapped until the instructions, while it renders what is left."""
     protocol = shipped_protocol(tmp_path)
     display = ["--display", "mono", "--window-size", "480x360", "--stimulus-size", "320x240"]
-    first = subprocess.run([THAUMATROPE, "prepare", str(protocol), *display], capture_output=True, text=True, env=env, timeout=300)
+    first = subprocess.run(
+        [THAUMATROPE, "prepare", str(protocol), *display], capture_output=True, text=True, env=env, timeout=300
+    )
     assert first.returncode == 0, first.stderr
     assert "4 stimuli ready" in first.stdout and "(4 rendered now, 0 already cached)" in first.stdout
-    again = subprocess.run([THAUMATROPE, "prepare", str(protocol), *display], capture_output=True, text=True, env=env, timeout=300)
+    again = subprocess.run(
+        [THAUMATROPE, "prepare", str(protocol), *display], capture_output=True, text=True, env=env, timeout=300
+    )
     assert "(0 rendered now, 4 already cached)" in again.stdout, again.stderr
     # another size: nothing prepared for it; run renders it, saying so in the window
-    run = [THAUMATROPE, "run", str(protocol), "--participant", "P01", "--data", str(tmp_path / "p.sqlite"), "--display", "mono",
-           "--window-size", "480x360", "--stimulus-size", "288x216", "--override-refresh", "--skip-display-check",
-           "--override-brightness"]  # fmt: skip
+    run = [
+        THAUMATROPE,
+        "run",
+        str(protocol),
+        "--participant",
+        "P01",
+        "--data",
+        str(tmp_path / "p.sqlite"),
+        "--display",
+        "mono",
+        "--window-size",
+        "480x360",
+        "--stimulus-size",
+        "288x216",
+        "--override-refresh",
+        "--skip-display-check",
+        "--override-brightness",
+    ]
     process = subprocess.Popen(run, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         ready = []  # the session's first line: the stimuli are ready, the instructions come next
@@ -207,7 +231,9 @@ def test_side_by_side_fullscreen_fits_the_shipped_1024x768_scenes_to_the_eye_s_h
     data = tmp_path / "sbs.sqlite"
     base = [THAUMATROPE, "run", str(protocol), "--participant", "P01", "--data", str(data), "--display", "side-by-side",
             "--fullscreen", "--override-refresh", "--skip-display-check", "--override-brightness"]  # fmt: skip
-    too_large = subprocess.run([*base, "--stimulus-size", "1024x768"], capture_output=True, text=True, env=env, timeout=300)
+    too_large = subprocess.run(
+        [*base, "--stimulus-size", "1024x768"], capture_output=True, text=True, env=env, timeout=300
+    )
     assert too_large.returncode == 2 and not data.exists()
     assert too_large.stderr.strip() == (
         "thaumatrope: error: stimulus 1024x768 does not fit the side-by-side view of 960x1080 pixels: "
@@ -238,10 +264,22 @@ def test_side_by_side_fullscreen_fits_the_shipped_1024x768_scenes_to_the_eye_s_h
 
 @pytest.mark.parametrize("mode", ["rows", "columns"])
 def test_rows_and_columns_in_a_window_are_refused_with_a_clear_line(env, tmp_path, mode):
-    """Which eye sees a line depends on where a window lands: windowed rows/columns are refused, run and display-check."""
+    """Which eye sees a line depends on where a window lands: windowed rows/columns are refused, run and
+    display-check."""
     window = ["--display", mode, "--override-refresh", "--window-size", "320x240"]
-    for command in (["display-check", *window], ["run", str(ROOT / "protocols/demo.toml"), "--participant", "P01",
-                                                "--data", str(tmp_path / "r.sqlite"), *window, "--skip-display-check"]):  # fmt: skip
+    for command in (
+        ["display-check", *window],
+        [
+            "run",
+            str(ROOT / "protocols/demo.toml"),
+            "--participant",
+            "P01",
+            "--data",
+            str(tmp_path / "r.sqlite"),
+            *window,
+            "--skip-display-check",
+        ],
+    ):
         result = subprocess.run([THAUMATROPE, *command], capture_output=True, text=True, env=env, timeout=120)
         assert result.returncode == 2 and result.stderr.count("\n") == 1, result.stderr
         assert f"--display {mode} needs --fullscreen: in a window, which eye sees a" in result.stderr
@@ -250,8 +288,21 @@ def test_rows_and_columns_in_a_window_are_refused_with_a_clear_line(env, tmp_pat
 
 def test_run_names_every_reason_it_refuses_at_once(env, tmp_path):
     """A bad participant ID, no vsync for the thaumatrope condition and no display check: one line, all three."""
-    command = [THAUMATROPE, "run", str(ROOT / "protocols/demo.toml"), "--participant", "P 01", "--data", str(tmp_path / "x.sqlite"),
-               "--display", "mono", "--window-size", "320x240", "--stimulus-size", "96x72"]  # fmt: skip
+    command = [
+        THAUMATROPE,
+        "run",
+        str(ROOT / "protocols/demo.toml"),
+        "--participant",
+        "P 01",
+        "--data",
+        str(tmp_path / "x.sqlite"),
+        "--display",
+        "mono",
+        "--window-size",
+        "320x240",
+        "--stimulus-size",
+        "96x72",
+    ]
     result = subprocess.run(command, capture_output=True, text=True, env=env, timeout=120)
     lines = result.stderr.strip().splitlines()
     assert result.returncode == 2 and len(lines) == 1, result.stderr
@@ -262,7 +313,8 @@ def test_run_names_every_reason_it_refuses_at_once(env, tmp_path):
 
 
 def test_ctrl_c_prints_the_resume_hint_and_the_same_command_resumes(env, tmp_path):
-    """SIGINT (Ctrl-C in the terminal) after trial 1: exit 130 with Escape's resume hint; the same command resumes at trial 2."""
+    """SIGINT (Ctrl-C in the terminal) after trial 1: exit 130 with Escape's resume hint; the same command
+    resumes at trial 2."""
     data = tmp_path / "c.sqlite"
     command = [THAUMATROPE, "run", str(ROOT / "protocols/demo.toml"), "--participant", "P01", "--data", str(data),
                "--display", "mono", "--override-refresh", "--skip-display-check", "--stimulus-size", "96x72",

@@ -43,8 +43,19 @@ def test_gl_composition_matches_the_numpy_reference_pixel_for_pixel(xvfb, layout
 
 
 def test_quad_stops_with_one_clear_line_and_exit_code_2(xvfb, config):
-    for command in (["display-check", "--display", "quad"], ["run", str(ROOT / "protocols/demo.toml"), "--participant", "P01",
-                                                             "--data", str(config / "db.sqlite"), "--display", "quad"]):
+    for command in (
+        ["display-check", "--display", "quad"],
+        [
+            "run",
+            str(ROOT / "protocols/demo.toml"),
+            "--participant",
+            "P01",
+            "--data",
+            str(config / "db.sqlite"),
+            "--display",
+            "quad",
+        ],
+    ):
         result = subprocess.run([THAUMATROPE, *command], capture_output=True, text=True, timeout=60)
         assert result.returncode == 2, result.stderr
         lines = result.stderr.strip().splitlines()
@@ -78,7 +89,8 @@ def test_alternation_flip_log_counts_a_deliberately_slowed_frame(xvfb):
 
 
 def test_the_key_names_the_window_reports_are_the_ones_a_protocol_may_use(xvfb):
-    """Every key the window reports, with and without Shift: a protocol accepts exactly the names it reports, never Escape."""
+    """Every key the window reports, with and without Shift: a protocol accepts exactly the names it reports,
+    never Escape."""
     import glfw
 
     from study.design.protocol import ABORT_KEY, NAMED_KEYS, key_problem

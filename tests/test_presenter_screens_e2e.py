@@ -59,9 +59,24 @@ def start(protocol: Path, participant: str, data: Path, env: dict, before_ready=
     before the stimuli are ready; returns once they are."""
     if shutil.which("xdotool") is None:
         pytest.fail("xdotool is missing: apt-get install -y xvfb xdotool", pytrace=False)
-    command = [THAUMATROPE, "run", str(protocol), "--participant", participant, "--data", str(data), "--display", "mono",
-               "--override-refresh", "--skip-display-check", "--stimulus-size", "96x72", "--window-size", "320x240",
-               "--override-brightness"]  # pilot size: brightness matches worse  # fmt: skip
+    command = [
+        THAUMATROPE,
+        "run",
+        str(protocol),
+        "--participant",
+        participant,
+        "--data",
+        str(data),
+        "--display",
+        "mono",
+        "--override-refresh",
+        "--skip-display-check",
+        "--stimulus-size",
+        "96x72",
+        "--window-size",
+        "320x240",
+        "--override-brightness",
+    ]  # pilot size: brightness matches worse
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     if before_ready is not None:
         xdotool("search", "--sync", "--onlyvisible", "--name", "thaumatrope")
@@ -137,7 +152,9 @@ def test_escape_blanks_the_stimulus_and_the_trial_restarts_with_clean_times(tmp_
         process.kill()
     assert process.returncode == 0, err
     assert coloured(before) > 50 and shows(before, texts["rating"], "bottom", band=60)  # the stimulus, its prompt
-    assert coloured(dialog) == 0 and shows(dialog, "Abort the session?\n\nExperimenter: Y = abort, any other key = go on")
+    assert coloured(dialog) == 0 and shows(
+        dialog, "Abort the session?\n\nExperimenter: Y = abort, any other key = go on"
+    )
     assert coloured(restarted) == 0 and (restarted.min(axis=2) > 127).sum() < 200  # the cross alone
     document = database_document(data)
     validate(document, "study_database", str(data))
@@ -171,7 +188,7 @@ def test_practice_break_resume_and_end_screens(tmp_path, cache):
     from analysis.data import load_trials
 
     data = tmp_path / "protocol.sqlite"
-    path = study(tmp_path, "[practice]\ntrials = 1\n\n[breaks]\nevery = 2\n\n[screens]\nend = \"All done. Thank you!\"\n")
+    path = study(tmp_path, '[practice]\ntrials = 1\n\n[breaks]\nevery = 2\n\n[screens]\nend = "All done. Thank you!"\n')
     protocol = load_protocol(path)
     texts = screen_texts(protocol)
     env = environment(tmp_path, cache)

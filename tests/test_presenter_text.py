@@ -1,4 +1,5 @@
-"""Text screens: wrapping in measured pixels, paragraphs and lists kept, prompts that name their keys and never split a phrase."""
+"""Text screens: wrapping in measured pixels, paragraphs and lists kept, prompts that name their keys and never
+split a phrase."""
 
 from __future__ import annotations
 
@@ -44,7 +45,9 @@ def test_paragraphs_and_numbered_lists_are_kept():
         "2. Say which of the two points is closer to you: R for the red point, G for the green point.",
         "There are no right or wrong ratings. Please answer as soon as you are sure.",
     ]
-    wrapped = wrap_text("Intro.\n\n1. a b c d e f g h\n   i j\n2. k\n\nEnd.", font(14), font(14).getlength("1. a b c d"))
+    wrapped = wrap_text(
+        "Intro.\n\n1. a b c d e f g h\n   i j\n2. k\n\nEnd.", font(14), font(14).getlength("1. a b c d")
+    )
     assert wrapped[:2] == ["Intro.", ""] and wrapped[-2:] == ["", "End."]
     item = wrapped[2 : wrapped.index("2. k")]
     assert item[0].startswith("1. a") and all(line.startswith("   ") for line in item[1:])  # hanging under the text

@@ -25,10 +25,21 @@ def probe_pixels(image: np.ndarray) -> tuple[int, int]:
 
 
 def session_trial_one(folder: Path, cache: Path) -> np.ndarray:
-    """``thaumatrope run`` of the demo for P01 on ``cache``, answered to the end; the window during trial 1's stimulus."""
+    """``thaumatrope run`` of the demo for P01 on ``cache``, answered to the end; the window during trial 1's
+    stimulus."""
     env = {**os.environ, "THAUMATROPE_CACHE": str(cache), "THAUMATROPE_CONFIG": str(folder / "config")}
-    command = [THAUMATROPE, "run", str(ROOT / "protocols/demo.toml"), "--participant", "P01", "--data", str(folder / "data.sqlite"),
-               *DISPLAY_ARGS, "--skip-display-check", "--override-brightness"]  # fmt: skip
+    command = [
+        THAUMATROPE,
+        "run",
+        str(ROOT / "protocols/demo.toml"),
+        "--participant",
+        "P01",
+        "--data",
+        str(folder / "data.sqlite"),
+        *DISPLAY_ARGS,
+        "--skip-display-check",
+        "--override-brightness",
+    ]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         line = process.stderr.readline()
@@ -51,11 +62,21 @@ def session_trial_one(folder: Path, cache: Path) -> np.ndarray:
 
 def test_stimuli_rendered_after_the_window_opened_are_shown(tmp_path, xvfb):
     prepared_cache = tmp_path / "prepared" / "cache"
-    env = {**os.environ, "THAUMATROPE_CACHE": str(prepared_cache), "THAUMATROPE_CONFIG": str(tmp_path / "prepared" / "config")}
-    subprocess.run([THAUMATROPE, "prepare", str(ROOT / "protocols/demo.toml"), *DISPLAY_ARGS], check=True, timeout=600, env=env,
-                   capture_output=True)  # fmt: skip
+    env = {
+        **os.environ,
+        "THAUMATROPE_CACHE": str(prepared_cache),
+        "THAUMATROPE_CONFIG": str(tmp_path / "prepared" / "config"),
+    }
+    subprocess.run(
+        [THAUMATROPE, "prepare", str(ROOT / "protocols/demo.toml"), *DISPLAY_ARGS],
+        check=True,
+        timeout=600,
+        env=env,
+        capture_output=True,
+    )
     prepared = session_trial_one(tmp_path / "prepared", prepared_cache)
-    unprepared = session_trial_one(tmp_path / "unprepared", tmp_path / "unprepared" / "cache")  # empty: run renders them
+    # empty: run renders them
+    unprepared = session_trial_one(tmp_path / "unprepared", tmp_path / "unprepared" / "cache")
     red, green = probe_pixels(prepared)
     assert red > 0 and green > 0, "the reference session shows no probe marks"
     assert probe_pixels(unprepared) == (red, green)

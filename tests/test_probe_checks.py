@@ -23,12 +23,19 @@ from thaumatrope.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 #: Only the steel insert of the machined part is visible: a sparse, "bone only" setting.
-SPARSE_TRANSFER = {"preintegrated": True, "points": [[0, 1, 1, 1, 0], [0.8, 1, 1, 1, 0], [0.9, 1, 1, 0.9, 0.3], [1, 1, 1, 0.9, 0.3]]}
+SPARSE_TRANSFER = {
+    "preintegrated": True,
+    "points": [[0, 1, 1, 1, 0], [0.8, 1, 1, 1, 0], [0.9, 1, 1, 0.9, 0.3], [1, 1, 1, 0.9, 0.3]],
+}
 
 
 def phantom_document(name: str = "shepp_logan_A", resolution: int = 48) -> dict:
     """A shipped phantom scene at a small resolution (the display's 1024x768, as shipped)."""
-    text = (ROOT / "protocols" / "scenes" / f"{name}.toml").read_text().replace("resolution = 128", f"resolution = {resolution}")
+    text = (
+        (ROOT / "protocols" / "scenes" / f"{name}.toml")
+        .read_text()
+        .replace("resolution = 128", f"resolution = {resolution}")
+    )
     return tomllib.loads(text)
 
 
@@ -60,7 +67,8 @@ def at_volume(t2w: np.ndarray, point) -> np.ndarray:
 
 
 def test_disparity_is_the_vergence_difference_of_a_closed_form():
-    """On the midline, the vergence angle is 2 atan(e / 2 / D); the tie threshold is about a pixel of the default display."""
+    """On the midline, the vergence angle is 2 atan(e / 2 / D); the tie threshold is about a pixel of the default
+    display."""
     from renderer.camera import StereoCamera
 
     camera = StereoCamera()
@@ -82,7 +90,8 @@ def test_tied_probes_are_refused(base):
 
 def test_probes_in_empty_space_are_refused(base):
     document, _, (_, green), t2w = base
-    problems = problems_of(with_probes(document, at_volume(t2w, [0.03, 0.03, 0.03]), green))  # air in a corner of the box
+    # air in a corner of the box
+    problems = problems_of(with_probes(document, at_volume(t2w, [0.03, 0.03, 0.03]), green))
     assert any(p.startswith("red probe lies in empty space") for p in problems)
     assert not any(p.startswith("green probe lies") for p in problems)
 
@@ -99,24 +108,35 @@ def test_hidden_probes_are_refused(base):
 def test_overlapping_probes_are_refused(base):
     document, _, (red, _), _ = base
     problems = problems_of(with_probes(document, red, red - [0.0, 0.0, 10.0]))  # 10 mm straight behind
-    assert {p.split(" (")[0] for p in problems} == {f"red and green probes overlap on screen in the {eye} eye" for eye in ("left", "right")}
+    assert {p.split(" (")[0] for p in problems} == {
+        f"red and green probes overlap on screen in the {eye} eye" for eye in ("left", "right")
+    }
 
 
 @pytest.mark.parametrize("command", ["render", "stimulus"])
 def test_render_and_stimulus_refuse_with_every_problem_in_one_line(base, tmp_path, capsys, command):
     """Both probes in air at the same depth: one error, exit 2, naming each problem; nothing written."""
     document, _, _, t2w = base
-    text = (ROOT / "protocols" / "scenes" / "shepp_logan_A.toml").read_text().replace("resolution = 128", "resolution = 48")
+    text = (
+        (ROOT / "protocols" / "scenes" / "shepp_logan_A.toml")
+        .read_text()
+        .replace("resolution = 128", "resolution = 48")
+    )
     red = at_volume(t2w, [0.03, 0.03, 0.03])
     moved = with_probes(document, red, red + [0.0, 8.0, 0.0])
     fmt = lambda v: "[" + ", ".join(f"{x:.4f}" for x in v) + "]"
-    text = text.split("[probes]")[0] + f"[probes]\nred = {fmt(moved['probes']['red'])}\ngreen = {fmt(moved['probes']['green'])}\nradius = 0.012\n"
+    text = (
+        text.split("[probes]")[0]
+        + f"[probes]\nred = {fmt(moved['probes']['red'])}\ngreen = {fmt(moved['probes']['green'])}\nradius = 0.012\n"
+    )
     scene = tmp_path / "scene.toml"
     scene.write_text(text)
     args = [command, str(scene), "--out", str(tmp_path / "out")]
     code = main(args + (["--condition", "static", "--cache", str(tmp_path / "cache")] if command == "stimulus" else []))
     err = capsys.readouterr().err.strip().splitlines()
-    assert code == 2 and len(err) == 1 and err[0].startswith(f"thaumatrope: error: {scene}: [probes]: 3 probe problems: "), err
+    assert (
+        code == 2 and len(err) == 1 and err[0].startswith(f"thaumatrope: error: {scene}: [probes]: 3 probe problems: ")
+    ), err
     for part in ("tied in depth", "red probe lies in empty space", "green probe lies in empty space", "place-probes"):
         assert part in err[0]
     assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()
@@ -126,7 +146,9 @@ def test_plan_refuses_a_protocol_with_a_tied_scene(tmp_path, capsys):
     """Every scene is checked; the error names the scene file and the problem."""
     (tmp_path / "scenes").mkdir()
     for name in ("shells_A", "shells_B", "machined_part_A", "machined_part_B"):
-        text = (ROOT / "protocols" / "scenes" / f"{name}.toml").read_text().replace("resolution = 128", "resolution = 48")
+        text = (
+            (ROOT / "protocols" / "scenes" / f"{name}.toml").read_text().replace("resolution = 128", "resolution = 48")
+        )
         (tmp_path / "scenes" / f"{name}.toml").write_text(text)
     shutil.copy(ROOT / "protocols" / "demo.toml", tmp_path / "demo.toml")
     assert main(["plan", str(tmp_path / "demo.toml")]) == 0
@@ -134,7 +156,9 @@ def test_plan_refuses_a_protocol_with_a_tied_scene(tmp_path, capsys):
     broken = tmp_path / "scenes" / "shells_B.toml"
     probes = tomllib.loads(broken.read_text())["probes"]
     red = probes["red"]
-    broken.write_text(broken.read_text().split("[probes]")[0] + f"[probes]\nred = {red}\ngreen = {[red[0], red[1] + 0.04, red[2]]}\n")
+    broken.write_text(
+        broken.read_text().split("[probes]")[0] + f"[probes]\nred = {red}\ngreen = {[red[0], red[1] + 0.04, red[2]]}\n"
+    )
     code = main(["plan", str(tmp_path / "demo.toml")])
     captured = capsys.readouterr()
     err = captured.err.strip().splitlines()
@@ -175,11 +199,20 @@ def test_place_probes_gives_different_scans_different_answers(sparse):
 
 
 def test_place_probes_cli_reports_the_search(tmp_path, capsys):
-    text = (ROOT / "protocols" / "scenes" / "machined_part_A.toml").read_text().replace("resolution = 128", "resolution = 48")
+    text = (
+        (ROOT / "protocols" / "scenes" / "machined_part_A.toml")
+        .read_text()
+        .replace("resolution = 128", "resolution = 48")
+    )
     document = tomllib.loads(text)
     document["transfer_function"] = SPARSE_TRANSFER
     points = ",\n  ".join(str(p) for p in SPARSE_TRANSFER["points"])
-    text = text.split("[transfer_function]")[0] + f"[transfer_function]\npreintegrated = true\npoints = [\n  {points},\n]\n" + "[view]" + text.split("[view]")[1]
+    text = (
+        text.split("[transfer_function]")[0]
+        + f"[transfer_function]\npreintegrated = true\npoints = [\n  {points},\n]\n"
+        + "[view]"
+        + text.split("[view]")[1]
+    )
     scene = tmp_path / "sparse.toml"
     scene.write_text(text)
     assert main(["place-probes", str(scene), "--green-nearer"]) == 0

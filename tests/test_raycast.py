@@ -97,12 +97,18 @@ def test_skipping_keeps_every_sample_that_matters_in_every_ray_octant(caster):
     octants_seen = set()
     for azimuth in (45, 135, 225, 315):
         for elevation in (-35, 35):
-            scene, _, inputs = build(phantom_scene(volume={"resolution": [27, 23, 21]}, view={"azimuth": azimuth, "elevation": elevation, "roll": 0}))
+            scene, _, inputs = build(
+                phantom_scene(
+                    volume={"resolution": [27, 23, 21]}, view={"azimuth": azimuth, "elevation": elevation, "roll": 0}
+                )
+            )
             counted = counter.sample_counts(inputs, scene.camera, "left")
             reference = np.zeros(counted.shape[:2], dtype=np.int64)
             render_reference(inputs, scene.camera, "left", counts=reference)
             assert reference.sum() > 500, "the view must hold visible samples"
-            np.testing.assert_array_equal(counted[..., 1], reference, err_msg=f"azimuth {azimuth}, elevation {elevation}")
+            np.testing.assert_array_equal(
+                counted[..., 1], reference, err_msg=f"azimuth {azimuth}, elevation {elevation}"
+            )
             _, directions = scene.camera.pixel_rays("left")
             d = directions.reshape(-1, 3) @ inputs.world_to_texture[:3, :3].T
             octants_seen |= set(np.unique((d[:, 0] < 0) + 2 * (d[:, 1] < 0) + 4 * (d[:, 2] < 0)).tolist())
@@ -204,7 +210,10 @@ def test_proxy_box_holds_every_ray_that_sees_something(caster):
     for centre, radius in zip(inputs.probes[:, :3], inputs.probes[:, 3]):
         surface = np.c_[centre + radius * directions, np.ones(500)] @ to_texture.T
         assert np.all(surface[:, :3] >= low) and np.all(surface[:, :3] <= high)
-    assert proxy_box(dataclasses.replace(inputs, occupancy=np.zeros_like(inputs.occupancy), probes=np.zeros((0, 4)))) is None
+    assert (
+        proxy_box(dataclasses.replace(inputs, occupancy=np.zeros_like(inputs.occupancy), probes=np.zeros((0, 4))))
+        is None
+    )
 
 
 @pytest.mark.parametrize("case", ["mirrored", "eye_inside", "mirrored_eye_inside"])
@@ -259,9 +268,12 @@ def test_every_combination_of_modes_assembles_and_compiles(caster):
     for combination in itertools.product(*STAGES.values()):
         source = fragment_source(dict(zip(STAGES, combination)), 1, 1)
         assert "$" not in source and source.startswith("#version"), combination
-        caster.ctx.program(vertex_shader=(SHADER_DIR / "raycast.vert.glsl").read_text(), fragment_shader=source).release()
+        caster.ctx.program(
+            vertex_shader=(SHADER_DIR / "raycast.vert.glsl").read_text(), fragment_shader=source
+        ).release()
     with pytest.raises(ValueError):
         fragment_source({"classify": "post", "light": "none", "composite": "content"}, 0, 0)
+
 
 def test_early_termination_error_is_bounded(caster):
     scene, _, inputs = build(phantom_scene(render={"width": 48, "height": 36, "early_termination": 0.8}))
@@ -287,7 +299,10 @@ def slab_scene(tmp_path, step: float, preintegrated: bool, alpha: float = 0.05, 
     return {
         "volume": {"path": str(path)},
         "window": {"mode": "fixed", "low": 0.0, "high": 1.0},
-        "transfer_function": {"points": [[0.0, 0.8, 0.4, 0.2, alpha], [1.0, 0.8, 0.4, 0.2, alpha]], "preintegrated": preintegrated},
+        "transfer_function": {
+            "points": [[0.0, 0.8, 0.4, 0.2, alpha], [1.0, 0.8, 0.4, 0.2, alpha]],
+            "preintegrated": preintegrated,
+        },
         "render": {"width": 5, "height": 5, "step": step, "early_termination": 1.0},
         "stereo": {"interocular_mm": 0.0},
         "view": {"volume_width_mm": 100.0},
@@ -366,7 +381,10 @@ CUE_VARIANTS = {
     **{name: VARIANTS[name] for name in ("post", "preintegrated", "shaded")},
     # Early termination at 0.8: the cue (opacities x6) stops long before the content.
     "post_terminated": {"render": {"width": 48, "height": 36, "early_termination": 0.8}},
-    "preintegrated_terminated": {**VARIANTS["preintegrated"], "render": {"width": 48, "height": 36, "early_termination": 0.8}},
+    "preintegrated_terminated": {
+        **VARIANTS["preintegrated"],
+        "render": {"width": 48, "height": 36, "early_termination": 0.8},
+    },
 }
 
 
@@ -480,7 +498,7 @@ def test_lane_shares_are_the_group_size_over_its_busy_lanes(caster, tmp_path):
     scene, _, inputs = build(document)
     one_brick = dataclasses.replace(inputs, occupancy=np.ones((1, 1, 1), dtype=bool), brick_size=64)
     counted, llvmpipe = lane_shares(caster, one_brick, scene.camera)
-    samples = np.ceil(np.log(0.01) / np.log(0.5 ** 0.5))  # opacity per half-voxel step: 1 - 0.5^0.5
+    samples = np.ceil(np.log(0.01) / np.log(0.5**0.5))  # opacity per half-voxel step: 1 - 0.5^0.5
     np.testing.assert_array_equal(counted[..., 0], samples)
     steps, tests = counted[..., 2], counted[..., 3]
     assert (tests >= 1 - 1e-6).all(), "no lane shares measured: the counting variant needs GL_ARB_shader_ballot"
@@ -523,7 +541,14 @@ def test_a_jump_past_the_probe_composites_nothing_behind_it(caster, tmp_path):
     document = {
         "volume": {"path": str(save_volume(tmp_path / "half.npz", data))},
         "window": {"mode": "fixed", "low": 0.0, "high": 1.0},
-        "transfer_function": {"points": [[0.0, 0.8, 0.4, 0.2, 0.0], [0.02, 0.8, 0.4, 0.2, 0.0], [0.05, 0.8, 0.4, 0.2, 0.3], [1.0, 0.8, 0.4, 0.2, 0.3]]},
+        "transfer_function": {
+            "points": [
+                [0.0, 0.8, 0.4, 0.2, 0.0],
+                [0.02, 0.8, 0.4, 0.2, 0.0],
+                [0.05, 0.8, 0.4, 0.2, 0.3],
+                [1.0, 0.8, 0.4, 0.2, 0.3],
+            ]
+        },
         "render": {"width": 48, "height": 36, "early_termination": 1.0},
         "stereo": {"interocular_mm": 0.0},
         "probes": {"red": [0.5, 0.5, 0.25], "green": [0.5, 0.5, 0.75], "radius": 0.1},
@@ -551,8 +576,15 @@ def test_pre_integration_starts_each_run_from_the_value_where_it_lands(caster, t
     document = {
         "volume": {"path": str(save_volume(tmp_path / "ramp.npz", data))},
         "window": {"mode": "fixed", "low": 0.0, "high": 1.0},
-        "transfer_function": {"points": [[0.0, 1.0, 0.2, 0.1, 0.0], [0.2, 1.0, 0.2, 0.1, 0.0], [0.25, 1.0, 0.2, 0.1, 0.9], [1.0, 0.1, 0.3, 1.0, 0.9]],
-                              "preintegrated": True},
+        "transfer_function": {
+            "points": [
+                [0.0, 1.0, 0.2, 0.1, 0.0],
+                [0.2, 1.0, 0.2, 0.1, 0.0],
+                [0.25, 1.0, 0.2, 0.1, 0.9],
+                [1.0, 0.1, 0.3, 1.0, 0.9],
+            ],
+            "preintegrated": True,
+        },
         "render": {"width": 40, "height": 30, "early_termination": 1.0},
         "stereo": {"interocular_mm": 0.0},
     }

@@ -29,17 +29,31 @@ def test_scenes_of_missing_datasets_say_which_file_to_supply(path):
 
 
 def test_shared_volumes_are_present():
-    assert SHARED_VOLUMES.is_dir(), f"the real scans are expected in {SHARED_VOLUMES} (../shared/volumes, or set THAUMATROPE_VOLUMES)"
+    assert SHARED_VOLUMES.is_dir(), (
+        f"the real scans are expected in {SHARED_VOLUMES} (../shared/volumes, or set THAUMATROPE_VOLUMES)"
+    )
 
 
-@pytest.mark.parametrize("text, message", [
-    ("[volume]\nphantom = 'shells'\n[render]\nwidth = 0\n", "render.width: 0 is less than the minimum of 1"),
-    ("[volume]\nphantom = 'shells'\n[view]\nzoom = 2\n", "view: Additional properties are not allowed ('zoom' was unexpected)"),
-    ("[volume]\n", "volume:"),
-    ("[volume]\nphantom = 'shells'\n[[cuts]]\npoint = [0.5, 0.5, 0.5]\nnormal = [0, 0, 0]\n", "cuts.0.normal: must not be zero"),
-    ("[volume]\nphantom = 'shells'\n[transfer_function]\npoints = [[0.5, 0, 0, 0, 0], [0.1, 0, 0, 0, 0]]\n", "transfer_function.points: values must be ascending"),
-    ("[volume\n", "not valid TOML"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("[volume]\nphantom = 'shells'\n[render]\nwidth = 0\n", "render.width: 0 is less than the minimum of 1"),
+        (
+            "[volume]\nphantom = 'shells'\n[view]\nzoom = 2\n",
+            "view: Additional properties are not allowed ('zoom' was unexpected)",
+        ),
+        ("[volume]\n", "volume:"),
+        (
+            "[volume]\nphantom = 'shells'\n[[cuts]]\npoint = [0.5, 0.5, 0.5]\nnormal = [0, 0, 0]\n",
+            "cuts.0.normal: must not be zero",
+        ),
+        (
+            "[volume]\nphantom = 'shells'\n[transfer_function]\npoints = [[0.5, 0, 0, 0, 0], [0.1, 0, 0, 0, 0]]\n",
+            "transfer_function.points: values must be ascending",
+        ),
+        ("[volume\n", "not valid TOML"),
+    ],
+)
 def test_bad_scene_names_file_and_field(tmp_path, text, message):
     path = tmp_path / "bad.toml"
     path.write_text(text)
@@ -59,7 +73,12 @@ def test_shipped_scene_places_probes_as_the_paper_did(caster, path):
     """Inside the volume, under 5% of the width apart, both visible in both eyes."""
     scene = load_scene(path)
     assert scene.dataset and scene.setting in ("A", "B")
-    small = scene.__class__(**{**scene.__dict__, "camera": scene.camera.__class__(**{**scene.camera.__dict__, "width_px": 256, "height_px": 192})})
+    small = scene.__class__(
+        **{
+            **scene.__dict__,
+            "camera": scene.camera.__class__(**{**scene.camera.__dict__, "width_px": 256, "height_px": 192}),
+        }
+    )
     prepared = prepare_volume(small)
     inputs = march_inputs(small, prepared)
     red, green = np.array(scene.probes.red), np.array(scene.probes.green)
@@ -81,7 +100,13 @@ def test_experiment_scenes_shade_and_cut_as_the_paper():
     scenes = {f"{s.dataset}_{s.setting}": s for s in map(load_scene, paths)}
     assert len(scenes) == 12
     assert [name for name, s in scenes.items() if not s.shading.enabled] == []
-    assert sorted(name for name, s in scenes.items() if len(s.cuts)) == ["Brain_A", "Brain_B", "Chest_A", "Frog_B", "Head_A"]
+    assert sorted(name for name, s in scenes.items() if len(s.cuts)) == [
+        "Brain_A",
+        "Brain_B",
+        "Chest_A",
+        "Frog_B",
+        "Head_A",
+    ]
 
 
 def test_red_probe_is_nearer_about_half_the_time():
@@ -99,7 +124,17 @@ def test_red_probe_is_nearer_about_half_the_time():
 SCANS = {
     "engine": ({"path": "{volumes}/engine_256x256x128_uint8.raw.gz"}, (256, 256, 128)),
     "bonsai": ({"path": "{volumes}/bonsai.nrrd"}, (256, 256, 256)),
-    "head": ({"path": "{volumes}/CThead", "format": "slices", "slice_shape": [256, 256], "dtype": "uint16", "byte_order": "big", "spacing": [1.0, 1.0, 2.0]}, (256, 256, 226)),
+    "head": (
+        {
+            "path": "{volumes}/CThead",
+            "format": "slices",
+            "slice_shape": [256, 256],
+            "dtype": "uint16",
+            "byte_order": "big",
+            "spacing": [1.0, 1.0, 2.0],
+        },
+        (256, 256, 226),
+    ),
     "brain": ({"path": "{volumes}/mni_icbm152_t1_tal_nlin_sym_09a_converted.nii.gz"}, (197, 233, 189)),
 }
 

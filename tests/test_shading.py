@@ -9,7 +9,10 @@ from helpers import build
 from renderer.shading import light_occlusion
 
 
-@pytest.mark.parametrize("direction, axis, reverse", [((0, 0, 1), 0, False), ((0, 0, -1), 0, True), ((1, 0, 0), 2, False), ((0, -1, 0.2), 1, True)])
+@pytest.mark.parametrize(
+    "direction, axis, reverse",
+    [((0, 0, 1), 0, False), ((0, 0, -1), 0, True), ((1, 0, 0), 2, False), ((0, -1, 0.2), 1, True)],
+)
 @pytest.mark.parametrize("sigma", [0.0, 1.5])
 def test_homogeneous_medium_closed_form(direction, axis, reverse, sigma):
     """In a homogeneous medium O_k = 1 - (1 - a)^k along the light, blur or not."""

@@ -22,7 +22,9 @@ ROOT = Path(__file__).resolve().parent.parent
 SCENE = {
     "volume": {"phantom": "shells", "resolution": 100},
     "window": {"mode": "fixed", "low": 0.0, "high": 1.0},
-    "transfer_function": {"points": [[0, 0, 0, 0, 0], [0.2, 0.3, 0.5, 1, 0], [0.5, 0.3, 0.6, 1, 0.04], [1, 1, 0.8, 0.4, 0.1]]},
+    "transfer_function": {
+        "points": [[0, 0, 0, 0, 0], [0.2, 0.3, 0.5, 1, 0], [0.5, 0.3, 0.6, 1, 0.04], [1, 1, 0.8, 0.4, 0.1]]
+    },
     "render": {"width": 64, "height": 50},
     "probes": {"red": [0.42, 0.55, 0.5], "green": [0.45, 0.53, 0.52], "radius": 0.04},
 }
@@ -31,7 +33,9 @@ SCENE = {
 @pytest.fixture(scope="module")
 def stimuli(caster):
     scene = scene_from_dict(SCENE)
-    return {condition: build_stimulus(scene, condition, caster) for condition in ("traditional", "static", "thaumatrope")}
+    return {
+        condition: build_stimulus(scene, condition, caster) for condition in ("traditional", "static", "thaumatrope")
+    }
 
 
 def test_frame_counts(stimuli):
@@ -81,12 +85,20 @@ def test_stages_on_the_support_region_equal_the_stages_on_the_whole_image(caster
     features = dict(zip(eyes, pair))
     for eye in eyes:
         np.testing.assert_allclose(parts.feature[eye], features[eye], atol=1e-6)
-    key = log_average(np.stack([parts.content[e] for e in eyes]), np.stack([parts.foreground[e] for e in eyes]), settings.log_delta)
+    key = log_average(
+        np.stack([parts.content[e] for e in eyes]), np.stack([parts.foreground[e] for e in eyes]), settings.log_delta
+    )
     assert content_key(parts, settings) == pytest.approx(key, rel=1e-6)
     frames = thaumatrope_frames(parts, settings, settings.key, key)
     for eye in eyes:
-        mapped = [tone_map(image, key, settings.key, settings.white, settings.gain) for image in (parts.content[eye], features[eye])]
-        expected = [paint_probes(frame, parts.probe_ids[eye]) for frame in interleave(*mapped, settings.period, settings.feature_rows)]
+        mapped = [
+            tone_map(image, key, settings.key, settings.white, settings.gain)
+            for image in (parts.content[eye], features[eye])
+        ]
+        expected = [
+            paint_probes(frame, parts.probe_ids[eye])
+            for frame in interleave(*mapped, settings.period, settings.feature_rows)
+        ]
         for got, want in zip(frames[eye], expected):
             np.testing.assert_allclose(got, want, atol=1e-6)
 
@@ -101,13 +113,19 @@ def test_one_dimming_factor_serves_both_eyes(caster):
     scene = scene_from_dict({**SCENE, "transfer_function": dim_content, "view": {"azimuth": 25}})  # the cue is brighter
     parts = render_intermediates(scene, caster)
     eyes = ("left", "right")
-    sums = {eye: dimming_sums(parts.mask[eye], luminance(parts.cue[eye]), luminance(parts.content[eye])) for eye in eyes}
+    sums = {
+        eye: dimming_sums(parts.mask[eye], luminance(parts.cue[eye]), luminance(parts.content[eye])) for eye in eyes
+    }
     own = [dimming_factor(*sums[eye]) for eye in eyes]
     pooled = dimming_factor(*(sum(values) for values in zip(*sums.values())))
-    assert max(own) < 1 and abs(own[0] - own[1]) > 1e-4 * pooled, "the eyes' own factors must differ for this test to tell"
+    assert max(own) < 1 and abs(own[0] - own[1]) > 1e-4 * pooled, (
+        "the eyes' own factors must differ for this test to tell"
+    )
     for eye in eyes:
         seen = parts.mask[eye][parts.region[eye]] > 0.1
-        np.testing.assert_allclose(parts.feature_gain[eye][seen] / parts.mask[eye][parts.region[eye]][seen], pooled, rtol=1e-5)
+        np.testing.assert_allclose(
+            parts.feature_gain[eye][seen] / parts.mask[eye][parts.region[eye]][seen], pooled, rtol=1e-5
+        )
 
 
 def luminance_of(pixels: np.ndarray) -> float:
@@ -122,9 +140,12 @@ def test_records_are_valid_and_report_brightness(stimuli):
         assert lum["traditional"] > 0
         shown = [np.asarray(f, dtype=np.float64) for eye in ("left", "right") for f in stimulus.frames[eye]]
         linear = [np.where(f <= 0.04045, f / 12.92, ((f + 0.055) / 1.055) ** 2.4) for f in shown]  # sRGB decode
-        assert lum["time_average"] == pytest.approx(np.mean([(f @ [0.2126, 0.7152, 0.0722]).mean() for f in linear]), rel=1e-6)
+        assert lum["time_average"] == pytest.approx(
+            np.mean([(f @ [0.2126, 0.7152, 0.0722]).mean() for f in linear]), rel=1e-6
+        )
     assert stimuli["traditional"].record["luminance"]["relative_to_traditional"] == pytest.approx(1.0)
-    assert stimuli["static"].record["luminance"]["relative_to_traditional"] == pytest.approx(1.0, abs=0.05)  # matched by default
+    # matched by default
+    assert stimuli["static"].record["luminance"]["relative_to_traditional"] == pytest.approx(1.0, abs=0.05)
     scale = stimuli["thaumatrope"].record["opacity_scale"]
     assert scale["beta"] > 1 and scale["samples"] == 2  # floor(0.02 * 100 voxels)
 
@@ -157,24 +178,64 @@ def test_stimulus_command_writes_files_and_uses_the_cache(tmp_path, capsys):
     scene_path = tmp_path / "scene.toml"
     scene_path.write_text(
         '[volume]\nphantom = "shells"\nresolution = 100\n[render]\nwidth = 30\nheight = 24\n'
-        "[probes]\nred = [0.251, 0.115, 0.617]\ngreen = [0.164, 0.202, 0.53]\nradius = 0.04\n"  # passes the probe checks
+        "[probes]\nred = [0.251, 0.115, 0.617]\ngreen = [0.164, 0.202, 0.53]\nradius = "
+        "0.04\n"  # passes the probe checks
     )
     cache_dir = tmp_path / "cache"
     out = tmp_path / "out"
-    assert main(["stimulus", str(scene_path), "--condition", "thaumatrope", "--out", str(out), "--cache", str(cache_dir)]) == 0
+    assert (
+        main(["stimulus", str(scene_path), "--condition", "thaumatrope", "--out", str(out), "--cache", str(cache_dir)])
+        == 0
+    )
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["anaglyph.png", "left_1.png", "left_2.png", "preview.png", "right_1.png", "right_2.png", "stimulus.json"]
+    assert names == [
+        "anaglyph.png",
+        "left_1.png",
+        "left_2.png",
+        "preview.png",
+        "right_1.png",
+        "right_2.png",
+        "stimulus.json",
+    ]
     record = json.loads((out / "stimulus.json").read_text())
     validate(record, "stimulus", "stimulus.json")
     preview = Image.open(out / "preview.png")
     assert getattr(preview, "n_frames", 1) == 2 and preview.size == (60, 24)
     capsys.readouterr()
-    assert main(["stimulus", str(scene_path), "--condition", "thaumatrope", "--out", str(tmp_path / "again"), "--cache", str(cache_dir)]) == 0
+    assert (
+        main(
+            [
+                "stimulus",
+                str(scene_path),
+                "--condition",
+                "thaumatrope",
+                "--out",
+                str(tmp_path / "again"),
+                "--cache",
+                str(cache_dir),
+            ]
+        )
+        == 0
+    )
     assert "from the cache" in capsys.readouterr().err
     assert (tmp_path / "again" / "left_1.png").read_bytes() == (out / "left_1.png").read_bytes()
     # A changed setting is a different stimulus: never a stale hit.
     scene_path.write_text(scene_path.read_text().replace("width = 30", "width = 31"))
-    assert main(["stimulus", str(scene_path), "--condition", "thaumatrope", "--out", str(tmp_path / "third"), "--cache", str(cache_dir)]) == 0
+    assert (
+        main(
+            [
+                "stimulus",
+                str(scene_path),
+                "--condition",
+                "thaumatrope",
+                "--out",
+                str(tmp_path / "third"),
+                "--cache",
+                str(cache_dir),
+            ]
+        )
+        == 0
+    )
     assert "from the cache" not in capsys.readouterr().err
     assert len([p for p in cache_dir.iterdir() if not p.name.startswith(".")]) == 2
 
@@ -265,7 +326,11 @@ def test_cache_key_sources_hold_every_module_a_stimulus_imports():
             seen.add(module)
             todo += sorted(renderer_imports(module))
     files = {Path(importlib.util.find_spec(module).origin).resolve() for module in seen}
-    assert {ROOT / "renderer" / "stimulus.py", ROOT / "renderer" / "volume.py", ROOT / "thaumatrope" / "errors.py"} <= files
+    assert {
+        ROOT / "renderer" / "stimulus.py",
+        ROOT / "renderer" / "volume.py",
+        ROOT / "thaumatrope" / "errors.py",
+    } <= files
     assert not files & listed & skipped
     assert sorted(str(path.relative_to(ROOT)) for path in files - listed - skipped) == []
     assert set((ROOT / "renderer").rglob("*.glsl")) <= listed

@@ -160,7 +160,9 @@ def test_three_concurrent_stations_one_killed_merge_into_the_single_database_stu
                 "--slots", f"{first}-{last}", "--data", str(dbs[n]), "--simulate-delay", str(delay)]
 
     processes = [
-        subprocess.Popen(command(n, 0.05 if n == 1 else 0.01), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        subprocess.Popen(
+            command(n, 0.05 if n == 1 else 0.01), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+        )
         for n in range(3)
     ]
     victim = processes[1]
@@ -191,7 +193,11 @@ def test_three_concurrent_stations_one_killed_merge_into_the_single_database_stu
     assert query(dbs[1], "SELECT COUNT(*) FROM sessions WHERE outcome = 'interrupted'")[0][0] == open_sessions
     code, out, _ = run_cli("merge", *dbs, "--out", study)
     assert code == 0
-    assert "station 1 " in out and out.count("nothing new") == 2 and f"(+{4 * len(protocol.scenes) - written} trials)" in out
+    assert (
+        "station 1 " in out
+        and out.count("nothing new") == 2
+        and f"(+{4 * len(protocol.scenes) - written} trials)" in out
+    )
 
     reference = tmp_path / "reference.db"
     assert run_cli("run", quick, "--simulate-study", "--data", reference)[0] == 0
@@ -199,7 +205,9 @@ def test_three_concurrent_stations_one_killed_merge_into_the_single_database_stu
     assert query(study, "SELECT participant_id, slot, status FROM participants ORDER BY slot") == query(
         reference, "SELECT participant_id, slot, status FROM participants ORDER BY slot"
     )
-    balance = "SELECT scene, dataset, condition, COUNT(*) FROM trials GROUP BY scene, dataset, condition ORDER BY 1, 2, 3"
+    balance = (
+        "SELECT scene, dataset, condition, COUNT(*) FROM trials GROUP BY scene, dataset, condition ORDER BY 1, 2, 3"
+    )
     assert query(study, balance) == query(reference, balance)
     counts: dict[str, Counter] = {}
     for slot in range(protocol.participants):
@@ -210,7 +218,8 @@ def test_three_concurrent_stations_one_killed_merge_into_the_single_database_stu
     }
     # every session and presentation-free session row kept, session IDs unique across stations
     sessions = sorted(query(study, "SELECT * FROM sessions"))
-    assert sessions == sorted(row for db in dbs for row in query(db, "SELECT * FROM sessions"))  # as the stations wrote them
+    # as the stations wrote them
+    assert sessions == sorted(row for db in dbs for row in query(db, "SELECT * FROM sessions"))
     assert len({row[0] for row in sessions}) == len(sessions) == protocol.participants + open_sessions
     assert sum(row[4] == "interrupted" for row in sessions) == open_sessions
     validate(database_document(study), "study_database", str(study))
@@ -282,7 +291,9 @@ def test_merge_lists_every_participant_id_used_at_two_stations(tmp_path, quick):
     for db, name, block in ((a, "a", (0, 5)), (b, "b", (6, 11))):
         for participant in ("P01", "P02", f"only-{name}"):
             assert station_run(quick, name, block, db, "--participant", participant, "--simulate", "paper")[0] == 0
-    assert_refused(tmp_path, a, b, match="2 participant ID(s) at more than one station: P01 (stations a, b); P02 (stations a, b)")
+    assert_refused(
+        tmp_path, a, b, match="2 participant ID(s) at more than one station: P01 (stations a, b); P02 (stations a, b)"
+    )
 
 
 def test_merge_refuses_a_slot_held_twice_and_a_one_sided_reassignment(tmp_path, quick):
@@ -366,15 +377,19 @@ def test_a_slot_given_back_runs_at_another_station_through_an_explicit_reassignm
     assert station_run(quick, "b", (6, 11), b, "--participant", "B2", *sim)[0] == 0  # the lowest free slot: 1
     assert station_run(quick, "a", (0, 5), a, "--participant", "A3", *sim)[0] == 0  # a skips slot 1: 2
     assert query(a, "SELECT participant_id, slot, status FROM participants ORDER BY participant_id") == [
-        ("A1", 0, "finished"), ("A2", 1, "withdrawn"), ("A3", 2, "finished")
+        ("A1", 0, "finished"),
+        ("A2", 1, "withdrawn"),
+        ("A3", 2, "finished"),
     ]
     assert query(b, "SELECT participant_id, slot FROM participants ORDER BY participant_id") == [("B1", 6), ("B2", 1)]
     assert run_cli("merge", a, b, "--out", study)[0] == 0
     assert query(study, "SELECT participant_id, status FROM participants WHERE slot = 1 ORDER BY 1") == [
-        ("A2", "withdrawn"), ("B2", "finished")
+        ("A2", "withdrawn"),
+        ("B2", "finished"),
     ]
     assert sorted(query(study, "SELECT slot, from_station, to_station, recorded_by FROM slot_transfers")) == [
-        (1, "a", "b", "a"), (1, "a", "b", "b")
+        (1, "a", "b", "a"),
+        (1, "a", "b", "b"),
     ]
     assert_one_line_error(*run_cli("slots", study, "--give-back", "A3")[::2])  # a merged study is only read
     assert_one_line_error(*run_cli("run", quick, "--data", study, "--participant", "X", *sim)[::2])
@@ -389,12 +404,16 @@ def test_merge_carries_every_table_of_a_station_generically(tmp_path, quick):
         store.close()
         connection = sqlite3.connect(db)
         sessions = connection.execute("SELECT session_id, participant_id FROM sessions").fetchall()
-        connection.execute("CREATE TABLE observer_marks (mark_id INTEGER PRIMARY KEY, participant_id TEXT NOT NULL, "
-                           "session_id INTEGER NOT NULL, seconds REAL NOT NULL)")
+        connection.execute(
+            "CREATE TABLE observer_marks (mark_id INTEGER PRIMARY KEY, participant_id TEXT NOT NULL, "
+            "session_id INTEGER NOT NULL, seconds REAL NOT NULL)"
+        )
         connection.execute("CREATE INDEX mark_by_session ON observer_marks (session_id)")
         connection.execute("CREATE TABLE session_notes (session_id INTEGER NOT NULL, note TEXT NOT NULL)")
-        connection.executemany("INSERT INTO observer_marks (participant_id, session_id, seconds) VALUES (?, ?, ?)",
-                               [(p, s, 1.5) for s, p in sessions])
+        connection.executemany(
+            "INSERT INTO observer_marks (participant_id, session_id, seconds) VALUES (?, ?, ?)",
+            [(p, s, 1.5) for s, p in sessions],
+        )
         connection.executemany("INSERT INTO session_notes VALUES (?, ?)", [(s, f"at {station}") for s, _ in sessions])
         connection.executemany(
             "INSERT INTO presentation_trials VALUES (?, 1, 0, ?, 0, 0, 0, '{}', '[]')", [(p, s) for s, p in sessions]
@@ -403,8 +422,11 @@ def test_merge_carries_every_table_of_a_station_generically(tmp_path, quick):
         connection.close()
     study = tmp_path / "study.db"
     assert run_cli("merge", a, b, "--out", study)[0] == 0
-    for table, columns in (("observer_marks", "participant_id, session_id, seconds"), ("session_notes", "session_id, note"),
-                           ("presentation_trials", "participant_id, session_id")):
+    for table, columns in (
+        ("observer_marks", "participant_id, session_id, seconds"),
+        ("session_notes", "session_id, note"),
+        ("presentation_trials", "participant_id, session_id"),
+    ):
         expected = sorted(query(a, f"SELECT {columns} FROM {table}") + query(b, f"SELECT {columns} FROM {table}"))
         assert sorted(query(study, f"SELECT {columns} FROM {table}")) == expected and len(expected) == 12, table
     assert len({p for (p,) in query(study, "SELECT mark_id FROM observer_marks")}) == 12  # its own row numbers
@@ -419,7 +441,9 @@ def test_run_takes_a_stations_block_from_the_protocol(tmp_path, quick):
     db = tmp_path / "two.db"
     assert run_cli("run", protocol, "--station", "2", "--simulate-study", "--data", db)[0] == 0
     assert sorted(s for (s,) in query(db, "SELECT slot FROM participants")) == list(range(6, 12))
-    assert_one_line_error(*run_cli("run", protocol, "--station", "3", "--simulate-study", "--data", tmp_path / "x.db")[::2])
+    assert_one_line_error(
+        *run_cli("run", protocol, "--station", "3", "--simulate-study", "--data", tmp_path / "x.db")[::2]
+    )
     assert not (tmp_path / "x.db").exists()
 
 
@@ -459,7 +483,9 @@ def test_a_station_added_later_merges_beside_the_blocks_handed_out(tmp_path, qui
     assert code == 0 and "(+32 trials)" in out
     assert set(merged_before) <= set(trial_rows(study, skip=()))
     assert query(study, "SELECT station, first_slot, last_slot FROM stations ORDER BY first_slot") == [
-        ("a", 0, 3), ("b", 4, 7), ("s8", 8, 11)
+        ("a", 0, 3),
+        ("b", 4, 7),
+        ("s8", 8, 11),
     ]
     reference = tmp_path / "reference.db"
     assert run_cli("run", quick, "--simulate-study", "--data", reference)[0] == 0

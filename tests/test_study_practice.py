@@ -1,4 +1,5 @@
-"""Practice trials, breaks and screens in a protocol: loaded and checked; practice rows flagged, run once, never analysed."""
+"""Practice trials, breaks and screens in a protocol: loaded and checked; practice rows flagged, run once, never
+analysed."""
 
 from __future__ import annotations
 
@@ -71,9 +72,15 @@ def test_practice_rows_come_first_are_flagged_and_run_once(tmp_path):
     assert [(p, k) for p, k, _, _ in second.shown] == [(True, 3), (False, 1), (False, 2)]
     third = Interrupting(stop=0)
     run_participant(protocol, store, stimuli, "P01", third, "test")
-    assert [(p, k) for p, k, _, _ in third.shown] == [(False, 2), (False, 3), (False, 4)]  # no practice once a trial is done
+    assert [(p, k) for p, k, _, _ in third.shown] == [
+        (False, 2),
+        (False, 3),
+        (False, 4),
+    ]  # no practice once a trial is done
     rows = store.trial_rows()
-    assert sorted((r["practice"], r["order_position"]) for r in rows) == [(False, k) for k in (1, 2, 3, 4)] + [(True, k) for k in (1, 2, 3)]
+    assert sorted((r["practice"], r["order_position"]) for r in rows) == [(False, k) for k in (1, 2, 3, 4)] + [
+        (True, k) for k in (1, 2, 3)
+    ]
     assert store.participant_status("P01") == "finished" and [p["trials"] for p in store.participant_rows()] == [4]
     store.close()
 

@@ -159,7 +159,8 @@ def test_unreadable_protocol(tmp_path, content, message):
 
 
 def with_responses(tmp_path, field: str, key: str):
-    """The tiny protocol with ``responses.<field>`` (``rating_keys.N`` for one rating key) set to ``key``; path, document."""
+    """The tiny protocol with ``responses.<field>`` (``rating_keys.N`` for one rating key) set to ``key``; path,
+    document."""
     path = write_protocol(tmp_path)
     document = tomllib.loads(path.read_text())
     table, _, index = field.partition(".")
@@ -174,17 +175,33 @@ def with_responses(tmp_path, field: str, key: str):
 @pytest.mark.parametrize(
     "field, key, message",
     [
-        ("red_key", "R", "responses.red_key: 'R' is not a key name the window produces (key names are lower-case: 'r')"),
-        ("green_key", "Space", "responses.green_key: 'Space' is not a key name the window produces (key names are lower-case: 'space')"),
+        (
+            "red_key",
+            "R",
+            "responses.red_key: 'R' is not a key name the window produces (key names are lower-case: 'r')",
+        ),
+        (
+            "green_key",
+            "Space",
+            "responses.green_key: 'Space' is not a key name the window produces (key names are lower-case: 'space')",
+        ),
         ("red_key", "escape", "responses.red_key: 'escape' is reserved: Escape opens the abort prompt"),
         ("rating_keys.5", "Escape", "responses.rating_keys.5: 'Escape' is reserved"),
         ("red_key", "F1", "responses.red_key: 'F1' is not a key name the window produces (one lower-case character"),
         ("green_key", "tab", "responses.green_key: 'tab' is not a key name the window produces"),
         ("green_key", "key290", "responses.green_key: 'key290' is not a key name"),
         ("red_key", "", "responses.red_key: '' is not a key name the window produces"),
-        ("rating_keys.0", " ", "responses.rating_keys.0: ' ' is not a key name the window produces (the space bar is 'space')"),
+        (
+            "rating_keys.0",
+            " ",
+            "responses.rating_keys.0: ' ' is not a key name the window produces (the space bar is 'space')",
+        ),
         ("rating_keys.2", "\t", "responses.rating_keys.2: '\\t' is not a key name"),
-        ("red_key", "Ä", "responses.red_key: 'Ä' is not a key name the window produces (key names are lower-case: 'ä')"),
+        (
+            "red_key",
+            "Ä",
+            "responses.red_key: 'Ä' is not a key name the window produces (key names are lower-case: 'ä')",
+        ),
         ("green_key", "r", "responses.green_key: key 'r' is already responses.red_key: every key must be different"),
         ("red_key", "5", "responses.red_key: key '5' is already responses.rating_keys.5: every key must be different"),
         ("rating_keys.1", "0", "responses.rating_keys.1: key '0' is already responses.rating_keys.0"),

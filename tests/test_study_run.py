@@ -136,7 +136,9 @@ def test_a_session_ended_by_any_error_is_marked_interrupted(tmp_path, error):
     store = StudyStore.create(tmp_path / "s.db", protocol, simulated=True, software_version="test")
     model = load_model("paper")
     with pytest.raises(type(error)):
-        run_participant(protocol, store, stimuli, "p1", Interrupting(SimulatedObserver(model, protocol), 3, error), "test")
+        run_participant(
+            protocol, store, stimuli, "p1", Interrupting(SimulatedObserver(model, protocol), 3, error), "test"
+        )
     sessions = store.connection.execute("SELECT outcome, ended_utc FROM sessions").fetchall()
     assert [outcome for outcome, _ in sessions] == ["interrupted"] and sessions[0][1] is not None
     assert [r["order_position"] for r in store.trial_rows()] == [1, 2]
@@ -208,6 +210,7 @@ def test_preparing_renders_from_the_loaded_volume_windowed_once_per_scene(tmp_pa
     assert sum(loads.values()) == 2  # two datasets, each shown by two scenes
     windowed = Counter()
     window = render.prepare_volume
+
     def counted(scene, volume=None):
         windowed.update([(scene.source, volume is not None)])
         return window(scene, volume)
@@ -253,11 +256,17 @@ def test_a_model_file_states_the_parameters(tmp_path):
     [
         ("[p_correct]\ntraditional = 1.5\n", "p_correct.traditional: must be a probability"),
         (
-            'name = "m"\n[p_correct]\ntraditional = 0.5\nthaumatrope = 0.5\n[rating]\ntraditional = [0.5, 0.5, 0, 0, 0, 0.5]\n',
+            (
+                'name = "m"\n[p_correct]\ntraditional = 0.5\nthaumatrope = 0.5\n'
+                "[rating]\ntraditional = [0.5, 0.5, 0, 0, 0, 0.5]\n"
+            ),
             "probabilities must sum to 1",
         ),
         (
-            "[p_correct]\nstatic = 0.5\n[rating]\nstatic = [1, 0, 0, 0, 0, 0]\n[rt]\nrating_median_s = 1\nrating_sigma = 1\njudgment_median_s = 1\njudgment_sigma = 1\n",
+            (
+                "[p_correct]\nstatic = 0.5\n[rating]\nstatic = [1, 0, 0, 0, 0, 0]\n"
+                "[rt]\nrating_median_s = 1\nrating_sigma = 1\njudgment_median_s = 1\njudgment_sigma = 1\n"
+            ),
             "states nothing for condition 'traditional'",
         ),
         ("mood = 1\n", "unknown field(s) mood"),

@@ -335,8 +335,12 @@ def test_value_histogram_matches_the_window_voxel_by_voxel():
 
     rng = np.random.default_rng(3)
     for data in (rng.integers(0, 4096, (6, 7, 8)).astype(np.uint16), rng.random((6, 7, 8)).astype(np.float32)):
-        levels, counts = value_histogram(data, 100.0 if data.dtype == np.uint16 else 0.1, 3000.0 if data.dtype == np.uint16 else 0.8)
-        windowed = window_values(data, "fixed", 100.0 if data.dtype == np.uint16 else 0.1, 3000.0 if data.dtype == np.uint16 else 0.8)
+        levels, counts = value_histogram(
+            data, 100.0 if data.dtype == np.uint16 else 0.1, 3000.0 if data.dtype == np.uint16 else 0.8
+        )
+        windowed = window_values(
+            data, "fixed", 100.0 if data.dtype == np.uint16 else 0.1, 3000.0 if data.dtype == np.uint16 else 0.8
+        )
         opacity = lambda v: np.clip(v - 0.3, 0, None)
         expected = opacity(windowed.ravel().astype(np.float64))
         expected = expected[expected > 0].mean()

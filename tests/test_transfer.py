@@ -19,7 +19,13 @@ from renderer.transfer import (
 from thaumatrope.errors import InputError
 
 TF = TransferFunction.from_points(
-    [[0.0, 0, 0, 0, 0], [0.2, 1.0, 0.5, 0.0, 0.0], [0.4, 0.2, 0.9, 1.0, 0.6], [0.7, 1.0, 1.0, 0.5, 0.1], [1.0, 0.3, 0.3, 1.0, 0.95]]
+    [
+        [0.0, 0, 0, 0, 0],
+        [0.2, 1.0, 0.5, 0.0, 0.0],
+        [0.4, 0.2, 0.9, 1.0, 0.6],
+        [0.7, 1.0, 1.0, 0.5, 0.1],
+        [1.0, 0.3, 0.3, 1.0, 0.95],
+    ]
 )
 
 
@@ -56,7 +62,9 @@ def test_nearest_entry_is_within_half_an_entry_of_the_exact_function(size):
 
 
 def test_nearest_entry_is_floor_clamped():
-    np.testing.assert_array_equal(nearest_entry(np.array([-0.1, 0.0, 0.2499, 0.25, 0.999, 1.0, 1.5]), 4), [0, 0, 0, 1, 3, 3, 3])
+    np.testing.assert_array_equal(
+        nearest_entry(np.array([-0.1, 0.0, 0.2499, 0.25, 0.999, 1.0, 1.5]), 4), [0, 0, 0, 1, 3, 3, 3]
+    )
 
 
 def test_nearest_entry_is_what_the_caster_s_table_texture_reads(caster):
@@ -69,7 +77,8 @@ def test_nearest_entry_is_what_the_caster_s_table_texture_reads(caster):
     table[:, 0] = np.arange(4)  # each entry's red channel holds its index
     texture = caster._table_texture(table)
     program = caster.ctx.program(
-        vertex_shader="#version 430\nvoid main() { vec2 c = vec2(float((gl_VertexID << 1) & 2), float(gl_VertexID & 2)); gl_Position = vec4(c * 2.0 - 1.0, 0.0, 1.0); }",
+        vertex_shader="#version 430\nvoid main() { vec2 c = vec2(float((gl_VertexID << 1) & 2), "
+        "float(gl_VertexID & 2)); gl_Position = vec4(c * 2.0 - 1.0, 0.0, 1.0); }",
         fragment_shader="#version 430\nuniform sampler2D table; uniform float values[11]; out vec4 colour;\n"
         "void main() { colour = textureLod(table, vec2(values[int(gl_FragCoord.x)], 0.5), 0.0); }",
     )
@@ -161,7 +170,12 @@ def test_scaled_opacity_reaches_one_where_the_ramp_does():
 
 @pytest.mark.parametrize(
     "points, message",
-    [([[0, 0, 0, 0]], "rows of"), ([[0.5, 0, 0, 0, 0], [0.2, 0, 0, 0, 0]], "ascending"), ([[0, 2, 0, 0, 0]], "[0, 1]"), ([[0, float("nan"), 0, 0, 0]], "non-finite")],
+    [
+        ([[0, 0, 0, 0]], "rows of"),
+        ([[0.5, 0, 0, 0, 0], [0.2, 0, 0, 0, 0]], "ascending"),
+        ([[0, 2, 0, 0, 0]], "[0, 1]"),
+        ([[0, float("nan"), 0, 0, 0]], "non-finite"),
+    ],
 )
 def test_bad_transfer_functions(points, message):
     with pytest.raises(InputError, match=message.replace("[", r"\[").replace("]", r"\]")):

@@ -105,7 +105,9 @@ def slab_closed_form(scene, prepared, pixels: np.ndarray) -> dict[str, np.ndarra
     out = {}
     for part, alpha in (("content", SLAB_ALPHA), ("cue", min(1.0, beta * SLAB_ALPHA))):
         transmittance = (1.0 - alpha) ** (chord / (scene.opacity_unit_distance * voxel_mm))
-        out[part] = np.concatenate([SLAB_COLOUR * (1.0 - transmittance)[:, None], (1.0 - transmittance)[:, None]], axis=1)
+        out[part] = np.concatenate(
+            [SLAB_COLOUR * (1.0 - transmittance)[:, None], (1.0 - transmittance)[:, None]], axis=1
+        )
     return out
 
 
@@ -182,9 +184,13 @@ def tuned_slab(tmp_path_factory, caster):
     folder = tmp_path_factory.mktemp("tuned")
     scene = slab_scene(folder)
     path = folder / "slab.toml"
-    path.write_text("# a slab\n[volume]\npath = \"slab.npz\"  # beside the scene\n\n[window]\nmode = \"fixed\"\nlow = 0.0\nhigh = 1.0\n\n"
-                    "[transfer_function]\npoints = [[0.0, 1.0, 0.7, 0.4, 0.03], [1.0, 1.0, 0.7, 0.4, 0.03]]\n\n"
-                    "[render]\nwidth = 64\nheight = 48\n\n[view]\nazimuth = 35\nelevation = 50\n\n[thaumatrope]\npenetration = 0.1\n")
+    path.write_text(
+        '# a slab\n[volume]\npath = "slab.npz"  # beside the scene\n\n[window]\nmode = "fixed"\nlow = 0.0\nhigh = '
+        '1.0\n\n'
+        "[transfer_function]\npoints = [[0.0, 1.0, 0.7, 0.4, 0.03], [1.0, 1.0, 0.7, 0.4, 0.03]]\n\n"
+        "[render]\nwidth = 64\nheight = 48\n\n[view]\nazimuth = 35\nelevation = 50\n\n[thaumatrope]\npenetration = "
+        "0.1\n"
+    )
     scene = load_scene(path)
     result = tune(scene, caster, rays=512, samplings=LINE, rounds=1)
     record = result.record()
@@ -197,7 +203,7 @@ def tuned_slab(tmp_path_factory, caster):
 def test_write_keeps_comments_and_order_and_names_the_record(tuned_slab):
     path, result = tuned_slab
     text = path.read_text()
-    assert text.startswith("# a slab\n[volume]\npath = \"slab.npz\"  # beside the scene\n")
+    assert text.startswith('# a slab\n[volume]\npath = "slab.npz"  # beside the scene\n')
     assert text.index("[window]") < text.index("[transfer_function]") < text.index("[render]") < text.index("[view]")
     scene = load_scene(path)
     assert Sampling.of(scene) == result.chosen.sampling
@@ -212,7 +218,9 @@ def test_sampling_warning_names_the_fix(tuned_slab):
     note = sampling_warning(failing.sampling.applied(scene))
     assert "misses the target" in note and f"thaumatrope tune {path} --write" in note
     record = json.loads(scene.tuning.read_text())
-    costly = next(row for row in record["candidates"] if row["meets_target"] and row["step"] != result.chosen.sampling.step)
+    costly = next(
+        row for row in record["candidates"] if row["meets_target"] and row["step"] != result.chosen.sampling.step
+    )
     chosen_row = next(row for row in record["candidates"] if row["step"] == result.chosen.sampling.step)
     costly["ms"] = 3 * chosen_row["ms"]
     scene.tuning.write_text(json.dumps(record))
@@ -264,10 +272,12 @@ def test_schema_and_shipped_records_agree():
 def test_tune_command_prints_the_choice_and_writes_chart_record_and_scene(tmp_path, capsys):
     slab_scene(tmp_path)  # writes slab.npz
     path = tmp_path / "slab.toml"
-    path.write_text("# slab\n[volume]\npath = \"slab.npz\"\n\n[transfer_function]\n"
-                    "points = [[0.0, 1.0, 0.7, 0.4, 0.03], [1.0, 1.0, 0.7, 0.4, 0.03]]  # constant\n\n"
-                    "[window]\nmode = \"fixed\"\nlow = 0.0\nhigh = 1.0\n\n[view]\nazimuth = 35\nelevation = 50\n\n"
-                    "[thaumatrope]\npenetration = 0.1\n")
+    path.write_text(
+        '# slab\n[volume]\npath = "slab.npz"\n\n[transfer_function]\n'
+        "points = [[0.0, 1.0, 0.7, 0.4, 0.03], [1.0, 1.0, 0.7, 0.4, 0.03]]  # constant\n\n"
+        '[window]\nmode = "fixed"\nlow = 0.0\nhigh = 1.0\n\n[view]\nazimuth = 35\nelevation = 50\n\n'
+        "[thaumatrope]\npenetration = 0.1\n"
+    )
     assert main(["tune", str(path), "--size", "48x36", "--rays", "256", "--out", str(tmp_path / "out"), "--write"]) == 0
     out = capsys.readouterr().out
     assert "chosen:" in out and "next cheaper:" in out and "8-bit floor:" in out
@@ -286,7 +296,18 @@ def test_stimulus_warns_when_the_scene_misses_its_tuned_target(tuned_slab, tmp_p
     copy.write_text(path.read_text())
     write_choice(copy, failing.sampling, "slab.tune.json", result.target)
     (tmp_path / "out").mkdir()
-    code = main(["stimulus", str(copy), "--condition", "traditional", "--out", str(tmp_path / "out"), "--cache", str(tmp_path / "cache")])
+    code = main(
+        [
+            "stimulus",
+            str(copy),
+            "--condition",
+            "traditional",
+            "--out",
+            str(tmp_path / "out"),
+            "--cache",
+            str(tmp_path / "cache"),
+        ]
+    )
     assert code == 0
     warnings = [line for line in capsys.readouterr().err.splitlines() if "misses the target" in line]
     assert len(warnings) == 1 and f"thaumatrope tune {copy} --write" in warnings[0]
@@ -311,6 +332,9 @@ def test_prepare_warns_when_a_scene_misses_its_tuned_target(tmp_path, capsys, mo
         "[timing]\nfixation_s = 0.5\nmax_viewing_s = 10.0\n"
     )
     monkeypatch.setenv("THAUMATROPE_CACHE", str(tmp_path / "cache"))
-    main(["prepare", str(protocol), "--stimulus-size", "64x48"])  # small: brightness may then be refused, after the warnings
+    # small: brightness may then be refused, after the warnings
+    main(["prepare", str(protocol), "--stimulus-size", "64x48"])
     warnings = [line for line in capsys.readouterr().err.splitlines() if "misses the target" in line]
-    assert len(warnings) == 2 and all(f"thaumatrope tune {tmp_path}" in w and "--write" in w for w in warnings), warnings
+    assert len(warnings) == 2 and all(f"thaumatrope tune {tmp_path}" in w and "--write" in w for w in warnings), (
+        warnings
+    )

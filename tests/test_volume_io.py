@@ -363,7 +363,10 @@ def test_all_formats_agree_on_geometry(tmp_path):
 @pytest.fixture(scope="module")
 def volumes() -> Path:
     if not VOLUMES.is_dir():
-        pytest.fail(f"real scans not found at {VOLUMES} (expected ../shared/volumes next to the project, or set THAUMATROPE_VOLUMES)")
+        pytest.fail(
+            f"real scans not found at {VOLUMES} (expected ../shared/volumes next to the project, or set "
+            "THAUMATROPE_VOLUMES)"
+        )
     return VOLUMES
 
 
@@ -388,7 +391,11 @@ def test_real_bonsai_nrrd(volumes):
 
 def test_real_cthead_slices(volumes):
     vol = load_volume(
-        volumes / "CThead", format="slices", slice_shape=(256, 256), dtype="uint16", byte_order="big",
+        volumes / "CThead",
+        format="slices",
+        slice_shape=(256, 256),
+        dtype="uint16",
+        byte_order="big",
         spacing=(1.0, 1.0, 2.0),
     )
     assert vol.shape_xyz == (256, 256, 113)
@@ -527,8 +534,12 @@ def test_error_slice_of_wrong_size(tmp_path):
     write_slices(tmp_path / "stack", data, ">u2")
     (tmp_path / "stack" / "stack.3").write_bytes(b"\0" * 10)
     message = assert_input_error(
-        tmp_path / "stack", ["stack.3", "10", str(NX * NY * 2)],
-        format="slices", slice_shape=(NY, NX), dtype="uint16", byte_order="big",
+        tmp_path / "stack",
+        ["stack.3", "10", str(NX * NY * 2)],
+        format="slices",
+        slice_shape=(NY, NX),
+        dtype="uint16",
+        byte_order="big",
     )
     assert "stack.3" in message
 

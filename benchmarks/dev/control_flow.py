@@ -63,11 +63,18 @@ class ControlFlowBench(ThroughputBench):
 def main(argv: list[str] | None = None) -> int:
     """Print ns per fragment step per case and the idle lane's cost; write the CSV."""
     parser = argparse.ArgumentParser(prog="python -m benchmarks.dev.control_flow", description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help=f"{QUICK[0][0]}x{QUICK[0][1]} fragments (default {FULL[0][0]}x{FULL[0][1]})")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"{QUICK[0][0]}x{QUICK[0][1]} fragments (default {FULL[0][0]}x{FULL[0][1]})",
+    )
     args = parser.parse_args(argv)
     size, counts, repeats = QUICK if args.quick else FULL
     ctx = standalone_context()
-    print(f"{ctx.info['GL_RENDERER']}; {size[0]}x{size[1]} fragments, K = {' '.join(map(str, counts))}; CPU ns per fragment step:")
+    print(
+        f"{ctx.info['GL_RENDERER']}; {size[0]}x{size[1]} fragments, K = {' '.join(map(str, counts))}; CPU ns per "
+        "fragment step:"
+    )
     records = []
     for texture_size in TEXTURE_SIZES:
         bench = ControlFlowBench(ctx, texture_size)
@@ -82,7 +89,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {case:24} {row.cpu_ns_per_sample:6.2f}  ({row.cpu_ns_per_sample / base:.2f}x the baseline)")
         print(f"  an idle lane's step costs {idle_cost:.0%} of a busy lane's (0%: free, 100%: in full)", flush=True)
         drop = ("pattern", "classified")  # the throughput bench's fields: the case is the pattern, nothing classified
-        records += [{"case": case, **{k: v for k, v in asdict(row).items() if k not in drop}, "idle_lane_cost": idle_cost} for case, row in rows.items()]
+        records += [
+            {"case": case, **{k: v for k, v in asdict(row).items() if k not in drop}, "idle_lane_cost": idle_cost}
+            for case, row in rows.items()
+        ]
     print(f"wrote {write_rows(RESULTS / 'bench_control_flow.csv', records)}")
     return 0
 

@@ -75,13 +75,19 @@ def measure_scan(name: str, width: int, height: int, repeats: int, caster: GpuRa
         caster.forget()
         counter.forget()
     return {
-        "scan": name, "width": width, "height": height, "repeats": repeats,
+        "scan": name,
+        "width": width,
+        "height": height,
+        "repeats": repeats,
         "samples_that_matter": int(counts.sum()),
         "samples_taken": int(counted[..., 0].sum()),
         "sample_passes": float(counted[..., 2].sum()),
         "brick_test_passes": float(counted[..., 3].sum()),
-        "lockstep_factor": float(counted[..., 2].sum() / counted[..., 0].sum()) if counted[..., 2].any() else float("nan"),
-        "ours_ms": statistics.median(wall), "ours_cpu_ms": statistics.median(cpu),
+        "lockstep_factor": float(counted[..., 2].sum() / counted[..., 0].sum())
+        if counted[..., 2].any()
+        else float("nan"),
+        "ours_ms": statistics.median(wall),
+        "ours_cpu_ms": statistics.median(cpu),
         "reference_s": reference_s,
     }
 
@@ -89,7 +95,11 @@ def measure_scan(name: str, width: int, height: int, repeats: int, caster: GpuRa
 def main(argv: list[str] | None = None) -> int:
     """Print one line per scan and write the CSV."""
     parser = argparse.ArgumentParser(prog="python -m benchmarks.dev.efficiency", description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help=f"{QUICK[0]}x{QUICK[1]}, one repeat (default {FULL[0]}x{FULL[1]}, {FULL[2]})")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"{QUICK[0]}x{QUICK[1]}, one repeat (default {FULL[0]}x{FULL[1]}, {FULL[2]})",
+    )
     args = parser.parse_args(argv)
     width, height, repeats = QUICK if args.quick else FULL
     caster = GpuRayCaster()
@@ -97,7 +107,11 @@ def main(argv: list[str] | None = None) -> int:
     throughput_settings = {"size": (256, 192), "counts": (0, 16, 64), "repeats": 3} if args.quick else {}
     throughput = trilinear_throughput(caster.ctx, **throughput_settings)
     wall_ns, cpu_ns = throughput["wall_ns_per_sample"], throughput["cpu_ns_per_sample"]
-    print(f"throughput (classified, {throughput['pattern']}, the fastest axis): {wall_ns:.2f} ns wall, {cpu_ns:.2f} ns CPU per sample", flush=True)
+    print(
+        f"throughput (classified, {throughput['pattern']}, the fastest axis): {wall_ns:.2f} ns wall, {cpu_ns:.2f} ns "
+        "CPU per sample",
+        flush=True,
+    )
     rows = []
     for name in SCANS:
         row = measure_scan(name, width, height, repeats, caster, counter)
@@ -106,12 +120,18 @@ def main(argv: list[str] | None = None) -> int:
         row["efficiency_cpu"] = row["samples_that_matter"] * cpu_ns * 1e-6 / row["ours_cpu_ms"]
         row["pass_share_cpu"] = row["sample_passes"] * cpu_ns * 1e-6 / row["ours_cpu_ms"]
         rows.append(row)
-        print(f"  {name:7} samples that matter {row['samples_that_matter'] / 1e6:6.2f}M, taken {row['samples_taken'] / 1e6:6.2f}M, "
-              f"passes {row['sample_passes'] / 1e6:.2f}M (lockstep factor {row['lockstep_factor']:.2f}), "
-              f"brick-test passes {row['brick_test_passes'] / 1e6:.2f}M; "
-              f"ours {row['ours_ms']:.0f} ms (CPU {row['ours_cpu_ms']:.0f}); efficiency {row['efficiency_wall']:.0%} wall, "
-              f"{row['efficiency_cpu']:.0%} CPU = {row['samples_that_matter'] / row['samples_taken']:.0%} of taken "
-              f"x {1 / row['lockstep_factor']:.0%} of passes x pass share {row['pass_share_cpu']:.0%}  (reference {row['reference_s']:.0f} s)", flush=True)
+        print(
+            f"  {name:7} samples that matter {row['samples_that_matter'] / 1e6:6.2f}M, taken "
+            f"{row['samples_taken'] / 1e6:6.2f}M, "
+            f"passes {row['sample_passes'] / 1e6:.2f}M (lockstep factor {row['lockstep_factor']:.2f}), "
+            f"brick-test passes {row['brick_test_passes'] / 1e6:.2f}M; "
+            f"ours {row['ours_ms']:.0f} ms (CPU {row['ours_cpu_ms']:.0f}); efficiency {row['efficiency_wall']:.0%} "
+            "wall, "
+            f"{row['efficiency_cpu']:.0%} CPU = {row['samples_that_matter'] / row['samples_taken']:.0%} of taken "
+            f"x {1 / row['lockstep_factor']:.0%} of passes x pass share {row['pass_share_cpu']:.0%}  (reference "
+            f"{row['reference_s']:.0f} s)",
+            flush=True,
+        )
     out = write_rows(RESULTS / "bench_efficiency.csv", rows)
     worst = min(min(row["efficiency_wall"], row["efficiency_cpu"]) for row in rows)
     print(f"target (at least 50%): {'met' if worst >= 0.5 else 'not met'} (lowest {worst:.0%}); wrote {out}")

@@ -41,8 +41,11 @@ def main() -> int:
             start = time.perf_counter()
             octant_distances(inputs.occupancy)
             maps.append(1000 * (time.perf_counter() - start))
-        print(f"{name:7} {taken / 1e6:11.1f}M  {visible / 1e6:9.1f}M ({visible / taken:4.0%})  {ms:6.0f}  {1e6 * ms / taken:6.1f}"
-              f"  {min(maps):27.0f}")
+        print(
+            f"{name:7} {taken / 1e6:11.1f}M  {visible / 1e6:9.1f}M ({visible / taken:4.0%})  {ms:6.0f}  "
+            f"{1e6 * ms / taken:6.1f}"
+            f"  {min(maps):27.0f}"
+        )
     return 0
 
 

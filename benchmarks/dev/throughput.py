@@ -116,7 +116,13 @@ class ThroughputBench:
             first, _, rest = SHADER.read_text().partition("\n")
             source = "\n".join([first, *(f"#define {d}" for d in defines), rest])
             program = self.ctx.program(vertex_shader=VERTEX_SHADER.read_text(), fragment_shader=source)
-            set_uniforms(program, volume_values=0, classification=1, step=0.5 / self.texture_size, march_axis=MARCH_AXES.get(pattern, 0))
+            set_uniforms(
+                program,
+                volume_values=0,
+                classification=1,
+                step=0.5 / self.texture_size,
+                march_axis=MARCH_AXES.get(pattern, 0),
+            )
             self._programs[key] = program
         return self._programs[key]
 
@@ -230,7 +236,12 @@ def trilinear_throughput(
     with ctx:
         bench = ThroughputBench(ctx, texture_size)
         try:
-            return asdict(min((bench.measure(axis, True, size, counts, repeats) for axis in MARCH_AXES), key=lambda row: row.cpu_ns_per_sample))
+            return asdict(
+                min(
+                    (bench.measure(axis, True, size, counts, repeats) for axis in MARCH_AXES),
+                    key=lambda row: row.cpu_ns_per_sample,
+                )
+            )
         finally:
             bench.release()
 
@@ -253,7 +264,9 @@ def machine_facts(ctx: moderngl.Context, command: str) -> dict[str, str]:
 
 def print_table(rows: list[Throughput]) -> None:
     """One line per case: ns per sample (wall, CPU), samples per second, the baseline."""
-    print("texture  pattern     classified  wall ns/sample  CPU ns/sample  Msamples/s  baseline wall ms  baseline CPU ms")
+    print(
+        "texture  pattern     classified  wall ns/sample  CPU ns/sample  Msamples/s  baseline wall ms  baseline CPU ms"
+    )
     for row in rows:
         print(
             f"{row.texture_size:>4}^3  {row.pattern:<11} {'yes' if row.classified else 'no':<10}  "
