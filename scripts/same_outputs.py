@@ -81,8 +81,24 @@ SVG_ID = re.compile(r"\b([a-z])([0-9a-f]{10})\b")
 
 
 #: Every subcommand, whose ``--help`` (its arguments, defaults and texts) is an output too.
-HELP_COMMANDS = ("analyze", "brightness", "check", "display-check", "export", "figures", "merge", "place-probes", "plan",
-                 "power", "prepare", "render", "run", "slots", "stimulus", "tune")
+HELP_COMMANDS = (
+    "analyze",
+    "brightness",
+    "check",
+    "display-check",
+    "export",
+    "figures",
+    "merge",
+    "place-probes",
+    "plan",
+    "power",
+    "prepare",
+    "render",
+    "run",
+    "slots",
+    "stimulus",
+    "tune",
+)
 
 
 def noise_key(key: str, value: Any) -> str | None:
@@ -109,12 +125,18 @@ class Recorder:
 
     def __call__(self, *args: str) -> dict[str, Any]:
         started = time.perf_counter()
-        result = subprocess.run([str(self.executable), *args], cwd=self.outdir, env=self.env,
-                                capture_output=True, text=True, check=False)
+        result = subprocess.run(
+            [str(self.executable), *args], cwd=self.outdir, env=self.env, capture_output=True, text=True, check=False
+        )
         seconds = time.perf_counter() - started
         print(f"[{seconds:6.1f}s rc={result.returncode}] thaumatrope {' '.join(args)}", flush=True)
-        return {"argv": ["thaumatrope", *args], "returncode": result.returncode,
-                "stdout": result.stdout, "stderr": result.stderr, "seconds": round(seconds, 2)}
+        return {
+            "argv": ["thaumatrope", *args],
+            "returncode": result.returncode,
+            "stdout": result.stdout,
+            "stderr": result.stderr,
+            "seconds": round(seconds, 2),
+        }
 
 
 def repository_of(executable: Path) -> Path:
@@ -148,9 +170,15 @@ def produce(args: argparse.Namespace) -> int:
     volumes = (args.volumes or repo.parent / "shared" / "volumes").resolve()
     outdir.mkdir(parents=True, exist_ok=True)
     shutil.copytree(repo / "protocols", outdir / "inputs" / "protocols")
-    env = dict(os.environ, THAUMATROPE_CACHE=str(outdir / WORK_DIR / "cache"),
-               THAUMATROPE_CONFIG=str(outdir / WORK_DIR / "config"), THAUMATROPE_VOLUMES=str(volumes),
-               TZ="UTC", LC_ALL="C.UTF-8", COLUMNS="100")  # COLUMNS: argparse wraps --help to it
+    env = dict(
+        os.environ,
+        THAUMATROPE_CACHE=str(outdir / WORK_DIR / "cache"),
+        THAUMATROPE_CONFIG=str(outdir / WORK_DIR / "config"),
+        THAUMATROPE_VOLUMES=str(volumes),
+        TZ="UTC",
+        LC_ALL="C.UTF-8",
+        COLUMNS="100",
+    )  # COLUMNS: argparse wraps --help to it
     run = Recorder(outdir, executable, env)
     started = time.perf_counter()
 
@@ -167,10 +195,14 @@ def produce(args: argparse.Namespace) -> int:
     for study, extra in studies:  # first: the longest chains
         protocol = f"inputs/protocols/{study}.toml"
         database = f"study/{study}.db"
-        chains.append([["plan", protocol],
-                       ["run", protocol, "--simulate-study", "--simulate-seed", "0", *extra, "--data", database],
-                       ["export", database, "--csv", f"study/{study}.csv", "--bids", f"study/{study}_bids"],
-                       ["analyze", database, "--out", f"analysis/{study}"]])
+        chains.append(
+            [
+                ["plan", protocol],
+                ["run", protocol, "--simulate-study", "--simulate-seed", "0", *extra, "--data", database],
+                ["export", database, "--csv", f"study/{study}.csv", "--bids", f"study/{study}_bids"],
+                ["analyze", database, "--out", f"analysis/{study}"],
+            ]
+        )
     chains.append([["analyze", "--paper-check"]])
     chains.append([["--help"], *([command, "--help"] for command in HELP_COMMANDS)])  # the command line itself
     width, height = FIGURE_SIZE
@@ -185,23 +217,37 @@ def produce(args: argparse.Namespace) -> int:
         results = list(pool.map(lambda chain: [run(*command) for command in chain], chains))
     commands = [record for chain in results for record in chain]
 
-    record = {"thaumatrope_path": str(executable), "version": subprocess.run(
-        [str(executable), "--version"], capture_output=True, text=True, check=False).stdout.strip(),
-        "git_commit": git_commit(repo), "quick": args.quick, "figure_size": list(FIGURE_SIZE),
-        "volumes": str(volumes), "skipped_scenes": skipped, "commands": commands,
-        "seconds": round(time.perf_counter() - started, 1)}
+    record = {
+        "thaumatrope_path": str(executable),
+        "version": subprocess.run(
+            [str(executable), "--version"], capture_output=True, text=True, check=False
+        ).stdout.strip(),
+        "git_commit": git_commit(repo),
+        "quick": args.quick,
+        "figure_size": list(FIGURE_SIZE),
+        "volumes": str(volumes),
+        "skipped_scenes": skipped,
+        "commands": commands,
+        "seconds": round(time.perf_counter() - started, 1),
+    }
     (outdir / "commands.json").write_text(json.dumps(record, indent=2) + "\n")
     failed = [c for c in commands if c["returncode"] != 0]
-    print(f"{len(commands)} commands ({len(failed)} failed) in {record['seconds']} s; "
-          f"{len(skipped)} scene(s) skipped for a missing volume: {', '.join(s['scene'] for s in skipped) or 'none'}")
+    print(
+        f"{len(commands)} commands ({len(failed)} failed) in {record['seconds']} s; "
+        f"{len(skipped)} scene(s) skipped for a missing volume: {', '.join(s['scene'] for s in skipped) or 'none'}"
+    )
     return 0
 
 
 def git_commit(repo: Path) -> str:
     """The repository's commit (with ``+dirty`` for uncommitted changes), or ``""``."""
     head = subprocess.run(["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True, text=True, check=False)
-    dirty = subprocess.run(["git", "-C", str(repo), "status", "--porcelain", "--untracked-files=no"],
-                           capture_output=True, text=True, check=False)
+    dirty = subprocess.run(
+        ["git", "-C", str(repo), "status", "--porcelain", "--untracked-files=no"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
 
 
@@ -272,6 +318,7 @@ def mask(text: str, durations: bool = False) -> tuple[str, list[str]]:
         def replace(match: re.Match[str]) -> str:
             masked.append(match.group(0))
             return f"<{kind}>"
+
         return replace
 
     text = TIMESTAMP.sub(note("timestamp"), text)
@@ -328,8 +375,9 @@ def frame_records(frame: pd.DataFrame) -> tuple[list[str], list[list[Any]]]:
     return list(frame.columns), rows
 
 
-def compare_tables(left: pd.DataFrame, right: pd.DataFrame, tolerance: float, label: str = "",
-                   sort: bool = False) -> Verdict:
+def compare_tables(
+    left: pd.DataFrame, right: pd.DataFrame, tolerance: float, label: str = "", sort: bool = False
+) -> Verdict:
     """Two tables: the same columns in the same order, rows equal with the noise columns set aside.
 
     With ``sort`` (database tables, whose row order is not an output) rows are compared in sorted order.
@@ -358,8 +406,9 @@ def sqlite_tables(path: Path) -> dict[str, pd.DataFrame]:
     with closing(sqlite3.connect(f"file:{path}?mode=ro&immutable=1", uri=True)) as connection:  # writes nothing
         names = [n for (n,) in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table' ORDER BY name")]
         tables = {name: pd.read_sql_query(f'SELECT * FROM "{name}"', connection) for name in names}
-        tables["(schema)"] = pd.read_sql_query("SELECT type, name, tbl_name, sql FROM sqlite_master ORDER BY name",
-                                               connection)
+        tables["(schema)"] = pd.read_sql_query(
+            "SELECT type, name, tbl_name, sql FROM sqlite_master ORDER BY name", connection
+        )
     return tables
 
 
@@ -442,9 +491,14 @@ def compare_commands(a: bytes, b: bytes, tolerance: float) -> Verdict:
     """``commands.json``: same commands, exit codes, stdout and stderr (timing lines masked), run facts aside."""
     left, right = json.loads(a), json.loads(b)
     dropped = [k for k in ("thaumatrope_path", "version", "git_commit", "seconds") if left.get(k) != right.get(k)]
-    verdict = compare_json(json.dumps(left["commands"]).encode(), json.dumps(right["commands"]).encode(), tolerance,
-                           durations=True)
-    rest = [k for k in set(left) | set(right) if k not in ("thaumatrope_path", "version", "git_commit", "seconds", "commands")]
+    verdict = compare_json(
+        json.dumps(left["commands"]).encode(), json.dumps(right["commands"]).encode(), tolerance, durations=True
+    )
+    rest = [
+        k
+        for k in set(left) | set(right)
+        if k not in ("thaumatrope_path", "version", "git_commit", "seconds", "commands")
+    ]
     if verdict.outcome != "different":
         for key in rest:
             if left.get(key) != right.get(key):
@@ -482,8 +536,11 @@ def compare_file(path: str, a: Path, b: Path, args: argparse.Namespace) -> tuple
 
 def files_of(root: Path) -> set[str]:
     """Every file below ``root`` (relative, POSIX), the run's own working folder aside."""
-    return {p.relative_to(root).as_posix() for p in root.rglob("*")
-            if p.is_file() and p.relative_to(root).parts[0] != WORK_DIR}
+    return {
+        p.relative_to(root).as_posix()
+        for p in root.rglob("*")
+        if p.is_file() and p.relative_to(root).parts[0] != WORK_DIR
+    }
 
 
 def compare(args: argparse.Namespace) -> int:
@@ -513,22 +570,33 @@ def compare(args: argparse.Namespace) -> int:
             names = noise_names.setdefault(kind, set())
             names.update(re.sub(r"/(sub-[^/]+|[a-z]+_[AB])(?=/|$)", "/*", n) for n in verdict.set_aside)
 
-    print(f"Compared {args.before} (BEFORE) with {args.after} (AFTER): {len(before | after)} files "
-          f"(the run's working folder {WORK_DIR}/ aside: stimulus cache, keyed by a hash of the source files, "
-          "whose frames are the stimulus/ copies, and the empty display config)")
+    print(
+        f"Compared {args.before} (BEFORE) with {args.after} (AFTER): {len(before | after)} files "
+        f"(the run's working folder {WORK_DIR}/ aside: stimulus cache, keyed by a hash of the source files, "
+        "whose frames are the stimulus/ copies, and the empty display config)"
+    )
     for label, root in (("BEFORE", args.before), ("AFTER", args.after)):
         record = json.loads((root / "commands.json").read_text())
-        failed = [" ".join(c["argv"][:2] + c["argv"][2:3]) + f" (exit {c['returncode']})"
-                  for c in record["commands"] if c["returncode"] != 0]
-        print(f"  {label}: {len(record['commands'])} commands by {record.get('thaumatrope_path')} at "
-              f"{record.get('git_commit') or '?'} in {record.get('seconds')} s; non-zero exits: {', '.join(failed) or 'none'}; "
-              f"scenes skipped (volume missing): {', '.join(s['scene'] for s in record['skipped_scenes']) or 'none'}")
+        failed = [
+            " ".join(c["argv"][:2] + c["argv"][2:3]) + f" (exit {c['returncode']})"
+            for c in record["commands"]
+            if c["returncode"] != 0
+        ]
+        print(
+            f"  {label}: {len(record['commands'])} commands by {record.get('thaumatrope_path')} at "
+            f"{record.get('git_commit') or '?'} in {record.get('seconds')} s; "
+            f"non-zero exits: {', '.join(failed) or 'none'}; "
+            f"scenes skipped (volume missing): {', '.join(s['scene'] for s in record['skipped_scenes']) or 'none'}"
+        )
     print(f"  {len(identical)} identical byte for byte")
     print(f"  {sum(map(len, noise.values()))} equal with noise set aside")
     for kind in sorted(noise):
         print(f"    {kind}: {len(noise[kind])} file(s); set aside: {', '.join(sorted(noise_names[kind])) or '-'}")
-    print(f"  {len(close)} within float tolerance ({args.tolerance:g} per channel in [0, 1] units / relative above 1, "
-          f"{level_tolerance(np.dtype(np.uint8), args.tolerance)} level(s) in 8 bits: the float64 reference's TOLERANCE in tests/test_raycast.py)")
+    print(
+        f"  {len(close)} within float tolerance ({args.tolerance:g} per channel in [0, 1] units / relative above 1, "
+        f"{level_tolerance(np.dtype(np.uint8), args.tolerance)} level(s) in 8 bits: "
+        "the float64 reference's TOLERANCE in tests/test_raycast.py)"
+    )
     for path, detail in close:
         print(f"    {path}: {detail}")
     print(f"  {len(different)} DIFFERENT")
@@ -543,17 +611,29 @@ def main(argv: list[str] | None = None) -> int:
     default_exe = Path(sys.executable).parent / "thaumatrope"
     produce_parser = commands.add_parser("produce", help="run every command into a new, empty OUTDIR")
     produce_parser.add_argument("outdir", type=Path)
-    produce_parser.add_argument("--thaumatrope", type=Path, default=default_exe, help=f"executable (default {default_exe})")
-    produce_parser.add_argument("--volumes", type=Path, default=None,
-                                help="folder {volumes} stands for (default: ../shared/volumes of the executable's repository)")
-    produce_parser.add_argument("--quick", action="store_true", help=f"smoke test: scenes {', '.join(QUICK_SCENES)}, demo study only")
+    produce_parser.add_argument(
+        "--thaumatrope", type=Path, default=default_exe, help=f"executable (default {default_exe})"
+    )
+    produce_parser.add_argument(
+        "--volumes",
+        type=Path,
+        default=None,
+        help="folder {volumes} stands for (default: ../shared/volumes of the executable's repository)",
+    )
+    produce_parser.add_argument(
+        "--quick", action="store_true", help=f"smoke test: scenes {', '.join(QUICK_SCENES)}, demo study only"
+    )
     produce_parser.add_argument("--jobs", type=int, default=4, help="commands run side by side (default 4)")
     produce_parser.set_defaults(handler=produce)
     compare_parser = commands.add_parser("compare", help="compare two captures (exit 1 if any file differs)")
     compare_parser.add_argument("before", type=Path)
     compare_parser.add_argument("after", type=Path)
-    compare_parser.add_argument("--tolerance", type=float, default=FLOAT_TOLERANCE,
-                                help=f"float tolerance (default {FLOAT_TOLERANCE:g}, tests/test_raycast.py TOLERANCE)")
+    compare_parser.add_argument(
+        "--tolerance",
+        type=float,
+        default=FLOAT_TOLERANCE,
+        help=f"float tolerance (default {FLOAT_TOLERANCE:g}, tests/test_raycast.py TOLERANCE)",
+    )
     compare_parser.set_defaults(handler=compare)
     args = parser.parse_args(argv)
     return args.handler(args)
