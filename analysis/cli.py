@@ -63,8 +63,11 @@ def analyze_study(data, out: Path):
         models = model_frame(data, spec).assign(data_origin=data.origin)
         formatted = format_models(models, spec)
         write_atomically(out / f"{spec.name}_models.csv", models.to_csv(index=False))
-        write_atomically(out / f"{spec.name}_models.md", f"{spec.caption} Paired test and models beside Student's t."
-                         f"\n\n{table_notes(comparison)}\n\n" + to_markdown(mark_stand_ins(formatted, data.stand_in_datasets)))
+        write_atomically(
+            out / f"{spec.name}_models.md",
+            f"{spec.caption} Paired test and models beside Student's t."
+            f"\n\n{table_notes(comparison)}\n\n" + to_markdown(mark_stand_ins(formatted, data.stand_in_datasets)),
+        )
         result.models.append((spec, models, formatted))
         result.figures.append(paper_figure(data, spec, out)[0].name)
         result.figures.append(pooled_figure(data, spec, out)[0].name)
@@ -94,7 +97,9 @@ def refuse_inputs_in(out: Path, inputs: list[Path]) -> None:
         except (OSError, RuntimeError, ValueError):
             continue
         if inside and path.is_file() and not is_sqlite_file(path):
-            raise InputError(f"{path}: lies in the output folder {out}, where analyze writes its tables; give another --out")
+            raise InputError(
+                f"{path}: lies in the output folder {out}, where analyze writes its tables; give another --out"
+            )
 
 
 def run_analyze(args) -> int:
@@ -139,7 +144,10 @@ def run_analyze(args) -> int:
         results.append(result)
         names = ", ".join(spec.name for spec, _, _ in result.tables)
         note = " (SIMULATED participants)" if data.simulated else ""
-        print(f"{data.label}: {len(data.frame)} trials, {data.frame['participant_id'].nunique()} participants{note}: {names}")
+        print(
+            f"{data.label}: {len(data.frame)} trials, "
+            f"{data.frame['participant_id'].nunique()} participants{note}: {names}"
+        )
     report = write_report(results, args.out / "report.html", package_version())
     print(f"report: {report}")
     return 0
@@ -208,12 +216,21 @@ def run_power(args) -> int:
     if args.cohen_d is not None:
         spec = table_for(protocol, "rating")
         n = analytic(f"--cohen-d {args.cohen_d}", spec, cohen_d=args.cohen_d)
-        print(f"analytic ({spec.name}, {spec.alternative}): d = {args.cohen_d} needs {n} participants for power {args.power}")
+        print(
+            f"analytic ({spec.name}, {spec.alternative}): "
+            f"d = {args.cohen_d} needs {n} participants for power {args.power}"
+        )
     if args.rates is not None:
         spec = table_for(protocol, "correct")
         n = analytic(f"--rates {args.rates[0]} {args.rates[1]}", spec, rates=tuple(args.rates))
-        print(f"analytic ({spec.name}, {spec.alternative}): rates {args.rates[0]} vs {args.rates[1]} need {n} participants for power {args.power}")
-    print(f"simulated with observer model {model.name}: {args.simulations} studies per participant count, alpha {args.alpha}")
+        print(
+            f"analytic ({spec.name}, {spec.alternative}): "
+            f"rates {args.rates[0]} vs {args.rates[1]} need {n} participants for power {args.power}"
+        )
+    print(
+        f"simulated with observer model {model.name}: "
+        f"{args.simulations} studies per participant count, alpha {args.alpha}"
+    )
     if args.search:
         print_search(search_participants(protocol, model, args.power, *args.search, args.simulations, args.alpha,
                                          args.seed), args.seed)
@@ -223,7 +240,10 @@ def run_power(args) -> int:
     for participants in args.participants or [protocol.participants]:
         rates = simulate_power(protocol, model, participants, args.simulations, args.alpha, args.seed)
         for r in rates.itertuples():
-            print(f"{r.table}  {r.dataset:<7}  {r.participants:>12}  {r.rejection_rate:>14.3f}  [{r.CI95_low:.3f}, {r.CI95_high:.3f}]")
+            print(
+                f"{r.table}  {r.dataset:<7}  {r.participants:>12}  {r.rejection_rate:>14.3f}  [{r.CI95_low:.3f}, "
+                f"{r.CI95_high:.3f}]"
+            )
         if model.name == "null":
             rejected = int(round((rates["rejection_rate"] * rates["simulations"]).sum()))
             total = int(rates["simulations"].sum())

@@ -135,10 +135,15 @@ def refuse_duplicates(records: list[dict], path: Path) -> None:
             if record.get("participant_id") is None or record.get(column) is None:
                 continue  # such a row fails the schema check
             practice = str(record.get("practice")).lower() in ("true", "1")
-            key = (str(record["participant_id"]), practice, str(typed_cell(record[column], TRIAL_SCHEMA["properties"][column])))
+            key = (
+                str(record["participant_id"]),
+                practice,
+                str(typed_cell(record[column], TRIAL_SCHEMA["properties"][column])),
+            )
             if key in seen:
                 raise InputError(
-                    f"{path}: rows {seen[key]} and {number} are both participant {key[0]}'s {'practice ' if key[1] else ''}"
+                    f"{path}: "
+                    f"rows {seen[key]} and {number} are both participant {key[0]}'s {'practice ' if key[1] else ''}"
                     f"{column} {key[2]}: "
                     "a participant has one trial per scene and position (rows repeated?)"
                 )
@@ -153,10 +158,14 @@ def _read_database(path: Path) -> tuple[list[dict], dict[str, str], dict]:
     try:
         records = store.trial_rows()
         status = {p["participant_id"]: p["status"] for p in store.participant_rows()}
-        study = {"study": store.name, "conditions": store.conditions, "simulated": store.simulated,
-                 "stations": [f"{r['station']} (slots {r['first_slot']}-{r['last_slot']})" for r in store.station_rows()],
-                 "protocol_text": store.connection.execute("SELECT protocol_text FROM study").fetchone()[0],
-                 "sessions": session_records(store)}
+        study = {
+            "study": store.name,
+            "conditions": store.conditions,
+            "simulated": store.simulated,
+            "stations": [f"{r['station']} (slots {r['first_slot']}-{r['last_slot']})" for r in store.station_rows()],
+            "protocol_text": store.connection.execute("SELECT protocol_text FROM study").fetchone()[0],
+            "sessions": session_records(store),
+        }
     except sqlite3.Error as error:  # locked, or an I/O error after the open
         raise InputError(one_line(f"{path}: cannot read the study database ({error}){read_only_hint(path)}")) from None
     finally:
@@ -262,7 +271,8 @@ def load_trials(path: str | Path, protocol_text: str | None = None) -> TrialData
     conditions = study.get("conditions") or found
     if len(found) != 2 or set(found) != set(conditions):  # a database names its conditions; its rows must hold both
         raise InputError(
-            f"{path}: the analysis compares two conditions; the data has {len(found)} ({', '.join(found) or 'no valid rows'})"
+            f"{path}: the analysis compares two conditions; "
+            f"the data has {len(found)} ({', '.join(found) or 'no valid rows'})"
             + (f"; the study compares {' and '.join(conditions)}" if set(found) - set(conditions) else "")
             + (f"; {len(bad)} rows failed the checks, the first: {bad[0]}" if bad else "")
         )

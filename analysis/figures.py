@@ -49,7 +49,8 @@ def scene_order(frame: pd.DataFrame) -> list[str]:
 
 
 def per_scene_means(data: TrialData, spec: TableSpec) -> pd.DataFrame:
-    """Mean of the table's measure per scene (rows) and condition (columns), as the figure draws it; NaN where no trials."""
+    """Mean of the table's measure per scene (rows) and condition (columns), as the figure draws
+    it; NaN where no trials."""
     table = summaries(data, spec, "scene")
     means = table.pivot(index="scene", columns="condition", values="mean")
     conditions = [c for c in ("traditional", "static", "thaumatrope") if c in spec.conditions]
@@ -101,7 +102,9 @@ def summaries(data: TrialData, spec: TableSpec, by: str) -> pd.DataFrame:
         for condition in conditions:
             values = rows.loc[rows["condition"] == condition, spec.measure].astype(float).to_numpy()
             mean, low, high, n = group_summary(values, spec.measure)
-            records.append({by: group, "condition": condition, "mean": mean, "CI95_low": low, "CI95_high": high, "n": n})
+            records.append(
+                {by: group, "condition": condition, "mean": mean, "CI95_low": low, "CI95_high": high, "n": n}
+            )
     return pd.DataFrame(records, columns=[by, "condition", "mean", "CI95_low", "CI95_high", "n"])
 
 
@@ -194,8 +197,16 @@ def rating_figure(data: TrialData, folder: Path) -> list[Path]:
         bottom = np.zeros(len(datasets))
         for rating in range(6):
             share = np.divide(rows[rating].to_numpy(dtype=float), totals, out=np.zeros(len(datasets)), where=totals > 0)
-            axes.bar(np.arange(len(datasets)) + offset, 100 * share, width, bottom=100 * bottom, color=colours[rating],
-                     edgecolor="white", linewidth=0.3, label=f"rating {rating}" if condition == data.conditions[0] else None)
+            axes.bar(
+                np.arange(len(datasets)) + offset,
+                100 * share,
+                width,
+                bottom=100 * bottom,
+                color=colours[rating],
+                edgecolor="white",
+                linewidth=0.3,
+                label=f"rating {rating}" if condition == data.conditions[0] else None,
+            )
             bottom += share
         for position, total in zip(np.arange(len(datasets)) + offset, totals):
             axes.text(position, 101, f"{SHORT_NAMES[condition]}\n{int(total)}", ha="center", va="bottom", fontsize=5.5)
@@ -219,7 +230,9 @@ def conditional_accuracy(data: TrialData, bins: int = 5) -> pd.DataFrame:
     frame = data.frame.assign(judgment_time_s=judgment_time(data.frame), correct=data.frame["correct"].astype(float))
     frame = frame.dropna(subset=["judgment_time_s", "correct"])
     if len(frame) == 0:
-        return pd.DataFrame(columns=["bin", "condition", "median_time_s", "correct_rate", "trials", "CI95_low", "CI95_high"])
+        return pd.DataFrame(
+            columns=["bin", "condition", "median_time_s", "correct_rate", "trials", "CI95_low", "CI95_high"]
+        )
     bins = max(1, min(bins, frame["judgment_time_s"].nunique()))
     frame["bin"] = pd.qcut(frame["judgment_time_s"].rank(method="first"), bins, labels=False) + 1
     grouped = frame.groupby(["bin", "condition"])

@@ -41,10 +41,18 @@ class PrintedTable:
 
 
 PRINTED = (
-    PrintedTable("table2", (-0.12, -0.35, 0.57, 0.48, -1.36, 0.15), ("0.90", "0.73", "0.57", "0.63", "0.18", "0.88"), 64, 2, True),
-    PrintedTable("table3", (1.81, 1.71, 0.99, 1.83, 1.71, 2.21), ("0.04", "0.05", "0.16", "0.04", "0.05", "0.02"), 64, 1, False),
-    PrintedTable("table4", (0.47, 1.09, 1.98, 1.39, 0.16, 0.99), ("0.32", "0.14", "0.03", "0.09", "0.44", "0.16"), 58, 1, False),
-    PrintedTable("table5", (0.46, 0.17, 1.32, 3.47, 1.83, 1.87), ("0.32", "0.43", "0.09", "0.0006", "0.04", "0.03"), 58, 1, False),
+    PrintedTable(
+        "table2", (-0.12, -0.35, 0.57, 0.48, -1.36, 0.15), ("0.90", "0.73", "0.57", "0.63", "0.18", "0.88"), 64, 2, True
+    ),
+    PrintedTable(
+        "table3", (1.81, 1.71, 0.99, 1.83, 1.71, 2.21), ("0.04", "0.05", "0.16", "0.04", "0.05", "0.02"), 64, 1, False
+    ),
+    PrintedTable(
+        "table4", (0.47, 1.09, 1.98, 1.39, 0.16, 0.99), ("0.32", "0.14", "0.03", "0.09", "0.44", "0.16"), 58, 1, False
+    ),
+    PrintedTable(
+        "table5", (0.46, 0.17, 1.32, 3.47, 1.83, 1.87), ("0.32", "0.43", "0.09", "0.0006", "0.04", "0.03"), 58, 1, False
+    ),
 )
 
 
@@ -142,12 +150,16 @@ def check_entry(table: PrintedTable, index: int, rounding_proofs: list[str] | No
             notes.append(f"no df from 2 to 200 gives it (a t of about "
                          f"{stats.t.isf(float(printed) / table.tails, table.dof):.2f} would)")
         reason = "; ".join(notes)
-    return PaperCheck(table.name, DATASETS[index], t, table.dof, table.tails, printed, computed, low, high, verdict, reason)
+    return PaperCheck(
+        table.name, DATASETS[index], t, table.dof, table.tails, printed, computed, low, high, verdict, reason
+    )
 
 
 def paper_check() -> list[PaperCheck]:
     """All 24 printed p values, checked (truncation weighed against the cells that prove rounding)."""
-    proofs = [f"{table.name} {DATASETS[i]}" for table in PRINTED for i in range(len(DATASETS)) if proves_rounding(table, i)]
+    proofs = [
+        f"{table.name} {DATASETS[i]}" for table in PRINTED for i in range(len(DATASETS)) if proves_rounding(table, i)
+    ]
     return [check_entry(table, i, [c for c in proofs if c != f"{table.name} {DATASETS[i]}"])
             for table in PRINTED for i in range(len(DATASETS))]
 
@@ -163,6 +175,8 @@ def format_check(checks: list[PaperCheck]) -> list[str]:
     for verdict in VERDICTS:
         cells = [f"{c.table} {c.dataset}" for c in checks if c.verdict == verdict]
         if verdict == "agrees" or cells:
-            counts.append(f"{len(cells)} {PLURAL[verdict]}" + (f" ({', '.join(cells)})" if cells and verdict != "agrees" else ""))
+            counts.append(
+                f"{len(cells)} {PLURAL[verdict]}" + (f" ({', '.join(cells)})" if cells and verdict != "agrees" else "")
+            )
     lines.append(f"{len(checks)} printed p values, with Student's df (64, 58): " + "; ".join(counts))
     return lines

@@ -98,14 +98,19 @@ def _study_section(result: StudyResult, folder: Path) -> str:
     checks = frame["display_check"].dropna().value_counts().sort_index()
     parts.append("<li>display checks of the trials: "
                  f"{html.escape('; '.join(f'{n} {v}' for v, n in checks.items()) or 'none (no display)')}</li>")
-    parts.append(f"<li>participants analysed: {frame['participant_id'].nunique()} "
-                 f"({html.escape(', '.join(f'{n} {s}' for s, n in sorted(status.items())) or 'none')}); trials analysed: {len(frame)}</li>")
+    parts.append(
+        f"<li>participants analysed: {frame['participant_id'].nunique()} "
+        f"({html.escape(', '.join(f'{n} {s}' for s, n in sorted(status.items())) or 'none')}); "
+        f"trials analysed: {len(frame)}</li>"
+    )
     excluded = [f"{len(data.bad_rows)} rows failed the trial schema"] if data.bad_rows else []
     if data.withdrawn:
         excluded.append(f"{sum(data.withdrawn.values())} rows of {len(data.withdrawn)} withdrawn participants "
                         f"({', '.join(sorted(data.withdrawn))})")
     excluded += [f"{count} trials: {reason}" for reason, count in sorted(data.excluded.items())]
-    blank = [f"{n} without a {'rating' if m == 'rating' else 'depth judgment'}" for m, n in data.blank_measures.items() if n]
+    blank = [
+        f"{n} without a {'rating' if m == 'rating' else 'depth judgment'}" for m, n in data.blank_measures.items() if n
+    ]
     parts.append(f"<li>exclusions ({html.escape(rules_text(data.exclusion_rules))}): "
                  f"{html.escape('; '.join(excluded) or 'none')}</li>")
     if blank:

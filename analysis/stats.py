@@ -139,26 +139,41 @@ def independent_t(
         dof = (vx / nx + vy / ny) ** 2 / ((vx / nx) ** 2 / (nx - 1) + (vy / ny) ** 2 / (ny - 1))
     difference = float(x.mean() - y.mean())
     t = difference / se
-    p = {"two-sided": 2 * stats.t.sf(abs(t), dof), "greater": stats.t.sf(t, dof), "less": stats.t.cdf(t, dof)}[alternative]
+    p = {"two-sided": 2 * stats.t.sf(abs(t), dof), "greater": stats.t.sf(t, dof), "less": stats.t.cdf(t, dof)}[
+        alternative
+    ]
     low, high = _mean_difference_ci(difference, se, dof, alternative)
-    values = {"T": t, "dof": dof, "p": float(p), "CI95_low": low, "CI95_high": high, "note": _missing_note(missing_x, missing_y)}
+    values = {
+        "T": t,
+        "dof": dof,
+        "p": float(p),
+        "CI95_low": low,
+        "CI95_high": high,
+        "note": _missing_note(missing_x, missing_y),
+    }
     if nx > 1 and ny > 1 and (vx > 0 or vy > 0):
         d, d_low, d_high = cohen_d(x, y)
         values.update(effect="cohen_d", effect_size=d, effect_CI95_low=d_low, effect_CI95_high=d_high)
     return _row(test, alternative, x, y, **values)
 
 
-def student_t(x: Sequence[float], y: Sequence[float], alternative: str = "two-sided", names: tuple[str, str] = ("x", "y")) -> dict:
+def student_t(
+    x: Sequence[float], y: Sequence[float], alternative: str = "two-sided", names: tuple[str, str] = ("x", "y")
+) -> dict:
     """Student's independent-samples t test (equal variances), as the paper."""
     return independent_t(x, y, alternative, equal_var=True, names=names)
 
 
-def welch_t(x: Sequence[float], y: Sequence[float], alternative: str = "two-sided", names: tuple[str, str] = ("x", "y")) -> dict:
+def welch_t(
+    x: Sequence[float], y: Sequence[float], alternative: str = "two-sided", names: tuple[str, str] = ("x", "y")
+) -> dict:
     """Welch's independent-samples t test (unequal variances)."""
     return independent_t(x, y, alternative, equal_var=False, names=names)
 
 
-def paired_t(x: Sequence[float], y: Sequence[float], alternative: str = "two-sided", names: tuple[str, str] = ("x", "y")) -> dict:
+def paired_t(
+    x: Sequence[float], y: Sequence[float], alternative: str = "two-sided", names: tuple[str, str] = ("x", "y")
+) -> dict:
     """Paired t test of x - y (pairs with a missing value are left out); effect size d_z."""
     _check_alternative(alternative)
     x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
@@ -189,7 +204,13 @@ def risk_difference(x: Sequence[bool], y: Sequence[bool], names: tuple[str, str]
     """Difference of the correct rates x - y with Newcombe's 95% interval (no test: T and p stay NaN)."""
     (x, _), (y, _) = _values(x), _values(y)
     if len(x) == 0 or len(y) == 0:
-        return _row("risk difference", "two-sided", x, y, note=f"{NOT_TESTABLE}: no trials in {names[0] if len(x) == 0 else names[1]}")
+        return _row(
+            "risk difference",
+            "two-sided",
+            x,
+            y,
+            note=f"{NOT_TESTABLE}: no trials in {names[0] if len(x) == 0 else names[1]}",
+        )
     low, high = confint_proportions_2indep(x.sum(), len(x), y.sum(), len(y), compare="diff", method="newcomb")
     rd = float(x.mean() - y.mean())
     return _row("risk difference", "two-sided", x, y, effect="risk_difference", effect_size=rd,
@@ -200,7 +221,13 @@ def odds_ratio(x: Sequence[bool], y: Sequence[bool], names: tuple[str, str] = ("
     """Odds ratio of a correct answer, x over y, with a 95% logit interval (0.5 added to every cell when one is 0)."""
     (x, _), (y, _) = _values(x), _values(y)
     if len(x) == 0 or len(y) == 0:
-        return _row("odds ratio", "two-sided", x, y, note=f"{NOT_TESTABLE}: no trials in {names[0] if len(x) == 0 else names[1]}")
+        return _row(
+            "odds ratio",
+            "two-sided",
+            x,
+            y,
+            note=f"{NOT_TESTABLE}: no trials in {names[0] if len(x) == 0 else names[1]}",
+        )
     a, b, c, d = x.sum(), len(x) - x.sum(), y.sum(), len(y) - y.sum()
     note = ""
     if min(a, b, c, d) == 0:

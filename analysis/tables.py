@@ -53,14 +53,43 @@ class TableSpec:
 
 
 TABLES = (
-    TableSpec("table2", "fig8", "rating", "thaumatrope", "traditional", "two-sided",
-              "Two-tailed t test on the stereoscopic quality scores, traditional method vs thaumatrope (paper Table 2)."),
-    TableSpec("table3", "fig9", "correct", "thaumatrope", "traditional", "greater",
-              "One-tailed t test on the depth judgment, H1: thaumatrope > traditional (paper Table 3)."),
-    TableSpec("table4", "fig10", "rating", "static", "thaumatrope", "greater",
-              "One-tailed t test on the stereoscopic quality, H1: thaumatrope < static, t = (static - thaumatrope) / se (paper Table 4)."),
-    TableSpec("table5", "fig11", "correct", "thaumatrope", "static", "greater",
-              "One-tailed t test on the depth judgment, H1: thaumatrope > static (paper Table 5)."),
+    TableSpec(
+        "table2",
+        "fig8",
+        "rating",
+        "thaumatrope",
+        "traditional",
+        "two-sided",
+        "Two-tailed t test on the stereoscopic quality scores, traditional method vs thaumatrope (paper Table 2).",
+    ),
+    TableSpec(
+        "table3",
+        "fig9",
+        "correct",
+        "thaumatrope",
+        "traditional",
+        "greater",
+        "One-tailed t test on the depth judgment, H1: thaumatrope > traditional (paper Table 3).",
+    ),
+    TableSpec(
+        "table4",
+        "fig10",
+        "rating",
+        "static",
+        "thaumatrope",
+        "greater",
+        "One-tailed t test on the stereoscopic quality, H1: "
+        "thaumatrope < static, t = (static - thaumatrope) / se (paper Table 4).",
+    ),
+    TableSpec(
+        "table5",
+        "fig11",
+        "correct",
+        "thaumatrope",
+        "static",
+        "greater",
+        "One-tailed t test on the depth judgment, H1: thaumatrope > static (paper Table 5).",
+    ),
 )
 
 
@@ -205,7 +234,9 @@ def paper_layout(comparison: pd.DataFrame, spec: TableSpec) -> pd.DataFrame:
             reason = _untestable_cell(record["note"])
             cells.update({"t-value": reason, "df": "", "p-value": reason})  # no test, so no df
         else:
-            cells.update({"t-value": fixed(record["T"]), "df": f"{record['dof']:.0f}", "p-value": format_p(record["p"])})
+            cells.update(
+                {"t-value": fixed(record["T"]), "df": f"{record['dof']:.0f}", "p-value": format_p(record["p"])}
+            )
         columns[record["dataset"]] = cells
     return pd.DataFrame(columns)
 

@@ -25,7 +25,9 @@ from thaumatrope.errors import InputError
 
 SCHEMA_DIR = Path(__file__).resolve().parent
 #: Text a number cell may hold: a JSON number (ASCII digits), inf or nan, ASCII spaces around.
-NUMBER_TEXT = re.compile(r"\s*[-+]?(([0-9]+(\.[0-9]*)?|\.[0-9]+)([eE][-+]?[0-9]+)?|inf(inity)?|nan)\s*", re.IGNORECASE | re.ASCII)
+NUMBER_TEXT = re.compile(
+    r"\s*[-+]?(([0-9]+(\.[0-9]*)?|\.[0-9]+)([eE][-+]?[0-9]+)?|inf(inity)?|nan)\s*", re.IGNORECASE | re.ASCII
+)
 INTEGER_TEXT = re.compile(r"\s*[-+]?[0-9]{1,4300}\s*", re.ASCII)  # 4300: int()'s limit of digits
 
 

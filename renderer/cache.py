@@ -93,7 +93,10 @@ def stimulus_key(volume: Volume, settings: dict, condition: str) -> str:
     """The cache key of one condition of one scene."""
     settings = {k: v for k, v in settings.items() if k not in ("name", "dataset", "setting")}
     settings["volume"] = {k: v for k, v in settings["volume"].items() if k != "path"}  # the bytes decide
-    payload = json.dumps({"volume": volume_digest(volume), "settings": settings, "condition": condition, "code": code_version()}, sort_keys=True)
+    payload = json.dumps(
+        {"volume": volume_digest(volume), "settings": settings, "condition": condition, "code": code_version()},
+        sort_keys=True,
+    )
     return hashlib.sha256(payload.encode()).hexdigest()[:32]
 
 
@@ -109,7 +112,9 @@ def _file_digest(path: Path) -> str:
 
 def _listed(folder: Path) -> dict[str, str]:
     """The manifest of a cache entry: file name -> SHA-256."""
-    return {name: digest for digest, name in (line.split("  ", 1) for line in (folder / MANIFEST).read_text().splitlines())}
+    return {
+        name: digest for digest, name in (line.split("  ", 1) for line in (folder / MANIFEST).read_text().splitlines())
+    }
 
 
 def lookup(cache_dir: Path, key: str) -> Path | None:
@@ -168,6 +173,8 @@ def copy_out(folder: Path, out_dir: Path) -> None:
                 try:
                     stale.unlink()
                 except OSError as error:
-                    raise InputError(f"{stale}: cannot remove this frame of an earlier stimulus ({error.strerror or error})") from None
+                    raise InputError(
+                        f"{stale}: cannot remove this frame of an earlier stimulus ({error.strerror or error})"
+                    ) from None
     for name in names:
         write_atomically(out_dir / name, lambda partial, source=folder / name: shutil.copyfile(source, partial))

@@ -32,7 +32,9 @@ class StereoCamera:
 
     def __post_init__(self) -> None:
         if not (1 <= self.width_px <= MAX_IMAGE_SIDE and 1 <= self.height_px <= MAX_IMAGE_SIDE):
-            raise InputError(f"image size must be 1 to {MAX_IMAGE_SIDE} pixels a side, got {self.width_px}x{self.height_px}")
+            raise InputError(
+                f"image size must be 1 to {MAX_IMAGE_SIDE} pixels a side, got {self.width_px}x{self.height_px}"
+            )
         if not (self.viewing_distance_mm > 0 and self.screen_width_mm > 0 and self.interocular_mm >= 0):
             raise InputError("viewing distance and screen width must be > 0, interocular distance >= 0")
 

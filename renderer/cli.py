@@ -35,7 +35,11 @@ from thaumatrope.version import package_version
 
 def register_render(commands) -> None:
     """``thaumatrope render SCENE --out DIR [--float]``."""
-    parser = commands.add_parser("render", help="render a scene's left/right pair to PNG", description="Render the left and right eye images of a scene file.")
+    parser = commands.add_parser(
+        "render",
+        help="render a scene's left/right pair to PNG",
+        description="Render the left and right eye images of a scene file.",
+    )
     parser.add_argument("scene", type=Path, help="scene file (TOML)")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--float", action="store_true", help="also write left.npy and right.npy (float32 RGBA)")
@@ -85,7 +89,11 @@ def run_render(args) -> int:
             "name": prepared.volume.name,
             "shape_xyz": list(prepared.volume.shape_xyz),
             "spacing_mm": prepared.volume.spacing.tolist(),
-            "spacing_from": "phantom" if "phantom" in scene.volume else "scene" if "spacing" in scene.volume else "file",
+            "spacing_from": "phantom"
+            if "phantom" in scene.volume
+            else "scene"
+            if "spacing" in scene.volume
+            else "file",
             "direction": prepared.volume.direction.tolist(),
             "mirrored": bool(np.linalg.det(prepared.volume.direction) < 0),
             "origin_mm": prepared.volume.affine[:3, 3].tolist(),
@@ -114,7 +122,12 @@ def register_stimulus(commands) -> None:
     parser.add_argument("scene", type=Path, help="scene file (TOML)")
     parser.add_argument("--condition", required=True, choices=("traditional", "static", "thaumatrope"))
     parser.add_argument("--out", type=Path, required=True, help="output folder")
-    parser.add_argument("--cache", type=Path, default=None, help="stimulus cache (default $THAUMATROPE_CACHE or ~/.cache/thaumatrope/stimuli)")
+    parser.add_argument(
+        "--cache",
+        type=Path,
+        default=None,
+        help="stimulus cache (default $THAUMATROPE_CACHE or ~/.cache/thaumatrope/stimuli)",
+    )
     parser.add_argument("--no-cache", action="store_true", help="render even when a cached stimulus exists")
     parser.set_defaults(handler=run_stimulus)
 
@@ -171,8 +184,10 @@ def register_place_probes(commands) -> None:
         "place-probes",
         help="suggest red/green probe centres for a scene",
         description=(
-            "Search a lattice of probe centres over the volume for the best pair that passes the probe checks of render, "
-            "stimulus and plan (off features, near material, visible, apart on screen, not tied in depth), under 5%% of "
+            "Search a lattice of probe centres over the volume for "
+            "the best pair that passes the probe checks of render, "
+            "stimulus and plan (off features, near material, visible, "
+            "apart on screen, not tied in depth), under 5%% of "
             "the width apart; print it as a [probes] table, with what was rejected and why as comments."
         ),
     )
@@ -181,7 +196,12 @@ def register_place_probes(commands) -> None:
     order.add_argument("--red-nearer", action="store_true", help="the red probe is the nearer one")
     order.add_argument("--green-nearer", action="store_true", help="the green probe is the nearer one")
     parser.add_argument("--seed", type=seed, default=0, help="search seed, a non-negative integer (default 0)")
-    parser.add_argument("--min-visibility", type=transmittance, default=0.5, help="least transmittance to each probe, in (0, 1] (default 0.5)")
+    parser.add_argument(
+        "--min-visibility",
+        type=transmittance,
+        default=0.5,
+        help="least transmittance to each probe, in (0, 1] (default 0.5)",
+    )
     parser.set_defaults(handler=run_place_probes)
 
 
@@ -196,7 +216,9 @@ def run_place_probes(args) -> int:
     inputs = march_inputs(unshaded, prepare_volume(scene))
     radius = scene.probes.radius if scene.probes else 0.012
     with naming(str(args.scene)):
-        found = suggest_probes(inputs, scene.camera, args.red_nearer, args.seed, min_visibility=args.min_visibility, probe_radius=radius)
+        found = suggest_probes(
+            inputs, scene.camera, args.red_nearer, args.seed, min_visibility=args.min_visibility, probe_radius=radius
+        )
     fmt = lambda v: "[" + ", ".join(f"{x:.3f}" for x in v) + "]"
     for line in found.report():  # TOML comments: the output stays a table to paste
         print(f"# {line}")
@@ -209,7 +231,8 @@ def register_figures(commands) -> None:
     parser = commands.add_parser(
         "figures",
         help="regenerate the panels of the paper's Figs. 1, 3, 4, 5 and 6 for a scene",
-        description="Write the panels of the paper's method figures (Figs. 1, 3, 4, 5, 6) for one eye of a scene as PNG, and figures.json.",
+        description="Write the panels of the paper's method figures (Figs. 1, "
+                    "3, 4, 5, 6) for one eye of a scene as PNG, and figures.json.",
     )
     parser.add_argument("scene", type=Path, help="scene file (TOML)")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
@@ -245,26 +268,40 @@ def run_figures(args) -> int:
     for note in record["warnings"]:
         print(f"thaumatrope: warning: {scene.name}: {note}", file=sys.stderr)
     record["timings_s"]["total_s"] = time.perf_counter() - start
-    write_json(args.out / "figures.json", {"software_version": package_version(), "scene_file": str(args.scene), "files": files, **record})
+    write_json(
+        args.out / "figures.json",
+        {"software_version": package_version(), "scene_file": str(args.scene), "files": files, **record},
+    )
     print(args.out / "figures.json")
     return 0
 
 
 def register_brightness(commands) -> None:
-    """``thaumatrope brightness SCENE [SCENE ...] [--modes M,...] [--csv FILE] [--figure PNG] [--width W --height H]``."""
+    """``thaumatrope brightness SCENE [SCENE ...] [--modes M,...] [--csv FILE] [--figure PNG]
+    [--width W --height H]``."""
     parser = commands.add_parser(
         "brightness",
         help="tabulate static and thaumatrope brightness against the traditional stimulus, per brightness mode",
         description=(
-            "Per scene and brightness mode (paper, linear, perceptual): the static and thaumatrope stimuli's time-averaged "
-            "luminance and L* over the traditional stimulus's, the share of the foreground clipped, the level the mode chose. "
+            "Per scene and brightness mode (paper, linear, perceptual): "
+            "the static and thaumatrope stimuli's time-averaged "
+            "luminance and L* over the traditional stimulus's, "
+            "the share of the foreground clipped, the level the mode chose. "
             "A scene whose volume file is missing is skipped with the reason."
         ),
     )
     parser.add_argument("scenes", type=Path, nargs="+", metavar="SCENE", help="scene files (TOML)")
-    parser.add_argument("--modes", default=",".join(BRIGHTNESS_MODES_SHOWN), help="brightness modes, comma-separated (default paper,linear,perceptual)")
-    parser.add_argument("--csv", type=Path, default=None, help="also write the table (one row per scene and mode) to this CSV file")
-    parser.add_argument("--figure", type=Path, default=None, help="also draw the ratios and clipped shares into this PNG file")
+    parser.add_argument(
+        "--modes",
+        default=",".join(BRIGHTNESS_MODES_SHOWN),
+        help="brightness modes, comma-separated (default paper,linear,perceptual)",
+    )
+    parser.add_argument(
+        "--csv", type=Path, default=None, help="also write the table (one row per scene and mode) to this CSV file"
+    )
+    parser.add_argument(
+        "--figure", type=Path, default=None, help="also draw the ratios and clipped shares into this PNG file"
+    )
     parser.add_argument("--width", type=int, default=None, help="image width in pixels (default: each scene's)")
     parser.add_argument("--height", type=int, default=None, help="image height in pixels (default: each scene's)")
     parser.set_defaults(handler=run_brightness)
@@ -289,7 +326,9 @@ def run_brightness(args) -> int:
             continue
         scenes.append(scene)
     caster = GpuRayCaster()
-    progress = tqdm(total=len(scenes) * 2 * len(modes), desc="brightness", unit="stimulus", file=sys.stderr, disable=None)
+    progress = tqdm(
+        total=len(scenes) * 2 * len(modes), desc="brightness", unit="stimulus", file=sys.stderr, disable=None
+    )
     rows = []
     for scene in scenes:
         rows += brightness_rows(scene, caster, modes, progress)
@@ -336,17 +375,27 @@ def register_tune(commands) -> None:
     parser = commands.add_parser(
         "tune",
         help="choose a scene's sampling from its measured error",
-        description="Measure candidate samplings of a scene's content and cue against the float64 reference and choose the cheapest within the target.",
+        description="Measure candidate samplings of a scene's content and cue against "
+                    "the float64 reference and choose the cheapest within the target.",
     )
     parser.add_argument("scene", type=Path, help="scene file (TOML)")
     parser.add_argument("--error", type=positive, default=DEFAULT_ERROR,
                         help=f"target RMSE of the displayed 8-bit stimulus, in codes (default {DEFAULT_ERROR:g})")
-    parser.add_argument("--rays", type=ray_count, default=DEFAULT_RAYS, help=f"rays in the sample (default {DEFAULT_RAYS})")
-    parser.add_argument("--size", type=parse_size, default=None, help="image size to measure at, WxH (default the scene's)")
-    parser.add_argument("--seed", type=seed, default=0, help="seed of the ray sample, a non-negative integer (default 0)")
+    parser.add_argument(
+        "--rays", type=ray_count, default=DEFAULT_RAYS, help=f"rays in the sample (default {DEFAULT_RAYS})"
+    )
+    parser.add_argument(
+        "--size", type=parse_size, default=None, help="image size to measure at, WxH (default the scene's)"
+    )
+    parser.add_argument(
+        "--seed", type=seed, default=0, help="seed of the ray sample, a non-negative integer (default 0)"
+    )
     parser.add_argument("--out", type=Path, default=Path("."), help="folder for the chart and the record (default .)")
-    parser.add_argument("--write", action="store_true",
-                        help="write the choice into the scene file and the record beside it as SCENE.tune.json, named by the scene")
+    parser.add_argument(
+        "--write",
+        action="store_true",
+        help="write the choice into the scene file and the record beside it as SCENE.tune.json, named by the scene",
+    )
     parser.set_defaults(handler=run_tune)
 
 
@@ -361,15 +410,25 @@ def run_tune(args) -> int:
     scene = load_scene(args.scene)
     ensure_folder(args.out, "output")
     if args.size is not None:
-        scene = dataclasses.replace(scene, camera=dataclasses.replace(scene.camera, width_px=args.size[0], height_px=args.size[1]))
+        scene = dataclasses.replace(
+            scene, camera=dataclasses.replace(scene.camera, width_px=args.size[0], height_px=args.size[1])
+        )
     prepared = prepare_volume(scene)
     caster = GpuRayCaster()
-    report = lambda m: print(f"  {m.sampling.label:42} {m.ms:8.1f} ms  content {m.errors['content'].rmse:6.2f} "
-                             f"[{m.errors['content'].low:.2f}, {m.errors['content'].high:.2f}]  cue {m.errors['cue'].rmse:6.2f} "
-                             f"[{m.errors['cue'].low:.2f}, {m.errors['cue'].high:.2f}]", file=sys.stderr, flush=True)
+    report = lambda m: print(
+        f"  {m.sampling.label:42} {m.ms:8.1f} ms  content {m.errors['content'].rmse:6.2f} "
+        f"[{m.errors['content'].low:.2f}, {m.errors['content'].high:.2f}]  cue {m.errors['cue'].rmse:6.2f} "
+        f"[{m.errors['cue'].low:.2f}, {m.errors['cue'].high:.2f}]",
+        file=sys.stderr,
+        flush=True,
+    )
     width, height = scene.camera.width_px, scene.camera.height_px
-    print(f"thaumatrope: tune {scene.name}: {width}x{height}, {min(args.rays, width * height)} rays, target RMSE {args.error:g} codes",
-          file=sys.stderr, flush=True)
+    print(
+        f"thaumatrope: tune {scene.name}: {width}x{height}, "
+        f"{min(args.rays, width * height)} rays, target RMSE {args.error:g} codes",
+        file=sys.stderr,
+        flush=True,
+    )
     result = tune(scene, caster, args.error, args.rays, args.seed, prepared=prepared, progress=report)
     record = result.record()
     validate(record, "tune", "tune record")
@@ -381,17 +440,26 @@ def run_tune(args) -> int:
     print(f"scene now:    {describe(current)}")
     if result.chosen is None:
         best = min(result.measurements, key=lambda m: max(e.high for e in m.errors.values()))
-        below = " (below the 8-bit floor: no 8-bit image can meet it)" if args.error < max(result.floors.values()) else ""
+        below = (
+            " (below the 8-bit floor: no 8-bit image can meet it)" if args.error < max(result.floors.values()) else ""
+        )
         print(f"no candidate meets target RMSE {args.error:g}{below}; the most accurate: {describe(best)}")
         for dropped in result.dropped:
             print(f"  (met it on the left eye, failed on the right eye: {dropped.sampling.label})")
         print(chart_path)
         return 1
     print(f"chosen:       {describe(result.chosen)}")
-    print(f"  checked on the right eye, fresh rays: content <= {result.check['content'].high:.2f}, cue <= {result.check['cue'].high:.2f}")
+    print(
+        "  checked on the right eye, fresh rays: "
+        f"content <= {result.check['content'].high:.2f}, cue <= {result.check['cue'].high:.2f}"
+    )
     for dropped in result.dropped:
         print(f"  (cheaper, dropped: failed on the right eye: {dropped.sampling.label})")
-    print(f"next cheaper: {describe(result.next_cheaper)} (fails)" if result.next_cheaper else "next cheaper: none (the cheapest candidate)")
+    print(
+        f"next cheaper: {describe(result.next_cheaper)} (fails)"
+        if result.next_cheaper
+        else "next cheaper: none (the cheapest candidate)"
+    )
     if args.write:
         record_path = Path(args.scene).with_name(f"{stem}.tune.json")
         write_json(record_path, record)

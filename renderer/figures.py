@@ -92,7 +92,9 @@ def opacity_scaled_image(scene: Scene, prepared: PreparedVolume, caster, beta: f
 
     from renderer.render import march_inputs, to_display_rgb
 
-    inputs = dataclasses.replace(march_inputs(scene, prepared, scene.transfer.scaled_opacity(beta)), probes=np.zeros((0, 4)))
+    inputs = dataclasses.replace(
+        march_inputs(scene, prepared, scene.transfer.scaled_opacity(beta)), probes=np.zeros((0, 4))
+    )
     return to_display_rgb(caster.render(inputs, scene.camera, eye)[0])
 
 
@@ -177,7 +179,10 @@ def figure_panels(scene: Scene, caster, eye: str, progress) -> tuple[dict[str, n
         "eye": eye,
         "size_px": [scene.camera.width_px, scene.camera.height_px],
         "beta": {"cue": parts.scale.beta, **betas},
-        "penetration": {"cue": settings.penetration, **{stem: value for stem, (kind, value) in OPACITY_PANELS.items() if kind == "eta"}},
+        "penetration": {
+            "cue": settings.penetration,
+            **{stem: value for stem, (kind, value) in OPACITY_PANELS.items() if kind == "eta"},
+        },
         "opacity_scale": dataclasses.asdict(parts.scale),
         "key": {"fig1d_fig6": key, **KEY_PANELS},
         "content_log_average": log_avg,
@@ -200,7 +205,9 @@ def brightness_rows(scene: Scene, caster, modes: tuple[str, ...], progress) -> l
         notes = []
         for condition in ("static", "thaumatrope"):
             progress.set_postfix_str(f"{scene.name} {mode} {condition}")
-            brightness = build_stimulus(with_pipeline(scene, brightness=mode), condition, caster, prepared).record["brightness"]
+            brightness = build_stimulus(with_pipeline(scene, brightness=mode), condition, caster, prepared).record[
+                "brightness"
+            ]
             level = brightness["level"]
             row.update({
                 f"{condition}_luminance": brightness["luminance_ratio"],
@@ -220,7 +227,12 @@ def brightness_rows(scene: Scene, caster, modes: tuple[str, ...], progress) -> l
 def wide_table(rows: list[dict], modes: tuple[str, ...]) -> str:
     """Markdown: one line per scene, the modes side by side (luminance ratio and clipped share
     of static and thaumatrope each)."""
-    parts = [("static_luminance", "sta L"), ("static_clipped", "sta clip"), ("thaumatrope_luminance", "tha L"), ("thaumatrope_clipped", "tha clip")]
+    parts = [
+        ("static_luminance", "sta L"),
+        ("static_clipped", "sta clip"),
+        ("thaumatrope_luminance", "tha L"),
+        ("thaumatrope_clipped", "tha clip"),
+    ]
     columns = {"scene": "scene"}
     by_scene: dict[str, dict] = {}
     for row in rows:
@@ -249,7 +261,9 @@ def brightness_figure(path: Path, rows: list[dict], modes: tuple[str, ...]) -> N
     positions = np.arange(len(scenes))
     width = 0.8 / len(modes)
     for column, condition in enumerate(("static", "thaumatrope")):
-        for line, (field, label) in enumerate((("luminance", "L / L_trad (time average)"), ("clipped", "clipped share"))):
+        for line, (field, label) in enumerate(
+            (("luminance", "L / L_trad (time average)"), ("clipped", "clipped share"))
+        ):
             axis = axes[line, column]
             for index, mode in enumerate(modes):
                 values = [lookup[(scene, mode)][f"{condition}_{field}"] for scene in scenes]

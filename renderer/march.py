@@ -60,7 +60,9 @@ class MarchInputs:
     brick_size: int = BRICK_SIZE  # voxels per brick edge of ``occupancy``
     termination_opacity: float = 0.99
     light_occlusion: np.ndarray | None = None  # float32 (nz, ny, nx), 0 = fully lit
-    light_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))  # texture xyz: a sample at p reads the light at p + this
+    light_offset: np.ndarray = field(
+        default_factory=lambda: np.zeros(3)
+    )  # texture xyz: a sample at p reads the light at p + this
     ambient: float = 0.35
     diffuse: float = 0.65
     cut_planes: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))  # n.x + w > 0 removed
@@ -141,7 +143,9 @@ def coarser_ranges(lows: np.ndarray, highs: np.ndarray, factor: int) -> tuple[np
     if factor == 1:
         return lows, highs
     pads = [(0, (-n) % factor) for n in lows.shape]
-    return _block_reduce(np.pad(lows, pads, mode="edge"), factor, np.min), _block_reduce(np.pad(highs, pads, mode="edge"), factor, np.max)
+    return _block_reduce(np.pad(lows, pads, mode="edge"), factor, np.min), _block_reduce(
+        np.pad(highs, pads, mode="edge"), factor, np.max
+    )
 
 
 def brick_value_ranges(values: np.ndarray, brick: int = BRICK_SIZE) -> tuple[np.ndarray, np.ndarray]:
@@ -230,7 +234,9 @@ def octant_distances(occupancy: np.ndarray) -> np.ndarray:
         signs = [-1 if octant & bit else 1 for bit in (4, 2, 1)]  # z, y, x
         count = np.zeros((nz, ny, nx), dtype=np.uint8)  # radii 0.. whose cube is empty (a run: monotone)
         for r in range(reach + 1):
-            centres = distance[tuple(slice(reach + r * sign, reach + r * sign + n) for sign, n in zip(signs, (nz, ny, nx)))]
+            centres = distance[
+                tuple(slice(reach + r * sign, reach + r * sign + n) for sign, n in zip(signs, (nz, ny, nx)))
+            ]
             grows = centres > r
             if not grows.any():
                 break
@@ -284,7 +290,10 @@ def check_inputs(inputs: MarchInputs) -> None:
         raise InputError("at most two probes (red, green)")
     expected = tuple(-(-n // inputs.brick_size) for n in inputs.values.shape)
     if inputs.occupancy.shape != expected:
-        raise ValueError(f"occupancy {inputs.occupancy.shape} does not match bricks of {inputs.brick_size} over {inputs.values.shape}")
+        raise ValueError(
+            f"occupancy {inputs.occupancy.shape} does not match "
+            f"bricks of {inputs.brick_size} over {inputs.values.shape}"
+        )
     if inputs.cut_planes.shape[0] > MAX_CUTS:
         raise InputError(f"at most {MAX_CUTS} cutting planes, got {inputs.cut_planes.shape[0]}")
     cue = inputs.cue

@@ -407,10 +407,10 @@ def make_phantom(
 
     >>> make_phantom("shells", (8, 6, 4)).data.shape
     (4, 6, 8)
-    >>> make_phantom("teapot")
+    >>> make_phantom("teapot")  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    thaumatrope.errors.InputError: unknown phantom 'teapot'; known phantoms: shells, machined_part, shepp_logan, marschner_lobb
+    thaumatrope.errors.InputError: unknown phantom 'teapot'; known phantoms: shells, machined_part, ...
     """
     key = name.strip().lower().replace("-", "_") if isinstance(name, str) else None
     if key not in PHANTOMS:

@@ -76,7 +76,10 @@ class ProbePlacement:
     def report(self) -> list[str]:
         """Lines that say what was searched, what was chosen and why the rest was not."""
         lines = [
-            f"searched {self.candidates} probe centres on a lattice over the volume; {self.valid_pairs} valid pairs; best score {self.score:.3f}",
+            (
+                f"searched {self.candidates} probe centres on a lattice over the volume; "
+                f"{self.valid_pairs} valid pairs; best score {self.score:.3f}"
+            ),
             f"chosen: disparity difference {self.disparity_arcmin:.2f} arcmin; visibility "
             + ", ".join(f"{k} {v:.2f}" for k, v in self.visibility.items()),
         ]
@@ -143,7 +146,9 @@ def suggest_probes(
             if idx.size:
                 origin = camera.eye_position(eye)
                 towards = (world[idx] - origin) / np.linalg.norm(world[idx] - origin, axis=1, keepdims=True)
-                visibility[idx] = np.minimum(visibility[idx], transmittance_to(inputs, origin, world[idx] - radius * towards, samples=200))
+                visibility[idx] = np.minimum(
+                    visibility[idx], transmittance_to(inputs, origin, world[idx] - radius * towards, samples=200)
+                )
         hidden = visibility < min_visibility
         _count(rejected, f"{label} hidden (transmittance under {min_visibility})", ok & hidden)
         ok &= ~hidden
@@ -168,7 +173,11 @@ def suggest_probes(
     second_world = first_world[pairs_first] + np.tile(offsets, (len(order), 1))
     second = second_world @ w2t[:3, :3].T + w2t[:3, 3]
     second_score = point_scores(second, "partner:", embedded=True) if len(second) else np.zeros(0)
-    disparity = np.abs(vergence_arcmin(camera, first_world[pairs_first]) - vergence_arcmin(camera, second_world)) if len(second) else np.zeros(0)
+    disparity = (
+        np.abs(vergence_arcmin(camera, first_world[pairs_first]) - vergence_arcmin(camera, second_world))
+        if len(second)
+        else np.zeros(0)
+    )
     ok = second_score >= 0
     tied = disparity < 1.25 * threshold
     _count(rejected, f"pair: tied in depth (disparity difference under 1.25 x {threshold:.2f} arcmin)", ok & tied)
@@ -180,7 +189,11 @@ def suggest_probes(
             apart[idx] = _screen_gap(camera, eye, first_world[pairs_first[idx]], second_world[idx], radius) > 1.5
         _count(rejected, f"pair: overlapping on screen in the {eye} eye", ok & ~apart)
         ok &= apart
-    pair_score = np.where(ok, np.minimum(first_score[pairs_first], second_score) + 0.5 * np.minimum(1.0, disparity / (2 * threshold)), -1.0)
+    pair_score = np.where(
+        ok,
+        np.minimum(first_score[pairs_first], second_score) + 0.5 * np.minimum(1.0, disparity / (2 * threshold)),
+        -1.0,
+    )
     valid = int(ok.sum())
     for index in np.argsort(-pair_score)[: min(valid, 50)]:
         a, b = first[pairs_first[index]], second[index]
@@ -190,13 +203,25 @@ def suggest_probes(
         placed = dataclasses.replace(inputs, probes=np.column_stack([centres, np.full(2, radius)]))
         if failed := probe_problems(placed, camera):
             for line in failed:
-                _count(rejected, "pair, exact check: " + line.split(":")[0].replace("red ", "").replace("green ", ""), np.ones(1, dtype=bool))
+                _count(
+                    rejected,
+                    "pair, exact check: " + line.split(":")[0].replace("red ", "").replace("green ", ""),
+                    np.ones(1, dtype=bool),
+                )
             continue
-        visibility = {f"{name} {eye}": disc_visibility(placed, camera, eye, c, radius) for name, c in zip(PROBE_NAMES, centres) for eye in ("left", "right")}
-        return ProbePlacement(red, green, float(pair_score[index]), float(disparity[index]), visibility, rejected, len(first), valid)
+        visibility = {
+            f"{name} {eye}": disc_visibility(placed, camera, eye, c, radius)
+            for name, c in zip(PROBE_NAMES, centres)
+            for eye in ("left", "right")
+        }
+        return ProbePlacement(
+            red, green, float(pair_score[index]), float(disparity[index]), visibility, rejected, len(first), valid
+        )
     reasons = "; ".join(f"{count} {reason}" for reason, count in rejected.items() if count)
-    raise InputError(f"no probe placement passes the checks among {len(first)} lattice centres and their partners ({reasons}); "
-                     "lower --min-visibility, or make the transfer function show more material")
+    raise InputError(
+        f"no probe placement passes the checks among {len(first)} lattice centres and their partners ({reasons}); "
+        "lower --min-visibility, or make the transfer function show more material"
+    )
 
 
 def _count(rejected: dict[str, int], reason: str, failed: np.ndarray) -> None:
@@ -213,7 +238,9 @@ def _material_distance(inputs: MarchInputs, block: int = 4):
     padded = np.pad(material, pads)
     bz, by, bx = (n // block for n in padded.shape)
     coarse = padded.reshape(bz, block, by, block, bx, block).any(axis=(1, 3, 5))
-    cell_world = np.linalg.norm(inputs.texture_to_world[:3, :3] @ np.diag(block / np.array([nx, ny, nz])), axis=0)  # x, y, z
+    cell_world = np.linalg.norm(
+        inputs.texture_to_world[:3, :3] @ np.diag(block / np.array([nx, ny, nz])), axis=0
+    )  # x, y, z
     if not coarse.any():
         return lambda world: np.full(len(world), np.inf)
     distance = distance_transform_edt(~coarse, sampling=cell_world[::-1])
@@ -304,14 +331,18 @@ def material_within(inputs: MarchInputs, centre_world: np.ndarray, radius_world:
         return 0.0
     ix, iy, iz = np.meshgrid(*ranges, indexing="ij")
     texture = np.stack([(ix + 0.5) / nx, (iy + 0.5) / ny, (iz + 0.5) / nz], axis=-1).reshape(-1, 3)
-    inside = np.linalg.norm((texture - centre) @ t2w.T, axis=1) <= radius_world + half_cell  # cells that reach into the ball
+    inside = (
+        np.linalg.norm((texture - centre) @ t2w.T, axis=1) <= radius_world + half_cell
+    )  # cells that reach into the ball
     if not np.any(inside):
         return 0.0
     values = inputs.values[iz.ravel()[inside], iy.ravel()[inside], ix.ravel()[inside]]
     return float(step_opacity(inputs, values).max())
 
 
-def disc_visibility(inputs: MarchInputs, camera: StereoCamera, eye: str, centre_world: np.ndarray, radius_world: float) -> float:
+def disc_visibility(
+    inputs: MarchInputs, camera: StereoCamera, eye: str, centre_world: np.ndarray, radius_world: float
+) -> float:
     """Best transmittance from the eye to the front of a probe sphere: its centre's front point
     and six points at 0.7 of its radius around it."""
     eye_position = camera.eye_position(eye)
@@ -321,15 +352,23 @@ def disc_visibility(inputs: MarchInputs, camera: StereoCamera, eye: str, centre_
     side /= np.linalg.norm(side)
     up = np.cross(side, axis)
     angles = np.arange(6) * np.pi / 3
-    offsets = np.concatenate([[np.zeros(3)], 0.7 * radius_world * (np.cos(angles)[:, None] * side + np.sin(angles)[:, None] * up)])
-    front = centre_world + offsets - axis * radius_world * np.sqrt(1 - np.sum(offsets**2, axis=1, keepdims=True) / radius_world**2)
+    offsets = np.concatenate(
+        [[np.zeros(3)], 0.7 * radius_world * (np.cos(angles)[:, None] * side + np.sin(angles)[:, None] * up)]
+    )
+    front = (
+        centre_world
+        + offsets
+        - axis * radius_world * np.sqrt(1 - np.sum(offsets**2, axis=1, keepdims=True) / radius_world**2)
+    )
     return float(transmittance_to(inputs, eye_position, front).max())
 
 
 def on_screen(camera: StereoCamera, eye: str, point_world: np.ndarray) -> bool:
     """Whether the point projects into the eye's image."""
     column, row = camera.project(point_world, eye)
-    return bool(0 <= column < camera.width_px and 0 <= row < camera.height_px and point_world[2] < camera.eye_position(eye)[2])
+    return bool(
+        0 <= column < camera.width_px and 0 <= row < camera.height_px and point_world[2] < camera.eye_position(eye)[2]
+    )
 
 
 def probe_problems(inputs: MarchInputs, camera: StereoCamera) -> list[str]:
@@ -354,31 +393,37 @@ def probe_problems(inputs: MarchInputs, camera: StereoCamera) -> list[str]:
     if disparity < threshold:
         problems.append(
             f"red and green probes are tied in depth: their disparities differ by {disparity:.2f} arcmin, under the "
-            f"{threshold:.2f} arcmin a viewer resolves at {camera.viewing_distance_mm:g} mm; move one along the viewing "
+            f"{threshold:.2f} arcmin a viewer resolves at {camera.viewing_distance_mm:g} mm; "
+            "move one along the viewing "
             f"axis (about {threshold / max(disparity, 1e-9):.1f} times their depth difference)"
         )
     for name, centre in zip(PROBE_NAMES, centres):
         if material_within(inputs, centre, NEIGHBOURHOOD * width) < MATERIAL_OPACITY:
             problems.append(
                 f"{name} probe lies in empty space: no material within {NEIGHBOURHOOD * width:.1f} mm "
-                f"({NEIGHBOURHOOD:.0%} of the volume width), so there is no transparency to judge; move it into the object"
+                f"({NEIGHBOURHOOD:.0%} of the volume width), "
+                "so there is no transparency to judge; move it into the object"
             )
     for name, centre in zip(PROBE_NAMES, centres):
         for eye in ("left", "right"):
             if not on_screen(camera, eye, centre):
-                problems.append(f"{name} probe is hidden from the {eye} eye: it lies outside the image; move it into view")
+                problems.append(
+                    f"{name} probe is hidden from the {eye} eye: it lies outside the image; move it into view"
+                )
                 continue
             visibility = disc_visibility(inputs, camera, eye, centre, radius)
             if visibility < HIDDEN_PROBE_VISIBILITY:
                 problems.append(
-                    f"{name} probe is hidden from the {eye} eye: at most {visibility:.2f} of it shows through the material "
+                    f"{name} probe is hidden from the {eye} eye: "
+                    f"at most {visibility:.2f} of it shows through the material "
                     f"in front (at least {HIDDEN_PROBE_VISIBILITY} needed); move it nearer the viewer"
                 )
     for eye in ("left", "right"):
         gap = float(_screen_gap(camera, eye, centres[:1], centres[1:], radius)[0])
         if gap < OVERLAP_GAP:
             problems.append(
-                f"red and green probes overlap on screen in the {eye} eye (centres {gap:.2f} of their radii summed apart); "
+                f"red and green probes overlap on screen in the {eye} "
+                f"eye (centres {gap:.2f} of their radii summed apart); "
                 f"move them apart across the view"
             )
     return problems
@@ -388,7 +433,9 @@ def scene_probe_problems(scene: Scene, prepared: PreparedVolume) -> list[str]:
     """:func:`probe_problems` of a scene as it would be rendered (the content's classification)."""
     if scene.probes is None:
         return []
-    unshaded = dataclasses.replace(scene, shading=dataclasses.replace(scene.shading, enabled=False))  # the light is not needed
+    unshaded = dataclasses.replace(
+        scene, shading=dataclasses.replace(scene.shading, enabled=False)
+    )  # the light is not needed
     return probe_problems(march_inputs(unshaded, prepared), scene.camera)
 
 

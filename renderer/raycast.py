@@ -62,7 +62,9 @@ class GpuRayCaster:
     def __init__(self, ctx: moderngl.Context | None = None) -> None:
         self.ctx = ctx or standalone_context()
         self._programs: dict[tuple[tuple[str, ...], int, int], moderngl.Program] = {}
-        self._textures: OrderedDict[tuple[tuple[int, ...], str], tuple[tuple[np.ndarray, ...], moderngl.Texture | moderngl.Texture3D]] = OrderedDict()
+        self._textures: OrderedDict[
+            tuple[tuple[int, ...], str], tuple[tuple[np.ndarray, ...], moderngl.Texture | moderngl.Texture3D]
+        ] = OrderedDict()
 
     def _program(self, modes: dict[str, str], cuts: int, probes: int) -> moderngl.Program:
         """The march for one mode per stage and cut and probe counts, compiled on first use."""
@@ -84,7 +86,9 @@ class GpuRayCaster:
         texture.filter = (moderngl.LINEAR, moderngl.LINEAR) if filtered else (moderngl.NEAREST, moderngl.NEAREST)
         return texture
 
-    def _cached(self, arrays: np.ndarray | tuple[np.ndarray, ...], kind: str, build, by_content: bool = False) -> moderngl.Texture | moderngl.Texture3D:
+    def _cached(
+        self, arrays: np.ndarray | tuple[np.ndarray, ...], kind: str, build, by_content: bool = False
+    ) -> moderngl.Texture | moderngl.Texture3D:
         """The texture ``build(arrays)`` made, kept while the same array objects are in use (small LRU).
 
         Both eyes of a stereo pair share one ``MarchInputs``, so volume, light volume, tables and
@@ -139,14 +143,18 @@ class GpuRayCaster:
         GL_ARB_gpu_shader_int64 and are 0 without them."""
         return self._march(inputs, None, camera, eye, count_samples=True)[3]
 
-    def render_with_cue(self, inputs: MarchInputs, camera: StereoCamera, eye: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def render_with_cue(
+        self, inputs: MarchInputs, camera: StereoCamera, eye: str
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The content (with probes) and ``inputs.cue`` (its own classification and light volume,
         no probes) in one march: equal to two separate renders, sharing every sample fetch."""
         if inputs.cue is None:
             raise ValueError("these march inputs have no cue pass (march_inputs(..., cue_transfer=...) adds one)")
         return self._march(inputs, inputs.cue, camera, eye)[:3]
 
-    def _march(self, inputs: MarchInputs, cue: CuePass | None, camera: StereoCamera, eye: str, count_samples: bool = False):
+    def _march(
+        self, inputs: MarchInputs, cue: CuePass | None, camera: StereoCamera, eye: str, count_samples: bool = False
+    ):
         """Colour, probe mask, the cue's colour (None without a cue) and the sample counts (None unless counted)."""
         check_inputs(inputs)
         ctx = self.ctx
@@ -197,7 +205,11 @@ class GpuRayCaster:
         for name, value in uniforms.items():
             if name in program:
                 program[name].value = value
-        for name, rows, width in (("cut_planes", inputs.cut_planes, 4), ("probe_spheres", inputs.probes, 4), ("probe_colours", PROBE_COLOURS, 3)):
+        for name, rows, width in (
+            ("cut_planes", inputs.cut_planes, 4),
+            ("probe_spheres", inputs.probes, 4),
+            ("probe_colours", PROBE_COLOURS, 3),
+        ):
             if name in program:  # compiled out when its count is 0, shortened to the entries read
                 length = program[name].array_length
                 program[name].write(_padded(rows[:length], length, width))
@@ -214,7 +226,12 @@ class GpuRayCaster:
         # location is, not read.
         with_probe_image = len(inputs.probes) > 0 or cue is not None or count_samples
         with_cue_image = cue is not None or count_samples  # without a cue, location 2 is not written
-        components = [4, *([2] if with_probe_image else []), *([4] if with_cue_image else []), *([4] if count_samples else [])]
+        components = [
+            4,
+            *([2] if with_probe_image else []),
+            *([4] if with_cue_image else []),
+            *([4] if count_samples else []),
+        ]
         targets = []
         try:
             targets.extend(ctx.texture((width, height), count, dtype="f4") for count in components)
@@ -222,7 +239,9 @@ class GpuRayCaster:
         except moderngl.Error as error:
             for texture in targets:
                 texture.release()
-            raise InputError(f"image {width}x{height}: this GL cannot make a render target that size ({error})") from None
+            raise InputError(
+                f"image {width}x{height}: this GL cannot make a render target that size ({error})"
+            ) from None
         try:
             fbo.use()
             ctx.viewport = (0, 0, width, height)

@@ -4,8 +4,8 @@ An independent implementation of what ``raycast.frag.glsl`` computes from the sa
 :class:`~renderer.march.MarchInputs`: the same rays (from ``StereoCamera.pixel_rays``), the same
 sample grid, trilinear sampling with clamp-to-edge (``scipy.ndimage.map_coordinates``), the same
 classification tables read the same way (nearest entry; bilinear when pre-integrated),
-front-to-back compositing (Eq. 1), cuts, probes and early termination. It does no empty-space skipping, so comparing the two also
-checks that skipping never drops a visible sample.
+front-to-back compositing (Eq. 1), cuts, probes and early termination. It does no empty-space
+skipping, so comparing the two also checks that skipping never drops a visible sample.
 """
 
 from __future__ import annotations
@@ -85,7 +85,9 @@ def ray_intervals(inputs: MarchInputs, origin: np.ndarray, directions: np.ndarra
     return o_t, d_t, t_box, t_enter, np.minimum(t_exit, t_probe), t_probe, probe_index
 
 
-def render_reference(inputs: MarchInputs, camera: StereoCamera, eye: str, counts: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def render_reference(
+    inputs: MarchInputs, camera: StereoCamera, eye: str, counts: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """RGBA (H, W, 4) associated colour and opacity, and probe mask (H, W, 2): probe id, visibility.
 
     ``counts`` (H, W), if given, receives per pixel the samples composited with non-zero

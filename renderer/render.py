@@ -237,7 +237,9 @@ def voxel_opacity(prepared: PreparedVolume, table_opacity: np.ndarray) -> np.nda
     return table_opacity[nearest_entry(prepared.values, size)]
 
 
-def scene_light_occlusion(scene: Scene, prepared: PreparedVolume, transfer: TransferFunction, texture_to_world: np.ndarray) -> np.ndarray:
+def scene_light_occlusion(
+    scene: Scene, prepared: PreparedVolume, transfer: TransferFunction, texture_to_world: np.ndarray
+) -> np.ndarray:
     """The gradient-free shading volume for this view (one for both eyes: a cyclopean light).
 
     Computed on a grid ``LIGHT_DOWNSAMPLE`` times coarser per axis: voxel opacities are
@@ -261,7 +263,9 @@ def scene_light_occlusion(scene: Scene, prepared: PreparedVolume, transfer: Tran
     return light_occlusion(block_opacity, light_index, scene.shading.blur_sigma / factor)
 
 
-def light_receiver_offset(scene: Scene, prepared: PreparedVolume, texture_to_world: np.ndarray, step_mm: float) -> np.ndarray:
+def light_receiver_offset(
+    scene: Scene, prepared: PreparedVolume, texture_to_world: np.ndarray, step_mm: float
+) -> np.ndarray:
     """Where a sample reads the light volume, relative to itself (texture coordinates): the
     receiver bias, ``light_bias_slices`` slices of the light volume towards the light.
 
@@ -329,7 +333,9 @@ def render_stereo(scene: Scene, inputs: MarchInputs, caster) -> StereoRender:
     (``GpuRayCaster.render_with_cue``).
     """
     width, height = scene.camera.width_px, scene.camera.height_px
-    require_memory(STIMULUS_BYTES_PER_PIXEL * width * height, f"{scene.source or scene.name}: [render] {width}x{height} pixels")
+    require_memory(
+        STIMULUS_BYTES_PER_PIXEL * width * height, f"{scene.source or scene.name}: [render] {width}x{height} pixels"
+    )
     images, masks, timings, cue_images = {}, {}, {}, {}
     for eye in EYES:
         start = time.perf_counter()

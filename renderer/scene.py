@@ -17,7 +17,12 @@ from renderer.inputs import load_toml, path_problem
 from renderer.transfer import POST_TABLE_SIZE, PRE_TABLE_SIZE, TransferFunction
 from thaumatrope.errors import InputError
 
-DEFAULT_POINTS = [[0.0, 0.0, 0.0, 0.0, 0.0], [0.3, 0.9, 0.6, 0.3, 0.0], [0.6, 1.0, 0.9, 0.7, 0.08], [1.0, 1.0, 1.0, 1.0, 0.4]]
+DEFAULT_POINTS = [
+    [0.0, 0.0, 0.0, 0.0, 0.0],
+    [0.3, 0.9, 0.6, 0.3, 0.0],
+    [0.6, 1.0, 0.9, 0.7, 0.08],
+    [1.0, 1.0, 1.0, 1.0, 0.4],
+]
 
 
 @dataclass(frozen=True)
@@ -135,7 +140,12 @@ class Scene:
                 "early_termination": self.early_termination,
                 "jitter_seed": self.jitter_seed,
             },
-            "view": {"azimuth": self.azimuth, "elevation": self.elevation, "roll": self.roll, "volume_width_mm": self.volume_width_mm},
+            "view": {
+                "azimuth": self.azimuth,
+                "elevation": self.elevation,
+                "roll": self.roll,
+                "volume_width_mm": self.volume_width_mm,
+            },
             "stereo": {
                 "interocular_mm": cam.interocular_mm,
                 "viewing_distance_mm": cam.viewing_distance_mm,
@@ -145,7 +155,9 @@ class Scene:
             "shading": {**self.shading.__dict__, "light_direction": list(self.shading.light_direction)},
             "cuts": [{"point": list(c.point), "normal": list(c.normal)} for c in self.cuts],
             "thaumatrope": dict(self.pipeline.__dict__),
-            "probes": None if self.probes is None else {"red": list(self.probes.red), "green": list(self.probes.green), "radius": self.probes.radius},
+            "probes": None
+            if self.probes is None
+            else {"red": list(self.probes.red), "green": list(self.probes.green), "radius": self.probes.radius},
         }
 
 
@@ -211,7 +223,9 @@ def scene_from_dict(document: dict, source: Path | None = None) -> Scene:
         dataset=document.get("dataset", ""),
         setting=document.get("setting", ""),
         window=window,
-        transfer=TransferFunction.from_points(tf.get("points", DEFAULT_POINTS), where=f"{label}: transfer_function.points"),
+        transfer=TransferFunction.from_points(
+            tf.get("points", DEFAULT_POINTS), where=f"{label}: transfer_function.points"
+        ),
         opacity_unit_distance=tf.get("opacity_unit_distance", 1.0),
         preintegrated=tf.get("preintegrated", False),
         table_size=tf.get("table_size"),
@@ -231,7 +245,9 @@ def scene_from_dict(document: dict, source: Path | None = None) -> Scene:
             light_direction=tuple(shading.get("light_direction", (0.4, -0.4, -1.0))),
         ),
         cuts=tuple(Cut(tuple(c["point"]), tuple(c["normal"])) for c in document.get("cuts", [])),
-        probes=None if probes is None else Probes(tuple(probes["red"]), tuple(probes["green"]), probes.get("radius", 0.012)),
+        probes=None
+        if probes is None
+        else Probes(tuple(probes["red"]), tuple(probes["green"]), probes.get("radius", 0.012)),
         pipeline=PipelineSettings(**document.get("thaumatrope", {})),
         tuning=(source.parent if source else Path.cwd()) / render["tuning"] if "tuning" in render else None,
     )

@@ -130,7 +130,9 @@ class Intermediates:
         for eye in EYES:
             features[eye] = np.zeros(self.cue[eye].shape, np.float32)
             if not is_empty(self.region[eye]):
-                scale_channels(self.cue[eye][self.region[eye]], self.feature_gain[eye], out=features[eye][self.region[eye]])
+                scale_channels(
+                    self.cue[eye][self.region[eye]], self.feature_gain[eye], out=features[eye][self.region[eye]]
+                )
         return features
 
 
@@ -198,7 +200,9 @@ def is_empty(region: tuple[slice, slice]) -> bool:
     return region[0].stop <= region[0].start or region[1].stop <= region[1].start
 
 
-def render_intermediates(scene: Scene, caster, prepared: PreparedVolume | None = None, with_feature: bool = True) -> Intermediates:
+def render_intermediates(
+    scene: Scene, caster, prepared: PreparedVolume | None = None, with_feature: bool = True
+) -> Intermediates:
     """Render the content (and, when asked, the cue, the mask, the feature's gain and the
     luminances the mapping reuses)."""
     timings = {}
@@ -215,7 +219,10 @@ def render_intermediates(scene: Scene, caster, prepared: PreparedVolume | None =
     out = Intermediates(
         content={eye: to_display_rgb(content.images[eye]) for eye in EYES},
         probe_ids={eye: content.probe_masks[eye][..., 0].astype(np.int8) for eye in EYES},
-        foreground={eye: (content.images[eye][..., 3] > FOREGROUND_OPACITY) & (content.probe_masks[eye][..., 0] == 0) for eye in EYES},
+        foreground={
+            eye: (content.images[eye][..., 3] > FOREGROUND_OPACITY) & (content.probe_masks[eye][..., 0] == 0)
+            for eye in EYES
+        },
         scale=scale,
         probe_truth=content.probe_truth,
         warnings=list(content.warnings) + (scale.notes if scale else []),
@@ -223,13 +230,16 @@ def render_intermediates(scene: Scene, caster, prepared: PreparedVolume | None =
     )
     settings = scene.pipeline
     margin = settings.mask_kernel // 2 + 2
-    opacities = {eye: [content.images[eye][..., 3]] + ([content.cue_images[eye][..., 3]] if with_feature else []) for eye in EYES}
+    opacities = {
+        eye: [content.images[eye][..., 3]] + ([content.cue_images[eye][..., 3]] if with_feature else []) for eye in EYES
+    }
     out.region = {eye: support_region(opacities[eye], margin) for eye in EYES}
     if not with_feature:
         out.object_foreground = out.foreground
         return out
     out.object_foreground = {
-        eye: out.foreground[eye] | ((content.cue_images[eye][..., 3] > FOREGROUND_OPACITY) & (out.probe_ids[eye] == 0)) for eye in EYES
+        eye: out.foreground[eye] | ((content.cue_images[eye][..., 3] > FOREGROUND_OPACITY) & (out.probe_ids[eye] == 0))
+        for eye in EYES
     }
     out.cue = {eye: to_display_rgb(content.cue_images[eye]) for eye in EYES}
     start = time.perf_counter()
@@ -243,7 +253,9 @@ def render_intermediates(scene: Scene, caster, prepared: PreparedVolume | None =
         lights = (luminance(content), luminance(cue))
         if is_empty(region):
             return mask, lights, (0.0, 0.0)
-        mask[region] = feature_mask(cue, settings.enhancement, settings.mask_sigma, settings.mask_kernel, cue_luminance=lights[1])
+        mask[region] = feature_mask(
+            cue, settings.enhancement, settings.mask_sigma, settings.mask_kernel, cue_luminance=lights[1]
+        )
         return mask, lights, dimming_sums(mask[region], lights[1], lights[0])
 
     both = per_eye(mask_and_sums)
@@ -277,7 +289,9 @@ def content_key(parts: Intermediates, settings: PipelineSettings) -> float:
     return float(np.exp(total / count))
 
 
-def thaumatrope_frames(parts: Intermediates, settings: PipelineSettings, key: float, log_avg: float, fill: float = 0.0) -> dict[str, list[np.ndarray]]:
+def thaumatrope_frames(
+    parts: Intermediates, settings: PipelineSettings, key: float, log_avg: float, fill: float = 0.0
+) -> dict[str, list[np.ndarray]]:
     """Tone-map content and feature with one key, interleave, paint the probes.
 
     ``fill`` (0 in the paper) adds that fraction of the mapped content to the feature's rows
@@ -345,7 +359,9 @@ def match_samples(parts: Intermediates) -> MatchSamples:
     picks = {}
     for eye in EYES:
         region = parts.region[eye]
-        picks[eye] = np.nonzero(parts.object_foreground[eye][region]) if not is_empty(region) else (np.zeros(0, int),) * 2
+        picks[eye] = (
+            np.nonzero(parts.object_foreground[eye][region]) if not is_empty(region) else (np.zeros(0, int),) * 2
+        )
     sizes = [picks[eye][0].size for eye in EYES]
     chosen = np.arange(sum(sizes))
     if chosen.size > MATCH_SAMPLES:  # a fixed pseudo-random subset: a stride would alias with the image's rows
@@ -370,7 +386,9 @@ def match_samples(parts: Intermediates) -> MatchSamples:
     if not pieces:
         flat, channels = np.zeros(0, np.float32), np.zeros((3, 0), np.float32)
         return MatchSamples(channels, flat, flat, channels, flat, flat, flat, 0.0, 0.0)
-    content, feature = (np.ascontiguousarray(np.concatenate([p[k] for p in pieces], axis=1), dtype=np.float32) for k in (0, 2))
+    content, feature = (
+        np.ascontiguousarray(np.concatenate([p[k] for p in pieces], axis=1), dtype=np.float32) for k in (0, 2)
+    )
     content_light, feature_light, mask = (np.concatenate([p[k] for p in pieces]).astype(np.float32) for k in (1, 3, 4))
     reference = linear_luminance(content)
     return MatchSamples(content, content_light, content.max(axis=0), feature, feature_light, feature.max(axis=0), mask,
@@ -385,7 +403,9 @@ def linear_luminance(channels: np.ndarray) -> np.ndarray:
     return light
 
 
-def sampled_light(samples: MatchSamples, condition: str, level: float, blend: float, log_avg: float, settings: PipelineSettings) -> tuple[np.ndarray, float]:
+def sampled_light(
+    samples: MatchSamples, condition: str, level: float, blend: float, log_avg: float, settings: PipelineSettings
+) -> tuple[np.ndarray, float]:
     """Per sampled pixel the time-averaged linear luminance of ``condition`` at ``level`` and
     ``blend`` (thaumatrope: the key and the fill; static: the gain and one minus the feature
     weight), and the share of the pixels clipped.
@@ -415,7 +435,9 @@ def sampled_light(samples: MatchSamples, condition: str, level: float, blend: fl
     return light, float(clipped.mean()) if clipped.size else 0.0
 
 
-def clipping_level(samples: MatchSamples, condition: str, blend: float, log_avg: float, settings: PipelineSettings) -> float:
+def clipping_level(
+    samples: MatchSamples, condition: str, blend: float, log_avg: float, settings: PipelineSettings
+) -> float:
     """The highest level (key or gain) at which at most CLIPPING_SEARCH_BOUND of the samples
     clip, in closed form: each pixel's level of first clipping, and their quantile.
 
@@ -434,7 +456,10 @@ def clipping_level(samples: MatchSamples, condition: str, blend: float, log_avg:
                 x = (-linear + np.sqrt(linear * linear + 4 * curvature * target)) / (2 * curvature)
                 return np.where((light > 0) & (largest > 0), x / light * log_avg, np.inf)
 
-            crossing = np.minimum(first_clip(samples.content_light, samples.content_max), first_clip(samples.feature_light, samples.feature_max))
+            crossing = np.minimum(
+                first_clip(samples.content_light, samples.content_max),
+                first_clip(samples.feature_light, samples.feature_max),
+            )
         else:
             combined = samples.content + np.float32(1.0 - blend) * samples.feature
             peak = np.maximum(np.maximum(combined[0], combined[1]), combined[2]).astype(np.float64)
@@ -445,7 +470,9 @@ def clipping_level(samples: MatchSamples, condition: str, blend: float, log_avg:
     return float(np.partition(crossing, allowed)[allowed]) * (1 - 1e-6)
 
 
-def brightness_level(parts: Intermediates, settings: PipelineSettings, condition: str, log_avg: float) -> tuple[dict, str | None]:
+def brightness_level(
+    parts: Intermediates, settings: PipelineSettings, condition: str, log_avg: float
+) -> tuple[dict, str | None]:
     """What ``condition`` is shown at under the scene's ``brightness`` mode: ``{"key", "fill"}``
     for the thaumatrope, ``{"gain", "feature_weight"}`` for the static sum; and a note when the
     match fell short.
@@ -464,7 +491,11 @@ def brightness_level(parts: Intermediates, settings: PipelineSettings, condition
     mode = settings.brightness
 
     def level_of(level: float, blend: float) -> dict:
-        return {"key": level, "fill": blend} if condition == "thaumatrope" else {"gain": level, "feature_weight": 1.0 - blend}
+        return (
+            {"key": level, "fill": blend}
+            if condition == "thaumatrope"
+            else {"gain": level, "feature_weight": 1.0 - blend}
+        )
 
     unmatched = level_of(settings.key if condition == "thaumatrope" else 1.0, 0.0)
     if mode == "paper":
@@ -497,10 +528,22 @@ def brightness_level(parts: Intermediates, settings: PipelineSettings, condition
         def short(blend: float) -> float:
             return excess(min(high, clipping_level(samples, condition, blend, log_avg, settings)), blend)
     if short(1.0) < 0:
-        level = bound if condition == "thaumatrope" else min(high, clipping_level(samples, condition, 1.0, log_avg, settings))
-        return level_of(level, 1.0), f"cannot match: {held}, even with the {'fill' if condition == 'thaumatrope' else 'feature weight'} at its end"
+        level = (
+            bound
+            if condition == "thaumatrope"
+            else min(high, clipping_level(samples, condition, 1.0, log_avg, settings))
+        )
+        return (
+            level_of(level, 1.0),
+            (
+                f"cannot match: {held}, "
+                f"even with the {'fill' if condition == 'thaumatrope' else 'feature weight'} at its end"
+            ),
+        )
     blend = float(brentq(short, 0.0, 1.0, xtol=2e-3))
-    level = bound if condition == "thaumatrope" else min(high, clipping_level(samples, condition, blend, log_avg, settings))
+    level = (
+        bound if condition == "thaumatrope" else min(high, clipping_level(samples, condition, blend, log_avg, settings))
+    )
     return level_of(level, blend), None
 
 
@@ -518,7 +561,14 @@ def build_stimulus(scene: Scene, condition: str, caster, prepared: PreparedVolum
         level, note = brightness_level(parts, scene.pipeline, condition, log_avg)
         if condition == "static":
             gain, weight = level["gain"], level["feature_weight"]
-            frames = {eye: [paint_probes(static_combination(parts.content[eye], parts.feature[eye], gain, weight), parts.probe_ids[eye])] for eye in EYES}
+            frames = {
+                eye: [
+                    paint_probes(
+                        static_combination(parts.content[eye], parts.feature[eye], gain, weight), parts.probe_ids[eye]
+                    )
+                ]
+                for eye in EYES
+            }
         else:
             key = level["key"]
             frames = thaumatrope_frames(parts, scene.pipeline, key, log_avg, level["fill"])
@@ -527,7 +577,9 @@ def build_stimulus(scene: Scene, condition: str, caster, prepared: PreparedVolum
     lights = region_lights(parts, frames)
     traditional_lights = lights if condition == "traditional" else region_lights(parts, traditional)
     record = stimulus_record(scene, condition, parts, frames, traditional, key, lights, traditional_lights)
-    record["brightness"] = brightness_record(scene.pipeline, condition, parts, frames, traditional, level, note, lights, traditional_lights)
+    record["brightness"] = brightness_record(
+        scene.pipeline, condition, parts, frames, traditional, level, note, lights, traditional_lights
+    )
     if not record["brightness"]["within_tolerance"]:
         parts.warnings.append(tolerance_warning(record["brightness"]))
     elif note:
@@ -553,7 +605,17 @@ def condition_statistics(parts: Intermediates, frames, traditional, lights, trad
     )
 
 
-def brightness_record(settings: PipelineSettings, condition: str, parts: Intermediates, frames, traditional, level, note, lights, traditional_lights) -> dict:
+def brightness_record(
+    settings: PipelineSettings,
+    condition: str,
+    parts: Intermediates,
+    frames,
+    traditional,
+    level,
+    note,
+    lights,
+    traditional_lights,
+) -> dict:
     """The ``brightness`` part of stimulus.json: mode, level, ratios, clipping, tolerance."""
     stats = condition_statistics(parts, frames, traditional, lights, traditional_lights)
     ratio = stats.luminance_ratio
@@ -590,7 +652,10 @@ def tolerance_warning(brightness: dict) -> str:
         misses.append(f"{clipped:.1%} of the foreground clipped (at most {CLIPPING_TOLERANCE:.0%})")
     advice = ("set [thaumatrope] brightness = \"linear\" to match it" if brightness["mode"] == "paper"
               else brightness["note"] or "no level of this mode reaches the tolerance")
-    return f"{brightness['condition']} stimulus out of brightness tolerance ({brightness['mode']} mode): {'; '.join(misses)}: {advice}"
+    return (
+        f"{brightness['condition']} stimulus out of brightness tolerance ({brightness['mode']} mode): "
+        f"{'; '.join(misses)}: {advice}"
+    )
 
 
 def traditional_frames(parts: Intermediates) -> dict[str, list[np.ndarray]]:
@@ -598,11 +663,17 @@ def traditional_frames(parts: Intermediates) -> dict[str, list[np.ndarray]]:
     return {eye: [paint_probes(parts.content[eye], parts.probe_ids[eye])] for eye in EYES}
 
 
-def stimulus_record(scene, condition, parts: Intermediates, frames, traditional, key, lights, traditional_lights) -> dict:
+def stimulus_record(
+    scene, condition, parts: Intermediates, frames, traditional, key, lights, traditional_lights
+) -> dict:
     """The JSON-ready description of a stimulus (see data_schema/stimulus.schema.json); ``lights``
     and ``traditional_lights``: :func:`region_lights` of the frames and of the traditional's."""
     pixels = {eye: frames[eye][0].shape[0] * frames[eye][0].shape[1] for eye in EYES}
-    per_frame = {f"{eye}_{i + 1}": float(light.sum(dtype=np.float64)) / pixels[eye] for eye in EYES for i, light in enumerate(lights[eye])}
+    per_frame = {
+        f"{eye}_{i + 1}": float(light.sum(dtype=np.float64)) / pixels[eye]
+        for eye in EYES
+        for i, light in enumerate(lights[eye])
+    }
     shown = [f for eye in EYES for f in frames[eye]]
     plain = [traditional[eye][0] for eye in EYES]
     time_average = float(np.mean(list(per_frame.values())))  # = displayed_luminance(shown), each frame once
@@ -621,7 +692,9 @@ def stimulus_record(scene, condition, parts: Intermediates, frames, traditional,
             "time_average": time_average,
             "traditional": reference,
             "relative_to_traditional": time_average / reference if reference > 0 else None,
-            "display_values_relative_to_traditional": values_average / values_reference if values_reference > 0 else None,
+            "display_values_relative_to_traditional": values_average / values_reference
+            if values_reference > 0
+            else None,
         },
         "warnings": parts.warnings,
     }
@@ -654,11 +727,16 @@ def write_stimulus(stimulus: Stimulus, out_dir) -> list:
     for stem, frame in frame_names(stimulus).items():
         write_png(out_dir / f"{stem}.png", frame)
         written.append(out_dir / f"{stem}.png")
-    pairs = [np.concatenate([stimulus.frames["left"][i], stimulus.frames["right"][i]], axis=1) for i in range(len(stimulus.frames["left"]))]
+    pairs = [
+        np.concatenate([stimulus.frames["left"][i], stimulus.frames["right"][i]], axis=1)
+        for i in range(len(stimulus.frames["left"]))
+    ]
     images = [Image.fromarray(np.clip(np.rint(p * 255), 0, 255).astype(np.uint8), "RGB") for p in pairs]
     preview = write_atomically(
         out_dir / "preview.png",
-        lambda partial: images[0].save(partial, format="PNG", save_all=len(images) > 1, append_images=images[1:], duration=100, loop=0),
+        lambda partial: images[0].save(
+            partial, format="PNG", save_all=len(images) > 1, append_images=images[1:], duration=100, loop=0
+        ),
     )
     mean = {eye: time_averaged(stimulus.frames[eye]) for eye in EYES}
     write_png(out_dir / "anaglyph.png", anaglyph(mean["left"], mean["right"]))
@@ -666,7 +744,15 @@ def write_stimulus(stimulus: Stimulus, out_dir) -> list:
     return written + [preview, out_dir / "anaglyph.png", out_dir / "stimulus.json"]
 
 
-def cached_stimulus(scene: Scene, condition: str, key: str, cache_dir, caster_factory, prepared: PreparedVolume | None = None, record: dict | None = None):
+def cached_stimulus(
+    scene: Scene,
+    condition: str,
+    key: str,
+    cache_dir,
+    caster_factory,
+    prepared: PreparedVolume | None = None,
+    record: dict | None = None,
+):
     """The cache folder of this stimulus: found under ``key``, else built, written and stored.
 
     Returns ``(folder, stimulus)``, ``stimulus`` being None on a cache hit. ``caster_factory``

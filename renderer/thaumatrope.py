@@ -93,14 +93,19 @@ def opacity_scale(
         raise InputError(f"alpha_bar must average over 'visible' or 'all' voxels, got {average_over!r}")
     mean = float(np.average(opacity, weights=weights)) if weights.sum() > 0 else 0.0
     if mean <= 0:
-        raise InputError("the transfer function makes every voxel transparent (alpha_bar = 0): there is nothing to scale")
+        raise InputError(
+            "the transfer function makes every voxel transparent (alpha_bar = 0): there is nothing to scale"
+        )
     target = 1.0 - epsilon ** (1.0 / samples)
     raw = target / mean
     notes = []
     beta = raw
     if raw < 1 and not allow_below_one:
         beta = 1.0
-        notes.append(f"beta = {raw:.3g} < 1: the scene is already more opaque than penetration {penetration:g} asks; the cue uses beta = 1")
+        notes.append(
+            f"beta = {raw:.3g} < 1: "
+            f"the scene is already more opaque than penetration {penetration:g} asks; the cue uses beta = 1"
+        )
     return OpacityScale(beta, samples, target, mean, raw, notes)
 
 
@@ -118,7 +123,11 @@ def gradient_magnitude(image: np.ndarray, image_luminance: np.ndarray | None = N
 
 
 def feature_mask(
-    cue: np.ndarray, enhancement: float = 10.0, sigma: float = 1.5, kernel_size: int = 7, cue_luminance: np.ndarray | None = None
+    cue: np.ndarray,
+    enhancement: float = 10.0,
+    sigma: float = 1.5,
+    kernel_size: int = 7,
+    cue_luminance: np.ndarray | None = None,
 ) -> np.ndarray:
     """Fig. 4(c): ``clip(S_en * gauss(|grad|), 0, 1)`` with a ``kernel_size`` Gaussian of ``sigma``
     (``cue_luminance``: ``luminance(cue)``, when the caller has it).
@@ -215,14 +224,18 @@ def reinhard_extended(scaled: np.ndarray, white: float = 2.0, gain: float = 1.5)
     return gain * scaled * (1.0 + scaled * (1.0 / white**2)) / (1.0 + scaled)
 
 
-def tone_map(image: np.ndarray, key_log_average: float, key: float = 0.25, white: float = 2.0, gain: float = 1.5) -> np.ndarray:
+def tone_map(
+    image: np.ndarray, key_log_average: float, key: float = 0.25, white: float = 2.0, gain: float = 1.5
+) -> np.ndarray:
     """Eq. 3 then Eq. 4 on luminance, RGB rescaled by the same factor, clamped to [0, 1]."""
     rgb = np.asarray(image)[..., :3]
     out = scale_channels(rgb, mapping_factor(luminance(rgb), key_log_average, key, white, gain))
     return np.clip(out, 0.0, 1.0, out=out)
 
 
-def mapping_factor(lum: np.ndarray, key_log_average: float, key: float = 0.25, white: float = 2.0, gain: float = 1.5) -> np.ndarray:
+def mapping_factor(
+    lum: np.ndarray, key_log_average: float, key: float = 0.25, white: float = 2.0, gain: float = 1.5
+) -> np.ndarray:
     """Eq. 3 then Eq. 4 divided by the luminance ``I``: the factor :func:`tone_map` multiplies
     each channel with, per pixel (finite at ``I = 0``), in ``lum``'s float type."""
     if key_log_average <= 0:
@@ -248,7 +261,12 @@ def scale_channels(rgb: np.ndarray, factor: np.ndarray, out: np.ndarray | None =
     dtype = np.result_type(rgb, factor)
     if out is None:
         out = np.empty(rgb.shape, dtype)
-    if _opencv_image(rgb, dtype) and _opencv_image(out, dtype) and np.asarray(factor).dtype == dtype and np.shape(factor) == rgb.shape[:2]:
+    if (
+        _opencv_image(rgb, dtype)
+        and _opencv_image(out, dtype)
+        and np.asarray(factor).dtype == dtype
+        and np.shape(factor) == rgb.shape[:2]
+    ):
         factor = np.ascontiguousarray(factor)
         result = cv2.multiply(rgb, cv2.merge((factor, factor, factor)), dst=out)
         if result is not out:  # OpenCV could not write into out as it lies
@@ -272,11 +290,21 @@ def _opencv_image(array: np.ndarray, dtype: np.dtype) -> bool:
     """Whether OpenCV can take ``array`` as a 3-channel image in place: (rows, columns, 3) of
     ``dtype``, each row's pixels contiguous (the rows themselves may lie apart)."""
     size = np.dtype(dtype).itemsize
-    return (array.ndim == 3 and array.shape[-1] == 3 and array.dtype == dtype and dtype in (np.float32, np.float64)
-            and array.strides[2] == size and array.strides[1] == 3 * size and array.strides[0] > 0 and array.shape[0] > 0)
+    return (
+        array.ndim == 3
+        and array.shape[-1] == 3
+        and array.dtype == dtype
+        and dtype in (np.float32, np.float64)
+        and array.strides[2] == size
+        and array.strides[1] == 3 * size
+        and array.strides[0] > 0
+        and array.shape[0] > 0
+    )
 
 
-def interleave(content: np.ndarray, feature: np.ndarray, period: int = 3, feature_rows: int = 1, row_phase: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def interleave(
+    content: np.ndarray, feature: np.ndarray, period: int = 3, feature_rows: int = 1, row_phase: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
     """Fig. 6: frame 1 takes ``feature_rows`` of every ``period`` rows from the feature, the rest
     from the content; frame 2 is its complement. The rows depend only on their index, so both
     eyes get the same rows.
@@ -298,16 +326,22 @@ def interleave(content: np.ndarray, feature: np.ndarray, period: int = 3, featur
 def feature_row_pattern(height: int, period: int = 3, feature_rows: int = 1, row_phase: int = 0) -> np.ndarray:
     """Boolean per row: True where frame 1 shows the feature."""
     if period < 2 or not 0 < feature_rows < period:
-        raise InputError(f"scanline pattern needs period >= 2 and 0 < feature rows < period, got {period}, {feature_rows}")
+        raise InputError(
+            f"scanline pattern needs period >= 2 and 0 < feature rows < period, got {period}, {feature_rows}"
+        )
     return ((np.arange(height) + row_phase) % period) >= period - feature_rows
 
 
-def static_combination(content: np.ndarray, feature: np.ndarray, gain: float = 1.0, feature_weight: float = 1.0) -> np.ndarray:
+def static_combination(
+    content: np.ndarray, feature: np.ndarray, gain: float = 1.0, feature_weight: float = 1.0
+) -> np.ndarray:
     """Sec. 4.2's static condition: content and ``feature_weight`` times the selected feature
     added, times ``gain`` (both 1 in the paper; the brightness match's levels otherwise),
     clamped to [0, 1]."""
     feature = np.asarray(feature)
-    combined = np.asarray(content) + (feature if feature_weight == 1.0 else np.asarray(feature_weight, dtype=feature.dtype) * feature)
+    combined = np.asarray(content) + (
+        feature if feature_weight == 1.0 else np.asarray(feature_weight, dtype=feature.dtype) * feature
+    )
     if gain != 1.0:
         combined *= np.asarray(gain, dtype=combined.dtype)
     return np.clip(combined, 0.0, 1.0, out=combined)
@@ -446,7 +480,9 @@ def brightness_statistics(
         reference_lights = [luminance(srgb_to_linear(reference)) for reference in references]
     sums = np.zeros(6)
     count = 0
-    for shown, light_of, reference, plain_light, foreground in zip(frames, lights, references, reference_lights, foregrounds, strict=True):
+    for shown, light_of, reference, plain_light, foreground in zip(
+        frames, lights, references, reference_lights, foregrounds, strict=True
+    ):
         foreground = np.asarray(foreground, dtype=bool)
         light = np.asarray(light_of[0])[foreground].astype(np.float64)
         for more in light_of[1:]:
@@ -457,7 +493,14 @@ def brightness_statistics(
         for frame in shown:
             clipped |= largest(np.asarray(frame)[foreground]) >= CLIPPED_VALUE
         plain_clipped = largest(np.asarray(reference)[foreground]) >= CLIPPED_VALUE
-        sums += [light.sum(), plain_light.sum(), lightness(light).sum(), lightness(plain_light).sum(), clipped.sum(), plain_clipped.sum()]
+        sums += [
+            light.sum(),
+            plain_light.sum(),
+            lightness(light).sum(),
+            lightness(plain_light).sum(),
+            clipped.sum(),
+            plain_clipped.sum(),
+        ]
         count += int(foreground.sum())
     means = sums / count if count else np.zeros(6)
     return BrightnessStatistics(*(float(m) for m in means), foreground_pixels=count)

@@ -114,7 +114,9 @@ def classification_table(tf: TransferFunction, step_ratio: float, size: int = PO
     return table
 
 
-def preintegration_table(tf: TransferFunction, step_ratio: float, size: int = PRE_TABLE_SIZE, substeps: int = 64) -> np.ndarray:
+def preintegration_table(
+    tf: TransferFunction, step_ratio: float, size: int = PRE_TABLE_SIZE, substeps: int = 64
+) -> np.ndarray:
     """Pre-integrated table (Engel, Kraus, Ertl 2001), shape ``(size, size, 4)``, read-only.
 
     Built once per transfer function, step and size and kept (a few recent ones): it is
@@ -135,7 +137,9 @@ def preintegration_table(tf: TransferFunction, step_ratio: float, size: int = PR
 
 
 @lru_cache(maxsize=8)
-def _preintegration_table(points: bytes, shape: tuple[int, int], step_ratio: float, size: int, substeps: int) -> np.ndarray:
+def _preintegration_table(
+    points: bytes, shape: tuple[int, int], step_ratio: float, size: int, substeps: int
+) -> np.ndarray:
     tf = TransferFunction(np.frombuffer(points, dtype=np.float64).reshape(shape))
     table = lookup_table(tf, size)
     entry = np.arange(size)

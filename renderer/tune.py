@@ -27,8 +27,9 @@ scenes (their black background rounds exactly), printed with every tuning. On an
 display one code is about one just-noticeable difference at mid-grey in a uniform field, and
 in an image the content masks more; an error spread over the image at twice the display's own
 step stays at the edge of what a participant can see, and the floor takes little of it (the
-rendering's own share is at least sqrt(4 - 0.29^2) = 1.98 codes). One code would be out of reach for most cues: a nearly opaque cue takes its
-colour from its first sample inside the material, and every step (the reference's 1/8 voxel
+rendering's own share is at least sqrt(4 - 0.29^2) = 1.98 codes). One code would be out of
+reach for most cues: a nearly opaque cue takes its colour from its first sample inside the
+material, and every step (the reference's 1/8 voxel
 too) puts that sample elsewhere, so its error falls slowly with the step (above 1.2 codes at
 every step on the Engine; 8 codes on Shepp-Logan A, where no candidate meets 2). A target
 below the floor asks for the impossible; the command says so.
@@ -72,7 +73,8 @@ from thaumatrope.errors import InputError
 DEFAULT_ERROR = 2.0
 DEFAULT_RAYS = 4096
 DEFAULT_CONFIDENCE = 0.95
-#: The reference march (as ``benchmarks.accuracy``'s): fine step, post-classified, full table, no early stop to speak of.
+#: The reference march (as ``benchmarks.accuracy``'s): fine step, post-classified, full table,
+#: no early stop to speak of.
 REFERENCE_STEP = 0.125
 REFERENCE_TABLE_SIZE = 4096
 REFERENCE_TERMINATION = 0.9999
@@ -98,12 +100,19 @@ class Sampling:
     @classmethod
     def of(cls, scene: Scene) -> Sampling:
         """The sampling a scene uses now."""
-        return cls(float(scene.step), bool(scene.preintegrated), int(scene.classification_size), float(scene.early_termination))
+        return cls(
+            float(scene.step), bool(scene.preintegrated), int(scene.classification_size), float(scene.early_termination)
+        )
 
     def applied(self, scene: Scene) -> Scene:
         """``scene`` with this sampling."""
-        return dataclasses.replace(scene, step_voxels=self.step, preintegrated=self.preintegrated, table_size=self.table_size,
-                                   early_termination=self.termination)
+        return dataclasses.replace(
+            scene,
+            step_voxels=self.step,
+            preintegrated=self.preintegrated,
+            table_size=self.table_size,
+            early_termination=self.termination,
+        )
 
     @property
     def label(self) -> str:
@@ -179,7 +188,11 @@ def displayed_8bit(rgba: np.ndarray, key_log_average: float, scene: Scene, round
 def content_key(rgba: np.ndarray, scene: Scene) -> float:
     """Eq. 3's log-average over the foreground rays of a sample (every ray if none is)."""
     foreground = rgba[:, 3] > FOREGROUND_OPACITY
-    return log_average(np.clip(rgba[:, None, :3], 0.0, 1.0), foreground[:, None] if foreground.any() else None, scene.pipeline.log_delta)
+    return log_average(
+        np.clip(rgba[:, None, :3], 0.0, 1.0),
+        foreground[:, None] if foreground.any() else None,
+        scene.pipeline.log_delta,
+    )
 
 
 def displayed_parts(rays: dict[str, np.ndarray], scene: Scene, rounded: bool, key: float) -> dict[str, np.ndarray]:
@@ -191,12 +204,16 @@ def displayed_parts(rays: dict[str, np.ndarray], scene: Scene, rounded: bool, ke
     if "cue" in rays:
         cue = np.clip(rays["cue"], 0.0, 1.0)
         ones = np.ones(len(cue))
-        factor = dimming_factor(*dimming_sums(ones, luminance(cue[:, :3]), luminance(np.clip(rays["content"][:, :3], 0.0, 1.0))))
+        factor = dimming_factor(
+            *dimming_sums(ones, luminance(cue[:, :3]), luminance(np.clip(rays["content"][:, :3], 0.0, 1.0)))
+        )
         out["cue"] = displayed_8bit(cue * np.array([factor, factor, factor, 1.0]), key, scene, rounded)
     return out
 
 
-def squared_errors(image: dict[str, np.ndarray], reference: dict[str, np.ndarray], scene: Scene) -> dict[str, np.ndarray]:
+def squared_errors(
+    image: dict[str, np.ndarray], reference: dict[str, np.ndarray], scene: Scene
+) -> dict[str, np.ndarray]:
     """Per ray and part (``content``, ``cue``): the mean over channels of the squared displayed error.
 
     Both are mapped with the reference content's key: Eq. 3's log-average over a foreground cut
@@ -245,7 +262,10 @@ def part_inputs(scene: Scene, prepared: PreparedVolume, lights: dict | None = No
 def reference_rays(scene: Scene, prepared: PreparedVolume, pixels: np.ndarray, eye: str) -> dict[str, np.ndarray]:
     """The float64 reference of content and cue at the sampled pixels, RGBA (k, 4) each."""
     fine = Sampling(REFERENCE_STEP, False, REFERENCE_TABLE_SIZE, REFERENCE_TERMINATION).applied(scene)
-    return {part: render_reference_pixels(inputs, fine.camera, eye, pixels)[0] for part, inputs in part_inputs(fine, prepared).items()}
+    return {
+        part: render_reference_pixels(inputs, fine.camera, eye, pixels)[0]
+        for part, inputs in part_inputs(fine, prepared).items()
+    }
 
 
 def caster_images(scene: Scene, inputs: dict[str, MarchInputs], caster, eye: str) -> dict[str, np.ndarray]:
@@ -288,8 +308,15 @@ class Measurement:
 
     def as_dict(self, target: float) -> dict:
         """JSON-ready (``data_schema/tune.schema.json``, ``candidates`` items)."""
-        return {**dataclasses.asdict(self.sampling), "ms": round(self.ms, 3), "meets_target": self.meets(target),
-                **{part: {k: round(v, 4) if isinstance(v, float) else v for k, v in dataclasses.asdict(e).items()} for part, e in self.errors.items()}}
+        return {
+            **dataclasses.asdict(self.sampling),
+            "ms": round(self.ms, 3),
+            "meets_target": self.meets(target),
+            **{
+                part: {k: round(v, 4) if isinstance(v, float) else v for k, v in dataclasses.asdict(e).items()}
+                for part, e in self.errors.items()
+            },
+        }
 
 
 def measure(scene: Scene, prepared: PreparedVolume, caster, samplings: list[Sampling], pixels: np.ndarray,
@@ -380,14 +407,25 @@ class TuneResult:
             "scene_sampling": dataclasses.asdict(current),
             "chosen": None if self.chosen is None else dataclasses.asdict(self.chosen.sampling),
             "next_cheaper": None if self.next_cheaper is None else dataclasses.asdict(self.next_cheaper.sampling),
-            "check_other_eye": None if self.check is None else {part: round(e.high, 4) for part, e in self.check.items()},
+            "check_other_eye": None
+            if self.check is None
+            else {part: round(e.high, 4) for part, e in self.check.items()},
             "candidates": [m.as_dict(self.target) for m in self.measurements],
         }
 
 
-def tune(scene: Scene, caster, target: float = DEFAULT_ERROR, rays: int = DEFAULT_RAYS, seed: int = 0,
-         confidence: float = DEFAULT_CONFIDENCE, samplings: list[Sampling] | None = None, prepared: PreparedVolume | None = None,
-         rounds: int = TIMING_ROUNDS, progress=None) -> TuneResult:
+def tune(
+    scene: Scene,
+    caster,
+    target: float = DEFAULT_ERROR,
+    rays: int = DEFAULT_RAYS,
+    seed: int = 0,
+    confidence: float = DEFAULT_CONFIDENCE,
+    samplings: list[Sampling] | None = None,
+    prepared: PreparedVolume | None = None,
+    rounds: int = TIMING_ROUNDS,
+    progress=None,
+) -> TuneResult:
     """Measure every candidate on ``scene`` (at its camera's size), choose, and check the choice on the right eye."""
     prepared = prepared or prepare_volume(scene)
     camera = scene.camera
@@ -408,7 +446,9 @@ def tune(scene: Scene, caster, target: float = DEFAULT_ERROR, rays: int = DEFAUL
             applied = candidate.sampling.applied(scene)
             images = caster_images(applied, part_inputs(applied, prepared), caster, "right")
             flat = {part: image.reshape(-1, 4)[check_pixels].astype(np.float64) for part, image in images.items()}
-            estimates = {part: Estimate.of(sq, confidence) for part, sq in squared_errors(flat, check_reference, scene).items()}
+            estimates = {
+                part: Estimate.of(sq, confidence) for part, sq in squared_errors(flat, check_reference, scene).items()
+            }
             if all(e.high <= target for e in estimates.values()):
                 chosen, check = candidate, estimates
                 break
@@ -422,7 +462,8 @@ def tune(scene: Scene, caster, target: float = DEFAULT_ERROR, rays: int = DEFAUL
 
 
 def chart(result: TuneResult, path: Path) -> Path:
-    """Speed against accuracy, content and cue: every candidate with its interval, target and floor, the choice marked."""
+    """Speed against accuracy, content and cue: every candidate with its interval, target and
+    floor, the choice marked."""
     import matplotlib.ticker
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -433,12 +474,20 @@ def chart(result: TuneResult, path: Path) -> Path:
     figure = Figure(figsize=(11, 4.4))  # no pyplot: nothing process-wide is chosen
     FigureCanvasAgg(figure)
     axes = figure.subplots(1, 2, sharey=True)
-    series = sorted({(m.sampling.preintegrated, m.sampling.table_size, m.sampling.termination) for m in result.measurements})
+    series = sorted(
+        {(m.sampling.preintegrated, m.sampling.table_size, m.sampling.termination) for m in result.measurements}
+    )
     for axis, part in zip(axes, ("content", "cue")):
         for preintegrated, size, stop in series:
-            points = sorted((m for m in result.measurements
-                             if (m.sampling.preintegrated, m.sampling.table_size, m.sampling.termination) == (preintegrated, size, stop)),
-                            key=lambda m: m.sampling.step)
+            points = sorted(
+                (
+                    m
+                    for m in result.measurements
+                    if (m.sampling.preintegrated, m.sampling.table_size, m.sampling.termination)
+                    == (preintegrated, size, stop)
+                ),
+                key=lambda m: m.sampling.step,
+            )
             x = [m.ms for m in points]
             y = [max(m.errors[part].rmse, 1e-2) for m in points]
             low = [max(y_i - max(m.errors[part].low, 1e-2), 0) for y_i, m in zip(y, points)]
@@ -449,8 +498,14 @@ def chart(result: TuneResult, path: Path) -> Path:
                 axis.annotate(f"{m.sampling.step:g}", (x_i, y_i), textcoords="offset points", xytext=(3, 3), fontsize=6)
         axis.axhline(result.target, color="black", linewidth=1, label=f"target {result.target:g}")
         axis.axhline(result.floors[part], color="grey", linestyle="--", linewidth=1, label="8-bit floor")
-        for marked, style, name in ((result.chosen, {"marker": "*", "s": 220, "color": "gold", "edgecolors": "black"}, "chosen"),
-                                    (result.next_cheaper, {"marker": "X", "s": 120, "color": "red", "edgecolors": "black"}, "next cheaper (fails)")):
+        for marked, style, name in (
+            (result.chosen, {"marker": "*", "s": 220, "color": "gold", "edgecolors": "black"}, "chosen"),
+            (
+                result.next_cheaper,
+                {"marker": "X", "s": 120, "color": "red", "edgecolors": "black"},
+                "next cheaper (fails)",
+            ),
+        ):
             if marked is not None:
                 axis.scatter([marked.ms], [max(marked.errors[part].rmse, 1e-2)], zorder=5, label=name, **style)
         axis.set_xscale("log")
@@ -464,7 +519,9 @@ def chart(result: TuneResult, path: Path) -> Path:
     axes[0].set_ylabel("RMSE of the displayed 8-bit image (codes)")
     axes[1].legend(fontsize=6, loc="upper right")
     width, height = result.size
-    figure.suptitle(f"{result.scene.name}, {width}x{height}, {result.rays} rays: speed against accuracy (labels: step in voxels)")
+    figure.suptitle(
+        f"{result.scene.name}, {width}x{height}, {result.rays} rays: speed against accuracy (labels: step in voxels)"
+    )
     figure.tight_layout()
     write_atomically(path, lambda partial: figure.savefig(partial, dpi=100, format="png"))
     return path
@@ -484,8 +541,12 @@ def write_choice(scene_path: Path, sampling: Sampling, record_name: str, target:
     note = f"chosen by `thaumatrope tune` (target RMSE {target:g})"
     transfer = document.setdefault("transfer_function", tomlkit.table())
     render = document.setdefault("render", tomlkit.table())
-    for table, key, value in ((transfer, "preintegrated", sampling.preintegrated), (transfer, "table_size", sampling.table_size),
-                              (render, "step", sampling.step), (render, "early_termination", sampling.termination)):
+    for table, key, value in (
+        (transfer, "preintegrated", sampling.preintegrated),
+        (transfer, "table_size", sampling.table_size),
+        (render, "step", sampling.step),
+        (render, "early_termination", sampling.termination),
+    ):
         item = tomlkit.item(value)
         item.comment(note)
         item.trivia.comment_ws = "  "
@@ -532,9 +593,15 @@ def sampling_warning(scene: Scene) -> str | None:
     target = record["target_rmse"]
     if not row["meets_target"]:
         worst = max(row["content"]["high"], row["cue"]["high"])
-        return f"sampling {Sampling(**current).label} misses the target RMSE {target:g} (up to {worst:.2f} codes); {fix}"
+        return (
+            f"sampling {Sampling(**current).label} misses the target RMSE {target:g} (up to {worst:.2f} codes); {fix}"
+        )
     chosen = record["chosen"]
-    chosen_row = None if chosen is None else next((r for r in record["candidates"] if all(r[k] == v for k, v in chosen.items())), None)
+    chosen_row = (
+        None
+        if chosen is None
+        else next((r for r in record["candidates"] if all(r[k] == v for k, v in chosen.items())), None)
+    )
     if chosen_row is not None and row["ms"] > COST_RATIO_WARNING * chosen_row["ms"]:
         return (f"sampling {Sampling(**current).label} costs {row['ms'] / chosen_row['ms']:.1f}x the tuned choice "
                 f"({Sampling(**chosen).label}); {fix}")

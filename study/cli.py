@@ -32,7 +32,8 @@ def register_plan(commands) -> None:
     parser = commands.add_parser(
         "plan",
         help="print a study's design (participant x scene -> condition, order) and check its balance",
-        description="Print the whole design of a protocol: for every slot and scene the condition and the order position; then check the balance.",
+        description="Print the whole design of a protocol: "
+                    "for every slot and scene the condition and the order position; then check the balance.",
     )
     parser.add_argument("protocol", type=Path, help="protocol file (TOML)")
     parser.add_argument(
@@ -40,7 +41,8 @@ def register_plan(commands) -> None:
         type=int,
         default=None,
         metavar="N",
-        help="divide the slots among N stations (laptops), each a block balanced on its own (default: the protocol's stations)",
+        help="divide the slots among N stations (laptops), "
+             "each a block balanced on its own (default: the protocol's stations)",
     )
     parser.add_argument(
         "--first-slot",
@@ -62,7 +64,10 @@ def format_plan(protocol, plan: list) -> list[str]:
     legend = ", ".join(f"{ABBREVIATIONS[c]} = {c}" for c in protocol.conditions)
     lines = [
         f"{protocol.name}: {protocol.title}",
-        f"{protocol.participants} participants x {len(names)} scenes; {legend}; seed {protocol.seed}; protocol sha256 {protocol.sha256[:16]}",
+        (
+            f"{protocol.participants} participants x {len(names)} scenes; "
+            f"{legend}; seed {protocol.seed}; protocol sha256 {protocol.sha256[:16]}"
+        ),
         "each cell: condition and order position (1 = first)",
         "",
         "slot  " + " ".join(n.rjust(width) for n in names),
@@ -99,18 +104,21 @@ def run_plan(args) -> int:
         print(line)
     half = len(protocol.scenes) // 2
     print(
-        f"per participant: {half} {protocol.conditions[0]} + {half} {protocol.conditions[1]}; the two scenes of each dataset in different conditions"
+        f"per participant: {half} {protocol.conditions[0]} + {half} {protocol.conditions[1]}; "
+        "the two scenes of each dataset in different conditions"
     )
     for path, scenes in missing_volume_files(protocol).items():
         print(
-            f"volume missing: {path} (scenes {', '.join(s.name for s in scenes)}): supply it before the study, or run with --stand-in for a dry run"
+            f"volume missing: {path} (scenes {', '.join(s.name for s in scenes)}): "
+            "supply it before the study, or run with --stand-in for a dry run"
         )
     problems = balance_problems(protocol, plan)
     if problems:
         print(f"balanced: NO ({len(problems)} problems): " + "; ".join(problems))
         return 1
     print(
-        "balanced: yes (each participant sees every scene once, half in each condition, a dataset's two scenes in different conditions; every scene's condition counts differ by at most one)"
+        "balanced: yes (each participant sees every scene once, half in each condition, "
+        "a dataset's two scenes in different conditions; every scene's condition counts differ by at most one)"
     )
     if args.stations is not None or stations > 1 or args.first_slot:
         return print_station_blocks(protocol, plan, blocks, args.first_slot)
@@ -147,16 +155,23 @@ def print_station_blocks(protocol, plan: list, blocks: list[tuple[int, int]], fi
         unbalanced += bool(problems)
         name = str(number) if not first_slot else f"s{start}"  # never the name of a station planned before
         print(
-            f"station {name}: slots {start}-{last} ({last - start + 1} slots); per scene ({ABBREVIATIONS[first]}/{ABBREVIATIONS[second]}): "
+            f"station {name}: slots {start}-{last} ({last - start + 1} slots); "
+            f"per scene ({ABBREVIATIONS[first]}/{ABBREVIATIONS[second]}): "
             + ", ".join(f"{n} {counts[n][first]}/{counts[n][second]}" for n in names)
             + ("; balanced: yes" if not problems else f"; balanced: NO: {'; '.join(problems)}")
         )
-        print(f"    thaumatrope run {protocol.path} --station {name} --slots {start}-{last} --data station-{name}.db ...")
+        print(
+            f"    thaumatrope run {protocol.path} --station {name} --slots {start}-{last} --data station-{name}.db ..."
+        )
     covered = sorted(slot for start, last in blocks for slot in range(start, last + 1))
     whole = covered == list(range(first_slot, protocol.participants))
     print(
         f"union: slots {first_slot}-{protocol.participants - 1}, "
-        + ("each in one block: " + ("the full design" if not first_slot else "the rest of the design") if whole else "NOT covered once")
+        + (
+            "each in one block: " + ("the full design" if not first_slot else "the rest of the design")
+            if whole
+            else "NOT covered once"
+        )
     )
     return 1 if unbalanced or not whole else 0
 
@@ -194,7 +209,8 @@ def register_run(commands) -> None:
     parser.add_argument(
         "--stand-in",
         action="store_true",
-        help="dry run: replace each missing volume by a procedural phantom of the size the protocol states (marked in every row)",
+        help="dry run: replace each missing volume by a procedural "
+             "phantom of the size the protocol states (marked in every row)",
     )
     parser.add_argument(
         "--simulate-delay", type=float, default=0.0, help=argparse.SUPPRESS
@@ -210,7 +226,8 @@ def register_run(commands) -> None:
         metavar="A-B",
         type=parse_slots,
         default=None,
-        help="the station's block of slots, as `thaumatrope plan --stations N` prints it (default: the protocol's block NAME)",
+        help="the station's block of slots, "
+             "as `thaumatrope plan --stations N` prints it (default: the protocol's block NAME)",
     )
     add_display_arguments(parser)
     parser.add_argument(
@@ -228,7 +245,8 @@ def register_run(commands) -> None:
         metavar="WxH",
         type=parse_size,
         default=None,
-        help="render every scene at W x H pixels instead of its own size (piloting, tests; the stimulus hash records it)",
+        help="render every scene at W x H pixels instead of its own size (piloting, "
+             "tests; the stimulus hash records it)",
     )
     parser.set_defaults(handler=run_run)
 
@@ -246,22 +264,36 @@ def add_display_arguments(parser) -> None:
     """``--display MODE``, ``--screen``, ``--fullscreen``, the layout settings and ``--override-refresh``."""
     from study.presentation.compose import MODES
 
-    parser.add_argument("--display", choices=MODES, default=None, metavar="MODE", help=f"stereo display: {', '.join(MODES)}")
+    parser.add_argument(
+        "--display", choices=MODES, default=None, metavar="MODE", help=f"stereo display: {', '.join(MODES)}"
+    )
     parser.add_argument("--screen", type=int, default=0, metavar="N", help="monitor number, from 0 (default 0)")
-    parser.add_argument("--fullscreen", action="store_true", help="fullscreen on that monitor (else a window of --window-size)")
     parser.add_argument(
-        "--window-size", metavar="WxH", type=parse_size, default=(1024, 768), help="window size without --fullscreen (default 1024x768)"
+        "--fullscreen", action="store_true", help="fullscreen on that monitor (else a window of --window-size)"
     )
     parser.add_argument(
-        "--first-eye", choices=("left", "right"), default="left", help="rows/columns: the eye that sees the first (top, leftmost) line"
+        "--window-size",
+        metavar="WxH",
+        type=parse_size,
+        default=(1024, 768),
+        help="window size without --fullscreen (default 1024x768)",
     )
-    parser.add_argument("--mono-eye", choices=("left", "right"), default="left", help="mono: the eye shown (default left)")
+    parser.add_argument(
+        "--first-eye",
+        choices=("left", "right"),
+        default="left",
+        help="rows/columns: the eye that sees the first (top, leftmost) line",
+    )
+    parser.add_argument(
+        "--mono-eye", choices=("left", "right"), default="left", help="mono: the eye shown (default left)"
+    )
     parser.add_argument("--red-gain", type=float, default=1.0, help="anaglyph: gain of the red (left) channel")
     parser.add_argument("--cyan-gain", type=float, default=1.0, help="anaglyph: gain of the cyan (right) channels")
     parser.add_argument(
         "--override-refresh",
         action="store_true",
-        help="accept a refresh rate under 100 Hz frame-sequential (50 Hz per eye) or no vsync (then flips are paced at 60 Hz); recorded",
+        help="accept a refresh rate under 100 Hz frame-sequential (50 Hz per eye) "
+             "or no vsync (then flips are paced at 60 Hz); recorded",
     )
 
 
@@ -287,7 +319,8 @@ def open_window(args, layout):
 
 
 def measure_display(window: Window, args) -> tuple[Refresh, dict, str | None]:
-    """The window's refresh, the overrides taken, and why it cannot alternate frames (None: it can, or it was overridden)."""
+    """The window's refresh, the overrides taken, and why it cannot alternate frames (None: it can,
+    or it was overridden)."""
     from study.presentation.display import refresh_problem
     from study.presentation.text import text_screen
 
@@ -320,7 +353,8 @@ def run_run(args) -> int:
     if not simulating:
         if args.display is None:
             raise InputError(
-                "running a person needs the window presenter: add --display MODE (or --simulate MODEL for a simulated participant)"
+                "running a person needs the window presenter: "
+                "add --display MODE (or --simulate MODEL for a simulated participant)"
             )
         return run_person(args)
     if args.simulate_seed < 0 or not 0 <= args.simulate_delay <= 3600:  # NaN fails too
@@ -360,7 +394,8 @@ def run_run(args) -> int:
         f"; stand-in phantoms for {', '.join(stand_ins)}" if stand_ins else ""
     )
     print(
-        f"{protocol.name}: {written} trials written now; {total} trials in {args.data}, {finished} of {protocol.participants} slots finished{notes}"
+        f"{protocol.name}: {written} trials written now; {total} trials in {args.data}, "
+        f"{finished} of {protocol.participants} slots finished{notes}"
     )
     return 0
 
@@ -399,7 +434,10 @@ def shown_protocol(protocol, args, layout, reasons: list[str] | None = None):
                 hint = "a larger screen or a smaller --stimulus-size" if args.fullscreen else (
                     "--fullscreen, a larger screen, a larger --window-size, or --stimulus-size"
                 )
-                reasons.append(f"stimulus {width}x{height} does not fit the {layout.mode} view of {columns}x{rows} pixels: use {hint}")
+                reasons.append(
+                    f"stimulus {width}x{height} does not fit the {layout.mode} view of {columns}x{rows} pixels: "
+                    f"use {hint}"
+                )
         return protocol, {}
     if framebuffer is None:
         return protocol, {}
@@ -437,12 +475,16 @@ def run_person(args) -> int:
         checks.run(check_fits, window, [(s.scene.camera.height_px, s.scene.camera.width_px) for s in protocol.scenes])
         refresh, overrides, problem = measure_display(window, args)
         if problem and "thaumatrope" in protocol.conditions:
-            checks.add(f"the thaumatrope condition is refused on this display: {problem}; --override-refresh to run anyway (recorded)")
+            checks.add(
+                "the thaumatrope condition is refused on this display: "
+                f"{problem}; --override-refresh to run anyway (recorded)"
+            )
         check = passed_check(window.layout, window.machine())
         if check is None and not args.skip_display_check:
             checks.add(
                 f"no passed display check for {window.layout.describe()} on this machine: run "
-                f"`thaumatrope display-check --display {args.display}{' --fullscreen' if args.fullscreen else ''}` first, "
+                "`thaumatrope display-check --display "
+                f"{args.display}{' --fullscreen' if args.fullscreen else ''}` first, "
                 "or --skip-display-check (recorded)"
             )
         checks.raise_if_any()
@@ -473,7 +515,9 @@ def run_person(args) -> int:
         try:
             result = run_participant(protocol, store, stimuli, args.participant, presenter, version)
         except SessionAborted:
-            print(f"{protocol.name}: {args.participant}: session aborted by the experimenter; {resume}", file=sys.stderr)
+            print(
+                f"{protocol.name}: {args.participant}: session aborted by the experimenter; {resume}", file=sys.stderr
+            )
             return 3
         except BaseException as error:  # the presentation record, too, never stays without an outcome
             try:
@@ -487,9 +531,15 @@ def run_person(args) -> int:
         presenter.finish("finished")
         stats = presenter.session_stats()
         print(
-            f"{protocol.name}: {args.participant}: {result.written} trials written to {args.data}; {window.layout.describe()} at "
-            f"{refresh.measured_hz:.1f} Hz; display check {presenter.display_check}; {stats.dropped} dropped frames of {stats.frames}"
-            + (f"; overrides: {', '.join(k for k in overrides if k != 'display_check' or check is None)}" if overrides else "")
+            f"{protocol.name}: {args.participant}: "
+            f"{result.written} trials written to {args.data}; {window.layout.describe()} at "
+            f"{refresh.measured_hz:.1f} Hz; display check {presenter.display_check}; "
+            f"{stats.dropped} dropped frames of {stats.frames}"
+            + (
+                f"; overrides: {', '.join(k for k in overrides if k != 'display_check' or check is None)}"
+                if overrides
+                else ""
+            )
         )
         return 0
     finally:
@@ -500,7 +550,8 @@ def run_person(args) -> int:
 
 
 def prepare_with_progress(stimuli, conditions, cache_dir: Path, window=None) -> dict:
-    """:func:`study.design.stimuli.prepare_stimuli` with a progress bar on the terminal (tqdm) and, given a window, a text screen in it."""
+    """:func:`study.design.stimuli.prepare_stimuli` with a progress bar on the terminal (tqdm) and,
+    given a window, a text screen in it."""
     from tqdm import tqdm
 
     from study.design.stimuli import prepare_stimuli, time_left
@@ -534,9 +585,17 @@ def register_prepare(commands) -> None:
         ),
     )
     parser.add_argument("protocol", type=Path, help="protocol file (TOML)")
-    parser.add_argument("--stand-in", action="store_true", help="replace each missing volume by its procedural phantom, as run --stand-in does")
     parser.add_argument(
-        "--stimulus-size", metavar="WxH", type=parse_size, default=None, help="render every scene at W x H pixels, as run --stimulus-size does"
+        "--stand-in",
+        action="store_true",
+        help="replace each missing volume by its procedural phantom, as run --stand-in does",
+    )
+    parser.add_argument(
+        "--stimulus-size",
+        metavar="WxH",
+        type=parse_size,
+        default=None,
+        help="render every scene at W x H pixels, as run --stimulus-size does",
     )
     add_display_arguments(parser)
     parser.set_defaults(handler=run_prepare)
@@ -565,7 +624,8 @@ def run_prepare(args) -> int:
     total = len(stimuli.scenes) * len(protocol.conditions)
     where = f" for {layout.describe()}" if layout is not None else ""
     print(
-        f"{protocol.name}: {total} stimuli ready in {cache_dir}{where} ({todo} rendered now, {total - todo} already cached)"
+        f"{protocol.name}: {total} stimuli ready in {cache_dir}{where} ({todo} rendered now, "
+        f"{total - todo} already cached)"
         + (f"; fitted to one eye's view: {describe_fits(fits)}" if fits else "")
     )
     return 0
@@ -575,7 +635,10 @@ def register_display_check(commands) -> None:
     """``thaumatrope display-check --display MODE [--screen N] [--fullscreen] [--seconds S]``."""
     parser = commands.add_parser(
         "display-check",
-        help="check a stereo display before a session: which eye sees what, the alternation, refresh and dropped frames",
+        help=(
+            "check a stereo display before a session: which eye sees what, the alternation, "
+            "refresh and dropped frames"
+        ),
         description=(
             "Show a large L to the left eye and R to the right (the experimenter confirms with Y, or N if swapped), "
             "then alternate a thaumatrope test pattern on every refresh for a few seconds; report the refresh rate "
@@ -600,7 +663,8 @@ def check_seconds(text: str) -> float:
         seconds = math.nan
     if not CHECK_SECONDS[0] <= seconds <= CHECK_SECONDS[1]:  # NaN fails too
         raise argparse.ArgumentTypeError(
-            f"{text!r}: give {CHECK_SECONDS[0]:g} to {CHECK_SECONDS[1]:g} seconds (enough refreshes to count dropped frames)"
+            f"{text!r}: "
+            f"give {CHECK_SECONDS[0]:g} to {CHECK_SECONDS[1]:g} seconds (enough refreshes to count dropped frames)"
         )
     return seconds
 
@@ -632,7 +696,9 @@ def run_display_check(args) -> int:
         problem = refresh_problem(window.layout, refresh)
         if problem and args.override_refresh:
             overrides["refresh"] = problem
-        passed, verdict = check_verdict(confirmed, stats.frames, stats.dropped, problem, args.override_refresh, refresh.measured_hz)
+        passed, verdict = check_verdict(
+            confirmed, stats.frames, stats.dropped, problem, args.override_refresh, refresh.measured_hz
+        )
         result = {
             "passed": passed,
             "verdict": verdict,
@@ -650,8 +716,10 @@ def run_display_check(args) -> int:
         else:
             timing = "vsync NO"
         print(
-            f"display-check {window.layout.describe()} on {window.machine()}: refresh {refresh.measured_hz:.1f} Hz ({timing}); "
-            f"{stats.frames} frames, {stats.dropped} dropped (longest interval {stats.max_s / max(stats.period_s, 1e-9):.2f} refreshes); "
+            f"display-check {window.layout.describe()} on {window.machine()}: "
+            f"refresh {refresh.measured_hz:.1f} Hz ({timing}); "
+            f"{stats.frames} frames, "
+            f"{stats.dropped} dropped (longest interval {stats.max_s / max(stats.period_s, 1e-9):.2f} refreshes); "
             f"eyes {'confirmed' if confirmed else 'NOT confirmed'}"
             + (f"; {problem}" if problem and passed else "")
             + f": {verdict} (recorded in {path})"
@@ -666,13 +734,16 @@ def register_export(commands) -> None:
     parser = commands.add_parser(
         "export",
         help="export a study database as CSV (one row per trial) and/or a BIDS behavioural dataset",
-        description="Write every trial of a study database to a CSV file and/or a BIDS folder (events.tsv with a JSON sidecar per participant).",
+        description="Write every trial of a study database to a CSV file and/or a "
+                    "BIDS folder (events.tsv with a JSON sidecar per participant).",
     )
     parser.add_argument("data", type=Path, help="study database (SQLite)")
     parser.add_argument("--csv", type=Path, default=None, metavar="FILE", help="CSV file, one row per trial")
     parser.add_argument("--bids", type=Path, default=None, metavar="DIR", help="BIDS dataset folder")
     parser.add_argument(
-        "--force", action="store_true", help="replace an existing --csv file that is not an earlier export (never a database or its journal)"
+        "--force",
+        action="store_true",
+        help="replace an existing --csv file that is not an earlier export (never a database or its journal)",
     )
     parser.set_defaults(handler=run_export)
 
@@ -706,27 +777,41 @@ def register_slots(commands) -> None:
     parser = commands.add_parser(
         "slots",
         help="list a study's slots, or give back an aborted participant's slot",
-        description="List who holds which design slot. --give-back ID withdraws an unfinished participant (their rows stay, marked) and frees the slot for the next new participant.",
+        description="List who holds which design slot. --give-back ID withdraws an unfinished participant "
+                    "(their rows stay, marked) and frees the slot for the next new participant.",
     )
     parser.add_argument("data", type=Path, help="study database (SQLite)")
     parser.add_argument(
         "--give-back", metavar="ID", default=None, help="withdraw this unfinished participant and free their slot"
     )
     parser.add_argument(
-        "--hand-over", metavar="SLOT", type=int, default=None, help="at a station: give this free slot of its block to the station --to names"
+        "--hand-over",
+        metavar="SLOT",
+        type=int,
+        default=None,
+        help="at a station: give this free slot of its block to the station --to names",
     )
     parser.add_argument(
-        "--take-over", metavar="SLOT", type=int, default=None, help="at a station: run this slot of the station --from names (which hands it over)"
+        "--take-over",
+        metavar="SLOT",
+        type=int,
+        default=None,
+        help="at a station: run this slot of the station --from names (which hands it over)",
     )
     parser.add_argument(
         "--as-station",
         metavar="NAME",
         default=None,
-        help="make this single-database study the station of slots 0-B (--slots 0-B); other laptops take the slots after it",
+        help="make this single-database study the station of slots 0-B (--slots 0-B); "
+             "other laptops take the slots after it",
     )
     parser.add_argument("--slots", metavar="0-B", type=parse_slots, default=None, help="with --as-station: its block")
-    parser.add_argument("--to", metavar="STATION", default=None, help="with --hand-over: the station that runs the slot")
-    parser.add_argument("--from", dest="from_station", metavar="STATION", default=None, help="with --take-over: the slot's station")
+    parser.add_argument(
+        "--to", metavar="STATION", default=None, help="with --hand-over: the station that runs the slot"
+    )
+    parser.add_argument(
+        "--from", dest="from_station", metavar="STATION", default=None, help="with --take-over: the slot's station"
+    )
     parser.set_defaults(handler=run_slots)
 
 
@@ -748,15 +833,18 @@ def run_slots(args) -> int:
         if args.give_back is not None:
             slot = store.give_back(args.give_back)
             print(
-                f"slot {slot} given back: {args.give_back} is withdrawn (their trials stay, marked); the next new participant gets slot {slot}"
+                f"slot {slot} given back: {args.give_back} is withdrawn (their trials stay, "
+                f"marked); the next new participant gets slot {slot}"
             )
             return 0
         kind = "simulated" if store.simulated else "people"
         print(f"{store.name}: {store.participants} slots ({kind})")
         for row in store.station_rows():
             print(
-                f"station {row['station']}: slots {row['first_slot']}-{row['last_slot']}, {row['participants']} participants, "
-                f"{row['trials']} trials" + (f" (merged {row['merged_utc']})" if row["merged_utc"] else " (this station's database)")
+                f"station {row['station']}: slots {row['first_slot']}-{row['last_slot']}, "
+                f"{row['participants']} participants, "
+                f"{row['trials']} trials"
+                + (f" (merged {row['merged_utc']})" if row["merged_utc"] else " (this station's database)")
             )
         holders = {p["slot"]: p for p in store.participant_rows() if p["status"] != "withdrawn"}
         withdrawn = [p for p in store.participant_rows() if p["status"] == "withdrawn"]
@@ -770,7 +858,8 @@ def run_slots(args) -> int:
             )
         for participant in withdrawn:
             print(
-                f"      {participant['participant_id']}  withdrawn from slot {participant['slot']}  {participant['trials']} trials"
+                f"      {participant['participant_id']}  withdrawn from "
+                f"slot {participant['slot']}  {participant['trials']} trials"
             )
     finally:
         store.close()
@@ -791,7 +880,8 @@ def reassign_slot(store, args) -> int:
         print(
             f"{store.path}: is now the database of {store.station.describe()}; "
             + (
-                f"the other stations take slots {rest}-{store.participants - 1} (`thaumatrope plan PROTOCOL --stations N --first-slot {rest}`)"
+                f"the other stations take slots {rest}-{store.participants - 1} "
+                f"(`thaumatrope plan PROTOCOL --stations N --first-slot {rest}`)"
                 if rest < store.participants
                 else "it holds every slot of the study"
             )
@@ -805,7 +895,8 @@ def reassign_slot(store, args) -> int:
     else:
         store.take_over(args.take_over, args.from_station)
         print(
-            f"slot {args.take_over} taken over from station {args.from_station}: the next new participant here may get it; "
+            f"slot {args.take_over} taken over from station {args.from_station}: "
+            "the next new participant here may get it; "
             "merge accepts it once that station has handed it over"
         )
     return 0
@@ -823,8 +914,16 @@ def register_merge(commands) -> None:
             "the station files are never written; --out is replaced atomically."
         ),
     )
-    parser.add_argument("stations", type=Path, nargs="+", metavar="STATION.db", help="station databases (run --station)")
-    parser.add_argument("--out", type=Path, required=True, metavar="STUDY.db", help="merged study database (created or brought up to date)")
+    parser.add_argument(
+        "stations", type=Path, nargs="+", metavar="STATION.db", help="station databases (run --station)"
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        metavar="STUDY.db",
+        help="merged study database (created or brought up to date)",
+    )
     parser.set_defaults(handler=run_merge)
 
 
@@ -854,7 +953,8 @@ def run_merge(args) -> int:
     finally:
         store.close()
     print(
-        f"{args.out}: {len(rows)} stations ({', '.join(r['station'] for r in rows)}), {len(participants)} participants, "
+        f"{args.out}: {len(rows)} stations ({', '.join(r['station'] for r in rows)}), "
+        f"{len(participants)} participants, "
         f"{sum(p['trials'] for p in participants)} trials"
     )
     return 0

@@ -57,7 +57,9 @@ class OneLineParser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     """The parser with every registered subcommand (their parsers are of its class)."""
-    parser = OneLineParser(prog="thaumatrope", description="Stereoscopic volume rendering studies (thaumatrope approach).")
+    parser = OneLineParser(
+        prog="thaumatrope", description="Stereoscopic volume rendering studies (thaumatrope approach)."
+    )
     parser.add_argument("--version", action="version", version=package_version())
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for register in COMMANDS.values():

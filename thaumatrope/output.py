@@ -64,7 +64,9 @@ def check_target(path: Path) -> Path:
     except OSError as error:  # a folder name too long, a permission
         raise InputError(one_line(f"{path}: cannot write ({error.strerror or error})")) from None
     if link:
-        raise InputError(f"{path}: is a symbolic link; refusing to write through it (remove it or give another file name)")
+        raise InputError(
+            f"{path}: is a symbolic link; refusing to write through it (remove it or give another file name)"
+        )
     if folder:
         raise InputError(f"{path}: is a folder, not a file to write")
     if exists and not regular:

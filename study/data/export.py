@@ -47,7 +47,8 @@ BIDS_VERSION = "1.9.0"
 CONDITION_LEVELS = {
     "traditional": "the actual content only (paper: the traditional method)",
     "static": "content and selected feature added in one image (paper: the static combination)",
-    "thaumatrope": "content and selected feature fused by interleaved scanlines and frames (paper: the thaumatrope approach)",
+    "thaumatrope": "content and selected feature fused by interleaved scanlines and frames (paper: "
+                   "the thaumatrope approach)",
 }
 PROBE_LEVELS = {"red": "the red probe", "green": "the green probe"}
 LEVELS = {
@@ -116,7 +117,9 @@ def check_csv_target(path: Path, store: StudyStore, force: bool = False, header:
     path = Path(path)
     _refuse_database(path, store)
     if path.name.endswith(JOURNAL_SUFFIXES):
-        raise InputError(f"{path}: is named as an SQLite journal (-wal, -shm, -journal); give another file to export to")
+        raise InputError(
+            f"{path}: is named as an SQLite journal (-wal, -shm, -journal); give another file to export to"
+        )
     if is_sqlite_file(path):
         raise InputError(f"{path}: is an SQLite database; refusing to overwrite it (give another file name)")
     if force or path.is_symlink() or not path.is_file():
@@ -127,7 +130,9 @@ def check_csv_target(path: Path, store: StudyStore, force: bool = False, header:
     except OSError as error:
         raise InputError(one_line(f"{path}: cannot read the existing file ({error.strerror or error})")) from None
     if first != [header]:
-        raise InputError(f"{path}: exists and is not a thaumatrope CSV export; refusing to replace it (--force replaces it)")
+        raise InputError(
+            f"{path}: exists and is not a thaumatrope CSV export; refusing to replace it (--force replaces it)"
+        )
 
 
 def export_csv(store: StudyStore, path: Path, force: bool = False) -> int:
@@ -186,10 +191,13 @@ def pause_events(frame: pd.DataFrame) -> pd.DataFrame:
 #: BIDS sidecar entries of the pause columns of an events file.
 PAUSE_DESCRIPTIONS = {
     "pause_screen": {
-        "Description": "trial_type pause: the screen the experimenter's Escape dialog replaced (fixation and stimulus: the trial restarted from its fixation; its row's times are the showing after the pause)"
+        "Description": "trial_type pause: the screen the experimenter's Escape dialog replaced (fixation and stimulus: "
+                       "the trial restarted from its fixation; its row's times are the showing after the pause)"
     },
     "pause_shown_s": {"Description": "trial_type pause: how long the interrupted screen had been up", "Units": "s"},
-    "pause_outcome": {"Description": "trial_type pause: resumed (the experimenter went on) or aborted (the session ended)"},
+    "pause_outcome": {
+        "Description": "trial_type pause: resumed (the experimenter went on) or aborted (the session ended)"
+    },
 }
 
 
@@ -339,7 +347,8 @@ def check_bids(store: StudyStore, folder: Path) -> dict[str, str]:
         if label in labels.values():
             other = next(pid for pid, lab in labels.items() if lab == label)
             raise InputError(
-                f"participants {other} and {participant['participant_id']} both become BIDS subject sub-{label}; BIDS labels are letters and digits only"
+                f"participants {other} and {participant['participant_id']} both become BIDS subject sub-{label}; "
+                "BIDS labels are letters and digits only"
             )
         labels[participant["participant_id"]] = label
     return labels
@@ -425,8 +434,9 @@ def export_bids(store: StudyStore, folder: Path, labels: dict[str, str] | None =
 
     written: dict[str, list[Path]] = {}
     descriptions = column_descriptions()
-    descriptions["trial_type"] = {**descriptions["trial_type"], "Levels": {**descriptions["trial_type"].get("Levels", {}),
-                                  "pause": "the experimenter's Escape dialog (duration: the dialog's)"}}  # fmt: skip
+    levels = {**descriptions["trial_type"].get("Levels", {}),
+              "pause": "the experimenter's Escape dialog (duration: the dialog's)"}
+    descriptions["trial_type"] = {**descriptions["trial_type"], "Levels": levels}
     pauses = pauses_frame(store)
     for participant_id, rows in frame.groupby("participant_id", sort=False):
         label = labels[participant_id]
@@ -439,7 +449,9 @@ def export_bids(store: StudyStore, folder: Path, labels: dict[str, str] | None =
             entity = f"_run-{run}" if len(sessions) > 1 else ""
             base = beh / f"sub-{label}_task-depth{entity}_events"
             events = runs.rename(columns={v: k for k, v in EVENTS_COLUMNS.items()})
-            session_pauses = pause_events(pauses[(pauses["participant_id"] == participant_id) & (pauses["session_id"] == session_id)])
+            session_pauses = pause_events(
+                pauses[(pauses["participant_id"] == participant_id) & (pauses["session_id"] == session_id)]
+            )
             if len(session_pauses):  # the pauses among the trials, by onset
                 pause_rows = session_pauses.assign(participant_status=events["participant_status"].iloc[0])
                 events = pd.concat([events.astype(object), pause_rows.astype(object)])  # object: integers stay integers
@@ -449,13 +461,16 @@ def export_bids(store: StudyStore, folder: Path, labels: dict[str, str] | None =
             write_atomically(base.with_suffix(".tsv"), events.to_csv(sep="\t", index=False, na_rep="n/a"))
             sidecar = {
                 "TaskName": "depth",
-                "TaskDescription": "Rate the stereoscopic quality of a volume rendering (0-5), then judge which of a red and a green probe is closer.",
+                "TaskDescription": "Rate the stereoscopic quality of a volume rendering (0-5), "
+                                   "then judge which of a red and a green probe is closer.",
                 "Instructions": str(protocol.get("instructions", "")).strip() or "none given",
                 **institution,
                 **descriptions,
                 **PAUSE_DESCRIPTIONS,
-                "participant_id": {"Description": "BIDS subject (sub-<label>, as the folder); participants.tsv maps it "
-                                                  "to the study's pseudonymous ID (source_id)"},
+                "participant_id": {
+                    "Description": "BIDS subject (sub-<label>, as the folder); participants.tsv maps it "
+                    "to the study's pseudonymous ID (source_id)"
+                },
                 "participant_status": {
                     "Description": "Participation of this participant (active = unfinished, finished, withdrawn)"
                 },
@@ -477,4 +492,6 @@ def _remove_stale_events(beh: Path, label: str, kept: list[Path]) -> None:
             try:
                 path.unlink()
             except OSError as error:
-                raise InputError(one_line(f"{path}: cannot remove an events file of an earlier export ({error.strerror or error})")) from None
+                raise InputError(
+                    one_line(f"{path}: cannot remove an events file of an earlier export ({error.strerror or error})")
+                ) from None

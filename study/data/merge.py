@@ -119,7 +119,9 @@ def _station_rows(connection: sqlite3.Connection, table: str, columns: list[str]
     listed = ", ".join(f'"{c}"' for c in columns)
     if station is None:
         return sorted(connection.execute(f'SELECT {listed} FROM "{table}"').fetchall(), key=repr)
-    rows = connection.execute(f'SELECT {listed} FROM "{table}" WHERE {_of_station(connection, table)}', (station,)).fetchall()
+    rows = connection.execute(
+        f'SELECT {listed} FROM "{table}" WHERE {_of_station(connection, table)}', (station,)
+    ).fetchall()
     return sorted(rows, key=repr)
 
 
@@ -180,13 +182,16 @@ def _create_merged(staging: Path, first: StudyStore) -> sqlite3.Connection:
 
 
 def _design(connection: sqlite3.Connection) -> list[tuple]:
-    return connection.execute("SELECT slot, position, scene, dataset, setting, condition FROM assignments ORDER BY slot, position").fetchall()
+    return connection.execute(
+        "SELECT slot, position, scene, dataset, setting, condition FROM assignments ORDER BY slot, position"
+    ).fetchall()
 
 
 def _check_same_study(source: StudyStore, path: Path, reference: StudyStore, where: str) -> None:
     if source.protocol_sha256 != reference.protocol_sha256:
         raise InputError(
-            f"{path}: holds study {source.name!r} of another protocol (sha256 {source.protocol_sha256[:12]}...) than {where} "
+            f"{path}: holds study {source.name!r} of another protocol (sha256 {source.protocol_sha256[:12]}...) "
+            f"than {where} "
             f"({reference.name!r}, sha256 {reference.protocol_sha256[:12]}...): a merged study holds one protocol"
         )
     if source.simulated != reference.simulated:
@@ -228,7 +233,9 @@ def _merge(sources: list[Path], out: Path, scratch: Path, opened: list[StudyStor
         opened.append(merged)
         if not merged.merged:
             kind = f"the database of {merged.station.describe()}" if merged.station else "a single-database study"
-            raise InputError(f"{out}: is {kind}, not a merged study: --out names a merged study (new, or made by merge)")
+            raise InputError(
+                f"{out}: is {kind}, not a merged study: --out names a merged study (new, or made by merge)"
+            )
     stations: list[_Source] = []
     for path in sources:
         store = _open_copy(Path(path), scratch)
@@ -241,7 +248,8 @@ def _merge(sources: list[Path], out: Path, scratch: Path, opened: list[StudyStor
     for source in stations:
         if reference.name != source.store.name:
             raise InputError(
-                f"{source.path}: holds study {source.store.name!r}, {where} study {reference.name!r}: a merged study holds one study"
+                f"{source.path}: holds study {source.store.name!r}, "
+                f"{where} study {reference.name!r}: a merged study holds one study"
             )
         _check_same_study(source.store, source.path, reference, where)
     names = Counter(s.station.name for s in stations)
@@ -261,7 +269,8 @@ def _merge(sources: list[Path], out: Path, scratch: Path, opened: list[StudyStor
             raise InputError(
                 f"{source.path}: station {source.station.name} of {out} was merged from another database "
                 f"(created {row['created_utc']}, slots {row['first_slot']}-{row['last_slot']}), not this one "
-                f"(created {created}, slots {source.station.first_slot}-{source.station.last_slot}): another study's station?"
+                f"(created {created}, slots {source.station.first_slot}-{source.station.last_slot}): "
+                "another study's station?"
             )
 
     # The whole study after the merge: the stations not listed as merged before, and the listed ones as their files say.
@@ -283,7 +292,9 @@ def _merge(sources: list[Path], out: Path, scratch: Path, opened: list[StudyStor
             "SELECT sp.station, p.participant_id, p.slot, p.status FROM participants p "
             "JOIN station_participants sp USING (participant_id)"
         ).fetchall()
-        transfers += merged.connection.execute("SELECT slot, from_station, to_station, recorded_by FROM slot_transfers").fetchall()
+        transfers += merged.connection.execute(
+            "SELECT slot, from_station, to_station, recorded_by FROM slot_transfers"
+        ).fetchall()
         holders = [h for h in holders if h[0] not in listed]
         transfers = [t for t in transfers if t[3] not in listed]
     for source in stations:
@@ -291,7 +302,9 @@ def _merge(sources: list[Path], out: Path, scratch: Path, opened: list[StudyStor
             (source.station.name, *row)
             for row in source.store.connection.execute("SELECT participant_id, slot, status FROM participants")
         ]
-        transfers += source.store.connection.execute("SELECT slot, from_station, to_station, recorded_by FROM slot_transfers").fetchall()
+        transfers += source.store.connection.execute(
+            "SELECT slot, from_station, to_station, recorded_by FROM slot_transfers"
+        ).fetchall()
     _check_holders(holders, transfers, blocks)
 
     if merged:
@@ -315,7 +328,9 @@ def _merge(sources: list[Path], out: Path, scratch: Path, opened: list[StudyStor
             connection.execute("PRAGMA journal_mode = DELETE")
             problem = connection.execute("PRAGMA integrity_check").fetchone()[0]
             if problem != "ok":
-                raise InputError(one_line(f"{out}: the merged database failed its integrity check ({problem}); nothing written"))
+                raise InputError(
+                    one_line(f"{out}: the merged database failed its integrity check ({problem}); nothing written")
+                )
         finally:
             connection.close()
         with staging.open("rb+") as handle:
@@ -336,9 +351,12 @@ def _merge(sources: list[Path], out: Path, scratch: Path, opened: list[StudyStor
 
 
 def _check_holders(
-    holders: list[tuple[str, str, int, str]], transfers: list[tuple[int, str, str, str]], blocks: dict[str, tuple[int, int]]
+    holders: list[tuple[str, str, int, str]],
+    transfers: list[tuple[int, str, str, str]],
+    blocks: dict[str, tuple[int, int]],
 ) -> None:
-    """Refuse an ID at two stations, a slot held at two, a slot held outside its block without a two-sided reassignment."""
+    """Refuse an ID at two stations, a slot held at two, a slot held outside its block without a
+    two-sided reassignment."""
     stations_of: dict[str, set[str]] = {}
     for station, participant, _, _ in holders:
         stations_of.setdefault(participant, set()).add(station)
@@ -366,8 +384,11 @@ def _check_holders(
                 f"merge: {participant} holds slot {slot} at station {station}, in no block of the stations merged: "
                 "merge the station whose block holds it too"
             )
-        missing = [f"station {end} ({how})" for end, how in ((home, "slots --hand-over"), (station, "slots --take-over"))
-                   if (slot, home, station, end) not in recorded]
+        missing = [
+            f"station {end} ({how})"
+            for end, how in ((home, "slots --hand-over"), (station, "slots --take-over"))
+            if (slot, home, station, end) not in recorded
+        ]
         if missing:
             raise InputError(
                 f"merge: {participant} holds slot {slot} of station {home}'s block at station {station} without the "
@@ -385,7 +406,8 @@ def _check_nothing_lost(merged: StudyStore, source: _Source) -> None:
         lost[table] = sum((before - now).values())
     if any(lost.values()):
         raise InputError(
-            f"{source.path}: lacks {lost['participants']} participant(s) and {lost['trials']} trial(s) merged from station "
+            f"{source.path}: lacks {lost['participants']} participant(s) "
+            f"and {lost['trials']} trial(s) merged from station "
             f"{source.station.name} before (an older copy of the station's file?); nothing written"
         )
 
@@ -398,23 +420,33 @@ def _apply(connection: sqlite3.Connection, stations: list[_Source], known: dict[
         for source in stations:
             name = source.station.name
             db = source.store.connection
-            mine = [r[0] for r in connection.execute("SELECT participant_id FROM station_participants WHERE station = ?", (name,))]
+            mine = [
+                r[0]
+                for r in connection.execute(
+                    "SELECT participant_id FROM station_participants WHERE station = ?", (name,)
+                )
+            ]
             theirs = [r[0] for r in db.execute("SELECT participant_id FROM participants")]
             merged_tables = _per_station_tables(connection)
             for table, columns in source.tables.items():
                 if table in merged_tables and merged_tables[table] != columns:
                     raise InputError(
-                        f"{source.path}: table {table} has other columns than in the merged study ({', '.join(columns)}): "
+                        f"{source.path}: "
+                        f"table {table} has other columns than in the merged study ({', '.join(columns)}): "
                         "station files of another thaumatrope version?"
                     )
             merged_level = _study_level_rows(connection)
             for table, rows in _study_level_rows(db).items():
                 if table not in merged_level:
-                    raise InputError(f"{source.path}: table {table} is not in the merged study: station files of another version?")
+                    raise InputError(
+                        f"{source.path}: table {table} is not in the merged study: station files of another version?"
+                    )
                 if rows != merged_level[table]:
                     raise InputError(f"{source.path}: table {table} differs from that of the merged study")
             transfers = sorted(db.execute("SELECT * FROM slot_transfers").fetchall())
-            recorded = sorted(connection.execute("SELECT * FROM slot_transfers WHERE recorded_by = ?", (name,)).fetchall())
+            recorded = sorted(
+                connection.execute("SELECT * FROM slot_transfers WHERE recorded_by = ?", (name,)).fetchall()
+            )
             differs = name not in known or sorted(mine) != sorted(theirs) or transfers != recorded
             for table in set(source.tables) | set(merged_tables):
                 if differs:
@@ -425,7 +457,11 @@ def _apply(connection: sqlite3.Connection, stations: list[_Source], known: dict[
             trials_before = len(_station_rows(connection, "trials", ["participant_id"], name))
             if differs:
                 _replace_station(connection, source, merged_tables, transfers)
-            changes.append(StationChange(name, source.path, differs, len(theirs), _count(db, "trials"), _count(db, "trials") - trials_before))
+            changes.append(
+                StationChange(
+                    name, source.path, differs, len(theirs), _count(db, "trials"), _count(db, "trials") - trials_before
+                )
+            )
     except BaseException:
         connection.execute("ROLLBACK")
         raise

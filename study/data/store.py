@@ -224,7 +224,8 @@ def check_participant_id(participant_id: str) -> str:
     """``participant_id`` if it is a pseudonymous ID (``[A-Za-z0-9_-]{1,32}``), else InputError."""
     if not PARTICIPANT_ID.fullmatch(participant_id):
         raise InputError(
-            f"participant ID {participant_id!r} refused: use 1 to 32 letters, digits, '_' or '-' (a pseudonym, never a name)"
+            f"participant ID {participant_id!r} refused: use 1 to 32 letters, "
+            "digits, '_' or '-' (a pseudonym, never a name)"
         )
     return participant_id
 
@@ -336,11 +337,16 @@ def _check_study_row(path: Path, connection: sqlite3.Connection) -> None:
     name, participants = connection.execute("SELECT name, participants FROM study").fetchone()
     if not isinstance(name, str) or not STUDY_NAME.fullmatch(name):
         raise InputError(
-            one_line(f"{path}: damaged study table: the study name {str(name)[:80]!r} is not 1 to 64 letters, digits, '_' or '-'")
+            one_line(
+                f"{path}: damaged study table: "
+                f"the study name {str(name)[:80]!r} is not 1 to 64 letters, digits, '_' or '-'"
+            )
         )
     most = schema("protocol")["properties"]["participants"]["maximum"]
     if not isinstance(participants, int) or not 1 <= participants <= most:
-        raise InputError(f"{path}: damaged study table: {str(participants)[:40]} participant slots (a protocol has 1 to {most})")
+        raise InputError(
+            f"{path}: damaged study table: {str(participants)[:40]} participant slots (a protocol has 1 to {most})"
+        )
     rows = connection.execute("SELECT rowid, participant_id, slot, status FROM participants ORDER BY rowid")
     for number, (_, participant_id, slot, status) in enumerate(rows, start=1):
         if not isinstance(participant_id, str) or not PARTICIPANT_ID.fullmatch(participant_id):
@@ -348,7 +354,9 @@ def _check_study_row(path: Path, connection: sqlite3.Connection) -> None:
         elif not isinstance(slot, int) or not 0 <= slot < participants:
             problem = f"slot {str(slot)[:40]} of participant {participant_id} is not one of the {participants} slots"
         elif status not in ("active", "finished", "withdrawn"):
-            problem = f"status {str(status)[:40]!r} of participant {participant_id} is not active, finished or withdrawn"
+            problem = (
+                f"status {str(status)[:40]!r} of participant {participant_id} is not active, finished or withdrawn"
+            )
         else:
             continue
         raise InputError(f"{path}: damaged participants table: row {number}: {problem}")
@@ -394,7 +402,16 @@ class StudyStore:
         row = connection.execute(
             "SELECT name, title, protocol_sha256, seed, participants, conditions, simulated, created_utc FROM study"
         ).fetchone()
-        self.name, self.title, self.protocol_sha256, self.seed, self.participants, conditions, simulated, self.created_utc = row
+        (
+            self.name,
+            self.title,
+            self.protocol_sha256,
+            self.seed,
+            self.participants,
+            conditions,
+            simulated,
+            self.created_utc,
+        ) = row
         self.conditions = tuple(json.loads(conditions))
         self.simulated = bool(simulated)
         tables = {r[0] for r in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
@@ -428,7 +445,9 @@ class StudyStore:
             raise InputError(f"{path}: cannot write to the study database: the file is read-only")
         connection = None
         try:
-            connection = connect_read_only(path) if read_only else sqlite3.connect(path, isolation_level=None, timeout=30.0)
+            connection = (
+                connect_read_only(path) if read_only else sqlite3.connect(path, isolation_level=None, timeout=30.0)
+            )
             check = connection.execute("PRAGMA quick_check").fetchall()
             if check != [("ok",)]:
                 raise InputError(one_line(f"{path}: damaged SQLite database ({check[0][0]})"))
@@ -438,13 +457,15 @@ class StudyStore:
             rows = connection.execute("SELECT store_format FROM study").fetchall()
             if len(rows) != 1 or rows[0][0] != STORE_FORMAT:
                 raise InputError(
-                    f"{path}: study table of another thaumatrope version (store format {rows[0][0] if rows else 'missing'}, this version reads {STORE_FORMAT})"
+                    f"{path}: study table of another thaumatrope version (store format "
+                    f"{rows[0][0] if rows else 'missing'}, this version reads {STORE_FORMAT})"
                 )
             _check_study_row(path, connection)
             columns = tuple(r[1] for r in connection.execute("PRAGMA table_info(trials)"))
             if columns != ("trial_id", *TRIAL_COLUMNS):
                 raise InputError(
-                    f"{path}: trials table of another thaumatrope version (columns differ from data_schema/trial.schema.json)"
+                    f"{path}: "
+                    "trials table of another thaumatrope version (columns differ from data_schema/trial.schema.json)"
                 )
             connection.execute("PRAGMA synchronous = FULL")
             connection.execute("PRAGMA foreign_keys = ON")
@@ -452,7 +473,9 @@ class StudyStore:
         except (sqlite3.Error, ValueError, TypeError) as error:
             if connection is not None:
                 connection.close()
-            raise InputError(one_line(f"{path}: not a readable thaumatrope study database ({error}){read_only_hint(path)}")) from None
+            raise InputError(
+                one_line(f"{path}: not a readable thaumatrope study database ({error}){read_only_hint(path)}")
+            ) from None
         except InputError:
             if connection is not None:
                 connection.close()
@@ -460,7 +483,12 @@ class StudyStore:
 
     @classmethod
     def create(
-        cls, path: str | Path, protocol: Protocol, simulated: bool, software_version: str, station: Station | None = None
+        cls,
+        path: str | Path,
+        protocol: Protocol,
+        simulated: bool,
+        software_version: str,
+        station: Station | None = None,
     ) -> StudyStore:
         """Create the database of ``protocol`` (design recorded) atomically; open it if another process just did.
 
@@ -488,7 +516,9 @@ class StudyStore:
             except FileExistsError:
                 pass  # created meanwhile by another process: open and check that one
         except (OSError, sqlite3.Error) as error:  # a full disk, most often: nothing is left behind
-            raise InputError(one_line(f"{path}: cannot create the study database ({error}); nothing was written")) from None
+            raise InputError(
+                one_line(f"{path}: cannot create the study database ({error}); nothing was written")
+            ) from None
         finally:
             connection.close()
             _remove_database_files(staging)
@@ -570,7 +600,8 @@ class StudyStore:
         if simulated != self.simulated:
             held = "simulated participants" if self.simulated else "people"
             raise InputError(
-                f"{self.path}: holds {held}; simulated participants and people never share a database: use another --data file"
+                f"{self.path}: holds {held}; "
+                "simulated participants and people never share a database: use another --data file"
             )
 
     @contextmanager
@@ -595,8 +626,10 @@ class StudyStore:
                 except sqlite3.Error:
                     pass
             raise InputError(
-                one_line(f"{self.path}: cannot write to the study database ({error}); every trial finished before is kept: "
-                         "free space and run the same command to resume")
+                one_line(
+                    f"{self.path}: cannot write to the study database ({error}); every trial finished before is kept: "
+                    "free space and run the same command to resume"
+                )
             ) from None
 
     # ------------------------------------------------------------------ participants
@@ -604,7 +637,8 @@ class StudyStore:
     def plan(self, slot: int) -> list[Assignment]:
         """The recorded trials of ``slot``, in order."""
         rows = self.connection.execute(
-            "SELECT slot, position, scene, dataset, setting, condition FROM assignments WHERE slot = ? ORDER BY position",
+            "SELECT slot, position, scene, dataset, setting, "
+            "condition FROM assignments WHERE slot = ? ORDER BY position",
             (slot,),
         ).fetchall()
         return [Assignment(*row) for row in rows]
@@ -619,7 +653,8 @@ class StudyStore:
     def _refuse(self, participant_id: str, row: tuple[int, str] | None) -> None:
         if self.merged:
             raise InputError(
-                f"{self.path}: is a merged study (thaumatrope merge): run participants at their station, then merge again"
+                f"{self.path}: is a merged study (thaumatrope merge): "
+                "run participants at their station, then merge again"
             )
         if row is None and not self.free_slots() and self.station is not None:
             raise InputError(
@@ -633,15 +668,22 @@ class StudyStore:
             )
         if row is not None and row[1] == "finished":
             raise InputError(
-                f"{self.path}: participant {participant_id} has finished (slot {row[0]}); a finished participant is never run again"
+                f"{self.path}: participant {participant_id} has finished (slot {row[0]}); "
+                "a finished participant is never run again"
             )
         if row is not None and row[1] == "withdrawn":
             raise InputError(
-                f"{self.path}: participant {participant_id} was withdrawn (slot {row[0]} given back); run them with a new ID"
+                f"{self.path}: participant {participant_id} was withdrawn (slot {row[0]} given back); "
+                "run them with a new ID"
             )
 
     def enrol(
-        self, participant_id: str, responder: str, stand_in_datasets: list[str], software_version: str, new: bool = False
+        self,
+        participant_id: str,
+        responder: str,
+        stand_in_datasets: list[str],
+        software_version: str,
+        new: bool = False,
     ) -> Enrolment:
         """Allocate a slot to a new participant, or resume an interrupted one; start a session.
 
@@ -660,7 +702,8 @@ class StudyStore:
             if row is None:
                 slot = self.free_slots()[0]
                 db.execute(
-                    "INSERT INTO participants (participant_id, slot, status, simulated, enrolled_utc) VALUES (?, ?, 'active', ?, ?)",
+                    "INSERT INTO participants (participant_id, slot, status, "
+                    "simulated, enrolled_utc) VALUES (?, ?, 'active', ?, ?)",
                     (participant_id, slot, int(self.simulated), utc_now()),
                 )
             else:
@@ -670,7 +713,8 @@ class StudyStore:
                 (participant_id,),
             )
             cursor = db.execute(
-                "INSERT INTO sessions (participant_id, started_utc, software_version, responder, stand_in_datasets) VALUES (?, ?, ?, ?, ?)",
+                "INSERT INTO sessions (participant_id, started_utc, software_version, "
+                "responder, stand_in_datasets) VALUES (?, ?, ?, ?, ?)",
                 (participant_id, utc_now(), software_version, responder, json.dumps(stand_in_datasets)),
             )
             done = frozenset(
@@ -694,7 +738,8 @@ class StudyStore:
             ).fetchone()
             if status is None or status[0] != "active":
                 raise InputError(
-                    f"{self.path}: participant {row['participant_id']} is no longer active ({status[0] if status else 'unknown'}): trial not written"
+                    f"{self.path}: participant {row['participant_id']} is no longer "
+                    f"active ({status[0] if status else 'unknown'}): trial not written"
                 )
             try:
                 db.execute(
@@ -703,7 +748,8 @@ class StudyStore:
                 )
             except sqlite3.IntegrityError:
                 raise InputError(
-                    f"{self.path}: trial {row['order_position']} ({row['scene']}) of participant {row['participant_id']} is already written; "
+                    f"{self.path}: trial {row['order_position']} ({row['scene']}) "
+                    f"of participant {row['participant_id']} is already written; "
                     "is the participant running in another process?"
                 ) from None
             if last:
@@ -718,7 +764,8 @@ class StudyStore:
                 )
 
     def end_session(self, session_id: int, outcome: str) -> None:
-        """Mark a session ended (``interrupted`` after Ctrl-C, an abort or an error; a killed one stays open until resumed)."""
+        """Mark a session ended (``interrupted`` after Ctrl-C, an abort or an error; a killed one
+        stays open until resumed)."""
         with self._transaction() as db:
             db.execute(
                 "UPDATE sessions SET ended_utc = ?, outcome = ? WHERE session_id = ? AND outcome IS NULL",
@@ -729,7 +776,9 @@ class StudyStore:
         """Withdraw an unfinished participant and free their slot for the next new participant; return the slot."""
         check_participant_id(participant_id)
         if self.merged:
-            raise InputError(f"{self.path}: is a merged study: give the slot back in the station's own database, then merge again")
+            raise InputError(
+                f"{self.path}: is a merged study: give the slot back in the station's own database, then merge again"
+            )
         with self._transaction() as db:
             row = db.execute(
                 "SELECT slot, status FROM participants WHERE participant_id = ?", (participant_id,)
@@ -877,7 +926,8 @@ class StudyStore:
         ).fetchall()
 
     def pause_events(self, columns: tuple[str, ...]) -> list[tuple]:
-        """``columns`` of every Escape dialog, in the order they were written; none where no person's session has run."""
+        """``columns`` of every Escape dialog, in the order they were written; none where no
+        person's session has run."""
         exists = self.connection.execute(
             "SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'pause_events'"
         ).fetchone()
@@ -903,7 +953,8 @@ class StudyStore:
     # ------------------------------------------------------------------ stations
 
     def station_slots(self) -> set[int] | None:
-        """The slots this station may allocate: its block, less those handed over, plus those taken over (None: no station)."""
+        """The slots this station may allocate: its block, less those handed over, plus those taken
+        over (None: no station)."""
         if self.station is None:
             return None
         transfers = self.connection.execute("SELECT slot, from_station, to_station FROM slot_transfers").fetchall()
@@ -916,7 +967,8 @@ class StudyStore:
         """Refuse ``run --station`` on a database of another station, or of no station (and a merged study)."""
         if self.merged:
             raise InputError(
-                f"{self.path}: is a merged study (thaumatrope merge): run participants at their station, then merge again"
+                f"{self.path}: is a merged study (thaumatrope merge): "
+                "run participants at their station, then merge again"
             )
         if station is None or station == self.station:
             return
@@ -950,7 +1002,8 @@ class StudyStore:
         return result
 
     def become_station(self, station: Station) -> None:
-        """Make a single-database study the database of ``station`` (its block from slot 0, holding every slot run here).
+        """Make a single-database study the database of ``station`` (its block from slot 0, holding
+        every slot run here).
 
         For a study that outgrows one laptop: this database keeps its rows and from now on
         allocates only its block; the other stations take the slots after it.
@@ -977,7 +1030,9 @@ class StudyStore:
                 if statement.strip() and name not in tables:
                     db.execute(statement)
             db.execute(STATION_TRIGGER)
-            db.execute("INSERT INTO stations VALUES (?, ?, ?, ?, NULL)", (station.name, 0, station.last_slot, utc_now()))
+            db.execute(
+                "INSERT INTO stations VALUES (?, ?, ?, ?, NULL)", (station.name, 0, station.last_slot, utc_now())
+            )
         self.station = station
 
     def hand_over(self, slot: int, to_station: str) -> None:
@@ -1001,7 +1056,8 @@ class StudyStore:
             )
 
     def take_over(self, slot: int, from_station: str) -> None:
-        """Record that this station runs ``slot`` of ``from_station``'s block (that station hands it over; merge checks both)."""
+        """Record that this station runs ``slot`` of ``from_station``'s block (that station hands
+        it over; merge checks both)."""
         check_station_name(from_station)
         if self.station is None:
             raise InputError(f"{self.path}: is not a station's database: a slot is taken over between stations")
@@ -1051,4 +1107,7 @@ class StudyStore:
             f"SELECT {', '.join(TRIAL_COLUMNS)} FROM trials ORDER BY slot, participant_id, order_position"
         ).fetchall()
         # Only 0 and 1 are booleans (typed_cell): any other cell stays as stored, for the schema check to name.
-        return [{c: (typed_cell(v, TRIAL_PROPERTIES[c]) if c in BOOLEAN_COLUMNS else v) for c, v in zip(TRIAL_COLUMNS, r)} for r in rows]
+        return [
+            {c: (typed_cell(v, TRIAL_PROPERTIES[c]) if c in BOOLEAN_COLUMNS else v) for c, v in zip(TRIAL_COLUMNS, r)}
+            for r in rows
+        ]

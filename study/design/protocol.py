@@ -30,7 +30,8 @@ from thaumatrope.errors import InputError, one_line
 
 #: The phantom a missing dataset's stand-in uses unless ``stand_in_phantom`` says otherwise.
 DEFAULT_STAND_IN_PHANTOM = "shepp_logan"
-#: Key names of more than one character that the window (``study.presentation.display.KEY_NAMES``) produces for a response.
+#: Key names of more than one character that the window
+#: (``study.presentation.display.KEY_NAMES``) produces for a response.
 NAMED_KEYS = ("space", "return")
 #: The key that opens the abort prompt during a session: never a response.
 ABORT_KEY = "escape"
@@ -120,7 +121,8 @@ def load_protocol(path: str | Path) -> Protocol:
     for label, entry in document.get("datasets", {}).items():
         if label not in known:
             raise InputError(
-                f"{path}: datasets.{label}: no scene of the protocol shows dataset {label!r} (known: {', '.join(sorted(known))})"
+                f"{path}: datasets.{label}: no scene of the protocol shows dataset {label!r} (known: "
+                f"{', '.join(sorted(known))})"
             )
         shape = entry.get("stand_in_shape")
         datasets[label] = DatasetInfo(
@@ -227,7 +229,8 @@ def _load_scenes(entries: list[str], path: Path) -> tuple[list[StudyScene], dict
             raise InputError(one_line(f"{where}: cannot read {entry} ({error})")) from None
         if not scene.dataset or not scene.setting:
             raise InputError(
-                f"{where}: {entry} names no dataset or no setting (a study pools scenes by dataset; settings are A and B)"
+                f"{where}: {entry} names no dataset or no setting (a study pools scenes by dataset; "
+                "settings are A and B)"
             )
         if scene.probes is None:
             raise InputError(f"{where}: {entry} has no [probes]: the depth judgment needs a red and a green probe")
@@ -249,9 +252,11 @@ def _check_pairs(scenes: list[StudyScene], path: Path) -> None:
         names = ", ".join(s.name for s in members)
         if len(members) != 2:
             raise InputError(
-                f"{path}: scenes: dataset {dataset!r} has {len(members)} scene(s) ({names}); each dataset needs exactly two (settings A and B)"
+                f"{path}: scenes: dataset {dataset!r} has {len(members)} scene(s) "
+                f"({names}); each dataset needs exactly two (settings A and B)"
             )
         if members[0].setting == members[1].setting:
             raise InputError(
-                f"{path}: scenes: both scenes of dataset {dataset!r} ({names}) have setting {members[0].setting!r}; they need different settings"
+                f"{path}: scenes: both scenes of dataset {dataset!r} ({names}) "
+                f"have setting {members[0].setting!r}; they need different settings"
             )

@@ -69,7 +69,8 @@ def require_volumes(protocol: Protocol, stand_in: bool) -> dict[str, list[StudyS
             parts.append(f"scene {', '.join(s.name for s in scenes)} needs {what} at {path}")
         raise InputError(
             f"{protocol.path}: {len(missing)} volume file(s) missing: {'; '.join(parts)}; "
-            "supply them there or set THAUMATROPE_VOLUMES to the folder that holds them, or run with --stand-in for a dry run"
+            "supply them there or set THAUMATROPE_VOLUMES to the folder that holds them, "
+            "or run with --stand-in for a dry run"
         )
     for scenes in missing.values():
         dataset = scenes[0].dataset
@@ -93,7 +94,10 @@ def protocol_probe_problems(protocol: Protocol) -> list[str]:
     for study_scene in protocol.scenes:
         if volume_file_present(study_scene.scene):
             where = str(study_scene.path)
-            problems += [f"{where}: {line}" for line in scene_probe_problems(study_scene.scene, prepare_volume(study_scene.scene))]
+            problems += [
+                f"{where}: {line}"
+                for line in scene_probe_problems(study_scene.scene, prepare_volume(study_scene.scene))
+            ]
     return problems
 
 
@@ -116,7 +120,10 @@ class StudyStimuli:
                 scene = dataclasses.replace(
                     scene, volume={"phantom": info.stand_in_phantom, "resolution": list(info.stand_in_shape)}
                 )
-                source = f"stand-in: {info.stand_in_phantom} phantom {'x'.join(map(str, info.stand_in_shape))} for the missing {study_scene.scene.volume['path']}"
+                source = (
+                    f"stand-in: {info.stand_in_phantom} phantom {'x'.join(map(str, info.stand_in_shape))} "
+                    f"for the missing {study_scene.scene.volume['path']}"
+                )
             else:
                 source = scene.volume.get("path") or f"phantom: {scene.volume['phantom']}"
             spec = json.dumps(scene.volume, sort_keys=True)
@@ -126,7 +133,8 @@ class StudyStimuli:
             truth = probe_truth(scene, volume)
             if truth["nearer"] == "tie":
                 raise InputError(
-                    f"{study_scene.path}: the red and green probes are at the same depth: the depth judgment has no answer"
+                    f"{study_scene.path}: the red and green probes are at the same depth: "
+                    "the depth judgment has no answer"
                 )
             self.scenes[study_scene.name] = PreparedScene(
                 study_scene, scene, volume, truth["nearer"], truth["depth_difference_mm"], replaced, source
@@ -150,7 +158,10 @@ class StudyStimuli:
         red = nearer.count("red")
         if abs(red - len(nearer) / 2) <= 1:
             return None
-        return f"the red probe is the nearer one in {red} of {len(nearer)} scenes: answering always red would score {red / len(nearer):.0%}"
+        return (
+            f"the red probe is the nearer one in {red} of {len(nearer)} scenes: "
+            f"answering always red would score {red / len(nearer):.0%}"
+        )
 
 
 def fit_size(size: tuple[int, int], view: tuple[int, int]) -> tuple[int, int]:
@@ -170,7 +181,9 @@ def fit_size(size: tuple[int, int], view: tuple[int, int]) -> tuple[int, int]:
     return fitted_width, fitted_height
 
 
-def fitted_protocol(protocol: Protocol, view: tuple[int, int]) -> tuple[Protocol, dict[str, tuple[tuple[int, int], tuple[int, int]]]]:
+def fitted_protocol(
+    protocol: Protocol, view: tuple[int, int]
+) -> tuple[Protocol, dict[str, tuple[tuple[int, int], tuple[int, int]]]]:
     """``protocol`` with every scene larger than ``view`` (one eye's ``(rows, columns)``) fitted to it.
 
     Only the camera's pixel count changes (:func:`fit_size`); its physical screen width, viewing
@@ -194,7 +207,9 @@ def fitted_protocol(protocol: Protocol, view: tuple[int, int]) -> tuple[Protocol
 
 def describe_fits(fits: dict[str, tuple[tuple[int, int], tuple[int, int]]]) -> str:
     """``"frog_A 1024x768 -> 960x720, ..."`` (what a session records of its fitted stimuli)."""
-    return ", ".join(f"{name} {'x'.join(map(str, size))} -> {'x'.join(map(str, fitted))}" for name, (size, fitted) in fits.items())
+    return ", ".join(
+        f"{name} {'x'.join(map(str, size))} -> {'x'.join(map(str, fitted))}" for name, (size, fitted) in fits.items()
+    )
 
 
 #: ``(done, total, elapsed_s)`` before each stimulus is rendered and once after the last.
@@ -252,7 +267,9 @@ def prepare_stimuli(
             key = stimuli.stimulus_hash(name, condition)
             if (name, condition) in missing and windowed is None:
                 windowed = prepare_volume(prepared.scene, prepared.volume)
-            with offscreen_rendering() if (name, condition) in missing else nullcontext():  # a window's context stays reachable
+            with (
+                offscreen_rendering() if (name, condition) in missing else nullcontext()
+            ):  # a window's context stays reachable
                 folder, built = cached_stimulus(prepared.scene, condition, key, cache_dir, caster, windowed, record)
             folders[(name, condition)] = folder
             written = built.record if built is not None else json.loads((folder / "stimulus.json").read_text())
@@ -263,8 +280,9 @@ def prepare_stimuli(
         progress(done, len(missing), time.monotonic() - started)
     if outside and not stimuli.brightness_override:
         raise InputError(
-            f"{len(outside)} stimuli out of brightness tolerance: {'; '.join(outside)}; a scene in mode paper can ask for "
-            "[thaumatrope] brightness = \"linear\", a small --stimulus-size matches worse; or run with "
+            f"{len(outside)} stimuli out of brightness tolerance: "
+            f"{'; '.join(outside)}; a scene in mode paper can ask for "
+            '[thaumatrope] brightness = "linear", a small --stimulus-size matches worse; or run with '
             "--override-brightness (recorded in every trial row)"
         )
     return folders
@@ -274,9 +292,11 @@ def brightness_miss(brightness: dict) -> str:
     """How a stimulus.json ``brightness`` misses its tolerance, in a few words."""
     ratio, tolerance = brightness["luminance_ratio"], brightness["tolerance"]
     shown = "n/a" if ratio is None else f"{ratio:.3f}"
-    return (f"luminance {shown} of the traditional (within {tolerance['luminance']:.0%}), "
-            f"{brightness['clipped_share']:.1%} clipped (at most {tolerance['clipped_share']:.0%}), mode {brightness['mode']}")
-
+    return (
+        f"luminance {shown} of the traditional (within {tolerance['luminance']:.0%}), "
+        f"{brightness['clipped_share']:.1%} clipped (at most {tolerance['clipped_share']:.0%}), "
+        f"mode {brightness['mode']}"
+    )
 
 
 def time_left(done: int, total: int, elapsed_s: float) -> str:

@@ -95,7 +95,8 @@ class ObserverModel:
         absent = sorted(set(self.p_correct_by_dataset) - set(shown))
         if self.source is not None and absent:
             raise InputError(
-                f"{self.source}: p_correct_by_dataset.{absent[0]}: the protocol {protocol.path} shows no dataset {absent[0]!r} "
+                f"{self.source}: p_correct_by_dataset.{absent[0]}: "
+                f"the protocol {protocol.path} shows no dataset {absent[0]!r} "
                 f"(it shows {', '.join(shown)})"
             )
 

@@ -205,7 +205,9 @@ def retarget_scanlines(
     feature = np.where(on_image_rows, first, second)
     shown = lines >= 0
     on_eye_lines = np.zeros(first.shape[0], dtype=bool)
-    on_eye_lines[shown] = feature_row_pattern(int(lines.max()) + 1, period, feature_rows)[lines[shown]] if shown.any() else []
+    on_eye_lines[shown] = (
+        feature_row_pattern(int(lines.max()) + 1, period, feature_rows)[lines[shown]] if shown.any() else []
+    )
     on_eye_lines = on_eye_lines[:, None, None]
     return [np.where(on_eye_lines, feature, content), np.where(on_eye_lines, content, feature)]
 

@@ -40,7 +40,8 @@ KEY_CLOCK = "glfw.get_time (s)"
 
 @dataclass(frozen=True)
 class Key:
-    """One key event: its name (``"r"``, ``"3"``, ``"escape"``), whether it is an auto-repeat, its stamp (:data:`KEY_CLOCK`)."""
+    """One key event: its name (``"r"``, ``"3"``, ``"escape"``), whether it is an auto-repeat, its
+    stamp (:data:`KEY_CLOCK`)."""
 
     name: str
     repeat: bool
@@ -73,15 +74,21 @@ class Refresh:
 def refresh_problem(layout: Layout, refresh: Refresh) -> str | None:
     """Why this display cannot show the thaumatrope alternation as the paper did (None: it can)."""
     if not refresh.vsync and refresh.paced_hz is None:
-        nominal = f"the monitor reports {refresh.nominal_hz:g} Hz" if refresh.nominal_hz else "the monitor reports no rate"
-        return f"vsync is not in effect (flips at {refresh.measured_hz:.0f} Hz, {nominal}): frames cannot alternate on every refresh"
+        nominal = (
+            f"the monitor reports {refresh.nominal_hz:g} Hz" if refresh.nominal_hz else "the monitor reports no rate"
+        )
+        return (
+            f"vsync is not in effect (flips at {refresh.measured_hz:.0f} Hz, {nominal}): "
+            "frames cannot alternate on every refresh"
+        )
     if not refresh.vsync:
         return "vsync is not in effect: flips are paced by a software clock, not by the display"
     per_eye = refresh.measured_hz / (2 if layout.mode in FRAME_SEQUENTIAL else 1)
     if per_eye < MIN_EYE_HZ:
         return (
             f"{refresh.measured_hz:.1f} Hz {'frame-sequential ' if layout.mode in FRAME_SEQUENTIAL else ''}"
-            f"gives {per_eye:.1f} Hz per eye, under {MIN_EYE_HZ:g} Hz (the paper: 60 Hz per eye, 120 Hz frame-sequential)"
+            f"gives {per_eye:.1f} Hz per eye, under {MIN_EYE_HZ:g} Hz (the paper: "
+            "60 Hz per eye, 120 Hz frame-sequential)"
         )
     return None
 
@@ -115,7 +122,8 @@ def _init_glfw() -> bool:
 
 
 def planned_framebuffer(screen: int, fullscreen: bool, size: tuple[int, int]) -> tuple[int, int] | None:
-    """``(rows, columns)`` the window will have, asked of the monitor without opening it (None: no such screen or no display).
+    """``(rows, columns)`` the window will have, asked of the monitor without opening it (None: no
+    such screen or no display).
 
     Fullscreen: the monitor's mode; else ``size`` (width, height). A HiDPI desktop may give the
     window a larger framebuffer; :class:`Window` has the real one.
@@ -149,7 +157,8 @@ class Window:
         """``first_text``: a windowed window stays hidden until it shows this text, so it is never seen black."""
         if not _init_glfw():
             raise InputError(
-                f"cannot open a window: no display ({(glfw.get_error()[1] or b'glfw.init failed').decode(errors='replace')}); is DISPLAY set?"
+                "cannot open a window: "
+                f"no display ({(glfw.get_error()[1] or b'glfw.init failed').decode(errors='replace')}); is DISPLAY set?"
             )
         monitors = glfw.get_monitors()
         if not 0 <= screen < len(monitors):
@@ -262,9 +271,12 @@ class Window:
         self._draw_buffer(GL_BACK)
 
     def flip(self) -> float:
-        """Poll the keys, swap at the next vertical blank, wait until done, poll again; the flip's time (glfw clock, s)."""
+        """Poll the keys, swap at the next vertical blank, wait until done, poll again; the flip's
+        time (glfw clock, s)."""
         glfw.poll_events()  # keys pressed before this swap are stamped before it
-        if self.pace_s is not None:  # the next tick of a fixed clock, as a vertical blank: a late frame waits for the next
+        if (
+            self.pace_s is not None
+        ):  # the next tick of a fixed clock, as a vertical blank: a late frame waits for the next
             ticks = max(1, math.ceil((glfw.get_time() - self._tick) / self.pace_s))
             self._tick += ticks * self.pace_s
             while (wait := self._tick - glfw.get_time()) > 0:
@@ -298,7 +310,8 @@ class Window:
         return np.frombuffer(data, np.uint8).reshape(rows, columns, 3)[::-1]
 
     def measure_refresh(self, frames: int = 60, warm_up: int = 10, overlay: moderngl.Texture | None = None) -> Refresh:
-        """Flip ``warm_up`` then ``frames`` frames (blank, or ``overlay``); the median interval of the latter gives the rate.
+        """Flip ``warm_up`` then ``frames`` frames (blank, or ``overlay``); the median interval of
+        the latter gives the rate.
 
         Where vsync cannot hold, fewer frames give the rate (a software-rendered Xvfb window draws
         at 15-70 Hz, and every frame there is felt at the start of a session): flips paced by a

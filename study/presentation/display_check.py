@@ -51,7 +51,9 @@ def display_check(window: Window, seconds: float) -> tuple[bool, FrameStats]:
     letters = eye_letters(view)
     pair = (window.texture(letters["left"]), window.texture(letters["right"]))
     ask = window.texture(
-        text_screen("Left eye: L only. Right eye: R only.\nExperimenter: Y = right, N = wrong (swapped or both)", view, "bottom")
+        text_screen(
+            "Left eye: L only. Right eye: R only.\nExperimenter: Y = right, N = wrong (swapped or both)", view, "bottom"
+        )
     )
     confirmed = None
     window.draw(pair, ask)
@@ -60,7 +62,9 @@ def display_check(window: Window, seconds: float) -> tuple[bool, FrameStats]:
         window.draw(pair, ask)
         window.flip()
         for key in window.take_keys():
-            if key.time_s >= onset and not key.repeat and key.name in ("y", "n", "escape"):  # never a key queued before the question
+            if (
+                key.time_s >= onset and not key.repeat and key.name in ("y", "n", "escape")
+            ):  # never a key queued before the question
                 confirmed = key.name == "y"
     size = (min(view[0], 480), min(view[1], 640))
     lines = eye_lines(window.layout, window.framebuffer, size[0])
@@ -75,7 +79,12 @@ def display_check(window: Window, seconds: float) -> tuple[bool, FrameStats]:
 
 
 def check_verdict(
-    eyes_confirmed: bool, frames: int, dropped: int, refresh_issue: str | None, override_refresh: bool, refresh_hz: float
+    eyes_confirmed: bool,
+    frames: int,
+    dropped: int,
+    refresh_issue: str | None,
+    override_refresh: bool,
+    refresh_hz: float,
 ) -> tuple[bool, str]:
     """The display check's verdict and its words: eyes confirmed, at most 1% of the frames dropped
     (at least one allowed), and a refresh fit for the alternation.
@@ -106,7 +115,8 @@ def check_verdict(
 
 def display_check_verdict(check: dict | None, refresh_override: str | None, refresh) -> str:
     """What every trial row of a session says of its display check: the check's verdict (``PASSED``,
-    ``PASSED (refresh overridden at 52.7 Hz)``), ``skipped``; never plain ``PASSED`` when this run overrode the refresh."""
+    ``PASSED (refresh overridden at 52.7 Hz)``), ``skipped``; never plain ``PASSED`` when this run
+    overrode the refresh."""
     if check is None:
         verdict = "skipped"
     elif "verdict" in check:
@@ -137,7 +147,9 @@ def load_checks() -> dict:
     except (OSError, ValueError) as error:  # ValueError: not UTF-8, not JSON
         raise InputError(one_line(f"{path}: unreadable display-check record ({error}); {advice}")) from None
     try:
-        validate(checks, "display_checks", f"{path}: unreadable display-check record")  # data_schema/display_checks.schema.json
+        validate(
+            checks, "display_checks", f"{path}: unreadable display-check record"
+        )  # data_schema/display_checks.schema.json
     except InputError as error:
         raise InputError(one_line(f"{error}; {advice}")) from None
     return checks

@@ -86,7 +86,11 @@ def rating_prompt(protocol: Protocol) -> str:
     keys = [key_label(k) for k in protocol.rating_keys]
     return " ".join(
         glued(phrase)
-        for phrase in ("Stereoscopic quality:", f"press {', '.join(keys[:-1])} or {keys[-1]}", f"({keys[0]} = worst, {keys[-1]} = best)")
+        for phrase in (
+            "Stereoscopic quality:",
+            f"press {', '.join(keys[:-1])} or {keys[-1]}",
+            f"({keys[0]} = worst, {keys[-1]} = best)",
+        )
     )
 
 
@@ -103,7 +107,8 @@ def screen_texts(protocol: Protocol) -> dict[str, str]:
     return {
         "instructions": f"{protocol.instructions}\n\nPress {go_on} to begin.",
         "resume": screens.get("resume", "Welcome back: the session continues where it stopped."),
-        "practice_done": f"{screens.get('practice_done', 'The practice is over: the study begins now.')}\n\nPress {go_on} to begin.",
+        "practice_done": f"{screens.get('practice_done', 'The practice is over: the study begins now.')}\n\nPress "
+                         f"{go_on} to begin.",
         "break": screens.get("break", "Time for a short break. Rest your eyes."),
         "end": f"{screens.get('end', 'The session is over. Thank you!')}\n\nPress {go_on} to close.",
         "rating": rating_prompt(protocol),
@@ -189,10 +194,14 @@ class WindowPresenter:
             pipeline = self.stimuli.scenes[trial.scene].scene.pipeline
             lines = eye_lines(self.window.layout, self.window.framebuffer, frames["left"][0].shape[0])
             frames = {
-                eye: retarget_scanlines(frames[eye], lines[eye], pipeline.period, pipeline.feature_rows) for eye in frames
+                eye: retarget_scanlines(frames[eye], lines[eye], pipeline.period, pipeline.feature_rows)
+                for eye in frames
             }
         check_fits(self.window, [frames["left"][0].shape[:2]])
-        return [(self.window.texture(left), self.window.texture(right)) for left, right in zip(frames["left"], frames["right"])]
+        return [
+            (self.window.texture(left), self.window.texture(right))
+            for left, right in zip(frames["left"], frames["right"])
+        ]
 
     def _start_session(self, trial: TrialStimulus, log: TrialLog) -> None:
         """The session's record, then the instructions (first trial of a participant) or the resume screen."""
@@ -206,11 +215,17 @@ class WindowPresenter:
         self.clock_zero = self.window.flip()
 
     def _between(self, trial: TrialStimulus, log: TrialLog) -> None:
-        """The screen before a trial, where one is due: the end of practice, or a break every ``breaks.every`` trials."""
+        """The screen before a trial, where one is due: the end of practice, or a break every
+        ``breaks.every`` trials."""
         protocol = trial.protocol
         if self.last_practice and not trial.practice:
             self._wait_for("practice_done", trial, log)
-        elif not trial.practice and protocol.break_every and trial.position > 1 and (trial.position - 1) % protocol.break_every == 0:
+        elif (
+            not trial.practice
+            and protocol.break_every
+            and trial.position > 1
+            and (trial.position - 1) % protocol.break_every == 0
+        ):
             self._wait_for(self._progress_screen("break", trial), trial, log)
 
     def _flip(self, pair, screen: str) -> float:
@@ -285,7 +300,8 @@ class WindowPresenter:
                 continue
 
     def _showing(self, trial: TrialStimulus, pairs: list[tuple], log: TrialLog) -> TrialResponse:
-        """One showing of a trial: fixation, then the stimulus with its prompts; :class:`Paused` after an Escape dialog."""
+        """One showing of a trial: fixation, then the stimulus with its prompts; :class:`Paused`
+        after an Escape dialog."""
         protocol, window = trial.protocol, self.window
         start = flip = self._flip(None, "fixation")
         while flip < start + protocol.fixation_s - self.period_s / 2:
@@ -387,7 +403,13 @@ class WindowPresenter:
             self._wait_for("end", None, TrialLog(), abortable=False)
 
     def _write_pause(
-        self, trial: TrialStimulus | None, screen: str, shown_s: float, dialog_onset: float, dialog_s: float, outcome: str
+        self,
+        trial: TrialStimulus | None,
+        screen: str,
+        shown_s: float,
+        dialog_onset: float,
+        dialog_s: float,
+        outcome: str,
     ) -> None:
         """One Escape dialog: which trial and screen it interrupted, for how long each was up, and its answer."""
         self.store.write_pause_event(
@@ -410,7 +432,11 @@ def check_fits(window: Window, sizes: Iterable[tuple[int, int]]) -> None:
             raise InputError(
                 f"stimulus {columns}x{rows} does not fit the {window.layout.mode} view of "
                 f"{window.view[1]}x{window.view[0]} pixels: use "
-                + ("a larger screen or a smaller --stimulus-size" if window.fullscreen else "--fullscreen, a larger screen, a larger --window-size, or --stimulus-size")
+                + (
+                    "a larger screen or a smaller --stimulus-size"
+                    if window.fullscreen
+                    else "--fullscreen, a larger screen, a larger --window-size, or --stimulus-size"
+                )
             )
 
 

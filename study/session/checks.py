@@ -33,7 +33,9 @@ def refused(reasons: list[str]) -> InputError:
     reasons = list(dict.fromkeys(reasons))
     if len(reasons) == 1:
         return InputError(reasons[0])
-    return InputError(f"refused for {len(reasons)} reasons: " + " ".join(f"({n}) {r};" for n, r in enumerate(reasons, 1))[:-1])
+    return InputError(
+        f"refused for {len(reasons)} reasons: " + " ".join(f"({n}) {r};" for n, r in enumerate(reasons, 1))[:-1]
+    )
 
 
 class Checks:
@@ -69,7 +71,8 @@ class Checks:
 def requested_station(
     protocol: Protocol, name: str | None, slots: tuple[int, int] | None, store: StudyStore | None
 ) -> Station | None:
-    """The station ``run --station NAME [--slots A-B]`` names (None without), checked against the protocol and ``store``."""
+    """The station ``run --station NAME [--slots A-B]`` names (None without), checked against the
+    protocol and ``store``."""
     if name is None:
         if slots is not None:
             raise InputError("--slots needs --station NAME: a block of slots is a station's")
@@ -85,7 +88,8 @@ def requested_station(
         first, last = station_blocks(protocol.participants, protocol.stations)[int(name) - 1]
     else:
         raise InputError(
-            f"--station {name}: give its block with --slots A-B (`thaumatrope plan {protocol.path} --stations N` prints them)"
+            f"--station {name}: "
+            f"give its block with --slots A-B (`thaumatrope plan {protocol.path} --stations N` prints them)"
         )
     if problem := block_problem(protocol.participants, first, last):
         raise InputError(f"--slots {first}-{last}: {problem}")
@@ -126,7 +130,12 @@ def check_store(
 
 
 def create_store(
-    store: StudyStore | None, path: Path, protocol: Protocol, simulated: bool, software_version: str, station: Station | None
+    store: StudyStore | None,
+    path: Path,
+    protocol: Protocol,
+    simulated: bool,
+    software_version: str,
+    station: Station | None,
 ) -> StudyStore:
     """``store``, or where there was none the study database created at ``path``: checked once more, since
     another process may have created it a moment ago."""

@@ -72,12 +72,14 @@ def trial_row(
     protocol = trial.protocol
     if response.rating_key not in protocol.rating_keys:
         raise InputError(
-            f"trial {trial.position} of {trial.participant_id}: rating key {response.rating_key!r} is none of {list(protocol.rating_keys)}"
+            f"trial {trial.position} of {trial.participant_id}: "
+            f"rating key {response.rating_key!r} is none of {list(protocol.rating_keys)}"
         )
     answers = {protocol.red_key: "red", protocol.green_key: "green"}
     if response.judgment_key not in answers:
         raise InputError(
-            f"trial {trial.position} of {trial.participant_id}: judgment key {response.judgment_key!r} is neither {protocol.red_key!r} nor {protocol.green_key!r}"
+            f"trial {trial.position} of {trial.participant_id}: "
+            f"judgment key {response.judgment_key!r} is neither {protocol.red_key!r} nor {protocol.green_key!r}"
         )
     answer = answers[response.judgment_key]
     return {
@@ -198,7 +200,9 @@ def run_simulated_study(
         if participant_id in known:
             continue
         try:
-            results.append(run_participant(protocol, store, stimuli, participant_id, make_observer(), software_version, new=True))
+            results.append(
+                run_participant(protocol, store, stimuli, participant_id, make_observer(), software_version, new=True)
+            )
         except NotNew:
             continue
     return results

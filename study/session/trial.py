@@ -68,7 +68,8 @@ class TrialResponse:
 
 
 class Responder(Interface):
-    """Answers trials. ``simulated`` marks every row it produces; ``observer_model`` names the model (None for a person).
+    """Answers trials. ``simulated`` marks every row it produces; ``observer_model`` names the
+    model (None for a person).
 
     A responder is handed its session, never looks it up: every :class:`TrialStimulus` carries the
     ``session_id`` the session loop enrolled (the simulated observer ignores it; the window
