@@ -19,6 +19,8 @@ import tomllib
 from pathlib import Path
 
 from data_schema import SCHEMA_DIR, schema, typed_cell, validate, validate_table
+from renderer.scene import load_scene
+from study.design.protocol import load_protocol
 from thaumatrope.errors import InputError, one_line
 from thaumatrope.output import SQLITE_MAGIC
 
@@ -71,7 +73,7 @@ def infer_schema(path: Path) -> str:
 def database_document(path: Path) -> dict[str, list[dict]]:
     """A study database as its schema describes it: every table's rows, the trials' typed and
     without ``trial_id``."""
-    from study.data.store import StudyStore
+    from study.data.store import StudyStore  # here: the store is 25 ms of every check, needed for a database only
 
     trial = schema("trial")["properties"]
     store = StudyStore.open(path, read_only=True)
@@ -102,13 +104,9 @@ def check_file(path: Path, name: str | None = None) -> str:
         raise InputError(f"--schema {name}: no such schema ({', '.join(schema_names())})")
     where = f"data_schema/{name}.schema.json"
     if name == "protocol":
-        from study.design.protocol import load_protocol
-
         load_protocol(path)
         return f"{path}: a valid protocol ({where} and the loader's checks)"
     if name == "scene":
-        from renderer.scene import load_scene
-
         load_scene(path)
         return f"{path}: a valid scene ({where} and the loader's checks)"
     if name == "study_database":

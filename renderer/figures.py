@@ -18,7 +18,7 @@ brightness mode (``paper``, ``linear``, ``perceptual``) the static and thaumatro
 against the traditional one: time-averaged luminance and ``L*`` ratios, clipped share, the
 level the mode chose and whether the stimulus is within tolerance; ``--figure`` draws it.
 
-The pipeline is imported inside the functions that render, so that ``renderer.cli`` (which
+matplotlib is imported inside the function that draws, so that ``renderer.cli`` (which
 imports this module for its defaults) keeps ``thaumatrope --help`` quick.
 """
 
@@ -29,13 +29,24 @@ import dataclasses
 import io
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:
-    import numpy as np
+import numpy as np
 
-    from renderer.render import PreparedVolume
-    from renderer.scene import Scene
+from renderer.render import PreparedVolume, march_inputs, prepare_volume, to_display_rgb
+from renderer.scene import Scene
+from renderer.stimulus import (
+    CLIPPING_TOLERANCE,
+    LUMINANCE_TOLERANCE,
+    brightness_level,
+    build_stimulus,
+    content_key,
+    cue_opacity_scale,
+    render_intermediates,
+    thaumatrope_frames,
+)
+from renderer.thaumatrope import gradient_magnitude, tone_map
+from thaumatrope.errors import InputError
+from thaumatrope.output import write_atomically
 
 #: Fig. 3's panels: file stem -> ("beta", opacity scale) or ("eta", penetration).
 OPACITY_PANELS = {
@@ -81,17 +92,11 @@ def with_pipeline(scene: Scene, **changes) -> Scene:
 
 def panel_beta(scene: Scene, prepared: PreparedVolume, kind: str, value: float) -> float:
     """A Fig. 3 panel's opacity scale: given, or Eq. 2's for the penetration given."""
-    from renderer.stimulus import cue_opacity_scale
-
     return value if kind == "beta" else cue_opacity_scale(with_pipeline(scene, penetration=value), prepared).beta
 
 
 def opacity_scaled_image(scene: Scene, prepared: PreparedVolume, caster, beta: float, eye: str) -> np.ndarray:
     """One eye of the scene with opacities scaled by ``beta``, without probes (as the cue is made)."""
-    import numpy as np
-
-    from renderer.render import march_inputs, to_display_rgb
-
     inputs = dataclasses.replace(
         march_inputs(scene, prepared, scene.transfer.scaled_opacity(beta)), probes=np.zeros((0, 4))
     )
@@ -100,20 +105,11 @@ def opacity_scaled_image(scene: Scene, prepared: PreparedVolume, caster, beta: f
 
 def grey(values: np.ndarray) -> np.ndarray:
     """A single-channel image in [0, 1] as RGB."""
-    import numpy as np
-
     return np.repeat(np.asarray(values)[..., None], 3, axis=-1)
 
 
 def figure_panels(scene: Scene, caster, eye: str, progress) -> tuple[dict[str, np.ndarray], dict]:
     """Every panel (file stem -> RGB image in [0, 1]) and a record of betas, keys, timings and warnings."""
-    import numpy as np
-
-    from renderer.render import prepare_volume
-    from renderer.stimulus import brightness_level, content_key, render_intermediates, thaumatrope_frames
-    from renderer.thaumatrope import gradient_magnitude, tone_map
-    from thaumatrope.errors import InputError
-
     progress.set_postfix_str("volume")
     prepared = prepare_volume(scene)
     progress.update()
@@ -195,9 +191,6 @@ def figure_panels(scene: Scene, caster, eye: str, progress) -> tuple[dict[str, n
 
 def brightness_rows(scene: Scene, caster, modes: tuple[str, ...], progress) -> list[dict]:
     """One row per mode: the scene's static and thaumatrope stimuli against its traditional one."""
-    from renderer.render import prepare_volume
-    from renderer.stimulus import build_stimulus
-
     prepared = prepare_volume(scene)
     rows = []
     for mode in modes:
@@ -246,12 +239,8 @@ def wide_table(rows: list[dict], modes: tuple[str, ...]) -> str:
 
 def brightness_figure(path: Path, rows: list[dict], modes: tuple[str, ...]) -> None:
     """Bars per scene and mode: luminance ratio (the 5% band shaded) and clipped share, static and thaumatrope."""
-    import numpy as np
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
-
-    from renderer.stimulus import CLIPPING_TOLERANCE, LUMINANCE_TOLERANCE
-    from thaumatrope.output import write_atomically
 
     scenes = list(dict.fromkeys(row["scene"] for row in rows))
     lookup = {(row["scene"], row["mode"]): row for row in rows}
@@ -301,8 +290,6 @@ def markdown_table(rows: list[dict], columns: dict[str, str]) -> str:
 
 def write_csv(path: Path, rows: list[dict], columns: dict[str, str]) -> None:
     """The rows as CSV (full precision), written to a temporary name first."""
-    from thaumatrope.output import write_atomically
-
     text = io.StringIO()
     writer = csv.DictWriter(text, fieldnames=list(columns), lineterminator="\n")
     writer.writeheader()

@@ -20,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.ndimage import distance_transform_cdt
 
 from renderer.transfer import visible_value_ranges
 from thaumatrope.errors import InputError
@@ -221,8 +222,6 @@ def octant_distances(occupancy: np.ndarray) -> np.ndarray:
     that it fits wherever the volume does): octant ``o`` in channel ``o % 4`` of columns
     ``(o // 4) * bx`` to ``(o // 4 + 1) * bx - 1``.
     """
-    from scipy.ndimage import distance_transform_cdt
-
     reach = MAX_EMPTY_REACH
     nz, ny, nx = occupancy.shape
     if not np.any(occupancy):

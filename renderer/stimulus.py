@@ -30,13 +30,17 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import tempfile
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
+from PIL import Image
 
+from renderer import cache
 from renderer.camera import EYES
 from renderer.render import PreparedVolume, march_inputs, prepare_volume, render_stereo, to_display_rgb
 from renderer.scene import PipelineSettings, Scene
@@ -63,6 +67,7 @@ from renderer.thaumatrope import (
     time_averaged,
 )
 from thaumatrope.errors import InputError, naming
+from thaumatrope.output import ensure_folder, write_atomically, write_json, write_png
 
 CONDITIONS = ("traditional", "static", "thaumatrope")
 #: Content pixels more opaque than this are foreground for the log-average of Eq. 3.
@@ -486,7 +491,7 @@ def brightness_level(
     would have to be about twice as bright); the static sum weighs the feature down (content
     and feature both bright add up past white), its gain at the bound.
     """
-    from scipy.optimize import brentq
+    from scipy.optimize import brentq  # here: scipy.optimize is 200 ms of --help
 
     mode = settings.brightness
 
@@ -716,12 +721,6 @@ def write_stimulus(stimulus: Stimulus, out_dir) -> list:
     ``preview.png`` is an animated PNG (lossless) of left|right side by side that alternates
     the frames; ``anaglyph.png`` is a red-cyan view of the frames time-averaged (in linear light).
     """
-    from pathlib import Path
-
-    from PIL import Image
-
-    from thaumatrope.output import write_atomically, write_json, write_png
-
     out_dir = Path(out_dir)
     written = []
     for stem, frame in frame_names(stimulus).items():
@@ -759,12 +758,6 @@ def cached_stimulus(
     makes the ray caster only when something must be rendered; ``record`` adds fields to
     stimulus.json.
     """
-    import tempfile
-    from pathlib import Path
-
-    from renderer import cache
-    from thaumatrope.output import ensure_folder
-
     hit = cache.lookup(Path(cache_dir), key)
     if hit is not None:
         return hit, None

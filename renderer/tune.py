@@ -61,6 +61,7 @@ from pathlib import Path
 
 import numpy as np
 
+from data_schema import validate
 from renderer.march import CuePass, MarchInputs
 from renderer.reference import render_reference_pixels
 from renderer.render import PreparedVolume, march_inputs, prepare_volume, scene_light_occlusion
@@ -69,6 +70,7 @@ from renderer.stimulus import FOREGROUND_OPACITY, cue_opacity_scale
 from renderer.thaumatrope import dimming_factor, dimming_sums, log_average, luminance, tone_map
 from renderer.transfer import POST_TABLE_SIZE
 from thaumatrope.errors import InputError
+from thaumatrope.output import write_atomically
 
 DEFAULT_ERROR = 2.0
 DEFAULT_RAYS = 4096
@@ -468,8 +470,6 @@ def chart(result: TuneResult, path: Path) -> Path:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from thaumatrope.output import write_atomically
-
     plain = matplotlib.ticker.FuncFormatter(lambda value, _: f"{value:g}")
     figure = Figure(figsize=(11, 4.4))  # no pyplot: nothing process-wide is chosen
     FigureCanvasAgg(figure)
@@ -533,9 +533,7 @@ def write_choice(scene_path: Path, sampling: Sampling, record_name: str, target:
     ``[render] step``, ``early_termination`` and ``tuning``; ``[transfer_function] preintegrated``
     and ``table_size``. Missing tables are added at the end.
     """
-    import tomlkit
-
-    from thaumatrope.output import write_atomically
+    import tomlkit  # here: tomlkit is 10 ms of --help, and only --write needs it
 
     document = tomlkit.parse(scene_path.read_text())
     note = f"chosen by `thaumatrope tune` (target RMSE {target:g})"
@@ -557,8 +555,6 @@ def write_choice(scene_path: Path, sampling: Sampling, record_name: str, target:
 
 def read_record(path: Path) -> dict:
     """A tune record, validated."""
-    from data_schema import validate
-
     try:
         record = json.loads(path.read_text())
     except FileNotFoundError:

@@ -54,7 +54,7 @@ READER = Reader("dicom", (".dcm",), read_dicom)
 
 def _series_of(path: Path, label: str) -> str:
     """The SeriesInstanceUID of one DICOM file ("" where it has none)."""
-    import pydicom
+    import pydicom  # here: pydicom is 80 ms of every command's start, --help's too
     from pydicom.errors import InvalidDicomError
 
     try:
@@ -66,7 +66,7 @@ def _series_of(path: Path, label: str) -> str:
 def _images_by_series(files: list[Path], want_series: str | None) -> dict[str, list]:
     """(file, dataset) of every DICOM image among ``files`` by series (only ``want_series`` if given);
     files that are not DICOM, or hold no pixels, are passed over."""
-    import pydicom
+    import pydicom  # here: pydicom is 80 ms of every command's start, --help's too
     from pydicom.errors import InvalidDicomError
 
     series: dict[str, list] = {}

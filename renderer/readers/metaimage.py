@@ -16,7 +16,7 @@ from thaumatrope.errors import InputError
 
 def read_metaimage(path: Path, label: str, options: ReadOptions) -> ReadResult:
     """MetaImage via SimpleITK; GetArrayFromImage already gives (z, y, x)."""
-    import SimpleITK as sitk
+    import SimpleITK as sitk  # here: SimpleITK is 75 ms of every command's start, --help's too
 
     try:
         with _native_stderr_silenced():  # MetaIO prints its own lines; the error below says what is wrong

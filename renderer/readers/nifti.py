@@ -18,7 +18,7 @@ from thaumatrope.errors import InputError
 def read_nifti(path: Path, label: str, options: ReadOptions) -> ReadResult:
     """NIfTI via nibabel; its arrays index [x, y, z], so the data is transposed to (z, y, x); a
     zero or non-finite pixdim is refused unless the caller gives its own spacing (``options.spacing``)."""
-    import nibabel as nib
+    import nibabel as nib  # here: nibabel is 120 ms of every command's start, --help's too
 
     try:
         with _nibabel_log_held():
@@ -59,7 +59,7 @@ def _nibabel_log_held():
     """nibabel prints its header complaints ("sizeof_hdr should be 348") through a handler of its
     own; for the block they go to the root logger instead, where the command line holds them
     behind its one error line (or prints them after a success)."""
-    import nibabel.imageglobals
+    import nibabel.imageglobals  # here: as nibabel above
 
     logger = nibabel.imageglobals.logger
     handlers = list(logger.handlers)
@@ -75,7 +75,7 @@ def _nibabel_log_held():
 def _stored_header(path: Path, img):
     """The NIfTI header as the file stores it: nibabel's own is repaired on load (a zero pixdim
     becomes 1), which would hide a header that states no spacing."""
-    from nibabel.openers import ImageOpener
+    from nibabel.openers import ImageOpener  # here: as nibabel above
 
     name = str(path)
     if not name.endswith((".nii", ".nii.gz")):

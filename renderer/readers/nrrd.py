@@ -18,7 +18,7 @@ from thaumatrope.errors import InputError
 def read_nrrd(path: Path, label: str, options: ReadOptions) -> ReadResult:
     """NRRD via pynrrd in C index order, so the array is already (z, y, x); a zero or non-finite
     spacing is refused unless the caller gives its own (``options.spacing``)."""
-    import nrrd
+    import nrrd  # here: pynrrd is 6 ms of every command's start; each reader imports its format's library
 
     try:
         data, header = nrrd.read(str(path), index_order="C")

@@ -28,12 +28,18 @@ from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
+from renderer import cache
 from renderer.cache import stimulus_key
-from renderer.render import load_scene_volume, probe_truth, volume_file_present
+from renderer.probes import scene_probe_problems
+from renderer.raycast import GpuRayCaster
+from renderer.render import load_scene_volume, prepare_volume, probe_truth, volume_file_present
 from renderer.scene import Scene
+from renderer.stimulus import cached_stimulus
 from renderer.volume import Volume
 from study.design.protocol import Protocol, StudyScene
 from thaumatrope.errors import InputError
+from thaumatrope.gl import offscreen_rendering
+from thaumatrope.version import package_version
 
 
 @dataclass(frozen=True)
@@ -87,9 +93,6 @@ def protocol_probe_problems(protocol: Protocol) -> list[str]:
     scenes whose volume is present, each line prefixed with the scene file. A missing volume is
     reported elsewhere (:func:`missing_volume_files`); a stand-in's material is not the scan's,
     so its probes are checked only when the scan is there."""
-    from renderer.probes import scene_probe_problems
-    from renderer.render import prepare_volume
-
     problems = []
     for study_scene in protocol.scenes:
         if volume_file_present(study_scene.scene):
@@ -218,8 +221,6 @@ Progress = Callable[[int, int, float], None]
 
 def stimuli_to_render(stimuli: StudyStimuli, conditions: tuple[str, ...], cache_dir: Path) -> list[tuple[str, str]]:
     """The ``(scene, condition)`` stimuli not (whole) in the stimulus cache."""
-    from renderer import cache
-
     return [
         (name, condition)
         for name in stimuli.scenes
@@ -241,11 +242,8 @@ def prepare_stimuli(
     is refused, all of them named in one line, unless ``stimuli.brightness_override``; the
     stimuli stay cached either way.
     """
-    from renderer.raycast import GpuRayCaster
+    # here, not the top's name: looked up at each call, where a test counts the windowings
     from renderer.render import prepare_volume
-    from renderer.stimulus import cached_stimulus
-    from thaumatrope.gl import offscreen_rendering
-    from thaumatrope.version import package_version
 
     casters: list[GpuRayCaster] = []
 

@@ -23,7 +23,9 @@ import moderngl
 import numpy as np
 
 from study.presentation.compose import FRAME_SEQUENTIAL, MODE_CODES, Layout, image_offset, view_size
+from study.presentation.text import text_screen
 from thaumatrope.errors import InputError, one_line
+from thaumatrope.gl import standalone_context
 
 HERE = Path(__file__).resolve().parent
 GL_BACK_LEFT, GL_BACK_RIGHT, GL_BACK = 0x0402, 0x0403, 0x0405
@@ -185,7 +187,6 @@ class Window:
                     "Quadro with 3D Vision); choose another --display mode"
                 )
             raise InputError(f"cannot open a {width}x{height} window ({reason})")
-        from thaumatrope.gl import standalone_context
 
         if standalone_context.cache_info().currsize:
             # Mesa (through libglvnd) answers a GLX MakeCurrent after an EGL context in the same
@@ -295,8 +296,6 @@ class Window:
     def show_text(self, text: str) -> None:
         """Show ``text`` centred on a black screen now (progress while nothing else can be shown). Keys pressed
         meanwhile stay queued: the next screen that takes keys drops those before its onset and counts them."""
-        from study.presentation.text import text_screen
-
         glfw.make_context_current(self.window)  # offscreen rendering in between may have made another context current
         overlay = self.texture(text_screen(text, self.view))
         self.draw(None, overlay)

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from data_schema import validate
+from renderer.thaumatrope import interleave
 from study.presentation.compose import FrameStats, Layout, eye_lines, frame_stats, retarget_scanlines
 from study.presentation.display import Window
 from study.presentation.text import text_screen
@@ -37,8 +38,6 @@ def eye_letters(size: tuple[int, int]) -> dict[str, np.ndarray]:
 
 def test_pattern(size: tuple[int, int], period: int = 3, feature_rows: int = 1) -> list[np.ndarray]:
     """A thaumatrope pair on a grey ramp: frame 1 has white lines on the pattern's rows, frame 2 the rest."""
-    from renderer.thaumatrope import interleave
-
     rows, columns = size
     ramp = np.broadcast_to(np.linspace(0.2, 0.6, columns)[None, :, None], (rows, columns, 3))
     feature = np.ones((rows, columns, 3))
