@@ -2,11 +2,7 @@
 
 from __future__ import annotations
 
-import argparse
-
-import pytest
-
-from benchmarks.dev.revisions import CHILD, merge, parse_size, table
+from benchmarks.dev.revisions import CHILD, merge, table
 
 
 def test_merge_takes_the_least_time_over_rounds_and_table_the_ratio_to_the_first():
@@ -18,9 +14,5 @@ def test_merge_takes_the_least_time_over_rounds_and_table_the_ratio_to_the_first
     assert lines[1].split()[0] == "engine" and "(1.000)" in lines[1] and "(0.500)" in lines[1]
 
 
-def test_sizes_are_checked_and_the_child_is_valid_python():
-    assert parse_size("1024x768") == (1024, 768)
-    for bad in ("3", "0x4", "axb"):
-        with pytest.raises(argparse.ArgumentTypeError):
-            parse_size(bad)
+def test_the_child_is_valid_python():
     compile(CHILD, "child", "exec")

@@ -12,7 +12,7 @@ The timed code is the child below, run with ``python -c`` inside each worktree: 
 ``renderer.raycast.GpuRayCaster``, which every revision since the benchmarks began has, so a
 revision older than this file can be timed too (its counting variant is the caster's
 ``sample_counts`` where a revision has it, else the probe image of ``count_samples=True``). The scans come
-from ``THAUMATROPE_VOLUMES`` (else ``../shared/volumes`` of this checkout), passed on to every worktree.
+from ``THAUMATROPE_VOLUMES`` (else ``../shared/volumes`` from the working folder), passed on to every worktree.
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ from pathlib import Path
 
 from benchmarks.scenes import SCANS
 from renderer.scene import volumes_root
+from thaumatrope.arguments import parse_size
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -100,17 +101,6 @@ def table(revisions: list[str], results: list[dict]) -> list[str]:
         ]
         lines.append(f"{scan:8} " + "  ".join(f"{cell:>28}" for cell in cells))
     return lines
-
-
-def parse_size(text: str) -> tuple[int, int]:
-    """``WIDTHxHEIGHT`` as two positive integers."""
-    try:
-        width, height = (int(part) for part in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"size must be WIDTHxHEIGHT, got {text!r}") from None
-    if width <= 0 or height <= 0:
-        raise argparse.ArgumentTypeError(f"size must be positive, got {text!r}")
-    return width, height
 
 
 def main(argv: list[str] | None = None) -> int:
