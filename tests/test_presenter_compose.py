@@ -167,9 +167,8 @@ def test_frames_larger_than_the_view_are_refused_from_the_cache_headers(tmp_path
         check_fits(side_by_side, frame_sizes(cached))
     with pytest.raises(InputError, match="stimulus 192x72 does not fit"):
         check_fits(side_by_side, [(72, 192)])
-    with pytest.raises(
-        InputError, match="pixels: use a larger screen or a smaller --stimulus-size$"
-    ):  # --fullscreen given
+    # --fullscreen given
+    with pytest.raises(InputError, match="pixels: use a larger screen or a smaller --stimulus-size$"):
         check_fits(SimpleNamespace(**{**vars(side_by_side), "fullscreen": True}), [(72, 192)])
 
 

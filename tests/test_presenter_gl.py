@@ -114,3 +114,30 @@ def test_the_key_names_the_window_reports_are_the_ones_a_protocol_may_use(xvfb):
     assert all(name.startswith("key") and name[3:].isdigit() for name in names - accepted - {ABORT_KEY})
     assert key_problem(f1.name) is not None and key_problem("F1") is not None
     assert all(name == name.lower() for name in names)
+
+
+def test_ctrl_c_while_glfw_calls_back_into_python_is_not_lost(xvfb, monkeypatch):
+    """A KeyboardInterrupt raised inside a ctypes callback (glfw's key callback) is dropped by ctypes; the window
+    notes a Ctrl-C that arrives while glfw processes events and raises it when glfw returns."""
+    import ctypes
+    import os
+    import signal
+
+    from study.presentation import display
+
+    def interrupted_in_a_callback() -> None:
+        os.kill(os.getpid(), signal.SIGINT)
+        for _ in range(10_000):  # Python's handler runs at one of these steps, inside the callback
+            pass
+
+    callback = ctypes.CFUNCTYPE(None)(interrupted_in_a_callback)
+    window = display.Window(Layout("mono"), size=(64, 48))
+    try:
+        monkeypatch.setattr(display.glfw, "poll_events", lambda: callback())
+        with pytest.raises(KeyboardInterrupt):
+            window.flip()
+        monkeypatch.undo()
+        window.flip()  # noted once: the next frame goes on
+    finally:
+        window.close()
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

@@ -265,9 +265,8 @@ def prepare_stimuli(
             key = stimuli.stimulus_hash(name, condition)
             if (name, condition) in missing and windowed is None:
                 windowed = prepare_volume(prepared.scene, prepared.volume)
-            with (
-                offscreen_rendering() if (name, condition) in missing else nullcontext()
-            ):  # a window's context stays reachable
+            # a window's context stays reachable
+            with offscreen_rendering() if (name, condition) in missing else nullcontext():
                 folder, built = cached_stimulus(prepared.scene, condition, key, cache_dir, caster, windowed, record)
             folders[(name, condition)] = folder
             written = built.record if built is not None else json.loads((folder / "stimulus.json").read_text())

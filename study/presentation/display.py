@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import ctypes
 import math
+import signal
 import socket
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -201,6 +203,11 @@ class Window:
         self.monitor_name = glfw.get_monitor_name(self.monitor).decode(errors="replace")
         self.keys: list[Key] = []
         glfw.set_key_callback(self.window, self._on_key)
+        self._in_events = self._interrupted = False
+        self._default_interrupt = None
+        main_thread = threading.current_thread() is threading.main_thread()  # the only one that may set a handler
+        if main_thread and signal.getsignal(signal.SIGINT) is signal.default_int_handler:  # not where Ctrl-C is ignored
+            self._default_interrupt = signal.signal(signal.SIGINT, self._on_interrupt)
         self.ctx = moderngl.create_context()
         self.framebuffer = glfw.get_framebuffer_size(self.window)[::-1]  # (rows, columns)
         self.view = eye_view(layout.mode, self.framebuffer)
@@ -274,19 +281,41 @@ class Window:
     def flip(self) -> float:
         """Poll the keys, swap at the next vertical blank, wait until done, poll again; the flip's
         time (glfw clock, s)."""
-        glfw.poll_events()  # keys pressed before this swap are stamped before it
-        if (
-            self.pace_s is not None
-        ):  # the next tick of a fixed clock, as a vertical blank: a late frame waits for the next
+        self._events(glfw.poll_events)  # keys pressed before this swap are stamped before it
+        if self.pace_s is not None:  # the next tick of a fixed clock, as a vertical blank: a late frame waits for it
             ticks = max(1, math.ceil((glfw.get_time() - self._tick) / self.pace_s))
             self._tick += ticks * self.pace_s
             while (wait := self._tick - glfw.get_time()) > 0:
-                glfw.wait_events_timeout(wait)  # returns at each event: its key is stamped as it arrives
+                self._events(glfw.wait_events_timeout, wait)  # returns at each event: its key stamped as it arrives
         glfw.swap_buffers(self.window)
         self.ctx.finish()
         now = glfw.get_time()
-        glfw.poll_events()
+        self._events(glfw.poll_events)
         return now
+
+    def _events(self, process, *args) -> None:
+        """glfw's ``process`` of the queued events (it calls the key callback), Ctrl-C kept.
+
+        A KeyboardInterrupt raised inside a callback that glfw calls through ctypes is printed and
+        dropped by ctypes, so a Ctrl-C whose handler runs there would be lost and the session would
+        go on. While glfw processes events, the window's SIGINT handler only notes the Ctrl-C; it is
+        raised here once glfw has returned.
+        """
+        self._in_events = True
+        try:
+            process(*args)
+        finally:
+            self._in_events = False
+        if self._interrupted:
+            self._interrupted = False
+            raise KeyboardInterrupt
+
+    def _on_interrupt(self, signum, frame) -> None:
+        """SIGINT: KeyboardInterrupt at once, as Python's own handler, but noted for later while glfw calls back."""
+        if self._in_events:
+            self._interrupted = True
+        else:
+            raise KeyboardInterrupt
 
     def take_keys(self) -> list[Key]:
         """The key events since the last call."""
@@ -345,7 +374,10 @@ class Window:
         return f"{socket.gethostname()} / {self.monitor_name} / {self.renderer()}"
 
     def close(self) -> None:
-        """Destroy the window and end glfw."""
+        """Destroy the window and end glfw; Ctrl-C is Python's again."""
+        if self._default_interrupt is not None:
+            signal.signal(signal.SIGINT, self._default_interrupt)
+            self._default_interrupt = None
         self.ctx.release()
         glfw.destroy_window(self.window)
         glfw.terminate()

@@ -61,9 +61,8 @@ def display_check(window: Window, seconds: float) -> tuple[bool, FrameStats]:
         window.draw(pair, ask)
         window.flip()
         for key in window.take_keys():
-            if (
-                key.time_s >= onset and not key.repeat and key.name in ("y", "n", "escape")
-            ):  # never a key queued before the question
+            # never a key queued before the question
+            if key.time_s >= onset and not key.repeat and key.name in ("y", "n", "escape"):
                 confirmed = key.name == "y"
     size = (min(view[0], 480), min(view[1], 640))
     lines = eye_lines(window.layout, window.framebuffer, size[0])
