@@ -319,7 +319,13 @@ def test_ctrl_c_prints_the_resume_hint_and_the_same_command_resumes(env, tmp_pat
     command = [THAUMATROPE, "run", str(ROOT / "protocols/demo.toml"), "--participant", "P01", "--data", str(data),
                "--display", "mono", "--override-refresh", "--skip-display-check", "--stimulus-size", "96x72",
                "--window-size", "320x240", "--override-brightness"]  # fmt: skip
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    # Ctrl-C reaches the command as at a terminal, whatever this test run inherited (a background job ignores
+    # SIGINT, and a child inherits an ignored signal; a handled one it starts with as the default)
+    inherited = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    finally:
+        signal.signal(signal.SIGINT, inherited)
     try:
         focus_window()
         assert "trials 1-4 of 4" in process.stderr.readline()

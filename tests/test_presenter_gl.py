@@ -131,6 +131,8 @@ def test_ctrl_c_while_glfw_calls_back_into_python_is_not_lost(xvfb, monkeypatch)
             pass
 
     callback = ctypes.CFUNCTYPE(None)(interrupted_in_a_callback)
+    # Python's own Ctrl-C, as at a terminal, whatever this test run inherited (a background job ignores SIGINT)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     window = display.Window(Layout("mono"), size=(64, 48))
     try:
         monkeypatch.setattr(display.glfw, "poll_events", lambda: callback())
@@ -140,4 +142,5 @@ def test_ctrl_c_while_glfw_calls_back_into_python_is_not_lost(xvfb, monkeypatch)
         window.flip()  # noted once: the next frame goes on
     finally:
         window.close()
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        restored = signal.signal(signal.SIGINT, previous)
+    assert restored is signal.default_int_handler
