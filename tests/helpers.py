@@ -38,6 +38,17 @@ THAUMATROPE = str(Path(sys.executable).with_name("thaumatrope"))
 SHARED_VOLUMES = volumes_root()  # where the scenes' {volumes} points: THAUMATROPE_VOLUMES honoured
 
 
+#: A person's session of the window tests: mono in a 320x240 window paced by software (no vsync on Xvfb), no
+#: display check, pilot-size stimuli (whose brightness cannot match at that size: overridden).
+PILOT_WINDOW = ("--display", "mono", "--override-refresh", "--skip-display-check", "--override-brightness",
+                "--stimulus-size", "96x72", "--window-size", "320x240")  # fmt: skip
+
+
+def pilot_session(protocol: Path, participant: str, data: Path) -> list[str]:
+    """``thaumatrope run PROTOCOL --participant ID --data DB`` in the :data:`PILOT_WINDOW`."""
+    return [THAUMATROPE, "run", str(protocol), "--participant", participant, "--data", str(data), *PILOT_WINDOW]
+
+
 def build(document: dict, source: Path | None = None):
     """Scene, prepared volume and march inputs from a scene dict."""
     scene = scene_from_dict(document, source=source)

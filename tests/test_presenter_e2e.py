@@ -10,7 +10,7 @@ import subprocess
 import time
 
 import pytest
-from helpers import ROOT, THAUMATROPE, database_document, digest
+from helpers import ROOT, THAUMATROPE, database_document, digest, pilot_session
 
 from data_schema import validate
 from study.data.store import StudyStore
@@ -30,24 +30,7 @@ def test_demo_participant_in_a_window_with_typed_keys(xvfb, config):
         pytest.fail("xdotool is missing: apt-get install -y xvfb xdotool", pytrace=False)
     data = config / "demo.sqlite"
     env = {**os.environ, "THAUMATROPE_CACHE": str(config / "cache")}
-    command = [
-        THAUMATROPE,
-        "run",
-        str(ROOT / "protocols/demo.toml"),
-        "--participant",
-        "P01",
-        "--data",
-        str(data),
-        "--display",
-        "mono",
-        "--override-refresh",
-        "--skip-display-check",
-        "--override-brightness",
-        "--stimulus-size",
-        "96x72",
-        "--window-size",
-        "320x240",
-    ]
+    command = pilot_session(ROOT / "protocols/demo.toml", "P01", data)
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         assert "trials 1-4 of 4" in process.stderr.readline()  # stimuli ready: the instructions come next
@@ -108,24 +91,7 @@ def test_escape_confirmed_keeps_finished_trials_and_the_same_command_resumes(xvf
     """Escape then Y mid-session: exit 3, trial 1 kept; the same command resumes at trial 2."""
     data = config / "abort.sqlite"
     env = {**os.environ, "THAUMATROPE_CACHE": str(config / "cache")}
-    command = [
-        THAUMATROPE,
-        "run",
-        str(ROOT / "protocols/demo.toml"),
-        "--participant",
-        "P02",
-        "--data",
-        str(data),
-        "--display",
-        "mono",
-        "--override-refresh",
-        "--skip-display-check",
-        "--override-brightness",
-        "--stimulus-size",
-        "96x72",
-        "--window-size",
-        "320x240",
-    ]
+    command = pilot_session(ROOT / "protocols/demo.toml", "P02", data)
 
     def session(answers: list[tuple[str, str]], abort: bool) -> subprocess.CompletedProcess:
         process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
@@ -268,24 +234,7 @@ def test_a_crash_mid_session_ends_both_session_records_interrupted(xvfb, config)
     data = config / "crash.sqlite"
     cache = config / "cache"
     env = {**os.environ, "THAUMATROPE_CACHE": str(cache)}
-    command = [
-        THAUMATROPE,
-        "run",
-        str(ROOT / "protocols/demo.toml"),
-        "--participant",
-        "P04",
-        "--data",
-        str(data),
-        "--display",
-        "mono",
-        "--override-refresh",
-        "--skip-display-check",
-        "--override-brightness",
-        "--stimulus-size",
-        "96x72",
-        "--window-size",
-        "320x240",
-    ]
+    command = pilot_session(ROOT / "protocols/demo.toml", "P04", data)
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         assert "trials 1-4 of 4" in process.stderr.readline()

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import ROOT, THAUMATROPE, answer, coloured, database_document, grab, xdotool
+from helpers import ROOT, THAUMATROPE, answer, coloured, database_document, grab, pilot_session, xdotool
 
 from data_schema import validate, validate_table
 from study.data.store import StudyStore
@@ -59,24 +59,7 @@ def start(protocol: Path, participant: str, data: Path, env: dict, before_ready=
     before the stimuli are ready; returns once they are."""
     if shutil.which("xdotool") is None:
         pytest.fail("xdotool is missing: apt-get install -y xvfb xdotool", pytrace=False)
-    command = [
-        THAUMATROPE,
-        "run",
-        str(protocol),
-        "--participant",
-        participant,
-        "--data",
-        str(data),
-        "--display",
-        "mono",
-        "--override-refresh",
-        "--skip-display-check",
-        "--stimulus-size",
-        "96x72",
-        "--window-size",
-        "320x240",
-        "--override-brightness",
-    ]  # pilot size: brightness matches worse
+    command = pilot_session(protocol, participant, data)
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     if before_ready is not None:
         xdotool("search", "--sync", "--onlyvisible", "--name", "thaumatrope")
