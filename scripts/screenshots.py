@@ -148,7 +148,8 @@ def main() -> int:
     finally:
         server.terminate()
         server.wait(timeout=10)
-    print("\n".join(str(p.relative_to(ROOT)) for p in sorted(args.out.glob("*.png"))))
+    shown = lambda path: path.relative_to(ROOT) if path.is_relative_to(ROOT) else path  # --out may lie elsewhere
+    print("\n".join(str(shown(path.resolve())) for path in sorted(args.out.glob("*.png"))))
     return 0
 
 
