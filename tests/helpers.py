@@ -201,15 +201,11 @@ def kill_resume_script():
 
 
 def x_server_accepts(number: int) -> bool:
-    """Whether X server ``:number`` takes connections (its socket file appears before it listens)."""
-    import socket
-
-    with socket.socket(socket.AF_UNIX) as probe:
-        try:
-            probe.connect(f"/tmp/.X11-unix/X{number}")
-        except OSError:
-            return False
-    return True
+    """Whether X server ``:number`` opens a display for a client (its socket file appears, and takes a
+    connection, before the server answers one)."""
+    probe = subprocess.run(["xdotool", "getdisplaygeometry"], env={**os.environ, "DISPLAY": f":{number}"},
+                           capture_output=True, timeout=10, check=False)  # fmt: skip
+    return probe.returncode == 0
 
 
 def private_x_server(size: tuple[int, int], first: int):
@@ -223,7 +219,9 @@ def private_x_server(size: tuple[int, int], first: int):
     number = next(n for n in range(first, first + 100)
                   if not Path(f"/tmp/.X{n}-lock").exists() and not Path(f"/tmp/.X11-unix/X{n}").exists())  # fmt: skip
     server = subprocess.Popen(
-        ["Xvfb", f":{number}", "-screen", "0", f"{size[0]}x{size[1]}x24", "-nolisten", "tcp"],
+        # -noreset: an X server resets when its last client leaves, and a client connecting meanwhile (the
+        # first window after the probe above) is refused
+        ["Xvfb", f":{number}", "-screen", "0", f"{size[0]}x{size[1]}x24", "-nolisten", "tcp", "-noreset"],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
