@@ -1,4 +1,4 @@
-"""The renderer's commands: ``render``, ``stimulus``, ``place-probes``, ``figures``, ``brightness``, ``tune``.
+"""The renderer's commands: ``render``, ``stimulus``, ``place-probes``, ``figures``, ``brightness``, ``tune``, ``edit``.
 
 Each ``register_*`` adds a parser to the ``thaumatrope`` dispatcher (``thaumatrope.cli``); each
 ``run_*`` parses nothing more, calls the library and prints. The pipeline is imported when a
@@ -14,6 +14,8 @@ import shutil
 import sys
 import time
 from pathlib import Path
+
+import tomlkit
 
 from renderer.figures import (
     BRIGHTNESS_COLUMNS,
@@ -223,6 +225,56 @@ def run_place_probes(args) -> int:
     for line in found.report():  # TOML comments: the output stays a table to paste
         print(f"# {line}")
     print(f"[probes]\nred = {fmt(found.red)}\ngreen = {fmt(found.green)}\nradius = {radius}")
+    return 0
+
+
+def register_edit(commands) -> None:
+    """``thaumatrope edit SCENE`` or ``thaumatrope edit --new SCAN --out SCENE``."""
+    parser = commands.add_parser(
+        "edit",
+        help="edit a scene in a window: transfer function, view, cuts, probes, the three conditions",
+        description=(
+            "Open a scene in the editor (docs/editor.md). With --new, first write a starting scene for a scan "
+            "(window from its percentiles, a translucent and an opaque material from its histogram, probes "
+            "from place-probes) to --out."
+        ),
+    )
+    parser.add_argument("scene", type=Path, nargs="?", help="scene file (TOML) to edit")
+    parser.add_argument("--new", type=Path, metavar="SCAN", help="a volume file or folder to start a scene from")
+    parser.add_argument("--out", type=Path, help="where --new writes the starting scene (must not exist)")
+    parser.add_argument("--no-window", action="store_true", help="write the starting scene (--new) and stop")
+    parser.set_defaults(handler=run_edit)
+
+
+def run_edit(args) -> int:
+    """Write a starting scene (``--new``), then open the editor on the scene."""
+    from renderer.editor.model import SceneEditor
+    from renderer.editor.starter import starting_scene
+    from renderer.inputs import read_text
+    from thaumatrope.output import check_target, write_atomically
+
+    if args.new is not None:
+        if args.scene is not None or args.out is None:
+            raise InputError("edit: --new SCAN needs --out SCENE.toml (and no scene argument)")
+        if args.out.exists() or args.out.is_symlink():
+            raise InputError(f"edit: {args.out} exists: --new writes a new scene (`edit {args.out}` opens it)")
+        check_target(args.out)
+        with naming(f"edit --new {args.new}"):
+            text = tomlkit.dumps(starting_scene(args.new, args.out))
+        write_atomically(args.out, text)
+        print(args.out)
+        scene_path = args.out
+    elif args.scene is None:
+        raise InputError("edit: name a scene file, or --new SCAN --out SCENE.toml")
+    else:
+        scene_path = args.scene
+        check_target(scene_path)  # saving must be possible before any editing is done
+    if args.no_window:
+        return 0
+    editor = SceneEditor(read_text(scene_path, "scene file"), scene_path)
+    from renderer.editor.app import run_window  # imgui-bundle loads only for the window
+
+    run_window(editor, scene_path)
     return 0
 
 

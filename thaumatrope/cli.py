@@ -30,6 +30,7 @@ COMMANDS = {
     "brightness": renderer_cli.register_brightness,
     "check": analysis_cli.register_check,
     "display-check": study_cli.register_display_check,
+    "edit": renderer_cli.register_edit,
     "export": study_cli.register_export,
     "figures": renderer_cli.register_figures,
     "merge": study_cli.register_merge,

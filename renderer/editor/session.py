@@ -1,0 +1,158 @@
+"""What the editor renders and evaluates for the scene under edit, apart from any window: the
+view (mono, anaglyph or side by side, at preview or full resolution), the value histogram, the
+probe rules, the three conditions with their brightness figures, and saving.
+
+It is a client of the renderer's public library, as the commands are: the loaded volume is
+kept while the scene's ``[volume]`` and ``[window]`` stay the same, and everything else is
+derived from the :class:`~renderer.scene.Scene` anew.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+
+from renderer.probes import scene_probe_problems
+from renderer.raycast import GpuRayCaster
+from renderer.render import PreparedVolume, march_inputs, prepare_volume, render_stereo, to_display_rgb
+from renderer.scene import Scene, scene_from_dict
+from renderer.stimulus import CONDITIONS, anaglyph, build_stimulus
+from renderer.volume import check_values
+from thaumatrope.errors import InputError
+from thaumatrope.output import write_atomically
+
+#: Eye-image size while an edit is under way (a drag): the full size follows when it stops.
+PREVIEW_SIZE = (512, 384)
+#: Bins of the value histogram under the transfer function.
+HISTOGRAM_BINS = 128
+
+
+def resized(scene: Scene, size: tuple[int, int]) -> Scene:
+    """``scene`` with eye images of ``size`` (width, height) pixels on the same screen."""
+    return dataclasses.replace(scene, camera=dataclasses.replace(scene.camera, width_px=size[0], height_px=size[1]))
+
+
+def unshaded(scene: Scene) -> Scene:
+    """``scene`` without its light (what picking and the probe rules need)."""
+    return dataclasses.replace(scene, shading=dataclasses.replace(scene.shading, enabled=False))
+
+
+def shown_image(images: dict[str, np.ndarray], layout: str) -> np.ndarray:
+    """The eye images as the editor shows them: the left eye (mono), a red-cyan anaglyph, or
+    both eyes side by side, each squeezed to half width (as a side-by-side 3D display takes them)."""
+    left, right = to_display_rgb(images["left"]), to_display_rgb(images["right"])
+    if layout == "mono":
+        return left
+    if layout == "anaglyph":
+        return anaglyph(left, right)
+    return np.concatenate([left[:, ::2], right[:, ::2]], axis=1)
+
+
+class EditorSession:
+    """Renders and evaluates an editor's scene; ``invalidate`` after every edit."""
+
+    def __init__(self, editor) -> None:
+        self.editor = editor
+        self.caster: GpuRayCaster | None = None
+        self._prepared: tuple[str, PreparedVolume] | None = None
+        self.view: np.ndarray | None = None
+        self.view_note = ""
+        self.probe_verdict: list[str] | None = None
+        self.condition_frames: dict[str, list[np.ndarray]] = {}
+        self.condition_notes: dict[str, list[str]] = {}
+
+    def attach(self, ctx) -> None:
+        """Render with the window's OpenGL context (``None``: a headless one of its own)."""
+        self.caster = GpuRayCaster(ctx)
+
+    def invalidate(self) -> None:
+        """The scene changed: what was evaluated for it is stale."""
+        self.probe_verdict = None
+
+    def prepared(self) -> PreparedVolume:
+        """The scene's volume, windowed (loaded again only when ``[volume]`` or ``[window]`` changed)."""
+        scene = self.editor.scene()
+        key = json.dumps([scene.volume, scene.window], sort_keys=True)
+        if self._prepared is None or self._prepared[0] != key:
+            self._prepared = (key, prepare_volume(scene))
+        return self._prepared[1]
+
+    def inputs(self):
+        """The march inputs of the scene as it is now, without light."""
+        return march_inputs(unshaded(self.editor.scene()), self.prepared())
+
+    def histogram(self) -> tuple[np.ndarray, np.ndarray]:
+        """Voxel counts of the windowed values in ``HISTOGRAM_BINS`` bins over [0, 1], and the bin edges."""
+        values = self.prepared().values
+        check_values(values)
+        return np.histogram(values, bins=HISTOGRAM_BINS, range=(0.0, 1.0))
+
+    def render_view(self, full: bool, layout: str) -> float:
+        """Render both eyes (at the scene's size when ``full``, else ``PREVIEW_SIZE``) into
+        :attr:`view`; the seconds it took."""
+        scene = self.editor.scene()
+        if not full:
+            scene = resized(scene, PREVIEW_SIZE)
+        prepared = self.prepared()
+        result = render_stereo(scene, march_inputs(scene, prepared), self.caster)
+        self.view = shown_image(result.images, layout)
+        seconds = sum(result.timings.values())
+        size = f"{scene.camera.width_px}x{scene.camera.height_px}"
+        self.view_note = f"{layout}, {size} per eye, {seconds * 1000:.0f} ms" + ("" if full else " (preview)")
+        return seconds
+
+    def evaluate_probes(self) -> list[str]:
+        """The probe rules' verdict on the scene: one line per problem, empty when every rule passes."""
+        scene = self.editor.scene()
+        self.probe_verdict = (
+            ["the scene has no probes yet"] if scene.probes is None else scene_probe_problems(scene, self.prepared())
+        )
+        return self.probe_verdict
+
+    def render_conditions(self, size: tuple[int, int]) -> None:
+        """Left-eye frames of the three conditions at ``size``, with their brightness figures."""
+        scene = resized(self.editor.scene(), size)
+        prepared = self.prepared()
+        self.condition_frames, self.condition_notes = {}, {}
+        for condition in CONDITIONS:
+            stimulus = build_stimulus(scene, condition, self.caster, prepared)
+            self.condition_frames[condition] = [frame / 255.0 if frame.dtype == np.uint8 else frame
+                                                for frame in stimulus.frames["left"]]
+            self.condition_notes[condition] = condition_figures(stimulus.record)
+
+    def save(self, path: Path) -> str:
+        """Validate, write (atomically) and render the scene once to confirm; one line saying how it went."""
+        text = self.editor.text()
+        try:
+            import tomllib
+
+            scene = scene_from_dict(tomllib.loads(text), source=path)
+            write_atomically(path, text)
+        except InputError as error:
+            return f"not saved: {error}"
+        self.editor.mark_saved()
+        problems = scene_probe_problems(scene, self.prepared()) if scene.probes is not None else ["no probes"]
+        render_stereo(resized(scene, PREVIEW_SIZE), march_inputs(scene, self.prepared()), self.caster)
+        if problems:
+            return f"saved {path}; it renders, but {len(problems)} probe problem(s): {problems[0]}"
+        return f"saved {path}; it renders and every probe rule passes"
+
+
+def condition_figures(record: dict) -> list[str]:
+    """Lines of a stimulus record's brightness figures, as the editor lists them under a condition."""
+    brightness = record.get("brightness", {})
+    lines = []
+    ratio = brightness.get("luminance_ratio")
+    if ratio is not None:
+        lines.append(f"luminance {ratio:.3f}x traditional")
+    lightness = brightness.get("lightness_ratio")
+    if lightness is not None:
+        lines.append(f"L* {lightness:.3f}x traditional")
+    if (modulation := brightness.get("modulation")) is not None:
+        lines.append(f"modulation {modulation:.2f}" if isinstance(modulation, float) else f"modulation {modulation}")
+    if not brightness.get("within_tolerance", True):
+        lines.append("OUT of brightness tolerance")
+    return lines
