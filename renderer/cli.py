@@ -272,7 +272,10 @@ def run_edit(args) -> int:
     if args.no_window:
         return 0
     editor = SceneEditor(read_text(scene_path, "scene file"), scene_path)
-    from renderer.editor.app import run_window  # imgui-bundle loads only for the window
+    try:
+        from renderer.editor.app import run_window  # imgui-bundle loads only for the window
+    except ImportError as error:
+        raise InputError(f"edit: the window needs imgui-bundle ({error}): pip install 'thaumatrope[editor]'") from None
 
     run_window(editor, scene_path)
     return 0

@@ -26,7 +26,7 @@ import numpy as np
 from imgui_bundle import hello_imgui, imgui, immapp, implot
 
 from renderer.editor.model import SceneEditor
-from renderer.editor.pick import pick, ray_through
+from renderer.editor.pick import PICK_OPACITY, pick, ray_through
 from renderer.editor.session import EditorSession
 from renderer.stimulus import CONDITIONS
 
@@ -50,6 +50,7 @@ class Panels:
     point_pixels: list[list[float]] = field(default_factory=list)
     selected_point: int = 0
     tool: str = "turn"
+    pick_opacity: float = PICK_OPACITY
     layout: str = "mono"
     status: str = ""
 
@@ -211,7 +212,7 @@ class EditorWindow:
         eye = "left" if self.panels.layout == "mono" else "cyclopean"
         column = u * camera.width_px * (2 if self.panels.layout == "side-by-side" else 1) % camera.width_px
         origin, direction = ray_through(camera, eye, column, v * camera.height_px)
-        centre = pick(self.session.inputs(), origin, direction)
+        centre = pick(self.session.inputs(), origin, direction, self.panels.pick_opacity)
         if centre is None:
             self.panels.status = f"{colour} probe: the ray meets no material there; click on the object"
             return
@@ -323,6 +324,11 @@ class EditorWindow:
             if imgui.radio_button(tool if tool == "turn" else f"{tool} probe", self.panels.tool == tool):
                 self.panels.tool = tool
             self._rect(f"tool {tool}")
+        imgui.set_next_item_width(200)
+        _, self.panels.pick_opacity = imgui.slider_float(
+            "pick depth: opacity in front", self.panels.pick_opacity, 0.05, 0.95, "%.2f"
+        )
+        self._rect("pick depth")
         scene = self.editor.scene()
         if scene.probes is None:
             imgui.text_wrapped("no probes yet: choose red probe, click the object; then green")
@@ -386,6 +392,8 @@ class EditorWindow:
             "probe_verdict": self.session.probe_verdict,
             "conditions": sorted(self.session.condition_frames),
             "full_resolution": self.full_shown,
+            "frame": self.frame,
+            "pick_opacity": self.panels.pick_opacity,
         }
         text = json.dumps(document)
         if text != self._written_layout:

@@ -94,19 +94,20 @@ class SceneEditor:
 
     def _apply(self, change: Callable[[tomlkit.TOMLDocument], None], gesture: str | None = None) -> str | None:
         before = self.text()
-        trial = tomlkit.parse(before)
-        change(trial)
-        try:
-            scene = scene_from_dict(trial.unwrap(), source=self.path)
-        except InputError as error:
-            return str(error)
-        if tomlkit.dumps(trial) == before:
+        change(self._document)
+        after = self.text()
+        if after == before:
             return None
+        try:
+            scene = scene_from_dict(self._document.unwrap(), source=self.path)
+        except InputError as error:
+            self._document = tomlkit.parse(before)
+            return str(error)
         if not (gesture is not None and self._undo and self._undo[-1][1] == gesture):
             self._undo.append((before, gesture))
             del self._undo[:-HISTORY]
         self._redo.clear()
-        self._document, self._scene = trial, scene
+        self._scene = scene
         return None
 
     # -- edits ---------------------------------------------------------------------------

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -41,11 +42,9 @@ def unshaded(scene: Scene) -> Scene:
 
 
 def shown_image(images: dict[str, np.ndarray], layout: str) -> np.ndarray:
-    """The eye images as the editor shows them: the left eye (mono), a red-cyan anaglyph, or
-    both eyes side by side, each squeezed to half width (as a side-by-side 3D display takes them)."""
+    """Both eye images as the editor shows them: a red-cyan anaglyph, or side by side, each
+    squeezed to half width (as a side-by-side 3D display takes them)."""
     left, right = to_display_rgb(images["left"]), to_display_rgb(images["right"])
-    if layout == "mono":
-        return left
     if layout == "anaglyph":
         return anaglyph(left, right)
     return np.concatenate([left[:, ::2], right[:, ::2]], axis=1)
@@ -91,15 +90,18 @@ class EditorSession:
         return np.histogram(values, bins=HISTOGRAM_BINS, range=(0.0, 1.0))
 
     def render_view(self, full: bool, layout: str) -> float:
-        """Render both eyes (at the scene's size when ``full``, else ``PREVIEW_SIZE``) into
-        :attr:`view`; the seconds it took."""
+        """Render the eyes ``layout`` shows (the left one alone for mono) at the scene's size when
+        ``full``, else at ``PREVIEW_SIZE``, into :attr:`view`; the seconds it took."""
         scene = self.editor.scene()
         if not full:
             scene = resized(scene, PREVIEW_SIZE)
-        prepared = self.prepared()
-        result = render_stereo(scene, march_inputs(scene, prepared), self.caster)
-        self.view = shown_image(result.images, layout)
-        seconds = sum(result.timings.values())
+        start = time.perf_counter()
+        inputs = march_inputs(scene, self.prepared())
+        if layout == "mono":
+            self.view = to_display_rgb(self.caster.render(inputs, scene.camera, "left")[0])
+        else:
+            self.view = shown_image(render_stereo(scene, inputs, self.caster).images, layout)
+        seconds = time.perf_counter() - start
         size = f"{scene.camera.width_px}x{scene.camera.height_px}"
         self.view_note = f"{layout}, {size} per eye, {seconds * 1000:.0f} ms" + ("" if full else " (preview)")
         return seconds
