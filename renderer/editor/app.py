@@ -38,7 +38,7 @@ CONDITION_VIEW = (192, 144)
 STILL_S = 0.4
 #: Degrees the view turns per pixel dragged.
 DEGREES_PER_PIXEL = 0.4
-LAYOUTS = ("mono", "anaglyph", "side-by-side")
+LAYOUTS = ("mono", "anaglyph", "rows", "side-by-side")
 TOOLS = ("turn", "red", "green")
 
 

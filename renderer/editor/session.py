@@ -42,11 +42,16 @@ def unshaded(scene: Scene) -> Scene:
 
 
 def shown_image(images: dict[str, np.ndarray], layout: str) -> np.ndarray:
-    """Both eye images as the editor shows them: a red-cyan anaglyph, or side by side, each
-    squeezed to half width (as a side-by-side 3D display takes them)."""
+    """Both eye images as the editor shows them: a red-cyan anaglyph, row-interleaved (even rows
+    the left eye, as a passive polarised display shows them), or side by side, each squeezed to
+    half width (as a side-by-side 3D display takes them)."""
     left, right = to_display_rgb(images["left"]), to_display_rgb(images["right"])
     if layout == "anaglyph":
         return anaglyph(left, right)
+    if layout == "rows":
+        rows = left.copy()
+        rows[1::2] = right[1::2]
+        return rows
     return np.concatenate([left[:, ::2], right[:, ::2]], axis=1)
 
 
