@@ -149,17 +149,19 @@ class EditorSession:
 
 
 def condition_figures(record: dict) -> list[str]:
-    """Lines of a stimulus record's brightness figures, as the editor lists them under a condition."""
+    """Lines of a stimulus record's brightness and modulation figures, as the editor lists them
+    under a condition (those the record holds)."""
     brightness = record.get("brightness", {})
     lines = []
-    ratio = brightness.get("luminance_ratio")
-    if ratio is not None:
+    if (ratio := brightness.get("luminance_ratio")) is not None:
         lines.append(f"luminance {ratio:.3f}x traditional")
-    lightness = brightness.get("lightness_ratio")
-    if lightness is not None:
-        lines.append(f"L* {lightness:.3f}x traditional")
-    if (modulation := brightness.get("modulation")) is not None:
-        lines.append(f"modulation {modulation:.2f}" if isinstance(modulation, float) else f"modulation {modulation}")
+    if (gap := brightness.get("lightness_gap")) is not None:
+        lines.append(f"L* gap {gap:+.1%}")
+    if isinstance(modulation := brightness.get("modulation"), dict) and modulation.get("both"):
+        share = brightness.get("modulation_share")
+        lines.append(f"modulation {modulation['both']:.2f}" + (f" ({share:.0%} of paper)" if share else ""))
+    if isinstance(contrast := brightness.get("feature_contrast"), dict) and contrast.get("both") is not None:
+        lines.append(f"feature contrast {contrast['both']:.2f}")
     if not brightness.get("within_tolerance", True):
-        lines.append("OUT of brightness tolerance")
+        lines.append("OUT of tolerance")
     return lines
