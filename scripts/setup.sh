@@ -7,12 +7,13 @@ VENV=${VENV:-.venv}
 EXTRAS=${EXTRAS:-test}
 
 if ! ldconfig -p | grep -q 'libEGL.so.1' || ! ldconfig -p | grep -q 'libEGL_mesa.so.0' \
-    || ! command -v Xvfb >/dev/null || ! command -v xdotool >/dev/null; then
+    || ! command -v Xvfb >/dev/null || ! command -v xdotool >/dev/null \
+    || ! ldconfig -p | grep -q 'libfribidi.so.0' || [ ! -f /usr/share/fonts/opentype/noto/NotoSansCJK-Regular.ttc ]; then
     SUDO=""; [ "$(id -u)" = 0 ] || SUDO=sudo
-    echo "setup: installing the EGL/OpenGL stack and Xvfb/xdotool (for the window tests)" >&2
+    echo "setup: installing the EGL/OpenGL stack, Xvfb/xdotool (for the window tests), FriBiDi and the CJK fonts" >&2
     $SUDO apt-get update -qq
     DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends \
-        libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri xvfb xdotool >/dev/null
+        libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri xvfb xdotool libfribidi0 fonts-dejavu-core fonts-noto-cjk >/dev/null
 fi
 
 stamp="$VENV/.installed-$EXTRAS"
