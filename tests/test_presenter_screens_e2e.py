@@ -17,7 +17,7 @@ from helpers import ROOT, THAUMATROPE, answer, coloured, database_document, grab
 from data_schema import validate, validate_table
 from study.data.store import StudyStore
 from study.design.protocol import load_protocol
-from study.presentation.presenter import progress_text, screen_texts
+from study.presentation.presenter import ABORT_TEXT, progress_text, screen_texts
 from study.presentation.text import text_screen
 
 VIEW = (240, 320)
@@ -135,9 +135,7 @@ def test_escape_blanks_the_stimulus_and_the_trial_restarts_with_clean_times(tmp_
         process.kill()
     assert process.returncode == 0, err
     assert coloured(before) > 50 and shows(before, texts["rating"], "bottom", band=60)  # the stimulus, its prompt
-    assert coloured(dialog) == 0 and shows(
-        dialog, "Abort the session?\n\nExperimenter: Y = abort, any other key = go on"
-    )
+    assert coloured(dialog) == 0 and shows(dialog, ABORT_TEXT)
     assert coloured(restarted) == 0 and (restarted.min(axis=2) > 127).sum() < 200  # the cross alone
     document = database_document(data)
     validate(document, "study_database", str(data))
@@ -228,3 +226,58 @@ def test_practice_break_resume_and_end_screens(tmp_path, cache):
         assert [p["trials"] for p in store.participant_rows()] == [4]  # practice rows are not trials written
     finally:
         store.close()
+
+
+
+def test_practice_trials_are_labelled_and_give_feedback(tmp_path, cache):
+    """Two practice trials with feedback, both answered R (red nearer in the first scene, green in the second):
+    the label at the top of their fixation and prompts, then 'Correct.' or 'Not correct.' as the session
+    loop scores the answer; the main trial after them has no label and no feedback."""
+    data = tmp_path / "feedback.sqlite"
+    path = study(tmp_path, "[practice]\ntrials = 2\nfeedback = true\nfeedback_s = 1.5\n")
+    texts = screen_texts(load_protocol(path))
+    top = slice(0, VIEW[0] // 4)
+    label = text_screen(texts["practice_label"], VIEW, "top")[top, :, 3] > 127
+
+    def labelled(image: np.ndarray) -> bool:
+        got = image[top].min(axis=2) > 127
+        return bool((label & got).sum() > 0.9 * (label | got).sum())
+
+    def feedback(image: np.ndarray) -> str | None:
+        return next((name for name in ("correct", "wrong") if shows(image, texts[name], band=VIEW[0] * 3 // 4)),
+                    None)  # fmt: skip
+
+    process = start(path, "P13", data, environment(tmp_path, cache))
+    seen = []
+    try:
+        time.sleep(1.0)
+        xdotool("key", "space")
+        for _ in range(2):
+            time.sleep(0.25)
+            fixation = grab()
+            time.sleep(0.75)
+            xdotool("key", "2")
+            time.sleep(0.3)
+            prompt = grab()
+            xdotool("key", "r")
+            time.sleep(0.5)
+            shown = grab()
+            seen.append((labelled(fixation), labelled(prompt), labelled(shown), feedback(shown)))
+            time.sleep(1.2)  # the feedback's 1.5 s are over
+        time.sleep(0.3)
+        xdotool("key", "space")  # the end of practice
+        time.sleep(0.3)
+        main_fixation = grab()
+        time.sleep(0.6)
+        main_prompt = grab()
+        xdotool("key", "Escape")
+        time.sleep(0.5)
+        xdotool("key", "y")
+        _, err = process.communicate(timeout=60)
+    finally:
+        process.kill()
+    assert process.returncode == 3, err
+    rows = sorted((r for r in database_document(data)["trials"] if r["practice"]), key=lambda r: r["order_position"])
+    assert [r["correct"] for r in rows] == [True, False]  # scored by the session loop
+    assert seen == [(True, True, True, "correct"), (True, True, True, "wrong")]
+    assert not labelled(main_fixation) and not labelled(main_prompt) and coloured(main_prompt) > 50

@@ -15,7 +15,8 @@ from scipy.signal import correlate2d
 
 from study.design.protocol import load_protocol
 from study.presentation import text
-from study.presentation.presenter import judgment_prompt, rating_prompt, screen_texts
+from study.presentation.display_check import EYES_QUESTION
+from study.presentation.presenter import ABORT_TEXT, judgment_prompt, rating_prompt, screen_texts
 from study.presentation.text import font, text_screen, wrap_text
 from thaumatrope.errors import InputError
 
@@ -210,3 +211,15 @@ def test_right_to_left_lines_of_a_left_aligned_block_end_on_its_right_edge():
 def test_a_protocols_font_is_used_when_it_has_the_characters():
     assert font(20, "abc", DEJAVU).getname()[0] == "DejaVu Sans"
     assert font(20, "您好", DEJAVU).getname()[0] == "Noto Sans CJK SC"  # the protocol's font lacks them
+
+
+@pytest.mark.parametrize("width", range(90, 640, 25))
+def test_dialogs_never_split_an_answer(width):
+    """The Escape dialog and the display check's question: each answer stays on one line at any width."""
+    for dialog, phrases in (
+        (ABORT_TEXT, ["Y = abort,", "any other key = go on"]),
+        (EYES_QUESTION, ["Left eye: L only.", "Right eye: R only.", "Y = right,", "N = wrong (swapped or both)"]),
+    ):
+        lines = wrap_text(dialog, font(12), width)
+        for phrase in phrases:
+            assert any(phrase in line for line in lines), (phrase, lines)

@@ -84,6 +84,11 @@ class Protocol:
     break_every: int = 0
     continue_key: str = "space"
     screens: dict[str, str] = dataclasses.field(default_factory=dict)
+    #: After each practice trial's depth judgment, a screen says whether it was correct (``practice.feedback``).
+    practice_feedback: bool = False
+    practice_feedback_s: float = 1.0
+    #: A font file tried first for every text screen (``screens.font``, relative to the protocol file).
+    font: Path | None = None
 
     def datasets_in_order(self) -> list[str]:
         """Dataset labels in the order their first scene is listed."""
@@ -156,8 +161,26 @@ def load_protocol(path: str | Path) -> Protocol:
         practice_trials=document.get("practice", {}).get("trials", 0),
         break_every=document.get("breaks", {}).get("every", 0),
         continue_key=document.get("screens", {}).get("continue_key", "space"),
-        screens={k: v.strip() for k, v in document.get("screens", {}).items() if k != "continue_key"},
+        screens={k: v.strip() for k, v in document.get("screens", {}).items() if k not in ("continue_key", "font")},
+        practice_feedback=document.get("practice", {}).get("feedback", False),
+        practice_feedback_s=float(document.get("practice", {}).get("feedback_s", 1.0)),
+        font=_font_file(document.get("screens", {}).get("font"), path),
     )
+
+
+def _font_file(name: str | None, path: Path) -> Path | None:
+    """``screens.font`` as a path (relative to the protocol file), refused unless it is a font file."""
+    if name is None:
+        return None
+    font = (path.parent / name).resolve()
+    try:
+        with font.open("rb") as handle:
+            magic = handle.read(4)
+    except OSError as error:
+        raise InputError(one_line(f"{path}: screens.font: cannot read {font} ({error.strerror or error})")) from None
+    if magic not in (b"\x00\x01\x00\x00", b"OTTO", b"true", b"ttcf"):
+        raise InputError(f"{path}: screens.font: {font} is not a TrueType or OpenType font file (.ttf, .otf, .ttc)")
+    return font
 
 
 def key_problem(name: str) -> str | None:

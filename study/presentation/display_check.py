@@ -22,9 +22,15 @@ from data_schema import validate
 from renderer.thaumatrope import interleave
 from study.presentation.compose import FrameStats, Layout, eye_lines, frame_stats, retarget_scanlines
 from study.presentation.display import Window
-from study.presentation.text import text_screen
+from study.presentation.text import glued, text_screen
 from thaumatrope.errors import InputError, one_line
 from thaumatrope.output import write_atomically
+
+#: The question under the eye letters; each answer one phrase, never split across lines.
+EYES_QUESTION = (
+    f"{glued('Left eye: L only.')} {glued('Right eye: R only.')}\n"
+    f"Experimenter: {glued('Y = right,')} {glued('N = wrong (swapped or both)')}"
+)
 
 
 def eye_letters(size: tuple[int, int]) -> dict[str, np.ndarray]:
@@ -49,11 +55,7 @@ def display_check(window: Window, seconds: float) -> tuple[bool, FrameStats]:
     view = window.view
     letters = eye_letters(view)
     pair = (window.texture(letters["left"]), window.texture(letters["right"]))
-    ask = window.texture(
-        text_screen(
-            "Left eye: L only. Right eye: R only.\nExperimenter: Y = right, N = wrong (swapped or both)", view, "bottom"
-        )
-    )
+    ask = window.texture(text_screen(EYES_QUESTION, view, "bottom"))
     confirmed = None
     window.draw(pair, ask)
     onset = window.flip()

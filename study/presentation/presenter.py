@@ -40,7 +40,7 @@ from study.design.protocol import Protocol
 from study.design.stimuli import StudyStimuli
 from study.presentation.compose import FrameStats, eye_lines, frame_stats, retarget_scanlines
 from study.presentation.display import KEY_BACKEND, KEY_CLOCK, Key, Refresh, Window
-from study.presentation.text import fixation_cross, glued, text_screen
+from study.presentation.text import fixation_cross, glued, overlay, text_screen
 from study.session.trial import TrialResponse, TrialStimulus
 from thaumatrope.errors import InputError
 
@@ -113,7 +113,14 @@ def screen_texts(protocol: Protocol) -> dict[str, str]:
         "end": f"{screens.get('end', 'The session is over. Thank you!')}\n\nPress {go_on} to close.",
         "rating": rating_prompt(protocol),
         "judgment": judgment_prompt(protocol),
+        "practice_label": screens.get("practice_label", "Practice"),
+        "correct": screens.get("correct", "Correct."),
+        "wrong": screens.get("wrong", "Not correct."),
     }
+
+
+#: The Escape dialog (for the experimenter; each answer one phrase, never split across lines).
+ABORT_TEXT = f"Abort the session?\n\nExperimenter: {glued('Y = abort,')} {glued('any other key = go on')}"
 
 
 def progress_text(protocol: Protocol, name: str, practice: bool, position: int, total: int) -> str:
@@ -157,7 +164,7 @@ class WindowPresenter:
         self.screens: dict[str, object] = {}
         self.texts = {
             "fixation": fixation_cross(view),
-            "abort": text_screen("Abort the session?\n\nExperimenter: Y = abort, any other key = go on", view),
+            "abort": text_screen(ABORT_TEXT, view),
         }
 
     def _screen(self, name: str, text: str | None = None, where: str = "centre", align: str = "center"):
@@ -165,7 +172,7 @@ class WindowPresenter:
         if name not in self.screens:
             image = self.texts.get(name)
             if image is None:
-                image = text_screen(text, self.window.view, where, align=align)
+                image = text_screen(text, self.window.view, where, align=align, font_file=self._font())
             self.screens[name] = self.window.texture(image)
         return self.screens[name]
 
@@ -179,6 +186,42 @@ class WindowPresenter:
         self._screen("judgment", texts["judgment"], "bottom")
         self._screen("fixation")
         self._screen("abort")
+        if protocol.practice_trials:
+            self._practice_screens(protocol, texts)
+
+    def _font(self) -> Path | None:
+        return self.protocol.font if self.protocol is not None else None
+
+    def _practice_screens(self, protocol: Protocol, texts: dict[str, str]) -> None:
+        """The practice trial's screens: fixation and prompts with the practice label at the top, and the
+        feedback screens (``practice.feedback``)."""
+        view, font_file = self.window.view, self._font()
+        label = text_screen(texts["practice_label"], view, "top", font_file=font_file)
+        images = {"fixation": self.texts["fixation"]}
+        images.update({name: text_screen(texts[name], view, "bottom", font_file=font_file)
+                       for name in ("rating", "judgment")})  # fmt: skip
+        if protocol.practice_feedback:
+            images.update({name: text_screen(texts[name], view, font_file=font_file) for name in ("correct", "wrong")})
+        for name, image in images.items():
+            self.screens[f"{name}_practice"] = self.window.texture(overlay(image, label))
+
+    @staticmethod
+    def _labelled(screen: str, trial: TrialStimulus) -> str:
+        """The screen's name for ``trial``: its practice-labelled form in a practice trial."""
+        return f"{screen}_practice" if trial.practice else screen
+
+    def _feedback(self, trial: TrialStimulus, judgment_key: str) -> None:
+        """A practice trial's feedback: correct or not, for ``practice.feedback_s`` (Escape: the dialog)."""
+        protocol = trial.protocol
+        answer = "red" if judgment_key == protocol.red_key else "green"
+        screen = "correct_practice" if answer == trial.nearer_probe else "wrong_practice"
+        log = TrialLog()
+        onset = flip = self._flip(None, screen)
+        while flip < onset + protocol.practice_feedback_s - self.period_s / 2:
+            if any(key.name == "escape" for key in self._keys(onset, log)):
+                self._dialog(trial, "feedback", onset, log)
+                return
+            flip = self._flip(None, screen)
 
     def _progress_screen(self, name: str, trial: TrialStimulus) -> str:
         """The resume or break screen for ``trial`` (made anew: it says where the session stands); its name."""
@@ -295,22 +338,25 @@ class WindowPresenter:
         self.last_practice = trial.practice
         while True:
             try:
-                return self._showing(trial, pairs, log)
+                response = self._showing(trial, pairs, log)
             except Paused:
                 continue
+            if trial.practice and trial.protocol.practice_feedback:
+                self._feedback(trial, response.judgment_key)
+            return response
 
     def _showing(self, trial: TrialStimulus, pairs: list[tuple], log: TrialLog) -> TrialResponse:
         """One showing of a trial: fixation, then the stimulus with its prompts; :class:`Paused`
         after an Escape dialog."""
         protocol, window = trial.protocol, self.window
-        start = flip = self._flip(None, "fixation")
+        start = flip = self._flip(None, self._labelled("fixation", trial))
         while flip < start + protocol.fixation_s - self.period_s / 2:
             for key in self._keys(start, log):
                 if key.name == "escape":
                     self._dialog(trial, "fixation", start, log)
                     raise Paused
                 log.early += 1  # no prompt yet
-            flip = self._flip(None, "fixation")
+            flip = self._flip(None, self._labelled("fixation", trial))
         flips: list[float] = []
         rating = judgment = None
         onset = offset = prompt_onset = shown = None
@@ -319,7 +365,7 @@ class WindowPresenter:
             visible = onset is None or flips[-1] < onset + protocol.max_viewing_s
             pair = pairs[frame % len(pairs)] if visible else None
             prompt = "rating" if rating is None else "judgment"
-            flip = self._flip(pair, prompt)
+            flip = self._flip(pair, self._labelled(prompt, trial))
             frame += 1
             if visible:
                 flips.append(flip)
