@@ -3,11 +3,12 @@
 For analysts who edit exports by hand. The schema is inferred from the file's name (the names
 the platform writes), or given with ``--schema`` (a name of ``data_schema/``, without
 ``.schema.json``). Tables (CSV, TSV) are checked row by row with their cells typed as the
-schema states (BIDS files: ``n/a`` is missing; the others: an empty cell); JSON documents as a
-whole; a study database through its every table (as ``data_schema/study_database.schema.json``
-describes it); a protocol or scene file (TOML) by its loader, which checks more than the
-schema can. A valid file prints one line and exits 0; an invalid one is one error line naming
-the row and field, exit 2.
+schema states (BIDS files: ``n/a`` is missing; the others: an empty cell; a CSV without a name
+pattern by its header: the trial CSV, the pause-event CSV, the brightness CSV); JSON documents as
+a whole; a BIDS ``README.md`` as one string; a study database through its every table (as
+``data_schema/study_database.schema.json`` describes it); a protocol or scene file (TOML) by its
+loader, which checks more than the schema can. A valid file prints one line and exits 0; an
+invalid one is one error line naming the row and field, exit 2.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from thaumatrope.output import SQLITE_MAGIC
 #: file-name patterns the platform writes -> schema name
 NAMED = (
     (r"dataset_description\.json", "bids_dataset_description"),
+    (r"README\.md", "bids_readme"),
     (r"participants\.json|.*_events\.json", "bids_sidecar"),
     (r"participants\.tsv", "bids_participants"),
     (r".*_events\.tsv", "bids_events"),
@@ -41,7 +43,7 @@ NAMED = (
     (r"display-checks\.json", "display_checks"),
 )
 TABLE_SCHEMAS = {"bids_participants", "bids_events", "analysis_comparison", "analysis_models", "analysis_paper_table",
-                 "analysis_response_times", "analysis_presentation", "trials_csv", "brightness"}
+                 "analysis_response_times", "analysis_presentation", "trials_csv", "brightness", "pauses_csv"}
 
 
 def schema_names() -> list[str]:
@@ -64,7 +66,7 @@ def infer_schema(path: Path) -> str:
         return "protocol" if "scenes" in document else "scene"  # a protocol lists scenes
     if path.suffix == ".csv":
         header = path.read_text(errors="replace").split("\n", 1)[0]
-        for name in ("trials_csv", "brightness"):
+        for name in ("trials_csv", "pauses_csv", "brightness"):
             if set(schema(name)["required"]) <= {c.strip() for c in header.split(",")}:
                 return name
     raise InputError(f"{path}: cannot tell its schema from the name; give --schema NAME ({', '.join(schema_names())})")
@@ -121,6 +123,13 @@ def check_file(path: Path, name: str | None = None) -> str:
         except (ValueError, UnicodeDecodeError) as error:  # pandas' parser errors are ValueErrors
             raise InputError(one_line(f"{path}: not a readable {'TSV' if bids else 'CSV'} ({error})")) from None
         return f"{path}: valid against {where} ({len(rows)} rows)"
+    if schema(name).get("type") == "string":  # free text, checked as one string (a BIDS README)
+        try:
+            document = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError as error:
+            raise InputError(one_line(f"{path}: not UTF-8 text ({error})")) from None
+        validate(document, name, str(path))
+        return f"{path}: valid against {where}"
     try:
         document = json.loads(path.read_text(encoding="utf-8"))
     except (ValueError, UnicodeDecodeError) as error:

@@ -549,19 +549,36 @@ def run_person(args) -> int:
             store.close()
 
 
-def prepare_with_progress(stimuli, conditions, cache_dir: Path, window=None) -> dict:
+def progress_lines_due(done: int, total: int, last: int) -> bool:
+    """Whether ``done`` of ``total`` rendered deserves a line of its own in a log, the previous line having
+    said ``last``: every stimulus up to 10, else every tenth of them, and the last one.
+
+    >>> [d for d in range(1, 31) if progress_lines_due(d, 30, d - 1 - (d - 1) % 3)]
+    [3, 6, 9, 12, 15, 18, 21, 24, 27, 30]
+    """
+    return done > last and (done == total or total <= 10 or done * 10 // total > last * 10 // total)
+
+
+def prepare_with_progress(stimuli, conditions, cache_dir: Path, window=None, log: bool = False) -> dict:
     """:func:`study.design.stimuli.prepare_stimuli` with a progress bar on the terminal (tqdm) and,
-    given a window, a text screen in it."""
+    given a window, a text screen in it. With ``log`` and standard error not a terminal (a log file, a pipe),
+    where tqdm stays silent: a line per stimulus rendered (per tenth of them beyond 10) with the time left."""
     from tqdm import tqdm
 
     from study.design.stimuli import prepare_stimuli, time_left
 
     bars = []
+    logged = [0]
+    log = log and not sys.stderr.isatty()
 
     def progress(done: int, total: int, elapsed_s: float) -> None:
         if not bars:
             bars.append(tqdm(total=total, desc="stimuli", unit="stimulus", file=sys.stderr, disable=None))
         bars[0].update(done - bars[0].n)
+        if log and progress_lines_due(done, total, logged[0]):
+            logged[0] = done
+            state = time_left(done, total, elapsed_s) if done < total else f"done in {elapsed_s:.0f} s"
+            print(f"stimuli: {done} of {total} rendered, {state}", file=sys.stderr, flush=True)
         if window is not None:
             state = f"{time_left(done, total, elapsed_s)}" if done < total else "done"
             window.show_text(f"Preparing the stimuli: {done} of {total} rendered, {state}\n\nPlease wait.")
@@ -580,7 +597,8 @@ def register_prepare(commands) -> None:
         help="render and cache every stimulus of a study ahead of time, so that `run` starts at once",
         description=(
             "Render every (scene, condition) stimulus of a protocol into the stimulus cache ($THAUMATROPE_CACHE), "
-            "with a progress bar and an estimate of the time left. Give the display arguments `run` will get: "
+            "with a progress bar and an estimate of the time left (where standard error is not a terminal: a line "
+            "per stimulus, or per tenth of them, with the time left). Give the display arguments `run` will get: "
             "scenes larger than one eye's view are fitted to it, and the fitted stimuli are the ones prepared."
         ),
     )
@@ -620,7 +638,7 @@ def run_prepare(args) -> int:
     stimuli = StudyStimuli(protocol, args.stand_in)
     cache_dir = default_cache_dir()
     todo = len(stimuli_to_render(stimuli, protocol.conditions, cache_dir))
-    prepare_with_progress(stimuli, protocol.conditions, cache_dir)
+    prepare_with_progress(stimuli, protocol.conditions, cache_dir, log=True)
     total = len(stimuli.scenes) * len(protocol.conditions)
     where = f" for {layout.describe()}" if layout is not None else ""
     print(

@@ -126,15 +126,17 @@ def test_bids_gives_a_resumed_participant_one_events_file_per_session(tmp_path):
         run_participant(protocol, store, stimuli, "p-1", Interrupting(SimulatedObserver(model, protocol), 3), "test")
     run_participant(protocol, store, stimuli, "p-2", SimulatedObserver(model, protocol), "test")
     bids = tmp_path / "bids"
-    export_bids(store, bids)  # before the resume: one session, no run entity
+    export_bids(store, bids)  # before the resume: one session, run 1 (every participant has the run entity)
     beh = bids / "sub-p1" / "beh"
-    assert sorted(p.name for p in beh.iterdir()) == ["sub-p1_task-depth_events.json", "sub-p1_task-depth_events.tsv"]
+    assert sorted(p.name for p in beh.iterdir()) == ["sub-p1_task-depth_run-1_events.json",
+                                                     "sub-p1_task-depth_run-1_events.tsv"]  # fmt: skip
+    (beh / "sub-p1_task-depth_events.tsv").write_text("onset\n")  # an export named without the run entity
 
     run_participant(protocol, store, stimuli, "p-1", SimulatedObserver(model, protocol), "test")
     written = export_bids(store, bids)
     store.close()
     runs = [beh / "sub-p1_task-depth_run-1_events.tsv", beh / "sub-p1_task-depth_run-2_events.tsv"]
-    assert written == {"p-1": runs, "p-2": [bids / "sub-p2" / "beh" / "sub-p2_task-depth_events.tsv"]}
+    assert written == {"p-1": runs, "p-2": [bids / "sub-p2" / "beh" / "sub-p2_task-depth_run-1_events.tsv"]}
     # the earlier export's single file is gone: no trial is in the dataset twice
     assert sorted(p.name for p in beh.iterdir()) == sorted(
         [*(p.name for p in runs), *(p.with_suffix(".json").name for p in runs)]

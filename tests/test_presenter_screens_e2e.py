@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from helpers import ROOT, THAUMATROPE, answer, coloured, database_document, grab, pilot_session, xdotool
 
+from analysis.check import infer_schema
 from data_schema import validate, validate_table
 from study.data.store import StudyStore
 from study.design.protocol import load_protocol
@@ -155,9 +156,11 @@ def test_escape_blanks_the_stimulus_and_the_trial_restarts_with_clean_times(tmp_
     exported = subprocess.run([THAUMATROPE, "export", str(data), "--csv", str(tmp_path / "trials.csv"), "--bids",
                                str(tmp_path / "bids")], capture_output=True, text=True, timeout=120)  # fmt: skip
     assert exported.returncode == 0, exported.stderr
+    assert infer_schema(tmp_path / "trials_pauses.csv") == "pauses_csv"  # `thaumatrope check` finds its schema
     (csv_pause,) = validate_table(tmp_path / "trials_pauses.csv", "pauses_csv")
     assert csv_pause["dialog_s"] == pytest.approx(pause["dialog_s"]) and csv_pause["screen"] == "stimulus"
-    events = validate_table(tmp_path / "bids/sub-P11/beh/sub-P11_task-depth_events.tsv", "bids_events", "\t", ("n/a",))
+    events_file = tmp_path / "bids/sub-P11/beh/sub-P11_task-depth_run-1_events.tsv"
+    events = validate_table(events_file, "bids_events", "\t", ("n/a",))
     assert [e["trial_type"] == "pause" for e in events] == [True, False, False, False, False]  # by onset: then trial 1
     assert events[0]["duration"] == pytest.approx(pause["dialog_s"]) and events[0]["pause_outcome"] == "resumed"
     assert events[0]["order_position"] == 1 and events[1]["onset"] > events[0]["onset"] + events[0]["duration"]

@@ -4,15 +4,16 @@
   in its order, then ``participant_status`` (``active`` = unfinished, ``finished``,
   ``withdrawn``: the slot was given back; their rows are kept and marked, never dropped).
 - BIDS (:func:`export_bids`): ``dataset_description.json``, ``participants.tsv`` (+ ``.json``)
-  and per participant and session ``sub-<label>/beh/sub-<label>_task-depth[_run-<k>]_events.tsv``
+  and per participant and session ``sub-<label>/beh/sub-<label>_task-depth_run-<k>_events.tsv``
   with a JSON sidecar that describes every column (from the trial schema: description, units,
   levels) and the stimulus presentation (display mode, refresh rate, frame statistics). BIDS
   labels are alphanumeric, so a label is the participant ID without ``-`` and ``_`` (``sim-01``
   -> ``sub-sim01``); ``participants.tsv`` keeps the ID. ``onset`` is the stimulus onset flip in
   seconds from the start of the trial's session (``session_id``), so each session has its own
-  events file: a participant with one session has no ``run-`` entity, a resumed one has
-  ``run-1``, ``run-2``, ... in session order. ``duration`` is the time the stimulus was shown,
-  ``trial_type`` the condition.
+  events file: ``run-1``, ``run-2``, ... in session order (``run-1`` alone for a participant with one
+  session). Rows are in presentation order (the CSV's too: per session the practice trials, then the
+  trials). ``duration`` is the time the stimulus was shown, ``trial_type`` the condition, or
+  ``practice_<condition>`` for a practice trial.
 - Pause events (the experimenter's Escape dialogs, table ``pause_events``): in the CSV export a
   second file beside the first (``trials.csv`` -> ``trials_pauses.csv``); in BIDS, rows of
   ``trial_type`` ``pause`` among the trials of their session's events file (``onset`` the
@@ -95,11 +96,28 @@ def checked_rows(store: StudyStore) -> list[dict]:
     return rows
 
 
+#: Decimals of ``depth_difference_mm`` in the exports: 0.01 mm, far below the depth step one pixel of
+#: disparity makes (pitch x depth^2 / (interocular x viewing distance): 3.2 mm for the default camera, 1024
+#: pixels over 345 mm at 600 mm with 63 mm between the eyes; docs/study.md, Export).
+DEPTH_DECIMALS = 2
+
+
+def presentation_order(frame: pd.DataFrame) -> pd.DataFrame:
+    """Trials in the order they were shown: by participant (as the store lists them), session, then within a
+    session the practice trials before the trials, each by ``order_position``."""
+    participant = frame["participant_id"].map({p: i for i, p in enumerate(dict.fromkeys(frame["participant_id"]))})
+    keys = pd.DataFrame({"participant": participant, "session": frame["session_id"],
+                         "main": ~frame["practice"].astype(bool), "position": frame["order_position"]})  # fmt: skip
+    return frame.loc[keys.sort_values(list(keys.columns), kind="stable").index].reset_index(drop=True)
+
+
 def trials_frame(store: StudyStore) -> pd.DataFrame:
-    """All trials as a table (trial-schema columns, then ``participant_status``), checked (:func:`checked_rows`)."""
+    """All trials as a table (trial-schema columns, then ``participant_status``), checked (:func:`checked_rows`),
+    in presentation order (:func:`presentation_order`), ``depth_difference_mm`` to :data:`DEPTH_DECIMALS`."""
     rows = checked_rows(store)
     status = {p["participant_id"]: p["status"] for p in store.participant_rows()}
-    frame = pd.DataFrame(rows, columns=list(TRIAL_COLUMNS))
+    frame = presentation_order(pd.DataFrame(rows, columns=list(TRIAL_COLUMNS)))
+    frame["depth_difference_mm"] = frame["depth_difference_mm"].round(DEPTH_DECIMALS)
     frame["participant_status"] = frame["participant_id"].map(status)
     return frame
 
@@ -288,7 +306,7 @@ def readme_text(store: StudyStore, description: dict, protocol: dict, stand_ins:
         "and a green probe is closer, per scene, in the conditions "
         f"{' and '.join(json.loads(store.connection.execute('SELECT conditions FROM study').fetchone()[0]))} "
         "(`trial_type`)."),
-        ("One events file per participant and session: `sub-<label>/beh/sub-<label>_task-depth[_run-<k>]_events.tsv`; "
+        ("One events file per participant and session: `sub-<label>/beh/sub-<label>_task-depth_run-<k>_events.tsv`; "
         "its JSON sidecar describes every column, the instructions and how the stimuli were shown."),
         "`participants.tsv` maps each subject to the study's pseudonymous ID (`source_id`).",
         "",
@@ -434,8 +452,10 @@ def export_bids(store: StudyStore, folder: Path, labels: dict[str, str] | None =
 
     written: dict[str, list[Path]] = {}
     descriptions = column_descriptions()
-    levels = {**descriptions["trial_type"].get("Levels", {}),
-              "pause": "the experimenter's Escape dialog (duration: the dialog's)"}
+    conditions = descriptions["trial_type"].get("Levels", {})
+    levels = {**conditions,
+              **{f"practice_{name}": f"a practice trial (never analysed): {text}" for name, text in conditions.items()},
+              "pause": "the experimenter's Escape dialog (duration: the dialog's)"}  # fmt: skip
     descriptions["trial_type"] = {**descriptions["trial_type"], "Levels": levels}
     pauses = pauses_frame(store)
     for participant_id, rows in frame.groupby("participant_id", sort=False):
@@ -446,9 +466,10 @@ def export_bids(store: StudyStore, folder: Path, labels: dict[str, str] | None =
         for run, session_id in enumerate(sessions, start=1):
             # One events file per session: onsets count from that session's start.
             runs = rows[rows["session_id"] == session_id]
-            entity = f"_run-{run}" if len(sessions) > 1 else ""
-            base = beh / f"sub-{label}_task-depth{entity}_events"
+            base = beh / f"sub-{label}_task-depth_run-{run}_events"
             events = runs.rename(columns={v: k for k, v in EVENTS_COLUMNS.items()})
+            events["trial_type"] = events["trial_type"].where(~events["practice"].astype(bool),
+                                                              "practice_" + events["trial_type"])  # fmt: skip
             session_pauses = pause_events(
                 pauses[(pauses["participant_id"] == participant_id) & (pauses["session_id"] == session_id)]
             )
