@@ -19,7 +19,7 @@ from data_schema import validate, validate_table
 from study.data.store import StudyStore
 from study.design.protocol import load_protocol
 from study.presentation.presenter import ABORT_TEXT, progress_text, screen_texts
-from study.presentation.text import text_screen
+from study.presentation.text import font, text_screen
 
 VIEW = (240, 320)
 ANSWERS = [("3", "g"), ("5", "r"), ("0", "r"), ("2", "g")]
@@ -47,10 +47,10 @@ def cache(tmp_path_factory, xvfb):
     return folder / "cache"
 
 
-def study(folder: Path, extra: str) -> Path:
-    """``protocols/demo.toml`` plus ``extra`` TOML, its scene paths absolute."""
-    text = (ROOT / "protocols/demo.toml").read_text().replace('"scenes/', f'"{ROOT / "protocols"}/scenes/')
-    path = folder / f"study{abs(hash(extra))}.toml"
+def study(folder: Path, extra: str, base: str = "demo") -> Path:
+    """``protocols/<base>.toml`` plus ``extra`` TOML, its scene paths absolute."""
+    text = (ROOT / f"protocols/{base}.toml").read_text().replace('"scenes/', f'"{ROOT / "protocols"}/scenes/')
+    path = folder / f"study{abs(hash((extra, base)))}.toml"
     path.write_text(text + "\n" + extra)
     return path
 
@@ -284,3 +284,41 @@ def test_practice_trials_are_labelled_and_give_feedback(tmp_path, cache):
     assert [r["correct"] for r in rows] == [True, False]  # scored by the session loop
     assert seen == [(True, True, True, "correct"), (True, True, True, "wrong")]
     assert not labelled(main_fixation) and not labelled(main_prompt) and coloured(main_prompt) > 50
+
+
+@pytest.mark.parametrize(("language", "font_name"), [("zh", "Noto Sans CJK SC"), ("ar", "DejaVu Sans")])
+def test_a_session_in_chinese_or_arabic_shows_its_own_script(tmp_path, cache, language, font_name):
+    """protocols/demo_zh.toml and demo_ar.toml in a real session: the instructions (every line of them,
+    the one to begin included, in the protocol's language) and the rating prompt are on screen as drawn in a
+    font that has every glyph; no line leaves 80% of the view; the Arabic block ends on its right edge."""
+    path = study(tmp_path, "", f"demo_{language}")
+    protocol = load_protocol(path)
+    texts = screen_texts(protocol)
+    assert font(12, texts["instructions"] + texts["rating"]).getname()[0] == font_name
+    process = start(path, f"P{language}", tmp_path / f"{language}.sqlite", environment(tmp_path, cache))
+    try:
+        time.sleep(1.0)
+        instructions = grab()
+        xdotool("key", "space")
+        time.sleep(1.0)
+        prompt = grab()
+        xdotool("key", "Escape")
+        time.sleep(0.5)
+        xdotool("key", "y")
+        _, err = process.communicate(timeout=60)
+    finally:
+        process.kill()
+    assert process.returncode == 3, err
+    assert all(not line.isascii() for line in texts["instructions"].splitlines() if line.strip())
+    assert shows(instructions, texts["instructions"], align="left")
+    assert shows(prompt, texts["rating"], "bottom", band=60) and coloured(prompt) > 50
+    columns = np.flatnonzero((instructions.min(axis=2) > 127).any(axis=0))
+    assert columns[-1] - columns[0] + 1 <= 0.8 * VIEW[1] + 2
+    if language == "ar":  # right to left: most lines end on the block's right edge (hanging ones under their
+        # item's text), their starts vary
+        lit = instructions.min(axis=2) > 127
+        rows = np.flatnonzero(lit.any(axis=1))
+        groups = np.split(rows, np.flatnonzero(np.diff(rows) > 1) + 1)
+        lines = [np.flatnonzero(lit[group].any(axis=0)) for group in groups]
+        ends, starts = [int(c[-1]) for c in lines], [int(c[0]) for c in lines]
+        assert sum(end >= max(ends) - 2 for end in ends) >= 5 and max(starts) - min(starts) > 100, (starts, ends)

@@ -101,21 +101,29 @@ def judgment_prompt(protocol: Protocol) -> str:
 
 
 def screen_texts(protocol: Protocol) -> dict[str, str]:
-    """Every text screen of a session: the protocol's text (or the default) with the key that leaves it."""
+    """Every text screen of a session: the protocol's text (or the default) with the key that leaves it.
+
+    The lines the platform adds are the protocol's where it gives them (``screens.begin``, ``go_on``,
+    ``close``, ``rating_prompt``, ``judgment_prompt``: a study in another language translates them), else
+    English naming the keys."""
     go_on = key_label(protocol.continue_key)
     screens = protocol.screens
+    begin = screens.get("begin", f"Press {go_on} to begin.")
     return {
-        "instructions": f"{protocol.instructions}\n\nPress {go_on} to begin.",
+        "instructions": f"{protocol.instructions}\n\n{begin}",
         "resume": screens.get("resume", "Welcome back: the session continues where it stopped."),
-        "practice_done": f"{screens.get('practice_done', 'The practice is over: the study begins now.')}\n\nPress "
-                         f"{go_on} to begin.",
+        "practice_done": f"{screens.get('practice_done', 'The practice is over: the study begins now.')}\n\n{begin}",
         "break": screens.get("break", "Time for a short break. Rest your eyes."),
-        "end": f"{screens.get('end', 'The session is over. Thank you!')}\n\nPress {go_on} to close.",
-        "rating": rating_prompt(protocol),
-        "judgment": judgment_prompt(protocol),
+        "end": f"{screens.get('end', 'The session is over. Thank you!')}\n\n"
+               f"{screens.get('close', f'Press {go_on} to close.')}",
+        "go_on": screens.get("go_on", f"Press {go_on} to go on."),
+        "rating": screens.get("rating_prompt", rating_prompt(protocol)),
+        "judgment": screens.get("judgment_prompt", judgment_prompt(protocol)),
         "practice_label": screens.get("practice_label", "Practice"),
         "correct": screens.get("correct", "Correct."),
         "wrong": screens.get("wrong", "Not correct."),
+        "next_trial": screens.get("next_trial", "Next: trial {position} of {total}."),
+        "next_practice": screens.get("next_practice", "Next: practice trial {position} of {total}."),
     }
 
 
@@ -124,12 +132,12 @@ ABORT_TEXT = f"Abort the session?\n\nExperimenter: {glued('Y = abort,')} {glued(
 
 
 def progress_text(protocol: Protocol, name: str, practice: bool, position: int, total: int) -> str:
-    """The resume or break screen's text: the protocol's (or the default), the next trial, the key that goes on."""
-    kind = "practice trial" if practice else "trial"
-    return (
-        f"{screen_texts(protocol)[name]}\n\nNext: {kind} {position} of {total}.\n\n"
-        f"Press {key_label(protocol.continue_key)} to go on."
-    )
+    """The resume or break screen's text: the protocol's (or the default), the next trial (``{position}`` and
+    ``{total}`` of ``screens.next_trial`` or ``next_practice`` filled in), the key that goes on."""
+    texts = screen_texts(protocol)
+    following = texts["next_practice" if practice else "next_trial"]
+    following = following.replace("{position}", str(position)).replace("{total}", str(total))
+    return f"{texts[name]}\n\n{following}\n\n{texts['go_on']}"
 
 
 class WindowPresenter:
