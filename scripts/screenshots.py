@@ -3,11 +3,13 @@
     .venv/bin/python scripts/screenshots.py [--out docs/screens]
 
 Starts a private Xvfb, runs ``thaumatrope run`` on ``protocols/demo.toml`` with one practice trial
-and a break after every two trials (a copy in a temporary folder), types the keys a participant
-and the experimenter would, and saves each screen of the window as a PNG: instructions, fixation,
-stimulus with the rating prompt, the depth prompt, the Escape dialog, the end of practice, the
-break, the end screen, and the resume screen of a second session. The window is 480x360 in
-``mono`` mode (``--override-refresh --skip-display-check``: Xvfb has no vsync).
+(with feedback) and a break after every two trials (a copy in a temporary folder), types the keys a
+participant and the experimenter would, and saves each screen of the window as a PNG: instructions,
+the practice trial (labelled) and its feedback, the end of practice, fixation, stimulus with the
+rating prompt, the Escape dialog, the depth prompt, the break, the end screen, and the resume screen
+of a second session; then the instructions and the rating prompt of ``protocols/demo_zh.toml``
+(Chinese) and ``protocols/demo_ar.toml`` (Arabic). The window is 480x360 in ``mono`` mode
+(``--override-refresh --skip-display-check``: Xvfb has no vsync).
 """
 
 from __future__ import annotations
@@ -41,10 +43,10 @@ def grab_window():
     return ImageGrab.grab(bbox=(x, y, x + w, y + h), xdisplay=os.environ["DISPLAY"])
 
 
-def study_protocol(folder: Path, extra: str) -> Path:
-    """``protocols/demo.toml`` with ``extra`` TOML appended, its scene paths absolute, written into ``folder``."""
-    text = (ROOT / "protocols/demo.toml").read_text().replace('"scenes/', f'"{ROOT / "protocols"}/scenes/')
-    path = folder / "study.toml"
+def study_protocol(folder: Path, extra: str, base: str = "demo") -> Path:
+    """``protocols/<base>.toml`` with ``extra`` TOML appended, its scene paths absolute, written into ``folder``."""
+    text = (ROOT / f"protocols/{base}.toml").read_text().replace('"scenes/', f'"{ROOT / "protocols"}/scenes/')
+    path = folder / f"{base}.toml"
     path.write_text(text + "\n" + extra)
     return path
 
@@ -95,7 +97,7 @@ def main() -> int:
                 "THAUMATROPE_CACHE": str(folder / "cache"),
                 "THAUMATROPE_CONFIG": str(folder / "config"),
             }
-            protocol = study_protocol(folder, "[practice]\ntrials = 1\n\n[breaks]\nevery = 2\n")
+            protocol = study_protocol(folder, "[practice]\ntrials = 1\nfeedback = true\n\n[breaks]\nevery = 2\n")
             data = folder / "study.sqlite"
 
             def shot(name: str, wait: float = 0.6) -> None:
@@ -113,22 +115,26 @@ def main() -> int:
             process = start(protocol, "P01", data, env)
             shot("instructions", 1.0)
             xdotool("key", "space")
+            shot("practice", 1.0)  # the practice trial's stimulus and rating prompt, labelled
+            xdotool("key", "3")
+            time.sleep(0.3)
+            xdotool("key", "r")
+            shot("practice-feedback", 0.3)
+            shot("practice-done", 1.2)
+            xdotool("key", "space")
             shot("fixation", 0.15)
             shot("rating", 0.8)
             xdotool("key", "Escape")
             shot("escape-dialog", 0.5)
-            xdotool("key", "n")  # go on: the practice trial again from its fixation
+            xdotool("key", "n")  # go on: trial 1 again from its fixation
             time.sleep(1.0)
             xdotool("key", "3")
             shot("judgment", 0.4)
             xdotool("key", "g")
-            shot("practice-done")
-            xdotool("key", "space")
-            for index, (rating, judgment) in enumerate([("2", "r"), ("4", "g")]):
-                time.sleep(1.0)
-                xdotool("key", rating)
-                time.sleep(0.3)
-                xdotool("key", judgment)
+            time.sleep(1.0)
+            xdotool("key", "2")
+            time.sleep(0.3)
+            xdotool("key", "r")
             shot("break")
             xdotool("key", "Escape")
             time.sleep(0.5)
@@ -145,6 +151,15 @@ def main() -> int:
             shot("end")
             xdotool("key", "space")
             process.communicate(timeout=60)
+            for language in ("zh", "ar"):  # the same study, its screens in Chinese and in Arabic
+                process = start(study_protocol(folder, "", f"demo_{language}"), "P01", folder / f"{language}.db", env)
+                shot(f"instructions-{language}", 1.0)
+                xdotool("key", "space")
+                shot(f"rating-{language}", 1.0)
+                xdotool("key", "Escape")
+                time.sleep(0.5)
+                xdotool("key", "y")
+                process.communicate(timeout=60)
     finally:
         server.terminate()
         server.wait(timeout=10)
