@@ -453,7 +453,13 @@ def run_person(args) -> int:
     from study.design.stimuli import StudyStimuli, describe_fits
     from study.presentation.display import interleave_problem
     from study.presentation.display_check import display_check_verdict, passed_check
-    from study.presentation.presenter import SessionAborted, WindowPresenter, check_fits, frame_sizes
+    from study.presentation.presenter import (
+        SessionAborted,
+        WindowPresenter,
+        check_fits,
+        check_screen_texts,
+        frame_sizes,
+    )
     from study.session.checks import Checks, check_store, create_store
     from study.session.run import run_participant
     from thaumatrope.version import package_version
@@ -462,6 +468,7 @@ def run_person(args) -> int:
     layout = display_layout(args)
     checks = Checks(collect=True)  # a person's run names every reason at once
     checks.run(check_participant_id, args.participant)
+    checks.run(check_screen_texts, protocol)  # a font for every character, before the window opens
     if problem := interleave_problem(layout, args.fullscreen):
         checks.add(problem)
     protocol, fits = shown_protocol(protocol, args, layout, checks.reasons)

@@ -16,7 +16,7 @@ from scipy.signal import correlate2d
 from study.design.protocol import load_protocol
 from study.presentation import text
 from study.presentation.display_check import EYES_QUESTION
-from study.presentation.presenter import ABORT_TEXT, judgment_prompt, rating_prompt, screen_texts
+from study.presentation.presenter import ABORT_TEXT, check_screen_texts, judgment_prompt, rating_prompt, screen_texts
 from study.presentation.text import font, text_screen, wrap_text
 from thaumatrope.errors import InputError
 
@@ -223,3 +223,13 @@ def test_dialogs_never_split_an_answer(width):
         lines = wrap_text(dialog, font(12), width)
         for phrase in phrases:
             assert any(phrase in line for line in lines), (phrase, lines)
+
+
+def test_a_protocol_text_no_font_has_is_refused_naming_its_field(tmp_path):
+    """Linear B (U+10000) is in no installed font: the protocol's field is named before any window opens."""
+    text = (ROOT / "protocols/demo.toml").read_text().replace('"scenes/', f'"{ROOT / "protocols"}/scenes/')
+    path = tmp_path / "p.toml"
+    path.write_text(text + '\n[screens]\nbreak = "Rest \U00010000."\n')
+    with pytest.raises(InputError, match=r"p\.toml: screens\.break: no font has the characters '\U00010000'"):
+        check_screen_texts(load_protocol(path))
+    check_screen_texts(load_protocol(ROOT / "protocols/demo_zh.toml"))  # every glyph: passes

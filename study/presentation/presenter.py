@@ -40,7 +40,7 @@ from study.design.protocol import Protocol
 from study.design.stimuli import StudyStimuli
 from study.presentation.compose import FrameStats, eye_lines, frame_stats, retarget_scanlines
 from study.presentation.display import KEY_BACKEND, KEY_CLOCK, Key, Refresh, Window
-from study.presentation.text import fixation_cross, glued, overlay, text_screen
+from study.presentation.text import fixation_cross, font, glued, overlay, text_screen
 from study.session.trial import TrialResponse, TrialStimulus
 from thaumatrope.errors import InputError
 
@@ -125,6 +125,21 @@ def screen_texts(protocol: Protocol) -> dict[str, str]:
         "next_trial": screens.get("next_trial", "Next: trial {position} of {total}."),
         "next_practice": screens.get("next_practice", "Next: practice trial {position} of {total}."),
     }
+
+
+def check_screen_texts(protocol: Protocol) -> None:
+    """InputError unless an installed font (or ``screens.font``) has every character of each screen's text,
+    naming the protocol's field: checked before the window opens, never at a participant's first screen."""
+    for name, text in screen_texts(protocol).items():
+        try:
+            font(12, text, protocol.font)
+        except InputError as error:
+            field = "instructions" if name == "instructions" else f"screens.{SCREEN_FIELDS.get(name, name)}"
+            raise InputError(f"{protocol.path}: {field}: {error}") from None
+
+
+#: The ``[screens]`` field of each text of :func:`screen_texts` whose name differs.
+SCREEN_FIELDS = {"rating": "rating_prompt", "judgment": "judgment_prompt"}
 
 
 #: The Escape dialog (for the experimenter; each answer one phrase, never split across lines).
