@@ -233,3 +233,20 @@ def test_a_protocol_text_no_font_has_is_refused_naming_its_field(tmp_path):
     with pytest.raises(InputError, match=r"p\.toml: screens\.break: no font has the characters '\U00010000'"):
         check_screen_texts(load_protocol(path))
     check_screen_texts(load_protocol(ROOT / "protocols/demo_zh.toml"))  # every glyph: passes
+
+
+def test_screens_font_is_a_font_file_beside_the_protocol_or_one_clear_error(tmp_path):
+    text = (ROOT / "protocols/demo.toml").read_text().replace('"scenes/', f'"{ROOT / "protocols"}/scenes/')
+    (tmp_path / "fonts").mkdir()
+    (tmp_path / "fonts" / "own.ttf").write_bytes(Path(DEJAVU).read_bytes())
+    (tmp_path / "fonts" / "notes.ttf").write_text("not a font")
+    path = tmp_path / "p.toml"
+    path.write_text(text + '\n[screens]\nfont = "fonts/own.ttf"\n')
+    assert load_protocol(path).font == tmp_path / "fonts" / "own.ttf"
+    for name, problem in (("fonts/notes.ttf", "is not a TrueType or OpenType font file"),
+                          ("fonts/none.ttf", "cannot read 'fonts/none.ttf' \\(No such file"),
+                          ("fonts", "cannot read 'fonts' \\(Is a directory"),
+                          ("a\\u0000b.ttf", "cannot read 'a\\\\x00b.ttf'")):  # fmt: skip
+        path.write_text(text + f'\n[screens]\nfont = "{name}"\n')
+        with pytest.raises(InputError, match=rf"p\.toml: screens\.font: .*{problem}"):
+            load_protocol(path)

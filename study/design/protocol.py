@@ -172,12 +172,13 @@ def _font_file(name: str | None, path: Path) -> Path | None:
     """``screens.font`` as a path (relative to the protocol file), refused unless it is a font file."""
     if name is None:
         return None
-    font = (path.parent / name).resolve()
     try:
+        font = (path.parent / name).resolve()
         with font.open("rb") as handle:
             magic = handle.read(4)
-    except OSError as error:
-        raise InputError(one_line(f"{path}: screens.font: cannot read {font} ({error.strerror or error})")) from None
+    except (OSError, ValueError, RuntimeError) as error:  # ValueError: a NUL byte; RuntimeError: a link loop
+        reason = getattr(error, "strerror", None) or error
+        raise InputError(one_line(f"{path}: screens.font: cannot read {name!r} ({reason})")) from None
     if magic not in (b"\x00\x01\x00\x00", b"OTTO", b"true", b"ttcf"):
         raise InputError(f"{path}: screens.font: {font} is not a TrueType or OpenType font file (.ttf, .otf, .ttc)")
     return font
