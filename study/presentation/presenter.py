@@ -7,7 +7,9 @@ more, the window shows the screen due before the trial (the instructions at a pa
 first trial, the resume screen at the first trial of a resumed session, the end of practice,
 a break every ``breaks.every`` trials), the fixation cross, and the stimulus with the rating
 prompt, then the depth prompt, for at most the protocol's maximum viewing time while the
-prompts stay. After the last trial the end screen stays until the continue key.
+prompts stay. A practice trial's fixation, stimulus and prompts carry the practice label at the
+top; with ``practice.feedback`` its depth judgment is followed by a correct / not correct screen for
+``practice.feedback_s``. After the last trial the end screen stays until the continue key.
 
 Frames alternate on every flip; every flip is timestamped; RTs count from the onset flip
 (the first flip showing the stimulus). Every screen takes only keys stamped at or after its
