@@ -250,15 +250,24 @@ def test_practice_trials_are_labelled_and_give_feedback(tmp_path, cache):
         return next((name for name in ("correct", "wrong") if shows(image, texts[name], band=VIEW[0] * 3 // 4)),
                     None)  # fmt: skip
 
+    def fixation_up() -> np.ndarray:
+        """The screen as soon as the fixation cross is up (its vertical arm white, nothing coloured)."""
+        deadline = time.monotonic() + 5
+        while True:
+            image = grab()
+            arm = image[VIEW[0] // 2 - 12 : VIEW[0] // 2 + 13, VIEW[1] // 2].min(axis=1) > 127
+            if (coloured(image) == 0 and arm.all()) or time.monotonic() > deadline:
+                return image
+            time.sleep(0.02)
+
     process = start(path, "P13", data, environment(tmp_path, cache))
     seen = []
     try:
         time.sleep(1.0)
         xdotool("key", "space")
         for _ in range(2):
-            time.sleep(0.25)
-            fixation = grab()
-            time.sleep(0.75)
+            fixation = fixation_up()
+            time.sleep(0.8)
             xdotool("key", "2")
             time.sleep(0.3)
             prompt = grab()
@@ -266,12 +275,13 @@ def test_practice_trials_are_labelled_and_give_feedback(tmp_path, cache):
             time.sleep(0.5)
             shown = grab()
             seen.append((labelled(fixation), labelled(prompt), labelled(shown), feedback(shown)))
-            time.sleep(1.2)  # the feedback's 1.5 s are over
-        time.sleep(0.3)
+            time.sleep(0.8)  # the feedback's 1.5 s are nearly over
+        deadline = time.monotonic() + 5
+        while not shows(grab(), texts["practice_done"], align="left") and time.monotonic() < deadline:
+            time.sleep(0.05)
         xdotool("key", "space")  # the end of practice
-        time.sleep(0.3)
-        main_fixation = grab()
-        time.sleep(0.6)
+        main_fixation = fixation_up()
+        time.sleep(0.8)
         main_prompt = grab()
         xdotool("key", "Escape")
         time.sleep(0.5)
