@@ -51,9 +51,9 @@ def run_render(args) -> int:
     import numpy as np
     from tqdm import tqdm
 
-    from renderer.probes import check_scene_probes
+    from renderer.probe_rules import check_scene_probes
     from renderer.raycast import GpuRayCaster
-    from renderer.render import march_inputs, prepare_volume, render_stereo, to_display_rgb
+    from renderer.render import camera_record, march_inputs, prepare_volume, render_stereo, to_display_rgb
     from renderer.scene import load_scene
     from thaumatrope.gl import renderer_name
     from thaumatrope.output import check_target, ensure_folder, write_json, write_npy, write_png
@@ -65,7 +65,7 @@ def run_render(args) -> int:
     progress = tqdm(total=4, desc="render", unit="stage", file=sys.stderr, disable=None)
     progress.set_postfix_str("volume")
     prepared = prepare_volume(scene)
-    check_scene_probes(scene, prepared, str(args.scene))
+    measures = check_scene_probes(scene, prepared, str(args.scene))
     progress.update()
     start = time.perf_counter()
     inputs = march_inputs(scene, prepared)
@@ -101,7 +101,9 @@ def run_render(args) -> int:
         },
         "step_mm_display": inputs.step_mm,
         "timings_s": {"load_and_window": prepared.seconds, "classify": classify_s, **result.timings},
+        "camera": camera_record(scene.camera, inputs.texture_to_world, inputs.probes),
         "probe_truth": result.probe_truth,
+        "probe_rules": None if measures is None else measures.record(),
         "warnings": result.warnings,
     }
     write_json(args.out / "render.json", record)
@@ -135,7 +137,7 @@ def register_stimulus(commands) -> None:
 def run_stimulus(args) -> int:
     """Build (or fetch from the cache) one condition's stimulus and write it to ``--out``."""
     from renderer import cache
-    from renderer.probes import check_scene_probes
+    from renderer.probe_rules import check_scene_probes
     from renderer.raycast import GpuRayCaster
     from renderer.render import prepare_volume
     from renderer.scene import load_scene
@@ -185,10 +187,10 @@ def register_place_probes(commands) -> None:
         help="suggest red/green probe centres for a scene",
         description=(
             "Search a lattice of probe centres over the volume for "
-            "the best pair that passes the probe checks of render, "
-            "stimulus and plan (off features, near material, visible, "
-            "apart on screen, not tied in depth), under 5%% of "
-            "the width apart; print it as a [probes] table, with what was rejected and why as comments."
+            "the best pair that passes the probe rules of render, "
+            "stimulus, plan, prepare and run (in view, embedded in material, under 5%% of "
+            "the width apart, not tied on screen, apart on screen, not occluded); "
+            "print it as a [probes] table, with what was rejected and why as comments."
         ),
     )
     parser.add_argument("scene", type=Path, help="scene file (TOML)")
@@ -207,17 +209,17 @@ def register_place_probes(commands) -> None:
 
 def run_place_probes(args) -> int:
     """Print a ``[probes]`` table for the scene file."""
+    from renderer.probe_rules import probe_view
     from renderer.probes import suggest_probes
-    from renderer.render import march_inputs, prepare_volume
+    from renderer.render import prepare_volume
     from renderer.scene import load_scene
 
     scene = load_scene(args.scene)
-    unshaded = dataclasses.replace(scene, shading=dataclasses.replace(scene.shading, enabled=False))  # no light needed
-    inputs = march_inputs(unshaded, prepare_volume(scene))
+    view = probe_view(scene, prepare_volume(scene))
     radius = scene.probes.radius if scene.probes else 0.012
     with naming(str(args.scene)):
         found = suggest_probes(
-            inputs, scene.camera, args.red_nearer, args.seed, min_visibility=args.min_visibility, probe_radius=radius
+            view, args.red_nearer, args.seed, min_visibility=args.min_visibility, probe_radius=radius
         )
     fmt = lambda v: "[" + ", ".join(f"{x:.3f}" for x in v) + "]"
     for line in found.report():  # TOML comments: the output stays a table to paste

@@ -147,13 +147,6 @@ def march_inputs(
             cue_occlusion = scene_light_occlusion(scene, prepared, cue_transfer, texture_to_world)
         offset = light_receiver_offset(scene, prepared, texture_to_world, step_mm)
 
-    cut_planes = []
-    for cut in scene.cuts:
-        normal_world = rotation @ np.asarray(cut.normal, dtype=np.float64)  # physical frame -> world
-        normal_world /= np.linalg.norm(normal_world)
-        point_world = (texture_to_world @ np.append(cut.point, 1.0))[:3]
-        cut_planes.append(np.append(normal_world, -normal_world @ point_world))
-
     return MarchInputs(
         values=prepared.values,
         texture_to_world=texture_to_world,
@@ -167,11 +160,22 @@ def march_inputs(
         light_offset=offset,
         ambient=scene.shading.ambient,
         diffuse=scene.shading.diffuse,
-        cut_planes=np.array(cut_planes).reshape(-1, 4),
+        cut_planes=cut_planes_world(scene, rotation, texture_to_world),
         probes=probe_spheres(scene, texture_to_world),
         jitter_seed=scene.jitter_seed,
         cue=None if cue_table is None else CuePass(cue_table, cue_occlusion),
     )
+
+
+def cut_planes_world(scene: Scene, rotation: np.ndarray, texture_to_world: np.ndarray) -> np.ndarray:
+    """The scene's cutting planes in world coordinates, ``(k, 4)``: unit normal and offset, ``n.x + w > 0`` removed."""
+    planes = []
+    for cut in scene.cuts:
+        normal_world = rotation @ np.asarray(cut.normal, dtype=np.float64)  # physical frame -> world
+        normal_world /= np.linalg.norm(normal_world)
+        point_world = (texture_to_world @ np.append(cut.point, 1.0))[:3]
+        planes.append(np.append(normal_world, -normal_world @ point_world))
+    return np.array(planes).reshape(-1, 4)
 
 
 def march_table(scene: Scene, transfer: TransferFunction, step_ratio: float) -> np.ndarray:
@@ -214,6 +218,35 @@ def probe_truth(scene: Scene, volume: Volume) -> dict:
 def probe_world_centre(texture_to_world: np.ndarray, volume_coordinates) -> np.ndarray:
     """World position of a point given in volume coordinates (fractions of each axis)."""
     return (texture_to_world @ np.append(np.asarray(volume_coordinates, dtype=np.float64), 1.0))[:3]
+
+
+def camera_record(camera: StereoCamera, texture_to_world: np.ndarray, spheres: np.ndarray) -> dict:
+    """The geometry that places the volume and the probes on each eye's image (``render.json``
+    ``camera``): per eye its position, view matrix (world to eye: the eye at the origin looking
+    along -z, axes parallel to the world's) and projection matrix (eye to OpenGL clip space; the
+    normalised device ``(x, y)`` is pixel ``((x + 1) / 2 * width, (1 - y) / 2 * height)``), the
+    volume's texture-to-world matrix and the probe spheres in world millimetres."""
+    eyes = {}
+    for eye in EYES:
+        position = camera.eye_position(eye)
+        view = np.eye(4)
+        view[:3, 3] = -position
+        eyes[eye] = {
+            "position_mm": position.tolist(),
+            "view_matrix": view.tolist(),
+            "projection_matrix": (camera.world_to_clip(eye) @ np.linalg.inv(view)).tolist(),
+        }
+    return {
+        "eyes": eyes,
+        "width_px": camera.width_px,
+        "height_px": camera.height_px,
+        "screen_width_mm": camera.screen_width_mm,
+        "screen_height_mm": camera.screen_height_mm,
+        "screen_z_mm": camera.screen_z_mm,
+        "viewing_distance_mm": camera.viewing_distance_mm,
+        "texture_to_world": texture_to_world.tolist(),
+        "probe_spheres_mm": spheres.tolist(),
+    }
 
 
 #: The light volume has this many voxels fewer per axis than the data: shading is smooth by

@@ -87,7 +87,7 @@ def format_plan(protocol, plan: list) -> list[str]:
 
 def run_plan(args) -> int:
     """Print the design; exit 1 if it is not balanced (it always should be)."""
-    from renderer.probes import place_probes_hint
+    from renderer.probe_rules import place_probes_hint
     from study.design.assignment import balance_problems, design
     from study.design.protocol import load_protocol
     from study.design.stimuli import missing_volume_files, protocol_probe_problems

@@ -64,7 +64,7 @@ def save_volume(path: Path, data: np.ndarray, spacing=(1.0, 1.0, 1.0)) -> Path:
 
 def write_scene(folder: Path, name: str, dataset: str, setting: str, volume: str, red_nearer: bool) -> str:
     """A scene file with an axis-aligned view (larger z is nearer); returns its path relative to ``folder``."""
-    near, far = [0.765, 0.401, 0.617], [0.793, 0.429, 0.589]  # pass the probe checks on these phantoms (place-probes)
+    near, far = [0.815, 0.292, 0.542], [0.815, 0.326, 0.508]  # pass the probe rules on these phantoms (place-probes)
     red, green = (near, far) if red_nearer else (far, near)
     (folder / "scenes").mkdir(parents=True, exist_ok=True)
     (folder / "scenes" / f"{name}.toml").write_text(

@@ -29,7 +29,7 @@ def test_render_writes_pngs_json_and_floats(tmp_path):
     scene = scene_file(
         tmp_path,
         'phantom = "shells"\nresolution = 32',
-        "[probes]\nred = [0.765, 0.401, 0.617]\ngreen = [0.793, 0.429, 0.589]\n",
+        "[probes]\nred = [0.393, 0.372, 0.873]\ngreen = [0.365, 0.344, 0.845]\n",
     )
     out = tmp_path / "out"
     assert main(["render", str(scene), "--out", str(out), "--float"]) == 0

@@ -96,7 +96,8 @@ def test_stimulus_output_or_cache_that_is_a_file_is_refused_before_rendering(tmp
 def stimulus(tmp_path: Path, condition: str, out: Path) -> int:
     scene = tmp_path / "scene.toml"
     text = SHELLS.replace("resolution = 24", "resolution = 64")  # 2% of 64 voxels: one step of Eq. 2
-    scene.write_text(text + "[probes]\nred = [0.765, 0.401, 0.617]\ngreen = [0.62, 0.4, 0.55]\nradius = 0.04\n")
+    text = text.replace("width = 24\nheight = 18", "width = 96\nheight = 72")  # pixels small enough to show the probes
+    scene.write_text(text + "[probes]\nred = [0.68, 0.545, 0.873]\ngreen = [0.708, 0.573, 0.845]\n")
     return main(
         ["stimulus", str(scene), "--condition", condition, "--out", str(out), "--cache", str(tmp_path / "cache")]
     )

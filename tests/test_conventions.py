@@ -354,11 +354,12 @@ SEARCHES = [(True, 0.5), (False, 0.8)]
 @pytest.fixture(scope="module")
 def suggested():
     """suggest_probes on the small Shepp-Logan scene, per search of ``SEARCHES``."""
+    from renderer.probe_rules import probe_view
     from renderer.probes import suggest_probes
 
     _, document = small_phantom_scene()
-    scene, _, inputs = build(document)
-    found = {key: suggest_probes(inputs, scene.camera, key[0], min_visibility=key[1]) for key in SEARCHES}
+    scene, prepared, _ = build(document)
+    found = {key: suggest_probes(probe_view(scene, prepared), key[0], min_visibility=key[1]) for key in SEARCHES}
     return {key: (placement.red, placement.green) for key, placement in found.items()}
 
 

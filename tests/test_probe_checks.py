@@ -1,5 +1,5 @@
-"""Probes that always have a correct answer: the checks of render, stimulus and plan, and the
-systematic search of place-probes."""
+"""Probes that always have a correct answer: the probe rules as render, stimulus and plan apply
+them, and the systematic search of place-probes."""
 
 from __future__ import annotations
 
@@ -12,13 +12,8 @@ import numpy as np
 import pytest
 from helpers import build
 
-from renderer.probes import (
-    MAX_SEPARATION,
-    TIE_THRESHOLD_ARCMIN,
-    probe_problems,
-    suggest_probes,
-    vergence_arcmin,
-)
+from renderer.probe_rules import MAX_SEPARATION, probe_problems, probe_view
+from renderer.probes import suggest_probes
 from thaumatrope.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -48,16 +43,16 @@ def with_probes(document: dict, red_world: np.ndarray, green_world: np.ndarray) 
 
 
 def problems_of(document: dict) -> list[str]:
-    scene, _, inputs = build(document)
-    return probe_problems(inputs, scene.camera)
+    scene, prepared, _ = build(document)
+    return probe_problems(probe_view(scene, prepared))
 
 
 @pytest.fixture(scope="module")
 def base():
     """The small Shepp-Logan scene, its camera and its (valid) shipped probe centres in world space."""
     document = phantom_document()
-    scene, _, inputs = build(document)
-    assert probe_problems(inputs, scene.camera) == []  # the shipped placement passes
+    scene, prepared, inputs = build(document)
+    assert probe_problems(probe_view(scene, prepared)) == []  # the shipped placement passes
     return document, scene.camera, inputs.probes[:, :3].copy(), inputs.texture_to_world
 
 
@@ -66,50 +61,36 @@ def at_volume(t2w: np.ndarray, point) -> np.ndarray:
     return t2w[:3, :3] @ np.asarray(point, dtype=np.float64) + t2w[:3, 3]
 
 
-def test_disparity_is_the_vergence_difference_of_a_closed_form():
-    """On the midline, the vergence angle is 2 atan(e / 2 / D); the tie threshold is about a pixel of the default
-    display."""
-    from renderer.camera import StereoCamera
-
-    camera = StereoCamera()
-    eye_z = camera.eye_position("cyclopean")[2]
-    depths = np.array([550.0, 600.0, 650.0])
-    points = np.column_stack([np.zeros(3), np.zeros(3), eye_z - depths])
-    expected = np.degrees(2 * np.arctan(camera.interocular_mm / 2 / depths)) * 60
-    np.testing.assert_allclose(vergence_arcmin(camera, points), expected, rtol=1e-12)
-    pixel = np.degrees(np.arctan(345.0 / 1024 / 600.0)) * 60
-    assert pixel < TIE_THRESHOLD_ARCMIN < 1.1 * pixel
-
-
 def test_tied_probes_are_refused(base):
     document, _, (red, _), _ = base
     problems = problems_of(with_probes(document, red, red + [0.0, 8.0, 0.0]))  # straight above: the same depth
-    assert len(problems) == 1 and problems[0].startswith("red and green probes are tied in depth")
-    assert "arcmin" in problems[0] and "move one along the viewing axis" in problems[0]
+    assert len(problems) == 1 and problems[0].startswith("red and green probes: tied on screen: "), problems
+    assert " px, " in problems[0] and "arcmin" in problems[0] and "move one along the viewing axis" in problems[0]
 
 
 def test_probes_in_empty_space_are_refused(base):
     document, _, (_, green), t2w = base
     # air in a corner of the box
     problems = problems_of(with_probes(document, at_volume(t2w, [0.03, 0.03, 0.03]), green))
-    assert any(p.startswith("red probe lies in empty space") for p in problems)
-    assert not any(p.startswith("green probe lies") for p in problems)
+    assert any(p.startswith("red probe: embedded: ") for p in problems)
+    assert not any(p.startswith("green probe: embedded") for p in problems)
 
 
-def test_hidden_probes_are_refused(base):
+def test_probes_behind_opaque_material_are_refused(base):
+    """Painted at full colour over what lies in front, they would contradict occlusion."""
     document = base[0]
     opaque = {**document, "transfer_function": {"points": [[0, 1, 1, 1, 0], [0.05, 1, 1, 1, 1], [1, 1, 1, 1, 1]]}}
     problems = problems_of(opaque)
     for name in ("red", "green"):
         for eye in ("left", "right"):
-            assert any(p.startswith(f"{name} probe is hidden from the {eye} eye") for p in problems), problems
+            assert any(p.startswith(f"{name} probe: occlusion: in the {eye} eye") for p in problems), problems
 
 
 def test_overlapping_probes_are_refused(base):
     document, _, (red, _), _ = base
-    problems = problems_of(with_probes(document, red, red - [0.0, 0.0, 10.0]))  # 10 mm straight behind
-    assert {p.split(" (")[0] for p in problems} == {
-        f"red and green probes overlap on screen in the {eye} eye" for eye in ("left", "right")
+    problems = problems_of(with_probes(document, red, red - [0.0, 0.0, 9.0]))  # 9 mm straight behind
+    assert {p.split(" their")[0] for p in problems if "apart on screen" in p} == {
+        f"red and green probes: apart on screen: in the {eye} eye" for eye in ("left", "right")
     }
 
 
@@ -137,7 +118,7 @@ def test_render_and_stimulus_refuse_with_every_problem_in_one_line(base, tmp_pat
     assert (
         code == 2 and len(err) == 1 and err[0].startswith(f"thaumatrope: error: {scene}: [probes]: 3 probe problems: ")
     ), err
-    for part in ("tied in depth", "red probe lies in empty space", "green probe lies in empty space", "place-probes"):
+    for part in ("tied on screen", "red probe: embedded: ", "green probe: embedded: ", "place-probes"):
         assert part in err[0]
     assert not (tmp_path / "out").exists() and not (tmp_path / "cache").exists()
 
@@ -168,34 +149,36 @@ def test_plan_refuses_a_protocol_with_a_tied_scene(tmp_path, capsys):
 
 @pytest.fixture(scope="module")
 def sparse():
-    """The machined part with only its steel insert visible (the search used to fail at seed 0)."""
+    """The machined part with only its steel insert visible: a thin skin of it is the only place a
+    probe is both embedded and seen (the coarse lattice finds no pair at seed 0), and the
+    search's placements in either depth order."""
     document = {**phantom_document("machined_part_A"), "transfer_function": SPARSE_TRANSFER}
     document.pop("shading", None)
-    return build(document)
+    scene, prepared, _ = build(document)
+    view = probe_view(scene, prepared)
+    return scene, view, {order: suggest_probes(view, order) for order in (True, False)}
 
 
 @pytest.mark.parametrize("red_nearer", [True, False])
 def test_place_probes_succeeds_on_a_sparse_setting(sparse, red_nearer):
-    scene, _, inputs = sparse
-    found = suggest_probes(inputs, scene.camera, red_nearer)
-    t2w = inputs.texture_to_world
+    scene, view, found = sparse
+    found = found[red_nearer]
+    t2w = view.texture_to_world
     centres = np.array([t2w[:3, :3] @ p + t2w[:3, 3] for p in (found.red, found.green)])
-    placed = dataclasses.replace(inputs, probes=np.column_stack([centres, np.full(2, 0.012 * scene.volume_width_mm)]))
-    assert probe_problems(placed, scene.camera) == []
+    placed = dataclasses.replace(view, probes=np.column_stack([centres, np.full(2, 0.012 * scene.volume_width_mm)]))
+    assert probe_problems(placed) == []
     assert np.linalg.norm(centres[0] - centres[1]) < MAX_SEPARATION * scene.volume_width_mm
     eye_z = scene.camera.eye_position("cyclopean")[2]
     assert (eye_z - centres[0, 2] < eye_z - centres[1, 2]) == red_nearer
     report = "\n".join(found.report())
-    assert "valid pairs" in report and "rejected:" in report and "in empty space" in report
+    assert "valid pairs" in report and "rejected:" in report and "not embedded in material" in report
 
 
 def test_place_probes_gives_different_scans_different_answers(sparse):
     """Seed 0 on two unrelated volumes of the same lattice: two placements."""
-    scene, _, inputs = sparse
-    other_scene, _, other = build(phantom_document("shepp_logan_A"))
-    a = suggest_probes(inputs, scene.camera, True, seed=0)
-    b = suggest_probes(other, other_scene.camera, True, seed=0)
-    assert np.abs(a.red - b.red).max() > 0.02
+    other_scene, other, _ = build(phantom_document("shepp_logan_A"))
+    b = suggest_probes(probe_view(other_scene, other), True, seed=0)
+    assert np.abs(sparse[2][True].red - b.red).max() > 0.02
 
 
 def test_place_probes_cli_reports_the_search(tmp_path, capsys):
@@ -204,19 +187,10 @@ def test_place_probes_cli_reports_the_search(tmp_path, capsys):
         .read_text()
         .replace("resolution = 128", "resolution = 48")
     )
-    document = tomllib.loads(text)
-    document["transfer_function"] = SPARSE_TRANSFER
-    points = ",\n  ".join(str(p) for p in SPARSE_TRANSFER["points"])
-    text = (
-        text.split("[transfer_function]")[0]
-        + f"[transfer_function]\npreintegrated = true\npoints = [\n  {points},\n]\n"
-        + "[view]"
-        + text.split("[view]")[1]
-    )
-    scene = tmp_path / "sparse.toml"
+    scene = tmp_path / "part.toml"
     scene.write_text(text)
     assert main(["place-probes", str(scene), "--green-nearer"]) == 0
     out = capsys.readouterr().out
     printed = tomllib.loads(out)
     assert set(printed) == {"probes"} and len(printed["probes"]["red"]) == 3
-    assert "# searched" in out and "# rejected:" in out
+    assert "# searched" in out and "# rejected:" in out and "# chosen: on-screen disparity difference" in out

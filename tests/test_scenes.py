@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from helpers import SHARED_VOLUMES, build
 
-from renderer.probes import MAX_SEPARATION, scene_probe_problems
+from renderer.probe_rules import MAX_SEPARATION, scene_probe_problems
 from renderer.render import hidden_probe_warnings, march_inputs, prepare_volume
 from renderer.scene import load_scene, volumes_root
 from thaumatrope.errors import InputError

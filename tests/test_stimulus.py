@@ -178,8 +178,7 @@ def test_stimulus_command_writes_files_and_uses_the_cache(tmp_path, capsys):
     scene_path = tmp_path / "scene.toml"
     scene_path.write_text(
         '[volume]\nphantom = "shells"\nresolution = 100\n[render]\nwidth = 30\nheight = 24\n'
-        "[probes]\nred = [0.251, 0.115, 0.617]\ngreen = [0.164, 0.202, 0.53]\nradius = "
-        "0.04\n"  # passes the probe checks
+        "[probes]\nred = [0.45, 0.315, 0.873]\ngreen = [0.422, 0.287, 0.845]\n"  # passes the probe rules
     )
     cache_dir = tmp_path / "cache"
     out = tmp_path / "out"

@@ -78,7 +78,7 @@ def test_protocol_hash_covers_the_scene_files(tmp_path):
     path = write_protocol(tmp_path)
     before = load_protocol(path).sha256
     scene = tmp_path / "scenes" / "shells_A.toml"
-    scene.write_text(scene.read_text().replace("red = [0.765, 0.401, 0.617]", "red = [0.765, 0.401, 0.618]"))
+    scene.write_text(scene.read_text().replace("red = [0.815, 0.292, 0.542]", "red = [0.815, 0.292, 0.543]"))
     assert load_protocol(path).sha256 != before
 
 

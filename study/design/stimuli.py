@@ -30,7 +30,7 @@ from pathlib import Path
 
 from renderer import cache
 from renderer.cache import stimulus_key
-from renderer.probes import scene_probe_problems
+from renderer.probe_rules import problems_summary, scene_probe_problems
 from renderer.raycast import GpuRayCaster
 from renderer.render import load_scene_volume, prepare_volume, probe_truth, volume_file_present
 from renderer.scene import Scene
@@ -89,7 +89,7 @@ def require_volumes(protocol: Protocol, stand_in: bool) -> dict[str, list[StudyS
 
 
 def protocol_probe_problems(protocol: Protocol) -> list[str]:
-    """Every probe problem (:func:`renderer.probes.scene_probe_problems`) of the protocol's
+    """Every broken probe rule (:func:`renderer.probe_rules.scene_probe_problems`) of the protocol's
     scenes whose volume is present, each line prefixed with the scene file. A missing volume is
     reported elsewhere (:func:`missing_volume_files`); a stand-in's material is not the scan's,
     so its probes are checked only when the scan is there."""
@@ -134,11 +134,9 @@ class StudyStimuli:
                 volumes[spec] = load_scene_volume(scene)
             volume = volumes[spec]
             truth = probe_truth(scene, volume)
-            if truth["nearer"] == "tie":
-                raise InputError(
-                    f"{study_scene.path}: the red and green probes are at the same depth: "
-                    "the depth judgment has no answer"
-                )
+            # the probe rules on the scene as shown; a stand-in's material is not the scan's: geometry only
+            if problems := scene_probe_problems(scene, prepare_volume(scene, volume), material=not replaced):
+                raise InputError(f"{study_scene.path}: [probes]: {problems_summary(problems)}")
             self.scenes[study_scene.name] = PreparedScene(
                 study_scene, scene, volume, truth["nearer"], truth["depth_difference_mm"], replaced, source
             )
