@@ -374,7 +374,7 @@ def measure_probes(view: ProbeView, material: bool = True) -> ProbeMeasures:
         difference_mm = 0.0 if truth["nearer"] == "tie" else disparity_mm[far] - disparity_mm[near]  # no order: tied
         difference_px = float(difference_mm / pixel_mm)
         difference_arcmin = float(arcmin_at_viewing_distance(camera, difference_mm))
-    gaps = {eye: float(_screen_gap(camera, eye, centres[0], centres[1], radius)) for eye in EYES}
+    gaps = {eye: float(screen_gap_radii(camera, eye, centres[0], centres[1], radius)) for eye in EYES}
     occluded = None
     if material:
         occluded = {}
@@ -401,7 +401,9 @@ def measure_probes(view: ProbeView, material: bool = True) -> ProbeMeasures:
     )
 
 
-def _screen_gap(camera: StereoCamera, eye: str, first: np.ndarray, second: np.ndarray, radius: float) -> np.ndarray:
+def screen_gap_radii(
+    camera: StereoCamera, eye: str, first: np.ndarray, second: np.ndarray, radius: float
+) -> np.ndarray:
     """Distance of two spheres' projected centres on the screen, in projected radii summed
     (broadcasts over points ``(..., 3)``)."""
     origin = camera.eye_position(eye)

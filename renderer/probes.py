@@ -22,11 +22,11 @@ from renderer.probe_rules import (
     TIE_THRESHOLD_ARCMIN,
     ProbeMeasures,
     ProbeView,
-    _screen_gap,
     arcmin_at_viewing_distance,
     embedded_shares,
     front_opacity,
     measure_probes,
+    screen_gap_radii,
 )
 from thaumatrope.errors import InputError
 
@@ -185,7 +185,8 @@ def suggest_probes(
             apart = np.ones(len(second), dtype=bool)
             idx = np.flatnonzero(ok)
             if idx.size:
-                apart[idx] = _screen_gap(camera, eye, first_world[pairs_first[idx]], second_world[idx], radius) > 1.5
+                gap = screen_gap_radii(camera, eye, first_world[pairs_first[idx]], second_world[idx], radius)
+                apart[idx] = gap > 1.5
             _count(rejected, f"pair: overlapping on screen in the {eye} eye", ok & ~apart)
             ok &= apart
         pair_score = np.where(

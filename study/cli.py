@@ -369,7 +369,7 @@ def run_run(args) -> int:
     store, station = check_store(
         checks, args.data, protocol, True, args.participant, args.station, args.slots, station_first=True
     )
-    stimuli = StudyStimuli(protocol, args.stand_in, args.override_brightness)
+    stimuli = StudyStimuli(protocol, args.stand_in, args.override_brightness, seen=False)  # simulated observers
     if warning := stimuli.red_nearer_warning():
         print(f"thaumatrope: warning: {warning}", file=sys.stderr)
     version = package_version()

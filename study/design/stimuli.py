@@ -107,7 +107,14 @@ def protocol_probe_problems(protocol: Protocol) -> list[str]:
 class StudyStimuli:
     """Every scene of a protocol, prepared; stimulus hashes computed once per (scene, condition)."""
 
-    def __init__(self, protocol: Protocol, stand_in: bool, brightness_override: bool = False) -> None:
+    def __init__(
+        self, protocol: Protocol, stand_in: bool, brightness_override: bool = False, seen: bool = True
+    ) -> None:
+        """The probe rules (:mod:`renderer.probe_rules`) apply to every scene as shown. ``seen``: people
+        will see the stimuli (``prepare``, a person's ``run``), so every rule applies; a simulated run's
+        observers answer from the geometry, so only its rules apply (in view, separation, tied on screen,
+        apart on screen). A stand-in (a dry run) has its own shape and material, not the scan's: it is
+        refused only where its probes are at one depth."""
         #: Stimuli out of brightness tolerance are shown anyway (``run --override-brightness``);
         #: every trial row records it.
         self.brightness_override = brightness_override
@@ -134,8 +141,12 @@ class StudyStimuli:
                 volumes[spec] = load_scene_volume(scene)
             volume = volumes[spec]
             truth = probe_truth(scene, volume)
-            # the probe rules on the scene as shown; a stand-in's material is not the scan's: geometry only
-            if problems := scene_probe_problems(scene, prepare_volume(scene, volume), material=not replaced):
+            if replaced and truth["nearer"] == "tie":  # a dry run's stand-in has its own shape: no rules but this
+                raise InputError(
+                    f"{study_scene.path}: the red and green probes are at the same depth: "
+                    "the depth judgment has no answer"
+                )
+            if not replaced and (problems := scene_probe_problems(scene, prepare_volume(scene, volume), material=seen)):
                 raise InputError(f"{study_scene.path}: [probes]: {problems_summary(problems)}")
             self.scenes[study_scene.name] = PreparedScene(
                 study_scene, scene, volume, truth["nearer"], truth["depth_difference_mm"], replaced, source
