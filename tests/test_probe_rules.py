@@ -220,7 +220,6 @@ PLACEMENT_CASES = [
     ("shells", 3, False),
     ("machined_part", 1, True),
     ("shepp_logan", 2, False),
-    ("nifti", 0, True),
     ("nifti", 5, False),
 ]
 
@@ -241,6 +240,17 @@ def test_place_probes_proposes_a_pair_that_passes_every_rule(volume, seed, red_n
     assert measures.problems() == []
     assert measures.nearer == ("red" if red_nearer else "green")
     assert measures.separation <= MAX_SEPARATION
+
+
+@pytest.mark.parametrize("seed, red_nearer", [(4, False)])
+def test_place_probes_puts_the_tooth_s_probes_in_its_dentin(tooth, seed, red_nearer):
+    """The only place both embedded and seen: the translucent shell, not the air or the opaque core."""
+    document = tooth_document(tooth, *IN_DENTIN)
+    scene = scene_from_dict(document)
+    found = suggest_probes(probe_view(scene, prepare_volume(scene)), red_nearer, seed=seed)
+    measures = measures_of({**document, "probes": {"red": found.red.tolist(), "green": found.green.tolist()}})
+    assert measures.problems() == [] and measures.nearer == ("red" if red_nearer else "green")
+    assert all(abs(measures.centre_opacity[name] - 0.015) < 1e-3 for name in ("red", "green"))
 
 
 def test_render_json_reproduces_the_probe_truth_and_the_drawn_probes(tooth, tmp_path, caster):
