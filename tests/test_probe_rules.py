@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from helpers import save_volume
 
+from data_schema import validate
 from renderer.camera import StereoCamera
 from renderer.probe_rules import (
     MAX_SEPARATION,
@@ -267,6 +268,7 @@ def test_render_json_reproduces_the_probe_truth_and_the_drawn_probes(tooth, tmp_
     )
     assert main(["render", str(scene_path), "--out", str(tmp_path)]) == 0
     record = json.loads((tmp_path / "render.json").read_text())
+    validate(record, "render", "render.json")
     camera = record["camera"]
     t2w = np.array(camera["texture_to_world"])
     probes = record["settings"]["probes"]
