@@ -87,7 +87,7 @@ def format_plan(protocol, plan: list) -> list[str]:
 
 def run_plan(args) -> int:
     """Print the design; exit 1 if it is not balanced (it always should be)."""
-    from renderer.probes import place_probes_hint
+    from renderer.probe_rules import place_probes_hint
     from study.design.assignment import balance_problems, design
     from study.design.protocol import load_protocol
     from study.design.stimuli import missing_volume_files, protocol_probe_problems
@@ -369,7 +369,7 @@ def run_run(args) -> int:
     store, station = check_store(
         checks, args.data, protocol, True, args.participant, args.station, args.slots, station_first=True
     )
-    stimuli = StudyStimuli(protocol, args.stand_in, args.override_brightness)
+    stimuli = StudyStimuli(protocol, args.stand_in, args.override_brightness, seen=False)  # simulated observers
     if warning := stimuli.red_nearer_warning():
         print(f"thaumatrope: warning: {warning}", file=sys.stderr)
     version = package_version()
