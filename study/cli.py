@@ -87,7 +87,7 @@ def format_plan(protocol, plan: list) -> list[str]:
 
 def run_plan(args) -> int:
     """Print the design; exit 1 if it is not balanced (it always should be)."""
-    from renderer.probes import place_probes_hint
+    from renderer.probe_rules import place_probes_hint
     from study.design.assignment import balance_problems, design
     from study.design.protocol import load_protocol
     from study.design.stimuli import missing_volume_files, protocol_probe_problems
@@ -369,7 +369,7 @@ def run_run(args) -> int:
     store, station = check_store(
         checks, args.data, protocol, True, args.participant, args.station, args.slots, station_first=True
     )
-    stimuli = StudyStimuli(protocol, args.stand_in, args.override_brightness)
+    stimuli = StudyStimuli(protocol, args.stand_in, args.override_brightness, seen=False)  # simulated observers
     if warning := stimuli.red_nearer_warning():
         print(f"thaumatrope: warning: {warning}", file=sys.stderr)
     version = package_version()
@@ -453,7 +453,13 @@ def run_person(args) -> int:
     from study.design.stimuli import StudyStimuli, describe_fits
     from study.presentation.display import interleave_problem
     from study.presentation.display_check import display_check_verdict, passed_check
-    from study.presentation.presenter import SessionAborted, WindowPresenter, check_fits, frame_sizes
+    from study.presentation.presenter import (
+        SessionAborted,
+        WindowPresenter,
+        check_fits,
+        check_screen_texts,
+        frame_sizes,
+    )
     from study.session.checks import Checks, check_store, create_store
     from study.session.run import run_participant
     from thaumatrope.version import package_version
@@ -462,6 +468,7 @@ def run_person(args) -> int:
     layout = display_layout(args)
     checks = Checks(collect=True)  # a person's run names every reason at once
     checks.run(check_participant_id, args.participant)
+    checks.run(check_screen_texts, protocol)  # a font for every character, before the window opens
     if problem := interleave_problem(layout, args.fullscreen):
         checks.add(problem)
     protocol, fits = shown_protocol(protocol, args, layout, checks.reasons)
@@ -549,19 +556,36 @@ def run_person(args) -> int:
             store.close()
 
 
-def prepare_with_progress(stimuli, conditions, cache_dir: Path, window=None) -> dict:
+def progress_lines_due(done: int, total: int, last: int) -> bool:
+    """Whether ``done`` of ``total`` rendered deserves a line of its own in a log, the previous line having
+    said ``last``: every stimulus up to 10, else every tenth of them, and the last one.
+
+    >>> [d for d in range(1, 31) if progress_lines_due(d, 30, d - 1 - (d - 1) % 3)]
+    [3, 6, 9, 12, 15, 18, 21, 24, 27, 30]
+    """
+    return done > last and (done == total or total <= 10 or done * 10 // total > last * 10 // total)
+
+
+def prepare_with_progress(stimuli, conditions, cache_dir: Path, window=None, log: bool = False) -> dict:
     """:func:`study.design.stimuli.prepare_stimuli` with a progress bar on the terminal (tqdm) and,
-    given a window, a text screen in it."""
+    given a window, a text screen in it. With ``log`` and standard error not a terminal (a log file, a pipe),
+    where tqdm stays silent: a line per stimulus rendered (per tenth of them beyond 10) with the time left."""
     from tqdm import tqdm
 
     from study.design.stimuli import prepare_stimuli, time_left
 
     bars = []
+    logged = [0]
+    log = log and not sys.stderr.isatty()
 
     def progress(done: int, total: int, elapsed_s: float) -> None:
         if not bars:
             bars.append(tqdm(total=total, desc="stimuli", unit="stimulus", file=sys.stderr, disable=None))
         bars[0].update(done - bars[0].n)
+        if log and progress_lines_due(done, total, logged[0]):
+            logged[0] = done
+            state = time_left(done, total, elapsed_s) if done < total else f"done in {elapsed_s:.0f} s"
+            print(f"stimuli: {done} of {total} rendered, {state}", file=sys.stderr, flush=True)
         if window is not None:
             state = f"{time_left(done, total, elapsed_s)}" if done < total else "done"
             window.show_text(f"Preparing the stimuli: {done} of {total} rendered, {state}\n\nPlease wait.")
@@ -580,7 +604,8 @@ def register_prepare(commands) -> None:
         help="render and cache every stimulus of a study ahead of time, so that `run` starts at once",
         description=(
             "Render every (scene, condition) stimulus of a protocol into the stimulus cache ($THAUMATROPE_CACHE), "
-            "with a progress bar and an estimate of the time left. Give the display arguments `run` will get: "
+            "with a progress bar and an estimate of the time left (where standard error is not a terminal: a line "
+            "per stimulus, or per tenth of them, with the time left). Give the display arguments `run` will get: "
             "scenes larger than one eye's view are fitted to it, and the fitted stimuli are the ones prepared."
         ),
     )
@@ -620,7 +645,7 @@ def run_prepare(args) -> int:
     stimuli = StudyStimuli(protocol, args.stand_in)
     cache_dir = default_cache_dir()
     todo = len(stimuli_to_render(stimuli, protocol.conditions, cache_dir))
-    prepare_with_progress(stimuli, protocol.conditions, cache_dir)
+    prepare_with_progress(stimuli, protocol.conditions, cache_dir, log=True)
     total = len(stimuli.scenes) * len(protocol.conditions)
     where = f" for {layout.describe()}" if layout is not None else ""
     print(

@@ -14,11 +14,12 @@ import numpy as np
 import pytest
 from helpers import ROOT, THAUMATROPE, answer, coloured, database_document, grab, pilot_session, xdotool
 
+from analysis.check import infer_schema
 from data_schema import validate, validate_table
 from study.data.store import StudyStore
 from study.design.protocol import load_protocol
-from study.presentation.presenter import progress_text, screen_texts
-from study.presentation.text import text_screen
+from study.presentation.presenter import ABORT_TEXT, progress_text, screen_texts
+from study.presentation.text import font, text_screen
 
 VIEW = (240, 320)
 ANSWERS = [("3", "g"), ("5", "r"), ("0", "r"), ("2", "g")]
@@ -46,10 +47,10 @@ def cache(tmp_path_factory, xvfb):
     return folder / "cache"
 
 
-def study(folder: Path, extra: str) -> Path:
-    """``protocols/demo.toml`` plus ``extra`` TOML, its scene paths absolute."""
-    text = (ROOT / "protocols/demo.toml").read_text().replace('"scenes/', f'"{ROOT / "protocols"}/scenes/')
-    path = folder / f"study{abs(hash(extra))}.toml"
+def study(folder: Path, extra: str, base: str = "demo") -> Path:
+    """``protocols/<base>.toml`` plus ``extra`` TOML, its scene paths absolute."""
+    text = (ROOT / f"protocols/{base}.toml").read_text().replace('"scenes/', f'"{ROOT / "protocols"}/scenes/')
+    path = folder / f"study{abs(hash((extra, base)))}.toml"
     path.write_text(text + "\n" + extra)
     return path
 
@@ -135,9 +136,7 @@ def test_escape_blanks_the_stimulus_and_the_trial_restarts_with_clean_times(tmp_
         process.kill()
     assert process.returncode == 0, err
     assert coloured(before) > 50 and shows(before, texts["rating"], "bottom", band=60)  # the stimulus, its prompt
-    assert coloured(dialog) == 0 and shows(
-        dialog, "Abort the session?\n\nExperimenter: Y = abort, any other key = go on"
-    )
+    assert coloured(dialog) == 0 and shows(dialog, ABORT_TEXT)
     assert coloured(restarted) == 0 and (restarted.min(axis=2) > 127).sum() < 200  # the cross alone
     document = database_document(data)
     validate(document, "study_database", str(data))
@@ -157,9 +156,11 @@ def test_escape_blanks_the_stimulus_and_the_trial_restarts_with_clean_times(tmp_
     exported = subprocess.run([THAUMATROPE, "export", str(data), "--csv", str(tmp_path / "trials.csv"), "--bids",
                                str(tmp_path / "bids")], capture_output=True, text=True, timeout=120)  # fmt: skip
     assert exported.returncode == 0, exported.stderr
+    assert infer_schema(tmp_path / "trials_pauses.csv") == "pauses_csv"  # `thaumatrope check` finds its schema
     (csv_pause,) = validate_table(tmp_path / "trials_pauses.csv", "pauses_csv")
     assert csv_pause["dialog_s"] == pytest.approx(pause["dialog_s"]) and csv_pause["screen"] == "stimulus"
-    events = validate_table(tmp_path / "bids/sub-P11/beh/sub-P11_task-depth_events.tsv", "bids_events", "\t", ("n/a",))
+    events_file = tmp_path / "bids/sub-P11/beh/sub-P11_task-depth_run-1_events.tsv"
+    events = validate_table(events_file, "bids_events", "\t", ("n/a",))
     assert [e["trial_type"] == "pause" for e in events] == [True, False, False, False, False]  # by onset: then trial 1
     assert events[0]["duration"] == pytest.approx(pause["dialog_s"]) and events[0]["pause_outcome"] == "resumed"
     assert events[0]["order_position"] == 1 and events[1]["onset"] > events[0]["onset"] + events[0]["duration"]
@@ -228,3 +229,106 @@ def test_practice_break_resume_and_end_screens(tmp_path, cache):
         assert [p["trials"] for p in store.participant_rows()] == [4]  # practice rows are not trials written
     finally:
         store.close()
+
+
+
+def test_practice_trials_are_labelled_and_give_feedback(tmp_path, cache):
+    """Two practice trials with feedback, both answered R (red nearer in the first scene, green in the second):
+    the label at the top of their fixation and prompts, then 'Correct.' or 'Not correct.' as the session
+    loop scores the answer; the main trial after them has no label and no feedback."""
+    data = tmp_path / "feedback.sqlite"
+    path = study(tmp_path, "[practice]\ntrials = 2\nfeedback = true\nfeedback_s = 1.5\n")
+    texts = screen_texts(load_protocol(path))
+    top = slice(0, VIEW[0] // 4)
+    label = text_screen(texts["practice_label"], VIEW, "top")[top, :, 3] > 127
+
+    def labelled(image: np.ndarray) -> bool:
+        got = image[top].min(axis=2) > 127
+        return bool((label & got).sum() > 0.9 * (label | got).sum())
+
+    def feedback(image: np.ndarray) -> str | None:
+        return next((name for name in ("correct", "wrong") if shows(image, texts[name], band=VIEW[0] * 3 // 4)),
+                    None)  # fmt: skip
+
+    def fixation_up() -> np.ndarray:
+        """The screen as soon as the fixation cross is up (its vertical arm white, nothing coloured)."""
+        deadline = time.monotonic() + 5
+        while True:
+            image = grab()
+            arm = image[VIEW[0] // 2 - 12 : VIEW[0] // 2 + 13, VIEW[1] // 2].min(axis=1) > 127
+            if (coloured(image) == 0 and arm.all()) or time.monotonic() > deadline:
+                return image
+            time.sleep(0.02)
+
+    process = start(path, "P13", data, environment(tmp_path, cache))
+    seen = []
+    try:
+        time.sleep(1.0)
+        xdotool("key", "space")
+        for _ in range(2):
+            fixation = fixation_up()
+            time.sleep(0.8)
+            xdotool("key", "2")
+            time.sleep(0.3)
+            prompt = grab()
+            xdotool("key", "r")
+            time.sleep(0.5)
+            shown = grab()
+            seen.append((labelled(fixation), labelled(prompt), labelled(shown), feedback(shown)))
+            time.sleep(0.8)  # the feedback's 1.5 s are nearly over
+        deadline = time.monotonic() + 5
+        while not shows(grab(), texts["practice_done"], align="left") and time.monotonic() < deadline:
+            time.sleep(0.05)
+        xdotool("key", "space")  # the end of practice
+        main_fixation = fixation_up()
+        time.sleep(0.8)
+        main_prompt = grab()
+        xdotool("key", "Escape")
+        time.sleep(0.5)
+        xdotool("key", "y")
+        _, err = process.communicate(timeout=60)
+    finally:
+        process.kill()
+    assert process.returncode == 3, err
+    rows = sorted((r for r in database_document(data)["trials"] if r["practice"]), key=lambda r: r["order_position"])
+    assert [r["correct"] for r in rows] == [True, False]  # scored by the session loop
+    assert seen == [(True, True, True, "correct"), (True, True, True, "wrong")]
+    assert not labelled(main_fixation) and not labelled(main_prompt) and coloured(main_prompt) > 50
+
+
+@pytest.mark.parametrize(("language", "font_name"), [("zh", "Noto Sans CJK SC"), ("ar", "DejaVu Sans")])
+def test_a_session_in_chinese_or_arabic_shows_its_own_script(tmp_path, cache, language, font_name):
+    """protocols/demo_zh.toml and demo_ar.toml in a real session: the instructions (every line of them,
+    the one to begin included, in the protocol's language) and the rating prompt are on screen as drawn in a
+    font that has every glyph; no line leaves 80% of the view; the Arabic block ends on its right edge."""
+    path = study(tmp_path, "", f"demo_{language}")
+    protocol = load_protocol(path)
+    texts = screen_texts(protocol)
+    assert font(12, texts["instructions"] + texts["rating"]).getname()[0] == font_name
+    process = start(path, f"P{language}", tmp_path / f"{language}.sqlite", environment(tmp_path, cache))
+    try:
+        time.sleep(1.0)
+        instructions = grab()
+        xdotool("key", "space")
+        time.sleep(1.0)
+        prompt = grab()
+        xdotool("key", "Escape")
+        time.sleep(0.5)
+        xdotool("key", "y")
+        _, err = process.communicate(timeout=60)
+    finally:
+        process.kill()
+    assert process.returncode == 3, err
+    assert all(not line.isascii() for line in texts["instructions"].splitlines() if line.strip())
+    assert shows(instructions, texts["instructions"], align="left")
+    assert shows(prompt, texts["rating"], "bottom", band=60) and coloured(prompt) > 50
+    columns = np.flatnonzero((instructions.min(axis=2) > 127).any(axis=0))
+    assert columns[-1] - columns[0] + 1 <= 0.8 * VIEW[1] + 2
+    if language == "ar":  # right to left: most lines end on the block's right edge (hanging ones under their
+        # item's text), their starts vary
+        lit = instructions.min(axis=2) > 127
+        rows = np.flatnonzero(lit.any(axis=1))
+        groups = np.split(rows, np.flatnonzero(np.diff(rows) > 1) + 1)
+        lines = [np.flatnonzero(lit[group].any(axis=0)) for group in groups]
+        ends, starts = [int(c[-1]) for c in lines], [int(c[0]) for c in lines]
+        assert sum(end >= max(ends) - 2 for end in ends) >= 5 and max(starts) - min(starts) > 100, (starts, ends)

@@ -7,7 +7,9 @@ more, the window shows the screen due before the trial (the instructions at a pa
 first trial, the resume screen at the first trial of a resumed session, the end of practice,
 a break every ``breaks.every`` trials), the fixation cross, and the stimulus with the rating
 prompt, then the depth prompt, for at most the protocol's maximum viewing time while the
-prompts stay. After the last trial the end screen stays until the continue key.
+prompts stay. A practice trial's fixation, stimulus and prompts carry the practice label at the
+top; with ``practice.feedback`` its depth judgment is followed by a correct / not correct screen for
+``practice.feedback_s``. After the last trial the end screen stays until the continue key.
 
 Frames alternate on every flip; every flip is timestamped; RTs count from the onset flip
 (the first flip showing the stimulus). Every screen takes only keys stamped at or after its
@@ -40,7 +42,7 @@ from study.design.protocol import Protocol
 from study.design.stimuli import StudyStimuli
 from study.presentation.compose import FrameStats, eye_lines, frame_stats, retarget_scanlines
 from study.presentation.display import KEY_BACKEND, KEY_CLOCK, Key, Refresh, Window
-from study.presentation.text import fixation_cross, glued, text_screen
+from study.presentation.text import fixation_cross, font, glued, overlay, text_screen
 from study.session.trial import TrialResponse, TrialStimulus
 from thaumatrope.errors import InputError
 
@@ -101,28 +103,58 @@ def judgment_prompt(protocol: Protocol) -> str:
 
 
 def screen_texts(protocol: Protocol) -> dict[str, str]:
-    """Every text screen of a session: the protocol's text (or the default) with the key that leaves it."""
+    """Every text screen of a session: the protocol's text (or the default) with the key that leaves it.
+
+    The lines the platform adds are the protocol's where it gives them (``screens.begin``, ``go_on``,
+    ``close``, ``rating_prompt``, ``judgment_prompt``: a study in another language translates them), else
+    English naming the keys."""
     go_on = key_label(protocol.continue_key)
     screens = protocol.screens
+    begin = screens.get("begin", f"Press {go_on} to begin.")
     return {
-        "instructions": f"{protocol.instructions}\n\nPress {go_on} to begin.",
+        "instructions": f"{protocol.instructions}\n\n{begin}",
         "resume": screens.get("resume", "Welcome back: the session continues where it stopped."),
-        "practice_done": f"{screens.get('practice_done', 'The practice is over: the study begins now.')}\n\nPress "
-                         f"{go_on} to begin.",
+        "practice_done": f"{screens.get('practice_done', 'The practice is over: the study begins now.')}\n\n{begin}",
         "break": screens.get("break", "Time for a short break. Rest your eyes."),
-        "end": f"{screens.get('end', 'The session is over. Thank you!')}\n\nPress {go_on} to close.",
-        "rating": rating_prompt(protocol),
-        "judgment": judgment_prompt(protocol),
+        "end": f"{screens.get('end', 'The session is over. Thank you!')}\n\n"
+               f"{screens.get('close', f'Press {go_on} to close.')}",
+        "go_on": screens.get("go_on", f"Press {go_on} to go on."),
+        "rating": screens.get("rating_prompt", rating_prompt(protocol)),
+        "judgment": screens.get("judgment_prompt", judgment_prompt(protocol)),
+        "practice_label": screens.get("practice_label", "Practice"),
+        "correct": screens.get("correct", "Correct."),
+        "wrong": screens.get("wrong", "Not correct."),
+        "next_trial": screens.get("next_trial", "Next: trial {position} of {total}."),
+        "next_practice": screens.get("next_practice", "Next: practice trial {position} of {total}."),
     }
 
 
+def check_screen_texts(protocol: Protocol) -> None:
+    """InputError unless an installed font (or ``screens.font``) has every character of each screen's text,
+    naming the protocol's field: checked before the window opens, never at a participant's first screen."""
+    for name, text in screen_texts(protocol).items():
+        try:
+            font(12, text, protocol.font)
+        except InputError as error:
+            field = "instructions" if name == "instructions" else f"screens.{SCREEN_FIELDS.get(name, name)}"
+            raise InputError(f"{protocol.path}: {field}: {error}") from None
+
+
+#: The ``[screens]`` field of each text of :func:`screen_texts` whose name differs.
+SCREEN_FIELDS = {"rating": "rating_prompt", "judgment": "judgment_prompt"}
+
+
+#: The Escape dialog (for the experimenter; each answer one phrase, never split across lines).
+ABORT_TEXT = f"Abort the session?\n\nExperimenter: {glued('Y = abort,')} {glued('any other key = go on')}"
+
+
 def progress_text(protocol: Protocol, name: str, practice: bool, position: int, total: int) -> str:
-    """The resume or break screen's text: the protocol's (or the default), the next trial, the key that goes on."""
-    kind = "practice trial" if practice else "trial"
-    return (
-        f"{screen_texts(protocol)[name]}\n\nNext: {kind} {position} of {total}.\n\n"
-        f"Press {key_label(protocol.continue_key)} to go on."
-    )
+    """The resume or break screen's text: the protocol's (or the default), the next trial (``{position}`` and
+    ``{total}`` of ``screens.next_trial`` or ``next_practice`` filled in), the key that goes on."""
+    texts = screen_texts(protocol)
+    following = texts["next_practice" if practice else "next_trial"]
+    following = following.replace("{position}", str(position)).replace("{total}", str(total))
+    return f"{texts[name]}\n\n{following}\n\n{texts['go_on']}"
 
 
 class WindowPresenter:
@@ -157,7 +189,7 @@ class WindowPresenter:
         self.screens: dict[str, object] = {}
         self.texts = {
             "fixation": fixation_cross(view),
-            "abort": text_screen("Abort the session?\n\nExperimenter: Y = abort, any other key = go on", view),
+            "abort": text_screen(ABORT_TEXT, view),
         }
 
     def _screen(self, name: str, text: str | None = None, where: str = "centre", align: str = "center"):
@@ -165,7 +197,7 @@ class WindowPresenter:
         if name not in self.screens:
             image = self.texts.get(name)
             if image is None:
-                image = text_screen(text, self.window.view, where, align=align)
+                image = text_screen(text, self.window.view, where, align=align, font_file=self._font())
             self.screens[name] = self.window.texture(image)
         return self.screens[name]
 
@@ -179,6 +211,42 @@ class WindowPresenter:
         self._screen("judgment", texts["judgment"], "bottom")
         self._screen("fixation")
         self._screen("abort")
+        if protocol.practice_trials:
+            self._practice_screens(protocol, texts)
+
+    def _font(self) -> Path | None:
+        return self.protocol.font if self.protocol is not None else None
+
+    def _practice_screens(self, protocol: Protocol, texts: dict[str, str]) -> None:
+        """The practice trial's screens: fixation and prompts with the practice label at the top, and the
+        feedback screens (``practice.feedback``)."""
+        view, font_file = self.window.view, self._font()
+        label = text_screen(texts["practice_label"], view, "top", font_file=font_file)
+        images = {"fixation": self.texts["fixation"]}
+        images.update({name: text_screen(texts[name], view, "bottom", font_file=font_file)
+                       for name in ("rating", "judgment")})  # fmt: skip
+        if protocol.practice_feedback:
+            images.update({name: text_screen(texts[name], view, font_file=font_file) for name in ("correct", "wrong")})
+        for name, image in images.items():
+            self.screens[f"{name}_practice"] = self.window.texture(overlay(image, label))
+
+    @staticmethod
+    def _labelled(screen: str, trial: TrialStimulus) -> str:
+        """The screen's name for ``trial``: its practice-labelled form in a practice trial."""
+        return f"{screen}_practice" if trial.practice else screen
+
+    def _feedback(self, trial: TrialStimulus, judgment_key: str) -> None:
+        """A practice trial's feedback: correct or not, for ``practice.feedback_s`` (Escape: the dialog)."""
+        protocol = trial.protocol
+        answer = "red" if judgment_key == protocol.red_key else "green"
+        screen = "correct_practice" if answer == trial.nearer_probe else "wrong_practice"
+        log = TrialLog()
+        onset = flip = self._flip(None, screen)
+        while flip < onset + protocol.practice_feedback_s - self.period_s / 2:
+            if any(key.name == "escape" for key in self._keys(onset, log)):
+                self._dialog(trial, "feedback", onset, log)
+                return
+            flip = self._flip(None, screen)
 
     def _progress_screen(self, name: str, trial: TrialStimulus) -> str:
         """The resume or break screen for ``trial`` (made anew: it says where the session stands); its name."""
@@ -295,22 +363,25 @@ class WindowPresenter:
         self.last_practice = trial.practice
         while True:
             try:
-                return self._showing(trial, pairs, log)
+                response = self._showing(trial, pairs, log)
             except Paused:
                 continue
+            if trial.practice and trial.protocol.practice_feedback:
+                self._feedback(trial, response.judgment_key)
+            return response
 
     def _showing(self, trial: TrialStimulus, pairs: list[tuple], log: TrialLog) -> TrialResponse:
         """One showing of a trial: fixation, then the stimulus with its prompts; :class:`Paused`
         after an Escape dialog."""
         protocol, window = trial.protocol, self.window
-        start = flip = self._flip(None, "fixation")
+        start = flip = self._flip(None, self._labelled("fixation", trial))
         while flip < start + protocol.fixation_s - self.period_s / 2:
             for key in self._keys(start, log):
                 if key.name == "escape":
                     self._dialog(trial, "fixation", start, log)
                     raise Paused
                 log.early += 1  # no prompt yet
-            flip = self._flip(None, "fixation")
+            flip = self._flip(None, self._labelled("fixation", trial))
         flips: list[float] = []
         rating = judgment = None
         onset = offset = prompt_onset = shown = None
@@ -319,7 +390,7 @@ class WindowPresenter:
             visible = onset is None or flips[-1] < onset + protocol.max_viewing_s
             pair = pairs[frame % len(pairs)] if visible else None
             prompt = "rating" if rating is None else "judgment"
-            flip = self._flip(pair, prompt)
+            flip = self._flip(pair, self._labelled(prompt, trial))
             frame += 1
             if visible:
                 flips.append(flip)
