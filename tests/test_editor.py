@@ -17,7 +17,7 @@ from helpers import ROOT, THAUMATROPE, assert_one_line_error, build, run_cli
 from renderer.editor.model import SceneEditor
 from renderer.editor.pick import pick, ray_through
 from renderer.editor.starter import TRANSLUCENT_TRANSMITTANCE, otsu_thresholds, two_materials
-from renderer.probes import scene_probe_problems
+from renderer.probe_rules import MARCH_VOXELS, probe_view, scene_probe_problems
 from renderer.render import march_inputs, prepare_volume
 from renderer.scene import load_scene
 
@@ -139,7 +139,7 @@ def test_rotation_wraps_and_cuts_and_probes_are_added_and_removed():
 def test_pick_finds_the_depth_where_opacity_passes_the_threshold_in_a_uniform_block():
     """A block of one value and per-step opacity a: the threshold t is passed at the k-th sample,
     k = ceil(log(1 - t) / log(1 - a)), the first sample half a step inside the block."""
-    scene, _, inputs = build(
+    scene, prepared, inputs = build(
         {
             "volume": {"phantom": "marschner_lobb", "resolution": 8},
             "window": {"mode": "fixed", "low": -10.0, "high": 10.0},
@@ -147,18 +147,20 @@ def test_pick_finds_the_depth_where_opacity_passes_the_threshold_in_a_uniform_bl
             "render": {"width": 64, "height": 48},
         }
     )
-    alpha = 1 - (1 - 0.05) ** (scene.step / scene.opacity_unit_distance)
+    view = probe_view(scene, prepared)
+    spacing = MARCH_VOXELS * view.voxel_mm
+    alpha = 1 - (1 - 0.05) ** (spacing / view.reference_step_mm)
     camera = scene.camera
     origin, direction = ray_through(camera, "cyclopean", camera.width_px / 2, camera.height_px / 2)
     front = (inputs.texture_to_world @ [0.5, 0.5, 1.0, 1.0])[2]  # the block's face towards the viewer
     assert direction == pytest.approx([0, 0, -1])
     for threshold in (0.05, 0.1, 0.3):  # 16 samples of opacity 0.0253 along the block: 0.34 in all
         k = math.ceil(math.log(1 - threshold) / math.log(1 - alpha))
-        centre = pick(inputs, origin, direction, threshold)
+        centre = pick(view, origin, direction, threshold)
         world = inputs.texture_to_world @ np.append(centre, 1.0)
-        assert world[2] == pytest.approx(front - (k - 0.5) * inputs.step_mm, abs=1e-6)
-    assert pick(inputs, origin, direction, 0.4) is None  # the block is not that opaque
-    assert pick(inputs, origin, -direction, 0.1) is None  # away from the volume
+        assert world[2] == pytest.approx(front - (k - 0.5) * spacing, abs=1e-6)
+    assert pick(view, origin, direction, 0.4) is None  # the block is not that opaque
+    assert pick(view, origin, -direction, 0.1) is None  # away from the volume
 
 
 # -- the window ----------------------------------------------------------------------------------

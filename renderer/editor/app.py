@@ -212,7 +212,7 @@ class EditorWindow:
         eye = "left" if self.panels.layout == "mono" else "cyclopean"
         column = u * camera.width_px * (2 if self.panels.layout == "side-by-side" else 1) % camera.width_px
         origin, direction = ray_through(camera, eye, column, v * camera.height_px)
-        centre = pick(self.session.inputs(), origin, direction, self.panels.pick_opacity)
+        centre = pick(self.session.probe_view(), origin, direction, self.panels.pick_opacity)
         if centre is None:
             self.panels.status = f"{colour} probe: the ray meets no material there; click on the object"
             return

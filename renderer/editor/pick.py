@@ -1,9 +1,11 @@
 """Picking a probe centre by clicking the render: the point along the clicked eye ray where the
-opacity accumulated from the eye first passes ``PICK_OPACITY``, marched in float64 with the
-scene's own classification and step (as the renderer composites), cut planes respected.
+opacity accumulated from the eye first passes ``PICK_OPACITY``, marched in float64 through the
+material as the probe rules see it (``renderer.probe_rules``: the transfer function at its
+reference step, opacity-corrected for the sample spacing, cut planes respected).
 
-A probe placed there sits in the material the viewer sees at that pixel, not on the surface
-of the volume's box nor in the air in front of it.
+A probe placed there sits in the material the viewer sees at that pixel, not on the surface of
+the volume's box nor in the air in front of it, and (a pick depth at most the occlusion rule's
+``OCCLUSION_OPACITY``) with no more in front of its centre than that rule allows.
 """
 
 from __future__ import annotations
@@ -11,9 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from renderer.camera import StereoCamera
-from renderer.march import MarchInputs
-from renderer.probes import step_opacity
-from renderer.reference import trilinear
+from renderer.probe_rules import MARCH_VOXELS, ProbeView, material_opacity
 
 #: The accumulated opacity at which the clicked ray is taken to reach the material.
 PICK_OPACITY = 0.3
@@ -29,27 +29,26 @@ def ray_through(camera: StereoCamera, eye: str, column: float, row: float) -> tu
     return origin, direction / np.linalg.norm(direction)
 
 
-def pick(inputs: MarchInputs, origin: np.ndarray, direction: np.ndarray, threshold: float = PICK_OPACITY):
-    """Volume coordinates of the first point on the ray where the accumulated opacity reaches
-    ``threshold``; ``None`` when the ray misses the volume or never gets that opaque."""
-    w2t = inputs.world_to_texture
+def pick(view: ProbeView, origin: np.ndarray, direction: np.ndarray, threshold: float = PICK_OPACITY):
+    """Volume coordinates of the first sample on the ray where the accumulated opacity reaches
+    ``threshold``; ``None`` when the ray misses the volume or never gets that opaque. Samples are
+    ``MARCH_VOXELS`` voxels apart from where the ray enters the volume's box, the first half a
+    spacing in."""
+    w2t = view.world_to_texture
     o = w2t[:3, :3] @ origin + w2t[:3, 3]
     d = w2t[:3, :3] @ direction  # texture units per world mm
     with np.errstate(divide="ignore", invalid="ignore"):
         t0, t1 = (0.0 - o) / d, (1.0 - o) / d
-    near = np.nanmax(np.minimum(t0, t1))
-    far = np.nanmin(np.maximum(t0, t1))
-    near = max(near, 0.0)
+    near = max(float(np.nanmax(np.minimum(t0, t1))), 0.0)
+    far = float(np.nanmin(np.maximum(t0, t1)))
     if not far > near:
         return None
-    steps = np.arange(near + 0.5 * inputs.step_mm, far, inputs.step_mm)
-    points = origin + steps[:, None] * direction
-    texture = points @ w2t[:3, :3].T + w2t[:3, 3]
-    alpha = step_opacity(inputs, trilinear(inputs.values, np.clip(texture, 0, 1)))
-    for plane in inputs.cut_planes:  # the removed side holds no material
-        alpha = np.where(points @ plane[:3] + plane[3] <= 0, alpha, 0.0)
-    accumulated = 1.0 - np.cumprod(1.0 - alpha)
+    spacing = MARCH_VOXELS * view.voxel_mm
+    along = np.arange(near + 0.5 * spacing, far, spacing)
+    points = origin + along[:, None] * direction
+    alpha = np.minimum(material_opacity(view, points), 1 - 1e-12)
+    accumulated = 1.0 - np.exp(np.cumsum(np.log1p(-alpha)) * spacing / view.reference_step_mm)
     reached = np.flatnonzero(accumulated >= threshold)
     if reached.size == 0:
         return None
-    return np.clip(texture[reached[0]], 0.0, 1.0)
+    return np.clip(points[reached[0]] @ w2t[:3, :3].T + w2t[:3, 3], 0.0, 1.0)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from renderer.probes import scene_probe_problems
+from renderer.probe_rules import probe_view, scene_probe_problems
 from renderer.raycast import GpuRayCaster
 from renderer.render import PreparedVolume, march_inputs, prepare_volume, render_stereo, to_display_rgb
 from renderer.scene import Scene, scene_from_dict
@@ -34,11 +34,6 @@ HISTOGRAM_BINS = 128
 def resized(scene: Scene, size: tuple[int, int]) -> Scene:
     """``scene`` with eye images of ``size`` (width, height) pixels on the same screen."""
     return dataclasses.replace(scene, camera=dataclasses.replace(scene.camera, width_px=size[0], height_px=size[1]))
-
-
-def unshaded(scene: Scene) -> Scene:
-    """``scene`` without its light (what picking and the probe rules need)."""
-    return dataclasses.replace(scene, shading=dataclasses.replace(scene.shading, enabled=False))
 
 
 def shown_image(images: dict[str, np.ndarray], layout: str) -> np.ndarray:
@@ -84,9 +79,9 @@ class EditorSession:
             self._prepared = (key, prepare_volume(scene))
         return self._prepared[1]
 
-    def inputs(self):
-        """The march inputs of the scene as it is now, without light."""
-        return march_inputs(unshaded(self.editor.scene()), self.prepared())
+    def probe_view(self):
+        """The scene as the probe rules (and picking) see it."""
+        return probe_view(self.editor.scene(), self.prepared())
 
     def histogram(self) -> tuple[np.ndarray, np.ndarray]:
         """Voxel counts of the windowed values in ``HISTOGRAM_BINS`` bins over [0, 1], and the bin edges."""

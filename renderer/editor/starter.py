@@ -16,15 +16,15 @@ first pair ``place-probes`` proposes (red nearer), or none when no pair passes.
 
 from __future__ import annotations
 
-import dataclasses
 import re
 from pathlib import Path
 
 import numpy as np
 import tomlkit
 
+from renderer.probe_rules import probe_view
 from renderer.probes import suggest_probes
-from renderer.render import march_inputs, prepare_volume
+from renderer.render import prepare_volume
 from renderer.scene import scene_from_dict
 from thaumatrope.errors import InputError
 
@@ -122,9 +122,8 @@ def starting_scene(scan: Path, scene_path: Path) -> tomlkit.TOMLDocument:
     view.update({"azimuth": 0.0, "elevation": 0.0, "volume_width_mm": scene.volume_width_mm})
     document["view"] = view
     scene = scene_from_dict(document.unwrap(), source=scene_path)
-    unshaded = dataclasses.replace(scene, shading=dataclasses.replace(scene.shading, enabled=False))
     try:
-        found = suggest_probes(march_inputs(unshaded, prepared), scene.camera, red_nearer=True)
+        found = suggest_probes(probe_view(scene, prepared), red_nearer=True)
     except InputError as error:
         document.add(tomlkit.comment(f"no probes: place-probes found none ({str(error)[:160]})"))
         return document
