@@ -102,6 +102,23 @@ def refuse_inputs_in(out: Path, inputs: list[Path]) -> None:
             )
 
 
+def exclusions_text(path: Path) -> str:
+    """The text of a protocol file whose ``[exclusions]`` table ``--exclusions-from`` takes: only that
+    table is read and checked (a file holding only ``[exclusions]`` will do; the scenes are not opened)."""
+    from analysis.presentation import exclusion_rules
+
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as error:
+        why = getattr(error, "strerror", None) or error
+        raise InputError(f"--exclusions-from {path}: cannot read ({why})") from None
+    try:
+        exclusion_rules(text, f"--exclusions-from {path}")
+    except InputError as error:
+        raise InputError(str(error).replace("the protocol it holds is not TOML", "not TOML")) from None
+    return text
+
+
 def run_analyze(args) -> int:
     """Check the paper, or analyse the data and write the report."""
     from analysis.paper import format_check, paper_check
@@ -123,10 +140,7 @@ def run_analyze(args) -> int:
 
     rules_text = None
     if args.exclusions_from is not None:
-        from study.design.protocol import load_protocol
-
-        load_protocol(args.exclusions_from)  # a protocol file, checked as every command checks one
-        rules_text = args.exclusions_from.read_text(encoding="utf-8")
+        rules_text = exclusions_text(args.exclusions_from)
     refuse_inputs_in(args.out, args.data)
     studies = [load_trials(path, rules_text) for path in args.data]
     seen: dict[frozenset, Path] = {}
@@ -140,6 +154,8 @@ def run_analyze(args) -> int:
     for data in studies:
         for bad in data.bad_rows:
             print(f"thaumatrope: {data.source}: left out {bad}")
+        for warning in data.warnings:
+            print(f"thaumatrope: {data.source}: warning: {warning}")
         result = analyze_study(data, args.out)
         results.append(result)
         names = ", ".join(spec.name for spec, _, _ in result.tables)
@@ -245,13 +261,31 @@ def run_power(args) -> int:
                 f"{r.CI95_high:.3f}]"
             )
         if model.name == "null":
-            rejected = int(round((rates["rejection_rate"] * rates["simulations"]).sum()))
-            total = int(rates["simulations"].sum())
-            low, high = proportion_confint(rejected, total, alpha=0.05, method="beta")
-            inside = "inside" if low <= args.alpha <= high else "OUTSIDE"
-            print(f"type-I error rate over all {total} null tests: {rejected / total:.4f} [{low:.4f}, {high:.4f}]; "
-                  f"the nominal {args.alpha} is {inside} the interval")
+            for line in type_one_lines(rates, args.alpha, proportion_confint):
+                print(line)
     return 0
+
+
+def type_one_lines(rates, alpha: float, proportion_confint) -> list[str]:
+    """Per table (one measure and contrast each: Tables 4 and 5 are not pooled), the type-I error
+    rate over its datasets' null tests, with its Clopper-Pearson interval; where the nominal alpha
+    lies outside the interval of a 0/1 measure, why that is expected."""
+    from analysis.tables import TABLES
+
+    measures = {spec.name: spec.measure for spec in TABLES}
+    lines = []
+    for table, rows in rates.groupby("table", sort=True):
+        rejected = int(round((rows["rejection_rate"] * rows["simulations"]).sum()))
+        total = int(rows["simulations"].sum())
+        low, high = proportion_confint(rejected, total, alpha=0.05, method="beta")
+        line = (f"type-I error rate of {table} over its {total} null tests: {rejected / total:.4f} [{low:.4f}, "
+                f"{high:.4f}]: the nominal {alpha} is {'inside' if low <= alpha <= high else 'OUTSIDE'} the interval")
+        if not low <= alpha <= high and measures.get(table) == "correct":
+            line += (" (expected of a t test on 0/1 values: the correct counts, and so t, take few values, so the "
+                     "test is discrete and its exact size at this n and rate is not the nominal alpha; the interval "
+                     "is of that exact size)")
+        lines.append(line)
+    return lines
 
 
 def print_search(found, seed: int) -> None:

@@ -23,8 +23,15 @@ from pathlib import Path
 
 import pandas as pd
 
-from analysis.presentation import excluded_by, exclusion_rules, presentation_table, session_records
-from data_schema import column_types, problem, schema, typed_cell
+from analysis.presentation import (
+    excluded_by,
+    exclusion_rules,
+    presentation_table,
+    protocol_datasets,
+    rules_that_cannot_apply,
+    session_records,
+)
+from data_schema import Validator, column_types, problem, schema, typed_cell
 from study.data.store import StudyStore, read_only_hint
 from thaumatrope.errors import InputError, one_line
 from thaumatrope.output import SQLITE_MAGIC
@@ -75,6 +82,13 @@ class TrialData:
     presentation: pd.DataFrame | None = None
     #: the protocol's exclusion rules as applied (empty: none set)
     exclusion_rules: dict[str, object] = field(default_factory=dict)
+    #: every dataset the study has (its protocol's, and those of rows left out), trials or not
+    datasets: list[str] = field(default_factory=list)
+    #: every scene of the rows read (also of rows left out), with its dataset
+    scenes: dict[str, str] = field(default_factory=dict)
+    #: what the reader says of the data beyond the rows left out: a rule that cannot apply, a
+    #: participant seen twice under two IDs, a column the statistics do not use that was reformatted
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def label(self) -> str:
@@ -103,9 +117,17 @@ def blank_measures(row: dict) -> list[str]:
     return blank if len(blank) < len(MEASURE_FIELDS) else []
 
 
-def validate_rows(records: list[dict]) -> tuple[list[dict], list[BadRow]]:
-    """Schema-checked rows (typed) and the rows that failed, numbered from 1. A row with one
-    measure blank is checked with that measure's fields stood in for, and kept with them blank."""
+#: Columns no statistic, rule or check of the analysis reads, with a valid stand-in: a cell a
+#: spreadsheet reformatted there (a date shown as 01.12.2026 10:00) does not cost its row.
+UNUSED_COLUMNS: dict[str, object] = {"started_utc": "2000-01-01T00:00:00Z", "finished_utc": "2000-01-01T00:00:00Z"}
+UNUSED_VALIDATORS = {column: Validator(TRIAL_SCHEMA["properties"][column]) for column in UNUSED_COLUMNS}
+
+
+def validate_rows(records: list[dict], reformatted: dict[str, int] | None = None) -> tuple[list[dict], list[BadRow]]:
+    """Schema-checked rows (typed, each with its row number from 1 under ``_row``) and the rows that
+    failed. A row with one measure blank is checked with that measure's fields stood in for, and kept
+    with them blank. A cell of :data:`UNUSED_COLUMNS` that fails its own check is kept as it is and
+    counted per column in ``reformatted``."""
     properties = TRIAL_SCHEMA["properties"]
     good, bad = [], []
     for number, record in enumerate(records, start=1):
@@ -116,38 +138,66 @@ def validate_rows(records: list[dict]) -> tuple[list[dict], list[BadRow]]:
         checked = dict(row)
         for measure in blank:
             checked.update(MEASURE_FIELDS[measure])
-        found = problem(checked, "trial")
+        unusable = [c for c in UNUSED_COLUMNS if c in checked and not UNUSED_VALIDATORS[c].is_valid(checked[c])]
+        found = problem({**checked, **{c: UNUSED_COLUMNS[c] for c in unusable}}, "trial")
         if found is None:
             for measure in blank:
                 row.update(dict.fromkeys(MEASURE_FIELDS[measure]))
-            good.append(row)
+            for column in unusable:
+                if reformatted is not None:
+                    reformatted[column] = reformatted.get(column, 0) + 1
+            good.append({**row, "_row": number})
         else:
             bad.append(BadRow(number, str(record.get("participant_id")), str(record.get("scene")), found))
     return good, bad
 
 
-def refuse_duplicates(records: list[dict], path: Path) -> None:
-    """Refuse two rows of one trial (a participant's scene, or order position, twice among the trials or among the
-    practice trials), numbered from 1 (positions compared as numbers: "1" and "1.0" are one position)."""
+def refuse_mixed_studies(records: list[dict], path: Path) -> None:
+    """Refuse rows of more than one study in one file, naming the ``study`` column's values."""
+    studies = sorted({str(r["study"]) for r in records if r.get("study") is not None})
+    if len(studies) > 1:
+        shown = ", ".join(studies[:5]) + (", ..." if len(studies) > 5 else "")
+        raise InputError(f"{path}: rows of {len(studies)} studies (column study: {shown}); "
+                         "analyse one study per file (a merged station database, or one export each)")
+
+
+def refuse_duplicates(rows: list[dict], path: Path) -> None:
+    """Refuse two valid rows of one trial (a participant's scene, or order position, twice among the
+    trials or among the practice trials), named by their row numbers (``_row``). The rows are typed
+    (:func:`validate_rows` first), so a value the schema does not know fails as itself, not as a repeat."""
     for column in ("scene", "order_position"):
         seen: dict[tuple, int] = {}
-        for number, record in enumerate(records, start=1):
-            if record.get("participant_id") is None or record.get(column) is None:
-                continue  # such a row fails the schema check
-            practice = str(record.get("practice")).lower() in ("true", "1")
-            key = (
-                str(record["participant_id"]),
-                practice,
-                str(typed_cell(record[column], TRIAL_SCHEMA["properties"][column])),
-            )
+        for row in rows:
+            key = (str(row["participant_id"]), bool(row.get("practice")), str(row[column]))
             if key in seen:
                 raise InputError(
                     f"{path}: "
-                    f"rows {seen[key]} and {number} are both participant {key[0]}'s {'practice ' if key[1] else ''}"
-                    f"{column} {key[2]}: "
+                    f"rows {seen[key]} and {row['_row']} are both participant {key[0]}'s "
+                    f"{'practice ' if key[1] else ''}{column} {key[2]}: "
                     "a participant has one trial per scene and position (rows repeated?)"
                 )
-            seen[key] = number
+            seen[key] = row["_row"]
+
+
+#: What makes two participants' rows one person's: the same slot and session, and per trial the same
+#: scene, position, times and answers.
+SAME_PERSON_COLUMNS = ("slot", "session_id", "order_position", "scene", "started_utc", "finished_utc", "onset_s",
+                       "rating", "rating_rt_s", "answer", "judgment_rt_s")
+
+
+def repeated_participants(frame: pd.DataFrame) -> list[str]:
+    """One line per group of participant IDs whose rows are the same person's (see
+    :data:`SAME_PERSON_COLUMNS`): a session entered twice, or copied under a new ID."""
+    groups: dict[tuple, list[str]] = {}
+    for participant, rows in frame.groupby("participant_id", sort=True):
+        trials = rows[list(SAME_PERSON_COLUMNS)].astype(str).sort_values(["order_position", "scene"])
+        groups.setdefault(tuple(map(tuple, trials.to_numpy())), []).append(str(participant))
+    return [
+        f"participants {', '.join(ids)} have the same slot, session, trial times and answers "
+        f"({len(frame[frame['participant_id'] == ids[0]])} trials each): one person entered {len(ids)} times? "
+        "All are analysed; remove the copies if so"
+        for ids in groups.values() if len(ids) > 1
+    ]
 
 
 def _read_database(path: Path) -> tuple[list[dict], dict[str, str], dict]:
@@ -225,6 +275,11 @@ def _read_csv(path: Path) -> tuple[list[dict], dict[str, str]]:
     except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as error:
         raise InputError(one_line(f"{path}: not a readable CSV of trials ({error})")) from None
     table.columns = [str(c).strip() for c in table.columns]
+    missing = [c for c in TRIAL_SCHEMA["required"] if c not in table.columns]
+    if missing:
+        shown = ", ".join(missing[:6]) + (f" and {len(missing) - 6} more" if len(missing) > 6 else "")
+        raise InputError(f"{path}: no column {shown}: a trial export has every trial column (a missing column "
+                         "is not a column of blank cells; export again with `thaumatrope export --csv`)")
     properties = TRIAL_SCHEMA["properties"]
     for column in table.columns:
         if column in properties:
@@ -255,15 +310,22 @@ def load_trials(path: str | Path, protocol_text: str | None = None) -> TrialData
         records, status, study = _read_database(path)
     else:
         records, status = _read_csv(path)
-    refuse_duplicates(records, path)
-    good, bad = validate_rows(records)
+    reformatted: dict[str, int] = {}
+    good, bad = validate_rows(records, reformatted)
+    refuse_mixed_studies(good, path)
+    refuse_duplicates(good, path)
     frame = pd.DataFrame(good, columns=list(TRIAL_COLUMNS))
     frame["participant_status"] = frame["participant_id"].map(status).fillna("unknown")
     withdrawn_rows = frame[frame["participant_status"] == "withdrawn"]
     withdrawn = withdrawn_rows.groupby("participant_id").size().to_dict()
     frame = frame[frame["participant_status"] != "withdrawn"].reset_index(drop=True)
-    rules = exclusion_rules(protocol_text or study.get("protocol_text"), str(path))
+    protocol = protocol_text or study.get("protocol_text")
+    rules = exclusion_rules(protocol, str(path))
+    warnings = [f"{column} of {count} row{'s' * (count != 1)} not in the export's form (a spreadsheet reformatted "
+                "it?): kept, the analysis does not use it" for column, count in reformatted.items()]
+    warnings += repeated_participants(frame)
     presentation = presentation_table(frame, study.get("sessions", {}))
+    warnings += rules_that_cannot_apply(presentation, study.get("sessions", {}), rules)
     reasons = excluded_by(frame, presentation, rules)
     excluded = reasons[reasons != ""].value_counts().to_dict()
     frame = frame[reasons == ""].reset_index(drop=True)
@@ -293,4 +355,7 @@ def load_trials(path: str | Path, protocol_text: str | None = None) -> TrialData
         excluded={str(k): int(v) for k, v in excluded.items()},
         presentation=presentation,
         exclusion_rules=rules,
+        datasets=sorted(protocol_datasets(protocol) | {str(r["dataset"]) for r in good}),
+        scenes={str(r["scene"]): str(r["dataset"]) for r in good},
+        warnings=warnings,
     )

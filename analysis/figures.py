@@ -108,6 +108,13 @@ def summaries(data: TrialData, spec: TableSpec, by: str) -> pd.DataFrame:
     return pd.DataFrame(records, columns=[by, "condition", "mean", "CI95_low", "CI95_high", "n"])
 
 
+def error_bars(values: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """matplotlib's ``yerr`` (2 x n: below, above) of intervals around ``values``, clipped at 0: an
+    interval that ends at its value (a Wilson bound of a 100% rate is 0.9999999999999999) has no bar
+    on that side, not a negative one."""
+    return np.clip(np.vstack([values - low, high - values]), 0, None)
+
+
 def _bars(axes, table: pd.DataFrame, by: str, spec: TableSpec) -> None:
     """Grouped bars with 95% intervals and n under each bar."""
     groups = list(dict.fromkeys(table[by]))
@@ -118,8 +125,8 @@ def _bars(axes, table: pd.DataFrame, by: str, spec: TableSpec) -> None:
     for offset, condition in zip((-width / 2, width / 2), conditions):
         rows = table[table["condition"] == condition].set_index(by).reindex(groups)
         means = rows["mean"].to_numpy(dtype=float) * scale
-        errors = np.vstack([means - rows["CI95_low"].to_numpy(dtype=float) * scale,
-                            rows["CI95_high"].to_numpy(dtype=float) * scale - means])
+        errors = error_bars(means, rows["CI95_low"].to_numpy(dtype=float) * scale,
+                            rows["CI95_high"].to_numpy(dtype=float) * scale)
         axes.bar(positions + offset, np.nan_to_num(means), width, color=COLOURS[condition], label=LABELS[condition])
         shown = np.isfinite(means) & np.isfinite(errors).all(axis=0)
         axes.errorbar((positions + offset)[shown], means[shown], yerr=errors[:, shown], fmt="none", ecolor="black",
@@ -251,8 +258,8 @@ def speed_accuracy_figure(data: TrialData, folder: Path, bins: int = 5) -> list[
     for condition in data.conditions:
         rows = table[table["condition"] == condition]
         rate = 100 * rows["correct_rate"].to_numpy(dtype=float)
-        errors = np.vstack([rate - 100 * rows["CI95_low"].to_numpy(dtype=float),
-                            100 * rows["CI95_high"].to_numpy(dtype=float) - rate])
+        errors = error_bars(rate, 100 * rows["CI95_low"].to_numpy(dtype=float),
+                            100 * rows["CI95_high"].to_numpy(dtype=float))
         axes.errorbar(rows["median_time_s"], rate, yerr=errors, marker="o", color=COLOURS[condition], capsize=2,
                       elinewidth=0.8, label=LABELS[condition])
         for time, value, n in zip(rows["median_time_s"], rate, rows["trials"]):
@@ -270,12 +277,16 @@ def speed_accuracy_figure(data: TrialData, folder: Path, bins: int = 5) -> list[
 
 
 def mean_response_times(data: TrialData) -> pd.DataFrame:
-    """Mean (and SD) rating RT and judgment time per condition, seconds, with trial counts and the
-    correct rate (blanks left out of each column)."""
+    """Mean (and SD) rating RT and judgment time per condition, seconds, and the correct rate, each
+    beside the count of trials it is computed over (blanks left out): ``trials`` (all analysed),
+    ``rated_trials``, ``timed_judgments`` (a rating and a judgment time), ``judged_trials``."""
     frame = data.frame.assign(judgment_time_s=judgment_time(data.frame), correct=data.frame["correct"].astype(float))
     table = frame.groupby("condition").agg(
-        trials=("condition", "size"), mean_rating_rt_s=("rating_rt_s", "mean"), sd_rating_rt_s=("rating_rt_s", "std"),
-        mean_judgment_time_s=("judgment_time_s", "mean"), sd_judgment_time_s=("judgment_time_s", "std"),
-        correct_rate=("correct", "mean"),
+        trials=("condition", "size"),
+        rated_trials=("rating_rt_s", "count"), mean_rating_rt_s=("rating_rt_s", "mean"),
+        sd_rating_rt_s=("rating_rt_s", "std"),
+        timed_judgments=("judgment_time_s", "count"), mean_judgment_time_s=("judgment_time_s", "mean"),
+        sd_judgment_time_s=("judgment_time_s", "std"),
+        judged_trials=("correct", "count"), correct_rate=("correct", "mean"),
     )
     return table.reindex([c for c in data.conditions if c in table.index]).rename(index=SHORT_NAMES)

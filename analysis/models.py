@@ -30,7 +30,7 @@ from statsmodels.miscmodels.ordinal_model import OrderedModel
 
 from analysis.data import TRIAL_SCHEMA, TrialData
 from analysis.stats import NOT_TESTABLE, paired_t
-from analysis.tables import TableSpec, comparison_frame, dataset_order, format_p
+from analysis.tables import TableSpec, comparison_frame, dataset_order, format_bayes_factor, format_p
 
 ALPHA = 0.05
 RATING_LEVELS = tuple(range(TRIAL_SCHEMA["properties"]["rating"]["minimum"],
@@ -139,6 +139,8 @@ def _untestable_reason(frame: pd.DataFrame, key: str) -> str:
                               pd.get_dummies(frame["setting_code"], drop_first=True, dtype=float)])
     if np.linalg.matrix_rank(design) < design.shape[1]:
         return f"{NOT_TESTABLE}: condition and setting confounded (each condition seen in one setting only)"
+    if key == "lmm" and frame.groupby("participant_id").size().max() < 2:
+        return f"{NOT_TESTABLE}: one observation per participant, so the participant variance is not identifiable"
     if key == "gee":
         cell_rates = frame.groupby(["treated", "setting_code"])["value"].mean()
         if ((cell_rates == 0) | (cell_rates == 1)).any():
@@ -207,7 +209,7 @@ def _significant(p: float) -> bool | None:
 
 def decisions_differ(p: float, other: float) -> bool:
     """Whether two p values reach different decisions at alpha that the tables can show: on
-    opposite sides of alpha and printed differently (0.0496 and 0.0504 both print 0.05: no
+    opposite sides of alpha and printed differently (0.0496 and 0.0504 both print .050: no
     reader of the tables could tell the two decisions apart, so they are not flagged)."""
     first, second = _significant(p), _significant(other)
     return first is not None and second is not None and first != second and format_p(p) != format_p(other)
@@ -221,7 +223,7 @@ def model_frame(data: TrialData, spec: TableSpec) -> pd.DataFrame:
     """
     student = comparison_frame(data, spec).set_index("dataset")
     records = []
-    for dataset in dataset_order(data.frame):
+    for dataset in dataset_order(data.frame, data.datasets):
         rows = data.frame[data.frame["dataset"] == dataset]
         pairs = paired_values(rows, spec)
         paired = paired_t(pairs[spec.x].to_numpy(), pairs[spec.y].to_numpy(), spec.alternative, (spec.x, spec.y))
@@ -237,7 +239,7 @@ def model_frame(data: TrialData, spec: TableSpec) -> pd.DataFrame:
             "dataset": dataset,
             "student_p": student.loc[dataset, "p"],
             "paired_T": paired["T"], "paired_dof": paired["dof"], "paired_p": paired["p"],
-            "paired_dz": paired["effect_size"], "paired_note": paired["note"],
+            "paired_dz": paired["effect_size"], "paired_BF10": paired["BF10"], "paired_note": paired["note"],
         }
         for m in models:
             record.update({f"{m['key']}_{column}": m[column] for column in ("estimate", "z", "p", "note")})
@@ -257,6 +259,8 @@ def format_models(models: pd.DataFrame, spec: TableSpec) -> pd.DataFrame:
             "Student t p": "-" if math.isnan(r["student_p"]) else format_p(r["student_p"]),
             "paired t (df)": "-" if math.isnan(r["paired_T"]) else f"{r['paired_T']:.2f} ({r['paired_dof']:.0f})",
             "paired p": p_cell(r["paired_p"], r["paired_note"]),
+            "paired BF10 (JZS, r = 0.707; one-sided: on the test's side)": "-" if math.isnan(r["paired_BF10"])
+            else format_bayes_factor(r["paired_BF10"]),
         }
         for key in model_keys(spec):
             name, scale = MODELS[key]

@@ -33,6 +33,8 @@ from data_schema import Validator, schema
 from study.data.store import StudyStore
 from thaumatrope.errors import InputError
 
+#: What a display-check verdict says when the session's refresh was overridden (study.presentation.display_check).
+OVERRIDDEN = "refresh overridden"
 RULE_ORDER = ("max_dropped_frames", "failed_display_check", "refresh_override")
 DEFAULT_RULES: dict[str, object] = {}
 PRESENTATION_COLUMNS = ("participant_id", "session_id", "trials", "display_mode", "refresh_hz", "vsync",
@@ -128,14 +130,45 @@ def excluded_by(frame: pd.DataFrame, presentation: pd.DataFrame, rules: dict[str
     if rules.get("failed_display_check"):
         verdict = session_value("display_check").astype(str)
         failed = ~(verdict.str.lower().str.startswith("passed") | verdict.isin(["none (simulated)", "None"]))
-        conditions.append((failed, "session's display check did not pass (" + verdict + ")"))
+        conditions.append((failed, "session's display check did not pass (" + verdict.map(quoted) + ")"))
     if rules.get("refresh_override"):
         overrides = session_value("overrides").astype(str)
-        conditions.append((overrides.str.contains("refresh", regex=False), "session ran with --override-refresh"))
+        verdict = session_value("display_check").astype(str)
+        overridden = overrides.str.contains("refresh", regex=False) | verdict.str.contains(OVERRIDDEN, regex=False)
+        conditions.append((overridden, "session ran with --override-refresh"))
     for mask, why in conditions:
         take = mask.fillna(False).astype(bool) & (reason == "")
         reason[take] = why[take] if isinstance(why, pd.Series) else why
     return reason
+
+
+def rules_that_cannot_apply(presentation: pd.DataFrame, sessions: dict[tuple[str, int], dict],
+                            rules: dict[str, object]) -> list[str]:
+    """A line per rule that cannot be decided for some sessions (they are kept by it): the refresh
+    override where neither the rows' display-check verdict nor a presentation record holds it (the
+    rows of a CSV export carry the verdict; older rows may not)."""
+    if not rules.get("refresh_override") or presentation.empty:
+        return []
+    unknown = [
+        f"{r.participant_id} (session {r.session_id})" for r in presentation.itertuples()
+        if r.display_check in ("not recorded", "None") and (r.participant_id, r.session_id) not in sessions
+    ]
+    if not unknown:
+        return []
+    shown = ", ".join(unknown[:5]) + (f" and {len(unknown) - 5} more" if len(unknown) > 5 else "")
+    return [(f"exclusion rule refresh_override cannot apply to {len(unknown)} session{'s' * (len(unknown) != 1)} "
+             f"({shown}): neither a display-check verdict in their rows nor a presentation record says whether the "
+             "refresh was overridden; kept")]
+
+
+def protocol_datasets(protocol_text: str | None) -> set[str]:
+    """The datasets a protocol's ``[datasets]`` table names (none without a protocol or the table)."""
+    if not protocol_text:
+        return set()
+    try:
+        return set(tomllib.loads(protocol_text).get("datasets", {}))
+    except tomllib.TOMLDecodeError:
+        return set()
 
 
 def rules_text(rules: dict[str, object]) -> str:
@@ -150,6 +183,12 @@ def rules_text(rules: dict[str, object]) -> str:
     return "excluded by the protocol: " + ", ".join(parts)
 
 
+def quoted(verdict: str) -> str:
+    """A verdict as it reads inside a sentence whose parts ";" separates: in quotes where it holds
+    a ";" or "," of its own (``skipped; refresh overridden in this run at 52.7 Hz``)."""
+    return f'"{verdict}"' if ";" in verdict or "," in verdict else verdict
+
+
 def presentation_line(table: pd.DataFrame | None) -> str:
     """The presentation of a study in one sentence, for the table notes."""
     if table is None or table.empty:
@@ -157,14 +196,15 @@ def presentation_line(table: pd.DataFrame | None) -> str:
     if (table["display_mode"] == "simulated").all():
         return f"Presentation: {len(table)} simulated sessions, no display."
     refresh = table["refresh_hz"].dropna()
+    low, high = (f"{refresh.min():.0f}", f"{refresh.max():.0f}") if len(refresh) else ("", "")
     parts = [f"{len(table)} sessions, {', '.join(sorted(set(table['display_mode'])))}"
-             + (f" at {refresh.min():.0f}-{refresh.max():.0f} Hz" if len(refresh) else "")]
+             + (f" at {low if low == high else f'{low}-{high}'} Hz" if len(refresh) else "")]
     if (table["vsync"] == "NO").any():
         parts.append(f"{int((table['vsync'] == 'NO').sum())} with vsync off")
     if (table["overrides"] != "none").any():
         parts.append(f"{int((table['overrides'] != 'none').sum())} with overrides")
     verdicts = table["display_check"].value_counts()
-    parts.append("display check " + ", ".join(f"{n} {v}" for v, n in verdicts.items()))
+    parts.append("display check " + ", ".join(f"{n} {quoted(v)}" for v, n in verdicts.items()))
     dropped = table["dropped_frames"].dropna()
     if len(dropped):
         parts.append(f"{int(dropped.sum())} dropped frames")

@@ -19,7 +19,7 @@ import pandas as pd
 from analysis.data import TrialData
 from analysis.figures import scene_order
 from analysis.presentation import rules_text
-from analysis.tables import TableSpec, mark_stand_ins
+from analysis.tables import BEYOND_CAPTION, TableSpec, mark_stand_ins
 from thaumatrope.output import write_atomically
 
 STYLE = """
@@ -47,10 +47,13 @@ class StudyResult:
 
 def counts_table(data: TrialData) -> pd.DataFrame:
     """Trials (= participants: one trial per participant and scene) per condition (rows) and scene
-    (columns, so that the table stays two rows high)."""
+    (columns, so that the table stays two rows high); a scene of rows that were all left out has
+    its column, with 0."""
     counts = data.frame.pivot_table(index="scene", columns="condition", values="participant_id", aggfunc="count",
                                     fill_value=0)
-    counts = counts.reindex(index=scene_order(data.frame), columns=list(data.conditions), fill_value=0)
+    present = scene_order(data.frame)
+    scenes = present + sorted(set(data.scenes) - set(present), key=lambda s: (data.scenes[s], s))
+    counts = counts.reindex(index=scenes, columns=list(data.conditions), fill_value=0)
     counts.loc["all scenes"] = counts.sum()
     counts = counts.T
     counts.index.name = counts.columns.name = None  # one header row
@@ -119,12 +122,18 @@ def _study_section(result: StudyResult, folder: Path) -> str:
     parts.append("</ul>")
     if data.bad_rows:
         parts.append("<ul>" + "".join(f"<li>{html.escape(str(b))}</li>" for b in data.bad_rows) + "</ul>")
+    if data.warnings:
+        parts.append('<ul class="warning">' + "".join(f"<li>{html.escape(w)}</li>" for w in data.warnings) + "</ul>")
     parts.append("<h3>Trials per condition and scene</h3>" + _table_html(counts_table(data)))
+    without = [d for d in data.datasets if d not in set(data.frame["dataset"])]
+    if without:
+        parts.append(f"<p>No trials: {html.escape(', '.join(without))} (every trial left out, or none run); "
+                     "the tables show them as such.</p>")
     for spec, paper, beyond in result.tables:
         parts.append(f"<h3>{spec.name.replace('table', 'Table ')}</h3><p>{html.escape(spec.caption)}</p>")
         parts.append(_table_html(mark_stand_ins(paper, data.stand_in_datasets)))
         parts.append(f"<p>{html.escape(result.left_out.get(spec.name, ''))}</p>")
-        parts.append("<p>Beyond the paper: Holm over the datasets, Welch's test, effect sizes with 95% intervals.</p>")
+        parts.append(f"<p>{html.escape(BEYOND_CAPTION)}</p>")
         parts.append(_table_html(mark_stand_ins(beyond, data.stand_in_datasets)))
     parts.append(presentation_html(data))
     for name in result.figures:
@@ -132,13 +141,14 @@ def _study_section(result: StudyResult, folder: Path) -> str:
     for spec, models, formatted in result.models:
         changed = models[models["conclusion_changes"] != "no"]
         parts.append(f"<h3>Paired test and models for {spec.name.replace('table', 'Table ')}</h3>")
-        parts.append(_table_html(formatted))
+        parts.append(_table_html(mark_stand_ins(formatted, data.stand_in_datasets)))
         if changed.empty:
             parts.append("<p>Neither the paired test nor a model changes a conclusion of the t tests (alpha 0.05).</p>")
         else:
             parts.append('<p class="changed">Changed conclusions: ' + html.escape(
                 "; ".join(f"{r.dataset}: {r.conclusion_changes}" for r in changed.itertuples())) + "</p>")
-    parts.append("<h3>Speed and accuracy</h3>" + _table_html(result.response_times.round(3)))
+    parts.append("<h3>Speed and accuracy</h3>"
+                 + result.response_times.round(3).reset_index().to_html(escape=True, border=0, na_rep="-", index=False))
     return "\n".join(parts)
 
 

@@ -20,7 +20,7 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
-from scipy import stats
+from scipy import integrate, optimize, stats
 from statsmodels.stats.proportion import confint_proportions_2indep, proportion_confint
 
 ALTERNATIVES = ("two-sided", "greater", "less")
@@ -40,6 +40,12 @@ RESULT_COLUMNS = (
     "mean_y",
     "n_x",
     "n_y",
+    "hedges_g",
+    "hedges_g_CI95_low",
+    "hedges_g_CI95_high",
+    "effect_nct_CI95_low",
+    "effect_nct_CI95_high",
+    "BF10",
     "note",
 )
 NOT_TESTABLE = "not testable"
@@ -108,12 +114,90 @@ def _mean_difference_ci(difference: float, se: float, dof: float, alternative: s
 
 
 def cohen_d(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
-    """Cohen's d (pooled SD) with its 95% interval (normal approximation of Hedges and Olkin)."""
+    """Cohen's d (pooled SD) with its t-based 95% interval: d +- t(0.975, nx + ny - 2) SE, SE the
+    Hedges-Olkin large-sample SE, as ``pingouin.compute_esci`` gives it."""
     nx, ny = len(x), len(y)
     pooled = math.sqrt(((nx - 1) * x.var(ddof=1) + (ny - 1) * y.var(ddof=1)) / (nx + ny - 2))
-    d = (x.mean() - y.mean()) / pooled
-    se = math.sqrt((nx + ny) / (nx * ny) + d * d / (2 * (nx + ny)))
-    return float(d), float(d - 1.959964 * se), float(d + 1.959964 * se)
+    d = float((x.mean() - y.mean()) / pooled)
+    low, high = t_based_interval(d, nx, ny)
+    return d, low, high
+
+
+def effect_size_se(d: float, nx: int, ny: int) -> float:
+    """The Hedges-Olkin SE of a standardized mean difference (two independent groups)."""
+    return math.sqrt((nx + ny) / (nx * ny) + d * d / (2 * (nx + ny)))
+
+
+def t_based_interval(effect: float, nx: int, ny: int) -> tuple[float, float]:
+    """95% interval effect +- t(0.975, nx + ny - 2) SE (pingouin's ``compute_esci`` convention)."""
+    half = float(stats.t.ppf(0.975, nx + ny - 2)) * effect_size_se(effect, nx, ny)
+    return effect - half, effect + half
+
+
+def hedges_correction(nx: int, ny: int) -> float:
+    """Hedges' small-sample factor J = 1 - 3 / (4 (nx + ny) - 9), as pingouin and R's effsize use."""
+    return 1 - 3 / (4 * (nx + ny) - 9)
+
+
+def noncentral_t_interval(t: float, dof: float, scale: float) -> tuple[float, float]:
+    """Exact 95% interval of a standardized mean difference by inverting the noncentral t
+    (Steiger and Fouladi; R's MBESS and ``effsize::cohen.d(noncentral = TRUE)``): the
+    noncentrality parameters whose t distribution puts the observed t at its 97.5th and 2.5th
+    percentiles, times ``scale`` (sqrt(1/nx + 1/ny); 1/sqrt(n) for a paired d_z)."""
+
+    def ncp_at(quantile: float) -> float:
+        def gap(ncp: float) -> float:
+            cdf = float(stats.nct.cdf(t, dof, ncp))
+            if math.isnan(cdf):  # scipy's far tail: t lies far below (or above) the distribution
+                cdf = 0.0 if ncp > t else 1.0
+            return cdf - quantile
+
+        width = 3 * (1 + abs(t) / math.sqrt(dof))
+        low, high = t - width, t + width
+        while gap(low) < 0:
+            low -= width
+        while gap(high) > 0:
+            high += width
+        return float(optimize.brentq(gap, low, high, xtol=1e-10))
+
+    return ncp_at(0.975) * scale, ncp_at(0.025) * scale
+
+
+#: The Cauchy prior's scale on the standardized effect: pingouin's default (0.707; JASP and R's
+#: BayesFactor use sqrt(2)/2 = 0.70711, a BF10 that differs in the fourth digit).
+JZS_SCALE = 0.707
+
+
+def bayes_factor_t(t: float, nx: int, ny: int | None = None, alternative: str = "two-sided",
+                   r: float = JZS_SCALE) -> float:
+    """JZS Bayes factor BF10 of a t test, a Cauchy(0, ``r``) prior on the standardized effect.
+    ``ny`` None: a paired (one-sample) test of ``nx`` pairs; otherwise two independent groups.
+
+    Two-sided: Rouder et al. (2009) eq. 1, integrated over g (``pingouin.bayesfactor_ttest``).
+    One-sided (``greater``: H1 effect > 0): the prior folded onto that side (a half-Cauchy), as
+    JASP and R BayesFactor's ``nullInterval``: the integral over the effect of the noncentral t
+    density of the observed t, over the central t density. The two directions average to the
+    two-sided factor."""
+    if ny is None:
+        n, dof = float(nx), nx - 1.0
+    else:
+        n, dof = nx * ny / (nx + ny), nx + ny - 2.0
+    if alternative == "two-sided":
+        def integrand(g: float) -> float:
+            spread = 1 + n * g * r * r
+            return (spread ** -0.5 * (1 + t * t / (spread * dof)) ** (-(dof + 1) / 2)
+                    * (2 * math.pi) ** -0.5 * g ** -1.5 * math.exp(-1 / (2 * g)))
+
+        return float(integrate.quad(integrand, 0, math.inf)[0] / (1 + t * t / dof) ** (-(dof + 1) / 2))
+    sign = 1.0 if alternative == "greater" else -1.0
+
+    def likelihood(effect: float) -> float:  # effect > 0 on the side of H1
+        return float(stats.nct.pdf(t, dof, sign * effect * math.sqrt(n)) * 2 * stats.cauchy.pdf(effect, 0, r))
+
+    peak = max(sign * t / math.sqrt(n), 0.0)  # the likelihood's mode, near the observed effect
+    marginal = sum(integrate.quad(likelihood, low, high, limit=200)[0]
+                   for low, high in ((0, peak), (peak, peak + 1), (peak + 1, math.inf)) if high > low)
+    return float(marginal / stats.t.pdf(t, dof))
 
 
 def independent_t(
@@ -153,7 +237,15 @@ def independent_t(
     }
     if nx > 1 and ny > 1 and (vx > 0 or vy > 0):
         d, d_low, d_high = cohen_d(x, y)
-        values.update(effect="cohen_d", effect_size=d, effect_CI95_low=d_low, effect_CI95_high=d_high)
+        g = d * hedges_correction(nx, ny)
+        g_low, g_high = t_based_interval(g, nx, ny)
+        scale = math.sqrt(1 / nx + 1 / ny)
+        nct_low, nct_high = noncentral_t_interval(d / scale, nx + ny - 2, scale)
+        values.update(effect="cohen_d", effect_size=d, effect_CI95_low=d_low, effect_CI95_high=d_high, hedges_g=g,
+                      hedges_g_CI95_low=g_low, hedges_g_CI95_high=g_high, effect_nct_CI95_low=nct_low,
+                      effect_nct_CI95_high=nct_high)
+    if equal_var:  # the JZS prior is on the effect of a common-variance model: Student's test only
+        values["BF10"] = bayes_factor_t(t, nx, ny, alternative)
     return _row(test, alternative, x, y, **values)
 
 
@@ -191,13 +283,65 @@ def paired_t(
     se = differences.std(ddof=1) / math.sqrt(n)
     low, high = _mean_difference_ci(float(differences.mean()), se, n - 1, alternative)
     d_z = float(differences.mean() / differences.std(ddof=1))
-    d_se = math.sqrt(1 / n + d_z * d_z / (2 * n))
+    half = float(stats.t.ppf(0.975, n - 1)) * math.sqrt(1 / n + d_z * d_z / (2 * n))
+    nct_low, nct_high = noncentral_t_interval(d_z * math.sqrt(n), n - 1, 1 / math.sqrt(n))
     note = f"{missing} incomplete pair{'s' * (missing != 1)} left out" if missing else ""
+    t = float(result.statistic)
     return _row(
-        "paired t", alternative, x, y, T=float(result.statistic), dof=float(n - 1), p=float(result.pvalue),
-        CI95_low=low, CI95_high=high, effect="cohen_dz", effect_size=d_z,
-        effect_CI95_low=d_z - 1.959964 * d_se, effect_CI95_high=d_z + 1.959964 * d_se, note=note,
+        "paired t", alternative, x, y, T=t, dof=float(n - 1), p=float(result.pvalue),
+        CI95_low=low, CI95_high=high, effect="cohen_dz", effect_size=d_z, effect_CI95_low=d_z - half,
+        effect_CI95_high=d_z + half, effect_nct_CI95_low=nct_low, effect_nct_CI95_high=nct_high,
+        BF10=bayes_factor_t(t, n, None, alternative), note=note,
     )
+
+
+def mann_whitney(
+    x: Sequence[float], y: Sequence[float], alternative: str = "two-sided", names: tuple[str, str] = ("x", "y")
+) -> dict:
+    """Mann-Whitney U test of x against y (ordinal values, independent trials): ``T`` is U of x,
+    p by ``scipy.stats.mannwhitneyu`` (normal approximation with tie and continuity corrections,
+    exact for small samples without ties, as R's ``wilcox.test``); effect: the rank-biserial
+    correlation 2 U / (nx ny) - 1 (positive: x tends higher)."""
+    _check_alternative(alternative)
+    (x, missing_x), (y, missing_y) = _values(x), _values(y)
+    for values, name in zip((x, y), names):
+        if len(values) == 0:
+            return _row("Mann-Whitney U", alternative, x, y, note=f"{NOT_TESTABLE}: no trials in {name}")
+    if np.ptp(np.concatenate([x, y])) == 0:
+        return _row("Mann-Whitney U", alternative, x, y,
+                    note=f"{NOT_TESTABLE}: no variance (every value is {x[0]:g} in both conditions)")
+    result = stats.mannwhitneyu(x, y, alternative=alternative, use_continuity=True, method="auto")
+    u = float(result.statistic)
+    return _row("Mann-Whitney U", alternative, x, y, T=u, p=float(result.pvalue), effect="rank_biserial",
+                effect_size=2 * u / (len(x) * len(y)) - 1, note=_missing_note(missing_x, missing_y))
+
+
+def wilcoxon_signed_rank(
+    x: Sequence[float], y: Sequence[float], alternative: str = "two-sided", names: tuple[str, str] = ("x", "y")
+) -> dict:
+    """Wilcoxon signed-rank test of the pairs x - y (incomplete pairs left out; pairs that differ by
+    0 dropped, as R's ``wilcox.test(paired = TRUE)``): ``T`` is the sum of the positive ranks, p by
+    ``scipy.stats.wilcoxon`` (normal approximation with tie and continuity corrections where there
+    are ties or zeros); effect: the matched-pairs rank-biserial correlation (positive: x higher)."""
+    _check_alternative(alternative)
+    x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    complete = np.isfinite(x) & np.isfinite(y)
+    missing = int((~complete).sum())
+    x, y = x[complete], y[complete]
+    differences = x - y
+    nonzero = differences[differences != 0]
+    note = f"{missing} incomplete pair{'s' * (missing != 1)} left out" if missing else ""
+    if len(nonzero) == 0:
+        reason = "no complete pairs" if len(x) == 0 else "every pair differs by 0, no variance"
+        return _row("Wilcoxon signed-rank", alternative, x, y, note=f"{NOT_TESTABLE}: {reason}")
+    zeros = len(differences) - len(nonzero)
+    if zeros:
+        note = "; ".join(n for n in (note, f"{zeros} pair{'s' * (zeros != 1)} with no difference dropped") if n)
+    result = stats.wilcoxon(nonzero, zero_method="wilcox", correction=True, alternative=alternative, method="auto")
+    ranks = stats.rankdata(np.abs(nonzero))
+    positive = float(ranks[nonzero > 0].sum())
+    return _row("Wilcoxon signed-rank", alternative, x, y, T=positive, p=float(result.pvalue),
+                effect="matched_rank_biserial", effect_size=(2 * positive - ranks.sum()) / ranks.sum(), note=note)
 
 
 def risk_difference(x: Sequence[bool], y: Sequence[bool], names: tuple[str, str] = ("x", "y")) -> dict:

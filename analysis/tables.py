@@ -27,7 +27,15 @@ from statsmodels.stats.multitest import multipletests
 
 from analysis.data import TrialData
 from analysis.presentation import presentation_line
-from analysis.stats import NOT_TESTABLE, odds_ratio, risk_difference, student_t, welch_t
+from analysis.stats import (
+    NOT_TESTABLE,
+    mann_whitney,
+    odds_ratio,
+    risk_difference,
+    student_t,
+    welch_t,
+    wilcoxon_signed_rank,
+)
 from thaumatrope.output import write_atomically
 
 PAPER_DATASETS = ("Frog", "Engine", "Head", "Brain", "Bonsai", "Chest")
@@ -98,9 +106,10 @@ def specs_for(data: TrialData) -> list[TableSpec]:
     return [spec for spec in TABLES if spec.conditions == frozenset(data.conditions)]
 
 
-def dataset_order(frame: pd.DataFrame) -> list[str]:
-    """Datasets in the paper's order, any others after them alphabetically."""
-    present = set(frame["dataset"])
+def dataset_order(frame: pd.DataFrame, expected: Sequence[str] = ()) -> list[str]:
+    """Datasets in the paper's order, any others after them alphabetically: those of ``frame`` and
+    the ``expected`` ones (of the protocol, or of rows left out), which may have no trials."""
+    present = set(frame["dataset"]) | set(expected)
     return [d for d in PAPER_DATASETS if d in present] + sorted(present - set(PAPER_DATASETS))
 
 
@@ -108,6 +117,15 @@ def _measure(rows: pd.DataFrame, spec: TableSpec, condition: str) -> np.ndarray:
     """The measure's values in one condition, blanks (NaN) left out."""
     values = rows.loc[rows["condition"] == condition, spec.measure].astype(float).to_numpy()
     return values[np.isfinite(values)]
+
+
+def participant_means(rows: pd.DataFrame, spec: TableSpec) -> pd.DataFrame:
+    """Per participant (rows), the mean measure in condition x and in y (columns; NaN where none)."""
+    if rows.empty:
+        return pd.DataFrame(columns=[spec.x, spec.y], dtype=float)
+    values = rows.assign(value=rows[spec.measure].astype(float)).pivot_table(
+        index="participant_id", columns="condition", values="value", aggfunc="mean")
+    return values.reindex(columns=[spec.x, spec.y])
 
 
 def _sd(values: np.ndarray) -> float:
@@ -122,8 +140,8 @@ def fixed(value: float, digits: int = 2) -> str:
 
 
 def mean_sd(mean: float, sd: float, digits: int = 2) -> str:
-    """``M (SD)`` as papers print it; "-" for an SD that does not exist (one value)."""
-    return f"{fixed(mean, digits)} ({'-' if math.isnan(sd) else fixed(sd, digits)})"
+    """``M (SD)`` as papers print it; an SD that does not exist (one value) says so."""
+    return f"{fixed(mean, digits)} ({'no SD: n = 1' if math.isnan(sd) else fixed(sd, digits)})"
 
 
 MEASURE_NAMES = {"rating": "rating", "correct": "depth judgment"}
@@ -154,11 +172,14 @@ def comparison_frame(data: TrialData, spec: TableSpec) -> pd.DataFrame:
     """One row per dataset: Student's and Welch's tests, Holm-adjusted p, effect sizes, notes."""
     records = []
     names = (spec.x, spec.y)
-    for dataset in dataset_order(data.frame):
+    for dataset in dataset_order(data.frame, data.datasets):
         rows = data.frame[data.frame["dataset"] == dataset]
         x, y = _measure(rows, spec, spec.x), _measure(rows, spec, spec.y)
         student = student_t(x, y, spec.alternative, names)
         welch = welch_t(x, y, spec.alternative, names)
+        if rows.empty:
+            no_trials = f"{NOT_TESTABLE}: no trials (every trial of {dataset} left out, or none run)"
+            student["note"] = welch["note"] = no_trials
         record = {
             "dataset": dataset,
             "measure": spec.measure,
@@ -168,14 +189,27 @@ def comparison_frame(data: TrialData, spec: TableSpec) -> pd.DataFrame:
             "sd_x": _sd(x),
             "sd_y": _sd(y),
             **{k: student[k] for k in ("n_x", "n_y", "T", "dof", "alternative", "p", "CI95_low", "CI95_high")},
+            "CI95_sides": interval_sides(spec.alternative),
+            "BF10": student["BF10"],
             "welch_T": welch["T"],
             "welch_dof": welch["dof"],
             "welch_p": welch["p"],
+            "welch_note": welch["note"],
             "note": student["note"],
         }
         if spec.measure == "rating":
-            record.update(cohen_d=student["effect_size"], cohen_d_CI95_low=student["effect_CI95_low"],
-                          cohen_d_CI95_high=student["effect_CI95_high"])
+            pairs = participant_means(rows, spec)
+            ranks = mann_whitney(x, y, spec.alternative, names)
+            signed = wilcoxon_signed_rank(pairs[spec.x].to_numpy(), pairs[spec.y].to_numpy(), spec.alternative, names)
+            record.update(
+                cohen_d=student["effect_size"], cohen_d_CI95_low=student["effect_CI95_low"],
+                cohen_d_CI95_high=student["effect_CI95_high"], cohen_d_nct_CI95_low=student["effect_nct_CI95_low"],
+                cohen_d_nct_CI95_high=student["effect_nct_CI95_high"], hedges_g=student["hedges_g"],
+                hedges_g_CI95_low=student["hedges_g_CI95_low"], hedges_g_CI95_high=student["hedges_g_CI95_high"],
+                mann_whitney_U=ranks["T"], mann_whitney_p=ranks["p"], rank_biserial=ranks["effect_size"],
+                mann_whitney_note=ranks["note"], wilcoxon_pairs=len(pairs.dropna()), wilcoxon_W=signed["T"],
+                wilcoxon_p=signed["p"], wilcoxon_rank_biserial=signed["effect_size"], wilcoxon_note=signed["note"],
+            )
         else:
             thaumatrope, other = (x, y) if spec.x == "thaumatrope" else (y, x)
             rd = risk_difference(thaumatrope, other, ("thaumatrope", spec.y))
@@ -189,9 +223,15 @@ def comparison_frame(data: TrialData, spec: TableSpec) -> pd.DataFrame:
         records.append(record)
     frame = pd.DataFrame(records)
     frame.insert(frame.columns.get_loc("p") + 1, "p_holm", holm(frame["p"]) if len(frame) else [])
+    frame.insert(frame.columns.get_loc("p_holm") + 1, "holm_family", int(frame["p"].notna().sum()))
     frame["left_out"] = f"{left_out_note(data, spec)} {presentation_line(data.presentation)}"
     frame["data_origin"] = data.origin
     return frame
+
+
+def interval_sides(alternative: str) -> str:
+    """How the mean difference's 95% interval is bounded: two-sided, or one-sided as its test."""
+    return {"two-sided": "two-sided", "greater": "one-sided [low, inf)", "less": "one-sided (-inf, high]"}[alternative]
 
 
 def holm(p_values: pd.Series) -> np.ndarray:
@@ -204,14 +244,12 @@ def holm(p_values: pd.Series) -> np.ndarray:
 
 
 def format_p(p: float) -> str:
-    """A p value as the paper prints it: two decimals; below 0.01 two significant digits, trailing
-    zeros kept (0.0010, not 0.001); "< 0.0001" below 0.0001."""
-    if p < 0.0001:
-        return "< 0.0001"
-    rounded = float(f"{p:.2g}")
-    if rounded >= 0.01:
-        return f"{p:.2f}"
-    return f"{rounded:.{1 - math.floor(math.log10(rounded))}f}"
+    """A p value in APA style: three decimals without the leading zero (a p cannot exceed 1),
+    "< .001" below 0.001 and "> .999" where three decimals would print 1.000."""
+    if p < 0.001:
+        return "< .001"
+    text = f"{p:.3f}"
+    return "> .999" if text == "1.000" else text.removeprefix("0")
 
 
 def _untestable_cell(note: str) -> str:
@@ -230,6 +268,8 @@ def paper_layout(comparison: pd.DataFrame, spec: TableSpec) -> pd.DataFrame:
         for condition in (first, second):
             mean, sd, n = means[condition]
             cells[f"{SHORT_NAMES[condition]}, {mean_label}"] = "no trials" if n == 0 else mean_sd(mean, sd)
+        for condition in (first, second):
+            cells[f"{SHORT_NAMES[condition]}, n"] = f"{means[condition][2]:.0f}"
         if math.isnan(record["T"]):
             reason = _untestable_cell(record["note"])
             cells.update({"t-value": reason, "df": "", "p-value": reason})  # no test, so no df
@@ -244,27 +284,66 @@ def paper_layout(comparison: pd.DataFrame, spec: TableSpec) -> pd.DataFrame:
 def beyond_layout(comparison: pd.DataFrame, spec: TableSpec) -> pd.DataFrame:
     """Welch's test, Holm-adjusted p and effect sizes with 95% intervals, a column per dataset."""
 
-    def interval(value: float, low: float, high: float) -> str:
-        return "-" if math.isnan(value) else f"{fixed(value)} [{fixed(low)}, {fixed(high)}]"
+    def interval(value: float, low: float, high: float, why: str = "") -> str:
+        if math.isnan(value):
+            return _untestable_cell(why) if why else "-"
+        return f"{fixed(value)} [{fixed(low)}, {fixed(high)}]"
 
+    def p_cell(p: float, why: str) -> str:
+        return _untestable_cell(why) if math.isnan(p) else format_p(p)
+
+    difference = f"{SHORT_NAMES[spec.x]} - {SHORT_NAMES[spec.y]}"
+    sides = interval_sides(spec.alternative)
+    bf_label = {"two-sided": "BF10 (JZS, r = 0.707)", "greater": f"BF+0 (JZS, r = 0.707; H1: {difference} > 0)",
+                "less": f"BF-0 (JZS, r = 0.707; H1: {difference} < 0)"}[spec.alternative]
     columns = {}
+    family = int(comparison["holm_family"].iloc[0]) if len(comparison) else 0
     for r in comparison.to_dict(orient="records"):
         cells = {
-            "p (Holm over the datasets)": "-" if math.isnan(r["p_holm"]) else format_p(r["p_holm"]),
-            "Welch t (df)": "-" if math.isnan(r["welch_T"]) else f"{fixed(r['welch_T'])} ({r['welch_dof']:.1f})",
-            "Welch p": "-" if math.isnan(r["welch_p"]) else format_p(r["welch_p"]),
+            f"mean difference ({difference}) [95% CI, {sides}]": interval(
+                r["mean_x"] - r["mean_y"], r["CI95_low"], r["CI95_high"], r["note"]),
+            f"p (Holm over the {family} testable datasets)": p_cell(r["p_holm"], r["note"]),
+            bf_label: p_cell(r["BF10"], r["note"]) if math.isnan(r["BF10"]) else format_bayes_factor(r["BF10"]),
+            "Welch t (df)": _untestable_cell(r["welch_note"]) if math.isnan(r["welch_T"])
+            else f"{fixed(r['welch_T'])} ({r['welch_dof']:.1f})",
+            "Welch p": p_cell(r["welch_p"], r["welch_note"]),
         }
         if spec.measure == "rating":
-            cells[f"Cohen's d ({SHORT_NAMES[spec.x]} - {SHORT_NAMES[spec.y]}) [95% CI]"] = interval(
-                r["cohen_d"], r["cohen_d_CI95_low"], r["cohen_d_CI95_high"])
+            cells[f"Cohen's d ({difference}) [95% CI, two-sided: t-based (pingouin); noncentral t]"] = (
+                interval(r["cohen_d"], r["cohen_d_CI95_low"], r["cohen_d_CI95_high"], r["note"])
+                + ("" if math.isnan(r["cohen_d"]) else f"; [{fixed(r['cohen_d_nct_CI95_low'])}, "
+                   f"{fixed(r['cohen_d_nct_CI95_high'])}]"))
+            cells["Hedges' g [95% CI, two-sided, t-based]"] = interval(
+                r["hedges_g"], r["hedges_g_CI95_low"], r["hedges_g_CI95_high"], r["note"])
+            cells["Mann-Whitney U, p (rank-biserial r)"] = (
+                _untestable_cell(r["mann_whitney_note"]) if math.isnan(r["mann_whitney_p"])
+                else f"{r['mann_whitney_U']:.1f}, {format_p(r['mann_whitney_p'])} ({fixed(r['rank_biserial'])})")
+            cells["Wilcoxon signed-rank V, p (pairs; matched rank-biserial r)"] = (
+                _untestable_cell(r["wilcoxon_note"]) if math.isnan(r["wilcoxon_p"])
+                else f"{r['wilcoxon_W']:.1f}, {format_p(r['wilcoxon_p'])} ({r['wilcoxon_pairs']}; "
+                     f"{fixed(r['wilcoxon_rank_biserial'])})")
         else:
-            cells["risk difference (ours - other) [95% CI]"] = interval(
+            cells["risk difference (ours - other) [95% CI, two-sided]"] = interval(
                 r["risk_difference"], r["risk_difference_CI95_low"], r["risk_difference_CI95_high"])
-            cells["odds ratio (ours / other) [95% CI]"] = interval(
+            cells["odds ratio (ours / other) [95% CI, two-sided]"] = interval(
                 r["odds_ratio"], r["odds_ratio_CI95_low"], r["odds_ratio_CI95_high"])
         cells["note"] = r["note"] or "-"
         columns[r["dataset"]] = cells
     return pd.DataFrame(columns)
+
+
+def format_bayes_factor(bf: float) -> str:
+    """A Bayes factor to two decimals, three significant digits below 0.1, "> 1000" above a thousand."""
+    if bf > 1000:
+        return "> 1000"
+    return f"{bf:.2f}" if bf >= 0.1 else f"{bf:.3g}"
+
+
+BEYOND_CAPTION = (
+    "Beyond the paper: the mean difference with its 95% interval (one-sided where the test is), Holm over the "
+    "testable datasets, the JZS Bayes factor, Welch's test, effect sizes with 95% intervals (two-sided) and, for "
+    "the ordinal ratings, the Mann-Whitney and Wilcoxon signed-rank tests. p in APA style."
+)
 
 
 def to_markdown(table: pd.DataFrame) -> str:
@@ -332,8 +411,7 @@ def write_table(comparison: pd.DataFrame, spec: TableSpec, folder: Path, stand_i
     write_atomically(paths["csv"], paper.assign(data_origin=origin).to_csv(index_label="row"))
     write_atomically(paths["md"], f"{spec.caption}\n\n{notes}\n\n" + to_markdown(mark_stand_ins(paper, stand_in)))
     write_atomically(paths["tex"], to_latex(mark_stand_ins(paper, stand_in), f"{spec.caption} {notes}", spec.name))
-    write_atomically(paths["beyond"], f"{spec.caption} Beyond the paper: Holm over the datasets, Welch's test, effect "
-                     f"sizes with 95% intervals.\n\n{notes}\n\n"
+    write_atomically(paths["beyond"], f"{spec.caption} {BEYOND_CAPTION}\n\n{notes}\n\n"
                      + to_markdown(mark_stand_ins(beyond_layout(comparison, spec), stand_in)))
     write_atomically(paths["full"], comparison.to_csv(index=False))
     return list(paths.values())

@@ -103,10 +103,10 @@ def test_linear_mixed_model_at_the_boundary_is_least_squares():
     assert not math.isclose(result["p"], 2 * stats.norm.sf(abs(result["z"])), rel_tol=1e-3)
 
 
-@pytest.mark.parametrize("p, other, differ", [(0.0496, 0.0504, False), (0.046, 0.052, False), (0.044, 0.052, True),
+@pytest.mark.parametrize("p, other, differ", [(0.0496, 0.0504, False), (0.0499, 0.0503, False), (0.046, 0.052, True),
                                                (0.03, 0.20, True), (0.03, 0.04, False), (math.nan, 0.01, False)])
 def test_a_conclusion_changes_only_where_the_printed_decisions_differ(p, other, differ):
-    """Opposite sides of 0.05 and printed differently (0.0496 and 0.0504 both print 0.05)."""
+    """Opposite sides of 0.05 and printed differently (0.0496 and 0.0504 both print .050)."""
     assert models.decisions_differ(p, other) is differ
 
 

@@ -108,12 +108,14 @@ def newcombe(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
 
 
 def cohen_d_closed_form(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
-    """Pooled-SD d and the Hedges-Olkin normal interval, d +- z sqrt((nx + ny) / (nx ny) + d^2 / (2 (nx + ny)))."""
+    """Pooled-SD d and its t-based interval, d +- t(0.975, nx + ny - 2) sqrt((nx + ny) / (nx ny) + d^2 / (2 (nx + ny)))
+    (pingouin's compute_esci)."""
     nx, ny = len(x), len(y)
     pooled = math.sqrt((np.sum((x - x.mean()) ** 2) + np.sum((y - y.mean()) ** 2)) / (nx + ny - 2))
     d = (x.mean() - y.mean()) / pooled
     se = math.sqrt((nx + ny) / (nx * ny) + d * d / (2 * (nx + ny)))
-    return d, d - Z975 * se, d + Z975 * se
+    t975 = stats.t.ppf(0.975, nx + ny - 2)
+    return d, d - t975 * se, d + t975 * se
 
 
 def test_holm_adjustment_matches_the_step_down_closed_form():
@@ -132,15 +134,15 @@ def test_holm_adjustment_matches_the_step_down_closed_form():
     assert (testable["p_holm"] >= testable["p"]).all() and (testable["p_holm"] > testable["p"]).any()
     assert np.allclose(holm(pd.Series([0.04, np.nan, 0.01, 0.03])), [0.06, np.nan, 0.03, 0.06], equal_nan=True)
     beyond = beyond_layout(comparison_frame(ratings_data(), TABLE2), TABLE2)
-    cells = beyond.loc["p (Holm over the datasets)"]
-    assert cells["Bonsai"] == "-"
+    cells = beyond.loc["p (Holm over the 3 testable datasets)"]
+    assert cells["Bonsai"].startswith("not testable: no variance")
     assert [cells[d] for d in testable.index] == [
-        f"{p:.2f}" if p >= 0.01 else f"{p:.{1 - math.floor(math.log10(p))}f}" for p in expected
+        "> .999" if p > 0.9995 else f"{p:.3f}".lstrip("0") if p >= 0.001 else "< .001" for p in expected
     ]
 
 
 def test_cohen_d_and_its_interval_match_the_closed_form():
-    """Cohen's d (pooled SD) and its normal-approximation interval, from student_t and Table 2."""
+    """Cohen's d (pooled SD) and its t-based interval, from student_t and Table 2."""
     x, y = np.array([4.0, 5.0, 3.0, 4.0]), np.array([2.0, 3.0, 3.0, 1.0])
     row = student_t(x, y, "greater")
     # by hand: means 4 and 2.25, squared deviations 2 and 2.75, pooled SD sqrt(4.75 / 6)
@@ -229,7 +231,7 @@ def test_paired_t_matches_ttest_rel_and_the_closed_form(alternative):
     interval = expected.confidence_interval(0.95)
     assert np.allclose([row["CI95_low"], row["CI95_high"]], [interval.low, interval.high], rtol=1e-9)
     d_z = mean / sd
-    half = Z975 * math.sqrt(1 / n + d_z * d_z / (2 * n))
+    half = stats.t.ppf(0.975, n - 1) * math.sqrt(1 / n + d_z * d_z / (2 * n))
     assert np.allclose(
         [row["effect_size"], row["effect_CI95_low"], row["effect_CI95_high"]], [d_z, d_z - half, d_z + half], rtol=1e-6
     )
@@ -273,24 +275,24 @@ def test_mean_difference_interval_uses_the_right_t_quantile(alternative):
 @pytest.mark.parametrize(
     "p, printed",
     [
-        (0.5, "0.50"),
-        (0.0456, "0.05"),
-        (0.123, "0.12"),
-        (0.994, "0.99"),
-        (0.0125, "0.01"),
-        (0.01, "0.01"),
-        (0.00987, "0.0099"),
-        (0.00456, "0.0046"),
-        (0.0001, "0.00010"),
-        (0.00009, "< 0.0001"),
-        (0.001, "0.0010"),
-        (0.000999, "0.0010"),
-        (0.00999, "0.01"),
-        (0.0030, "0.0030"),
+        (0.5, ".500"),
+        (0.0456, ".046"),
+        (0.12345, ".123"),
+        (0.994, ".994"),
+        (0.0125, ".013"),
+        (0.01, ".010"),
+        (0.00987, ".010"),
+        (0.00456, ".005"),
+        (0.0001, "< .001"),
+        (0.001, ".001"),
+        (0.000999, "< .001"),
+        (0.9995, "> .999"),
+        (1.0, "> .999"),
+        (0.0030, ".003"),
     ],
 )
-def test_format_p_prints_as_the_paper(p, printed):
-    """Two decimals; two significant digits below 0.01, trailing zeros kept; '< 0.0001' below that."""
+def test_format_p_prints_in_apa_style(p, printed):
+    """Three decimals without the leading zero; '< .001' below 0.001, '> .999' where 1.000 would print."""
     assert format_p(p) == printed
 
 
@@ -305,13 +307,15 @@ def test_paper_layout_prints_t_df_and_p_to_the_papers_digits():
     assert column.to_dict() == {
         "trad, M (SD) score": f"2.50 ({sd['traditional']:.2f})",
         "ours, M (SD) score": f"3.17 ({sd['thaumatrope']:.2f})",
+        "trad, n": "6",
+        "ours, n": "6",
         "t-value": "1.75",
         "df": "10",
-        "p-value": "0.11",
+        "p-value": ".110",
     }
     frog = stats.ttest_ind(RATINGS["Frog"]["thaumatrope"], RATINGS["Frog"]["traditional"]).pvalue
-    assert math.isclose(frog, 0.002347, abs_tol=1e-6)  # below 0.01: two significant digits
-    assert paper_layout(comparison_frame(ratings_data(), TABLE2), TABLE2).loc["p-value", "Frog"] == "0.0023"
+    assert math.isclose(frog, 0.002347, abs_tol=1e-6)
+    assert paper_layout(comparison_frame(ratings_data(), TABLE2), TABLE2).loc["p-value", "Frog"] == ".002"
 
 
 def test_an_untestable_comparison_has_an_empty_df_and_no_number_prints_minus_zero():

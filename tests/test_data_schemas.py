@@ -88,6 +88,9 @@ def test_infinities_may_pass_where_the_tables_allow_them_but_nan_never():
     row = {
         "condition": "ours",
         "trials": 4,
+        "rated_trials": 4,
+        "timed_judgments": 4,
+        "judged_trials": 4,
         "mean_rating_rt_s": 1.0,
         "sd_rating_rt_s": 0.5,
         "mean_judgment_time_s": float("inf"),
