@@ -28,7 +28,6 @@ from analysis.presentation import (
     exclusion_rules,
     presentation_table,
     protocol_datasets,
-    rules_that_cannot_apply,
     session_records,
 )
 from data_schema import Validator, column_types, problem, schema, typed_cell
@@ -86,8 +85,8 @@ class TrialData:
     datasets: list[str] = field(default_factory=list)
     #: every scene of the rows read (also of rows left out), with its dataset
     scenes: dict[str, str] = field(default_factory=dict)
-    #: what the reader says of the data beyond the rows left out: a rule that cannot apply, a
-    #: participant seen twice under two IDs, a column the statistics do not use that was reformatted
+    #: what the reader says of the data beyond the rows left out: a participant seen twice under two
+    #: IDs, a column the statistics do not use that a spreadsheet reformatted
     warnings: list[str] = field(default_factory=list)
 
     @property
@@ -325,7 +324,6 @@ def load_trials(path: str | Path, protocol_text: str | None = None) -> TrialData
                 "it?): kept, the analysis does not use it" for column, count in reformatted.items()]
     warnings += repeated_participants(frame)
     presentation = presentation_table(frame, study.get("sessions", {}))
-    warnings += rules_that_cannot_apply(presentation, study.get("sessions", {}), rules)
     reasons = excluded_by(frame, presentation, rules)
     excluded = reasons[reasons != ""].value_counts().to_dict()
     frame = frame[reasons == ""].reset_index(drop=True)

@@ -142,25 +142,6 @@ def excluded_by(frame: pd.DataFrame, presentation: pd.DataFrame, rules: dict[str
     return reason
 
 
-def rules_that_cannot_apply(presentation: pd.DataFrame, sessions: dict[tuple[str, int], dict],
-                            rules: dict[str, object]) -> list[str]:
-    """A line per rule that cannot be decided for some sessions (they are kept by it): the refresh
-    override where neither the rows' display-check verdict nor a presentation record holds it (the
-    rows of a CSV export carry the verdict; older rows may not)."""
-    if not rules.get("refresh_override") or presentation.empty:
-        return []
-    unknown = [
-        f"{r.participant_id} (session {r.session_id})" for r in presentation.itertuples()
-        if r.display_check in ("not recorded", "None") and (r.participant_id, r.session_id) not in sessions
-    ]
-    if not unknown:
-        return []
-    shown = ", ".join(unknown[:5]) + (f" and {len(unknown) - 5} more" if len(unknown) > 5 else "")
-    return [(f"exclusion rule refresh_override cannot apply to {len(unknown)} session{'s' * (len(unknown) != 1)} "
-             f"({shown}): neither a display-check verdict in their rows nor a presentation record says whether the "
-             "refresh was overridden; kept")]
-
-
 def protocol_datasets(protocol_text: str | None) -> set[str]:
     """The datasets a protocol's ``[datasets]`` table names (none without a protocol or the table)."""
     if not protocol_text:
