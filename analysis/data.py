@@ -2,8 +2,11 @@
 
 Every row is checked against ``data_schema/trial.schema.json`` (and every number must be
 finite); a row that fails is left out of the analysis and named (its row number, participant,
-scene and the first problem). Two rows of one trial (a participant's scene or order position
-twice) refuse the whole file, as does valid data without both conditions. In a CSV only an
+scene and the first problem). The types come first; then rows of two studies, or two rows of one
+trial (a participant's scene or order position twice), refuse the whole file, as does valid data
+without both conditions, or a CSV without a column the schema requires. A reformatted timestamp
+(a column nothing reads) keeps its row, and a participant copied under a new ID is warned
+(:attr:`TrialData.warnings`). In a CSV only an
 empty cell is missing: IDs such as ``NA`` or ``None`` stay text.
 A row whose rating is blank keeps its depth judgment, and a row whose judgment (answer,
 correctness) is blank keeps its rating: the blank measure's fields (key, value, RT) are NaN

@@ -19,7 +19,9 @@ The rules come from the protocol's ``[exclusions]`` table (``data_schema/protoco
 A protocol without the table excludes nothing but practice trials. Each trial left out counts
 under the first rule (in the order above) that removes it. A display check passes when its
 verdict is ``PASSED``, also ``PASSED (refresh overridden at R Hz)``: the override is
-``refresh_override``'s to exclude.
+``refresh_override``'s to exclude. ``refresh_override`` reads the verdict each row carries
+(which says "refresh overridden" after any override) as well as a database's presentation
+record, so a database and its CSV export leave out the same sessions.
 """
 
 from __future__ import annotations

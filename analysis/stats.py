@@ -2,10 +2,12 @@
 
 Every result row has the same columns (:data:`RESULT_COLUMNS`): the test, ``T``, ``dof``,
 ``alternative``, ``p``, the 95% confidence interval of the mean difference (``CI95_low``,
-``CI95_high``), an effect size with its 95% interval, the means and sizes of both groups, and
-a ``note``. A test that cannot be computed (an empty group, fewer than two values, no
-variance) returns its row with NaN numbers and a ``note`` that starts with "not testable" and
-says why; it never raises.
+``CI95_high``), an effect size with its 95% interval (t-based; for d also Hedges' g and the
+exact noncentral-t interval), the JZS Bayes factor of a t test (``BF10``), the means and sizes
+of both groups, and a ``note``. The rank tests (Mann-Whitney, Wilcoxon signed-rank) fill the
+same columns: ``T`` is their statistic, the effect a rank-biserial correlation. A test that
+cannot be computed (an empty group, fewer than two values, no variance) returns its row with
+NaN numbers and a ``note`` that starts with "not testable" and says why; it never raises.
 
 The difference is always ``x - y``; ``alternative`` is scipy's (``greater``: H1 mean x > mean y).
 

@@ -9,9 +9,11 @@ independent-samples Student t test, as the paper's df show (66 - 2 = 64 for 33 p
   reports this t positive: t = (mean_sta - mean_tha) / se).
 - Table 5: correctness, thaumatrope - static, one-tailed, H1 thaumatrope > static.
 
-Beside Student's test every row also carries Welch's test, Holm's correction over the
-datasets of the table, and effect sizes with 95% intervals (Cohen's d for ratings; risk
-difference and odds ratio for correctness): see :func:`comparison_frame`.
+Beside Student's test every row also carries its JZS Bayes factor, Welch's test, Holm's
+correction over the testable datasets of the table, and effect sizes with 95% intervals (Cohen's
+d and Hedges' g, and the Mann-Whitney and Wilcoxon signed-rank tests, for ratings; risk
+difference and odds ratio for correctness): see :func:`comparison_frame`. A dataset of the
+study without trials keeps its column ("no trials"). p prints in APA style (:func:`format_p`).
 """
 
 from __future__ import annotations
