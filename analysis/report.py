@@ -18,7 +18,7 @@ import pandas as pd
 
 from analysis.data import TrialData
 from analysis.figures import scene_order
-from analysis.presentation import rules_text
+from analysis.presentation import quoted, rules_text
 from analysis.tables import BEYOND_CAPTION, TableSpec, mark_stand_ins
 from thaumatrope.output import write_atomically
 
@@ -100,7 +100,7 @@ def _study_section(result: StudyResult, folder: Path) -> str:
     parts.append(f"<li>software that ran the trials: {html.escape(', '.join(data.software_versions) or '-')}</li>")
     checks = frame["display_check"].dropna().value_counts().sort_index()
     parts.append("<li>display checks of the trials: "
-                 f"{html.escape('; '.join(f'{n} {v}' for v, n in checks.items()) or 'none (no display)')}</li>")
+                 f"{html.escape('; '.join(f'{n} {quoted(v)}' for v, n in checks.items()) or 'none (no display)')}</li>")
     parts.append(
         f"<li>participants analysed: {frame['participant_id'].nunique()} "
         f"({html.escape(', '.join(f'{n} {s}' for s, n in sorted(status.items())) or 'none')}); "
