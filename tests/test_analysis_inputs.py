@@ -13,7 +13,7 @@ import pytest
 from helpers import PROTOCOLS, Person, assert_one_line_error, run_cli, write_protocol
 from test_analysis_values import TABLE2, TABLE3, trial, trial_data
 
-from analysis.cli import type_one_lines
+from analysis.cli import exclusions_text, type_one_lines
 from analysis.data import load_trials
 from analysis.figures import error_bars, mean_response_times, speed_accuracy_figure
 from analysis.models import condition_model
@@ -101,8 +101,12 @@ def test_a_participant_repeated_under_a_new_id_is_warned(study, tmp_path):
     code, out, _ = run_cli("analyze", path, "--out", tmp_path / "out")
     assert code == 0
     assert "warning: participants p2, p34 have the same slot, session, trial times and answers" in out
-    assert "one person entered 2 times?" in (tmp_path / "out" / "report.html").read_text()
+    report = (tmp_path / "out" / "report.html").read_text()
+    assert "one person entered 2 times?" in report
     assert not load_trials(csv).warnings  # distinct people are not flagged
+    speed = report[report.index("<h3>Speed and accuracy</h3>"):]  # one header row (no stray index-name row)
+    head = speed[speed.index("<thead>"):speed.index("</thead>")]
+    assert head.count("<tr") == 1 and "<th>condition</th>" in head
 
 
 def test_an_unknown_practice_value_is_named_not_taken_for_repeated_rows(study, tmp_path):
@@ -166,9 +170,9 @@ def test_exclusions_from_reads_only_the_exclusions_table(study, tmp_path):
     _, csv, _ = study
     rules = tmp_path / "rules.toml"
     rules.write_text("[exclusions]\nmax_dropped_frames = 0\n")  # no scenes, no protocol around it
-    code, out, _ = run_cli("analyze", csv, "--exclusions-from", rules, "--out", tmp_path / "out")
-    assert code == 0, out
-    assert "excluded by the protocol (more than 0 dropped frames)" in (tmp_path / "out" / "table2.md").read_text()
+    data = load_trials(csv, exclusions_text(rules))  # what analyze --exclusions-from does, without the figures
+    dropped = export_table(csv).query("practice == 'False' and dropped_frames != '0'")
+    assert data.excluded == {"more than 0 dropped frames": len(dropped)} and len(dropped) > 0
     rules.write_text("[exclusions]\nmax_dropped = 0\n")
     code, _, err = run_cli("analyze", csv, "--exclusions-from", rules, "--out", tmp_path / "out")
     assert_one_line_error(code, err)
@@ -212,7 +216,7 @@ def test_type_one_output_is_per_table_and_explains_the_discrete_test():
     assert "OUTSIDE" in lines[1] and "discrete" in lines[1]
 
 
-def test_cosmetics_of_the_notes_and_the_response_time_table(study, tmp_path):
+def test_cosmetics_of_the_notes_and_the_response_time_table():
     presentation = pd.DataFrame({"display_mode": ["quad-buffer"] * 2, "refresh_hz": [120.0, 120.0],
                                  "vsync": ["yes", "yes"], "overrides": ["none"] * 2, "dropped_frames": [0, 0],
                                  "display_check": ["PASSED", "skipped; refresh overridden in this run at 52.7 Hz"]})
@@ -226,10 +230,3 @@ def test_cosmetics_of_the_notes_and_the_response_time_table(study, tmp_path):
     rows[0]["rating_rt_s"] = math.nan
     table = mean_response_times(trial_data(rows)).loc["trad"]
     assert (table["trials"], table["rated_trials"], table["timed_judgments"]) == (4, 3, 3)
-    db, _, _ = study
-    out = tmp_path / "out"
-    assert run_cli("analyze", db, "--out", out)[0] == 0
-    report = (out / "report.html").read_text()
-    speed = report[report.index("<h3>Speed and accuracy</h3>"):]
-    head = speed[speed.index("<thead>"):speed.index("</thead>")]
-    assert head.count("<tr") == 1 and "<th>condition</th>" in head
