@@ -200,8 +200,6 @@ def register_power(commands) -> None:
 
 def run_power(args) -> int:
     """Print the analytic answers, the simulated rejection rates and the searched participant counts."""
-    from statsmodels.stats.proportion import proportion_confint
-
     from analysis.power import analytic_participants, search_participants, simulate_power, table_for
     from analysis.tables import TABLES
     from study.design.protocol import load_protocol
@@ -261,15 +259,17 @@ def run_power(args) -> int:
                 f"{r.CI95_high:.3f}]"
             )
         if model.name == "null":
-            for line in type_one_lines(rates, args.alpha, proportion_confint):
+            for line in type_one_lines(rates, args.alpha):
                 print(line)
     return 0
 
 
-def type_one_lines(rates, alpha: float, proportion_confint) -> list[str]:
+def type_one_lines(rates, alpha: float) -> list[str]:
     """Per table (one measure and contrast each: Tables 4 and 5 are not pooled), the type-I error
     rate over its datasets' null tests, with its Clopper-Pearson interval; where the nominal alpha
     lies outside the interval of a 0/1 measure, why that is expected."""
+    from statsmodels.stats.proportion import proportion_confint
+
     from analysis.tables import TABLES
 
     measures = {spec.name: spec.measure for spec in TABLES}
@@ -282,8 +282,8 @@ def type_one_lines(rates, alpha: float, proportion_confint) -> list[str]:
                 f"{high:.4f}]: the nominal {alpha} is {'inside' if low <= alpha <= high else 'OUTSIDE'} the interval")
         if not low <= alpha <= high and measures.get(table) == "correct":
             line += (" (expected of a t test on 0/1 values: the correct counts, and so t, take few values, so the "
-                     "test is discrete and its exact size at this n and rate is not the nominal alpha; the interval "
-                     "is of that exact size)")
+                     "test is discrete and its exact size at this n and rate differs from the nominal alpha; the "
+                     "interval estimates that exact size)")
         lines.append(line)
     return lines
 

@@ -84,9 +84,10 @@ class TrialData:
     presentation: pd.DataFrame | None = None
     #: the protocol's exclusion rules as applied (empty: none set)
     exclusion_rules: dict[str, object] = field(default_factory=dict)
-    #: every dataset the study has (its protocol's, and those of rows left out), trials or not
+    #: every dataset of the study, with trials or not: its protocol's ``[datasets]`` and those of
+    #: every valid row (also of rows withdrawn or excluded)
     datasets: list[str] = field(default_factory=list)
-    #: every scene of the rows read (also of rows left out), with its dataset
+    #: every scene of the valid rows (also of rows withdrawn or excluded), with its dataset
     scenes: dict[str, str] = field(default_factory=dict)
     #: what the reader says of the data beyond the rows left out: a participant seen twice under two
     #: IDs, a column the statistics do not use that a spreadsheet reformatted

@@ -206,11 +206,9 @@ def test_the_experiments_ship_a_careful_labs_exclusions(name):
 
 
 def test_type_one_output_is_per_table_and_explains_the_discrete_test():
-    from statsmodels.stats.proportion import proportion_confint
-
     rates = pd.DataFrame({"table": ["table4", "table4", "table5", "table5"], "dataset": ["Frog", "Head"] * 2,
                           "rejection_rate": [0.05, 0.051, 0.03, 0.031], "simulations": [2000] * 4})
-    lines = type_one_lines(rates, 0.05, proportion_confint)
+    lines = type_one_lines(rates, 0.05)
     assert [line.split(" over")[0] for line in lines] == ["type-I error rate of table4", "type-I error rate of table5"]
     assert "inside" in lines[0] and "expected" not in lines[0]
     assert "OUTSIDE" in lines[1] and "discrete" in lines[1]
