@@ -6,7 +6,7 @@ OUT ?= out
 .PHONY: setup demo test bench bench-quick clean
 
 setup:
-	@VENV=$(VENV) EXTRAS=test ./scripts/setup.sh
+	@VENV=$(VENV) EXTRAS=test,keys,lsl ./scripts/setup.sh
 
 demo: setup
 	$(VENV)/bin/thaumatrope render protocols/scenes/shells_A.toml --out $(OUT)/demo
@@ -20,11 +20,11 @@ test: setup
 	$(PY) -m pytest -q
 
 bench:
-	@VENV=$(VENV) EXTRAS=test,bench ./scripts/setup.sh
+	@VENV=$(VENV) EXTRAS=test,keys,lsl,bench ./scripts/setup.sh
 	$(PY) -m benchmarks.all
 
 bench-quick:
-	@VENV=$(VENV) EXTRAS=test,bench ./scripts/setup.sh
+	@VENV=$(VENV) EXTRAS=test,keys,lsl,bench ./scripts/setup.sh
 	$(PY) -m benchmarks.all --quick
 
 clean:

@@ -30,6 +30,7 @@ NAMED = (
     (r"participants\.json|.*_events\.json", "bids_sidecar"),
     (r"participants\.tsv", "bids_participants"),
     (r".*_events\.tsv", "bids_events"),
+    (r".*_keys\.tsv", "keys_tsv"),
     (r"table\d+_full\.csv", "analysis_comparison"),
     (r"table\d+_models\.csv", "analysis_models"),
     (r"table\d+\.csv", "analysis_paper_table"),
@@ -41,7 +42,7 @@ NAMED = (
     (r"display-checks\.json", "display_checks"),
 )
 TABLE_SCHEMAS = {"bids_participants", "bids_events", "analysis_comparison", "analysis_models", "analysis_paper_table",
-                 "analysis_response_times", "analysis_presentation", "trials_csv", "brightness"}
+                 "analysis_response_times", "analysis_presentation", "trials_csv", "brightness", "keys_tsv"}
 
 
 def schema_names() -> list[str]:
@@ -114,7 +115,7 @@ def check_file(path: Path, name: str | None = None) -> str:
         validate(document, name, str(path))
         return f"{path}: valid against {where} ({len(document['trials'])} trials)"
     if name in TABLE_SCHEMAS:
-        bids = name.startswith("bids_")
+        bids = name.startswith("bids_") or name.endswith("_tsv")  # tab-separated, n/a missing
         separator, missing = ("\t", ("n/a",)) if bids else (",", ("",))
         try:
             rows = validate_table(path, name, separator, missing)

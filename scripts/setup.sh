@@ -1,18 +1,20 @@
 #!/usr/bin/env bash
-# Set up everything the project needs on a fresh clone: the EGL/OpenGL stack and Xvfb with
-# xdotool (Debian packages, needs root or sudo) and a virtual environment with the project.
+# Set up everything the project needs on a fresh clone: the EGL/OpenGL stack, Xvfb with xdotool
+# and libjack (psychtoolbox's audio module links it) as Debian packages (needs root or sudo),
+# and a virtual environment with the project.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 VENV=${VENV:-.venv}
 EXTRAS=${EXTRAS:-test}
 
 if ! ldconfig -p | grep -q 'libEGL.so.1' || ! ldconfig -p | grep -q 'libEGL_mesa.so.0' \
+    || ! ldconfig -p | grep -q 'libjack.so.0' \
     || ! command -v Xvfb >/dev/null || ! command -v xdotool >/dev/null; then
     SUDO=""; [ "$(id -u)" = 0 ] || SUDO=sudo
-    echo "setup: installing the EGL/OpenGL stack and Xvfb/xdotool (for the window tests)" >&2
+    echo "setup: installing the EGL/OpenGL stack, Xvfb/xdotool and libjack (for the window tests)" >&2
     $SUDO apt-get update -qq
     DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends \
-        libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri xvfb xdotool >/dev/null
+        libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri xvfb xdotool libjack-jackd2-0 >/dev/null
 fi
 
 stamp="$VENV/.installed-$EXTRAS"

@@ -241,6 +241,12 @@ def register_run(commands) -> None:
         help="show stimuli whose static or thaumatrope brightness lies outside tolerance (recorded in every trial row)",
     )
     parser.add_argument(
+        "--lsl",
+        action="store_true",
+        help="send trial markers (screens, stimulus onsets, keys) on a Lab Streaming Layer outlet "
+             "(pip install 'thaumatrope[lsl]')",
+    )
+    parser.add_argument(
         "--stimulus-size",
         metavar="WxH",
         type=parse_size,
@@ -295,6 +301,13 @@ def add_display_arguments(parser) -> None:
         help="accept a refresh rate under 100 Hz frame-sequential (50 Hz per eye) "
              "or no vsync (then flips are paced at 60 Hz); recorded",
     )
+    parser.add_argument(
+        "--keys",
+        choices=("auto", "psychtoolbox", "glfw"),
+        default="auto",
+        help="what stamps the keys: psychtoolbox's keyboard queue (X server event times), glfw's key callback, "
+             "or auto (default): the queue where psychtoolbox loads, else the callback (each trial row names it)",
+    )
 
 
 def display_layout(args):
@@ -315,6 +328,7 @@ def open_window(args, layout):
         fullscreen=args.fullscreen,
         size=args.window_size,
         first_text="Checking the display",
+        key_backend=args.keys,
     )
 
 
@@ -472,6 +486,8 @@ def run_person(args) -> int:
         window = checks.run(open_window, args, layout)
         if window is None:  # it could not open: refused with the reasons so far
             checks.raise_if_any()
+        if window.key_fallback:
+            print(f"thaumatrope: keys: {window.key_backend}, since {window.key_fallback}", file=sys.stderr)
         checks.run(check_fits, window, [(s.scene.camera.height_px, s.scene.camera.width_px) for s in protocol.scenes])
         refresh, overrides, problem = measure_display(window, args)
         if problem and "thaumatrope" in protocol.conditions:
@@ -509,7 +525,7 @@ def run_person(args) -> int:
         version = package_version()
         store = create_store(store, args.data, protocol, False, version, station)
         store.create_presentation_tables()
-        presenter = WindowPresenter(window, refresh, stimuli, cached, store, overrides)
+        presenter = WindowPresenter(window, refresh, stimuli, cached, store, overrides, lsl=args.lsl)
         presenter.display_check = display_check_verdict(check, overrides.get("refresh"), refresh)
         resume = "the finished trials are kept; run the same command to resume"
         try:
@@ -533,8 +549,9 @@ def run_person(args) -> int:
         print(
             f"{protocol.name}: {args.participant}: "
             f"{result.written} trials written to {args.data}; {window.layout.describe()} at "
-            f"{refresh.measured_hz:.1f} Hz; display check {presenter.display_check}; "
-            f"{stats.dropped} dropped frames of {stats.frames}"
+            f"{refresh.measured_hz:.1f} Hz measured ({1 / presenter.period_s:g} Hz required); display check "
+            f"{presenter.display_check}; {stats.dropped} dropped frames of {stats.frames} "
+            f"(against the {1 / presenter.period_s:g} Hz required)"
             + (
                 f"; overrides: {', '.join(k for k in overrides if k != 'display_check' or check is None)}"
                 if overrides

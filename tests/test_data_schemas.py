@@ -53,7 +53,8 @@ def test_exported_trial_columns_are_the_trial_schemas_in_its_order(name):
     """The export schemas name the trial row's columns by reference, so the two cannot drift apart."""
     renamed = {"onset": "onset_s", "duration": "duration_s", "trial_type": "condition"} if name == "bids_events" else {}
     properties = schema(name)["properties"]
-    columns = [c for c in properties if c != "participant_status" and not c.startswith("pause_")]  # pause rows' own
+    own = ("key_name", "key_screen", "key_fate")  # key rows' own, as pause rows' pause_*
+    columns = [c for c in properties if c != "participant_status" and not c.startswith("pause_") and c not in own]
     assert [renamed.get(c, c) for c in columns][len(renamed) :] == [
         c for c in TRIAL_COLUMNS if c not in renamed.values()
     ]
@@ -66,7 +67,7 @@ def test_exported_trial_columns_are_the_trial_schemas_in_its_order(name):
         # trial_type: or pause
         assert trial_rows[column] == reference or reference in trial_rows[column].get("anyOf", [])
     required = schema(name)["required"] if name == "trials_csv" else schema(name)["else"]["required"]
-    assert required == [c for c in properties if not c.startswith("pause_")]
+    assert required == [c for c in properties if not c.startswith("pause_") and c not in own]
 
 
 def test_typed_cell_gives_the_columns_json_type():

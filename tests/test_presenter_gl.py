@@ -96,7 +96,7 @@ def test_the_key_names_the_window_reports_are_the_ones_a_protocol_may_use(xvfb):
     from study.design.protocol import ABORT_KEY, NAMED_KEYS, key_problem
     from study.presentation.display import KEY_NAMES, Window
 
-    window = Window(Layout("mono"), size=(64, 48))
+    window = Window(Layout("mono"), size=(64, 48), key_backend="glfw")
     try:
         for code in range(glfw.KEY_SPACE, glfw.KEY_LAST + 1):
             for mods in (0, glfw.MOD_SHIFT):

@@ -17,6 +17,7 @@ from helpers import ROOT, THAUMATROPE, answer, coloured, database_document, grab
 from data_schema import validate, validate_table
 from study.data.store import StudyStore
 from study.design.protocol import load_protocol
+from study.presentation.keys import KBQUEUE_BACKEND
 from study.presentation.presenter import progress_text, screen_texts
 from study.presentation.text import text_screen
 
@@ -103,7 +104,7 @@ def test_keys_pressed_before_the_instructions_are_dropped_and_counted(tmp_path, 
     assert rows[0]["dropped_keys"] == 3 and [r["dropped_keys"] for r in rows[1:]] == [0, 0, 0]
     for row in rows:
         validate(row, "trial", "trial row")
-        assert row["key_backend"].startswith("glfw key callback") and row["key_clock"] == "glfw.get_time (s)"
+        assert row["key_backend"] == KBQUEUE_BACKEND and row["key_clock"] == "glfw.get_time (s)"
         assert row["practice"] is False and row["pauses"] == 0
 
 
@@ -160,6 +161,7 @@ def test_escape_blanks_the_stimulus_and_the_trial_restarts_with_clean_times(tmp_
     (csv_pause,) = validate_table(tmp_path / "trials_pauses.csv", "pauses_csv")
     assert csv_pause["dialog_s"] == pytest.approx(pause["dialog_s"]) and csv_pause["screen"] == "stimulus"
     events = validate_table(tmp_path / "bids/sub-P11/beh/sub-P11_task-depth_events.tsv", "bids_events", "\t", ("n/a",))
+    events = [e for e in events if e["trial_type"] != "key"]  # the key presses among them: their own test
     assert [e["trial_type"] == "pause" for e in events] == [True, False, False, False, False]  # by onset: then trial 1
     assert events[0]["duration"] == pytest.approx(pause["dialog_s"]) and events[0]["pause_outcome"] == "resumed"
     assert events[0]["order_position"] == 1 and events[1]["onset"] > events[0]["onset"] + events[0]["duration"]

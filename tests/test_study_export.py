@@ -70,7 +70,7 @@ def test_bids_dataset(simulated_db, tmp_path):
     for column in events.columns:
         assert sidecar[column]["Description"], column
     assert sidecar["onset"]["Units"] == sidecar["rating_rt_s"]["Units"] == "s"
-    assert set(sidecar["trial_type"]["Levels"]) == {"traditional", "static", "thaumatrope", "pause"}
+    assert set(sidecar["trial_type"]["Levels"]) == {"traditional", "static", "thaumatrope", "pause", "key"}
     presentation = sidecar["StimulusPresentation"]
     assert presentation["Simulated"] is True and presentation["DisplayMode"] == ["simulated"]
     assert presentation["RefreshRate"] is None and "not applicable" in presentation["FrameStatistics"]

@@ -18,6 +18,11 @@
   ``trial_type`` ``pause`` among the trials of their session's events file (``onset`` the
   dialog's onset, ``duration`` the dialog's, ``pause_*`` columns; a dialog before the first
   fixation of a session has no onset on the session clock and is in the CSV only).
+- Key events (every key press of a person's session, table ``key_events``): in the CSV export a
+  tab-separated file beside the first (``trials.csv`` -> ``trials_keys.tsv``,
+  ``data_schema/keys_tsv.schema.json``); in BIDS, rows of ``trial_type`` ``key`` among the trials
+  of their session's events file (``onset`` the key's stamp, negative before the session's zero;
+  ``duration`` 0; ``key_*`` columns).
 
 Simulated studies and stand-in volumes are named as such in the CSV (``simulated``,
 ``stand_in``), in every events file and sidecar, in ``participants.tsv`` and in the dataset
@@ -142,9 +147,11 @@ def export_csv(store: StudyStore, path: Path, force: bool = False) -> int:
     path = Path(path)
     check_csv_target(path, store, force)
     check_csv_target(pauses_path(path), store, force, ",".join(("study", *PAUSE_COLUMNS)))
+    check_csv_target(keys_path(path), store, force, "\t".join(("study", *KEY_COLUMNS)))
     frame = trials_frame(store)
     write_atomically(path, frame.to_csv(index=False))
     write_atomically(pauses_path(path), pauses_frame(store).to_csv(index=False))
+    write_atomically(keys_path(path), keys_frame(store).to_csv(sep="\t", index=False, na_rep="n/a"))
     return len(frame)
 
 
@@ -187,6 +194,57 @@ def pause_events(frame: pd.DataFrame) -> pd.DataFrame:
         }
     )
 
+
+#: Columns of a key event (``key_events``, written by the window presenter), in the exports' order.
+KEY_COLUMNS = ("participant_id", "session_id", "order_position", "practice", "screen", "key", "onset_s",
+               "monotonic_s", "fate")  # fmt: skip
+
+
+def keys_path(path: Path) -> Path:
+    """The key-event TSV beside the trial CSV ``path``: ``trials.csv`` -> ``trials_keys.tsv``."""
+    return path.with_name(f"{path.stem}_keys.tsv")
+
+
+def keys_frame(store: StudyStore) -> pd.DataFrame:
+    """Every key press of the study (``data_schema/keys_tsv.schema.json``), in the order pressed per session:
+    empty where no person's session has run."""
+    frame = pd.DataFrame(store.key_events(KEY_COLUMNS), columns=list(KEY_COLUMNS))
+    frame = frame.astype({"order_position": "Int64", "practice": "boolean"})
+    frame.insert(0, "study", store.name)
+    return frame
+
+
+def key_events(frame: pd.DataFrame) -> pd.DataFrame:
+    """Key presses as BIDS events rows (``trial_type`` ``key``, ``duration`` 0): those with an onset on the
+    session clock (a session that ended before its zero has none)."""
+    frame = frame[frame["onset_s"].notna()]
+    return pd.DataFrame(
+        {
+            "onset": frame["onset_s"],
+            "duration": 0.0,
+            "trial_type": "key",
+            "study": frame["study"],
+            "participant_id": frame["participant_id"],
+            "session_id": frame["session_id"],
+            "order_position": frame["order_position"],
+            "practice": frame["practice"],
+            "key_name": frame["key"],
+            "key_screen": frame["screen"],
+            "key_fate": frame["fate"],
+        }
+    )
+
+
+#: BIDS sidecar entries of the key columns of an events file.
+KEY_DESCRIPTIONS = {
+    "key_name": {"Description": "trial_type key: the key pressed, as the window names it (r, 3, space, escape)"},
+    "key_screen": {"Description": "trial_type key: the screen up at the key's stamp (study database key_events)"},
+    "key_fate": {
+        "Description": "trial_type key: what became of the key (rating, judgment: the answers; continue; escape; "
+                       "abort, resume; before_onset, repeat, before_prompt, unmapped, after_answer, rating_restarted: "
+                       "ignored, see the study database's key_events)"
+    },
+}
 
 #: BIDS sidecar entries of the pause columns of an events file.
 PAUSE_DESCRIPTIONS = {
@@ -435,9 +493,11 @@ def export_bids(store: StudyStore, folder: Path, labels: dict[str, str] | None =
     written: dict[str, list[Path]] = {}
     descriptions = column_descriptions()
     levels = {**descriptions["trial_type"].get("Levels", {}),
-              "pause": "the experimenter's Escape dialog (duration: the dialog's)"}
+              "pause": "the experimenter's Escape dialog (duration: the dialog's)",
+              "key": "a key press (onset: its stamp; every key of the session, key_* columns)"}
     descriptions["trial_type"] = {**descriptions["trial_type"], "Levels": levels}
     pauses = pauses_frame(store)
+    keys = keys_frame(store)
     for participant_id, rows in frame.groupby("participant_id", sort=False):
         label = labels[participant_id]
         beh = folder / f"sub-{label}" / "beh"
@@ -456,7 +516,15 @@ def export_bids(store: StudyStore, folder: Path, labels: dict[str, str] | None =
                 pause_rows = session_pauses.assign(participant_status=events["participant_status"].iloc[0])
                 events = pd.concat([events.astype(object), pause_rows.astype(object)])  # object: integers stay integers
                 events = events.sort_values("onset", kind="stable")
-            events = events.reindex(columns=list(descriptions) + list(PAUSE_DESCRIPTIONS) + ["participant_status"])
+            session_keys = key_events(
+                keys[(keys["participant_id"] == participant_id) & (keys["session_id"] == session_id)]
+            )
+            if len(session_keys):  # every key among the trials, by onset
+                key_rows = session_keys.assign(participant_status=events["participant_status"].iloc[0])
+                events = pd.concat([events.astype(object), key_rows.astype(object)])
+                events = events.sort_values("onset", kind="stable")
+            events = events.reindex(columns=list(descriptions) + list(PAUSE_DESCRIPTIONS) + list(KEY_DESCRIPTIONS)
+                                    + ["participant_status"])  # fmt: skip
             events = events.assign(participant_id=f"sub-{label}")
             write_atomically(base.with_suffix(".tsv"), events.to_csv(sep="\t", index=False, na_rep="n/a"))
             sidecar = {
@@ -467,6 +535,7 @@ def export_bids(store: StudyStore, folder: Path, labels: dict[str, str] | None =
                 **institution,
                 **descriptions,
                 **PAUSE_DESCRIPTIONS,
+                **KEY_DESCRIPTIONS,
                 "participant_id": {
                     "Description": "BIDS subject (sub-<label>, as the folder); participants.tsv maps it "
                     "to the study's pseudonymous ID (source_id)"

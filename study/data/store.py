@@ -11,8 +11,8 @@ trials are rows with ``practice`` set, numbered apart from the trials); and ``st
 database records its block of slots and allocates only those, a merged study
 (``study/data/merge.py``) records every station and each participant's station; and, once a
 person's session has run, the window presenter's ``presentation_sessions``,
-``presentation_trials`` and ``pause_events`` (:data:`PRESENTATION_TABLES`), written through the
-methods here like every other table.
+``presentation_trials``, ``pause_events``, ``session_clocks`` and ``key_events``
+(:data:`PRESENTATION_TABLES`), written through the methods here like every other table.
 
 Crash safety: the database is created under a temporary name and linked into place only when
 complete; every trial is one transaction (``synchronous = FULL``), so a killed session loses
@@ -137,8 +137,10 @@ BEGIN SELECT RAISE(ABORT, 'slot outside this station''s block'); END
 """
 #: The window presenter's records (:mod:`study.presentation.presenter`), made when a person's
 #: session first runs: what a trial row has no column for (ignored keys, each trial's flip
-#: intervals, the session's interval statistics, the refresh measurement, any override) and the
-#: experimenter's Escape dialogs. A simulated study has none of them.
+#: intervals, the session's interval statistics, the refresh measurement, any override), the
+#: experimenter's Escape dialogs, each session's zero (``session_clocks``: what ``onset_s`` counts
+#: from, in UTC and on the monotonic clock) and every key press (``key_events``). A simulated study
+#: has none of them.
 PRESENTATION_TABLES = """
 CREATE TABLE IF NOT EXISTS presentation_sessions (
     session_id INTEGER PRIMARY KEY,
@@ -174,6 +176,29 @@ CREATE TABLE IF NOT EXISTS pause_events (
     dialog_s REAL NOT NULL,
     outcome TEXT NOT NULL,
     recorded_utc TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS session_clocks (
+    session_id INTEGER PRIMARY KEY,
+    participant_id TEXT NOT NULL,
+    zero TEXT NOT NULL,
+    zero_utc TEXT NOT NULL,
+    zero_monotonic_s REAL NOT NULL,
+    zero_flip_clock_s REAL NOT NULL,
+    key_backend TEXT NOT NULL,
+    key_clock TEXT NOT NULL,
+    lsl_source_id TEXT,
+    lsl_offset_s REAL
+);
+CREATE TABLE IF NOT EXISTS key_events (
+    participant_id TEXT NOT NULL,
+    session_id INTEGER NOT NULL,
+    order_position INTEGER,
+    practice INTEGER,
+    screen TEXT NOT NULL,
+    key TEXT NOT NULL,
+    onset_s REAL,
+    monotonic_s REAL NOT NULL,
+    fate TEXT NOT NULL
 );
 """
 #: Session IDs of a station start at ``first_slot * SESSION_ID_SPACING + 1``: unique across the
@@ -914,6 +939,60 @@ class StudyStore:
                     utc_now(),
                 ),
             )
+
+    def write_session_clock(
+        self,
+        session_id: int,
+        participant_id: str,
+        zero: str,
+        zero_utc: str,
+        zero_monotonic_s: float,
+        zero_flip_clock_s: float,
+        key_backend: str,
+        key_clock: str,
+        lsl_source_id: str | None,
+        lsl_offset_s: float | None,
+    ) -> None:
+        """A session's zero (``onset_s`` 0): which flip it is (``zero``), in UTC, on the monotonic clock and on
+        the flips' clock; what stamped the keys; the LSL outlet (None: none) and LSL's clock minus the flips'."""
+        with self.connection:
+            self.connection.execute(
+                "INSERT OR REPLACE INTO session_clocks VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (session_id, participant_id, zero, zero_utc, zero_monotonic_s, zero_flip_clock_s, key_backend,
+                 key_clock, lsl_source_id, lsl_offset_s),
+            )  # fmt: skip
+
+    def write_key_events(self, participant_id: str, session_id: int, events: list[dict]) -> None:
+        """Key presses (the columns of ``key_events`` after the session: ``order_position``, ``practice``,
+        ``screen``, ``key``, ``onset_s``, ``monotonic_s``, ``fate``), in one transaction."""
+        with self.connection:
+            self.connection.executemany(
+                "INSERT INTO key_events VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                [
+                    (participant_id, session_id, e["order_position"],
+                     None if e["practice"] is None else int(e["practice"]), e["screen"], e["key"], e["onset_s"],
+                     e["monotonic_s"], e["fate"])
+                    for e in events
+                ],
+            )  # fmt: skip
+
+    def _presentation_rows(self, table: str, columns: tuple[str, ...]) -> list[tuple]:
+        """``columns`` of every row of a presentation table in the order written; none where no person's session
+        has run (or ran before this version made the table)."""
+        exists = self.connection.execute(
+            "SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = ?", (table,)
+        ).fetchone()
+        if not exists:
+            return []
+        return self.connection.execute(f"SELECT {', '.join(columns)} FROM {table} ORDER BY rowid").fetchall()
+
+    def key_events(self, columns: tuple[str, ...]) -> list[tuple]:
+        """``columns`` of every key press, in the order written (:meth:`_presentation_rows`)."""
+        return self._presentation_rows("key_events", columns)
+
+    def session_clocks(self, columns: tuple[str, ...]) -> list[tuple]:
+        """``columns`` of every session's zero (:meth:`_presentation_rows`)."""
+        return self._presentation_rows("session_clocks", columns)
 
     def presentation_sessions(self) -> list[tuple]:
         """``(participant_id, session_id, refresh, overrides, frame_stats)`` of every presentation

@@ -84,6 +84,8 @@ class Protocol:
     break_every: int = 0
     continue_key: str = "space"
     screens: dict[str, str] = dataclasses.field(default_factory=dict)
+    #: The refresh the study requires per eye (``timing.eye_hz``; the paper's 60 Hz): dropped frames count against it.
+    eye_hz: float = 60.0
 
     def datasets_in_order(self) -> list[str]:
         """Dataset labels in the order their first scene is listed."""
@@ -150,6 +152,7 @@ def load_protocol(path: str | Path) -> Protocol:
         green_key=responses["green_key"],
         fixation_s=float(document["timing"]["fixation_s"]),
         max_viewing_s=float(document["timing"]["max_viewing_s"]),
+        eye_hz=float(document["timing"].get("eye_hz", 60.0)),
         instructions=document["instructions"].strip(),
         datasets=datasets,
         stations=document.get("stations", 1),

@@ -5,7 +5,8 @@ OpenGL 3.3 core context and swap interval 1, compiles ``compose.*.glsl`` (the GL
 :func:`study.presentation.compose.compose`) and flips: :meth:`Window.flip` swaps, waits for the GPU
 (``glFinish``) and returns ``glfw.get_time()``: the time the frame went on screen. ``quad``
 asks the driver for a quad-buffered stereo context and stops with :class:`InputError` when it
-is refused: never a silent mono fallback.
+is refused: never a silent mono fallback. Keys come from Psychtoolbox's keyboard queue where it
+loads, else from glfw's key callback (:mod:`study.presentation.keys`), stamped on the flips' clock.
 
 The display check and its record: :mod:`study.presentation.display_check`.
 """
@@ -25,6 +26,7 @@ import moderngl
 import numpy as np
 
 from study.presentation.compose import FRAME_SEQUENTIAL, MODE_CODES, Layout, image_offset, view_size
+from study.presentation.keys import GLFW_BACKEND, KEY_CLOCK, Key, open_key_queue
 from study.presentation.text import text_screen
 from thaumatrope.errors import InputError, one_line
 from thaumatrope.gl import standalone_context
@@ -34,24 +36,6 @@ GL_BACK_LEFT, GL_BACK_RIGHT, GL_BACK = 0x0402, 0x0403, 0x0405
 #: Per-eye rate below which the thaumatrope condition is refused (100 Hz frame-sequential).
 MIN_EYE_HZ = 50.0
 KEY_NAMES = {glfw.KEY_ESCAPE: "escape", glfw.KEY_SPACE: "space", glfw.KEY_ENTER: "return", glfw.KEY_KP_ENTER: "return"}
-#: What stamps a key, and on which clock (recorded in every trial row). glfw hands events to its key
-#: callback while it polls; the callback stamps each with ``glfw.get_time()`` at once. Events are polled
-#: before each swap, after it, and throughout a software-paced wait, so a key's stamp is late by the
-#: time it waited for the next poll: at most one blocking swap (one refresh) under vsync.
-KEY_BACKEND = "glfw key callback (polled before and after each swap)"
-KEY_CLOCK = "glfw.get_time (s)"
-
-
-@dataclass(frozen=True)
-class Key:
-    """One key event: its name (``"r"``, ``"3"``, ``"escape"``), whether it is an auto-repeat, its
-    stamp (:data:`KEY_CLOCK`)."""
-
-    name: str
-    repeat: bool
-    time_s: float
-
-
 @dataclass(frozen=True)
 class Refresh:
     """The refresh rate measured from flips, the monitor's nominal one (0: unknown), and whether vsync holds."""
@@ -149,6 +133,9 @@ def planned_framebuffer(screen: int, fullscreen: bool, size: tuple[int, int]) ->
 class Window:
     """A vsynced window showing stereo pairs in one layout."""
 
+    #: The flips' clock (s): glfw's timer, on Linux ``CLOCK_MONOTONIC`` less the time glfw started.
+    clock = staticmethod(glfw.get_time)
+
     def __init__(
         self,
         layout: Layout,
@@ -157,8 +144,11 @@ class Window:
         fullscreen: bool = False,
         size: tuple[int, int] = (1024, 768),
         first_text: str | None = None,
+        key_backend: str = "auto",
     ) -> None:
-        """``first_text``: a windowed window stays hidden until it shows this text, so it is never seen black."""
+        """``first_text``: a windowed window stays hidden until it shows this text, so it is never seen black.
+        ``key_backend``: :data:`study.presentation.keys.KEY_BACKENDS` (``auto``: Psychtoolbox's queue where it
+        loads, else glfw's callback; ``psychtoolbox`` where it does not load: InputError)."""
         if not _init_glfw():
             raise InputError(
                 "cannot open a window: "
@@ -202,7 +192,15 @@ class Window:
         self.nominal_hz = float(mode.refresh_rate or 0)
         self.monitor_name = glfw.get_monitor_name(self.monitor).decode(errors="replace")
         self.keys: list[Key] = []
-        glfw.set_key_callback(self.window, self._on_key)
+        glfw.set_key_callback(self.window, self._on_key)  # keys of the fallback (the queue's: read and dropped)
+        try:
+            self.key_queue, self.key_fallback = open_key_queue(key_backend)
+        except RuntimeError as error:
+            glfw.destroy_window(self.window)
+            glfw.terminate()
+            raise InputError(f"--keys psychtoolbox: {error}") from None
+        self.key_backend = GLFW_BACKEND if self.key_queue is None else self.key_queue.backend
+        self.key_clock = KEY_CLOCK
         self._in_events = self._interrupted = False
         self._default_interrupt = None
         main_thread = threading.current_thread() is threading.main_thread()  # the only one that may set a handler
@@ -318,9 +316,9 @@ class Window:
             raise KeyboardInterrupt
 
     def take_keys(self) -> list[Key]:
-        """The key events since the last call."""
+        """The key events since the last call (:attr:`key_backend`'s; stamps on the flips' clock)."""
         keys, self.keys = self.keys, []
-        return keys
+        return keys if self.key_queue is None else self.key_queue.take()
 
     def show_text(self, text: str) -> None:
         """Show ``text`` centred on a black screen now (progress while nothing else can be shown). Keys pressed
@@ -378,6 +376,8 @@ class Window:
         if self._default_interrupt is not None:
             signal.signal(signal.SIGINT, self._default_interrupt)
             self._default_interrupt = None
+        if self.key_queue is not None:
+            self.key_queue.close()
         self.ctx.release()
         glfw.destroy_window(self.window)
         glfw.terminate()

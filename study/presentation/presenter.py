@@ -10,24 +10,32 @@ prompt, then the depth prompt, for at most the protocol's maximum viewing time w
 prompts stay. After the last trial the end screen stays until the continue key.
 
 Frames alternate on every flip; every flip is timestamped; RTs count from the onset flip
-(the first flip showing the stimulus). Every screen takes only keys stamped at or after its
-own onset flip: earlier ones (queued while the window was busy, or pressed before the screen
-appeared) are dropped and counted in the row (``dropped_keys``). Keys before their prompt,
-auto-repeats and keys outside the mapping are ignored and counted. Escape blanks the screen
+(the first flip showing the stimulus); ``onset_s`` counts from the session's zero, the first
+flip after the continue key left the instructions (a participant's first session) or the
+resume screen (a resumed one), stored on the monotonic clock and in UTC
+(``session_clocks``, :class:`~study.presentation.clock.SessionZero`). Dropped frames count
+against the refresh the study requires (``timing.eye_hz``, per eye), never the one measured.
+Every screen takes only keys stamped at or after its own onset flip: earlier ones (queued
+while the window was busy, or pressed before the screen appeared) are dropped and counted in
+the row (``dropped_keys``). Keys before their prompt, auto-repeats and keys outside the
+mapping are ignored and counted. Every key press is logged (``key_events``): its stamp, the
+screen it fell on and what became of it (:data:`KEY_FATES`). With ``run --lsl`` the screens,
+onsets and keys go out as Lab Streaming Layer markers too (:mod:`study.presentation.markers`). Escape blanks the screen
 and asks for confirmation: Y aborts (:class:`SessionAborted`); any other key goes on, and a
 trial interrupted at its fixation or stimulus restarts from its fixation, so its times are
 those of an uninterrupted showing; each dialog is a row of ``pause_events``.
 
 What the trial row has no column for (ignored keys, each trial's flip intervals, the
 session's interval statistics, the refresh measurement, any override, the Escape dialogs)
-goes to the study database's three presentation tables, through the store
+goes to the study database's presentation tables, through the store
 (:data:`study.data.store.PRESENTATION_TABLES`): ``presentation_sessions``,
-``presentation_trials`` and ``pause_events``. The session is the one the session loop enrolled
-(:attr:`TrialStimulus.session_id <study.session.trial.TrialStimulus>`).
+``presentation_trials``, ``pause_events``, ``session_clocks`` and ``key_events``. The session is
+the one the session loop enrolled (:attr:`TrialStimulus.session_id <study.session.trial.TrialStimulus>`).
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,11 +46,25 @@ from PIL import Image
 from study.data.store import StudyStore
 from study.design.protocol import Protocol
 from study.design.stimuli import StudyStimuli
-from study.presentation.compose import FrameStats, eye_lines, frame_stats, retarget_scanlines
-from study.presentation.display import KEY_BACKEND, KEY_CLOCK, Key, Refresh, Window
+from study.presentation.clock import SessionZero, clock_offset
+from study.presentation.compose import FRAME_SEQUENTIAL, FrameStats, eye_lines, frame_stats, retarget_scanlines
+from study.presentation.display import Refresh, Window
+from study.presentation.keys import Key
+from study.presentation.markers import LslMarkers
 from study.presentation.text import fixation_cross, glued, text_screen
 from study.session.trial import TrialResponse, TrialStimulus
 from thaumatrope.errors import InputError
+
+#: What became of a key press (``key_events.fate``): an answer (``rating``, ``judgment``), ``continue``
+#: (left a text screen), ``escape`` (opened the dialog), ``abort`` / ``resume`` (answered it),
+#: ``before_onset`` (stamped before the onset flip of the screen that read it: dropped), ``repeat``,
+#: ``before_prompt`` (a response key before its prompt: during the fixation, a judgment before the
+#: rating), ``unmapped`` (no key of the screen), ``after_answer`` (read with the key that ended its
+#: screen), ``rating_restarted`` (a rating of a showing the dialog interrupted: the trial restarted).
+KEY_FATES = ("rating", "judgment", "continue", "escape", "abort", "resume", "before_onset", "repeat",
+             "before_prompt", "unmapped", "after_answer", "rating_restarted")  # fmt: skip
+#: The screen up before the session's first: "Checking the display", "Preparing the stimuli", "Starting".
+BEFORE_SESSION = "checking_display"
 
 
 class SessionAborted(KeyboardInterrupt):
@@ -140,10 +162,20 @@ class WindowPresenter:
         cached: dict[tuple[str, str], Path],
         store: StudyStore,
         overrides: dict,
+        lsl: bool = False,
     ) -> None:
+        """``lsl``: send markers on a Lab Streaming Layer outlet (:class:`~study.presentation.markers.LslMarkers`)."""
         self.window = window
         self.refresh = refresh
-        self.period_s = 1.0 / refresh.measured_hz
+        self.period_s = 1.0 / refresh.measured_hz  # until the protocol's required refresh is known
+        self.lsl = lsl
+        self.markers: LslMarkers | None = None
+        self.zero: SessionZero | None = None
+        #: The flips' clock to the monotonic clock (s), measured once: both are CLOCK_MONOTONIC on Linux.
+        self.to_monotonic_s, _ = clock_offset(window.clock, time.monotonic)
+        self.shown: list[tuple[float, str]] = [(float("-inf"), BEFORE_SESSION)]  # (onset flip, screen) in order
+        self.pending_keys: list[dict] = []
+        self.trial: TrialStimulus | None = None  # the trial whose screens are up (None: the end screen)
         self.stimuli = stimuli
         self.cached = cached
         self.store = store
@@ -204,15 +236,35 @@ class WindowPresenter:
         ]
 
     def _start_session(self, trial: TrialStimulus, log: TrialLog) -> None:
-        """The session's record, then the instructions (first trial of a participant) or the resume screen."""
+        """The session's record, then the instructions (first trial of a participant) or the resume screen;
+        the session's zero is the first flip after it."""
         self.session_id = trial.session_id
         self.participant_id = trial.participant_id
-        self.prepare_screens(trial.protocol)
+        protocol = trial.protocol
+        self.period_s = 1.0 / required_hz(protocol.eye_hz, self.window.layout.mode)
+        self.prepare_screens(protocol)
         self.store.close_stale_presentations(self.participant_id, self.session_id)
         self._write_session(None)
-        first = trial.position == 1 and (trial.practice or trial.protocol.practice_trials == 0)
+        if self.lsl:
+            self.markers = LslMarkers(protocol.name, self.participant_id, self.session_id, self.window.clock)
+        first = trial.position == 1 and (trial.practice or protocol.practice_trials == 0)
+        left = "instructions" if first else "resume"
         self._wait_for("instructions" if first else self._progress_screen("resume", trial), trial, log)
         self.clock_zero = self.window.flip()
+        self.zero = SessionZero.at(self.clock_zero, self.to_monotonic_s, self.window.clock)
+        self.store.write_session_clock(
+            self.session_id,
+            self.participant_id,
+            f"the first flip after the continue key left the {left} screen",
+            self.zero.utc,
+            self.zero.monotonic_s,
+            self.zero.flip_clock_s,
+            self.window.key_backend,
+            self.window.key_clock,
+            self.markers.source_id if self.markers else None,
+            self.markers.offset_s if self.markers else None,
+        )
+        self._mark({"event": "zero"}, self.clock_zero)
 
     def _between(self, trial: TrialStimulus, log: TrialLog) -> None:
         """The screen before a trial, where one is due: the end of practice, or a break every
@@ -229,22 +281,59 @@ class WindowPresenter:
             self._wait_for(self._progress_screen("break", trial), trial, log)
 
     def _flip(self, pair, screen: str) -> float:
-        """Draw ``pair`` (or nothing) under the overlay ``screen`` and flip; the flip's time."""
+        """Draw ``pair`` (or nothing) under the overlay ``screen`` and flip; the flip's time. A flip that
+        changes what is shown is the new screen's onset (:attr:`shown`, a marker)."""
         self.window.draw(pair, self._screen(screen))
-        return self.window.flip()
+        flip = self.window.flip()
+        name = screen_name(screen, pair is not None)
+        if name != self.shown[-1][1]:
+            self.shown.append((flip, name))
+            trial = self.trial
+            self._mark({"event": "screen", "screen": name, "trial": trial and trial.position,
+                        "practice": trial and trial.practice}, flip)  # fmt: skip
+        return flip
+
+    def _mark(self, marker: dict, flip_clock_s: float) -> None:
+        """An LSL marker (where ``--lsl``)."""
+        if self.markers is not None:
+            self.markers.send(marker, flip_clock_s)
 
     def _keys(self, since: float, log: TrialLog) -> list[Key]:
         """The keys pressed at or after ``since`` (the onset flip of the screen up), without auto-repeats;
-        earlier keys are dropped and counted."""
+        earlier keys are dropped and counted (and logged, as every key the caller is given must be:
+        :meth:`_log_key`)."""
         keys = []
         for key in self.window.take_keys():
             if key.time_s < since:
                 log.dropped += 1
+                self._log_key(key, "before_onset")
             elif key.repeat:
                 log.repeat += 1
+                self._log_key(key, "repeat")
             else:
                 keys.append(key)
         return keys
+
+    def _log_key(self, key: Key, fate: str) -> None:
+        """Log ``key`` (:data:`KEY_FATES`) with the screen up at its stamp, for ``key_events`` and a marker."""
+        screen = next(name for onset, name in reversed(self.shown) if onset <= key.time_s)
+        trial = self.trial
+        entry = {
+            "order_position": trial.position if trial else None,
+            "practice": trial.practice if trial else None,
+            "screen": screen,
+            "key": key.name,
+            "flip_clock_s": key.time_s,
+            "fate": fate,
+        }
+        self.pending_keys.append(entry)
+        self._mark({"event": "key", "key": key.name, "fate": fate, "screen": screen,
+                    "trial": entry["order_position"], "practice": entry["practice"]}, key.time_s)  # fmt: skip
+
+    def _log_rest(self, keys: list[Key], answered: Key) -> None:
+        """The keys read after ``answered`` in the same batch: their screen had ended."""
+        for key in keys[keys.index(answered) + 1:]:
+            self._log_key(key, "after_answer")
 
     def _wait_for(self, screen: str, trial: TrialStimulus | None, log: TrialLog, abortable: bool = True) -> None:
         """Show the overlay ``screen`` until the continue key is pressed after its onset flip
@@ -252,26 +341,40 @@ class WindowPresenter:
         go_on = self.protocol.continue_key
         onset = self._flip(None, screen)
         while True:
-            for key in self._keys(onset, log):
+            keys = self._keys(onset, log)
+            for key in keys:
                 if key.name == "escape" and abortable:
-                    self._dialog(trial, screen, onset, log)
+                    self._log_key(key, "escape")
+                    self._dialog(trial, screen, onset, log, after=keys[keys.index(key) + 1:])
                     onset = self._flip(None, screen)
                     break
                 if key.name == go_on or key.name == "escape":
+                    self._log_key(key, "continue")
+                    self._log_rest(keys, key)
                     return
                 log.unmapped += 1
+                self._log_key(key, "unmapped")
             else:
                 self._flip(None, screen)
 
-    def _dialog(self, trial: TrialStimulus | None, interrupted: str, since: float, log: TrialLog) -> None:
+    def _dialog(
+        self, trial: TrialStimulus | None, interrupted: str, since: float, log: TrialLog, after: list[Key] = ()
+    ) -> None:
         """The Escape dialog on a blank screen (no stimulus behind it); a pause event either way.
 
         Y aborts (:class:`SessionAborted`); any other key pressed after the dialog's onset goes on.
+        ``after``: the keys read with the Escape (stamped before the dialog's onset: dropped).
         """
         onset = self._flip(None, "abort")
+        for key in after:
+            log.dropped += 1
+            self._log_key(key, "before_onset")
         while True:
-            for key in self._keys(onset, log):
+            keys = self._keys(onset, log)
+            for key in keys:
                 outcome = "aborted" if key.name == "y" else "resumed"
+                self._log_key(key, "abort" if outcome == "aborted" else "resume")
+                self._log_rest(keys, key)
                 self._write_pause(trial, interrupted, onset - since, onset, key.time_s - onset, outcome)
                 log.pauses += 1
                 if outcome == "aborted":
@@ -288,6 +391,7 @@ class WindowPresenter:
         """
         pairs = self._pairs(trial)
         log = TrialLog()
+        self.trial = trial
         if self.session_id is None:
             self._start_session(trial, log)
         else:
@@ -305,11 +409,14 @@ class WindowPresenter:
         protocol, window = trial.protocol, self.window
         start = flip = self._flip(None, "fixation")
         while flip < start + protocol.fixation_s - self.period_s / 2:
-            for key in self._keys(start, log):
+            keys = self._keys(start, log)
+            for key in keys:
                 if key.name == "escape":
-                    self._dialog(trial, "fixation", start, log)
+                    self._log_key(key, "escape")
+                    self._dialog(trial, "fixation", start, log, after=keys[keys.index(key) + 1:])
                     raise Paused
                 log.early += 1  # no prompt yet
+                self._log_key(key, "before_prompt")
             flip = self._flip(None, "fixation")
         flips: list[float] = []
         rating = judgment = None
@@ -323,24 +430,38 @@ class WindowPresenter:
             frame += 1
             if visible:
                 flips.append(flip)
-                onset = flip if onset is None else onset
+                if onset is None:
+                    onset = flip
+                    self._mark({"event": "onset", "trial": trial.position, "practice": trial.practice,
+                                "scene": trial.scene, "condition": trial.condition}, onset)  # fmt: skip
             elif offset is None:
                 offset = flip
             if prompt != shown:
                 prompt_onset, shown = flip, prompt  # the onset flip of the prompt now up
-            for key in self._keys(prompt_onset, log):
+            keys = self._keys(prompt_onset, log)
+            for key in keys:
                 if key.name == "escape":
-                    self._dialog(trial, "stimulus" if visible else "prompt", onset, log)
+                    if rating is not None:  # the answer given before the dialog is dropped: the trial restarts
+                        answered = next(e for e in reversed(self.pending_keys) if e["fate"] == "rating")
+                        answered["fate"] = "rating_restarted"
+                    self._log_key(key, "escape")
+                    self._dialog(trial, "stimulus" if visible else "prompt", onset, log,
+                                 after=keys[keys.index(key) + 1:])  # fmt: skip
                     raise Paused
                 elif rating is None and key.name in protocol.rating_keys:
                     rating = key
+                    self._log_key(key, "rating")
                 elif rating is not None and prompt == "judgment" and key.name in (protocol.red_key, protocol.green_key):
                     judgment = key
+                    self._log_key(key, "judgment")
+                    self._log_rest(keys, key)
                     break
                 elif key.name in (*protocol.rating_keys, protocol.red_key, protocol.green_key):
                     log.early += 1
+                    self._log_key(key, "before_prompt")
                 else:
                     log.unmapped += 1
+                    self._log_key(key, "unmapped")
         log.flips = flips
         end = offset if offset is not None else judgment.time_s
         stats = frame_stats(flips, self.period_s)
@@ -358,8 +479,8 @@ class WindowPresenter:
             refresh_hz=self.refresh.measured_hz,
             dropped_keys=log.dropped,
             pauses=log.pauses,
-            key_backend=KEY_BACKEND,
-            key_clock=KEY_CLOCK,
+            key_backend=window.key_backend,
+            key_clock=window.key_clock,
         )
 
     def session_stats(self) -> FrameStats:
@@ -382,7 +503,28 @@ class WindowPresenter:
             self.session_stats().as_dict(),
         )
 
+    def _write_keys(self) -> None:
+        """The keys logged since the last write, to ``key_events`` (times on the session clock and the monotonic)."""
+        if not self.pending_keys or self.session_id is None:
+            return
+        zero = self.clock_zero
+        self.store.write_key_events(
+            self.participant_id,
+            self.session_id,
+            [
+                {
+                    **{k: v for k, v in entry.items() if k != "flip_clock_s"},
+                    "onset_s": None if zero is None else round(entry["flip_clock_s"] - zero, 6),
+                    "monotonic_s": round(entry["flip_clock_s"] + self.to_monotonic_s, 6),
+                }
+                for entry in self.pending_keys
+            ],
+        )
+        self.pending_keys = []
+        self.shown = self.shown[-1:]  # a later key falls on the screen up now or a later one
+
     def _write_trial(self, trial: TrialStimulus, log: TrialLog, stats: FrameStats) -> None:
+        self._write_keys()
         self.store.write_presentation_trial(
             trial.participant_id,
             trial.position,
@@ -400,7 +542,12 @@ class WindowPresenter:
         until the continue key (or Escape)."""
         self._write_session(outcome)
         if outcome == "finished" and self.protocol is not None:
+            self.trial = None
             self._wait_for("end", None, TrialLog(), abortable=False)
+        self._write_keys()
+        if self.markers is not None:
+            self.markers.close()
+            self.markers = None
 
     def _write_pause(
         self,
@@ -412,6 +559,7 @@ class WindowPresenter:
         outcome: str,
     ) -> None:
         """One Escape dialog: which trial and screen it interrupted, for how long each was up, and its answer."""
+        self._write_keys()
         self.store.write_pause_event(
             self.participant_id,
             self.session_id,
@@ -423,6 +571,22 @@ class WindowPresenter:
             round(dialog_s, 6),
             outcome,
         )
+
+
+def required_hz(eye_hz: float, mode: str) -> float:
+    """Flips per second the study requires: ``eye_hz`` per eye, twice that where the eyes take turns (``quad``).
+
+    >>> required_hz(60.0, "quad"), required_hz(60.0, "side-by-side")
+    (120.0, 60.0)
+    """
+    return eye_hz * (2 if mode in FRAME_SEQUENTIAL else 1)
+
+
+def screen_name(overlay: str, stimulus: bool) -> str:
+    """What a frame shows, as logged: the overlay's name (``fixation``, ``instructions``, ``rating``: a
+    prompt alone), ``stimulus+rating`` with the stimulus behind a prompt, ``dialog`` for the Escape dialog."""
+    name = "dialog" if overlay == "abort" else overlay
+    return f"stimulus+{name}" if stimulus else name
 
 
 def check_fits(window: Window, sizes: Iterable[tuple[int, int]]) -> None:
