@@ -1,21 +1,21 @@
-"""How late a key's stamp is: synthetic X key events (XTest, as xdotool sends them) against the stamps the
-window gives them.
+"""How late a key's stamp is, for each key backend: synthetic X key events (XTest, as xdotool sends them)
+against the stamps the window gives them.
 
-Run under a display (``xvfb-run -a .venv/bin/python -m benchmarks.key_latency [--keys 40]``).
-A 320x240 mono window flips at a software-paced 60 Hz (Xvfb has no vsync), as ``run
+Run under a display (``xvfb-run -a .venv/bin/python -m benchmarks.key_latency [--keys 40]``; ``--quick``:
+5 keys). A 320x240 mono window flips at a software-paced 60 Hz (Xvfb has no vsync), as ``run
 --override-refresh`` does. A second thread sends ``--keys`` presses of ``a`` at random
 intervals (50-200 ms) with the XTest extension (``XTestFakeKeyEvent``, the request ``xdotool
 key`` makes) on its own X connection, reading ``glfw.get_time()`` just before the request (t0)
 and just after ``XSync`` returned (t1): the X server had the event between the two (t1 - t0 is
-printed). The window's key callback stamps each key (:data:`study.presentation.display.KEY_BACKEND`); the
-stamp minus t1 is a lower bound of its lateness, the stamp minus t0 an upper bound. Two flip
-loops side by side:
+printed). The window stamps each key on the flips' clock; the stamp minus t1 is a lower bound
+of its lateness, the stamp minus t0 an upper bound. One flip loop per backend
+(:mod:`study.presentation.keys`), as the presenter runs them:
 
-- ``polled around the swap``: :meth:`study.presentation.display.Window.flip` as the presenter runs it
-  (events polled before and after each swap, and waited for during the paced wait);
-- ``polled after the swap only``: events polled once per flip, after the swap.
+- ``psychtoolbox KbQueue``: PsychHID's keyboard queue, the X server's time of each event;
+- ``glfw key callback``: stamped when glfw hands the event over (events polled before and after
+  each swap, and waited for during the paced wait).
 
-Prints the median and maximum of each bound per loop and the difference of the medians. The
+Prints the median and maximum of each bound per backend and the difference of the medians. The
 latency from a keyboard to the X server (USB polling, the kernel) is not measurable here.
 """
 
@@ -35,21 +35,6 @@ import numpy as np
 from study.presentation.compose import Layout
 from study.presentation.display import Window
 from thaumatrope.errors import InputError
-
-
-class PolledAfterSwap(Window):
-    """A window that polls events once per flip, after the swap (sleeping through the paced wait)."""
-
-    def flip(self) -> float:
-        if self.pace_s is not None:
-            wait = self._last_flip + self.pace_s - glfw.get_time()
-            if wait > 0:
-                time.sleep(wait)
-        glfw.swap_buffers(self.window)
-        self.ctx.finish()
-        now = self._last_flip = glfw.get_time()
-        glfw.poll_events()
-        return now
 
 
 class KeySender:
@@ -119,11 +104,13 @@ def measure(window: Window, keys: int, seed: int) -> np.ndarray:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
-    parser.add_argument("--keys", type=int, default=40)
+    parser.add_argument("--keys", type=int, default=40, help="key presses per backend (default 40)")
+    parser.add_argument("--quick", action="store_true", help="5 key presses per backend")
     args = parser.parse_args()
+    keys = 5 if args.quick else args.keys
     results = {}
-    for name, kind in (("polled around the swap", Window), ("polled after the swap only", PolledAfterSwap)):
-        window = kind(Layout("mono"), size=(320, 240))
+    for name, backend in (("psychtoolbox KbQueue", "psychtoolbox"), ("glfw key callback", "glfw")):
+        window = Window(Layout("mono"), size=(320, 240), key_backend=backend)
         try:
             subprocess.run(
                 ["xdotool", "search", "--sync", "--onlyvisible", "--name", "thaumatrope", "windowfocus", "--sync"],
@@ -132,17 +119,17 @@ def main() -> None:
                 capture_output=True,
             )
             renderer = window.renderer()
-            results[name] = measure(window, args.keys, seed=1)
+            results[name] = measure(window, keys, seed=1)
         finally:
             window.close()
-    print(f"key stamp lateness, {args.keys} XTest keys per loop, 60 Hz paced mono window on {renderer}")
+    print(f"key stamp lateness, {keys} XTest keys per backend, 60 Hz paced mono window on {renderer}")
     for name, late in results.items():
         low, high, sending = late[:, 0] * 1e3, late[:, 1] * 1e3, late[:, 2] * 1e3
-        print(f"  {name:28s} stamp - t1: median {np.median(low):6.2f} ms, max {low.max():6.2f} ms; "
+        print(f"  {name:21s} stamp - t1: median {np.median(low):6.2f} ms, max {low.max():6.2f} ms; "
               f"stamp - t0: median {np.median(high):6.2f} ms, max {high.max():6.2f} ms (t1 - t0: median "
               f"{np.median(sending):.2f} ms)")  # fmt: skip
-    around, after = (np.median(r[:, 0]) for r in results.values())
-    print(f"  median stamp - t1, after the swap only minus around the swap: {(after - around) * 1e3:.2f} ms")
+    queue, callback = (np.median(r[:, 0]) for r in results.values())
+    print(f"  median stamp - t1, glfw key callback minus psychtoolbox KbQueue: {(callback - queue) * 1e3:.2f} ms")
 
 
 if __name__ == "__main__":

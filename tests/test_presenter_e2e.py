@@ -15,6 +15,7 @@ from helpers import ROOT, THAUMATROPE, database_document, digest, pilot_session
 from data_schema import validate
 from study.data.store import StudyStore
 from study.design.protocol import load_protocol
+from study.presentation.keys import GLFW_BACKEND, KBQUEUE_BACKEND
 
 #: Per trial: the rating and the judgment typed. Trial 1 also gets an early judgment key and an unmapped key.
 ANSWERS = [("3", "g"), ("5", "r"), ("0", "r"), ("2", "g")]
@@ -94,7 +95,9 @@ def test_escape_confirmed_keeps_finished_trials_and_the_same_command_resumes(xvf
     command = pilot_session(ROOT / "protocols/demo.toml", "P02", data)
 
     def session(answers: list[tuple[str, str]], abort: bool) -> subprocess.CompletedProcess:
-        process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        keys = ["--keys", "glfw"] if abort else []  # the first session on glfw's callback, the resumed on the queue
+        process = subprocess.Popen([*command, *keys], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                   env=env)  # fmt: skip
         try:
             first_line = process.stderr.readline()
             time.sleep(1.0)
@@ -134,12 +137,18 @@ def test_escape_confirmed_keeps_finished_trials_and_the_same_command_resumes(xvf
         rows = sorted(store.trial_rows(), key=lambda r: r["order_position"])
         assert [r["order_position"] for r in rows] == [1, 2, 3, 4]
         assert [(r["rating_key"], r["judgment_key"]) for r in rows] == ANSWERS
+        assert [r["key_backend"] for r in rows] == [GLFW_BACKEND] + [KBQUEUE_BACKEND] * 3
         assert store.participant_status("P02") == "finished"
     finally:
         store.close()
     document = database_document(data)
     validate(document, "study_database", str(data))
     assert [s["outcome"] for s in document["presentation_sessions"]] == ["aborted", "finished"]
+    # each session's zero, the resumed one's after the resume screen, later on both clocks
+    first, resumed = document["session_clocks"]
+    assert first["zero"].endswith("left the instructions screen") and resumed["zero"].endswith("left the resume screen")
+    assert resumed["zero_utc"] > first["zero_utc"] and resumed["zero_monotonic_s"] > first["zero_monotonic_s"]
+    assert (first["key_backend"], resumed["key_backend"]) == (GLFW_BACKEND, KBQUEUE_BACKEND)
 
 
 def test_display_check_pass_is_what_lets_run_start_without_skipping(xvfb, config):

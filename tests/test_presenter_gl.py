@@ -96,7 +96,7 @@ def test_the_key_names_the_window_reports_are_the_ones_a_protocol_may_use(xvfb):
     from study.design.protocol import ABORT_KEY, NAMED_KEYS, key_problem
     from study.presentation.display import KEY_NAMES, Window
 
-    window = Window(Layout("mono"), size=(64, 48), key_backend="glfw")
+    window = Window(Layout("mono"), size=(64, 48))
     try:
         for code in range(glfw.KEY_SPACE, glfw.KEY_LAST + 1):
             for mods in (0, glfw.MOD_SHIFT):
@@ -144,3 +144,21 @@ def test_ctrl_c_while_glfw_calls_back_into_python_is_not_lost(xvfb, monkeypatch)
         window.close()
         restored = signal.signal(signal.SIGINT, previous)
     assert restored is signal.default_int_handler
+
+
+def test_without_psychtoolbox_the_window_falls_back_to_the_callback_and_says_why(xvfb, monkeypatch):
+    import sys
+
+    from study.presentation.display import Window
+    from study.presentation.keys import GLFW_BACKEND
+    from thaumatrope.errors import InputError
+
+    monkeypatch.setitem(sys.modules, "psychtoolbox", None)  # import psychtoolbox: ImportError
+    window = Window(Layout("mono"), size=(64, 48), key_backend="auto")
+    try:
+        assert window.key_backend == GLFW_BACKEND and window.key_queue is None
+        assert "psychtoolbox does not load" in window.key_fallback and "thaumatrope[keys]" in window.key_fallback
+    finally:
+        window.close()
+    with pytest.raises(InputError, match="--keys psychtoolbox: psychtoolbox does not load"):
+        Window(Layout("mono"), size=(64, 48), key_backend="psychtoolbox")

@@ -11,6 +11,7 @@ Run: ``python -m benchmarks.dev.samples``.
 
 from __future__ import annotations
 
+import argparse
 import statistics
 import time
 
@@ -20,8 +21,11 @@ from renderer.raycast import GpuRayCaster
 from renderer.render import march_inputs, prepare_volume
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
     """Print one line per scan."""
+    argparse.ArgumentParser(prog="python -m benchmarks.dev.samples", description=__doc__.splitlines()[0]).parse_args(
+        argv
+    )  # no options: --help, and a refusal of any other argument
     counting, timing = GpuRayCaster(), GpuRayCaster()
     print("scan    samples taken  with opacity > 0  CPU ms  ns per sample (all threads)  octant maps ms")
     for name in SCANS:

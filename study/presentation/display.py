@@ -144,11 +144,14 @@ class Window:
         fullscreen: bool = False,
         size: tuple[int, int] = (1024, 768),
         first_text: str | None = None,
-        key_backend: str = "auto",
+        key_backend: str = "glfw",
     ) -> None:
         """``first_text``: a windowed window stays hidden until it shows this text, so it is never seen black.
         ``key_backend``: :data:`study.presentation.keys.KEY_BACKENDS` (``auto``: Psychtoolbox's queue where it
-        loads, else glfw's callback; ``psychtoolbox`` where it does not load: InputError)."""
+        loads, else glfw's callback; ``psychtoolbox`` where it does not load: InputError). The commands ask for
+        ``auto`` (``--keys``); here the default is the callback, since PsychHID, once loaded, holds a connection
+        to the X server until the process exits, and ends the process with an X I/O error (exit 1) when that
+        server went first (a test's private Xvfb)."""
         if not _init_glfw():
             raise InputError(
                 "cannot open a window: "
