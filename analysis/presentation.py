@@ -1,8 +1,10 @@
 """How the trials were presented, per session, and the protocol's exclusion rules applied to them.
 
 Per session (participant and session ID) the table holds the display mode and refresh rate of
-its trial rows, and, for a session a window presented (the ``presentation_sessions`` table the
-presenter writes into the study database), whether vsync held, the overrides taken, the display
+its trial rows (measured at the session's start), the refresh its dropped frames count against
+(``required_hz``: the protocol's ``timing.eye_hz``, twice that frame-sequential), and, for a
+session a window presented (the ``presentation_sessions`` table the presenter writes into the
+study database), whether vsync held, the overrides taken, the display
 check's verdict and the flip statistics. Simulated sessions show no display ("simulated").
 Optional trial columns are used where the rows carry them (pauses, a display-check verdict
 per row, a practice flag): a per-row ``display_check`` verdict wins over the session's
@@ -35,7 +37,7 @@ from thaumatrope.errors import InputError
 
 RULE_ORDER = ("max_dropped_frames", "failed_display_check", "refresh_override")
 DEFAULT_RULES: dict[str, object] = {}
-PRESENTATION_COLUMNS = ("participant_id", "session_id", "trials", "display_mode", "refresh_hz", "vsync",
+PRESENTATION_COLUMNS = ("participant_id", "session_id", "trials", "display_mode", "refresh_hz", "required_hz", "vsync",
                         "overrides", "display_check", "dropped_frames", "frames", "dropped_percent", "pauses")
 
 
@@ -87,6 +89,7 @@ def presentation_table(frame: pd.DataFrame, sessions: dict[tuple[str, int], dict
         overrides = {k: v for k, v in (session["overrides"] if session else {}).items() if k != "display_check"}
         dropped = pd.to_numeric(rows["dropped_frames"], errors="coerce")
         frames = session["frame_stats"].get("frames") if session else None
+        period = session["frame_stats"].get("period_s") if session else None
         total_dropped = int(dropped.sum()) if dropped.notna().any() else None
         pause_column = "pauses" if "pauses" in rows.columns else None
         records.append({
@@ -95,6 +98,7 @@ def presentation_table(frame: pd.DataFrame, sessions: dict[tuple[str, int], dict
             "trials": len(rows),
             "display_mode": ", ".join(sorted(set(rows["display_mode"].astype(str)))),
             "refresh_hz": float(pd.to_numeric(rows["refresh_hz"], errors="coerce").mean()),
+            "required_hz": round(1 / period, 3) if period else None,  # what the drops count against
             "vsync": "-" if "vsync" not in refresh else ("yes" if refresh["vsync"] else "NO"),
             "overrides": "; ".join(f"{k}: {v}" for k, v in overrides.items()) or "none",
             "display_check": _check_verdict(session, rows),
@@ -156,9 +160,10 @@ def presentation_line(table: pd.DataFrame | None) -> str:
         return "Presentation: no session records."
     if (table["display_mode"] == "simulated").all():
         return f"Presentation: {len(table)} simulated sessions, no display."
-    refresh = table["refresh_hz"].dropna()
+    refresh, required = table["refresh_hz"].dropna(), table["required_hz"].dropna()
     parts = [f"{len(table)} sessions, {', '.join(sorted(set(table['display_mode'])))}"
-             + (f" at {refresh.min():.0f}-{refresh.max():.0f} Hz" if len(refresh) else "")]
+             + (f" at {refresh.min():.0f}-{refresh.max():.0f} Hz measured" if len(refresh) else "")
+             + (f" ({'/'.join(f'{r:g}' for r in sorted(set(required)))} Hz required)" if len(required) else "")]
     if (table["vsync"] == "NO").any():
         parts.append(f"{int((table['vsync'] == 'NO').sum())} with vsync off")
     if (table["overrides"] != "none").any():
@@ -167,5 +172,6 @@ def presentation_line(table: pd.DataFrame | None) -> str:
     parts.append("display check " + ", ".join(f"{n} {v}" for v, n in verdicts.items()))
     dropped = table["dropped_frames"].dropna()
     if len(dropped):
-        parts.append(f"{int(dropped.sum())} dropped frames")
+        against = " (against the required refresh)" if len(required) else ""
+        parts.append(f"{int(dropped.sum())} dropped frames{against}")
     return "Presentation: " + "; ".join(parts) + "."

@@ -67,7 +67,8 @@ def presentation_html(data: TrialData) -> str:
         parts.append(f"<p>All {len(table)} sessions simulated: no display, no refresh, no dropped frames.</p>")
     else:
         shown = table.dropna(axis="columns", how="all")  # pauses, where the rows have no such column
-        shown = shown.rename(columns={"dropped_percent": "dropped %"}).round({"refresh_hz": 1, "dropped %": 2})
+        shown = shown.rename(columns={"dropped_percent": "dropped %", "refresh_hz": "measured Hz",
+                                      "required_hz": "required Hz"}).round({"measured Hz": 1, "dropped %": 2})
         parts.append(shown.astype(object).where(shown.notna(), "-").to_html(escape=True, border=0, index=False))
     return "\n".join(parts)
 

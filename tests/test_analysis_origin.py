@@ -127,7 +127,7 @@ def bad_presentation(tmp_path_factory) -> Path:
                 json.dumps(refresh),
                 json.dumps(overrides),
                 "finished",
-                json.dumps({"frames": 125}),
+                json.dumps({"frames": 125, "period_s": 1 / 120}),  # drops counted against 120 Hz
                 "2026-12-01T10:00:00.000Z",
             ),
         )
@@ -146,12 +146,14 @@ def test_a_session_with_bad_presentation_is_shown_and_excluded_by_the_protocols_
     assert len(data.frame) == len(rows) - 5 and "p1" not in set(data.frame["participant_id"])
     p1 = data.presentation.set_index("participant_id").loc["p1"]
     assert (p1["refresh_hz"], p1["vsync"], p1["display_check"], p1["dropped_frames"]) == (15.0, "NO", "skipped", 10)
+    assert p1["required_hz"] == 120
     assert p1["overrides"] == "refresh: vsync is not in effect" and p1["dropped_percent"] == 100 * 10 / 125
     assert data.presentation.set_index("participant_id").loc["p3", "display_check"] == "PASSED"
     out = tmp_path / "out"
     assert run_cli("analyze", bad_presentation, "--out", out)[0] == 0
     report = (out / "report.html").read_text()
     assert "<h3>Presentation</h3>" in report and "refresh: vsync is not in effect" in report
+    assert "<th>measured Hz</th>" in report and "<th>required Hz</th>" in report
     assert "3 trials: more than 2 dropped frames" in report
     assert "2 trials: session&#x27;s display check did not pass (skipped)" in report
     table = (out / "table2.md").read_text()
@@ -161,8 +163,8 @@ def test_a_session_with_bad_presentation_is_shown_and_excluded_by_the_protocols_
     ) in table
     assert "Data: tiny, people (recorded sessions)." in table
     assert (
-        "Presentation: 4 sessions, row-interleaved at 15-120 Hz; 1 with vsync off; 1 with overrides; display check "
-        "3 PASSED, 1 skipped; 15 dropped frames."
+        "Presentation: 4 sessions, row-interleaved at 15-120 Hz measured (120 Hz required); 1 with vsync off; 1 with "
+        "overrides; display check 3 PASSED, 1 skipped; 15 dropped frames (against the required refresh)."
     ) in table
     sessions = pd.read_csv(out / "presentation_tiny.csv")
     assert sessions.set_index("participant_id").loc["p1", "dropped_frames"] == 10

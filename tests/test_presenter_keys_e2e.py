@@ -95,7 +95,7 @@ def test_a_session_logs_every_key_on_the_monotonic_clock_and_sends_lsl_markers(x
         inlet.open_stream(timeout=10)
         typist.key("x", 1.0)  # instructions: unmapped
         typist.key("space", 0.2)  # leaves them: the zero follows
-        typist.key("g", 0.1)  # fixation: a judgment before its prompt
+        typist.key("g", 0.2)  # fixation (0.5 s): a judgment before its prompt
         typist.key("3", 1.0)  # the rating
         typist.key("g", 0.3)  # the judgment
         typist.key("4", 1.0)  # trial 2: a rating, then Escape: the trial restarts, the rating with it
@@ -192,4 +192,5 @@ def test_a_session_logs_every_key_on_the_monotonic_clock_and_sends_lsl_markers(x
         assert connection.execute("SELECT COUNT(*) FROM key_events").fetchone()[0] == len(keys)
     finally:
         connection.close()
-    assert Path(events.with_suffix(".json")).is_file()
+    onset = json.loads(events.with_suffix(".json").read_text())["onset"]["Description"]
+    assert "the session's zero" in onset and f"at {clock['zero_utc']} (UTC)" in onset, onset

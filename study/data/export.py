@@ -9,7 +9,7 @@
   levels) and the stimulus presentation (display mode, refresh rate, frame statistics). BIDS
   labels are alphanumeric, so a label is the participant ID without ``-`` and ``_`` (``sim-01``
   -> ``sub-sim01``); ``participants.tsv`` keeps the ID. ``onset`` is the stimulus onset flip in
-  seconds from the start of the trial's session (``session_id``), so each session has its own
+  seconds from the zero of the trial's session (``session_id``; ``session_clocks``), so each session has its own
   events file: a participant with one session has no ``run-`` entity, a resumed one has
   ``run-1``, ``run-2``, ... in session order. ``duration`` is the time the stimulus was shown,
   ``trial_type`` the condition.
@@ -498,13 +498,14 @@ def export_bids(store: StudyStore, folder: Path, labels: dict[str, str] | None =
     descriptions["trial_type"] = {**descriptions["trial_type"], "Levels": levels}
     pauses = pauses_frame(store)
     keys = keys_frame(store)
+    zeros = {row[0]: row[1:] for row in store.session_clocks(("session_id", "zero", "zero_utc", "zero_monotonic_s"))}
     for participant_id, rows in frame.groupby("participant_id", sort=False):
         label = labels[participant_id]
         beh = folder / f"sub-{label}" / "beh"
         sessions = sorted(rows["session_id"].unique())
         files = []
         for run, session_id in enumerate(sessions, start=1):
-            # One events file per session: onsets count from that session's start.
+            # One events file per session: onsets count from that session's zero.
             runs = rows[rows["session_id"] == session_id]
             entity = f"_run-{run}" if len(sessions) > 1 else ""
             base = beh / f"sub-{label}_task-depth{entity}_events"
@@ -545,6 +546,11 @@ def export_bids(store: StudyStore, folder: Path, labels: dict[str, str] | None =
                 },
                 "StimulusPresentation": presentation_summary(runs, store),
             }
+            if session_id in zeros:  # a person's session: its zero, to align it with other recordings
+                zero, utc, monotonic = zeros[session_id]
+                sidecar["onset"] = {**sidecar["onset"], "Description": (
+                    f"{sidecar['onset']['Description']} This session's zero: {zero}, at {utc} (UTC), "
+                    f"{monotonic:.6f} s on the machine's monotonic clock (CLOCK_MONOTONIC; LSL's local_clock)")}
             write_atomically(base.with_suffix(".json"), json.dumps(sidecar, indent=2) + "\n")
             files.append(base.with_suffix(".tsv"))
         _remove_stale_events(beh, label, files)

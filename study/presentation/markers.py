@@ -21,6 +21,7 @@ on another machine).
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Callable
 
 from study.presentation.clock import clock_offset
@@ -49,6 +50,9 @@ class LslMarkers:
         """Push ``marker`` (JSON) stamped at ``flip_clock_s`` (the flips' clock) on LSL's clock."""
         self.outlet.push_sample([json.dumps(marker, separators=(",", ":"))], flip_clock_s + self.offset_s)
 
-    def close(self) -> None:
-        """Close the outlet (inlets see the stream end)."""
+    def close(self, linger_s: float = 0.5) -> None:
+        """Close the outlet (inlets see the stream end), ``linger_s`` after the last marker where an inlet is
+        connected: liblsl has no flush, and an outlet destroyed at once may never send its last markers."""
+        if self.outlet.have_consumers():
+            time.sleep(linger_s)
         del self.outlet
