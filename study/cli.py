@@ -467,6 +467,7 @@ def run_person(args) -> int:
     from study.design.stimuli import StudyStimuli, describe_fits
     from study.presentation.display import interleave_problem
     from study.presentation.display_check import display_check_verdict, passed_check
+    from study.presentation.markers import lsl_problem
     from study.presentation.presenter import SessionAborted, WindowPresenter, check_fits, frame_sizes
     from study.session.checks import Checks, check_store, create_store
     from study.session.run import run_participant
@@ -477,6 +478,8 @@ def run_person(args) -> int:
     checks = Checks(collect=True)  # a person's run names every reason at once
     checks.run(check_participant_id, args.participant)
     if problem := interleave_problem(layout, args.fullscreen):
+        checks.add(problem)
+    if args.lsl and (problem := lsl_problem()):
         checks.add(problem)
     protocol, fits = shown_protocol(protocol, args, layout, checks.reasons)
     stimuli = checks.run(StudyStimuli, protocol, args.stand_in, args.override_brightness)  # volumes, probes

@@ -162,3 +162,18 @@ def test_without_psychtoolbox_the_window_falls_back_to_the_callback_and_says_why
         window.close()
     with pytest.raises(InputError, match="--keys psychtoolbox: psychtoolbox does not load"):
         Window(Layout("mono"), size=(64, 48), key_backend="psychtoolbox")
+
+
+def test_lsl_without_pylsl_is_refused_before_anything_is_written(tmp_path, monkeypatch):
+    """``run --lsl`` where pylsl does not load: one line among the refusals, no database."""
+    import sys
+
+    from helpers import PILOT_WINDOW, assert_one_line_error, run_cli
+
+    monkeypatch.setitem(sys.modules, "pylsl", None)  # import pylsl: ImportError
+    monkeypatch.delenv("DISPLAY", raising=False)  # no window either (and no PsychHID in this process)
+    data = tmp_path / "s.db"
+    code, _, err = run_cli("run", ROOT / "protocols/demo.toml", "--participant", "P01", "--data", data, "--lsl",
+                           *PILOT_WINDOW, "--keys", "glfw")  # fmt: skip
+    assert_one_line_error(code, err)
+    assert "--lsl: pylsl does not load" in err and "thaumatrope[lsl]" in err and not data.exists()

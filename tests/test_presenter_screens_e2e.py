@@ -106,6 +106,10 @@ def test_keys_pressed_before_the_instructions_are_dropped_and_counted(tmp_path, 
         validate(row, "trial", "trial row")
         assert row["key_backend"] == KBQUEUE_BACKEND and row["key_clock"] == "glfw.get_time (s)"
         assert row["practice"] is False and row["pauses"] == 0
+    early = database_document(data)["key_events"][:3]  # logged where they fell, and why they were dropped
+    assert [(k["key"], k["screen"], k["fate"], k["order_position"]) for k in early] == [
+        (key, "checking_display", "before_onset", 1) for key in ("space", "3", "g")
+    ]
 
 
 def test_escape_blanks_the_stimulus_and_the_trial_restarts_with_clean_times(tmp_path, cache):

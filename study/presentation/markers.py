@@ -30,14 +30,23 @@ from thaumatrope.errors import InputError
 INSTALL_HINT = "pip install 'thaumatrope[lsl]'"
 
 
+def lsl_problem() -> str | None:
+    """Why ``--lsl`` cannot send markers here (None: pylsl and its liblsl load)."""
+    try:
+        import pylsl  # noqa: F401
+    except (ImportError, RuntimeError) as error:  # pylsl raises RuntimeError when liblsl is missing
+        return f"--lsl: pylsl does not load ({error}; {INSTALL_HINT})"
+    return None
+
+
 class LslMarkers:
     """An LSL marker outlet for one session; :meth:`send` pushes a marker stamped on the flips' clock."""
 
     def __init__(self, study: str, participant_id: str, session_id: int, flip_clock: Callable[[], float]) -> None:
-        try:
-            import pylsl
-        except (ImportError, RuntimeError) as error:  # pylsl raises RuntimeError when liblsl is missing
-            raise InputError(f"--lsl: pylsl does not load ({error}; {INSTALL_HINT})") from None
+        if problem := lsl_problem():
+            raise InputError(problem)
+        import pylsl
+
         self.source_id = f"thaumatrope/{study}/{participant_id}/{session_id}"
         info = pylsl.StreamInfo(
             f"thaumatrope {study}", "Markers", 1, pylsl.IRREGULAR_RATE, pylsl.cf_string, self.source_id
