@@ -31,7 +31,8 @@ BENCHMARKS = (
     ("scale", True, False),        # volumes 64^3..512^3, images 256x192..1920x1080
     ("failures", True, False),     # where methods fail
     ("frame_cost", False, True),   # one presented frame
-    ("key_latency", False, True),  # how late a key is stamped
+    ("key_latency", True, True),   # how late each key backend stamps a key
+    ("clocks", True, False),       # GetSecs, the wall, monotonic and LSL clocks against the flips'
 )
 
 

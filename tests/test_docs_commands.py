@@ -23,10 +23,11 @@ DOCS = sorted((ROOT / "docs").glob("*.md")) + [ROOT / "README.md"]
 COMMAND = re.compile(r"python -m (benchmarks(?:\.(?:\w+|<name>))+)([^`#()\n]*)")
 #: What a placeholder of the docs stands for when the command is parsed.
 PLACEHOLDERS = {"BASE": "HEAD~1", "NEW": "HEAD"}
-#: The documented commands run here, in their quick form: (module, arguments), under Xvfb.
+#: The documented commands run here, in their quick form: (module, arguments), under Xvfb (the window ones).
 RUNS = (
     ("benchmarks.key_latency", ["--quick"]),
     ("benchmarks.frame_cost", ["--frames", "10", "--size", "160x120"]),  # no quick form: a minimal size
+    ("benchmarks.clocks", ["--quick"]),
 )
 
 PARSE_ONLY = """
