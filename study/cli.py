@@ -303,7 +303,7 @@ def add_display_arguments(parser) -> None:
     )
     parser.add_argument(
         "--keys",
-        choices=("auto", "psychtoolbox", "glfw"),
+        choices=("auto", "psychtoolbox", "glfw"),  # study.presentation.keys.KEY_BACKENDS (not imported: glfw)
         default="auto",
         help="what stamps the keys: psychtoolbox's keyboard queue (X server event times), glfw's key callback, "
              "or auto (default): the queue where psychtoolbox loads, else the callback (each trial row names it)",

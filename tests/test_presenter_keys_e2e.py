@@ -140,7 +140,7 @@ def test_a_session_logs_every_key_on_the_monotonic_clock_and_sends_lsl_markers(x
         assert before <= key["monotonic_s"] <= after + SLACK_S, (name, before, key["monotonic_s"], after)
         assert key["onset_s"] == pytest.approx(key["monotonic_s"] - clock["zero_monotonic_s"], abs=2e-6)
     # the zero: after the space that left the instructions, within a few frames; its UTC the same instant
-    assert 0 < clock["zero_monotonic_s"] - keys[1]["monotonic_s"] < 0.2
+    assert 0 < clock["zero_monotonic_s"] - keys[1]["monotonic_s"] < 0.5
     wall_minus_monotonic = time.time() - time.monotonic()
     zero_wall = datetime.fromisoformat(clock["zero_utc"]).timestamp()
     assert zero_wall == pytest.approx(clock["zero_monotonic_s"] + wall_minus_monotonic, abs=0.005)

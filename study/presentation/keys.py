@@ -5,8 +5,8 @@
 keyboard from the X server (XInput2) and stamps it with the event's time, on Psychtoolbox's
 clock ``GetSecs`` (on Linux ``CLOCK_REALTIME``, as ``time.time``). The window flips on glfw's
 clock (``glfw.get_time``: ``CLOCK_MONOTONIC`` less glfw's start), so every stamp is moved to it
-by the offset between the two clocks (:func:`study.presentation.clock.clock_offset`), measured anew at each read, so a
-step of the wall clock (NTP) between reads moves no stamp by more than that read's uncertainty.
+by the offset between the two clocks (:func:`study.presentation.clock.clock_offset`), measured
+anew at each read: a step of the wall clock (NTP) between reads moves no stamp.
 A stamp does not wait for a poll: it is the X server's time of the event, whenever it is read.
 
 Where ``psychtoolbox`` does not load (not installed, ``libjack`` missing, no keyboard), the
@@ -114,6 +114,8 @@ def open_key_queue(choice: str) -> tuple[KbQueueKeys | None, str | None]:
 
     ``auto``: the queue where psychtoolbox loads; ``psychtoolbox``: the queue or RuntimeError; ``glfw``: none.
     """
+    if choice not in KEY_BACKENDS:
+        raise ValueError(f"key backend {choice!r}: one of {KEY_BACKENDS}")
     if choice == "glfw":
         return None, None
     try:

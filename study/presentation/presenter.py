@@ -20,8 +20,8 @@ while the window was busy, or pressed before the screen appeared) are dropped an
 the row (``dropped_keys``). Keys before their prompt, auto-repeats and keys outside the
 mapping are ignored and counted. Every key press is logged (``key_events``): its stamp, the
 screen it fell on and what became of it (:data:`KEY_FATES`). With ``run --lsl`` the screens,
-onsets and keys go out as Lab Streaming Layer markers too (:mod:`study.presentation.markers`). Escape blanks the screen
-and asks for confirmation: Y aborts (:class:`SessionAborted`); any other key goes on, and a
+onsets and keys go out as Lab Streaming Layer markers too (:mod:`study.presentation.markers`).
+Escape blanks the screen and asks for confirmation: Y aborts (:class:`SessionAborted`); any other key goes on, and a
 trial interrupted at its fixation or stimulus restarts from its fixation, so its times are
 those of an uninterrupted showing; each dialog is a row of ``pause_events``.
 
@@ -289,8 +289,8 @@ class WindowPresenter:
         if name != self.shown[-1][1]:
             self.shown.append((flip, name))
             trial = self.trial
-            self._mark({"event": "screen", "screen": name, "trial": trial and trial.position,
-                        "practice": trial and trial.practice}, flip)  # fmt: skip
+            self._mark({"event": "screen", "screen": name, "trial": trial.position if trial else None,
+                        "practice": trial.practice if trial else None}, flip)  # fmt: skip
         return flip
 
     def _mark(self, marker: dict, flip_clock_s: float) -> None:
