@@ -18,6 +18,7 @@ from analysis.check import infer_schema
 from data_schema import validate, validate_table
 from study.data.store import StudyStore
 from study.design.protocol import load_protocol
+from study.presentation.keys import KBQUEUE_BACKEND
 from study.presentation.presenter import ABORT_TEXT, progress_text, screen_texts
 from study.presentation.text import font, text_screen
 
@@ -104,8 +105,12 @@ def test_keys_pressed_before_the_instructions_are_dropped_and_counted(tmp_path, 
     assert rows[0]["dropped_keys"] == 3 and [r["dropped_keys"] for r in rows[1:]] == [0, 0, 0]
     for row in rows:
         validate(row, "trial", "trial row")
-        assert row["key_backend"].startswith("glfw key callback") and row["key_clock"] == "glfw.get_time (s)"
+        assert row["key_backend"] == KBQUEUE_BACKEND and row["key_clock"] == "glfw.get_time (s)"
         assert row["practice"] is False and row["pauses"] == 0
+    early = database_document(data)["key_events"][:3]  # logged where they fell, and why they were dropped
+    assert [(k["key"], k["screen"], k["fate"], k["order_position"]) for k in early] == [
+        (key, "checking_display", "before_onset", 1) for key in ("space", "3", "g")
+    ]
 
 
 def test_escape_blanks_the_stimulus_and_the_trial_restarts_with_clean_times(tmp_path, cache):
@@ -161,6 +166,7 @@ def test_escape_blanks_the_stimulus_and_the_trial_restarts_with_clean_times(tmp_
     assert csv_pause["dialog_s"] == pytest.approx(pause["dialog_s"]) and csv_pause["screen"] == "stimulus"
     events_file = tmp_path / "bids/sub-P11/beh/sub-P11_task-depth_run-1_events.tsv"
     events = validate_table(events_file, "bids_events", "\t", ("n/a",))
+    events = [e for e in events if e["trial_type"] != "key"]  # the key presses among them: their own test
     assert [e["trial_type"] == "pause" for e in events] == [True, False, False, False, False]  # by onset: then trial 1
     assert events[0]["duration"] == pytest.approx(pause["dialog_s"]) and events[0]["pause_outcome"] == "resumed"
     assert events[0]["order_position"] == 1 and events[1]["onset"] > events[0]["onset"] + events[0]["duration"]

@@ -71,7 +71,7 @@ def test_bids_dataset(simulated_db, tmp_path):
         assert sidecar[column]["Description"], column
     assert sidecar["onset"]["Units"] == sidecar["rating_rt_s"]["Units"] == "s"
     assert set(sidecar["trial_type"]["Levels"]) == {
-        *(f"{p}{c}" for p in ("", "practice_") for c in ("traditional", "static", "thaumatrope")), "pause"}
+        *(f"{p}{c}" for p in ("", "practice_") for c in ("traditional", "static", "thaumatrope")), "pause", "key"}
     presentation = sidecar["StimulusPresentation"]
     assert presentation["Simulated"] is True and presentation["DisplayMode"] == ["simulated"]
     assert presentation["RefreshRate"] is None and "not applicable" in presentation["FrameStatistics"]

@@ -9,16 +9,21 @@
   levels) and the stimulus presentation (display mode, refresh rate, frame statistics). BIDS
   labels are alphanumeric, so a label is the participant ID without ``-`` and ``_`` (``sim-01``
   -> ``sub-sim01``); ``participants.tsv`` keeps the ID. ``onset`` is the stimulus onset flip in
-  seconds from the start of the trial's session (``session_id``), so each session has its own
-  events file: ``run-1``, ``run-2``, ... in session order (``run-1`` alone for a participant with one
-  session). Rows are in presentation order (the CSV's too: per session the practice trials, then the
-  trials). ``duration`` is the time the stimulus was shown, ``trial_type`` the condition, or
-  ``practice_<condition>`` for a practice trial.
+  seconds from the zero of the trial's session (``session_id``; ``session_clocks``), so each session
+  has its own events file: ``run-1``, ``run-2``, ... in session order (``run-1`` alone for a
+  participant with one session). Rows are in presentation order (the CSV's too: per session the
+  practice trials, then the trials). ``duration`` is the time the stimulus was shown,
+  ``trial_type`` the condition, or ``practice_<condition>`` for a practice trial.
 - Pause events (the experimenter's Escape dialogs, table ``pause_events``): in the CSV export a
   second file beside the first (``trials.csv`` -> ``trials_pauses.csv``); in BIDS, rows of
   ``trial_type`` ``pause`` among the trials of their session's events file (``onset`` the
   dialog's onset, ``duration`` the dialog's, ``pause_*`` columns; a dialog before the first
   fixation of a session has no onset on the session clock and is in the CSV only).
+- Key events (every key press of a person's session, table ``key_events``): in the CSV export a
+  tab-separated file beside the first (``trials.csv`` -> ``trials_keys.tsv``,
+  ``data_schema/keys_tsv.schema.json``); in BIDS, rows of ``trial_type`` ``key`` among the trials
+  of their session's events file (``onset`` the key's stamp, negative before the session's zero;
+  ``duration`` 0; ``key_*`` columns).
 
 Simulated studies and stand-in volumes are named as such in the CSV (``simulated``,
 ``stand_in``), in every events file and sidecar, in ``participants.tsv`` and in the dataset
@@ -160,9 +165,11 @@ def export_csv(store: StudyStore, path: Path, force: bool = False) -> int:
     path = Path(path)
     check_csv_target(path, store, force)
     check_csv_target(pauses_path(path), store, force, ",".join(("study", *PAUSE_COLUMNS)))
+    check_csv_target(keys_path(path), store, force, "\t".join(("study", *KEY_COLUMNS)))
     frame = trials_frame(store)
     write_atomically(path, frame.to_csv(index=False))
     write_atomically(pauses_path(path), pauses_frame(store).to_csv(index=False))
+    write_atomically(keys_path(path), keys_frame(store).to_csv(sep="\t", index=False, na_rep="n/a"))
     return len(frame)
 
 
@@ -205,6 +212,57 @@ def pause_events(frame: pd.DataFrame) -> pd.DataFrame:
         }
     )
 
+
+#: Columns of a key event (``key_events``, written by the window presenter), in the exports' order.
+KEY_COLUMNS = ("participant_id", "session_id", "order_position", "practice", "screen", "key", "onset_s",
+               "monotonic_s", "fate")  # fmt: skip
+
+
+def keys_path(path: Path) -> Path:
+    """The key-event TSV beside the trial CSV ``path``: ``trials.csv`` -> ``trials_keys.tsv``."""
+    return path.with_name(f"{path.stem}_keys.tsv")
+
+
+def keys_frame(store: StudyStore) -> pd.DataFrame:
+    """Every key press of the study (``data_schema/keys_tsv.schema.json``), in the order pressed per session:
+    empty where no person's session has run."""
+    frame = pd.DataFrame(store.key_events(KEY_COLUMNS), columns=list(KEY_COLUMNS))
+    frame = frame.astype({"order_position": "Int64", "practice": "boolean"})
+    frame.insert(0, "study", store.name)
+    return frame
+
+
+def key_events(frame: pd.DataFrame) -> pd.DataFrame:
+    """Key presses as BIDS events rows (``trial_type`` ``key``, ``duration`` 0): those with an onset on the
+    session clock (a session that ended before its zero has none)."""
+    frame = frame[frame["onset_s"].notna()]
+    return pd.DataFrame(
+        {
+            "onset": frame["onset_s"],
+            "duration": 0.0,
+            "trial_type": "key",
+            "study": frame["study"],
+            "participant_id": frame["participant_id"],
+            "session_id": frame["session_id"],
+            "order_position": frame["order_position"],
+            "practice": frame["practice"],
+            "key_name": frame["key"],
+            "key_screen": frame["screen"],
+            "key_fate": frame["fate"],
+        }
+    )
+
+
+#: BIDS sidecar entries of the key columns of an events file.
+KEY_DESCRIPTIONS = {
+    "key_name": {"Description": "trial_type key: the key pressed, as the window names it (r, 3, space, escape)"},
+    "key_screen": {"Description": "trial_type key: the screen up at the key's stamp (study database key_events)"},
+    "key_fate": {
+        "Description": "trial_type key: what became of the key (rating, judgment: the answers; continue; escape; "
+                       "abort, resume; before_onset, repeat, before_prompt, unmapped, after_answer, rating_restarted: "
+                       "ignored, see the study database's key_events)"
+    },
+}
 
 #: BIDS sidecar entries of the pause columns of an events file.
 PAUSE_DESCRIPTIONS = {
@@ -455,16 +513,19 @@ def export_bids(store: StudyStore, folder: Path, labels: dict[str, str] | None =
     conditions = descriptions["trial_type"].get("Levels", {})
     levels = {**conditions,
               **{f"practice_{name}": f"a practice trial (never analysed): {text}" for name, text in conditions.items()},
-              "pause": "the experimenter's Escape dialog (duration: the dialog's)"}  # fmt: skip
+              "pause": "the experimenter's Escape dialog (duration: the dialog's)",
+              "key": "a key press (onset: its stamp; every key of the session, key_* columns)"}  # fmt: skip
     descriptions["trial_type"] = {**descriptions["trial_type"], "Levels": levels}
     pauses = pauses_frame(store)
+    keys = keys_frame(store)
+    zeros = {row[0]: row[1:] for row in store.session_clocks(("session_id", "zero", "zero_utc", "zero_monotonic_s"))}
     for participant_id, rows in frame.groupby("participant_id", sort=False):
         label = labels[participant_id]
         beh = folder / f"sub-{label}" / "beh"
         sessions = sorted(rows["session_id"].unique())
         files = []
         for run, session_id in enumerate(sessions, start=1):
-            # One events file per session: onsets count from that session's start.
+            # One events file per session: onsets count from that session's zero.
             runs = rows[rows["session_id"] == session_id]
             base = beh / f"sub-{label}_task-depth_run-{run}_events"
             events = runs.rename(columns={v: k for k, v in EVENTS_COLUMNS.items()})
@@ -477,7 +538,15 @@ def export_bids(store: StudyStore, folder: Path, labels: dict[str, str] | None =
                 pause_rows = session_pauses.assign(participant_status=events["participant_status"].iloc[0])
                 events = pd.concat([events.astype(object), pause_rows.astype(object)])  # object: integers stay integers
                 events = events.sort_values("onset", kind="stable")
-            events = events.reindex(columns=list(descriptions) + list(PAUSE_DESCRIPTIONS) + ["participant_status"])
+            session_keys = key_events(
+                keys[(keys["participant_id"] == participant_id) & (keys["session_id"] == session_id)]
+            )
+            if len(session_keys):  # every key among the trials, by onset
+                key_rows = session_keys.assign(participant_status=events["participant_status"].iloc[0])
+                events = pd.concat([events.astype(object), key_rows.astype(object)])
+                events = events.sort_values("onset", kind="stable")
+            events = events.reindex(columns=list(descriptions) + list(PAUSE_DESCRIPTIONS) + list(KEY_DESCRIPTIONS)
+                                    + ["participant_status"])  # fmt: skip
             events = events.assign(participant_id=f"sub-{label}")
             write_atomically(base.with_suffix(".tsv"), events.to_csv(sep="\t", index=False, na_rep="n/a"))
             sidecar = {
@@ -488,6 +557,7 @@ def export_bids(store: StudyStore, folder: Path, labels: dict[str, str] | None =
                 **institution,
                 **descriptions,
                 **PAUSE_DESCRIPTIONS,
+                **KEY_DESCRIPTIONS,
                 "participant_id": {
                     "Description": "BIDS subject (sub-<label>, as the folder); participants.tsv maps it "
                     "to the study's pseudonymous ID (source_id)"
@@ -497,6 +567,11 @@ def export_bids(store: StudyStore, folder: Path, labels: dict[str, str] | None =
                 },
                 "StimulusPresentation": presentation_summary(runs, store),
             }
+            if session_id in zeros:  # a person's session: its zero, to align it with other recordings
+                zero, utc, monotonic = zeros[session_id]
+                sidecar["onset"] = {**sidecar["onset"], "Description": (
+                    f"{sidecar['onset']['Description']} This session's zero: {zero}, at {utc} (UTC), "
+                    f"{monotonic:.6f} s on the machine's monotonic clock (CLOCK_MONOTONIC; LSL's local_clock)")}
             write_atomically(base.with_suffix(".json"), json.dumps(sidecar, indent=2) + "\n")
             files.append(base.with_suffix(".tsv"))
         _remove_stale_events(beh, label, files)
