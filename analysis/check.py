@@ -32,6 +32,7 @@ NAMED = (
     (r".*_events\.tsv", "bids_events"),
     (r"table\d+_full\.csv", "analysis_comparison"),
     (r"table\d+_models\.csv", "analysis_models"),
+    (r"table\d+_across\.csv", "analysis_across"),
     (r"table\d+\.csv", "analysis_paper_table"),
     (r"response_times_.*\.csv", "analysis_response_times"),
     (r"presentation_.*\.csv", "analysis_presentation"),
@@ -41,6 +42,7 @@ NAMED = (
     (r"display-checks\.json", "display_checks"),
 )
 TABLE_SCHEMAS = {"bids_participants", "bids_events", "analysis_comparison", "analysis_models", "analysis_paper_table",
+                 "analysis_across",
                  "analysis_response_times", "analysis_presentation", "trials_csv", "brightness"}
 
 

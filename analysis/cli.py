@@ -37,7 +37,7 @@ def analyze_study(data, out: Path):
         rating_figure,
         speed_accuracy_figure,
     )
-    from analysis.models import format_models, model_frame
+    from analysis.models import across_caption, across_datasets_frame, format_across, format_models, model_frame
     from analysis.report import StudyResult
     from analysis.tables import (
         beyond_layout,
@@ -69,6 +69,12 @@ def analyze_study(data, out: Path):
             f"\n\n{table_notes(comparison)}\n\n" + to_markdown(mark_stand_ins(formatted, data.stand_in_datasets)),
         )
         result.models.append((spec, models, formatted))
+        across = across_datasets_frame(data, spec).assign(data_origin=data.origin)
+        across_text, caption = format_across(across), across_caption(across, spec)
+        write_atomically(out / f"{spec.name}_across.csv", across.to_csv(index=False))
+        write_atomically(out / f"{spec.name}_across.md", f"{spec.caption} One model across datasets. {caption}"
+                         f"\n\n{table_notes(comparison)}\n\n" + to_markdown(across_text))
+        result.across.append((spec, across, across_text, caption))
         result.figures.append(paper_figure(data, spec, out)[0].name)
         result.figures.append(pooled_figure(data, spec, out)[0].name)
     result.figures.append(rating_figure(data, out)[0].name)

@@ -18,6 +18,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
 from dataclasses import dataclass, replace
@@ -32,7 +33,7 @@ from statsmodels.tools.sm_exceptions import ConvergenceWarning
 from analysis.tables import TABLES, TableSpec
 from study.design.assignment import design
 from study.design.protocol import Protocol
-from study.observers.simulate import ObserverModel
+from study.observers.simulate import ObserverModel, shifted_probability
 
 ALTERNATIVE_NAMES = {"two-sided": "two-sided", "greater": "larger", "less": "smaller"}
 #: The fewest participants an analytic answer gives (Student's t needs two per group).
@@ -82,21 +83,25 @@ class DesignArrays:
     """A protocol's design as arrays (one entry per planned trial)."""
 
     participant: np.ndarray
+    scene: np.ndarray  # index into protocol.scenes
     dataset: np.ndarray
     condition: np.ndarray
     p_correct: np.ndarray
-    rating_cdf: dict[str, np.ndarray]  # per condition: cumulative probabilities of the ratings 0-5
+    rating_cdf: np.ndarray  # per trial: P(rating <= k) for k = 0..4 of an average participant and scene
 
 
 def design_arrays(protocol: Protocol, model: ObserverModel, participants: int) -> DesignArrays:
     """Every planned trial of ``protocol`` with ``participants`` slots, with the model's probabilities."""
     trials = [t for slot in design(replace(protocol, participants=participants)) for t in slot]
+    scene_index = {scene.name: i for i, scene in enumerate(protocol.scenes)}
+    cdf = {condition: np.minimum(np.cumsum(model.rating[condition])[:-1], 1.0) for condition in protocol.conditions}
     return DesignArrays(
         participant=np.array([t.slot for t in trials]),
+        scene=np.array([scene_index[t.scene] for t in trials]),
         dataset=np.array([t.dataset for t in trials]),
         condition=np.array([t.condition for t in trials]),
         p_correct=np.array([model.probability_correct(t.dataset, t.condition) for t in trials]),
-        rating_cdf={condition: np.cumsum(model.rating[condition]) for condition in protocol.conditions},
+        rating_cdf=np.array([cdf[t.condition] for t in trials]),
     )
 
 
@@ -113,6 +118,19 @@ def _student_p(x: np.ndarray, y: np.ndarray, alternative: str) -> np.ndarray:
 
 
 @dataclass(frozen=True)
+class StudyDraws:
+    """The random numbers of whole studies on one design (simulations x trials): a uniform per
+    trial and measure, and each trial's participant + scene intercept per measure (0 without
+    ``[variance]``). :func:`answer` turns them into answers for given probabilities."""
+
+    design: DesignArrays
+    correct_uniform: np.ndarray
+    rating_uniform: np.ndarray
+    correct_shift: np.ndarray | None  # log odds; None: no variance
+    rating_shift: np.ndarray | None  # cumulative-logit scale; None: no variance
+
+
+@dataclass(frozen=True)
 class SimulatedStudies:
     """Whole studies drawn on one design: the measures as (simulations x trials) arrays."""
 
@@ -121,19 +139,58 @@ class SimulatedStudies:
     rating: np.ndarray  # int8, 0-5
 
 
+def draw_studies(
+    protocol: Protocol, model: ObserverModel, participants: int, simulations: int = 1000, seed: int = 0,
+) -> StudyDraws:
+    """The random numbers of ``simulations`` studies of ``protocol`` with ``participants`` slots; the
+    intercepts of participant slot i and scene j are normal with ``protocol.variance``'s SDs."""
+    arrays = design_arrays(protocol, model, participants)
+    rng = np.random.default_rng(seed)
+    shape = (simulations, len(arrays.p_correct))
+    correct_uniform, rating_uniform = rng.random(shape), rng.random(shape)
+    person = rng.standard_normal((simulations, participants, 2))
+    scene = rng.standard_normal((simulations, len(protocol.scenes), 2))
+    variance = protocol.variance
+
+    def shift(measure: int, person_sd: float, scene_sd: float) -> np.ndarray | None:
+        if person_sd == 0 and scene_sd == 0:
+            return None
+        return person_sd * person[:, arrays.participant, measure] + scene_sd * scene[:, arrays.scene, measure]
+
+    return StudyDraws(arrays, correct_uniform, rating_uniform,
+                      shift(0, variance.participant_sd_logit, variance.scene_sd_logit),
+                      shift(1, variance.participant_sd_rating, variance.scene_sd_rating))
+
+
+def answer(draws: StudyDraws, p_correct: np.ndarray | None = None, rating_cdf: np.ndarray | None = None,
+           trials: np.ndarray | None = None) -> SimulatedStudies:
+    """The answers of the drawn studies with the design's probabilities (or those given, per trial),
+    on all trials or the ``trials`` mask: correct when u < logistic(logit(p) + shift); the rating is
+    the number of thresholds logistic(logit(P(rating <= k)) - shift) below its u."""
+    arrays = draws.design
+    keep = np.ones(len(arrays.p_correct), bool) if trials is None else trials
+    p = (arrays.p_correct if p_correct is None else p_correct)[keep]
+    cdf = (arrays.rating_cdf if rating_cdf is None else rating_cdf)[keep]
+    if draws.correct_shift is None:
+        correct = draws.correct_uniform[:, keep] < p
+    else:
+        correct = draws.correct_uniform[:, keep] < shifted_probability(p, draws.correct_shift[:, keep])
+    u = draws.rating_uniform[:, keep]
+    rating = np.zeros(u.shape, dtype=np.int8)
+    for k in range(cdf.shape[1]):
+        threshold = cdf[:, k] if draws.rating_shift is None else shifted_probability(
+            cdf[:, k], -draws.rating_shift[:, keep])
+        rating += u > threshold
+    design_kept = DesignArrays(*(getattr(arrays, f.name)[keep] for f in dataclasses.fields(arrays)))
+    return SimulatedStudies(design_kept, correct, rating)
+
+
 def simulate_studies(
     protocol: Protocol, model: ObserverModel, participants: int, simulations: int = 1000, seed: int = 0,
 ) -> SimulatedStudies:
-    """``simulations`` studies of ``protocol`` with ``participants`` slots answered by ``model``."""
-    arrays = design_arrays(protocol, model, participants)
-    rng = np.random.default_rng(seed)
-    correct = rng.random((simulations, len(arrays.p_correct))) < arrays.p_correct
-    uniform = rng.random((simulations, len(arrays.p_correct)))
-    rating = np.empty(uniform.shape, dtype=np.int8)
-    for condition, cdf in arrays.rating_cdf.items():  # rating = how many cumulative probabilities lie below u
-        in_condition = arrays.condition == condition
-        rating[:, in_condition] = np.minimum(np.searchsorted(cdf, uniform[:, in_condition]), 5)
-    return SimulatedStudies(arrays, correct, rating)
+    """``simulations`` studies of ``protocol`` with ``participants`` slots answered by ``model``
+    (with the participant and scene variation of ``protocol.variance``)."""
+    return answer(draw_studies(protocol, model, participants, simulations, seed))
 
 
 def rejection_rates(
@@ -219,4 +276,77 @@ def search_participants(
             "participants": chosen, "power": row["rejection_rate"], "CI95_low": row["CI95_low"],
             "CI95_high": row["CI95_high"], "simulations": simulations, "search_low": low, "search_high": high,
         })
+    return pd.DataFrame(records)
+
+
+#: The largest effect the sensitivity search tries (log odds; cumulative log odds for ratings).
+MAX_EFFECT_LOGIT = 6.0
+#: The sensitivity search stops when the effect is known to this width (log odds).
+EFFECT_TOLERANCE = 0.005
+
+
+def effect_probabilities(draws: StudyDraws, spec: TableSpec, dataset: str, effect: float) -> tuple[np.ndarray, ...]:
+    """Per trial, the probabilities with condition ``spec.x`` in ``dataset`` set ``effect`` log odds from
+    ``spec.y`` in the direction the test looks (two-sided: upwards): correct rates on the log-odds
+    scale, ratings on the cumulative-logit scale (the latent rating moved up)."""
+    arrays = draws.design
+    signed = -effect if spec.alternative == "less" else effect
+    in_dataset = arrays.dataset == dataset
+    in_x, in_y = in_dataset & (arrays.condition == spec.x), in_dataset & (arrays.condition == spec.y)
+    p_correct, cdf = arrays.p_correct.copy(), arrays.rating_cdf.copy()
+    p_correct[in_x] = shifted_probability(p_correct[in_y][0], signed)
+    cdf[in_x] = shifted_probability(cdf[in_y][0], -signed)
+    return p_correct, cdf, in_x | in_y
+
+
+def sensitivity(
+    protocol: Protocol, model: ObserverModel, participants: int, target: float = 0.8, simulations: int = 1000,
+    alpha: float = 0.05, seed: int = 0,
+) -> pd.DataFrame:
+    """Per table and dataset, the smallest effect the test detects with power >= ``target`` at ``participants``.
+
+    The effect is condition x's distance from condition y (the model's y, per dataset) in log odds,
+    for an average participant on an average scene: of a correct judgment (Tables 3 and 5) or of
+    the cumulative logit of the rating (Tables 2 and 4). One set of draws (``seed``) serves every
+    effect (common random numbers: each answer moves one way with the effect), bisected on
+    [0, :data:`MAX_EFFECT_LOGIT`] to :data:`EFFECT_TOLERANCE`; ``reached`` is False where even the
+    largest effect falls short. ``x_at_effect``: x's correct rate or mean rating at that effect (an
+    average participant and scene), beside ``y_value``, y's.
+    """
+    draws = draw_studies(protocol, model, participants, simulations, seed)
+    records = []
+    for spec in (s for s in TABLES if s.conditions == frozenset(protocol.conditions)):
+        for dataset in protocol.datasets_in_order():
+            def power_at(effect: float, spec=spec, dataset=dataset) -> tuple[float, float, float]:
+                p_correct, cdf, trials = effect_probabilities(draws, spec, dataset, effect)
+                studies = answer(draws, p_correct, cdf, trials)
+                values = getattr(studies, spec.measure).astype(float)
+                arrays = studies.design
+                p = _student_p(values[:, arrays.condition == spec.x], values[:, arrays.condition == spec.y],
+                               spec.alternative)
+                rejected = int(np.sum(p < alpha))
+                low, high = proportion_confint(rejected, simulations, alpha=0.05, method="beta")
+                return rejected / simulations, low, high
+
+            fails, passes = 0.0, MAX_EFFECT_LOGIT
+            reached = power_at(passes)[0] >= target
+            while reached and passes - fails > EFFECT_TOLERANCE:
+                middle = (fails + passes) / 2
+                fails, passes = (fails, middle) if power_at(middle)[0] >= target else (middle, passes)
+            power, low, high = power_at(passes)
+            p_correct, cdf, _ = effect_probabilities(draws, spec, dataset, passes)
+            arrays = draws.design
+            x = (arrays.dataset == dataset) & (arrays.condition == spec.x)
+            y = (arrays.dataset == dataset) & (arrays.condition == spec.y)
+
+            def value(index: np.ndarray, p_correct=p_correct, cdf=cdf, spec=spec) -> float:
+                first = np.flatnonzero(index)[0]
+                return float(p_correct[first]) if spec.measure == "correct" else float(5 - cdf[first].sum())
+
+            records.append({
+                "table": spec.name, "measure": spec.measure, "dataset": dataset, "participants": participants,
+                "target": target, "reached": reached, "effect_logit": passes, "x": spec.x, "y": spec.y,
+                "y_value": value(y), "x_at_effect": value(x), "power": power, "CI95_low": low, "CI95_high": high,
+                "simulations": simulations,
+            })
     return pd.DataFrame(records)

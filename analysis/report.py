@@ -43,6 +43,8 @@ class StudyResult:
     response_times: pd.DataFrame
     figures: list[str] = field(default_factory=list)  # PNG file names in the report's folder
     left_out: dict[str, str] = field(default_factory=dict)  # table name -> what it left out
+    #: spec, model across datasets (analysis.models.across_datasets_frame), formatted, caption
+    across: list[tuple[TableSpec, pd.DataFrame, pd.DataFrame, str]] = field(default_factory=list)
 
 
 def counts_table(data: TrialData) -> pd.DataFrame:
@@ -138,6 +140,9 @@ def _study_section(result: StudyResult, folder: Path) -> str:
         else:
             parts.append('<p class="changed">Changed conclusions: ' + html.escape(
                 "; ".join(f"{r.dataset}: {r.conclusion_changes}" for r in changed.itertuples())) + "</p>")
+    for spec, _, formatted, caption in result.across:
+        parts.append(f"<h3>One model across datasets for {spec.name.replace('table', 'Table ')}</h3>")
+        parts.append(f"<p>{html.escape(caption)}</p>" + _table_html(formatted))
     parts.append("<h3>Speed and accuracy</h3>" + _table_html(result.response_times.round(3)))
     return "\n".join(parts)
 

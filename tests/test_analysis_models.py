@@ -80,7 +80,10 @@ def test_linear_mixed_model_equals_the_balanced_closed_form():
     assert math.isclose(float(fitted.cov_re.iloc[0, 0]), expected["sigma_u2"], rel_tol=1e-5)
     assert math.isclose(fitted.bse["treated"], expected["se_beta"], rel_tol=1e-5)
     assert math.isclose(result["z"], expected["beta"] / expected["se_beta"], rel_tol=1e-5)
-    assert math.isclose(result["p"], 2 * stats.norm.sf(abs(result["z"])), rel_tol=1e-9)
+    # beta lives in the within-participant stratum alone (the differences d, n - 2 residual df), so
+    # Satterthwaite's df is n - 2 exactly and the p value is the t test of that stratum
+    assert math.isclose(result["dof"], 40 - 2, rel_tol=1e-4)
+    assert math.isclose(result["p"], 2 * stats.t.sf(abs(result["z"]), 38), rel_tol=1e-4)
 
 
 def test_linear_mixed_model_at_the_boundary_is_least_squares():

@@ -126,6 +126,7 @@ def _tables(folder: Path) -> list[tuple[Path, str, str, tuple[str, ...]]]:
     tables += [(p, "analysis_paper_table", ",", ("",)) for p in sorted(analysis.glob("table?.csv"))]
     tables += [(p, "analysis_comparison", ",", ("",)) for p in sorted(analysis.glob("table?_full.csv"))]
     tables += [(p, "analysis_models", ",", ("",)) for p in sorted(analysis.glob("table?_models.csv"))]
+    tables += [(p, "analysis_across", ",", ("",)) for p in sorted(analysis.glob("table?_across.csv"))]
     tables += [(p, "analysis_response_times", ",", ("",)) for p in sorted(analysis.glob("response_times_*.csv"))]
     tables += [(p, "analysis_presentation", ",", ("",)) for p in sorted(analysis.glob("presentation_*.csv"))]
     return tables
@@ -134,6 +135,7 @@ def _tables(folder: Path) -> list[tuple[Path, str, str, tuple[str, ...]]]:
 def test_every_table_written_matches_its_schema(written):
     tables = _tables(written)
     assert sorted({name for _, name, _, _ in tables}) == [
+        "analysis_across",
         "analysis_comparison",
         "analysis_models",
         "analysis_paper_table",
@@ -178,7 +180,8 @@ CORRUPTED_ROWS = {
     "bids_events": [("onset", -1.0), ("trial_type", "plain")],
     "bids_participants": [("participant_id", "sub-sim_01"), ("trials", -1)],
     "analysis_comparison": [("p", 1.5), ("alternative", "one-sided"), ("n_x", -1)],
-    "analysis_models": [("student_p", -0.1), ("glm_p", 0.5)],
+    "analysis_models": [("student_p", -0.1), ("glm_p", 0.5), ("lmm_dof", -1.0)],
+    "analysis_across": [("p", 1.5), ("statistic_name", "chi"), ("scene_sd", -0.1)],
     "analysis_paper_table": [("row", "mean"), ("Engine", "")],
     "analysis_response_times": [("condition", "traditional"), ("correct_rate", 1.2)],
     "analysis_presentation": [("vsync", "maybe"), ("trials", 0)],

@@ -8,7 +8,8 @@ scene files that exist and load, no scene twice, every dataset with exactly two 
 different settings, every scene with probes, and response keys that the participant's window
 can produce (:data:`NAMED_KEYS` or one lower-case character; never ``escape``, which opens the
 abort prompt), all different, and a continue key (``screens.continue_key``) of the same kind.
-Optional: ``[practice] trials``, ``[breaks] every`` and the texts of ``[screens]`` (docs/study.md).
+Optional: ``[practice] trials``, ``[breaks] every`` and the texts of ``[screens]`` (docs/study.md),
+and ``[variance]``, the participant and scene SDs of simulated observers (docs/analysis.md, Power).
 Any problem is one :class:`~thaumatrope.errors.InputError` line naming the file and the field.
 
 >>> protocol = load_protocol("protocols/demo.toml")
@@ -58,6 +59,17 @@ class DatasetInfo:
 
 
 @dataclass(frozen=True)
+class ObserverVariance:
+    """SDs of the normal random intercepts of simulated observers (``[variance]``; 0 without it):
+    on the log odds of a correct judgment, and on the cumulative-logit (latent) scale of the rating."""
+
+    participant_sd_logit: float = 0.0
+    scene_sd_logit: float = 0.0
+    participant_sd_rating: float = 0.0
+    scene_sd_rating: float = 0.0
+
+
+@dataclass(frozen=True)
 class Protocol:
     """A loaded, checked protocol. ``sha256`` covers the protocol file and its scene files."""
 
@@ -84,6 +96,7 @@ class Protocol:
     break_every: int = 0
     continue_key: str = "space"
     screens: dict[str, str] = dataclasses.field(default_factory=dict)
+    variance: ObserverVariance = ObserverVariance()
 
     def datasets_in_order(self) -> list[str]:
         """Dataset labels in the order their first scene is listed."""
@@ -157,6 +170,7 @@ def load_protocol(path: str | Path) -> Protocol:
         break_every=document.get("breaks", {}).get("every", 0),
         continue_key=document.get("screens", {}).get("continue_key", "space"),
         screens={k: v.strip() for k, v in document.get("screens", {}).items() if k != "continue_key"},
+        variance=ObserverVariance(**{k: float(v) for k, v in document.get("variance", {}).items()}),
     )
 
 

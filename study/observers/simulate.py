@@ -11,8 +11,14 @@ comes ``rating_rt`` after the onset, the judgment a further lognormal time later
 - ``null``: no difference between conditions (60% correct, the same ratings): for checking
   the false-positive rate of the analysis.
 
-A model file (TOML) has the same fields as a preset (see ``PRESETS``). Every draw comes from
-``default_rng([study seed, SIMULATION_STREAM, model seed, slot, scene index])``, so a trial's
+A model file (TOML) has the same fields as a preset (see ``PRESETS``). The protocol's
+``[variance]`` adds participant and scene variation: each participant and each scene draws a
+normal intercept once, added to the log odds of a correct judgment (:func:`shifted_probability`)
+and to the cumulative-logit (latent) scale of the rating (:func:`shifted_rating_probabilities`);
+the model's probabilities are then those of an average participant on an average scene, as a
+mixed model's fixed effects are. Every draw comes from
+``default_rng([study seed, SIMULATION_STREAM, model seed, slot, scene index])`` (a participant's
+intercepts: ``[..., slot, PARTICIPANT_EFFECT]``, a scene's: ``[..., SCENE_EFFECT, scene index]``), so a trial's
 answers do not depend on when or in which session it runs: a resumed participant answers as an
 uninterrupted one would. Times run on a simulated clock (fixation, then the stimulus until the
 judgment); nothing waits unless ``pace_s`` asks for it (for tests that kill a session).
@@ -27,6 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy import special
 
 from renderer.inputs import load_toml, regular_file_problem
 from study.design.assignment import SIMULATION_STREAM
@@ -55,6 +62,11 @@ PRESETS: dict[str, dict] = {
         "rt": {"rating_median_s": 4.0, "rating_sigma": 0.5, "judgment_median_s": 2.5, "judgment_sigma": 0.5},
     },
 }
+
+#: Last entries of the seed of a participant's (after its slot) and first of a scene's (before its index)
+#: random intercepts: no slot or scene index reaches them.
+PARTICIPANT_EFFECT = 2**32 - 1
+SCENE_EFFECT = 2**32 - 2
 
 #: Bounds of the response-time parameters (medians in seconds; sigmas of the log times):
 #: within them every draw is a positive, finite time.
@@ -170,6 +182,26 @@ def load_model(spec: str) -> ObserverModel:
     return dataclasses.replace(model_from_dict(load_toml(path, "model file"), str(path)), source=str(path))
 
 
+def shifted_probability(p: np.ndarray | float, shift: np.ndarray | float) -> np.ndarray:
+    """``p`` moved by ``shift`` on the log-odds scale: logistic(logit(p) + shift); 0 and 1 stay."""
+    p = np.asarray(p, dtype=float)
+    with np.errstate(divide="ignore"):
+        return special.expit(special.logit(p) + shift)
+
+
+def shifted_rating_probabilities(probabilities: tuple[float, ...], shift: float) -> np.ndarray:
+    """The probabilities of the ratings 0-5 with the latent rating moved up by ``shift``:
+    P(rating <= k) = logistic(logit(P_model(rating <= k)) - shift)."""
+    cdf = np.minimum(np.cumsum(probabilities)[:-1], 1.0)
+    return np.diff(np.concatenate([[0.0], shifted_probability(cdf, -shift), [1.0]]))
+
+
+def random_intercepts(seed: list[int], variance_sds: tuple[float, float]) -> tuple[float, float]:
+    """One participant's or scene's two intercepts (log odds of correct, latent rating), from ``seed``."""
+    rng = np.random.default_rng(seed)
+    return tuple(float(sd * z) for sd, z in zip(variance_sds, rng.standard_normal(2), strict=True))
+
+
 class SimulatedObserver:
     """A :class:`~study.session.trial.Responder` that draws answers from an :class:`ObserverModel`; one per session."""
 
@@ -186,11 +218,22 @@ class SimulatedObserver:
 
     def present(self, trial: TrialStimulus) -> TrialResponse:
         """Answer one trial; advance the simulated clock by the fixation and the time to the judgment."""
-        rng = np.random.default_rng([self.protocol.seed, SIMULATION_STREAM, self.seed, trial.slot, trial.scene_index])
+        stream = [self.protocol.seed, SIMULATION_STREAM, self.seed]
+        rng = np.random.default_rng(stream + [trial.slot, trial.scene_index])
+        variance = self.protocol.variance
+        person = random_intercepts(stream + [trial.slot, PARTICIPANT_EFFECT],
+                                   (variance.participant_sd_logit, variance.participant_sd_rating))
+        scene = random_intercepts(stream + [SCENE_EFFECT, trial.scene_index],
+                                  (variance.scene_sd_logit, variance.scene_sd_rating))
+        rating_shift, correct_shift = person[1] + scene[1], person[0] + scene[0]
+        rating_p = self.model.rating[trial.condition]
+        p_correct = self.model.probability_correct(trial.dataset, trial.condition)
         rt = self.model.rt
-        rating = int(rng.choice(6, p=self.model.rating[trial.condition]))
+        if rating_shift:
+            rating_p = shifted_rating_probabilities(rating_p, rating_shift)
+        rating = int(rng.choice(6, p=rating_p))
         rating_rt = float(rng.lognormal(math.log(rt["rating_median_s"]), rt["rating_sigma"]))
-        correct = bool(rng.random() < self.model.probability_correct(trial.dataset, trial.condition))
+        correct = bool(rng.random() < (shifted_probability(p_correct, correct_shift) if correct_shift else p_correct))
         judgment_rt = rating_rt + float(rng.lognormal(math.log(rt["judgment_median_s"]), rt["judgment_sigma"]))
         answer = trial.nearer_probe if correct else ("green" if trial.nearer_probe == "red" else "red")
         onset = self.clock_s + self.protocol.fixation_s

@@ -1,0 +1,308 @@
+"""Mixed models with crossed random intercepts, fitted as lme4 and lmerTest fit them.
+
+- :func:`fit_glmm`: binomial (logit) GLMM, ``y ~ X + (1 | g1) + (1 | g2) ...``, by the Laplace
+  approximation (lme4's ``glmer`` with ``nAGQ = 1``). For given SDs ``theta`` and fixed effects
+  ``beta`` the spherical random effects ``u`` (b = theta u) are found by Newton's method on the
+  penalised log likelihood; the Laplace deviance
+  ``-2 log p(y | u*) + |u*|^2 + log det(I + Lambda Z' W Z Lambda)`` is then minimised over
+  (theta, beta) jointly, as lme4's second stage does. The fixed effects' covariance is twice the
+  inverse of the deviance's Hessian in (theta, beta) (finite differences), its beta block, as
+  lme4's ``vcov`` gives it; where an SD sits at 0 the Hessian in beta alone.
+- :func:`fit_lmm`: linear mixed model by REML (lme4's ``lmer``), the relative SDs found on the
+  profiled REML deviance; :func:`satterthwaite_t` and :func:`satterthwaite_f` give the
+  Satterthwaite degrees of freedom of a contrast as lmerTest does: the variance of the contrast
+  as a function of the variance parameters, its gradient and the covariance of those parameters
+  (twice the inverse Hessian of the REML deviance), by finite differences.
+
+The random-effects design is one indicator matrix per grouping factor; the models here are small
+(hundreds of trials, tens of levels), so dense linear algebra on the q x q system is enough.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import linalg, optimize, special, stats
+
+#: An SD at or below this counts as on the boundary (0): it is left out of the Hessian.
+BOUNDARY_SD = 1e-4
+#: Newton steps that polish the quasi-Newton optimum of the Laplace deviance.
+NEWTON_POLISH_STEPS = 1
+#: The conditional mode's Newton iterations stop when every gradient entry is below this.
+MODE_TOLERANCE = 1e-10
+MODE_ITERATIONS = 100
+
+
+class RandomEffectsDesign:
+    """Z, the indicator columns of every grouping factor side by side, scaled per factor, kept as
+    the factors' integer codes: its products are gathers and ``bincount`` sums. (Dense products of
+    this size call multithreaded BLAS, which on a busy machine costs many times the arithmetic;
+    scipy.sparse costs more in overhead than the products.)"""
+
+    def __init__(self, groups: list[np.ndarray]) -> None:
+        self.codes = [np.asarray(g, dtype=np.intp) for g in groups]
+        self.levels = [int(g.max()) + 1 for g in self.codes]
+        self.offsets = np.concatenate([[0], np.cumsum(self.levels)])
+        self.columns = int(self.offsets[-1])
+        self.factor_of_column = np.repeat(np.arange(len(groups)), self.levels)
+        self.scale = np.ones(len(groups))
+
+    def scaled(self, scale: np.ndarray) -> RandomEffectsDesign:
+        """The same design with factor k's columns multiplied by ``scale[k]``."""
+        other = object.__new__(RandomEffectsDesign)
+        other.__dict__.update(self.__dict__, scale=np.asarray(scale, dtype=float))
+        return other
+
+    def times(self, u: np.ndarray) -> np.ndarray:
+        """Z u for a vector or a (columns x m) matrix."""
+        return sum(s * u[o + g] for s, o, g in zip(self.scale, self.offsets, self.codes, strict=False))
+
+    def transpose_times(self, a: np.ndarray) -> np.ndarray:
+        """Z' a for a vector or an (n x m) matrix."""
+        if a.ndim == 1:
+            return np.concatenate([s * np.bincount(g, a, n) for s, g, n in zip(self.scale, self.codes, self.levels,
+                                                                                 strict=True)])
+        return np.column_stack([self.transpose_times(column) for column in a.T])
+
+    def gram(self, weights: np.ndarray) -> np.ndarray:
+        """Z' diag(weights) Z, dense (columns x columns)."""
+        out = np.zeros((self.columns, self.columns))
+        for k, (gk, nk) in enumerate(zip(self.codes, self.levels, strict=True)):
+            for j, (gj, nj) in enumerate(zip(self.codes, self.levels, strict=True)):
+                block = np.bincount(gk * nj + gj, weights, nk * nj).reshape(nk, nj)
+                out[self.offsets[k]:self.offsets[k + 1], self.offsets[j]:self.offsets[j + 1]] = (
+                    self.scale[k] * self.scale[j] * block)
+        return out
+
+
+@dataclass(frozen=True)
+class MixedFit:
+    """A fitted mixed model: fixed effects, their covariance, the random-intercept SDs and more."""
+
+    beta: np.ndarray
+    cov_beta: np.ndarray
+    sds: np.ndarray  # per grouping factor, in the response's units (GLMM: log odds)
+    residual_sd: float  # LMM only (NaN for the GLMM)
+    deviance: float  # Laplace deviance (GLMM) or REML criterion (LMM)
+    converged: bool
+    #: For Satterthwaite (LMM): the variance parameters (SDs of the factors, then the residual SD)
+    #: and the covariance of the fixed effects as a function of them.
+    varpar: np.ndarray | None = None
+    varpar_cov: np.ndarray | None = None
+    cov_beta_of: object = None
+
+    @property
+    def se(self) -> np.ndarray:
+        return np.sqrt(np.diag(self.cov_beta))
+
+
+def _bernoulli_loglik(y: np.ndarray, eta: np.ndarray) -> float:
+    return float(np.sum(y * eta - np.logaddexp(0.0, eta)))
+
+
+def _mode(y: np.ndarray, offset: np.ndarray, zl: RandomEffectsDesign, u: np.ndarray) -> tuple[np.ndarray, float]:
+    """The u maximising log p(y | offset + ZL u) - |u|^2 / 2 (Newton with step halving from ``u``),
+    and the Laplace deviance there."""
+
+    def objective(u: np.ndarray) -> float:
+        return -2 * _bernoulli_loglik(y, offset + zl.times(u)) + u @ u
+
+    current = objective(u)
+    for _ in range(MODE_ITERATIONS):
+        mu = special.expit(offset + zl.times(u))
+        gradient = zl.transpose_times(y - mu) - u
+        if np.max(np.abs(gradient)) < MODE_TOLERANCE:
+            break
+        hessian = zl.gram(mu * (1 - mu)) + np.eye(len(u))
+        step = linalg.solve(hessian, gradient, assume_a="pos")
+        for _ in range(30):  # step halving: the penalised deviance never rises
+            value = objective(u + step)
+            if value <= current + 1e-12:
+                break
+            step /= 2
+        u, current = u + step, value
+    mu = special.expit(offset + zl.times(u))
+    hessian = zl.gram(mu * (1 - mu)) + np.eye(len(u))
+    return u, current + 2 * float(np.sum(np.log(np.diag(linalg.cholesky(hessian)))))
+
+
+def fit_glmm(y: np.ndarray, x: np.ndarray, groups: list[np.ndarray]) -> MixedFit:
+    """Binomial-logit GLMM with a random intercept per grouping factor (integer codes), by Laplace."""
+    y = np.asarray(y, dtype=float)
+    z = RandomEffectsDesign(groups)
+    factors, p = len(groups), x.shape[1]
+
+    def deviance(params: np.ndarray) -> float:
+        """The Laplace deviance, a function of the parameters alone: every mode found from u = 0."""
+        theta, beta = params[:factors], params[factors:]
+        return _mode(y, x @ beta, z.scaled(theta), np.zeros(z.columns))[1]
+
+    glm = optimize.minimize(lambda b: -_bernoulli_loglik(y, x @ b), np.zeros(p),
+                            jac=lambda b: -x.T @ (y - special.expit(x @ b)), method="BFGS")
+    start = np.concatenate([np.ones(factors), glm.x])
+    bounds = [(0.0, None)] * factors + [(None, None)] * p
+    result = optimize.minimize(deviance, start, method="L-BFGS-B", bounds=bounds,
+                               options={"ftol": 1e-13, "gtol": 1e-7, "maxiter": 1000})
+    params, value = result.x, float(result.fun)
+    for _ in range(NEWTON_POLISH_STEPS):  # Newton steps on the free parameters, finite differences
+        free = np.concatenate([params[:factors] > BOUNDARY_SD, np.ones(p, bool)])
+        local = lambda v, free=free, params=params: deviance(_put(params, free, v))
+        step = linalg.solve(_hessian(local, params[free]), _gradient(local, params[free]))
+        candidate = _put(params, free, params[free] - step)
+        candidate[:factors] = np.maximum(candidate[:factors], 0.0)
+        candidate_value = deviance(candidate)
+        if not candidate_value < value:
+            break
+        params, value = candidate, candidate_value
+    free = np.concatenate([params[:factors] > BOUNDARY_SD, np.ones(p, bool)])
+    hessian = _hessian(lambda v: deviance(_put(params, free, v)), params[free])
+    cov = 2 * linalg.inv(hessian)[-p:, -p:]
+    return MixedFit(params[factors:], cov, params[:factors], math.nan, value, bool(result.success))
+
+
+def _put(params: np.ndarray, free: np.ndarray, values: np.ndarray) -> np.ndarray:
+    out = params.copy()
+    out[free] = values
+    return out
+
+
+def _hessian(function, at: np.ndarray, relative: float = 1e-4) -> np.ndarray:
+    """Central-difference Hessian of a scalar function."""
+    n = len(at)
+    steps = relative * np.maximum(np.abs(at), 1.0)
+    hessian = np.empty((n, n))
+    center = function(at)
+    for i in range(n):
+        for j in range(i, n):
+            if i == j:
+                e = np.zeros(n)
+                e[i] = steps[i]
+                hessian[i, i] = (function(at + e) - 2 * center + function(at - e)) / steps[i] ** 2
+            else:
+                ei, ej = np.zeros(n), np.zeros(n)
+                ei[i], ej[j] = steps[i], steps[j]
+                hessian[i, j] = hessian[j, i] = (
+                    function(at + ei + ej) - function(at + ei - ej) - function(at - ei + ej) + function(at - ei - ej)
+                ) / (4 * steps[i] * steps[j])
+    return hessian
+
+
+def _gradient(function, at: np.ndarray, relative: float = 1e-5) -> np.ndarray:
+    steps = relative * np.maximum(np.abs(at), 1.0)
+    out = []
+    for i in range(len(at)):
+        e = np.zeros(len(at))
+        e[i] = steps[i]
+        out.append((function(at + e) - function(at - e)) / (2 * steps[i]))
+    return np.array(out)
+
+
+def fit_lmm(y: np.ndarray, x: np.ndarray, groups: list[np.ndarray]) -> MixedFit:
+    """Linear mixed model with a random intercept per grouping factor, by REML (lme4's profiled criterion)."""
+    y = np.asarray(y, dtype=float)
+    n, p = x.shape
+    z = RandomEffectsDesign(groups)
+    factors = len(groups)
+
+    def solve(theta: np.ndarray) -> tuple[float, np.ndarray, float, np.ndarray]:
+        """REML criterion, beta, residual variance and (X' V0^-1 X)^-1 at relative SDs ``theta``."""
+        zl = z.scaled(theta)
+        m = linalg.cholesky(zl.gram(np.ones(n)) + np.eye(zl.columns), lower=True)
+
+        def v0_inverse(a: np.ndarray) -> np.ndarray:  # (I + ZL L'Z')^-1 a by Woodbury
+            return a - zl.times(linalg.cho_solve((m, True), zl.transpose_times(a)))
+
+        vx, vy = v0_inverse(x), v0_inverse(y)
+        xtvx = x.T @ vx
+        beta = linalg.solve(xtvx, x.T @ vy, assume_a="pos")
+        r = y - x @ beta
+        rss = float(r @ v0_inverse(r))
+        logdet_v0 = 2 * float(np.sum(np.log(np.diag(m))))
+        logdet_xtvx = float(np.linalg.slogdet(xtvx)[1])
+        criterion = logdet_v0 + logdet_xtvx + (n - p) * (1 + math.log(2 * math.pi * rss / (n - p)))
+        return criterion, beta, rss / (n - p), linalg.inv(xtvx)
+
+    bounds = [(0.0, None)] * factors
+    result = optimize.minimize(lambda t: solve(t)[0], np.ones(factors), method="L-BFGS-B", bounds=bounds,
+                               options={"ftol": 1e-15, "gtol": 1e-10})
+    polished = optimize.minimize(lambda t: solve(t)[0], result.x, method="Nelder-Mead", bounds=bounds,
+                                 options={"xatol": 1e-10, "fatol": 1e-12, "maxiter": 5000})
+    best = polished if polished.fun < result.fun else result
+    theta = best.x
+    criterion, beta, sigma2, xtvx_inverse = solve(theta)
+    sigma = math.sqrt(sigma2)
+
+    def cov_beta_of(varpar: np.ndarray) -> np.ndarray:
+        """(X' V^-1 X)^-1 with V = sigma^2 I + sum_k sd_k^2 Z_k Z_k' (varpar = sd_1.., sigma)."""
+        return varpar[-1] ** 2 * solve(varpar[:-1] / varpar[-1])[3]
+
+    def full_deviance(varpar: np.ndarray) -> float:
+        """The REML deviance at variance parameters (SDs, then the residual SD), not profiled."""
+        s = varpar[-1]
+        zl = z.scaled(varpar[:-1] / s)
+        m = linalg.cholesky(zl.gram(np.ones(n)) + np.eye(zl.columns), lower=True)
+
+        def v0_inverse(a: np.ndarray) -> np.ndarray:
+            return a - zl.times(linalg.cho_solve((m, True), zl.transpose_times(a)))
+
+        vx = v0_inverse(x)
+        xtvx = x.T @ vx
+        b = linalg.solve(xtvx, x.T @ v0_inverse(y), assume_a="pos")
+        r = y - x @ b
+        logdet_v = n * math.log(s**2) + 2 * float(np.sum(np.log(np.diag(m))))
+        logdet_xtvx = float(np.linalg.slogdet(xtvx / s**2)[1])
+        return logdet_v + logdet_xtvx + float(r @ v0_inverse(r)) / s**2 + (n - p) * math.log(2 * math.pi)
+
+    varpar = np.concatenate([theta * sigma, [sigma]])
+    interior = np.concatenate([theta > BOUNDARY_SD, [True]])
+    hessian = _hessian(lambda v: full_deviance(_put(varpar, interior, v)), varpar[interior])
+    varpar_cov = np.zeros((len(varpar), len(varpar)))
+    varpar_cov[np.ix_(interior, interior)] = 2 * linalg.inv(hessian)
+    return MixedFit(beta, sigma2 * xtvx_inverse, theta * sigma, sigma, float(criterion),
+                    bool(result.success or polished.success), varpar, varpar_cov, cov_beta_of)
+
+
+def satterthwaite_t(fit: MixedFit, contrast: np.ndarray) -> tuple[float, float, float]:
+    """Estimate, SE and Satterthwaite df of ``contrast @ beta`` (lmerTest's ``contest1D``)."""
+    contrast = np.asarray(contrast, dtype=float)
+    variance = float(contrast @ fit.cov_beta @ contrast)
+    free = np.diag(fit.varpar_cov) > 0
+    gradient = np.zeros(len(fit.varpar))
+    gradient[free] = _gradient(lambda v: float(contrast @ fit.cov_beta_of(_put(fit.varpar, free, v)) @ contrast),
+                               fit.varpar[free])
+    dof = 2 * variance**2 / float(gradient @ fit.varpar_cov @ gradient)
+    return float(contrast @ fit.beta), math.sqrt(variance), dof
+
+
+def satterthwaite_f(fit: MixedFit, contrasts: np.ndarray) -> tuple[float, float, float]:
+    """F, numerator and Satterthwaite denominator df of the hypothesis ``contrasts @ beta = 0``
+    (lmerTest's ``contestMD``: one df per eigen-direction of the contrasts' covariance)."""
+    contrasts = np.atleast_2d(np.asarray(contrasts, dtype=float))
+    covariance = contrasts @ fit.cov_beta @ contrasts.T
+    values, vectors = linalg.eigh(covariance)
+    keep = values > 1e-10 * values.max()
+    values, vectors = values[keep], vectors[:, keep]
+    q = len(values)
+    rotated = vectors.T @ contrasts
+    estimates = rotated @ fit.beta
+    f = float(np.sum(estimates**2 / values)) / q
+    dofs = np.array([satterthwaite_t(fit, row)[2] for row in rotated])
+    if q == 1 or np.all(np.abs(dofs - dofs.mean()) < 1e-8):
+        denominator = float(dofs.mean())
+    elif np.any(dofs <= 2):
+        denominator = 2.0
+    else:
+        expected = float(np.sum(dofs / (dofs - 2)))
+        denominator = 2 * expected / (expected - q)
+    return f, float(q), denominator
+
+
+def wald_chi2(fit: MixedFit, contrasts: np.ndarray) -> tuple[float, int, float]:
+    """Wald chi-square, df and p of ``contrasts @ beta = 0`` (a GLMM's fixed effects)."""
+    contrasts = np.atleast_2d(np.asarray(contrasts, dtype=float))
+    estimate = contrasts @ fit.beta
+    chi2 = float(estimate @ linalg.solve(contrasts @ fit.cov_beta @ contrasts.T, estimate))
+    dof = contrasts.shape[0]
+    return chi2, dof, float(stats.chi2.sf(chi2, dof))
