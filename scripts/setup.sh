@@ -1,18 +1,20 @@
 #!/usr/bin/env bash
 # Set up everything the project needs on a fresh clone: the EGL/OpenGL stack and Xvfb with
-# xdotool (Debian packages, needs root or sudo) and a virtual environment with the project.
+# xdotool, R with lme4 and lmerTest (the mixed models' tests compare with them) (Debian packages,
+# needs root or sudo) and a virtual environment with the project.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 VENV=${VENV:-.venv}
 EXTRAS=${EXTRAS:-test}
 
 if ! ldconfig -p | grep -q 'libEGL.so.1' || ! ldconfig -p | grep -q 'libEGL_mesa.so.0' \
-    || ! command -v Xvfb >/dev/null || ! command -v xdotool >/dev/null; then
+    || ! command -v Xvfb >/dev/null || ! command -v xdotool >/dev/null \
+    || ! command -v Rscript >/dev/null || ! Rscript -e 'library(lme4); library(lmerTest)' >/dev/null 2>&1; then
     SUDO=""; [ "$(id -u)" = 0 ] || SUDO=sudo
-    echo "setup: installing the EGL/OpenGL stack and Xvfb/xdotool (for the window tests)" >&2
+    echo "setup: installing the EGL/OpenGL stack, Xvfb/xdotool (for the window tests) and R with lme4, lmerTest" >&2
     $SUDO apt-get update -qq
     DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends \
-        libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri xvfb xdotool >/dev/null
+        libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri xvfb xdotool r-base-core r-cran-lme4 r-cran-lmertest >/dev/null
 fi
 
 stamp="$VENV/.installed-$EXTRAS"
