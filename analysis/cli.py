@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 from thaumatrope.arguments import seed
@@ -185,6 +186,14 @@ def register_power(commands) -> None:
     parser.add_argument("--rates", type=float, nargs=2, default=None, metavar=("THAUMATROPE", "OTHER"),
                         help="correct rates for the analytic answer")
     parser.add_argument("--seed", type=seed, default=0, help="seed of the simulated studies (0 or more)")
+    parser.add_argument("--variance", nargs="+", default=[], metavar="NAME=SD",
+                        help="participant and scene SDs of the simulated observers, over the protocol's [variance] "
+                             "(participant_sd_logit, scene_sd_logit, participant_sd_rating, scene_sd_rating)")
+    parser.add_argument("--from-pilot", type=Path, default=None, metavar="DATA",
+                        help="take the SDs from the mixed models of a pilot study (database or CSV export)")
+    parser.add_argument("--sensitivity", action="store_true",
+                        help="per table and dataset, the smallest effect with simulated power >= --power at each "
+                             "--participants count")
     parser.set_defaults(handler=run_power)
 
 
@@ -192,7 +201,16 @@ def run_power(args) -> int:
     """Print the analytic answers, the simulated rejection rates and the searched participant counts."""
     from statsmodels.stats.proportion import proportion_confint
 
-    from analysis.power import analytic_participants, search_participants, simulate_power, table_for
+    from analysis.power import (
+        analytic_participants,
+        describe_variance,
+        parse_variance,
+        search_participants,
+        sensitivity,
+        simulate_power,
+        table_for,
+        variance_from_pilot,
+    )
     from analysis.tables import TABLES
     from study.design.protocol import load_protocol
     from study.observers.simulate import load_model
@@ -208,6 +226,13 @@ def run_power(args) -> int:
     protocol = load_protocol(args.protocol)
     model = load_model(args.simulate)
     model.check_covers(protocol)
+    variance = protocol.variance
+    if args.from_pilot is not None:
+        from analysis.data import load_trials
+
+        variance, lines = variance_from_pilot(load_trials(args.from_pilot))
+        print("\n".join(lines))
+    protocol = dataclasses.replace(protocol, variance=parse_variance(args.variance, variance))
     if not any(spec.conditions == frozenset(protocol.conditions) for spec in TABLES):
         raise InputError(f"{args.protocol}: no table of the paper compares {' and '.join(sorted(protocol.conditions))} "
                          "(Tables 2-3: traditional vs thaumatrope; 4-5: static vs thaumatrope)")
@@ -235,8 +260,13 @@ def run_power(args) -> int:
         )
     print(
         f"simulated with observer model {model.name}: "
-        f"{args.simulations} studies per participant count, alpha {args.alpha}"
+        f"{args.simulations} studies per participant count, alpha {args.alpha}; {describe_variance(protocol.variance)}"
     )
+    if args.sensitivity:
+        for participants in args.participants or [protocol.participants]:
+            print_sensitivity(sensitivity(protocol, model, participants, args.power, args.simulations, args.alpha,
+                                          args.seed))
+        return 0
     if args.search:
         print_search(search_participants(protocol, model, args.power, *args.search, args.simulations, args.alpha,
                                          args.seed), args.seed)
@@ -258,6 +288,22 @@ def run_power(args) -> int:
             print(f"type-I error rate over all {total} null tests: {rejected / total:.4f} [{low:.4f}, {high:.4f}]; "
                   f"the nominal {args.alpha} is {inside} the interval")
     return 0
+
+
+def print_sensitivity(found) -> None:
+    """The smallest detectable effects at one participant count, one line per table and dataset."""
+    first = found.iloc[0]
+    print(f"sensitivity: the smallest effect with power >= {first.target} at {first.participants} participants "
+          "(log odds of x against y for an average participant and scene; correct rate or mean rating beside)")
+    print("table   dataset  effect (log odds)  power  95% interval     condition: y -> x")
+    for r in found.itertuples():
+        values = (f"{r.y_value:.3f} -> {r.x_at_effect:.3f}" if r.measure == "correct"
+                  else f"{r.y_value:.2f} -> {r.x_at_effect:.2f} (mean)")
+        interval = f"{r.power:.3f}  [{r.CI95_low:.3f}, {r.CI95_high:.3f}]"
+        if r.reached:
+            print(f"{r.table}  {r.dataset:<7}  {r.effect_logit:>17.2f}  {interval}  {r.x}: {values}")
+        else:
+            print(f"{r.table}  {r.dataset:<7}  not reached by {r.effect_logit:g}: power {interval}")
 
 
 def print_search(found, seed: int) -> None:

@@ -30,10 +30,12 @@ from statsmodels.stats.power import NormalIndPower, TTestIndPower
 from statsmodels.stats.proportion import proportion_confint, proportion_effectsize
 from statsmodels.tools.sm_exceptions import ConvergenceWarning
 
+from analysis.data import TrialData
 from analysis.tables import TABLES, TableSpec
 from study.design.assignment import design
-from study.design.protocol import Protocol
+from study.design.protocol import ObserverVariance, Protocol
 from study.observers.simulate import ObserverModel, shifted_probability
+from thaumatrope.errors import InputError
 
 ALTERNATIVE_NAMES = {"two-sided": "two-sided", "greater": "larger", "less": "smaller"}
 #: The fewest participants an analytic answer gives (Student's t needs two per group).
@@ -350,3 +352,69 @@ def sensitivity(
                 "simulations": simulations,
             })
     return pd.DataFrame(records)
+
+
+#: SD of the standard logistic distribution: the residual SD of the latent rating in a cumulative-logit model.
+LOGISTIC_SD = math.pi / math.sqrt(3)
+
+
+def variance_from_pilot(data: TrialData) -> tuple[ObserverVariance, list[str]]:
+    """The participant and scene SDs of a pilot study, for simulated observers, and a line per measure.
+
+    Correctness: the SDs of the binomial GLMM across datasets (log odds, as the observers use them).
+    Ratings: the linear mixed model's SDs in rating points, put on the cumulative-logit scale the
+    observers use by keeping their ratio to the residual SD (latent residual SD pi / sqrt(3)), the
+    usual latent-variable reading of an intraclass correlation. InputError when a model cannot be
+    fitted (its note says why)."""
+    from analysis.models import across_datasets_frame
+    from analysis.tables import specs_for
+
+    fitted, lines = {}, []
+    for spec in specs_for(data):
+        if spec.measure in fitted:
+            continue
+        first = across_datasets_frame(data, spec).iloc[0]
+        if math.isnan(first["participant_sd"]):
+            raise InputError(f"--from-pilot {data.source}: the {spec.measure} model cannot be fitted ({first['note']})")
+        fitted[spec.measure] = first
+    if set(fitted) != {"correct", "rating"}:
+        raise InputError(f"--from-pilot {data.source}: no table of the paper compares {' and '.join(data.conditions)}")
+    correct, rating = fitted["correct"], fitted["rating"]
+    to_latent = LOGISTIC_SD / rating["residual_sd"]
+    variance = ObserverVariance(float(correct["participant_sd"]), float(correct["scene_sd"]),
+                                float(rating["participant_sd"] * to_latent), float(rating["scene_sd"] * to_latent))
+    lines.append(f"pilot {data.source}: {correct['trials']} trials of {correct['participants']} participants, "
+                 f"{correct['scenes']} scenes")
+    lines.append(f"  correct ({correct['model']}): participant SD {correct['participant_sd']:.3f}, "
+                 f"scene SD {correct['scene_sd']:.3f} (log odds)")
+    lines.append(f"  rating ({rating['model']}): participant SD {rating['participant_sd']:.3f}, scene SD "
+                 f"{rating['scene_sd']:.3f}, residual SD {rating['residual_sd']:.3f} (rating points); on the "
+                 f"cumulative-logit scale {variance.participant_sd_rating:.3f} and {variance.scene_sd_rating:.3f}")
+    return variance, lines
+
+
+def parse_variance(entries: list[str], base: ObserverVariance) -> ObserverVariance:
+    """``NAME=SD`` entries (the fields of ``[variance]``) over ``base``; InputError naming a bad one."""
+    names = [f.name for f in dataclasses.fields(ObserverVariance)]
+    values = {}
+    for entry in entries:
+        name, _, text = entry.partition("=")
+        if name not in names:
+            raise InputError(f"--variance {entry}: unknown name {name!r} (use {', '.join(names)})")
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not 0 <= value <= 10:  # NaN fails too
+            raise InputError(f"--variance {entry}: the SD must be a number from 0 to 10")
+        values[name] = value
+    return replace(base, **values)
+
+
+def describe_variance(variance: ObserverVariance) -> str:
+    """The SDs in one phrase."""
+    if variance == ObserverVariance():
+        return "no participant or scene variance"
+    v = variance
+    return (f"participant SD {v.participant_sd_logit:.3g} and scene SD {v.scene_sd_logit:.3g} (log odds of correct), "
+            f"{v.participant_sd_rating:.3g} and {v.scene_sd_rating:.3g} (rating, cumulative logit)")
