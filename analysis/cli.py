@@ -71,7 +71,7 @@ def analyze_study(data, out: Path):
         )
         result.models.append((spec, models, formatted))
         across = across_datasets_frame(data, spec).assign(data_origin=data.origin)
-        across_text, caption = format_across(across), across_caption(across, spec)
+        across_text, caption = format_across(across, data.stand_in_datasets), across_caption(across, spec)
         write_atomically(out / f"{spec.name}_across.csv", across.to_csv(index=False))
         write_atomically(out / f"{spec.name}_across.md", f"{spec.caption} One model across datasets. {caption}"
                          f"\n\n{table_notes(comparison)}\n\n" + to_markdown(across_text))

@@ -15,7 +15,9 @@
   (twice the inverse Hessian of the REML deviance), by finite differences.
 
 The random-effects design is one indicator matrix per grouping factor; the models here are small
-(hundreds of trials, tens of levels), so dense linear algebra on the q x q system is enough.
+(hundreds of trials, tens of levels), so dense linear algebra on the q x q system is enough. The
+fits run with one BLAS thread (threadpoolctl): for matrices this small, threads only wait on
+each other, and on a busy machine a fit took ten times as long with two.
 """
 
 from __future__ import annotations
@@ -25,11 +27,10 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import linalg, optimize, special, stats
+from threadpoolctl import threadpool_limits
 
 #: An SD at or below this counts as on the boundary (0): it is left out of the Hessian.
 BOUNDARY_SD = 1e-4
-#: Newton steps that polish the quasi-Newton optimum of the Laplace deviance.
-NEWTON_POLISH_STEPS = 1
 #: The conditional mode's Newton iterations stop when every gradient entry is below this.
 MODE_TOLERANCE = 1e-10
 MODE_ITERATIONS = 100
@@ -66,14 +67,15 @@ class RandomEffectsDesign:
                                                                                  strict=True)])
         return np.column_stack([self.transpose_times(column) for column in a.T])
 
-    def gram(self, weights: np.ndarray) -> np.ndarray:
-        """Z' diag(weights) Z, dense (columns x columns)."""
+    def gram(self, weights: np.ndarray, right: RandomEffectsDesign | None = None) -> np.ndarray:
+        """Z' diag(weights) Z (or Z' diag(weights) Z_right, Z_right the same design scaled otherwise), dense."""
+        right_scale = self.scale if right is None else right.scale
         out = np.zeros((self.columns, self.columns))
         for k, (gk, nk) in enumerate(zip(self.codes, self.levels, strict=True)):
             for j, (gj, nj) in enumerate(zip(self.codes, self.levels, strict=True)):
                 block = np.bincount(gk * nj + gj, weights, nk * nj).reshape(nk, nj)
                 out[self.offsets[k]:self.offsets[k + 1], self.offsets[j]:self.offsets[j + 1]] = (
-                    self.scale[k] * self.scale[j] * block)
+                    self.scale[k] * right_scale[j] * block)
         return out
 
 
@@ -102,13 +104,14 @@ def _bernoulli_loglik(y: np.ndarray, eta: np.ndarray) -> float:
     return float(np.sum(y * eta - np.logaddexp(0.0, eta)))
 
 
-def _mode(y: np.ndarray, offset: np.ndarray, zl: RandomEffectsDesign, u: np.ndarray) -> tuple[np.ndarray, float]:
-    """The u maximising log p(y | offset + ZL u) - |u|^2 / 2 (Newton with step halving from ``u``),
-    and the Laplace deviance there."""
+def _mode(y: np.ndarray, offset: np.ndarray, zl: RandomEffectsDesign) -> np.ndarray:
+    """The u maximising log p(y | offset + ZL u) - |u|^2 / 2: Newton with step halving from u = 0
+    (so the Laplace deviance is a function of the parameters alone)."""
 
     def objective(u: np.ndarray) -> float:
         return -2 * _bernoulli_loglik(y, offset + zl.times(u)) + u @ u
 
+    u = np.zeros(zl.columns)
     current = objective(u)
     for _ in range(MODE_ITERATIONS):
         mu = special.expit(offset + zl.times(u))
@@ -123,43 +126,84 @@ def _mode(y: np.ndarray, offset: np.ndarray, zl: RandomEffectsDesign, u: np.ndar
                 break
             step /= 2
         u, current = u + step, value
-    mu = special.expit(offset + zl.times(u))
-    hessian = zl.gram(mu * (1 - mu)) + np.eye(len(u))
-    return u, current + 2 * float(np.sum(np.log(np.diag(linalg.cholesky(hessian)))))
+    return u
 
 
+def laplace_deviance(y: np.ndarray, x: np.ndarray, z: RandomEffectsDesign, theta: np.ndarray,
+                     beta: np.ndarray) -> tuple[float, np.ndarray]:
+    """The Laplace deviance ``-2 log p(y | u*) + |u*|^2 + log det H`` (H = I + Lambda Z'WZ Lambda at the
+    conditional mode u*) and its gradient in (theta, beta).
+
+    The gradient: the first two terms by the envelope theorem (u* minimises them), -2 (y - mu)'
+    d eta / d param with u fixed; log det H through tr(H^-1 dH), where W moves with eta at the
+    mode, d eta = d eta|u + ZL du*, du* = H^-1 (dZL' (y - mu) - ZL' W d eta|u) (implicit function
+    of the mode's equation ZL'(y - mu) = u), and d w_i = mu_i (1 - mu_i) (1 - 2 mu_i) d eta_i."""
+    zl = z.scaled(theta)
+    offset = x @ beta
+    u = _mode(y, offset, zl)
+    eta = offset + zl.times(u)
+    mu = special.expit(eta)
+    w = mu * (1 - mu)
+    factor = linalg.cho_factor(zl.gram(w) + np.eye(zl.columns), lower=True)
+    deviance = -2 * _bernoulli_loglik(y, eta) + u @ u + 2 * float(np.sum(np.log(np.diag(factor[0]))))
+    h_inverse = linalg.cho_solve(factor, np.eye(zl.columns))
+    columns = [o + g for o, g in zip(z.offsets, z.codes, strict=False)]
+    leverage = sum(zl.scale[k] * zl.scale[j] * h_inverse[columns[k], columns[j]]
+                   for k in range(len(columns)) for j in range(len(columns)))
+    dw = leverage * w * (1 - 2 * mu)  # d log det H / d eta_i
+    residual = y - mu
+
+    def through_mode(d_eta_fixed: np.ndarray, d_zl_residual: np.ndarray) -> np.ndarray:
+        """d eta at the mode from d eta with u fixed (n x m) and dZL'(y - mu) (q x m)."""
+        du = linalg.cho_solve(factor, d_zl_residual - zl.transpose_times(w[:, None] * d_eta_fixed))
+        return d_eta_fixed + zl.times(du)
+
+    d_eta_beta = through_mode(x, np.zeros((zl.columns, x.shape[1])))
+    gradient_beta = -2 * x.T @ residual + d_eta_beta.T @ dw
+    gradient_theta = []
+    for k in range(len(theta)):
+        unit = z.scaled(np.eye(len(theta))[k])
+        d_eta_fixed = unit.times(u)
+        d_eta = through_mode(d_eta_fixed[:, None], unit.transpose_times(residual)[:, None])[:, 0]
+        trace = 2 * float(np.sum(h_inverse * unit.gram(w, zl).T))
+        gradient_theta.append(-2 * residual @ d_eta_fixed + trace + dw @ d_eta)
+    return deviance, np.concatenate([gradient_theta, gradient_beta])
+
+
+@threadpool_limits.wrap(limits=1, user_api="blas")
 def fit_glmm(y: np.ndarray, x: np.ndarray, groups: list[np.ndarray]) -> MixedFit:
-    """Binomial-logit GLMM with a random intercept per grouping factor (integer codes), by Laplace."""
+    """Binomial-logit GLMM with a random intercept per grouping factor (integer codes), by Laplace:
+    L-BFGS-B on the deviance and its gradient (SDs >= 0); the fixed effects' covariance from the
+    Hessian by central differences of the gradient."""
     y = np.asarray(y, dtype=float)
     z = RandomEffectsDesign(groups)
     factors, p = len(groups), x.shape[1]
 
-    def deviance(params: np.ndarray) -> float:
-        """The Laplace deviance, a function of the parameters alone: every mode found from u = 0."""
-        theta, beta = params[:factors], params[factors:]
-        return _mode(y, x @ beta, z.scaled(theta), np.zeros(z.columns))[1]
+    def deviance(params: np.ndarray) -> tuple[float, np.ndarray]:
+        return laplace_deviance(y, x, z, params[:factors], params[factors:])
 
     glm = optimize.minimize(lambda b: -_bernoulli_loglik(y, x @ b), np.zeros(p),
                             jac=lambda b: -x.T @ (y - special.expit(x @ b)), method="BFGS")
     start = np.concatenate([np.ones(factors), glm.x])
     bounds = [(0.0, None)] * factors + [(None, None)] * p
-    result = optimize.minimize(deviance, start, method="L-BFGS-B", bounds=bounds,
-                               options={"ftol": 1e-13, "gtol": 1e-7, "maxiter": 1000})
-    params, value = result.x, float(result.fun)
-    for _ in range(NEWTON_POLISH_STEPS):  # Newton steps on the free parameters, finite differences
-        free = np.concatenate([params[:factors] > BOUNDARY_SD, np.ones(p, bool)])
-        local = lambda v, free=free, params=params: deviance(_put(params, free, v))
-        step = linalg.solve(_hessian(local, params[free]), _gradient(local, params[free]))
-        candidate = _put(params, free, params[free] - step)
-        candidate[:factors] = np.maximum(candidate[:factors], 0.0)
-        candidate_value = deviance(candidate)
-        if not candidate_value < value:
-            break
-        params, value = candidate, candidate_value
+    result = optimize.minimize(deviance, start, jac=True, method="L-BFGS-B", bounds=bounds,
+                               options={"ftol": 1e-15, "gtol": 1e-9, "maxiter": 2000})
+    params = result.x
     free = np.concatenate([params[:factors] > BOUNDARY_SD, np.ones(p, bool)])
-    hessian = _hessian(lambda v: deviance(_put(params, free, v)), params[free])
-    cov = 2 * linalg.inv(hessian)[-p:, -p:]
-    return MixedFit(params[factors:], cov, params[:factors], math.nan, value, bool(result.success))
+    hessian = _jacobian(lambda v: deviance(_put(params, free, v))[1][free], params[free])
+    cov = 2 * linalg.inv((hessian + hessian.T) / 2)[-p:, -p:]
+    return MixedFit(params[factors:], cov, params[:factors], math.nan, float(result.fun), bool(result.success))
+
+
+def _jacobian(function, at: np.ndarray, relative: float = 1e-5) -> np.ndarray:
+    """Central-difference Jacobian of a vector function (rows: outputs)."""
+    steps = relative * np.maximum(np.abs(at), 1.0)
+    columns = []
+    for i in range(len(at)):
+        e = np.zeros(len(at))
+        e[i] = steps[i]
+        columns.append((function(at + e) - function(at - e)) / (2 * steps[i]))
+    return np.column_stack(columns)
 
 
 def _put(params: np.ndarray, free: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -199,6 +243,7 @@ def _gradient(function, at: np.ndarray, relative: float = 1e-5) -> np.ndarray:
     return np.array(out)
 
 
+@threadpool_limits.wrap(limits=1, user_api="blas")
 def fit_lmm(y: np.ndarray, x: np.ndarray, groups: list[np.ndarray]) -> MixedFit:
     """Linear mixed model with a random intercept per grouping factor, by REML (lme4's profiled criterion)."""
     y = np.asarray(y, dtype=float)
@@ -264,6 +309,7 @@ def fit_lmm(y: np.ndarray, x: np.ndarray, groups: list[np.ndarray]) -> MixedFit:
                     bool(result.success or polished.success), varpar, varpar_cov, cov_beta_of)
 
 
+@threadpool_limits.wrap(limits=1, user_api="blas")
 def satterthwaite_t(fit: MixedFit, contrast: np.ndarray) -> tuple[float, float, float]:
     """Estimate, SE and Satterthwaite df of ``contrast @ beta`` (lmerTest's ``contest1D``)."""
     contrast = np.asarray(contrast, dtype=float)

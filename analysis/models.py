@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import pandas as pd
@@ -397,10 +397,12 @@ def across_datasets_frame(data: TrialData, spec: TableSpec) -> pd.DataFrame:
     return pd.DataFrame(records)
 
 
-def format_across(across: pd.DataFrame) -> pd.DataFrame:
-    """The model across datasets as text cells, a row per term."""
+def format_across(across: pd.DataFrame, stand_in: Sequence[str] = ()) -> pd.DataFrame:
+    """The model across datasets as text cells, a row per term (a stand-in dataset's marked "(stand-in)")."""
     rows = {}
     for r in across.to_dict(orient="records"):
+        if r["dataset"] in stand_in:
+            r["term"] = f"{r['term']} (stand-in)"
         if math.isnan(r["p"]):
             rows[r["term"]] = {"estimate (SE)": "-", "test": "-", "p": r["note"].split(";")[0] or "-",
                                "Student t p (paper)": "-" if math.isnan(r["student_p"]) else format_p(r["student_p"])}

@@ -211,3 +211,20 @@ def test_every_lmm_coefficient_and_df_equals_lmertest(fitted):
     np.testing.assert_allclose(ours[:, 1], r["se"].to_numpy(), rtol=1e-5)
     np.testing.assert_allclose(ours[:, 2], r["df"].to_numpy(), rtol=1e-3)
     assert r.loc["datasetEngine", "df"] < 10 and r.loc["datasetEngine", "df"] % 1 > 0.01
+
+
+def test_laplace_gradient_equals_central_differences(fitted):
+    """The analytic gradient the GLMM's optimiser uses, against central differences of the deviance."""
+    from analysis.mixed import RandomEffectsDesign, laplace_deviance
+    from analysis.models import across_design, model_inputs
+
+    frame = model_inputs(fitted["frame"], TABLE3)
+    x, _ = across_design(frame, TABLE3, list(DATASETS))
+    z = RandomEffectsDesign([pd.factorize(frame["participant_id"])[0], pd.factorize(frame["scene"])[0]])
+    y = frame["value"].to_numpy()
+    at = np.array([0.9, 0.4, 0.2, 0.7, -0.3, 0.1, 0.2, -0.4])
+    _, gradient = laplace_deviance(y, x, z, at[:2], at[2:])
+    step = 1e-5
+    numeric = [(laplace_deviance(y, x, z, (at + e)[:2], (at + e)[2:])[0]
+                - laplace_deviance(y, x, z, (at - e)[:2], (at - e)[2:])[0]) / (2 * step) for e in step * np.eye(8)]
+    np.testing.assert_allclose(gradient, numeric, atol=1e-6)

@@ -35,8 +35,8 @@ def test_every_file_analyze_writes_names_simulated_data_and_the_stand_ins(dry_ru
     _, out = dry_run
     files = sorted(p for p in out.iterdir() if p.is_file())
     assert {p.suffix for p in files} == {".csv", ".md", ".tex", ".png", ".svg", ".html"}
-    # per table 5 table and 2 model files; RTs, presentation; 6 figures; report
-    assert len(files) == 2 * 7 + 2 + 2 * 6 + 1
+    # per table 5 table and 4 model files (per dataset, across datasets); RTs, presentation; 6 figures; report
+    assert len(files) == 2 * 9 + 2 + 2 * 6 + 1
     for path in files:
         content = path.read_bytes()
         assert b"SIMULATED participants (observer model paper" in content, path.name
