@@ -44,6 +44,7 @@ def test_every_file_written_passes_check_with_the_schema_its_name_gives(written)
         "analysis_paper_table",
         "analysis_comparison",
         "analysis_models",
+        "analysis_across",
         "analysis_response_times",
         "analysis_presentation",
     }
