@@ -31,6 +31,8 @@ from threadpoolctl import threadpool_limits
 
 #: An SD at or below this counts as on the boundary (0): it is left out of the Hessian.
 BOUNDARY_SD = 1e-4
+#: Where an SD converged to 0, the fit is restarted with it at this value.
+RESTART_SD = 0.5
 #: The conditional mode's Newton iterations stop when every gradient entry is below this.
 MODE_TOLERANCE = 1e-10
 MODE_ITERATIONS = 100
@@ -173,8 +175,12 @@ def laplace_deviance(y: np.ndarray, x: np.ndarray, z: RandomEffectsDesign, theta
 @threadpool_limits.wrap(limits=1, user_api="blas")
 def fit_glmm(y: np.ndarray, x: np.ndarray, groups: list[np.ndarray]) -> MixedFit:
     """Binomial-logit GLMM with a random intercept per grouping factor (integer codes), by Laplace:
-    L-BFGS-B on the deviance and its gradient (SDs >= 0); the fixed effects' covariance from the
-    Hessian by central differences of the gradient."""
+    L-BFGS-B on the deviance and its gradient; the fixed effects' covariance from the Hessian by
+    central differences of the gradient.
+
+    The deviance is even in each SD (u -> -u), so the SDs are left free and their sizes taken; its
+    gradient in an SD is 0 at 0 whatever the data, so an SD that ends at 0 is tried again from
+    :data:`RESTART_SD` and the lower deviance kept."""
     y = np.asarray(y, dtype=float)
     z = RandomEffectsDesign(groups)
     factors, p = len(groups), x.shape[1]
@@ -182,12 +188,21 @@ def fit_glmm(y: np.ndarray, x: np.ndarray, groups: list[np.ndarray]) -> MixedFit
     def deviance(params: np.ndarray) -> tuple[float, np.ndarray]:
         return laplace_deviance(y, x, z, params[:factors], params[factors:])
 
+    def minimise(start: np.ndarray) -> optimize.OptimizeResult:
+        result = optimize.minimize(deviance, start, jac=True, method="L-BFGS-B",
+                                   options={"ftol": 1e-15, "gtol": 1e-9, "maxiter": 2000})
+        result.x[:factors] = np.abs(result.x[:factors])
+        return result
+
     glm = optimize.minimize(lambda b: -_bernoulli_loglik(y, x @ b), np.zeros(p),
                             jac=lambda b: -x.T @ (y - special.expit(x @ b)), method="BFGS")
-    start = np.concatenate([np.ones(factors), glm.x])
-    bounds = [(0.0, None)] * factors + [(None, None)] * p
-    result = optimize.minimize(deviance, start, jac=True, method="L-BFGS-B", bounds=bounds,
-                               options={"ftol": 1e-15, "gtol": 1e-9, "maxiter": 2000})
+    result = minimise(np.concatenate([np.ones(factors), glm.x]))
+    for k in range(factors):  # an SD at 0 is a stationary point whatever the data: try from away from it
+        if result.x[k] <= BOUNDARY_SD:
+            start = result.x.copy()
+            start[k] = RESTART_SD
+            again = minimise(start)
+            result = again if again.fun < result.fun else result
     params = result.x
     free = np.concatenate([params[:factors] > BOUNDARY_SD, np.ones(p, bool)])
     hessian = _jacobian(lambda v: deviance(_put(params, free, v))[1][free], params[free])
@@ -269,12 +284,25 @@ def fit_lmm(y: np.ndarray, x: np.ndarray, groups: list[np.ndarray]) -> MixedFit:
         criterion = logdet_v0 + logdet_xtvx + (n - p) * (1 + math.log(2 * math.pi * rss / (n - p)))
         return criterion, beta, rss / (n - p), linalg.inv(xtvx)
 
-    bounds = [(0.0, None)] * factors
-    result = optimize.minimize(lambda t: solve(t)[0], np.ones(factors), method="L-BFGS-B", bounds=bounds,
-                               options={"ftol": 1e-15, "gtol": 1e-10})
-    polished = optimize.minimize(lambda t: solve(t)[0], result.x, method="Nelder-Mead", bounds=bounds,
-                                 options={"xatol": 1e-10, "fatol": 1e-12, "maxiter": 5000})
-    best = polished if polished.fun < result.fun else result
+    def minimise(start: np.ndarray) -> optimize.OptimizeResult:
+        """L-BFGS-B, polished by Nelder-Mead; the criterion is even in each relative SD, so they are
+        left free and their sizes taken."""
+        first = optimize.minimize(lambda t: solve(t)[0], start, method="L-BFGS-B",
+                                  options={"ftol": 1e-15, "gtol": 1e-10})
+        polished = optimize.minimize(lambda t: solve(t)[0], first.x, method="Nelder-Mead",
+                                     options={"xatol": 1e-10, "fatol": 1e-12, "maxiter": 5000})
+        best = polished if polished.fun < first.fun else first
+        best.x = np.abs(best.x)
+        best.success = bool(first.success or polished.success)
+        return best
+
+    best = minimise(np.ones(factors))
+    for k in range(factors):  # an SD at 0 is a stationary point whatever the data: try from away from it
+        if best.x[k] <= BOUNDARY_SD:
+            start = best.x.copy()
+            start[k] = RESTART_SD
+            again = minimise(start)
+            best = again if again.fun < best.fun else best
     theta = best.x
     criterion, beta, sigma2, xtvx_inverse = solve(theta)
     sigma = math.sqrt(sigma2)
@@ -305,8 +333,8 @@ def fit_lmm(y: np.ndarray, x: np.ndarray, groups: list[np.ndarray]) -> MixedFit:
     hessian = _hessian(lambda v: full_deviance(_put(varpar, interior, v)), varpar[interior])
     varpar_cov = np.zeros((len(varpar), len(varpar)))
     varpar_cov[np.ix_(interior, interior)] = 2 * linalg.inv(hessian)
-    return MixedFit(beta, sigma2 * xtvx_inverse, theta * sigma, sigma, float(criterion),
-                    bool(result.success or polished.success), varpar, varpar_cov, cov_beta_of)
+    return MixedFit(beta, sigma2 * xtvx_inverse, theta * sigma, sigma, float(criterion), bool(best.success),
+                    varpar, varpar_cov, cov_beta_of)
 
 
 @threadpool_limits.wrap(limits=1, user_api="blas")

@@ -206,8 +206,15 @@ def condition_model(rows: pd.DataFrame, spec: TableSpec, key: str) -> dict:
         p = _one_sided_t(z, dof, spec.alternative)
         notes.append(f"participant variance 0: ordinary least squares in effect, t reference with df {dof}")
     elif key == "lmm":
-        dof = satterthwaite_dof(frame, fitted)
-        p = _one_sided_t(z, dof, spec.alternative)
+        try:
+            dof = satterthwaite_dof(frame, fitted)
+        except (np.linalg.LinAlgError, ValueError, ZeroDivisionError) as error:
+            dof = math.nan
+            notes.append(f"Satterthwaite df not computable ({type(error).__name__}): z reference")
+        if math.isfinite(dof):
+            p = _one_sided_t(z, dof, spec.alternative)
+        else:
+            p = _one_sided(z, p, spec.alternative)
     else:
         p = _one_sided(z, p, spec.alternative)
     result.update(estimate=estimate, z=z, dof=dof, p=p)

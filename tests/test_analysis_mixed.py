@@ -40,14 +40,16 @@ def run_r(script: str, folder: Path) -> None:
         pytest.fail(f"Rscript failed ({R_INSTALL}):\n{done.stderr[-2000:]}", pytrace=False)
 
 
-def simulated_trials(participants: int = 30, seed: int = 3) -> pd.DataFrame:
+def simulated_trials(participants: int = 30, seed: int = 3, person_sd: float = 1.0, scene_sd: float = 0.8
+                     ) -> pd.DataFrame:
     """Three datasets of two scenes; each participant sees one scene of a dataset in each condition
     (scene A in the thaumatrope condition for even participants of a dataset's pattern, B for odd).
-    Correct: logistic(0.3 + 0.8 thaumatrope - 0.5 thaumatrope in Head + participant (SD 1) + scene
-    (SD 0.8)); rating: 0-5, rounded 2.8 + 0.5 thaumatrope + participant (SD 0.6) + scene (SD 0.5) + noise (0.9)."""
+    Correct: logistic(0.3 + 0.8 thaumatrope - 0.5 thaumatrope in Head + participant (SD ``person_sd``)
+    + scene (SD ``scene_sd``)); rating: 0-5, rounded 2.8 + 0.5 thaumatrope + participant (SD 0.6) +
+    scene (SD 0.5) + noise (0.9)."""
     rng = np.random.default_rng(seed)
-    person_logit, person_rating = rng.normal(0, 1.0, participants), rng.normal(0, 0.6, participants)
-    scene_logit, scene_rating = rng.normal(0, 0.8, 2 * len(DATASETS)), rng.normal(0, 0.5, 2 * len(DATASETS))
+    person_logit, person_rating = rng.normal(0, person_sd, participants), rng.normal(0, 0.6, participants)
+    scene_logit, scene_rating = rng.normal(0, scene_sd, 2 * len(DATASETS)), rng.normal(0, 0.5, 2 * len(DATASETS))
     rows = []
     for i in range(participants):
         for d, dataset in enumerate(DATASETS):
@@ -228,3 +230,19 @@ def test_laplace_gradient_equals_central_differences(fitted):
     numeric = [(laplace_deviance(y, x, z, (at + e)[:2], (at + e)[2:])[0]
                 - laplace_deviance(y, x, z, (at - e)[:2], (at - e)[2:])[0]) / (2 * step) for e in step * np.eye(8)]
     np.testing.assert_allclose(gradient, numeric, atol=1e-6)
+
+
+def test_glmm_with_a_small_participant_sd_and_no_scene_sd_equals_lme4(tmp_path):
+    """Near the boundary: the deviance is even in each SD, so its gradient there is 0 and a gradient
+    optimiser can stop at SD 0; glmer's derivative-free bobyqa finds the small participant SD, and
+    so must the fit."""
+    frame = simulated_trials(40, seed=5, person_sd=0.35, scene_sd=0.0)
+    frame.to_csv(tmp_path / "trials.csv", index=False)
+    run_r(R_ACROSS.split("l <- lmer")[0], tmp_path)
+    r = read_r(tmp_path, "glmm.csv")
+    r_sd = read_r(tmp_path, "glmm_sd.csv")["sd"]
+    ours = across_datasets_frame(trial_data(frame), TABLE3).set_index("term")
+    assert r_sd["participant_id"] > 0.1 and r_sd["scene"] < 1e-3
+    assert abs(ours.iloc[0]["participant_sd"] - r_sd["participant_id"]) < 1e-3
+    for dataset, estimate in contrasts_from_coefficients(r).items():
+        assert abs(ours.loc[f"thaumatrope - traditional in {dataset}", "estimate"] - estimate) < 1e-3
