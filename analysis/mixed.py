@@ -7,7 +7,7 @@
   ``-2 log p(y | u*) + |u*|^2 + log det(I + Lambda Z' W Z Lambda)`` is then minimised over
   (theta, beta) jointly, as lme4's second stage does. The fixed effects' covariance is twice the
   inverse of the deviance's Hessian in (theta, beta) (finite differences), its beta block, as
-  lme4's ``vcov`` gives it; where an SD sits at 0 the Hessian in beta alone.
+  lme4's ``vcov`` gives it (an SD at 0 left out of the Hessian).
 - :func:`fit_lmm`: linear mixed model by REML (lme4's ``lmer``), the relative SDs found on the
   profiled REML deviance; :func:`satterthwaite_t` and :func:`satterthwaite_f` give the
   Satterthwaite degrees of freedom of a contrast as lmerTest does: the variance of the contrast
@@ -22,6 +22,7 @@ each other, and on a busy machine a fit took ten times as long with two.
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
@@ -54,8 +55,8 @@ class RandomEffectsDesign:
 
     def scaled(self, scale: np.ndarray) -> RandomEffectsDesign:
         """The same design with factor k's columns multiplied by ``scale[k]``."""
-        other = object.__new__(RandomEffectsDesign)
-        other.__dict__.update(self.__dict__, scale=np.asarray(scale, dtype=float))
+        other = copy.copy(self)
+        other.scale = np.asarray(scale, dtype=float)
         return other
 
     def times(self, u: np.ndarray) -> np.ndarray:
