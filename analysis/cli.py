@@ -191,6 +191,10 @@ def register_power(commands) -> None:
                              "(participant_sd_logit, scene_sd_logit, participant_sd_rating, scene_sd_rating)")
     parser.add_argument("--from-pilot", type=Path, default=None, metavar="DATA",
                         help="take the SDs from the mixed models of a pilot study (database or CSV export)")
+    parser.add_argument("--test", choices=("paper", "model"), default="paper",
+                        help="the test whose power is simulated: the paper's t test per dataset, or the condition "
+                             "effect per dataset in the mixed model across datasets, fitted to every simulated "
+                             "study (slow: use --simulations 100 to 200; not with --search or --sensitivity)")
     parser.add_argument("--sensitivity", action="store_true",
                         help="per table and dataset, the smallest effect with simulated power >= --power at each "
                              "--participants count")
@@ -204,10 +208,12 @@ def run_power(args) -> int:
     from analysis.power import (
         analytic_participants,
         describe_variance,
+        model_rejection_rates,
         parse_variance,
         search_participants,
         sensitivity,
         simulate_power,
+        simulate_studies,
         table_for,
         variance_from_pilot,
     )
@@ -219,6 +225,9 @@ def run_power(args) -> int:
         raise InputError("--alpha and --power must lie strictly between 0 and 1")
     if args.simulations < 1 or (args.participants and min(args.participants) < 2):
         raise InputError("--simulations must be at least 1 and --participants at least 2")
+    if args.test == "model" and (args.search or args.sensitivity):
+        raise InputError("--test model: only with --participants (every simulated study is fitted; a search or "
+                         "sensitivity would fit thousands)")
     if args.search and not 2 <= args.search[0] <= args.search[1]:
         raise InputError(f"--search {args.search[0]} {args.search[1]}: needs 2 <= LOW <= HIGH")
     if args.rates is not None and not all(0 <= r <= 1 for r in args.rates):  # NaN fails too
@@ -272,9 +281,15 @@ def run_power(args) -> int:
                                          args.seed), args.seed)
         if not args.participants:
             return 0
+    if args.test == "model":
+        print("test: the condition effect per dataset in the mixed model across datasets, fitted to every study")
     print("table   dataset  participants  rejection rate  95% interval")
     for participants in args.participants or [protocol.participants]:
-        rates = simulate_power(protocol, model, participants, args.simulations, args.alpha, args.seed)
+        if args.test == "model":
+            rates = model_rejection_rates(protocol, simulate_studies(protocol, model, participants, args.simulations,
+                                                                     args.seed), args.alpha)
+        else:
+            rates = simulate_power(protocol, model, participants, args.simulations, args.alpha, args.seed)
         for r in rates.itertuples():
             print(
                 f"{r.table}  {r.dataset:<7}  {r.participants:>12}  {r.rejection_rate:>14.3f}  [{r.CI95_low:.3f}, "

@@ -418,3 +418,55 @@ def describe_variance(variance: ObserverVariance) -> str:
     v = variance
     return (f"participant SD {v.participant_sd_logit:.3g} and scene SD {v.scene_sd_logit:.3g} (log odds of correct), "
             f"{v.participant_sd_rating:.3g} and {v.scene_sd_rating:.3g} (rating, cumulative logit)")
+
+
+def model_p_values(protocol: Protocol, studies: SimulatedStudies, spec: TableSpec) -> np.ndarray:
+    """Per simulated study (rows) and dataset (columns, the protocol's order), the p value of the
+    condition effect in ``measure ~ condition * dataset + (1 | participant) + (1 | scene)`` (a binomial
+    GLMM by Laplace for correctness, an LMM with Satterthwaite's df for ratings, as
+    ``analysis.models.across_datasets_frame`` fits it), one-sided where the table's test is; NaN
+    where the model cannot be fitted."""
+    from analysis.mixed import fit_glmm, fit_lmm, satterthwaite_t
+    from analysis.models import across_design
+
+    arrays = studies.design
+    datasets = protocol.datasets_in_order()
+    x, _ = across_design(pd.DataFrame({"dataset": arrays.dataset, "condition": arrays.condition}), spec, datasets)
+    k = len(datasets)
+    contrasts = [np.eye(2 * k)[1] + (np.eye(2 * k)[k + i] if i else 0) for i in range(k)]
+    tails = {"two-sided": lambda d, z: 2 * d.sf(abs(z)), "greater": lambda d, z: d.sf(z),
+             "less": lambda d, z: d.cdf(z)}[spec.alternative]
+    p = np.full((len(studies.correct), k), np.nan)
+    for s, values in enumerate(getattr(studies, spec.measure)):
+        try:
+            if spec.measure == "correct":
+                fit = fit_glmm(values.astype(float), x, [arrays.participant, arrays.scene])
+                p[s] = [tails(stats.norm, float(c @ fit.beta) / math.sqrt(float(c @ fit.cov_beta @ c)))
+                        for c in contrasts]
+            else:
+                fit = fit_lmm(values.astype(float), x, [arrays.participant, arrays.scene])
+                tests = [satterthwaite_t(fit, c) for c in contrasts]
+                p[s] = [tails(stats.t(dof), estimate / se) for estimate, se, dof in tests]
+        except (np.linalg.LinAlgError, ValueError, ZeroDivisionError):
+            continue
+    return p
+
+
+def model_rejection_rates(protocol: Protocol, studies: SimulatedStudies, alpha: float = 0.05) -> pd.DataFrame:
+    """As :func:`rejection_rates`, with the test of the model across datasets (:func:`model_p_values`)
+    instead of the paper's t test, as R's simr tests the model it simulates from. A study whose model
+    cannot be fitted counts as not rejected (``untestable_studies``)."""
+    simulations = len(studies.correct)
+    records = []
+    for spec in (s for s in TABLES if s.conditions == frozenset(protocol.conditions)):
+        p = model_p_values(protocol, studies, spec)
+        for i, dataset in enumerate(protocol.datasets_in_order()):
+            rejected = int(np.sum(p[:, i] < alpha))
+            low, high = proportion_confint(rejected, simulations, alpha=0.05, method="beta")
+            records.append({
+                "table": spec.name, "measure": spec.measure, "dataset": dataset,
+                "participants": int(studies.design.participant.max()) + 1, "simulations": simulations,
+                "rejection_rate": rejected / simulations, "CI95_low": low, "CI95_high": high,
+                "untestable_studies": int(np.isnan(p[:, i]).sum()),
+            })
+    return pd.DataFrame(records)

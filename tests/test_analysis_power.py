@@ -8,6 +8,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 from scipy import special, stats
 
@@ -248,3 +249,38 @@ def test_a_bad_variance_table_is_one_line(tmp_path, table, problem):
     code, _, err = run_cli("plan", path)
     assert code == 2 and err.startswith("thaumatrope: error: ") and "variance" in err and problem in err
     assert len(err.strip().splitlines()) == 1
+
+
+def test_model_based_power_fits_the_model_analyze_reports():
+    """--test model: each simulated study's p values are those of the model across datasets that
+    analyze fits (and test_analysis_mixed checks against lme4/lmerTest) on the same trials."""
+    from analysis.data import TrialData
+    from analysis.models import across_datasets_frame
+    from analysis.power import model_p_values
+    from analysis.tables import TABLES
+
+    demo = replace(load_protocol(ROOT / "protocols" / "demo.toml"), variance=replace(
+        EXPERIMENT1.variance, participant_sd_logit=1.0, scene_sd_logit=0.5, participant_sd_rating=1.0))
+    studies = simulate_studies(demo, load_model("paper"), 12, 2, seed=7)
+    arrays = studies.design
+    for spec in (s for s in TABLES if s.conditions == frozenset(demo.conditions)):
+        p = model_p_values(demo, studies, spec)
+        for s in range(2):
+            frame = pd.DataFrame({
+                "participant_id": [f"p{slot}" for slot in arrays.participant],
+                "scene": [demo.scenes[i].name for i in arrays.scene],
+                "setting": [demo.scenes[i].setting for i in arrays.scene],
+                "dataset": arrays.dataset, "condition": arrays.condition,
+                "correct": studies.correct[s], "rating": studies.rating[s].astype(int),
+            })
+            data = TrialData(source=Path("simulated"), frame=frame, study="demo", conditions=demo.conditions,
+                             protocol_sha256=[], software_versions=[], simulated=True, stand_in_datasets=[])
+            rows = across_datasets_frame(data, spec)
+            expected = rows[rows["dataset"].isin(demo.datasets_in_order())].set_index("dataset")["p"]
+            np.testing.assert_allclose(p[s], expected.loc[demo.datasets_in_order()].to_numpy(), rtol=1e-4)
+            assert np.isfinite(p[s]).all()
+
+
+def test_model_based_power_refuses_a_search(capsys):
+    assert main(["power", str(ROOT / "protocols" / "demo.toml"), "--test", "model", "--search", "4", "8"]) == 2
+    assert capsys.readouterr().err.startswith("thaumatrope: error: --test model: only with --participants")
