@@ -217,6 +217,7 @@ def test_variance_from_a_pilot(tmp_path, capsys):
                  "--simulations", "50"]) == 0
     out = capsys.readouterr().out
     data = load_trials(tmp_path / "pilot.db")
+    assert data.observer_models == ["paper (seed 0; participant_sd_logit 2; participant_sd_rating 1.5)"]
     correct = across_datasets_frame(data, TABLES[1]).iloc[0]
     rating = across_datasets_frame(data, TABLES[0]).iloc[0]
     assert correct["participant_sd"] > 0.8 and correct["scene_sd"] < 0.3

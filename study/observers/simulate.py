@@ -213,7 +213,11 @@ class SimulatedObserver:
         self.protocol = protocol
         self.seed = seed
         self.pace_s = pace_s
-        self.observer_model = f"{model.name} (seed {seed})"
+        variance = protocol.variance
+        sds = [(name, getattr(variance, name)) for name in ("participant_sd_logit", "scene_sd_logit",
+                                                            "participant_sd_rating", "scene_sd_rating")]
+        stated = "".join(f"; {name} {value:g}" for name, value in sds if value)
+        self.observer_model = f"{model.name} (seed {seed}{stated})"
         self.clock_s = 0.0
 
     def present(self, trial: TrialStimulus) -> TrialResponse:
