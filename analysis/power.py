@@ -14,6 +14,12 @@
   smaller count using their first participants; the power at the chosen count comes with its
   Clopper-Pearson interval, and a test that does not reach the target at the top of the range
   says so.
+- Participant and scene variance: the protocol's ``[variance]`` SDs (or :func:`variance_from_pilot`,
+  :func:`parse_variance`) give every simulated participant and scene a normal intercept on the
+  log odds of correct and on the rating's cumulative logit (:func:`draw_studies`, :func:`answer`).
+- :func:`sensitivity`: the smallest effect each test detects with a target power at a count.
+- :func:`model_rejection_rates`: the power of the mixed model across datasets, fitted to every
+  simulated study (as R's simr), instead of the paper's t test.
 """
 
 from __future__ import annotations
