@@ -35,6 +35,7 @@ NAMED = (
     (r".*_keys\.tsv", "keys_tsv"),
     (r"table\d+_full\.csv", "analysis_comparison"),
     (r"table\d+_models\.csv", "analysis_models"),
+    (r"table\d+_across\.csv", "analysis_across"),
     (r"table\d+\.csv", "analysis_paper_table"),
     (r"response_times_.*\.csv", "analysis_response_times"),
     (r"presentation_.*\.csv", "analysis_presentation"),
@@ -45,7 +46,7 @@ NAMED = (
 )
 TABLE_SCHEMAS = {"bids_participants", "bids_events", "analysis_comparison", "analysis_models", "analysis_paper_table",
                  "analysis_response_times", "analysis_presentation", "trials_csv", "brightness", "pauses_csv",
-                 "keys_tsv"}
+                 "keys_tsv", "analysis_across"}
 
 
 def schema_names() -> list[str]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 from thaumatrope.arguments import seed
@@ -37,7 +38,7 @@ def analyze_study(data, out: Path):
         rating_figure,
         speed_accuracy_figure,
     )
-    from analysis.models import format_models, model_frame
+    from analysis.models import across_caption, across_datasets_frame, format_across, format_models, model_frame
     from analysis.report import StudyResult
     from analysis.tables import (
         beyond_layout,
@@ -69,6 +70,12 @@ def analyze_study(data, out: Path):
             f"\n\n{table_notes(comparison)}\n\n" + to_markdown(mark_stand_ins(formatted, data.stand_in_datasets)),
         )
         result.models.append((spec, models, formatted))
+        across = across_datasets_frame(data, spec).assign(data_origin=data.origin)
+        across_text, caption = format_across(across, data.stand_in_datasets), across_caption(across, spec)
+        write_atomically(out / f"{spec.name}_across.csv", across.to_csv(index=False))
+        write_atomically(out / f"{spec.name}_across.md", f"{spec.caption} One model across datasets. {caption}"
+                         f"\n\n{table_notes(comparison)}\n\n" + to_markdown(across_text))
+        result.across.append((spec, across, across_text, caption))
         result.figures.append(paper_figure(data, spec, out)[0].name)
         result.figures.append(pooled_figure(data, spec, out)[0].name)
     result.figures.append(rating_figure(data, out)[0].name)
@@ -195,12 +202,35 @@ def register_power(commands) -> None:
     parser.add_argument("--rates", type=float, nargs=2, default=None, metavar=("THAUMATROPE", "OTHER"),
                         help="correct rates for the analytic answer")
     parser.add_argument("--seed", type=seed, default=0, help="seed of the simulated studies (0 or more)")
+    parser.add_argument("--variance", nargs="+", default=[], metavar="NAME=SD",
+                        help="participant and scene SDs of the simulated observers, over the protocol's [variance] "
+                             "(participant_sd_logit, scene_sd_logit, participant_sd_rating, scene_sd_rating)")
+    parser.add_argument("--from-pilot", type=Path, default=None, metavar="DATA",
+                        help="take the SDs from the mixed models of a pilot study (database or CSV export)")
+    parser.add_argument("--test", choices=("paper", "model"), default="paper",
+                        help="the test whose power is simulated: the paper's t test per dataset, or the condition "
+                             "effect per dataset in the mixed model across datasets, fitted to every simulated "
+                             "study (slow: use --simulations 100 to 200; not with --search or --sensitivity)")
+    parser.add_argument("--sensitivity", action="store_true",
+                        help="per table and dataset, the smallest effect with simulated power >= --power at each "
+                             "--participants count")
     parser.set_defaults(handler=run_power)
 
 
 def run_power(args) -> int:
     """Print the analytic answers, the simulated rejection rates and the searched participant counts."""
-    from analysis.power import analytic_participants, search_participants, simulate_power, table_for
+    from analysis.power import (
+        analytic_participants,
+        describe_variance,
+        model_rejection_rates,
+        parse_variance,
+        search_participants,
+        sensitivity,
+        simulate_power,
+        simulate_studies,
+        table_for,
+        variance_from_pilot,
+    )
     from analysis.tables import TABLES
     from study.design.protocol import load_protocol
     from study.observers.simulate import load_model
@@ -209,6 +239,9 @@ def run_power(args) -> int:
         raise InputError("--alpha and --power must lie strictly between 0 and 1")
     if args.simulations < 1 or (args.participants and min(args.participants) < 2):
         raise InputError("--simulations must be at least 1 and --participants at least 2")
+    if args.test == "model" and (args.search or args.sensitivity):
+        raise InputError("--test model: only with --participants (every simulated study is fitted; a search or "
+                         "sensitivity would fit thousands)")
     if args.search and not 2 <= args.search[0] <= args.search[1]:
         raise InputError(f"--search {args.search[0]} {args.search[1]}: needs 2 <= LOW <= HIGH")
     if args.rates is not None and not all(0 <= r <= 1 for r in args.rates):  # NaN fails too
@@ -216,6 +249,13 @@ def run_power(args) -> int:
     protocol = load_protocol(args.protocol)
     model = load_model(args.simulate)
     model.check_covers(protocol)
+    variance = protocol.variance
+    if args.from_pilot is not None:
+        from analysis.data import load_trials
+
+        variance, lines = variance_from_pilot(load_trials(args.from_pilot))
+        print("\n".join(lines))
+    protocol = dataclasses.replace(protocol, variance=parse_variance(args.variance, variance))
     if not any(spec.conditions == frozenset(protocol.conditions) for spec in TABLES):
         raise InputError(f"{args.protocol}: no table of the paper compares {' and '.join(sorted(protocol.conditions))} "
                          "(Tables 2-3: traditional vs thaumatrope; 4-5: static vs thaumatrope)")
@@ -243,16 +283,27 @@ def run_power(args) -> int:
         )
     print(
         f"simulated with observer model {model.name}: "
-        f"{args.simulations} studies per participant count, alpha {args.alpha}"
+        f"{args.simulations} studies per participant count, alpha {args.alpha}; {describe_variance(protocol.variance)}"
     )
+    if args.sensitivity:
+        for participants in args.participants or [protocol.participants]:
+            print_sensitivity(sensitivity(protocol, model, participants, args.power, args.simulations, args.alpha,
+                                          args.seed))
+        return 0
     if args.search:
         print_search(search_participants(protocol, model, args.power, *args.search, args.simulations, args.alpha,
                                          args.seed), args.seed)
         if not args.participants:
             return 0
+    if args.test == "model":
+        print("test: the condition effect per dataset in the mixed model across datasets, fitted to every study")
     print("table   dataset  participants  rejection rate  95% interval")
     for participants in args.participants or [protocol.participants]:
-        rates = simulate_power(protocol, model, participants, args.simulations, args.alpha, args.seed)
+        if args.test == "model":
+            rates = model_rejection_rates(protocol, simulate_studies(protocol, model, participants, args.simulations,
+                                                                     args.seed), args.alpha)
+        else:
+            rates = simulate_power(protocol, model, participants, args.simulations, args.alpha, args.seed)
         for r in rates.itertuples():
             print(
                 f"{r.table}  {r.dataset:<7}  {r.participants:>12}  {r.rejection_rate:>14.3f}  [{r.CI95_low:.3f}, "
@@ -286,6 +337,22 @@ def type_one_lines(rates, alpha: float) -> list[str]:
                      "interval estimates that exact size)")
         lines.append(line)
     return lines
+
+
+def print_sensitivity(found) -> None:
+    """The smallest detectable effects at one participant count, one line per table and dataset."""
+    first = found.iloc[0]
+    print(f"sensitivity: the smallest effect with power >= {first.target} at {first.participants} participants "
+          "(log odds of x against y for an average participant and scene; correct rate or mean rating beside)")
+    print("table   dataset  effect (log odds)  power  95% interval     condition: y -> x")
+    for r in found.itertuples():
+        values = (f"{r.y_value:.3f} -> {r.x_at_effect:.3f}" if r.measure == "correct"
+                  else f"{r.y_value:.2f} -> {r.x_at_effect:.2f} (mean)")
+        interval = f"{r.power:.3f}  [{r.CI95_low:.3f}, {r.CI95_high:.3f}]"
+        if r.reached:
+            print(f"{r.table}  {r.dataset:<7}  {r.effect_logit:>17.2f}  {interval}  {r.x}: {values}")
+        else:
+            print(f"{r.table}  {r.dataset:<7}  not reached by {r.effect_logit:g}: power {interval}")
 
 
 def print_search(found, seed: int) -> None:
