@@ -20,11 +20,10 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import time
 
 from benchmarks import peers
 from benchmarks.scenes import bench_scene
-from benchmarks.timing import RESULTS, write_rows
+from benchmarks.timing import RESULTS, time_round_robin, write_rows
 from renderer.editor.model import SceneEditor
 from renderer.editor.session import PREVIEW_SIZE, EditorSession
 from renderer.inputs import read_text
@@ -46,13 +45,11 @@ def measure(scan: str, scene_name: str, repeats: int, caster) -> dict:
     value, alpha = editor.points()[index][0], editor.points()[index][4]
     step = [0]
 
-    def ours() -> float:
+    def ours() -> None:
         step[0] += 1
-        start = time.perf_counter()
         editor.move_point(index, value, alpha * (0.9 + 0.2 * (step[0] % 2)))
         with caster.ctx:
             session.render_view(full=False, layout="mono")
-        return 1000.0 * (time.perf_counter() - start)
 
     running = {}
     if scan in ("engine", "bonsai", "head", "brain"):
@@ -60,20 +57,13 @@ def measure(scan: str, scene_name: str, repeats: int, caster) -> dict:
         bench_inputs = march_inputs(bench, prepare_volume(bench))
         running = {key: factory(bench, bench_inputs) for key, factory in peers.factories().items()}
 
-    def pair(peer) -> float:
-        start = time.perf_counter()
+    def pair(peer) -> None:
         peer.render()
         peer.render()
-        return 1000.0 * (time.perf_counter() - start)
 
     jobs = {"ours": ours, **{key: (lambda peer=peer: pair(peer)) for key, peer in running.items()}}
     try:
-        for job in jobs.values():
-            job()
-        samples = {key: [] for key in jobs}
-        for _ in range(repeats):
-            for key, job in jobs.items():
-                samples[key].append(job())
+        _, samples, _ = time_round_robin(jobs, repeats)
     finally:
         for peer in running.values():
             peer.close()
