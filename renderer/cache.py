@@ -47,6 +47,7 @@ STIMULUS_SOURCES = (
     "thaumatrope/gl.py",
     "renderer/**/*.glsl",
     "renderer/thaumatrope.py",
+    "renderer/brightness.py",
     "renderer/stimulus.py",
     "thaumatrope/output.py",
 )

@@ -32,12 +32,10 @@ from pathlib import Path
 
 import numpy as np
 
+from renderer.brightness import CLIPPING_TOLERANCE, LUMINANCE_TOLERANCE, brightness_level
 from renderer.render import PreparedVolume, march_inputs, prepare_volume, to_display_rgb
 from renderer.scene import Scene
 from renderer.stimulus import (
-    CLIPPING_TOLERANCE,
-    LUMINANCE_TOLERANCE,
-    brightness_level,
     build_stimulus,
     content_key,
     cue_opacity_scale,

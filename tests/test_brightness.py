@@ -12,8 +12,9 @@ import pytest
 from helpers import Person, save_volume, write_protocol
 
 from data_schema import validate
+from renderer.brightness import CLIPPING_TOLERANCE, LUMINANCE_TOLERANCE
 from renderer.scene import load_scene, scene_from_dict
-from renderer.stimulus import CLIPPING_TOLERANCE, LUMINANCE_TOLERANCE, build_stimulus, render_intermediates
+from renderer.stimulus import build_stimulus, render_intermediates
 from renderer.thaumatrope import brightness_statistics
 from thaumatrope.errors import InputError
 
