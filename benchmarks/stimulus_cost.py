@@ -6,12 +6,14 @@ warm-up each, median of wall and process CPU time:
 
 - ours: ``renderer.stimulus.build_stimulus(scene, "thaumatrope")``: Eq. 2, content and cue
   marched together for both eyes, feature masking, luminance mapping and fusion of both eyes,
-  and the stimulus record (its brightness statistics included), the whole call timed, with
+  the brightness match with its modulation guard, and the stimulus record (its brightness
+  statistics included), the whole call timed, with
   the volume prepared once as a study does;
 - each installed peer (``benchmarks.peers``): two plain renders of the same view, i.e. the
   traditional condition's content alone.
 
-Target: ours at most 1.0x the fastest peer's two eyes. The benchmark scenes'
+Target: ours at most 0.5x the fastest peer's two eyes in process CPU time (wall times on a
+shared machine swing more; ``--peers vtk_fixedpoint`` runs the fastest peer alone). The benchmark scenes'
 ``interocular_mm = 0`` (so that VTK's symmetric camera can match) makes both eyes the
 cyclopean view; each eye is still rendered, so the cost is that of a stereo pair.
 
@@ -33,14 +35,23 @@ from renderer.stimulus import build_stimulus
 
 FULL = (1024, 768, 3)
 QUICK = (256, 192, 1)
+#: The target: our whole stimulus at most this times the fastest peer's two eyes, in CPU time.
+TARGET_CPU_RATIO = 0.5
 
 
-def measure_scan(name: str, width: int, height: int, repeats: int, caster: GpuRayCaster) -> dict[str, float | str]:
-    """Median ms of our thaumatrope stimulus and of each peer's two eye renders."""
+def measure_scan(
+    name: str, width: int, height: int, repeats: int, caster: GpuRayCaster, chosen: tuple[str, ...] | None = None
+) -> dict[str, float | str]:
+    """Median ms of our thaumatrope stimulus and of each peer's (of ``chosen``; None: every
+    installed one) two eye renders."""
     scene = bench_scene(name, width, height)
     prepared = prepare_volume(scene)
     inputs = march_inputs(scene, prepared)
-    running = {key: factory(scene, inputs) for key, factory in peers.factories().items()}
+    running = {
+        key: factory(scene, inputs)
+        for key, factory in peers.factories().items()
+        if chosen is None or key in chosen
+    }
 
     def ours() -> tuple[float, float]:
         start, start_cpu = time.perf_counter(), time.process_time()
@@ -88,19 +99,37 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help=f"{QUICK[0]}x{QUICK[1]}, one repeat (default {FULL[0]}x{FULL[1]}, {FULL[2]})",
     )
+    parser.add_argument(
+        "--peers",
+        type=lambda text: tuple(text.split(",")),
+        help=f"peers to run, comma-separated, of {', '.join(peers.LABELS)} (default every installed one)",
+    )
+    parser.add_argument(
+        "--scans",
+        type=lambda text: tuple(text.split(",")),
+        default=tuple(SCANS),
+        help=f"scans, comma-separated (default {','.join(SCANS)})",
+    )
+    parser.add_argument("--repeats", type=int, help="timed rounds per scan (default 3; --quick 1)")
     args = parser.parse_args(argv)
+    for asked, known, what in ((args.peers or (), peers.LABELS, "peer"), (args.scans, SCANS, "scan")):
+        unknown = [name for name in asked if name not in known]
+        if unknown:
+            parser.error(f"unknown {what} {unknown[0]!r} (use {', '.join(known)})")
     width, height, repeats = QUICK if args.quick else FULL
+    repeats = args.repeats or repeats
     caster = peers.our_caster()
     rows = []
     print(
         f"ms, median of {repeats}: our whole thaumatrope stimulus (both eyes) / the fastest peer's two plain eye "
         "renders"
     )
-    for name in SCANS:
-        row = measure_scan(name, width, height, repeats, caster)
+    shown = [key for key in peers.factories() if args.peers is None or key in args.peers]
+    for name in args.scans:
+        row = measure_scan(name, width, height, repeats, caster, args.peers)
         rows.append(row)
         peer_cells = ", ".join(
-            f"{peers.LABELS[k]} {row[f'{k}_ms']:.0f} (CPU {row[f'{k}_cpu_ms']:.0f})" for k in peers.factories()
+            f"{peers.LABELS[k]} {row[f'{k}_ms']:.0f} (CPU {row[f'{k}_cpu_ms']:.0f})" for k in shown
         )
         ratio = f"; ratio {row['ratio']:.2f}, CPU {row['cpu_ratio']:.2f}" if "ratio" in row else ""
         print(
@@ -110,8 +139,11 @@ def main(argv: list[str] | None = None) -> int:
         )
     out = write_rows(RESULTS / "bench_stimulus_cost.csv", rows)
     if rows and "ratio" in rows[0]:
-        worst = max(row["ratio"] for row in rows)
-        print(f"target (at most 1.0x): {'met' if worst <= 1.0 else 'not met'} (worst wall ratio {worst:.2f})")
+        worst = max(row["cpu_ratio"] for row in rows)
+        print(
+            f"target (CPU at most {TARGET_CPU_RATIO}x): {'met' if worst <= TARGET_CPU_RATIO else 'not met'} "
+            f"(worst CPU ratio {worst:.2f}, worst wall ratio {max(row['ratio'] for row in rows):.2f})"
+        )
     print(f"wrote {out}")
     return 0
 

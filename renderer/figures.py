@@ -144,7 +144,8 @@ def figure_panels(scene: Scene, caster, eye: str, progress) -> tuple[dict[str, n
     gradient = gradient_magnitude(cue)
     gradient_max = float(gradient.max())
     log_avg = content_key(parts, scene.pipeline)
-    level, key_note = brightness_level(parts, scene.pipeline, "thaumatrope", log_avg)  # as build_stimulus shows it
+    match = brightness_level(parts, scene.pipeline, "thaumatrope", log_avg)  # as build_stimulus shows it
+    level, key_note = match.level, match.note
     key = level["key"]
     frames = thaumatrope_frames(parts, scene.pipeline, key, log_avg, level["fill"])[eye]
     settings = scene.pipeline

@@ -72,6 +72,9 @@ class PipelineSettings:
     #: How static and thaumatrope are made as bright as the traditional (``renderer.stimulus``):
     #: "linear" (default), "perceptual", or "paper" (the fixed ``key``, for replication).
     brightness: str = "linear"
+    #: The traditional stimulus's display values times this (at most 1); the static and the
+    #: thaumatrope match the traditional so dimmed (``renderer.brightness``).
+    traditional_gain: float = 1.0
 
 
 @dataclass(frozen=True)

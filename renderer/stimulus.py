@@ -27,7 +27,15 @@ import numpy as np
 from PIL import Image
 
 from renderer import cache
-from renderer.brightness import brightness_level, brightness_record, tolerance_warning
+from renderer.brightness import (
+    add_fill,
+    brightness_level,
+    brightness_record,
+    condition_statistics,
+    displayed_frames,
+    lightness_warning,
+    tolerance_warning,
+)
 from renderer.camera import EYES
 from renderer.render import PreparedVolume, march_inputs, prepare_volume, render_stereo, to_display_rgb
 from renderer.scene import PipelineSettings, Scene
@@ -43,7 +51,6 @@ from renderer.thaumatrope import (
     opacity_scale,
     paint_probes,
     scale_channels,
-    srgb_to_linear,
     static_combination,
     time_averaged,
 )
@@ -266,8 +273,9 @@ def thaumatrope_frames(
     """Tone-map content and feature with one key, interleave, paint the probes.
 
     ``fill`` (0 in the paper) adds that fraction of the mapped content to the feature's rows
-    where the mask leaves them dark, weighted by ``1 - mask`` (before the clamp): the
-    brightness match's last resort where the key alone would clip. The cue keeps its pixels.
+    where the mask leaves them dark, weighted by ``1 - mask``, each channel held at the larger of
+    the feature's and the content's (``brightness.add_fill``): the brightness match's last
+    resort where the key alone would clip. The cue keeps its pixels.
 
     ``thaumatrope.interleave(tone_map(content), tone_map(feature))`` with the probes painted,
     fused: each row of the support region is mapped straight into the frame that shows it,
@@ -298,7 +306,7 @@ def thaumatrope_frames(
                 feature_factor *= gain[rows]
                 scale_channels(cue[rows], feature_factor, out=with_feature[rows])
                 if fill > 0:
-                    with_feature[rows] += content_share[rows][..., None] * with_content[rows]
+                    add_fill(with_feature[rows], with_content[rows], content_share[rows][..., None])
             for view in views:
                 np.clip(view, 0.0, 1.0, out=view)
                 paint_probes(view, parts.probe_ids[eye][region], out=view)  # probes are opaque: inside the region
@@ -312,15 +320,16 @@ def build_stimulus(scene: Scene, condition: str, caster, prepared: PreparedVolum
     if condition not in CONDITIONS:
         raise InputError(f"unknown condition {condition!r} (use one of {', '.join(CONDITIONS)})")
     parts = render_intermediates(scene, caster, prepared, with_feature=condition != "traditional")
+    settings = scene.pipeline
     start = time.perf_counter()
-    key, level, note = scene.pipeline.key, None, None
+    key, match = settings.key, None
     if condition == "traditional":
-        frames = traditional_frames(parts)
+        frames = traditional_frames(parts, settings.traditional_gain)
     else:
-        log_avg = content_key(parts, scene.pipeline)
-        level, note = brightness_level(parts, scene.pipeline, condition, log_avg)
+        log_avg = content_key(parts, settings)
+        match = brightness_level(parts, settings, condition, log_avg)
         if condition == "static":
-            gain, weight = level["gain"], level["feature_weight"]
+            gain, weight = match.level["gain"], match.level["feature_weight"]
             frames = {
                 eye: [
                     paint_probes(
@@ -330,51 +339,59 @@ def build_stimulus(scene: Scene, condition: str, caster, prepared: PreparedVolum
                 for eye in EYES
             }
         else:
-            key = level["key"]
-            frames = thaumatrope_frames(parts, scene.pipeline, key, log_avg, level["fill"])
+            key = match.level["key"]
+            frames = thaumatrope_frames(parts, settings, key, log_avg, match.level["fill"])
     parts.timings["mapping_and_fusion_s"] = time.perf_counter() - start
-    traditional = frames if condition == "traditional" else traditional_frames(parts)  # the brightness reference
-    lights = region_lights(parts, frames)
-    traditional_lights = lights if condition == "traditional" else region_lights(parts, traditional)
-    record = stimulus_record(scene, condition, parts, frames, traditional, key, lights, traditional_lights)
-    record["brightness"] = brightness_record(
-        scene.pipeline, condition, parts, frames, traditional, level, note, lights, traditional_lights
-    )
+    # the brightness reference
+    traditional = frames if condition == "traditional" else traditional_frames(parts, settings.traditional_gain)
+    shown = displayed_frames(frames, parts.region, per_eye)
+    traditional_shown = shown if condition == "traditional" else displayed_frames(traditional, parts.region, per_eye)
+    record = stimulus_record(scene, condition, parts, frames, traditional, key, shown, traditional_shown)
+    stats = condition_statistics(parts, condition, shown, traditional_shown, settings)
+    record["brightness"] = brightness_record(settings, condition, match, stats)
     if not record["brightness"]["within_tolerance"]:
         parts.warnings.append(tolerance_warning(record["brightness"]))
-    elif note:
-        parts.warnings.append(note)
+    elif match is not None and match.note:
+        parts.warnings.append(match.note)
+    gap = lightness_warning(record["brightness"])
+    if gap:
+        parts.warnings.append(gap)
     return Stimulus(condition, frames, record)
 
 
-def region_lights(parts: Intermediates, frames: dict[str, list[np.ndarray]]) -> dict[str, list[np.ndarray]]:
-    """Per eye and frame, the linear-light luminance of the frame on the eye's support region
-    (black outside it), decoded once for every brightness figure of the record."""
-    return per_eye(lambda eye: [luminance(srgb_to_linear(frame[parts.region[eye]])) for frame in frames[eye]])
-
-
-def traditional_frames(parts: Intermediates) -> dict[str, list[np.ndarray]]:
-    """The traditional condition: the content with its probes painted."""
-    return {eye: [paint_probes(parts.content[eye], parts.probe_ids[eye])] for eye in EYES}
+def traditional_frames(parts: Intermediates, gain: float = 1.0) -> dict[str, list[np.ndarray]]:
+    """The traditional condition: the content (its display values times ``gain``,
+    ``[thaumatrope] traditional_gain``) with its probes painted."""
+    if gain == 1:
+        return {eye: [paint_probes(parts.content[eye], parts.probe_ids[eye])] for eye in EYES}
+    return {
+        eye: [paint_probes(np.minimum(parts.content[eye] * np.float32(gain), 1.0), parts.probe_ids[eye])]
+        for eye in EYES
+    }
 
 
 def stimulus_record(
-    scene, condition, parts: Intermediates, frames, traditional, key, lights, traditional_lights
+    scene, condition, parts: Intermediates, frames, traditional, key, shown, traditional_shown
 ) -> dict:
-    """The JSON-ready description of a stimulus (see data_schema/stimulus.schema.json); ``lights``
-    and ``traditional_lights``: :func:`region_lights` of the frames and of the traditional's."""
+    """The JSON-ready description of a stimulus (see data_schema/stimulus.schema.json); ``shown``
+    and ``traditional_shown``: ``brightness.displayed_frames`` of the frames and of the traditional's."""
     pixels = {eye: frames[eye][0].shape[0] * frames[eye][0].shape[1] for eye in EYES}
     per_frame = {
-        f"{eye}_{i + 1}": float(light.sum(dtype=np.float64)) / pixels[eye]
+        f"{eye}_{i + 1}": float(frame.light.sum(dtype=np.float64)) / pixels[eye]
         for eye in EYES
-        for i, light in enumerate(lights[eye])
+        for i, frame in enumerate(shown[eye])
     }
-    shown = [f for eye in EYES for f in frames[eye]]
-    plain = [traditional[eye][0] for eye in EYES]
     time_average = float(np.mean(list(per_frame.values())))  # = displayed_luminance(shown), each frame once
-    reference = float(np.mean([traditional_lights[eye][0].sum(dtype=np.float64) / pixels[eye] for eye in EYES]))
-    values_average = float(np.mean([luminance(f).mean() for f in shown]))
-    values_reference = float(np.mean([luminance(f).mean() for f in plain]))
+    reference = float(np.mean([traditional_shown[eye][0].light.sum(dtype=np.float64) / pixels[eye] for eye in EYES]))
+
+    def luma(images: dict[str, list[np.ndarray]]) -> float:
+        """Mean display-value luma of every frame (black outside the support region)."""
+        return float(np.mean([
+            luminance(image[parts.region[eye]]).sum(dtype=np.float64) / pixels[eye]
+            for eye in EYES for image in images[eye]
+        ]))
+
+    values_average, values_reference = luma(frames), luma({eye: traditional[eye][:1] for eye in EYES})
     return {
         "condition": condition,
         "settings": scene.settings(),

@@ -31,28 +31,49 @@ SCENE = {
 WEIGHTS = (0.2126, 0.7152, 0.0722)
 
 
-def independent_statistics(frames: dict, traditional: dict, foreground: dict) -> tuple[float, float, float]:
-    """Luminance ratio, L* ratio and clipped share, from scratch in float64: each frame decoded
-    pixel by pixel with the sRGB formula, averaged over the frames, compared over the
-    foreground; clipped where any frame rounds to 255 in 8 bits in any channel."""
+def independent_statistics(frames: dict, traditional: dict, foreground: dict, mask: dict | None = None) -> dict:
+    """Luminance ratio, L* ratio, clipped share, modulation per eye and pooled, and the feature's
+    contrast, from scratch in float64: each frame rounded to 8 bits as its PNG, decoded pixel by
+    pixel with the sRGB formula, averaged over the frames, compared over the foreground; clipped
+    where any frame has a channel at 255; the feature's image per row the frame that shows it
+    (rows 2, 5, 8, ... in frame 1: the paper's 3-row pattern)."""
 
     def decode(values: np.ndarray) -> np.ndarray:
-        v = np.asarray(values, dtype=np.float64)
+        v = np.rint(np.asarray(values, dtype=np.float64) * 255) / 255
         return np.piecewise(v, [v <= 0.04045], [lambda x: x / 12.92, lambda x: ((x + 0.055) / 1.055) ** 2.4])
 
     def star(y: np.ndarray) -> np.ndarray:
         return np.array([116 * t ** (1 / 3) - 16 if t > 216 / 24389 else t * 24389 / 27 for t in y])
 
-    light, plain, clipped = [], [], []
+    light, plain, clipped, swing, mean, inside, outside = [], [], [], {}, {}, [], []
     for eye in ("left", "right"):
-        mask = foreground[eye]
-        y = sum(decode(frame) @ np.array(WEIGHTS) for frame in frames[eye]) / len(frames[eye])
-        light.append(y[mask])
-        plain.append((decode(traditional[eye][0]) @ np.array(WEIGHTS))[mask])
+        fg = foreground[eye]
+        lights = [decode(frame) @ np.array(WEIGHTS) for frame in frames[eye]]
+        y = sum(lights) / len(lights)
+        light.append(y[fg])
+        plain.append((decode(traditional[eye][0]) @ np.array(WEIGHTS))[fg])
         whites = [(np.rint(frame * 255) >= 255).any(axis=-1) for frame in frames[eye]]
-        clipped.append(np.logical_or.reduce(whites)[mask])
+        clipped.append(np.logical_or.reduce(whites)[fg])
+        swing[eye], mean[eye] = np.abs(lights[0] - lights[-1])[fg].sum(), y[fg].sum()
+        if mask is not None:
+            feature_rows = (np.arange(fg.shape[0]) % 3) == 2
+            shows = np.where(feature_rows[:, None], lights[0], lights[-1])
+            inside.append(shows[fg & (mask[eye] >= 0.5)])
+            outside.append(shows[fg & (mask[eye] < 0.5)])
     light, plain, clipped = (np.concatenate(v) for v in (light, plain, clipped))
-    return light.sum() / plain.sum(), star(light).mean() / star(plain).mean(), clipped.mean()
+    out = {
+        "luminance_ratio": light.sum() / plain.sum(),
+        "lightness_ratio": star(light).mean() / star(plain).mean(),
+        "clipped_share": clipped.mean(),
+        "modulation": {
+            **{eye: swing[eye] / mean[eye] for eye in swing},
+            "both": sum(swing.values()) / sum(mean.values()),
+        },
+    }
+    if mask is not None:
+        a, b = np.concatenate(inside).mean(), np.concatenate(outside).mean()
+        out["feature_contrast"] = (a - b) / (a + b)
+    return out
 
 
 def test_statistics_of_uniform_frames_have_a_closed_form():
@@ -90,15 +111,23 @@ def test_recorded_ratio_and_clipping_equal_an_independent_routine(caster, stimul
     record = {**stimulus.record, "cache_key": "0" * 32, "software_version": "test", "scene_file": "x"}
     validate(json.loads(json.dumps(record)), "stimulus", f"{mode} {condition}")
     brightness = record["brightness"]
-    ratio, lightness_ratio, clipped = independent_statistics(
-        stimulus.frames, stimuli[mode]["traditional"].frames, parts.object_foreground
+    expected = independent_statistics(
+        stimulus.frames,
+        stimuli[mode]["traditional"].frames,
+        parts.object_foreground,
+        parts.mask if condition == "thaumatrope" else None,
     )
     assert brightness["mode"] == mode and brightness["foreground_pixels"] == sum(
         m.sum() for m in parts.object_foreground.values()
     )
-    assert brightness["luminance_ratio"] == pytest.approx(ratio, rel=1e-5)
-    assert brightness["lightness_ratio"] == pytest.approx(lightness_ratio, rel=1e-5)
-    assert brightness["clipped_share"] == pytest.approx(clipped, abs=1e-12)
+    assert brightness["luminance_ratio"] == pytest.approx(expected["luminance_ratio"], rel=1e-5)
+    assert brightness["lightness_ratio"] == pytest.approx(expected["lightness_ratio"], rel=1e-5)
+    assert brightness["lightness_gap"] == pytest.approx(expected["lightness_ratio"] - 1, abs=1e-5)
+    assert brightness["clipped_share"] == pytest.approx(expected["clipped_share"], abs=1e-12)
+    assert brightness["modulation"] == pytest.approx(expected["modulation"], rel=1e-5, abs=1e-9)
+    if condition == "thaumatrope":
+        assert brightness["modulation"]["both"] > 0.3  # the frames differ: this can fail
+        assert brightness["feature_contrast"]["both"] == pytest.approx(expected["feature_contrast"], rel=1e-5)
 
 
 def test_paper_mode_keeps_the_fixed_key_and_the_plain_sum(stimuli):
@@ -224,7 +253,8 @@ def test_stimulus_warns_on_stderr_when_out_of_tolerance(tmp_path):
 
 
 def test_fill_adds_the_mapped_content_where_the_mask_leaves_the_feature_rows_dark(caster):
-    """thaumatrope_frames with a fill against the whole-image stages composed here."""
+    """thaumatrope_frames with a fill against the whole-image stages composed here (the held
+    channels matter: some pixels differ from the plain sum)."""
     from renderer.stimulus import content_key, thaumatrope_frames
     from renderer.thaumatrope import feature_row_pattern, paint_probes, tone_map
 
@@ -243,9 +273,10 @@ def test_fill_adds_the_mapped_content_where_the_mask_leaves_the_feature_rows_dar
         feature_factor = (
             settings.gain * scale * (1 + scale * feature_lum / settings.white**2) / (1 + scale * feature_lum)
         )
-        filled = (
-            parts.feature[eye] * feature_factor[..., None]
-            + fill * (1 - parts.mask[eye])[..., None] * mapped * factor[..., None]
+        mapped_feature, mapped_content = parts.feature[eye] * feature_factor[..., None], mapped * factor[..., None]
+        filled = np.minimum(  # the fill takes no channel past the larger of feature and content
+            mapped_feature + fill * (1 - parts.mask[eye])[..., None] * mapped_content,
+            np.maximum(mapped_feature, mapped_content),
         )
         rows = feature_row_pattern(content.shape[0], settings.period, settings.feature_rows)
         expected_first = np.where(rows[:, None, None], np.clip(filled, 0, 1), content)

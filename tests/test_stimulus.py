@@ -138,8 +138,9 @@ def test_records_are_valid_and_report_brightness(stimuli):
         validate(json.loads(json.dumps(record)), "stimulus", condition)
         lum = record["luminance"]
         assert lum["traditional"] > 0
-        shown = [np.asarray(f, dtype=np.float64) for eye in ("left", "right") for f in stimulus.frames[eye]]
-        linear = [np.where(f <= 0.04045, f / 12.92, ((f + 0.055) / 1.055) ** 2.4) for f in shown]  # sRGB decode
+        # as displayed: the PNG's 8-bit codes, sRGB-decoded
+        shown = [np.rint(np.asarray(f, np.float64) * 255) / 255 for e in ("left", "right") for f in stimulus.frames[e]]
+        linear = [np.where(f <= 0.04045, f / 12.92, ((f + 0.055) / 1.055) ** 2.4) for f in shown]
         assert lum["time_average"] == pytest.approx(
             np.mean([(f @ [0.2126, 0.7152, 0.0722]).mean() for f in linear]), rel=1e-6
         )
