@@ -12,10 +12,9 @@ import pytest
 from helpers import Person, save_volume, write_protocol
 
 from data_schema import validate
-from renderer.brightness import CLIPPING_TOLERANCE, LUMINANCE_TOLERANCE
+from renderer.brightness import CLIPPING_TOLERANCE, LUMINANCE_TOLERANCE, brightness_statistics, displayed
 from renderer.scene import load_scene, scene_from_dict
 from renderer.stimulus import build_stimulus, render_intermediates
-from renderer.thaumatrope import brightness_statistics
 from thaumatrope.errors import InputError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -77,18 +76,31 @@ def independent_statistics(frames: dict, traditional: dict, foreground: dict, ma
 
 
 def test_statistics_of_uniform_frames_have_a_closed_form():
-    grey, black = np.full((3, 4, 3), 0.5), np.zeros((3, 4, 3))
+    grey, black = np.full((3, 4, 3), 128 / 255, np.float32), np.zeros((3, 4, 3), np.float32)
     everywhere = np.ones((3, 4), bool)
-    stats = brightness_statistics([[grey, black]], [grey], [everywhere])
-    y = ((0.5 + 0.055) / 1.055) ** 2.4
-    assert stats.luminance_ratio == pytest.approx(0.5, rel=1e-12)
+    shown = [[displayed(grey), displayed(black)]]
+    stats = brightness_statistics(shown, [displayed(grey)], [everywhere], names=("one",))
+    y = ((128 / 255 + 0.055) / 1.055) ** 2.4
+    assert stats.luminance_ratio == pytest.approx(0.5, rel=1e-6)
     assert stats.lightness_ratio == pytest.approx(
-        (116 * (y / 2) ** (1 / 3) - 16) / (116 * y ** (1 / 3) - 16), rel=1e-12
+        (116 * (y / 2) ** (1 / 3) - 16) / (116 * y ** (1 / 3) - 16), rel=1e-6
     )
     assert stats.clipped_share == 0.0 and stats.foreground_pixels == 12
+    assert stats.modulation == pytest.approx({"one": 2.0, "both": 2.0})  # one frame black
     white = grey.copy()
     white[0, :2] = 1.0
-    assert brightness_statistics([[white]], [grey], [everywhere]).clipped_share == pytest.approx(2 / 12)
+    assert brightness_statistics(
+        [[displayed(white)]], [displayed(grey)], [everywhere], names=("one",)
+    ).clipped_share == pytest.approx(2 / 12)
+    # the feature's contrast: 4 feature pixels at y against 8 at y / 4
+    half = np.full((3, 4, 3), 128 / 255, np.float32)
+    mask = np.zeros((3, 4), np.float32)
+    mask[1] = 1.0
+    shown = displayed(half)
+    feature_light = np.where(mask >= 0.5, shown.light, shown.light / 4)
+    stats = brightness_statistics([[shown]], [shown], [everywhere], [feature_light], [mask], names=("one",))
+    assert stats.feature_contrast["both"] == pytest.approx((1 - 0.25) / (1 + 0.25), rel=1e-6)
+    assert stats.modulation == {"one": 0.0, "both": 0.0}
 
 
 @pytest.fixture(scope="module")
@@ -283,3 +295,132 @@ def test_fill_adds_the_mapped_content_where_the_mask_leaves_the_feature_rows_dar
         expected_second = np.where(rows[:, None, None], content, np.clip(filled, 0, 1))
         for got, want in zip(frames[eye], (expected_first, expected_second)):
             np.testing.assert_allclose(got, paint_probes(want, parts.probe_ids[eye]), atol=2e-6)
+
+
+def dense_luminance_ratios(parts, settings, key: float, fills: np.ndarray, log_avg: float) -> np.ndarray:
+    """The linear match's objective from scratch in float64 over every compared pixel of both
+    eyes (no samples, no tables): the thaumatrope's time-averaged luminance over the
+    traditional's, at ``key`` and each fill; Eq. 3-4 over luminance, the fill held at the larger
+    of feature and content per channel, the sRGB formula."""
+
+    def decode(v: np.ndarray) -> np.ndarray:
+        v = np.clip(v, 0, 1)
+        return np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4)
+
+    weights, s = np.array(WEIGHTS), key / log_avg
+    factor = lambda y: settings.gain * s * (1 + s * y / settings.white**2) / (1 + s * y)
+    shown, reference = np.zeros(len(fills)), 0.0
+    for eye in ("left", "right"):
+        fg = parts.object_foreground[eye]
+        content, feature = (np.asarray(a[fg], np.float64) for a in (parts.content[eye], parts.feature[eye]))
+        mask = np.asarray(parts.mask[eye][fg], np.float64)[:, None]
+        content_mapped = content * factor(content @ weights)[:, None]
+        feature_mapped = feature * factor(feature @ weights)[:, None]
+        content_light = decode(content_mapped) @ weights
+        reference += (decode(content * settings.traditional_gain) @ weights).sum()
+        for index, fill in enumerate(fills):
+            filled = np.minimum(
+                feature_mapped + fill * (1 - mask) * content_mapped, np.maximum(feature_mapped, content_mapped)
+            )
+            shown[index] += (0.5 * (content_light + decode(filled) @ weights)).sum()
+    return shown / reference
+
+
+def test_matched_key_is_the_root_of_a_dense_float64_objective(caster):
+    """Every compared pixel is a sample on this small scene: the key found by Brent's method on
+    table-decoded float32 samples equals the dense float64 search's root. (Colours at 0.3 of the
+    scene's: the key alone matches.)"""
+    from renderer.stimulus import content_key
+
+    points = [[v, 0.3 * r, 0.3 * g, 0.3 * b, a] for v, r, g, b, a in SCENE["transfer_function"]["points"]]
+    scene = scene_from_dict({**SCENE, "transfer_function": {"points": points}})
+    parts = render_intermediates(scene, caster)
+    brightness = build_stimulus(scene, "thaumatrope", caster).record["brightness"]
+    assert brightness["strategy"] == "level" and brightness["level"]["fill"] == 0.0
+    log_avg = content_key(parts, scene.pipeline)
+    keys = brightness["level"]["key"] * np.exp(np.linspace(-0.05, 0.05, 201))
+    ratios = np.array([dense_luminance_ratios(parts, scene.pipeline, k, np.zeros(1), log_avg)[0] for k in keys])
+    assert np.all(np.diff(ratios) > 0)
+    root = float(np.exp(np.interp(1.0, ratios, np.log(keys))))
+    assert brightness["level"]["key"] == pytest.approx(root, rel=2e-3)
+
+
+def test_level_search_is_continuous_and_its_fill_is_a_dense_float64_root(caster):
+    """The value window's top moved by 1e-4 (every voxel's value and the foreground change a
+    little): the key and the fill move by under 1e-3, the 8-bit frames by at most one code, on
+    under 1% of the pixels; the fill (with samples: more compared pixels than MATCH_SAMPLES)
+    is the root of the dense float64 objective to within the samples' error."""
+    from renderer.brightness import MATCH_SAMPLES
+    from renderer.stimulus import content_key
+
+    base = load_scene(ROOT / "protocols" / "scenes" / "shells_A.toml")
+    base = dataclasses.replace(
+        base,
+        camera=dataclasses.replace(base.camera, width_px=160, height_px=120),
+        pipeline=dataclasses.replace(base.pipeline, traditional_gain=0.8),
+    )
+    stimuli, parts = [], []
+    for factor in (1.0, 1.0 + 1e-4):
+        scene = dataclasses.replace(base, window={**base.window, "high": base.window["high"] * factor})
+        stimuli.append(build_stimulus(scene, "thaumatrope", caster))
+        parts.append(render_intermediates(scene, caster))
+    first, second = (s.record["brightness"] for s in stimuli)
+    assert first["strategy"] == second["strategy"] == "fill" and first["foreground_pixels"] > 2 * MATCH_SAMPLES
+    assert first["level"]["key"] == pytest.approx(second["level"]["key"], rel=1e-3)
+    assert first["level"]["fill"] == pytest.approx(second["level"]["fill"], abs=1e-3)
+    for eye in ("left", "right"):
+        for one, other in zip(*(s.frames[eye] for s in stimuli)):
+            codes = np.abs(np.rint(one * 255) - np.rint(other * 255))
+            assert codes.max() <= 1 and (codes > 0).mean() < 0.01
+    settings = base.pipeline
+    fills = np.linspace(0.0, 1.0, 1001)
+    ratios = dense_luminance_ratios(parts[0], settings, first["level"]["key"], fills, content_key(parts[0], settings))
+    assert np.all(np.diff(ratios) > 0) and ratios[0] < 1 < ratios[-1]
+    assert first["level"]["fill"] == pytest.approx(float(np.interp(1.0, ratios, fills)), abs=0.02)
+
+
+def test_a_match_that_would_hollow_the_thaumatrope_is_out_of_tolerance_and_its_remedy_keeps_both(caster):
+    """Shells A at 160x120, undimmed: the fill that matches would cut the modulation under half
+    the paper stimulus's, so it is held, the stimulus misses the luminance and says which
+    traditional_gain keeps both; at that gain both hold. The paper stimulus's modulation, from
+    the samples, is the paper-mode stimulus's own on its whole frames."""
+    import re
+
+    from renderer.brightness import MODULATION_FLOOR
+
+    base = load_scene(ROOT / "protocols" / "scenes" / "shells_A.toml")
+    base = dataclasses.replace(base, camera=dataclasses.replace(base.camera, width_px=160, height_px=120))
+
+    def built(**changes):
+        scene = dataclasses.replace(base, pipeline=dataclasses.replace(base.pipeline, **changes))
+        return build_stimulus(scene, "thaumatrope", caster)
+
+    held = built(traditional_gain=1.0)
+    record = held.record["brightness"]
+    assert record["strategy"] == "fill held at the modulation floor" and not record["within_tolerance"]
+    assert record["luminance_ratio"] < 1 - LUMINANCE_TOLERANCE and record["modulation_share"] >= MODULATION_FLOOR
+    warning = next(w for w in held.record["warnings"] if "out of brightness tolerance" in w)
+    gain = float(re.search(r"traditional_gain = ([0-9.]+)", warning).group(1))
+    assert 0.5 < gain < 1
+    remedied = built(traditional_gain=gain).record["brightness"]
+    assert remedied["within_tolerance"] and remedied["traditional_gain"] == gain
+    assert abs(remedied["luminance_ratio"] - 1) <= LUMINANCE_TOLERANCE
+    assert remedied["modulation_share"] >= MODULATION_FLOOR
+    paper = built(brightness="paper").record["brightness"]
+    assert paper["strategy"] == "paper" and paper["level"] == {"key": base.pipeline.key, "fill": 0.0}
+    assert record["paper_modulation"] == pytest.approx(paper["modulation"]["both"], rel=0.05)
+    assert paper["modulation_share"] == pytest.approx(1.0, abs=0.05)
+    assert record["modulation"]["both"] < 0.8 * paper["modulation"]["both"]  # the fill did even the frames out
+
+
+def test_lightness_gap_is_recorded_in_every_mode_and_warned_past_ten_percent(stimuli):
+    warned = []
+    for mode, by_condition in stimuli.items():
+        for condition in ("static", "thaumatrope"):
+            record = by_condition[condition].record
+            gap = record["brightness"]["lightness_gap"]
+            assert gap == pytest.approx(record["brightness"]["lightness_ratio"] - 1)
+            says = any("mean L*" in w and "warned past 10%" in w for w in record["warnings"])
+            assert says == (abs(gap) > 0.10), (mode, condition, gap)
+            warned.append(says)
+    assert any(warned) and not all(warned)
