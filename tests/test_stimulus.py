@@ -354,3 +354,13 @@ def test_storing_a_stimulus_twice_keeps_the_whole_entry_and_replaces_a_damaged_o
     cache.store(cache_dir, "k", source)
     assert cache.lookup(cache_dir, "k") == first and (first / "left_1.png").read_bytes() == b"frame"
     assert sorted(p.name for p in cache_dir.iterdir()) == ["k"]  # no staging copy left behind
+
+
+def test_display_rgb_is_the_clamped_colour_whatever_the_path():
+    from renderer.render import to_display_rgb
+
+    rgba = np.random.default_rng(3).uniform(-0.3, 1.4, (6, 9, 4))
+    for image in (rgba.astype(np.float32), rgba, rgba.astype(np.float32)[:, ::2]):  # OpenCV's; float64; strided
+        got = to_display_rgb(image)
+        assert got.dtype == np.float32 and got.flags.c_contiguous
+        np.testing.assert_allclose(got, np.clip(np.asarray(image, np.float64)[..., :3], 0.0, 1.0), atol=1e-7)
