@@ -24,6 +24,7 @@ from renderer.figures import (
     figure_panels,
     markdown_table,
     resized,
+    scene_brightness_figures,
     wide_table,
     write_csv,
 )
@@ -278,7 +279,7 @@ def run_figures(args) -> int:
 
 def register_brightness(commands) -> None:
     """``thaumatrope brightness SCENE [SCENE ...] [--modes M,...] [--csv FILE] [--figure PNG]
-    [--width W --height H]``."""
+    [--scene-figures DIR] [--width W --height H]``."""
     parser = commands.add_parser(
         "brightness",
         help="tabulate static and thaumatrope brightness against the traditional stimulus, per brightness mode",
@@ -302,6 +303,13 @@ def register_brightness(commands) -> None:
     parser.add_argument(
         "--figure", type=Path, default=None, help="also draw the ratios and clipped shares into this PNG file"
     )
+    parser.add_argument(
+        "--scene-figures",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="also draw one figure per scene into this folder: brightness against temporal modulation, per mode",
+    )
     parser.add_argument("--width", type=int, default=None, help="image width in pixels (default: each scene's)")
     parser.add_argument("--height", type=int, default=None, help="image height in pixels (default: each scene's)")
     parser.set_defaults(handler=run_brightness)
@@ -314,8 +322,11 @@ def run_brightness(args) -> int:
     from renderer.raycast import GpuRayCaster
     from renderer.render import volume_file_present
     from renderer.scene import load_scene
+    from thaumatrope.output import ensure_folder
 
     modes = tuple(m.strip() for m in args.modes.split(","))
+    if args.scene_figures is not None:
+        ensure_folder(args.scene_figures, "--scene-figures", create=False)  # checked before the work
     if unknown := [m for m in modes if m not in BRIGHTNESS_MODES_SHOWN]:
         raise InputError(f"--modes: unknown brightness mode {unknown[0]!r} (use {', '.join(BRIGHTNESS_MODES_SHOWN)})")
     scenes = []
@@ -341,6 +352,8 @@ def run_brightness(args) -> int:
         write_csv(args.csv, rows, BRIGHTNESS_COLUMNS)
     if args.figure is not None and rows:
         brightness_figure(args.figure, rows, modes)
+    if args.scene_figures is not None and rows:
+        scene_brightness_figures(args.scene_figures, rows)
     return 0
 
 

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from renderer.brightness import CLIPPING_TOLERANCE, LUMINANCE_TOLERANCE, brightness_level
+from renderer.brightness import CLIPPING_TOLERANCE, LUMINANCE_TOLERANCE, MODULATION_FLOOR, brightness_level
 from renderer.render import PreparedVolume, march_inputs, prepare_volume, to_display_rgb
 from renderer.scene import Scene
 from renderer.stimulus import (
@@ -44,7 +44,7 @@ from renderer.stimulus import (
 )
 from renderer.thaumatrope import gradient_magnitude, tone_map
 from thaumatrope.errors import InputError
-from thaumatrope.output import write_atomically
+from thaumatrope.output import ensure_folder, write_atomically
 
 #: Fig. 3's panels: file stem -> ("beta", opacity scale) or ("eta", penetration).
 OPACITY_PANELS = {
@@ -64,13 +64,21 @@ BRIGHTNESS_COLUMNS = {
     "static_clipped": "static clipped",
     "static_gain": "static gain",
     "static_feature_weight": "static feature weight",
+    "static_feature_contrast": "static feature contrast",
+    "static_strategy": "static lever",
     "static_within": "static in tolerance",
     "thaumatrope_luminance": "thaumatrope L/L_trad",
     "thaumatrope_lightness": "thaumatrope L*/L*_trad",
     "thaumatrope_clipped": "thaumatrope clipped",
     "thaumatrope_key": "thaumatrope key",
     "thaumatrope_fill": "thaumatrope fill",
+    "thaumatrope_modulation": "thaumatrope modulation",
+    "thaumatrope_paper_modulation": "paper modulation",
+    "thaumatrope_modulation_share": "modulation / paper",
+    "thaumatrope_feature_contrast": "thaumatrope feature contrast",
+    "thaumatrope_strategy": "thaumatrope lever",
     "thaumatrope_within": "thaumatrope in tolerance",
+    "traditional_gain": "traditional gain",
     "note": "notes",
 }
 BRIGHTNESS_MODES_SHOWN = ("paper", "linear", "perceptual")
@@ -201,13 +209,23 @@ def brightness_rows(scene: Scene, caster, modes: tuple[str, ...], progress) -> l
                 "brightness"
             ]
             level = brightness["level"]
+            contrast = brightness["feature_contrast"]
             row.update({
                 f"{condition}_luminance": brightness["luminance_ratio"],
                 f"{condition}_lightness": brightness["lightness_ratio"],
                 f"{condition}_clipped": brightness["clipped_share"],
                 **{f"{condition}_{name}": value for name, value in level.items()},
+                f"{condition}_feature_contrast": None if contrast is None else contrast["both"],
+                f"{condition}_strategy": brightness["strategy"],
                 f"{condition}_within": brightness["within_tolerance"],
+                "traditional_gain": brightness["traditional_gain"],
             })
+            if condition == "thaumatrope":
+                row.update({
+                    "thaumatrope_modulation": brightness["modulation"]["both"],
+                    "thaumatrope_paper_modulation": brightness["paper_modulation"],
+                    "thaumatrope_modulation_share": brightness["modulation_share"],
+                })
             if brightness["note"]:
                 notes.append(f"{condition}: {brightness['note']}")
             progress.update()
@@ -270,6 +288,54 @@ def brightness_figure(path: Path, rows: list[dict], modes: tuple[str, ...]) -> N
         figure.savefig(partial, format="png", dpi=110)
 
     write_atomically(path, save)
+
+
+def scene_brightness_figures(folder: Path, rows: list[dict]) -> list[Path]:
+    """One PNG per scene in ``folder`` (``<scene>_brightness.png``): each mode's static and
+    thaumatrope stimuli, luminance and L* ratio to the traditional against their temporal
+    modulation (the static's is 0), with the luminance tolerance band and the modulation floor
+    (its share of the paper stimulus's modulation)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    written = []
+    markers = {"paper": "s", "linear": "o", "perceptual": "^"}
+    for scene in dict.fromkeys(row["scene"] for row in rows):
+        mine = [row for row in rows if row["scene"] == scene]
+        figure = Figure(figsize=(6.4, 4.4), constrained_layout=True)
+        FigureCanvasAgg(figure)
+        axis = figure.subplots()
+        band = (1 - LUMINANCE_TOLERANCE, 1 + LUMINANCE_TOLERANCE)
+        axis.axhspan(*band, color="0.88", zorder=0, label="luminance tolerance")
+        papers = [row["thaumatrope_paper_modulation"] for row in mine if row["thaumatrope_paper_modulation"]]
+        paper = papers[0] if papers else None
+        if paper:
+            axis.axvline(MODULATION_FLOOR * paper, color="0.3", linestyle="--", linewidth=1,
+                         label=f"modulation floor ({MODULATION_FLOOR:g} x paper's {paper:.2f})")
+        for row in mine:
+            for condition, colour, modulation in (
+                ("static", "tab:blue", 0.0),
+                ("thaumatrope", "tab:red", row["thaumatrope_modulation"]),
+            ):
+                marker = markers.get(row["mode"], "o")
+                for field, filled in (("luminance", True), ("lightness", False)):
+                    value = row[f"{condition}_{field}"]
+                    if value is None:
+                        continue
+                    axis.scatter(
+                        modulation, value, marker=marker, s=55, zorder=3,
+                        facecolors=colour if filled else "none", edgecolors=colour,
+                        label=f"{condition} {row['mode']}: {'L' if filled else 'L*'} / traditional",
+                    )
+        axis.set_xlabel("temporal modulation: mean |frame 1 - frame 2| / mean (linear light, foreground)")
+        axis.set_ylabel("ratio to the traditional stimulus")
+        axis.set_title(f"{scene}: brightness against modulation, per brightness mode", fontsize=10)
+        axis.set_xlim(-0.05, max(2.0, *(row["thaumatrope_modulation"] or 0 for row in mine)) + 0.05)
+        axis.legend(fontsize=6, loc="best", ncol=2)
+        path = ensure_folder(folder, "--scene-figures") / f"{scene}_brightness.png"
+        write_atomically(path, lambda partial, figure=figure: figure.savefig(partial, format="png", dpi=110))
+        written.append(path)
+    return written
 
 
 def markdown_table(rows: list[dict], columns: dict[str, str]) -> str:

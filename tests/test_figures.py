@@ -137,6 +137,8 @@ def test_brightness_table_has_a_row_per_scene_and_mode(scene_path, tmp_path, cap
         str(table),
         "--figure",
         str(figure),
+        "--scene-figures",
+        str(tmp_path / "per_scene"),
         "--width",
         str(WIDTH),
         "--height",
@@ -158,7 +160,13 @@ def test_brightness_table_has_a_row_per_scene_and_mode(scene_path, tmp_path, cap
             assert abs(row["static_luminance"] - 1) <= 0.05 and abs(row["thaumatrope_luminance"] - 1) <= 0.05
         if row["mode"] == "perceptual":
             assert abs(row["static_lightness"] - 1) <= 0.02
+        assert row["thaumatrope_modulation_share"] == pytest.approx(
+            row["thaumatrope_modulation"] / row["thaumatrope_paper_modulation"], rel=1e-9
+        )
+        assert row["traditional_gain"] == 1.0 and row["static_strategy"] and row["thaumatrope_strategy"]
     assert Image.open(figure).size[0] > 500
+    for scene in ("shell", "second"):  # one per scene
+        assert Image.open(tmp_path / "per_scene" / f"{scene}_brightness.png").size[0] > 500
 
 
 def test_bad_size_is_one_line_and_exit_2(scene_path, tmp_path, capsys):
