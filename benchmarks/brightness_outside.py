@@ -13,13 +13,17 @@ as ``thaumatrope brightness`` runs them), printed as a table, written to
 - ``anatomical``: nibabel's ``anatomical.nii`` (a 33 x 41 x 25 MRI, 2 mm voxels) as it is,
   percentile window, a bright tissue transfer function.
 
-The two scenes and the DICOM series are written under ``--out``.
+The two scenes and the DICOM series are written under ``--out``. Where a scene's linear
+thaumatrope is held at the modulation floor, its note's ``traditional_gain`` is taken and
+the scene measured again (``<scene>_gain<value>``).
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
+import dataclasses
+import re
 import sys
 from pathlib import Path
 
@@ -113,7 +117,17 @@ def main(argv: list[str] | None = None) -> int:
 
     for path in outside_scenes(args.out):
         scene = resized(load_scene(path), args.width, args.height)
-        rows += brightness_rows(scene, caster, modes, Quiet())
+        mine = brightness_rows(scene, caster, modes, Quiet())
+        rows += mine
+        suggested = re.search(r"traditional_gain = ([0-9.]+)", next(r["note"] for r in mine if r["mode"] == "linear"))
+        if suggested:  # the remedy the note names, taken: every mode again at that gain
+            gain = float(suggested.group(1))
+            dimmed = dataclasses.replace(
+                scene,
+                name=f"{scene.name}_gain{gain:g}",
+                pipeline=dataclasses.replace(scene.pipeline, traditional_gain=gain),
+            )
+            rows += brightness_rows(dimmed, caster, modes, Quiet())
         caster.forget()
     print(markdown_table(rows, BRIGHTNESS_COLUMNS))
     write_csv(RESULTS / "bench_brightness_outside.csv", rows, BRIGHTNESS_COLUMNS)

@@ -53,11 +53,15 @@ def measure_scan(
         if chosen is None or key in chosen
     }
 
+    stages: list[dict[str, float]] = []
+
     def ours() -> tuple[float, float]:
         start, start_cpu = time.perf_counter(), time.process_time()
         with caster.ctx:
-            build_stimulus(scene, "thaumatrope", caster, prepared)
-        return 1000.0 * (time.perf_counter() - start), 1000.0 * (time.process_time() - start_cpu)
+            stimulus = build_stimulus(scene, "thaumatrope", caster, prepared)
+        elapsed = 1000.0 * (time.perf_counter() - start), 1000.0 * (time.process_time() - start_cpu)
+        stages.append(stimulus.record["timings_s"])
+        return elapsed
 
     def pair(peer) -> tuple[float, float]:
         start, start_cpu = time.perf_counter(), time.process_time()
@@ -79,6 +83,8 @@ def measure_scan(
         with caster.ctx:
             caster.forget()
     row: dict[str, float | str] = {"scan": name, "width": width, "height": height, "repeats": repeats}
+    for stage in ("render_s", "masking_s", "brightness_match_s", "mapping_and_fusion_s", "brightness_statistics_s"):
+        row[f"ours_{stage[:-2]}_ms"] = 1000.0 * statistics.median(t.get(stage, 0.0) for t in stages[1:])
     for key, values in samples.items():
         row[f"{key}_ms"] = statistics.median(v[0] for v in values)
         row[f"{key}_cpu_ms"] = statistics.median(v[1] for v in values)
@@ -135,6 +141,13 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"  {name:7} ours {row['ours_thaumatrope_ms']:.0f} (CPU {row['ours_thaumatrope_cpu_ms']:.0f}); "
             f"{peer_cells}{ratio}",
+            flush=True,
+        )
+        print(
+            f"          ours, wall ms: render {row['ours_render_ms']:.0f}, masking {row['ours_masking_ms']:.0f}, "
+            f"brightness match {row['ours_brightness_match_ms']:.1f}, mapping and fusion "
+            f"{row['ours_mapping_and_fusion_ms']:.0f}, "
+            f"brightness statistics {row['ours_brightness_statistics_ms']:.0f}",
             flush=True,
         )
     out = write_rows(RESULTS / "bench_stimulus_cost.csv", rows)

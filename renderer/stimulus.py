@@ -327,7 +327,9 @@ def build_stimulus(scene: Scene, condition: str, caster, prepared: PreparedVolum
         frames = traditional_frames(parts, settings.traditional_gain)
     else:
         log_avg = content_key(parts, settings)
+        searched = time.perf_counter()
         match = brightness_level(parts, settings, condition, log_avg)
+        parts.timings["brightness_match_s"] = time.perf_counter() - searched
         if condition == "static":
             gain, weight = match.level["gain"], match.level["feature_weight"]
             frames = {
@@ -341,7 +343,9 @@ def build_stimulus(scene: Scene, condition: str, caster, prepared: PreparedVolum
         else:
             key = match.level["key"]
             frames = thaumatrope_frames(parts, settings, key, log_avg, match.level["fill"])
-    parts.timings["mapping_and_fusion_s"] = time.perf_counter() - start
+    searching = parts.timings.get("brightness_match_s", 0.0)
+    parts.timings["mapping_and_fusion_s"] = time.perf_counter() - start - searching
+    start = time.perf_counter()
     # the brightness reference
     traditional = frames if condition == "traditional" else traditional_frames(parts, settings.traditional_gain)
     shown = displayed_frames(frames, parts.region, per_eye)
@@ -349,6 +353,7 @@ def build_stimulus(scene: Scene, condition: str, caster, prepared: PreparedVolum
     record = stimulus_record(scene, condition, parts, frames, traditional, key, shown, traditional_shown)
     stats = condition_statistics(parts, condition, shown, traditional_shown, settings)
     record["brightness"] = brightness_record(settings, condition, match, stats)
+    parts.timings["brightness_statistics_s"] = time.perf_counter() - start  # the traditional's frames included
     if not record["brightness"]["within_tolerance"]:
         parts.warnings.append(tolerance_warning(record["brightness"]))
     elif match is not None and match.note:

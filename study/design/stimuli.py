@@ -289,10 +289,14 @@ def brightness_miss(brightness: dict) -> str:
     """How a stimulus.json ``brightness`` misses its tolerance, in a few words."""
     ratio, tolerance = brightness["luminance_ratio"], brightness["tolerance"]
     shown = "n/a" if ratio is None else f"{ratio:.3f}"
+    share = brightness.get("modulation_share")
+    modulation = "" if share is None else (
+        f"modulation {share:.2f} of the paper stimulus's (at least {tolerance['modulation_share']:g}), "
+    )
     return (
         f"luminance {shown} of the traditional (within {tolerance['luminance']:.0%}), "
         f"{brightness['clipped_share']:.1%} clipped (at most {tolerance['clipped_share']:.0%}), "
-        f"mode {brightness['mode']}"
+        f"{modulation}mode {brightness['mode']}"
     )
 
 
