@@ -7,15 +7,16 @@ warm-up each, median of wall and process CPU time:
 - ours: ``renderer.stimulus.build_stimulus(scene, "thaumatrope")``: Eq. 2, content and cue
   marched together for both eyes, feature masking, luminance mapping and fusion of both eyes,
   the brightness match with its modulation guard, and the stimulus record (its brightness
-  statistics included), the whole call timed, with
-  the volume prepared once as a study does;
+  statistics included), the whole call timed, with the volume prepared once as a study does;
 - each installed peer (``benchmarks.peers``): two plain renders of the same view, i.e. the
-  traditional condition's content alone.
+  traditional condition's content alone;
+- for scale, our own two plain renders of that view (the march alone, no cue, no stages).
 
 Target: ours at most 0.5x the fastest peer's two eyes in process CPU time (wall times on a
-shared machine swing more; ``--peers vtk_fixedpoint`` runs the fastest peer alone). The benchmark scenes'
-``interocular_mm = 0`` (so that VTK's symmetric camera can match) makes both eyes the
-cyclopean view; each eye is still rendered, so the cost is that of a stereo pair.
+shared machine swing more; ``--peers vtk_fixedpoint`` runs the fastest peer alone). The
+benchmark scenes' ``interocular_mm = 0`` (so that VTK's symmetric camera can match) makes
+both eyes the cyclopean view; each eye is still rendered, so the cost is that of a stereo
+pair. Printed per scan with ours: the wall time of its stages (``stimulus.json timings_s``).
 
 Writes ``results/bench_stimulus_cost.csv``.
 """
@@ -29,6 +30,7 @@ import time
 from benchmarks import peers
 from benchmarks.scenes import SCANS, bench_scene
 from benchmarks.timing import RESULTS, write_rows
+from renderer.camera import EYES
 from renderer.raycast import GpuRayCaster
 from renderer.render import march_inputs, prepare_volume
 from renderer.stimulus import build_stimulus
@@ -69,7 +71,19 @@ def measure_scan(
         peer.render()
         return 1000.0 * (time.perf_counter() - start), 1000.0 * (time.process_time() - start_cpu)
 
-    jobs = {"ours_thaumatrope": ours, **{key: (lambda peer=peer: pair(peer)) for key, peer in running.items()}}
+    def ours_plain() -> tuple[float, float]:
+        """Our own two plain eyes of the same view (the traditional's march alone), for scale."""
+        start, start_cpu = time.perf_counter(), time.process_time()
+        with caster.ctx:
+            for eye in EYES:
+                caster.render(inputs, scene.camera, eye)
+        return 1000.0 * (time.perf_counter() - start), 1000.0 * (time.process_time() - start_cpu)
+
+    jobs = {
+        "ours_thaumatrope": ours,
+        "ours_plain": ours_plain,
+        **{key: (lambda peer=peer: pair(peer)) for key, peer in running.items()},
+    }
     try:
         for job in jobs.values():
             job()  # warm-up: shaders, uploads, tables
@@ -94,6 +108,7 @@ def measure_scan(
         row["fastest_peer"] = fastest
         row["ratio"] = row["ours_thaumatrope_ms"] / row[f"{fastest}_ms"]
         row["cpu_ratio"] = row["ours_thaumatrope_cpu_ms"] / row[f"{fastest_cpu}_cpu_ms"]
+        row["plain_cpu_ratio"] = row["ours_plain_cpu_ms"] / row[f"{fastest_cpu}_cpu_ms"]
     return row
 
 
@@ -137,7 +152,12 @@ def main(argv: list[str] | None = None) -> int:
         peer_cells = ", ".join(
             f"{peers.LABELS[k]} {row[f'{k}_ms']:.0f} (CPU {row[f'{k}_cpu_ms']:.0f})" for k in shown
         )
-        ratio = f"; ratio {row['ratio']:.2f}, CPU {row['cpu_ratio']:.2f}" if "ratio" in row else ""
+        ratio = (
+            f"; ratio {row['ratio']:.2f}, CPU {row['cpu_ratio']:.2f} (our two plain eyes: CPU "
+            f"{row['ours_plain_cpu_ms']:.0f}, {row['plain_cpu_ratio']:.2f})"
+            if "ratio" in row
+            else ""
+        )
         print(
             f"  {name:7} ours {row['ours_thaumatrope_ms']:.0f} (CPU {row['ours_thaumatrope_cpu_ms']:.0f}); "
             f"{peer_cells}{ratio}",
