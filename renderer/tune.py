@@ -362,8 +362,9 @@ def choose(measurements: list[Measurement], target: float) -> tuple[Measurement 
 
 
 def fingerprint(scene: Scene) -> str:
-    """What a tuning depends on besides the sampling: every setting but the sampling, size, name and
-    probes; the volume by its file's name, not where this checkout finds it."""
+    """What a tuning depends on besides the sampling: every setting but the sampling, size, name,
+    probes and the traditional stimulus's gain; the volume by its file's name, not where this
+    checkout finds it."""
     settings = scene.settings()
     for key in ("name", "probes"):
         settings.pop(key)
@@ -372,6 +373,7 @@ def fingerprint(scene: Scene) -> str:
     settings["render"] = {"jitter_seed": settings["render"]["jitter_seed"]}
     for key in ("preintegrated", "table_size"):
         settings["transfer_function"].pop(key)
+    settings["thaumatrope"].pop("traditional_gain")  # the traditional's brightness, not the sampling's error
     return hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
