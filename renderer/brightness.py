@@ -15,15 +15,19 @@ the static and thaumatrope stimuli are made as bright as the traditional one:
 
 Both matching modes keep the clipped share within :data:`CLIPPING_SEARCH_BOUND` of the
 pixels they search on; where the level alone cannot match so, the smallest departure from the
-paper's stimulus that can is taken (:func:`brightness_level`). A stimulus whose luminance lies
-more than :data:`LUMINANCE_TOLERANCE` from the traditional's, or that clips more than
-:data:`CLIPPING_TOLERANCE` of the foreground, is out of tolerance: its record says so and
-carries a warning:
+paper's stimulus that can is taken (:func:`brightness_level`), but never one that cuts the
+thaumatrope's temporal modulation under :data:`MODULATION_SEARCH_FLOOR` of the paper
+stimulus's: then ``[thaumatrope] traditional_gain`` (named in the note) dims the traditional
+to what the thaumatrope reaches. A stimulus whose luminance lies more than
+:data:`LUMINANCE_TOLERANCE` from the traditional's, that clips more than
+:data:`CLIPPING_TOLERANCE` of the foreground, or (the thaumatrope) whose modulation is under
+:data:`MODULATION_FLOOR` of the paper stimulus's, is out of tolerance: its record says so and
+carries a warning; a mean ``L*`` more than :data:`LIGHTNESS_WARNING` off is warned of in every mode:
 
->>> print(tolerance_warning({"condition": "static", "mode": "paper", "luminance_ratio": 1.2,
-...                          "clipped_share": 0.0, "note": None}))
-static stimulus out of brightness tolerance (paper mode): time-averaged luminance 1.200x the traditional \
-(tolerance 5%): set [thaumatrope] brightness = "linear" to match it
+>>> print(tolerance_warning({"condition": "thaumatrope", "mode": "linear", "luminance_ratio": 1.0,
+...                          "clipped_share": 0.01, "modulation_share": 0.3, "note": None}))
+thaumatrope stimulus out of brightness tolerance (linear mode): temporal modulation 0.30x the paper \
+stimulus's (at least 0.5x): no level of this mode reaches the tolerance
 
 The functions read the stages' outputs of ``renderer.stimulus`` (:class:`StageOutputs`); they
 import nothing from it.

@@ -424,3 +424,10 @@ def test_lightness_gap_is_recorded_in_every_mode_and_warned_past_ten_percent(sti
             assert says == (abs(gap) > 0.10), (mode, condition, gap)
             warned.append(says)
     assert any(warned) and not all(warned)
+
+
+def test_the_schema_names_every_lever_the_match_records():
+    from renderer.brightness import STRATEGIES
+
+    schema = json.loads((ROOT / "data_schema" / "stimulus.schema.json").read_text())
+    assert schema["properties"]["brightness"]["properties"]["strategy"]["enum"] == [*STRATEGIES, None]
