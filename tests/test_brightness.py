@@ -431,3 +431,19 @@ def test_the_schema_names_every_lever_the_match_records():
 
     schema = json.loads((ROOT / "data_schema" / "stimulus.schema.json").read_text())
     assert schema["properties"]["brightness"]["properties"]["strategy"]["enum"] == [*STRATEGIES, None]
+
+
+def test_a_thaumatrope_under_half_the_paper_modulation_is_out_of_tolerance_however_bright():
+    from renderer.brightness import BrightnessStatistics, Match, brightness_record, tolerance_warning
+    from renderer.scene import PipelineSettings
+
+    def record(modulation: float) -> dict:
+        stats = BrightnessStatistics(0.3, 0.3, 50.0, 50.0, 0.01, 0.0, 100, {"left": modulation, "right": modulation,
+                                     "both": modulation}, {"left": 0.2, "right": 0.2, "both": 0.2})
+        match = Match({"key": 0.4, "fill": 0.7}, "fill", None, paper_modulation=1.6)
+        return brightness_record(PipelineSettings(), "thaumatrope", match, stats)
+
+    hollow, kept = record(0.79), record(0.81)  # 0.49 and 0.51 of the paper stimulus's 1.6
+    assert hollow["luminance_ratio"] == 1.0 and hollow["modulation_share"] == pytest.approx(0.79 / 1.6)
+    assert not hollow["within_tolerance"] and kept["within_tolerance"]
+    assert "temporal modulation 0.49x the paper stimulus's (at least 0.5x)" in tolerance_warning(hollow)
