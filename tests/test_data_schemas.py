@@ -229,13 +229,21 @@ def test_a_brightness_row_needs_both_conditions_and_a_known_mode():
         "static_clipped": 0.0,
         "static_gain": 0.7,
         "static_feature_weight": 1.0,
+        "static_feature_contrast": -0.2,
+        "static_strategy": "level",
         "static_within": True,
         "thaumatrope_luminance": 0.99,
         "thaumatrope_lightness": 1.05,
         "thaumatrope_clipped": 0.01,
         "thaumatrope_key": 0.3,
         "thaumatrope_fill": 0.0,
+        "thaumatrope_modulation": 1.8,
+        "thaumatrope_paper_modulation": 1.8,
+        "thaumatrope_modulation_share": 1.0,
+        "thaumatrope_feature_contrast": 0.9,
+        "thaumatrope_strategy": "level",
         "thaumatrope_within": True,
+        "traditional_gain": 1.0,
         "note": "",
     }
     validate(row, "brightness", "row")
@@ -243,6 +251,8 @@ def test_a_brightness_row_needs_both_conditions_and_a_known_mode():
         validate({k: v for k, v in row.items() if k != "thaumatrope_key"}, "brightness", "row")
     with pytest.raises(InputError, match="mode"):
         validate({**row, "mode": "calibrated"}, "brightness", "row")
+    with pytest.raises(InputError, match="thaumatrope_strategy"):
+        validate({**row, "thaumatrope_strategy": "guessed"}, "brightness", "row")
 
 
 def test_the_study_database_matches_its_schema_and_json_text_is_checked(written):
