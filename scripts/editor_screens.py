@@ -63,8 +63,8 @@ class EditorDriver:
             text=True,
         )
         self.wait(lambda layout: layout["full_resolution"] and layout["conditions"], 180)
-        window = xdotool("search", "--sync", "--onlyvisible", "--name", "thaumatrope edit").split()[0]
-        shell = dict(re.findall(r"(\w+)=(\d+)", xdotool("getwindowgeometry", "--shell", window)))
+        self.window = xdotool("search", "--sync", "--onlyvisible", "--name", "thaumatrope edit").split()[0]
+        shell = dict(re.findall(r"(\w+)=(\d+)", xdotool("getwindowgeometry", "--shell", self.window)))
         self.origin = np.array([int(shell["X"]), int(shell["Y"])])
         self.size = (int(shell["WIDTH"]), int(shell["HEIGHT"]))
 
@@ -124,6 +124,8 @@ class EditorDriver:
         time.sleep(0.4)
 
     def key(self, chord: str) -> None:
+        """Type ``chord`` into the editor (given the keyboard focus first: no window manager hands it over)."""
+        xdotool("windowfocus", "--sync", self.window)
         xdotool("key", chord)
         time.sleep(0.4)
 
@@ -140,8 +142,7 @@ class EditorDriver:
     def close(self) -> tuple[str, str]:
         """Close the window (as its close button does); its stdout and stderr."""
         if self.process.poll() is None:
-            window = xdotool("search", "--onlyvisible", "--name", "thaumatrope edit").split()[0]
-            xdotool("windowclose", window)
+            xdotool("windowclose", self.window)
             try:
                 return self.process.communicate(timeout=30)
             except subprocess.TimeoutExpired:

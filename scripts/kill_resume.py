@@ -49,14 +49,15 @@ ANSWER_COLUMNS = (
 )
 
 
-def write_quick_protocol(folder: Path, participants: int, resolution: int = 20) -> Path:
-    """A protocol over the shipped phantom scenes at ``resolution``, written into ``folder``."""
+def write_quick_protocol(folder: Path, participants: int, resolution: int | None = 20) -> Path:
+    """A protocol over the shipped phantom scenes at ``resolution`` (None: each scene's own), written into
+    ``folder``."""
     (folder / "scenes").mkdir(parents=True, exist_ok=True)
     for name in QUICK_SCENES:
         text = (ROOT / "protocols" / "scenes" / f"{name}.toml").read_text()
-        (folder / "scenes" / f"{name}.toml").write_text(
-            re.sub(r"(?m)^resolution = \d+$", f"resolution = {resolution}", text)
-        )
+        if resolution is not None:
+            text = re.sub(r"(?m)^resolution = \d+$", f"resolution = {resolution}", text)
+        (folder / "scenes" / f"{name}.toml").write_text(text)
     scenes = ", ".join(f'"scenes/{name}.toml"' for name in QUICK_SCENES)
     path = folder / "quick.toml"
     path.write_text(

@@ -216,7 +216,8 @@ def test_type_one_output_is_per_table_and_explains_the_discrete_test():
 
 def test_cosmetics_of_the_notes_and_the_response_time_table():
     presentation = pd.DataFrame({"display_mode": ["quad-buffer"] * 2, "refresh_hz": [120.0, 120.0],
-                                 "required_hz": [120.0, 120.0], "vsync": ["yes", "yes"], "overrides": ["none"] * 2, "dropped_frames": [0, 0],
+                                 "required_hz": [120.0, 120.0], "vsync": ["yes", "yes"], "overrides": ["none"] * 2,
+                                 "dropped_frames": [0, 0],
                                  "display_check": ["PASSED", "skipped; refresh overridden in this run at 52.7 Hz"]})
     line = presentation_line(presentation)
     assert "at 120 Hz measured (120 Hz required)" in line and "120-120" not in line

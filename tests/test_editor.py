@@ -241,6 +241,7 @@ def test_clicked_probes_lie_on_the_clicked_rays_and_the_saved_scene_passes_and_r
 def set_pick_depth(driver, value: float) -> None:
     """Type ``value`` into the pick-depth slider (Ctrl+click makes an ImGui slider a text field)."""
     centre = driver.centre("pick depth")
+    subprocess.run(["xdotool", "windowfocus", "--sync", driver.window], check=True)
     subprocess.run(["xdotool", "mousemove", str(int(centre[0])), str(int(centre[1]))], check=True)
     subprocess.run(["xdotool", "keydown", "ctrl", "click", "1", "keyup", "ctrl"], check=True)
     subprocess.run(["xdotool", "key", "ctrl+a"], check=True)

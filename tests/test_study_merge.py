@@ -97,7 +97,10 @@ def test_stations_added_later_leave_the_blocks_handed_out_alone():
     assert [s for first, last in handed_out + later for s in range(first, last + 1)] == list(range(33))
 
 
-def test_plan_prints_each_block_and_refuses_too_many_stations(tmp_path, quick):
+def test_plan_prints_each_block_and_refuses_too_many_stations(tmp_path):
+    # the scenes' own resolution: plan judges the probes on the volumes shown, and at 20 voxels a side some
+    # probes placed for the full phantoms lie outside their material
+    quick = kill_resume_script().write_quick_protocol(tmp_path, participants=12, resolution=None)
     code, out, _ = run_cli("plan", quick, "--stations", "3")
     assert code == 0
     assert "station 1: slots 0-3" in out and "station 3: slots 8-11" in out and out.count("balanced: yes") == 4

@@ -71,6 +71,7 @@ class EditorWindow:
         self.frame = 0
         self.layout_file = os.environ.get("THAUMATROPE_EDITOR_LAYOUT")
         self._written_layout = ""
+        self._drag_from: tuple[float, float] | None = None
 
     # -- GL ------------------------------------------------------------------------------
     def _texture(self, name: str, rgb: np.ndarray) -> int:
@@ -178,31 +179,34 @@ class EditorWindow:
             self._rect(f"layout {name}")
         view = self.session.view
         if view is not None:
+            corner = imgui.get_cursor_pos()
             imgui.image(imgui.ImTextureRef(self._texture("view", view)), PREVIEW)
+            imgui.set_cursor_pos(corner)
+            imgui.invisible_button("##render", PREVIEW)  # the image takes no clicks; this button over it does
             self._rect("render")
             self._render_mouse()
         imgui.text(self.session.view_note)
         imgui.end()
 
     def _render_mouse(self) -> None:
-        if not imgui.is_item_hovered() and not imgui.is_mouse_dragging(0):
+        """A drag on the render turns the view (every pixel moved, the release frame's too); a click
+        with a probe tool places that probe."""
+        mouse = imgui.get_mouse_pos()
+        if self.panels.tool != "turn":
+            if imgui.is_item_clicked(0):
+                low = imgui.get_item_rect_min()
+                self.place_probe(self.panels.tool, (mouse.x - low.x) / PREVIEW[0], (mouse.y - low.y) / PREVIEW[1])
             return
-        if self.panels.tool == "turn":
-            if imgui.is_item_active() or (imgui.is_item_hovered() and imgui.is_mouse_dragging(0)):
-                delta = imgui.get_mouse_drag_delta(0)
-                if delta.x or delta.y:
-                    imgui.reset_mouse_drag_delta(0)
-                    problem = self.editor.rotate(delta.x * DEGREES_PER_PIXEL, -delta.y * DEGREES_PER_PIXEL)
-                    self._status(problem)
-                    if problem is None:
-                        self._changed()
-            if imgui.is_mouse_released(0):
-                self.editor.end_gesture()
-            return
-        if imgui.is_item_clicked(0):
-            low = imgui.get_item_rect_min()
-            mouse = imgui.get_mouse_pos()
-            self.place_probe(self.panels.tool, (mouse.x - low.x) / PREVIEW[0], (mouse.y - low.y) / PREVIEW[1])
+        if imgui.is_item_activated():
+            self._drag_from = (mouse.x, mouse.y)
+        if self._drag_from is not None and (imgui.is_item_active() or imgui.is_item_deactivated()):
+            dx, dy = mouse.x - self._drag_from[0], mouse.y - self._drag_from[1]
+            self._drag_from = (mouse.x, mouse.y)
+            if dx or dy:
+                self._apply(self.editor.rotate(dx * DEGREES_PER_PIXEL, -dy * DEGREES_PER_PIXEL))
+        if imgui.is_item_deactivated():
+            self._drag_from = None
+            self.editor.end_gesture()
 
     def place_probe(self, colour: str, u: float, v: float) -> None:
         """Place ``colour``'s probe where the ray through the render's point ``(u, v)`` (fractions
