@@ -13,16 +13,28 @@ the row and field, exit 2.
 from __future__ import annotations
 
 import json
+import os
 import re
+import resource
 import sqlite3
-import tomllib
 from pathlib import Path
 
 from data_schema import SCHEMA_DIR, schema, typed_cell, validate, validate_table
+from renderer.inputs import read_bytes, read_text, regular_file_problem
+from renderer.memory import available_bytes, gib
 from renderer.scene import load_scene
 from study.design.protocol import load_protocol
 from thaumatrope.errors import InputError, one_line
+from thaumatrope.inputs import check_nesting
 from thaumatrope.output import SQLITE_MAGIC
+
+#: The largest JSON document checked, bytes (the platform's are kilobytes).
+MAX_JSON_BYTES = 64 * 1024 * 1024
+#: A table is read whole; one larger than this many times its size in available memory is refused first.
+TABLE_MEMORY_FACTOR = 10
+#: A TOML file is a protocol when it has a top-level ``scenes`` key (a protocol lists scenes): found
+#: in the text, without parsing it (the loader then parses it, with its guards).
+PROTOCOL_KEY = re.compile(r"""^[ \t]*(scenes|"scenes"|'scenes')[ \t]*=""", re.MULTILINE)
 
 #: file-name patterns the platform writes -> schema name
 NAMED = (
@@ -49,21 +61,28 @@ def schema_names() -> list[str]:
     return sorted(p.name.removesuffix(".schema.json") for p in SCHEMA_DIR.glob("*.schema.json"))
 
 
+def _head(path: Path, size: int) -> bytes:
+    """The first ``size`` bytes of the regular file ``path`` (never the whole file)."""
+    try:
+        with path.open("rb") as handle:
+            return handle.read(size)
+    except OSError as error:
+        raise InputError(one_line(f"{path}: cannot read ({error.strerror or error})")) from None
+
+
 def infer_schema(path: Path) -> str:
-    """The schema of a file the platform writes, from its name (and, for a CSV, its header)."""
-    if path.suffix in (".db", ".sqlite") or path.read_bytes()[:16] == SQLITE_MAGIC:
+    """The schema of a file the platform writes, from its name (and its first bytes: the SQLite
+    header, a CSV's header line, a protocol's ``scenes`` key); the file is never read whole here."""
+    if path.suffix in (".db", ".sqlite") or _head(path, 16) == SQLITE_MAGIC:
         return "study_database"
     for pattern, name in NAMED:
         if re.fullmatch(pattern, path.name):
             return name
     if path.suffix == ".toml":
-        try:
-            document = tomllib.loads(path.read_text(encoding="utf-8"))
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
-            raise InputError(one_line(f"{path}: not TOML ({error})")) from None
-        return "protocol" if "scenes" in document else "scene"  # a protocol lists scenes
+        text = read_text(path, "TOML file")  # at most 4 MiB, as the loaders read it
+        return "protocol" if PROTOCOL_KEY.search(text.split("\n[", 1)[0]) else "scene"
     if path.suffix == ".csv":
-        header = path.read_text(errors="replace").split("\n", 1)[0]
+        header = _head(path, 64 * 1024).decode("utf-8", "replace").split("\n", 1)[0]
         for name in ("trials_csv", "brightness"):
             if set(schema(name)["required"]) <= {c.strip() for c in header.split(",")}:
                 return name
@@ -97,8 +116,8 @@ def database_document(path: Path) -> dict[str, list[dict]]:
 def check_file(path: Path, name: str | None = None) -> str:
     """Validate ``path`` against schema ``name`` (inferred when None); InputError naming the first
     problem; the line to print when it passes."""
-    if not path.is_file():
-        raise InputError(f"{path}: no such file")
+    if found := regular_file_problem(path):
+        raise InputError(f"{path}: {'no such file' if found == 'not found' else found}")
     name = name or infer_schema(path)
     if name not in schema_names():
         raise InputError(f"--schema {name}: no such schema ({', '.join(schema_names())})")
@@ -114,6 +133,15 @@ def check_file(path: Path, name: str | None = None) -> str:
         validate(document, name, str(path))
         return f"{path}: valid against {where} ({len(document['trials'])} trials)"
     if name in TABLE_SCHEMAS:
+        size, free = os.stat(path).st_size, available_bytes()
+        limit = resource.getrlimit(resource.RLIMIT_AS)[0]  # `ulimit -v`
+        if limit != resource.RLIM_INFINITY:
+            free = limit if free is None else min(free, limit)
+        if free is not None and size * TABLE_MEMORY_FACTOR > free:
+            raise InputError(
+                f"{path}: {gib(size)} of table needs about {gib(size * TABLE_MEMORY_FACTOR)} of memory to check, "
+                f"and {gib(free)} is available"
+            )
         bids = name.startswith("bids_")
         separator, missing = ("\t", ("n/a",)) if bids else (",", ("",))
         try:
@@ -121,9 +149,15 @@ def check_file(path: Path, name: str | None = None) -> str:
         except (ValueError, UnicodeDecodeError) as error:  # pandas' parser errors are ValueErrors
             raise InputError(one_line(f"{path}: not a readable {'TSV' if bids else 'CSV'} ({error})")) from None
         return f"{path}: valid against {where} ({len(rows)} rows)"
+    content = read_bytes(path, "JSON document", MAX_JSON_BYTES)
     try:
-        document = json.loads(path.read_text(encoding="utf-8"))
-    except (ValueError, UnicodeDecodeError) as error:
-        raise InputError(one_line(f"{path}: not JSON ({error})")) from None
+        text = content.decode("utf-8")
+    except UnicodeDecodeError as error:
+        raise InputError(one_line(f"{path}: not JSON (not UTF-8 text: {error})")) from None
+    check_nesting(text, str(path))  # before the parser, which recurses once per level
+    try:
+        document = json.loads(text)
+    except (ValueError, RecursionError) as error:
+        raise InputError(one_line(f"{path}: not JSON ({str(error)[:200]})")) from None
     validate(document, name, str(path))
     return f"{path}: valid against {where}"

@@ -24,6 +24,9 @@ from referencing.jsonschema import DRAFT202012
 from thaumatrope.errors import InputError
 
 SCHEMA_DIR = Path(__file__).resolve().parent
+#: The longest validator message quoted in a problem, characters: a message quotes the value it
+#: refuses, and a value may be a 5000-point transfer function.
+MAX_MESSAGE = 300
 #: Text a number cell may hold: a JSON number (ASCII digits), inf or nan, ASCII spaces around.
 NUMBER_TEXT = re.compile(
     r"\s*[-+]?(([0-9]+(\.[0-9]*)?|\.[0-9]+)([eE][-+]?[0-9]+)?|inf(inity)?|nan)\s*", re.IGNORECASE | re.ASCII
@@ -110,6 +113,8 @@ def problem(document: dict | list, schema_name: str, infinite_ok: bool = False) 
         types = error.validator_value if error.validator == "type" else ()
         if "integer" in types and isinstance(error.instance, float) and error.instance.is_integer():
             message = f"must be written as an integer, got {error.instance!r}"
+        if len(message) > MAX_MESSAGE:
+            message = f"{message[:MAX_MESSAGE]}... ({len(message)} characters)"
         return f"{'.'.join(str(p) for p in error.absolute_path) or '(top level)'}: {message}"
     return None
 

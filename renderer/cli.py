@@ -29,7 +29,7 @@ from renderer.figures import (
 )
 from renderer.tune import DEFAULT_ERROR, DEFAULT_RAYS, Measurement, Sampling, chart, tune, write_choice
 from thaumatrope.arguments import parse_size, seed
-from thaumatrope.errors import InputError, naming
+from thaumatrope.errors import InputError, naming, warn
 from thaumatrope.version import package_version
 
 
@@ -75,7 +75,7 @@ def run_render(args) -> int:
     result = render_stereo(scene, inputs, GpuRayCaster())
     progress.update()
     for note in result.warnings:
-        tqdm.write(f"thaumatrope: warning: {scene.name}: {note}", file=sys.stderr)
+        warn(f"{scene.name}: {note}")
     for eye in ("left", "right"):
         write_png(args.out / f"{eye}.png", to_display_rgb(result.images[eye]))
         if args.float:
@@ -145,7 +145,7 @@ def run_stimulus(args) -> int:
 
     scene = load_scene(args.scene)
     if (note := sampling_warning(scene)) is not None:
-        print(f"thaumatrope: warning: {scene.name}: {note}", file=sys.stderr)
+        warn(f"{scene.name}: {note}")
     ensure_folder(args.out, "output", create=False)  # made when the files are copied out
     cache_dir = args.cache or cache.default_cache_dir()
     if cache_dir.exists() and not cache_dir.is_dir():
@@ -161,7 +161,7 @@ def run_stimulus(args) -> int:
         print(f"thaumatrope: {scene.name} {args.condition}: from the cache ({key})", file=sys.stderr)
     recorded = stimulus.record if stimulus is not None else json.loads((folder / "stimulus.json").read_text())
     for note in recorded["warnings"]:  # a cached stimulus warns as it did when it was built
-        print(f"thaumatrope: warning: {scene.name}: {note}", file=sys.stderr)
+        warn(f"{scene.name}: {note}")
     cache.copy_out(folder, args.out)
     print(args.out / "stimulus.json")
     return 0
@@ -266,7 +266,7 @@ def run_figures(args) -> int:
     progress.update()
     progress.close()
     for note in record["warnings"]:
-        print(f"thaumatrope: warning: {scene.name}: {note}", file=sys.stderr)
+        warn(f"{scene.name}: {note}")
     record["timings_s"]["total_s"] = time.perf_counter() - start
     write_json(
         args.out / "figures.json",
@@ -405,9 +405,12 @@ def run_tune(args) -> int:
     from renderer.raycast import GpuRayCaster
     from renderer.render import prepare_volume
     from renderer.scene import load_scene
-    from thaumatrope.output import ensure_folder, write_json
+    from thaumatrope.output import check_in_place, check_target, ensure_folder, write_json
 
     scene = load_scene(args.scene)
+    if args.write:  # the scene and its record checked before the measuring, not after it
+        check_in_place(args.scene)
+        check_target(Path(args.scene).with_name(f"{Path(args.scene).stem}.tune.json"), create_folder=False)
     ensure_folder(args.out, "output")
     if args.size is not None:
         scene = dataclasses.replace(

@@ -19,6 +19,7 @@ import tomllib
 from pathlib import Path
 
 from thaumatrope.errors import InputError, one_line
+from thaumatrope.inputs import check_nesting
 
 #: The largest text file (scene, protocol, observer model) read, bytes: these files are a few kilobytes.
 MAX_TEXT_BYTES = 4 * 1024 * 1024
@@ -87,7 +88,9 @@ def read_text(path: str | Path, what: str, limit: int = MAX_TEXT_BYTES) -> str:
 
 def parse_toml(text: str, path: str | Path) -> dict:
     """``text`` parsed as TOML; every failure of the parser (invalid TOML, nesting too deep, an
-    integer too long to convert) one :class:`InputError` naming ``path``."""
+    integer too long to convert) one :class:`InputError` naming ``path``; text nested deeper
+    than :data:`MAX_DEPTH` is refused before the parser sees it."""
+    check_nesting(text, str(path), comments=True, limit=MAX_DEPTH)
     try:
         document = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:

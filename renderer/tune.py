@@ -531,11 +531,17 @@ def write_choice(scene_path: Path, sampling: Sampling, record_name: str, target:
     """Write the sampling into the scene file, keeping its comments and order; name the record.
 
     ``[render] step``, ``early_termination`` and ``tuning``; ``[transfer_function] preintegrated``
-    and ``table_size``. Missing tables are added at the end.
+    and ``table_size``. Missing tables are added at the end. The scene file is changed in place
+    (:func:`~thaumatrope.output.write_in_place`): its mode, owner and hard links stay; a link, a
+    read-only file or one that is not a regular file is refused (``tune --write`` checks it
+    before measuring, with :func:`~thaumatrope.output.check_in_place`).
     """
     import tomlkit  # here: tomlkit is 10 ms of --help, and only --write needs it
 
-    document = tomlkit.parse(scene_path.read_text())
+    from renderer.inputs import read_text
+    from thaumatrope.output import write_in_place
+
+    document = tomlkit.parse(read_text(scene_path, "scene file"))
     note = f"chosen by `thaumatrope tune` (target RMSE {target:g})"
     transfer = document.setdefault("transfer_function", tomlkit.table())
     render = document.setdefault("render", tomlkit.table())
@@ -550,7 +556,7 @@ def write_choice(scene_path: Path, sampling: Sampling, record_name: str, target:
         item.trivia.comment_ws = "  "
         table[key] = item
     render["tuning"] = record_name
-    write_atomically(scene_path, tomlkit.dumps(document))
+    write_in_place(scene_path, tomlkit.dumps(document))
 
 
 def read_record(path: Path) -> dict:

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from thaumatrope.arguments import parse_size
-from thaumatrope.errors import InputError
+from thaumatrope.errors import InputError, warn
 
 if TYPE_CHECKING:
     from study.presentation.display import Refresh, Window
@@ -371,7 +371,7 @@ def run_run(args) -> int:
     )
     stimuli = StudyStimuli(protocol, args.stand_in, args.override_brightness)
     if warning := stimuli.red_nearer_warning():
-        print(f"thaumatrope: warning: {warning}", file=sys.stderr)
+        warn(warning)
     version = package_version()
     store = create_store(store, args.data, protocol, True, version, station)
 
@@ -612,7 +612,7 @@ def run_prepare(args) -> int:
     protocol = load_protocol(args.protocol)
     for study_scene in protocol.scenes:  # as the scene file sets it: a fit to the view changes only the size
         if (note := sampling_warning(study_scene.scene)) is not None:
-            print(f"thaumatrope: warning: {study_scene.scene.name}: {note}", file=sys.stderr)
+            warn(f"{study_scene.scene.name}: {note}")
     layout = display_layout(args) if args.display is not None else None
     checks = Checks(collect=True)
     protocol, fits = shown_protocol(protocol, args, layout, checks.reasons)
@@ -750,19 +750,30 @@ def register_export(commands) -> None:
 
 def run_export(args) -> int:
     """Export the database."""
-    from study.data.export import check_bids, check_csv_target, checked_rows, export_bids, export_csv
+    from study.data.export import (
+        PAUSES_HEADER,
+        check_bids,
+        check_csv_target,
+        checked_rows,
+        export_bids,
+        export_csv,
+        pauses_path,
+    )
     from study.data.store import StudyStore
 
     if args.csv is None and args.bids is None:
         raise InputError("export: give --csv FILE, --bids DIR, or both")
     store = StudyStore.open(args.data, read_only=True)
+    # the CSV may go into the BIDS folder this command makes; any other folder must exist
+    inside = args.csv is not None and args.bids is not None and args.csv.absolute().parent == args.bids.absolute()
     try:  # every check before anything is written
         if args.csv is not None:
-            check_csv_target(args.csv, store, args.force)
+            check_csv_target(args.csv, store, args.force, create_folder=inside)
+            check_csv_target(pauses_path(args.csv), store, args.force, PAUSES_HEADER, inside)
         labels = check_bids(store, args.bids) if args.bids is not None else None
         checked_rows(store)
         if args.csv is not None:
-            rows = export_csv(store, args.csv, args.force)
+            rows = export_csv(store, args.csv, args.force, inside)
             print(f"{args.csv}: {rows} trials")
         if args.bids is not None:
             files = export_bids(store, args.bids, labels)

@@ -305,7 +305,8 @@ def test_merge_refuses_a_slot_held_twice_and_a_one_sided_reassignment(tmp_path, 
     connection.close()
     assert_refused(tmp_path, a, b, match="slot(s) held twice: slot 0: sim-01 at station a, sim-07 at station b")
     connection = sqlite3.connect(a)
-    connection.execute("DELETE FROM participants WHERE slot = 0")  # a no longer holds it, still never handed it over
+    for table in ("trials", "sessions", "participants"):  # a no longer holds it, still never handed it over
+        connection.execute(f"DELETE FROM {table} WHERE participant_id = 'sim-01'")
     connection.commit()
     connection.close()
     assert_refused(tmp_path, a, b, match="without the reassignment recorded at station a (slots --hand-over)")

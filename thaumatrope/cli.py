@@ -20,7 +20,7 @@ from typing import NoReturn
 from analysis import cli as analysis_cli
 from renderer import cli as renderer_cli
 from study import cli as study_cli
-from thaumatrope.errors import InputError, one_line
+from thaumatrope.errors import InputError, Notice, bounded, one_line
 from thaumatrope.gl import GLUnavailable
 from thaumatrope.version import package_version
 
@@ -93,7 +93,11 @@ def held_warnings() -> Iterator[list[str]]:
             try:
                 yield held
             finally:
-                held.extend(f"{w.category.__name__}: {one_line(w.message)}" for w in caught)
+                held.extend(
+                    one_line(w.message) if issubclass(w.category, Notice)
+                    else f"{w.category.__name__}: {one_line(w.message)}"
+                    for w in caught
+                )
     finally:
         root.removeHandler(handler)
 
@@ -110,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
             code = int(args.handler(args) or 0)
         except InputError as error:  # one line, whatever a quoted library message holds
             held.clear()  # a library's complaint about the same bad file would only precede the line
-            print(f"thaumatrope: error: {one_line(error)}", file=sys.stderr)
+            print(f"thaumatrope: error: {bounded(one_line(error))}", file=sys.stderr)
             return 2
         except GLUnavailable as error:
             held.clear()
@@ -123,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
             return 141
     for note in dict.fromkeys(held):
-        print(f"thaumatrope: warning: {note}", file=sys.stderr)
+        print(f"thaumatrope: warning: {bounded(note)}", file=sys.stderr)
     return code
 
 

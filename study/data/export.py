@@ -40,7 +40,7 @@ import pandas as pd
 from data_schema import schema, validate
 from study.data.store import TRIAL_COLUMNS, StudyStore
 from thaumatrope.errors import InputError, one_line
-from thaumatrope.output import is_sqlite_file, write_atomically
+from thaumatrope.output import check_folders, check_target, is_sqlite_file, make_folders, write_atomically
 from thaumatrope.version import package_version
 
 BIDS_VERSION = "1.9.0"
@@ -110,12 +110,18 @@ CSV_HEADER = ",".join((*TRIAL_COLUMNS, "participant_status"))
 JOURNAL_SUFFIXES = ("-wal", "-shm", "-journal")
 
 
-def check_csv_target(path: Path, store: StudyStore, force: bool = False, header: str = CSV_HEADER) -> None:
+def check_csv_target(
+    path: Path, store: StudyStore, force: bool = False, header: str = CSV_HEADER, create_folder: bool = False
+) -> None:
     """Refuse a CSV target that is the study database or its journals, the journal of any
     database (``-wal``, ``-shm``, ``-journal``: overwriting one destroys trials), or, unless
-    ``force``, an existing file that is not an earlier CSV export of its kind (first line ``header``)."""
+    ``force``, an existing file that is not an earlier CSV export of its kind (first line ``header``);
+    and whatever the output guard refuses (:func:`~thaumatrope.output.check_target`: a link, a
+    folder that does not exist unless ``create_folder``: the CSV inside the BIDS folder the same
+    command makes)."""
     path = Path(path)
     _refuse_database(path, store)
+    check_target(path, create_folder=create_folder)  # the output guard: a link, a journal name, a missing folder
     if path.name.endswith(JOURNAL_SUFFIXES):
         raise InputError(
             f"{path}: is named as an SQLite journal (-wal, -shm, -journal); give another file to export to"
@@ -135,13 +141,13 @@ def check_csv_target(path: Path, store: StudyStore, force: bool = False, header:
         )
 
 
-def export_csv(store: StudyStore, path: Path, force: bool = False) -> int:
+def export_csv(store: StudyStore, path: Path, force: bool = False, create_folder: bool = False) -> int:
     """Write every trial to ``path`` (CSV; an earlier export is replaced, any other file refused
     unless ``force``, see :func:`check_csv_target`) and every pause event to :func:`pauses_path`
     beside it; return the trial rows."""
     path = Path(path)
-    check_csv_target(path, store, force)
-    check_csv_target(pauses_path(path), store, force, ",".join(("study", *PAUSE_COLUMNS)))
+    check_csv_target(path, store, force, create_folder=create_folder)
+    check_csv_target(pauses_path(path), store, force, PAUSES_HEADER, create_folder)
     frame = trials_frame(store)
     write_atomically(path, frame.to_csv(index=False))
     write_atomically(pauses_path(path), pauses_frame(store).to_csv(index=False))
@@ -151,6 +157,8 @@ def export_csv(store: StudyStore, path: Path, force: bool = False) -> int:
 #: Columns of a pause event (``pause_events``, written by the window presenter), in the exports' order.
 PAUSE_COLUMNS = ("participant_id", "session_id", "order_position", "practice", "screen", "onset_s", "shown_s",
                  "dialog_s", "outcome", "recorded_utc")  # fmt: skip
+#: The first line of every pause-event CSV.
+PAUSES_HEADER = ",".join(("study", *PAUSE_COLUMNS))
 
 
 def pauses_path(path: Path) -> Path:
@@ -351,6 +359,7 @@ def check_bids(store: StudyStore, folder: Path) -> dict[str, str]:
                 "BIDS labels are letters and digits only"
             )
         labels[participant["participant_id"]] = label
+        check_folders(folder / f"sub-{label}" / "beh", folder)  # a link in the tree would take the files elsewhere
     return labels
 
 
@@ -440,7 +449,7 @@ def export_bids(store: StudyStore, folder: Path, labels: dict[str, str] | None =
     pauses = pauses_frame(store)
     for participant_id, rows in frame.groupby("participant_id", sort=False):
         label = labels[participant_id]
-        beh = folder / f"sub-{label}" / "beh"
+        beh = make_folders(folder / f"sub-{label}" / "beh", folder)
         sessions = sorted(rows["session_id"].unique())
         files = []
         for run, session_id in enumerate(sessions, start=1):

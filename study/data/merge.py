@@ -24,18 +24,29 @@ twice, blocks that overlap, the same participant ID at two stations (all listed)
 two stations, a slot held outside its station's block without a reassignment recorded at both
 ends, and a station file that lacks rows merged from it before (an older copy).
 
+Every trial row of every station is checked as ``export`` checks it (the trial schema, a
+known participant, one trial per scene and position) and every per-station table read whole,
+before anything is written: a damaged row is refused naming its station and row.
+
 Idempotent and incremental: a station's rows in the merged file are replaced by its file's
 rows only when they differ; merging the same files again writes nothing. The sources are
-never written: each is copied (with its ``-wal`` file) into a temporary folder and read there.
-The merged file is built beside ``--out`` under a temporary name and renamed over it.
+never written: each is copied (with its ``-wal`` file) into a staging folder beside ``--out``
+(``.NAME.PID.staging``: the copies hold participant data, so they stay where the study is,
+never in a shared temporary folder) and read there. The merged file is built beside ``--out``
+(``.NAME.PID.merging``) and renamed over it. ``--out`` passes the output guard
+(:func:`~thaumatrope.output.check_target`: no link, no journal name, an existing folder), and
+a merge holds its lock (:func:`~thaumatrope.output.output_lock`) from reading ``--out`` to the
+rename: a second merge into the same file waits, then merges into the first one's result. What
+a killed merge left there is removed by the next one.
 """
 
 from __future__ import annotations
 
+import errno
 import os
 import shutil
 import sqlite3
-import tempfile
+import stat
 from collections import Counter
 from dataclasses import dataclass
 from itertools import pairwise
@@ -43,6 +54,10 @@ from pathlib import Path
 
 from study.data.store import StudyStore, utc_now
 from thaumatrope.errors import InputError, one_line
+from thaumatrope.output import check_target, output_lock, remove_stale, staging_name
+
+#: The longest quoted library message or value in a merge's error line, characters.
+MAX_QUOTED = 200
 
 #: Tables merge handles itself (or SQLite keeps), never copied generically.
 OWN_TABLES = frozenset({"study", "assignments", "stations", "slot_transfers", "station_participants"})
@@ -73,6 +88,18 @@ class _Source:
         return self.store.station
 
 
+def quoted(name: str) -> str:
+    """``name`` as an SQL identifier: in double quotes, a quote inside doubled (a table a station
+    file declares may be named anything)."""
+    return '"' + str(name).replace('"', '""') + '"'
+
+
+def _short(text: object) -> str:
+    """``text`` on one line, at most :data:`MAX_QUOTED` characters (a library message may quote raw bytes)."""
+    text = one_line(text)
+    return text if len(text) <= MAX_QUOTED else text[:MAX_QUOTED] + "..."
+
+
 def _tables(connection: sqlite3.Connection) -> list[str]:
     return [
         r[0]
@@ -82,45 +109,121 @@ def _tables(connection: sqlite3.Connection) -> list[str]:
 
 
 def _columns(connection: sqlite3.Connection, table: str) -> list[str]:
-    return [r[1] for r in connection.execute(f'PRAGMA table_info("{table}")')]
+    return [r[1] for r in connection.execute(f"PRAGMA table_info({quoted(table)})")]
 
 
 def _row_number_column(connection: sqlite3.Connection, table: str) -> str | None:
     """The table's own row number (an ``INTEGER PRIMARY KEY`` other than ``session_id``), renumbered on merge."""
-    info = connection.execute(f'PRAGMA table_info("{table}")').fetchall()
+    info = connection.execute(f"PRAGMA table_info({quoted(table)})").fetchall()
     keys = [r for r in info if r[5]]
     if len(keys) == 1 and keys[0][2].upper() == "INTEGER" and keys[0][1] != "session_id":
         return keys[0][1]
     return None
 
 
-def _open_copy(path: Path, scratch: Path) -> StudyStore:
-    """Copy a station file (and its ``-wal``) into ``scratch`` and open the copy; errors name ``path``."""
-    if not path.is_file():
-        raise InputError(f"{path}: no such station database")
-    folder = Path(tempfile.mkdtemp(dir=scratch))
+def _source_problem(path: Path) -> str | None:
+    """Why ``path`` is no station file to read (None: it is a regular file); a link loop named as one."""
+    try:
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        return "no such station database" + (" (a dangling symbolic link)" if os.path.islink(path) else "")
+    except OSError as error:  # ELOOP: a symbolic link loop
+        return one_line(f"cannot read the station database ({error.strerror or error})")
+    if not stat.S_ISREG(mode):
+        return "is not a regular file (a folder, a pipe or a device), not a station database"
+    return None
+
+
+def _open_copy(path: Path, scratch: Path, index: int) -> StudyStore:
+    """Copy a station file (and its ``-wal``) into ``scratch`` and open the copy; errors name ``path``,
+    and say whether reading the station or writing the copy (a full disk) failed."""
+    if found := _source_problem(path):
+        raise InputError(f"{path}: {found}")
+    folder = scratch / str(index)
+    folder.mkdir()
     copy = folder / path.name
+    for source, target in ((path, copy), (path.with_name(path.name + "-wal"), copy.with_name(copy.name + "-wal"))):
+        if source != path and not os.path.isfile(source):
+            continue
+        _copy(source, target, path, scratch)
     try:
-        shutil.copyfile(path, copy)
-        wal = path.with_name(path.name + "-wal")
-        if wal.exists():
-            shutil.copyfile(wal, copy.with_name(copy.name + "-wal"))
-    except OSError as error:
-        raise InputError(one_line(f"{path}: cannot read the station database ({error})")) from None
-    try:
-        return StudyStore.open(copy)
+        store = StudyStore.open(copy)
     except InputError as error:
-        raise InputError(str(error).replace(str(copy), str(path))) from None
+        raise InputError(_short(str(error).replace(str(copy), str(path)))) from None
+    try:
+        _check_readable(store, path)
+    except BaseException:
+        store.close()
+        raise
+    return store
+
+
+def _copy(source: Path, target: Path, station: Path, scratch: Path) -> None:
+    """Copy ``source`` to ``target``; a failure to read names the station file, one to write (a full
+    disk) the staging folder."""
+    def refuse(error: OSError, reading: bool) -> InputError:
+        cause = error.strerror or error
+        cause = f"the disk is full: {cause}" if error.errno in (errno.ENOSPC, errno.EDQUOT) else cause
+        if reading:
+            return InputError(_short(f"{source}: cannot read the station database ({cause})"))
+        return InputError(
+            _short(f"{station}: cannot copy the station database beside the merged study, into {scratch} ({cause}); "
+                   "nothing written")
+        )
+
+    try:
+        reader = open(source, "rb")  # noqa: SIM115 (closed below)
+    except OSError as error:
+        raise refuse(error, True) from None
+    with reader:
+        try:
+            writer = open(target, "wb")  # noqa: SIM115 (closed below)
+        except OSError as error:
+            raise refuse(error, False) from None
+        with writer:
+            while True:
+                try:
+                    chunk = reader.read(1 << 20)
+                except OSError as error:
+                    raise refuse(error, True) from None
+                if not chunk:
+                    break
+                try:
+                    writer.write(chunk)
+                except OSError as error:
+                    raise refuse(error, False) from None
+            try:
+                writer.flush()
+            except OSError as error:
+                raise refuse(error, False) from None
+
+
+def _check_readable(store: StudyStore, path: Path) -> None:
+    """Read every table of a station file whole, and check its trial rows as ``export`` does:
+    damage is refused here, naming the station file and the row, before anything is written."""
+    from study.data.export import checked_rows  # here: pandas is imported with the export
+
+    where = f"{path} ({store.station.describe()})" if store.station else str(path)
+    try:
+        for table in _tables(store.connection):
+            for _ in store.connection.execute(f"SELECT * FROM {quoted(table)}"):
+                pass
+        checked_rows(store)
+    except sqlite3.Error as error:
+        raise InputError(_short(f"{where}: damaged, cannot be read ({error}); nothing written")) from None
+    except InputError as error:
+        message = str(error).replace(str(store.path), where).replace("not exported", "not merged")
+        raise InputError(_short(message) if len(message) > 2 * MAX_QUOTED else message) from None
 
 
 def _station_rows(connection: sqlite3.Connection, table: str, columns: list[str], station: str | None) -> list[tuple]:
     """Rows of ``table``, sorted: all of them (a station's own file, ``station`` None), or in a merged
     study those of ``station``'s participants (by ``participant_id``, or through their sessions)."""
-    listed = ", ".join(f'"{c}"' for c in columns)
+    listed = ", ".join(quoted(c) for c in columns)
     if station is None:
-        return sorted(connection.execute(f'SELECT {listed} FROM "{table}"').fetchall(), key=repr)
+        return sorted(connection.execute(f"SELECT {listed} FROM {quoted(table)}").fetchall(), key=repr)
     rows = connection.execute(
-        f'SELECT {listed} FROM "{table}" WHERE {_of_station(connection, table)}', (station,)
+        f"SELECT {listed} FROM {quoted(table)} WHERE {_of_station(connection, table)}", (station,)
     ).fetchall()
     return sorted(rows, key=repr)
 
@@ -152,7 +255,7 @@ def _study_level_rows(connection: sqlite3.Connection) -> dict[str, list[tuple]]:
         columns = _columns(connection, table)
         if table in OWN_TABLES or {"participant_id", "session_id"} & set(columns):
             continue
-        result[table] = sorted(connection.execute(f'SELECT * FROM "{table}"').fetchall(), key=repr)
+        result[table] = sorted(connection.execute(f"SELECT * FROM {quoted(table)}").fetchall(), key=repr)
     return result
 
 
@@ -170,11 +273,12 @@ def _create_merged(staging: Path, first: StudyStore) -> sqlite3.Connection:
     row = dict(zip(columns, first.connection.execute("SELECT * FROM study").fetchone()))
     row["created_utc"] = utc_now()  # the merged study's own creation (an export of it names this)
     connection.execute(
-        f"INSERT INTO study ({', '.join(columns)}) VALUES ({', '.join('?' * len(columns))})", [row[c] for c in columns]
+        f"INSERT INTO study ({', '.join(map(quoted, columns))}) VALUES ({', '.join('?' * len(columns))})",
+        [row[c] for c in columns],
     )
     columns = _columns(first.connection, "assignments")
     connection.executemany(
-        f"INSERT INTO assignments ({', '.join(columns)}) VALUES ({', '.join('?' * len(columns))})",
+        f"INSERT INTO assignments ({', '.join(map(quoted, columns))}) VALUES ({', '.join('?' * len(columns))})",
         first.connection.execute("SELECT * FROM assignments").fetchall(),
     )
     connection.execute("COMMIT")
@@ -204,32 +308,38 @@ def _check_same_study(source: StudyStore, path: Path, reference: StudyStore, whe
 def merge_stations(sources: list[Path], out: Path) -> list[StationChange]:
     """Merge the station databases ``sources`` into the study database ``out`` (created, or brought up to date)."""
     out = Path(out)
-    resolved = [Path(s).resolve() for s in sources]
     if not sources:
         raise InputError("merge: give at least one station database")
+    for source in sources:
+        if found := _source_problem(Path(source)):
+            raise InputError(f"{source}: {found}")
+    resolved = [Path(os.path.realpath(s)) for s in sources]  # realpath: a link loop raises nothing
     if len(set(resolved)) != len(resolved):
         twice = [str(s) for s, n in Counter(resolved).items() if n > 1]
         raise InputError(f"merge: {', '.join(twice)} listed twice")
-    if out.resolve() in resolved:
+    check_target(out, create_folder=False, database=True)
+    if Path(os.path.realpath(out)) in resolved:
         raise InputError(f"{out}: is also a station listed: --out names the merged study, never a station's file")
-    if not out.parent.is_dir():
-        raise InputError(f"{out}: folder {out.parent} does not exist")
-    if out.exists() and not Path(os.path.realpath(out)).is_file():
-        raise InputError(f"{out}: is not a file (a folder, a pipe or a device): --out names the merged study database")
-    with tempfile.TemporaryDirectory(prefix="thaumatrope-merge-") as scratch_name:
-        scratch = Path(scratch_name)
+    with output_lock(out):
+        remove_stale(out)  # what a killed merge left: its staging folder, its unfinished merged file
+        scratch = staging_name(out, "staging")
         opened: list[StudyStore] = []
+        try:
+            scratch.mkdir()
+        except OSError as error:
+            raise InputError(one_line(f"{out}: cannot make the staging folder {scratch} ({error.strerror})")) from None
         try:
             return _merge(sources, out, scratch, opened)
         finally:
             for store in opened:
                 store.close()
+            shutil.rmtree(scratch, ignore_errors=True)
 
 
 def _merge(sources: list[Path], out: Path, scratch: Path, opened: list[StudyStore]) -> list[StationChange]:
     merged = None
     if out.exists():
-        merged = _open_copy(out, scratch)
+        merged = _open_copy(out, scratch, 0)
         opened.append(merged)
         if not merged.merged:
             kind = f"the database of {merged.station.describe()}" if merged.station else "a single-database study"
@@ -237,8 +347,8 @@ def _merge(sources: list[Path], out: Path, scratch: Path, opened: list[StudyStor
                 f"{out}: is {kind}, not a merged study: --out names a merged study (new, or made by merge)"
             )
     stations: list[_Source] = []
-    for path in sources:
-        store = _open_copy(Path(path), scratch)
+    for index, path in enumerate(sources, start=1):
+        store = _open_copy(Path(path), scratch, index)
         opened.append(store)
         if store.station is None:
             kind = "a merged study" if store.merged else "a single-database study (run without --station)"
@@ -311,8 +421,8 @@ def _merge(sources: list[Path], out: Path, scratch: Path, opened: list[StudyStor
         for source in stations:
             _check_nothing_lost(merged, source)
 
-    target = Path(os.path.realpath(out))  # a link is kept, the file it names replaced
-    staging = target.parent / f".{target.name}.{os.getpid()}.merging"
+    target = out  # no link (check_target): the file itself is replaced
+    staging = staging_name(out, "merging")
     staging.unlink(missing_ok=True)
     try:
         if merged:
@@ -344,7 +454,10 @@ def _merge(sources: list[Path], out: Path, scratch: Path, opened: list[StudyStor
         finally:
             os.close(folder)
     except (sqlite3.Error, OSError) as error:
-        raise InputError(one_line(f"{out}: cannot write the merged study ({error}); {out} is as it was")) from None
+        full = isinstance(error, OSError) and error.errno in (errno.ENOSPC, errno.EDQUOT) or (
+            getattr(error, "sqlite_errorcode", 0) or 0) & 0xFF == sqlite3.SQLITE_FULL
+        cause = f"the disk is full: {_short(error)}" if full else _short(error)
+        raise InputError(f"{out}: cannot write the merged study ({cause}); {out} is as it was") from None
     finally:
         staging.unlink(missing_ok=True)
     return changes
@@ -470,7 +583,7 @@ def _apply(connection: sqlite3.Connection, stations: list[_Source], known: dict[
 
 
 def _count(connection: sqlite3.Connection, table: str) -> int:
-    return connection.execute(f'SELECT COUNT(*) FROM "{table}"').fetchone()[0]
+    return connection.execute(f"SELECT COUNT(*) FROM {quoted(table)}").fetchone()[0]
 
 
 def _replace_station(
@@ -489,11 +602,11 @@ def _replace_station(
             connection.execute(sql)
     # session-only tables first: they find their rows through the sessions about to go
     for table in sorted(merged_tables, key=lambda t: "participant_id" in _columns(connection, t)):
-        connection.execute(f'DELETE FROM "{table}" WHERE {_of_station(connection, table)}', (name,))
+        connection.execute(f"DELETE FROM {quoted(table)} WHERE {_of_station(connection, table)}", (name,))
     for table, columns in source.tables.items():
-        listed = ", ".join(f'"{c}"' for c in columns)
-        rows = db.execute(f'SELECT {listed} FROM "{table}" ORDER BY rowid').fetchall()
-        connection.executemany(f'INSERT INTO "{table}" ({listed}) VALUES ({", ".join("?" * len(columns))})', rows)
+        listed = ", ".join(quoted(c) for c in columns)
+        rows = db.execute(f"SELECT {listed} FROM {quoted(table)} ORDER BY rowid").fetchall()
+        connection.executemany(f"INSERT INTO {quoted(table)} ({listed}) VALUES ({', '.join('?' * len(columns))})", rows)
     connection.execute("DELETE FROM station_participants WHERE station = ?", (name,))
     connection.executemany(
         "INSERT INTO station_participants VALUES (?, ?)",

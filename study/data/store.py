@@ -43,7 +43,7 @@ from data_schema import schema, typed_cell, validate
 from study.design.assignment import Assignment, balance_problems, design
 from study.design.protocol import Protocol
 from thaumatrope.errors import InputError, one_line
-from thaumatrope.output import SQLITE_MAGIC
+from thaumatrope.output import SQLITE_MAGIC, remove_stale, staging_name
 
 #: Version of the table layout below; a database of another layout is refused.
 STORE_FORMAT = 1
@@ -362,6 +362,94 @@ def _check_study_row(path: Path, connection: sqlite3.Connection) -> None:
         raise InputError(f"{path}: damaged participants table: row {number}: {problem}")
 
 
+#: The longest protocol or scene text a study row may hold, bytes (a protocol file's own limit).
+MAX_STORED_TEXT = 4 * 1024 * 1024
+
+
+def _check_stored_texts(path: Path, connection: sqlite3.Connection) -> None:
+    """Refuse stored protocol and scene texts no command could have written: not text (a blob),
+    longer than :data:`MAX_STORED_TEXT`, nested deeper than a platform file is (measured before
+    any parser runs), not TOML or JSON."""
+    import tomllib
+
+    from thaumatrope.inputs import MAX_DEPTH, check_nesting
+
+    protocol_text, scene_files, conditions = connection.execute(
+        "SELECT protocol_text, scene_files, conditions FROM study"
+    ).fetchone()
+    for column, value, comments in (("protocol_text", protocol_text, True), ("scene_files", scene_files, False),
+                                    ("conditions", conditions, False)):
+        where = f"{path}: damaged study table: {column}"
+        if not isinstance(value, str):
+            raise InputError(f"{where} is {type(value).__name__}, not text")
+        if len(value) > MAX_STORED_TEXT:
+            raise InputError(f"{where} is longer than {MAX_STORED_TEXT // (1024 * 1024)} MiB")
+        check_nesting(value, where, comments=comments, limit=MAX_DEPTH)
+        try:
+            parsed = tomllib.loads(value) if comments else json.loads(value)
+        except (ValueError, RecursionError) as error:  # TOMLDecodeError is a ValueError
+            kind = "TOML" if comments else "JSON"
+            raise InputError(one_line(f"{where} is not {kind} ({str(error)[:120]})")) from None
+        if column == "scene_files" and not isinstance(parsed, dict):
+            raise InputError(f"{where} is not a JSON object of scene texts")
+        if column == "conditions" and not (
+            isinstance(parsed, list) and len(parsed) == 2 and all(isinstance(c, str) for c in parsed)
+        ):
+            raise InputError(f"{where} is not a JSON list of two conditions")
+
+
+def _check_station_tables(path: Path, connection: sqlite3.Connection, participants: int) -> None:
+    """Refuse station bookkeeping no command could have written: a station table missing beside
+    the others, a station name that is not one, a block that is not ``0 <= first <= last`` within
+    the study's slots, a slot transfer outside them; each cell's type checked too. A station's own
+    database has one row with ``merged_utc`` null, a merged study rows with it set."""
+    tables = {r[0] for r in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+    present = [t for t in ("stations", "slot_transfers", "station_participants") if t in tables]
+    if not present:
+        return
+    if missing := [t for t in ("stations", "slot_transfers", "station_participants") if t not in tables]:
+        raise InputError(f"{path}: damaged station tables: {', '.join(present)} without {', '.join(missing)}")
+
+    def refuse(table: str, number: int, problem: str) -> None:
+        raise InputError(one_line(f"{path}: damaged {table} table: row {number}: {problem}"))
+
+    def name_ok(value: object) -> bool:
+        return isinstance(value, str) and bool(STATION_NAME.fullmatch(value))
+
+    def slot_ok(value: object) -> bool:
+        return isinstance(value, int) and not isinstance(value, bool) and 0 <= value < participants
+
+    rows = connection.execute(
+        "SELECT station, first_slot, last_slot, created_utc, merged_utc FROM stations"
+    ).fetchall()
+    merged_flags = set()
+    for number, (name, first, last, created, merged) in enumerate(rows, start=1):
+        if not name_ok(name):
+            refuse("stations", number, f"station name {str(name)[:40]!r} is not 1 to 32 letters, digits, '_' or '-'")
+        if not slot_ok(first) or not slot_ok(last) or first > last:
+            refuse(
+                "stations", number,
+                f"station {name}'s block {str(first)[:24]}-{str(last)[:24]} is not slots a-b with "
+                f"0 <= a <= b <= {participants - 1} (the study has {participants} slots)",
+            )
+        if not isinstance(created, str) or not (merged is None or isinstance(merged, str)):
+            refuse("stations", number, f"station {name}'s created_utc or merged_utc is not a time")
+        merged_flags.add(merged is None)
+    if (merged_flags == {True} and len(rows) > 1) or len(merged_flags) > 1:
+        raise InputError(f"{path}: damaged stations table: a station's database holds one station, a merged study "
+                         "only merged ones")
+    rows = connection.execute("SELECT slot, from_station, to_station, recorded_by, transferred_utc FROM slot_transfers")
+    for number, (slot, source, target, by, when) in enumerate(rows, start=1):
+        if not slot_ok(slot):
+            refuse("slot_transfers", number, f"slot {str(slot)[:24]} is not one of the {participants} slots")
+        if not all(name_ok(v) for v in (source, target, by)) or not isinstance(when, str):
+            refuse("slot_transfers", number, "a station name or the time is not one a command writes")
+    rows = connection.execute("SELECT participant_id, station FROM station_participants")
+    for number, (participant, station) in enumerate(rows, start=1):
+        if not isinstance(participant, str) or not PARTICIPANT_ID.fullmatch(participant) or not name_ok(station):
+            refuse("station_participants", number, "a participant ID or station name is not one a command writes")
+
+
 def connect_read_only(path: Path) -> sqlite3.Connection:
     """A connection that never writes the database (analyze, export, listing slots).
 
@@ -434,6 +522,10 @@ class StudyStore:
         """
         path = Path(path)
         if not path.is_file():
+            if os.path.islink(path):
+                target = os.readlink(path)
+                raise InputError(one_line(f"{path}: is a symbolic link to {target[:200]}, which does not exist "
+                                          "(or is a link loop): no study database there"))
             raise InputError(f"{path}: no such study database")
         _check_file(path)
         if not read_only and not os.access(path.parent, os.W_OK | os.X_OK):
@@ -461,6 +553,8 @@ class StudyStore:
                     f"{rows[0][0] if rows else 'missing'}, this version reads {STORE_FORMAT})"
                 )
             _check_study_row(path, connection)
+            _check_stored_texts(path, connection)
+            _check_station_tables(path, connection, connection.execute("SELECT participants FROM study").fetchone()[0])
             columns = tuple(r[1] for r in connection.execute("PRAGMA table_info(trials)"))
             if columns != ("trial_id", *TRIAL_COLUMNS):
                 raise InputError(
@@ -501,7 +595,8 @@ class StudyStore:
         plan = design(protocol)
         if problems := balance_problems(protocol, plan):
             raise InputError(f"{protocol.path}: the design is not balanced: {problems[0]}")
-        staging = path.parent / f".{path.name}.{os.getpid()}.creating"
+        remove_stale(path)  # what a killed creation left: its staging file and journals
+        staging = staging_name(path, "creating")
         try:
             _remove_database_files(staging)
             connection = sqlite3.connect(staging, isolation_level=None)

@@ -117,7 +117,10 @@ def check_store(
     the station before the database's protocol (the simulated run's order); otherwise after it
     (a person's run).
     """
-    store = checks.run(StudyStore.open, path) if path.exists() else None
+    from thaumatrope.output import check_target
+
+    guarded = checks.run(check_target, path, False, True)  # no link, no journal name, an existing folder
+    store = checks.run(StudyStore.open, path) if guarded is not None and path.exists() else None
     station = checks.run(requested_station, protocol, station_name, slots, store) if station_first else None
     if store is not None:
         checks.run(store.check_protocol, protocol)
