@@ -12,14 +12,15 @@ import json
 import os
 import re
 import shutil
-import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
 from renderer.volume import Volume
 from thaumatrope.errors import InputError
-from thaumatrope.output import write_atomically
+from thaumatrope.output import remove_stale, staging_name, write_atomically
 
 #: The folder holding the ``renderer`` package: :data:`STIMULUS_SOURCES` are relative to it.
 SOURCE_ROOT = Path(__file__).resolve().parent.parent
@@ -56,6 +57,7 @@ NOT_SHAPING = (
     "thaumatrope/errors.py",
     "renderer/memory.py",
     "renderer/inputs.py",
+    "thaumatrope/inputs.py",
     "data_schema/__init__.py",
     "renderer/cache.py",
 )
@@ -141,7 +143,9 @@ def store(cache_dir: Path, key: str, source: Path) -> Path:
     replaced.
     """
     cache_dir.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{key}.", suffix=".partial", dir=cache_dir))
+    remove_stale(cache_dir / key)
+    staging = staging_name(cache_dir / key, "staging")
+    shutil.rmtree(staging, ignore_errors=True)
     try:
         shutil.copytree(source, staging, dirs_exist_ok=True)
         names = sorted(p.name for p in staging.iterdir())
@@ -157,6 +161,22 @@ def store(cache_dir: Path, key: str, source: Path) -> Path:
         return final
     finally:
         shutil.rmtree(staging, ignore_errors=True)
+
+
+@contextmanager
+def staging(cache_dir: Path, key: str) -> Iterator[Path]:
+    """A folder of this process's own in the cache (``.KEY.PID.partial``) to build a stimulus in,
+    removed afterwards; one that a killed process left for the same key is removed first. Frames
+    are built here, never in the system's temporary folder, and never left behind there."""
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    remove_stale(cache_dir / key)
+    folder = staging_name(cache_dir / key, "partial")
+    shutil.rmtree(folder, ignore_errors=True)
+    folder.mkdir()
+    try:
+        yield folder
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def copy_out(folder: Path, out_dir: Path) -> None:

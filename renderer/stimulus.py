@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import tempfile
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -764,6 +763,6 @@ def cached_stimulus(
     ensure_folder(cache_dir, "stimulus cache", create=False)  # before the rendering, not after it
     stimulus = build_stimulus(scene, condition, caster_factory(), prepared)
     stimulus.record.update({"cache_key": key, **(record or {})})
-    with tempfile.TemporaryDirectory() as staging:
-        write_stimulus(stimulus, Path(staging))
+    with cache.staging(Path(cache_dir), key) as staging:  # in the cache: a killed run's frames are removed there
+        write_stimulus(stimulus, staging)
         return cache.store(Path(cache_dir), key, Path(staging)), stimulus

@@ -10,7 +10,10 @@ from a warm server (``multiprocessing`` forkserver: the platform imported once),
 - ``traceback``, ``hang`` (no end within the time limit), ``other`` (any other exit);
 - ``wrong-success``: exit 0 for a case built to be refused;
 - ``wrote-outside``: a file changed or appeared outside ``out/`` (the inputs aside);
-- ``changed-input``: an input file changed.
+- ``changed-input``: an input file changed (its bytes, or its mode);
+- ``left-over``: a staging file or lock of a writer (``.NAME.PID.partial``, ``.NAME.lock``, ...)
+  is left in the case folder, or a file the case lists as ``absent`` exists (written by a
+  command that then failed).
 
 The first two are good; :func:`bad_outcomes` lists the rest.
 """
@@ -20,6 +23,8 @@ from __future__ import annotations
 import hashlib
 import multiprocessing
 import os
+import re
+import resource
 import shutil
 import signal
 import stat
@@ -29,6 +34,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 GOOD = ("one-line", "success")
+OUTCOMES = ("one-line", "success", "traceback", "hang", "other", "wrong-success", "wrote-outside", "changed-input",
+            "left-over")
+#: What a writer stages beside an output while it writes (thaumatrope/output.py), or its lock.
+STAGED = re.compile(r"\..+\.(\d+\.(partial|creating|merging|staging)(-journal|-wal|-shm)?|lock)")
 #: Seconds a case may run before it counts as a hang (the slowest good case takes about 10 s on one busy core).
 HANG_S = 60.0
 
@@ -43,12 +52,19 @@ class Case:
     files: dict[str, bytes | str]
     command: list[str]
     refuse: bool = False  #: built to be refused: a success is a wrong success
-    setup: list[str] = field(default_factory=list)  #: entries under ``out/`` made first: "dir:NAME", "link:NAME=TARGET"
+    #: entries made first, under ``out/`` unless the name starts with ``in/``: "dir:NAME", "link:NAME=TARGET",
+    #: "copy:NAME=SOURCE" (SOURCE under the case folder), "hardlink:NAME=SOURCE", "chmod:NAME=OCTAL",
+    #: "sparse:NAME=BYTES" (a file of that size, holding no blocks)
+    setup: list[str] = field(default_factory=list)
+    limits: dict[str, int] = field(default_factory=dict)  #: "as": the address-space limit (``ulimit -v``), bytes
+    absent: list[str] = field(default_factory=list)  #: paths under the case folder that must not exist afterwards
 
 
-def _child(case_dir: str, command: list[str]) -> None:
+def _child(case_dir: str, command: list[str], limits: dict[str, int] | None = None) -> None:
     """Run the command in ``case_dir`` with stdout and stderr into files; exit with its code."""
     os.chdir(case_dir)
+    if limits and "as" in limits:
+        resource.setrlimit(resource.RLIMIT_AS, (limits["as"], resource.getrlimit(resource.RLIMIT_AS)[1]))
     signal.signal(signal.SIGINT, signal.SIG_DFL)
     out = os.open("stdout", os.O_WRONLY | os.O_CREAT | os.O_TRUNC)
     err = os.open("stderr", os.O_WRONLY | os.O_CREAT | os.O_TRUNC)
@@ -111,8 +127,10 @@ def _hashes(folder: Path, skip: Path | None = None) -> dict[str, str]:
             if skip is not None and path == skip:
                 continue
             mode = os.lstat(path).st_mode
-            if stat.S_ISREG(mode):
-                found[str(path)] = hashlib.sha256(path.read_bytes()).hexdigest()
+            if stat.S_ISREG(mode) and os.lstat(path).st_blocks == 0 and os.lstat(path).st_size > 2**20:
+                found[str(path)] = f"sparse {os.lstat(path).st_size} {oct(mode)}"  # never read: it is gigabytes
+            elif stat.S_ISREG(mode):
+                found[str(path)] = hashlib.sha256(path.read_bytes()).hexdigest() + " " + oct(mode)
             elif stat.S_ISLNK(mode):
                 found[str(path)] = "link:" + os.readlink(path)
             else:
@@ -137,11 +155,22 @@ def _materialise(case: Case, case_dir: Path) -> None:
             path.write_bytes(content if isinstance(content, bytes) else content.encode())
     for entry in case.setup:
         kind, _, rest = entry.partition(":")
+        name, _, value = rest.partition("=")
+        path = case_dir / name if name.startswith("in/") else out / name
+        value = value.replace("{jail}", str(case_dir.parent)).replace("{in}", str(inputs)).replace("{out}", str(out))
         if kind == "dir":
-            (out / rest).mkdir(parents=True)
+            path.mkdir(parents=True)
         elif kind == "link":
-            name, _, target = rest.partition("=")
-            (out / name).symlink_to(target.replace("{jail}", str(case_dir.parent)))
+            path.symlink_to(value)
+        elif kind == "copy":
+            shutil.copyfile(case_dir / value, path)
+        elif kind == "hardlink":
+            os.link(case_dir / value, path)
+        elif kind == "chmod":
+            path.chmod(int(value, 8))
+        elif kind == "sparse":
+            with open(path, "wb") as handle:
+                handle.truncate(int(value))
 
 
 def run_case(case: Case, jail: Path) -> str:
@@ -155,7 +184,7 @@ def run_case(case: Case, jail: Path) -> str:
     before_inputs = _hashes(inputs)
     before_rest = _hashes(jail, skip=out)
     command = [part.replace("{in}", str(inputs)).replace("{out}", str(out)) for part in case.command]
-    process = context().Process(target=_child, args=(str(case_dir), command))
+    process = context().Process(target=_child, args=(str(case_dir), command, case.limits))
     process.start()
     process.join(HANG_S)
     if process.is_alive():
@@ -170,6 +199,9 @@ def run_case(case: Case, jail: Path) -> str:
         return "wrote-outside"
     if "Traceback (most recent call last)" in stderr:
         return "traceback"
+    staged = [name for _, dirs, files in os.walk(case_dir) for name in dirs + files if STAGED.fullmatch(name)]
+    if staged or any(os.path.lexists(case_dir / name) for name in case.absent):
+        return "left-over"
     lines = stderr.strip().splitlines()
     errors = [line for line in lines if line.startswith("thaumatrope: error: ")]
     if (
@@ -201,7 +233,7 @@ def run_cases(cases: list[Case], jail: Path) -> tuple[Counter, list[tuple[Case, 
 
 def format_counts(counts: Counter) -> list[str]:
     """A Markdown table: one row per category, a column per outcome."""
-    outcomes = ["one-line", "success", "traceback", "hang", "other", "wrong-success", "wrote-outside", "changed-input"]
+    outcomes = list(OUTCOMES)
     categories = sorted({c for c, _ in counts})
     lines = ["| category | cases | " + " | ".join(outcomes) + " |", "|---" * (len(outcomes) + 2) + "|"]
     for category in categories:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import shutil
+import warnings as warnings_module
 from pathlib import Path
 
 import numpy as np
@@ -36,7 +37,8 @@ from renderer.tune import (
     tune,
     write_choice,
 )
-from thaumatrope.cli import main
+from thaumatrope.cli import build_parser, main
+from thaumatrope.errors import InputError
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENES = ROOT / "protocols" / "scenes"
@@ -332,9 +334,16 @@ def test_prepare_warns_when_a_scene_misses_its_tuned_target(tmp_path, capsys, mo
         "[timing]\nfixation_s = 0.5\nmax_viewing_s = 10.0\n"
     )
     monkeypatch.setenv("THAUMATROPE_CACHE", str(tmp_path / "cache"))
-    # small: brightness may then be refused, after the warnings
-    main(["prepare", str(protocol), "--stimulus-size", "64x48"])
-    warnings = [line for line in capsys.readouterr().err.splitlines() if "misses the target" in line]
+    # small: brightness may then be refused, after the warnings (which the command line then drops
+    # before its error line): the handler itself is run, its warnings caught
+    args = build_parser().parse_args(["prepare", str(protocol), "--stimulus-size", "64x48"])
+    with warnings_module.catch_warnings(record=True) as caught:
+        warnings_module.simplefilter("always")
+        try:
+            args.handler(args)
+        except InputError:
+            pass
+    warnings = [str(w.message) for w in caught if "misses the target" in str(w.message)]
     assert len(warnings) == 2 and all(f"thaumatrope tune {tmp_path}" in w and "--write" in w for w in warnings), (
         warnings
     )
