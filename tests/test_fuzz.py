@@ -443,3 +443,352 @@ def test_hostile_files(index, jail):
     assert len(cases) == HOSTILE_CASES
     assert b"9" * 5000 in cases[4].files["scene.toml"]
     check(cases[index], jail)
+
+
+# ---------------------------------------------------------------------------- merge, stations, check, export, tune
+
+
+@cache
+def station_files() -> tuple[bytes, bytes, bytes]:
+    """Two finished stations' databases of one 4-slot simulated study (a: slots 0-1, b: slots 2-3),
+    and the study merged from station a alone; made once."""
+    with tempfile.TemporaryDirectory() as folder:
+        folder = Path(folder)
+        protocol = write_protocol(folder, participants=4)
+        for name, block in (("a", "0-1"), ("b", "2-3")):
+            command = ("run", protocol, "--simulate-study", "--station", name, "--slots", block)
+            assert run_cli(*command, "--data", folder / f"{name}.db")[0] == 0
+        assert run_cli("merge", folder / "a.db", "--out", folder / "m.db")[0] == 0
+        return tuple((folder / f"{name}.db").read_bytes() for name in ("a", "b", "m"))
+
+
+@cache
+def bids_description() -> bytes:
+    """The dataset_description.json of a BIDS export of :func:`study_files`' database (an earlier export)."""
+    with tempfile.TemporaryDirectory() as folder:
+        folder = Path(folder)
+        (folder / "s.db").write_bytes(study_files()[0])
+        assert run_cli("export", folder / "s.db", "--bids", folder / "b")[0] == 0
+        return (folder / "b" / "dataset_description.json").read_bytes()
+
+
+#: Columns of a station's database that merge, slots and check read, by table.
+STATION_COLUMNS = {
+    "stations": ["station", "first_slot", "last_slot", "created_utc", "merged_utc"],
+    "slot_transfers": ["slot", "from_station", "to_station", "recorded_by"],
+    "participants": ["participant_id", "slot", "status"],
+    "sessions": ["session_id", "participant_id"],
+    "trials": ["participant_id", "rating", "scene", "order_position", "session_id", "practice", "correct"],
+    "study": ["protocol_text", "scene_files", "conditions", "participants", "name"],
+}
+STATION_VALUES = st.one_of(
+    st.sampled_from([*HOSTILE_NUMBERS[:-3], *HOSTILE_TEXT, 10**12, -(10**12), 9999, "a", "b", "x", 99]),
+    st.binary(max_size=8),
+    st.none(),
+)
+#: Deeply nested text, as a hostile editor writes it (JSON and TOML alike).
+DEEP = st.integers(33, 20000).map(lambda n: "x = " + "[" * n + "]" * n)
+
+
+def sql_edit(content: bytes, statements: list[tuple[str, tuple]]) -> bytes:
+    """``content`` (a database) with ``statements`` applied; a statement SQLite refuses (a constraint) is skipped."""
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "s.db"
+        path.write_bytes(content)
+        connection = sqlite3.connect(path)
+        for sql, parameters in statements:
+            try:
+                connection.execute(sql, parameters)
+                connection.commit()
+            except sqlite3.Error:
+                connection.rollback()
+        connection.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+        connection.close()
+        return path.read_bytes()
+
+
+@st.composite
+def damaged_database(draw, content: bytes, columns: dict[str, list[str]]) -> tuple[bytes, str]:
+    """``content`` with a cell set to a hostile value, a table dropped or added (a name with a
+    quote), stored text nested deep, bytes overwritten or the file cut; and what was done."""
+    action = draw(st.sampled_from(["update", "update", "update", "update", "drop", "table", "deep", "bytes", "cut"]))
+    if action == "update":
+        table = draw(st.sampled_from(sorted(columns)))
+        column = draw(st.sampled_from(columns[table]))
+        value = draw(STATION_VALUES)
+        value = float(value) if isinstance(value, int) and abs(value) > 2**63 - 1 else value
+        rows = draw(st.sampled_from(["(SELECT MIN(rowid) FROM {t})", "(SELECT MAX(rowid) FROM {t})"]))
+        sql = f'UPDATE "{table}" SET "{column}" = ? WHERE rowid = {rows.format(t=table)}'
+        return sql_edit(content, [(sql, (value,))]), f"update {table}.{column} = {value!r:.40}"
+    if action == "drop":
+        table = draw(st.sampled_from(["slot_transfers", "stations", "station_participants", "sessions"]))
+        return sql_edit(content, [(f"DROP TABLE {table}", ())]), f"drop {table}"
+    if action == "table":
+        name = draw(st.sampled_from(['odd"name', "x'y", "a b", "[t]", 'q""q', "participants2"]))
+        kind = draw(st.sampled_from(["participant_id TEXT", "session_id INTEGER", "v TEXT"]))
+        quoted = '"' + name.replace('"', '""') + '"'
+        statements = [(f"CREATE TABLE {quoted} ({kind})", ()), (f"INSERT INTO {quoted} VALUES (?)", ("sim-01",))]
+        return sql_edit(content, statements), f"add table {name!r} ({kind})"
+    if action == "deep":
+        column = draw(st.sampled_from(["protocol_text", "scene_files", "conditions"]))
+        return sql_edit(content, [(f"UPDATE study SET {column} = ?", (draw(DEEP),))]), f"deep study.{column}"
+    data = bytearray(content)
+    if action == "bytes":
+        for _ in range(draw(st.integers(1, 6))):
+            data[draw(st.integers(0, len(data) - 1))] = draw(st.integers(0, 255))
+        return bytes(data), "bytes"
+    return bytes(data[: draw(st.integers(0, len(data)))]), "cut"
+
+
+#: ``--out`` names of merge, mostly plain; the hostile ones are refused.
+OUT_NAMES = ["m.db"] * 6 + ["m.db-journal", "a.db-wal", "b.db-shm", "", "no/m.db", "m.db/"]
+
+
+@fuzz_settings("merge")
+@given(data=st.data())
+def test_generated_merges(data, jail):
+    a, b, merged = station_files()
+    damaged, changes = data.draw(damaged_database(b, STATION_COLUMNS))
+    out = data.draw(st.sampled_from(OUT_NAMES))
+    into = out == "m.db" and data.draw(st.booleans())  # into a merged study that holds station a already
+    setup = ["copy:m.db=in/m0.db"] if into else []
+    command = ["merge", "{in}/a.db", "{in}/b.db", "--out", "{out}/" + out]
+    case = Case("merge", f"{changes}; --out {out!r}{' (merged before)' * into}", {"a.db": a, "b.db": damaged,
+                "m0.db": merged}, command, refuse=out != "m.db", setup=setup)  # fmt: skip
+    check(case, jail)
+
+
+@fuzz_settings("stations")
+@given(data=st.data())
+def test_generated_station_databases(data, jail):
+    damaged, changes = data.draw(damaged_database(station_files()[0], STATION_COLUMNS))
+    command = data.draw(
+        st.sampled_from(
+            [
+                ["slots", "{in}/a.db"],
+                ["slots", "{in}/a.db", "--hand-over", "1", "--to", "b"],
+                ["slots", "{in}/a.db", "--take-over", "2", "--from", "b"],
+                ["slots", "{in}/a.db", "--give-back", "sim-01"],
+                ["check", "{in}/a.db"],
+                ["export", "{in}/a.db", "--csv", "{out}/t.csv"],
+            ]
+        )
+    )
+    check(Case("stations", changes, {"a.db": damaged}, command), jail)
+
+
+#: File names ``check`` infers a schema from, and what it reads them as.
+CHECK_NAMES = ["render.json", "stimulus.json", "display-checks.json", "figures.json", "dataset_description.json",
+               "participants.json", "sub-01_task-depth_events.tsv", "participants.tsv", "table2.csv", "t.csv",
+               "scene.toml", "protocol.toml", "s.db", "x.bin"]  # fmt: skip
+
+
+@st.composite
+def check_input(draw) -> tuple[str, bytes, str]:
+    """A file for ``check``: a generated JSON value, text nested deep, a damaged study database or CSV."""
+    name = draw(st.sampled_from(CHECK_NAMES))
+    kind = draw(st.sampled_from(["value", "value", "deep", "deep-object", "text", "database", "csv"]))
+    if kind == "value":
+        content = json.dumps(draw(values), allow_nan=True).encode()
+    elif kind in ("deep", "deep-object"):
+        depth = draw(st.integers(33, 100000))
+        opener, closer = ("[", "]") if kind == "deep" else ('{"a":', "}")
+        body = opener * depth + "1" + closer * depth
+        content = (("x = " + body.replace('{"a":', "{a=")) if name.endswith(".toml") else body).encode()
+    elif kind == "text":
+        content = draw(st.text(max_size=200)).encode("utf-8", "surrogatepass")
+    elif kind == "database":
+        content = draw(damaged_database(study_files()[0], DATABASE_COLUMNS))[0]
+    else:
+        rows = study_files()[1].splitlines()
+        cut = draw(st.integers(0, len(rows)))
+        content = "\n".join(rows[:cut] + [draw(st.text(max_size=60)).replace("\x00", "")]).encode("utf-8", "replace")
+    return name, content, kind
+
+
+@fuzz_settings("check")
+@given(data=st.data())
+def test_generated_checks(data, jail):
+    name, content, kind = data.draw(check_input())
+    schema = data.draw(st.sampled_from([None, None, "render", "stimulus", "trials_csv", "study_database", "scene"]))
+    command = ["check", "{in}/" + name] + (["--schema", schema] if schema else [])
+    check(Case("check", f"{kind} {name} --schema {schema}", {name: content}, command), jail)
+
+
+#: Hostile targets of ``export --csv``: (name, setup, refused).
+EXPORT_TARGETS = [
+    ("t.csv", [], False),
+    ("t.csv", ["link:t_pauses.csv={jail}/outside"], True),
+    ("t.csv", ["link:t_pauses.csv={jail}/missing"], True),
+    ("t.csv", ["link:t.csv={jail}/missing"], True),
+    ("t.csv", ["dir:t_pauses.csv"], True),
+    ("t.csv", ["link:t.csv=t.csv"], True),
+    ("", [], True),
+    ("no/t.csv", [], True),
+    ("s.db-journal", [], True),
+    ("x.db-wal", [], True),
+    ("x.db-shm", [], True),
+    (".", [], True),
+    ("dir", ["dir:dir"], True),
+]
+
+
+@fuzz_settings("export")
+@given(data=st.data())
+def test_generated_exports(data, jail):
+    name, setup, refused = data.draw(st.sampled_from(EXPORT_TARGETS))
+    bids = data.draw(st.sampled_from([None, None, "b", "b-link-sub", "b-link"]))
+    command = ["export", "{in}/s.db", "--csv", "{out}/" + name]
+    files = {"s.db": study_files()[0], "dd.json": bids_description()}
+    if bids:  # b-link-sub: an earlier export whose subject folder was replaced by a link
+        command += ["--bids", "{out}/b"]
+        earlier = ["dir:b", "copy:b/dataset_description.json=in/dd.json", "link:b/sub-sim01={jail}"]
+        setup = setup + {"b": [], "b-link": ["link:b={jail}"], "b-link-sub": earlier}[bids]
+        refused = refused or bids != "b"
+    changes = "valid"
+    if data.draw(st.integers(0, 3)) == 0:
+        files["s.db"], changes = data.draw(damaged_database(study_files()[0], DATABASE_COLUMNS))
+        refused = refused or None  # a damaged database may still export
+    absent = ["out/t.csv"] if refused and name == "t.csv" and "link:t.csv" not in " ".join(setup) else []
+    case = Case("export", f"{changes}; --csv {name!r} {setup} --bids {bids}", files, command,
+                refuse=bool(refused), setup=setup, absent=absent)  # fmt: skip
+    check(case, jail)
+
+
+#: ``tune --write`` targets, each refused before any measuring: (what, setup, scene path).
+TUNE_TARGETS = [
+    ("scene a link", ["copy:real.toml=in/scene.toml", "link:scene.toml=real.toml"], "scene.toml"),
+    ("scene a dangling link", ["link:scene.toml={jail}/missing.toml"], "scene.toml"),
+    ("scene read-only", ["copy:scene.toml=in/scene.toml", "chmod:scene.toml=0444"], "scene.toml"),
+    ("record a link", ["copy:scene.toml=in/scene.toml", "link:scene.tune.json={jail}/outside"], "scene.toml"),
+    ("record a folder", ["copy:scene.toml=in/scene.toml", "dir:scene.tune.json"], "scene.toml"),
+    ("record a database", ["copy:scene.toml=in/scene.toml", "copy:scene.tune.json=in/s.db"], "scene.toml"),
+    ("scene a fifo", [], "{in}/fifo.toml"),
+    ("scene a journal name", ["copy:scene.toml-journal=in/scene.toml"], "scene.toml-journal"),
+]
+
+
+@fuzz_settings("tune-write")
+@given(data=st.data())
+def test_generated_tune_writes(data, jail):
+    what, setup, scene = data.draw(st.sampled_from(TUNE_TARGETS))
+    document, changes = data.draw(st.one_of(st.just((SCENE, "valid")), mutated(SCENE)))
+    files = {"scene.toml": toml_text(document), "s.db": study_files()[0], "fifo.toml": "fifo"}
+    path = scene if scene.startswith("{in}") else "{out}/" + scene
+    command = ["tune", path, "--out", "{out}/t", "--write", "--rays", "16"]
+    check(Case("tune-write", f"{what}; {changes}", files, command, refuse=True, setup=setup), jail)
+
+
+def surface_cases() -> list[Case]:
+    """Hand-written, one per hostile input found on merge, stations, check, export and tune --write."""
+    a, b, merged = station_files()
+    db = study_files()[0]
+    stations = {"a.db": a, "b.db": b}
+    merge = ["merge", "{in}/a.db", "{in}/b.db", "--out"]
+
+    def station_b(*statements: tuple[str, tuple]) -> dict[str, bytes]:
+        return {"a.db": a, "b.db": sql_edit(b, list(statements))}
+
+    def study(*statements: tuple[str, tuple]) -> dict[str, bytes]:
+        return {"s.db": sql_edit(db, list(statements))}
+
+    deep_protocol = ("UPDATE study SET protocol_text = ?", ("x = " + "[" * 100000 + "]" * 100000,))
+    blob_protocol = ("UPDATE study SET protocol_text = ?", (b"\x00\xff" * 8,))
+    cases = [
+        *(Case("merge", f"--out {name}", stations, [*merge, "{in}/" + name], refuse=True)
+          for name in ("ref.db-journal", "a.db-wal", "b.db-shm")),
+        Case("merge", "--out a dangling link", stations, [*merge, "{out}/m.db"], refuse=True,
+             setup=["link:m.db={jail}/made-outside.db"]),
+        Case("merge", "--out a link loop", stations, [*merge, "{out}/m.db"], refuse=True, setup=["link:m.db=m.db"]),
+        Case("merge", "a station a link loop", {"a.db": "link:{in}/a.db", "b.db": b}, [*merge, "{out}/m.db"],
+             refuse=True),
+        Case("merge", "--out in a missing folder", stations, [*merge, "{out}/no/m.db"], refuse=True),
+        Case("merge", "--out ''", stations, [*merge, ""], refuse=True),
+        Case("merge", "last_slot 10^12", station_b(("UPDATE stations SET last_slot = ?", (10**12,))),
+             [*merge, "{out}/m.db"], refuse=True),
+        Case("merge", "first_slot 'x'", station_b(("UPDATE stations SET first_slot = 'x'", ())),
+             [*merge, "{out}/m.db"], refuse=True),
+        Case("merge", "a station claiming 10000 slots", station_b(("UPDATE stations SET last_slot = 10001", ())),
+             [*merge, "{out}/m.db"], refuse=True),
+        Case("merge", "slot_transfers dropped", station_b(("DROP TABLE slot_transfers", ())),
+             [*merge, "{out}/m.db"], refuse=True),
+        Case("merge", "a table named with a quote, at both stations",
+             {name: sql_edit(content, [('CREATE TABLE "x""y" (v TEXT)', ()), ('INSERT INTO "x""y" VALUES (1)', ())])
+              for name, content in stations.items()}, [*merge, "{out}/m.db"]),
+        Case("merge", "rating 99", station_b(("UPDATE trials SET rating = 99 WHERE rowid = 3", ())),
+             [*merge, "{out}/m.db"], refuse=True),
+        Case("merge", "a trial of an unknown participant",
+             station_b(("UPDATE trials SET participant_id = 'nobody' WHERE rowid = 2", ())),
+             [*merge, "{out}/m.db"], refuse=True),
+        Case("merge", "a stored protocol nested 100000 deep", station_b(deep_protocol), [*merge, "{out}/m.db"],
+             refuse=True),
+        Case("merge", "into a merged study, rating 99",
+             {**station_b(("UPDATE trials SET rating = 99", ())), "m0.db": merged}, [*merge, "{out}/m.db"],
+             refuse=True, setup=["copy:m.db=in/m0.db"]),
+        Case("merge", "valid, into a merged study", {**stations, "m0.db": merged}, [*merge, "{out}/m.db"],
+             setup=["copy:m.db=in/m0.db"]),
+        Case("stations", "slots: last_slot 10^12", {"a.db": sql_edit(a, [("UPDATE stations SET last_slot = ?",
+             (10**12,))])}, ["slots", "{in}/a.db"], refuse=True),
+        Case("stations", "check: last_slot 10^12", {"a.db": sql_edit(a, [("UPDATE stations SET last_slot = ?",
+             (10**12,))])}, ["check", "{in}/a.db"], refuse=True),
+        Case("stations", "check: a blob station name", {"a.db": sql_edit(a, [("UPDATE stations SET station = ?",
+             (b"\x00a",))])}, ["check", "{in}/a.db"], refuse=True),
+        Case("stations", "run --data a dangling link", {"p.toml": b"x"}, ["slots", "{out}/s.db"], refuse=True,
+             setup=["link:s.db={jail}/missing.db"]),
+        Case("stations", "analyze: a stored protocol nested 100000 deep", study(deep_protocol),
+             ["analyze", "{in}/s.db", "--out", "{out}"], refuse=True),
+        Case("stations", "analyze: a stored protocol that is a blob", study(blob_protocol),
+             ["analyze", "{in}/s.db", "--out", "{out}"], refuse=True),
+        *(Case("check", f"{name} nested 5000 deep", {name: b"[" * 5000 + b"]" * 5000}, ["check", "{in}/" + name],
+               refuse=True) for name in ("render.json", "stimulus.json", "display-checks.json")),
+        Case("check", "TOML nested 100000 deep", {"p.toml": b"x = " + b"[" * 100000 + b"]" * 100000},
+             ["check", "{in}/p.toml"], refuse=True),
+        Case("check", "a 6 GB CSV under a 4 GiB address space", {}, ["check", "{in}/t.csv"], refuse=True,
+             setup=["sparse:in/t.csv=6000000000"], limits={"as": 4 * 2**30}),
+        Case("check", "a 6 GB database", {}, ["check", "{in}/s.db"], refuse=True,
+             setup=["sparse:in/s.db=6000000000"], limits={"as": 4 * 2**30}),
+        Case("check", "a 6 GB render.json", {}, ["check", "{in}/render.json"], refuse=True,
+             setup=["sparse:in/render.json=6000000000"], limits={"as": 4 * 2**30}),
+        Case("check", "a 6 GB scene", {}, ["check", "{in}/scene.toml"], refuse=True,
+             setup=["sparse:in/scene.toml=6000000000"], limits={"as": 4 * 2**30}),
+        Case("export", "--csv ''", {"s.db": db}, ["export", "{in}/s.db", "--csv", ""], refuse=True),
+        Case("export", "--csv into a missing folder", {"s.db": db}, ["export", "{in}/s.db", "--csv", "{out}/no/t.csv"],
+             refuse=True, absent=["out/no"]),
+        Case("export", "the pauses file a link", {"s.db": db}, ["export", "{in}/s.db", "--csv", "{out}/t.csv"],
+             refuse=True, setup=["link:t_pauses.csv={jail}/outside"], absent=["out/t.csv"]),
+        Case("export", "a BIDS subject folder a link", {"s.db": db, "dd.json": bids_description()},
+             ["export", "{in}/s.db", "--bids", "{out}/b"], refuse=True,
+             setup=["dir:b", "copy:b/dataset_description.json=in/dd.json", "link:b/sub-sim01={jail}"]),
+        Case("export", "a stored protocol that is a blob", study(blob_protocol),
+             ["export", "{in}/s.db", "--bids", "{out}/b"], refuse=True),
+        Case("tune-write", "a symbolic link to the scene", {"scene.toml": toml_text(SCENE)},
+             ["tune", "{out}/scene.toml", "--out", "{out}/t", "--write"], refuse=True,
+             setup=["copy:real.toml=in/scene.toml", "link:scene.toml=real.toml"], absent=["out/scene.tune.json"]),
+        Case("tune-write", "a read-only scene", {"scene.toml": toml_text(SCENE)},
+             ["tune", "{out}/scene.toml", "--out", "{out}/t", "--write"], refuse=True,
+             setup=["copy:scene.toml=in/scene.toml", "chmod:scene.toml=0444"], absent=["out/scene.tune.json"]),
+        Case("scene", "a 5000-point transfer function with a bad point",
+             {"scene.toml": toml_text({**SCENE, "transfer_function": {"points": [[0.0, 0.0, 0.0, 0.0, 0.0]] * 4999
+                                       + [[2.0, 1.0, 1.0, 1.0, 9.0]]}})},
+             ["render", "{in}/scene.toml", "--out", "{out}"], refuse=True),
+        Case("scene", "view.volume_width_mm 1e-300", {"scene.toml": toml_text({**SCENE, "view": {"volume_width_mm":
+             1e-300}})}, ["render", "{in}/scene.toml", "--out", "{out}"], refuse=True),
+        Case("scene", "stimulus: a missing tune record, then an error",
+             {"scene.toml": toml_text({**SCENE, "render": {**SCENE["render"], "tuning": "missing.tune.json"}})},
+             ["stimulus", "{in}/scene.toml", "--condition", "thaumatrope", "--out", "{in}/scene.toml"], refuse=True),
+    ]
+    return cases
+
+
+#: Every case of :func:`surface_cases` runs with ``FUZZ_FULL=1``; otherwise this many, spread over the list (CI).
+SURFACE_SAMPLE = 12
+SURFACE_CASES = 42
+
+
+@pytest.mark.parametrize("index", range(SURFACE_CASES))
+def test_surface_cases(index, jail):
+    cases = surface_cases()
+    assert len(cases) == SURFACE_CASES
+    if not os.environ.get("FUZZ_FULL") and index % (SURFACE_CASES // SURFACE_SAMPLE + 1):
+        return  # not in the CI sample
+    check(cases[index], jail)

@@ -302,11 +302,12 @@ def write_atomically(path: Path, content: str | Callable[[Path], object], create
 
 def check_in_place(path: Path) -> Path:
     """``path`` if :func:`write_in_place` may change it: an existing regular file, no link (the
-    output guard), writable (a read-only file is refused, never made writable)."""
+    output guard), writable (a read-only file, one without any write bit, is refused, never made
+    writable)."""
     path = check_target(Path(path), create_folder=False)
     if not path.exists():
         raise InputError(f"{path}: no such file to change")
-    if not os.access(path, os.W_OK):
+    if not os.access(path, os.W_OK) or not os.stat(path).st_mode & 0o222:  # no write bit: read-only for root too
         raise InputError(f"{path}: is read-only; refusing to change it (make it writable first)")
     return path
 
