@@ -541,7 +541,7 @@ def damaged_database(draw, content: bytes, columns: dict[str, list[str]]) -> tup
 
 
 #: ``--out`` names of merge, mostly plain; the hostile ones are refused.
-OUT_NAMES = ["m.db"] * 6 + ["m.db-journal", "a.db-wal", "b.db-shm", "", "no/m.db", "m.db/"]
+OUT_NAMES = ["m.db"] * 6 + ["m.db-journal", "a.db-wal", "b.db-shm", "", "no/m.db", "."]
 
 
 @fuzz_settings("merge")
@@ -560,21 +560,21 @@ def test_generated_merges(data, jail):
 
 @fuzz_settings("stations")
 @given(data=st.data())
-def test_generated_station_databases(data, jail):
+def test_generated_stations(data, jail):
     damaged, changes = data.draw(damaged_database(station_files()[0], STATION_COLUMNS))
     command = data.draw(
         st.sampled_from(
             [
                 ["slots", "{in}/a.db"],
-                ["slots", "{in}/a.db", "--hand-over", "1", "--to", "b"],
-                ["slots", "{in}/a.db", "--take-over", "2", "--from", "b"],
-                ["slots", "{in}/a.db", "--give-back", "sim-01"],
+                ["slots", "{out}/a.db", "--hand-over", "1", "--to", "b"],  # these write: a copy under out/
+                ["slots", "{out}/a.db", "--take-over", "2", "--from", "b"],
+                ["slots", "{out}/a.db", "--give-back", "sim-01"],
                 ["check", "{in}/a.db"],
                 ["export", "{in}/a.db", "--csv", "{out}/t.csv"],
             ]
         )
     )
-    check(Case("stations", changes, {"a.db": damaged}, command), jail)
+    check(Case("stations", changes, {"a.db": damaged}, command, setup=["copy:a.db=in/a.db"]), jail)
 
 
 #: File names ``check`` infers a schema from, and what it reads them as.
@@ -655,6 +655,14 @@ def test_generated_exports(data, jail):
     check(case, jail)
 
 
+@cache
+def tunable_scene() -> bytes:
+    """A shipped scene made small enough that ``tune`` measures it in seconds (and names no record)."""
+    text = (Path(__file__).resolve().parent.parent / "protocols" / "scenes" / "shells_A.toml").read_text()
+    lines = [line for line in text.splitlines() if not line.startswith("tuning")]
+    return "\n".join("resolution = 64" if line.startswith("resolution") else line for line in lines).encode() + b"\n"
+
+
 #: ``tune --write`` targets, each refused before any measuring: (what, setup, scene path).
 TUNE_TARGETS = [
     ("scene a link", ["copy:real.toml=in/scene.toml", "link:scene.toml=real.toml"], "scene.toml"),
@@ -672,10 +680,11 @@ TUNE_TARGETS = [
 @given(data=st.data())
 def test_generated_tune_writes(data, jail):
     what, setup, scene = data.draw(st.sampled_from(TUNE_TARGETS))
-    document, changes = data.draw(st.one_of(st.just((SCENE, "valid")), mutated(SCENE)))
-    files = {"scene.toml": toml_text(document), "s.db": study_files()[0], "fifo.toml": "fifo"}
+    document, changes = data.draw(st.one_of(st.just((None, "valid")), mutated(SCENE)))
+    scene_text = tunable_scene() if document is None else toml_text(document)
+    files = {"scene.toml": scene_text, "s.db": study_files()[0], "fifo.toml": "fifo"}
     path = scene if scene.startswith("{in}") else "{out}/" + scene
-    command = ["tune", path, "--out", "{out}/t", "--write", "--rays", "16"]
+    command = ["tune", path, "--out", "{out}/t", "--write", "--size", "16x12", "--rays", "16"]
     check(Case("tune-write", f"{what}; {changes}", files, command, refuse=True, setup=setup), jail)
 
 
@@ -692,6 +701,7 @@ def surface_cases() -> list[Case]:
     def study(*statements: tuple[str, tuple]) -> dict[str, bytes]:
         return {"s.db": sql_edit(db, list(statements))}
 
+    tune_write = ["tune", "{out}/scene.toml", "--out", "{out}/t", "--write", "--size", "16x12", "--rays", "16"]
     deep_protocol = ("UPDATE study SET protocol_text = ?", ("x = " + "[" * 100000 + "]" * 100000,))
     blob_protocol = ("UPDATE study SET protocol_text = ?", (b"\x00\xff" * 8,))
     cases = [
@@ -761,11 +771,11 @@ def surface_cases() -> list[Case]:
              setup=["dir:b", "copy:b/dataset_description.json=in/dd.json", "link:b/sub-sim01={jail}"]),
         Case("export", "a stored protocol that is a blob", study(blob_protocol),
              ["export", "{in}/s.db", "--bids", "{out}/b"], refuse=True),
-        Case("tune-write", "a symbolic link to the scene", {"scene.toml": toml_text(SCENE)},
-             ["tune", "{out}/scene.toml", "--out", "{out}/t", "--write"], refuse=True,
+        Case("tune-write", "a symbolic link to the scene", {"scene.toml": tunable_scene()},
+             tune_write, refuse=True,
              setup=["copy:real.toml=in/scene.toml", "link:scene.toml=real.toml"], absent=["out/scene.tune.json"]),
-        Case("tune-write", "a read-only scene", {"scene.toml": toml_text(SCENE)},
-             ["tune", "{out}/scene.toml", "--out", "{out}/t", "--write"], refuse=True,
+        Case("tune-write", "a read-only scene", {"scene.toml": tunable_scene()},
+             tune_write, refuse=True,
              setup=["copy:scene.toml=in/scene.toml", "chmod:scene.toml=0444"], absent=["out/scene.tune.json"]),
         Case("scene", "a 5000-point transfer function with a bad point",
              {"scene.toml": toml_text({**SCENE, "transfer_function": {"points": [[0.0, 0.0, 0.0, 0.0, 0.0]] * 4999
