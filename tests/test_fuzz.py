@@ -516,7 +516,8 @@ def damaged_database(draw, content: bytes, columns: dict[str, list[str]]) -> tup
         table = draw(st.sampled_from(sorted(columns)))
         column = draw(st.sampled_from(columns[table]))
         value = draw(STATION_VALUES)
-        value = float(value) if isinstance(value, int) and abs(value) > 2**63 - 1 else value
+        if isinstance(value, int) and abs(value) > 2**63 - 1:  # SQLite's integers are 64-bit: the nearest it stores
+            value = float(value) if abs(value) < 2**1023 else str(value)
         rows = draw(st.sampled_from(["(SELECT MIN(rowid) FROM {t})", "(SELECT MAX(rowid) FROM {t})"]))
         sql = f'UPDATE "{table}" SET "{column}" = ? WHERE rowid = {rows.format(t=table)}'
         return sql_edit(content, [(sql, (value,))]), f"update {table}.{column} = {value!r:.40}"

@@ -189,3 +189,40 @@ def test_an_error_quoting_a_huge_value_is_bounded(tmp_path):
     code, _, err = run_cli("render", scene, "--out", tmp_path / "out")
     assert_one_line_error(code, err)
     assert "transfer_function" in err and len(err) < 1200, err
+
+
+def test_a_full_disk_while_copying_a_station_is_named_as_such(stations, tmp_path, monkeypatch):
+    """The copy beside --out fails to write: the message says the disk is full, not that the station is unreadable."""
+    import builtins
+    import errno
+
+    import study.data.merge
+
+    a, b, _ = stations
+
+    class FullDisk:
+        def __init__(self, handle):
+            self.handle = handle
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            self.handle.close()
+
+        def write(self, data):
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+        def flush(self):
+            pass
+
+    def opening(path, mode="r", *args, **kwargs):
+        handle = builtins.open(path, mode, *args, **kwargs)  # noqa: SIM115 (closed by the caller)
+        return FullDisk(handle) if "w" in mode else handle
+
+    monkeypatch.setattr(study.data.merge, "open", opening, raising=False)
+    code, _, err = run_cli("merge", a, b, "--out", tmp_path / "m.db")
+    assert_one_line_error(code, err)
+    assert f"{a}: cannot copy the station database beside the merged study" in err and "No space left" in err, err
+    assert "cannot read" not in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == []

@@ -165,10 +165,10 @@ def _copy(source: Path, target: Path, station: Path, scratch: Path) -> None:
         cause = error.strerror or error
         cause = f"the disk is full: {cause}" if error.errno in (errno.ENOSPC, errno.EDQUOT) else cause
         if reading:
-            return InputError(_short(f"{source}: cannot read the station database ({cause})"))
+            return InputError(f"{source}: cannot read the station database ({_short(cause)})")
         return InputError(
-            _short(f"{station}: cannot copy the station database beside the merged study, into {scratch} ({cause}); "
-                   "nothing written")
+            f"{station}: cannot copy the station database beside the merged study, into {scratch.parent} "
+            f"({_short(cause)}); nothing written"
         )
 
     try:
