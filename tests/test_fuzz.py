@@ -3,9 +3,12 @@ files, each run through a command in isolation (:mod:`fuzz_harness`); every outc
 line and exit 2, or a success (never for a case built to be refused), with no traceback, no
 hang, no write outside the output folder and no input changed.
 
-Size: ``FUZZ_CASES`` generated cases per category (default 8, the CI size); with
+Size: ``FUZZ_CASES`` generated cases per category (default 8, the CI size; ``FUZZ_CASES_MERGE``
+and the like per category); the hand-written cases of merge, stations, check, export and tune
+--write (:func:`surface_cases`) run a sample of 11 unless ``FUZZ_FULL=1``; with
 ``FUZZ_REPORT=FILE`` the counts per category and outcome are written to FILE as a Markdown
-table. ``docs/fuzzing.md`` gives the command and the counts at the CI and a larger size.
+table. ``docs/fuzzing.md`` gives the commands and the counts at the CI and larger sizes
+(``scripts/fuzz_large.sh``, ``scripts/fuzz_surfaces.sh``).
 """
 
 from __future__ import annotations
