@@ -794,15 +794,15 @@ def surface_cases() -> list[Case]:
     return cases
 
 
-#: Every case of :func:`surface_cases` runs with ``FUZZ_FULL=1``; otherwise this many, spread over the list (CI).
-SURFACE_SAMPLE = 12
+#: Every case of :func:`surface_cases` runs with ``FUZZ_FULL=1``; otherwise every fourth (the CI sample, 11).
 SURFACE_CASES = 42
+SURFACE_RUN = range(SURFACE_CASES) if os.environ.get("FUZZ_FULL") else range(0, SURFACE_CASES, 4)
 
 
-@pytest.mark.parametrize("index", range(SURFACE_CASES))
+def test_surface_cases_are_all_listed():
+    assert len(surface_cases()) == SURFACE_CASES
+
+
+@pytest.mark.parametrize("index", SURFACE_RUN)
 def test_surface_cases(index, jail):
-    cases = surface_cases()
-    assert len(cases) == SURFACE_CASES
-    if not os.environ.get("FUZZ_FULL") and index % (SURFACE_CASES // SURFACE_SAMPLE + 1):
-        return  # not in the CI sample
-    check(cases[index], jail)
+    check(surface_cases()[index], jail)
