@@ -24,8 +24,8 @@ from referencing.jsonschema import DRAFT202012
 from thaumatrope.errors import InputError
 
 SCHEMA_DIR = Path(__file__).resolve().parent
-#: The longest validator message quoted in a problem, characters: a message quotes the value it
-#: refuses, and a value may be a 5000-point transfer function.
+#: The longest validator message quoted in a problem, characters (its middle is cut): a message
+#: quotes the value it refuses, and a value may be a 5000-point transfer function.
 MAX_MESSAGE = 300
 #: Text a number cell may hold: a JSON number (ASCII digits), inf or nan, ASCII spaces around.
 NUMBER_TEXT = re.compile(
@@ -113,8 +113,9 @@ def problem(document: dict | list, schema_name: str, infinite_ok: bool = False) 
         types = error.validator_value if error.validator == "type" else ()
         if "integer" in types and isinstance(error.instance, float) and error.instance.is_integer():
             message = f"must be written as an integer, got {error.instance!r}"
-        if len(message) > MAX_MESSAGE:
-            message = f"{message[:MAX_MESSAGE]}... ({len(message)} characters)"
+        if len(message) > MAX_MESSAGE:  # both ends kept: the value quoted, then what is wrong with it
+            half = MAX_MESSAGE // 2
+            message = f"{message[:half]} ...({len(message) - MAX_MESSAGE} characters)... {message[-half:]}"
         return f"{'.'.join(str(p) for p in error.absolute_path) or '(top level)'}: {message}"
     return None
 
