@@ -127,8 +127,8 @@ def _source_problem(path: Path) -> str | None:
         mode = os.stat(path).st_mode
     except FileNotFoundError:
         return "no such station database" + (" (a dangling symbolic link)" if os.path.islink(path) else "")
-    except OSError as error:  # ELOOP: a symbolic link loop
-        return one_line(f"cannot read the station database ({error.strerror or error})")
+    except (OSError, ValueError) as error:  # ELOOP: a symbolic link loop; ValueError: a NUL byte
+        return one_line(f"cannot read the station database ({getattr(error, 'strerror', None) or error})")
     if not stat.S_ISREG(mode):
         return "is not a regular file (a folder, a pipe or a device), not a station database"
     return None
