@@ -450,6 +450,13 @@ def _check_station_tables(path: Path, connection: sqlite3.Connection, participan
             refuse("station_participants", number, "a participant ID or station name is not one a command writes")
 
 
+def _quoted_error(error: Exception, limit: int = 200) -> str:
+    """A library's message as quoted in an error line: at most ``limit`` characters (SQLite's
+    decoding error quotes the damaged cell, which may be a whole protocol)."""
+    text = one_line(error)
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
 def connect_read_only(path: Path) -> sqlite3.Connection:
     """A connection that never writes the database (analyze, export, listing slots).
 
@@ -568,7 +575,7 @@ class StudyStore:
             if connection is not None:
                 connection.close()
             raise InputError(
-                one_line(f"{path}: not a readable thaumatrope study database ({error}){read_only_hint(path)}")
+                f"{path}: not a readable thaumatrope study database ({_quoted_error(error)}){read_only_hint(path)}"
             ) from None
         except InputError:
             if connection is not None:
