@@ -279,7 +279,8 @@ def test_generated_databases(data, jail):
         value = data.draw(
             st.one_of(st.sampled_from(HOSTILE_NUMBERS[:-3] + HOSTILE_TEXT), st.binary(max_size=8), st.none())
         )
-        value = float(value) if isinstance(value, int) and abs(value) > 2**63 - 1 else value
+        if isinstance(value, int) and abs(value) > 2**63 - 1:  # SQLite's integers are 64-bit: the nearest it stores
+            value = float(value) if abs(value) < 2**1023 else str(value)
         with tempfile.TemporaryDirectory() as folder:
             path = Path(folder) / "s.db"
             path.write_bytes(bytes(content))
