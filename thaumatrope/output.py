@@ -163,7 +163,8 @@ def make_folders(path: Path, within: Path, create: bool = True) -> Path:
         current = within if part is within else current / part
         found = _lstat(current)
         if found is not None and stat.S_ISLNK(found.st_mode):
-            raise InputError(f"{current}: is a symbolic link inside the output folder; refusing to write through it")
+            where = "the output folder" if current == within else f"a folder inside the output folder {within}"
+            raise InputError(f"{current}: {where} is a symbolic link; refusing to write through it")
         if found is not None and not stat.S_ISDIR(found.st_mode):
             raise InputError(f"{current}: is a file, where the output needs a folder")
         if found is None and create:
