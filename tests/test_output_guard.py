@@ -226,3 +226,16 @@ def test_a_full_disk_while_copying_a_station_is_named_as_such(stations, tmp_path
     assert f"{a}: cannot copy the station database beside the merged study" in err and "No space left" in err, err
     assert "cannot read" not in err
     assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_stimulus_frames_are_built_in_the_cache_and_a_killed_builders_removed(tmp_path):
+    from renderer import cache
+
+    dead = dead_pid()
+    for kind in ("partial", "staging"):
+        (tmp_path / f".k1.{dead}.{kind}").mkdir()
+        (tmp_path / f".k1.{dead}.{kind}" / "left_0.png").write_bytes(b"frame")
+    with cache.staging(tmp_path, "k1") as folder:
+        assert folder.parent == tmp_path and folder.name == f".k1.{os.getpid()}.partial"
+        assert sorted(p.name for p in tmp_path.iterdir()) == [folder.name]
+    assert not list(tmp_path.iterdir())
