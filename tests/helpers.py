@@ -151,6 +151,19 @@ class Person:
         )  # fmt: skip
 
 
+class Interrupting:
+    """A simulated observer that is interrupted (Ctrl-C, or ``error``) on trial ``at``."""
+
+    def __init__(self, inner, at: int, error: BaseException | None = None) -> None:
+        self.inner, self.at, self.error = inner, at, error
+        self.simulated, self.observer_model = inner.simulated, inner.observer_model
+
+    def present(self, trial: TrialStimulus) -> TrialResponse:
+        if trial.position == self.at:
+            raise self.error or KeyboardInterrupt()
+        return self.inner.present(trial)
+
+
 def run_cli(*args: str) -> tuple[int, str, str]:
     """``thaumatrope ARGS`` in this process: exit code, stdout, stderr."""
     out, err = io.StringIO(), io.StringIO()

@@ -8,7 +8,7 @@ import os
 
 import pandas as pd
 import pytest
-from helpers import assert_one_line_error, digest, run_cli, write_protocol
+from helpers import Interrupting, assert_one_line_error, digest, run_cli, write_protocol
 
 from study.data.export import export_bids
 from study.data.store import StudyStore
@@ -16,7 +16,6 @@ from study.design.protocol import load_protocol
 from study.design.stimuli import StudyStimuli
 from study.observers.simulate import SimulatedObserver, load_model
 from study.session.run import run_participant
-from study.session.trial import TrialResponse, TrialStimulus
 from thaumatrope.errors import InputError
 from thaumatrope.output import write_atomically
 
@@ -98,19 +97,6 @@ def test_a_failed_write_keeps_the_earlier_file_and_removes_the_partial(tmp_path)
     with pytest.raises(RuntimeError):
         write_atomically(path, bug)
     assert path.read_text() == "good\n" and sorted(p.name for p in tmp_path.iterdir()) == ["t.csv"]
-
-
-class Interrupting:
-    """A simulated observer interrupted (Ctrl-C) on trial ``at``."""
-
-    def __init__(self, inner: SimulatedObserver, at: int) -> None:
-        self.inner, self.at = inner, at
-        self.simulated, self.observer_model = inner.simulated, inner.observer_model
-
-    def present(self, trial: TrialStimulus) -> TrialResponse:
-        if trial.position == self.at:
-            raise KeyboardInterrupt
-        return self.inner.present(trial)
 
 
 def events(path):

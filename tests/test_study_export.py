@@ -6,7 +6,7 @@ import json
 
 import pandas as pd
 import pytest
-from helpers import Person, assert_one_line_error, database_document, run_cli, write_protocol
+from helpers import Interrupting, Person, assert_one_line_error, database_document, run_cli, write_protocol
 
 from data_schema import validate, validate_table
 from study.data.export import bids_label, export_bids
@@ -118,8 +118,6 @@ def test_export_needs_a_target(simulated_db):
 def practice_export(tmp_path_factory):
     """Two practice trials; p-1 interrupted at trial 3 and resumed (two sessions), p-2 in one session;
     exported as CSV and BIDS."""
-    from test_export_safety import Interrupting
-
     from study.data.export import export_csv
     from study.observers.simulate import SimulatedObserver, load_model
 
@@ -133,6 +131,7 @@ def practice_export(tmp_path_factory):
     run_participant(protocol, store, stimuli, "p-2", observer, "test")
     run_participant(protocol, store, stimuli, "p-1", observer, "test")
     raw = store.trial_rows()
+    (folder / "out").mkdir()
     export_csv(store, folder / "out" / "trials.csv")
     export_bids(store, folder / "out" / "bids")
     store.close()

@@ -8,7 +8,7 @@ import sqlite3
 from collections import Counter
 
 import pytest
-from helpers import PROTOCOLS, ROOT, Person, assert_one_line_error, run_cli, write_protocol
+from helpers import PROTOCOLS, ROOT, Interrupting, Person, assert_one_line_error, run_cli, write_protocol
 
 from data_schema import validate
 from renderer.camera import probe_depth_truth
@@ -20,7 +20,6 @@ from study.design.protocol import load_protocol
 from study.design.stimuli import StudyStimuli, probe_truth
 from study.observers.simulate import SimulatedObserver, load_model
 from study.session.run import run_participant
-from study.session.trial import TrialResponse, TrialStimulus
 from thaumatrope.errors import InputError
 
 SIX_DATASETS = {
@@ -85,19 +84,6 @@ def test_simulated_clock_runs_from_the_session_start(paper_sized_study):
     for before, after in itertools.pairwise(first):
         assert after["onset_s"] == pytest.approx(before["onset_s"] + before["judgment_rt_s"] + protocol.fixation_s)
     assert all(r["duration_s"] == min(r["judgment_rt_s"], protocol.max_viewing_s) for r in first)
-
-
-class Interrupting:
-    """A simulated observer that is interrupted (Ctrl-C, or ``error``) on trial ``at``."""
-
-    def __init__(self, inner: SimulatedObserver, at: int, error: BaseException | None = None) -> None:
-        self.inner, self.at, self.error = inner, at, error
-        self.simulated, self.observer_model = inner.simulated, inner.observer_model
-
-    def present(self, trial: TrialStimulus) -> TrialResponse:
-        if trial.position == self.at:
-            raise self.error or KeyboardInterrupt()
-        return self.inner.present(trial)
 
 
 def test_interrupted_session_resumes_at_the_first_unfinished_trial(tmp_path):
