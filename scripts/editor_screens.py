@@ -66,6 +66,10 @@ class EditorDriver:
         self.window = xdotool("search", "--sync", "--onlyvisible", "--name", "thaumatrope edit").split()[0]
         shell = dict(re.findall(r"(\w+)=(\d+)", xdotool("getwindowgeometry", "--shell", self.window)))
         self.origin = np.array([int(shell["X"]), int(shell["Y"])])
+        # The keyboard focus, given once (no window manager hands it over): a focus change clears ImGui's
+        # key state, and one arriving with a key press would swallow it.
+        xdotool("windowfocus", "--sync", self.window)
+        time.sleep(0.5)
         self.size = (int(shell["WIDTH"]), int(shell["HEIGHT"]))
 
     def layout(self) -> dict:
@@ -123,11 +127,21 @@ class EditorDriver:
         xdotool("mouseup", "1")
         time.sleep(0.4)
 
-    def key(self, chord: str) -> None:
-        """Type ``chord`` into the editor (given the keyboard focus first: no window manager hands it over)."""
-        xdotool("windowfocus", "--sync", self.window)
-        xdotool("key", chord)
-        time.sleep(0.4)
+    def key(self, chord: str, until: Callable[[dict], object] | None = None, presses: int = 3) -> dict:
+        """Type ``chord`` into the editor; with ``until``, press again (at most ``presses`` times, 10 s apart)
+        until the layout shows its effect. Under heavy load an XTEST key press now and then never reaches the
+        window (seen in about one run of the editor's tests in six on two shared cores), so a test that
+        waits for a key's effect presses again rather than fail on the harness."""
+        for _ in range(presses if until else 1):
+            xdotool("key", chord)
+            time.sleep(0.4)
+            if until is None:
+                return self.layout()
+            try:
+                return self.wait(until, 10)
+            except TimeoutError:
+                continue
+        return self.wait(until, 1)
 
     def grab(self):
         """The window as the X server shows it (PIL image), two frames after the layout last written."""
@@ -182,8 +196,7 @@ def main() -> int:
             driver.click(driver.centre("render"))
             driver.settled()
             driver.grab().save(args.out / "editor-probes.png")
-            driver.key("ctrl+s")
-            driver.wait(lambda layout: layout["status"].startswith(("saved", "not saved")))
+            driver.key("ctrl+s", lambda layout: layout["status"].startswith(("saved", "not saved")))
             driver.grab().save(args.out / "editor-saved.png")
             driver.close()
     finally:

@@ -186,8 +186,7 @@ def test_dragging_a_transfer_function_point_lowers_its_opacity(window):
     assert layout["modified"]
     moved = np.array(layout["points"])[4]
     assert moved[1] == pytest.approx(pixels[4][1] + 40, abs=3)
-    driver.key("ctrl+s")
-    driver.wait(lambda layout: layout["status"].startswith("saved"))
+    driver.key("ctrl+s", lambda layout: layout["status"].startswith("saved"))
     after = load_scene(scene).transfer.points
     assert after[4, 4] == pytest.approx(before[4, 4] - 40 / per_unit, abs=3 / per_unit)
     assert after[4, 0] == pytest.approx(before[4, 0], abs=0.01)
@@ -201,10 +200,8 @@ def test_dragging_the_render_turns_the_view(window):
     layout = driver.settled()
     assert layout["azimuth"] == pytest.approx(50 * 0.4, abs=1.5)
     assert layout["elevation"] == pytest.approx(25 * 0.4, abs=1.5)
-    driver.key("ctrl+z")
-    assert driver.wait(lambda layout: layout["azimuth"] == 0.0)["elevation"] == 0.0
-    driver.key("ctrl+y")
-    driver.wait(lambda layout: layout["azimuth"] != 0.0)
+    assert driver.key("ctrl+z", lambda layout: layout["azimuth"] == 0.0)["elevation"] == 0.0
+    driver.key("ctrl+y", lambda layout: layout["azimuth"] != 0.0)
 
 
 def test_clicked_probes_lie_on_the_clicked_rays_and_the_saved_scene_passes_and_renders(window, tmp_path):
@@ -219,8 +216,7 @@ def test_clicked_probes_lie_on_the_clicked_rays_and_the_saved_scene_passes_and_r
         driver.wait(lambda layout, colour=colour: layout["status"].startswith(f"{colour} probe placed"))
     layout = driver.settled()
     assert layout["probe_verdict"] == [], layout["probe_verdict"]
-    driver.key("ctrl+s")
-    driver.wait(lambda layout: layout["status"].startswith("saved"))
+    driver.key("ctrl+s", lambda layout: layout["status"].startswith("saved"))
     saved = load_scene(scene)
     prepared = prepare_volume(saved)
     inputs = march_inputs(saved, prepared)
@@ -241,7 +237,6 @@ def test_clicked_probes_lie_on_the_clicked_rays_and_the_saved_scene_passes_and_r
 def set_pick_depth(driver, value: float) -> None:
     """Type ``value`` into the pick-depth slider (Ctrl+click makes an ImGui slider a text field)."""
     centre = driver.centre("pick depth")
-    subprocess.run(["xdotool", "windowfocus", "--sync", driver.window], check=True)
     subprocess.run(["xdotool", "mousemove", str(int(centre[0])), str(int(centre[1]))], check=True)
     subprocess.run(["xdotool", "keydown", "ctrl", "click", "1", "keyup", "ctrl"], check=True)
     subprocess.run(["xdotool", "key", "ctrl+a"], check=True)

@@ -144,14 +144,14 @@ class EditorWindow:
         return pressed
 
     def _keys(self) -> None:
-        io = imgui.get_io()
-        if io.want_text_input or not io.key_ctrl:
-            return
-        if imgui.is_key_pressed(imgui.Key.s, False):
+        """Ctrl+S, Ctrl+Z and Ctrl+Y from anywhere in the window (ImGui's shortcut routing: the chord
+        is matched at the key's press, whatever frame the modifier's own event fell in)."""
+        route = imgui.InputFlags_.route_global
+        if imgui.shortcut(int(imgui.Key.mod_ctrl | imgui.Key.s), route):
             self.save()
-        elif imgui.is_key_pressed(imgui.Key.z, False):
+        elif imgui.shortcut(int(imgui.Key.mod_ctrl | imgui.Key.z), route):
             self.undo()
-        elif imgui.is_key_pressed(imgui.Key.y, False):
+        elif imgui.shortcut(int(imgui.Key.mod_ctrl | imgui.Key.y), route):
             self.redo()
 
     def undo(self) -> None:
