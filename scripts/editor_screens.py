@@ -143,6 +143,25 @@ class EditorDriver:
                 continue
         return self.wait(until, 1)
 
+    def set_pick_depth(self, value: float) -> None:
+        """Type ``value`` into the pick-depth slider (Ctrl+click makes an ImGui slider a text field)."""
+        centre = self.centre("pick depth")
+        xdotool("mousemove", str(int(centre[0])), str(int(centre[1])))
+        xdotool("keydown", "ctrl", "click", "1", "keyup", "ctrl")
+        xdotool("key", "ctrl+a")
+        xdotool("type", f"{value:.2f}")
+        xdotool("key", "Return")
+        self.wait(lambda layout: abs(layout.get("pick_opacity", -1) - value) < 1e-6)
+
+    def place_probes(self, red, green, depths: tuple[float, float] = (0.3, 0.4)) -> None:
+        """Click the red probe at window point ``red`` and the green one at ``green``, each picked where
+        the opacity in front of it reaches its depth (the green one deeper: the red is nearer)."""
+        for colour, point, depth in (("red", red, depths[0]), ("green", green, depths[1])):
+            self.click(self.centre(f"tool {colour}"))
+            self.set_pick_depth(depth)
+            self.click(self.screen(point))
+            self.wait(lambda layout, colour=colour: layout["status"].startswith(f"{colour} probe placed"))
+
     def grab(self):
         """The window as the X server shows it (PIL image), two frames after the layout last written."""
         from PIL import ImageGrab
@@ -192,8 +211,8 @@ def main() -> int:
             driver.drag(driver.centre("render"), driver.centre("render") + [60, -20])
             driver.settled()
             driver.grab().save(args.out / "editor-view.png")
-            driver.click(driver.centre("tool red"))
-            driver.click(driver.centre("render"))
+            render = np.array(driver.layout()["rects"]["render"])
+            driver.place_probes(render[:2] + [256, 192], render[:2] + [266, 192])
             driver.settled()
             driver.grab().save(args.out / "editor-probes.png")
             driver.key("ctrl+s", lambda layout: layout["status"].startswith(("saved", "not saved")))

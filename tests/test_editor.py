@@ -122,6 +122,12 @@ def test_an_edit_that_would_make_the_scene_invalid_is_refused_and_changes_nothin
     assert editor.remove_point(0) is not None  # the last point stays
 
 
+def test_traditional_gain_is_set_within_the_schema_bounds():
+    editor = SceneEditor(SCENE_TEXT, None)
+    assert editor.set_traditional_gain(0.9) is None and editor.scene().pipeline.traditional_gain == 0.9
+    assert editor.set_traditional_gain(1.5) is not None and editor.scene().pipeline.traditional_gain == 0.9
+
+
 def test_rotation_wraps_and_cuts_and_probes_are_added_and_removed():
     editor = SceneEditor(SCENE_TEXT, None)
     editor.rotate(190, 100)
@@ -209,11 +215,7 @@ def test_clicked_probes_lie_on_the_clicked_rays_and_the_saved_scene_passes_and_r
     driver.settled()
     render = np.array(driver.layout()["rects"]["render"])
     targets = {"red": render[:2] + [256, 192], "green": render[:2] + [266, 192]}
-    for colour, depth in (("red", 0.3), ("green", 0.4)):
-        driver.click(driver.centre(f"tool {colour}"))
-        set_pick_depth(driver, depth)
-        driver.click(driver.screen(targets[colour]))
-        driver.wait(lambda layout, colour=colour: layout["status"].startswith(f"{colour} probe placed"))
+    driver.place_probes(targets["red"], targets["green"])
     layout = driver.settled()
     assert layout["probe_verdict"] == [], layout["probe_verdict"]
     driver.key("ctrl+s", lambda layout: layout["status"].startswith("saved"))
@@ -232,14 +234,3 @@ def test_clicked_probes_lie_on_the_clicked_rays_and_the_saved_scene_passes_and_r
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
     assert "# from place-probes" in scene.read_text()  # the file's own comments are kept
-
-
-def set_pick_depth(driver, value: float) -> None:
-    """Type ``value`` into the pick-depth slider (Ctrl+click makes an ImGui slider a text field)."""
-    centre = driver.centre("pick depth")
-    subprocess.run(["xdotool", "mousemove", str(int(centre[0])), str(int(centre[1]))], check=True)
-    subprocess.run(["xdotool", "keydown", "ctrl", "click", "1", "keyup", "ctrl"], check=True)
-    subprocess.run(["xdotool", "key", "ctrl+a"], check=True)
-    subprocess.run(["xdotool", "type", f"{value:.2f}"], check=True)
-    subprocess.run(["xdotool", "key", "Return"], check=True)
-    driver.wait(lambda layout: abs(layout.get("pick_opacity", -1) - value) < 1e-6)

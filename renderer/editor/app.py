@@ -355,6 +355,14 @@ class EditorWindow:
     def _conditions_panel(self) -> None:
         self._place("Conditions", 0, 640, 1280, 190)
         frames = self.session.condition_frames
+        imgui.set_next_item_width(160)
+        changed, gain = imgui.drag_float("traditional gain", self.editor.scene().pipeline.traditional_gain,
+                                         0.005, 0.5, 1.0, "%.3f")
+        self._rect("traditional gain")
+        if changed:
+            self._apply(self.editor.set_traditional_gain(gain))
+        if imgui.is_item_deactivated_after_edit():
+            self.editor.end_gesture()
         if not frames:
             imgui.text("rendered when the scene is still ...")
         for index, condition in enumerate(CONDITIONS):
@@ -370,8 +378,10 @@ class EditorWindow:
             imgui.same_line()
             imgui.begin_group()
             imgui.text(condition)
+            imgui.push_text_wrap_pos(imgui.get_cursor_pos_x() + 200)
             for line in self.session.condition_notes.get(condition, []):
-                imgui.text(line)
+                imgui.text_wrapped(line)
+            imgui.pop_text_wrap_pos()
             imgui.end_group()
         imgui.end()
 

@@ -224,6 +224,14 @@ class SceneEditor:
 
         return self._apply(change)
 
+    def set_traditional_gain(self, gain: float, gesture: str | None = "gain") -> str | None:
+        """``[thaumatrope] traditional_gain``: the traditional condition dimmed to this share, so that the
+        thaumatrope can match its brightness without losing its modulation (``renderer.brightness``)."""
+        return self._apply(
+            lambda document: _table(document, "thaumatrope").__setitem__("traditional_gain", round(float(gain), 3)),
+            gesture,
+        )
+
     # -- saving --------------------------------------------------------------------------
     def mark_saved(self) -> None:
         """The document was written: it is no longer modified."""

@@ -158,5 +158,5 @@ def condition_figures(record: dict) -> list[str]:
     if isinstance(contrast := brightness.get("feature_contrast"), dict) and contrast.get("both") is not None:
         lines.append(f"feature contrast {contrast['both']:.2f}")
     if not brightness.get("within_tolerance", True):
-        lines.append("OUT of tolerance")
+        lines.append("OUT of tolerance" + (f": {brightness['note']}" if brightness.get("note") else ""))
     return lines
