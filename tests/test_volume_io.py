@@ -161,6 +161,94 @@ def test_nrrd_spacing_override_keeps_directions(tmp_path):
     np.testing.assert_allclose(vol.affine[:3, 3], ORIGIN)
 
 
+def detached_header(fields: str, sizes=(NX, NY, NZ), encoding: str = "raw") -> str:
+    """A detached NRRD header of int16 little-endian data with the test grid's geometry."""
+    return (
+        "NRRD0005\ntype: int16\ndimension: 3\n"
+        f"sizes: {' '.join(map(str, sizes))}\nendian: little\nencoding: {encoding}\n"
+        f"spacings: {' '.join(map(str, SPACING))}\n{fields}"
+    )
+
+
+def write_nrrd_slices(folder: Path, data: np.ndarray, names: list[str], gz: bool = False, skip: bytes = b"") -> None:
+    """Slice z of ``data`` into ``names[z]``, after ``skip`` bytes; gzip-compressed when asked."""
+    for z, name in enumerate(names):
+        payload = data[z].astype("<i2").tobytes()
+        (folder / name).write_bytes(skip + (gzip.compress(payload) if gz else payload))
+
+
+def test_nrrd_formatted_data_files(tmp_path):
+    """``data file: FORMAT MIN MAX STEP``: one slice per file, numbered as the format says."""
+    data = make_zyx(np.int16) - 60
+    write_nrrd_slices(tmp_path, data, [f"quarter.{index}" for index in range(1, NZ + 1)])
+    path = tmp_path / "quarter.nhdr"
+    path.write_text(detached_header(f"data file: quarter.%d 1 {NZ} 1\n"))
+    check_data(load_volume(path), data)
+    np.testing.assert_allclose(load_volume(path).spacing, SPACING)
+    # Independent reader: ITK's NRRD reader (teem's NrrdIO) reads the same voxels.
+    np.testing.assert_array_equal(sitk.GetArrayFromImage(sitk.ReadImage(str(path))), data)
+
+
+def test_nrrd_formatted_data_files_count_down_with_padding_and_skips(tmp_path):
+    """A negative step, a zero-padded format, gzip and a byte skip on every file."""
+    data = make_zyx(np.int16)
+    write_nrrd_slices(tmp_path, data, [f"s{index:03d}.raw.gz" for index in range(2 * NZ, 0, -2)], gz=True)
+    path = tmp_path / "down.nhdr"
+    path.write_text(detached_header(f"data file: s%03d.raw.gz {2 * NZ} 2 -2 2\n", encoding="gzip"))
+    check_data(load_volume(path), data)
+    write_nrrd_slices(tmp_path, data, [f"k{index}" for index in range(NZ)], skip=b"HEAD")
+    path.write_text(detached_header(f"byte skip: 4\ndata file: k%d 0 {NZ - 1} 1\n"))
+    check_data(load_volume(path), data)
+
+
+def test_nrrd_listed_data_files(tmp_path):
+    """``data file: LIST``: the names on the lines after it, in order; with subdim 3 the data
+    is split into equal parts, here two of 105 samples."""
+    data = make_zyx(np.int16) + 3
+    names = [f"part {index}.raw" for index in "edcba"]  # not sorted, with a space: the list's order rules
+    write_nrrd_slices(tmp_path, data, names)
+    path = tmp_path / "list.nhdr"
+    path.write_text(detached_header("data file: LIST\n" + "\n".join(names) + "\n"))
+    check_data(load_volume(path), data)
+    np.testing.assert_array_equal(sitk.GetArrayFromImage(sitk.ReadImage(str(path))), data)
+    raw = data.astype("<i2").tobytes()
+    (tmp_path / "first").write_bytes(raw[: len(raw) // 2])
+    (tmp_path / "second").write_bytes(raw[len(raw) // 2 :])
+    path.write_text(detached_header("data file: LIST 3\nfirst\nsecond\n"))
+    check_data(load_volume(path), data)
+    path.write_text(detached_header("data file: LIST 3\nfirst\nsecond\nfirst\nsecond\n"))
+    assert_input_error(path, ["names 4 data files"])  # 210 samples do not split into 4 equal parts
+
+
+@pytest.mark.parametrize(
+    ("fields", "expect"),
+    [
+        (f"data file: gone.%d 1 {NZ} 1\n", ["cannot read NRRD data file gone.1", "No such file"]),
+        ("data file: q.%d 1 3 1\n", ["names 3 data files", f"need {NZ}"]),
+        ("data file: q.%d 5 1 1\n", ["range 5 to 1 by 1 is empty"]),
+        ("data file: LIST\n", ["names no file"]),
+        ("data file: q.%d 1 5 1 4\n", ["subdimension 4 must lie in 1 to 3"]),
+    ],
+)
+def test_nrrd_data_file_forms_refused(tmp_path, fields, expect):
+    path = tmp_path / "bad.nhdr"
+    path.write_text(detached_header(fields))
+    message = assert_input_error(path, expect)
+    assert message.startswith(str(path)) or "bad.nhdr" in message
+
+
+@pytest.mark.parametrize("bad", ["nan", "inf"])
+def test_nrrd_non_finite_space_directions_refused(tmp_path, bad):
+    path = tmp_path / "nan.nrrd"
+    path.write_bytes(
+        b"NRRD0004\ntype: uint8\ndimension: 3\nsizes: 2 2 2\nencoding: raw\nspace: left-posterior-superior\n"
+        + f"space directions: (1,0,0) (0,{bad},0) (0,0,1)\n\n".encode()
+        + bytes(8)
+    )
+    assert_input_error(path, ["space directions hold non-finite values", bad])
+    assert_input_error(path, ["space directions hold non-finite values"], spacing=(1.0, 1.0, 1.0))
+
+
 # ----------------------------------------------------------------------------- nifti
 
 
