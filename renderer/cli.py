@@ -144,7 +144,7 @@ def run_stimulus(args) -> int:
     from thaumatrope.output import ensure_folder
 
     scene = load_scene(args.scene)
-    if (note := sampling_warning(scene)) is not None:
+    if (note := sampling_warning(scene, GpuRayCaster)) is not None:
         print(f"thaumatrope: warning: {scene.name}: {note}", file=sys.stderr)
     ensure_folder(args.out, "output", create=False)  # made when the files are copied out
     cache_dir = args.cache or cache.default_cache_dir()
@@ -375,20 +375,21 @@ def register_tune(commands) -> None:
     parser = commands.add_parser(
         "tune",
         help="choose a scene's sampling from its measured error",
-        description="Measure candidate samplings of a scene's content and cue against "
-                    "the float64 reference and choose the cheapest within the target.",
+        description="Measure candidate samplings of a scene by its final frames (every condition, both eyes) "
+                    "against the same frames from the float64 reference and choose the cheapest within the target.",
     )
     parser.add_argument("scene", type=Path, help="scene file (TOML)")
     parser.add_argument("--error", type=positive, default=DEFAULT_ERROR,
                         help=f"target RMSE of the displayed 8-bit stimulus, in codes (default {DEFAULT_ERROR:g})")
     parser.add_argument(
-        "--rays", type=ray_count, default=DEFAULT_RAYS, help=f"rays in the sample (default {DEFAULT_RAYS})"
+        "--rays", type=ray_count, default=DEFAULT_RAYS,
+        help=f"scored pixels per eye, in patches (default {DEFAULT_RAYS})",
     )
     parser.add_argument(
         "--size", type=parse_size, default=None, help="image size to measure at, WxH (default the scene's)"
     )
     parser.add_argument(
-        "--seed", type=seed, default=0, help="seed of the ray sample, a non-negative integer (default 0)"
+        "--seed", type=seed, default=0, help="seed of the patches, a non-negative integer (default 0)"
     )
     parser.add_argument("--out", type=Path, default=Path("."), help="folder for the chart and the record (default .)")
     parser.add_argument(
@@ -416,16 +417,15 @@ def run_tune(args) -> int:
     prepared = prepare_volume(scene)
     caster = GpuRayCaster()
     report = lambda m: print(
-        f"  {m.sampling.label:42} {m.ms:8.1f} ms  content {m.errors['content'].rmse:6.2f} "
-        f"[{m.errors['content'].low:.2f}, {m.errors['content'].high:.2f}]  cue {m.errors['cue'].rmse:6.2f} "
-        f"[{m.errors['cue'].low:.2f}, {m.errors['cue'].high:.2f}]",
+        f"  {m.sampling.label:42} {m.ms:8.1f} ms  "
+        + "  ".join(f"{part} {e.rmse:5.2f} [{e.low:.2f}, {e.high:.2f}]" for part, e in m.errors.items()),
         file=sys.stderr,
         flush=True,
     )
     width, height = scene.camera.width_px, scene.camera.height_px
     print(
         f"thaumatrope: tune {scene.name}: {width}x{height}, "
-        f"{min(args.rays, width * height)} rays, target RMSE {args.error:g} codes",
+        f"{args.rays} scored pixels per eye in patches, target RMSE {args.error:g} codes of every displayed part",
         file=sys.stderr,
         flush=True,
     )
@@ -435,7 +435,7 @@ def run_tune(args) -> int:
     stem = Path(args.scene).stem
     chart_path = chart(result, args.out / f"tune_{stem}.png")
     write_json(args.out / f"tune_{stem}.json", record)
-    print(f"8-bit floor: content {result.floors['content']:.3f}, cue {result.floors['cue']:.3f} codes")
+    print("8-bit floor: " + ", ".join(f"{part} {floor:.3f}" for part, floor in result.floors.items()) + " codes")
     current = next(m for m in result.measurements if m.sampling == Sampling.of(scene))
     print(f"scene now:    {describe(current)}")
     if result.chosen is None:
@@ -445,16 +445,15 @@ def run_tune(args) -> int:
         )
         print(f"no candidate meets target RMSE {args.error:g}{below}; the most accurate: {describe(best)}")
         for dropped in result.dropped:
-            print(f"  (met it on the left eye, failed on the right eye: {dropped.sampling.label})")
+            print(f"  (met it, then failed on fresh patches: {dropped.sampling.label})")
         print(chart_path)
         return 1
     print(f"chosen:       {describe(result.chosen)}")
     print(
-        "  checked on the right eye, fresh rays: "
-        f"content <= {result.check['content'].high:.2f}, cue <= {result.check['cue'].high:.2f}"
+        "  checked on fresh patches: " + ", ".join(f"{part} <= {e.high:.2f}" for part, e in result.check.items())
     )
     for dropped in result.dropped:
-        print(f"  (cheaper, dropped: failed on the right eye: {dropped.sampling.label})")
+        print(f"  (cheaper, dropped: failed on fresh patches: {dropped.sampling.label})")
     print(
         f"next cheaper: {describe(result.next_cheaper)} (fails)"
         if result.next_cheaper

@@ -1,53 +1,65 @@
-"""A scene's sampling chosen from its measured error (the library behind ``thaumatrope tune``).
+"""A scene's sampling chosen from the measured error of its final frames (the library behind ``thaumatrope tune``).
 
-For the content and, separately, the additional cue (the same march with opacities scaled by
-Eq. 2's ``beta``), every candidate :class:`Sampling` (step 1/4 to 4 voxels, post-classified or
-pre-integrated, two table sizes each, early termination 0.99 or 0.999) is rendered on the
-caster and compared with the float64 reference (``renderer.reference``: post-classified,
-4096-entry table, 1/8-voxel step, termination 0.9999, as ``benchmarks.accuracy``) on a
-stratified sample of the image's rays. The choice is the cheapest candidate, by its time on
-the caster, whose error meets the target for both: the content and the cue come from one march
-that shares every sample (``GpuRayCaster.render_with_cue``), so they take one sampling, and
-the time of a candidate is that march's.
+Every candidate :class:`Sampling` (step 1/4 to 4 voxels, post-classified or pre-integrated,
+two table sizes each, early termination 0.99 or 0.999) is judged on what a participant sees:
+the final frames of every condition, both eyes, over the object's pixels, against the same
+frames made from the float64 reference (``renderer.reference``: post-classified, 4096-entry
+table, 1/8-voxel step, termination 0.9999, as ``benchmarks.accuracy``). The choice is the
+cheapest candidate, by its time on the caster, whose error meets the target in every part:
+content and cue come from one march that shares every sample (``GpuRayCaster.render_with_cue``),
+so they take one sampling, and the time of a candidate is that march's.
 
-What is compared is what the participant sees. Each image (candidate and reference, content
-and cue) is luminance-mapped (Eq. 3-4, ``thaumatrope.tone_map``) with the reference content's
-key (the log-average over the foreground rays of the sample; the cue too, as the pipeline maps
-the feature with the content's key; see :func:`squared_errors` for why one key), clamped and
-scaled to 8-bit units; the candidate is rounded to
-8 bits as a display shows it, the reference is not. The error is the RMSE over the sample's
-rays and the three channels. Background rays count (they are part of the image and often
-exact). The cue stands in for the selected feature, dimmed as the feature is but with a mask of
-ones: the feature's mask, at most 1, only lowers its error.
+The parts (:data:`PARTS`), each made by the stages of ``renderer.thaumatrope`` as
+``renderer.stimulus`` makes them (:func:`displayed_frames`):
 
-Default target: ``DEFAULT_ERROR`` = 2.0 codes RMSE of the displayed stimulus. No 8-bit image
+- ``traditional``: the content over black, clamped;
+- ``static``: content plus the selected feature (the cue masked by its own gradient, ``S_en``
+  times the blurred gradient magnitude of its luminance, clipped to 1, and dimmed to the
+  content's luminance), times the static gain, clamped;
+- ``thaumatrope``: the two frames, each pixel once as mapped content (Eq. 3-4) and once as
+  mapped feature (with the match's fill); the error of a pixel is the mean over the two frames;
+- ``fused``: the two frames' time average in linear light (Talbot-Plateau), as the eye sees
+  them at 120 Hz.
+
+What the frames are shown at is fixed for candidate and reference alike, so that only the
+sampling differs: the log-average of Eq. 3 and the dimming factor from the reference (over
+the foreground, resp. the masks, of every patch of both eyes), the brightness match's levels
+(the thaumatrope's key and fill, the static gain and feature weight) from the stimulus the
+scene's own sampling gives at the measured size (``renderer.stimulus.build_stimulus``). A
+level search of its own per candidate would add the search's jumps to the sampling's error.
+
+The mask needs image neighbourhoods, so the error is measured on *patches*, not scattered
+rays: :data:`PATCH_INNER` pixels square, each rendered with a margin of
+:func:`patch_margin` pixels (the gradient's one and the blur's radius), within which the
+mask of the inner pixels equals the whole image's exactly (tested). The patches lie on a
+stratified grid over the object's rows and columns in each eye (one patch drawn at random in
+each cell), so they cover the object as scattered rays did; the rendered rays are
+``(1 + 2 margin / inner)^2`` = 1.56 times the scored pixels. Pixels are scored where the
+reference content or cue is more opaque than ``FOREGROUND_OPACITY`` (the object's pixels).
+Each image is in 8-bit units; the candidate is rounded as a display shows it, the reference is
+not. The error is the RMSE over the scored pixels and the three channels.
+
+Default target: ``DEFAULT_ERROR`` = 2.0 codes RMSE of every displayed part. No 8-bit image
 comes nearer the reference than the reference itself rounded to 8 bits: its *8-bit floor*,
-1/sqrt(12) = 0.29 codes for an image whose values spread evenly and 0.10-0.21 on the shipped
-scenes (their black background rounds exactly), printed with every tuning. On an 8-bit sRGB
-display one code is about one just-noticeable difference at mid-grey in a uniform field, and
-in an image the content masks more; an error spread over the image at twice the display's own
-step stays at the edge of what a participant can see, and the floor takes little of it (the
-rendering's own share is at least sqrt(4 - 0.29^2) = 1.98 codes). One code would be out of
-reach for most cues: a nearly opaque cue takes its colour from its first sample inside the
-material, and every step (the reference's 1/8 voxel
-too) puts that sample elsewhere, so its error falls slowly with the step (above 1.2 codes at
-every step on the Engine; 8 codes on Shepp-Logan A, where no candidate meets 2). A target
-below the floor asks for the impossible; the command says so.
+1/sqrt(12) = 0.29 codes for values that spread evenly, printed with every tuning. On an 8-bit
+sRGB display one code is about one just-noticeable difference at mid-grey in a uniform field,
+and in an image the content masks more; an error spread over the image at twice the display's
+own step stays at the edge of what a participant can see. A target below the floor asks for
+the impossible; the command says so.
 
-Uncertainty: the mean of the per-ray squared errors has the CLT interval
-``m +- z s / sqrt(n)`` (``confidence`` 0.95); the RMSE's is its square root. A candidate meets
-the target when the interval's upper end does (content and cue), so the choice holds at that
-confidence. With ``DEFAULT_RAYS`` = 4096 rays the interval's half-width is about 5% of the
-estimate (10% with 1024, 25% with 256; Engine A, ``docs/benchmarks.md``, with the command).
+Uncertainty: pixels of one patch are correlated, so the patch is the unit of the interval.
+The mean squared error is the ratio of the patches' summed squared errors to their scored
+pixels; its CLT interval is the ratio estimator's, ``R +- z sqrt(var(e_i - R n_i) / k) /
+mean(n_i)`` over the ``k`` patches of both eyes (``confidence`` 0.95); the RMSE's is its square
+root. A candidate meets the target when every part's upper end does, so the choice holds at
+that confidence. ``DEFAULT_RAYS`` = 4096 scored pixels per eye: 16 patches of 16 x 16.
 
-Every ray is a point of the image; an image's RMSE is the mean over its area of the squared
-error, so a ray sample from a small image estimates the same number as one from the full-size
-image, and ``--size`` lets the tuning run small. Times are measured at that size, on
-:func:`march_clock`; the warning of ``stimulus`` compares times as ratios, which the size
-changes little.
+Times are measured at the measured size on :func:`march_clock`; the warning of ``stimulus``
+compares times as ratios, which the size changes little. The size matters to the error: the
+mask is a gradient per pixel, so tune at the size shown (the default: the scene's).
 
-The command itself checks its choice on the other eye with a fresh sample of rays; a choice
-that fails there is dropped for the next cheapest.
+The command checks its choice on a fresh set of patches (the next seed); a choice that fails
+there is dropped for the next cheapest.
 """
 
 from __future__ import annotations
@@ -62,19 +74,34 @@ from pathlib import Path
 import numpy as np
 
 from data_schema import validate
+from renderer.camera import EYES
 from renderer.march import CuePass, MarchInputs
 from renderer.reference import render_reference_pixels
 from renderer.render import PreparedVolume, march_inputs, prepare_volume, scene_light_occlusion
-from renderer.scene import Scene
-from renderer.stimulus import FOREGROUND_OPACITY, cue_opacity_scale
-from renderer.thaumatrope import dimming_factor, dimming_sums, log_average, luminance, tone_map
+from renderer.scene import PipelineSettings, Scene
+from renderer.stimulus import FOREGROUND_OPACITY, build_stimulus, cue_opacity_scale, support_region
+from renderer.thaumatrope import (
+    dimming_factor,
+    dimming_sums,
+    feature_mask,
+    log_average,
+    luminance,
+    mapping_factor,
+    scale_channels,
+    time_averaged,
+)
 from renderer.transfer import POST_TABLE_SIZE
 from thaumatrope.errors import InputError
 from thaumatrope.output import write_atomically
 
 DEFAULT_ERROR = 2.0
+#: Scored pixels per eye (whole patches: rounded up to a multiple of PATCH_INNER squared).
 DEFAULT_RAYS = 4096
 DEFAULT_CONFIDENCE = 0.95
+#: Side of a patch's scored square, pixels.
+PATCH_INNER = 16
+#: The displayed parts measured (see the module docstring).
+PARTS = ("traditional", "static", "thaumatrope", "fused")
 #: The reference march (as ``benchmarks.accuracy``'s): fine step, post-classified, full table,
 #: no early stop to speak of.
 REFERENCE_STEP = 0.125
@@ -88,6 +115,8 @@ TERMINATIONS = (0.99, 0.999)
 TIMING_ROUNDS = 3
 #: ``stimulus`` warns when the scene's sampling costs more than this times the tuned choice.
 COST_RATIO_WARNING = 2.0
+#: Scored pixels per eye of the estimate ``stimulus`` makes for an untuned scene.
+ESTIMATE_RAYS = 1024
 
 
 @dataclass(frozen=True)
@@ -134,103 +163,206 @@ def candidates() -> list[Sampling]:
 
 @dataclass(frozen=True)
 class Estimate:
-    """RMSE (8-bit units) from a ray sample, with its interval."""
+    """RMSE (8-bit units) from patches, with its interval."""
 
     rmse: float
     low: float
     high: float
-    rays: int
+    rays: int  # scored pixels
 
     @classmethod
-    def of(cls, squared: np.ndarray, confidence: float = DEFAULT_CONFIDENCE) -> Estimate:
-        """From per-ray squared errors: the CLT interval of their mean, square-rooted.
+    def of(cls, sums: np.ndarray, counts: np.ndarray, confidence: float = DEFAULT_CONFIDENCE) -> Estimate:
+        """From per-patch summed squared errors and scored pixels: the ratio estimator's CLT
+        interval of the mean squared error, square-rooted (patches without a scored pixel count
+        as patches: the object's share of the image is part of the sampling).
 
-        >>> e = Estimate.of(np.array([1.0, 1.0, 1.0, 1.0]))
-        >>> e.rmse, e.low, e.high
-        (1.0, 1.0, 1.0)
+        >>> e = Estimate.of(np.array([4.0, 4.0]), np.array([4, 4]))
+        >>> e.rmse, e.low, e.high, e.rays
+        (1.0, 1.0, 1.0, 8)
         """
         from scipy.stats import norm  # here, not at the top: scipy.stats alone is 2 s of every `thaumatrope --help`
 
-        squared = np.asarray(squared, dtype=np.float64)
-        n = squared.size
-        mean = float(squared.mean())
-        half = float(norm.ppf(0.5 + confidence / 2) * squared.std(ddof=1) / np.sqrt(n)) if n > 1 else float("inf")
-        return cls(float(np.sqrt(mean)), float(np.sqrt(max(mean - half, 0.0))), float(np.sqrt(mean + half)), n)
+        sums, counts = np.asarray(sums, dtype=np.float64), np.asarray(counts, dtype=np.float64)
+        total = counts.sum()
+        if total == 0:
+            return cls(0.0, 0.0, 0.0, 0)
+        ratio = float(sums.sum() / total)
+        k = sums.size
+        spread = np.std(sums - ratio * counts, ddof=1) if k > 1 else float("inf")
+        half = float(norm.ppf(0.5 + confidence / 2) * spread / np.sqrt(k) / counts.mean()) if k > 1 else float("inf")
+        return cls(float(np.sqrt(ratio)), float(np.sqrt(max(ratio - half, 0.0))), float(np.sqrt(ratio + half)),
+                   int(total))
 
 
-def ray_sample(width: int, height: int, count: int, seed: int = 0) -> np.ndarray:
-    """Flat pixel indices of a stratified sample: one pixel drawn at random in each cell of a grid.
+def patch_margin(settings: PipelineSettings) -> int:
+    """Pixels around a patch within which the mask of its inner pixels is found: the central
+    difference's one and the blur's radius."""
+    return settings.mask_kernel // 2 + 1
 
-    The grid has about ``count`` cells of the image's aspect, so the sample covers the image;
-    every pixel when ``count`` is at least the image's.
 
-    >>> ray_sample(4, 3, 100).tolist()
-    [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11]
-    """
-    if count >= width * height:
-        return np.arange(width * height)
-    columns = max(1, min(width, int(round(np.sqrt(count * width / height)))))
-    rows = max(1, min(height, int(round(count / columns))))
+@dataclass(frozen=True)
+class Patches:
+    """Rectangular patches of one eye's image: top-left corners of the rendered rectangles
+    (inner plus ``margin`` on every side) and their size."""
+
+    tops: np.ndarray
+    lefts: np.ndarray
+    rows: int
+    columns: int
+    margin: int
+
+    def pixels(self, width: int) -> np.ndarray:
+        """Flat pixel indices (``row * width + column``), patch by patch, row by row."""
+        rows = self.tops[:, None, None] + np.arange(self.rows)[None, :, None]
+        columns = self.lefts[:, None, None] + np.arange(self.columns)[None, None, :]
+        return (rows * width + columns).ravel()
+
+    def cut(self, image: np.ndarray) -> np.ndarray:
+        """The patches of an (H, W, C) image, (k, rows, columns, C)."""
+        return np.stack([image[t : t + self.rows, c : c + self.columns] for t, c in zip(self.tops, self.lefts)])
+
+    @property
+    def inner(self) -> tuple[slice, slice]:
+        """The scored rectangle within a patch."""
+        return slice(self.margin, self.rows - self.margin), slice(self.margin, self.columns - self.margin)
+
+
+def place_patches(
+    region: tuple[slice, slice], width: int, height: int, count: int, inner: int, margin: int, seed: int
+) -> Patches:
+    """About ``count`` patches on a stratified grid over ``region`` (the object's rows and
+    columns): one drawn at random in each cell of a grid of the region's aspect, every patch
+    whole inside the image. A patch larger than the image is refused."""
+    side = inner + 2 * margin
+    if side > min(width, height):
+        raise InputError(f"a tuning patch of {side} pixels does not fit the {width}x{height} image: measure larger")
+    rows, columns = region
+    top0, top1 = max(rows.start - margin, 0), max(min(rows.stop + margin, height) - side, 0)
+    left0, left1 = max(columns.start - margin, 0), max(min(columns.stop + margin, width) - side, 0)
+    top1, left1 = max(top1, top0), max(left1, left0)
+    span_y, span_x = top1 - top0 + 1, left1 - left0 + 1
+    across = max(1, min(span_x, int(round(np.sqrt(count * span_x / span_y)))))
+    down = max(1, min(span_y, int(np.ceil(count / across))))
     rng = np.random.default_rng(seed)
-    x_edges = np.linspace(0, width, columns + 1).astype(int)
-    y_edges = np.linspace(0, height, rows + 1).astype(int)
-    xs = x_edges[:-1, None] + (rng.random((columns, rows)) * np.diff(x_edges)[:, None]).astype(int)
-    ys = y_edges[None, :-1] + (rng.random((columns, rows)) * np.diff(y_edges)[None, :]).astype(int)
-    return np.unique((ys * width + xs).ravel())
+    y_edges = np.linspace(top0, top1 + 1, down + 1)
+    x_edges = np.linspace(left0, left1 + 1, across + 1)
+    ys = np.floor(y_edges[:-1, None] + rng.random((down, across)) * np.diff(y_edges)[:, None]).astype(int)
+    xs = np.floor(x_edges[None, :-1] + rng.random((down, across)) * np.diff(x_edges)[None, :]).astype(int)
+    ys, xs = np.minimum(ys, height - side).ravel(), np.minimum(xs, width - side).ravel()
+    return Patches(ys, xs, side, side, margin)
 
 
-def displayed_8bit(rgba: np.ndarray, key_log_average: float, scene: Scene, rounded: bool) -> np.ndarray:
-    """Rays (k, 4) as displayed: Eq. 3-4 with this key, clamped, in 8-bit units (rounded if asked)."""
+@dataclass(frozen=True)
+class Levels:
+    """What the frames are shown at, the same for every candidate (see the module docstring)."""
+
+    log_average: float  # Eq. 3's I_log of the reference content
+    dimming: float  # select_feature's factor, both eyes pooled
+    key: float  # the thaumatrope's S_key
+    fill: float
+    gain: float  # the static sum's
+    feature_weight: float
+
+
+def stimulus_levels(scene: Scene, caster, prepared: PreparedVolume) -> dict[str, float]:
+    """The brightness match's levels at the scene's own sampling: ``key``, ``fill``, ``gain``,
+    ``feature_weight`` (the paper's when ``[thaumatrope] brightness = "paper"``)."""
     settings = scene.pipeline
-    mapped = tone_map(np.clip(rgba[:, :3], 0.0, 1.0), key_log_average, settings.key, settings.white, settings.gain)
-    values = 255.0 * np.asarray(mapped, dtype=np.float64)
-    return np.rint(values) if rounded else values
+    levels = {"key": settings.key, "fill": 0.0, "gain": 1.0, "feature_weight": 1.0}
+    if settings.brightness != "paper":
+        for condition in ("static", "thaumatrope"):
+            levels.update(build_stimulus(scene, condition, caster, prepared).record["brightness"]["level"] or {})
+    return {name: float(value) for name, value in levels.items()}
 
 
-def content_key(rgba: np.ndarray, scene: Scene) -> float:
-    """Eq. 3's log-average over the foreground rays of a sample (every ray if none is)."""
-    foreground = rgba[:, 3] > FOREGROUND_OPACITY
-    return log_average(
-        np.clip(rgba[:, None, :3], 0.0, 1.0),
-        foreground[:, None] if foreground.any() else None,
-        scene.pipeline.log_delta,
+def masks_of(cues: np.ndarray, settings: PipelineSettings) -> np.ndarray:
+    """The feature mask (Fig. 4(c)) of each patch's cue display values (k, s, s, 3), float64."""
+    return np.stack([
+        feature_mask(cue, settings.enhancement, settings.mask_sigma, settings.mask_kernel) for cue in cues
+    ])
+
+
+def reference_levels(reference: dict[str, dict[str, np.ndarray]], patches: dict[str, Patches], scene: Scene,
+                     brightness: dict[str, float]) -> Levels:
+    """:class:`Levels` from the reference patches of both eyes and the match's levels."""
+    settings = scene.pipeline
+    lights, regions, content_light, feature_light = [], [], 0.0, 0.0
+    for eye in EYES:
+        inner = (slice(None), *patches[eye].inner)
+        content = np.clip(reference[eye]["content"][..., :3], 0.0, 1.0)
+        cue = np.clip(reference[eye]["cue"][..., :3], 0.0, 1.0)
+        mask = masks_of(cue, settings)[inner]
+        sums = dimming_sums(mask, luminance(cue[inner]), luminance(content[inner]))
+        content_light, feature_light = content_light + sums[0], feature_light + sums[1]
+        lights.append(content[inner].reshape(-1, 3))
+        regions.append((reference[eye]["content"][inner][..., 3] > FOREGROUND_OPACITY).ravel())
+    pixels, region = np.concatenate(lights), np.concatenate(regions)
+    key = log_average(pixels[:, None, :], region[:, None] if region.any() else None, settings.log_delta)
+    return Levels(key, dimming_factor(content_light, feature_light), **brightness)
+
+
+def displayed_frames(content: np.ndarray, cue: np.ndarray, levels: Levels, settings: PipelineSettings,
+                     inner: tuple[slice, slice]) -> dict[str, np.ndarray]:
+    """Per part (:data:`PARTS`), the displayed images of patches (k, s, s, 4 content and cue
+    RGBA, associated colour) on their ``inner`` square, in 8-bit units, float64; the
+    thaumatrope's two images are stacked on a last axis (the pixel as content, as feature).
+
+    The stages of ``renderer.stimulus``: display values over black, the mask on the whole
+    patch, the feature dimmed by the pooled factor; the static sum with its gain and weight;
+    Eq. 3-4 with one key for content and feature, the fill added to the feature's rows before
+    the clamp; the fused image in linear light.
+    """
+    content_rgb = np.clip(content[..., :3], 0.0, 1.0)
+    cue_rgb = np.clip(cue[..., :3], 0.0, 1.0)
+    mask = masks_of(cue_rgb, settings)
+    window = (slice(None), *inner)
+    content_rgb, cue_rgb, mask = content_rgb[window], cue_rgb[window], mask[window]
+    feature = cue_rgb * (mask * levels.dimming)[..., None]
+    static = np.clip(levels.gain * (content_rgb + levels.feature_weight * feature), 0.0, 1.0)
+    args = (levels.log_average, levels.key, settings.white, settings.gain)
+    mapped_content = scale_channels(content_rgb, mapping_factor(luminance(content_rgb), *args))
+    mapped_feature = scale_channels(feature, mapping_factor(luminance(feature), *args))
+    if levels.fill > 0:
+        mapped_feature = mapped_feature + (levels.fill * (1.0 - mask))[..., None] * mapped_content
+    pair = np.clip(np.stack([mapped_content, mapped_feature], axis=-1), 0.0, 1.0)
+    fused = time_averaged([pair[..., 0], pair[..., 1]])
+    return {
+        "traditional": 255.0 * content_rgb,
+        "static": 255.0 * static,
+        "thaumatrope": 255.0 * pair,
+        "fused": 255.0 * fused,
+    }
+
+
+def object_pixels(reference: dict[str, np.ndarray], inner: tuple[slice, slice]) -> np.ndarray:
+    """The scored pixels of each patch's inner square: reference content or cue more opaque
+    than FOREGROUND_OPACITY, (k, s, s)."""
+    window = (slice(None), *inner)
+    return (reference["content"][window][..., 3] > FOREGROUND_OPACITY) | (
+        reference["cue"][window][..., 3] > FOREGROUND_OPACITY
     )
 
 
-def displayed_parts(rays: dict[str, np.ndarray], scene: Scene, rounded: bool, key: float) -> dict[str, np.ndarray]:
-    """Content and cue rays (k, 4 each) as displayed, in 8-bit units: both mapped with ``key`` (a
-    content's log-average); the cue first dimmed to the content's luminance
-    (``thaumatrope.dimming_factor`` with a mask of ones: the feature's mask, at most 1, only
-    lowers its error)."""
-    out = {"content": displayed_8bit(rays["content"], key, scene, rounded)}
-    if "cue" in rays:
-        cue = np.clip(rays["cue"], 0.0, 1.0)
-        ones = np.ones(len(cue))
-        factor = dimming_factor(
-            *dimming_sums(ones, luminance(cue[:, :3]), luminance(np.clip(rays["content"][:, :3], 0.0, 1.0)))
-        )
-        out["cue"] = displayed_8bit(cue * np.array([factor, factor, factor, 1.0]), key, scene, rounded)
+def patch_errors(shown: dict[str, np.ndarray], exact: dict[str, np.ndarray], scored: np.ndarray
+                 ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per part: each patch's summed squared error (mean over channels, and over the two
+    frames of the thaumatrope) over its scored pixels, and their number."""
+    counts = scored.sum(axis=(1, 2))
+    out = {}
+    for part in PARTS:
+        squared = (np.rint(shown[part]) - exact[part]) ** 2
+        per_pixel = squared.reshape(squared.shape[:3] + (-1,)).mean(axis=-1)
+        out[part] = ((per_pixel * scored).sum(axis=(1, 2)), counts)
     return out
 
 
-def squared_errors(
-    image: dict[str, np.ndarray], reference: dict[str, np.ndarray], scene: Scene
-) -> dict[str, np.ndarray]:
-    """Per ray and part (``content``, ``cue``): the mean over channels of the squared displayed error.
-
-    Both are mapped with the reference content's key: Eq. 3's log-average over a foreground cut
-    at an opacity (``FOREGROUND_OPACITY``) jumps when a few faint rays cross the cut, which is a
-    property of the foreground's definition, not of the sampling.
-    """
-    key = content_key(reference["content"], scene)
-    shown, exact = displayed_parts(image, scene, True, key), displayed_parts(reference, scene, False, key)
-    return {part: ((shown[part] - exact[part]) ** 2).mean(axis=1) for part in shown}
-
-
-def floor_of(reference: dict[str, np.ndarray], scene: Scene) -> dict[str, float]:
-    """The 8-bit floor per part: RMSE of the displayed reference rounded to 8 bits, against itself."""
-    exact = displayed_parts(reference, scene, False, content_key(reference["content"], scene))
-    return {part: float(np.sqrt(np.mean((np.rint(values) - values) ** 2))) for part, values in exact.items()}
+def pooled(per_eye: list[dict[str, tuple[np.ndarray, np.ndarray]]], confidence: float) -> dict[str, Estimate]:
+    """One :class:`Estimate` per part from the patches of both eyes."""
+    return {
+        part: Estimate.of(np.concatenate([e[part][0] for e in per_eye]), np.concatenate([e[part][1] for e in per_eye]),
+                          confidence)
+        for part in PARTS
+    }
 
 
 def part_inputs(scene: Scene, prepared: PreparedVolume, lights: dict | None = None) -> dict[str, MarchInputs]:
@@ -261,15 +393,6 @@ def part_inputs(scene: Scene, prepared: PreparedVolume, lights: dict | None = No
     return out
 
 
-def reference_rays(scene: Scene, prepared: PreparedVolume, pixels: np.ndarray, eye: str) -> dict[str, np.ndarray]:
-    """The float64 reference of content and cue at the sampled pixels, RGBA (k, 4) each."""
-    fine = Sampling(REFERENCE_STEP, False, REFERENCE_TABLE_SIZE, REFERENCE_TERMINATION).applied(scene)
-    return {
-        part: render_reference_pixels(inputs, fine.camera, eye, pixels)[0]
-        for part, inputs in part_inputs(fine, prepared).items()
-    }
-
-
 def caster_images(scene: Scene, inputs: dict[str, MarchInputs], caster, eye: str) -> dict[str, np.ndarray]:
     """Content and cue of one eye from the caster (one march), full images."""
     content, _, cue = caster.render_with_cue(inputs["content"], scene.camera, eye)
@@ -296,9 +419,102 @@ def march_ms(scene: Scene, inputs: dict[str, MarchInputs], caster, eye: str, clo
     return 1000.0 * (clock() - start)
 
 
+def reference_patches(scene: Scene, prepared: PreparedVolume, patches: dict[str, Patches]
+                      ) -> dict[str, dict[str, np.ndarray]]:
+    """The float64 reference of content and cue on each eye's patches, RGBA (k, rows, columns, 4) each."""
+    fine = Sampling(REFERENCE_STEP, False, REFERENCE_TABLE_SIZE, REFERENCE_TERMINATION).applied(scene)
+    inputs = part_inputs(fine, prepared)
+    width = scene.camera.width_px
+    out = {}
+    for eye, placed in patches.items():
+        shape = (len(placed.tops), placed.rows, placed.columns, 4)
+        out[eye] = {
+            part: render_reference_pixels(march, fine.camera, eye, placed.pixels(width))[0].reshape(shape)
+            for part, march in inputs.items()
+        }
+    return out
+
+
+def caster_patches(scene: Scene, inputs: dict[str, MarchInputs], caster, patches: dict[str, Patches]
+                   ) -> dict[str, dict[str, np.ndarray]]:
+    """Content and cue of each eye from the caster (one march per eye), cut into the patches, float64."""
+    out = {}
+    for eye, placed in patches.items():
+        images = caster_images(scene, inputs, caster, eye)
+        out[eye] = {part: placed.cut(image).astype(np.float64) for part, image in images.items()}
+    return out
+
+
+def object_regions(scene: Scene, prepared: PreparedVolume, caster) -> dict[str, tuple[slice, slice]]:
+    """Per eye, the rows and columns holding the object (content or cue visible) at the scene's sampling."""
+    inputs = part_inputs(scene, prepared)
+    out = {}
+    for eye in EYES:
+        images = caster_images(scene, inputs, caster, eye)
+        out[eye] = support_region([images["content"][..., 3], images["cue"][..., 3]], 0)
+    return out
+
+
+def patches_for(scene: Scene, regions: dict[str, tuple[slice, slice]], rays: int, seed: int) -> dict[str, Patches]:
+    """Each eye's patches: ``rays`` scored pixels (rounded up to whole patches), eyes seeded apart."""
+    camera = scene.camera
+    count = max(1, int(np.ceil(rays / PATCH_INNER**2)))
+    margin = patch_margin(scene.pipeline)
+    return {
+        eye: place_patches(regions[eye], camera.width_px, camera.height_px, count, PATCH_INNER, margin,
+                           2 * seed + number)
+        for number, eye in enumerate(EYES)
+    }
+
+
+@dataclass
+class Truth:
+    """The reference's displayed parts on a set of patches: what every candidate is compared with."""
+
+    patches: dict[str, Patches]
+    exact: dict[str, dict[str, np.ndarray]]  # per eye, per part (8-bit, unrounded)
+    scored: dict[str, np.ndarray]  # per eye, (k, s, s)
+
+    def errors(self, images: dict[str, dict[str, np.ndarray]], levels: Levels, settings: PipelineSettings,
+               confidence: float) -> dict[str, Estimate]:
+        """Each part's :class:`Estimate` of a candidate's patches (``caster_patches``)."""
+        per_eye = []
+        for eye, placed in self.patches.items():
+            shown = displayed_frames(images[eye]["content"], images[eye]["cue"], levels, settings, placed.inner)
+            per_eye.append(patch_errors(shown, self.exact[eye], self.scored[eye]))
+        return pooled(per_eye, confidence)
+
+    def floors(self) -> dict[str, float]:
+        """The 8-bit floor per part: the displayed reference rounded to 8 bits, against itself."""
+        out = {}
+        for part in PARTS:
+            squared = total = 0.0
+            for eye in self.patches:
+                values = self.exact[eye][part]
+                per_pixel = ((np.rint(values) - values) ** 2).reshape(values.shape[:3] + (-1,)).mean(axis=-1)
+                squared += float((per_pixel * self.scored[eye]).sum())
+                total += float(self.scored[eye].sum())
+            out[part] = float(np.sqrt(squared / total)) if total else 0.0
+        return out
+
+
+def truth_of(scene: Scene, prepared: PreparedVolume, patches: dict[str, Patches], brightness: dict[str, float],
+             levels: Levels | None = None) -> tuple[Truth, Levels]:
+    """The reference on ``patches`` and what the frames are shown at (``levels``: from this
+    reference unless given)."""
+    reference = reference_patches(scene, prepared, patches)
+    levels = levels or reference_levels(reference, patches, scene, brightness)
+    exact, scored = {}, {}
+    for eye, placed in patches.items():
+        exact[eye] = displayed_frames(reference[eye]["content"], reference[eye]["cue"], levels, scene.pipeline,
+                                      placed.inner)
+        scored[eye] = object_pixels(reference[eye], placed.inner)
+    return Truth(patches, exact, scored), levels
+
+
 @dataclass
 class Measurement:
-    """One candidate on one scene: its time on the caster and its errors."""
+    """One candidate on one scene: its time on the caster and the errors of its displayed parts."""
 
     sampling: Sampling
     ms: float
@@ -314,21 +530,20 @@ class Measurement:
             **dataclasses.asdict(self.sampling),
             "ms": round(self.ms, 3),
             "meets_target": self.meets(target),
-            **{
+            "errors": {
                 part: {k: round(v, 4) if isinstance(v, float) else v for k, v in dataclasses.asdict(e).items()}
                 for part, e in self.errors.items()
             },
         }
 
 
-def measure(scene: Scene, prepared: PreparedVolume, caster, samplings: list[Sampling], pixels: np.ndarray,
-            reference: dict[str, np.ndarray], eye: str = "left", confidence: float = DEFAULT_CONFIDENCE,
-            rounds: int = TIMING_ROUNDS, progress=None) -> list[Measurement]:
-    """Each sampling's errors at ``pixels`` against ``reference``, and its time on the caster.
+def measure(scene: Scene, prepared: PreparedVolume, caster, samplings: list[Sampling], truth: Truth, levels: Levels,
+            confidence: float = DEFAULT_CONFIDENCE, rounds: int = TIMING_ROUNDS, progress=None) -> list[Measurement]:
+    """Each sampling's displayed errors on ``truth``'s patches, and its time on the caster.
 
     The error render is each sampling's warm-up; then ``rounds`` timed marches of every
-    sampling (:func:`march_ms`, on :func:`march_clock`), taken in turn so that swings in the
-    machine's load hit all alike, and the least of each kept: other work only ever adds time.
+    sampling (:func:`march_ms`, left eye, on :func:`march_clock`), taken in turn so that swings
+    in the machine's load hit all alike, and the least of each kept: other work only ever adds time.
     """
     lights: dict = {}
     _, clock = march_clock(caster)
@@ -337,14 +552,12 @@ def measure(scene: Scene, prepared: PreparedVolume, caster, samplings: list[Samp
     for sampling in samplings:
         candidate = sampling.applied(scene)
         inputs = part_inputs(candidate, prepared, lights)
-        images = caster_images(candidate, inputs, caster, eye)
-        flat = {part: image.reshape(-1, 4)[pixels].astype(np.float64) for part, image in images.items()}
-        errors = {part: Estimate.of(sq, confidence) for part, sq in squared_errors(flat, reference, scene).items()}
+        images = caster_patches(candidate, inputs, caster, truth.patches)
         prepared_inputs.append((candidate, inputs))
-        out.append(Measurement(sampling, float("inf"), errors))
+        out.append(Measurement(sampling, float("inf"), truth.errors(images, levels, scene.pipeline, confidence)))
     for _ in range(rounds):
         for measurement, (candidate, inputs) in zip(out, prepared_inputs):
-            measurement.ms = min(measurement.ms, march_ms(candidate, inputs, caster, eye, clock))
+            measurement.ms = min(measurement.ms, march_ms(candidate, inputs, caster, "left", clock))
     if progress is not None:
         for measurement in out:
             progress(measurement)
@@ -376,6 +589,9 @@ def fingerprint(scene: Scene) -> str:
 
 
 @dataclass
+
+
+@dataclass
 class TuneResult:
     """What ``tune`` measured on one scene and what it chose."""
 
@@ -383,13 +599,15 @@ class TuneResult:
     target: float
     confidence: float
     size: tuple[int, int]
-    rays: int
+    rays: int  # scored pixels per eye
     seed: int
     floors: dict[str, float]
+    levels: Levels
+    patches: int  # per eye
     measurements: list[Measurement]
     chosen: Measurement | None
     next_cheaper: Measurement | None
-    check: dict[str, Estimate] | None  # the chosen sampling on the other eye, a fresh sample
+    check: dict[str, Estimate] | None  # the chosen sampling on fresh patches
     dropped: list[Measurement]  # cheaper choices that failed the check
     clock: str = "wall"  # what ``ms`` counts: "cpu" (process, software GL) or "wall"
 
@@ -403,13 +621,15 @@ class TuneResult:
             "confidence": self.confidence,
             "size": list(self.size),
             "rays": self.rays,
+            "patches": {"per_eye": self.patches, "inner": PATCH_INNER, "margin": patch_margin(self.scene.pipeline)},
             "seed": self.seed,
             "clock": self.clock,
+            "levels": {k: round(v, 6) for k, v in dataclasses.asdict(self.levels).items()},
             "floor": {part: round(v, 4) for part, v in self.floors.items()},
             "scene_sampling": dataclasses.asdict(current),
             "chosen": None if self.chosen is None else dataclasses.asdict(self.chosen.sampling),
             "next_cheaper": None if self.next_cheaper is None else dataclasses.asdict(self.next_cheaper.sampling),
-            "check_other_eye": None
+            "check_fresh_patches": None
             if self.check is None
             else {part: round(e.high, 4) for part, e in self.check.items()},
             "candidates": [m.as_dict(self.target) for m in self.measurements],
@@ -428,29 +648,26 @@ def tune(
     rounds: int = TIMING_ROUNDS,
     progress=None,
 ) -> TuneResult:
-    """Measure every candidate on ``scene`` (at its camera's size), choose, and check the choice on the right eye."""
+    """Measure every candidate on ``scene`` (at its camera's size), choose, and check the choice on fresh patches."""
     prepared = prepared or prepare_volume(scene)
     camera = scene.camera
     samplings = list(samplings or candidates())
     if Sampling.of(scene) not in samplings:
         samplings.append(Sampling.of(scene))  # the scene's own sampling is always measured
-    pixels = ray_sample(camera.width_px, camera.height_px, rays, seed)
-    reference = reference_rays(scene, prepared, pixels, "left")
-    measurements = measure(scene, prepared, caster, samplings, pixels, reference, "left", confidence, rounds, progress)
-    floors = floor_of(reference, scene)
+    regions = object_regions(scene, prepared, caster)
+    brightness = stimulus_levels(scene, caster, prepared)
+    patches = patches_for(scene, regions, rays, seed)
+    truth, levels = truth_of(scene, prepared, patches, brightness)
+    measurements = measure(scene, prepared, caster, samplings, truth, levels, confidence, rounds, progress)
     passing = [m for m in measurements if m.meets(target)]
     dropped = []
     chosen = check = None
     if passing:
-        check_pixels = ray_sample(camera.width_px, camera.height_px, rays, seed + 1)
-        check_reference = reference_rays(scene, prepared, check_pixels, "right")
+        fresh, _ = truth_of(scene, prepared, patches_for(scene, regions, rays, seed + 1), brightness, levels)
         for candidate in sorted(passing, key=lambda m: m.ms):
             applied = candidate.sampling.applied(scene)
-            images = caster_images(applied, part_inputs(applied, prepared), caster, "right")
-            flat = {part: image.reshape(-1, 4)[check_pixels].astype(np.float64) for part, image in images.items()}
-            estimates = {
-                part: Estimate.of(sq, confidence) for part, sq in squared_errors(flat, check_reference, scene).items()
-            }
+            images = caster_patches(applied, part_inputs(applied, prepared), caster, fresh.patches)
+            estimates = fresh.errors(images, levels, scene.pipeline, confidence)
             if all(e.high <= target for e in estimates.values()):
                 chosen, check = candidate, estimates
                 break
@@ -459,25 +676,41 @@ def tune(
     if chosen is not None:
         cheaper = sorted((m for m in measurements if m.ms < chosen.ms), key=lambda m: m.ms)
         next_cheaper = cheaper[-1] if cheaper else None
-    return TuneResult(scene, target, confidence, (camera.width_px, camera.height_px), len(pixels), seed, floors,
-                      measurements, chosen, next_cheaper, check, dropped, march_clock(caster)[0])
+    per_eye = len(patches["left"].tops)
+    return TuneResult(scene, target, confidence, (camera.width_px, camera.height_px), per_eye * PATCH_INNER**2, seed,
+                      truth.floors(), levels, per_eye, measurements, chosen, next_cheaper, check, dropped,
+                      march_clock(caster)[0])
+
+
+def estimated_error(scene: Scene, caster, prepared: PreparedVolume | None = None, rays: int = ESTIMATE_RAYS
+                    ) -> dict[str, Estimate]:
+    """The scene's own sampling measured as ``tune`` measures a candidate, on fewer patches
+    (``rays`` scored pixels per eye) and at the paper's levels (no brightness match: the
+    estimate of an untuned scene stays cheap)."""
+    prepared = prepared or prepare_volume(scene)
+    settings = scene.pipeline
+    brightness = {"key": settings.key, "fill": 0.0, "gain": 1.0, "feature_weight": 1.0}
+    patches = patches_for(scene, object_regions(scene, prepared, caster), rays, 0)
+    truth, levels = truth_of(scene, prepared, patches, brightness)
+    images = caster_patches(scene, part_inputs(scene, prepared), caster, patches)
+    return truth.errors(images, levels, settings, DEFAULT_CONFIDENCE)
 
 
 def chart(result: TuneResult, path: Path) -> Path:
-    """Speed against accuracy, content and cue: every candidate with its interval, target and
-    floor, the choice marked."""
+    """Speed against accuracy, one panel per displayed part: every candidate with its interval,
+    target and floor, the choice marked."""
     import matplotlib.ticker
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     plain = matplotlib.ticker.FuncFormatter(lambda value, _: f"{value:g}")
-    figure = Figure(figsize=(11, 4.4))  # no pyplot: nothing process-wide is chosen
+    figure = Figure(figsize=(5 * len(PARTS), 4.4))  # no pyplot: nothing process-wide is chosen
     FigureCanvasAgg(figure)
-    axes = figure.subplots(1, 2, sharey=True)
+    axes = figure.subplots(1, len(PARTS), sharey=True)
     series = sorted(
         {(m.sampling.preintegrated, m.sampling.table_size, m.sampling.termination) for m in result.measurements}
     )
-    for axis, part in zip(axes, ("content", "cue")):
+    for axis, part in zip(axes, PARTS):
         for preintegrated, size, stop in series:
             points = sorted(
                 (
@@ -516,11 +749,12 @@ def chart(result: TuneResult, path: Path) -> Path:
         axis.set_xlabel(f"ms per eye ({result.clock}), content and cue in one march (least of the rounds)")
         axis.set_title(part)
         axis.grid(True, which="both", alpha=0.3)
-    axes[0].set_ylabel("RMSE of the displayed 8-bit image (codes)")
-    axes[1].legend(fontsize=6, loc="upper right")
+    axes[0].set_ylabel("RMSE of the displayed 8-bit frames over the object (codes)")
+    axes[-1].legend(fontsize=6, loc="upper right")
     width, height = result.size
     figure.suptitle(
-        f"{result.scene.name}, {width}x{height}, {result.rays} rays: speed against accuracy (labels: step in voxels)"
+        f"{result.scene.name}, {width}x{height}, {result.patches} patches per eye: speed against accuracy "
+        "(labels: step in voxels)"
     )
     figure.tight_layout()
     write_atomically(path, lambda partial: figure.savefig(partial, dpi=100, format="png"))
@@ -565,16 +799,25 @@ def read_record(path: Path) -> dict:
     return record
 
 
-def sampling_warning(scene: Scene) -> str | None:
+def sampling_warning(scene: Scene, caster_factory=None) -> str | None:
     """One line when the scene's sampling misses its tuned target or costs over 2x the tuned choice.
 
-    Cheap: reads the tune record the scene names (``[render] tuning``) and measures nothing.
-    None when the scene names no record, or its sampling is within target and cost. ``stimulus``
-    and ``prepare`` print it.
+    A tuned scene: cheap, reads the tune record the scene names (``[render] tuning``) and
+    measures nothing. An untuned scene: None, or with ``caster_factory`` (``stimulus`` gives
+    it) the displayed error of its sampling estimated on a few patches
+    (:func:`estimated_error`), and a line when it misses ``DEFAULT_ERROR``. None when the
+    sampling is within target and cost. ``stimulus`` and ``prepare`` print it.
     """
-    if scene.tuning is None:
-        return None
     fix = f"run `thaumatrope tune {scene.source or scene.name} --write`"
+    if scene.tuning is None:
+        if caster_factory is None:
+            return None
+        estimates = estimated_error(scene, caster_factory())
+        worst, part = max((e.high, part) for part, e in estimates.items())
+        if worst <= DEFAULT_ERROR:
+            return None
+        return (f"untuned sampling {Sampling.of(scene).label}: its {part} frames are estimated up to {worst:.2f} codes "
+                f"RMSE from the reference, over the target {DEFAULT_ERROR:g}; {fix}")
     try:
         record = read_record(scene.tuning)
     except InputError as error:
@@ -588,7 +831,7 @@ def sampling_warning(scene: Scene) -> str | None:
         return f"sampling {Sampling(**current).label} was not measured by the tune record {scene.tuning.name}; {fix}"
     target = record["target_rmse"]
     if not row["meets_target"]:
-        worst = max(row["content"]["high"], row["cue"]["high"])
+        worst = max(estimate["high"] for estimate in row["errors"].values())
         return (
             f"sampling {Sampling(**current).label} misses the target RMSE {target:g} (up to {worst:.2f} codes); {fix}"
         )

@@ -1,7 +1,9 @@
-"""``thaumatrope tune`` (renderer/tune.py): the choice, its error estimate, the record and the warning.
+"""``thaumatrope tune`` (renderer/tune.py): the final frames it judges, the choice, its error estimate, the record
+and the warnings.
 
 References are independent of the caster: a homogeneous slab's closed form, and the float64
-NumPy march (``renderer.reference``) on the Marschner-Lobb phantom.
+NumPy march (``renderer.reference``) on the Marschner-Lobb phantom; the frames tune makes on
+patches are checked against the frames ``renderer.stimulus`` shows.
 """
 
 from __future__ import annotations
@@ -16,23 +18,34 @@ import pytest
 from helpers import save_volume
 
 from data_schema import validate
-from renderer.reference import ray_intervals
+from renderer.camera import EYES
+from renderer.reference import ray_intervals, render_reference_pixels
 from renderer.render import prepare_volume
 from renderer.scene import load_scene, scene_from_dict
-from renderer.stimulus import cue_opacity_scale
+from renderer.stimulus import FOREGROUND_OPACITY, build_stimulus, cue_opacity_scale
+from renderer.thaumatrope import dimming_factor, dimming_sums, feature_row_pattern, log_average, luminance
 from renderer.tune import (
     DEFAULT_ERROR,
     STEPS,
     Estimate,
+    Levels,
+    Patches,
     Sampling,
     caster_images,
     choose,
+    displayed_frames,
+    masks_of,
     measure,
+    object_regions,
     part_inputs,
-    ray_sample,
-    reference_rays,
+    patch_errors,
+    patches_for,
+    place_patches,
+    pooled,
+    reference_patches,
     sampling_warning,
-    squared_errors,
+    stimulus_levels,
+    truth_of,
     tune,
     write_choice,
 )
@@ -57,21 +70,137 @@ def small(scene, width: int, height: int):
     return dataclasses.replace(scene, camera=dataclasses.replace(scene.camera, width_px=width, height_px=height))
 
 
-def test_ray_sample_puts_one_ray_in_every_cell():
-    pixels = ray_sample(64, 48, 192, seed=3)
-    assert len(pixels) == len(set(pixels.tolist())) == 16 * 12
-    rows, columns = pixels // 64, pixels % 64
-    cells = set(zip((rows // 4).tolist(), (columns // 4).tolist()))
-    assert len(cells) == 192  # every 4x4 cell of the 16 x 12 grid holds one ray
-    assert ray_sample(8, 6, 1000).tolist() == list(range(48))
+def test_patches_lie_in_the_image_over_the_object_one_per_cell():
+    region = (slice(10, 40), slice(20, 90))
+    patches = place_patches(region, 100, 60, 12, 16, 4, seed=3)
+    count = len(patches.tops)
+    assert patches.rows == patches.columns == 24 and 12 <= count <= 16  # whole grid rows: at least as asked
+    assert patches.tops.min() >= 10 - 4 and patches.tops.max() + 24 <= 40 + 4
+    assert patches.lefts.min() >= 20 - 4 and patches.lefts.max() + 24 <= 90 + 4
+    corners = set(zip(patches.tops.tolist(), patches.lefts.tolist()))
+    assert len(corners) == count  # one per cell: no two alike
+    pixels = patches.pixels(100).reshape(count, 24, 24)
+    assert pixels[0, 0, 0] == patches.tops[0] * 100 + patches.lefts[0] and pixels[0, 1, 2] == pixels[0, 0, 0] + 102
+    image = np.arange(6000.0).reshape(60, 100, 1)
+    np.testing.assert_array_equal(patches.cut(image).ravel(), pixels.ravel())
+    edge = place_patches((slice(0, 60), slice(0, 100)), 100, 60, 40, 16, 4, seed=1)
+    assert edge.tops.max() <= 60 - 24 and edge.lefts.max() <= 100 - 24
 
 
 def test_estimate_interval_covers_the_true_rmse_at_its_confidence():
+    """Patches whose pixels share an error level (correlated within a patch), and whose
+    scored pixels vary: the ratio estimator's interval covers the population's RMSE."""
     rng = np.random.default_rng(1)
-    true_mse = 2.0  # squared errors drawn from an exponential of mean 2: skewed, as pixel errors are
-    estimates = [Estimate.of(rng.exponential(true_mse, 800)) for _ in range(400)]
-    hits = sum(e.low <= np.sqrt(true_mse) <= e.high for e in estimates)
-    assert 0.92 <= hits / len(estimates) <= 0.98
+    population_levels = rng.exponential(2.0, 20000)
+    population_counts = rng.integers(0, 257, 20000)
+    true_mse = (population_levels * population_counts).sum() / population_counts.sum()
+    hits = 0
+    for _ in range(400):
+        chosen = rng.integers(0, 20000, 32)
+        counts = population_counts[chosen]
+        sums = rng.gamma(np.maximum(counts, 1), population_levels[chosen]) * (counts > 0)  # n exponential draws
+        e = Estimate.of(sums, counts)
+        hits += e.low <= np.sqrt(true_mse) <= e.high
+    assert 0.91 <= hits / 400 <= 0.985
+
+
+@pytest.fixture(scope="module")
+def lobb():
+    """The shipped Marschner-Lobb scene A at 96x72 without probes, the paper's levels, and its volume."""
+    scene = small(load_scene(SCENES / "marschner_lobb_A.toml"), 96, 72)
+    scene = dataclasses.replace(scene, probes=None)
+    scene = dataclasses.replace(scene, pipeline=dataclasses.replace(scene.pipeline, brightness="paper"))
+    return scene, prepare_volume(scene)
+
+
+def full_image_levels(content: dict, cue: dict, scene, brightness: dict) -> Levels:
+    """The levels the stimulus takes from whole images of both eyes: Eq. 3's log-average over the
+    foreground, the dimming factor of the masks (``renderer.thaumatrope``, whole images)."""
+    settings = scene.pipeline
+    rgb = {eye: np.clip(content[eye][..., :3], 0, 1) for eye in EYES}
+    cue_rgb = {eye: np.clip(cue[eye][..., :3], 0, 1) for eye in EYES}
+    sums = [
+        dimming_sums(masks_of(cue_rgb[eye][None], settings)[0], luminance(cue_rgb[eye]), luminance(rgb[eye]))
+        for eye in EYES
+    ]
+    pixels = np.concatenate([rgb[eye].reshape(-1, 3) for eye in EYES])[:, None]
+    region = np.concatenate([(content[eye][..., 3] > FOREGROUND_OPACITY).ravel() for eye in EYES])[:, None]
+    key = log_average(pixels, region, settings.log_delta)
+    return Levels(key, dimming_factor(sum(s[0] for s in sums), sum(s[1] for s in sums)), **brightness)
+
+
+def whole(image: np.ndarray) -> Patches:
+    """The whole image as one patch with no margin."""
+    return Patches(np.array([0]), np.array([0]), image.shape[0], image.shape[1], 0)
+
+
+def test_patch_frames_are_the_stimulus_frames(lobb, caster):
+    """tune's frames on patches (mask from the patch and its margin, levels given) equal the
+    frames ``build_stimulus`` shows, pixel for pixel, static and both thaumatrope frames."""
+    scene, prepared = lobb
+    brightness = stimulus_levels(scene, caster, prepared)
+    stimuli = {c: build_stimulus(scene, c, caster, prepared) for c in ("static", "thaumatrope")}
+    inputs = part_inputs(scene, prepared)
+    images = {eye: caster_images(scene, inputs, caster, eye) for eye in EYES}
+    levels = full_image_levels({e: images[e]["content"] for e in EYES}, {e: images[e]["cue"] for e in EYES}, scene,
+                               brightness)
+    height = scene.camera.height_px
+    pattern = feature_row_pattern(height, scene.pipeline.period, scene.pipeline.feature_rows)
+    for eye in EYES:
+        patches = place_patches((slice(0, height), slice(0, scene.camera.width_px)), scene.camera.width_px, height,
+                                6, 16, 4, seed=4)
+        content, cue = (patches.cut(images[eye][part]).astype(np.float64) for part in ("content", "cue"))
+        shown = displayed_frames(content, cue, levels, scene.pipeline, patches.inner)
+        for number, (top, left) in enumerate(zip(patches.tops + 4, patches.lefts + 4)):
+            window = (slice(top, top + 16), slice(left, left + 16))
+            static = 255 * stimuli["static"].frames[eye][0][window]
+            np.testing.assert_allclose(shown["static"][number], static, atol=0.05)
+            first, second = (255 * frame[window] for frame in stimuli["thaumatrope"].frames[eye])
+            feature_first = pattern[window[0]][:, None, None]
+            np.testing.assert_allclose(shown["thaumatrope"][number, ..., 1], np.where(feature_first, first, second),
+                                       atol=0.05)
+            np.testing.assert_allclose(shown["thaumatrope"][number, ..., 0], np.where(feature_first, second, first),
+                                       atol=0.05)
+        assert shown["static"].std() > 10  # frames with structure: the mask is not trivial here
+
+
+def full_image_errors(scene, prepared, caster, sampling: Sampling, exact: dict, scored: dict, levels: Levels):
+    """A sampling's displayed error per part over every object pixel of both whole images."""
+    applied = sampling.applied(scene)
+    inputs = part_inputs(applied, prepared)
+    per_eye = []
+    for eye in EYES:
+        images = caster_images(applied, inputs, caster, eye)
+        patch = whole(images["content"])
+        shown = displayed_frames(*(images[p][None].astype(np.float64) for p in ("content", "cue")), levels,
+                                 scene.pipeline, patch.inner)
+        per_eye.append(patch_errors(shown, exact[eye], scored[eye]))
+    return {part: e.rmse for part, e in pooled(per_eye, 0.95).items()}
+
+
+def test_marschner_lobb_choice_meets_the_target_on_the_whole_frames_and_the_next_cheaper_does_not(lobb, caster):
+    """Chosen on patches of the float64 reference; checked on every object pixel of both
+    whole images, every part, against the float64 reference of the whole images."""
+    scene, prepared = lobb
+    brightness = stimulus_levels(scene, caster, prepared)
+    width, height = scene.camera.width_px, scene.camera.height_px
+    regions = {eye: (slice(0, height), slice(0, width)) for eye in EYES}
+    truth, levels = truth_of(scene, prepared, patches_for(scene, regions, 1024, 0), brightness)
+    target = 8.0  # the 41^3 lattice aliases: at this size no step of the line meets 2 codes in the masked parts
+    chosen, cheaper = choose(by_step(measure(scene, prepared, caster, LINE, truth, levels, rounds=0)), target)
+    assert chosen is not None and cheaper is not None
+    fine = Sampling(0.125, False, 4096, 0.9999).applied(scene)
+    exact, scored = {}, {}
+    for eye in EYES:
+        rays = {part: render_reference_pixels(march, scene.camera, eye, None)[0].reshape(height, width, 4)[None]
+                for part, march in part_inputs(fine, prepared).items()}
+        patch = whole(rays["content"][0])
+        exact[eye] = displayed_frames(rays["content"], rays["cue"], levels, scene.pipeline, patch.inner)
+        scored[eye] = (rays["content"][..., 3] > FOREGROUND_OPACITY) | (rays["cue"][..., 3] > FOREGROUND_OPACITY)
+    assert max(full_image_errors(scene, prepared, caster, chosen.sampling, exact, scored, levels).values()) <= target
+    assert max(full_image_errors(scene, prepared, caster, cheaper.sampling, exact, scored, levels).values()) > target
+    for m in (chosen, cheaper):  # the masked parts are where sampling shows: more than the traditional's error
+        assert m.errors["static"].rmse > 1.5 * m.errors["traditional"].rmse
 
 
 # A homogeneous slab: every voxel 0.5, one colour and opacity per reference step, no shading.
@@ -87,18 +216,19 @@ def slab_scene(tmp_path: Path, width: int = 64, height: int = 48):
         "transfer_function": {"points": [[0.0, *SLAB_COLOUR, SLAB_ALPHA], [1.0, *SLAB_COLOUR, SLAB_ALPHA]]},
         "render": {"width": width, "height": height},
         "view": {"azimuth": 35, "elevation": 50},
-        "thaumatrope": {"penetration": 0.1},
+        "thaumatrope": {"penetration": 0.1, "brightness": "paper"},
     }
     return scene_from_dict(document, source=tmp_path / "slab.toml")
 
 
-def slab_closed_form(scene, prepared, pixels: np.ndarray) -> dict[str, np.ndarray]:
-    """Content and cue of the slab in closed form: over a chord of length L, transmittance
-    (1 - a)^(L / d0) and colour c (1 - transmittance); the cue with a scaled by Eq. 2's beta."""
+def slab_closed_form(scene, prepared, eye: str) -> dict[str, np.ndarray]:
+    """Content and cue of the slab in closed form, whole image (H, W, 4): over a chord of length
+    L, transmittance (1 - a)^(L / d0) and colour c (1 - transmittance); the cue with a scaled by
+    Eq. 2's beta."""
     inputs = part_inputs(scene, prepared)
     beta = cue_opacity_scale(scene, prepared).beta
-    origin, directions = scene.camera.pixel_rays("left")
-    directions = directions.reshape(-1, 3)[pixels]
+    origin, directions = scene.camera.pixel_rays(eye)
+    directions = directions.reshape(-1, 3)
     _, _, t_box, _, t_exit, _, _ = ray_intervals(inputs["content"], origin, directions)
     chord = np.where(np.isfinite(t_box) & (t_exit > t_box), t_exit - t_box, 0.0)
     voxel_mm = inputs["content"].step_mm / scene.step
@@ -107,75 +237,36 @@ def slab_closed_form(scene, prepared, pixels: np.ndarray) -> dict[str, np.ndarra
         transmittance = (1.0 - alpha) ** (chord / (scene.opacity_unit_distance * voxel_mm))
         out[part] = np.concatenate(
             [SLAB_COLOUR * (1.0 - transmittance)[:, None], (1.0 - transmittance)[:, None]], axis=1
-        )
+        ).reshape(scene.camera.height_px, scene.camera.width_px, 4)
     return out
-
-
-def full_image_rmse(scene, prepared, caster, sampling: Sampling, reference: dict[str, np.ndarray]) -> dict[str, float]:
-    """A sampling's displayed error over every pixel (the keys from the whole images)."""
-    applied = sampling.applied(scene)
-    images = caster_images(applied, part_inputs(applied, prepared), caster, "left")
-    flat = {part: image.reshape(-1, 4).astype(np.float64) for part, image in images.items()}
-    return {part: float(np.sqrt(sq.mean())) for part, sq in squared_errors(flat, reference, scene).items()}
 
 
 def test_slab_closed_form_agrees_with_the_float64_reference(tmp_path):
     scene = slab_scene(tmp_path, 32, 24)
     prepared = prepare_volume(scene)
-    pixels = ray_sample(32, 24, 10**6)
-    exact = slab_closed_form(scene, prepared, pixels)
-    fine = reference_rays(scene, prepared, pixels, "left")
-    assert exact["content"][:, 3].max() > 0.3  # the slab is seen, at a range of chord lengths
+    patch = Patches(np.array([0]), np.array([0]), 24, 32, 0)
+    fine = reference_patches(scene, prepared, {"left": patch})["left"]
+    exact = slab_closed_form(scene, prepared, "left")
+    assert exact["content"][..., 3].max() > 0.3  # the slab is seen, at a range of chord lengths
     for part in exact:  # rays that graze an edge, shorter than a few reference steps, may miss a sample
-        difference = np.abs(fine[part] - exact[part])
+        difference = np.abs(fine[part][0] - exact[part])
         assert np.quantile(difference, 0.98) < 0.01 and difference.mean() < 0.003
 
 
-def test_slab_choice_meets_the_target_and_the_next_cheaper_does_not(tmp_path, caster):
+def test_slab_choice_meets_the_target_on_the_closed_form_frames_and_the_next_cheaper_does_not(tmp_path, caster):
     scene = slab_scene(tmp_path)
     prepared = prepare_volume(scene)
-    every = np.arange(64 * 48)
-    pixels = ray_sample(64, 48, 768, seed=5)
-    measurements = measure(scene, prepared, caster, LINE, pixels, slab_closed_form(scene, prepared, pixels), rounds=1)
-    chosen, cheaper = choose(by_step(measurements), DEFAULT_ERROR)
+    brightness = stimulus_levels(scene, caster, prepared)
+    regions = {eye: (slice(0, 48), slice(0, 64)) for eye in EYES}
+    truth, levels = truth_of(scene, prepared, patches_for(scene, regions, 768, 5), brightness)
+    chosen, cheaper = choose(by_step(measure(scene, prepared, caster, LINE, truth, levels, rounds=0)), DEFAULT_ERROR)
     assert chosen is not None and cheaper is not None
-    full = slab_closed_form(scene, prepared, every)
-    assert max(full_image_rmse(scene, prepared, caster, chosen.sampling, full).values()) <= DEFAULT_ERROR
-    assert max(full_image_rmse(scene, prepared, caster, cheaper.sampling, full).values()) > DEFAULT_ERROR
-
-
-@pytest.fixture(scope="module")
-def lobb():
-    """The shipped Marschner-Lobb scene A at 64x48, its volume and the float64 reference of every pixel."""
-    scene = small(load_scene(SCENES / "marschner_lobb_A.toml"), 64, 48)
-    prepared = prepare_volume(scene)
-    return scene, prepared, reference_rays(scene, prepared, np.arange(64 * 48), "left")
-
-
-def test_marschner_lobb_choice_meets_the_target_and_the_next_cheaper_does_not(lobb, caster):
-    scene, prepared, full = lobb
-    pixels = ray_sample(64, 48, 1024, seed=2)
-    reference = {part: rays[pixels] for part, rays in full.items()}
-    target = 6.0  # the 41^3 lattice aliases: at 64x48 no step of this line meets the default 2 codes for the cue
-    chosen, cheaper = choose(by_step(measure(scene, prepared, caster, LINE, pixels, reference, rounds=1)), target)
-    assert chosen is not None and cheaper is not None
-    assert max(full_image_rmse(scene, prepared, caster, chosen.sampling, full).values()) <= target
-    assert max(full_image_rmse(scene, prepared, caster, cheaper.sampling, full).values()) > target
-
-
-@pytest.mark.parametrize("sampling", [Sampling(1.0, True, 256, 0.99), Sampling(0.5, False, 4096, 0.99)])
-def test_ray_sample_estimate_agrees_with_the_full_image(lobb, caster, sampling):
-    scene, prepared, full = lobb
-    whole = full_image_rmse(scene, prepared, caster, sampling, full)
-    pixels = ray_sample(64, 48, 768, seed=7)
-    applied = sampling.applied(scene)
-    images = caster_images(applied, part_inputs(applied, prepared), caster, "left")
-    flat = {part: image.reshape(-1, 4)[pixels].astype(np.float64) for part, image in images.items()}
-    reference = {part: rays[pixels] for part, rays in full.items()}
-    for part, squared in squared_errors(flat, reference, scene).items():
-        estimate = Estimate.of(squared)
-        assert estimate.low <= whole[part] <= estimate.high, (part, estimate, whole[part])
-        assert estimate.high - estimate.low < estimate.rmse  # an interval that says something
+    closed = {eye: slab_closed_form(scene, prepared, eye) for eye in EYES}
+    exact = {eye: displayed_frames(closed[eye]["content"][None], closed[eye]["cue"][None], levels, scene.pipeline,
+                                   whole(closed[eye]["content"]).inner) for eye in EYES}
+    scored = {eye: (closed[eye]["cue"][..., 3] > FOREGROUND_OPACITY)[None] for eye in EYES}
+    assert max(full_image_errors(scene, prepared, caster, chosen.sampling, exact, scored, levels).values()) <= 2.0
+    assert max(full_image_errors(scene, prepared, caster, cheaper.sampling, exact, scored, levels).values()) > 2.0
 
 
 @pytest.fixture(scope="module")
@@ -232,6 +323,30 @@ def test_sampling_warning_names_the_fix(tuned_slab):
     assert sampling_warning(dataclasses.replace(scene, tuning=None)) is None
 
 
+def test_untuned_scene_warns_when_its_estimated_displayed_error_misses_the_target(tmp_path, caster, capsys):
+    scene = slab_scene(tmp_path)
+    assert scene.tuning is None
+    coarse = Sampling(4.0, False, 4096, 0.99).applied(scene)
+    note = sampling_warning(coarse, lambda: caster)
+    assert "untuned sampling step 4" in note and "over the target 2" in note and "tune" in note
+    assert sampling_warning(Sampling(0.25, False, 4096, 0.99).applied(scene), lambda: caster) is None
+    assert sampling_warning(coarse) is None  # without a caster (prepare): nothing is measured
+    scene_file = tmp_path / "coarse.toml"
+    scene_file.write_text(
+        '[volume]\npath = "slab.npz"\n[window]\nmode = "fixed"\nlow = 0.0\nhigh = 1.0\n'
+        "[transfer_function]\npoints = [[0.0, 1.0, 0.7, 0.4, 0.03], [1.0, 1.0, 0.7, 0.4, 0.03]]\n"
+        "[render]\nwidth = 64\nheight = 48\nstep = 4.0\n[view]\nazimuth = 35\nelevation = 50\n"
+        '[thaumatrope]\npenetration = 0.1\nbrightness = "paper"\n'
+    )
+    out = tmp_path / "out"
+    out.mkdir()
+    code = main(["stimulus", str(scene_file), "--condition", "traditional", "--out", str(out),
+                 "--cache", str(tmp_path / "cache")])
+    assert code == 0
+    warnings = [line for line in capsys.readouterr().err.splitlines() if "untuned sampling" in line]
+    assert len(warnings) == 1 and warnings[0].startswith("thaumatrope: warning: coarse: untuned sampling step 4")
+
+
 def test_tune_refuses_bad_input_in_one_line(tmp_path, capsys):
     assert main(["tune", str(tmp_path / "none.toml"), "--out", str(tmp_path)]) == 2
     assert main(["tune", str(SCENES / "shells_A.toml"), "--size", "64by48"]) == 2
@@ -247,19 +362,21 @@ SHIPPED = sorted(SCENES.glob("*.toml"))
 
 @pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])
 def test_every_tuned_study_scene_stays_within_its_target(path, caster):
-    """Every ray of a small image (another size, so other rays, than the tuning's), the scene's
-    own sampling: the displayed error of content and cue within the record's target."""
+    """Fresh patches (another seed than the tuning's two) at the tuned size, the scene's own
+    sampling at the recorded levels: every displayed part within the record's target."""
     scene = load_scene(path)
     if scene.tuning is None:
         assert "keeps the renderer's defaults" in path.read_text()  # untuned only with its reason
         return
     record = json.loads(scene.tuning.read_text())
     assert record["chosen"] == dataclasses.asdict(Sampling.of(scene))
-    scene = small(scene, 64, 48)
+    scene = small(scene, *record["size"])
     prepared = prepare_volume(scene)
-    pixels = np.arange(64 * 48)
-    reference = reference_rays(scene, prepared, pixels, "left")
-    (measurement,) = measure(scene, prepared, caster, [Sampling.of(scene)], pixels, reference, rounds=0)
+    levels = Levels(**record["levels"])
+    brightness = {k: v for k, v in record["levels"].items() if k not in ("log_average", "dimming")}
+    truth, _ = truth_of(scene, prepared, patches_for(scene, object_regions(scene, prepared, caster), 1024, 7),
+                        brightness, levels)
+    (measurement,) = measure(scene, prepared, caster, [Sampling.of(scene)], truth, levels, rounds=0)
     for part, estimate in measurement.errors.items():
         assert estimate.rmse <= record["target_rmse"], (part, estimate)
 
