@@ -4,19 +4,20 @@
 (``thaumatrope tune SCENE --write``), ``UNTUNED`` (one voxel, pre-integrated with 256 entries,
 termination at 0.99: the one choice every shipped scene took before it was tuned) and the
 sampling it has now (the tuned choice) are measured side by side in one run, as ``renderer.tune`` measures:
-the RMSE of the displayed 8-bit content and cue against the
-float64 reference on a fresh stratified ray sample (another seed than the tuning's), with its
-95% interval; the time on the caster of the content-and-cue march of one eye and of the
-content's march alone (the traditional condition's), round-robin, least of the rounds, on the
-clock ``renderer.tune.march_clock`` picks (process CPU time on llvmpipe).
+the RMSE of every displayed part (traditional, static, thaumatrope frames, fused) against the same
+frames from the float64 reference on fresh patches of both eyes (another seed than the tuning's),
+at the levels the tune record holds, with its 95% interval; the time on the caster of the
+content-and-cue march of one eye and of the content's march alone (the traditional condition's),
+round-robin, least of the rounds, on the clock ``renderer.tune.march_clock`` picks (process CPU
+time on llvmpipe).
 
 The study's cost: every protocol under ``protocols/`` (every scene, every condition, both eyes)
 renders one march per eye and stimulus, the content's alone for the traditional condition and
 content with cue for the others; summed with each scene's times, before and after. Scenes
 without a record (their volume is not on this machine) are left out of the sums and listed.
 
-How many rays: on ``RAY_STUDY_SCENE`` at its tuned sampling, the estimate and its interval from
-samples of ``RAY_COUNTS`` rays (each drawn afresh).
+How many pixels: on ``RAY_STUDY_SCENE`` at its tuned sampling, the estimate and its interval from
+patches of ``RAY_COUNTS`` scored pixels per eye (each drawn afresh).
 
 Writes ``results/bench_tuning.csv`` and ``bench_tuning_rays.csv`` and prints the Markdown tables
 of ``docs/benchmarks.md``.
@@ -30,21 +31,21 @@ import json
 import tomllib
 from pathlib import Path
 
-import numpy as np
-
 from benchmarks.timing import RESULTS, command_line, write_rows
 from renderer.raycast import GpuRayCaster
 from renderer.render import prepare_volume
 from renderer.scene import load_scene
 from renderer.tune import (
-    Estimate,
+    PARTS,
+    Levels,
     Sampling,
-    caster_images,
+    caster_patches,
     march_clock,
+    measure,
+    object_regions,
     part_inputs,
-    ray_sample,
-    reference_rays,
-    squared_errors,
+    patches_for,
+    truth_of,
 )
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -74,23 +75,28 @@ def with_cue_ms(scene, inputs, caster, clock) -> float:
     return 1000.0 * (clock() - start)
 
 
+def recorded_truth(scene, prepared, record: dict, rays: int, seed: int, caster):
+    """The reference's frames on fresh patches, at the levels the tune record holds."""
+    levels = Levels(**record["levels"])
+    brightness = {k: v for k, v in record["levels"].items() if k not in ("log_average", "dimming")}
+    patches = patches_for(scene, object_regions(scene, prepared, caster), rays, seed)
+    return truth_of(scene, prepared, patches, brightness, levels)[0], levels
+
+
 def measure_scene(path: Path, width: int, height: int, rays: int, rounds: int, caster) -> list[dict]:
     """Before and after on one scene: errors and both march times."""
     scene = load_scene(path)
     record = json.loads(scene.tuning.read_text())
     scene = dataclasses.replace(scene, camera=dataclasses.replace(scene.camera, width_px=width, height_px=height))
     prepared = prepare_volume(scene)
-    pixels = ray_sample(width, height, rays, SEED)
-    reference = reference_rays(scene, prepared, pixels, "left")
+    truth, levels = recorded_truth(scene, prepared, record, rays, SEED, caster)
     samplings = {"before": UNTUNED, "tuned": Sampling.of(scene)}
+    measured = measure(scene, prepared, caster, list(samplings.values()), truth, levels, rounds=rounds)
     _, clock = march_clock(caster)
-    rows, runs = [], []
-    for which, sampling in samplings.items():
+    rows = []
+    for (which, sampling), m in zip(samplings.items(), measured):
         applied = sampling.applied(scene)
         inputs = part_inputs(applied, prepared)
-        images = caster_images(applied, inputs, caster, "left")
-        flat = {part: image.reshape(-1, 4)[pixels].astype(np.float64) for part, image in images.items()}
-        errors = {part: Estimate.of(sq) for part, sq in squared_errors(flat, reference, scene).items()}
         rows.append(
             {
                 "scene": path.stem,
@@ -99,37 +105,29 @@ def measure_scene(path: Path, width: int, height: int, rays: int, rounds: int, c
                 "target": record["target_rmse"],
                 **{
                     f"{part}_{k}": round(getattr(e, k), 3)
-                    for part, e in errors.items()
+                    for part, e in m.errors.items()
                     for k in ("rmse", "low", "high")
                 },
-                "with_cue_ms": float("inf"),
-                "content_ms": float("inf"),
+                "with_cue_ms": round(m.ms, 2),
+                "content_ms": round(min(content_ms(applied, inputs, caster, clock) for _ in range(rounds)), 2),
             }
         )
-        runs.append((applied, inputs))
-    for _ in range(rounds):
-        for row, (applied, inputs) in zip(rows, runs):
-            row["with_cue_ms"] = min(row["with_cue_ms"], with_cue_ms(applied, inputs, caster, clock))
-            row["content_ms"] = min(row["content_ms"], content_ms(applied, inputs, caster, clock))
-    for row in rows:
-        row["with_cue_ms"], row["content_ms"] = round(row["with_cue_ms"], 2), round(row["content_ms"], 2)
     return rows
 
 
 def ray_study(path: Path, width: int, height: int, counts: tuple[int, ...], caster) -> list[dict]:
-    """The tuned sampling's estimate and interval at each ray count (each its own sample): how many make it stable."""
+    """The tuned sampling's estimate and interval at each pixel count (each its own patches): how many make it
+    stable."""
     scene = load_scene(path)
+    record = json.loads(scene.tuning.read_text())
     scene = dataclasses.replace(scene, camera=dataclasses.replace(scene.camera, width_px=width, height_px=height))
     prepared = prepare_volume(scene)
     inputs = part_inputs(scene, prepared)
-    images = caster_images(scene, inputs, caster, "left")
     rows = []
     for count in counts:
-        pixels = ray_sample(width, height, count, SEED + count)
-        reference = reference_rays(scene, prepared, pixels, "left")
-        flat = {part: image.reshape(-1, 4)[pixels].astype(np.float64) for part, image in images.items()}
-        for part, sq in squared_errors(flat, reference, scene).items():
-            e = Estimate.of(sq)
+        truth, levels = recorded_truth(scene, prepared, record, count, SEED + count, caster)
+        images = caster_patches(scene, inputs, caster, truth.patches)
+        for part, e in truth.errors(images, levels, scene.pipeline, 0.95).items():
             rows.append(
                 {
                     "scene": path.stem,
@@ -194,23 +192,23 @@ def main(argv: list[str] | None = None) -> int:
     study = ray_study(PROTOCOLS / "scenes" / RAY_STUDY_SCENE, width, height, RAY_COUNTS, caster)
     write_rows(RESULTS / "bench_tuning_rays.csv", study)
     print(
-        f"\nrays against the estimate, {RAY_STUDY_SCENE} at its tuned sampling:\n\n| rays | part | RMSE | 95% interval "
-        "| half-width |\n|---|---|---|---|---|"
+        f"\nscored pixels against the estimate, {RAY_STUDY_SCENE} at its tuned sampling:\n\n"
+        "| pixels | part | RMSE | 95% interval | half-width |\n|---|---|---|---|---|"
     )
     for row in study:
         print(
             f"| {row['rays']} | {row['part']} | {row['rmse']:.2f} | [{row['low']:.2f}, {row['high']:.2f}] | "
             f"{row['half_width_percent']:.0f}% |"
         )
-    print("\n| scene | sampling | | content RMSE [95%] | cue RMSE [95%] | ms content + cue | ms content |")
-    print("|---|---|---|---|---|---|---|")
+    print("\n| scene | sampling | | " + " | ".join(f"{part} RMSE [95%]" for part in PARTS)
+          + " | ms content + cue | ms content |")
+    print("|---|---|---|" + "---|" * len(PARTS) + "---|---|")
     for row in rows:
-        print(
-            f"| {row['scene']} | {row['which']} | {row['sampling']} | {row['content_rmse']:.2f} "
-            f"[{row['content_low']:.2f}, {row['content_high']:.2f}] "
-            f"| {row['cue_rmse']:.2f} [{row['cue_low']:.2f}, {row['cue_high']:.2f}] | {row['with_cue_ms']:.1f} | "
-            f"{row['content_ms']:.1f} |"
+        errors = " | ".join(
+            f"{row[f'{part}_rmse']:.2f} [{row[f'{part}_low']:.2f}, {row[f'{part}_high']:.2f}]" for part in PARTS
         )
+        print(f"| {row['scene']} | {row['which']} | {row['sampling']} | {errors} | {row['with_cue_ms']:.1f} | "
+              f"{row['content_ms']:.1f} |")
     costs, untuned = study_cost(rows)
     print("\n| protocol | ms before | ms tuned | saved |")
     print("|---|---|---|---|")
