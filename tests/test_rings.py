@@ -12,10 +12,10 @@ import pytest
 from renderer.camera import EYES
 from renderer.render import prepare_volume
 from renderer.rings import RING_MARGIN, ring_density, ring_excess
-from renderer.scene import load_scene
+from renderer.scene import load_scene, scene_from_dict
 from renderer.stimulus import build_stimulus, render_intermediates
 from renderer.thaumatrope import time_averaged
-from renderer.tune import Sampling
+from renderer.tune import Sampling, sampling_warning
 
 SCENES = Path(__file__).resolve().parent.parent / "protocols" / "scenes"
 H, W = 120, 160
@@ -69,7 +69,8 @@ def frames_of(scene, caster) -> tuple[dict, dict]:
 
 
 SIZE = (192, 144)
-CONVERGED = Sampling(0.25, False, 4096, 0.999)
+#: Converged for ring counts: at 1/4 voxel the dense cue still shows post-classification's wood grain.
+CONVERGED = Sampling(0.0625, False, 4096, 0.999)
 
 
 @pytest.fixture(scope="module")
@@ -113,3 +114,56 @@ def test_coarse_post_classified_cue_shows_as_rings(shaded, caster):
     images, regions = frames_of(Sampling(4.0, False, 4096, 0.99).applied(scene), caster)
     excess = excess_of(images, converged, regions)
     assert min(excess.values()) > 5 * RING_MARGIN, excess
+
+
+def anisotropic_head(folder: Path) -> Path:
+    """A head-sized phantom sampled at 4 x 4 x 5 mm with tilted axes (a NIfTI, 12 degrees about
+    x): a skull-like shell and a brain-like core with smooth folds, defined in mm, so that only
+    the sampling of the field is anisotropic."""
+    import nibabel as nib
+
+    shape = (48, 48, 38)  # x, y, z voxels: 192 x 192 x 190 mm
+    spacing = np.array([4.0, 4.0, 5.0])
+    axes = [(np.arange(n) - (n - 1) / 2) * s for n, s in zip(shape, spacing)]
+    x, y, z = np.meshgrid(*axes, indexing="ij")
+    r = np.sqrt((x / 80) ** 2 + (y / 90) ** 2 + (z / 75) ** 2)
+    folds = 0.5 + 0.5 * np.sin(x / 9.0) * np.sin(y / 11.0) * np.cos(z / 10.0)
+    data = 0.9 * np.exp(-((r - 0.95) ** 2) / (2 * 0.05**2)) + 0.55 * folds * (r < 0.8)
+    c, s = np.cos(np.radians(12.0)), np.sin(np.radians(12.0))
+    affine = np.eye(4)
+    affine[:3, :3] = np.array([[1, 0, 0], [0, c, -s], [0, s, c]]) @ np.diag(spacing)
+    path = folder / "head_445.nii.gz"
+    nib.save(nib.Nifti1Image(data.astype(np.float32), affine), str(path))
+    return path
+
+
+def test_anisotropic_voxels_do_not_streak_at_the_default_step_or_warn(tmp_path, caster):
+    """4 x 4 x 5 mm voxels with tilted axes, shaded. Pre-integrated at its default step (one
+    voxel of the smallest spacing): every condition's ring excess over a 1/16-voxel rendering
+    within RING_MARGIN. Post-classified at its default (half a voxel) the static stimulus
+    streaks (the dense cue's wood grain, which the mask amplifies): ``stimulus`` warns."""
+    document = {
+        "volume": {"path": str(anisotropic_head(tmp_path))},
+        "window": {"mode": "fixed", "low": 0.0, "high": 1.0},
+        "transfer_function": {
+            "points": [[0.0, 0, 0, 0, 0], [0.3, 0.6, 0.4, 0.4, 0.0], [0.5, 0.8, 0.7, 0.6, 0.02], [1.0, 1, 1, 0.9, 0.3]],
+            "preintegrated": True,
+        },
+        "shading": {"enabled": True},
+        "render": {"width": SIZE[0], "height": SIZE[1]},
+        "view": {"azimuth": 25, "elevation": 15},
+        "thaumatrope": {"penetration": 0.1},  # 2% of 192 mm is under one 4 mm reference step: Eq. 2 refuses it
+    }
+    scene = scene_from_dict(document, source=tmp_path / "head.toml")
+    assert np.allclose(prepare_volume(scene).volume.spacing, (4.0, 4.0, 5.0)) and scene.step == 1.0
+    images, regions = frames_of(scene, caster)
+    converged, _ = frames_of(CONVERGED.applied(scene), caster)
+    excess = excess_of(images, converged, regions)
+    assert max(excess.values()) <= RING_MARGIN, excess
+    document["transfer_function"]["preintegrated"] = False
+    post = scene_from_dict(document, source=tmp_path / "head.toml")
+    assert post.step == 0.5
+    streaked = excess_of(frames_of(post, caster)[0], converged, regions)
+    assert streaked["static"] > streaked["traditional"] + RING_MARGIN, streaked
+    note = sampling_warning(post, lambda: caster)
+    assert note is not None and "untuned sampling step 0.5 post-classified" in note and "static" in note
