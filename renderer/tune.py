@@ -690,9 +690,14 @@ def estimated_error(scene: Scene, caster, prepared: PreparedVolume | None = None
     prepared = prepared or prepare_volume(scene)
     settings = scene.pipeline
     brightness = {"key": settings.key, "fill": 0.0, "gain": 1.0, "feature_weight": 1.0}
-    patches = patches_for(scene, object_regions(scene, prepared, caster), rays, 0)
+    inputs = part_inputs(scene, prepared)
+    whole = {eye: caster_images(scene, inputs, caster, eye) for eye in EYES}  # one march per eye serves both
+    regions = {eye: support_region([whole[eye]["content"][..., 3], whole[eye]["cue"][..., 3]], 0) for eye in EYES}
+    patches = patches_for(scene, regions, rays, 0)
     truth, levels = truth_of(scene, prepared, patches, brightness)
-    images = caster_patches(scene, part_inputs(scene, prepared), caster, patches)
+    images = {
+        eye: {part: patches[eye].cut(image).astype(np.float64) for part, image in whole[eye].items()} for eye in EYES
+    }
     return truth.errors(images, levels, settings, DEFAULT_CONFIDENCE)
 
 

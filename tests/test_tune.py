@@ -366,7 +366,8 @@ def test_every_tuned_study_scene_stays_within_its_target(path, caster):
     sampling at the recorded levels: every displayed part within the record's target."""
     scene = load_scene(path)
     if scene.tuning is None:
-        assert "keeps the renderer's defaults" in path.read_text()  # untuned only with its reason
+        text = path.read_text()
+        assert "keeps the renderer's defaults" in text or "Sampling is not tuned:" in text  # only with its reason
         return
     record = json.loads(scene.tuning.read_text())
     assert record["chosen"] == dataclasses.asdict(Sampling.of(scene))
