@@ -55,7 +55,7 @@ QUICK = (128, 96, 1024, 2)
 #: The sampling every shipped scene had before it was tuned.
 UNTUNED = Sampling(1.0, True, 256, 0.99)
 SEED = 101
-RAY_STUDY_SCENE = "engine_A.toml"
+RAY_STUDY_SCENE = "shells_A.toml"
 RAY_COUNTS = (256, 1024, 4096, 16384)
 
 

@@ -34,7 +34,7 @@ rays: :data:`PATCH_INNER` pixels square, each rendered with a margin of
 mask of the inner pixels equals the whole image's exactly (tested). The patches lie on a
 stratified grid over the object's rows and columns in each eye (one patch drawn at random in
 each cell), so they cover the object as scattered rays did; the rendered rays are
-``(1 + 2 margin / inner)^2`` = 1.56 times the scored pixels. Pixels are scored where the
+``(1 + 2 margin / inner)^2`` = 2.25 times the scored pixels. Pixels are scored where the
 reference content or cue is more opaque than ``FOREGROUND_OPACITY`` (the object's pixels).
 Each image is in 8-bit units; the candidate is rounded as a display shows it, the reference is
 not. The error is the RMSE over the scored pixels and the three channels.
