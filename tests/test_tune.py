@@ -362,20 +362,27 @@ SHIPPED = sorted(SCENES.glob("*.toml"))
 
 @pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])
 def test_every_tuned_study_scene_stays_within_its_target(path, caster):
-    """Fresh patches (another seed than the tuning's two) at the tuned size, the scene's own
-    sampling at the recorded levels: every displayed part within the record's target."""
+    """Every tuned scene takes its record's choice, which met the target on the tuning's
+    patches and on the fresh ones of its check. The phantoms, measured again on fresh patches
+    (another seed than the tuning's two) at the tuned size and the recorded levels: every
+    displayed part within the target (the scans' re-measurement is ``benchmarks.tuning``: a
+    few patches of a scan cost tens of seconds here)."""
     scene = load_scene(path)
+    text = path.read_text()
     if scene.tuning is None:
-        text = path.read_text()
         assert "keeps the renderer's defaults" in text or "Sampling is not tuned:" in text  # only with its reason
         return
     record = json.loads(scene.tuning.read_text())
     assert record["chosen"] == dataclasses.asdict(Sampling.of(scene))
+    chosen = next(row for row in record["candidates"] if all(row[k] == v for k, v in record["chosen"].items()))
+    assert chosen["meets_target"] and max(record["check_fresh_patches"].values()) <= record["target_rmse"]
+    if "phantom" not in scene.volume:
+        return
     scene = small(scene, *record["size"])
     prepared = prepare_volume(scene)
     levels = Levels(**record["levels"])
     brightness = {k: v for k, v in record["levels"].items() if k not in ("log_average", "dimming")}
-    truth, _ = truth_of(scene, prepared, patches_for(scene, object_regions(scene, prepared, caster), 512, 7),
+    truth, _ = truth_of(scene, prepared, patches_for(scene, object_regions(scene, prepared, caster), 1024, 7),
                         brightness, levels)
     (measurement,) = measure(scene, prepared, caster, [Sampling.of(scene)], truth, levels, rounds=0)
     for part, estimate in measurement.errors.items():
