@@ -751,7 +751,7 @@ def chart(result: TuneResult, path: Path) -> Path:
         axis.xaxis.set_major_formatter(plain)
         axis.xaxis.set_minor_formatter(plain)
         axis.yaxis.set_major_formatter(plain)
-        axis.set_xlabel(f"ms per eye ({result.clock}), content and cue in one march (least of the rounds)")
+        axis.set_xlabel(f"ms per eye ({result.clock}), content and cue, one march")
         axis.set_title(part)
         axis.grid(True, which="both", alpha=0.3)
     axes[0].set_ylabel("RMSE of the displayed 8-bit frames over the object (codes)")
