@@ -815,9 +815,15 @@ def sampling_warning(scene: Scene, caster_factory=None) -> str | None:
     """
     fix = f"run `thaumatrope tune {scene.source or scene.name} --write`"
     if scene.tuning is None:
-        if caster_factory is None:
-            return None
-        estimates = estimated_error(scene, caster_factory())
+        camera = scene.camera
+        if caster_factory is None or min(camera.width_px, camera.height_px) < PATCH_INNER + 2 * patch_margin(
+            scene.pipeline
+        ):
+            return None  # nothing to measure with, or an image smaller than a patch
+        try:
+            estimates = estimated_error(scene, caster_factory())
+        except InputError:
+            return None  # a scene the stimulus refuses: it names the problem itself
         worst, part = max((e.high, part) for part, e in estimates.items())
         if worst <= DEFAULT_ERROR:
             return None
