@@ -1,4 +1,4 @@
-"""Pre-integration against Engel's closed form on an analytic phantom: where its error comes from.
+"""Pre-integration and post-classification against Engel's closed form on an analytic phantom.
 
 ``python -m benchmarks.preintegration``. The phantom is a linear ramp along x (value
 ``i / (nx - 1)`` at lattice column i, the same on every row and slice), so trilinear
@@ -13,12 +13,10 @@ along y and z start or end inside the material.
 
 Each sampling is marched by ``renderer.reference`` (the float64 twin of the shader) on one
 image, no shading, and compared per pixel with the closed form. For pre-integration the
-error is split in two, both from the same closed form:
-
-- ``ends``: the closed form over the segments the march composites (from its first sample to
-  its last) against the whole chord: what the march leaves out;
-- ``table``: the march against the closed form over those same segments: what the table
-  (``transfer.preintegration_table``, read bilinearly) gets wrong.
+error is also given without the march's *ends* (the closed form over the whole segments the
+march takes, from its first sample to its last, against the whole chord): what the march
+would lose if it composited whole segments only. It composites the two parts of a segment at
+the chord's ends too (``raycast.frag.glsl``: composite_ends), so its error is the table's.
 
 Errors are RMSE over the pixels that hit the box, in 8-bit units of the associated colour
 (no tone mapping), the largest channel.
@@ -98,13 +96,17 @@ def closed_form_opacity(s_front, s_back, length_mm, d0_mm) -> np.ndarray:
     return 1.0 - np.exp(-depth)
 
 
-def errors(folder: Path, step: float, preintegrated: bool, table_size: int) -> dict[str, float]:
+def errors(folder: Path, step: float, preintegrated: bool, table_size: int, caster=None) -> dict[str, float]:
     """RMSE (8-bit, largest channel) of one sampling against the closed form; for
-    pre-integration also the ``ends`` and ``table`` parts."""
+    pre-integration also ``whole_segments_only``: the closed form over the whole segments
+    against the whole chord. ``caster``: a ``GpuRayCaster`` marches instead of the reference."""
     scene = ramp_scene(folder, step, preintegrated, table_size)
     prepared = prepare_volume(scene)
     inputs = march_inputs(scene, prepared)
-    rgba, _ = render_reference_pixels(inputs, scene.camera, "left", None)
+    if caster is None:
+        rgba, _ = render_reference_pixels(inputs, scene.camera, "left", None)
+    else:
+        rgba = caster.render(inputs, scene.camera, "left")[0].reshape(-1, 4).astype(np.float64)
     origin, directions = scene.camera.pixel_rays("left")
     directions = directions.reshape(-1, 3)
     o_t, d_t, t_box, t_enter, t_stop, _, _ = ray_intervals(inputs, origin, directions)
@@ -129,10 +131,9 @@ def errors(folder: Path, step: float, preintegrated: bool, table_size: int) -> d
         segments = np.maximum(np.floor((t_stop + END_TOLERANCE * dt - first) / dt), 0.0)
         last = first + segments * dt
         covered = closed_form_opacity(value(first), value(last), last - first, d0)
-        out["ends"] = float(np.sqrt(np.mean((255.0 * COLOUR.max() * (covered - exact))[hit] ** 2)))
-        out["table"] = rmse(covered)
+        out["whole_segments_only"] = float(np.sqrt(np.mean((255.0 * COLOUR.max() * (covered - exact))[hit] ** 2)))
     # colour check: the associated colour is COLOUR * alpha for a one-colour function
-    assert np.allclose(rgba[:, :3], rgba[:, 3:4] * COLOUR, atol=1e-9)
+    assert np.allclose(rgba[:, :3], rgba[:, 3:4] * COLOUR, atol=1e-9 if caster is None else 1e-5)
     return out
 
 
@@ -140,16 +141,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.parse_args()
     with tempfile.TemporaryDirectory() as folder:
-        print("step  post 4096  pre 256 (ends, table)  pre 1024 (ends, table)")
+        print("step  post 4096  pre 256  pre 1024  whole segments only")
         for step in STEPS:
             post = errors(Path(folder), step, False, 4096)
             pre = errors(Path(folder), step, True, 256)
             fine = errors(Path(folder), step, True, 1024)
             print(
-                f"{step:4g}  {post['total']:9.3f}  {pre['total']:7.3f} ({pre['ends']:.3f}, {pre['table']:.3f})"
-                f"  {fine['total']:8.3f} ({fine['ends']:.3f}, {fine['table']:.3f})"
+                f"{step:4g}  {post['total']:9.3f}  {pre['total']:7.3f}  {fine['total']:8.3f}  "
+                f"{pre['whole_segments_only']:8.3f}"
             )
-
 
 if __name__ == "__main__":
     main()

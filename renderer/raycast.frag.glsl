@@ -6,11 +6,13 @@
 // one piece per stage, raycast_<stage>_<mode>.glsl, in place of the placeholder line below, each
 // defining that stage's functions:
 //   classify   (post, preintegrated): segment_length_mm(), skippable_steps(steps_to_exit),
-//              segment_front(p), classify(table, light, front, back)
+//              segment_front(p), classify(table, light, front, back),
+//              classify_part(table, light, front, back, fraction)
 //   light      (none, occlusion): light_factors(p)
 //   composite  (content, with_cue): march_end(t_exit, t_content_stop),
 //              marching(acc, acc_cue, t_end, t_content_stop),
-//              composite(acc, acc_cue, lit, front, back, t_end, t_content_stop), write_cue(acc_cue)
+//              composite(acc, acc_cue, lit, front, back, t_end, t_content_stop),
+//              composite_part(acc, acc_cue, lit, front, back, fraction, content, cue), write_cue(acc_cue)
 //   count      (none, samples): count_brick_test(), count_sample(lit, front, back), write_counts()
 // A mode is chosen when the program is assembled, so each combination compiles to its own
 // straight code, without a branch on a mode. "#define CUT_COUNT n" and "#define PROBE_COUNT n"
@@ -77,6 +79,33 @@ float bricks_exit(ivec3 brick, int side, bvec3 backwards, vec3 ob, vec3 db_inv) 
 
 $pieces
 
+// The index of a ray's last whole segment, for a march that ends at `t_end` (tolerance
+// included): the largest k whose segment, from t_box + (k + jitter) step, ends by `t_end`,
+// computed as the march computes it.
+float last_segment(float t_end, float t_box, float jitter) {
+    float k = floor((t_end - t_box) / step_mm - jitter) - 1.0;
+    if (t_box + (k + 1.0 + jitter) * step_mm + step_mm <= t_end) k += 1.0;
+    if (t_box + (k + jitter) * step_mm + step_mm > t_end) k -= 1.0;
+    return k;
+}
+
+// A segment's parts at the ray's ends (segments only: a point has none): from `t_from` to
+// `t_to`, each image (the content ends at `content_to`, the cue at `to`) to its own end.
+void composite_ends(inout vec4 acc, inout vec4 acc_cue, vec3 o, vec3 d, float t_from, float t_to, float content_to) {
+    vec4 closed = vec4(1.0);  // an image already closed: composite_part leaves it alone
+    float front = sample_value(o + t_from * d);
+    if (t_to > t_from) {
+        vec3 p_to = o + t_to * d;
+        composite_part(acc, acc_cue, light_factors(p_to), front, sample_value(p_to), (t_to - t_from) / step_mm,
+                       content_to == t_to, true);
+    }
+    if (content_to != t_to && content_to > t_from) {
+        vec3 p_to = o + content_to * d;
+        composite_part(acc, closed, light_factors(p_to), front, sample_value(p_to),
+                       (content_to - t_from) / step_mm, true, false);
+    }
+}
+
 void main() {
     vec2 pixel = gl_FragCoord.xy / image_size_px;              // (0, 0) bottom left
     vec3 screen_point = vec3((pixel - 0.5) * screen_size_mm, screen_z_mm);
@@ -120,6 +149,12 @@ void main() {
     vec4 acc_cue = vec4(0.0);
     float t = t_box + (float(k) + jitter) * step_mm;
     float front;
+    // Segments run between samples; the ray's pieces before its first sample and after its
+    // last are parts of a segment, composited at their length (pre-integrated only).
+    float t_march_end = t_stop - end_tolerance;
+    float t_content_end = t_content_stop - end_tolerance;
+    if (segment_mm > 0.0 && t_march_end > t_enter)
+        composite_ends(acc, acc_cue, o, d, t_enter, min(t, t_march_end), min(t, t_content_end));
     // The ray in brick coordinates: brick b spans [b, b + 1) along each axis.
     vec3 to_bricks = vec3(volume_dims) / float(brick_size);
     vec3 ob = o * to_bricks - 0.5 / float(brick_size);
@@ -177,6 +212,22 @@ void main() {
             k += 1;
             t = t_box + (float(k) + jitter) * step_mm;
         } while (k < k_limit && t + segment_mm <= t_stop && t <= exit_t && marching(acc, acc_cue, t + segment_mm, t_content_stop));
+    }
+    if (segment_mm > 0.0) {
+        float first = max(ceil((t_enter - t_box) / step_mm - jitter), 0.0);
+        float march_last = last_segment(t_stop, t_box, jitter);
+        float content_last = last_segment(t_content_stop, t_box, jitter);
+        // From the last whole segment's end, or from the first sample when there is none.
+        float t_first = t_box + (first + jitter) * step_mm;
+        float march_from = march_last >= first ? t_box + (march_last + jitter) * step_mm + step_mm : t_first;
+        float content_from = content_last >= first ? t_box + (content_last + jitter) * step_mm + step_mm : t_first;
+        if (march_from == content_from)
+            composite_ends(acc, acc_cue, o, d, march_from, t_march_end, t_content_end);
+        else {
+            vec4 closed = vec4(1.0);
+            composite_ends(closed, acc_cue, o, d, march_from, t_march_end, t_march_end);
+            composite_ends(acc, closed, o, d, content_from, t_content_end, t_content_end);
+        }
     }
     write_cue(acc_cue);
     vec2 probe_seen = vec2(0.0);

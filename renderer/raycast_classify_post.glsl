@@ -15,3 +15,6 @@ vec4 classify(sampler2D table, float light, float front, float back) {
     vec4 entry = textureLod(table, vec2(back, 0.5), 0.0);
     return vec4(entry.rgb * entry.a * light, entry.a);
 }
+
+// A point has no parts: the march takes none (segment_length_mm() is 0).
+vec4 classify_part(sampler2D table, float light, float front, float back, float fraction) { return vec4(0.0); }

@@ -16,3 +16,14 @@ vec4 classify(sampler2D table, float light, float front, float back) {
     segment.rgb *= light;
     return segment;
 }
+
+// The same for a part of a step (the ray's ends): `fraction` of the segment's length, its
+// opacity corrected to that length (a whole segment's transmittance taken as at least 1e-6,
+// so that float rounding of an opaque entry does not decide the part's), its colour in
+// proportion (exact for one colour).
+vec4 classify_part(sampler2D table, float light, float front, float back, float fraction) {
+    vec4 segment = textureLod(table, vec2(front, back), 0.0);
+    float alpha = 1.0 - pow(max(1.0 - segment.a, 1e-6), fraction);
+    segment.rgb *= (segment.a > 0.0 ? alpha / segment.a : fraction) * light;
+    return vec4(segment.rgb, alpha);
+}

@@ -11,5 +11,12 @@ void composite(inout vec4 acc, inout vec4 acc_cue, vec2 lit, float front, float 
     acc += (1.0 - acc.a) * classify(classification, lit.x, front, back);
 }
 
+// Composites a part of a step into the content, if `content` and still open (`cue` is unused).
+void composite_part(inout vec4 acc, inout vec4 acc_cue, vec2 lit, float front, float back, float fraction,
+                    bool content, bool cue) {
+    if (content && acc.a < termination_opacity)
+        acc += (1.0 - acc.a) * classify_part(classification, lit.x, front, back, fraction);
+}
+
 // No cue image.
 void write_cue(vec4 acc_cue) {}

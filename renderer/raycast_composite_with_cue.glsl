@@ -17,4 +17,13 @@ void composite(inout vec4 acc, inout vec4 acc_cue, vec2 lit, float front, float 
         acc_cue += (1.0 - acc_cue.a) * classify(cue_classification, lit.y, front, back);
 }
 
+// Composites a part of a step into the content (`content`) and the cue (`cue`) where still open.
+void composite_part(inout vec4 acc, inout vec4 acc_cue, vec2 lit, float front, float back, float fraction,
+                    bool content, bool cue) {
+    if (content && acc.a < termination_opacity)
+        acc += (1.0 - acc.a) * classify_part(classification, lit.x, front, back, fraction);
+    if (cue && acc_cue.a < termination_opacity)
+        acc_cue += (1.0 - acc_cue.a) * classify_part(cue_classification, lit.y, front, back, fraction);
+}
+
 void write_cue(vec4 acc_cue) { out_cue = acc_cue; }

@@ -18,6 +18,10 @@ from renderer.jitter import pixel_jitter
 from renderer.march import END_TOLERANCE, PROBE_COLOURS, MarchInputs, check_inputs
 from renderer.transfer import nearest_entry
 
+#: The least transmittance of a whole pre-integrated segment when a part of it is taken
+#: (``raycast_classify_preintegrated.glsl``: classify_part).
+PART_TRANSMITTANCE = 1e-6
+
 
 def trilinear(volume: np.ndarray, p: np.ndarray) -> np.ndarray:
     """Sample a (nz, ny, nx) volume at texture coordinates ``p`` (k, 3), clamp to edge."""
@@ -118,15 +122,45 @@ def render_reference_pixels(
         jitter = pixel_jitter(camera.width_px, camera.height_px, inputs.jitter_seed).ravel()
     if pixels is not None:
         directions, jitter = directions[pixels], jitter[pixels]
-    o_t, d_t, t_box, t_enter, t_stop, _, probe_index = ray_intervals(inputs, origin, directions)
+    o_t, d_t, t_box, t_enter, t_end, _, probe_index = ray_intervals(inputs, origin, directions)
     n_rays = len(directions)
     dt = inputs.step_mm
-    t_stop = t_stop + END_TOLERANCE * dt
+    t_stop = t_end + END_TOLERANCE * dt
     k = np.maximum(np.ceil((t_enter - t_box) / dt - jitter), 0.0)
+    k_first = k.copy()
+    first = t_box + (k + jitter) * dt
     colour = np.zeros((n_rays, 3))
     alpha = np.zeros(n_rays)
     visible = np.zeros(n_rays, dtype=np.int64)
-    active = np.isfinite(t_box) & (t_box + (k + jitter) * dt <= t_stop)
+    active = np.isfinite(t_box) & (first <= t_stop)
+
+    def composite_part(rays: np.ndarray, t_from: np.ndarray, t_to: np.ndarray) -> None:
+        """Pre-integrated: the part of a segment from ``t_from`` to ``t_to`` (the ray's ends),
+        its table entry's opacity corrected to that length (the whole segment's transmittance
+        taken as at least ``PART_TRANSMITTANCE``, as the shader does) and its colour in proportion."""
+        rays = rays[(t_to[rays] > t_from[rays]) & (alpha[rays] < inputs.termination_opacity)]
+        if rays.size == 0:
+            return
+        t_from, t_to = t_from[rays], t_to[rays]
+        p_to = o_t + t_to[:, None] * d_t[rays]
+        sample = _interp_2d(inputs.classification, trilinear(inputs.values, o_t + t_from[:, None] * d_t[rays]),
+                            trilinear(inputs.values, p_to))
+        fraction = (t_to - t_from) / dt
+        a = 1.0 - np.power(np.maximum(1.0 - sample[:, 3], PART_TRANSMITTANCE), fraction)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            scale = np.where(sample[:, 3] > 0, a / sample[:, 3], fraction)
+        rgb = sample[:, :3] * scale[:, None]
+        if inputs.light_occlusion is not None:
+            occlusion = trilinear(inputs.light_occlusion, p_to + inputs.light_offset)
+            rgb = rgb * (inputs.ambient + inputs.diffuse * (1.0 - occlusion))[:, None]
+        transmittance = 1.0 - alpha[rays]
+        colour[rays] += transmittance[:, None] * rgb
+        alpha[rays] += transmittance * a
+
+    if inputs.preintegrated:  # the piece before the first sample
+        entering = np.flatnonzero(np.isfinite(t_box) & (t_end > t_enter))
+        composite_part(entering, t_enter, np.minimum(first, t_end))
+        active &= alpha < inputs.termination_opacity  # the march tests before its first segment too
     front = None
     if inputs.preintegrated and np.any(active):
         front = np.zeros(n_rays)
@@ -162,6 +196,13 @@ def render_reference_pixels(
         k[idx] += 1
         still = (alpha[idx] < inputs.termination_opacity) & (t_box[idx] + (k[idx] + jitter[idx]) * dt <= t_stop[idx])
         active[idx[~still]] = False
+    if inputs.preintegrated:  # the piece after the last whole segment (the march's own test decides which)
+        with np.errstate(invalid="ignore"):
+            m = np.floor((t_stop - t_box) / dt - jitter) - 1.0
+            m = np.where(t_box + (m + 1.0 + jitter) * dt + dt <= t_stop, m + 1.0, m)
+            m = np.where(t_box + (m + jitter) * dt + dt > t_stop, m - 1.0, m)
+        leaving = np.flatnonzero(np.isfinite(t_box) & np.isfinite(t_stop))
+        composite_part(leaving, np.where(m >= k_first, t_box + (m + jitter) * dt + dt, first), t_end)
     probe = np.zeros((n_rays, 2))
     hit = probe_index >= 0
     visibility = 1.0 - alpha[hit]

@@ -1,5 +1,5 @@
-"""The pre-integrated table against Engel, Kraus and Ertl's closed form (benchmarks/preintegration.py):
-where pre-integration's error comes from."""
+"""Pre-integration against Engel, Kraus and Ertl's closed form (benchmarks/preintegration.py): the
+table, and the march with the parts of a segment at the chord's ends."""
 
 from __future__ import annotations
 
@@ -31,11 +31,19 @@ def test_table_entries_agree_with_the_closed_form():
     np.testing.assert_allclose(table[..., :3], table[..., 3:4] * COLOUR, atol=1e-12)
 
 
-def test_the_march_ends_not_the_table_make_pre_integration_less_accurate(tmp_path):
-    """On the ramp phantom at step 1: the table's part of the error is under 0.1 codes, the
-    ends the march leaves out (its first and last partial segments) nearly all of it, and
-    more than post-classification's whole error."""
-    pre = errors(tmp_path, 1.0, True, 256)
-    post = errors(tmp_path, 1.0, False, 4096)
-    assert pre["table"] < 0.1 < post["total"] < pre["ends"]
-    assert abs(pre["total"] - pre["ends"]) < 0.1 * pre["total"]
+def test_pre_integrated_march_is_exact_to_its_table_at_every_step(tmp_path):
+    """On the ramp phantom, material meeting the box: the pre-integrated march (the ends'
+    parts included) within 0.05 codes of the closed form at steps 1/4 to 4, where
+    post-classification errs 0.9 codes and more, and whole segments alone would err more than
+    post-classification (the ends are about one step of material per ray)."""
+    for step in (0.25, 1.0, 4.0):
+        pre = errors(tmp_path, step, True, 256)
+        post = errors(tmp_path, step, False, 4096)
+        assert pre["total"] < 0.05 and 0.9 < post["total"] < pre["whole_segments_only"], (step, pre, post)
+
+
+def test_the_caster_is_as_exact_as_the_reference(tmp_path, caster):
+    """The shader's march on the ramp phantom (float32): within 0.15 codes of the closed form at
+    steps 1/2 and 2, pre-integrated, where post-classification errs 1.8 and 7.6."""
+    for step in (0.5, 2.0):
+        assert errors(tmp_path, step, True, 256, caster)["total"] < 0.15
