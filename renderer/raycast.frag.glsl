@@ -95,14 +95,14 @@ void composite_ends(inout vec4 acc, inout vec4 acc_cue, vec3 o, vec3 d, float t_
     vec4 closed = vec4(1.0);  // an image already closed: composite_part leaves it alone
     float front = sample_value(o + t_from * d);
     if (t_to > t_from) {
-        vec3 p_to = o + t_to * d;
-        composite_part(acc, acc_cue, light_factors(p_to), front, sample_value(p_to), (t_to - t_from) / step_mm,
+        vec2 lit = light_factors(o + 0.5 * (t_from + t_to) * d);  // a part's light: at its midpoint
+        composite_part(acc, acc_cue, lit, front, sample_value(o + t_to * d), (t_to - t_from) / step_mm,
                        content_to == t_to, true);
     }
     if (content_to != t_to && content_to > t_from) {
-        vec3 p_to = o + content_to * d;
-        composite_part(acc, closed, light_factors(p_to), front, sample_value(p_to),
-                       (content_to - t_from) / step_mm, true, false);
+        vec2 lit = light_factors(o + 0.5 * (t_from + content_to) * d);
+        composite_part(acc, closed, lit, front, sample_value(o + content_to * d), (content_to - t_from) / step_mm,
+                       true, false);
     }
 }
 
@@ -205,7 +205,7 @@ void main() {
             float t_end = t + segment_mm;
             vec3 p_end = o + t_end * d;
             float back = sample_value(p_end);
-            vec2 lit = light_factors(p_end);
+            vec2 lit = light_factors(o + (t + 0.5 * segment_mm) * d);  // a segment's light: at its midpoint
             count_sample(lit, front, back);
             composite(acc, acc_cue, lit, front, back, t_end, t_content_stop);
             front = back;

@@ -151,7 +151,8 @@ def render_reference_pixels(
             scale = np.where(sample[:, 3] > 0, a / sample[:, 3], fraction)
         rgb = sample[:, :3] * scale[:, None]
         if inputs.light_occlusion is not None:
-            occlusion = trilinear(inputs.light_occlusion, p_to + inputs.light_offset)
+            middle = o_t + (0.5 * (t_from + t_to))[:, None] * d_t[rays]  # the part's light: at its midpoint
+            occlusion = trilinear(inputs.light_occlusion, middle + inputs.light_offset)
             rgb = rgb * (inputs.ambient + inputs.diffuse * (1.0 - occlusion))[:, None]
         transmittance = 1.0 - alpha[rays]
         colour[rays] += transmittance[:, None] * rgb
@@ -177,17 +178,19 @@ def render_reference_pixels(
             active[idx[~inside]] = False
             idx, t = idx[inside], t_back[inside]
             p = o_t + t[:, None] * d_t[idx]
+            lit_at = o_t + (t - 0.5 * dt)[:, None] * d_t[idx]  # the segment's light: at its midpoint
             back = trilinear(inputs.values, p)
             sample = _interp_2d(inputs.classification, front[idx], back)
             front[idx] = back
             rgb, a = sample[:, :3], sample[:, 3]
         else:
-            p = o_t + t[:, None] * d_t[idx]
+            p = lit_at = o_t + t[:, None] * d_t[idx]
             sample = _nearest_1d(inputs.classification, trilinear(inputs.values, p))
             a = sample[:, 3]
             rgb = sample[:, :3] * a[:, None]
         if inputs.light_occlusion is not None:
-            light = inputs.ambient + inputs.diffuse * (1.0 - trilinear(inputs.light_occlusion, p + inputs.light_offset))
+            occlusion = trilinear(inputs.light_occlusion, lit_at + inputs.light_offset)
+            light = inputs.ambient + inputs.diffuse * (1.0 - occlusion)
             rgb = rgb * light[:, None]
         transmittance = 1.0 - alpha[idx]
         visible[idx] += a > 0
