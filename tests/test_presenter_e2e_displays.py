@@ -218,7 +218,8 @@ def test_display_check_verdicts_name_the_criterion_and_the_override_travels_into
     from analysis.data import load_trials
     from analysis.report import _study_section
 
-    result = SimpleNamespace(data=load_trials(data), tables=[], figures=[], models=[], response_times=pd.DataFrame())
+    result = SimpleNamespace(data=load_trials(data), tables=[], figures=[], models=[], across=[],
+                             response_times=pd.DataFrame())
     section = _study_section(result, tmp_path)  # the report's part on this study
     assert f"display checks of the trials: 4 {verdict}" in section
 

@@ -175,6 +175,7 @@ def test_a_session_logs_every_key_on_the_monotonic_clock_and_sends_lsl_markers(x
 
     # the exports: every key in the keys TSV (checked against its schema) and in the BIDS events
     folder = config / "export"
+    folder.mkdir()  # export makes no folder for its --csv
     code, _, err = run_cli("export", data, "--csv", folder / "trials.csv", "--bids", folder / "bids")
     assert code == 0, err
     keys_tsv = folder / "trials_keys.tsv"

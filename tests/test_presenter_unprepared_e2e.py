@@ -28,6 +28,7 @@ def session_trial_one(folder: Path, cache: Path) -> np.ndarray:
     """``thaumatrope run`` of the demo for P01 on ``cache``, answered to the end; the window during trial 1's
     stimulus."""
     env = {**os.environ, "THAUMATROPE_CACHE": str(cache), "THAUMATROPE_CONFIG": str(folder / "config")}
+    folder.mkdir(parents=True, exist_ok=True)  # run makes no folder for its --data
     command = [
         THAUMATROPE,
         "run",
