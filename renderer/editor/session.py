@@ -18,7 +18,14 @@ import numpy as np
 
 from renderer.probe_rules import probe_view, scene_probe_problems
 from renderer.raycast import GpuRayCaster
-from renderer.render import PreparedVolume, march_inputs, prepare_volume, render_stereo, to_display_rgb
+from renderer.render import (
+    PreparedVolume,
+    light_receiver_offset,
+    march_inputs,
+    prepare_volume,
+    render_stereo,
+    to_display_rgb,
+)
 from renderer.scene import Scene, scene_from_dict
 from renderer.stimulus import CONDITIONS, anaglyph, build_stimulus
 from renderer.volume import check_values
@@ -34,6 +41,11 @@ HISTOGRAM_BINS = 128
 def resized(scene: Scene, size: tuple[int, int]) -> Scene:
     """``scene`` with eye images of ``size`` (width, height) pixels on the same screen."""
     return dataclasses.replace(scene, camera=dataclasses.replace(scene.camera, width_px=size[0], height_px=size[1]))
+
+
+def unshaded(scene: Scene) -> Scene:
+    """``scene`` without its light."""
+    return dataclasses.replace(scene, shading=dataclasses.replace(scene.shading, enabled=False))
 
 
 def shown_image(images: dict[str, np.ndarray], layout: str) -> np.ndarray:
@@ -62,6 +74,7 @@ class EditorSession:
         self.probe_verdict: list[str] | None = None
         self.condition_frames: dict[str, list[np.ndarray]] = {}
         self.condition_notes: dict[str, list[str]] = {}
+        self._light = None  # the light volume of the last full render (previews reuse it)
 
     def attach(self, ctx) -> None:
         """Render with the window's OpenGL context (``None``: a headless one of its own)."""
@@ -91,12 +104,23 @@ class EditorSession:
 
     def render_view(self, full: bool, layout: str) -> float:
         """Render the eyes ``layout`` shows (the left one alone for mono) at the scene's size when
-        ``full``, else at ``PREVIEW_SIZE``, into :attr:`view`; the seconds it took."""
+        ``full``, else at ``PREVIEW_SIZE``, into :attr:`view`; the seconds it took.
+
+        A preview (an edit under way) of a shaded scene keeps the light volume of the last full
+        render, as volume renderers lower their quality while the user drags: the light volume is
+        most of a preview's cost (60% for Bonsai A), and it is made anew once the scene is still."""
         scene = self.editor.scene()
         if not full:
             scene = resized(scene, PREVIEW_SIZE)
         start = time.perf_counter()
-        inputs = march_inputs(scene, self.prepared())
+        prepared = self.prepared()
+        if full or self._light is None or not scene.shading.enabled:
+            inputs = march_inputs(scene, prepared)
+            self._light = inputs.light_occlusion
+        else:
+            inputs = march_inputs(unshaded(scene), prepared)
+            offset = light_receiver_offset(scene, prepared, inputs.texture_to_world, inputs.step_mm)
+            inputs = dataclasses.replace(inputs, light_occlusion=self._light, light_offset=offset)
         if layout == "mono":
             self.view = to_display_rgb(self.caster.render(inputs, scene.camera, "left")[0])
         else:
