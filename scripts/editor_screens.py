@@ -1,6 +1,7 @@
 """Drive ``thaumatrope edit`` under Xvfb with xdotool, as a person would, and take screenshots of
 each panel in use: a starting scene from a scan (``edit --new``), a transfer-function point
-dragged, the view turned, two probes clicked, the three conditions, saved.
+dragged, the view turned, two probes clicked, a cut plane added (and undone), the three
+conditions, saved.
 
     .venv/bin/python scripts/editor_screens.py [--out docs/screens]
 
@@ -215,12 +216,16 @@ def main() -> int:
             driver.place_probes(render[:2] + [256, 192], render[:2] + [266, 192])
             driver.settled()
             driver.grab().save(args.out / "editor-probes.png")
+            driver.click(driver.centre("add cut"))
+            driver.settled()
+            driver.grab().save(args.out / "editor-cut.png")
+            driver.key("ctrl+z", lambda layout: layout["status"] == "undone")
             driver.key("ctrl+s", lambda layout: layout["status"].startswith(("saved", "not saved")))
             driver.grab().save(args.out / "editor-saved.png")
             driver.close()
     finally:
         server.terminate()
-    for name in ("start", "transfer-function", "view", "probes", "saved"):
+    for name in ("start", "transfer-function", "view", "probes", "cut", "saved"):
         print(args.out / f"editor-{name}.png")
     return 0
 

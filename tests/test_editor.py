@@ -18,7 +18,8 @@ from renderer.editor.model import SceneEditor
 from renderer.editor.pick import pick, ray_through
 from renderer.editor.starter import TRANSLUCENT_TRANSMITTANCE, otsu_thresholds, two_materials
 from renderer.probe_rules import MARCH_VOXELS, probe_view, scene_probe_problems
-from renderer.render import march_inputs, prepare_volume
+from renderer.editor.session import resized
+from renderer.render import march_inputs, prepare_volume, render_stereo
 from renderer.scene import load_scene
 
 
@@ -181,7 +182,19 @@ def window(xvfb, tmp_path_factory):
     driver.close()
 
 
-def test_dragging_a_transfer_function_point_lowers_its_opacity(window):
+def assert_saved_scene_renders_and_passes(path, caster) -> None:
+    """The scene file as saved: valid, every probe rule passes, and it renders with both probes in both eyes."""
+    scene = load_scene(path)
+    prepared = prepare_volume(scene)
+    assert scene_probe_problems(scene, prepared) == []
+    small = resized(scene, (256, 192))
+    result = render_stereo(small, march_inputs(small, prepared), caster)
+    for eye in ("left", "right"):
+        assert result.images[eye][..., 3].max() > 0.5  # the object
+        assert {1, 2} <= set(np.unique(result.probe_masks[eye][..., 0]).astype(int))  # red and green shown
+
+
+def test_dragging_a_transfer_function_point_lowers_its_opacity(window, caster):
     driver, scene = window
     layout = driver.settled()
     before = load_scene(scene).transfer.points
@@ -196,10 +209,11 @@ def test_dragging_a_transfer_function_point_lowers_its_opacity(window):
     after = load_scene(scene).transfer.points
     assert after[4, 4] == pytest.approx(before[4, 4] - 40 / per_unit, abs=3 / per_unit)
     assert after[4, 0] == pytest.approx(before[4, 0], abs=0.01)
+    assert_saved_scene_renders_and_passes(scene, caster)
 
 
-def test_dragging_the_render_turns_the_view(window):
-    driver, _ = window
+def test_dragging_the_render_turns_the_view(window, caster):
+    driver, scene = window
     driver.settled()
     driver.click(driver.centre("tool turn"))
     driver.drag(driver.centre("render"), driver.centre("render") + [50, -25])
@@ -208,9 +222,12 @@ def test_dragging_the_render_turns_the_view(window):
     assert layout["elevation"] == pytest.approx(25 * 0.4, abs=1.5)
     assert driver.key("ctrl+z", lambda layout: layout["azimuth"] == 0.0)["elevation"] == 0.0
     driver.key("ctrl+y", lambda layout: layout["azimuth"] != 0.0)
+    driver.key("ctrl+s", lambda layout: layout["status"].startswith("saved") and not layout["modified"])
+    assert load_scene(scene).azimuth == pytest.approx(layout["azimuth"])
+    assert_saved_scene_renders_and_passes(scene, caster)
 
 
-def test_clicked_probes_lie_on_the_clicked_rays_and_the_saved_scene_passes_and_renders(window, tmp_path):
+def test_clicked_probes_lie_on_the_clicked_rays_and_the_saved_scene_passes_and_renders(window, caster, tmp_path):
     driver, scene = window
     driver.settled()
     render = np.array(driver.layout()["rects"]["render"])
@@ -227,7 +244,7 @@ def test_clicked_probes_lie_on_the_clicked_rays_and_the_saved_scene_passes_and_r
         column, row = saved.camera.project(centre, "left")
         clicked = (targets[colour] - render[:2]) / [512, 384] * [saved.camera.width_px, saved.camera.height_px]
         assert np.hypot(column - clicked[0], row - clicked[1]) < 2.5
-    assert scene_probe_problems(saved, prepared) == []
+    assert_saved_scene_renders_and_passes(scene, caster)
     result = subprocess.run(
         [THAUMATROPE, "stimulus", str(scene), "--condition", "thaumatrope", "--out", str(tmp_path), "--no-cache"],
         capture_output=True, text=True, timeout=300,
