@@ -16,9 +16,9 @@ from helpers import ROOT, THAUMATROPE, assert_one_line_error, build, run_cli
 
 from renderer.editor.model import SceneEditor
 from renderer.editor.pick import pick, ray_through
+from renderer.editor.session import resized
 from renderer.editor.starter import TRANSLUCENT_TRANSMITTANCE, otsu_thresholds, two_materials
 from renderer.probe_rules import MARCH_VOXELS, probe_view, scene_probe_problems
-from renderer.editor.session import resized
 from renderer.render import march_inputs, prepare_volume, render_stereo
 from renderer.scene import load_scene
 
