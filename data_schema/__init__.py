@@ -89,7 +89,11 @@ Validator = jsonschema.validators.extend(
 
 def validator(name: str) -> jsonschema.Draft202012Validator:
     """A validator of the schema ``name`` that resolves references to the other schemas (and
-    checks JSON text against its ``contentSchema``)."""
+    checks JSON text against its ``contentSchema``); ``NAME#DEF``: the schema's ``$defs`` entry
+    ``DEF`` (``study_database#key_event``: one row of that table)."""
+    name, _, definition = name.partition("#")
+    if definition:
+        return Validator({"$ref": f"{schema(name)['$id']}#/$defs/{definition}"}, registry=_registry())
     return Validator(_checked_form(name), registry=_registry())
 
 

@@ -9,6 +9,7 @@ and the rows read with plain sqlite3, never merge's output compared with itself.
 from __future__ import annotations
 
 import dataclasses
+import json
 import random
 import re
 import shutil
@@ -419,8 +420,10 @@ def test_merge_carries_every_table_of_a_station_generically(tmp_path, quick):
             [(p, s, 1.5) for s, p in sessions],
         )
         connection.executemany("INSERT INTO session_notes VALUES (?, ?)", [(s, f"at {station}") for s, _ in sessions])
+        stats = '{"frames": 0, "period_s": 0.01, "mean_s": 0, "sd_s": 0, "min_s": 0, "max_s": 0, "dropped": 0}'
         connection.executemany(
-            "INSERT INTO presentation_trials VALUES (?, 1, 0, ?, 0, 0, 0, '{}', '[]')", [(p, s) for s, p in sessions]
+            "INSERT INTO presentation_trials VALUES (?, 1, 0, ?, 0, 0, 0, ?, '[]')",
+            [(p, s, stats) for s, p in sessions],
         )
         connection.commit()
         connection.close()
@@ -520,3 +523,122 @@ def test_a_single_database_study_that_outgrows_its_laptop_becomes_the_first_stat
     assert run_cli("run", quick, "--simulate-study", "--data", reference)[0] == 0
     assert trial_rows(study) == trial_rows(reference)
     validate(database_document(study), "study_database", str(study))
+
+
+# ---------------------------------------------------------------------------- the presenter's records
+
+ZEROS = ("the first flip after the continue key left the instructions screen",
+         "the first flip after the continue key left the resume screen")  # fmt: skip
+
+
+def add_presentation_records(db: Path) -> int:
+    """Through the store's own methods, as the presenter writes them: per session a zero, key presses (one
+    before the zero, one on the end screen) and Escape dialogs (one before the first fixation, with no onset);
+    return how many key presses."""
+    store = StudyStore.open(db)
+    store.create_presentation_tables()
+    sessions = store.connection.execute("SELECT session_id, participant_id FROM sessions ORDER BY 1").fetchall()
+    keys = 0
+    for number, (session_id, participant) in enumerate(sessions):
+        zero_utc = f"2026-12-2{number % 9}T10:00:00.{number:06d}Z"
+        store.write_session_clock(session_id, participant, ZEROS[number % 2], zero_utc, 1000.0 + number, 2.5 + number,
+                                  "glfw", "glfw_event", None, None)  # fmt: skip
+        events = [
+            {"order_position": 1, "practice": True, "screen": "instructions", "key": "space", "onset_s": -0.25,
+             "monotonic_s": 999.75 + number, "fate": "continue"},
+            {"order_position": 1, "practice": False, "screen": "stimulus+rating", "key": str(number % 6),
+             "onset_s": 1.5 + number, "monotonic_s": 1001.5 + 2 * number, "fate": "rating"},
+            {"order_position": 1, "practice": False, "screen": "fixation", "key": "r", "onset_s": 1.0,
+             "monotonic_s": 1001.0 + number, "fate": "before_prompt"},
+            {"order_position": None, "practice": None, "screen": "end", "key": "escape", "onset_s": 90.0 + number,
+             "monotonic_s": 1090.0 + 2 * number, "fate": "unmapped"},
+        ]
+        store.write_key_events(participant, session_id, events)
+        keys += len(events)
+        store.write_pause_event(participant, session_id, None, None, "instructions", None, 3.0, 4.0, "resumed")
+        store.write_pause_event(participant, session_id, 2, False, "stimulus", 5.5 + number, 0.5, 2.0, "resumed")
+    store.close()
+    return keys
+
+
+def export_tables(db: Path, folder: Path) -> tuple[list[list[str]], list[list[str]], dict[str, list[list[str]]], dict]:
+    """``export`` of ``db``: the keys TSV's rows, the pauses CSV's rows (study column left out: the merged
+    study's name is the stations'), and per BIDS events file its key and pause rows and its sidecar's onset."""
+    assert run_cli("export", db, "--csv", folder / "trials.csv", "--bids", folder / "bids", "--force")[0] == 0
+    keys = [line.split("\t") for line in (folder / "trials_keys.tsv").read_text().splitlines()]
+    pauses = [line.split(",") for line in (folder / "trials_pauses.csv").read_text().splitlines()]
+    events, onsets = {}, {}
+    for path in sorted((folder / "bids").glob("sub-*/beh/*_events.tsv")):
+        lines = [line.split("\t") for line in path.read_text().splitlines()]
+        kind = lines[0].index("trial_type")
+        events[path.name] = [lines[0]] + [row for row in lines[1:] if row[kind] in ("key", "pause")]
+        onsets[path.name] = json.loads(path.with_suffix(".json").read_text())["onset"]["Description"]
+    return keys, pauses, events, onsets
+
+
+def test_merge_carries_key_presses_pauses_and_session_clocks_as_exported(tmp_path, quick):
+    """The merged study's ``export`` holds the stations' key presses (keys TSV, BIDS ``key`` rows), Escape
+    dialogs (pauses CSV, BIDS ``pause`` rows) and session zeros (events sidecars), each row once; a merge
+    again changes nothing; a station row that names no participant or session of its file, an older copy
+    that lacks key presses merged before, or a session ID another station holds is refused before anything
+    is written."""
+    a, b = two_stations(tmp_path, quick)
+    presses = add_presentation_records(a) + add_presentation_records(b)
+    study = tmp_path / "study.db"
+    assert run_cli("merge", a, b, "--out", study)[0] == 0
+    validate(database_document(study), "study_database", str(study))
+
+    (tmp_path / "ea").mkdir(), (tmp_path / "eb").mkdir(), (tmp_path / "em").mkdir()
+    keys_a, pauses_a, events_a, onsets_a = export_tables(a, tmp_path / "ea")
+    keys_b, pauses_b, events_b, onsets_b = export_tables(b, tmp_path / "eb")
+    keys, pauses, events, onsets = export_tables(study, tmp_path / "em")
+    assert keys[0] == keys_a[0] == keys_b[0] and len(keys) == 1 + presses  # each key press once
+    assert keys[1:] == keys_a[1:] + keys_b[1:]  # in the order pressed, station a's sessions first
+    assert pauses[0] == pauses_a[0] and pauses[1:] == pauses_a[1:] + pauses_b[1:] and len(pauses) == 1 + 24
+    assert events == {**events_a, **events_b} and len(events) == 12 and not set(events_a) & set(events_b)
+    kinds = [Counter(row[rows[0].index("trial_type")] for row in rows[1:]) for rows in events.values()]
+    assert kinds == [{"key": 4, "pause": 1}] * 12  # the dialog before the first fixation: in the CSV only
+    assert onsets == {**onsets_a, **onsets_b}
+    assert all("This session's zero: the first flip" in text for text in onsets.values())
+
+    once = digest(study)
+    code, out, _ = run_cli("merge", a, b, "--out", study)
+    assert code == 0 and "unchanged" in out and digest(study) == once
+
+    older = tmp_path / "b-older.db"
+    shutil.copyfile(b, older)
+    connection = sqlite3.connect(older)
+    connection.execute("DELETE FROM key_events WHERE fate = 'unmapped'")
+    connection.commit()
+    connection.close()
+    assert_refused(tmp_path, older, match="lacks 0 participant(s), 0 trial(s) and 6 key press(es) merged from station")
+
+    for damage, match in (
+        ("INSERT INTO key_events VALUES ('nobody', {s}, 1, 0, 'end', 'q', 1.0, 2.0, 'unmapped')",
+         "key_events row 25: participant 'nobody' is not in the participants table"),
+        ("INSERT INTO pause_events SELECT participant_id, {s} + 999, order_position, practice, screen, onset_s, "
+         + "shown_s, dialog_s, outcome, recorded_utc FROM pause_events LIMIT 1",
+         "pause_events row 13: session {t} is not in the sessions table"),
+        ("UPDATE key_events SET fate = 'lost' WHERE rowid = 2", "key_events row 2: fate: 'lost' is not one of"),
+        ("UPDATE session_clocks SET zero_utc = 'noon'", "session_clocks row 1: zero_utc: 'noon' does not match"),
+    ):
+        damaged = tmp_path / "b-damaged.db"
+        shutil.copyfile(b, damaged)
+        connection = sqlite3.connect(damaged)
+        (session,) = connection.execute("SELECT min(session_id) FROM sessions").fetchone()
+        connection.execute(damage.format(s=session))
+        connection.commit()
+        connection.close()
+        assert_refused(tmp_path, damaged, match=match.format(t=session + 999))
+        damaged.unlink()
+
+    clash = tmp_path / "b-clash.db"
+    shutil.copyfile(b, clash)
+    (taken,) = query(a, "SELECT min(session_id) FROM sessions")[0]
+    connection = sqlite3.connect(clash)
+    (mine,) = connection.execute("SELECT min(session_id) FROM sessions").fetchone()
+    for table in ("sessions", "trials", "key_events", "pause_events", "session_clocks"):
+        connection.execute(f"UPDATE {table} SET session_id = ? WHERE session_id = ?", (taken, mine))
+    connection.commit()
+    connection.close()
+    assert_refused(tmp_path, clash, match=f"merge: 1 session ID(s) at more than one station: {taken} (stations a, b)")

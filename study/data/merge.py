@@ -11,22 +11,28 @@ indexes, so tables added to the store later are carried too), except the study-l
 ``slot_transfers`` and ``station_participants`` (merge's own bookkeeping) and SQLite's
 ``sqlite_*``. A table with a ``participant_id`` column belongs to that participant's station; a
 table with only a ``session_id`` column to that session's; any other table must hold the same
-rows in every station. Values are copied as they are; session IDs are unique across stations
-by construction (:data:`~study.data.store.SESSION_ID_SPACING`). Only a table's own row number, an
-``INTEGER PRIMARY KEY`` other than ``session_id`` (``trials.trial_id``), is numbered by the
-merged file.
+rows in every station. Values are copied as they are, session IDs too: merge never renumbers a
+session, so the presenter's key presses (``key_events``), Escape dialogs (``pause_events``) and
+session zeros (``session_clocks``) keep naming theirs. The IDs are unique across stations by
+construction (:data:`~study.data.store.SESSION_ID_SPACING`); an ID at two stations is refused.
+Only a table's own row number, an ``INTEGER PRIMARY KEY`` other than ``session_id``
+(``trials.trial_id``), is numbered by the merged file.
 
 Refused, before anything is written: a station file that fails the checks every command makes
 (damaged, truncated, another version), a file that is no station's (a single-database study, a
 merged one), another protocol (hash), another study (name, people vs simulated, or a station
 name the merged study already holds from another file: another creation time), the same station
-twice, blocks that overlap, the same participant ID at two stations (all listed), a slot held at
-two stations, a slot held outside its station's block without a reassignment recorded at both
-ends, and a station file that lacks rows merged from it before (an older copy).
+twice, blocks that overlap, the same participant ID or session ID at two stations (all listed),
+a slot held at two stations, a slot held outside its station's block without a reassignment
+recorded at both ends, and a station file that lacks rows merged from it before (participants,
+trials, key presses, Escape dialogs: an older copy).
 
 Every trial row of every station is checked as ``export`` checks it (the trial schema, a
-known participant, one trial per scene and position) and every per-station table read whole,
-before anything is written: a damaged row is refused naming its station and row.
+known participant, one trial per scene and position), every row of the other tables
+``data_schema/study_database.schema.json`` describes against it (the presenter's among them), and
+in every per-station table each row's participant and session must be the station file's (the
+session that participant's), before anything is written: a damaged row is refused naming its
+station, table and row.
 
 Idempotent and incremental: a station's rows in the merged file are replaced by its file's
 rows only when they differ; merging the same files again writes nothing. The sources are
@@ -52,6 +58,7 @@ from dataclasses import dataclass
 from itertools import pairwise
 from pathlib import Path
 
+from data_schema import problem, schema
 from study.data.store import StudyStore, utc_now
 from thaumatrope.errors import InputError, one_line
 from thaumatrope.output import check_target, output_lock, remove_stale, staging_name
@@ -209,11 +216,64 @@ def _check_readable(store: StudyStore, path: Path) -> None:
             for _ in store.connection.execute(f"SELECT * FROM {quoted(table)}"):
                 pass
         checked_rows(store)
+        _check_station_rows(store)
     except sqlite3.Error as error:
         raise InputError(_short(f"{where}: damaged, cannot be read ({error}); nothing written")) from None
     except InputError as error:
         message = str(error).replace(str(store.path), where).replace("not exported", "not merged")
         raise InputError(_short(message) if len(message) > 2 * MAX_QUOTED else message) from None
+
+
+def _row_definitions() -> dict[str, str]:
+    """Table -> the ``$defs`` entry of ``data_schema/study_database.schema.json`` its rows match (the
+    trials aside: :func:`~study.data.export.checked_rows` checks them, typed)."""
+    tables = schema("study_database")["properties"]
+    return {
+        table: spec["items"]["$ref"].removeprefix("#/$defs/")
+        for table, spec in tables.items()
+        if table != "trials" and "$ref" in spec.get("items", {})
+    }
+
+
+def _check_station_rows(store: StudyStore) -> None:
+    """Every row of a station file's other tables: those the study database schema describes
+    checked against it (the presenter's key presses, Escape dialogs and session clocks among them),
+    and in every per-station table a participant and a session that are the file's, the session
+    that participant's. A row that names neither would stay in the merged study when its station
+    is merged again (its rows are found by their participants): refused here."""
+    db = store.connection
+    sessions = dict(db.execute("SELECT session_id, participant_id FROM sessions").fetchall())
+    participants = {r[0] for r in db.execute("SELECT participant_id FROM participants")}
+    definitions = _row_definitions()
+    for table in _tables(db):
+        columns = _columns(db, table)
+        definition = definitions.get(table)
+        linked = table not in OWN_TABLES and {"participant_id", "session_id"} & set(columns)
+        if definition is None and not linked:
+            continue
+        for number, values in enumerate(db.execute(f"SELECT * FROM {quoted(table)}"), start=1):
+            row = dict(zip(columns, values))
+            where = f"{store.path}: {table} row {number}"
+            if definition is not None and (found := problem(row, f"study_database#{definition}")):
+                raise InputError(f"{where}: {found}; damaged, not merged")
+            if not linked:
+                continue
+            participant, session = row.get("participant_id"), row.get("session_id")
+            if "participant_id" in row and participant not in participants:
+                raise InputError(
+                    _short(f"{where}: participant {participant!r} is not in the participants table; damaged, "
+                           "not merged")
+                )
+            if "session_id" in row and table != "sessions":
+                if session not in sessions:
+                    raise InputError(
+                        _short(f"{where}: session {session!r} is not in the sessions table; damaged, not merged")
+                    )
+                if "participant_id" in row and sessions[session] != participant:
+                    raise InputError(
+                        _short(f"{where}: session {session} is {sessions[session]}'s, not {participant}'s; damaged, "
+                               "not merged")
+                    )
 
 
 def _station_rows(connection: sqlite3.Connection, table: str, columns: list[str], station: str | None) -> list[tuple]:
@@ -416,6 +476,14 @@ def _merge(sources: list[Path], out: Path, scratch: Path, opened: list[StudyStor
             "SELECT slot, from_station, to_station, recorded_by FROM slot_transfers"
         ).fetchall()
     _check_holders(holders, transfers, blocks)
+    sessions = merged.connection.execute(
+        "SELECT sp.station, s.session_id FROM sessions s JOIN station_participants sp USING (participant_id)"
+    ).fetchall() if merged else []  # fmt: skip
+    sessions = [s for s in sessions if s[0] not in listed]
+    for source in stations:
+        ids = source.store.connection.execute("SELECT session_id FROM sessions")
+        sessions += [(source.station.name, session_id) for (session_id,) in ids]
+    _check_sessions(sessions)
 
     if merged:
         for source in stations:
@@ -509,18 +577,47 @@ def _check_holders(
             )
 
 
+#: The per-station tables whose rows are only ever added (a row lost is an older copy of the station's file),
+#: what their rows are, and the columns a later session may change in place.
+APPEND_ONLY = {
+    "participants": ("participant(s)", ("status", "finished_utc", "withdrawn_utc")),
+    "trials": ("trial(s)", ()),
+    "key_events": ("key press(es)", ()),
+    "pause_events": ("Escape dialog(s)", ()),
+}
+
+
+def _check_sessions(sessions: list[tuple[str, int]]) -> None:
+    """Refuse a session ID at two stations: merge keeps the IDs (the stations number their sessions from
+    their first slot, :data:`~study.data.store.SESSION_ID_SPACING`), and every presentation row names its session."""
+    stations_of: dict[int, set[str]] = {}
+    for station, session_id in sessions:
+        stations_of.setdefault(session_id, set()).add(station)
+    if twice := sorted(s for s, where in stations_of.items() if len(where) > 1):
+        listed = "; ".join(f"{s} (stations {', '.join(sorted(stations_of[s]))})" for s in twice[:10])
+        raise InputError(
+            f"merge: {len(twice)} session ID(s) at more than one station: {listed}; "
+            "a station numbers its sessions from its block's first slot, so these files are not the study's stations"
+        )
+
+
 def _check_nothing_lost(merged: StudyStore, source: _Source) -> None:
     """Refuse a station file that lacks rows merged from it before (an older copy)."""
+    merged_tables = _per_station_tables(merged.connection)
     lost = {}
-    for table in ("participants", "trials"):
-        columns = [c for c in source.tables[table] if c not in ("status", "finished_utc", "withdrawn_utc")]
+    for table, (_, changing) in APPEND_ONLY.items():
+        if table not in merged_tables:
+            continue
+        columns = [c for c in merged_tables[table] if c not in changing]
         before = Counter(_station_rows(merged.connection, table, columns, source.station.name))
-        now = Counter(_station_rows(source.store.connection, table, columns, None))
+        ours = table in source.tables and set(columns) <= set(source.tables[table])
+        now = Counter(_station_rows(source.store.connection, table, columns, None)) if ours else Counter()
         lost[table] = sum((before - now).values())
     if any(lost.values()):
+        counts = [f"{lost.get(t, 0)} {what}" for t, (what, _) in APPEND_ONLY.items() if lost.get(t) or t in (
+            "participants", "trials")]  # fmt: skip
         raise InputError(
-            f"{source.path}: lacks {lost['participants']} participant(s) "
-            f"and {lost['trials']} trial(s) merged from station "
+            f"{source.path}: lacks {', '.join(counts[:-1])} and {counts[-1]} merged from station "
             f"{source.station.name} before (an older copy of the station's file?); nothing written"
         )
 
