@@ -3,7 +3,8 @@
 Every row is checked against ``data_schema/trial.schema.json`` (and every number must be
 finite); a row that fails is left out of the analysis and named (its row number, participant,
 scene and the first problem). The types come first; then rows of two studies, or two rows of one
-trial (a participant's scene or order position twice), refuse the whole file, as does valid data
+trial (a participant's scene or order position twice), or rows of one scene that name two datasets
+or settings, refuse the whole file, as does valid data
 without both conditions, or a CSV without a column the schema requires. A reformatted timestamp
 (a column nothing reads) keeps its row, and a participant copied under a new ID is warned
 (:attr:`TrialData.warnings`). In a CSV only an
@@ -182,6 +183,21 @@ def refuse_duplicates(rows: list[dict], path: Path) -> None:
             seen[key] = row["_row"]
 
 
+def refuse_mixed_scenes(rows: list[dict], path: Path) -> None:
+    """Refuse a scene whose valid rows name two datasets or two settings (a cell edited by hand), named by
+    the first two rows that differ (``_row``): every table and figure groups a scene under its one
+    dataset and setting."""
+    for column in ("dataset", "setting"):
+        first: dict[str, dict] = {}
+        for row in rows:
+            seen = first.setdefault(str(row["scene"]), row)
+            if str(seen[column]) != str(row[column]):
+                raise InputError(
+                    f"{path}: rows {seen['_row']} and {row['_row']} show scene {row['scene']} with {column} "
+                    f"{seen[column]!r} and {row[column]!r}: a scene is of one dataset in one setting (a cell edited?)"
+                )
+
+
 #: What makes two participants' rows one person's: the same slot and session, and per trial the same
 #: scene, position, times and answers.
 SAME_PERSON_COLUMNS = ("slot", "session_id", "order_position", "scene", "started_utc", "finished_utc", "onset_s",
@@ -317,6 +333,7 @@ def load_trials(path: str | Path, protocol_text: str | None = None) -> TrialData
     good, bad = validate_rows(records, reformatted)
     refuse_mixed_studies(good, path)
     refuse_duplicates(good, path)
+    refuse_mixed_scenes(good, path)
     frame = pd.DataFrame(good, columns=list(TRIAL_COLUMNS))
     frame["participant_status"] = frame["participant_id"].map(status).fillna("unknown")
     withdrawn_rows = frame[frame["participant_status"] == "withdrawn"]

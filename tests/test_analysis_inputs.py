@@ -229,3 +229,41 @@ def test_cosmetics_of_the_notes_and_the_response_time_table():
     rows[0]["rating_rt_s"] = math.nan
     table = mean_response_times(trial_data(rows)).loc["trad"]
     assert (table["trials"], table["rated_trials"], table["timed_judgments"]) == (4, 3, 3)
+
+
+@pytest.mark.parametrize(("column", "value"), [("dataset", "0"), ("dataset", "Part"), ("setting", "0")])
+def test_a_scene_with_a_row_of_another_dataset_or_setting_is_refused_naming_both_rows(study, tmp_path, column, value):
+    """A cell edited by hand: the scene's rows no longer agree on its dataset (or setting), which every
+    per-scene table and figure groups it under."""
+    _, csv, _ = study
+    table = export_table(csv)
+    rows = table.index[(table["scene"] == "shells_B") & (table[column] != value)]
+    table.loc[rows[1], column] = value
+    path = tmp_path / "t.csv"
+    table.to_csv(path, index=False)
+    code, _, err = run_cli("analyze", path, "--out", tmp_path / "out")
+    assert_one_line_error(code, err)
+    before = table.loc[rows[0], column]
+    assert (f"rows {rows[0] + 1} and {rows[1] + 1} show scene shells_B with {column} {before!r} and {value!r}"
+            in err), err
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_dataset_named_0_is_a_dataset_like_any_other(study, tmp_path):
+    """Every row of Shells renamed 0 (a label pandas could take for a position): the same comparison,
+    under the new name, and the whole analysis runs."""
+    _, csv, protocol = study
+    table = export_table(csv)
+    table["dataset"] = table["dataset"].replace("Shells", "0")
+    path = tmp_path / "t.csv"
+    table.to_csv(path, index=False)
+    renamed, original = load_trials(path, protocol.read_text()), load_trials(csv, protocol.read_text())
+    assert renamed.datasets == ["0", "Part"] and original.datasets == ["Part", "Shells"]
+    for spec in TABLES[:2]:
+        ours = comparison_frame(renamed, spec).set_index("dataset").drop(columns="left_out")
+        theirs = comparison_frame(original, spec).set_index("dataset").drop(columns="left_out")
+        theirs = theirs.rename(index={"Shells": "0"})
+        pd.testing.assert_frame_equal(ours.sort_index(), theirs.sort_index())
+    code, _, err = run_cli("analyze", path, "--exclusions-from", protocol, "--out", tmp_path / "out")
+    assert code == 0, err
+    assert "0" in pd.read_csv(tmp_path / "out" / "table2.csv").columns

@@ -228,8 +228,14 @@ CELL = st.one_of(st.sampled_from([str(v) for v in HOSTILE_NUMBERS] + HOSTILE_TEX
 @given(data=st.data())
 def test_generated_trial_csvs(data, jail):
     rows = list(csv.reader(io.StringIO(study_files()[1])))
-    action = data.draw(st.sampled_from(["cell", "cell", "cell", "drop-column", "duplicate-row", "cut"]))
-    if action == "cell":
+    action = data.draw(st.sampled_from(["cell", "cell", "cell", "label", "drop-column", "duplicate-row", "cut"]))
+    if action == "label":  # a label column's cell set to another row's label, or to one pandas reads as a position
+        name = data.draw(st.sampled_from(["dataset", "setting", "scene", "condition", "participant_id"]))
+        column = rows[0].index(name)
+        labels = sorted({r[column] for r in rows[1:]}) + ["0", "1", "-1", "nan", "dataset", "scene", "condition"]
+        for _ in range(data.draw(st.integers(1, 3))):
+            rows[data.draw(st.integers(1, len(rows) - 1))][column] = data.draw(st.sampled_from(labels))
+    elif action == "cell":
         for _ in range(data.draw(st.integers(1, 4))):
             row, column = data.draw(st.integers(0, len(rows) - 1)), data.draw(st.integers(0, len(rows[0]) - 1))
             rows[row][column] = data.draw(CELL).replace("\x00", "")
