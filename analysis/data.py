@@ -143,7 +143,7 @@ def validate_rows(records: list[dict], reformatted: dict[str, int] | None = None
         for measure in blank:
             checked.update(MEASURE_FIELDS[measure])
         unusable = [c for c in UNUSED_COLUMNS if c in checked and not UNUSED_VALIDATORS[c].is_valid(checked[c])]
-        found = problem({**checked, **{c: UNUSED_COLUMNS[c] for c in unusable}}, "trial")
+        found = problem({**checked, **{c: UNUSED_COLUMNS[c] for c in unusable}}, "trial") or _too_large(checked)
         if found is None:
             for measure in blank:
                 row.update(dict.fromkeys(MEASURE_FIELDS[measure]))
@@ -154,6 +154,22 @@ def validate_rows(records: list[dict], reformatted: dict[str, int] | None = None
         else:
             bad.append(BadRow(number, str(record.get("participant_id")), str(record.get("scene")), found))
     return good, bad
+
+
+#: The largest integer a study database stores (SQLite's are 64-bit), and the analysis's arrays hold.
+MAX_INTEGER = 2**63 - 1
+
+
+def _too_large(row: dict) -> str | None:
+    """The first integer cell beyond :data:`MAX_INTEGER` either way (the trial schema bounds few of
+    them: ``session_id`` 1e+300 types as an integer), as a problem."""
+    for name, value in row.items():
+        if isinstance(value, int) and not isinstance(value, bool) and abs(value) > MAX_INTEGER:
+            digits = str(abs(value))
+            sign = "-" * (value < 0)
+            shown = str(value) if len(digits) <= 24 else f"{sign}{digits[0]}.{digits[1:4]}e+{len(digits) - 1}"
+            return f"{name}: {shown} is beyond the 64-bit integers a study database stores"
+    return None
 
 
 def refuse_mixed_studies(records: list[dict], path: Path) -> None:

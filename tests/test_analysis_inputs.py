@@ -267,3 +267,18 @@ def test_a_dataset_named_0_is_a_dataset_like_any_other(study, tmp_path):
     code, _, err = run_cli("analyze", path, "--exclusions-from", protocol, "--out", tmp_path / "out")
     assert code == 0, err
     assert "0" in pd.read_csv(tmp_path / "out" / "table2.csv").columns
+
+
+@pytest.mark.parametrize("value", ["1e+300", "9223372036854775808", "9" * 400])
+def test_an_integer_beyond_64_bits_leaves_its_row_out_named(study, tmp_path, value):
+    """The trial schema bounds few integers from above: such a session_id typed as an integer, and the
+    exclusion rules' integer arrays raised OverflowError."""
+    _, csv, protocol = study
+    table = export_table(csv)
+    row = table.index[table["participant_id"] == "p3"][0]
+    table.loc[row, "session_id"] = value
+    path = tmp_path / "t.csv"
+    table.to_csv(path, index=False)
+    data = load_trials(path, protocol.read_text())
+    assert [b.row for b in data.bad_rows] == [row + 1] and len(data.frame) == len(table) - 1 - 4  # and p1's 4
+    assert "session_id:" in data.bad_rows[0].problem and "beyond the 64-bit integers" in data.bad_rows[0].problem
