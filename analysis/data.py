@@ -3,7 +3,8 @@
 Every row is checked against ``data_schema/trial.schema.json`` (and every number must be
 finite); a row that fails is left out of the analysis and named (its row number, participant,
 scene and the first problem). The types come first; then rows of two studies, or two rows of one
-trial (a participant's scene or order position twice), refuse the whole file, as does valid data
+trial (a participant's scene or order position twice), or rows of one scene that name two datasets
+or settings, refuse the whole file, as does valid data
 without both conditions, or a CSV without a column the schema requires. A reformatted timestamp
 (a column nothing reads) keeps its row, and a participant copied under a new ID is warned
 (:attr:`TrialData.warnings`). In a CSV only an
@@ -142,7 +143,7 @@ def validate_rows(records: list[dict], reformatted: dict[str, int] | None = None
         for measure in blank:
             checked.update(MEASURE_FIELDS[measure])
         unusable = [c for c in UNUSED_COLUMNS if c in checked and not UNUSED_VALIDATORS[c].is_valid(checked[c])]
-        found = problem({**checked, **{c: UNUSED_COLUMNS[c] for c in unusable}}, "trial")
+        found = problem({**checked, **{c: UNUSED_COLUMNS[c] for c in unusable}}, "trial") or _too_large(checked)
         if found is None:
             for measure in blank:
                 row.update(dict.fromkeys(MEASURE_FIELDS[measure]))
@@ -153,6 +154,22 @@ def validate_rows(records: list[dict], reformatted: dict[str, int] | None = None
         else:
             bad.append(BadRow(number, str(record.get("participant_id")), str(record.get("scene")), found))
     return good, bad
+
+
+#: The largest integer a study database stores (SQLite's are 64-bit), and the analysis's arrays hold.
+MAX_INTEGER = 2**63 - 1
+
+
+def _too_large(row: dict) -> str | None:
+    """The first integer cell beyond :data:`MAX_INTEGER` either way (the trial schema bounds few of
+    them: ``session_id`` 1e+300 types as an integer), as a problem."""
+    for name, value in row.items():
+        if isinstance(value, int) and not isinstance(value, bool) and abs(value) > MAX_INTEGER:
+            digits = str(abs(value))
+            sign = "-" * (value < 0)
+            shown = str(value) if len(digits) <= 24 else f"{sign}{digits[0]}.{digits[1:4]}e+{len(digits) - 1}"
+            return f"{name}: {shown} is beyond the 64-bit integers a study database stores"
+    return None
 
 
 def refuse_mixed_studies(records: list[dict], path: Path) -> None:
@@ -180,6 +197,21 @@ def refuse_duplicates(rows: list[dict], path: Path) -> None:
                     "a participant has one trial per scene and position (rows repeated?)"
                 )
             seen[key] = row["_row"]
+
+
+def refuse_mixed_scenes(rows: list[dict], path: Path) -> None:
+    """Refuse a scene whose valid rows name two datasets or two settings (a cell edited by hand), named by
+    the first two rows that differ (``_row``): every table and figure groups a scene under its one
+    dataset and setting."""
+    for column in ("dataset", "setting"):
+        first: dict[str, dict] = {}
+        for row in rows:
+            seen = first.setdefault(str(row["scene"]), row)
+            if str(seen[column]) != str(row[column]):
+                raise InputError(
+                    f"{path}: rows {seen['_row']} and {row['_row']} show scene {row['scene']} with {column} "
+                    f"{seen[column]!r} and {row[column]!r}: a scene is of one dataset in one setting (a cell edited?)"
+                )
 
 
 #: What makes two participants' rows one person's: the same slot and session, and per trial the same
@@ -317,6 +349,7 @@ def load_trials(path: str | Path, protocol_text: str | None = None) -> TrialData
     good, bad = validate_rows(records, reformatted)
     refuse_mixed_studies(good, path)
     refuse_duplicates(good, path)
+    refuse_mixed_scenes(good, path)
     frame = pd.DataFrame(good, columns=list(TRIAL_COLUMNS))
     frame["participant_status"] = frame["participant_id"].map(status).fillna("unknown")
     withdrawn_rows = frame[frame["participant_status"] == "withdrawn"]
