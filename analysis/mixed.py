@@ -250,13 +250,8 @@ def _hessian(function, at: np.ndarray, relative: float = 1e-4) -> np.ndarray:
 
 
 def _gradient(function, at: np.ndarray, relative: float = 1e-5) -> np.ndarray:
-    steps = relative * np.maximum(np.abs(at), 1.0)
-    out = []
-    for i in range(len(at)):
-        e = np.zeros(len(at))
-        e[i] = steps[i]
-        out.append((function(at + e) - function(at - e)) / (2 * steps[i]))
-    return np.array(out)
+    """Central-difference gradient of a scalar function (:func:`_jacobian` of its one output)."""
+    return _jacobian(lambda v: np.atleast_1d(function(v)), at, relative)[0]
 
 
 @threadpool_limits.wrap(limits=1, user_api="blas")
