@@ -8,8 +8,8 @@ a warm-up, the median wall time of:
 - ours: one drag step as ``thaumatrope edit`` does it in mono: move a control point
   (``SceneEditor.move_point``, validation included), then ``EditorSession.render_view``: the
   march inputs (classification table, occupancy; the light volume of the last full render kept)
-  and the left eye at 512x384, read back; and the same step without the march (what a GPU would
-  not speed up);
+  and the left eye at 512x384 sampled at most every voxel (``PREVIEW_STEP``), read back; and
+  the same step without the march (what a GPU would not speed up);
 - each installed peer (``benchmarks.peers``): one render of the benchmark view of that scan
   (``benchmarks.scenes``: the same volume and transfer-function shape, unshaded) at 512x384, its
   transfer function unchanged (the peer is not charged for reclassifying: a lower bound of its
@@ -28,7 +28,7 @@ from benchmarks import peers
 from benchmarks.scenes import SCANS, bench_scene
 from benchmarks.timing import RESULTS, time_round_robin, write_rows
 from renderer.editor.model import SceneEditor
-from renderer.editor.session import PREVIEW_SIZE, EditorSession, resized, unshaded
+from renderer.editor.session import PREVIEW_SIZE, EditorSession, preview_scene, unshaded
 from renderer.inputs import read_text
 from renderer.render import light_receiver_offset, march_inputs, prepare_volume
 from renderer.scene import load_scene
@@ -58,7 +58,7 @@ def measure(scan: str, scene_name: str, repeats: int, caster) -> dict:
     def inputs_only() -> None:  # the same step without the march: the part a GPU does not speed up
         step[0] += 1
         editor.move_point(index, value, alpha * (0.9 + 0.2 * (step[0] % 2)))
-        scene = resized(editor.scene(), PREVIEW_SIZE)
+        scene = preview_scene(editor.scene())
         inputs = march_inputs(unshaded(scene), session.prepared())
         if scene.shading.enabled:
             light_receiver_offset(scene, session.prepared(), inputs.texture_to_world, inputs.step_mm)

@@ -34,6 +34,10 @@ from thaumatrope.output import write_atomically
 
 #: Eye-image size while an edit is under way (a drag): the full size follows when it stops.
 PREVIEW_SIZE = (512, 384)
+#: The coarsest sample distance (voxels) of a preview: a scene sampled finer is previewed at this
+#: step while an edit is under way (opacity-corrected, so the picture keeps its brightness), as
+#: VTK's ray casters lengthen their sample distance during interaction (AutoAdjustSampleDistances).
+PREVIEW_STEP = 1.0
 #: Bins of the value histogram under the transfer function.
 HISTOGRAM_BINS = 128
 
@@ -41,6 +45,11 @@ HISTOGRAM_BINS = 128
 def resized(scene: Scene, size: tuple[int, int]) -> Scene:
     """``scene`` with eye images of ``size`` (width, height) pixels on the same screen."""
     return dataclasses.replace(scene, camera=dataclasses.replace(scene.camera, width_px=size[0], height_px=size[1]))
+
+
+def preview_scene(scene: Scene) -> Scene:
+    """``scene`` as a preview renders it: ``PREVIEW_SIZE`` eye images, sampled at most every ``PREVIEW_STEP`` voxels."""
+    return dataclasses.replace(resized(scene, PREVIEW_SIZE), step_voxels=max(scene.step, PREVIEW_STEP))
 
 
 def unshaded(scene: Scene) -> Scene:
@@ -106,12 +115,11 @@ class EditorSession:
         """Render the eyes ``layout`` shows (the left one alone for mono) at the scene's size when
         ``full``, else at ``PREVIEW_SIZE``, into :attr:`view`; the seconds it took.
 
-        A preview (an edit under way) of a shaded scene keeps the light volume of the last full
-        render, as volume renderers lower their quality while the user drags: the light volume is
-        most of a preview's cost (60% for Bonsai A), and it is made anew once the scene is still."""
-        scene = self.editor.scene()
-        if not full:
-            scene = resized(scene, PREVIEW_SIZE)
+        A preview (an edit under way) samples at most every ``PREVIEW_STEP`` voxels, and a shaded
+        scene keeps the light volume of the last full render, as volume renderers lower their
+        quality while the user drags: the light volume is most of a preview's cost (60% for
+        Bonsai A); the full render follows once the scene is still."""
+        scene = self.editor.scene() if full else preview_scene(self.editor.scene())
         start = time.perf_counter()
         prepared = self.prepared()
         if full or self._light is None or not scene.shading.enabled:
