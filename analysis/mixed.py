@@ -197,18 +197,25 @@ def fit_glmm(y: np.ndarray, x: np.ndarray, groups: list[np.ndarray]) -> MixedFit
 
     glm = optimize.minimize(lambda b: -_bernoulli_loglik(y, x @ b), np.zeros(p),
                             jac=lambda b: -x.T @ (y - special.expit(x @ b)), method="BFGS")
-    result = minimise(np.concatenate([np.ones(factors), glm.x]))
-    for k in range(factors):  # an SD at 0 is a stationary point whatever the data: try from away from it
-        if result.x[k] <= BOUNDARY_SD:
-            start = result.x.copy()
-            start[k] = RESTART_SD
-            again = minimise(start)
-            result = again if again.fun < result.fun else result
+    result = _away_from_zero_sd(minimise, minimise(np.concatenate([np.ones(factors), glm.x])), factors)
     params = result.x
     free = np.concatenate([params[:factors] > BOUNDARY_SD, np.ones(p, bool)])
     hessian = _jacobian(lambda v: deviance(_put(params, free, v))[1][free], params[free])
     cov = 2 * linalg.inv((hessian + hessian.T) / 2)[-p:, -p:]
     return MixedFit(params[factors:], cov, params[:factors], math.nan, float(result.fun), bool(result.success))
+
+
+def _away_from_zero_sd(minimise, result, factors: int):
+    """``result`` of ``minimise``, or a better optimum found from ``RESTART_SD``: an SD at 0 (one of
+    the first ``factors`` parameters) is a stationary point whatever the data, so each SD the
+    optimiser left there is tried again from away from it."""
+    for k in range(factors):
+        if result.x[k] <= BOUNDARY_SD:
+            start = result.x.copy()
+            start[k] = RESTART_SD
+            again = minimise(start)
+            result = again if again.fun < result.fun else result
+    return result
 
 
 def _jacobian(function, at: np.ndarray, relative: float = 1e-5) -> np.ndarray:
@@ -292,13 +299,7 @@ def fit_lmm(y: np.ndarray, x: np.ndarray, groups: list[np.ndarray]) -> MixedFit:
         best.success = bool(first.success or polished.success)
         return best
 
-    best = minimise(np.ones(factors))
-    for k in range(factors):  # an SD at 0 is a stationary point whatever the data: try from away from it
-        if best.x[k] <= BOUNDARY_SD:
-            start = best.x.copy()
-            start[k] = RESTART_SD
-            again = minimise(start)
-            best = again if again.fun < best.fun else best
+    best = _away_from_zero_sd(minimise, minimise(np.ones(factors)), factors)
     theta = best.x
     criterion, beta, sigma2, xtvx_inverse = solve(theta)
     sigma = math.sqrt(sigma2)
