@@ -254,6 +254,7 @@ def run_edit(args) -> int:
     from renderer.editor.model import SceneEditor
     from renderer.editor.starter import starting_scene
     from renderer.inputs import read_text
+    from renderer.scene import load_scene
     from thaumatrope.output import check_target, write_atomically
 
     if args.new is not None:
@@ -272,6 +273,7 @@ def run_edit(args) -> int:
     else:
         scene_path = args.scene
         check_target(scene_path)  # saving must be possible before any editing is done
+        load_scene(scene_path)  # parsed and validated as every command does: a bad file is one line
     if args.no_window:
         return 0
     editor = SceneEditor(read_text(scene_path, "scene file"), scene_path)

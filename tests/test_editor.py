@@ -83,6 +83,14 @@ def test_edit_new_writes_a_scene_that_validates_and_whose_probes_pass(tmp_path):
     assert not (tmp_path / "m.toml").exists()
 
 
+def test_edit_refuses_a_file_that_is_not_a_valid_scene_in_one_line(tmp_path):
+    for name, text in (("broken.toml", "x = [\n"), ("invalid.toml", "[volume]\nphantom = 'teapot'\n")):
+        (tmp_path / name).write_text(text)
+        code, _, err = run_cli("edit", str(tmp_path / name))
+        assert_one_line_error(code, err)
+        assert name in err
+
+
 # -- the model -----------------------------------------------------------------------------
 SCENE_TEXT = """# a comment that must survive
 name = "s"
