@@ -3,8 +3,8 @@
 Every candidate :class:`Sampling` (step 1/4 to 4 voxels, post-classified or pre-integrated,
 two table sizes each, early termination 0.99 or 0.999) is judged on what a participant sees:
 the final frames of every condition, both eyes, over the object's pixels, against the same
-frames made from the float64 reference (``renderer.reference``: post-classified, 4096-entry
-table, 1/8-voxel step, termination 0.9999, as ``benchmarks.accuracy``). The choice is the
+frames made from the float64 reference (``renderer.reference``: pre-integrated, 512-entry
+table, 1/8-voxel step, termination 0.9999; see *The reference* below). The choice is the
 cheapest candidate, by its time on the caster, whose error meets the target in every part:
 content and cue come from one march that shares every sample (``GpuRayCaster.render_with_cue``),
 so they take one sampling, and the time of a candidate is that march's.
@@ -27,6 +27,18 @@ the foreground, resp. the masks, of every patch of both eyes), the brightness ma
 (the thaumatrope's key and fill, the static gain and feature weight) from the stimulus the
 scene's own sampling gives at the measured size (``renderer.stimulus.build_stimulus``). A
 level search of its own per candidate would add the search's jumps to the sampling's error.
+
+The reference is pre-integrated because a post-classified one is not converged in the masked
+parts: a dense cue (Eq. 2's beta) classifies a thin band of values almost opaque, and at a value
+step between voxels a post-classified ray meets that band or misses it from pixel to pixel; the
+mask (``S_en`` times the gradient) turns the speckle into outlines. Against the converged frames
+(pre-integrated at 1/32 voxel, 1024 entries), on patches at 384x288, a post-classified reference
+at 1/8 voxel errs 1.6-39 codes RMSE in the static frames of Shepp-Logan A, Engine A, Bonsai B
+and Marschner-Lobb A (Shepp-Logan A at 1/32 still 20), with its traditional frames within 0.34.
+Pre-integration integrates each segment's run of values, so the band is never stepped over: at
+1/8 voxel with 512 entries every part lies within 0.53 codes of the converged frames (at 1/16
+within 0.32), and the post-classified references approach them as their step shrinks
+(``python -m benchmarks.tune_reference``; ``tests/test_tune.py`` checks it on Shepp-Logan A).
 
 The mask needs image neighbourhoods, so the error is measured on *patches*, not scattered
 rays: :data:`PATCH_INNER` pixels square, each rendered with a margin of
@@ -102,11 +114,14 @@ DEFAULT_CONFIDENCE = 0.95
 PATCH_INNER = 16
 #: The displayed parts measured (see the module docstring).
 PARTS = ("traditional", "static", "thaumatrope", "fused")
-#: The reference march (as ``benchmarks.accuracy``'s): fine step, post-classified, full table,
-#: no early stop to speak of.
+#: The reference march: 1/8-voxel step, pre-integrated with a 512-entry table, no early stop to
+#: speak of (see the module docstring for why pre-integrated).
 REFERENCE_STEP = 0.125
-REFERENCE_TABLE_SIZE = 4096
+REFERENCE_PREINTEGRATED = True
+REFERENCE_TABLE_SIZE = 512
 REFERENCE_TERMINATION = 0.9999
+#: A post-classified reference's table (``benchmarks.accuracy``'s), for the convergence checks.
+POST_REFERENCE_TABLE_SIZE = 4096
 STEPS = (0.25, 0.5, 1.0, 2.0, 4.0)
 POST_TABLE_SIZES = (1024, 4096)
 PRE_TABLE_SIZES = (128, 256)
@@ -150,6 +165,12 @@ class Sampling:
         """``step 1 pre-integrated 256, stop 0.99``."""
         mode = "pre-integrated" if self.preintegrated else "post-classified"
         return f"step {self.step:g} {mode} {self.table_size}, stop {self.termination:g}"
+
+
+def reference_sampling(step: float = REFERENCE_STEP, preintegrated: bool = REFERENCE_PREINTEGRATED) -> Sampling:
+    """The reference's sampling (a finer ``step`` or post-classification for convergence checks)."""
+    size = REFERENCE_TABLE_SIZE if preintegrated else POST_REFERENCE_TABLE_SIZE
+    return Sampling(step, preintegrated, size, REFERENCE_TERMINATION)
 
 
 def candidates() -> list[Sampling]:
@@ -419,10 +440,11 @@ def march_ms(scene: Scene, inputs: dict[str, MarchInputs], caster, eye: str, clo
     return 1000.0 * (clock() - start)
 
 
-def reference_patches(scene: Scene, prepared: PreparedVolume, patches: dict[str, Patches]
-                      ) -> dict[str, dict[str, np.ndarray]]:
-    """The float64 reference of content and cue on each eye's patches, RGBA (k, rows, columns, 4) each."""
-    fine = Sampling(REFERENCE_STEP, False, REFERENCE_TABLE_SIZE, REFERENCE_TERMINATION).applied(scene)
+def reference_patches(scene: Scene, prepared: PreparedVolume, patches: dict[str, Patches],
+                      sampling: Sampling | None = None) -> dict[str, dict[str, np.ndarray]]:
+    """The float64 reference of content and cue on each eye's patches, RGBA (k, rows, columns, 4)
+    each, at ``sampling`` (default :func:`reference_sampling`)."""
+    fine = (sampling or reference_sampling()).applied(scene)
     inputs = part_inputs(fine, prepared)
     width = scene.camera.width_px
     out = {}
@@ -484,6 +506,20 @@ class Truth:
             per_eye.append(patch_errors(shown, self.exact[eye], self.scored[eye]))
         return pooled(per_eye, confidence)
 
+    def rmse_from(self, other: Truth) -> dict[str, float]:
+        """Each part's RMSE (codes) of these frames from ``other``'s on the same patches, over
+        ``other``'s scored pixels, both eyes: how far one reference is from another."""
+        out = {}
+        for part in PARTS:
+            squared = total = 0.0
+            for eye in self.patches:
+                difference = self.exact[eye][part] - other.exact[eye][part]
+                per_pixel = (difference**2).reshape(difference.shape[:3] + (-1,)).mean(axis=-1)
+                squared += float((per_pixel * other.scored[eye]).sum())
+                total += float(other.scored[eye].sum())
+            out[part] = float(np.sqrt(squared / total)) if total else 0.0
+        return out
+
     def floors(self) -> dict[str, float]:
         """The 8-bit floor per part: the displayed reference rounded to 8 bits, against itself."""
         out = {}
@@ -499,10 +535,10 @@ class Truth:
 
 
 def truth_of(scene: Scene, prepared: PreparedVolume, patches: dict[str, Patches], brightness: dict[str, float],
-             levels: Levels | None = None) -> tuple[Truth, Levels]:
-    """The reference on ``patches`` and what the frames are shown at (``levels``: from this
-    reference unless given)."""
-    reference = reference_patches(scene, prepared, patches)
+             levels: Levels | None = None, sampling: Sampling | None = None) -> tuple[Truth, Levels]:
+    """The reference (at ``sampling``, default :func:`reference_sampling`) on ``patches`` and what
+    the frames are shown at (``levels``: from this reference unless given)."""
+    reference = reference_patches(scene, prepared, patches, sampling)
     levels = levels or reference_levels(reference, patches, scene, brightness)
     exact, scored = {}, {}
     for eye, placed in patches.items():

@@ -27,6 +27,7 @@ from renderer.stimulus import FOREGROUND_OPACITY, build_stimulus, cue_opacity_sc
 from renderer.thaumatrope import dimming_factor, dimming_sums, feature_row_pattern, log_average, luminance
 from renderer.tune import (
     DEFAULT_ERROR,
+    REFERENCE_STEP,
     STEPS,
     Estimate,
     Levels,
@@ -44,6 +45,7 @@ from renderer.tune import (
     place_patches,
     pooled,
     reference_patches,
+    reference_sampling,
     sampling_warning,
     stimulus_levels,
     truth_of,
@@ -203,6 +205,32 @@ def test_marschner_lobb_choice_meets_the_target_on_the_whole_frames_and_the_next
     assert max(full_image_errors(scene, prepared, caster, cheaper.sampling, exact, scored, levels).values()) > target
     for m in (chosen, cheaper):  # the masked parts are where sampling shows: more than the traditional's error
         assert m.errors["static"].rmse > 1.5 * m.errors["traditional"].rmse
+
+
+def test_reference_is_converged_in_every_displayed_part_where_post_classification_is_not():
+    """The reference tune judges by is converged: on the Shepp-Logan phantom (value steps of up
+    to 1 between voxels, a cue dense in a thin band of values) its frames lie within half a code
+    of the same reference at a quarter of the step, in every part. A post-classified reference
+    is tens of codes off in the masked parts, at its step and at half of it: the cue meets the
+    thin layers or misses them from pixel to pixel, which the mask amplifies."""
+    scene = small(load_scene(SCENES / "shepp_logan_A.toml"), 96, 72)
+    scene = dataclasses.replace(scene, probes=None)
+    prepared = prepare_volume(scene)
+    regions = {eye: (slice(0, 72), slice(0, 96)) for eye in EYES}
+    patches = patches_for(scene, regions, 512, 3)
+    brightness = {"key": scene.pipeline.key, "fill": 0.0, "gain": 1.0, "feature_weight": 1.0}
+    finest, levels = truth_of(scene, prepared, patches, brightness, None, reference_sampling(REFERENCE_STEP / 4))
+    errors = {
+        label: truth_of(scene, prepared, patches, brightness, levels, sampling)[0].rmse_from(finest)
+        for label, sampling in (
+            ("reference", reference_sampling()),
+            ("post", reference_sampling(REFERENCE_STEP, preintegrated=False)),
+            ("post, half the step", reference_sampling(REFERENCE_STEP / 2, preintegrated=False)),
+        )
+    }
+    assert max(errors["reference"].values()) < 0.5, errors
+    assert errors["post"]["static"] > max(DEFAULT_ERROR, 8 * errors["reference"]["static"]), errors
+    assert errors["post, half the step"]["static"] > 8 * DEFAULT_ERROR, errors
 
 
 # A homogeneous slab: every voxel 0.5, one colour and opacity per reference step, no shading.
