@@ -1,7 +1,8 @@
 """A scene's sampling chosen from the measured error of its final frames (the library behind ``thaumatrope tune``).
 
 Every candidate :class:`Sampling` (step 1/4 to 4 voxels, post-classified or pre-integrated,
-two table sizes each, early termination 0.99 or 0.999) is judged on what a participant sees:
+two table sizes each, early termination 0.99 or 0.999; at 1/8 voxel too when none of those
+holds, as on Marschner-Lobb A at 1024x768) is judged on what a participant sees:
 the final frames of every condition, both eyes, over the object's pixels, against the same
 frames made from the float64 reference (``renderer.reference``: pre-integrated, 512-entry
 table, 1/8-voxel step, termination 0.9999; see *The reference* below). The choice is the
@@ -123,6 +124,8 @@ REFERENCE_TERMINATION = 0.9999
 #: A post-classified reference's table (``benchmarks.accuracy``'s), for the convergence checks.
 POST_REFERENCE_TABLE_SIZE = 4096
 STEPS = (0.25, 0.5, 1.0, 2.0, 4.0)
+#: Tried only when no candidate of ``STEPS`` meets the target (on the tuning's and the fresh patches).
+FINER_STEPS = (0.125,)
 POST_TABLE_SIZES = (1024, 4096)
 PRE_TABLE_SIZES = (128, 256)
 TERMINATIONS = (0.99, 0.999)
@@ -173,10 +176,10 @@ def reference_sampling(step: float = REFERENCE_STEP, preintegrated: bool = REFER
     return Sampling(step, preintegrated, size, REFERENCE_TERMINATION)
 
 
-def candidates() -> list[Sampling]:
-    """Every candidate sampling."""
+def candidates(steps: tuple[float, ...] = STEPS) -> list[Sampling]:
+    """Every candidate sampling at ``steps``."""
     out = []
-    for step in STEPS:
+    for step in steps:
         for preintegrated, sizes in ((False, POST_TABLE_SIZES), (True, PRE_TABLE_SIZES)):
             out += [Sampling(step, preintegrated, size, stop) for size in sizes for stop in TERMINATIONS]
     return out
@@ -674,6 +677,22 @@ class TuneResult:
         }
 
 
+def checked_choice(measurements: list[Measurement], target: float, confidence: float, fresh: Truth, levels: Levels,
+                   scene: Scene, prepared: PreparedVolume, caster
+                   ) -> tuple[Measurement | None, dict[str, Estimate] | None, list[Measurement]]:
+    """The cheapest of ``measurements`` that meets ``target`` and does again on the ``fresh``
+    patches, its estimates there, and the cheaper ones that met it and failed there."""
+    dropped = []
+    for candidate in sorted((m for m in measurements if m.meets(target)), key=lambda m: m.ms):
+        applied = candidate.sampling.applied(scene)
+        images = caster_patches(applied, part_inputs(applied, prepared), caster, fresh.patches)
+        estimates = fresh.errors(images, levels, scene.pipeline, confidence)
+        if all(e.high <= target for e in estimates.values()):
+            return candidate, estimates, dropped
+        dropped.append(candidate)
+    return None, None, dropped
+
+
 def tune(
     scene: Scene,
     caster,
@@ -685,31 +704,38 @@ def tune(
     prepared: PreparedVolume | None = None,
     rounds: int = TIMING_ROUNDS,
     progress=None,
+    finer: list[Sampling] | None = None,
 ) -> TuneResult:
-    """Measure every candidate on ``scene`` (at its camera's size), choose, and check the choice on fresh patches."""
+    """Measure every candidate on ``scene`` (at its camera's size), choose, and check the choice
+    on fresh patches. When none holds, the ``finer`` ones (default: :func:`candidates` at
+    :data:`FINER_STEPS` when ``samplings`` is not given) are measured and chosen from in turn."""
     prepared = prepared or prepare_volume(scene)
     camera = scene.camera
+    if finer is None:
+        finer = [] if samplings is not None else candidates(FINER_STEPS)
     samplings = list(samplings or candidates())
-    if Sampling.of(scene) not in samplings:
+    if Sampling.of(scene) not in samplings + finer:
         samplings.append(Sampling.of(scene))  # the scene's own sampling is always measured
     regions = object_regions(scene, prepared, caster)
     brightness = stimulus_levels(scene, caster, prepared)
     patches = patches_for(scene, regions, rays, seed)
     truth, levels = truth_of(scene, prepared, patches, brightness)
+    fresh: list[Truth] = []  # the check's patches, made once a candidate meets the target
+
+    def checked(batch: list[Measurement]) -> tuple[Measurement | None, dict[str, Estimate] | None, list[Measurement]]:
+        if not any(m.meets(target) for m in batch):
+            return None, None, []
+        if not fresh:
+            fresh.append(truth_of(scene, prepared, patches_for(scene, regions, rays, seed + 1), brightness, levels)[0])
+        return checked_choice(batch, target, confidence, fresh[0], levels, scene, prepared, caster)
+
     measurements = measure(scene, prepared, caster, samplings, truth, levels, confidence, rounds, progress)
-    passing = [m for m in measurements if m.meets(target)]
-    dropped = []
-    chosen = check = None
-    if passing:
-        fresh, _ = truth_of(scene, prepared, patches_for(scene, regions, rays, seed + 1), brightness, levels)
-        for candidate in sorted(passing, key=lambda m: m.ms):
-            applied = candidate.sampling.applied(scene)
-            images = caster_patches(applied, part_inputs(applied, prepared), caster, fresh.patches)
-            estimates = fresh.errors(images, levels, scene.pipeline, confidence)
-            if all(e.high <= target for e in estimates.values()):
-                chosen, check = candidate, estimates
-                break
-            dropped.append(candidate)
+    chosen, check, dropped = checked(measurements)
+    if chosen is None and finer:
+        more = measure(scene, prepared, caster, finer, truth, levels, confidence, rounds, progress)
+        measurements = measurements + more
+        chosen, check, failed = checked(more)
+        dropped += failed
     next_cheaper = None
     if chosen is not None:
         cheaper = sorted((m for m in measurements if m.ms < chosen.ms), key=lambda m: m.ms)

@@ -321,6 +321,23 @@ def tuned_slab(tmp_path_factory, caster):
     return path, result
 
 
+def test_finer_candidates_are_measured_only_when_no_candidate_holds(tuned_slab, caster):
+    """Without the slab's choice among the candidates nothing holds, and the finer ones are
+    measured and chosen from; while a candidate holds, they are not measured at all."""
+    path, result = tuned_slab
+    scene = load_scene(path)
+    best = result.chosen.sampling
+    coarser = [s for s in LINE if s.step > best.step]
+    finer = [s for s in LINE if s.step <= best.step]
+    assert coarser and finer
+    extended = tune(scene, caster, rays=512, samplings=coarser, rounds=1, finer=finer)
+    assert extended.chosen is not None and extended.chosen.sampling.step == best.step
+    assert Sampling.of(scene) == best  # the fixture wrote the choice into the scene
+    assert {m.sampling for m in extended.measurements} == {*coarser, *finer}
+    held = tune(scene, caster, rays=512, samplings=LINE, rounds=1, finer=[Sampling(0.0625, False, 4096, 0.99)])
+    assert Sampling(0.0625, False, 4096, 0.99) not in {m.sampling for m in held.measurements}
+
+
 def test_write_keeps_comments_and_order_and_names_the_record(tuned_slab):
     path, result = tuned_slab
     text = path.read_text()
