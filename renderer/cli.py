@@ -489,14 +489,10 @@ def run_tune(args) -> int:
         scene = dataclasses.replace(
             scene, camera=dataclasses.replace(scene.camera, width_px=args.size[0], height_px=args.size[1])
         )
+    from tqdm import tqdm
+
     prepared = prepare_volume(scene)
     caster = GpuRayCaster()
-    report = lambda m: print(
-        f"  {m.sampling.label:42} {m.ms:8.1f} ms  "
-        + "  ".join(f"{part} {e.rmse:5.2f} [{e.low:.2f}, {e.high:.2f}]" for part, e in m.errors.items()),
-        file=sys.stderr,
-        flush=True,
-    )
     width, height = scene.camera.width_px, scene.camera.height_px
     print(
         f"thaumatrope: tune {scene.name}: {width}x{height}, "
@@ -504,7 +500,21 @@ def run_tune(args) -> int:
         file=sys.stderr,
         flush=True,
     )
-    result = tune(scene, caster, args.error, args.rays, args.seed, prepared=prepared, progress=report)
+    bar = tqdm(total=0, desc="tune", unit="march", file=sys.stderr, disable=None)
+    report = lambda m: bar.write(
+        f"  {m.sampling.label:42} {m.ms:8.1f} ms  "
+        + "  ".join(f"{part} {e.rmse:5.2f} [{e.low:.2f}, {e.high:.2f}]" for part, e in m.errors.items()),
+        file=sys.stderr,
+    )
+
+    def tick(done: int, more: int) -> None:
+        if more:
+            bar.total += more
+            bar.refresh()
+        bar.update(done)
+
+    with bar:
+        result = tune(scene, caster, args.error, args.rays, args.seed, prepared=prepared, progress=report, tick=tick)
     record = result.record()
     validate(record, "tune", "tune record")
     stem = Path(args.scene).stem

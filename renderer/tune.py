@@ -577,13 +577,18 @@ class Measurement:
 
 
 def measure(scene: Scene, prepared: PreparedVolume, caster, samplings: list[Sampling], truth: Truth, levels: Levels,
-            confidence: float = DEFAULT_CONFIDENCE, rounds: int = TIMING_ROUNDS, progress=None) -> list[Measurement]:
+            confidence: float = DEFAULT_CONFIDENCE, rounds: int = TIMING_ROUNDS, progress=None, tick=None
+            ) -> list[Measurement]:
     """Each sampling's displayed errors on ``truth``'s patches, and its time on the caster.
 
     The error render is each sampling's warm-up; then ``rounds`` timed marches of every
     sampling (:func:`march_ms`, left eye, on :func:`march_clock`), taken in turn so that swings
     in the machine's load hit all alike, and the least of each kept: other work only ever adds time.
+    ``progress(measurement)`` is called for each once it is measured; ``tick(done, more)`` counts
+    the work: ``tick(0, n)`` first with the renders to come, then ``tick(1, 0)`` after each.
     """
+    tick = tick or (lambda done, more: None)
+    tick(0, len(samplings) * (1 + rounds))
     lights: dict = {}
     _, clock = march_clock(caster)
     prepared_inputs = []
@@ -594,9 +599,11 @@ def measure(scene: Scene, prepared: PreparedVolume, caster, samplings: list[Samp
         images = caster_patches(candidate, inputs, caster, truth.patches)
         prepared_inputs.append((candidate, inputs))
         out.append(Measurement(sampling, float("inf"), truth.errors(images, levels, scene.pipeline, confidence)))
+        tick(1, 0)
     for _ in range(rounds):
         for measurement, (candidate, inputs) in zip(out, prepared_inputs):
             measurement.ms = min(measurement.ms, march_ms(candidate, inputs, caster, "left", clock))
+            tick(1, 0)
     if progress is not None:
         for measurement in out:
             progress(measurement)
@@ -705,10 +712,12 @@ def tune(
     rounds: int = TIMING_ROUNDS,
     progress=None,
     finer: list[Sampling] | None = None,
+    tick=None,
 ) -> TuneResult:
     """Measure every candidate on ``scene`` (at its camera's size), choose, and check the choice
     on fresh patches. When none holds, the ``finer`` ones (default: :func:`candidates` at
-    :data:`FINER_STEPS` when ``samplings`` is not given) are measured and chosen from in turn."""
+    :data:`FINER_STEPS` when ``samplings`` is not given) are measured and chosen from in turn.
+    ``progress`` and ``tick``: as :func:`measure`'s."""
     prepared = prepared or prepare_volume(scene)
     camera = scene.camera
     if finer is None:
@@ -729,10 +738,10 @@ def tune(
             fresh.append(truth_of(scene, prepared, patches_for(scene, regions, rays, seed + 1), brightness, levels)[0])
         return checked_choice(batch, target, confidence, fresh[0], levels, scene, prepared, caster)
 
-    measurements = measure(scene, prepared, caster, samplings, truth, levels, confidence, rounds, progress)
+    measurements = measure(scene, prepared, caster, samplings, truth, levels, confidence, rounds, progress, tick)
     chosen, check, dropped = checked(measurements)
     if chosen is None and finer:
-        more = measure(scene, prepared, caster, finer, truth, levels, confidence, rounds, progress)
+        more = measure(scene, prepared, caster, finer, truth, levels, confidence, rounds, progress, tick)
         measurements = measurements + more
         chosen, check, failed = checked(more)
         dropped += failed
