@@ -15,10 +15,10 @@ The count includes the image's own structure: the static stimulus adds the selec
 feature's bright outlines inside the object, each crossed line two extrema more than the
 traditional shows, whatever the sampling. What sampling adds is :func:`ring_excess`: the
 density at the scene's sampling less the density of the same condition at a converged one
-(tests/test_rings.py: 1/16 voxel post-classified; at 1/4 the dense cue still shows
-post-classification's wood grain). The static and thaumatrope stimuli
-show no more rings than the traditional when their excess is at most the traditional's plus
-:data:`RING_MARGIN`. The thaumatrope is judged on its fused image (the two frames' time
+(tests/test_rings.py: ``tune``'s reference sampling, pre-integrated at 1/8 voxel; a
+post-classified cue still shows wood grain at 1/4 voxel and speckle at 1/16). The static and
+thaumatrope stimuli show no more rings than the traditional when their excess is at most the
+traditional's plus :data:`RING_MARGIN`. The thaumatrope is judged on its fused image (the two frames' time
 average in linear light, what the eye sees at 120 Hz): each frame alone interleaves rows of
 content and feature, which a count along a column would take for ripples.
 """

@@ -15,7 +15,7 @@ from renderer.rings import RING_MARGIN, ring_density, ring_excess
 from renderer.scene import load_scene, scene_from_dict
 from renderer.stimulus import build_stimulus, render_intermediates
 from renderer.thaumatrope import time_averaged
-from renderer.tune import Sampling, sampling_warning
+from renderer.tune import Sampling, reference_sampling, sampling_warning
 
 SCENES = Path(__file__).resolve().parent.parent / "protocols" / "scenes"
 H, W = 120, 160
@@ -69,8 +69,9 @@ def frames_of(scene, caster) -> tuple[dict, dict]:
 
 
 SIZE = (192, 144)
-#: Converged for ring counts: at 1/4 voxel the dense cue still shows post-classification's wood grain.
-CONVERGED = Sampling(0.0625, False, 4096, 0.999)
+#: Converged for ring counts: tune's reference sampling (pre-integrated, 1/8 voxel, 512 entries), on the caster.
+#: Post-classified, the dense cue still shows wood grain at 1/4 voxel and speckle at 1/16 on Shepp-Logan.
+CONVERGED = reference_sampling()
 
 
 @pytest.fixture(scope="module")
