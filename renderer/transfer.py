@@ -82,7 +82,10 @@ class TransferFunction:
             fraction = (1.0 - a[:, 4]) / (b[:, 4] - a[:, 4])
             knots = a + fraction[:, None] * (b - a)  # where factor * alpha is 1, colour interpolated
             knots[:, 4] = 1.0
-            order = np.argsort(np.concatenate([np.arange(len(points)), np.flatnonzero(crossing) + 0.5]), kind="stable")
+            # A crossing between values a float cannot tell apart has no knot: it would land on an end.
+            between = (knots[:, 0] > a[:, 0]) & (knots[:, 0] < b[:, 0])
+            knots, after = knots[between], np.flatnonzero(crossing)[between]
+            order = np.argsort(np.concatenate([np.arange(len(points)), after + 0.5]), kind="stable")
             points = np.concatenate([points, knots])[order]
         points[:, 4] = np.clip(points[:, 4], 0.0, 1.0)
         return TransferFunction(points)

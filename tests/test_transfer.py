@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from renderer.transfer import (
@@ -151,6 +151,7 @@ def test_visible_value_ranges_is_conservative():
 
 @settings(max_examples=100)
 @given(st.lists(st.tuples(st.floats(0, 1), st.floats(0, 1), st.floats(0, 1)), min_size=1, max_size=6), st.floats(0, 40))
+@example(rows=[(0.0, 0.0, 0.0), (5e-324, 0.0, 1.0)], factor=2.0)  # a crossing closer than a float can split
 def test_scaled_opacity_is_the_scaled_function_clamped(rows, factor):
     """min(1, factor * alpha(v)) everywhere, not only at the control points; colours kept."""
     values = np.sort([row[0] for row in rows])
