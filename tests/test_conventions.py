@@ -342,8 +342,8 @@ def test_dimming_factor_with_a_fractional_mask():
 def small_phantom_scene(name: str = "shepp_logan_A") -> tuple[str, dict]:
     """A shipped phantom scene (rotated view) at 48^3 voxels and 256x192 pixels: its text and dict."""
     text = (ROOT / "protocols" / "scenes" / f"{name}.toml").read_text().replace("resolution = 128", "resolution = 48")
-    assert "resolution = 48" in text and "[render]" not in text
-    text += "\n[render]\nwidth = 256\nheight = 192\n"
+    assert "resolution = 48" in text and text.count("[render]\n") == 1
+    text = text.replace("[render]\n", "[render]\nwidth = 256\nheight = 192\n")
     return text, tomllib.loads(text)
 
 

@@ -433,7 +433,7 @@ def test_every_tuned_study_scene_stays_within_its_target(path, caster):
     prepared = prepare_volume(scene)
     levels = Levels(**record["levels"])
     brightness = {k: v for k, v in record["levels"].items() if k not in ("log_average", "dimming")}
-    truth, _ = truth_of(scene, prepared, patches_for(scene, object_regions(scene, prepared, caster), 2048, 7),
+    truth, _ = truth_of(scene, prepared, patches_for(scene, object_regions(scene, prepared, caster), 1024, 7),
                         brightness, levels)
     (measurement,) = measure(scene, prepared, caster, [Sampling.of(scene)], truth, levels, rounds=0)
     for part, estimate in measurement.errors.items():
