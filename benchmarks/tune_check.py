@@ -13,16 +13,17 @@ Writes ``results/bench_tune_check.csv``.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import time
 from pathlib import Path
 
 from benchmarks import peers
 from benchmarks.timing import RESULTS, write_rows
+from benchmarks.tuning import recorded_truth
+from renderer.figures import resized
 from renderer.render import prepare_volume
 from renderer.scene import load_scene
-from renderer.tune import Levels, Sampling, measure, object_regions, patches_for, truth_of
+from renderer.tune import Sampling, measure
 
 SCENES = Path(__file__).resolve().parent.parent / "protocols" / "scenes"
 
@@ -32,14 +33,11 @@ def check_scene(path: Path, rays: int, seed: int, caster) -> dict:
     scene = load_scene(path)
     record = json.loads(scene.tuning.read_text())
     width, height = record["size"]
-    scene = dataclasses.replace(scene, camera=dataclasses.replace(scene.camera, width_px=width, height_px=height))
+    scene = resized(scene, width, height)
     prepared = prepare_volume(scene)
-    levels = Levels(**record["levels"])
-    brightness = {k: v for k, v in record["levels"].items() if k not in ("log_average", "dimming")}
     start = time.perf_counter()
     with caster.ctx:
-        patches = patches_for(scene, object_regions(scene, prepared, caster), rays, seed)
-        truth, _ = truth_of(scene, prepared, patches, brightness, levels)
+        truth, levels = recorded_truth(scene, prepared, record, rays, seed, caster)
         (measured,) = measure(scene, prepared, caster, [Sampling.of(scene)], truth, levels, rounds=0)
     target = record["target_rmse"]
     return {

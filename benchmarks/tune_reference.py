@@ -19,12 +19,12 @@ Writes ``results/bench_tune_reference.csv``.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
 from pathlib import Path
 
 from benchmarks import peers
 from benchmarks.timing import RESULTS, write_rows
+from renderer.figures import resized
 from renderer.render import prepare_volume
 from renderer.scene import load_scene
 from renderer.tune import PARTS, Sampling, object_regions, patches_for, reference_sampling, truth_of
@@ -49,7 +49,7 @@ def label(sampling: Sampling) -> str:
 def measure_scene(name: str, width: int, height: int, rays: int, caster) -> list[dict]:
     """One row per compared sampling."""
     scene = load_scene(ROOT / "protocols" / "scenes" / f"{name}.toml")
-    scene = dataclasses.replace(scene, camera=dataclasses.replace(scene.camera, width_px=width, height_px=height))
+    scene = resized(scene, width, height)
     prepared = prepare_volume(scene)
     with caster.ctx:
         regions = object_regions(scene, prepared, caster)

@@ -512,25 +512,21 @@ class Truth:
     def rmse_from(self, other: Truth) -> dict[str, float]:
         """Each part's RMSE (codes) of these frames from ``other``'s on the same patches, over
         ``other``'s scored pixels, both eyes: how far one reference is from another."""
-        out = {}
-        for part in PARTS:
-            squared = total = 0.0
-            for eye in self.patches:
-                difference = self.exact[eye][part] - other.exact[eye][part]
-                per_pixel = (difference**2).reshape(difference.shape[:3] + (-1,)).mean(axis=-1)
-                squared += float((per_pixel * other.scored[eye]).sum())
-                total += float(other.scored[eye].sum())
-            out[part] = float(np.sqrt(squared / total)) if total else 0.0
-        return out
+        return other._pooled_rmse(lambda eye, part: self.exact[eye][part] - other.exact[eye][part])
 
     def floors(self) -> dict[str, float]:
         """The 8-bit floor per part: the displayed reference rounded to 8 bits, against itself."""
+        return self._pooled_rmse(lambda eye, part: np.rint(self.exact[eye][part]) - self.exact[eye][part])
+
+    def _pooled_rmse(self, difference) -> dict[str, float]:
+        """Each part's RMSE of ``difference(eye, part)`` (k, s, s, channels...) over the scored
+        pixels of both eyes, channels averaged per pixel."""
         out = {}
         for part in PARTS:
             squared = total = 0.0
             for eye in self.patches:
-                values = self.exact[eye][part]
-                per_pixel = ((np.rint(values) - values) ** 2).reshape(values.shape[:3] + (-1,)).mean(axis=-1)
+                values = difference(eye, part)
+                per_pixel = (values**2).reshape(values.shape[:3] + (-1,)).mean(axis=-1)
                 squared += float((per_pixel * self.scored[eye]).sum())
                 total += float(self.scored[eye].sum())
             out[part] = float(np.sqrt(squared / total)) if total else 0.0
